@@ -1,0 +1,1 @@
+"""qpctrl.constraints."""

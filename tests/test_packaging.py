@@ -1,0 +1,97 @@
+"""The package layout: an editable install and a built wheel both import every subpackage."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import qpctrl.constraints
+import qpctrl.models
+import qpctrl.scenarios
+import qpctrl.tasks
+
+import qpctrl  # noqa: F401  (the subpackages must import from the editable install)
+
+ROOT = Path(__file__).resolve().parents[1]
+SUBPACKAGES = {
+    "qpctrl": "qpctrl",
+    "qpctrl.tasks": "tasks",
+    "qpctrl.constraints": "constraints",
+    "qpctrl.models": "models",
+    "qpctrl.scenarios": "scenarios",
+}
+CHECK = """
+import json, sys
+import qpctrl, qpctrl.tasks, qpctrl.constraints, qpctrl.models, qpctrl.scenarios
+from qpctrl.analysis import mobility
+robot = qpctrl.models.load("nao_t14")
+print(json.dumps({
+    "files": {m: sys.modules[m].__file__ for m in %r},
+    "nq": robot.nq,
+    "mobility": mobility(robot, samples=3).mobility,
+}))
+"""
+
+
+def test_editable_install_maps_the_folders() -> None:
+    for module, folder in SUBPACKAGES.items():
+        path = Path(sys.modules[module].__file__ or "").resolve()
+        assert path == ROOT / folder / "__init__.py", module
+
+
+@pytest.mark.slow
+def test_wheel_installs_and_imports(tmp_path: Path) -> None:
+    import json
+
+    wheels = tmp_path / "wheels"
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(wheels),
+            str(ROOT),
+        ],
+        check=True,
+        cwd=tmp_path,
+    )
+    (wheel,) = wheels.glob("qpctrl-*.whl")
+    site = tmp_path / "site"
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--no-deps",
+            "-q",
+            "--target",
+            str(site),
+            str(wheel),
+        ],
+        check=True,
+        cwd=tmp_path,
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", CHECK % (list(SUBPACKAGES),)],
+        check=True,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"},
+    )
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    for module, file in result["files"].items():
+        assert Path(file).resolve().is_relative_to(site.resolve()), (module, file)
+    assert result["nq"] == 10 and result["mobility"] == 4
+    assert (site / "qpctrl" / "models" / "nao_arm_inertia.csv").is_file()
+    assert (site / "qpctrl" / "py.typed").is_file()
+    entry_points = next(site.glob("qpctrl-*.dist-info")) / "entry_points.txt"
+    assert "qpctrl = qpctrl.scenarios.cli:main" in entry_points.read_text()
