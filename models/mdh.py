@@ -39,7 +39,7 @@ class LinkInertia:
     """
 
     mass: float
-    com: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    com: tuple[float, ...] = (0.0, 0.0, 0.0)
     inertia: tuple[tuple[float, ...], ...] = ((0.0, 0.0, 0.0),) * 3
 
     def to_pinocchio(self) -> pin.Inertia:

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 import pytest
 import qpctrl.models as models
@@ -84,7 +86,7 @@ def wrap(a: float) -> float:
     return math.atan2(math.sin(a), math.cos(a))
 
 
-def assert_pose(A: np.ndarray, B: np.ndarray, tol: float = TOL) -> None:
+def assert_pose(A: npt.ArrayLike, B: npt.ArrayLike, tol: float = TOL) -> None:
     np.testing.assert_allclose(np.asarray(A), np.asarray(B), rtol=0.0, atol=tol)
 
 
@@ -407,7 +409,7 @@ def good_rows() -> list[MDHRow]:
     ]
 
 
-def with_row(index: int, **changes: object) -> tuple[MDHRow, ...]:
+def with_row(index: int, **changes: Any) -> tuple[MDHRow, ...]:
     rows = good_rows()
     rows[index] = dataclasses.replace(rows[index], **changes)
     return tuple(rows)
@@ -531,7 +533,7 @@ def test_duplicate_link_name() -> None:
             LinkInertia(mass=1.0, com=(0.0, math.nan, 0.0)),
             r"field 'inertia\.com' must be 3 finite numbers",
         ),
-        (LinkInertia(mass=1.0, com=(0.0, 0.0)), r"field 'inertia\.com' must be 3 finite numbers"),  # type: ignore[arg-type]
+        (LinkInertia(mass=1.0, com=(0.0, 0.0)), r"field 'inertia\.com' must be 3 finite numbers"),
         (
             LinkInertia(mass=1.0, inertia=((1.0, 0.1, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))),
             r"field 'inertia\.inertia' must be symmetric",

@@ -12,6 +12,7 @@ import io
 import math
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 import pytest
 import qpctrl.models as models
@@ -126,7 +127,7 @@ def fk(robot: Robot, q: np.ndarray) -> tuple[pin.Data, dict[str, np.ndarray]]:
     return data, frames
 
 
-def assert_pose(A: np.ndarray, B: np.ndarray, tol: float = TOL) -> None:
+def assert_pose(A: npt.ArrayLike, B: npt.ArrayLike, tol: float = TOL) -> None:
     np.testing.assert_allclose(np.asarray(A), np.asarray(B), rtol=0.0, atol=tol)
 
 
