@@ -1,1 +1,8 @@
-"""qpctrl.constraints."""
+"""Constraints of the QP: loop closure, joint position limits, velocity bounds, link half-spaces."""
+
+from .base import Constraint
+from .closure import LoopClosure
+from .half_space import LinkHalfSpace
+from .limits import JointPositionLimits, VelocityLimits
+
+__all__ = ["Constraint", "JointPositionLimits", "LinkHalfSpace", "LoopClosure", "VelocityLimits"]

@@ -23,3 +23,24 @@ class ClosureError(QpctrlError, RuntimeError):
 
 class SingularSchemeError(QpctrlError, ValueError):
     """An actuation scheme whose passive block G_p is singular at this configuration (eq. 11 of 000)."""
+
+
+class InfeasibleError(QpctrlError, RuntimeError):
+    """Hard tasks or constraints that cannot all hold with the limits at this step.
+
+    ``conflicts`` names them: hard tasks (with the residual they would keep), and the joint bounds
+    active at the closest feasible motion.
+    """
+
+    def __init__(self, message: str, conflicts: list[str]) -> None:
+        super().__init__(message)
+        self.conflicts = conflicts
+
+
+class SolverError(QpctrlError, RuntimeError):
+    """A QP backend failed; ``status`` is its own status."""
+
+    def __init__(self, message: str, solver: str, status: str) -> None:
+        super().__init__(message)
+        self.solver = solver
+        self.status = status

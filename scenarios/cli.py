@@ -12,9 +12,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from qpctrl.models import available, load
-
 from qpctrl.analysis import actuation_scheme, mobility
+from qpctrl.models import available, load
 
 _EXPECTED_MOBILITY = {"nao_t14": 4, "nao_t14_passive_grasp": 6}
 _SCHEMES = (((1, 2, 3, 7), True), ((1, 2, 6, 7), False))

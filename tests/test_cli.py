@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+
 from qpctrl.scenarios.cli import main
 
 

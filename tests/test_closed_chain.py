@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from qpctrl.models import Robot, load
 
 from qpctrl.analysis import actuation_scheme, mobility
 from qpctrl.closed_chain import ClosedChain, Partition
 from qpctrl.errors import ClosureError, SingularSchemeError
+from qpctrl.models import Robot, load
 
 SCHEME = ("RShoulderPitch", "RShoulderRoll", "RElbowYaw", "LShoulderRoll")  # [q1 q2 q3 q7]
 

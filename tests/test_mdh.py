@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 import pytest
+
 import qpctrl.models as models
 from qpctrl.models import (
     FIXED,

@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 import pytest
+
 import qpctrl.models as models
 from qpctrl.models import FIXED, REVOLUTE, MDHRow, Robot
 from qpctrl.models.nao import GRASP_POSTURE, link_frame_offset

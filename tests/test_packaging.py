@@ -7,12 +7,6 @@ import sys
 from pathlib import Path
 
 import pytest
-import qpctrl.constraints
-import qpctrl.models
-import qpctrl.scenarios
-import qpctrl.tasks
-
-import qpctrl  # noqa: F401  (the subpackages must import from the editable install)
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBPACKAGES = {

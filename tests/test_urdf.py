@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
+
 from qpctrl.models import Robot, from_urdf, load
 
 pytestmark = pytest.mark.filterwarnings(

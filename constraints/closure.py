@@ -1,0 +1,99 @@
+"""The loop closure V_rel = 0 (000 eq. 7, 28-33) with correction of the position-level error."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qpctrl.closed_chain import ClosedChain
+from qpctrl.models import Robot
+
+from .base import Constraint, check_positive
+
+
+class LoopClosure(Constraint):
+    """J_c q̇ = −(gain / dt) e_c − d/dt: V_rel = 0 plus the correction of the closure error (eq. 3).
+
+    J_c = ⁰J₁₁ − ⁰J₁₀ (the relative twist, ``V_rel = −J_c q̇``), e_c = [p_A − p_B; R_B log₃(R_Bᵀ R_A)]
+    the closure error in frame-0 axes. Integrating q̇ over dt adds a second-order drift d ≈ ½ dt² J̇_c q̇
+    each step (about 1e-6 m on the benchmark). With ``drift_compensation`` the drift seen over the last
+    step (the error found minus the error the last step's J_c q̇ predicted) is fed forward, so the
+    error left after a step is the change of the drift from one step to the next, O(dt³):
+    e_{k+1} = (1 − gain) e_k + d_k − d_{k−1}. The compensation resets when q does not continue from
+    the last step's result.
+    Hard (an equality) by default; ``hard=False`` makes it the cost ``weight`` · ‖J_c q̇ − rhs‖².
+    """
+
+    kind = "equality"
+
+    def __init__(
+        self,
+        robot: Robot,
+        gain: float = 1.0,
+        hard: bool = True,
+        weight: float = 1e4,
+        drift_compensation: bool = True,
+        name: str = "loop_closure",
+    ) -> None:
+        super().__init__(name)
+        robot.loop_frames  # noqa: B018  (raises for an open chain)
+        self.dim = len(robot.loop_rows)
+        self.gain = check_positive(gain, f"{name}.gain", upper=1.0)
+        self.hard = bool(hard)
+        self.weight = check_positive(weight, f"{name}.weight")
+        self.error = np.zeros(6)  #: the closure error found by the last step, frame-0 axes
+        self.drift_compensation = bool(drift_compensation)
+        self._rows = np.array(robot.loop_rows, dtype=int)
+        self._all_rows = self.dim == 6
+        self._predicted = np.zeros(self.dim)  # error the last step's motion should have left
+        self._drift = np.zeros(self.dim)
+        self._tmp = np.zeros(self.dim)
+        self._q_next: np.ndarray | None = None  # q the last step produced
+        self._rhs: np.ndarray | None = None
+
+    def rows(
+        self, chain: ClosedChain, dt: float, C: np.ndarray, lower: np.ndarray, upper: np.ndarray
+    ) -> None:
+        chain.closure_error_fast(self.error)
+        e = self.error if self._all_rows else self.error[self._rows]
+        C[:] = chain.J_c
+        np.multiply(e, -self.gain / dt, out=lower)
+        if self.drift_compensation:
+            if self._q_next is not None and bool((self._q_next == chain.q).all()):
+                np.subtract(e, self._predicted, out=self._drift)
+                np.multiply(self._drift, 1.0 / dt, out=self._tmp)
+                lower -= self._tmp
+            else:
+                self._drift[:] = 0.0
+            self._predicted[:] = e  # completed by after_step with the motion's J_c q̇ dt
+        if upper is not lower:
+            upper[:] = lower
+        self._rhs = lower
+
+    def after_step(
+        self, chain: ClosedChain, qdot: np.ndarray, dt: float, q_next: np.ndarray
+    ) -> None:
+        """Record what this step's motion predicts for the next error (drift compensation)."""
+        if not self.drift_compensation:
+            return
+        self._predicted += dt * (chain.J_c @ qdot)
+        self._q_next = q_next
+
+    def reset(self) -> None:
+        """Forget the drift estimate (e.g. after a jump in q)."""
+        self._q_next = None
+        self._drift[:] = 0.0
+
+    def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
+        """|J_c q̇ − rhs|_∞ for this step's right-hand side."""
+        rhs = self._rhs if self._rhs is not None else -self.gain / dt * self.error[self._rows]
+        return float(np.max(np.abs(chain.J_c @ qdot - rhs)))
+
+    @property
+    def position_error(self) -> float:
+        """Distance between the two loop frames' origins (m) at the last step."""
+        return float(np.linalg.norm(self.error[:3]))
+
+    @property
+    def rotation_error(self) -> float:
+        """Angle between the two loop frames (rad) at the last step."""
+        return float(np.linalg.norm(self.error[3:]))

@@ -1,0 +1,63 @@
+"""Keep a point on a link in a half-space n·p ≥ d (002's virtual objects: an elbow off an obstacle)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qpctrl.closed_chain import ClosedChain
+from qpctrl.tasks import LinkPoint
+from qpctrl.tasks.base import check_vector
+
+from .base import Constraint, check_positive
+
+
+class LinkHalfSpace(Constraint):
+    """n·(p + J_p q̇ dt) ≥ d linearised over one step, with a ``gain`` ∈ (0, 1] on the approach:
+
+    nᵀ J_p q̇ ≥ gain (d − nᵀ p) / dt.
+    """
+
+    kind = "rows"
+    dim = 1
+
+    def __init__(
+        self,
+        point: LinkPoint,
+        normal: np.ndarray,
+        offset: float,
+        gain: float = 1.0,
+        name: str | None = None,
+    ) -> None:
+        super().__init__(name or f"{point.frame}_half_space")
+        self.point = point
+        n = check_vector(normal, (3,), f"{self.name}.normal")
+        norm = float(np.linalg.norm(n))
+        if norm < 1e-9:
+            raise ValueError(f"{self.name}.normal: expected a non-zero vector, got {n}")
+        self.normal = n / norm
+        self.offset = float(offset)
+        if not np.isfinite(self.offset):
+            raise ValueError(f"{self.name}.offset: expected a finite number, got {offset!r}")
+        self.gain = check_positive(gain, f"{self.name}.gain", upper=1.0)
+
+    def distance(self, chain: ClosedChain) -> float:
+        """n·p − d (m): ≥ 0 inside the half-space."""
+        self.point.update(chain)
+        return float(self.normal @ self.point.position - self.offset)
+
+    def rows(
+        self, chain: ClosedChain, dt: float, C: np.ndarray, lower: np.ndarray, upper: np.ndarray
+    ) -> None:
+        gap = self.distance(chain)
+        C[0] = self.normal @ self.point.J
+        lower[0] = -self.gain * gap / dt
+        upper[0] = np.inf
+
+    def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
+        self.point.update(chain)
+        return float(
+            max(
+                0.0,
+                -self.gain * self.distance(chain) / dt - float(self.normal @ self.point.J @ qdot),
+            )
+        )

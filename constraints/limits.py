@@ -1,0 +1,87 @@
+"""Joint position limits and joint velocity bounds as a box on q̇."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qpctrl.closed_chain import ClosedChain
+from qpctrl.models import Robot
+
+from .base import Constraint, check_positive
+
+
+class JointPositionLimits(Constraint):
+    """q_min + margin ≤ q + q̇ dt ≤ q_max − margin, as  gain (q_min + m − q)/dt ≤ q̇ ≤ gain (q_max − m − q)/dt.
+
+    With ``gain`` ≤ 1 the integrated q never leaves [q_min + m, q_max − m] once inside; a q outside
+    the range is steered back (the bound towards the range is kept ≥ the other one).
+    """
+
+    kind = "box"
+
+    def __init__(
+        self, robot: Robot, gain: float = 1.0, margin: float = 0.0, name: str = "joint_limits"
+    ) -> None:
+        super().__init__(name)
+        self.gain = check_positive(gain, f"{name}.gain", upper=1.0)
+        m = float(margin)
+        span = robot.upper - robot.lower
+        if not np.isfinite(m) or m < 0.0 or np.any(2 * m >= span):
+            raise ValueError(
+                f"{name}.margin: expected a number ≥ 0 below half the smallest joint range ({span.min() / 2:.4g}), got {margin!r}"
+            )
+        self.lower = robot.lower + m
+        self.upper = robot.upper - m
+        self.joint_names = robot.joint_names
+        self._t = np.zeros(robot.nq)
+        self._dt = -1.0
+        self._k_lower = np.zeros(robot.nq)
+        self._k_upper = np.zeros(robot.nq)
+        self._k_span = np.zeros(robot.nq)
+
+    def bounds(self, chain: ClosedChain, dt: float, lb: np.ndarray, ub: np.ndarray) -> None:
+        if dt != self._dt:
+            self._dt = dt
+            np.multiply(self.lower, self.gain / dt, out=self._k_lower)
+            np.multiply(self.upper, self.gain / dt, out=self._k_upper)
+            np.subtract(self._k_upper, self._k_lower, out=self._k_span)
+        t = self._t
+        np.multiply(chain.q, -self.gain / dt, out=t)
+        t += self._k_lower  # k (q_min − q)
+        np.maximum(lb, t, out=lb)
+        t += self._k_span  # k (q_max − q)
+        np.minimum(ub, t, out=ub)
+
+    def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
+        q_next = chain.q + qdot * dt
+        return float(max(0.0, np.max(q_next - self.upper), np.max(self.lower - q_next)))
+
+    def margin(self, q: np.ndarray) -> tuple[float, int]:
+        """Smallest distance (rad) from q to a limit, and the joint index."""
+        d = np.minimum(q - self.lower, self.upper - q)
+        i = int(np.argmin(d))
+        return float(d[i]), i
+
+
+class VelocityLimits(Constraint):
+    """|q̇| ≤ scale · q̇_max (the model's velocity limits)."""
+
+    kind = "box"
+    constant = True
+
+    def __init__(self, robot: Robot, scale: float = 1.0, name: str = "velocity_limits") -> None:
+        super().__init__(name)
+        self.scale = check_positive(scale, f"{name}.scale", upper=1.0)
+        self.limit = self.scale * robot.velocity_limit
+        if not np.all(np.isfinite(self.limit)) or np.any(self.limit <= 0.0):
+            raise ValueError(
+                f"{name}: the model's velocity limits must be finite and > 0, got {robot.velocity_limit}"
+            )
+        self._neg = -self.limit
+
+    def bounds(self, chain: ClosedChain, dt: float, lb: np.ndarray, ub: np.ndarray) -> None:
+        np.maximum(lb, self._neg, out=lb)
+        np.minimum(ub, self.limit, out=ub)
+
+    def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
+        return float(max(0.0, np.max(np.abs(qdot) - self.limit)))

@@ -1,0 +1,307 @@
+"""The QP of one control step and the backends that solve it.
+
+    min_x  ½ xᵀ H x + fᵀ x
+    s.t.   A x = b                 (loop closure, hard tasks)
+           l ≤ C x ≤ u             (link half-spaces)
+           lb ≤ x ≤ ub             (joint position limits as velocity bounds, velocity bounds)
+
+x = q̇ of the whole closed chain. Every qpsolvers backend installed here is available by its name
+(``proxqp``, ``osqp``, ``daqp``, ``quadprog``, ``clarabel``, ``piqp``) through qpsolvers' uniform call.
+Two persistent fast paths skip qpsolvers' conversions: ``daqp-direct`` (daqp's C solver called with
+preallocated arrays, the previous active set as a warm start) and ``proxqp-dense`` (one reused
+proxsuite dense solver, warm-started with the previous solution).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import qpsolvers
+from scipy import sparse
+
+#: qpsolvers backends that install as wheels here, and the tight tolerances we run them with.
+QPSOLVERS_BACKENDS: dict[str, dict[str, float | int | bool]] = {
+    "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0},
+    "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 200000},
+    "daqp": {},
+    "quadprog": {},
+    "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
+    "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10},
+}
+FAST_BACKENDS = ("daqp-direct", "proxqp-dense")
+_SPARSE_BACKENDS = ("osqp", "clarabel")
+_BIG = 1e20  # stands for ±inf where a backend wants finite bounds
+
+
+def available_solvers() -> list[str]:
+    """Backend names usable here: the fast paths, then qpsolvers' installed backends."""
+    installed = set(qpsolvers.available_solvers)
+    fast = [name for name in FAST_BACKENDS if name.split("-")[0] in installed]
+    return fast + [name for name in QPSOLVERS_BACKENDS if name in installed]
+
+
+class QP:
+    """Preallocated arrays of the step's QP, filled in place by the controller.
+
+    The rows [C; A] share one matrix and the bounds [lb; l; b] / [ub; u; b] two vectors, laid out as
+    daqp takes them (simple bounds first, then the rows, the equalities last), so the fast path passes
+    them without copying. Call :meth:`sync` after writing ``b``. Every array, and the ``extra`` ones a
+    caller asks for, lives in one buffer ``arena``: a step's QP is saved by one copy of it, and
+    :meth:`view` reads any array back from such a copy.
+    """
+
+    def __init__(
+        self, n: int, n_eq: int, n_in: int, extra: dict[str, tuple[int, ...]] | None = None
+    ) -> None:
+        self.n, self.n_eq, self.n_in = n, n_eq, n_in
+        m = n + n_in + n_eq
+        shapes: dict[str, tuple[int, ...]] = {
+            "H": (n, n),
+            "f": (n,),
+            "rows": (n_in + n_eq, n),
+            "upper": (m,),
+            "lower": (m,),
+            **(extra or {}),
+        }
+        self._offsets: dict[str, tuple[int, tuple[int, ...]]] = {}
+        size = 0
+        for name, shape in shapes.items():
+            self._offsets[name] = (size, shape)
+            size += int(np.prod(shape, dtype=int))
+        self.arena = np.zeros(size)
+        self.H = self.view("H")
+        self.f = self.view("f")
+        self.rows = self.view("rows")
+        self.C = self.rows[:n_in]
+        self.A = self.rows[n_in:]
+        self.upper = self.view("upper")
+        self.lower = self.view("lower")
+        self.ub, self.u, self.b = self.upper[:n], self.upper[n : n + n_in], self.upper[n + n_in :]
+        self.lb, self.l, self._b = self.lower[:n], self.lower[n : n + n_in], self.lower[n + n_in :]
+
+    def view(self, name: str, arena: np.ndarray | None = None) -> np.ndarray:
+        """The array ``name`` in ``arena`` (default: the live one; or a saved copy of it)."""
+        start, shape = self._offsets[name]
+        buf = self.arena if arena is None else arena
+        return buf[start : start + int(np.prod(shape, dtype=int))].reshape(shape)
+
+    def sync(self) -> None:
+        """Copy the equality right-hand side ``b`` to the lower bounds' copy of it."""
+        self._b[:] = self.b
+
+    def check(self) -> None:
+        """ValueError naming the first non-finite array (bounds may be ±inf)."""
+        for name in ("H", "f", "A", "b", "C"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"QP.{name}: non-finite entries (a NaN or inf reached the QP)")
+        for name in ("l", "u", "lb", "ub"):
+            if np.any(np.isnan(getattr(self, name))):
+                raise ValueError(f"QP.{name}: NaN bounds")
+
+
+@dataclass
+class Solution:
+    """What a backend returns: ``x`` (None unless ``found``), a readable ``status``, iterations, and
+    the solve time in seconds as measured around the backend call."""
+
+    x: np.ndarray | None
+    found: bool
+    status: str
+    iterations: int
+    solve_time: float
+
+
+class Backend:
+    name: str = ""
+
+    def solve(self, qp: QP) -> Solution:
+        raise NotImplementedError
+
+
+class QpsolversBackend(Backend):
+    """Any qpsolvers backend by name, through ``qpsolvers.solve_problem`` (general, not the fastest)."""
+
+    def __init__(self, name: str) -> None:
+        if name not in qpsolvers.available_solvers:
+            raise ValueError(
+                f"solver: {name!r} is not installed; available: {', '.join(available_solvers())}"
+            )
+        self.name = name
+        self.options: dict[str, Any] = dict(QPSOLVERS_BACKENDS.get(name, {}))
+        self._x: np.ndarray | None = None
+
+    def solve(self, qp: QP) -> Solution:
+        qp.sync()
+        rows_u = np.isfinite(qp.u)
+        rows_l = np.isfinite(qp.l)
+        G = np.vstack((qp.C[rows_u], -qp.C[rows_l])) if qp.n_in else None
+        h = np.concatenate((qp.u[rows_u], -qp.l[rows_l])) if qp.n_in else None
+        if G is not None and G.shape[0] == 0:
+            G = h = None
+        P, A = qp.H, qp.A if qp.n_eq else None
+        if (
+            self.name in _SPARSE_BACKENDS
+        ):  # they take CSC matrices; convert here, not with a warning
+            P = sparse.csc_matrix(P)
+            G = sparse.csc_matrix(G) if G is not None else None
+            A = sparse.csc_matrix(A) if A is not None else None
+        problem = qpsolvers.Problem(
+            P=P,
+            q=qp.f,
+            G=G,
+            h=h,
+            A=A,
+            b=qp.b if qp.n_eq else None,
+            lb=np.maximum(qp.lb, -_BIG),
+            ub=np.minimum(qp.ub, _BIG),
+        )
+        start = time.perf_counter()
+        try:
+            sol = qpsolvers.solve_problem(
+                problem, solver=self.name, initvals=self._x, **self.options
+            )
+        except Exception as exc:  # a backend's own error: keep its words
+            return Solution(
+                None,
+                False,
+                f"{self.name} raised {type(exc).__name__}: {exc}",
+                -1,
+                time.perf_counter() - start,
+            )
+        elapsed = time.perf_counter() - start
+        found = bool(sol.found) and sol.x is not None and bool(np.all(np.isfinite(sol.x)))
+        x = np.asarray(sol.x, dtype=float) if found else None
+        self._x = x.copy() if x is not None else None
+        return Solution(
+            x, found, _qpsolvers_status(self.name, sol), _qpsolvers_iterations(sol), elapsed
+        )
+
+
+def _qpsolvers_status(name: str, sol: qpsolvers.Solution) -> str:
+    info = sol.extras.get("info") if isinstance(sol.extras, dict) else None
+    status = getattr(info, "status", None) if info is not None else None
+    if status is None and isinstance(sol.extras, dict):
+        status = sol.extras.get("status", sol.extras.get("exitflag"))
+    if sol.found:
+        return "solved"
+    return f"{name}: {status}" if status is not None else f"{name}: no solution"
+
+
+def _qpsolvers_iterations(sol: qpsolvers.Solution) -> int:
+    extras = sol.extras if isinstance(sol.extras, dict) else {}
+    info = extras.get("info")
+    for source in (info, extras):
+        if source is None:
+            continue
+        for key in ("iter", "iterations", "iter_count"):
+            value = source.get(key) if isinstance(source, dict) else getattr(source, key, None)
+            if isinstance(value, (int, np.integer)):
+                return int(value)
+    return -1
+
+
+_DAQP_STATUS = {
+    1: "solved",
+    2: "solved (soft constraints violated)",
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit",
+    -5: "non-convex",
+    -6: "overdetermined initial working set",
+}
+
+
+class DaqpDirect(Backend):
+    """daqp's dual active-set solver called directly on the QP's own arrays (simple bounds first,
+    then the rows of C, then the equalities with ``sense`` 5): no conversion, no copy."""
+
+    name = "daqp-direct"
+
+    def __init__(self, qp: QP) -> None:
+        import daqp
+
+        self._solve = daqp.solve
+        self.sense = np.zeros(qp.n + qp.n_in + qp.n_eq, dtype=np.int32)
+        self.sense[qp.n + qp.n_in :] = 5
+
+    def solve(self, qp: QP) -> Solution:
+        qp.sync()
+        start = time.perf_counter()
+        x, _, flag, info = self._solve(qp.H, qp.f, qp.rows, qp.upper, qp.lower, self.sense)
+        elapsed = time.perf_counter() - start
+        found = flag == 1 or flag == 2
+        return Solution(
+            x if found else None,
+            found,
+            _DAQP_STATUS.get(int(flag), f"daqp exit flag {flag}"),
+            int(info["iterations"]),
+            elapsed,
+        )
+
+
+class ProxqpDense(Backend):
+    """One proxsuite dense solver reused across steps (``update`` then ``solve``), warm-started with
+    the previous solution; box constraints handled natively."""
+
+    name = "proxqp-dense"
+
+    def __init__(self, qp: QP, eps_abs: float = 1e-10) -> None:
+        import proxsuite
+
+        self._proxqp = proxsuite.proxqp
+        self.solver = proxsuite.proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
+        self.solver.settings.eps_abs = eps_abs
+        self.solver.settings.eps_rel = 0.0
+        self.solver.settings.verbose = False
+        self.solver.settings.initial_guess = (
+            proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        )
+        self._initialised = False
+        self._lb = np.zeros(qp.n)
+        self._ub = np.zeros(qp.n)
+        self._l = np.zeros(qp.n_in)
+        self._u = np.zeros(qp.n_in)
+
+    def solve(self, qp: QP) -> Solution:
+        qp.sync()
+        np.maximum(qp.lb, -_BIG, out=self._lb)
+        np.minimum(qp.ub, _BIG, out=self._ub)
+        np.maximum(qp.l, -_BIG, out=self._l)
+        np.minimum(qp.u, _BIG, out=self._u)
+        C = qp.C if qp.n_in else None
+        lower = self._l if qp.n_in else None
+        upper = self._u if qp.n_in else None
+        A = qp.A if qp.n_eq else None
+        b = qp.b if qp.n_eq else None
+        start = time.perf_counter()
+        if self._initialised:
+            self.solver.update(qp.H, qp.f, A, b, C, lower, upper, self._lb, self._ub)
+        else:
+            self.solver.init(qp.H, qp.f, A, b, C, lower, upper, self._lb, self._ub)
+            self._initialised = True
+        self.solver.solve()
+        elapsed = time.perf_counter() - start
+        info = self.solver.results.info
+        found = info.status == self._proxqp.QPSolverOutput.PROXQP_SOLVED
+        status = "solved" if found else str(info.status).rsplit(".", 1)[-1].lower()
+        x = self.solver.results.x
+        if found and not np.all(np.isfinite(x)):
+            found, status = False, "non-finite solution"
+        return Solution(np.array(x) if found else None, found, status, int(info.iter), elapsed)
+
+
+def make_backend(name: str, qp: QP) -> Backend:
+    """A backend by name for problems shaped like ``qp``."""
+    if name == "daqp-direct":
+        return DaqpDirect(qp)
+    if name == "proxqp-dense":
+        return ProxqpDense(qp)
+    if name in QPSOLVERS_BACKENDS:
+        return QpsolversBackend(name)
+    raise ValueError(
+        f"solver: unknown solver {name!r}; available: {', '.join(available_solvers())}, reference"
+    )
