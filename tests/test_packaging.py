@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import subprocess
 import sys
 from pathlib import Path
@@ -31,7 +32,7 @@ print(json.dumps({
 
 def test_editable_install_maps_the_folders() -> None:
     for module, folder in SUBPACKAGES.items():
-        path = Path(sys.modules[module].__file__ or "").resolve()
+        path = Path(importlib.import_module(module).__file__ or "").resolve()
         assert path == ROOT / folder / "__init__.py", module
 
 
