@@ -44,9 +44,8 @@ class LoopClosure(Constraint):
         self.drift_compensation = bool(drift_compensation)
         self._rows = np.array(robot.loop_rows, dtype=int)
         self._all_rows = self.dim == 6
-        self._predicted = np.zeros(self.dim)  # error the last step's motion should have left
-        self._drift = np.zeros(self.dim)
-        self._tmp = np.zeros(self.dim)
+        self._predicted = np.zeros(self.dim)  # (error the last step's motion should leave) / dt
+        self._C = np.zeros((self.dim, robot.nq))
         self._q_next: np.ndarray | None = None  # q the last step produced
         self._rhs: np.ndarray | None = None
 
@@ -55,16 +54,18 @@ class LoopClosure(Constraint):
     ) -> None:
         chain.closure_error_fast(self.error)
         e = self.error if self._all_rows else self.error[self._rows]
-        C[:] = chain.J_c
-        np.multiply(e, -self.gain / dt, out=lower)
-        if self.drift_compensation:
-            if self._q_next is not None and bool((self._q_next == chain.q).all()):
-                np.subtract(e, self._predicted, out=self._drift)
-                np.multiply(self._drift, 1.0 / dt, out=self._tmp)
-                lower -= self._tmp
-            else:
-                self._drift[:] = 0.0
-            self._predicted[:] = e  # completed by after_step with the motion's J_c q̇ dt
+        chain.write_J_c(C)
+        self._C = C
+        if (
+            self.drift_compensation
+            and self._q_next is not None
+            and (self._q_next is chain.q or bool((self._q_next == chain.q).all()))
+        ):
+            # rhs = −(gain/dt) e − (e − e_predicted)/dt, with _predicted holding e_predicted/dt
+            np.multiply(e, -(self.gain + 1.0) / dt, out=lower)
+            lower += self._predicted
+        else:
+            np.multiply(e, -self.gain / dt, out=lower)
         if upper is not lower:
             upper[:] = lower
         self._rhs = lower
@@ -72,16 +73,18 @@ class LoopClosure(Constraint):
     def after_step(
         self, chain: ClosedChain, qdot: np.ndarray, dt: float, q_next: np.ndarray
     ) -> None:
-        """Record what this step's motion predicts for the next error (drift compensation)."""
+        """Record the error this step's motion predicts for the next one (drift compensation):
+        e_predicted / dt = e / dt + J_c q̇."""
         if not self.drift_compensation:
             return
-        self._predicted += dt * (chain.J_c @ qdot)
+        e = self.error if self._all_rows else self.error[self._rows]
+        np.dot(self._C, qdot, out=self._predicted)
+        self._predicted += e * (1.0 / dt)
         self._q_next = q_next
 
     def reset(self) -> None:
         """Forget the drift estimate (e.g. after a jump in q)."""
         self._q_next = None
-        self._drift[:] = 0.0
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
         """|J_c q̇ − rhs|_∞ for this step's right-hand side."""

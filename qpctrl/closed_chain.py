@@ -129,13 +129,14 @@ class ClosedChain:
         self.frame_b = robot.frame_id(loop[1])
         self.rows = np.array(robot.loop_rows, dtype=int)
         self.partition = partition.checked(robot) if partition is not None else None
-        self.q = np.full(robot.nq, np.nan)
+        self.q: np.ndarray = np.full(robot.nq, np.nan)
         self.J_AB = np.zeros(
             (12, robot.nq)
         )  # [⁰J_11; ⁰J_10] stacked, so tasks can mix them in one product
         self.J_A = self.J_AB[:6]  # ⁰J_11 (LOCAL_WORLD_ALIGNED)
         self.J_B = self.J_AB[6:]  # ⁰J_10
-        self.J_c = np.zeros((len(self.rows), robot.nq))
+        self._J_c = np.zeros((len(self.rows), robot.nq))
+        self._J_c_stamp = -1
         self._frame_jacobians: dict[int, np.ndarray] = {}
         self.stamp = 0  #: counts updates, so dependents can cache per configuration
         self.R_A = self.R_B = np.eye(3)  #: loop frames' rotations and positions at the last update
@@ -151,19 +152,31 @@ class ClosedChain:
         """:meth:`update` for a q already known to be a finite float array of shape (nq,)."""
         pin.computeJointJacobians(self.model, self.data, q)  # includes the forward kinematics
         pin.updateFramePlacements(self.model, self.data)
-        self.q[:] = q
+        self.q = q  # the caller does not modify q afterwards (the controller never does)
         self.stamp += 1
-        self._frame_jacobians.clear()
+        if self._frame_jacobians:
+            self._frame_jacobians.clear()
         self.J_A[:] = pin.getFrameJacobian(self.model, self.data, self.frame_a, LWA)
         self.J_B[:] = pin.getFrameJacobian(self.model, self.data, self.frame_b, LWA)
-        if self._all_rows:
-            np.subtract(self.J_A, self.J_B, out=self.J_c)
-        else:
-            np.subtract(self.J_A[self.rows], self.J_B[self.rows], out=self.J_c)
         oMa = self.data.oMf[self.frame_a]
         oMb = self.data.oMf[self.frame_b]
         self.R_A, self.p_A = oMa.rotation, oMa.translation  # read once per update
         self.R_B, self.p_B = oMb.rotation, oMb.translation
+
+    @property
+    def J_c(self) -> np.ndarray:
+        """J_c = ⁰J₁₁ − ⁰J₁₀ on the loop's rows (eq. 7, 14), for the last update."""
+        if self._J_c_stamp != self.stamp:
+            self.write_J_c(self._J_c)
+            self._J_c_stamp = self.stamp
+        return self._J_c
+
+    def write_J_c(self, out: np.ndarray) -> None:
+        """Write J_c into ``out`` (the controller writes it straight into its QP rows)."""
+        if self._all_rows:
+            np.subtract(self.J_A, self.J_B, out=out)
+        else:
+            np.subtract(self.J_A[self.rows], self.J_B[self.rows], out=out)
 
     def frame_jacobian(self, frame_id: int) -> np.ndarray:
         """⁰J of any frame (LOCAL_WORLD_ALIGNED) from the last update's joint Jacobians, cached."""
@@ -196,15 +209,14 @@ class ClosedChain:
         return np.concatenate((R @ e[:3], R @ e[3:]))
 
     def closure_error_fast(self, out: np.ndarray) -> None:
-        """The closure error as e_w = [p_A − p_B; R_B log₃(R_Bᵀ R_A)] in frame-0 axes, into ``out``.
+        """The closure error as e_w = [p_A − p_B; log₃(R_A R_Bᵀ)] in frame-0 axes, into ``out``.
 
         Its derivative is J_c q̇ up to second order in the error (the same first-order relation as
         :meth:`closure_error_world`, cheaper): what the controller's closure equality corrects. Its norms
         are the distance between the two frames' origins and the angle between them.
         """
-        Rb = self.R_B
         np.subtract(self.p_A, self.p_B, out=out[:3])
-        out[3:] = Rb @ pin.log3(Rb.T @ self.R_A)
+        out[3:] = pin.log3(self.R_A @ self.R_B.T)  # = R_B log₃(R_Bᵀ R_A)
 
     def closure_jacobian(self) -> np.ndarray:
         """∂e/∂q of :meth:`closure_error`, exact: Jlog₆(M) (ᴬJ_A − Ad(M⁻¹) ᴮJ_B), M = ¹⁰M₁₁, with the

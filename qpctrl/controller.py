@@ -47,8 +47,6 @@ class StepResult:
         "_controller",
         "_layout",
         "_qp",
-        "closure_position_error",
-        "closure_rotation_error",
         "iterations",
         "limit_joint",
         "limit_margin",
@@ -70,8 +68,6 @@ class StepResult:
     solve_time: float
     step_time: float
     softened: tuple[str, ...]
-    closure_position_error: float
-    closure_rotation_error: float
     limit_margin: float
     limit_joint: str
     violation: float
@@ -87,6 +83,23 @@ class StepResult:
 
     def _view(self, name: str) -> np.ndarray:
         return self._qp.view(name, self._arena)
+
+    @property
+    def closure_error(self) -> np.ndarray:
+        """The closure error [p_A − p_B; log₃(R_A R_Bᵀ)] (m, rad; frame-0 axes) at the step's start."""
+        return np.array(self._view("closure"))
+
+    @property
+    def closure_position_error(self) -> float:
+        """Distance (m) between the two loop frames' origins at the step's start."""
+        e = self._view("closure")
+        return math.sqrt(float(e[:3] @ e[:3]))
+
+    @property
+    def closure_rotation_error(self) -> float:
+        """Angle (rad) between the two loop frames at the step's start."""
+        e = self._view("closure")
+        return math.sqrt(float(e[3:] @ e[3:]))
 
     @property
     def task_errors(self) -> dict[str, float]:
@@ -225,6 +238,7 @@ class Controller:
         self._layout_key: tuple[int, str] | None = None
         self._names = robot.joint_names
         self._last_q: np.ndarray | None = None
+        self._inside = False  # the last q produced was inside its limits: the bounds cannot cross
         self.solver_name = ""
         self.set_solver(solver)
 
@@ -265,9 +279,8 @@ class Controller:
             + n_damp
         )
         n_in = sum(c.dim for c in self._row_constraints)
-        qp = QP(
-            n, n_eq, n_in, extra={"Js": (n_soft, n), "vs": (n_soft,), "errors": self._errors.shape}
-        )
+        extra = {"Js": (n_soft, n), "vs": (n_soft,), "errors": self._errors.shape, "closure": (6,)}
+        qp = QP(n, n_eq, n_in, extra=extra)
         self.qp = qp
         self._Js = qp.view("Js")
         self._vs = qp.view("vs")
@@ -276,6 +289,10 @@ class Controller:
         self._errors = errors
         for task in self.tasks:
             task._error = errors[self._error_slices[task.name]]
+        self._closure_error = qp.view("closure")
+        if closure is not None:
+            self._closure_error[:] = closure.error
+            closure.error = self._closure_error
         self._sw = np.ones(n_soft)  # √weights
         self._hard_fill: list[tuple[Task, np.ndarray, np.ndarray]] = []
         self._soft_fill: list[tuple[Task, np.ndarray, np.ndarray]] = []
@@ -340,6 +357,7 @@ class Controller:
         """One control step from ``q``; returns a :class:`StepResult` whose ``q`` is the next configuration."""
         t0 = time.perf_counter()
         if q is not self._last_q:  # a q this controller produced is known to be valid
+            self._inside = False
             q = np.asarray(q, dtype=float)
             if q.shape != self._q.shape or not np.isfinite(q).all():
                 self.robot.check_configuration(q)  # raises with the field named
@@ -351,6 +369,8 @@ class Controller:
             self._layout()
         self.chain.update_unchecked(q)
         self._fill(dt)
+        if self.closure is None:
+            self.chain.closure_error_fast(self._closure_error)
         softened: tuple[str, ...] = ()
         qp = self.qp
         if self.backend is None:
@@ -381,6 +401,7 @@ class Controller:
         if self.closure is not None:
             self.closure.after_step(self.chain, qdot, dt, q_next)
         self._last_q = q_next
+        self._inside = margins[i] >= 0.0
         res = StepResult()
         res._controller = self
         res._qp = qp
@@ -393,9 +414,6 @@ class Controller:
         res.iterations = sol.iterations
         res.solve_time = sol.solve_time
         res._arena = qp.arena.copy()
-        e = self.closure.error if self.closure is not None else self.chain.closure_error()
-        res.closure_position_error = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-        res.closure_rotation_error = math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5])
         res.limit_margin = float(margins[i])
         res.limit_joint = self._names[i]
         if self.velocity_limits is not None and self.backend is not None:
@@ -530,8 +548,9 @@ class Controller:
         qp.ub[:] = self._base_ub
         for c in self._dynamic_boxes:
             c.bounds(chain, dt, qp.lb, qp.ub)
-        crossed = qp.lb > qp.ub
-        if crossed.any():  # q outside its range faster than the velocity bound can bring it back
+        if (
+            not self._inside and (crossed := qp.lb > qp.ub).any()
+        ):  # q outside its range faster than the velocity bound can bring it back
             value = np.where(qp.lb < 0.0, qp.lb, qp.ub)
             qp.lb[crossed] = value[crossed]
             qp.ub[crossed] = value[crossed]

@@ -29,7 +29,7 @@ QPSOLVERS_BACKENDS: dict[str, dict[str, float | int | bool]] = {
     "daqp": {},
     "quadprog": {},
     "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
-    "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10},
+    "piqp": {"eps_abs": 1e-9, "eps_rel": 1e-10, "preconditioner_scale_cost": True},
 }
 FAST_BACKENDS = ("daqp-direct", "proxqp-dense")
 _SPARSE_BACKENDS = ("osqp", "clarabel")
@@ -135,26 +135,32 @@ class QpsolversBackend(Backend):
 
     def solve(self, qp: QP) -> Solution:
         qp.sync()
-        rows_u = np.isfinite(qp.u)
-        rows_l = np.isfinite(qp.l)
-        G = np.vstack((qp.C[rows_u], -qp.C[rows_l])) if qp.n_in else None
-        h = np.concatenate((qp.u[rows_u], -qp.l[rows_l])) if qp.n_in else None
+        # equilibrate the rows (J_c mixes metres and radians): same solution, better conditioned
+        # problem; piqp stalls on the unscaled closure rows
+        A, b = _equilibrate(qp.A, qp.b)
+        C, u = _equilibrate(qp.C, qp.u)
+        _, lo = _equilibrate(qp.C, qp.l)
+        rows_u = np.isfinite(u)
+        rows_l = np.isfinite(lo)
+        G = np.vstack((C[rows_u], -C[rows_l])) if qp.n_in else None
+        h = np.concatenate((u[rows_u], -lo[rows_l])) if qp.n_in else None
         if G is not None and G.shape[0] == 0:
             G = h = None
-        P, A = qp.H, qp.A if qp.n_eq else None
+        P = qp.H
+        A_eq = A if qp.n_eq else None
         if (
             self.name in _SPARSE_BACKENDS
         ):  # they take CSC matrices; convert here, not with a warning
             P = sparse.csc_matrix(P)
             G = sparse.csc_matrix(G) if G is not None else None
-            A = sparse.csc_matrix(A) if A is not None else None
+            A_eq = sparse.csc_matrix(A_eq) if A_eq is not None else None
         problem = qpsolvers.Problem(
             P=P,
             q=qp.f,
             G=G,
             h=h,
-            A=A,
-            b=qp.b if qp.n_eq else None,
+            A=A_eq,
+            b=b if qp.n_eq else None,
             lb=np.maximum(qp.lb, -_BIG),
             ub=np.minimum(qp.ub, _BIG),
         )
@@ -178,6 +184,15 @@ class QpsolversBackend(Backend):
         return Solution(
             x, found, _qpsolvers_status(self.name, sol), _qpsolvers_iterations(sol), elapsed
         )
+
+
+def _equilibrate(M: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of M and rhs divided by the rows' Euclidean norms (zero rows left alone)."""
+    if M.shape[0] == 0:
+        return M, rhs
+    norms = np.linalg.norm(M, axis=1)
+    scale = np.where(norms > 0.0, 1.0 / np.where(norms > 0.0, norms, 1.0), 1.0)
+    return M * scale[:, None], rhs * scale
 
 
 def _qpsolvers_status(name: str, sol: qpsolvers.Solution) -> str:

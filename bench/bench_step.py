@@ -1,0 +1,131 @@
+"""Per-step time of the benchmark task: qpctrl (every backend and the reference law) against Pink
+(every backend, hard closure through ``solve_ik(..., constraints=...)``) and PlaCo (hard relative
+frame task, joint and velocity limits), all on our ``nao_t14`` exported to URDF, in one process.
+
+A step is what each library does per control period: the target update, the kinematics, building and
+solving the QP, and the integration. The metrics (object error, closure errors, limit excesses,
+settle steps) are computed afterwards from the configurations, with pinocchio on our model
+(``bench/peers.py``), identically for every library.
+
+Usage: ``python bench/bench_step.py [STEPS] [--only qpctrl|peers] [--json FILE]``. Prints one row per
+run with the median and p90 step time and the ratios to PlaCo and to Pink's best median.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import peers  # noqa: E402  (bench/ is not a package)
+
+import qpctrl.scenarios.benchmark as benchmark  # noqa: E402
+from qpctrl.controller import Controller  # noqa: E402
+from qpctrl.qp import available_solvers  # noqa: E402
+from qpctrl.tasks import ObjectFrame, ObjectPointTask  # noqa: E402
+
+
+def run_qpctrl(solver: str, steps: int, task: peers.BenchmarkTask) -> peers.PeerRun:
+    """The benchmark task with qpctrl: a soft ObjectPointTask (H₂ of 000 eq. 39) on the object point,
+    the hard loop closure, joint position limits and velocity bounds (the controller's defaults)."""
+    robot = benchmark.robot()
+    obj = ObjectFrame(robot)
+    point = ObjectPointTask(obj, gain=1.0)
+    controller = Controller(robot, [point], solver=solver, dt=benchmark.DT, damping=1e-6)
+    q = benchmark.start_configuration(robot)
+    p_ref, v_ref = np.empty(3), np.empty(3)
+    step_ns = np.zeros(steps, dtype=np.int64)
+    qs = np.zeros((steps, robot.nq))
+    status = "ok"
+    clock = time.perf_counter_ns
+    reference = task.reference
+    for k in range(steps):
+        t0 = clock()
+        try:
+            reference.sample((k + 1) * benchmark.DT, p_ref, v_ref)
+            point.set_target(p_ref)
+            q = controller.step(q).q
+        except Exception as exc:  # keep what was done, with the status
+            status = f"step {k}: {type(exc).__name__}: {exc}"
+            step_ns, qs = step_ns[:k], qs[:k]
+            break
+        step_ns[k] = clock() - t0
+        qs[k] = q
+    return peers.evaluate(f"qpctrl/{solver}", step_ns, qs, task, status)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("steps", nargs="?", type=int, default=benchmark.STEPS)
+    parser.add_argument("--only", choices=("qpctrl", "peers"), default=None)
+    parser.add_argument("--json", type=Path, default=None, help="write the rows to this file")
+    args = parser.parse_args(argv)
+    if args.steps < 1:
+        parser.error(f"STEPS must be ≥ 1, got {args.steps}")
+    from qpsolvers.warnings import SparseConversionWarning
+
+    warnings.filterwarnings("ignore", category=SparseConversionWarning)
+    task = peers.benchmark_task(args.steps)
+    move_starts = task.reference.move_starts()
+    rows: list[dict[str, object]] = []
+    if args.only != "peers":
+        for solver in [*available_solvers(), "reference"]:
+            print(f"running qpctrl/{solver} ...", file=sys.stderr, flush=True)
+            rows.append(peers.summary(run_qpctrl(solver, args.steps, task), move_starts))
+    if args.only != "qpctrl":
+        with tempfile.TemporaryDirectory(prefix="qpctrl-bench-") as folder:
+            path = peers.export_peer_urdf(folder)
+            for backend in peers.pink_backends():
+                print(f"running pink/{backend} ...", file=sys.stderr, flush=True)
+                rows.append(peers.summary(peers.run_pink(backend, args.steps, path), move_starts))
+            print("running placo ...", file=sys.stderr, flush=True)
+            rows.append(peers.summary(peers.run_placo(args.steps, path), move_starts))
+    placo = next((r["median_us"] for r in rows if r["name"] == "placo"), float("nan"))
+    pink = [r for r in rows if str(r["name"]).startswith("pink/") and r["status"] == "ok"]
+    pink_best = min(pink, key=lambda r: float(r["median_us"])) if pink else None  # type: ignore[arg-type]
+    pink_us = float(pink_best["median_us"]) if pink_best else float("nan")  # type: ignore[arg-type]
+    print(
+        f"\nbenchmark task: {args.steps} steps, dt {benchmark.DT} s; per-step time = target update + "
+        "kinematics + QP + solve + integration"
+    )
+    if pink_best:
+        print(f"Pink's best: {pink_best['name']} ({pink_us:.1f} µs median)")
+    header = (
+        f"{'run':<22}{'median µs':>10}{'p90 µs':>9}{'×PlaCo':>8}{'÷Pink best':>11}"
+        f"{'closure m':>11}{'closure rad':>12}{'limit viol':>11}{'obj err m':>11}{'settle':>9}  status"
+    )
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        med = float(r["median_us"])  # type: ignore[arg-type]
+        settle = f"{r['settle_max']}" if r["settle_max"] is not None else "-"
+        if r["unsettled"]:
+            settle += "!"
+        r["ratio_placo"] = med / placo
+        r["speedup_vs_pink_best"] = pink_us / med
+        print(
+            f"{r['name']!s:<22}{med:>10.1f}{float(r['p90_us']):>9.1f}{med / placo:>8.2f}"  # type: ignore[arg-type]
+            f"{pink_us / med:>11.2f}{float(r['closure_position_max']):>11.2e}"  # type: ignore[arg-type]
+            f"{float(r['closure_rotation_max']):>12.2e}{float(r['limit_violation_max']):>11.2e}"  # type: ignore[arg-type]
+            f"{float(r['object_error_max']):>11.2e}{settle:>9}  {r['status']}"  # type: ignore[arg-type]
+        )
+    print(
+        "×PlaCo: median / PlaCo's median; ÷Pink best: Pink's best median / median (how many times "
+        "faster); settle: the most steps any move needed to get within 0.1 mm of its reference for good"
+    )
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=2, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
