@@ -26,12 +26,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import peers  # noqa: E402  (bench/ is not a package)
+import peers
 
-import qpctrl.scenarios.benchmark as benchmark  # noqa: E402
-from qpctrl.controller import Controller  # noqa: E402
-from qpctrl.qp import available_solvers  # noqa: E402
-from qpctrl.tasks import ObjectFrame, ObjectPointTask  # noqa: E402
+import qpctrl.scenarios.benchmark as benchmark
+from qpctrl.controller import Controller
+from qpctrl.qp import available_solvers
+from qpctrl.tasks import ObjectFrame, ObjectPointTask
 
 
 def run_qpctrl(solver: str, steps: int, task: peers.BenchmarkTask) -> peers.PeerRun:

@@ -26,6 +26,7 @@ class LinkHalfSpace(Constraint):
         normal: np.ndarray,
         offset: float,
         gain: float = 1.0,
+        margin: float = 0.0,
         name: str | None = None,
     ) -> None:
         super().__init__(name or f"{point.frame}_half_space")
@@ -39,6 +40,11 @@ class LinkHalfSpace(Constraint):
         if not np.isfinite(self.offset):
             raise ValueError(f"{self.name}.offset: expected a finite number, got {offset!r}")
         self.gain = check_positive(gain, f"{self.name}.gain", upper=1.0)
+        self.margin = float(margin)
+        if not (np.isfinite(self.margin) and self.margin >= 0.0):
+            raise ValueError(
+                f"{self.name}.margin: expected a finite number ≥ 0 (m), got {margin!r}"
+            )
 
     def distance(self, chain: ClosedChain) -> float:
         """n·p − d (m): ≥ 0 inside the half-space."""
@@ -50,7 +56,7 @@ class LinkHalfSpace(Constraint):
     ) -> None:
         gap = self.distance(chain)
         C[0] = self.normal @ self.point.J
-        lower[0] = -self.gain * gap / dt
+        lower[0] = -self.gain * (gap - self.margin) / dt
         upper[0] = np.inf
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:

@@ -182,7 +182,7 @@ class Controller:
         constraints: Sequence[Constraint] | None = None,
         solver: str = "daqp-direct",
         dt: float = 0.01,
-        damping: float = 1e-8,
+        damping: float = 1e-6,
         on_conflict: OnConflict = "raise",
         soften_weight: float = 1e3,
     ) -> None:
@@ -194,18 +194,20 @@ class Controller:
             if constraints is not None
             else [LoopClosure(robot), JointPositionLimits(robot), VelocityLimits(robot)]
         )
+        for task in self.tasks:
+            if not isinstance(task, Task):
+                raise ValueError(
+                    f"tasks: expected Task objects, got {type(task).__name__} {task!r}"
+                )
+        for c in self.constraints:
+            if not isinstance(c, Constraint):
+                raise ValueError(
+                    f"constraints: expected Constraint objects, got {type(c).__name__} {c!r}"
+                )
         names = [t.name for t in self.tasks] + [c.name for c in self.constraints]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ValueError(f"tasks/constraints: names must be unique, repeated: {dup}")
-        for task in self.tasks:
-            if not isinstance(task, Task):
-                raise ValueError(f"tasks: expected Task objects, got {type(task).__name__}")
-        for c in self.constraints:
-            if not isinstance(c, Constraint):
-                raise ValueError(
-                    f"constraints: expected Constraint objects, got {type(c).__name__}"
-                )
         self.dt = _positive(dt, "dt")
         self.damping = _nonnegative(damping, "damping")
         if on_conflict not in ("raise", "soften"):
@@ -454,55 +456,64 @@ class Controller:
         qdot = reference_law(M, x, Z)
         return qdot, Solution(qdot, True, "solved", 0, time.perf_counter() - start)
 
-    def _relaxed(self, dt: float) -> np.ndarray:
-        """The closest feasible motion: every hard row moved to the cost with a large weight."""
+    def _diagnose(self) -> tuple[np.ndarray | None, bool]:
+        """The motion closest to the hard tasks within the limits, and whether the closure holds.
+
+        Solves min Σ_hard ‖J_k q̇ − v*_k‖² (+ a tiny regularisation) subject to the closure equality,
+        the bounds and the rows (no soft term, so a feasible hard set gives zero residuals); if even the
+        closure cannot hold within the limits, the closure joins the cost and the flag is False.
+        """
         qp = self.qp
-        Jh = qp.A
-        big = 1e6
-        H = self._Jw.T @ self._Jw + big * (Jh.T @ Jh)
-        H.flat[:: qp.n + 1] += max(self.damping, 1e-9)
-        f = -(self._Jw.T @ self._vw) - big * (Jh.T @ qp.b)
-        relaxed = QP(qp.n, 0, qp.n_in)
-        relaxed.H[:], relaxed.f[:] = H, f
-        relaxed.C[:], relaxed.l[:], relaxed.u[:] = qp.C, qp.l, qp.u
-        relaxed.lb[:], relaxed.ub[:] = qp.lb, qp.ub
-        sol = QpsolversBackend(
-            "daqp" if "daqp" in available_solvers() else available_solvers()[-1]
-        ).solve(relaxed)
-        if sol.x is None:
-            raise SolverError(
-                f"even the relaxed QP failed ({sol.status})", self.solver_name, sol.status
-            )
-        return sol.x
+        closure_rows = self.closure.dim if self.closure is not None and self.closure.hard else 0
+        Jh = qp.A[closure_rows:]
+        bh = qp.b[closure_rows:]
+        backend = "daqp" if "daqp" in available_solvers() else available_solvers()[-1]
+        for keep_closure in (True, False):
+            n_eq = closure_rows if keep_closure else 0
+            relaxed = QP(qp.n, n_eq, qp.n_in)
+            J = Jh if keep_closure else qp.A
+            v = bh if keep_closure else qp.b
+            relaxed.H[:] = J.T @ J
+            relaxed.H.flat[:: qp.n + 1] += 1e-10
+            relaxed.f[:] = -(J.T @ v)
+            if n_eq:
+                relaxed.A[:], relaxed.b[:] = qp.A[:closure_rows], qp.b[:closure_rows]
+            relaxed.C[:], relaxed.l[:], relaxed.u[:] = qp.C, qp.l, qp.u
+            relaxed.lb[:], relaxed.ub[:] = qp.lb, qp.ub
+            sol = QpsolversBackend(backend).solve(relaxed)
+            if sol.x is not None:
+                return sol.x, keep_closure
+        return None, False
 
     def _handle_failure(self, sol: Solution, dt: float) -> tuple[Solution, tuple[str, ...]]:
-        x = self._relaxed(dt)
+        """A failed solve: name the hard tasks and bounds in conflict, or report the backend's failure."""
+        x, closure_holds = self._diagnose()
         qp = self.qp
+        if x is None:
+            raise SolverError(
+                f"solver {self.solver_name} failed ({sol.status}) and so did the diagnosis",
+                self.solver_name,
+                sol.status,
+            )
         conflicts: list[str] = []
         hard_tasks: list[Task] = []
-        scale = 1e-6
-        if self.closure is not None and self.closure.hard:
-            J, lo, _ = self._closure_rows
-            residual = float(np.max(np.abs(J @ x - lo)))
-            if residual > scale:
-                conflicts.append(f"{self.closure.name} (residual {residual:.3g})")
+        if not closure_holds and self.closure is not None:
+            conflicts.append(f"{self.closure.name} (cannot hold within the limits)")
         for task, J, v in self._hard_fill:
             residual = float(np.max(np.abs(J @ x - v)))
-            if residual > scale:
+            if residual > 1e-6 * max(1.0, float(np.max(np.abs(v)))):
                 conflicts.append(f"task {task.name} (residual {residual:.3g})")
                 hard_tasks.append(task)
         if not conflicts:
             raise SolverError(
-                f"solver {self.solver_name} failed: {sol.status}", self.solver_name, sol.status
+                f"solver {self.solver_name} failed on a feasible QP: {sol.status}",
+                self.solver_name,
+                sol.status,
             )
-        names = self.robot.joint_names
-        limits = [f"{names[i]} lower bound" for i in np.flatnonzero(x <= qp.lb + _ACTIVE_TOL)]
-        limits += [f"{names[i]} upper bound" for i in np.flatnonzero(x >= qp.ub - _ACTIVE_TOL)]
-        conflicts += limits
-        closure_conflict = (
-            any(c.startswith(self.closure.name) for c in conflicts) if self.closure else False
-        )
-        if self.on_conflict == "raise" or not hard_tasks or closure_conflict:
+        names = self._names
+        conflicts += [f"{names[i]} lower bound" for i in np.flatnonzero(x <= qp.lb + _ACTIVE_TOL)]
+        conflicts += [f"{names[i]} upper bound" for i in np.flatnonzero(x >= qp.ub - _ACTIVE_TOL)]
+        if self.on_conflict == "raise" or not hard_tasks or not closure_holds:
             raise InfeasibleError(
                 f"hard tasks conflict with the limits at this step ({sol.status}): {', '.join(conflicts)}",
                 conflicts,

@@ -24,7 +24,7 @@ from scipy import sparse
 
 #: qpsolvers backends that install as wheels here, and the tight tolerances we run them with.
 QPSOLVERS_BACKENDS: dict[str, dict[str, float | int | bool]] = {
-    "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0},
+    "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0, "mu_eq": 1e-4, "mu_in": 1e-2},
     "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 200000},
     "daqp": {},
     "quadprog": {},
@@ -131,6 +131,10 @@ class QpsolversBackend(Backend):
             )
         self.name = name
         self.options: dict[str, Any] = dict(QPSOLVERS_BACKENDS.get(name, {}))
+        if name == "proxqp":  # its equality-constrained initial guess ends some feasible steps as
+            import proxsuite  # "primal infeasible"; a cold start solves them
+
+            self.options["initial_guess"] = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
         self._x: np.ndarray | None = None
 
     def solve(self, qp: QP) -> Solution:
@@ -161,8 +165,8 @@ class QpsolversBackend(Backend):
             h=h,
             A=A_eq,
             b=b if qp.n_eq else None,
-            lb=np.maximum(qp.lb, -_BIG),
-            ub=np.minimum(qp.ub, _BIG),
+            lb=np.maximum(qp.lb, -_BIG) if np.isfinite(qp.lb).any() else None,
+            ub=np.minimum(qp.ub, _BIG) if np.isfinite(qp.ub).any() else None,
         )
         start = time.perf_counter()
         try:
@@ -271,10 +275,12 @@ class ProxqpDense(Backend):
         self.solver = proxsuite.proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
         self.solver.settings.eps_abs = eps_abs
         self.solver.settings.eps_rel = 0.0
+        self.solver.settings.eps_primal_inf = 1e-12  # the default 1e-4 flags feasible steps
+        self.solver.settings.eps_dual_inf = 1e-12
         self.solver.settings.verbose = False
-        self.solver.settings.initial_guess = (
-            proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        )
+        self._warm = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        self._cold = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+        self.solver.settings.initial_guess = self._cold
         self._initialised = False
         self._lb = np.zeros(qp.n)
         self._ub = np.zeros(qp.n)
@@ -299,9 +305,16 @@ class ProxqpDense(Backend):
             self.solver.init(qp.H, qp.f, A, b, C, lower, upper, self._lb, self._ub)
             self._initialised = True
         self.solver.solve()
-        elapsed = time.perf_counter() - start
         info = self.solver.results.info
         found = info.status == self._proxqp.QPSolverOutput.PROXQP_SOLVED
+        if not found and self.solver.settings.initial_guess == self._warm:
+            # a warm start from a distant previous solution can end in a false infeasibility: retry cold
+            self.solver.settings.initial_guess = self._cold
+            self.solver.solve()
+            info = self.solver.results.info
+            found = info.status == self._proxqp.QPSolverOutput.PROXQP_SOLVED
+        self.solver.settings.initial_guess = self._warm if found else self._cold
+        elapsed = time.perf_counter() - start
         status = "solved" if found else str(info.status).rsplit(".", 1)[-1].lower()
         x = self.solver.results.x
         if found and not np.all(np.isfinite(x)):

@@ -108,7 +108,12 @@ def _check_weight(weight: float | np.ndarray, dim: int, field: str) -> float | n
 
 def check_vector(value: object, shape: tuple[int, ...], field: str) -> np.ndarray:
     """``value`` as a finite float array of ``shape``, else ValueError naming ``field``."""
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"{field}: expected numbers of shape {shape}, got {value!r} ({exc})"
+        ) from None
     if arr.shape != shape:
         raise ValueError(f"{field}: expected shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):

@@ -47,6 +47,7 @@ class ObjectFrame:
         self._ta, self._tb = offset_a.translation.copy(), offset_b.translation.copy()
         self._Ra = offset_a.rotation.copy()
         self._stamp = -1
+        self._chain: ClosedChain | None = None
         self._rotation_stamp = -1
         self.position = placement.translation.copy()
         self._rotation = placement.rotation.copy()
@@ -58,7 +59,7 @@ class ObjectFrame:
 
     def update(self, chain: ClosedChain) -> None:
         """Object position and J_tsk at the chain's configuration; a no-op when already done for it."""
-        if self._stamp == chain.stamp:
+        if self._stamp == chain.stamp and self._chain is chain:
             return
         self._stamp = chain.stamp
         self._chain = chain
@@ -86,7 +87,7 @@ class ObjectFrame:
     @property
     def rotation(self) -> np.ndarray:
         """The object's orientation (through chain A), computed when asked."""
-        if self._rotation_stamp != self._stamp:
+        if self._rotation_stamp != self._stamp and self._chain is not None:
             self._rotation_stamp = self._stamp
             np.matmul(self._chain.R_A, self._Ra, out=self._rotation)
         return self._rotation

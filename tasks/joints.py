@@ -26,7 +26,7 @@ class JointLimitCriterion(Task):
     def __init__(
         self,
         robot: Robot,
-        name: str = "joint_limits",
+        name: str = "joint_limit_criterion",
         gain: float = 0.05,
         weight: float | np.ndarray = 1e-3,
         joints: Sequence[str] | None = None,

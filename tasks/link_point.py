@@ -26,11 +26,13 @@ class LinkPoint:
         self.position = np.zeros(3)
         self.J = np.zeros((3, robot.nq))
         self._stamp = -1
+        self._chain: ClosedChain | None = None
 
     def update(self, chain: ClosedChain) -> None:
-        if self._stamp == chain.stamp:
+        if self._stamp == chain.stamp and self._chain is chain:
             return
         self._stamp = chain.stamp
+        self._chain = chain
         oMf: pin.SE3 = chain.data.oMf[self.frame_id]
         r = oMf.rotation @ self.offset
         self.position[:] = oMf.translation + r

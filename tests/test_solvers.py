@@ -1,0 +1,426 @@
+"""The QP backends against each other and against the pseudoinverse law computed here with numpy.
+
+With the task and the loop closure hard, no active inequality and the objective ‖q̇ − Z‖², the QP's
+solution is the law of 000 eq. (33)-(34), q̇ = (HJ)⁺x + (I − (HJ)⁺HJ)Z: the rows HJ (the task's
+rows of J_tsk over J_c) and x = [v*; closure rhs] are stacked here from pinocchio's Jacobians of the
+two loop frames, not read from the controller.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+import pytest
+from scipy.optimize import lsq_linear
+
+import qpctrl.scenarios.benchmark as benchmark
+from qpctrl.constraints import Constraint, JointPositionLimits, LoopClosure, VelocityLimits
+from qpctrl.controller import Controller, StepResult
+from qpctrl.errors import InfeasibleError, SolverError
+from qpctrl.models import Robot, load
+from qpctrl.qp import Solution, available_solvers
+from qpctrl.tasks import (
+    JointLimitCriterion,
+    ObjectFrame,
+    ObjectPointTask,
+    ObjectPoseTask,
+    PointOnPlaneTask,
+    Task,
+)
+
+DAMPING = inspect.signature(Controller).parameters["damping"].default  # the default λ
+
+SOLVERS = available_solvers()
+ALL = [*SOLVERS, "reference"]
+DT = 0.01
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+pytestmark = [  # qpsolvers' "exited with status ...", osqp's raise_error notice
+    pytest.mark.filterwarnings("ignore::UserWarning"),
+    pytest.mark.filterwarnings("ignore::PendingDeprecationWarning"),
+]
+
+
+def test_available_solvers() -> None:
+    assert SOLVERS[:2] == ["daqp-direct", "proxqp-dense"]
+    assert {"daqp", "proxqp", "osqp", "quadprog", "clarabel", "piqp"} <= set(SOLVERS)
+
+
+# -- independent kinematics -----------------------------------------------------------------------
+class Kinematics:
+    """Loop frames, J_tsk at the object point (eq. 30) and J_c, from pinocchio directly."""
+
+    def __init__(self, robot: Robot, q: npt.ArrayLike) -> None:
+        q = np.asarray(q, dtype=float)
+        model = robot.model
+        data = model.createData()
+        pin.framesForwardKinematics(model, data, robot.q_grasp)
+        ca, cb = robot.contacts or robot.loop_frames
+        ida, idb = (model.getFrameId(f) for f in robot.loop_frames)
+        mid = 0.5 * (
+            data.oMf[model.getFrameId(ca)].translation + data.oMf[model.getFrameId(cb)].translation
+        )
+        placement = pin.SE3(np.eye(3), mid)
+        in_a, in_b = data.oMf[ida].actInv(placement), data.oMf[idb].actInv(placement)
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        oMa, oMb = data.oMf[ida].copy(), data.oMf[idb].copy()
+        JA = pin.getFrameJacobian(model, data, ida, LWA)
+        JB = pin.getFrameJacobian(model, data, idb, LWA)
+        ra = oMa.rotation @ in_a.translation
+        rb = oMb.rotation @ in_b.translation
+        self.point = 0.5 * (oMa.translation + ra + oMb.translation + rb)
+        self.rotation = (oMa * in_a).rotation
+        self.J_tsk = 0.5 * (_shift(JA, ra) + _shift(JB, rb))
+        self.J_c = JA - JB
+        self.e_c = np.concatenate(
+            (oMa.translation - oMb.translation, pin.log3(oMa.rotation @ oMb.rotation.T))
+        )
+
+
+def _shift(J: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Twist of a frame's origin moved to the point origin + r: v + ω × r."""
+    out = J.copy()
+    out[:3] -= np.cross(r, J[3:].T).T
+    return out
+
+
+def _jlc_Z(robot: Robot, q: np.ndarray, gain: float, dt: float) -> np.ndarray:
+    lo, hi = robot.lower, robot.upper
+    return np.asarray(-(gain / dt) * 2.0 * (q - 0.5 * (lo + hi)) / (hi - lo) ** 2)
+
+
+def _limits(robot: Robot, scale: float = 1.0) -> list[Constraint]:
+    return [LoopClosure(robot), JointPositionLimits(robot), VelocityLimits(robot, scale=scale)]
+
+
+# -- exact agreement with the pseudoinverse law ---------------------------------------------------
+CASES = [
+    ("plane", "nao_t14", None, 0),
+    ("plane", "nao_t14", None, 1),
+    ("plane", "nao_t14", None, 2),
+    ("point", "nao_t14", None, 0),
+    ("point", "nao_t14", None, 1),
+    ("point", "nao_t14", None, 2),
+    ("pose", "nao_t14_passive_grasp", "wrist", 2),
+    ("pose", "nao_t14_passive_grasp", "wrist", 4),
+    ("pose", "nao_t14_passive_grasp", "wrist", 7),
+]
+
+
+def _case(
+    kind: str, name: str, axis: str | None, seed: int, ajar: float
+) -> tuple[Robot, np.ndarray, Callable[[], Task], np.ndarray, np.ndarray]:
+    """Robot, q, a factory of the hard task, and the stacked rows HJ and right-hand side x."""
+    base = load(name) if axis is None else load(name, axis=axis)
+    rng = np.random.default_rng(seed)
+    robot = base.grasp(base.random_configuration(rng, margin=0.2))
+    q = robot.q_grasp + rng.normal(0.0, ajar, robot.nq)  # ajar > 0: a closure error to correct
+    kin = Kinematics(robot, q)
+    p = kin.point
+    make: Callable[[], Task]
+    if kind == "plane":
+        gain = 0.5
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        d = float(u @ p) + 0.004
+
+        def make() -> Task:
+            return PointOnPlaneTask(ObjectFrame(robot), u, d, gain=gain, priority="hard")
+
+        rows, v = u[None] @ kin.J_tsk[:3], np.array([gain * (d - u @ p) / DT])
+    elif kind == "point":
+        gain = 0.5
+        target = p + rng.normal(0.0, 0.003, 3)
+
+        def make() -> Task:
+            task = ObjectPointTask(ObjectFrame(robot), gain=gain, priority="hard")
+            task.set_target(target)
+            return task
+
+        rows, v = kin.J_tsk[:3], gain * (target - p) / DT
+    else:
+        gain = 0.1
+        w = rng.normal(size=3)
+        R_ref = pin.exp3(0.01 * w / np.linalg.norm(w)) @ kin.rotation
+        p_ref = p + rng.normal(0.0, 0.003, 3)
+
+        def make() -> Task:
+            task = ObjectPoseTask(ObjectFrame(robot), gain=gain, priority="hard")
+            task.set_target(pin.SE3(R_ref, p_ref))
+            return task
+
+        rows = kin.J_tsk
+        v = gain * np.concatenate((p_ref - p, pin.log3(R_ref @ kin.rotation.T))) / DT
+    M = np.vstack((rows, kin.J_c))
+    x = np.concatenate((v, -kin.e_c / DT))  # closure gain 1: J_c q̇ = −e_c / dt
+    return robot, q, make, M, x
+
+
+@pytest.mark.parametrize("ajar", [0.0, 1e-4], ids=["closed", "ajar"])
+@pytest.mark.parametrize(("kind", "name", "axis", "seed"), CASES)
+def test_hard_task_and_closure_equal_pseudoinverse_law(
+    kind: str, name: str, axis: str | None, seed: int, ajar: float
+) -> None:
+    robot, q, make, M, x = _case(kind, name, axis, seed, ajar)
+    gain = 0.02
+    Z = _jlc_Z(robot, q, gain, DT)
+    M_pinv = np.linalg.pinv(M)
+    expected = M_pinv @ x + (np.eye(robot.nq) - M_pinv @ M) @ Z
+    assert np.linalg.matrix_rank(M) == M.shape[0]
+    if kind != "pose":
+        assert np.abs(expected - M_pinv @ x).max() > 1e-3  # Z matters: the null space is not empty
+    for solver in ALL:
+        task = make()  # fresh tasks per controller
+        crit = JointLimitCriterion(robot, name="jlc", gain=gain, weight=1.0)
+        ctrl = Controller(robot, [task, crit], _limits(robot), solver=solver, dt=DT, damping=0.0)
+        res = ctrl.step(q)
+        assert res.active == [], solver
+        assert res.status == "solved", solver
+        err = float(np.abs(res.qdot - expected).max())
+        assert err <= 1e-6, f"{solver}: |q̇ − law| = {err:.3g}"
+        np.testing.assert_allclose(res.q, q + DT * res.qdot, atol=1e-14)
+        # and the law's own claims: the task and the closure rows hold
+        assert np.abs(M @ res.qdot - x).max() <= 1e-6 * max(1.0, float(np.abs(x).max()))
+
+
+@pytest.mark.parametrize("solver", ALL)
+def test_hard_task_without_limit_constraints_equals_law(solver: str) -> None:
+    robot, q, make, M, x = _case("point", "nao_t14", None, 5, 0.0)
+    Z = _jlc_Z(robot, q, 0.05, DT)
+    M_pinv = np.linalg.pinv(M)
+    expected = M_pinv @ x + (np.eye(robot.nq) - M_pinv @ M) @ Z
+    crit = JointLimitCriterion(robot, name="jlc", gain=0.05, weight=1.0)
+    ctrl = Controller(robot, [make(), crit], [LoopClosure(robot)], solver=solver, damping=0.0)
+    res = ctrl.step(q)
+    assert res.status == "solved"
+    assert np.abs(res.qdot - expected).max() <= 1e-6
+
+
+# -- soft tasks: the backends agree -----------------------------------------------------------------
+@pytest.fixture(scope="module")
+def benchmark_state() -> tuple[Robot, np.ndarray, np.ndarray]:
+    """q after 40 benchmark steps (mid-move) and the target of step 41."""
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    ref = benchmark.reference(benchmark.object_point(robot, q))
+    task = ObjectPointTask(ObjectFrame(robot))
+    ctrl = Controller(robot, [task], solver="daqp-direct", dt=benchmark.DT)
+    for k in range(40):
+        task.set_target(ref((k + 1) * benchmark.DT)[0])
+        q = ctrl.step(q).q
+    return robot, q, ref(41 * benchmark.DT)[0]
+
+
+def _soft_solution(
+    robot: Robot, q: np.ndarray, target: np.ndarray, weight_jlc: float, damping: float
+) -> np.ndarray:
+    """min ‖J q̇ − v*‖² + w‖q̇ − Z‖² + λ‖q̇‖² s.t. J_c q̇ = −e_c/dt, in the null space of J_c (numpy)."""
+    kin = Kinematics(robot, q)
+    J, v = kin.J_tsk[:3], (target - kin.point) / DT
+    b = -kin.e_c / DT
+    q_p = np.linalg.lstsq(kin.J_c, b, rcond=None)[0]
+    _, _, Vt = np.linalg.svd(kin.J_c)
+    N = Vt[6:].T
+    Z = _jlc_Z(robot, q, 0.05, DT)
+    A = np.vstack((J @ N, np.sqrt(weight_jlc) * N, np.sqrt(damping) * N))
+    r = np.concatenate((v - J @ q_p, np.sqrt(weight_jlc) * (Z - q_p), -np.sqrt(damping) * q_p))
+    y = np.linalg.lstsq(A, r, rcond=None)[0]
+    return np.asarray(q_p + N @ y)
+
+
+@pytest.mark.parametrize(
+    "solver",
+    [s for s in SOLVERS],
+)
+def test_benchmark_soft_step_backends_agree(
+    benchmark_state: tuple[Robot, np.ndarray, np.ndarray], solver: str
+) -> None:
+    """The benchmark's own task (soft ObjectPointTask, default damping), one step mid-move."""
+    robot, q, target = benchmark_state
+    expected = _soft_solution(robot, q, target, 0.0, DAMPING)
+    task = ObjectPointTask(ObjectFrame(robot))
+    task.set_target(target)
+    res = Controller(robot, [task], solver=solver, dt=benchmark.DT).step(q)
+    assert res.active == []
+    J = Kinematics(robot, q).J_tsk[:3]
+    assert np.abs(J @ res.qdot - J @ expected).max() <= 1e-6  # the object's velocity: always
+    assert np.abs(res.qdot - expected).max() <= 1e-6
+
+
+@pytest.mark.parametrize("solver", ALL)
+def test_benchmark_soft_step_with_criterion_backends_agree(
+    benchmark_state: tuple[Robot, np.ndarray, np.ndarray], solver: str
+) -> None:
+    """The benchmark task with the joint-limit criterion (weight 1e-3) as the secondary cost."""
+    robot, q, target = benchmark_state
+    expected = _soft_solution(robot, q, target, 1e-3, DAMPING)
+    task = ObjectPointTask(ObjectFrame(robot))
+    task.set_target(target)
+    crit = JointLimitCriterion(robot, name="jlc")
+    res = Controller(robot, [task, crit], solver=solver, dt=benchmark.DT).step(q)
+    assert res.active == []
+    if solver == "reference":  # eq. 33: Z projected into the null space, not a weighted cost
+        kin = Kinematics(robot, q)
+        M = np.vstack((kin.J_tsk[:3], kin.J_c))
+        x = np.concatenate(((target - kin.point) / benchmark.DT, -kin.e_c / benchmark.DT))
+        M_pinv = np.linalg.pinv(M)
+        Z = _jlc_Z(robot, q, 0.05, benchmark.DT)
+        expected = M_pinv @ x + (np.eye(robot.nq) - M_pinv @ M) @ Z
+    assert np.abs(res.qdot - expected).max() <= 1e-6
+
+
+# -- an active velocity bound ---------------------------------------------------------------------
+def _kkt_check(
+    robot: Robot, q: np.ndarray, target: np.ndarray, res: StepResult, vmax: np.ndarray
+) -> None:
+    """The KKT conditions of the step's QP, written out here (so the solution is THE optimum of
+    ½q̇ᵀHq̇ + fᵀq̇, H = JᵀJ + λI, s.t. J_c q̇ = −e_c/dt, |q̇| ≤ q̇_max): q̇ is feasible and there are
+    multipliers λ (free, closure) and ν ≥ 0 (the active bounds only) with
+    Hq̇ + f + J_cᵀλ + Σ_upper ν e_i − Σ_lower ν e_i = 0."""
+    kin = Kinematics(robot, q)
+    n = robot.nq
+    J, v = kin.J_tsk[:3], (target - kin.point) / DT
+    Hm = J.T @ J + DAMPING * np.eye(n)
+    qd = res.qdot
+    grad = Hm @ qd - J.T @ v
+    assert np.abs(kin.J_c @ qd + kin.e_c / DT).max() <= 1e-9
+    assert np.all(np.abs(qd) <= vmax)
+    at_upper = np.flatnonzero(qd >= vmax - 1e-7)
+    at_lower = np.flatnonzero(qd <= -vmax + 1e-7)
+    names = robot.joint_names
+    assert set(res.active) == {f"{names[i]} lower" for i in at_lower} | {
+        f"{names[i]} upper" for i in at_upper
+    }
+    E = np.vstack((-np.eye(n)[at_lower], np.eye(n)[at_upper]))
+    G = np.vstack((kin.J_c, E)).T
+    lo = np.concatenate((np.full(6, -np.inf), np.zeros(len(E))))
+    fit = lsq_linear(G, -grad, bounds=(lo, np.full(G.shape[1], np.inf)), tol=1e-14)
+    assert np.abs(G @ fit.x + grad).max() <= 1e-7 * max(1.0, float(np.abs(J.T @ v).max()))
+    # without the bounds the optimum differs: they matter
+    free = lsq_linear(kin.J_c.T, -grad, tol=1e-14)
+    assert np.abs(kin.J_c.T @ free.x + grad).max() > 1e-3
+
+
+@pytest.mark.parametrize(
+    "solver",
+    [s for s in SOLVERS],
+)
+def test_active_velocity_bound_backends_agree(solver: str) -> None:
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    target = benchmark.object_point(robot, q) + np.array([0.0, 0.03, 0.03])  # far: ~4 m/s asked
+    vmax = 0.05 * robot.velocity_limit
+
+    def step(name: str) -> StepResult:
+        task = ObjectPointTask(ObjectFrame(robot))
+        task.set_target(target)
+        return Controller(robot, [task], _limits(robot, 0.05), solver=name, dt=DT).step(q)
+
+    res = step(solver)
+    assert res.status == "solved"
+    assert "RShoulderPitch lower" in res.active  # the bound that holds the object back
+    assert np.all(np.abs(res.qdot) <= vmax)
+    _kkt_check(robot, q, target, res, vmax)
+    assert np.abs(res.qdot - step("daqp-direct").qdot).max() <= 1e-6
+    assert res.active == step("daqp-direct").active
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_active_velocity_bound_near_target_backends_agree(solver: str) -> None:
+    """As above with a closer target (1 cm each way), where every backend solves."""
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    target = benchmark.object_point(robot, q) + np.array([0.0, 0.01, 0.01])
+    vmax = 0.05 * robot.velocity_limit
+    task = ObjectPointTask(ObjectFrame(robot))
+    task.set_target(target)
+    res = Controller(robot, [task], _limits(robot, 0.05), solver=solver, dt=DT).step(q)
+    assert res.active
+    _kkt_check(robot, q, target, res, vmax)
+
+
+# -- failures ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_contradictory_hard_tasks_are_named(solver: str) -> None:
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    p0 = benchmark.object_point(robot, q)
+    obj = ObjectFrame(robot)
+    up = ObjectPointTask(obj, name="up", priority="hard")
+    up.set_target(p0 + np.array([0.0, 0.0, 0.005]))
+    down = ObjectPointTask(obj, name="down", priority="hard")
+    down.set_target(p0 - np.array([0.0, 0.0, 0.005]))
+    ctrl = Controller(robot, [up, down], solver=solver, dt=DT)
+    with pytest.raises(InfeasibleError) as info:
+        ctrl.step(q)
+    conflicts = info.value.conflicts
+    assert any(c.startswith("task up") for c in conflicts), conflicts
+    assert any(c.startswith("task down") for c in conflicts), conflicts
+    assert not any(c.startswith("loop_closure") for c in conflicts), conflicts
+    # the residual each would keep: the relaxed motion splits the 1 cm, 0.5 cm/dt = 0.5 m/s each
+    residuals = [float(c.split("residual ")[1].rstrip(")")) for c in conflicts if "residual" in c]
+    np.testing.assert_allclose(residuals, [0.5, 0.5], rtol=1e-3)
+    assert "up" in str(info.value) and "down" in str(info.value)
+
+
+def test_backend_failure_status_reaches_solver_error() -> None:
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot))
+    task.set_target(benchmark.object_point(robot, q) + 0.001)
+    ctrl = Controller(robot, [task], solver="osqp", dt=DT)
+    ctrl.step(q)  # lays the QP out
+    assert ctrl.backend is not None
+    ctrl.backend.options["max_iter"] = 1  # type: ignore[attr-defined]
+    with pytest.raises(SolverError) as info:
+        ctrl.step(q)
+    assert info.value.solver == "osqp"
+    assert info.value.status == "osqp: maximum iterations reached"
+    assert "maximum iterations reached" in str(info.value)
+
+
+def _failing(status: str) -> Callable[..., Solution]:
+    def solve(*args: object) -> Solution:
+        return Solution(None, False, status, 7, 1e-6)
+
+    return solve
+
+
+def test_failing_backend_on_feasible_qp_raises_solver_error(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A backend that fails on a QP whose hard rows all hold: SolverError with its status."""
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot))
+    task.set_target(benchmark.object_point(robot, q) + 0.001)
+    ctrl = Controller(robot, [task], solver="daqp-direct", dt=DT)
+    ctrl.step(q)
+    assert ctrl.backend is not None
+    monkeypatch.setattr(ctrl.backend, "solve", _failing("cycling"))
+    with pytest.raises(SolverError) as info:
+        ctrl.step(q)
+    assert info.value.solver == "daqp-direct"
+    assert info.value.status == "cycling"
+
+
+def test_failing_backend_under_a_strong_pull_raises_solver_error(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot))
+    task.set_target(benchmark.object_point(robot, q) + np.array([0.0, 0.03, 0.03]))
+    ctrl = Controller(robot, [task], _limits(robot, 0.05), solver="daqp-direct", dt=DT)
+    ctrl.step(q)
+    assert ctrl.backend is not None
+    assert np.abs(ctrl.qp.b).max() <= 1e-12  # q̇ = 0 satisfies the closure and the bounds
+    monkeypatch.setattr(ctrl.backend, "solve", _failing("cycling"))
+    with pytest.raises(SolverError) as info:
+        ctrl.step(q)
+    assert info.value.status == "cycling"
