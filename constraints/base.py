@@ -26,6 +26,20 @@ class Constraint:
         """Tighten the velocity box in place (box constraints)."""
         raise NotImplementedError
 
+    def bounds_from(
+        self,
+        chain: ClosedChain,
+        dt: float,
+        base_lb: np.ndarray,
+        base_ub: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+    ) -> None:
+        """``lb, ub = base`` tightened by this constraint (one pass where a subclass can fuse it)."""
+        lb[:] = base_lb
+        ub[:] = base_ub
+        self.bounds(chain, dt, lb, ub)
+
     def rows(
         self, chain: ClosedChain, dt: float, C: np.ndarray, lower: np.ndarray, upper: np.ndarray
     ) -> None:

@@ -40,6 +40,17 @@ class JointPositionLimits(Constraint):
         self._k_span = np.zeros(robot.nq)
 
     def bounds(self, chain: ClosedChain, dt: float, lb: np.ndarray, ub: np.ndarray) -> None:
+        self.bounds_from(chain, dt, lb, ub, lb, ub)
+
+    def bounds_from(
+        self,
+        chain: ClosedChain,
+        dt: float,
+        base_lb: np.ndarray,
+        base_ub: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+    ) -> None:
         if dt != self._dt:
             self._dt = dt
             np.multiply(self.lower, self.gain / dt, out=self._k_lower)
@@ -48,9 +59,9 @@ class JointPositionLimits(Constraint):
         t = self._t
         np.multiply(chain.q, -self.gain / dt, out=t)
         t += self._k_lower  # k (q_min − q)
-        np.maximum(lb, t, out=lb)
+        np.maximum(base_lb, t, out=lb)
         t += self._k_span  # k (q_max − q)
-        np.minimum(ub, t, out=ub)
+        np.minimum(base_ub, t, out=ub)
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
         q_next = chain.q + qdot * dt

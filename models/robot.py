@@ -18,6 +18,9 @@ import pinocchio as pin
 from .mdh import MDHTable
 
 GRASP_FRAME = "grasp"
+#: frames of the held object's default point (midpoint of the contacts, base orientation, at the
+#: grasp), one on each chain: on the body of loop frame A and on the body of loop frame B.
+OBJECT_FRAMES = ("object_a", "object_b")
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,12 @@ class Robot:
             raise ValueError(
                 f"loop_rows: expected distinct row indices in 0..5, got {self.loop_rows!r}"
             )
+        closed = (
+            self.loop is not None and self.contacts is not None and len(self.q_grasp) == self.nq
+        )
+        if closed and not self.model.existFrame(OBJECT_FRAMES[0]):
+            assert self.loop is not None and self.contacts is not None
+            place_object_frames(self.model, self.loop, self.contacts, self.q_grasp)
 
     @property
     def loop_frames(self) -> tuple[str, str]:
@@ -193,6 +202,7 @@ def add_grasp_frame(robot: Robot, frame_a: str, frame_b: str, q: np.ndarray) -> 
         model.frames[gid] = frame
     else:
         model.addFrame(pin.Frame(GRASP_FRAME, parent, id_a, placement, pin.FrameType.OP_FRAME))
+    place_object_frames(model, (GRASP_FRAME, frame_b), (frame_a, frame_b), q)
     return replace(
         robot,
         model=model,
@@ -200,3 +210,29 @@ def add_grasp_frame(robot: Robot, frame_a: str, frame_b: str, q: np.ndarray) -> 
         contacts=(frame_a, frame_b),
         q_grasp=q.copy(),
     )
+
+
+def place_object_frames(
+    model: pin.Model, loop: tuple[str, str], contacts: tuple[str, str], q: np.ndarray
+) -> None:
+    """Add (or move) the frames :data:`OBJECT_FRAMES` at the contacts' midpoint at ``q``, with the
+    base's orientation: ``object_a`` on the parent joint of ``loop[0]``, ``object_b`` on that of
+    ``loop[1]``. Tasks on the object read their Jacobians straight from pinocchio through them."""
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    mid = 0.5 * (
+        data.oMf[model.getFrameId(contacts[0])].translation
+        + data.oMf[model.getFrameId(contacts[1])].translation
+    )
+    target = pin.SE3(np.eye(3), mid)
+    for name, loop_frame in zip(OBJECT_FRAMES, loop, strict=True):
+        holder = model.getFrameId(loop_frame)
+        parent = model.frames[holder].parentJoint
+        placement = data.oMi[parent].actInv(target)
+        if model.existFrame(name):
+            fid = model.getFrameId(name)
+            frame = model.frames[fid]
+            frame.parentJoint, frame.parentFrame, frame.placement = parent, holder, placement
+            model.frames[fid] = frame
+        else:
+            model.addFrame(pin.Frame(name, parent, holder, placement, pin.FrameType.OP_FRAME))

@@ -48,8 +48,6 @@ class StepResult:
         "_layout",
         "_qp",
         "iterations",
-        "limit_joint",
-        "limit_margin",
         "q",
         "qdot",
         "softened",
@@ -57,7 +55,6 @@ class StepResult:
         "solver",
         "status",
         "step_time",
-        "violation",
     )
 
     q: np.ndarray
@@ -68,9 +65,6 @@ class StepResult:
     solve_time: float
     step_time: float
     softened: tuple[str, ...]
-    limit_margin: float
-    limit_joint: str
-    violation: float
     _controller: Controller
     _qp: QP
     _arena: np.ndarray
@@ -83,6 +77,26 @@ class StepResult:
 
     def _view(self, name: str) -> np.ndarray:
         return self._qp.view(name, self._arena)
+
+    @property
+    def limit_margin(self) -> float:
+        """Smallest distance (rad) of ``q`` to a position limit (negative when outside)."""
+        c = self._controller
+        return float(np.minimum(self.q - c._lower, c._upper - self.q).min())
+
+    @property
+    def limit_joint(self) -> str:
+        """The joint closest to (or furthest past) a position limit."""
+        c = self._controller
+        return c._names[int(np.minimum(self.q - c._lower, c._upper - self.q).argmin())]
+
+    @property
+    def violation(self) -> float:
+        """The largest amount by which ``q`` or ``qdot`` exceeds a position or velocity limit
+        (0 when all hold: always for the QP; the reference law may exceed them)."""
+        c = self._controller
+        speed = float((np.abs(self.qdot) - c._vmax).max())
+        return max(0.0, -self.limit_margin, speed)
 
     @property
     def closure_error(self) -> np.ndarray:
@@ -237,7 +251,8 @@ class Controller:
             self._error_slices[task.name] = slice(start, start + size)
             task._error = self._errors[start : start + size]
             start += size
-        self._layout_key: tuple[int, str] | None = None
+        self._layout_key: int | None = None
+        self._solver_revision = 0
         self._names = robot.joint_names
         self._last_q: np.ndarray | None = None
         self._inside = False  # the last q produced was inside its limits: the bounds cannot cross
@@ -252,6 +267,7 @@ class Controller:
                 f"solver: unknown or unavailable {solver!r}; available: {', '.join([*available_solvers(), 'reference'])}"
             )
         self.solver_name = solver
+        self._solver_revision += 1
         self._layout_key = None
 
     def task(self, name: str) -> Task:
@@ -260,8 +276,9 @@ class Controller:
                 return task
         raise KeyError(f"unknown task {name!r}; tasks: {', '.join(t.name for t in self.tasks)}")
 
-    def _structure(self) -> tuple[int, str]:
-        return (Task.revision, self.solver_name)
+    def _structure(self) -> int:
+        """Changes when any task's priority or weight, or the solver, changes."""
+        return Task.revision * 1000003 + self._solver_revision
 
     def _layout(self) -> None:
         """Rows of each task and constraint in the QP (redone when a priority, a weight or the solver
@@ -301,7 +318,8 @@ class Controller:
         r = 0
         self._J_c_rows: tuple[str, slice] = ("rows", slice(0, 0))
         if closure is not None and closure_hard:
-            self._closure_rows = (qp.A[: closure.dim], qp.b[: closure.dim], qp.b[: closure.dim])
+            rhs = qp.b[: closure.dim]
+            self._closure_rows = (qp.A[: closure.dim], rhs, rhs)
             self._J_c_rows = ("rows", slice(n_in, n_in + closure.dim))
             r = closure.dim
         hard_rows: list[int] = []
@@ -318,11 +336,8 @@ class Controller:
                 soft_rows += range(s, s + t.dim)
             s += t.dim
         if closure is not None and not closure_hard:
-            self._closure_rows = (
-                self._Js[s : s + closure.dim],
-                self._vs[s : s + closure.dim],
-                self._vs[s : s + closure.dim],
-            )
+            rhs = self._vs[s : s + closure.dim]
+            self._closure_rows = (self._Js[s : s + closure.dim], rhs, rhs)
             self._J_c_rows = ("Js", slice(s, s + closure.dim))
             self._sw[s : s + closure.dim] = np.sqrt(closure.weight)
             s += closure.dim
@@ -331,6 +346,7 @@ class Controller:
             self._sw[s:] = np.sqrt(self.damping)
         self._task_rows = (np.array(hard_rows, dtype=int), np.array(soft_rows, dtype=int))
         self._neg_sw = -self._sw
+        self._sw_col = self._sw[:, None]
         self._rows_fill = []
         row_slices: dict[str, slice] = {}
         i = 0
@@ -387,23 +403,29 @@ class Controller:
             np.minimum(qdot, qp.ub, out=qdot)
         q_next = qdot * dt
         q_next += q
-        margins = np.minimum(q_next - self._lower, self._upper - q_next)
-        i = int(margins.argmin())
-        if not math.isfinite(margins[i]):  # a NaN or inf q̇ never leaves the controller
+        if not math.isfinite(float(q_next.sum())):  # a NaN or inf q̇ never leaves the controller
             raise SolverError(
                 f"solver {self.solver_name} returned a non-finite q̇: {qdot}",
                 self.solver_name,
                 sol.status,
             )
-        if margins[i] < 0.0 and self.position_limits is not None and self.backend is not None:
-            # rounding at an active bound, or q started outside: never step further outside
-            np.clip(q_next, np.minimum(self._lower, q), np.maximum(self._upper, q), out=q_next)
+        limited = self.position_limits is not None and self.backend is not None
+        if limited and self._inside:
+            # q was inside and q̇ within k (limits − q)/dt: only rounding can cross a limit
+            np.minimum(q_next, self._upper, out=q_next)
+            np.maximum(q_next, self._lower, out=q_next)
+            inside = True
+        else:
             margins = np.minimum(q_next - self._lower, self._upper - q_next)
-            i = int(margins.argmin())
+            if limited and margins.min() < 0.0:
+                # q started outside: never step further outside, move back as the bounds allow
+                np.clip(q_next, np.minimum(self._lower, q), np.maximum(self._upper, q), out=q_next)
+                margins = np.minimum(q_next - self._lower, self._upper - q_next)
+            inside = bool(margins.min() >= 0.0)
         if self.closure is not None:
             self.closure.after_step(self.chain, qdot, dt, q_next)
         self._last_q = q_next
-        self._inside = margins[i] >= 0.0
+        self._inside = inside
         res = StepResult()
         res._controller = self
         res._qp = qp
@@ -416,13 +438,6 @@ class Controller:
         res.iterations = sol.iterations
         res.solve_time = sol.solve_time
         res._arena = qp.arena.copy()
-        res.limit_margin = float(margins[i])
-        res.limit_joint = self._names[i]
-        if self.velocity_limits is not None and self.backend is not None:
-            speed = 0.0  # q̇ was clipped into bounds inside ±q̇_max
-        else:
-            speed = float((np.abs(qdot) - self._vmax).max())
-        res.violation = max(0.0, -res.limit_margin, speed)
         res.step_time = time.perf_counter() - t0
         return res
 
@@ -555,10 +570,14 @@ class Controller:
             self.closure.rows(chain, dt, J, lo, hi)
         for c, C, lo, hi in self._rows_fill:
             c.rows(chain, dt, C, lo, hi)
-        qp.lb[:] = self._base_lb
-        qp.ub[:] = self._base_ub
-        for c in self._dynamic_boxes:
-            c.bounds(chain, dt, qp.lb, qp.ub)
+        boxes = self._dynamic_boxes
+        if boxes:
+            boxes[0].bounds_from(chain, dt, self._base_lb, self._base_ub, qp.lb, qp.ub)
+            for c in boxes[1:]:
+                c.bounds(chain, dt, qp.lb, qp.ub)
+        else:
+            qp.lb[:] = self._base_lb
+            qp.ub[:] = self._base_ub
         if (
             not self._inside and (crossed := qp.lb > qp.ub).any()
         ):  # q outside its range faster than the velocity bound can bring it back
@@ -569,7 +588,7 @@ class Controller:
     def _cost(self) -> None:
         """H = Σ w Jᵀ J + λ I and f = −Σ w Jᵀ v* from the soft rows (λ I as √λ I rows)."""
         qp = self.qp
-        np.multiply(self._Js, self._sw[:, None], out=self._Jw)
+        np.multiply(self._Js, self._sw_col, out=self._Jw)
         np.multiply(self._vs, self._neg_sw, out=self._vw)
         np.dot(self._Jw.T, self._Jw, out=qp.H)
         np.dot(self._Jw.T, self._vw, out=qp.f)

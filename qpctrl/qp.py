@@ -249,15 +249,16 @@ class DaqpDirect(Backend):
 
     def solve(self, qp: QP) -> Solution:
         qp.sync()
-        start = time.perf_counter()
+        clock = time.perf_counter
+        start = clock()
         x, _, flag, info = self._solve(qp.H, qp.f, qp.rows, qp.upper, qp.lower, self.sense)
-        elapsed = time.perf_counter() - start
+        elapsed = clock() - start
         found = flag == 1 or flag == 2
         return Solution(
             x if found else None,
             found,
-            _DAQP_STATUS.get(int(flag), f"daqp exit flag {flag}"),
-            int(info["iterations"]),
+            "solved" if flag == 1 else _DAQP_STATUS.get(int(flag), f"daqp exit flag {flag}"),
+            info["iterations"],
             elapsed,
         )
 

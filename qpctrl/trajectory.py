@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -57,6 +58,7 @@ class Trajectory:
             raise ValueError("segments: expected at least one segment")
         self.segments = tuple(segments)
         self._starts = np.cumsum([0.0] + [s.duration + s.hold for s in self.segments])
+        self._start_list = [float(t) for t in self._starts]
         self._delta = [np.asarray(s.end, float) - np.asarray(s.start, float) for s in self.segments]
         self.duration = float(self._starts[-1])
 
@@ -65,10 +67,10 @@ class Trajectory:
         return self._starts[:-1].copy()
 
     def sample(self, t: float, out_p: np.ndarray, out_v: np.ndarray) -> None:
-        k = int(np.searchsorted(self._starts, t, side="right")) - 1
+        k = bisect.bisect_right(self._start_list, t) - 1
         k = min(max(k, 0), len(self.segments) - 1)
         seg = self.segments[k]
-        tau = (t - self._starts[k]) / seg.duration
+        tau = (t - self._start_list[k]) / seg.duration
         if seg.profile == "min_jerk":
             s, ds, _ = min_jerk(tau)
         else:

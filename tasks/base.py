@@ -12,6 +12,7 @@ the cost ``weight`` · ‖J q̇ − v*‖² (PlaCo's priorities). ``weight`` may
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
@@ -108,6 +109,13 @@ def _check_weight(weight: float | np.ndarray, dim: int, field: str) -> float | n
 
 def check_vector(value: object, shape: tuple[int, ...], field: str) -> np.ndarray:
     """``value`` as a finite float array of ``shape``, else ValueError naming ``field``."""
+    if (
+        type(value) is np.ndarray
+        and value.dtype == np.float64
+        and value.shape == shape
+        and math.isfinite(float(value.sum()))
+    ):
+        return value  # the common case, checked cheaply
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:

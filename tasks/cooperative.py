@@ -19,6 +19,7 @@ import pinocchio as pin
 
 from qpctrl.closed_chain import ClosedChain
 from qpctrl.models import Robot
+from qpctrl.models.robot import OBJECT_FRAMES
 
 from .base import Priority, Task, check_vector
 
@@ -56,6 +57,14 @@ class ObjectFrame:
         self._B = np.zeros((6, 12))
         self._B[:3, :3] = self._B[:3, 6:9] = 0.5 * np.eye(3)
         self._B[3:, 3:6] = self._B[3:, 9:] = 0.5 * np.eye(3)
+        # the default point has frames of its own in the model (one per chain): pinocchio then gives
+        # the shifted Jacobians ⁰J_obj,A and ⁰J_obj,B directly
+        self._frames: tuple[int, int] | None = None
+        model = robot.model
+        if all(model.existFrame(f) for f in OBJECT_FRAMES):
+            ids = tuple(model.getFrameId(f) for f in OBJECT_FRAMES)
+            if all(data.oMf[i].isApprox(placement, 1e-12) for i in ids):
+                self._frames = (ids[0], ids[1])
 
     def update(self, chain: ClosedChain) -> None:
         """Object position and J_tsk at the chain's configuration; a no-op when already done for it."""
@@ -63,6 +72,14 @@ class ObjectFrame:
             return
         self._stamp = chain.stamp
         self._chain = chain
+        if self._frames is not None:
+            fa, fb = self._frames
+            np.add(chain.frame_jacobian(fa), chain.frame_jacobian(fb), out=self.J)
+            self.J *= 0.5
+            oMf = chain.data.oMf
+            np.add(oMf[fa].translation, oMf[fb].translation, out=self.position)
+            self.position *= 0.5
+            return
         ra = chain.R_A @ self._ta  # from A's origin to the point, frame-0 axes
         rb = chain.R_B @ self._tb
         pos = self.position

@@ -85,7 +85,7 @@ class PostureTask(Task):
         self.target = (
             robot.q_grasp[self.index].copy()
             if target is None
-            else check_vector(target, (self.dim,), f"{name}.target")
+            else check_vector(target, (self.dim,), f"{name}.target").copy()
         )
 
     def set_target(self, target: np.ndarray) -> None:

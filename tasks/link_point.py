@@ -22,7 +22,7 @@ class LinkPoint:
     ) -> None:
         self.frame = frame
         self.frame_id = robot.frame_id(frame)
-        self.offset = check_vector(offset, (3,), f"{frame}.offset")
+        self.offset = check_vector(offset, (3,), f"{frame}.offset").copy()
         self.position = np.zeros(3)
         self.J = np.zeros((3, robot.nq))
         self._stamp = -1
@@ -61,7 +61,9 @@ class LinkPointTask(Task):
         super().__init__(name or f"{point.frame}_point", gain, weight, priority)
         self.point = point
         self.target = (
-            np.zeros(3) if target is None else check_vector(target, (3,), f"{self.name}.target")
+            np.zeros(3)
+            if target is None
+            else check_vector(target, (3,), f"{self.name}.target").copy()
         )
         self._has_target = target is not None
         self.target_velocity = np.zeros(3)
