@@ -2,8 +2,8 @@
 (every backend, hard closure through ``solve_ik(..., constraints=...)``) and PlaCo (hard relative
 frame task, joint and velocity limits), all on our ``nao_t14`` exported to URDF, in one process.
 
-A step is what each library does per control period: the target update, the kinematics, building and
-solving the QP, and the integration. The metrics (object error, closure errors, limit excesses,
+A step is what each library does per control period: the kinematics, building and solving the QP, and
+the integration (the target update happens outside the timed region, for every library). The metrics (object error, closure errors, limit excesses,
 settle steps) are computed afterwards from the configurations, with pinocchio on our model
 (``bench/peers.py``), identically for every library.
 
@@ -14,12 +14,13 @@ run with the median and p90 step time and the ratios to PlaCo and to Pink's best
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import tempfile
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -49,16 +50,16 @@ def run_qpctrl(solver: str, steps: int, task: peers.BenchmarkTask) -> peers.Peer
     clock = time.perf_counter_ns
     reference = task.reference
     for k in range(steps):
-        t0 = clock()
         try:
             reference.sample((k + 1) * benchmark.DT, p_ref, v_ref)
             point.set_target(p_ref)
+            t0 = clock()
             q = controller.step(q).q
+            step_ns[k] = clock() - t0
         except Exception as exc:  # keep what was done, with the status
             status = f"step {k}: {type(exc).__name__}: {exc}"
             step_ns, qs = step_ns[:k], qs[:k]
             break
-        step_ns[k] = clock() - t0
         qs[k] = q
     return peers.evaluate(f"qpctrl/{solver}", step_ns, qs, task, status)
 
@@ -68,34 +69,57 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("steps", nargs="?", type=int, default=benchmark.STEPS)
     parser.add_argument("--only", choices=("qpctrl", "peers"), default=None)
     parser.add_argument("--json", type=Path, default=None, help="write the rows to this file")
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="run everything this many times, one library after the other; each run's figures are "
+        "from its best round (the lowest median): this VM's speed drifts by up to 2x between "
+        "processes and over time (default 3)",
+    )
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f"STEPS must be ≥ 1, got {args.steps}")
+    if args.rounds < 1:
+        parser.error(f"--rounds must be ≥ 1, got {args.rounds}")
     from qpsolvers.warnings import SparseConversionWarning
 
     warnings.filterwarnings("ignore", category=SparseConversionWarning)
     task = peers.benchmark_task(args.steps)
     move_starts = task.reference.move_starts()
-    rows: list[dict[str, object]] = []
-    if args.only != "peers":
-        for solver in [*available_solvers(), "reference"]:
-            print(f"running qpctrl/{solver} ...", file=sys.stderr, flush=True)
-            rows.append(peers.summary(run_qpctrl(solver, args.steps, task), move_starts))
-    if args.only != "qpctrl":
-        with tempfile.TemporaryDirectory(prefix="qpctrl-bench-") as folder:
-            path = peers.export_peer_urdf(folder)
+    best: dict[str, dict[str, object]] = {}
+    with tempfile.TemporaryDirectory(prefix="qpctrl-bench-") as folder:
+        path = peers.export_peer_urdf(folder)
+        runs: list[tuple[str, Callable[[], peers.PeerRun]]] = []
+        if args.only != "peers":
+            for solver in [*available_solvers(), "reference"]:
+                runs.append(
+                    (f"qpctrl/{solver}", functools.partial(run_qpctrl, solver, args.steps, task))
+                )
+        if args.only != "qpctrl":
             for backend in peers.pink_backends():
-                print(f"running pink/{backend} ...", file=sys.stderr, flush=True)
-                rows.append(peers.summary(peers.run_pink(backend, args.steps, path), move_starts))
-            print("running placo ...", file=sys.stderr, flush=True)
-            rows.append(peers.summary(peers.run_placo(args.steps, path), move_starts))
+                runs.append(
+                    (
+                        f"pink/{backend}",
+                        functools.partial(peers.run_pink, backend, args.steps, path),
+                    )
+                )
+            runs.append(("placo", functools.partial(peers.run_placo, args.steps, path)))
+        for round_ in range(args.rounds):
+            for name, run in runs:
+                print(f"round {round_ + 1}/{args.rounds}: {name} ...", file=sys.stderr, flush=True)
+                row = peers.summary(run(), move_starts)
+                row["rounds"] = args.rounds
+                if name not in best or float(row["median_us"]) < float(best[name]["median_us"]):  # type: ignore[arg-type]
+                    best[name] = row
+    rows = [best[name] for name, _ in runs]
     placo = next((r["median_us"] for r in rows if r["name"] == "placo"), float("nan"))
     pink = [r for r in rows if str(r["name"]).startswith("pink/") and r["status"] == "ok"]
     pink_best = min(pink, key=lambda r: float(r["median_us"])) if pink else None  # type: ignore[arg-type]
     pink_us = float(pink_best["median_us"]) if pink_best else float("nan")  # type: ignore[arg-type]
     print(
-        f"\nbenchmark task: {args.steps} steps, dt {benchmark.DT} s; per-step time = target update + "
-        "kinematics + QP + solve + integration"
+        f"\nbenchmark task: {args.steps} steps, dt {benchmark.DT} s; per-step time = kinematics + QP "
+        "+ solve + integration (target updates not timed)"
     )
     if pink_best:
         print(f"Pink's best: {pink_best['name']} ({pink_us:.1f} µs median)")

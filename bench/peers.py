@@ -13,8 +13,8 @@ Conventions shared by both peers (see :class:`PeerRun`):
 
 * Step k (k = 0 … steps − 1) starts at time t_k = k·dt with configuration q_k, sets the object target to
   the reference position at t_{k+1}, solves, and integrates to q_{k+1}.
-* ``step_ns[k]`` is ``time.perf_counter_ns()`` around the peer's own work of step k only (target update,
-  solve, integration and the forward kinematics the next step needs); the metrics below are computed
+* ``step_ns[k]`` is ``time.perf_counter_ns()`` around the peer's own work of step k only (kinematics,
+  QP build, solve, integration; the target update is outside it); the metrics below are computed
   afterwards from the configurations, with pinocchio on OUR ``nao_t14`` model, outside the timing.
 * ``q[k]`` is q_{k+1} in OUR joint order (mapped by joint name: pinocchio's URDF loader orders the left
   arm first). ``object_error[k]`` = ‖p_object(q_{k+1}) − p_ref(t_{k+1})‖, i.e. after the step's
@@ -271,7 +271,7 @@ def run_pink(
     same QP as a ``DampingTask(cost=√damping)`` without its Python cost) defaults to
     :data:`PINK_DAMPING`, the same for every backend. No posture task.
 
-    Timed per step: reference sample and target update, ``solve_ik`` (QP build and solve),
+    Timed per step (the target update is not): ``solve_ik`` (QP build and solve) and
     ``integrate_inplace`` (integration and kinematics update). ``solver_options`` go to the backend
     (e.g. ``eps_abs`` for osqp); by default none: the backends' qpsolvers defaults. ``name``
     overrides the run's name (``"pink/<solver>"``).
@@ -294,17 +294,17 @@ def run_pink(
     limits = [ConfigurationLimit(model), VelocityLimit(model)]
     dt = benchmark.DT
     p_ref, v_ref = np.empty(3), np.empty(3)
+    target = configuration.get_transform_frame_to_world(OBJECT_FRAME).copy()  # orientation unused
     step_ns: list[int] = []
     qs: list[np.ndarray] = []
     status = "ok"
     clock = time.perf_counter_ns
     for k in range(steps):
         try:
-            t0 = clock()
             task.reference.sample((k + 1) * dt, p_ref, v_ref)
-            target = configuration.get_transform_frame_to_world(OBJECT_FRAME)
             target.translation = p_ref
             frame_task.set_target(target)
+            t0 = clock()
             velocity = pink.solve_ik(
                 configuration,
                 tasks,
@@ -336,7 +336,7 @@ def run_placo(steps: int, urdf_path: str | Path) -> PeerRun:
     hard; their axis masks are left at the default, all three axes, so the closure is the full 6-D
     equality, eliminated by PlaCo's default QR elimination).
 
-    Timed per step: target update, ``solver.solve(True)`` (solve and integrate),
+    Timed per step (the target update is not): ``solver.solve(True)`` (solve and integrate) and
     ``robot.update_kinematics()``.
     """
     import placo
@@ -364,9 +364,9 @@ def run_placo(steps: int, urdf_path: str | Path) -> PeerRun:
     clock = time.perf_counter_ns
     for k in range(steps):
         try:
-            t0 = clock()
             task.reference.sample((k + 1) * dt, p_ref, v_ref)
             position.target_world = p_ref
+            t0 = clock()
             solver.solve(True)
             robot.update_kinematics()
             t1 = clock()

@@ -78,7 +78,7 @@ class LoopClosure(Constraint):
         if not self.drift_compensation:
             return
         e = self.error if self._all_rows else self.error[self._rows]
-        np.dot(self._C, qdot, out=self._predicted)
+        self._C.dot(qdot, out=self._predicted)
         self._predicted += e * (1.0 / dt)
         self._q_next = q_next
 

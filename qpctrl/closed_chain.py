@@ -130,11 +130,10 @@ class ClosedChain:
         self.rows = np.array(robot.loop_rows, dtype=int)
         self.partition = partition.checked(robot) if partition is not None else None
         self.q: np.ndarray = np.full(robot.nq, np.nan)
-        self.J_AB = np.zeros(
-            (12, robot.nq)
-        )  # [⁰J_11; ⁰J_10] stacked, so tasks can mix them in one product
-        self.J_A = self.J_AB[:6]  # ⁰J_11 (LOCAL_WORLD_ALIGNED)
-        self.J_B = self.J_AB[6:]  # ⁰J_10
+        self.J_A = np.zeros((6, robot.nq))  #: ⁰J_11 (LOCAL_WORLD_ALIGNED), at the last update
+        self.J_B = np.zeros((6, robot.nq))  #: ⁰J_10
+        self._J_AB = np.zeros((12, robot.nq))
+        self._J_AB_stamp = -1
         self._J_c = np.zeros((len(self.rows), robot.nq))
         self._J_c_stamp = -1
         self._frame_jacobians: dict[int, np.ndarray] = {}
@@ -156,12 +155,21 @@ class ClosedChain:
         self.stamp += 1
         if self._frame_jacobians:
             self._frame_jacobians.clear()
-        self.J_A[:] = pin.getFrameJacobian(self.model, self.data, self.frame_a, LWA)
-        self.J_B[:] = pin.getFrameJacobian(self.model, self.data, self.frame_b, LWA)
+        self.J_A = pin.getFrameJacobian(self.model, self.data, self.frame_a, LWA)
+        self.J_B = pin.getFrameJacobian(self.model, self.data, self.frame_b, LWA)
         oMa = self.data.oMf[self.frame_a]
         oMb = self.data.oMf[self.frame_b]
         self.R_A, self.p_A = oMa.rotation, oMa.translation  # read once per update
         self.R_B, self.p_B = oMb.rotation, oMb.translation
+
+    @property
+    def J_AB(self) -> np.ndarray:
+        """[⁰J_11; ⁰J_10] stacked (12 × n), for tasks that mix both in one product."""
+        if self._J_AB_stamp != self.stamp:
+            self._J_AB[:6] = self.J_A
+            self._J_AB[6:] = self.J_B
+            self._J_AB_stamp = self.stamp
+        return self._J_AB
 
     @property
     def J_c(self) -> np.ndarray:
@@ -216,7 +224,7 @@ class ClosedChain:
         are the distance between the two frames' origins and the angle between them.
         """
         np.subtract(self.p_A, self.p_B, out=out[:3])
-        out[3:] = pin.log3(self.R_A @ self.R_B.T)  # = R_B log₃(R_Bᵀ R_A)
+        out[3:] = pin.log3(self.R_A.dot(self.R_B.T))  # = R_B log₃(R_Bᵀ R_A)
 
     def closure_jacobian(self) -> np.ndarray:
         """∂e/∂q of :meth:`closure_error`, exact: Jlog₆(M) (ᴬJ_A − Ad(M⁻¹) ᴮJ_B), M = ¹⁰M₁₁, with the

@@ -403,7 +403,7 @@ class Controller:
             np.minimum(qdot, qp.ub, out=qdot)
         q_next = qdot * dt
         q_next += q
-        if not math.isfinite(float(q_next.sum())):  # a NaN or inf q̇ never leaves the controller
+        if not math.isfinite(q_next.dot(q_next)):  # a NaN or inf q̇ never leaves the controller
             raise SolverError(
                 f"solver {self.solver_name} returned a non-finite q̇: {qdot}",
                 self.solver_name,
@@ -590,8 +590,9 @@ class Controller:
         qp = self.qp
         np.multiply(self._Js, self._sw_col, out=self._Jw)
         np.multiply(self._vs, self._neg_sw, out=self._vw)
-        np.dot(self._Jw.T, self._Jw, out=qp.H)
-        np.dot(self._Jw.T, self._vw, out=qp.f)
+        JwT = self._Jw.T
+        JwT.dot(self._Jw, out=qp.H)  # ndarray methods skip numpy's dispatch layer: faster here
+        JwT.dot(self._vw, out=qp.f)
 
 
 def _positive(value: float, field: str) -> float:

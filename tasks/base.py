@@ -113,7 +113,7 @@ def check_vector(value: object, shape: tuple[int, ...], field: str) -> np.ndarra
         type(value) is np.ndarray
         and value.dtype == np.float64
         and value.shape == shape
-        and math.isfinite(float(value.sum()))
+        and math.isfinite(value.ravel().dot(value.ravel()))
     ):
         return value  # the common case, checked cheaply
     try:
