@@ -72,9 +72,6 @@ class StepResult:
         tuple[np.ndarray, np.ndarray], tuple[str, slice], dict[str, slice], dict[str, slice]
     ]
 
-    def __init__(self) -> None:
-        self.step_time = 0.0
-
     def _view(self, name: str) -> np.ndarray:
         return self._qp.view(name, self._arena)
 
@@ -368,6 +365,7 @@ class Controller:
         self.backend: Backend | None = (
             None if self.solver_name == "reference" else make_backend(self.solver_name, qp)
         )
+        self._limited = self.position_limits is not None and self.backend is not None
         self._layout_key = self._structure()
 
     # -- the control step -------------------------------------------------------------------------
@@ -409,7 +407,7 @@ class Controller:
                 self.solver_name,
                 sol.status,
             )
-        limited = self.position_limits is not None and self.backend is not None
+        limited = self._limited
         if limited and self._inside:
             # q was inside and q̇ within k (limits − q)/dt: only rounding can cross a limit
             np.minimum(q_next, self._upper, out=q_next)

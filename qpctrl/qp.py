@@ -246,6 +246,7 @@ class DaqpDirect(Backend):
         self._solve = daqp.solve
         self.sense = np.zeros(qp.n + qp.n_in + qp.n_eq, dtype=np.int32)
         self.sense[qp.n + qp.n_in :] = 5
+        self._solution = Solution(None, False, "", 0, 0.0)  # reused: read before the next solve
 
     def solve(self, qp: QP) -> Solution:
         qp.sync()
@@ -253,14 +254,15 @@ class DaqpDirect(Backend):
         start = clock()
         x, _, flag, info = self._solve(qp.H, qp.f, qp.rows, qp.upper, qp.lower, self.sense)
         elapsed = clock() - start
-        found = flag == 1 or flag == 2
-        return Solution(
-            x if found else None,
-            found,
-            "solved" if flag == 1 else _DAQP_STATUS.get(int(flag), f"daqp exit flag {flag}"),
-            info["iterations"],
-            elapsed,
+        sol = self._solution
+        sol.found = found = flag == 1 or flag == 2
+        sol.x = x if found else None
+        sol.status = (
+            "solved" if flag == 1 else _DAQP_STATUS.get(int(flag), f"daqp exit flag {flag}")
         )
+        sol.iterations = info["iterations"]
+        sol.solve_time = elapsed
+        return sol
 
 
 class ProxqpDense(Backend):

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.closed_chain import ClosedChain
+from qpctrl.closed_chain import LWA, ClosedChain
 from qpctrl.models import Robot
 from qpctrl.models.robot import OBJECT_FRAMES
 
@@ -74,7 +74,12 @@ class ObjectFrame:
         self._chain = chain
         if self._frames is not None:
             fa, fb = self._frames
-            np.add(chain.frame_jacobian(fa), chain.frame_jacobian(fb), out=self.J)
+            model, data = chain.model, chain.data
+            np.add(
+                pin.getFrameJacobian(model, data, fa, LWA),
+                pin.getFrameJacobian(model, data, fb, LWA),
+                out=self.J,
+            )
             self.J *= 0.5
             oMf = chain.data.oMf
             np.add(oMf[fa].translation, oMf[fb].translation, out=self.position)
