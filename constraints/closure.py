@@ -46,6 +46,7 @@ class LoopClosure(Constraint):
         self._all_rows = self.dim == 6
         self._predicted = np.zeros(self.dim)  # (error the last step's motion should leave) / dt
         self._C = np.zeros((self.dim, robot.nq))
+        self._scaled = np.zeros(self.dim)
         self._q_next: np.ndarray | None = None  # q the last step produced
         self._rhs: np.ndarray | None = None
 
@@ -79,7 +80,8 @@ class LoopClosure(Constraint):
             return
         e = self.error if self._all_rows else self.error[self._rows]
         self._C.dot(qdot, out=self._predicted)
-        self._predicted += e * (1.0 / dt)
+        np.multiply(e, 1.0 / dt, out=self._scaled)
+        self._predicted += self._scaled
         self._q_next = q_next
 
     def reset(self) -> None:
