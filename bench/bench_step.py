@@ -31,18 +31,27 @@ import peers
 
 import qpctrl.scenarios.benchmark as benchmark
 from qpctrl.controller import Controller
+from qpctrl.models import from_urdf
 from qpctrl.qp import available_solvers
 from qpctrl.tasks import ObjectFrame, ObjectPointTask
 
 
-def run_qpctrl(solver: str, steps: int, task: peers.BenchmarkTask) -> peers.PeerRun:
-    """The benchmark task with qpctrl: a soft ObjectPointTask (H₂ of 000 eq. 39) on the object point,
-    the hard loop closure, joint position limits and velocity bounds (the controller's defaults)."""
-    robot = benchmark.robot()
+def run_qpctrl(
+    solver: str, steps: int, task: peers.BenchmarkTask, urdf_path: str | Path
+) -> peers.PeerRun:
+    """The benchmark task with qpctrl on the same URDF as the peers (``from_urdf`` with the grippers
+    as the loop, the grasp taken at the start): a soft ObjectPointTask (H₂ of 000 eq. 39) on the
+    grippers' midpoint, the hard loop closure, joint position limits and velocity bounds (the
+    controller's defaults)."""
+    names = task.robot.joint_names
+    urdf_robot = from_urdf(urdf_path, loop=("r_gripper", "l_gripper"))
+    index = peers.joint_permutation(names, urdf_robot.joint_names)
+    q = np.empty(urdf_robot.nq)
+    q[index] = task.q0
+    robot = urdf_robot.grasp(q)
     obj = ObjectFrame(robot)
     point = ObjectPointTask(obj, gain=1.0)
     controller = Controller(robot, [point], solver=solver, dt=benchmark.DT, damping=1e-6)
-    q = benchmark.start_configuration(robot)
     p_ref, v_ref = np.empty(3), np.empty(3)
     step_ns = np.zeros(steps, dtype=np.int64)
     qs = np.zeros((steps, robot.nq))
@@ -60,7 +69,7 @@ def run_qpctrl(solver: str, steps: int, task: peers.BenchmarkTask) -> peers.Peer
             status = f"step {k}: {type(exc).__name__}: {exc}"
             step_ns, qs = step_ns[:k], qs[:k]
             break
-        qs[k] = q
+        qs[k] = q[index]
     return peers.evaluate(f"qpctrl/{solver}", step_ns, qs, task, status)
 
 
@@ -94,7 +103,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.only != "peers":
             for solver in [*available_solvers(), "reference"]:
                 runs.append(
-                    (f"qpctrl/{solver}", functools.partial(run_qpctrl, solver, args.steps, task))
+                    (
+                        f"qpctrl/{solver}",
+                        functools.partial(run_qpctrl, solver, args.steps, task, path),
+                    )
                 )
         if args.only != "qpctrl":
             for backend in peers.pink_backends():
