@@ -47,6 +47,9 @@ class LoopClosure(Constraint):
         self._predicted = np.zeros(self.dim)  # (error the last step's motion should leave) / dt
         self._C = np.zeros((self.dim, robot.nq))
         self._scaled = np.zeros(self.dim)
+        self._last_qdot = np.zeros(robot.nq)  # at rest before the first step
+        self._continuing = False
+        self.jump = 0.02  #: rad/s: a q̇ change beyond this triggers :meth:`refine`
         self._q_next: np.ndarray | None = None  # q the last step produced
         self._rhs: np.ndarray | None = None
 
@@ -57,11 +60,12 @@ class LoopClosure(Constraint):
         e = self.error if self._all_rows else self.error[self._rows]
         chain.write_J_c(C)
         self._C = C
-        if (
+        self._continuing = (
             self.drift_compensation
             and self._q_next is not None
             and (self._q_next is chain.q or bool((self._q_next == chain.q).all()))
-        ):
+        )
+        if self._continuing:
             # rhs = −(gain/dt) e − (e − e_predicted)/dt, with _predicted holding e_predicted/dt
             np.multiply(e, -(self.gain + 1.0) / dt, out=lower)
             lower += self._predicted
@@ -70,6 +74,23 @@ class LoopClosure(Constraint):
         if upper is not lower:
             upper[:] = lower
         self._rhs = lower
+
+    def needs_refinement(self, qdot: np.ndarray) -> bool:
+        """True when q̇ jumped from the last step's by more than ``jump`` (rad/s, any joint): the drift
+        measured over the last step then mispredicts this one's, and :meth:`refine` models it."""
+        if not self.drift_compensation:
+            return False
+        d = qdot - self._last_qdot
+        return bool(d.dot(d) > self.jump * self.jump)
+
+    def refine(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> None:
+        """Replace the measured drift by the modelled one for this q̇: ½ dt² J̇_c q̇ (eq. 13's term,
+        one extra pinocchio pass), so the right-hand side is −(gain/dt) e − ½ dt J̇_c q̇."""
+        assert self._rhs is not None
+        e = self.error if self._all_rows else self.error[self._rows]
+        bias = chain.acceleration_term_unchecked(chain.q, qdot)
+        np.multiply(e, -self.gain / dt, out=self._rhs)
+        self._rhs -= (0.5 * dt) * bias
 
     def after_step(
         self, chain: ClosedChain, qdot: np.ndarray, dt: float, q_next: np.ndarray
@@ -83,10 +104,12 @@ class LoopClosure(Constraint):
         np.multiply(e, 1.0 / dt, out=self._scaled)
         self._predicted += self._scaled
         self._q_next = q_next
+        self._last_qdot = qdot
 
     def reset(self) -> None:
         """Forget the drift estimate (e.g. after a jump in q)."""
         self._q_next = None
+        self._last_qdot = np.zeros_like(self._last_qdot)
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
         """|J_c q̇ − rhs|_∞ for this step's right-hand side."""

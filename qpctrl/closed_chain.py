@@ -137,6 +137,8 @@ class ClosedChain:
         self._J_c = np.zeros((len(self.rows), robot.nq))
         self._J_c_stamp = -1
         self._frame_jacobians: dict[int, np.ndarray] = {}
+        self._acc_data: pin.Data | None = None  # for the acceleration term, kept apart from data
+        self._zero_acc = np.zeros(robot.nq)
         self.stamp = 0  #: counts updates, so dependents can cache per configuration
         self.R_A = self.R_B = np.eye(3)  #: loop frames' rotations and positions at the last update
         self.p_A = self.p_B = np.zeros(3)
@@ -311,8 +313,14 @@ class ClosedChain:
         """
         q = self.robot.check_configuration(q)
         v = self.robot.check_configuration(qdot, "qdot")
-        data = self.model.createData()
-        pin.forwardKinematics(self.model, data, q, v, np.zeros(self.robot.nq))
+        return self.acceleration_term_unchecked(q, v)
+
+    def acceleration_term_unchecked(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """:meth:`acceleration_term` for arrays known to be valid (its own pinocchio data)."""
+        if self._acc_data is None:
+            self._acc_data = self.model.createData()
+        data = self._acc_data
+        pin.forwardKinematics(self.model, data, q, v, self._zero_acc)
         pin.updateFramePlacements(self.model, data)
         acc_a = pin.getFrameClassicalAcceleration(self.model, data, self.frame_a, LWA).vector
         acc_b = pin.getFrameClassicalAcceleration(self.model, data, self.frame_b, LWA).vector

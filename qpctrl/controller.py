@@ -397,6 +397,21 @@ class Controller:
             if not sol.found:
                 sol, softened = self._handle_failure(sol, dt)
             assert sol.x is not None
+            closure = self.closure
+            if (
+                closure is not None
+                and closure.hard
+                and not softened
+                and closure.needs_refinement(sol.x)
+            ):
+                # q̇ jumped (a bound became active, a target changed): model this step's drift
+                iterations = sol.iterations
+                closure.refine(self.chain, sol.x.copy(), dt)
+                sol = self.backend.solve(qp)
+                if not sol.found:
+                    sol, softened = self._handle_failure(sol, dt)
+                sol.iterations += iterations
+            assert sol.x is not None
             qdot = np.maximum(sol.x, qp.lb)  # solver tolerance only: the bounds hold exactly
             np.minimum(qdot, qp.ub, out=qdot)
         q_next = qdot * dt
@@ -467,6 +482,11 @@ class Controller:
         M = np.vstack(rows) if rows else np.zeros((0, self.qp.n))
         x = np.concatenate(rhs) if rhs else np.zeros(0)
         qdot = reference_law(M, x, Z)
+        closure = self.closure
+        if closure is not None and closure.needs_refinement(qdot):  # the same closure correction
+            closure.refine(self.chain, qdot, dt)  # as the QP's (it rewrites the rows' rhs)
+            x = np.concatenate(rhs)
+            qdot = reference_law(M, x, Z)
         return qdot, Solution(qdot, True, "solved", 0, time.perf_counter() - start)
 
     def _diagnose(self) -> tuple[np.ndarray | None, bool]:

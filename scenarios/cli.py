@@ -1,19 +1,26 @@
 """The ``qpctrl`` command line.
 
-``qpctrl demo`` prints the closed-chain analysis of the NAO T14 dual arm (the README's main job until
-the browser UI exists): mobility of ``nao_t14`` and ``nao_t14_passive_grasp`` by the rank of J_c over
-random closed configurations (eq. 15 of 000) and the verdicts on the actuation schemes of 001 §5.2.2.
-``qpctrl models`` lists the shipped models. Exit codes: 0 ok, 1 a check failed, 2 bad input.
+- ``qpctrl run SCENARIO [--solver NAME|reference] [--out DIR] [--set key=value ...] [--quiet]``
+- ``qpctrl compare SCENARIO --solvers a,b,... [--set key=value ...] [--out DIR] [--quiet]``
+- ``qpctrl list``: the shipped scenarios, the models and the solvers installed here
+- ``qpctrl demo``: the NAO closed chain's mobility and the verdicts on two actuation schemes
+
+Exit codes: 0 ok, 1 the run failed its checks (or was interrupted, or a solver failed), 2 bad input.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
 
 from qpctrl.analysis import actuation_scheme, mobility
 from qpctrl.models import available, load
+from qpctrl.qp import available_solvers
+
+from . import spec as scenario_spec
 
 _EXPECTED_MOBILITY = {"nao_t14": 4, "nao_t14_passive_grasp": 6}
 _SCHEMES = (((1, 2, 3, 7), True), ((1, 2, 6, 7), False))
@@ -48,8 +55,164 @@ def demo(samples: int, seed: int) -> int:
     return 0 if ok else 1
 
 
+def _progress(
+    quiet: bool, label: str, total: int
+) -> tuple[Callable[[int, int], None] | None, Callable[[], None]]:
+    if quiet:
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=label, unit="step", file=sys.stderr, leave=False, mininterval=0.2)
+
+    def update(done: int, _total: int) -> None:
+        bar.update(done - bar.n)
+
+    return update, bar.close
+
+
+def _run_one(
+    scenario: scenario_spec.Scenario,
+    solver: str | None,
+    label: str,
+    quiet: bool,
+    null_space: bool | None = None,
+) -> Any:
+    from .runner import run
+
+    update, close = _progress(quiet, label, scenario.steps)
+    try:
+        return run(scenario, solver=solver, label=label, null_space=null_space, progress=update)
+    finally:
+        close()
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from . import plots
+    from .runner import check, save, write_metrics
+
+    scenario = scenario_spec.load(args.scenario, args.set)
+    solver = args.solver or scenario.controller.solver
+    if solver != "reference" and solver not in available_solvers():
+        raise scenario_spec.ScenarioError(
+            f"--solver: unknown solver {solver!r}; available: {', '.join([*available_solvers(), 'reference'])}"
+        )
+    out = Path(args.out) if args.out else Path("out") / scenario.name / solver
+    main_label = "qp" if solver != "reference" else "reference"
+    result = _run_one(scenario, solver, main_label, args.quiet)
+    comparisons = []
+    if scenario.outputs.compare_reference and solver != "reference":
+        comparisons.append(_run_one(scenario, "reference", "pseudo", args.quiet, null_space=False))
+        comparisons.append(
+            _run_one(scenario, "reference", "joint limit motion", args.quiet, null_space=True)
+        )
+    pseudo = next((c for c in comparisons if c.label == "pseudo"), None)
+    if scenario.checks.reference_violates and pseudo is None:
+        pseudo = _run_one(scenario, "reference", "pseudo", args.quiet, null_space=False)
+        comparisons.append(pseudo)
+    check(result, pseudo)
+    written = save(result, out)
+    for c in comparisons:
+        written += save(c, out, stem=f"trajectory_{c.label.replace(' ', '_')}")
+    extra = {
+        "comparisons": {
+            c.label: {k: v for k, v in c.metrics().items() if k not in ("versions", "checks")}
+            for c in comparisons
+        }
+    }
+    written.append(write_metrics(result, out, extra))
+    if scenario.outputs.plots and result.steps:
+        runs = [*comparisons, result]
+        written.append(plots.joints(runs, out / "joints.png"))
+        written.append(plots.errors(runs, out / "errors.png"))
+    _report(result, comparisons, written)
+    return 0 if result.passed else 1
+
+
+def _report(result: Any, comparisons: list[Any], written: list[Path]) -> None:
+    m = result.metrics()
+    print(
+        f"scenario {result.scenario.name} with {result.solver}: {result.status}, {result.steps}/{result.scenario.steps} steps"
+    )
+    print(
+        f"  final task error {m['final_task_error']:.3g}, closure ≤ {m['max_closure_position_error']:.2e} m / "
+        f"{m['max_closure_rotation_error']:.2e} rad, min limit margin {m['min_joint_limit_margin']:.4f} rad, "
+        f"violations {m['limit_violations']}, solve time median {m['solve_time_us']['median']:.1f} µs"
+        if result.steps
+        else "  no step completed"
+    )
+    for c in comparisons:
+        print(
+            f"  {c.label:<20} final task error {c.task_error[-1]:.3g}, limit violations {c.violations} (max {c.violation.max(initial=0.0):.3g})"
+        )
+    for name, c in result.checks.items():
+        print(
+            f"  check {name:<20} {'ok' if c['ok'] else 'FAILED'}  {c.get('value')!s}"
+            + (f" (limit {c['limit']})" if "limit" in c else "")
+        )
+    for w in result.warnings:
+        print(f"  warning: {w}", file=sys.stderr)
+    print("  wrote " + ", ".join(str(p) for p in written))
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from .runner import check, save
+
+    scenario = scenario_spec.load(args.scenario, args.set)
+    solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
+    valid = [*available_solvers(), "reference"]
+    for s in solvers:
+        if s not in valid:
+            raise scenario_spec.ScenarioError(
+                f"--solvers: unknown solver {s!r}; available: {', '.join(valid)}"
+            )
+    if not solvers:
+        raise scenario_spec.ScenarioError("--solvers: expected a comma-separated list of solvers")
+    rows = []
+    ok = True
+    for s in solvers:
+        result = _run_one(scenario, s, s, args.quiet)
+        check(result)
+        if args.out:
+            save(result, Path(args.out), stem=f"trajectory_{s}")
+        ok &= result.status == "ok"
+        rows.append(result)
+    print(f"scenario {scenario.name}: {scenario.steps} steps, dt {scenario.controller.dt} s")
+    header = f"{'solver':<14}{'status':<10}{'task error':>12}{'closure m':>11}{'closure rad':>12}{'margin rad':>11}{'violations':>11}{'solve µs':>10}{'p90 µs':>9}"
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        m = r.metrics()
+        st = m["solve_time_us"]
+        print(
+            f"{r.solver:<14}{('ok' if r.status == 'ok' else 'FAILED'):<10}{m['final_task_error'] or float('nan'):>12.3g}"
+            f"{m['max_closure_position_error']:>11.2e}{m['max_closure_rotation_error']:>12.2e}"
+            f"{(m['min_joint_limit_margin'] if m['min_joint_limit_margin'] is not None else float('nan')):>11.4f}"
+            f"{m['limit_violations']:>11}{(st['median'] or float('nan')):>10.1f}{(st['p90'] or float('nan')):>9.1f}"
+        )
+        if r.status != "ok":
+            print(f"    {r.solver}: {r.status}", file=sys.stderr)
+    return 0 if ok else 1
+
+
+def cmd_list(_: argparse.Namespace) -> int:
+    print("scenarios:")
+    for name in scenario_spec.shipped():
+        s = scenario_spec.load(name)
+        print(f"  {name:<26} {s.model:<24} {s.description}")
+    print("models:")
+    for name in available():
+        robot = load(name)
+        print(
+            f"  {name:<26} {robot.nq} joints, loop {robot.loop}, passive {list(robot.passive) or '-'}"
+        )
+    print("solvers: " + ", ".join([*available_solvers(), "reference"]))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="qpctrl", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="qpctrl", description="QP whole-arm controller for two arms holding one object"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     p_demo = sub.add_parser(
         "demo", help="print the NAO closed chain's mobility and actuation verdicts"
@@ -58,22 +221,48 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--samples", type=int, default=50, help="random closed configurations (default 50)"
     )
     p_demo.add_argument("--seed", type=int, default=0)
-    sub.add_parser("models", help="list the shipped models")
+    p_run = sub.add_parser("run", help="run a scenario and write its outputs")
+    p_run.add_argument("scenario", help="a shipped scenario's name or a .toml file")
+    p_run.add_argument("--solver", help="a solver of `qpctrl list`, or reference")
+    p_run.add_argument("--out", help="output folder (default out/SCENARIO/SOLVER)")
+    p_run.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key, e.g. duration=1.0 or controller.dt=0.005",
+    )
+    p_run.add_argument("--quiet", action="store_true", help="no progress bar")
+    p_cmp = sub.add_parser("compare", help="run a scenario with several solvers and compare")
+    p_cmp.add_argument("scenario")
+    p_cmp.add_argument(
+        "--solvers", required=True, help="comma-separated, e.g. daqp-direct,osqp,reference"
+    )
+    p_cmp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p_cmp.add_argument("--out", help="also write each run's trajectory here")
+    p_cmp.add_argument("--quiet", action="store_true")
+    sub.add_parser("list", help="shipped scenarios, models, solvers installed")
+    sub.add_parser("models", help="the shipped models")
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse exits 2 on bad input already
         return int(exc.code or 0)
-    if args.command == "demo":
-        if args.samples < 1:
-            print(f"qpctrl demo: --samples must be ≥ 1, got {args.samples}", file=sys.stderr)
-            return 2
-        return demo(args.samples, args.seed)
-    for name in available():
-        robot = load(name)
-        print(
-            f"{name:<24} {robot.nq} joints, loop {robot.loop}, passive {list(robot.passive) or '-'}"
-        )
-    return 0
+    try:
+        if args.command == "demo":
+            if args.samples < 1:
+                print(f"qpctrl demo: --samples must be ≥ 1, got {args.samples}", file=sys.stderr)
+                return 2
+            return demo(args.samples, args.seed)
+        if args.command == "run":
+            return cmd_run(args)
+        if args.command == "compare":
+            return cmd_compare(args)
+        if args.command in ("list", "models"):
+            return cmd_list(args)
+    except scenario_spec.ScenarioError as exc:
+        print(f"qpctrl {args.command}: {exc}", file=sys.stderr)
+        return 2
+    return 2  # pragma: no cover
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -94,8 +94,11 @@ def _jlc_Z(robot: Robot, q: np.ndarray, gain: float, dt: float) -> np.ndarray:
     return np.asarray(-(gain / dt) * 2.0 * (q - 0.5 * (lo + hi)) / (hi - lo) ** 2)
 
 
-def _limits(robot: Robot, scale: float = 1.0) -> list[Constraint]:
-    return [LoopClosure(robot), JointPositionLimits(robot), VelocityLimits(robot, scale=scale)]
+def _limits(robot: Robot, scale: float = 1.0, drift: bool = False) -> list[Constraint]:
+    """The default constraints; single-step checks compare with the plain closure correction
+    J_c q̇ = −e_c/dt, so the drift compensation (which models a jump from rest) is off unless asked."""
+    closure = LoopClosure(robot, drift_compensation=drift)
+    return [closure, JointPositionLimits(robot), VelocityLimits(robot, scale=scale)]
 
 
 # -- exact agreement with the pseudoinverse law ---------------------------------------------------
@@ -177,7 +180,9 @@ def test_hard_task_and_closure_equal_pseudoinverse_law(
     for solver in ALL:
         task = make()  # fresh tasks per controller
         crit = JointLimitCriterion(robot, name="jlc", gain=gain, weight=1.0)
-        ctrl = Controller(robot, [task, crit], _limits(robot), solver=solver, dt=DT, damping=0.0)
+        # the issue's statement uses the plain correction J_c q̇ = −e_c/dt: no drift compensation
+        cons = _limits(robot, drift=False)
+        ctrl = Controller(robot, [task, crit], cons, solver=solver, dt=DT, damping=0.0)
         res = ctrl.step(q)
         assert res.active == [], solver
         assert res.status == "solved", solver
@@ -195,7 +200,8 @@ def test_hard_task_without_limit_constraints_equals_law(solver: str) -> None:
     M_pinv = np.linalg.pinv(M)
     expected = M_pinv @ x + (np.eye(robot.nq) - M_pinv @ M) @ Z
     crit = JointLimitCriterion(robot, name="jlc", gain=0.05, weight=1.0)
-    ctrl = Controller(robot, [make(), crit], [LoopClosure(robot)], solver=solver, damping=0.0)
+    closure = LoopClosure(robot, drift_compensation=False)
+    ctrl = Controller(robot, [make(), crit], [closure], solver=solver, damping=0.0)
     res = ctrl.step(q)
     assert res.status == "solved"
     assert np.abs(res.qdot - expected).max() <= 1e-6
@@ -245,7 +251,9 @@ def test_benchmark_soft_step_backends_agree(
     expected = _soft_solution(robot, q, target, 0.0, DAMPING)
     task = ObjectPointTask(ObjectFrame(robot))
     task.set_target(target)
-    res = Controller(robot, [task], solver=solver, dt=benchmark.DT).step(q)
+    res = Controller(
+        robot, [task], _limits(robot, drift=False), solver=solver, dt=benchmark.DT
+    ).step(q)
     assert res.active == []
     J = Kinematics(robot, q).J_tsk[:3]
     assert np.abs(J @ res.qdot - J @ expected).max() <= 1e-6  # the object's velocity: always
@@ -262,7 +270,9 @@ def test_benchmark_soft_step_with_criterion_backends_agree(
     task = ObjectPointTask(ObjectFrame(robot))
     task.set_target(target)
     crit = JointLimitCriterion(robot, name="jlc")
-    res = Controller(robot, [task, crit], solver=solver, dt=benchmark.DT).step(q)
+    res = Controller(
+        robot, [task, crit], _limits(robot, drift=False), solver=solver, dt=benchmark.DT
+    ).step(q)
     assert res.active == []
     if solver == "reference":  # eq. 33: Z projected into the null space, not a weighted cost
         kin = Kinematics(robot, q)

@@ -1,0 +1,458 @@
+"""Run a scenario: build the robot, the task and the controller, step, record, check, write outputs.
+
+A run records, per step, q and q̇ (after the step), the task error and the closure errors (at the
+step's start), the solve time, the iterations, the limit violation and margin, and the status. A
+solver error or a Ctrl-C stops the run but keeps what it had, with its status (``"interrupted at
+step k"``, ``"failed at step k: ..."``). Runs are deterministic: the same scenario and solver give
+bit-identical trajectories (the measured solve times aside).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import platform
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from qpctrl.constraints import Constraint, JointPositionLimits, LoopClosure, VelocityLimits
+from qpctrl.controller import Controller
+from qpctrl.errors import QpctrlError
+from qpctrl.models import Robot, load
+from qpctrl.tasks import (
+    JointLimitCriterion,
+    ObjectFrame,
+    ObjectPointTask,
+    ObjectPoseTask,
+    PointOnPlaneTask,
+    Task,
+)
+from qpctrl.trajectory import Segment, Trajectory
+
+from .spec import Scenario, ScenarioError, with_solver
+
+VIOLATION_TOL = 1e-9  #: a step "violates" when a position or velocity limit is exceeded by more
+
+
+@dataclass
+class RunResult:
+    """One run's trajectory (one row per completed step) and status."""
+
+    scenario: Scenario
+    solver: str
+    label: str
+    joint_names: list[str]
+    lower: np.ndarray
+    upper: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    qdot: np.ndarray
+    task_error: np.ndarray
+    closure_position: np.ndarray
+    closure_rotation: np.ndarray
+    solve_time: np.ndarray
+    iterations: np.ndarray
+    violation: np.ndarray
+    limit_margin: np.ndarray
+    step_status: list[str]
+    status: str = "ok"
+    warnings: list[str] = field(default_factory=list)
+    checks: dict[str, dict[str, Any]] = field(default_factory=dict)
+    q0: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    closest: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return len(self.t)
+
+    @property
+    def violations(self) -> int:
+        """Steps at which a position or velocity limit is exceeded (by more than 1e-9)."""
+        return int(np.sum(self.violation > VIOLATION_TOL))
+
+    @property
+    def passed(self) -> bool:
+        return self.status == "ok" and all(c["ok"] for c in self.checks.values())
+
+    def metrics(self) -> dict[str, Any]:
+        st = self.solve_time * 1e6
+        return {
+            "scenario": self.scenario.name,
+            "label": self.label,
+            "solver": self.solver,
+            "status": self.status,
+            "passed": self.passed,
+            "steps": self.steps,
+            "steps_planned": self.scenario.steps,
+            "final_task_error": float(self.task_error[-1]) if self.steps else None,
+            "max_closure_position_error": float(self.closure_position.max(initial=0.0)),
+            "max_closure_rotation_error": float(self.closure_rotation.max(initial=0.0)),
+            "min_joint_limit_margin": float(self.limit_margin.min(initial=np.inf))
+            if self.steps
+            else None,
+            "limit_violations": self.violations,
+            "max_violation": float(self.violation.max(initial=0.0)),
+            "solve_time_us": {
+                "median": float(np.median(st)) if self.steps else None,
+                "p90": float(np.percentile(st, 90)) if self.steps else None,
+                "max": float(st.max()) if self.steps else None,
+            },
+            "checks": self.checks,
+            "warnings": self.warnings,
+            "closest": self.closest,
+            "versions": versions(),
+        }
+
+
+def versions() -> dict[str, str]:
+    import daqp  # noqa: F401
+    import qpsolvers
+
+    import qpctrl
+
+    return {
+        "qpctrl": qpctrl.__version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "pinocchio": str(pin.__version__),
+        "qpsolvers": str(qpsolvers.__version__),
+    }
+
+
+def build_robot(scenario: Scenario) -> tuple[Robot, np.ndarray]:
+    """The model with the grasp taken at the scenario's initial configuration (checked in limits)."""
+    try:
+        robot = load(scenario.model, **scenario.model_options)
+    except TypeError as exc:
+        raise ScenarioError(
+            f"model: bad options {scenario.model_options} for {scenario.model!r}: {exc}"
+        ) from None
+    names = robot.joint_names
+    q = robot.q_grasp.copy() if not scenario.initial else np.zeros(robot.nq)
+    for name, value in scenario.initial.items():
+        if name not in names:
+            import difflib
+
+            close = difflib.get_close_matches(name, names, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ScenarioError(
+                f"initial.{name}: unknown joint{hint} (joints of {scenario.model}: {', '.join(names)})"
+            )
+        q[names.index(name)] = value
+    for i, name in enumerate(names):
+        if not robot.lower[i] <= q[i] <= robot.upper[i]:
+            raise ScenarioError(
+                f"initial.{name}: {q[i]:.6g} rad is outside the joint's limits "
+                f"[{robot.lower[i]:.6g}, {robot.upper[i]:.6g}]"
+            )
+    held = robot.grasp(q)
+    return held, held.q_grasp.copy()
+
+
+def _rotvec_rate(r: np.ndarray, rdot: np.ndarray) -> np.ndarray:
+    """ω (frame-0 axes, before the start rotation) of R(t) = exp(r(t)): ω = J_l(r) ṙ."""
+    return np.asarray(pin.Jexp3(r).T @ rdot) if np.linalg.norm(r) > 0 else rdot.copy()
+
+
+def build_task(
+    scenario: Scenario, robot: Robot
+) -> tuple[Task, Callable[[float], None], Trajectory]:
+    """The scenario's task and a function that sets its target for time t."""
+    spec = scenario.task
+    obj = ObjectFrame(robot)
+    p0 = obj.initial.translation.copy()
+    R0 = obj.initial.rotation.copy()
+    kw: dict[str, Any] = {"gain": spec.gain, "weight": spec.weight, "priority": spec.priority}
+    if spec.type == "point_to_point":
+        task: Task = ObjectPointTask(obj, name="object_point", **kw)
+        points = [p0] + [p0 + np.array(w.offset) for w in spec.waypoints]
+        traj = Trajectory(
+            [
+                Segment(points[i], points[i + 1], w.duration, w.hold, w.profile)
+                for i, w in enumerate(spec.waypoints)
+            ]
+        )
+        p, v = np.zeros(3), np.zeros(3)
+        point_task = task
+        assert isinstance(point_task, ObjectPointTask)
+
+        def set_point(t: float) -> None:
+            traj.sample(t, p, v)
+            point_task.set_target(p, v)
+
+        return task, set_point, traj
+    if spec.type == "point_on_plane":
+        first = np.array(spec.waypoints[0].normal) / np.linalg.norm(spec.waypoints[0].normal)
+        planes = [np.concatenate((first, [0.0]))]
+        for w in spec.waypoints:
+            u = np.array(w.normal) / np.linalg.norm(w.normal)
+            planes.append(np.concatenate((u, [w.height])))
+        traj = Trajectory(
+            [
+                Segment(planes[i], planes[i + 1], w.duration, w.hold, w.profile)
+                for i, w in enumerate(spec.waypoints)
+            ]
+        )
+        plane = PointOnPlaneTask(obj, normal=first, name="point_on_plane", **kw)
+        x, xd = np.zeros(4), np.zeros(4)
+
+        def set_plane(t: float) -> None:
+            traj.sample(t, x, xd)
+            u_raw, udot_raw = x[:3], xd[:3]
+            norm = float(np.linalg.norm(u_raw))
+            u = u_raw / norm
+            udot = (udot_raw - u * float(u @ udot_raw)) / norm
+            # d = uᵀp₀ + height: its rate follows the tilt of u and the height's own rate
+            plane.set_plane(
+                u, float(u @ p0) + x[3], normal_rate=udot, offset_rate=float(udot @ p0) + xd[3]
+            )
+
+        return plane, set_plane, traj
+    # object_pose
+    poses = [np.zeros(6)] + [np.concatenate((w.offset, w.rotation)) for w in spec.waypoints]
+    traj = Trajectory(
+        [
+            Segment(poses[i], poses[i + 1], w.duration, w.hold, w.profile)
+            for i, w in enumerate(spec.waypoints)
+        ]
+    )
+    pose = ObjectPoseTask(obj, name="object_pose", **kw)
+    x, xd = np.zeros(6), np.zeros(6)
+
+    def set_pose(t: float) -> None:
+        traj.sample(t, x, xd)
+        R = pin.exp3(x[3:]) @ R0
+        twist = np.concatenate((xd[:3], _rotvec_rate(x[3:], xd[3:])))
+        pose.set_target(pin.SE3(R, p0 + x[:3]), twist)
+
+    return pose, set_pose, traj
+
+
+def build_controller(
+    scenario: Scenario, robot: Robot, task: Task, null_space: bool | None = None
+) -> Controller:
+    c = scenario.controller
+    constraints: list[Constraint] = [LoopClosure(robot, gain=c.closure_gain)]
+    if c.joint_limits:
+        constraints.append(JointPositionLimits(robot))
+    if c.velocity_limits:
+        constraints.append(VelocityLimits(robot))
+    tasks: list[Task] = [task]
+    if c.null_space if null_space is None else null_space:
+        tasks.append(JointLimitCriterion(robot, gain=c.null_space_gain, weight=c.null_space_weight))
+    try:
+        return Controller(
+            robot,
+            tasks,
+            constraints,
+            solver=c.solver,
+            dt=c.dt,
+            damping=c.damping,
+            on_conflict="soften" if c.on_conflict == "soften" else "raise",
+        )
+    except ValueError as exc:
+        raise ScenarioError(f"controller: {exc}") from None
+
+
+def run(
+    scenario: Scenario,
+    solver: str | None = None,
+    label: str | None = None,
+    null_space: bool | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunResult:
+    """Run a scenario (optionally with another solver, or with the null-space term on/off)."""
+    if solver is not None:
+        scenario = with_solver(scenario, solver)
+    robot, q = build_robot(scenario)
+    task, set_target, traj = build_task(scenario, robot)
+    controller = build_controller(scenario, robot, task, null_space)
+    n, steps, dt = robot.nq, scenario.steps, scenario.controller.dt
+    rec = {
+        "t": np.zeros(steps),
+        "q": np.zeros((steps, n)),
+        "qdot": np.zeros((steps, n)),
+        "task_error": np.zeros(steps),
+        "closure_position": np.zeros(steps),
+        "closure_rotation": np.zeros(steps),
+        "solve_time": np.zeros(steps),
+        "iterations": np.zeros(steps, dtype=np.int64),
+        "violation": np.zeros(steps),
+        "limit_margin": np.zeros(steps),
+    }
+    status_list: list[str] = []
+    status = "ok"
+    done = 0
+    q0 = q.copy()
+    try:
+        for k in range(steps):
+            set_target(k * dt)  # the reference at the step's start, with its velocity fed forward
+            res = controller.step(q)
+            q = res.q
+            rec["t"][k] = (k + 1) * dt
+            rec["q"][k] = q
+            rec["qdot"][k] = res.qdot
+            rec["task_error"][k] = task.error_norm()
+            rec["closure_position"][k] = res.closure_position_error
+            rec["closure_rotation"][k] = res.closure_rotation_error
+            rec["solve_time"][k] = res.solve_time
+            rec["iterations"][k] = res.iterations
+            rec["violation"][k] = res.violation
+            rec["limit_margin"][k] = res.limit_margin
+            status_list.append(res.status)
+            done = k + 1
+            if progress is not None:
+                progress(done, steps)
+    except KeyboardInterrupt:
+        status = f"interrupted at step {done}"
+    except QpctrlError as exc:
+        status = f"failed at step {done}: {type(exc).__name__}: {exc}"
+    result = RunResult(
+        scenario=scenario,
+        solver=scenario.controller.solver,
+        label=label or scenario.controller.solver,
+        joint_names=robot.joint_names,
+        lower=robot.lower,
+        upper=robot.upper,
+        step_status=status_list,
+        status=status,
+        q0=q0,
+        t=rec["t"][:done],
+        q=rec["q"][:done],
+        qdot=rec["qdot"][:done],
+        task_error=rec["task_error"][:done],
+        closure_position=rec["closure_position"][:done],
+        closure_rotation=rec["closure_rotation"][:done],
+        solve_time=rec["solve_time"][:done],
+        iterations=rec["iterations"][:done],
+        violation=rec["violation"][:done],
+        limit_margin=rec["limit_margin"][:done],
+    )
+    _closest(result, controller, task, traj)
+    return result
+
+
+def _closest(result: RunResult, controller: Controller, task: Task, traj: Trajectory) -> None:
+    """Warn when the final target is not reached, with the closest the run came."""
+    if not result.steps:
+        return
+    best = int(np.argmin(result.task_error))
+    result.closest = {"task_error": float(result.task_error[best]), "t": float(result.t[best])}
+    obj = getattr(task, "obj", None)
+    if obj is not None:
+        controller.chain.update(result.q[best])
+        obj.update(controller.chain)
+        result.closest["object_point"] = [float(v) for v in obj.position]
+    tol = result.scenario.checks.target_tolerance
+    if result.task_error[-1] > tol and result.t[-1] >= traj.duration - 1e-9:
+        result.warnings.append(
+            f"target not reached: final task error {result.task_error[-1]:.3g} > {tol:g}; closest "
+            f"{result.task_error[best]:.3g} at t = {result.t[best]:.2f} s"
+            + (
+                f", object point {np.round(result.closest['object_point'], 5).tolist()}"
+                if obj is not None
+                else ""
+            )
+        )
+
+
+def check(result: RunResult, reference: RunResult | None = None) -> dict[str, dict[str, Any]]:
+    """The scenario's checks on a run (and on the pseudoinverse run, for ``reference_violates``)."""
+    c = result.scenario.checks
+    checks: dict[str, dict[str, Any]] = {}
+    final = float(result.task_error[-1]) if result.steps else math.inf
+    checks["completed"] = {
+        "ok": result.status == "ok" and result.steps == result.scenario.steps,
+        "value": result.status,
+    }
+    checks["target_reached"] = {
+        "ok": final <= c.target_tolerance,
+        "value": final,
+        "limit": c.target_tolerance,
+    }
+    cp = float(result.closure_position.max(initial=0.0))
+    cr = float(result.closure_rotation.max(initial=0.0))
+    checks["closure_position"] = {
+        "ok": cp <= c.closure_position,
+        "value": cp,
+        "limit": c.closure_position,
+    }
+    checks["closure_rotation"] = {
+        "ok": cr <= c.closure_rotation,
+        "value": cr,
+        "limit": c.closure_rotation,
+    }
+    if result.solver != "reference":
+        checks["limit_violations"] = {
+            "ok": result.violations <= c.max_violations,
+            "value": result.violations,
+            "limit": c.max_violations,
+        }
+    if c.reference_violates:
+        ok = reference is not None and reference.violations > 0
+        checks["reference_violates"] = {
+            "ok": ok,
+            "value": None if reference is None else reference.violations,
+        }
+    result.checks = checks
+    return checks
+
+
+def save(result: RunResult, out: Path, stem: str = "trajectory") -> list[Path]:
+    """Write the trajectory as .npz and .csv under ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    if result.scenario.outputs.npz:
+        path = out / f"{stem}.npz"
+        np.savez(
+            path,
+            t=result.t,
+            q=result.q,
+            qdot=result.qdot,
+            task_error=result.task_error,
+            closure_position=result.closure_position,
+            closure_rotation=result.closure_rotation,
+            solve_time=result.solve_time,
+            iterations=result.iterations,
+            violation=result.violation,
+            limit_margin=result.limit_margin,
+            status=np.array(result.step_status, dtype=str),
+            joint_names=np.array(result.joint_names, dtype=str),
+            lower=result.lower,
+            upper=result.upper,
+            q0=result.q0,
+        )
+        paths.append(path)
+    if result.scenario.outputs.csv:
+        path = out / f"{stem}.csv"
+        with path.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(
+                ["t"] + [f"q:{n}" for n in result.joint_names] + [f"qdot:{n}" for n in result.joint_names]
+                + ["task_error", "closure_position", "closure_rotation", "solve_time_us", "iterations", "violation", "limit_margin", "status"]
+            )  # fmt: skip
+            for k in range(result.steps):
+                writer.writerow(
+                    [repr(float(result.t[k]))] + [repr(float(v)) for v in result.q[k]] + [repr(float(v)) for v in result.qdot[k]]
+                    + [repr(float(result.task_error[k])), repr(float(result.closure_position[k])), repr(float(result.closure_rotation[k])),
+                       repr(float(result.solve_time[k] * 1e6)), int(result.iterations[k]), repr(float(result.violation[k])),
+                       repr(float(result.limit_margin[k])), result.step_status[k]]
+                )  # fmt: skip
+        paths.append(path)
+    return paths
+
+
+def write_metrics(result: RunResult, out: Path, extra: dict[str, Any] | None = None) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "metrics.json"
+    data = result.metrics()
+    if extra:
+        data.update(extra)
+    path.write_text(json.dumps(data, indent=2, default=float))
+    return path
