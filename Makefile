@@ -5,7 +5,11 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.qpctrl-installed
 
-.PHONY: setup run test lint typecheck pytest bench clean
+.PHONY: setup run demo test lint typecheck pytest bench clean
+
+# Debian's Chromium for the browser tests (Playwright drives it; it cannot download its own here).
+CHROMIUM := /usr/bin/chromium
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -15,9 +19,19 @@ $(STAMP): pyproject.toml constraints.txt
 setup: $(STAMP)
 
 run: $(STAMP)
+	$(BIN)/python app.py
+
+demo: $(STAMP)
 	$(BIN)/qpctrl demo
 
-test: $(STAMP) lint typecheck pytest
+$(CHROMIUM):
+	$(SUDO) apt-get update
+	DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y chromium
+
+test: $(STAMP) $(CHROMIUM) lint typecheck pytest
+
+bench: $(STAMP)
+	$(BIN)/python bench/bench_step.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -30,7 +44,7 @@ typecheck: $(STAMP)
 	for f in qpctrl/*.py qpctrl/py.typed; do ln -s ../../$$f .typecheck/qpctrl/; done
 	for d in tasks constraints models scenarios; do ln -s ../../$$d .typecheck/qpctrl/$$d; done
 	MYPYPATH=.typecheck $(BIN)/mypy -p qpctrl
-	MYPYPATH=.typecheck $(BIN)/mypy tests
+	MYPYPATH=.typecheck:bench $(BIN)/mypy tests app.py bench
 
 pytest: $(STAMP)
 	$(BIN)/pytest

@@ -56,7 +56,13 @@ def _rotation(wxyz: np.ndarray) -> np.ndarray:
 class App:
     """The server, the scene, the panel and the control loop (a thread at ``rate`` Hz)."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8080, scenario: str = "point_to_point", rate: float = 100.0) -> None:
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        scenario: str = "point_to_point",
+        rate: float = 100.0,
+    ) -> None:
         if not (math.isfinite(rate) and 1.0 <= rate <= 1000.0):
             raise ValueError(f"--rate: expected a number of Hz in [1, 1000], got {rate!r}")
         self.rate = rate
@@ -89,7 +95,9 @@ class App:
                     else:
                         sc = replace(sc, model_options={})
             self.scenario = sc
-            self.mode = mode or next((m for m, (t, _) in MODES.items() if t == sc.task.type), "point to point")
+            self.mode = mode or next(
+                (m for m, (t, _) in MODES.items() if t == sc.task.type), "point to point"
+            )
             self.robot, self.q0 = runner.build_robot(sc)
             self.task, _, _ = runner.build_task(sc, self.robot)
             self.ghost_task, _, _ = runner.build_task(sc, self.robot)
@@ -110,7 +118,9 @@ class App:
         c = replace(
             c,
             joint_limits=self.gui_limits.value if hasattr(self, "gui_limits") else c.joint_limits,
-            velocity_limits=self.gui_velocity.value if hasattr(self, "gui_velocity") else c.velocity_limits,
+            velocity_limits=self.gui_velocity.value
+            if hasattr(self, "gui_velocity")
+            else c.velocity_limits,
             null_space=self.gui_null.value if hasattr(self, "gui_null") else c.null_space,
             solver=solver,
             on_conflict="soften",
@@ -139,24 +149,42 @@ class App:
         urdf = Path(self._tmp.name) / f"{self.robot.name}.urdf"
         self.robot.to_urdf(urdf)
         self.urdf_view = ViserUrdf(self.server, urdf, root_node_name="/robot")
-        self.ghost_view = ViserUrdf(self.server, urdf, root_node_name="/ghost", mesh_color_override=(0.6, 0.6, 0.9, 0.35))
+        self.ghost_view = ViserUrdf(
+            self.server, urdf, root_node_name="/ghost", mesh_color_override=(0.6, 0.6, 0.9, 0.35)
+        )
         self.ghost_view.show_visual = self.ghost_on
         self._urdf_names = list(self.urdf_view.get_actuated_joint_names())
         self._urdf_index = np.array([self.robot.joint_names.index(n) for n in self._urdf_names])
-        scene.add_box("/torso", color=(180, 180, 180), dimensions=(0.08, 0.16, 0.2), position=(-0.02, 0.0, 0.02))
+        scene.add_box(
+            "/torso",
+            color=(180, 180, 180),
+            dimensions=(0.08, 0.16, 0.2),
+            position=(-0.02, 0.0, 0.02),
+        )
         obj = self.task.obj  # type: ignore[attr-defined]
         p0 = obj.initial.translation
         width = float(np.linalg.norm(self._contact_distance()))
-        self.object_box = scene.add_box("/object", color=(230, 150, 40), dimensions=(0.04, max(width - 0.02, 0.02), 0.04), position=p0)
-        self.target_gizmo = scene.add_transform_controls("/target", scale=0.08, position=p0, wxyz=_wxyz(obj.initial.rotation))
+        self.object_box = scene.add_box(
+            "/object",
+            color=(230, 150, 40),
+            dimensions=(0.04, max(width - 0.02, 0.02), 0.04),
+            position=p0,
+        )
+        self.target_gizmo = scene.add_transform_controls(
+            "/target", scale=0.08, position=p0, wxyz=_wxyz(obj.initial.rotation)
+        )
         self.target_gizmo.on_update(self._on_target)
         self.plane_gizmo = None
         self.plane_mesh = None
         if isinstance(self.task, PointOnPlaneTask):
             u = self.task.normal
             R = self._frame_with_z(u)
-            self.plane_gizmo = scene.add_transform_controls("/plane", scale=0.1, position=p0, wxyz=_wxyz(R))
-            self.plane_mesh = scene.add_box("/plane/surface", color=(90, 160, 230), dimensions=(0.25, 0.25, 0.002), opacity=0.35)
+            self.plane_gizmo = scene.add_transform_controls(
+                "/plane", scale=0.1, position=p0, wxyz=_wxyz(R)
+            )
+            self.plane_mesh = scene.add_box(
+                "/plane/surface", color=(90, 160, 230), dimensions=(0.25, 0.25, 0.002), opacity=0.35
+            )
             self.plane_gizmo.on_update(self._on_plane)
             self.target_gizmo.visible = False
         self._draw()
@@ -165,7 +193,10 @@ class App:
         data = self.robot.model.createData()
         pin.framesForwardKinematics(self.robot.model, data, self.q0)
         a, b = self.robot.contacts or self.robot.loop_frames
-        return np.asarray(data.oMf[self.robot.frame_id(a)].translation - data.oMf[self.robot.frame_id(b)].translation)
+        return np.asarray(
+            data.oMf[self.robot.frame_id(a)].translation
+            - data.oMf[self.robot.frame_id(b)].translation
+        )
 
     @staticmethod
     def _frame_with_z(u: np.ndarray) -> np.ndarray:
@@ -235,7 +266,9 @@ class App:
         self.gui_play = gui.add_button("Pause")
         self.gui_step = gui.add_button("Step")
         self.gui_reset = gui.add_button("Reset")
-        self.gui_scenario = gui.add_dropdown("Scenario", scenario_spec.shipped(), initial_value="point_to_point")
+        self.gui_scenario = gui.add_dropdown(
+            "Scenario", scenario_spec.shipped(), initial_value="point_to_point"
+        )
         self.gui_load = gui.add_button("Load scenario")
         with gui.add_folder("Readouts"):
             self.gui_status = gui.add_text("Status", "", disabled=True)
@@ -247,17 +280,27 @@ class App:
             self.gui_message = gui.add_text("Message", "", disabled=True)
         self.gui_plot = gui.add_uplot(
             data=(np.zeros(2), np.zeros(2), np.zeros(2)),
-            series=(uplot.Series(label="t"), uplot.Series(label="q", stroke="blue"), uplot.Series(label="limit", stroke="red")),
+            series=(
+                uplot.Series(label="t"),
+                uplot.Series(label="q", stroke="blue"),
+                uplot.Series(label="limit", stroke="red"),
+            ),
             title="joint angles (rad)",
             aspect=1.6,
         )
-        self.gui_mode.on_update(lambda _: self._guarded(lambda: self.load(self.scenario.name, self.gui_mode.value)))
+        self.gui_mode.on_update(
+            lambda _: self._guarded(lambda: self.load(self.scenario.name, self.gui_mode.value))
+        )
         self.gui_solver.on_update(lambda _: self._guarded(self.rebuild_controllers))
         for box in (self.gui_limits, self.gui_velocity, self.gui_null):
             box.on_update(lambda _: self._guarded(self.rebuild_controllers))
         self.gui_ghost.on_update(lambda _: self._guarded(self._toggle_ghost))
-        self.gui_weight.on_update(lambda _: self._guarded(lambda: self.task.configure(weight=self.gui_weight.value)))
-        self.gui_gain.on_update(lambda _: self._guarded(lambda: self.task.configure(gain=self.gui_gain.value)))
+        self.gui_weight.on_update(
+            lambda _: self._guarded(lambda: self.task.configure(weight=self.gui_weight.value))
+        )
+        self.gui_gain.on_update(
+            lambda _: self._guarded(lambda: self.task.configure(gain=self.gui_gain.value))
+        )
         self.gui_play.on_click(lambda _: self._toggle_play())
         self.gui_step.on_click(lambda _: self._guarded(self.step_once))
         self.gui_reset.on_click(lambda _: self._guarded(self.reset))
@@ -267,7 +310,9 @@ class App:
         self._updating = True
         try:
             self.gui_mode.value = self.mode
-            self.gui_solver.value = self.controller.solver_name if hasattr(self, "controller") else SOLVERS[0]
+            self.gui_solver.value = (
+                self.controller.solver_name if hasattr(self, "controller") else SOLVERS[0]
+            )
         finally:
             self._updating = False
 
@@ -348,13 +393,19 @@ class App:
         self.gui_sigma.value = float(res.sigma_min_task)
         tol = self.scenario.checks.target_tolerance
         if self.task.error_norm() > 100 * tol and res.softened:
-            self.message = f"target out of reach: task error {self.task.error_norm():.3g} ({res.status})"
+            self.message = (
+                f"target out of reach: task error {self.task.error_norm():.3g} ({res.status})"
+            )
         self.gui_message.value = self.message
         if len(self.history_t) > 1:
             t = np.asarray(self.history_t)
             qs = np.asarray(self.history_q)
             j = int(np.argmin(np.minimum(qs[-1] - self.robot.lower, self.robot.upper - qs[-1])))
-            bound = self.robot.upper[j] if self.robot.upper[j] - qs[-1, j] < qs[-1, j] - self.robot.lower[j] else self.robot.lower[j]
+            bound = (
+                self.robot.upper[j]
+                if self.robot.upper[j] - qs[-1, j] < qs[-1, j] - self.robot.lower[j]
+                else self.robot.lower[j]
+            )
             self.gui_plot.data = (t, qs[:, j], np.full_like(t, bound))
             self.gui_plot.title = f"{self.robot.joint_names[j]} (closest to a limit) and its limit"
 
@@ -372,9 +423,13 @@ class App:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="qpctrl's browser UI (viser)")
-    parser.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
+    parser.add_argument(
+        "--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)"
+    )
     parser.add_argument("--port", type=int, default=8080)
-    parser.add_argument("--scenario", default="point_to_point", help="a shipped scenario or a .toml file")
+    parser.add_argument(
+        "--scenario", default="point_to_point", help="a shipped scenario or a .toml file"
+    )
     parser.add_argument("--rate", type=float, default=100.0, help="control loop rate (Hz)")
     args = parser.parse_args(argv)
     try:

@@ -125,7 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if name not in best or float(row["median_us"]) < float(best[name]["median_us"]):  # type: ignore[arg-type]
                     best[name] = row
     rows = [best[name] for name, _ in runs]
-    placo = next((r["median_us"] for r in rows if r["name"] == "placo"), float("nan"))
+    placo = float(next((r["median_us"] for r in rows if r["name"] == "placo"), float("nan")))  # type: ignore[arg-type]
     pink = [r for r in rows if str(r["name"]).startswith("pink/") and r["status"] == "ok"]
     pink_best = min(pink, key=lambda r: float(r["median_us"])) if pink else None  # type: ignore[arg-type]
     pink_us = float(pink_best["median_us"]) if pink_best else float("nan")  # type: ignore[arg-type]

@@ -62,7 +62,9 @@ def _unit(direction: Sequence[float] | np.ndarray, name: str = "direction") -> n
     return d / n
 
 
-def rotation(direction: Sequence[float] | np.ndarray, point: Sequence[float] | np.ndarray) -> Vector:
+def rotation(
+    direction: Sequence[float] | np.ndarray, point: Sequence[float] | np.ndarray
+) -> Vector:
     """Zero-pitch twist: unit rotation about the line through ``point`` along ``direction``
     (eq. 25 of 001, ε₀ = [p × s; s] in our [v_O; ω] layout)."""
     s, p = _unit(direction), np.asarray(point, dtype=float).reshape(3)
@@ -95,7 +97,9 @@ def couple(direction: Sequence[float] | np.ndarray) -> Vector:
     return np.concatenate((np.zeros(3), _unit(direction)))
 
 
-def reciprocal_product(twist: Sequence[float] | np.ndarray, wrench: Sequence[float] | np.ndarray) -> float:
+def reciprocal_product(
+    twist: Sequence[float] | np.ndarray, wrench: Sequence[float] | np.ndarray
+) -> float:
     """T ∘ W = v_O · f + ω · m_O (eq. 26 of 001): the power of the wrench on the twist."""
     return float(np.dot(np.asarray(twist, dtype=float), np.asarray(wrench, dtype=float)))
 
@@ -106,7 +110,9 @@ def twist_at(twist: Sequence[float] | np.ndarray, point: Sequence[float] | np.nd
     return np.concatenate((t[:3] + np.cross(t[3:], np.asarray(point, float)), t[3:]))
 
 
-def twist_from(twist_p: Sequence[float] | np.ndarray, point: Sequence[float] | np.ndarray) -> Vector:
+def twist_from(
+    twist_p: Sequence[float] | np.ndarray, point: Sequence[float] | np.ndarray
+) -> Vector:
     """Inverse of :func:`twist_at`: Plücker [v_O; ω] from [v_p; ω] given at ``point``."""
     t = np.asarray(twist_p, dtype=float)
     return np.concatenate((t[:3] - np.cross(t[3:], np.asarray(point, float)), t[3:]))
@@ -153,7 +159,11 @@ class Screw:
 
 
 def _describe(
-    direction_part: np.ndarray, moment_part: np.ndarray, vector: np.ndarray, kinds: tuple[str, str, str], rtol: float
+    direction_part: np.ndarray,
+    moment_part: np.ndarray,
+    vector: np.ndarray,
+    kinds: tuple[str, str, str],
+    rtol: float,
 ) -> Screw:
     nd, nm = float(np.linalg.norm(direction_part)), float(np.linalg.norm(moment_part))
     scale = max(nd, nm)
@@ -360,7 +370,9 @@ def principal_twists(system: np.ndarray, rtol: float = RTOL) -> PrincipalBasis:
     Ct = Vt[sv_full <= tol].T  # coefficients of the translations
     Cr = Vt[sv_full > tol].T  # complement: independent ω
     trans = _orth(Bv @ Ct, rtol)
-    translations = tuple(describe_twist(np.concatenate((trans[:, j], np.zeros(3)))) for j in range(trans.shape[1]))
+    translations = tuple(
+        describe_twist(np.concatenate((trans[:, j], np.zeros(3)))) for j in range(trans.shape[1])
+    )
     if Cr.shape[1] == 0:
         return PrincipalBasis(translations, ())
     Om, V = Bw @ Cr, Bv @ Cr  # ω and v of the rotating part
@@ -437,7 +449,16 @@ def joint_axes(robot: Robot, q: np.ndarray) -> list[JointAxis]:
             out.append(JointAxis(int(jm.idx_q), str(model.names[j]), False, s, point, twist))
         else:
             s = R @ v_loc / np.linalg.norm(v_loc)
-            out.append(JointAxis(int(jm.idx_q), str(model.names[j]), True, s, p.copy(), np.concatenate((s, np.zeros(3)))))
+            out.append(
+                JointAxis(
+                    int(jm.idx_q),
+                    str(model.names[j]),
+                    True,
+                    s,
+                    p.copy(),
+                    np.concatenate((s, np.zeros(3))),
+                )
+            )
     out.sort(key=lambda a: a.index)
     return out
 
@@ -616,7 +637,9 @@ def _sample_configurations(robot: Robot, samples: int, seed: int) -> list[np.nda
     return [chain.robot.q_grasp.copy() for chain in closed_samples(robot, samples, seed)]
 
 
-def mobility_gogu(robot: Robot, samples: int = 10, seed: int = 0, rtol: float = RTOL) -> GoguMobility:
+def mobility_gogu(
+    robot: Robot, samples: int = 10, seed: int = 0, rtol: float = RTOL
+) -> GoguMobility:
     """Gogu's method (eq. 19-23 of 001) at the random closed configurations of
     :func:`qpctrl.analysis.closed_samples` (same seed, same configurations as the rank method)."""
     per = tuple(gogu_at(robot, q, rtol) for q in _sample_configurations(robot, samples, seed))
@@ -646,7 +669,9 @@ def screw_at(robot: Robot, q: np.ndarray, rtol: float = RTOL) -> ScrewSample:
     dof = cs.T_obj.shape[1]
     ch = cs.chains
     internal = (len(ch.a) - dT[0]) + (len(ch.b) - dT[1]) + len(ch.common)
-    return ScrewSample(dT, (cs.W_a.shape[1], cs.W_b.shape[1]), cs.W_c.shape[1], dof, internal, dof + internal)
+    return ScrewSample(
+        dT, (cs.W_a.shape[1], cs.W_b.shape[1]), cs.W_c.shape[1], dof, internal, dof + internal
+    )
 
 
 @dataclass(frozen=True)
@@ -671,7 +696,9 @@ class ScrewMobility:
                 "per_sample": [[s.object_dof, s.mobility] for s in self.samples]}  # fmt: skip
 
 
-def mobility_screw(robot: Robot, samples: int = 10, seed: int = 0, rtol: float = RTOL) -> ScrewMobility:
+def mobility_screw(
+    robot: Robot, samples: int = 10, seed: int = 0, rtol: float = RTOL
+) -> ScrewMobility:
     """Screw theory (eq. 24-32 of 001) at the configurations of :func:`mobility_gogu`."""
     per = tuple(screw_at(robot, q, rtol) for q in _sample_configurations(robot, samples, seed))
     best = max(per, key=lambda s: (s.object_dof, -s.mobility))
@@ -692,7 +719,10 @@ class Mobility:
 
     @property
     def agree(self) -> bool:
-        return len({self.cgk.mobility, self.rank.mobility, self.gogu.mobility, self.screw.mobility}) == 1
+        return (
+            len({self.cgk.mobility, self.rank.mobility, self.gogu.mobility, self.screw.mobility})
+            == 1
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return {"cgk": self.cgk.to_dict(), "rank": self.rank.to_dict(), "gogu": self.gogu.to_dict(),
@@ -742,7 +772,9 @@ class MotionMode:
         }
 
 
-def motion_mode(robot: Robot, q: np.ndarray | None = None, rtol: float = RTOL, tol: float = 1e-9) -> MotionMode:
+def motion_mode(
+    robot: Robot, q: np.ndarray | None = None, rtol: float = RTOL, tol: float = 1e-9
+) -> MotionMode:
     """Motion mode of the held object at ``q`` (default: the grasp configuration).
 
     Each 5-DOF NAO arm's reciprocal is a 1-system, the pure force ζ₀ᵢ along the line through its U-joint
