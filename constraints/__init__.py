@@ -4,5 +4,13 @@ from .base import Constraint
 from .closure import LoopClosure
 from .half_space import LinkHalfSpace
 from .limits import JointPositionLimits, VelocityLimits
+from .singularity import SingularityBarrier
 
-__all__ = ["Constraint", "JointPositionLimits", "LinkHalfSpace", "LoopClosure", "VelocityLimits"]
+__all__ = [
+    "Constraint",
+    "JointPositionLimits",
+    "LinkHalfSpace",
+    "LoopClosure",
+    "SingularityBarrier",
+    "VelocityLimits",
+]

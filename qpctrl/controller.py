@@ -96,6 +96,23 @@ class StepResult:
         return max(0.0, -self.limit_margin, speed)
 
     @property
+    def singularity_measures(self) -> dict[str, float]:
+        """Distance-like singularity measures (001 §5) at the step's start: σ_min of each arm's
+        Jacobian (its own columns of J_c; limb singularities), σ_min of J_c (the loop's rank), σ_min of
+        the task rows. Computed when read."""
+        c = self._controller
+        where, rows = self._layout[1]
+        J_c = self._view(where)[rows]
+        out = {
+            f"limb_{name}": _sigma_min(J_c[:, cols])
+            for name, cols in c._chain_columns.items()
+            if len(cols)
+        }
+        out["constraint"] = _sigma_min(J_c)
+        out["task"] = self.sigma_min_task
+        return out
+
+    @property
     def closure_error(self) -> np.ndarray:
         """The closure error [p_A − p_B; log₃(R_A R_Bᵀ)] (m, rad; frame-0 axes) at the step's start."""
         return np.array(self._view("closure"))
@@ -251,6 +268,13 @@ class Controller:
         self._layout_key: int | None = None
         self._solver_revision = 0
         self._names = robot.joint_names
+        from qpctrl.screws import loop_chains
+
+        chains = loop_chains(robot)
+        self._chain_columns = {
+            "a": np.array(chains.a, dtype=int),
+            "b": np.array(chains.b, dtype=int),
+        }
         self._last_q: np.ndarray | None = None
         self._inside = False  # the last q produced was inside its limits: the bounds cannot cross
         self.solver_name = ""

@@ -302,18 +302,6 @@ def intersection(a: np.ndarray, b: np.ndarray, rtol: float = RTOL) -> np.ndarray
     return span(Qa @ null[:, : Qa.shape[1]].T, rtol=rtol)
 
 
-def gap(a: np.ndarray, b: np.ndarray, rtol: float = RTOL) -> float:
-    """σ_min of [Q_a Q_b] (orthonormal bases side by side): √(1 − cos θ) for the smallest principal
-    angle θ between the two systems, 0 iff they share a screw (in Plücker coordinates about O)."""
-    Qa, Qb = span(a, rtol=rtol), span(b, rtol=rtol)
-    if Qa.shape[1] == 0 or Qb.shape[1] == 0:
-        return 1.0
-    sv = np.linalg.svd(np.hstack((Qa, Qb)), compute_uv=False)
-    if Qa.shape[1] + Qb.shape[1] > 6:
-        return 0.0
-    return float(sv[-1])
-
-
 def complement(sub: np.ndarray, whole: np.ndarray, rtol: float = RTOL) -> np.ndarray:
     """Orthonormal basis of the part of ``whole`` orthogonal to ``sub`` (in Plücker coordinates)."""
     Qw = span(whole, rtol=rtol)
@@ -363,7 +351,7 @@ def principal_twists(system: np.ndarray, rtol: float = RTOL) -> PrincipalBasis:
     if k == 0:
         return PrincipalBasis((), ())
     Bv, Bw = B[:3], B[3:]
-    U, sv, Vt = np.linalg.svd(Bw, full_matrices=True)
+    _, sv, Vt = np.linalg.svd(Bw, full_matrices=True)
     sv_full = np.zeros(k)
     sv_full[: sv.size] = sv
     tol = rtol * max(1.0, float(sv[0]) if sv.size else 0.0)
@@ -494,6 +482,26 @@ def loop_chains(robot: Robot) -> LoopChains:
     return LoopChains(tuple(sorted(sa - sb)), tuple(sorted(sb - sa)), tuple(sorted(sa & sb)))
 
 
+def closed_configuration(
+    robot: Robot, q: np.ndarray, tol: float = 1e-9
+) -> tuple[Robot, np.ndarray]:
+    """``(robot, q)`` if the loop closes at ``q`` (‖log₆(ᴮM_A)‖ ≤ ``tol``), else the robot with the
+    grasp re-taken at q and its ``q_grasp`` (for the passive-grasp model the grasp joints are then 0).
+
+    The screws of the arms do not depend on the grasp, but those of passive grasp joints do, so every
+    screw computation here is made on a closed configuration.
+    """
+    qv = robot.check_configuration(q)
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, qv)
+    fa, fb = (robot.frame_id(n) for n in robot.loop_frames)
+    err = float(np.linalg.norm(pin.log6(data.oMf[fb].actInv(data.oMf[fa])).vector))
+    if err <= tol:
+        return robot, qv
+    held = robot.grasp(qv)
+    return held, held.q_grasp.copy()
+
+
 @dataclass(frozen=True)
 class ChainScrews:
     """The screw systems of the closed chain at one configuration (orthonormal bases, Plücker about O).
@@ -502,8 +510,10 @@ class ChainScrews:
     chains (eq. 27, 29-30), i.e. Gogu's operational spaces E_1, E_2; ``W_a``, ``W_b`` their
     reciprocal wrench systems W_r, W_l (eq. 27, 31); ``W_c`` the constraint wrench system
     W^c = W_r ⊕ W_l (eq. 28, 32); ``T_obj`` the object's twist system, reciprocal to W^c (eq. 28).
+    ``robot`` and ``q`` are the closed configuration they were computed at.
     """
 
+    robot: Robot
     q: np.ndarray
     chains: LoopChains
     twists: np.ndarray
@@ -516,9 +526,15 @@ class ChainScrews:
     rtol: float = RTOL
 
 
-def chain_screws(robot: Robot, q: np.ndarray, rtol: float = RTOL) -> ChainScrews:
-    """All the screw systems of 001 §4.4.1 at ``q`` (any q: the grasp is re-taken there, and the
-    screws do not depend on where the grasp frame is)."""
+def chain_screws(
+    robot: Robot, q: np.ndarray, rtol: float = RTOL, close: bool = True
+) -> ChainScrews:
+    """All the screw systems of 001 §4.4.1 at ``q`` (where the loop does not close at q, the grasp is
+    re-taken there: :func:`closed_configuration`; ``close=False`` skips that, for generic counts)."""
+    if close:
+        robot, q = closed_configuration(robot, q)
+    else:
+        q = robot.check_configuration(q)
     chains = loop_chains(robot)
     T = joint_twists(robot, q)
     T_a = span(T[:, list(chains.a)], rtol=rtol)
@@ -526,6 +542,7 @@ def chain_screws(robot: Robot, q: np.ndarray, rtol: float = RTOL) -> ChainScrews
     W_a, W_b = reciprocal(T_a, rtol), reciprocal(T_b, rtol)
     W_c = span(W_a, W_b, rtol=rtol)
     return ChainScrews(
+        robot=robot,
         q=np.array(q, dtype=float),
         chains=chains,
         twists=T,
@@ -560,7 +577,7 @@ class CGKMobility:
 def mobility_cgk(robot: Robot) -> CGKMobility:
     """n = l − Σ c_j (eq. 14): one loop of ``len(robot.loop_rows)`` constraints (10 − 6 = 4 for the
     NAO, eq. 15). CGK counts, it does not look at the geometry: it is wrong for overconstrained loops."""
-    robot.loop_frames  # an open chain has no loop: ValueError
+    _ = robot.loop_frames  # an open chain has no loop: ValueError
     c = (len(robot.loop_rows),)
     return CGKMobility(robot.name, robot.nq, len(c), c, robot.nq - sum(c))
 
@@ -607,6 +624,7 @@ def gogu_at(robot: Robot, q: np.ndarray, rtol: float = RTOL) -> GoguSample:
     the exact intersection at q (it is the object's twist system, seldom spanned by coordinate
     directions).
     """
+    robot, q = closed_configuration(robot, q)
     chains = loop_chains(robot)
     T = joint_twists(robot, q)
     E1, E2 = T[:, list(chains.a)], T[:, list(chains.b)]
@@ -633,8 +651,8 @@ class GoguMobility:
                 "per_sample": [s.mobility for s in self.samples]}  # fmt: skip
 
 
-def _sample_configurations(robot: Robot, samples: int, seed: int) -> list[np.ndarray]:
-    return [chain.robot.q_grasp.copy() for chain in closed_samples(robot, samples, seed)]
+def _sample_configurations(robot: Robot, samples: int, seed: int) -> list[tuple[Robot, np.ndarray]]:
+    return [(c.robot, c.robot.q_grasp.copy()) for c in closed_samples(robot, samples, seed)]
 
 
 def mobility_gogu(
@@ -642,7 +660,7 @@ def mobility_gogu(
 ) -> GoguMobility:
     """Gogu's method (eq. 19-23 of 001) at the random closed configurations of
     :func:`qpctrl.analysis.closed_samples` (same seed, same configurations as the rank method)."""
-    per = tuple(gogu_at(robot, q, rtol) for q in _sample_configurations(robot, samples, seed))
+    per = tuple(gogu_at(r, q, rtol) for r, q in _sample_configurations(robot, samples, seed))
     best = min(per, key=lambda s: s.mobility)
     return GoguMobility(robot.name, robot.nq, best.dim_E, best.dim_intersection, best.mobility, per)
 
@@ -700,7 +718,7 @@ def mobility_screw(
     robot: Robot, samples: int = 10, seed: int = 0, rtol: float = RTOL
 ) -> ScrewMobility:
     """Screw theory (eq. 24-32 of 001) at the configurations of :func:`mobility_gogu`."""
-    per = tuple(screw_at(robot, q, rtol) for q in _sample_configurations(robot, samples, seed))
+    per = tuple(screw_at(r, q, rtol) for r, q in _sample_configurations(robot, samples, seed))
     best = max(per, key=lambda s: (s.object_dof, -s.mobility))
     return ScrewMobility(
         robot.name, robot.nq, best.dim_T, best.dim_W, best.dim_W_c, best.object_dof, best.internal,

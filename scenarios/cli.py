@@ -3,6 +3,8 @@
 - ``qpctrl run SCENARIO [--solver NAME|reference] [--out DIR] [--set key=value ...] [--quiet]``
 - ``qpctrl compare SCENARIO --solvers a,b,... [--set key=value ...] [--out DIR] [--quiet]``
 - ``qpctrl list``: the shipped scenarios, the models and the solvers installed here
+- ``qpctrl analyze [--model NAME] [--q name=value ...] [--scheme q1,q2,q3,q7] [--json]``: the closed
+  chain's mobility four ways, motion mode, singularities and actuation-scheme table
 - ``qpctrl demo``: the NAO closed chain's mobility and the verdicts on two actuation schemes
 
 Exit codes: 0 ok, 1 the run failed its checks (or was interrupted, or a solver failed), 2 bad input.
@@ -194,6 +196,44 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def cmd_analyze(args: argparse.Namespace) -> int:
+    """``qpctrl analyze``: mobility four ways, motion mode, singularities, actuation schemes."""
+    import json
+
+    from qpctrl.report import analyze, format_report
+
+    if args.model not in available():
+        raise scenario_spec.ScenarioError(
+            f"--model: unknown model {args.model!r}; available: {', '.join(available())}"
+        )
+    robot = load(args.model)
+    q = robot.q_grasp.copy()
+    for item in args.q:
+        if "=" not in item:
+            raise scenario_spec.ScenarioError(f"--q: expected name=value, got {item!r}")
+        name, raw = item.split("=", 1)
+        try:
+            value = float(raw)
+        except ValueError:
+            raise scenario_spec.ScenarioError(
+                f"--q {name}: expected a number (rad), got {raw!r}"
+            ) from None
+        if name not in robot.joint_names:
+            raise scenario_spec.ScenarioError(
+                f"--q: unknown joint {name!r}; joints of {args.model}: {', '.join(robot.joint_names)}"
+            )
+        q[robot.joint_names.index(name)] = value
+    scheme = [s.strip() for s in args.scheme.split(",")] if args.scheme else None
+    if args.samples < 1:
+        raise scenario_spec.ScenarioError(f"--samples: expected ≥ 1, got {args.samples}")
+    try:
+        report = analyze(robot, q=q, scheme=scheme, samples=args.samples, seed=args.seed)
+    except (KeyError, ValueError) as exc:
+        raise scenario_spec.ScenarioError(f"analyze: {exc}") from None
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0
+
+
 def cmd_list(_: argparse.Namespace) -> int:
     print("scenarios:")
     for name in scenario_spec.shipped():
@@ -241,6 +281,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_cmp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p_cmp.add_argument("--out", help="also write each run's trajectory here")
     p_cmp.add_argument("--quiet", action="store_true")
+    p_an = sub.add_parser(
+        "analyze", help="mobility four ways, motion mode, singularities, actuation schemes"
+    )
+    p_an.add_argument("--model", default="nao_t14")
+    p_an.add_argument(
+        "--q",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="joint value (rad); default: the model's grasp posture",
+    )
+    p_an.add_argument("--scheme", help="actuated joints, e.g. q1,q2,q3,q7 or joint names")
+    p_an.add_argument(
+        "--samples", type=int, default=5, help="random closed configurations for the generic ranks"
+    )
+    p_an.add_argument("--seed", type=int, default=0)
+    p_an.add_argument("--json", action="store_true", help="all of it as JSON")
     sub.add_parser("list", help="shipped scenarios, models, solvers installed")
     sub.add_parser("models", help="the shipped models")
     try:
@@ -257,6 +314,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_run(args)
         if args.command == "compare":
             return cmd_compare(args)
+        if args.command == "analyze":
+            return cmd_analyze(args)
         if args.command in ("list", "models"):
             return cmd_list(args)
     except scenario_spec.ScenarioError as exc:

@@ -21,7 +21,13 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.constraints import Constraint, JointPositionLimits, LoopClosure, VelocityLimits
+from qpctrl.constraints import (
+    Constraint,
+    JointPositionLimits,
+    LoopClosure,
+    SingularityBarrier,
+    VelocityLimits,
+)
 from qpctrl.controller import Controller
 from qpctrl.errors import QpctrlError
 from qpctrl.models import Robot, load
@@ -243,6 +249,8 @@ def build_controller(
         constraints.append(JointPositionLimits(robot))
     if c.velocity_limits:
         constraints.append(VelocityLimits(robot))
+    if c.singularity_barrier > 0.0:
+        constraints.append(SingularityBarrier(robot, threshold=c.singularity_barrier))
     tasks: list[Task] = [task]
     if c.null_space if null_space is None else null_space:
         tasks.append(JointLimitCriterion(robot, gain=c.null_space_gain, weight=c.null_space_weight))

@@ -22,6 +22,7 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     null_space_weight = 1e-3
     closure_gain = 1.0
     on_conflict = "raise"             # or "soften"
+    singularity_barrier = 0.0         # > 0: keep σ_min of each arm's Jacobian above this
 
     [task]
     type = "point_to_point"           # point_on_plane | point_to_point | object_pose
@@ -111,6 +112,7 @@ class ControllerSpec:
     null_space_weight: float = 1e-3
     closure_gain: float = 1.0
     on_conflict: str = "raise"
+    singularity_barrier: float = 0.0  #: σ_min threshold of each arm's Jacobian; 0 = no barrier
 
 
 @dataclass(frozen=True)
