@@ -440,9 +440,12 @@ class Controller:
             np.minimum(qdot, qp.ub, out=qdot)
         q_next = qdot * dt
         q_next += q
-        if not math.isfinite(q_next.dot(q_next)):  # a NaN or inf q̇ never leaves the controller
+        with np.errstate(over="ignore", invalid="ignore"):
+            finite = math.isfinite(q_next.dot(q_next))
+        if not finite:  # a NaN or inf q̇, or a diverging q, never leaves the controller
             raise SolverError(
-                f"solver {self.solver_name} returned a non-finite q̇: {qdot}",
+                f"solver {self.solver_name} returned a q̇ whose step is not finite (NaN, inf or a "
+                f"diverging q, |q| > 1e150): {qdot}",
                 self.solver_name,
                 sol.status,
             )

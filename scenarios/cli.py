@@ -95,20 +95,22 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = scenario_spec.load(args.scenario, args.set)
     solver = args.solver or scenario.controller.solver
     if solver != "reference" and solver not in available_solvers():
+        where = "--solver" if args.solver else "controller.solver"
         raise scenario_spec.ScenarioError(
-            f"--solver: unknown solver {solver!r}; available: {', '.join([*available_solvers(), 'reference'])}"
+            f"{where}: unknown solver {solver!r}; available: {', '.join([*available_solvers(), 'reference'])}"
         )
     out = Path(args.out) if args.out else Path("out") / scenario.name / solver
     main_label = "qp" if solver != "reference" else "reference"
     result = _run_one(scenario, solver, main_label, args.quiet)
     comparisons = []
-    if scenario.outputs.compare_reference and solver != "reference":
+    interrupted = result.status.startswith("interrupted")  # Ctrl-C stops the command, not one run
+    if scenario.outputs.compare_reference and solver != "reference" and not interrupted:
         comparisons.append(_run_one(scenario, "reference", "pseudo", args.quiet, null_space=False))
         comparisons.append(
             _run_one(scenario, "reference", "joint limit motion", args.quiet, null_space=True)
         )
     pseudo = next((c for c in comparisons if c.label == "pseudo"), None)
-    if scenario.checks.reference_violates and pseudo is None:
+    if scenario.checks.reference_violates and pseudo is None and not interrupted:
         pseudo = _run_one(scenario, "reference", "pseudo", args.quiet, null_space=False)
         comparisons.append(pseudo)
     check(result, pseudo)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import platform
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -140,7 +139,7 @@ def build_robot(scenario: Scenario) -> tuple[Robot, np.ndarray]:
             f"model: bad options {scenario.model_options} for {scenario.model!r}: {exc}"
         ) from None
     names = robot.joint_names
-    q = robot.q_grasp.copy() if not scenario.initial else np.zeros(robot.nq)
+    q = robot.q_grasp.copy()  # joints the scenario does not name keep the model's grasp posture
     for name, value in scenario.initial.items():
         if name not in names:
             import difflib
@@ -347,26 +346,39 @@ def run(
 
 
 def _closest(result: RunResult, controller: Controller, task: Task, traj: Trajectory) -> None:
-    """Warn when the final target is not reached, with the closest the run came."""
+    """Warn when the final target is not reached, with the closest the run came to it (the task's
+    error against its final target, at every step's configuration)."""
     if not result.steps:
         return
-    best = int(np.argmin(result.task_error))
-    result.closest = {"task_error": float(result.task_error[best]), "t": float(result.t[best])}
+    final_task_error = float(task.error_norm())
     obj = getattr(task, "obj", None)
-    if obj is not None:
-        controller.chain.update(result.q[best])
+    if obj is None:
+        return
+    distances = np.empty(result.steps)
+    points = np.empty((result.steps, 3))
+    target = getattr(task, "target", None)
+    for k, q in enumerate(result.q):
+        controller.chain.update(q)
         obj.update(controller.chain)
-        result.closest["object_point"] = [float(v) for v in obj.position]
+        points[k] = obj.position
+        if isinstance(task, PointOnPlaneTask):
+            distances[k] = abs(task.offset - float(task.normal @ obj.position))
+        elif isinstance(target, pin.SE3):
+            distances[k] = float(np.linalg.norm(target.translation - obj.position))
+        else:
+            distances[k] = float(np.linalg.norm(np.asarray(target) - obj.position))
+    best = int(np.argmin(distances))
+    result.closest = {
+        "distance_to_final_target": float(distances[best]),
+        "t": float(result.t[best]),
+        "object_point": [float(v) for v in points[best]],
+    }
     tol = result.scenario.checks.target_tolerance
-    if result.task_error[-1] > tol and result.t[-1] >= traj.duration - 1e-9:
+    if final_task_error > tol and result.t[-1] >= traj.duration - 1e-9:
         result.warnings.append(
-            f"target not reached: final task error {result.task_error[-1]:.3g} > {tol:g}; closest "
-            f"{result.task_error[best]:.3g} at t = {result.t[best]:.2f} s"
-            + (
-                f", object point {np.round(result.closest['object_point'], 5).tolist()}"
-                if obj is not None
-                else ""
-            )
+            f"target not reached: final task error {final_task_error:.3g} > {tol:g}; closest to the "
+            f"final target: {distances[best]:.3g} m at t = {result.t[best]:.2f} s, object point "
+            f"{np.round(points[best], 5).tolist()}"
         )
 
 
@@ -374,13 +386,13 @@ def check(result: RunResult, reference: RunResult | None = None) -> dict[str, di
     """The scenario's checks on a run (and on the pseudoinverse run, for ``reference_violates``)."""
     c = result.scenario.checks
     checks: dict[str, dict[str, Any]] = {}
-    final = float(result.task_error[-1]) if result.steps else math.inf
+    final = float(result.task_error[-1]) if result.steps else None
     checks["completed"] = {
         "ok": result.status == "ok" and result.steps == result.scenario.steps,
         "value": result.status,
     }
     checks["target_reached"] = {
-        "ok": final <= c.target_tolerance,
+        "ok": final is not None and final <= c.target_tolerance,
         "value": final,
         "limit": c.target_tolerance,
     }

@@ -193,7 +193,11 @@ def load(name_or_path: str | Path, sets: list[str] | None = None) -> Scenario:
     """Read, override (``--set key=value``, dotted keys) and validate a scenario."""
     path = find(name_or_path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     for item in sets or []:
@@ -326,6 +330,11 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
     if controller.on_conflict not in ("raise", "soften"):
         raise ScenarioError(
             f"controller.on_conflict: expected 'raise' or 'soften', got {controller.on_conflict!r}"
+        )
+    if duration / controller.dt > 1e7:
+        raise ScenarioError(
+            f"controller.dt: {controller.dt!r} s gives {duration / controller.dt:.3g} steps over "
+            f"{duration} s; expected at most 1e7 steps"
         )
     checks = _section("checks", data.get("checks", {}), ChecksSpec)
     outputs = _section("outputs", data.get("outputs", {}), OutputsSpec)

@@ -1,0 +1,842 @@
+"""``qpctrl run|compare|list`` end to end (scenarios/cli.py, runner.py, plots.py).
+
+Every shipped scenario is run headless on a short horizon (``--set duration=...``) and its outputs
+are checked from the files alone: the closure (distance and angle of the two loop frames), the
+limits (q within [lower, upper], |q̇| ≤ the model's velocity limits) and the target (the held
+object's frame carried rigidly by the loop frames from the start) are recomputed here with pinocchio
+at the NPZ's configurations; the CSV is read back and compared with the NPZ to the last bit; the PNG
+figures are read back and must show curves. Bad scenario files and overrides exit 2 with a message
+naming the field and write nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import matplotlib.image
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+import pytest
+
+from qpctrl.controller import Controller, StepResult
+from qpctrl.models import Robot, available, load
+from qpctrl.qp import QP, DaqpDirect, Solution, available_solvers
+from qpctrl.scenarios import runner, spec
+from qpctrl.scenarios.cli import main
+
+Array = npt.NDArray[np.float64]
+
+pytestmark = [  # qpsolvers' "exited with status ...", osqp's notices
+    pytest.mark.filterwarnings("ignore::UserWarning"),
+    pytest.mark.filterwarnings("ignore::PendingDeprecationWarning"),
+]
+
+#: shipped scenario -> (--set duration, [(a time at which its reference rests on a waypoint, which)])
+SHORT: dict[str, tuple[float, list[tuple[float, int]]]] = {
+    "point_to_point": (2.3, [(2.3, 0)]),  # 2 s move + 2 s hold
+    "point_to_point_limits": (2.3, [(2.3, 0)]),  # 2 s move + 2 s hold
+    "point_on_plane": (1.8, [(1.8, 0)]),  # 1.5 s move + 1.5 s hold
+    "point_on_plane_tilting": (4.2, [(1.0, 0), (2.5, 1), (4.2, 2)]),  # 1 + 1.5 + 1.5 s, 1 s hold
+    "passive_grasp_6dof": (1.8, [(1.8, 0)]),  # 1.5 s move + 0.5 s hold
+    "benchmark": (2.6, [(2.5, 0)]),  # the first 1 s move and its 1.5 s hold
+    # the barrier stops the first move short of its target (by design): the whole run, back home
+    "limb_singularity": (5.0, [(5.0, 1)]),
+}
+LINE_COLOURS = {  # matplotlib's tab: colours the plots use for the QP, "pseudo", "joint limit motion"
+    "qp": (0.1216, 0.4667, 0.7059),
+    "pseudo": (0.8392, 0.1529, 0.1569),
+    "joint limit motion": (0.1725, 0.6275, 0.1725),
+}
+CLOSURE_M = 1e-6  # 0.001 mm
+CLOSURE_RAD = 1e-5
+LIMIT_TOL = 1e-9  # runner.VIOLATION_TOL
+
+
+# -- running the command line ---------------------------------------------------------------------
+@dataclass
+class Cli:
+    code: int
+    out: str
+    err: str
+
+
+def cli(argv: Sequence[str]) -> Cli:
+    """``qpctrl ARGV`` in this process, with its exit code, stdout and stderr."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(list(argv))
+    return Cli(code, out.getvalue(), err.getvalue())
+
+
+def sets(*items: str) -> list[str]:
+    """``--set`` options."""
+    return [arg for item in items for arg in ("--set", item)]
+
+
+def run_args(scenario: str, out: Path, *overrides: str, quiet: bool = True) -> list[str]:
+    args = ["run", scenario, "--out", str(out), *sets(*overrides)]
+    return [*args, "--quiet"] if quiet else args
+
+
+@dataclass
+class ShippedRun:
+    name: str
+    out: Path
+    result: Cli
+
+
+_RUNS: dict[str, ShippedRun] = {}
+
+
+def shipped_run(name: str, factory: pytest.TempPathFactory) -> ShippedRun:
+    """``qpctrl run NAME --set duration=...`` once per session (several tests read its outputs)."""
+    if name not in _RUNS:
+        out = factory.mktemp(name)
+        _RUNS[name] = ShippedRun(name, out, cli(run_args(name, out, f"duration={SHORT[name][0]}")))
+    return _RUNS[name]
+
+
+@pytest.fixture(params=sorted(SHORT))
+def shipped(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> ShippedRun:
+    return shipped_run(str(request.param), tmp_path_factory)
+
+
+def metrics(out: Path) -> dict[str, Any]:
+    data: dict[str, Any] = json.loads((out / "metrics.json").read_text())
+    return data
+
+
+def npz(path: Path) -> dict[str, npt.NDArray[Any]]:
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+def raw_toml(name: str) -> dict[str, Any]:
+    text = resources.files("qpctrl.scenarios").joinpath(f"{name}.toml").read_text()
+    return tomllib.loads(text)
+
+
+def limits_on(name: str, key: str) -> bool:
+    """Whether the shipped scenario keeps ``controller.joint_limits`` / ``velocity_limits`` (default on)."""
+    return bool(raw_toml(name).get("controller", {}).get(key, True))
+
+
+# -- kinematics recomputed here -------------------------------------------------------------------
+def held_robot(name: str, q0: Array) -> Robot:
+    """The scenario's model grasping at the run's start configuration q0 (from the NPZ)."""
+    s = spec.load(name)
+    return load(s.model, **s.model_options).grasp(q0)
+
+
+def frames(robot: Robot, q: Array) -> tuple[pin.SE3, pin.SE3]:
+    model = robot.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    a, b = robot.loop_frames
+    return data.oMf[model.getFrameId(a)].copy(), data.oMf[model.getFrameId(b)].copy()
+
+
+def closure_errors(robot: Robot, q: Array) -> tuple[float, float]:
+    """Distance (m) and angle (rad) between the two loop frames at q."""
+    A, B = frames(robot, q)
+    return (
+        float(np.linalg.norm(A.translation - B.translation)),
+        float(np.linalg.norm(pin.log3(A.rotation.T @ B.rotation))),
+    )
+
+
+def object_frame(robot: Robot, q0: Array, q: Array) -> tuple[Array, Array]:
+    """The held object's frame at q: at q0 the contacts' midpoint with the base's orientation, then
+    carried rigidly by each loop frame (position: the mean of the two; rotation: through frame A)."""
+    model = robot.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q0)
+    assert robot.contacts is not None
+    ca, cb = (model.getFrameId(f) for f in robot.contacts)
+    start = pin.SE3(np.eye(3), 0.5 * (data.oMf[ca].translation + data.oMf[cb].translation))
+    A0, B0 = frames(robot, q0)
+    A, B = frames(robot, q)
+    via_a, via_b = A * A0.actInv(start), B * B0.actInv(start)
+    return 0.5 * (via_a.translation + via_b.translation), np.array(via_a.rotation)
+
+
+def target_error(name: str, robot: Robot, q0: Array, q: Array, waypoint: int) -> float:
+    """Distance of the object at q to waypoint ``waypoint`` of the shipped file (read as TOML here)."""
+    data = raw_toml(name)
+    wp = data["task"]["waypoints"][waypoint]
+    p0, R0 = object_frame(robot, q0, q0)
+    p, R = object_frame(robot, q0, q)
+    kind = data["task"]["type"]
+    if kind == "point_to_point":
+        return float(np.linalg.norm(p - (p0 + np.array(wp["offset"]))))
+    if kind == "point_on_plane":
+        u = np.array(wp["normal"]) / np.linalg.norm(wp["normal"])
+        return abs(float(u @ (p - p0)) - float(wp.get("height", 0.0)))
+    assert kind == "object_pose"
+    R_target = pin.exp3(np.array(wp["rotation"])) @ R0
+    return max(
+        float(np.linalg.norm(p - (p0 + np.array(wp["offset"])))),
+        float(np.linalg.norm(pin.log3(R @ R_target.T))),
+    )
+
+
+# -- every shipped scenario -----------------------------------------------------------------------
+def test_the_table_covers_every_shipped_scenario() -> None:
+    assert sorted(SHORT) == spec.shipped()
+
+
+def test_shipped_scenario_passes_its_checks(shipped: ShippedRun) -> None:
+    res = shipped.result
+    assert res.code == 0, res.out + res.err
+    assert res.err == ""  # --quiet, no warning
+    m = metrics(shipped.out)
+    duration = SHORT[shipped.name][0]
+    dt = float(raw_toml(shipped.name).get("controller", {}).get("dt", 0.01))
+    assert m["passed"] is True and m["status"] == "ok"
+    assert m["steps"] == m["steps_planned"] == round(duration / dt)
+    assert all(c["ok"] for c in m["checks"].values()), m["checks"]
+    expected = {"completed", "target_reached", "closure_position", "closure_rotation"}
+    expected |= {"limit_violations"}
+    if raw_toml(shipped.name).get("checks", {}).get("reference_violates"):
+        expected |= {"reference_violates"}
+    assert set(m["checks"]) == expected
+    assert m["final_task_error"] <= 1e-4
+    assert m["max_closure_position_error"] <= CLOSURE_M
+    if limits_on(shipped.name, "joint_limits"):
+        assert m["limit_violations"] == 0
+    assert f"scenario {shipped.name} with daqp-direct: ok" in res.out
+
+
+def test_metrics_agree_with_the_npz(shipped: ShippedRun) -> None:
+    m = metrics(shipped.out)
+    z = npz(shipped.out / "trajectory.npz")
+    assert m["steps"] == len(z["t"])
+    assert m["final_task_error"] == float(z["task_error"][-1])
+    assert m["max_closure_position_error"] == float(z["closure_position"].max())
+    assert m["max_closure_rotation_error"] == float(z["closure_rotation"].max())
+    assert m["min_joint_limit_margin"] == float(z["limit_margin"].min())
+    assert m["limit_violations"] == int(np.sum(z["violation"] > LIMIT_TOL))
+    assert m["solve_time_us"]["median"] == pytest.approx(float(np.median(z["solve_time"])) * 1e6)
+
+
+def test_closure_recomputed_from_the_npz(shipped: ShippedRun) -> None:
+    """≤ 0.001 mm and 0.01 mrad between the loop frames at every saved configuration."""
+    for path in sorted(shipped.out.glob("trajectory*.npz")):
+        z = npz(path)
+        robot = held_robot(shipped.name, z["q0"])
+        errors = np.array([closure_errors(robot, q) for q in [z["q0"], *z["q"]]])
+        assert errors[:, 0].max() <= CLOSURE_M, path.name
+        assert errors[:, 1].max() <= CLOSURE_RAD, path.name
+        assert z["closure_position"].max() <= CLOSURE_M
+
+
+def test_no_limit_violated_recomputed_from_the_npz(shipped: ShippedRun) -> None:
+    z = npz(shipped.out / "trajectory.npz")
+    robot = held_robot(shipped.name, z["q0"])
+    assert list(z["joint_names"]) == robot.joint_names
+    assert np.array_equal(z["lower"], robot.lower) and np.array_equal(z["upper"], robot.upper)
+    q, qdot = z["q"], z["qdot"]
+    if limits_on(shipped.name, "joint_limits"):
+        assert np.all(q >= robot.lower - LIMIT_TOL) and np.all(q <= robot.upper + LIMIT_TOL)
+        assert np.all(z["violation"] <= LIMIT_TOL)
+    if limits_on(shipped.name, "velocity_limits"):
+        assert np.all(np.abs(qdot) <= robot.velocity_limit + LIMIT_TOL)
+    margin = np.minimum(q - robot.lower, robot.upper - q).min(axis=1)
+    np.testing.assert_allclose(z["limit_margin"], margin, rtol=0, atol=1e-12)
+    # q̇ is the step's velocity: q_k = q_{k-1} + q̇_k dt
+    dt = float(z["t"][0])
+    steps = np.diff(np.vstack((z["q0"], q)), axis=0)
+    np.testing.assert_allclose(steps, qdot * dt, rtol=0, atol=1e-12)
+
+
+def test_target_reached_recomputed_from_the_npz(shipped: ShippedRun) -> None:
+    z = npz(shipped.out / "trajectory.npz")
+    robot = held_robot(shipped.name, z["q0"])
+    tolerance = raw_toml(shipped.name)["checks"]["target_tolerance"]
+    for t_rest, waypoint in SHORT[shipped.name][1]:
+        k = int(np.argmin(np.abs(z["t"] - t_rest)))
+        assert abs(z["t"][k] - t_rest) < 1e-9
+        error = target_error(shipped.name, robot, z["q0"], z["q"][k], waypoint)
+        assert error <= tolerance, (t_rest, waypoint, error)
+    # and the run did move the object
+    p0, _ = object_frame(robot, z["q0"], z["q0"])
+    moved = max(float(np.linalg.norm(object_frame(robot, z["q0"], q)[0] - p0)) for q in z["q"])
+    assert moved > 0.01
+
+
+def test_csv_reads_back_as_the_npz(shipped: ShippedRun) -> None:
+    paths = sorted(shipped.out.glob("trajectory*.csv"))
+    names = {p.stem for p in paths}
+    assert "trajectory" in names
+    if raw_toml(shipped.name).get("outputs", {}).get("compare_reference", True):
+        assert names == {"trajectory", "trajectory_pseudo", "trajectory_joint_limit_motion"}
+    for path in paths:
+        z = npz(path.with_suffix(".npz"))
+        with path.open(newline="") as fh:
+            header, *rows = list(csv.reader(fh))
+        assert len(rows) == len(z["t"])
+        col = {h: i for i, h in enumerate(header)}
+        joints = [str(n) for n in z["joint_names"]]
+        assert header == [
+            "t",
+            *(f"q:{n}" for n in joints),
+            *(f"qdot:{n}" for n in joints),
+            *("task_error", "closure_position", "closure_rotation", "solve_time_us"),
+            *("iterations", "violation", "limit_margin", "status"),
+        ]
+
+        def column(name: str, rows: list[list[str]] = rows, col: dict[str, int] = col) -> Array:
+            return np.array([float(r[col[name]]) for r in rows])
+
+        for key in ("t", "task_error", "closure_position", "closure_rotation", "violation"):
+            assert np.array_equal(column(key), z[key]), (path.name, key)
+        assert np.array_equal(column("limit_margin"), z["limit_margin"])
+        for j, n in enumerate(joints):
+            assert np.array_equal(column(f"q:{n}"), z["q"][:, j]), (path.name, n)
+            assert np.array_equal(column(f"qdot:{n}"), z["qdot"][:, j]), (path.name, n)
+        assert np.array_equal(column("solve_time_us"), z["solve_time"] * 1e6)
+        assert [int(r[col["iterations"]]) for r in rows] == z["iterations"].tolist()
+        assert [r[col["status"]] for r in rows] == z["status"].tolist()
+
+
+def test_plots_are_written_and_show_curves(shipped: ShippedRun) -> None:
+    labels = ["qp"]
+    if raw_toml(shipped.name).get("outputs", {}).get("compare_reference", True):
+        labels += ["pseudo", "joint limit motion"]
+    for name in ("joints.png", "errors.png"):
+        path = shipped.out / name
+        assert path.is_file() and path.stat().st_size > 0
+        img = np.asarray(matplotlib.image.imread(path), dtype=float)
+        assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+        rgb = img[..., :3].reshape(-1, 3)
+        assert float(rgb.var()) > 0.0
+        codes = np.round(rgb * 255).astype(np.int64) @ np.array([1 << 16, 1 << 8, 1])
+        assert len(np.unique(codes)) > 10
+        for label in labels:  # the QP's curves, and every run in the legend (curves may coincide)
+            near = np.all(np.abs(rgb - np.array(LINE_COLOURS[label])) < 0.02, axis=1)
+            assert int(near.sum()) > (500 if label == "qp" else 20), (name, label, int(near.sum()))
+
+
+def test_limits_scenario_the_pseudoinverse_violates_and_the_qp_does_not(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    run = shipped_run("point_to_point_limits", tmp_path_factory)
+    assert run.result.code == 0
+    z = npz(run.out / "trajectory_pseudo.npz")
+    robot = held_robot(run.name, z["q0"])
+    outside = np.maximum(z["q"] - robot.upper, robot.lower - z["q"]).max(axis=1)
+    assert outside.max() > 1e-3  # the pseudoinverse law leaves the range
+    assert np.sum(outside > LIMIT_TOL) == int(np.sum(z["violation"] > LIMIT_TOL)) > 0
+    qp = npz(run.out / "trajectory.npz")
+    assert np.all(qp["q"] >= robot.lower - LIMIT_TOL) and np.all(qp["q"] <= robot.upper + LIMIT_TOL)
+    assert np.all(np.abs(qp["qdot"]) <= robot.velocity_limit + LIMIT_TOL)
+    m = metrics(run.out)
+    assert m["checks"]["reference_violates"] == {
+        "ok": True,
+        "value": m["comparisons"]["pseudo"]["limit_violations"],
+    }
+    assert m["comparisons"]["pseudo"]["limit_violations"] > 0
+    assert m["limit_violations"] == 0
+    assert "pseudo" in run.result.out and "limit violations" in run.result.out
+
+
+# -- determinism ----------------------------------------------------------------------------------
+def test_two_cli_runs_are_bit_identical(tmp_path: Path) -> None:
+    first, again = tmp_path / "first", tmp_path / "again"
+    for out in (first, again):
+        args = run_args("point_to_point_limits", out, "duration=2.3", "outputs.plots=false")
+        assert cli(args).code == 0
+    files = sorted(p.name for p in first.glob("trajectory*.npz"))
+    assert files == sorted(p.name for p in again.glob("trajectory*.npz")) and len(files) == 3
+    for name in files:
+        a, b = npz(first / name), npz(again / name)
+        assert a.keys() == b.keys()
+        for key in a.keys() - {"solve_time"}:
+            assert np.array_equal(a[key], b[key]), (name, key)
+    for name in (p.with_suffix(".csv").name for p in first.glob("trajectory*.npz")):
+        rows_a = (first / name).read_text().splitlines()
+        rows_b = (again / name).read_text().splitlines()
+        timing = rows_a[0].split(",").index("solve_time_us")
+
+        def untimed(rows: list[str], timing: int = timing) -> list[list[str]]:
+            return [r.split(",")[:timing] + r.split(",")[timing + 1 :] for r in rows]
+
+        assert len(rows_a) > 1 and untimed(rows_a) == untimed(rows_b), name
+    ma, mb = metrics(first), metrics(again)
+    for m in (ma, mb):
+        m.pop("solve_time_us")
+        for c in m["comparisons"].values():
+            c.pop("solve_time_us")
+    assert ma == mb
+
+
+# -- interrupted and failed runs ------------------------------------------------------------------
+def patch_qp_steps(monkeypatch: pytest.MonkeyPatch, at: int, action: str) -> None:
+    """From the QP controller's step ``at`` (0-based): raise KeyboardInterrupt ("interrupt") or make
+    DaqpDirect report no solution on its (feasible) QP ("fail"). The reference runs are untouched."""
+    step = Controller.step
+    solve = DaqpDirect.solve
+    calls: dict[int, int] = {}
+    failing = [False]
+
+    def patched_step(self: Controller, q: Array, dt: float | None = None) -> StepResult:
+        if self.solver_name != "reference":
+            k = calls.get(id(self), 0)
+            calls[id(self)] = k + 1
+            if k >= at:
+                if action == "interrupt":
+                    raise KeyboardInterrupt
+                failing[0] = True
+        return step(self, q, dt)
+
+    def patched_solve(self: DaqpDirect, qp: QP) -> Solution:
+        sol = solve(self, qp)
+        return Solution(None, False, "forced failure", sol.iterations, 0.0) if failing[0] else sol
+
+    monkeypatch.setattr(Controller, "step", patched_step)
+    monkeypatch.setattr(DaqpDirect, "solve", patched_solve)
+
+
+@pytest.mark.parametrize("action", ["interrupt", "fail"])
+def test_a_stopped_run_keeps_its_partial_results(
+    action: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    full = runner.run(spec.load("point_to_point", ["duration=1.0"]))
+    k = 37
+    patch_qp_steps(monkeypatch, k, action)
+    out = tmp_path / "out"
+    overrides = ["duration=1.0"] + (["outputs.plots=false"] if action == "fail" else [])
+    res = cli(run_args("point_to_point", out, *overrides))
+    assert res.code == 1
+    m = metrics(out)
+    if action == "interrupt":
+        assert m["status"] == f"interrupted at step {k}"
+    else:
+        assert m["status"].startswith(f"failed at step {k}: SolverError: ")
+        assert "daqp-direct" in m["status"] and "forced failure" in m["status"]
+    assert m["passed"] is False and m["checks"]["completed"]["ok"] is False
+    assert m["steps"] == k and m["steps_planned"] == 100
+    assert m["status"] in res.out
+    z = npz(out / "trajectory.npz")
+    assert len(z["t"]) == len(z["q"]) == len(z["status"]) == k
+    assert np.array_equal(z["q"], full.q[:k]) and np.array_equal(z["t"], full.t[:k])
+    with (out / "trajectory.csv").open(newline="") as fh:
+        assert len(list(csv.reader(fh))) == k + 1
+    if action == "interrupt":
+        assert (out / "joints.png").is_file() and (out / "errors.png").is_file()
+    # Ctrl-C stops the whole command: the comparison runs are not started after it
+    expected = set() if action == "interrupt" else {"pseudo", "joint limit motion"}
+    assert set(m["comparisons"]) == expected
+
+
+def test_runs_all_stopped_at_step_0_still_report(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def interrupted(self: Controller, q: Array, dt: float | None = None) -> StepResult:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Controller, "step", interrupted)
+    out = tmp_path / "out"
+    res = cli(run_args("point_to_point", out, "duration=0.5"))
+    assert res.code == 1
+    assert metrics(out)["status"] == "interrupted at step 0"
+
+
+# -- a target out of reach ------------------------------------------------------------------------
+BASE = """\
+name = "bad"
+model = "nao_t14"
+duration = 0.8
+
+[initial]
+RShoulderPitch = 0.3
+LShoulderPitch = 0.3
+RShoulderRoll = -0.2
+LShoulderRoll = 0.2
+RElbowYaw = 1.0
+LElbowYaw = -1.0
+RElbowRoll = 0.8
+LElbowRoll = -0.8
+
+[controller]
+dt = 0.01
+null_space = false  # a soft task alone: no compromise with the criterion
+
+[task]
+type = "point_to_point"
+
+[[task.waypoints]]
+offset = [0.0, 0.01, 0.0]
+duration = 0.3
+"""
+
+
+def edited(edits: Sequence[tuple[str, str]]) -> str:
+    text = BASE
+    for old, new in edits:
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    return text
+
+
+FAR = [
+    ("offset = [0.0, 0.01, 0.0]", "offset = [0.2, 0.0, 0.0]"),
+    ("duration = 0.8", "duration = 0.7"),
+]
+FAR += [("duration = 0.3", "duration = 0.5\nhold = 0.2")]
+
+
+def object_points(out: Path, name: str) -> tuple[Array, Array, Array]:
+    """The object point at every step of the run in ``out`` (recomputed), the target and t."""
+    z = npz(out / name)
+    robot = load("nao_t14").grasp(z["q0"])
+    p0, _ = object_frame(robot, z["q0"], z["q0"])
+    points = np.array([object_frame(robot, z["q0"], q)[0] for q in z["q"]])
+    return points, p0 + np.array([0.2, 0.0, 0.0]), z["t"]
+
+
+_FAR: list[tuple[Path, Cli]] = []
+
+
+def far_run(factory: pytest.TempPathFactory) -> tuple[Path, Cli]:
+    """``qpctrl run`` on BASE with the target 0.2 m away (out of reach), once per session."""
+    if not _FAR:
+        root = factory.mktemp("far")
+        (root / "far.toml").write_text(edited(FAR))
+        out = root / "out"
+        args = ["run", str(root / "far.toml"), "--out", str(out), "--quiet"]
+        _FAR.append((out, cli([*args, "--set", "outputs.plots=false"])))
+    return _FAR[0]
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # the pseudoinverse law
+def test_a_target_out_of_reach_warns_and_reports_the_closest_point(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    out, res = far_run(tmp_path_factory)
+    assert res.code == 1  # the run completed, its checks failed
+    assert "warning: target not reached" in res.err and "closest" in res.err
+    m = metrics(out)
+    assert m["status"] == "ok" and m["steps"] == m["steps_planned"] == 70
+    assert m["checks"]["target_reached"]["ok"] is False
+    assert m["checks"]["target_reached"]["value"] > 0.1
+    assert any(w.startswith("target not reached") for w in m["warnings"])
+    closest = m["closest"]
+    assert set(closest) == {"distance_to_final_target", "t", "object_point"}
+    assert len(closest["object_point"]) == 3
+    # the point reported is the object's at the step reported
+    points, _, t = object_points(out, "trajectory.npz")
+    k = int(np.argmin(np.abs(t - closest["t"])))
+    np.testing.assert_allclose(closest["object_point"], points[k], rtol=0, atol=1e-9)
+    assert "check target_reached       FAILED" in res.out
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+def test_the_closest_point_reported_is_the_nearest_to_the_target(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    out, res = far_run(tmp_path_factory)
+    assert res.code == 1
+    points, target, _ = object_points(out, "trajectory.npz")
+    distance = np.linalg.norm(points - target, axis=1)
+    closest = metrics(out)["closest"]
+    reported = float(np.linalg.norm(np.array(closest["object_point"]) - target))
+    assert reported <= distance.min() + 1e-6
+    assert closest["distance_to_final_target"] == pytest.approx(distance.min(), abs=1e-6)
+
+
+# -- bad input ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Bad:
+    id: str
+    fragments: tuple[str, ...]
+    edits: tuple[tuple[str, str], ...] = ()
+    args: tuple[str, ...] = ()
+    scenario: str | None = None  # a shipped name instead of the edited file
+
+
+ELBOW = (f"{np.deg2rad(2.0):.6g}", f"{np.deg2rad(88.5):.6g}")  # RElbowRoll: 2..88.5°
+WAYPOINT = "[[task.waypoints]]\noffset = [0.0, 0.01, 0.0]\nduration = 0.3\n"
+TASK = '[task]\ntype = "point_to_point"\n\n' + WAYPOINT
+BAD = [
+    Bad("top-level-typo", ("scenario: unknown key 'duraton'", "did you mean 'duration'"),
+        (("duration = 0.8", "duraton = 0.5"),)),
+    Bad("controller-typo", ("controller: unknown key 'dtt'", "did you mean 'dt'"),
+        (("dt = 0.01", "dtt = 0.01"),)),
+    Bad("controller-key-unknown", ("controller: unknown key 'speed'", "valid: solver, dt"),
+        (("dt = 0.01", "speed = 2"),)),
+    Bad("dt-string", ("controller.dt: expected a number", "'fast'"), (("dt = 0.01", 'dt = "fast"'),)),
+    Bad("dt-zero", ("controller.dt: expected a number > 0", "got 0"), (("dt = 0.01", "dt = 0"),)),
+    Bad("dt-negative", ("controller.dt: expected a number > 0", "-0.01"),
+        (("dt = 0.01", "dt = -0.01"),)),
+    Bad("dt-nan", ("controller.dt: expected a finite number", "nan"), (("dt = 0.01", "dt = nan"),)),
+    Bad("duration-negative", ("duration: expected a number > 0", "-1.0"),
+        (("duration = 0.8", "duration = -1.0"),)),
+    Bad("duration-bool", ("duration: expected a number", "True"),
+        (("duration = 0.8", "duration = true"),)),
+    Bad("name-not-string", ("name: expected a string", "3"), (('name = "bad"', "name = 3"),)),
+    Bad("task-type", ("task.type: unknown task type 'point_to_pont'", "did you mean 'point_to_point'"),
+        (('type = "point_to_point"', 'type = "point_to_pont"'),)),
+    Bad("task-key", ("task: unknown key 'gian'", "did you mean 'gain'"),
+        (('type = "point_to_point"', 'type = "point_to_point"\ngian = 2.0'),)),
+    Bad("task-priority", ("task.priority: expected 'hard' or 'soft'", "'urgent'"),
+        (('type = "point_to_point"', 'type = "point_to_point"\npriority = "urgent"'),)),
+    Bad("task-missing", ("scenario: missing required key 'task'",), ((TASK, ""),)),
+    Bad("waypoints-missing", ("task.waypoints: expected at least one",), ((WAYPOINT, ""),)),
+    Bad("zero-normal", ("task.waypoints[0].normal: expected a non-zero vector", "[0.0, 0.0, 0.0]"),
+        (('type = "point_to_point"', 'type = "point_on_plane"'),
+         ("offset = [0.0, 0.01, 0.0]", "normal = [0.0, 0.0, 0.0]"))),
+    Bad("waypoint-typo", ("task.waypoints[0]: unknown key 'ofset'", "did you mean 'offset'"),
+        (("offset = [0.0, 0.01, 0.0]", "ofset = [0.0, 0.01, 0.0]"),)),
+    Bad("offset-length", ("task.waypoints[0].offset: expected a list of 3 numbers", "[0.0, 0.01]"),
+        (("offset = [0.0, 0.01, 0.0]", "offset = [0.0, 0.01]"),)),
+    Bad("offset-entry", ("task.waypoints[0].offset[1]: expected a number", "'y'"),
+        (("offset = [0.0, 0.01, 0.0]", 'offset = [0.0, "y", 0.0]'),)),
+    Bad("waypoint-duration", ("task.waypoints[0].duration: expected a number > 0", "0.0"),
+        (("duration = 0.3", "duration = 0.0"),)),
+    Bad("waypoint-hold", ("task.waypoints[0].hold: expected a number ≥ 0", "-1.0"),
+        (("duration = 0.3", "duration = 0.3\nhold = -1.0"),)),
+    Bad("waypoint-profile", ("task.waypoints[0].profile: expected one of min_jerk, linear", "'cubic'"),
+        (("duration = 0.3", 'duration = 0.3\nprofile = "cubic"'),)),
+    Bad("on-conflict", ("controller.on_conflict: expected 'raise' or 'soften'", "'ignore'"),
+        (("dt = 0.01", 'dt = 0.01\non_conflict = "ignore"'),)),
+    Bad("checks-int", ("checks.max_violations: expected an integer", "0.5"),
+        (("duration = 0.3\n", "duration = 0.3\n\n[checks]\nmax_violations = 0.5\n"),)),
+    Bad("outputs-bool", ("outputs.npz: expected true or false", "'yes'"),
+        (("duration = 0.3\n", 'duration = 0.3\n\n[outputs]\nnpz = "yes"\n'),)),
+    Bad("initial-outside-limits",
+        ("initial.RElbowRoll: 0 rad is outside the joint's limits", f"[{ELBOW[0]}, {ELBOW[1]}]"),
+        (("RElbowRoll = 0.8", "RElbowRoll = 0.0"),)),
+    Bad("initial-above-limits", ("initial.RElbowRoll: 2 rad is outside", f"[{ELBOW[0]}, {ELBOW[1]}]"),
+        (("RElbowRoll = 0.8", "RElbowRoll = 2.0"),)),
+    Bad("initial-unknown-joint", ("initial.RElboRoll: unknown joint", "did you mean 'RElbowRoll'"),
+        (("RElbowRoll = 0.8", "RElboRoll = 0.8"),)),
+    Bad("initial-value-type", ("initial.RElbowRoll: expected a number", "'bent'"),
+        (("RElbowRoll = 0.8", 'RElbowRoll = "bent"'),)),
+    Bad("unknown-model", ("model: unknown model 'nao_t15'", "did you mean 'nao_t14'"),
+        (('model = "nao_t14"', 'model = "nao_t15"'),)),
+    Bad("model-table-without-name", ("model.name: missing",),
+        (('model = "nao_t14"', 'model = { axis = "wrist" }'),)),
+    Bad("model-option-typo", ("model: unknown key 'axes'", "did you mean 'axis'"),
+        (('model = "nao_t14"', 'model = { name = "nao_t14", axes = "wrist" }'),)),
+    Bad("model-option-unsupported", ("model: bad options", "'axis'", "'nao_t14'"),
+        (('model = "nao_t14"', 'model = { name = "nao_t14", axis = "wrist" }'),)),
+    Bad("invalid-toml", ("not valid TOML",), (("duration = 0.8", "duration = = 0.5"),)),
+    Bad("set-without-equals", ("--set: expected key=value", "'duration'"), args=("--set", "duration")),
+    Bad("set-index", ("--set task.waypoints.2: expected an index below 1", "'2'"),
+        args=("--set", "task.waypoints.2.duration=1.0")),
+    Bad("set-not-a-table", ("--set duration.x", "'duration' is not a table"),
+        args=("--set", "duration.x=1")),
+    Bad("set-unknown-key", ("controller: unknown key 'gain'",), args=("--set", "controller.gain=2")),
+    Bad("set-wrong-type", ("controller.dt: expected a number", "'fast'"),
+        args=("--set", "controller.dt=fast")),
+    Bad("unknown-solver", ("--solver: unknown solver 'daqq'", "daqp-direct", "reference"),
+        args=("--solver", "daqq")),
+    Bad("unknown-scenario", ("unknown scenario 'point_to_pint'", "did you mean 'point_to_point'"),
+        scenario="point_to_pint"),
+    Bad("missing-file", ("scenario: no file", "missing.toml"), scenario="missing.toml"),
+]  # fmt: skip
+
+
+def assert_bad(res: Cli, fragments: Sequence[str], out: Path, command: str = "run") -> None:
+    assert res.code == 2, res.out + res.err
+    assert res.err.startswith(f"qpctrl {command}: ") and res.err.count("\n") == 1, res.err
+    for fragment in fragments:
+        assert fragment in res.err, (fragment, res.err)
+    assert "Traceback" not in res.err and res.out == ""
+    assert not out.exists()  # nothing written
+
+
+def test_the_base_file_of_the_bad_cases_runs(tmp_path: Path) -> None:
+    path = tmp_path / "base.toml"
+    path.write_text(BASE)
+    out = tmp_path / "out"
+    res = cli(["run", str(path), "--out", str(out), "--quiet", "--set", "outputs.plots=false"])
+    assert res.code == 0, res.out + res.err
+    assert metrics(out)["passed"] is True
+
+
+@pytest.mark.parametrize("case", BAD, ids=[c.id for c in BAD])
+def test_bad_input_exits_2_naming_the_field(case: Bad, tmp_path: Path) -> None:
+    if case.scenario is None or case.scenario.endswith(".toml"):
+        path = tmp_path / (case.scenario or "scenario.toml")
+        if case.scenario is None:
+            path.write_text(edited(case.edits))
+        scenario = str(path)
+    else:
+        scenario = case.scenario
+    out = tmp_path / "out"
+    res = cli(["run", scenario, "--out", str(out), "--quiet", *case.args])
+    assert_bad(res, case.fragments, out)
+
+
+def test_a_file_that_is_not_utf8_exits_2(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(BASE.replace('name = "bad"', 'name = "caf\xe9"').encode("latin-1"))
+    out = tmp_path / "out"
+    assert_bad(cli(["run", str(path), "--out", str(out), "--quiet"]), ("UTF-8",), out)
+
+
+def test_a_dt_too_small_to_count_steps_exits_2(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    res = cli(run_args("point_to_point", out, "controller.dt=1e-320"))
+    assert_bad(res, ("controller.dt",), out)
+
+
+def test_an_unknown_solver_in_the_file_names_the_field(tmp_path: Path) -> None:
+    path = tmp_path / "scenario.toml"
+    path.write_text(edited([("dt = 0.01", 'dt = 0.01\nsolver = "daqq"')]))
+    out = tmp_path / "out"
+    res = cli(["run", str(path), "--out", str(out), "--quiet"])
+    assert_bad(res, ("controller.solver", "'daqq'"), out)
+
+
+def test_the_docstring_example_with_one_initial_joint_runs(tmp_path: Path) -> None:
+    text = edited([("RElbowRoll = 0.8\n", ""), ("RShoulderPitch = 0.3\n", "")])
+    for joint in ("LShoulderPitch", "RShoulderRoll", "LShoulderRoll", "RElbowYaw", "LElbowYaw"):
+        text = "\n".join(line for line in text.splitlines() if not line.startswith(joint)) + "\n"
+    text = text.replace("LElbowRoll = -0.8\n", "RShoulderPitch = 0.3\n")
+    assert "[initial]\nRShoulderPitch = 0.3\n" in text
+    path = tmp_path / "scenario.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    res = cli(["run", str(path), "--out", str(out), "--quiet", "--set", "outputs.plots=false"])
+    assert res.code == 0, res.err
+
+
+# -- defaults of run ------------------------------------------------------------------------------
+def test_run_writes_under_out_scenario_solver_by_default(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    overrides = sets("duration=1.8", "outputs.plots=false", "outputs.compare_reference=false")
+    res = cli(["run", "point_on_plane", "--quiet", *overrides])
+    assert res.code == 0
+    out = tmp_path / "out" / "point_on_plane" / "daqp-direct"
+    assert {p.name for p in out.iterdir()} == {"trajectory.npz", "trajectory.csv", "metrics.json"}
+    assert str(out.relative_to(tmp_path) / "trajectory.npz") in res.out
+
+
+def test_run_with_the_reference_law(tmp_path: Path) -> None:
+    ref = tmp_path / "ref"
+    res = cli(
+        [
+            *run_args("point_to_point", ref, "duration=2.3", "outputs.plots=false"),
+            "--solver",
+            "reference",
+        ]
+    )
+    assert res.code == 0, res.out
+    m = metrics(ref)
+    assert m["solver"] == "reference" and m["label"] == "reference" and m["comparisons"] == {}
+    assert "limit_violations" not in m["checks"]  # the reference law has no limits to keep
+    assert {p.name for p in ref.glob("trajectory*")} == {"trajectory.npz", "trajectory.csv"}
+
+
+# -- progress bar ---------------------------------------------------------------------------------
+def test_progress_bar_on_stderr_unless_quiet(tmp_path: Path) -> None:
+    sets = ("duration=1.8", "outputs.plots=false")
+    loud = cli(run_args("point_on_plane", tmp_path / "loud", *sets, quiet=False))
+    quiet = cli(run_args("point_on_plane", tmp_path / "quiet", *sets))
+    assert loud.code == quiet.code == 0
+    for label in ("qp", "pseudo", "joint limit motion"):
+        assert f"{label}: " in loud.err
+    assert "step" in loud.err and "%|" in loud.err and "/180" in loud.err
+    assert quiet.err == ""
+    checks = [line for line in loud.out.splitlines() if line.startswith("  check")]
+    assert len(checks) == 5 and checks == [
+        line for line in quiet.out.splitlines() if line.startswith("  check")
+    ]
+
+
+# -- compare --------------------------------------------------------------------------------------
+def test_compare_prints_one_row_per_solver_matching_separate_runs(tmp_path: Path) -> None:
+    solvers = ["daqp-direct", "osqp", "reference"]
+    cmp_out = tmp_path / "compare"
+    args = ["compare", "point_to_point", "--solvers", ",".join(solvers), *sets("duration=2.5")]
+    res = cli([*args, "--out", str(cmp_out), "--quiet"])
+    assert res.code == 0, res.out + res.err
+    assert res.err == ""
+    lines = res.out.splitlines()
+    assert lines[0] == "scenario point_to_point: 250 steps, dt 0.01 s"
+    header = lines[1]
+    for column in ("solver", "status", "task error", "closure m", "closure rad", "margin rad"):
+        assert column in header
+    assert "violations" in header and "solve µs" in header
+    rows = {line.split()[0]: line.split() for line in lines[3:]}
+    assert list(rows) == solvers
+    for s in solvers:
+        out = tmp_path / s
+        overrides = ("duration=2.5", "outputs.plots=false", "outputs.compare_reference=false")
+        single = cli([*run_args("point_to_point", out, *overrides), "--solver", s])
+        assert single.code == 0, single.out
+        m = metrics(out)
+        row = rows[s]
+        assert row[1] == "ok"
+        assert row[2] == f"{m['final_task_error']:.3g}"
+        assert row[3] == f"{m['max_closure_position_error']:.2e}"
+        assert row[4] == f"{m['max_closure_rotation_error']:.2e}"
+        assert row[5] == f"{m['min_joint_limit_margin']:.4f}"
+        assert int(row[6]) == m["limit_violations"] == 0
+        assert float(row[7]) > 0 and float(row[8]) >= float(row[7])  # median, p90 µs per step
+        a, b = npz(cmp_out / f"trajectory_{s}.npz"), npz(out / "trajectory.npz")
+        for key in a.keys() - {"solve_time"}:
+            assert np.array_equal(a[key], b[key]), (s, key)
+
+
+def test_compare_with_a_failing_solver_exits_1(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    patch_qp_steps(monkeypatch, 20, "fail")
+    args = ["compare", "point_to_point", "--solvers", "daqp-direct,reference", "--quiet"]
+    res = cli([*args, *sets("duration=0.5")])
+    assert res.code == 1
+    rows = {line.split()[0]: line.split() for line in res.out.splitlines()[3:]}
+    assert rows["daqp-direct"][1] == "FAILED" and rows["reference"][1] == "ok"
+    assert "daqp-direct: failed at step 20: SolverError" in res.err
+
+
+@pytest.mark.parametrize(
+    ("solvers", "fragment"),
+    [("daqp-direct,nope", "--solvers: unknown solver 'nope'"), (",", "--solvers: expected")],
+)
+def test_compare_bad_solvers_exit_2(solvers: str, fragment: str, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    res = cli(["compare", "point_to_point", "--solvers", solvers, "--out", str(out), "--quiet"])
+    assert_bad(res, (fragment,), out, command="compare")
+
+
+def test_compare_bad_scenario_exits_2(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    args = ["compare", "point_to_point", "--solvers", "osqp", "--out", str(out)]
+    res = cli([*args, *sets("controller.dt=0")])
+    assert_bad(res, ("controller.dt: expected a number > 0",), out, command="compare")
+
+
+# -- list -----------------------------------------------------------------------------------------
+def test_list_names_scenarios_models_and_solvers() -> None:
+    res = cli(["list"])
+    assert res.code == 0 and res.err == ""
+    lines = res.out.splitlines()
+    models_at, solvers_line = lines.index("models:"), lines[-1]
+    assert lines[0] == "scenarios:"
+    listed = [line.split()[0] for line in lines[1:models_at]]
+    shipped = sorted(p.name[:-5] for p in resources.files("qpctrl.scenarios").iterdir()
+                     if p.name.endswith(".toml"))  # fmt: skip
+    assert listed == shipped == sorted(SHORT)
+    assert [line.split()[0] for line in lines[models_at + 1 : -1]] == available()
+    assert solvers_line.startswith("solvers: ")
+    assert solvers_line[len("solvers: ") :].split(", ") == [*available_solvers(), "reference"]
+    for line in lines[1:models_at]:  # each scenario with its model and description
+        name, model = line.split()[:2]
+        assert model == spec.load(name).model and spec.load(name).description in line

@@ -1,0 +1,440 @@
+"""Scenario files and runs in-process (scenarios/spec.py, runner.py, plots.py).
+
+The parser and its overrides (``load(name, sets)``, ``apply_set``), runs of every shipped scenario on
+a short horizon (checks passed, bit-identical from run to run and solver by solver), runs stopped by
+Ctrl-C or by a solver error (partial results equal to the uninterrupted run's first steps, with the
+status), a target out of reach (warning, closest point), and the figures of a run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from collections.abc import Callable
+from dataclasses import replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import matplotlib.image
+import numpy as np
+import numpy.typing as npt
+import pytest
+
+from qpctrl.controller import Controller, StepResult
+from qpctrl.models import available, load
+from qpctrl.qp import QP, DaqpDirect, Solution, available_solvers
+from qpctrl.scenarios import plots, runner, spec
+from qpctrl.scenarios.spec import ScenarioError
+
+Array = npt.NDArray[np.float64]
+
+pytestmark = [  # qpsolvers' "exited with status ...", osqp's notices
+    pytest.mark.filterwarnings("ignore::UserWarning"),
+    pytest.mark.filterwarnings("ignore::PendingDeprecationWarning"),
+    # the pseudoinverse law without limits diverges near a singularity (limb_singularity, far targets)
+    pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning"),
+]
+
+#: shipped scenario -> a horizon (s) that still reaches its (first) target
+SHORT = {
+    "point_to_point": 2.3,
+    "point_to_point_limits": 2.3,
+    "point_on_plane": 1.8,
+    "point_on_plane_tilting": 4.2,
+    "passive_grasp_6dof": 1.8,
+    "benchmark": 2.6,
+    "limb_singularity": 5.0,  # the barrier stops its first move short (by design): the whole run
+}
+ARRAYS = (
+    "t", "q", "qdot", "task_error", "closure_position", "closure_rotation", "iterations",
+    "violation", "limit_margin",
+)  # fmt: skip  # every recorded array but the measured solve_time
+
+
+def short(name: str, *sets: str) -> spec.Scenario:
+    return spec.load(name, [f"duration={SHORT[name]}", *sets])
+
+
+def same_trajectory(a: runner.RunResult, b: runner.RunResult) -> bool:
+    return (
+        all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ARRAYS)
+        and a.step_status == b.step_status
+        and a.status == b.status
+        and np.array_equal(a.q0, b.q0)
+    )
+
+
+def raw(name: str) -> dict[str, Any]:
+    return tomllib.loads(resources.files("qpctrl.scenarios").joinpath(f"{name}.toml").read_text())
+
+
+# -- scenario files -------------------------------------------------------------------------------
+def test_shipped_lists_the_toml_files() -> None:
+    assert spec.shipped() == sorted(SHORT)
+
+
+@pytest.mark.parametrize("name", sorted(SHORT))
+def test_every_shipped_scenario_loads(name: str) -> None:
+    s = spec.load(name)
+    data = raw(name)
+    assert s.name == data["name"] == name
+    assert s.model in available() and s.task.type == data["task"]["type"]
+    assert s.duration == data["duration"]
+    assert s.steps == math.ceil(round(s.duration / s.controller.dt, 9))
+    assert len(s.task.waypoints) == len(data["task"]["waypoints"])
+    for wp, wp_raw in zip(s.task.waypoints, data["task"]["waypoints"], strict=True):
+        for key, value in wp_raw.items():
+            assert getattr(wp, key) == (tuple(value) if isinstance(value, list) else value)
+    assert s.initial == data.get("initial", {})
+    assert Path(s.source).name == f"{name}.toml"
+    # a shipped file by its path gives the same scenario
+    assert replace(spec.load(s.source), source="") == replace(s, source="")
+
+
+def test_defaults_of_a_minimal_file(tmp_path: Path) -> None:
+    path = tmp_path / "minimal.toml"
+    path.write_text('name = "m"\nmodel = "nao_t14"\n[task]\n[[task.waypoints]]\n')
+    s = spec.load(path)
+    assert s.duration == 3.0 and s.controller == spec.ControllerSpec()
+    assert s.checks == spec.ChecksSpec() and s.outputs == spec.OutputsSpec()
+    assert s.task == spec.TaskSpec(waypoints=(spec.Waypoint(),))
+    assert s.controller.solver == "daqp-direct" and s.controller.dt == 0.01
+    assert s.checks.closure_position == 1e-6 and s.checks.max_violations == 0
+    assert s.steps == 300
+
+
+def test_overrides_with_set() -> None:
+    s = spec.load(
+        "point_to_point",
+        [
+            "duration=1.5",
+            "controller.dt = 0.005",
+            "controller.solver=osqp",  # not TOML: read as a string
+            'description="a b"',
+            "task.waypoints.0.offset=[0.0, 0.0, 0.01]",
+            "task.waypoints.0.hold=0",
+            "checks.max_violations=2",
+            "outputs.plots=false",
+        ],
+    )
+    assert s.duration == 1.5 and s.controller.dt == 0.005 and s.steps == 300
+    assert s.controller.solver == "osqp" and s.description == "a b"
+    assert s.task.waypoints[0].offset == (0.0, 0.0, 0.01) and s.task.waypoints[0].hold == 0.0
+    assert s.checks.max_violations == 2 and s.outputs.plots is False
+    # the rest as in the file
+    assert s.task.waypoints[0].duration == 2.0 and s.controller.on_conflict == "soften"
+    # the model's options, when the model is a table
+    passive = spec.load("passive_grasp_6dof", ["model.axis=contact_line"])
+    assert passive.model == "nao_t14_passive_grasp"
+    assert passive.model_options == {"axis": "contact_line"}
+
+
+def test_apply_set_on_a_table() -> None:
+    data: dict[str, Any] = {"a": {"b": [{"c": 1}]}, "s": "x"}
+    spec.apply_set(data, "a.b.0.c=2.5")
+    spec.apply_set(data, "a.new.deep=true")
+    spec.apply_set(data, "s=not toml")
+    spec.apply_set(data, "a.b.0=7")
+    assert data == {"a": {"b": [7], "new": {"deep": True}}, "s": "not toml"}
+    for item, message in [
+        ("nokey", "--set: expected key=value, got 'nokey'"),
+        ("s.x=1", "--set s.x: 's' is not a table"),
+        ("a.b.1=0", "--set a.b.1: expected an index below 1, got '1'"),
+        ("a.b.x.y=0", "--set a.b.x: expected an index below 1, got 'x'"),
+    ]:
+        with pytest.raises(ScenarioError) as info:
+            spec.apply_set(data, item)
+        assert str(info.value) == message
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({}, "scenario: missing required key 'name'"),
+        ({"name": "x", "task": {}}, "scenario: missing required key 'model'"),
+        ({"name": "x", "model": "nao_t14"}, "scenario: missing required key 'task'"),
+        ({"nme": "x"}, "scenario: unknown key 'nme'; did you mean 'name'?"),
+        ({"name": "x", "model": "nao_t14", "task": []}, "task: expected a table, got []"),
+        (
+            {"name": "x", "model": "nao_t14", "task": {"waypoints": [{}]}, "checks": 3},
+            "checks: expected a table, got 3",
+        ),
+        (
+            {"name": "x", "model": "nao_t14", "task": {"waypoints": [3]}},
+            "task.waypoints[0]: expected a table, got 3",
+        ),
+        (
+            {"name": "x", "model": "nao_t14", "task": {"waypoints": [{}]}, "initial": [1]},
+            "initial: expected a table of joint values, got [1]",
+        ),
+        (
+            {"name": "x", "model": "nao_t14", "task": {"waypoints": [{}]}, "duration": math.inf},
+            "duration: expected a finite number, got inf",
+        ),
+    ],
+)
+def test_parse_errors_name_the_field(data: dict[str, Any], message: str) -> None:
+    with pytest.raises(ScenarioError) as info:
+        spec.parse(data)
+    assert str(info.value).startswith(message), str(info.value)
+    assert isinstance(info.value, ValueError)
+
+
+def test_unknown_key_lists_the_valid_ones() -> None:
+    with pytest.raises(ScenarioError) as info:
+        spec.load("point_to_point", ["controller.null_space_gian=0.1"])
+    message = str(info.value)
+    assert "controller: unknown key 'null_space_gian'; did you mean 'null_space_gain'?" in message
+    valid = message.split("(valid: ")[1].rstrip(")").split(", ")
+    assert valid == [f.name for f in spec.ControllerSpec.__dataclass_fields__.values()]
+
+
+def test_initial_configuration_errors() -> None:
+    with pytest.raises(ScenarioError) as info:
+        runner.run(spec.load("point_to_point", ["initial.LElbowRoll=0.1"]))
+    lo, hi = load("nao_t14").lower, load("nao_t14").upper
+    i = load("nao_t14").joint_names.index("LElbowRoll")
+    assert str(info.value) == (
+        f"initial.LElbowRoll: 0.1 rad is outside the joint's limits [{lo[i]:.6g}, {hi[i]:.6g}]"
+    )
+    with pytest.raises(ScenarioError, match=r"initial\.LElbowRol: unknown joint; did you mean"):
+        runner.run(spec.load("point_to_point", ["initial.LElbowRol=0.1"]))
+
+
+def test_with_solver() -> None:
+    s = spec.load("point_to_point")
+    t = spec.with_solver(s, "osqp")
+    assert t.controller.solver == "osqp" and s.controller.solver == "daqp-direct"
+    assert replace(t, controller=s.controller) == s
+
+
+# -- runs -----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", sorted(SHORT))
+def test_every_shipped_scenario_passes_in_process(name: str) -> None:
+    s = short(name)
+    result = runner.run(s)
+    pseudo = None
+    if s.checks.reference_violates:
+        pseudo = runner.run(s, solver="reference", label="pseudo", null_space=False)
+    checks = runner.check(result, pseudo)
+    assert result.passed, checks
+    assert result.status == "ok" and result.steps == s.steps and not result.warnings
+    assert result.solver == s.controller.solver and result.label == s.controller.solver
+    n = len(result.joint_names)
+    assert result.q.shape == result.qdot.shape == (s.steps, n)
+    assert np.allclose(result.t, s.controller.dt * np.arange(1, s.steps + 1), rtol=0, atol=1e-12)
+    assert not any(st.startswith("softened") for st in result.step_status)  # hard tasks held
+    robot = load(s.model, **s.model_options)
+    for joint, value in s.initial.items():
+        assert result.q0[robot.joint_names.index(joint)] == value
+    assert result.closure_position.max() <= 1e-6
+    if s.controller.joint_limits and s.controller.velocity_limits:
+        assert result.violations == 0
+    if pseudo is not None:
+        assert checks["reference_violates"] == {"ok": True, "value": pseudo.violations}
+        assert pseudo.violations > 0
+        # without the pseudoinverse run this check cannot pass
+        assert runner.check(result)["reference_violates"]["ok"] is False
+
+
+@pytest.mark.parametrize("name", sorted(SHORT))
+def test_same_scenario_twice_is_bit_identical(name: str) -> None:
+    s = short(name)
+    a, b = runner.run(s), runner.run(s)
+    assert same_trajectory(a, b)
+    ref_a = runner.run(s, solver="reference", null_space=False)
+    ref_b = runner.run(s, solver="reference", null_space=False)
+    assert same_trajectory(ref_a, ref_b)
+
+
+# proxsuite's two backends are left out: their trajectories are not always bit-identical from run
+# to run (two outcomes, |Δq| ≈ 1e-10 rad, depending on the process: see the report)
+DETERMINISTIC = [s for s in [*available_solvers(), "reference"] if not s.startswith("proxqp")]
+
+
+@pytest.mark.parametrize("solver", DETERMINISTIC)
+def test_every_solver_repeats_itself_bit_for_bit(solver: str) -> None:
+    s = short("point_to_point_limits")
+    first = runner.run(s, solver=solver)
+    runner.run(s, solver="daqp-direct")  # another run between: no state carried over
+    assert same_trajectory(first, runner.run(s, solver=solver))
+
+
+def test_progress_is_called_after_every_step() -> None:
+    calls: list[tuple[int, int]] = []
+    s = spec.load("point_to_point", ["duration=0.2"])
+    runner.run(s, progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(k, 20) for k in range(1, 21)]
+
+
+# -- stopped runs ---------------------------------------------------------------------------------
+def stop_qp_at(monkeypatch: pytest.MonkeyPatch, at: int, action: str) -> None:
+    """From the QP controller's step ``at`` (0-based): Ctrl-C ("interrupt"), or DaqpDirect reports
+    no solution on its feasible QP ("fail")."""
+    step, solve = Controller.step, DaqpDirect.solve
+    calls: dict[int, int] = {}
+    failing = [False]
+
+    def patched_step(self: Controller, q: Array, dt: float | None = None) -> StepResult:
+        if self.solver_name != "reference":
+            k = calls[id(self)] = calls.get(id(self), -1) + 1
+            if k >= at:
+                if action == "interrupt":
+                    raise KeyboardInterrupt
+                failing[0] = True
+        return step(self, q, dt)
+
+    def patched_solve(self: DaqpDirect, qp: QP) -> Solution:
+        sol = solve(self, qp)
+        return Solution(None, False, "forced failure", sol.iterations, 0.0) if failing[0] else sol
+
+    monkeypatch.setattr(Controller, "step", patched_step)
+    monkeypatch.setattr(DaqpDirect, "solve", patched_solve)
+
+
+def assert_partial(part: runner.RunResult, full: runner.RunResult, k: int) -> None:
+    assert part.steps == k and len(part.step_status) == k
+    for key in ARRAYS:
+        assert np.array_equal(getattr(part, key), getattr(full, key)[:k]), key
+    assert part.step_status == full.step_status[:k]
+    checks = runner.check(part)
+    assert checks["completed"] == {"ok": False, "value": part.status}
+    assert not part.passed
+
+
+@pytest.mark.parametrize("k", [1, 53])
+def test_ctrl_c_in_a_step_keeps_the_steps_done(k: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    s = spec.load("point_to_point", ["duration=1.0"])
+    full = runner.run(s)
+    stop_qp_at(monkeypatch, k, "interrupt")
+    part = runner.run(s)
+    assert part.status == f"interrupted at step {k}"
+    assert_partial(part, full, k)
+
+
+def test_ctrl_c_in_the_progress_callback_keeps_the_steps_done() -> None:
+    s = spec.load("point_to_point", ["duration=1.0"])
+    full = runner.run(s)
+
+    def progress(done: int, total: int) -> None:
+        if done == 40:
+            raise KeyboardInterrupt
+
+    part = runner.run(s, progress=progress)
+    assert part.status == "interrupted at step 40"
+    assert_partial(part, full, 40)
+
+
+def test_a_solver_error_keeps_the_steps_done(monkeypatch: pytest.MonkeyPatch) -> None:
+    s = spec.load("point_to_point", ["duration=1.0"])
+    full = runner.run(s)
+    stop_qp_at(monkeypatch, 61, "fail")
+    part = runner.run(s)
+    assert part.status.startswith("failed at step 61: SolverError: solver daqp-direct failed")
+    assert "forced failure" in part.status
+    assert_partial(part, full, 61)
+    # the reference law does not use the backend: unaffected
+    assert runner.run(s, solver="reference").status == "ok"
+
+
+def test_partial_results_are_saved_with_their_status(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    s = spec.load("point_to_point", ["duration=1.0"])
+    stop_qp_at(monkeypatch, 25, "interrupt")
+    part = runner.run(s)
+    runner.check(part)
+    paths = runner.save(part, tmp_path)
+    assert [p.name for p in paths] == ["trajectory.npz", "trajectory.csv"]
+    metrics_path = runner.write_metrics(part, tmp_path, {"extra": 1})
+    with np.load(tmp_path / "trajectory.npz") as z:
+        assert z["q"].shape == (25, len(part.joint_names)) and len(z["status"]) == 25
+        assert np.array_equal(z["q"], part.q) and np.array_equal(z["q0"], part.q0)
+    assert len((tmp_path / "trajectory.csv").read_text().splitlines()) == 26
+    m = json.loads(metrics_path.read_text())
+    assert m["status"] == "interrupted at step 25" and m["passed"] is False
+    assert m["steps"] == 25 and m["steps_planned"] == 100 and m["extra"] == 1
+    assert m["final_task_error"] == float(part.task_error[-1])
+
+
+def test_a_run_stopped_before_its_first_step(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    s = spec.load("point_to_point", ["duration=0.3"])
+    stop_qp_at(monkeypatch, 0, "interrupt")
+    part = runner.run(s)
+    assert part.status == "interrupted at step 0" and part.steps == 0
+    assert part.closest == {} and part.warnings == []
+    checks = runner.check(part)
+    assert checks["completed"]["ok"] is False and checks["target_reached"]["ok"] is False
+    m = part.metrics()
+    assert m["final_task_error"] is None and m["min_joint_limit_margin"] is None
+    assert m["solve_time_us"] == {"median": None, "p90": None, "max": None}
+    runner.save(part, tmp_path)
+    with np.load(tmp_path / "trajectory.npz") as z:
+        assert z["q"].shape == (0, len(part.joint_names))
+    assert json.loads(runner.write_metrics(part, tmp_path).read_text())["steps"] == 0
+
+
+# -- a target out of reach ------------------------------------------------------------------------
+FAR = [
+    "task.waypoints.0.offset=[0.2, 0.0, 0.0]",
+    "task.waypoints.0.duration=0.5",
+    "task.waypoints.0.hold=0.2",
+    "duration=0.7",
+]
+
+
+def test_a_target_out_of_reach_warns_with_the_closest_point() -> None:
+    result = runner.run(spec.load("point_to_point", [*FAR, "task.priority=soft"]))
+    assert result.status == "ok" and result.steps == 70
+    checks = runner.check(result)
+    assert checks["target_reached"]["ok"] is False and checks["target_reached"]["value"] > 0.1
+    [warning] = result.warnings
+    assert warning.startswith("target not reached: final task error 0.19")
+    assert "closest" in warning and "object point [" in warning
+    assert set(result.closest) == {"distance_to_final_target", "t", "object_point"}
+    assert result.closest["t"] in result.t.tolist() and len(result.closest["object_point"]) == 3
+
+
+def test_no_warning_when_the_horizon_ends_before_the_target() -> None:
+    """Stopped early by --set duration, the run has not failed to reach the target: no warning."""
+    result = runner.run(spec.load("point_to_point", [*FAR[:3], "duration=0.3"]))
+    assert result.warnings == [] and result.status == "ok"
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="controller.Controller.step, hard task softened (on_conflict='soften') each step on a "
+    "target out of reach (point_to_point, offset [0.2, 0, 0]): q̇ flips sign every step at the "
+    "velocity bounds (ElbowYaw ±8.27 rad/s) and the loop closure drifts to 2.2e-4 m (> 1e-6 m) "
+    "from step 10; with priority 'soft' (no softening) it stays below 1e-6 m",
+)
+def test_the_closure_holds_when_a_hard_task_is_softened() -> None:
+    result = runner.run(spec.load("point_to_point", FAR))
+    assert any(st.startswith("softened") for st in result.step_status)
+    assert result.closure_position.max() <= 1e-6
+
+
+# -- figures --------------------------------------------------------------------------------------
+def not_blank(path: Path) -> None:
+    img = np.asarray(matplotlib.image.imread(path), dtype=float)
+    rgb = img[..., :3].reshape(-1, 3)
+    assert float(rgb.var()) > 0.0
+    codes = np.round(rgb * 255).astype(np.int64) @ np.array([1 << 16, 1 << 8, 1])
+    assert len(np.unique(codes)) > 10
+
+
+def test_figures_of_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    s = spec.load("passive_grasp_6dof", ["duration=0.5"])  # 12 joints (the CLI tests draw 10)
+    runs: list[runner.RunResult] = [runner.run(s, label="qp")]
+    runs.insert(0, runner.run(s, solver="reference", label="pseudo", null_space=False))
+    stop_qp_at(monkeypatch, 20, "interrupt")  # a partial run is drawn as far as it went
+    runs.append(runner.run(s, label="interrupted"))
+    draw: list[Callable[[list[runner.RunResult], Path], Path]] = [plots.joints, plots.errors]
+    for fn, file in zip(draw, ("joints.png", "errors.png"), strict=True):
+        path = fn(runs, tmp_path / file)
+        assert path == tmp_path / file and path.stat().st_size > 10_000
+        not_blank(path)
