@@ -485,7 +485,7 @@ def test_step_never_returns_nan(nao: Robot, monkeypatch: pytest.MonkeyPatch) -> 
         return Solution(np.full(nao.nq, np.nan), True, "solved", 1, 1e-6)
 
     monkeypatch.setattr(ctrl.backend, "solve", nan_solve)
-    with pytest.raises(SolverError, match="non-finite") as info:
+    with pytest.raises(SolverError, match="not finite") as info:
         ctrl.step(res.q)
     assert info.value.solver == "daqp-direct"
 
