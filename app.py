@@ -41,6 +41,8 @@ MODES = {
 }
 SOLVERS = [*available_solvers(), "reference"]
 HISTORY = 300  # samples in the joint plot
+MAX_SPEED = 0.2  #: m/s: how fast the task's target follows a dragged gizmo
+MAX_TURN = 2.0  #: rad/s: how fast the pose target turns towards a dragged gizmo
 
 
 def _wxyz(R: np.ndarray) -> np.ndarray:
@@ -55,6 +57,9 @@ def _rotation(wxyz: np.ndarray) -> np.ndarray:
 
 class App:
     """The server, the scene, the panel and the control loop (a thread at ``rate`` Hz)."""
+
+    MAX_SPEED = MAX_SPEED
+    MAX_TURN = MAX_TURN
 
     def __init__(
         self,
@@ -103,6 +108,10 @@ class App:
             self.ghost_task, _, _ = runner.build_task(sc, self.robot)
             self.q = self.q0.copy()
             self.q_ghost = self.q0.copy()
+            self.goal: pin.SE3 | None = None
+            if hasattr(self, "gui_weight"):  # the panel's weight and gain outlive a reload
+                for task in (self.task, self.ghost_task):
+                    task.configure(weight=self.gui_weight.value, gain=self.gui_gain.value)
             self.controller = self._controller(self.task, sc.controller.solver)
             self.ghost = self._controller(self.ghost_task, "reference")
             self.history_t: list[float] = []
@@ -218,18 +227,37 @@ class App:
     def _on_target(self, event: Any) -> None:
         if self._updating:
             return
-        gizmo = self.target_gizmo
-        p = np.asarray(gizmo.position, dtype=float)
-        wxyz = np.asarray(gizmo.wxyz, dtype=float)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(wxyz))):
-            self.message = "refused a non-finite target"
-            return
         with self.lock:
-            for task in (self.task, self.ghost_task):
-                if isinstance(task, ObjectPointTask):
-                    task.set_target(p)
-                elif isinstance(task, ObjectPoseTask):
-                    task.set_target(pin.SE3(_rotation(wxyz), p))
+            gizmo = self.target_gizmo
+            p = np.asarray(gizmo.position, dtype=float)
+            wxyz = np.asarray(gizmo.wxyz, dtype=float)
+            if not (np.all(np.isfinite(p)) and np.all(np.isfinite(wxyz))):
+                self.message = "refused a non-finite target"
+                return
+            # the tasks follow the gizmo at a bounded speed (_follow): a drag is not a trajectory
+            self.goal = pin.SE3(_rotation(wxyz), p)
+
+    def _follow(self) -> None:
+        """Move the tasks' targets towards the gizmo by at most MAX_SPEED·dt (and MAX_TURN·dt)."""
+        goal = self.goal
+        if goal is None:
+            return
+        dt = self.controller.dt
+        for task in (self.task, self.ghost_task):
+            if isinstance(task, ObjectPointTask):
+                d = goal.translation - task.target
+                n = float(np.linalg.norm(d))
+                step = d if n <= self.MAX_SPEED * dt else d * (self.MAX_SPEED * dt / n)
+                task.set_target(task.target + step, step / dt if n > 1e-12 else None)
+            elif isinstance(task, ObjectPoseTask):
+                cur = task.target
+                d = goal.translation - cur.translation
+                n = float(np.linalg.norm(d))
+                step = d if n <= self.MAX_SPEED * dt else d * (self.MAX_SPEED * dt / n)
+                w = pin.log3(goal.rotation @ cur.rotation.T)
+                a = float(np.linalg.norm(w))
+                turn = w if a <= self.MAX_TURN * dt else w * (self.MAX_TURN * dt / a)
+                task.set_target(pin.SE3(pin.exp3(turn) @ cur.rotation, cur.translation + step))
 
     def _on_plane(self, event: Any) -> None:
         gizmo = self.plane_gizmo
@@ -249,8 +277,9 @@ class App:
         p = np.asarray(position, dtype=float)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError(f"target: expected 3 finite numbers, got {position!r}")
-        self.target_gizmo.position = p
-        self._on_target(None)
+        with self.lock:
+            self.target_gizmo.position = p
+            self._on_target(None)
 
     # -- panel --------------------------------------------------------------------------------------
     def _build_panel(self) -> None:
@@ -271,12 +300,13 @@ class App:
         )
         self.gui_load = gui.add_button("Load scenario")
         with gui.add_folder("Readouts"):
+            # text fields: a number field would round to its step in the browser
             self.gui_status = gui.add_text("Status", "", disabled=True)
-            self.gui_solve = gui.add_number("Solve time (µs)", 0.0, disabled=True)
-            self.gui_task_error = gui.add_number("Task error", 0.0, disabled=True)
-            self.gui_closure = gui.add_number("Closure error (m)", 0.0, disabled=True)
-            self.gui_margin = gui.add_number("Joint-limit margin (rad)", 0.0, disabled=True)
-            self.gui_sigma = gui.add_number("Singularity σ_min", 0.0, disabled=True)
+            self.gui_solve = gui.add_text("Solve time (µs)", "", disabled=True)
+            self.gui_task_error = gui.add_text("Task error", "", disabled=True)
+            self.gui_closure = gui.add_text("Closure error (m)", "", disabled=True)
+            self.gui_margin = gui.add_text("Joint-limit margin (rad)", "", disabled=True)
+            self.gui_sigma = gui.add_text("Singularity σ_min", "", disabled=True)
             self.gui_message = gui.add_text("Message", "", disabled=True)
         self.gui_plot = gui.add_uplot(
             data=(np.zeros(2), np.zeros(2), np.zeros(2)),
@@ -339,6 +369,7 @@ class App:
     def step_once(self) -> None:
         """One control step of the QP (and of the ghost, when shown)."""
         with self.lock:
+            self._follow()
             try:
                 res = self.controller.step(self.q)
             except Exception as exc:  # a conflict or a solver failure: keep q, report, keep looping
@@ -386,11 +417,11 @@ class App:
             self.gui_message.value = self.message
             return
         self.gui_status.value = res.status
-        self.gui_solve.value = round(res.solve_time * 1e6, 1)
-        self.gui_task_error.value = float(self.task.error_norm())
-        self.gui_closure.value = float(res.closure_position_error)
-        self.gui_margin.value = round(float(res.limit_margin), 4)
-        self.gui_sigma.value = float(res.sigma_min_task)
+        self.gui_solve.value = f"{res.solve_time * 1e6:.1f}"
+        self.gui_task_error.value = f"{self.task.error_norm():.4g}"
+        self.gui_closure.value = f"{res.closure_position_error:.3g}"
+        self.gui_margin.value = f"{res.limit_margin:.4f}"
+        self.gui_sigma.value = f"{res.sigma_min_task:.4g}"
         tol = self.scenario.checks.target_tolerance
         if self.task.error_norm() > 100 * tol and res.softened:
             self.message = (

@@ -422,12 +422,7 @@ class Controller:
                 sol, softened = self._handle_failure(sol, dt)
             assert sol.x is not None
             closure = self.closure
-            if (
-                closure is not None
-                and closure.hard
-                and not softened
-                and closure.needs_refinement(sol.x)
-            ):
+            if closure is not None and closure.hard and closure.needs_refinement(sol.x):
                 # q̇ jumped (a bound became active, a target changed): model this step's drift
                 iterations = sol.iterations
                 closure.refine(self.chain, sol.x.copy(), dt)
