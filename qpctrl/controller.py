@@ -420,6 +420,7 @@ class Controller:
             sol = self.backend.solve(qp)
             if not sol.found:
                 sol, softened = self._handle_failure(sol, dt)
+                qp = self.qp  # softening re-lays the QP out
             assert sol.x is not None
             closure = self.closure
             if closure is not None and closure.hard and closure.needs_refinement(sol.x):
@@ -429,6 +430,7 @@ class Controller:
                 sol = self.backend.solve(qp)
                 if not sol.found:
                     sol, softened = self._handle_failure(sol, dt)
+                qp = self.qp  # softening re-lays the QP out
                 sol.iterations += iterations
             assert sol.x is not None
             qdot = np.maximum(sol.x, qp.lb)  # solver tolerance only: the bounds hold exactly

@@ -398,8 +398,12 @@ def test_hard_task_conflict_softened() -> None:
     vmax = 0.05 * robot.velocity_limit
     assert np.all(np.abs(res.qdot) <= vmax)
     assert limit_violation(robot, res.q, res.qdot) == 0.0
-    JA, JB = _jacobians(robot, q)
-    assert np.abs((JA - JB) @ res.qdot).max() <= 1e-9  # the closure still holds
+    # the closure still holds after the step (its drift over the step modelled): FK at the new q
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, res.q)
+    a, b = (robot.frame_id(f) for f in robot.loop_frames)
+    assert np.linalg.norm(data.oMf[a].translation - data.oMf[b].translation) <= 1e-6
+    assert np.linalg.norm(pin.log3(data.oMf[a].rotation.T @ data.oMf[b].rotation)) <= 1e-5
     before = np.linalg.norm(task.target - gripper_midpoint(robot, q))
     assert np.linalg.norm(task.target - gripper_midpoint(robot, res.q)) < before
 
