@@ -49,7 +49,7 @@ class LoopClosure(Constraint):
         self._scaled = np.zeros(self.dim)
         self._last_qdot = np.zeros(robot.nq)  # at rest before the first step
         self._continuing = False
-        self.jump = 0.02  #: rad/s: a q̇ change beyond this triggers :meth:`refine`
+        self.jump = 0.05  #: rad/s: a q̇ change beyond this triggers :meth:`refine`
         self._q_next: np.ndarray | None = None  # q the last step produced
         self._rhs: np.ndarray | None = None
 
