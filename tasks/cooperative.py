@@ -53,6 +53,7 @@ class ObjectFrame:
         self.position = placement.translation.copy()
         self._rotation = placement.rotation.copy()
         self.J = np.zeros((6, robot.nq))  #: J_tsk at the object point (eq. 30)
+        self.J3 = self.J[:3]  #: its translation rows (a view)
         # J_tsk = B [⁰J_A; ⁰J_B] with B = ½ [I −[r_A]× I −[r_B]×; 0 I 0 I]
         self._B = np.zeros((6, 12))
         self._B[:3, :3] = self._B[:3, 6:9] = 0.5 * np.eye(3)
@@ -135,21 +136,26 @@ class ObjectPointTask(Task):
         self.obj = obj
         self.target = obj.initial.translation.copy()
         self.target_velocity = np.zeros(3)
+        self._moving = False  # a non-zero feed-forward velocity
 
     def set_target(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
         """Target position (m) and feed-forward velocity (m/s, default 0), frame-0 axes."""
         self.target[:] = check_vector(position, (3,), f"{self.name}.target")
         if velocity is None:
             self.target_velocity[:] = 0.0
+            self._moving = False
         else:
             self.target_velocity[:] = check_vector(velocity, (3,), f"{self.name}.target_velocity")
+            self._moving = True
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
-        self.obj.update(chain)
-        np.subtract(self.target, self.obj.position, out=self._error)
-        J[:] = self.obj.J[:3]
+        obj = self.obj
+        obj.update(chain)
+        np.subtract(self.target, obj.position, out=self._error)
+        J[:] = obj.J3
         np.multiply(self._error, self.gain / dt, out=v)
-        v += self.target_velocity
+        if self._moving:
+            v += self.target_velocity
 
 
 class PointOnPlaneTask(Task):
