@@ -70,8 +70,8 @@ class QP:
         size = 0
         for name, shape in shapes.items():
             self._offsets[name] = (size, shape)
-            size += int(np.prod(shape, dtype=int))
-        self.arena = np.zeros(size)
+            size += -(-int(np.prod(shape, dtype=int)) // 8) * 8  # each array on a 64-byte boundary
+        self.arena = aligned((size,))
         self.H = self.view("H")
         self.f = self.view("f")
         self.rows = self.view("rows")
@@ -158,9 +158,16 @@ class QpsolversBackend(Backend):
             P = sparse.csc_matrix(P)
             G = sparse.csc_matrix(G) if G is not None else None
             A_eq = sparse.csc_matrix(A_eq) if A_eq is not None else None
+        if self.name == "proxqp":  # fixed alignment: the same rounding from run to run
+            P, G, h, A_eq = (
+                _aligned_copy(P),
+                _aligned_copy(G),
+                _aligned_copy(h),
+                _aligned_copy(A_eq),
+            )
         problem = qpsolvers.Problem(
             P=P,
-            q=qp.f,
+            q=qp.f if self.name != "proxqp" else _aligned_copy(qp.f),
             G=G,
             h=h,
             A=A_eq,
@@ -188,6 +195,24 @@ class QpsolversBackend(Backend):
         return Solution(
             x, found, _qpsolvers_status(self.name, sol), _qpsolvers_iterations(sol), elapsed
         )
+
+
+def aligned(shape: tuple[int, ...], alignment: int = 64) -> np.ndarray:
+    """A zeroed float array whose data starts on an ``alignment``-byte boundary. Vectorised solvers
+    (proxsuite) round differently with the address of their inputs: fixed alignment makes their
+    results the same from run to run."""
+    n = int(np.prod(shape, dtype=int))
+    buf = np.zeros(n + alignment // 8)
+    offset = (-buf.ctypes.data % alignment) // 8
+    return buf[offset : offset + n].reshape(shape)
+
+
+def _aligned_copy(M: np.ndarray | None) -> np.ndarray | None:
+    if M is None:
+        return None
+    out = aligned(M.shape)
+    out[...] = M
+    return out
 
 
 def _equilibrate(M: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -285,10 +310,10 @@ class ProxqpDense(Backend):
         self._cold = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
         self.solver.settings.initial_guess = self._cold
         self._initialised = False
-        self._lb = np.zeros(qp.n)
-        self._ub = np.zeros(qp.n)
-        self._l = np.zeros(qp.n_in)
-        self._u = np.zeros(qp.n_in)
+        self._lb = aligned((qp.n,))  # aligned inputs: the same rounding from run to run
+        self._ub = aligned((qp.n,))
+        self._l = aligned((qp.n_in,))
+        self._u = aligned((qp.n_in,))
 
     def solve(self, qp: QP) -> Solution:
         qp.sync()
