@@ -158,16 +158,15 @@ class QpsolversBackend(Backend):
             P = sparse.csc_matrix(P)
             G = sparse.csc_matrix(G) if G is not None else None
             A_eq = sparse.csc_matrix(A_eq) if A_eq is not None else None
+        f = qp.f
         if self.name == "proxqp":  # fixed alignment: the same rounding from run to run
-            P, G, h, A_eq = (
-                _aligned_copy(P),
-                _aligned_copy(G),
-                _aligned_copy(h),
-                _aligned_copy(A_eq),
-            )
+            P, f = _aligned_copy(np.asarray(P)), _aligned_copy(f)
+            G = _aligned_copy(G) if G is not None else None
+            h = _aligned_copy(h) if h is not None else None
+            A_eq = _aligned_copy(A_eq) if A_eq is not None else None
         problem = qpsolvers.Problem(
             P=P,
-            q=qp.f if self.name != "proxqp" else _aligned_copy(qp.f),
+            q=f,
             G=G,
             h=h,
             A=A_eq,
@@ -207,9 +206,7 @@ def aligned(shape: tuple[int, ...], alignment: int = 64) -> np.ndarray:
     return buf[offset : offset + n].reshape(shape)
 
 
-def _aligned_copy(M: np.ndarray | None) -> np.ndarray | None:
-    if M is None:
-        return None
+def _aligned_copy(M: np.ndarray) -> np.ndarray:
     out = aligned(M.shape)
     out[...] = M
     return out
