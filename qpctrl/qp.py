@@ -190,6 +190,8 @@ class QpsolversBackend(Backend):
         elapsed = time.perf_counter() - start
         found = bool(sol.found) and sol.x is not None and bool(np.all(np.isfinite(sol.x)))
         x = np.asarray(sol.x, dtype=float) if found else None
+        if x is not None and self.name == "proxqp":
+            x = polish(qp, x)  # deterministic from run to run
         self._x = x.copy() if x is not None else None
         return Solution(
             x, found, _qpsolvers_status(self.name, sol), _qpsolvers_iterations(sol), elapsed
@@ -209,6 +211,52 @@ def aligned(shape: tuple[int, ...], alignment: int = 64) -> np.ndarray:
 def _aligned_copy(M: np.ndarray) -> np.ndarray:
     out = aligned(M.shape)
     out[...] = M
+    return out
+
+
+def polish(qp: QP, x: np.ndarray, tol: float = 1e-7) -> np.ndarray:
+    """Re-solve the QP's KKT system on the active set found in ``x``, with numpy.
+
+    Bounds with x within ``tol`` of them are held there, rows of C within ``tol`` of a bound become
+    equalities with the equalities A x = b, and the free variables solve
+    [H_ff Mᵀ; M 0] [x_f; λ] = [−f_f − H_fc x_c; r] exactly. The result is deterministic for the same
+    inputs (the proxsuite backends round differently from run to run) and as accurate as LAPACK; x is
+    returned unchanged if the system is singular or its solution leaves a bound.
+    """
+    at_lb = x <= qp.lb + tol
+    at_ub = x >= qp.ub - tol
+    fixed = at_lb | at_ub
+    xc = np.where(at_lb, qp.lb, np.where(at_ub, qp.ub, 0.0))
+    free = ~fixed
+    rows = [qp.A]
+    rhs = [qp.b]
+    if qp.n_in:
+        cx = qp.C @ x
+        low = np.isfinite(qp.l) & (cx <= qp.l + tol)
+        high = np.isfinite(qp.u) & (cx >= qp.u - tol)
+        rows += [qp.C[low], qp.C[high]]
+        rhs += [qp.l[low], qp.u[high]]
+    M = np.vstack(rows)
+    r = np.concatenate(rhs) - M[:, fixed] @ xc[fixed]
+    Mf = M[:, free]
+    nf, m = int(free.sum()), M.shape[0]
+    K = np.zeros((nf + m, nf + m))
+    K[:nf, :nf] = qp.H[np.ix_(free, free)]
+    K[:nf, nf:] = Mf.T
+    K[nf:, :nf] = Mf
+    g = np.concatenate((-qp.f[free] - qp.H[np.ix_(free, fixed)] @ xc[fixed], r))
+    try:
+        sol = np.linalg.solve(K, g)
+    except np.linalg.LinAlgError:
+        return x
+    out = xc.copy()
+    out[free] = sol[:nf]
+    if not np.all(np.isfinite(out)) or np.any(out < qp.lb - tol) or np.any(out > qp.ub + tol):
+        return x
+    if qp.n_in and (np.any(qp.C @ out < qp.l - tol) or np.any(qp.C @ out > qp.u + tol)):
+        return x
+    if np.max(np.abs(out - x)) > 1e-3 * max(1.0, float(np.max(np.abs(x)))):
+        return x  # a different active set: keep the solver's answer
     return out
 
 
@@ -344,7 +392,8 @@ class ProxqpDense(Backend):
         x = self.solver.results.x
         if found and not np.all(np.isfinite(x)):
             found, status = False, "non-finite solution"
-        return Solution(np.array(x) if found else None, found, status, int(info.iter), elapsed)
+        x_out = polish(qp, np.array(x)) if found else None  # deterministic from run to run
+        return Solution(x_out, found, status, int(info.iter), elapsed)
 
 
 def make_backend(name: str, qp: QP) -> Backend:
