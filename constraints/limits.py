@@ -67,12 +67,6 @@ class JointPositionLimits(Constraint):
         q_next = chain.q + qdot * dt
         return float(max(0.0, np.max(q_next - self.upper), np.max(self.lower - q_next)))
 
-    def margin(self, q: np.ndarray) -> tuple[float, int]:
-        """Smallest distance (rad) from q to a limit, and the joint index."""
-        d = np.minimum(q - self.lower, self.upper - q)
-        i = int(np.argmin(d))
-        return float(d[i]), i
-
 
 class VelocityLimits(Constraint):
     """|q̇| ≤ scale · q̇_max (the model's velocity limits)."""

@@ -211,18 +211,11 @@ class ClosedChain:
         axes of frame A (≈ frame B). Zero iff eq. (3) of 000 holds."""
         return np.asarray(pin.log6(self.relative_placement).vector)
 
-    def closure_error_world(self) -> np.ndarray:
-        """The closure error rotated to frame 0's axes, the coordinates of J_c: J_c q̇ = −k e_w drives
-        it to zero at first order."""
-        e = self.closure_error()
-        R = self.data.oMf[self.frame_a].rotation
-        return np.concatenate((R @ e[:3], R @ e[3:]))
-
     def closure_error_fast(self, out: np.ndarray) -> None:
         """The closure error as e_w = [p_A − p_B; log₃(R_A R_Bᵀ)] in frame-0 axes, into ``out``.
 
-        Its derivative is J_c q̇ up to second order in the error (the same first-order relation as
-        :meth:`closure_error_world`, cheaper): what the controller's closure equality corrects. Its norms
+        Its derivative is J_c q̇ up to second order in the error: what the controller's closure
+        equality corrects. Its norms
         are the distance between the two frames' origins and the angle between them.
         """
         np.subtract(self.p_A, self.p_B, out=out[:3])

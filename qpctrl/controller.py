@@ -417,21 +417,16 @@ class Controller:
             qdot, sol = self._reference(dt)
         else:
             self._cost()
-            sol = self.backend.solve(qp)
-            if not sol.found:
-                sol, softened = self._handle_failure(sol, dt)
-                qp = self.qp  # softening re-lays the QP out
-            assert sol.x is not None
+            sol, softened = self._solve(dt, softened)
             closure = self.closure
+            assert sol.x is not None
             if closure is not None and closure.hard and closure.needs_refinement(sol.x):
                 # q̇ jumped (a bound became active, a target changed): model this step's drift
                 iterations = sol.iterations
                 closure.refine(self.chain, sol.x.copy(), dt)
-                sol = self.backend.solve(qp)
-                if not sol.found:
-                    sol, softened = self._handle_failure(sol, dt)
-                qp = self.qp  # softening re-lays the QP out
+                sol, softened = self._solve(dt, softened)
                 sol.iterations += iterations
+            qp = self.qp  # softening re-lays the QP out
             assert sol.x is not None
             qdot = np.maximum(sol.x, qp.lb)  # solver tolerance only: the bounds hold exactly
             np.minimum(qdot, qp.ub, out=qdot)
@@ -541,6 +536,14 @@ class Controller:
             if sol.x is not None:
                 return sol.x, keep_closure
         return None, False
+
+    def _solve(self, dt: float, softened: tuple[str, ...]) -> tuple[Solution, tuple[str, ...]]:
+        """Solve the current QP; on failure, name the conflict or soften (``on_conflict``)."""
+        assert self.backend is not None
+        sol = self.backend.solve(self.qp)
+        if sol.found:
+            return sol, softened
+        return self._handle_failure(sol, dt)
 
     def _handle_failure(self, sol: Solution, dt: float) -> tuple[Solution, tuple[str, ...]]:
         """A failed solve: name the hard tasks and bounds in conflict, or report the backend's failure."""

@@ -92,15 +92,6 @@ class QP:
         """Copy the equality right-hand side ``b`` to the lower bounds' copy of it."""
         self._b[:] = self.b
 
-    def check(self) -> None:
-        """ValueError naming the first non-finite array (bounds may be ±inf)."""
-        for name in ("H", "f", "A", "b", "C"):
-            if not np.all(np.isfinite(getattr(self, name))):
-                raise ValueError(f"QP.{name}: non-finite entries (a NaN or inf reached the QP)")
-        for name in ("l", "u", "lb", "ub"):
-            if np.any(np.isnan(getattr(self, name))):
-                raise ValueError(f"QP.{name}: NaN bounds")
-
 
 @dataclass
 class Solution:
