@@ -140,8 +140,17 @@ class ClosedChain:
         self._acc_data: pin.Data | None = None  # for the acceleration term, kept apart from data
         self._zero_acc = np.zeros(robot.nq)
         self.stamp = 0  #: counts updates, so dependents can cache per configuration
-        self.R_A = self.R_B = np.eye(3)  #: loop frames' rotations and positions at the last update
-        self.p_A = self.p_B = np.zeros(3)
+        # the loop frames' rotations and positions: numpy views of ``data.oMf`` (pinocchio writes the
+        # placements in place, so the views always show the last update; reading them costs nothing)
+        oMa, oMb = self.data.oMf[self.frame_a], self.data.oMf[self.frame_b]
+        self.R_A: np.ndarray = oMa.rotation
+        self.p_A: np.ndarray = oMa.translation
+        self.R_B: np.ndarray = oMb.rotation
+        self.p_B: np.ndarray = oMb.translation
+        for view in (self.R_A, self.p_A, self.R_B, self.p_B):
+            view.flags.writeable = False  # pinocchio's own memory: read, never write
+        self._R_Bt = self.R_B.T
+        self._R_rel = np.zeros((3, 3))
         self._all_rows = len(self.rows) == 6
 
     # -- the one kinematics pass ---------------------------------------------------------------------
@@ -159,10 +168,6 @@ class ClosedChain:
             self._frame_jacobians.clear()
         self.J_A = pin.getFrameJacobian(self.model, self.data, self.frame_a, LWA)
         self.J_B = pin.getFrameJacobian(self.model, self.data, self.frame_b, LWA)
-        oMa = self.data.oMf[self.frame_a]
-        oMb = self.data.oMf[self.frame_b]
-        self.R_A, self.p_A = oMa.rotation, oMa.translation  # read once per update
-        self.R_B, self.p_B = oMb.rotation, oMb.translation
 
     @property
     def J_AB(self) -> np.ndarray:
@@ -219,7 +224,8 @@ class ClosedChain:
         are the distance between the two frames' origins and the angle between them.
         """
         np.subtract(self.p_A, self.p_B, out=out[:3])
-        out[3:] = pin.log3(self.R_A.dot(self.R_B.T))  # = R_B log₃(R_Bᵀ R_A)
+        self.R_A.dot(self._R_Bt, out=self._R_rel)
+        out[3:] = pin.log3(self._R_rel)  # = R_B log₃(R_Bᵀ R_A)
 
     def closure_jacobian(self) -> np.ndarray:
         """∂e/∂q of :meth:`closure_error`, exact: Jlog₆(M) (ᴬJ_A − Ad(M⁻¹) ᴮJ_B), M = ¹⁰M₁₁, with the

@@ -367,7 +367,8 @@ class Controller:
             self._sw[s:] = np.sqrt(self.damping)
         self._task_rows = (np.array(hard_rows, dtype=int), np.array(soft_rows, dtype=int))
         self._neg_sw = -self._sw
-        self._sw_col = self._sw[:, None]
+        # √w repeated along each row: a same-shape product (broadcasting a column costs 3× here)
+        self._sw_rows = np.repeat(self._sw[:, None], n, axis=1)
         self._rows_fill = []
         row_slices: dict[str, slice] = {}
         i = 0
@@ -405,7 +406,7 @@ class Controller:
             dt = self.dt
         elif not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt: expected a finite number > 0 (s), got {dt!r}")
-        if self._layout_key != self._structure():
+        if self._layout_key != Task.revision * 1000003 + self._solver_revision:  # _structure()
             self._layout()
         self.chain.update_unchecked(q)
         self._fill(dt)
@@ -417,7 +418,9 @@ class Controller:
             qdot, sol = self._reference(dt)
         else:
             self._cost()
-            sol, softened = self._solve(dt, softened)
+            sol = self.backend.solve(qp)
+            if not sol.found:  # name the conflict, or soften (on_conflict)
+                sol, softened = self._handle_failure(sol, dt)
             closure = self.closure
             assert sol.x is not None
             if closure is not None and closure.hard and closure.needs_refinement(sol.x):
@@ -633,7 +636,7 @@ class Controller:
     def _cost(self) -> None:
         """H = Σ w Jᵀ J + λ I and f = −Σ w Jᵀ v* from the soft rows (λ I as √λ I rows)."""
         qp = self.qp
-        np.multiply(self._Js, self._sw_col, out=self._Jw)
+        np.multiply(self._Js, self._sw_rows, out=self._Jw)
         np.multiply(self._vs, self._neg_sw, out=self._vw)
         JwT = self._Jw.T
         JwT.dot(self._Jw, out=qp.H)  # ndarray methods skip numpy's dispatch layer: faster here

@@ -7,9 +7,9 @@
 
 x = q̇ of the whole closed chain. Every qpsolvers backend installed here is available by its name
 (``proxqp``, ``osqp``, ``daqp``, ``quadprog``, ``clarabel``, ``piqp``) through qpsolvers' uniform call.
-Two persistent fast paths skip qpsolvers' conversions: ``daqp-direct`` (daqp's C solver called with
-preallocated arrays, the previous active set as a warm start) and ``proxqp-dense`` (one reused
-proxsuite dense solver, warm-started with the previous solution).
+Two persistent fast paths skip qpsolvers' conversions: ``daqp-direct`` (one ``daqp.Model`` that reads
+the QP's own arrays in place, warm-started with the previous active set) and ``proxqp-dense`` (one
+reused proxsuite dense solver, warm-started with the previous solution).
 """
 
 from __future__ import annotations
@@ -296,16 +296,31 @@ _DAQP_STATUS = {
 
 
 class DaqpDirect(Backend):
-    """daqp's dual active-set solver called directly on the QP's own arrays (simple bounds first,
-    then the rows of C, then the equalities with ``sense`` 5): no conversion, no copy."""
+    """daqp's dual active-set solver on the QP's own arrays, through one persistent ``daqp.Model``
+    (simple bounds first, then the rows of C, then the equalities with ``sense`` 5).
+
+    ``Model.setup`` keeps typed memoryviews of the arrays it is given, and for C-contiguous float64
+    arrays those are the arrays themselves: the solver's problem points at the QP's H, f, rows and
+    bounds, which the controller rewrites in place. Each step then calls ``update(H=...)``, which
+    refreshes the whole factorisation (R⁻¹, then M = A R⁻¹, v and d, all read through those
+    pointers), and ``solve``, warm-started with the last active set: no conversion, no copy, no
+    allocation but the returned x. A failed solve sets the model up afresh at the next call.
+    """
 
     name = "daqp-direct"
 
     def __init__(self, qp: QP) -> None:
         import daqp
 
-        self._solve = daqp.solve
-        self.sense = np.zeros(qp.n + qp.n_in + qp.n_eq, dtype=np.int32)
+        for field in ("H", "f", "rows", "upper", "lower"):
+            array = getattr(qp, field)
+            if not (array.flags.c_contiguous and array.dtype == np.float64):
+                raise ValueError(
+                    f"daqp-direct: QP.{field} must be C-contiguous float64 (shared in place)"
+                )
+        self._model = daqp.Model()
+        self._ready = False
+        self.sense = np.zeros(qp.n + qp.n_in + qp.n_eq, dtype=np.intc)
         self.sense[qp.n + qp.n_in :] = 5
         self._solution = Solution(None, False, "", 0, 0.0)  # reused: read before the next solve
 
@@ -313,10 +328,23 @@ class DaqpDirect(Backend):
         qp.sync()
         clock = time.perf_counter
         start = clock()
-        x, _, flag, info = self._solve(qp.H, qp.f, qp.rows, qp.upper, qp.lower, self.sense)
-        elapsed = clock() - start
+        model = self._model
+        if self._ready:
+            flag = model.update(H=qp.H)  # every array is read in place: refresh all of the LDP
+        else:
+            self.sense[: qp.n + qp.n_in] = 0  # a cold start: no constraint assumed active
+            flag, _ = model.setup(qp.H, qp.f, qp.rows, qp.upper, qp.lower, self.sense)
         sol = self._solution
+        if flag < 0:  # found before iterating: crossed bounds, H not positive definite
+            sol.found, sol.x, sol.iterations = False, None, 0
+            sol.status = _DAQP_STATUS.get(int(flag), f"daqp exit flag {flag}")
+            self._ready = False
+            sol.solve_time = clock() - start
+            return sol
+        x, _, flag, info = model.solve()
+        elapsed = clock() - start
         sol.found = found = flag == 1 or flag == 2
+        self._ready = found
         sol.x = x if found else None
         sol.status = (
             "solved" if flag == 1 else _DAQP_STATUS.get(int(flag), f"daqp exit flag {flag}")

@@ -61,6 +61,8 @@ class ObjectFrame:
         # the default point has frames of its own in the model (one per chain): pinocchio then gives
         # the shifted Jacobians ⁰J_obj,A and ⁰J_obj,B directly
         self._frames: tuple[int, int] | None = None
+        self._frame_chain: ClosedChain | None = None
+        self._p_a = self._p_b = self.position
         model = robot.model
         if all(model.existFrame(f) for f in OBJECT_FRAMES):
             ids = tuple(model.getFrameId(f) for f in OBJECT_FRAMES)
@@ -75,6 +77,11 @@ class ObjectFrame:
         self._chain = chain
         if self._frames is not None:
             fa, fb = self._frames
+            if self._frame_chain is not chain:
+                # views of the chain's frame placements (pinocchio writes them in place)
+                oMf = chain.data.oMf
+                self._p_a, self._p_b = oMf[fa].translation, oMf[fb].translation
+                self._frame_chain = chain
             model, data = chain.model, chain.data
             np.add(
                 pin.getFrameJacobian(model, data, fa, LWA),
@@ -82,8 +89,7 @@ class ObjectFrame:
                 out=self.J,
             )
             self.J *= 0.5
-            oMf = chain.data.oMf
-            np.add(oMf[fa].translation, oMf[fb].translation, out=self.position)
+            np.add(self._p_a, self._p_b, out=self.position)
             self.position *= 0.5
             return
         ra = chain.R_A @ self._ta  # from A's origin to the point, frame-0 axes

@@ -92,6 +92,30 @@ def test_closure_error_is_zero_at_the_grasp(nao: Robot) -> None:
     assert np.abs(rot @ chain.closure_jacobian() - chain.J_c).max() <= 1e-12
 
 
+def test_loop_frame_placements_follow_every_update(nao: Robot) -> None:
+    """p_A, R_A, p_B, R_B (read-only views of pinocchio's placements) show the last update's poses,
+    and the fast closure error is [p_A − p_B; log₃(R_A R_Bᵀ)] of poses computed from scratch."""
+    chain = ClosedChain(nao)
+    a, b = nao.loop_frames
+    held = chain.p_A  # a reference kept across updates sees the latest pose too
+    rng = np.random.default_rng(5)
+    error = np.zeros(6)
+    for _ in range(3):
+        q = nao.random_configuration(rng, margin=0.1)
+        chain.update(q)
+        A, B = _pose(nao, q, a), _pose(nao, q, b)
+        np.testing.assert_allclose(chain.p_A, A.translation, atol=1e-14)
+        np.testing.assert_allclose(chain.R_A, A.rotation, atol=1e-14)
+        np.testing.assert_allclose(chain.p_B, B.translation, atol=1e-14)
+        np.testing.assert_allclose(chain.R_B, B.rotation, atol=1e-14)
+        assert held is chain.p_A
+        chain.closure_error_fast(error)
+        np.testing.assert_allclose(error[:3], A.translation - B.translation, atol=1e-14)
+        np.testing.assert_allclose(error[3:], pin.log3(A.rotation @ B.rotation.T), atol=1e-12)
+    with pytest.raises(ValueError, match="read-only"):
+        chain.p_A[0] = 1.0
+
+
 @pytest.mark.parametrize("cut", [(), ("LWristYaw",)])
 def test_blocks_structure_and_G(nao: Robot, cut: tuple[str, ...]) -> None:
     held = _random_closed(nao, 11)

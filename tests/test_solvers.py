@@ -22,7 +22,7 @@ from qpctrl.constraints import Constraint, JointPositionLimits, LoopClosure, Vel
 from qpctrl.controller import Controller, StepResult
 from qpctrl.errors import InfeasibleError, SolverError
 from qpctrl.models import Robot, load
-from qpctrl.qp import Solution, available_solvers
+from qpctrl.qp import QP, DaqpDirect, Solution, available_solvers
 from qpctrl.tasks import (
     JointLimitCriterion,
     ObjectFrame,
@@ -434,3 +434,67 @@ def test_failing_backend_under_a_strong_pull_raises_solver_error(
     with pytest.raises(SolverError) as info:
         ctrl.step(q)
     assert info.value.status == "cycling"
+
+
+# -- the persistent daqp model reads the QP in place ----------------------------------------------
+def _fresh_daqp(qp: QP) -> tuple[np.ndarray, int]:
+    """daqp's one-shot solve (a new workspace) on copies of the QP's arrays."""
+    import daqp
+
+    sense = np.zeros(qp.n + qp.n_in + qp.n_eq, dtype=np.intc)
+    sense[qp.n + qp.n_in :] = 5
+    x, _, flag, _ = daqp.solve(
+        qp.H.copy(), qp.f.copy(), qp.rows.copy(), qp.upper.copy(), qp.lower.copy(), sense
+    )
+    return np.asarray(x), int(flag)
+
+
+def test_daqp_direct_sees_every_in_place_change() -> None:
+    """One DaqpDirect on one QP whose H, f, rows and bounds are rewritten in place between solves
+    (random strictly convex problems, some with active bounds, one infeasible): each solution is the
+    one-shot solve's, and the failure is reported and followed by a correct solve."""
+    rng = np.random.default_rng(3)
+    qp = QP(6, 2, 1)
+    backend = DaqpDirect(qp)
+    for trial in range(40):
+        M = rng.standard_normal((6, 6))
+        qp.H[:] = M @ M.T + 0.1 * np.eye(6)
+        qp.f[:] = rng.standard_normal(6)
+        qp.rows[:] = rng.standard_normal((3, 6))
+        qp.lb[:], qp.ub[:] = -rng.uniform(0.05, 1.0, 6), rng.uniform(0.05, 1.0, 6)
+        qp.l[:], qp.u[:] = -1.0, 1.0
+        qp.b[:] = 0.1 * rng.standard_normal(2)
+        if trial == 17:  # an infeasible box: lb > ub on one joint
+            qp.lb[2], qp.ub[2] = 0.5, -0.5
+        sol = backend.solve(qp)
+        x_ref, flag = _fresh_daqp(qp)
+        if trial == 17:
+            assert flag < 0 and not sol.found and sol.x is None and sol.status == "infeasible"
+            continue
+        assert flag == 1 and sol.found and sol.status == "solved"
+        assert sol.x is not None
+        np.testing.assert_allclose(sol.x, x_ref, atol=1e-9)
+        assert np.all(sol.x >= qp.lb - 1e-9) and np.all(sol.x <= qp.ub + 1e-9)
+        np.testing.assert_allclose(qp.A @ sol.x, qp.b, atol=1e-9)
+
+
+def test_daqp_direct_matches_one_shot_solves_along_the_benchmark() -> None:
+    """Along 300 steps of the benchmark task (moves, holds, warm-started active sets), each step's
+    q̇ is the one-shot daqp solution of that step's QP (rebuilt from the result's saved arrays)."""
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot))
+    ctrl = Controller(robot, [task], solver="daqp-direct", dt=DT)
+    traj = benchmark.reference(benchmark.object_point(robot, q), 300)
+    p, v = np.empty(3), np.empty(3)
+    for k in range(300):
+        traj.sample((k + 1) * DT, p, v)
+        task.set_target(p)
+        res = ctrl.step(q)
+        qp = QP(ctrl.qp.n, ctrl.qp.n_eq, ctrl.qp.n_in)
+        for name in ("H", "f", "rows", "upper", "lower"):
+            getattr(qp, name)[:] = res._qp.view(name, res._arena)
+        x_ref, flag = _fresh_daqp(qp)
+        assert flag == 1
+        np.testing.assert_allclose(res.qdot, np.clip(x_ref, qp.lb, qp.ub), atol=1e-9)
+        q = res.q
