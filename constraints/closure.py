@@ -20,6 +20,16 @@ class LoopClosure(Constraint):
     error left after a step is the change of the drift from one step to the next, O(dt³):
     e_{k+1} = (1 − gain) e_k + d_k − d_{k−1}. The compensation resets when q does not continue from
     the last step's result.
+
+    Fast steps (‖q̇‖ dt > ``check_step`` rad) leave a third-order error that no drift model catches
+    (1.6e-4 m at 0.19 rad a step on the NAO). On such steps the controller computes the closure error
+    the step really leaves, e_next = e(q + q̇ dt), with one forward-kinematics pass, and while the
+    miss m = e_next − e_goal (e_goal = (1 − gain) e, the error the step aims at) exceeds ``tolerance``
+    (m and rad) it moves the right-hand side and solves again, at most ``max_corrections`` times (0
+    turns the check off): Broyden's method on m(rhs) = 0, rhs ← rhs − B⁻¹ m, from B = dt·I (the
+    first correction is rhs − m/dt) with B's rank-one secant update after each solve. (QP backends
+    only: the ``"reference"`` solver is the paper's law, uncorrected.)
+
     Hard (an equality) by default; ``hard=False`` makes it the cost ``weight`` · ‖J_c q̇ − rhs‖².
     """
 
@@ -33,6 +43,9 @@ class LoopClosure(Constraint):
         weight: float = 1e4,
         drift_compensation: bool = True,
         name: str = "loop_closure",
+        check_step: float = 0.01,
+        tolerance: float = 1e-8,
+        max_corrections: int = 3,
     ) -> None:
         super().__init__(name)
         robot.loop_frames  # noqa: B018  (raises for an open chain)
@@ -50,6 +63,20 @@ class LoopClosure(Constraint):
         self._last_qdot = np.zeros(robot.nq)  # at rest before the first step
         self._continuing = False
         self.jump = 0.05  #: rad/s: a q̇ change beyond this triggers :meth:`refine`
+        self.check_step = check_step
+        self.tolerance = check_positive(tolerance, f"{name}.tolerance")
+        if (
+            isinstance(max_corrections, bool)
+            or not isinstance(max_corrections, int)
+            or max_corrections < 0
+        ):
+            raise ValueError(
+                f"{name}.max_corrections: expected an integer ≥ 0, got {max_corrections!r}"
+            )
+        self.max_corrections = max_corrections
+        self._next_error = np.zeros(6)
+        self._broyden = np.zeros((self.dim, self.dim))  # d(miss)/d(rhs), for this step's checks
+        self._last_change = self._last_miss = np.zeros(self.dim)
         self._q_next: np.ndarray | None = None  # q the last step produced
         self._rhs: np.ndarray | None = None
 
@@ -105,6 +132,44 @@ class LoopClosure(Constraint):
         self._predicted += self._scaled
         self._q_next = q_next
         self._last_qdot = qdot
+
+    @property
+    def check_step(self) -> float:
+        """rad: the controller checks the closure a step leaves when ‖q̇‖ dt exceeds this."""
+        return self._check_step
+
+    @check_step.setter
+    def check_step(self, value: float) -> None:
+        self._check_step = check_positive(value, f"{self.name}.check_step")
+        self.check_step2 = self._check_step**2  #: its square, compared with ‖q̇‖² dt²
+
+    def correct(self, chain: ClosedChain, q_next: np.ndarray, dt: float, first: bool) -> bool:
+        """The closure error the step to ``q_next`` leaves; if its miss exceeds ``tolerance``, move
+        this step's right-hand side by a Broyden step (see the class) and return True (solve again).
+        ``first``: the first check of this step (the model of the rhs-to-miss map starts at dt·I)."""
+        assert self._rhs is not None
+        e_next = self._next_error
+        chain.closure_at(q_next, e_next)
+        e_next -= (1.0 - self.gain) * self.error  # minus the error the step aims at
+        miss = e_next.copy() if self._all_rows else e_next[self._rows]
+        if float(np.abs(miss).max()) <= self.tolerance:
+            return False
+        B = self._broyden
+        if first:
+            B[:] = 0.0
+            B.flat[:: self.dim + 1] = dt
+        else:  # the rank-one update that makes B map the last rhs change to the last miss change
+            s, y = self._last_change, miss - self._last_miss
+            B += np.outer(y - B @ s, s) / float(s @ s)
+        try:
+            change = -np.linalg.solve(B, miss)
+        except np.linalg.LinAlgError:
+            return False
+        if not np.all(np.isfinite(change)):
+            return False
+        self._rhs += change
+        self._last_change, self._last_miss = change, miss
+        return True
 
     def reset(self) -> None:
         """Forget the drift estimate (e.g. after a jump in q)."""

@@ -365,6 +365,13 @@ class Controller:
         if n_damp:
             self._Js[s:] = np.eye(n)
             self._sw[s:] = np.sqrt(self.damping)
+        # Levenberg-Marquardt terms μ = lm_damping · eᵀ W e of the soft tasks that ask for one
+        self._lm_terms = [
+            (t, t.lm_damping * np.broadcast_to(np.asarray(t.weight, dtype=float), (t.dim,)).copy())
+            for t in soft
+            if not t.secondary and t.lm_damping > 0.0
+        ]
+        self._H_diagonal = qp.H.reshape(-1)[:: n + 1]  # a view: H's diagonal
         self._task_rows = (np.array(hard_rows, dtype=int), np.array(soft_rows, dtype=int))
         self._neg_sw = -self._sw
         # √w repeated along each row: a same-shape product (broadcasting a column costs 3× here)
@@ -433,17 +440,24 @@ class Controller:
             assert sol.x is not None
             qdot = np.maximum(sol.x, qp.lb)  # solver tolerance only: the bounds hold exactly
             np.minimum(qdot, qp.ub, out=qdot)
-        q_next = qdot * dt
-        q_next += q
-        if not math.isfinite(
-            q_next.dot(q_next)
-        ):  # (np.errstate would cost 2 µs a step here)  # a NaN or inf q̇, or a diverging q, never leaves the controller
+        speed2 = qdot.dot(qdot)  # ‖q̇‖²: NaN or inf for a NaN or inf q̇ (np.errstate costs 2 µs)
+        if not math.isfinite(speed2):  # a NaN or inf q̇ never leaves the controller
             raise SolverError(
-                f"solver {self.solver_name} returned a q̇ whose step is not finite (NaN, inf or a "
-                f"diverging q, |q| > 1e150): {qdot}",
+                f"solver {self.solver_name} returned a q̇ that is not finite (NaN, inf or beyond "
+                f"1e150 rad/s): {qdot}",
                 self.solver_name,
                 sol.status,
             )
+        if self.backend is not None and self.closure is not None:
+            closure = self.closure
+            if (
+                closure.hard
+                and speed2 * (dt * dt) > closure.check_step2
+                and closure.max_corrections
+            ):
+                qdot = self._correct_closure(q, qdot, sol, dt)  # a fast step: check the closure
+        q_next = qdot * dt
+        q_next += q
         limited = self._limited
         if limited and self._inside:
             # q was inside and q̇ within k (limits − q)/dt: only rounding can cross a limit
@@ -475,6 +489,33 @@ class Controller:
         res._arena = qp.arena.copy()
         res.step_time = time.perf_counter() - t0
         return res
+
+    def _correct_closure(
+        self, q: np.ndarray, qdot: np.ndarray, sol: Solution, dt: float
+    ) -> np.ndarray:
+        """A fast step: solve again while the closure error it really leaves exceeds the closure's
+        tolerance (:meth:`LoopClosure.correct`); a failed re-solve keeps the last q̇."""
+        closure, backend, qp = self.closure, self.backend, self.qp
+        assert closure is not None and backend is not None
+        iterations, solve_time, status = sol.iterations, sol.solve_time, sol.status
+        for k in range(closure.max_corrections):
+            q_next = qdot * dt
+            q_next += q
+            if not closure.correct(self.chain, q_next, dt, first=k == 0):
+                break  # the closure holds to its tolerance
+            new = backend.solve(qp)  # may be ``sol`` itself, updated (daqp-direct)
+            if not new.found or new.x is None:
+                break
+            candidate = np.maximum(new.x, qp.lb)
+            np.minimum(candidate, qp.ub, out=candidate)
+            if not math.isfinite(candidate.dot(candidate)):
+                break
+            iterations += new.iterations
+            solve_time += new.solve_time
+            qdot = candidate
+        sol.found, sol.x, sol.status = True, qdot, status
+        sol.iterations, sol.solve_time = iterations, solve_time
+        return qdot
 
     def run(self, q: np.ndarray, steps: int) -> list[StepResult]:
         """``steps`` steps from q with fixed targets (a convenience for tests and scripts)."""
@@ -634,13 +675,20 @@ class Controller:
             qp.ub[crossed] = value[crossed]
 
     def _cost(self) -> None:
-        """H = Σ w Jᵀ J + λ I and f = −Σ w Jᵀ v* from the soft rows (λ I as √λ I rows)."""
+        """H = Σ w Jᵀ J + (λ + μ) I and f = −Σ w Jᵀ v* from the soft rows (λ I as √λ I rows; μ the
+        tasks' Levenberg-Marquardt damping)."""
         qp = self.qp
         np.multiply(self._Js, self._sw_rows, out=self._Jw)
         np.multiply(self._vs, self._neg_sw, out=self._vw)
         JwT = self._Jw.T
         JwT.dot(self._Jw, out=qp.H)  # ndarray methods skip numpy's dispatch layer: faster here
         JwT.dot(self._vw, out=qp.f)
+        if self._lm_terms:  # + μ I, μ = Σ lm_damping · eᵀ W e (errors from this step's fill)
+            mu = 0.0
+            for task, lm_weight in self._lm_terms:
+                e = task._error
+                mu += float((e * e).dot(lm_weight))
+            self._H_diagonal += mu
 
 
 def _positive(value: float, field: str) -> float:

@@ -173,7 +173,12 @@ def build_task(
     obj = ObjectFrame(robot)
     p0 = obj.initial.translation.copy()
     R0 = obj.initial.rotation.copy()
-    kw: dict[str, Any] = {"gain": spec.gain, "weight": spec.weight, "priority": spec.priority}
+    kw: dict[str, Any] = {
+        "gain": spec.gain,
+        "weight": spec.weight,
+        "priority": spec.priority,
+        "lm_damping": spec.lm_damping,
+    }
     if spec.type == "point_to_point":
         task: Task = ObjectPointTask(obj, name="object_point", **kw)
         points = [p0] + [p0 + np.array(w.offset) for w in spec.waypoints]
@@ -243,7 +248,9 @@ def build_controller(
     scenario: Scenario, robot: Robot, task: Task, null_space: bool | None = None
 ) -> Controller:
     c = scenario.controller
-    constraints: list[Constraint] = [LoopClosure(robot, gain=c.closure_gain)]
+    constraints: list[Constraint] = [
+        LoopClosure(robot, gain=c.closure_gain, max_corrections=c.closure_corrections)
+    ]
     if c.joint_limits:
         constraints.append(JointPositionLimits(robot))
     if c.velocity_limits:

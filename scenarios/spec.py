@@ -21,6 +21,7 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     null_space_gain = 0.05
     null_space_weight = 1e-3
     closure_gain = 1.0
+    closure_corrections = 3           # Broyden corrections of the closure on fast steps (0: off)
     on_conflict = "raise"             # or "soften"
     singularity_barrier = 0.0         # > 0: keep σ_min of each arm's Jacobian above this
 
@@ -29,6 +30,7 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     priority = "soft"
     gain = 1.0
     weight = 1.0
+    lm_damping = 0.0                  # Levenberg-Marquardt μ = lm_damping · weight · ‖e‖² (soft)
 
     [[task.waypoints]]                # offsets from the start (m); rotation as a rotation vector (rad)
     offset = [0.0, 0.03, 0.03]
@@ -97,6 +99,7 @@ class TaskSpec:
     priority: str = "soft"
     gain: float = 1.0
     weight: float = 1.0
+    lm_damping: float = 0.0
     waypoints: tuple[Waypoint, ...] = ()
 
 
@@ -111,6 +114,7 @@ class ControllerSpec:
     null_space_gain: float = 0.05
     null_space_weight: float = 1e-3
     closure_gain: float = 1.0
+    closure_corrections: int = 3
     on_conflict: str = "raise"
     singularity_barrier: float = 0.0  #: σ_min threshold of each arm's Jacobian; 0 = no barrier
 
@@ -327,6 +331,10 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
         raise ScenarioError(f"initial: expected a table of joint values, got {initial_raw!r}")
     initial = {str(k): _typed(f"initial.{k}", v, float) for k, v in initial_raw.items()}
     controller = _section("controller", data.get("controller", {}), ControllerSpec, ("dt",))
+    if controller.closure_corrections < 0:
+        raise ScenarioError(
+            f"controller.closure_corrections: expected an integer ≥ 0, got {controller.closure_corrections!r}"
+        )
     if controller.on_conflict not in ("raise", "soften"):
         raise ScenarioError(
             f"controller.on_conflict: expected 'raise' or 'soften', got {controller.on_conflict!r}"
@@ -364,7 +372,9 @@ def _task(data: Any) -> TaskSpec:
             raise _unknown("task", key, names)
         if key == "waypoints":
             continue
-        kind = {"type": str, "priority": str, "gain": float, "weight": float}[key]
+        kind = {"type": str, "priority": str, "gain": float, "weight": float, "lm_damping": float}[
+            key
+        ]
         values[key] = _typed(f"task.{key}", value, kind)
     task_type = values.get("type", "point_to_point")
     if task_type not in TASK_TYPES:

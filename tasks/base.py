@@ -8,6 +8,10 @@ velocities q̇ of the whole closed chain:
 ``gain`` ∈ [0, 1] is the fraction of the error corrected in one step (as in Pink); ``v_ff`` is the
 reference's feed-forward velocity. A ``"hard"`` task becomes the equality J q̇ = v*; a ``"soft"`` one
 the cost ``weight`` · ‖J q̇ − v*‖² (PlaCo's priorities). ``weight`` may be a scalar or one per row.
+
+``lm_damping`` (≥ 0) adds the Levenberg-Marquardt term μ‖q̇‖², μ = lm_damping · eᵀ W e, to the cost of a
+soft task (as Pink's tasks do): negligible near the target, it grows with the error, so a target out
+of reach gives a damped, steady least-squares motion instead of q̇ jumping between its bounds.
 """
 
 from __future__ import annotations
@@ -37,11 +41,13 @@ class Task:
         gain: float = 1.0,
         weight: float | np.ndarray = 1.0,
         priority: Priority = "soft",
+        lm_damping: float = 0.0,
     ) -> None:
         self.name = name
         self.gain = _check_gain(gain, f"{name}.gain")
         self.priority: Priority = _check_priority(priority, name)
         self.weight = _check_weight(weight, self.dim, f"{name}.weight")
+        self.lm_damping = _check_lm_damping(lm_damping, f"{name}.lm_damping")
         self._error = np.zeros(self.dim)
 
     @property
@@ -53,8 +59,9 @@ class Task:
         priority: Priority | None = None,
         weight: float | np.ndarray | None = None,
         gain: float | None = None,
+        lm_damping: float | None = None,
     ) -> Task:
-        """Change the priority, weight or gain (PlaCo's ``configure``); returns the task."""
+        """Change the priority, weight, gain or LM damping (PlaCo's ``configure``); returns the task."""
         if priority is not None:
             self.priority = _check_priority(priority, self.name)
             Task.revision += 1
@@ -63,6 +70,9 @@ class Task:
             Task.revision += 1
         if gain is not None:
             self.gain = _check_gain(gain, f"{self.name}.gain")
+        if lm_damping is not None:
+            self.lm_damping = _check_lm_damping(lm_damping, f"{self.name}.lm_damping")
+            Task.revision += 1
         return self
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
@@ -88,6 +98,13 @@ def _check_gain(gain: float, field: str) -> float:
             f"{field}: expected a number in [0, 1] (fraction of the error corrected per step), got {gain!r}"
         )
     return g
+
+
+def _check_lm_damping(value: float, field: str) -> float:
+    v = float(value)
+    if not (np.isfinite(v) and v >= 0.0):
+        raise ValueError(f"{field}: expected a finite number ≥ 0 (1/task unit²), got {value!r}")
+    return v
 
 
 def _check_priority(priority: str, name: str) -> Priority:

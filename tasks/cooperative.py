@@ -137,8 +137,9 @@ class ObjectPointTask(Task):
         gain: float = 1.0,
         weight: float | np.ndarray = 1.0,
         priority: Priority = "soft",
+        lm_damping: float = 0.0,
     ) -> None:
-        super().__init__(name, gain, weight, priority)
+        super().__init__(name, gain, weight, priority, lm_damping)
         self.obj = obj
         self.target = obj.initial.translation.copy()
         self.target_velocity = np.zeros(3)
@@ -182,8 +183,9 @@ class PointOnPlaneTask(Task):
         gain: float = 1.0,
         weight: float | np.ndarray = 1.0,
         priority: Priority = "soft",
+        lm_damping: float = 0.0,
     ) -> None:
-        super().__init__(name, gain, weight, priority)
+        super().__init__(name, gain, weight, priority, lm_damping)
         self.obj = obj
         self.normal = np.zeros(3)
         self.normal_rate = np.zeros(3)
@@ -256,8 +258,9 @@ class ObjectPoseTask(Task):
         gain: float = 1.0,
         weight: float | np.ndarray = 1.0,
         priority: Priority = "soft",
+        lm_damping: float = 0.0,
     ) -> None:
-        super().__init__(name, gain, weight, priority)
+        super().__init__(name, gain, weight, priority, lm_damping)
         self.obj = obj
         self.target = obj.initial.copy()
         self.target_velocity = np.zeros(6)

@@ -74,13 +74,14 @@ class PostureTask(Task):
         weight: float | np.ndarray = 1e-3,
         priority: Priority = "soft",
         joints: Sequence[str] | None = None,
+        lm_damping: float = 0.0,
     ) -> None:
         self.index = np.array(
             [robot.joint_index(j) for j in joints] if joints is not None else range(robot.nq),
             dtype=int,
         )
         self.dim = len(self.index)
-        super().__init__(name, gain, weight, priority)
+        super().__init__(name, gain, weight, priority, lm_damping)
         self.nq = robot.nq
         self.target = (
             robot.q_grasp[self.index].copy()

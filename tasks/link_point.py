@@ -57,8 +57,9 @@ class LinkPointTask(Task):
         gain: float = 1.0,
         weight: float | np.ndarray = 1.0,
         priority: Priority = "soft",
+        lm_damping: float = 0.0,
     ) -> None:
-        super().__init__(name or f"{point.frame}_point", gain, weight, priority)
+        super().__init__(name or f"{point.frame}_point", gain, weight, priority, lm_damping)
         self.point = point
         self.target = (
             np.zeros(3)

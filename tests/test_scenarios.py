@@ -405,17 +405,39 @@ def test_no_warning_when_the_horizon_ends_before_the_target() -> None:
     assert result.warnings == [] and result.status == "ok"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="controller.Controller.step, hard task softened (on_conflict='soften') each step on a "
-    "target out of reach (point_to_point, offset [0.2, 0, 0]): q̇ flips sign every step at the "
-    "velocity bounds (ElbowYaw ±8.27 rad/s) and the loop closure drifts to 2.2e-4 m (> 1e-6 m) "
-    "from step 10; with priority 'soft' (no softening) it stays below 1e-6 m",
-)
 def test_the_closure_holds_when_a_hard_task_is_softened() -> None:
+    """A hard task on a target 0.2 m out of reach, softened every step: q̇ runs into its velocity
+    bounds (steps of up to 0.19 rad), where the closure's Broyden corrections keep the loop closed
+    to 1e-6 m at every step; without them (max_corrections 0) it opens by more than 1e-5 m."""
     result = runner.run(spec.load("point_to_point", FAR))
     assert any(st.startswith("softened") for st in result.step_status)
+    steps = np.linalg.norm(result.qdot, axis=1) * result.scenario.controller.dt
+    assert steps.max() > 0.15  # fast steps happen
     assert result.closure_position.max() <= 1e-6
+    assert result.violation.max() <= 0.0
+    uncorrected = runner.run(
+        spec.load("point_to_point", [*FAR, "controller.closure_corrections=0"])
+    )
+    assert uncorrected.closure_position.max() > 1e-5
+
+
+def _flips(qdot: np.ndarray) -> int:
+    """Steps where some joint reverses a velocity of more than 1 rad/s."""
+    reverse = (np.sign(qdot[1:]) * np.sign(qdot[:-1]) < 0) & (np.abs(qdot[1:]) > 1.0)
+    return int(reverse.any(axis=1).sum())
+
+
+def test_lm_damping_stops_the_chatter_on_a_target_out_of_reach() -> None:
+    """A soft task of weight 1000 on a target 0.2 m out of reach: without LM damping q̇ reverses at
+    its bounds on most of the 70 steps; with lm_damping 0.1 (μ = 0.1 · 1000 · ‖e‖² ≈ 4) it settles, and the
+    object ends as close to the target (the least-squares point) within 1 mm."""
+    soft = [*FAR, "task.priority=soft", "task.weight=1000"]
+    chatter = runner.run(spec.load("point_to_point", soft))
+    damped = runner.run(spec.load("point_to_point", [*soft, "task.lm_damping=0.1"]))
+    assert _flips(chatter.qdot) > 40  # of 70 steps
+    assert _flips(damped.qdot) <= 2
+    assert abs(damped.task_error[-1] - chatter.task_error[-1]) < 1e-3
+    assert damped.closure_position.max() <= 1e-6 and damped.violation.max() <= 0.0
 
 
 # -- figures --------------------------------------------------------------------------------------

@@ -96,8 +96,9 @@ def _jlc_Z(robot: Robot, q: np.ndarray, gain: float, dt: float) -> np.ndarray:
 
 def _limits(robot: Robot, scale: float = 1.0, drift: bool = False) -> list[Constraint]:
     """The default constraints; single-step checks compare with the plain closure correction
-    J_c q̇ = −e_c/dt, so the drift compensation (which models a jump from rest) is off unless asked."""
-    closure = LoopClosure(robot, drift_compensation=drift)
+    J_c q̇ = −e_c/dt, so the drift compensation (which models a jump from rest) is off unless asked,
+    and so are the corrections of fast steps (they move the right-hand side: another QP)."""
+    closure = LoopClosure(robot, drift_compensation=drift, max_corrections=0)
     return [closure, JointPositionLimits(robot), VelocityLimits(robot, scale=scale)]
 
 
@@ -200,7 +201,7 @@ def test_hard_task_without_limit_constraints_equals_law(solver: str) -> None:
     M_pinv = np.linalg.pinv(M)
     expected = M_pinv @ x + (np.eye(robot.nq) - M_pinv @ M) @ Z
     crit = JointLimitCriterion(robot, name="jlc", gain=0.05, weight=1.0)
-    closure = LoopClosure(robot, drift_compensation=False)
+    closure = LoopClosure(robot, drift_compensation=False, max_corrections=0)
     ctrl = Controller(robot, [make(), crit], [closure], solver=solver, damping=0.0)
     res = ctrl.step(q)
     assert res.status == "solved"
@@ -498,3 +499,83 @@ def test_daqp_direct_matches_one_shot_solves_along_the_benchmark() -> None:
         assert flag == 1
         np.testing.assert_allclose(res.qdot, np.clip(x_ref, qp.lb, qp.ub), atol=1e-9)
         q = res.q
+
+
+# -- Levenberg-Marquardt damping and the closure's corrections of fast steps ------------------------
+def test_lm_damping_adds_mu_identity_to_the_hessian() -> None:
+    """H = w J_tskᵀ J_tsk (translation rows) + (λ + μ) I with μ = lm_damping · w ‖e‖², from
+    pinocchio's Jacobians here; f = −w J_tskᵀ (gain/dt) e (no LM term)."""
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    weight, lm, gain = 3.0, 0.7, 0.5
+    task = ObjectPointTask(ObjectFrame(robot), gain=gain, weight=weight, lm_damping=lm)
+    target = benchmark.object_point(robot, q) + np.array([0.05, -0.02, 0.01])
+    task.set_target(target)
+    ctrl = Controller(robot, [task], solver="daqp-direct", dt=DT)
+    res = ctrl.step(q)
+    kin = Kinematics(robot, q)
+    J, e = kin.J_tsk[:3], target - kin.point
+    mu = lm * weight * float(e @ e)
+    H = weight * J.T @ J + (DAMPING + mu) * np.eye(robot.nq)
+    np.testing.assert_allclose(res._view("H"), H, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(res._view("f"), -weight * J.T @ (gain / DT * e), atol=1e-10)
+    plain = Controller(robot, [task.configure(lm_damping=0.0)], solver="daqp-direct", dt=DT)
+    np.testing.assert_allclose(
+        plain.step(q)._view("H"), H - mu * np.eye(robot.nq), rtol=0, atol=1e-10
+    )
+
+
+@pytest.mark.parametrize("value", [-1.0, np.nan, np.inf])
+def test_bad_lm_damping_names_the_field(value: float) -> None:
+    robot = benchmark.robot()
+    with pytest.raises(ValueError, match=r"object_point\.lm_damping: expected a finite number ≥ 0"):
+        ObjectPointTask(ObjectFrame(robot), lm_damping=value)
+    task = ObjectPointTask(ObjectFrame(robot))
+    with pytest.raises(ValueError, match=r"object_point\.lm_damping"):
+        task.configure(lm_damping=value)
+    assert task.lm_damping == 0.0
+
+
+def _far_step(max_corrections: int) -> tuple[StepResult, Robot, np.ndarray]:
+    """One step from rest towards a target 0.2 m away (weight 1000): q̇ hits its velocity bounds."""
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot), weight=1e3)
+    task.set_target(benchmark.object_point(robot, q) + np.array([0.2, 0.0, 0.0]))
+    closure = LoopClosure(robot, max_corrections=max_corrections)
+    constraints = [closure, JointPositionLimits(robot), VelocityLimits(robot)]
+    ctrl = Controller(robot, [task], constraints, solver="daqp-direct", dt=DT)
+    for _ in range(6):  # speed up: the fast steps come a few steps in
+        res = ctrl.step(q)
+        q = res.q
+    return res, robot, q
+
+
+def test_fast_steps_are_corrected_until_the_closure_holds() -> None:
+    """At 0.1 rad and more a step, the first solve leaves a closure error of ~1e-4 m at the next
+    configuration (by pinocchio here); the corrections bring it under the tolerance (1e-8) with
+    every bound kept."""
+    fast, robot, q_fast = _far_step(3)
+    _, _, q_slow = _far_step(0)
+    assert np.linalg.norm(fast.qdot) * DT > 0.05
+    e_fast, e_slow = Kinematics(robot, q_fast).e_c, Kinematics(robot, q_slow).e_c
+    assert np.abs(e_slow).max() > 1e-5
+    assert np.abs(e_fast).max() <= 1e-8
+    assert fast.violation == 0.0 and fast.limit_margin >= 0.0
+    vmax = robot.velocity_limit
+    assert np.all(np.abs(fast.qdot) <= vmax + 1e-12)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"max_corrections": -1}, r"loop_closure\.max_corrections: expected an integer ≥ 0"),
+        ({"max_corrections": 1.5}, r"loop_closure\.max_corrections: expected an integer ≥ 0"),
+        ({"max_corrections": True}, r"loop_closure\.max_corrections: expected an integer ≥ 0"),
+        ({"check_step": 0.0}, r"loop_closure\.check_step: expected a finite number > 0"),
+        ({"tolerance": np.nan}, r"loop_closure\.tolerance: expected a finite number > 0"),
+    ],
+)
+def test_bad_closure_correction_settings(kwargs: dict[str, float], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        LoopClosure(benchmark.robot(), **kwargs)  # type: ignore[arg-type]
