@@ -14,6 +14,7 @@ reused proxsuite dense solver, warm-started with the previous solution).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -21,6 +22,7 @@ from typing import Any
 import numpy as np
 import qpsolvers
 from scipy import sparse
+from scipy.linalg.lapack import dgesv as _dgesv
 
 #: qpsolvers backends that install as wheels here, and the tight tolerances we run them with.
 QPSOLVERS_BACKENDS: dict[str, dict[str, float | int | bool]] = {
@@ -81,12 +83,21 @@ class QP:
         self.lower = self.view("lower")
         self.ub, self.u, self.b = self.upper[:n], self.upper[n : n + n_in], self.upper[n + n_in :]
         self.lb, self.l, self._b = self.lower[:n], self.lower[n : n + n_in], self.lower[n + n_in :]
+        self._kkt: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def view(self, name: str, arena: np.ndarray | None = None) -> np.ndarray:
         """The array ``name`` in ``arena`` (default: the live one; or a saved copy of it)."""
         start, shape = self._offsets[name]
         buf = self.arena if arena is None else arena
         return buf[start : start + int(np.prod(shape, dtype=int))].reshape(shape)
+
+    def kkt_workspace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A square matrix, a vector and an identity of size n + n_eq + n_in (for :func:`polish`),
+        allocated once."""
+        if self._kkt is None:
+            size = self.n + self.n_eq + self.n_in
+            self._kkt = (np.zeros((size, size)), np.zeros(size), np.eye(size))
+        return self._kkt
 
     def sync(self) -> None:
         """Copy the equality right-hand side ``b`` to the lower bounds' copy of it."""
@@ -141,7 +152,12 @@ class QpsolversBackend(Backend):
         h = np.concatenate((u[rows_u], -lo[rows_l])) if qp.n_in else None
         if G is not None and G.shape[0] == 0:
             G = h = None
-        P = qp.H
+        # piqp: the objective scaled to a unit largest diagonal, the same minimiser (with hard tasks
+        # H can be the damping λ I alone, 1e-6, on which piqp stalls at its iteration limit; proxqp
+        # on the other hand reports some scaled problems infeasible, so the others keep theirs)
+        scale = float(np.abs(qp.H.diagonal()).max()) if self.name == "piqp" and qp.n else 0.0
+        scale = 1.0 / scale if scale > 0.0 and np.isfinite(scale) else 1.0
+        P = qp.H * scale
         A_eq = A if qp.n_eq else None
         if (
             self.name in _SPARSE_BACKENDS
@@ -149,7 +165,7 @@ class QpsolversBackend(Backend):
             P = sparse.csc_matrix(P)
             G = sparse.csc_matrix(G) if G is not None else None
             A_eq = sparse.csc_matrix(A_eq) if A_eq is not None else None
-        f = qp.f
+        f = qp.f * scale
         if self.name == "proxqp":  # fixed alignment: the same rounding from run to run
             P, f = _aligned_copy(np.asarray(P)), _aligned_copy(f)
             G = _aligned_copy(G) if G is not None else None
@@ -208,47 +224,51 @@ def _aligned_copy(M: np.ndarray) -> np.ndarray:
 def polish(qp: QP, x: np.ndarray, tol: float = 1e-7) -> np.ndarray:
     """Re-solve the QP's KKT system on the active set found in ``x``, with numpy.
 
-    Bounds with x within ``tol`` of them are held there, rows of C within ``tol`` of a bound become
-    equalities with the equalities A x = b, and the free variables solve
-    [H_ff Mᵀ; M 0] [x_f; λ] = [−f_f − H_fc x_c; r] exactly. The result is deterministic for the same
-    inputs (the proxsuite backends round differently from run to run) and as accurate as LAPACK; x is
-    returned unchanged if the system is singular or its solution leaves a bound.
+    Bounds with x within ``tol`` of them are held there, rows of C within ``tol`` of a bound hold with
+    equality, like A x = b. One square system of fixed size n + n_eq + n_in gives x and the
+    multipliers: a free variable's row is stationarity, (H x + f + Aᵀλ + Cᵀμ)_i = 0; a fixed one's
+    is x_i = bound; an active row of C is C_j x = bound and an inactive one μ_j = 0. The result is
+    deterministic for the same inputs (the proxsuite backends round differently from run to run)
+    and as accurate as LAPACK; x is returned unchanged if the system is singular or its solution
+    leaves a bound, or lands elsewhere than x (another active set).
     """
+    n, n_eq, n_in = qp.n, qp.n_eq, qp.n_in
+    K, g, eye = qp.kkt_workspace()
+    e, c = n + n_eq, n + n_eq + n_in
     at_lb = x <= qp.lb + tol
     at_ub = x >= qp.ub - tol
     fixed = at_lb | at_ub
-    xc = np.where(at_lb, qp.lb, np.where(at_ub, qp.ub, 0.0))
-    free = ~fixed
-    rows = [qp.A]
-    rhs = [qp.b]
-    if qp.n_in:
+    K[n:, n:] = 0.0
+    K[:n, :n] = qp.H
+    K[:n, n:e] = qp.A.T
+    K[n:e, :n] = qp.A
+    K[:n, e:] = qp.C.T
+    K[e:, :n] = qp.C
+    np.negative(qp.f, out=g[:n])
+    g[n:e] = qp.b
+    hold = np.zeros(c, dtype=bool)
+    hold[:n] = fixed
+    np.copyto(g[:n], np.where(at_lb, qp.lb, qp.ub), where=fixed)
+    if n_in:
         cx = qp.C @ x
         low = np.isfinite(qp.l) & (cx <= qp.l + tol)
         high = np.isfinite(qp.u) & (cx >= qp.u - tol)
-        rows += [qp.C[low], qp.C[high]]
-        rhs += [qp.l[low], qp.u[high]]
-    M = np.vstack(rows)
-    r = np.concatenate(rhs) - M[:, fixed] @ xc[fixed]
-    Mf = M[:, free]
-    nf, m = int(free.sum()), M.shape[0]
-    K = np.zeros((nf + m, nf + m))
-    K[:nf, :nf] = qp.H[np.ix_(free, free)]
-    K[:nf, nf:] = Mf.T
-    K[nf:, :nf] = Mf
-    g = np.concatenate((-qp.f[free] - qp.H[np.ix_(free, fixed)] @ xc[fixed], r))
-    try:
-        sol = np.linalg.solve(K, g)
-    except np.linalg.LinAlgError:
+        g[e:] = np.where(low, qp.l, np.where(high, qp.u, 0.0))
+        hold[e:] = ~(low | high)  # inactive rows: their multiplier is zero
+    np.copyto(K, eye, where=hold[:, None])
+    _, _, sol, info = _dgesv(K, g, overwrite_a=True)  # LAPACK's LU solve, without numpy's checks
+    if info != 0:  # singular
         return x
-    out = xc.copy()
-    out[free] = sol[:nf]
-    if not np.all(np.isfinite(out)) or np.any(out < qp.lb - tol) or np.any(out > qp.ub + tol):
+    out = sol[:n]
+    if not math.isfinite(out.dot(out)) or (out < qp.lb - tol).any() or (out > qp.ub + tol).any():
         return x
-    if qp.n_in and (np.any(qp.C @ out < qp.l - tol) or np.any(qp.C @ out > qp.u + tol)):
-        return x
-    if np.max(np.abs(out - x)) > 1e-3 * max(1.0, float(np.max(np.abs(x)))):
+    if n_in:
+        cout = qp.C @ out
+        if (cout < qp.l - tol).any() or (cout > qp.u + tol).any():
+            return x
+    if np.abs(out - x).max() > 1e-3 * max(1.0, float(np.abs(x).max())):
         return x  # a different active set: keep the solver's answer
-    return out
+    return out.copy()
 
 
 def _equilibrate(M: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

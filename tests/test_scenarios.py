@@ -239,6 +239,18 @@ def test_every_shipped_scenario_passes_in_process(name: str) -> None:
         assert runner.check(result)["reference_violates"]["ok"] is False
 
 
+@pytest.mark.parametrize("solver", available_solvers())
+def test_every_backend_passes_the_limit_scenario(solver: str) -> None:
+    """point_to_point_limits in full (hard task, bounds active for hundreds of steps, H the damping
+    λ I alone): every backend completes it within its checks (piqp needs the objective scaled)."""
+    s = spec.load("point_to_point_limits")
+    result = runner.run(s, solver=solver)
+    assert result.status == "ok" and result.steps == s.steps, result.status
+    checks = runner.check(result)
+    assert all(c["ok"] for name, c in checks.items() if name != "reference_violates"), checks
+    assert result.violations == 0
+
+
 @pytest.mark.parametrize("name", sorted(SHORT))
 def test_same_scenario_twice_is_bit_identical(name: str) -> None:
     s = short(name)

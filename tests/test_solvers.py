@@ -22,7 +22,7 @@ from qpctrl.constraints import Constraint, JointPositionLimits, LoopClosure, Vel
 from qpctrl.controller import Controller, StepResult
 from qpctrl.errors import InfeasibleError, SolverError
 from qpctrl.models import Robot, load
-from qpctrl.qp import QP, DaqpDirect, Solution, available_solvers
+from qpctrl.qp import QP, DaqpDirect, Solution, available_solvers, polish
 from qpctrl.tasks import (
     JointLimitCriterion,
     ObjectFrame,
@@ -579,3 +579,48 @@ def test_fast_steps_are_corrected_until_the_closure_holds() -> None:
 def test_bad_closure_correction_settings(kwargs: dict[str, float], message: str) -> None:
     with pytest.raises(ValueError, match=message):
         LoopClosure(benchmark.robot(), **kwargs)  # type: ignore[arg-type]
+
+
+def test_polish_recovers_the_exact_solution_on_its_active_set() -> None:
+    """Random strictly convex QPs with bounds, rows of C and equalities, several constraints active:
+    from daqp's solution moved by 1e-9 (a solver's rounding), polish returns the solution to 1e-12
+    (the KKT system on the active set, solved exactly), identically on a second call."""
+    import daqp
+
+    rng = np.random.default_rng(11)
+    active_seen = 0
+    for _ in range(30):
+        qp = QP(7, 2, 3)
+        M = rng.standard_normal((7, 7))
+        qp.H[:] = M @ M.T + 0.5 * np.eye(7)
+        qp.f[:] = 3.0 * rng.standard_normal(7)
+        qp.rows[:] = rng.standard_normal((5, 7))
+        qp.lb[:], qp.ub[:] = -rng.uniform(0.1, 0.5, 7), rng.uniform(0.1, 0.5, 7)
+        qp.l[:], qp.u[:] = -0.3, 0.3
+        qp.l[1] = -np.inf  # a one-sided row
+        qp.b[:] = 0.05 * rng.standard_normal(2)
+        qp.sync()
+        sense = np.zeros(7 + 3 + 2, dtype=np.intc)
+        sense[10:] = 5
+        x, _, flag, _ = daqp.solve(qp.H, qp.f, qp.rows, qp.upper, qp.lower, sense)
+        assert flag == 1
+        x = np.asarray(x)
+        cx = qp.C @ x
+        active_seen += int(((x <= qp.lb + 1e-9) | (x >= qp.ub - 1e-9)).sum())
+        active_seen += int(((cx <= qp.l + 1e-9) | (cx >= qp.u - 1e-9)).sum())
+        noisy = x + 1e-9 * rng.standard_normal(7)
+        out = polish(qp, noisy)
+        np.testing.assert_allclose(out, x, rtol=0, atol=1e-12)
+        assert np.array_equal(out, polish(qp, noisy))
+    assert active_seen >= 30  # the cases exercise active bounds and rows
+
+
+def test_polish_keeps_x_when_its_active_set_is_not_the_solution() -> None:
+    """x far from any bound but not optimal: the free KKT solution lies 1e-3 away, so x is kept."""
+    qp = QP(3, 0, 0)
+    qp.H[:] = np.eye(3)
+    qp.f[:] = -1.0
+    qp.lb[:], qp.ub[:] = -10.0, 10.0
+    x = np.array([0.5, 0.5, 0.5])
+    assert polish(qp, x) is x
+    np.testing.assert_allclose(polish(qp, np.full(3, 1.0 + 1e-6)), np.ones(3), atol=1e-15)
