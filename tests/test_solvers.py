@@ -8,8 +8,12 @@ two loop frames, not read from the controller.
 
 from __future__ import annotations
 
+import importlib.util
 import inspect
+import sys
 from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import numpy.typing as npt
@@ -624,3 +628,33 @@ def test_polish_keeps_x_when_its_active_set_is_not_the_solution() -> None:
     x = np.array([0.5, 0.5, 0.5])
     assert polish(qp, x) is x
     np.testing.assert_allclose(polish(qp, np.full(3, 1.0 + 1e-6)), np.ones(3), atol=1e-15)
+
+
+def _load_bench(name: str) -> ModuleType:
+    path = Path(__file__).resolve().parents[1] / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"qpctrl_bench_{name}", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_null_space_elimination_gives_the_same_qdot() -> None:
+    """PlaCo's formulation (the closure eliminated through a null-space basis of J_c, the bounds as
+    rows of the reduced QP; bench/bench_nullspace.py) against qpctrl's QP with the closure as
+    equalities: the same q̇ along the benchmark and on a step with active velocity bounds."""
+    bench = _load_bench("bench_nullspace")
+    qps = bench.sampled_qps(120, every=10)
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot))
+    task.set_target(benchmark.object_point(robot, q) + np.array([0.0, 0.03, 0.03]))
+    ctrl = Controller(robot, [task], _limits(robot, 0.05), solver="daqp-direct", dt=DT)
+    res = ctrl.step(q)
+    assert res.active  # bounds hold the step back
+    qps.append(ctrl.qp)
+    for qp in qps:
+        full, reduced = bench.with_equalities(qp), bench.eliminated(qp)
+        assert np.abs(full - reduced).max() <= 1e-9
+    np.testing.assert_allclose(bench.with_equalities(ctrl.qp), res.qdot, atol=1e-9)
