@@ -22,13 +22,13 @@ class LoopClosure(Constraint):
     the last step's result.
 
     Fast steps (‖q̇‖ dt > ``check_step`` rad) leave a third-order error that no drift model catches
-    (1.6e-4 m at 0.19 rad a step on the NAO). On such steps the controller computes the closure error
-    the step really leaves, e_next = e(q + q̇ dt), with one forward-kinematics pass, and while the
-    miss m = e_next − e_goal (e_goal = (1 − gain) e, the error the step aims at) exceeds ``tolerance``
-    (m and rad) it moves the right-hand side and solves again, at most ``max_corrections`` times (0
-    turns the check off): Broyden's method on m(rhs) = 0, rhs ← rhs − B⁻¹ m, from B = dt·I (the
-    first correction is rhs − m/dt) with B's rank-one secant update after each solve. (QP backends
-    only: the ``"reference"`` solver is the paper's law, uncorrected.)
+    (1.6e-4 m at 0.19 rad a step on the NAO). On such steps the controller projects the step's end
+    back onto the closure, as the geometric constraint (000 eq. 3) is solved by Newton's method:
+    with m = e(q_next) − (1 − gain) e (what the step misses of the error it aims at, m and rad) and
+    while |m| > ``tolerance``, q_next += δ with δ = argmin ‖δ‖² subject to J_c(q_next) δ = −m, the
+    hard tasks' rows J δ = 0 (dropped if they make it infeasible) and the step's own bounds and rows
+    (q_next + δ keeps the position limits, the velocity bounds and the half-spaces), at most
+    ``max_corrections`` times (0 turns it off). QP backends only: ``"reference"`` is the paper's law.
 
     Hard (an equality) by default; ``hard=False`` makes it the cost ``weight`` · ‖J_c q̇ − rhs‖².
     """
@@ -75,8 +75,6 @@ class LoopClosure(Constraint):
             )
         self.max_corrections = max_corrections
         self._next_error = np.zeros(6)
-        self._broyden = np.zeros((self.dim, self.dim))  # d(miss)/d(rhs), for this step's checks
-        self._last_change = self._last_miss = np.zeros(self.dim)
         self._q_next: np.ndarray | None = None  # q the last step produced
         self._rhs: np.ndarray | None = None
 
@@ -143,33 +141,13 @@ class LoopClosure(Constraint):
         self._check_step = check_positive(value, f"{self.name}.check_step")
         self.check_step2 = self._check_step**2  #: its square, compared with ‖q̇‖² dt²
 
-    def correct(self, chain: ClosedChain, q_next: np.ndarray, dt: float, first: bool) -> bool:
-        """The closure error the step to ``q_next`` leaves; if its miss exceeds ``tolerance``, move
-        this step's right-hand side by a Broyden step (see the class) and return True (solve again).
-        ``first``: the first check of this step (the model of the rhs-to-miss map starts at dt·I)."""
-        assert self._rhs is not None
+    def miss(self, chain: ClosedChain, q_next: np.ndarray, J_c: np.ndarray) -> np.ndarray:
+        """e(q_next) − (1 − gain) e on the loop's rows: what the step to ``q_next`` misses of the
+        error it aims at; J_c at ``q_next`` is written into ``J_c`` (one kinematics pass)."""
         e_next = self._next_error
-        chain.closure_at(q_next, e_next)
-        e_next -= (1.0 - self.gain) * self.error  # minus the error the step aims at
-        miss = e_next.copy() if self._all_rows else e_next[self._rows]
-        if float(np.abs(miss).max()) <= self.tolerance:
-            return False
-        B = self._broyden
-        if first:
-            B[:] = 0.0
-            B.flat[:: self.dim + 1] = dt
-        else:  # the rank-one update that makes B map the last rhs change to the last miss change
-            s, y = self._last_change, miss - self._last_miss
-            B += np.outer(y - B @ s, s) / float(s @ s)
-        try:
-            change = -np.linalg.solve(B, miss)
-        except np.linalg.LinAlgError:
-            return False
-        if not np.all(np.isfinite(change)):
-            return False
-        self._rhs += change
-        self._last_change, self._last_miss = change, miss
-        return True
+        chain.closure_at(q_next, e_next, J_c)
+        e_next -= (1.0 - self.gain) * self.error
+        return e_next if self._all_rows else e_next[self._rows]
 
     def reset(self) -> None:
         """Forget the drift estimate (e.g. after a jump in q)."""

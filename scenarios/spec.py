@@ -21,7 +21,7 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     null_space_gain = 0.05
     null_space_weight = 1e-3
     closure_gain = 1.0
-    closure_corrections = 3           # Broyden corrections of the closure on fast steps (0: off)
+    closure_corrections = 3           # Newton projections onto the closure on fast steps (0: off)
     on_conflict = "raise"             # or "soften"
     singularity_barrier = 0.0         # > 0: keep σ_min of each arm's Jacobian above this
 

@@ -419,7 +419,7 @@ def test_no_warning_when_the_horizon_ends_before_the_target() -> None:
 
 def test_the_closure_holds_when_a_hard_task_is_softened() -> None:
     """A hard task on a target 0.2 m out of reach, softened every step: q̇ runs into its velocity
-    bounds (steps of up to 0.19 rad), where the closure's Broyden corrections keep the loop closed
+    bounds (steps of up to 0.19 rad), where the Newton projections onto the closure keep the loop closed
     to 1e-6 m at every step; without them (max_corrections 0) it opens by more than 1e-5 m."""
     result = runner.run(spec.load("point_to_point", FAR))
     assert any(st.startswith("softened") for st in result.step_status)

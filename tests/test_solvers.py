@@ -658,3 +658,27 @@ def test_null_space_elimination_gives_the_same_qdot() -> None:
         full, reduced = bench.with_equalities(qp), bench.eliminated(qp)
         assert np.abs(full - reduced).max() <= 1e-9
     np.testing.assert_allclose(bench.with_equalities(ctrl.qp), res.qdot, atol=1e-9)
+
+
+def test_projection_of_a_fast_step_keeps_the_hard_task_rows() -> None:
+    """A hard task asking 1 cm each way in one step (0.16 rad of joint motion): the step's end is
+    projected onto the closure (its error at the new q ≤ 1e-8 by pinocchio here) while the task's
+    rows still hold, J_tsk q̇ = gain e / dt (the projection moved along J δ = 0); without the
+    projection the loop opens by more than 1e-5."""
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    results = {}
+    for corrections in (3, 0):
+        task = ObjectPointTask(ObjectFrame(robot), priority="hard")
+        task.set_target(benchmark.object_point(robot, q) + np.array([0.0, 0.01, 0.01]))
+        closure = LoopClosure(robot, max_corrections=corrections)
+        constraints = [closure, JointPositionLimits(robot), VelocityLimits(robot)]
+        results[corrections] = Controller(robot, [task], constraints, dt=DT).step(q)
+    res = results[3]
+    assert np.linalg.norm(res.qdot) * DT > 0.1
+    kin = Kinematics(robot, q)
+    v = (benchmark.object_point(robot, q) + np.array([0.0, 0.01, 0.01]) - kin.point) / DT
+    np.testing.assert_allclose(kin.J_tsk[:3] @ res.qdot, v, atol=1e-8)
+    assert np.abs(Kinematics(robot, res.q).e_c).max() <= 1e-8
+    assert np.abs(Kinematics(robot, results[0].q).e_c).max() > 1e-5
+    assert res.violation == 0.0
