@@ -43,6 +43,7 @@ SOLVERS = [*available_solvers(), "reference"]
 HISTORY = 300  # samples in the joint plot
 MAX_SPEED = 0.2  #: m/s: how fast the task's target follows a dragged gizmo
 MAX_TURN = 2.0  #: rad/s: how fast the pose target turns towards a dragged gizmo
+LM_DAMPING = 0.1  #: the tasks' Levenberg-Marquardt damping at start (the panel's slider)
 
 
 def _wxyz(R: np.ndarray) -> np.ndarray:
@@ -109,9 +110,8 @@ class App:
             self.q = self.q0.copy()
             self.q_ghost = self.q0.copy()
             self.goal: pin.SE3 | None = None
-            if hasattr(self, "gui_weight"):  # the panel's weight and gain outlive a reload
-                for task in (self.task, self.ghost_task):
-                    task.configure(weight=self.gui_weight.value, gain=self.gui_gain.value)
+            for task in (self.task, self.ghost_task):  # the panel's settings outlive a reload
+                self._configure(task)
             self.controller = self._controller(self.task, sc.controller.solver)
             self.ghost = self._controller(self.ghost_task, "reference")
             self.history_t: list[float] = []
@@ -139,9 +139,17 @@ class App:
     def rebuild_controllers(self) -> None:
         """New controllers with the panel's settings, from the current configuration."""
         with self.lock:
-            self.task.configure(weight=self.gui_weight.value, gain=self.gui_gain.value)
+            self._configure(self.task)
             self.controller = self._controller(self.task, self.gui_solver.value)
             self.ghost = self._controller(self.ghost_task, "reference")
+
+    def _configure(self, task: Task) -> None:
+        """The panel's weight, gain and LM damping on a task."""
+        task.configure(
+            weight=self.gui_weight.value,
+            gain=self.gui_gain.value,
+            lm_damping=self.gui_lm.value,
+        )
 
     def reset(self) -> None:
         """Back to the start configuration and the start target."""
@@ -292,6 +300,8 @@ class App:
         self.gui_ghost = gui.add_checkbox("Ghost (pseudoinverse law)", False)
         self.gui_weight = gui.add_slider("Task weight", 0.01, 10.0, 0.01, 1.0)
         self.gui_gain = gui.add_slider("Task gain", 0.01, 1.0, 0.01, 1.0)
+        # μ = lm_damping · w ‖e‖²: a target dragged out of reach gives a steady arm, not a chatter
+        self.gui_lm = gui.add_slider("Task LM damping", 0.0, 1.0, 0.01, LM_DAMPING)
         self.gui_play = gui.add_button("Pause")
         self.gui_step = gui.add_button("Step")
         self.gui_reset = gui.add_button("Reset")
@@ -330,6 +340,9 @@ class App:
         )
         self.gui_gain.on_update(
             lambda _: self._guarded(lambda: self.task.configure(gain=self.gui_gain.value))
+        )
+        self.gui_lm.on_update(
+            lambda _: self._guarded(lambda: self.task.configure(lm_damping=self.gui_lm.value))
         )
         self.gui_play.on_click(lambda _: self._toggle_play())
         self.gui_step.on_click(lambda _: self._guarded(self.step_once))

@@ -12,6 +12,7 @@ module is skipped. Server state is polled with deadlines, never read after a fix
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import socket
 import sys
@@ -23,6 +24,7 @@ from types import ModuleType
 from typing import Any, Generic, TypeVar
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from qpctrl.tasks import ObjectPointTask, PointOnPlaneTask
@@ -365,6 +367,51 @@ def test_the_task_weight_survives_a_mode_change(app: Any, page: Page) -> None:
         start_state(app, page)
     assert shown == 5.0
     assert applied == shown, f"the panel shows weight {shown}, the task has {applied}"
+
+
+def _lm_is(app: Any, value: float) -> bool:
+    return bool(app.task.lm_damping == value)
+
+
+def _reversals(qdot: np.ndarray) -> int:
+    """Steps where some joint reverses a velocity of more than 1 rad/s."""
+    flips = (np.sign(qdot[1:]) * np.sign(qdot[:-1]) < 0) & (np.abs(qdot[1:]) > 1.0)
+    return int(flips.any(axis=1).sum())
+
+
+def test_a_target_out_of_reach_gives_a_steady_arm(app: Any, page: Page) -> None:
+    """The goal 0.3 m out of reach, 150 steps from the browser's Step button each time: with the
+    panel's LM damping (0.1 at start) q̇ settles; set to 0 in the browser, the softened task's q̇
+    reverses at its bounds on most steps. The loop stays closed either way."""
+    start_state(app, page)
+    thumb, _ = slider_input(page, "Task LM damping")
+    assert thumb.get_attribute("aria-valuenow") == "0.1"
+    assert app.task.lm_damping == 0.1
+    page.get_by_role("button", name="Pause").click()
+    wait_until(lambda: not app.playing, what="paused")
+    runs: dict[float, tuple[int, float]] = {}
+    try:
+        for lm in (0.1, 0.0):
+            set_slider(page, "Task LM damping", lm)
+            wait_until(functools.partial(_lm_is, app, lm), what=f"LM damping {lm}")
+            reset_from_browser(app, page)
+            with app.lock:
+                app.goal = pin.SE3(np.eye(3), app.task.target + np.array([0.3, 0.0, 0.0]))
+            qdot, closure = [], []
+            for _ in range(150):
+                app.step_once()
+                qdot.append(app.result.qdot.copy())
+                closure.append(float(app.result.closure_position_error))
+            runs[lm] = (_reversals(np.array(qdot)), max(closure))
+    finally:
+        set_slider(page, "Task LM damping", 0.1)
+        wait_until(lambda: app.task.lm_damping == 0.1, what="LM damping 0.1")
+        page.get_by_role("button", name="Play").click()
+        wait_until(lambda: app.playing, what="playing")
+        reset_from_browser(app, page)
+    assert runs[0.1][0] <= 5, runs
+    assert runs[0.0][0] > 50, runs
+    assert max(runs[0.1][1], runs[0.0][1]) <= CLOSURE_BOUND, runs
 
 
 def test_reset_restores_the_start(app: Any, page: Page) -> None:
