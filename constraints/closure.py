@@ -22,7 +22,8 @@ class LoopClosure(Constraint):
     the last step's result.
 
     Fast steps (‖q̇‖ dt > ``check_step`` rad) leave a third-order error that no drift model catches
-    (1.6e-4 m at 0.19 rad a step on the NAO). On such steps the controller projects the step's end
+    (1.6e-4 m at 0.19 rad a step on the NAO), and so may a step after a jump of q̇ (the drift model
+    of :meth:`refine` starts from the first solve's q̇). On such steps the controller projects the step's end
     back onto the closure, as the geometric constraint (000 eq. 3) is solved by Newton's method:
     with m = e(q_next) − (1 − gain) e (what the step misses of the error it aims at, m and rad) and
     while |m| > ``tolerance``, q_next += δ with δ = argmin ‖δ‖² subject to J_c(q_next) δ = −m, the

@@ -422,6 +422,7 @@ class Controller:
         if self.closure is None:
             self.chain.closure_error_fast(self._closure_error)
         softened: tuple[str, ...] = ()
+        refined = False  # the drift model replaced the measured drift (q̇ jumped)
         qp = self.qp
         if self.backend is None:
             qdot, sol = self._reference(dt)
@@ -434,6 +435,7 @@ class Controller:
             assert sol.x is not None
             if closure is not None and closure.hard and closure.needs_refinement(sol.x):
                 # q̇ jumped (a bound became active, a target changed): model this step's drift
+                refined = True
                 iterations = sol.iterations
                 closure.refine(self.chain, sol.x.copy(), dt)
                 sol, softened = self._solve(dt, softened)
@@ -454,10 +456,10 @@ class Controller:
             closure = self.closure
             if (
                 closure.hard
-                and speed2 * (dt * dt) > closure.check_step2
                 and closure.max_corrections
-            ):
-                qdot, projected = self._project_closure(q, qdot, dt)  # a fast step: close it
+                and (refined or speed2 * (dt * dt) > closure.check_step2)
+            ):  # a fast step, or one after a jump of q̇: check the closure it leaves, close it
+                qdot, projected = self._project_closure(q, qdot, dt)
                 sol.iterations += projected
         q_next = qdot * dt
         q_next += q

@@ -682,3 +682,16 @@ def test_projection_of_a_fast_step_keeps_the_hard_task_rows() -> None:
     assert np.abs(Kinematics(robot, res.q).e_c).max() <= 1e-8
     assert np.abs(Kinematics(robot, results[0].q).e_c).max() > 1e-5
     assert res.violation == 0.0
+
+
+def test_fast_moves_keep_the_loop_closed() -> None:
+    """bench/bench_closure.py's 3 cm move in 0.07 s (0.8 m/s peak, 0.14 rad steps, an abrupt stop):
+    by pinocchio at every step, the default closure handling keeps the grippers within 1e-7 m of
+    each other, the drift compensation alone within 1e-4 m only, the plain correction 2e-4 m."""
+    bench = _load_bench("bench_closure")
+    default, step = bench.run(0.07, DT, bench.VARIANTS["drift + projection"])
+    drift, _ = bench.run(0.07, DT, bench.VARIANTS["drift"])
+    plain, _ = bench.run(0.07, DT, bench.VARIANTS["plain"])
+    assert step > 0.1
+    assert default <= 1e-7
+    assert 1e-5 < drift < plain
