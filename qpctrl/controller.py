@@ -34,7 +34,9 @@ _ACTIVE_TOL = 1e-7
 class StepResult:
     """What one control step did.
 
-    ``q`` is the configuration after the step, ``qdot`` the joint velocities applied over dt. Closure
+    ``q`` is the configuration after the step, ``qdot`` the joint velocities applied over dt (on a
+    fast step, the QP's solution plus the projection onto the closure, see
+    :class:`~qpctrl.constraints.LoopClosure`; the snapshot keeps the QP as solved). Closure
     and task errors are those at the configuration the step started from (this step's kinematics
     pass). ``limit_margin`` is the smallest distance (rad) of the new q to a position limit (negative
     if outside) and ``limit_joint`` that joint. ``violation`` is the largest amount by which the new q

@@ -540,15 +540,17 @@ def test_bad_lm_damping_names_the_field(value: float) -> None:
     assert task.lm_damping == 0.0
 
 
-def _far_step(max_corrections: int) -> tuple[StepResult, Robot, np.ndarray]:
-    """One step from rest towards a target 0.2 m away (weight 1000): q̇ hits its velocity bounds."""
+def _far_step(
+    max_corrections: int, solver: str = "daqp-direct"
+) -> tuple[StepResult, Robot, np.ndarray]:
+    """Six steps from rest towards a target 0.2 m away (weight 1000): q̇ hits its velocity bounds."""
     robot = benchmark.robot()
     q = benchmark.start_configuration(robot)
     task = ObjectPointTask(ObjectFrame(robot), weight=1e3)
     task.set_target(benchmark.object_point(robot, q) + np.array([0.2, 0.0, 0.0]))
     closure = LoopClosure(robot, max_corrections=max_corrections)
     constraints = [closure, JointPositionLimits(robot), VelocityLimits(robot)]
-    ctrl = Controller(robot, [task], constraints, solver="daqp-direct", dt=DT)
+    ctrl = Controller(robot, [task], constraints, solver=solver, dt=DT)
     for _ in range(6):  # speed up: the fast steps come a few steps in
         res = ctrl.step(q)
         q = res.q
@@ -568,6 +570,15 @@ def test_fast_steps_are_corrected_until_the_closure_holds() -> None:
     assert fast.violation == 0.0 and fast.limit_margin >= 0.0
     vmax = robot.velocity_limit
     assert np.all(np.abs(fast.qdot) <= vmax + 1e-12)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_every_backend_projects_fast_steps(solver: str) -> None:
+    """The projection's QPs go to the controller's own backend: each closes the loop to 1e-8."""
+    res, robot, q = _far_step(3, solver)
+    assert np.linalg.norm(res.qdot) * DT > 0.05
+    assert np.abs(Kinematics(robot, q).e_c).max() <= 1e-8
+    assert res.violation == 0.0
 
 
 @pytest.mark.parametrize(
