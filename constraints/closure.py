@@ -23,13 +23,15 @@ class LoopClosure(Constraint):
 
     Fast steps (‖q̇‖ dt > ``check_step`` rad) leave a third-order error that no drift model catches
     (1.6e-4 m at 0.19 rad a step on the NAO), and so may a step after a jump of q̇ (the drift model
-    of :meth:`refine` starts from the first solve's q̇). On such steps the controller projects the step's end
-    back onto the closure, as the geometric constraint (000 eq. 3) is solved by Newton's method:
-    with m = e(q_next) − (1 − gain) e (what the step misses of the error it aims at, m and rad) and
-    while |m| > ``tolerance``, q_next += δ with δ = argmin ‖δ‖² subject to J_c(q_next) δ = −m, the
-    hard tasks' rows J δ = 0 (dropped if they make it infeasible) and the step's own bounds and rows
-    (q_next + δ keeps the position limits, the velocity bounds and the half-spaces), at most
-    ``max_corrections`` times (0 turns it off). QP backends only: ``"reference"`` is the paper's law.
+    of :meth:`refine` starts from the first solve's q̇). On such steps the controller projects the
+    step's end back onto the closure, as the geometric constraint (000 eq. 3) is solved by Newton's
+    method: with m = e(q_next) − (1 − gain) e (what the step misses of the error it aims at, m and
+    rad) and while |m| > ``tolerance``, q_next += δ with δ = argmin ‖δ‖² subject to
+    J_c(q_next) δ = −m, the hard tasks' rows J δ = 0 and the step's own bounds and rows (q_next + δ
+    keeps the position limits, the velocity bounds and the half-spaces); a δ that is infeasible
+    with the hard tasks' rows, or does not reduce |m|, is replaced by the one without them. At most
+    ``max_corrections`` steps (0 turns it off); QP backends only (``"reference"`` is the paper's
+    law, as published).
 
     Hard (an equality) by default; ``hard=False`` makes it the cost ``weight`` · ‖J_c q̇ − rhs‖².
     """
