@@ -22,8 +22,11 @@ class LoopClosure(Constraint):
     the last step's result.
 
     Fast steps (‖q̇‖ dt > ``check_step`` rad) leave a third-order error that no drift model catches
-    (1.6e-4 m at 0.19 rad a step on the NAO), and so may a step after a jump of q̇ (the drift model
-    of :meth:`refine` starts from the first solve's q̇). On such steps the controller projects the
+    (1.6e-4 m at 0.19 rad a step on the NAO); a step whose drift differs from the last one's, as
+    ‖q̇ dt‖ ‖Δq̇ dt‖ > ``check_change`` (rad², Δq̇ the change of q̇ from the last step) estimates it,
+    leaves an error the compensation mispredicts (2e-6 m seen at dt = 0.02 s); and so may a step
+    after a jump of q̇ (the drift model of :meth:`refine` starts from the first solve's q̇). On such
+    steps the controller projects the
     step's end back onto the closure, as the geometric constraint (000 eq. 3) is solved by Newton's
     method: with m = e(q_next) − (1 − gain) e (what the step misses of the error it aims at, m and
     rad) and while |m| > ``tolerance``, q_next += δ with δ = argmin ‖δ‖² subject to
@@ -47,6 +50,7 @@ class LoopClosure(Constraint):
         drift_compensation: bool = True,
         name: str = "loop_closure",
         check_step: float = 0.01,
+        check_change: float = 2.5e-6,
         tolerance: float = 1e-8,
         max_corrections: int = 3,
     ) -> None:
@@ -77,6 +81,8 @@ class LoopClosure(Constraint):
                 f"{name}.max_corrections: expected an integer ≥ 0, got {max_corrections!r}"
             )
         self.max_corrections = max_corrections
+        self.check_change = check_positive(check_change, f"{name}.check_change")
+        self.change2 = 0.0  #: ‖q̇ − q̇_last‖² (rad²/s²) found by the last :meth:`needs_refinement`
         self._next_error = np.zeros(6)
         self._q_next: np.ndarray | None = None  # q the last step produced
         self._rhs: np.ndarray | None = None
@@ -107,9 +113,11 @@ class LoopClosure(Constraint):
         """True when q̇ jumped from the last step's by more than ``jump`` (rad/s, any joint): the drift
         measured over the last step then mispredicts this one's, and :meth:`refine` models it."""
         if not self.drift_compensation:
+            self.change2 = 0.0
             return False
         d = qdot - self._last_qdot
-        return bool(d.dot(d) > self.jump * self.jump)
+        self.change2 = change2 = float(d.dot(d))
+        return change2 > self.jump * self.jump
 
     def refine(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> None:
         """Replace the measured drift by the modelled one for this q̇: ½ dt² J̇_c q̇ (eq. 13's term,

@@ -459,8 +459,12 @@ class Controller:
             if (
                 closure.hard
                 and closure.max_corrections
-                and (refined or speed2 * (dt * dt) > closure.check_step2)
-            ):  # a fast step, or one after a jump of q̇: check the closure it leaves, close it
+                and (
+                    refined
+                    or speed2 * (dt * dt) > closure.check_step2
+                    or speed2 * closure.change2 * (dt * dt) ** 2 > closure.check_change**2
+                )
+            ):  # a fast step, a change of drift, or a jump of q̇: check the closure left, close it
                 qdot, projected = self._project_closure(q, qdot, dt)
                 sol.iterations += projected
         q_next = qdot * dt
@@ -610,22 +614,28 @@ class Controller:
         closure_rows = self.closure.dim if self.closure is not None and self.closure.hard else 0
         Jh = qp.A[closure_rows:]
         bh = qp.b[closure_rows:]
-        backend = "daqp" if "daqp" in available_solvers() else available_solvers()[-1]
+        installed = available_solvers()
+        backends = [b for b in ("daqp", "quadprog", "clarabel") if b in installed] or installed[-1:]
         for keep_closure in (True, False):
             n_eq = closure_rows if keep_closure else 0
             relaxed = QP(qp.n, n_eq, qp.n_in)
             J = Jh if keep_closure else qp.A
             v = bh if keep_closure else qp.b
-            relaxed.H[:] = J.T @ J
-            relaxed.H.flat[:: qp.n + 1] += 1e-10
-            relaxed.f[:] = -(J.T @ v)
+            # JᵀJ has the hard rows' rank only: scaled to a unit diagonal, + 1e-8 I (daqp refuses
+            # the 1e-10 that would do in exact arithmetic)
+            G = J.T @ J
+            scale = 1.0 / max(1.0, float(np.abs(G.diagonal()).max()))
+            relaxed.H[:] = G * scale
+            relaxed.H.flat[:: qp.n + 1] += 1e-8
+            relaxed.f[:] = -(J.T @ v) * scale
             if n_eq:
                 relaxed.A[:], relaxed.b[:] = qp.A[:closure_rows], qp.b[:closure_rows]
             relaxed.C[:], relaxed.l[:], relaxed.u[:] = qp.C, qp.l, qp.u
             relaxed.lb[:], relaxed.ub[:] = qp.lb, qp.ub
-            sol = QpsolversBackend(backend).solve(relaxed)
-            if sol.x is not None:
-                return sol.x, keep_closure
+            for backend in backends:  # the first that solves it (a feasible QP, near singular)
+                sol = QpsolversBackend(backend).solve(relaxed)
+                if sol.x is not None:
+                    return sol.x, keep_closure
         return None, False
 
     def _solve(self, dt: float, softened: tuple[str, ...]) -> tuple[Solution, tuple[str, ...]]:
@@ -649,7 +659,13 @@ class Controller:
         conflicts: list[str] = []
         hard_tasks: list[Task] = []
         if not closure_holds and self.closure is not None:
-            conflicts.append(f"{self.closure.name} (cannot hold within the limits)")
+            e = self.closure.error
+            conflicts.append(
+                f"{self.closure.name} (cannot hold within the limits: the closure error at this "
+                f"step's start is {math.sqrt(float(e[:3] @ e[:3])):.3g} m / "
+                f"{math.sqrt(float(e[3:] @ e[3:])):.3g} rad, to correct by gain "
+                f"{self.closure.gain:g} in one step of {dt:g} s)"
+            )
         for task, J, v in self._hard_fill:
             residual = float(np.max(np.abs(J @ x - v)))
             if residual > 1e-6 * max(1.0, float(np.max(np.abs(v)))):
@@ -665,8 +681,9 @@ class Controller:
         conflicts += [f"{names[i]} lower bound" for i in np.flatnonzero(x <= qp.lb + _ACTIVE_TOL)]
         conflicts += [f"{names[i]} upper bound" for i in np.flatnonzero(x >= qp.ub - _ACTIVE_TOL)]
         if self.on_conflict == "raise" or not hard_tasks or not closure_holds:
+            what = "hard tasks conflict" if hard_tasks else "the loop closure conflicts"
             raise InfeasibleError(
-                f"hard tasks conflict with the limits at this step ({sol.status}): {', '.join(conflicts)}",
+                f"{what} with the limits at this step ({sol.status}): {', '.join(conflicts)}",
                 conflicts,
             )
         saved = [(t, t.priority, t.weight) for t in hard_tasks]

@@ -651,3 +651,27 @@ def test_configure_priority_mid_run() -> None:
     task.configure(weight=1e6)
     res = ctrl.step(q)
     assert task_residual(res) <= 1e-4
+
+
+def test_an_open_loop_too_far_to_close_in_one_step_is_named() -> None:
+    """Starting the passive-grasp model with its grasp joints away from the grasp (taken at 0): the
+    loop is open by ~1 rad, more than the velocity bounds can close in one step. The error names the
+    closure (not a hard task) and gives its error, as a ClosedChain measures it here."""
+    from qpctrl.closed_chain import ClosedChain
+    from qpctrl.models import load
+
+    robot = load("nao_t14_passive_grasp")
+    q = robot.q_grasp.copy()
+    q[10:] = (1.2, -0.4)
+    chain = ClosedChain(robot)
+    chain.update(q)
+    e = np.zeros(6)
+    chain.closure_error_fast(e)
+    task = ObjectPointTask(ObjectFrame(robot))
+    ctrl = Controller(robot, [task], dt=0.01)
+    with pytest.raises(InfeasibleError) as info:
+        ctrl.step(q)
+    message = str(info.value)
+    assert message.startswith("the loop closure conflicts with the limits at this step")
+    assert f"{np.linalg.norm(e[3:]):.3g} rad" in message and "in one step of 0.01 s" in message
+    assert any(c.startswith("loop_closure (cannot hold") for c in info.value.conflicts)
