@@ -23,6 +23,7 @@ from qpctrl.closed_chain import ClosedChain
 from qpctrl.constraints import Constraint, JointPositionLimits, LoopClosure, VelocityLimits
 from qpctrl.errors import InfeasibleError, SolverError
 from qpctrl.models import Robot
+from qpctrl.projection import ClosureProjection
 from qpctrl.qp import QP, Backend, QpsolversBackend, Solution, available_solvers, make_backend
 from qpctrl.reference import reference_law
 from qpctrl.tasks import Task
@@ -400,8 +401,7 @@ class Controller:
             None if self.solver_name == "reference" else make_backend(self.solver_name, qp)
         )
         self._limited = self.position_limits is not None and self.backend is not None
-        self._projection: list[tuple[QP, Backend]] | None = None  # built at the first fast step
-        self._projection_jacobians = (np.zeros((0, n)), np.zeros((0, n)))  # J_c at q_next, a trial
+        self._projection: ClosureProjection | None = None  # built at the first fast step
         self._layout_key = self._structure()
 
     # -- the control step -------------------------------------------------------------------------
@@ -465,7 +465,9 @@ class Controller:
                     or speed2 * closure.change2 * (dt * dt) ** 2 > closure.check_change**2
                 )
             ):  # a fast step, a change of drift, or a jump of q̇: check the closure left, close it
-                qdot, projected = self._project_closure(q, qdot, dt)
+                if self._projection is None:
+                    self._projection = ClosureProjection(self.qp, closure, self.solver_name)
+                qdot, projected = self._projection.project(self.chain, self.qp, q, qdot, dt)
                 sol.iterations += projected
         q_next = qdot * dt
         q_next += q
@@ -500,73 +502,6 @@ class Controller:
         res._arena = qp.arena.copy()
         res.step_time = time.perf_counter() - t0
         return res
-
-    def _project_closure(
-        self, q: np.ndarray, qdot: np.ndarray, dt: float
-    ) -> tuple[np.ndarray, int]:
-        """A fast step: project its end onto the closure (see :class:`LoopClosure`) within the step's
-        bounds; returns the q̇ that reaches it and the projection solves' iterations."""
-        closure, qp = self.closure, self.qp
-        assert closure is not None
-        m, iterations = closure.dim, 0
-        if self._projection is None:  # with the hard tasks' rows (if any), then without
-            sizes = [qp.n_eq, m] if qp.n_eq > m else [m]
-            self._projection = [self._projection_qp(k) for k in sizes]
-            self._projection_jacobians = (np.zeros((m, qp.n)), np.zeros((m, qp.n)))
-        projections = self._projection
-        for P, _ in projections:  # this step's hard-task rows and link rows
-            P.A[m:] = qp.A[m : P.n_eq]
-            P.C[:] = qp.C
-        J_c, J_try = self._projection_jacobians
-        q_next = qdot * dt
-        q_next += q
-        miss = closure.miss(self.chain, q_next, J_c).copy()
-        worst = float(np.abs(miss).max())
-        for _ in range(closure.max_corrections):
-            if worst <= closure.tolerance:
-                break
-            step = q_next - q
-            accepted = False
-            for P, backend in projections:  # a Newton step that keeps the hard tasks, else not
-                P.A[:m] = J_c
-                np.negative(miss, out=P.b[:m])
-                np.subtract(qp.lb * dt, step, out=P.lb)
-                np.subtract(qp.ub * dt, step, out=P.ub)
-                np.minimum(P.lb, 0.0, out=P.lb)  # δ = 0 inside (rounding of lb dt − q̇ dt)
-                np.maximum(P.ub, 0.0, out=P.ub)
-                if qp.n_in:
-                    done = qp.C @ step
-                    np.subtract(qp.l * dt, done, out=P.l)
-                    np.subtract(qp.u * dt, done, out=P.u)
-                    np.minimum(P.l, 0.0, out=P.l)
-                    np.maximum(P.u, 0.0, out=P.u)
-                sol = backend.solve(P)
-                if not (sol.found and sol.x is not None and math.isfinite(sol.x.dot(sol.x))):
-                    continue
-                iterations += sol.iterations
-                candidate = (step + sol.x) / dt
-                np.maximum(candidate, qp.lb, out=candidate)
-                np.minimum(candidate, qp.ub, out=candidate)
-                q_try = candidate * dt
-                q_try += q
-                miss_try = closure.miss(self.chain, q_try, J_try)
-                if float(np.abs(miss_try).max()) < worst:  # Newton's step helped: take it
-                    qdot, q_next, accepted = candidate, q_try, True
-                    miss[:] = miss_try
-                    worst = float(np.abs(miss).max())
-                    J_c[:] = J_try
-                    break
-            if not accepted:
-                break  # no step within the bounds closes it further: the step stays as it is
-        return qdot, iterations
-
-    def _projection_qp(self, n_eq: int) -> tuple[QP, Backend]:
-        """The QP of a projection step: min ½‖δ‖² on the closure rows (rewritten each time) and the
-        first hard tasks' rows up to ``n_eq`` (kept at J δ = 0), with the step's bounds and rows."""
-        qp = self.qp
-        P = QP(qp.n, n_eq, qp.n_in)
-        P.H[:] = np.eye(qp.n)
-        return P, make_backend(self.solver_name, P)
 
     def run(self, q: np.ndarray, steps: int) -> list[StepResult]:
         """``steps`` steps from q with fixed targets (a convenience for tests and scripts)."""
