@@ -27,7 +27,7 @@ from scipy.linalg.lapack import dgesv as _dgesv
 #: qpsolvers backends that install as wheels here, and the tight tolerances we run them with.
 QPSOLVERS_BACKENDS: dict[str, dict[str, float | int | bool]] = {
     "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0, "mu_eq": 1e-4, "mu_in": 1e-2},
-    "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 200000},
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 200000},
     "daqp": {},
     "quadprog": {},
     "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
