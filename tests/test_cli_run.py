@@ -51,6 +51,7 @@ SHORT: dict[str, tuple[float, list[tuple[float, int]]]] = {
     "benchmark": (2.6, [(2.5, 0)]),  # the first 1 s move and its 1.5 s hold
     # the barrier stops the first move short of its target (by design): the whole run, back home
     "limb_singularity": (5.0, [(5.0, 1)]),
+    "fast_move": (0.6, [(0.6, 0)]),  # 0.1 s move + 0.5 s hold
 }
 LINE_COLOURS = {  # matplotlib's tab: colours the plots use for the QP, "pseudo", "joint limit motion"
     "qp": (0.1216, 0.4667, 0.7059),
@@ -229,15 +230,26 @@ def test_metrics_agree_with_the_npz(shipped: ShippedRun) -> None:
     assert m["solve_time_us"]["median"] == pytest.approx(float(np.median(z["solve_time"])) * 1e6)
 
 
+#: scenarios whose moves are too fast for the paper's law (no projection of fast steps): its runs
+#: ("pseudo", "joint limit motion") keep the loop within this (m, rad) instead
+REFERENCE_FAST = {"fast_move": 1e-4}
+
+
 def test_closure_recomputed_from_the_npz(shipped: ShippedRun) -> None:
-    """≤ 0.001 mm and 0.01 mrad between the loop frames at every saved configuration."""
+    """≤ 0.001 mm and 0.01 mrad between the loop frames at every saved configuration (the paper's
+    law on the fast scenario: 0.1 mm / 0.1 mrad, and more than the QP's 0.001 mm)."""
     for path in sorted(shipped.out.glob("trajectory*.npz")):
         z = npz(path)
         robot = held_robot(shipped.name, z["q0"])
         errors = np.array([closure_errors(robot, q) for q in [z["q0"], *z["q"]]])
-        assert errors[:, 0].max() <= CLOSURE_M, path.name
-        assert errors[:, 1].max() <= CLOSURE_RAD, path.name
-        assert z["closure_position"].max() <= CLOSURE_M
+        reference = path.name != "trajectory.npz"
+        bound_m = REFERENCE_FAST.get(shipped.name, CLOSURE_M) if reference else CLOSURE_M
+        bound_rad = REFERENCE_FAST.get(shipped.name, CLOSURE_RAD) if reference else CLOSURE_RAD
+        assert errors[:, 0].max() <= bound_m, path.name
+        assert errors[:, 1].max() <= bound_rad, path.name
+        assert z["closure_position"].max() <= bound_m
+        if reference and shipped.name in REFERENCE_FAST and "joint_limit" in path.name:
+            assert errors[:, 0].max() > CLOSURE_M  # the projection is what the QP adds here
 
 
 def test_no_limit_violated_recomputed_from_the_npz(shipped: ShippedRun) -> None:

@@ -46,6 +46,7 @@ SHORT = {
     "passive_grasp_6dof": 1.8,
     "benchmark": 2.6,
     "limb_singularity": 5.0,  # the barrier stops its first move short (by design): the whole run
+    "fast_move": 0.6,  # the whole run: 0.1 s move, 0.5 s hold
 }
 ARRAYS = (
     "t", "q", "qdot", "task_error", "closure_position", "closure_rotation", "iterations",
