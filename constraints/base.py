@@ -52,11 +52,3 @@ class Constraint:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
-
-
-def check_positive(value: float, field: str, upper: float | None = None) -> float:
-    v = float(value)
-    if not np.isfinite(v) or v <= 0.0 or (upper is not None and v > upper):
-        bound = f" and ≤ {upper}" if upper is not None else ""
-        raise ValueError(f"{field}: expected a finite number > 0{bound}, got {value!r}")
-    return v

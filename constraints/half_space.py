@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from qpctrl.checks import check_positive
 from qpctrl.closed_chain import ClosedChain
 from qpctrl.tasks import LinkPoint
 from qpctrl.tasks.base import check_vector
 
-from .base import Constraint, check_positive
+from .base import Constraint
 
 
 class LinkHalfSpace(Constraint):

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from qpctrl.checks import check_positive
 from qpctrl.closed_chain import ClosedChain
 from qpctrl.models import Robot
 
-from .base import Constraint, check_positive
+from .base import Constraint
 
 
 class JointPositionLimits(Constraint):

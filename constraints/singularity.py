@@ -16,11 +16,12 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from qpctrl.checks import check_positive
 from qpctrl.closed_chain import LWA, ClosedChain
 from qpctrl.models import Robot
 from qpctrl.screws import loop_chains
 
-from .base import Constraint, check_positive
+from .base import Constraint
 
 
 class SingularityBarrier(Constraint):

@@ -138,7 +138,7 @@ class ClosedChain:
         self._J_c_stamp = -1
         self._frame_jacobians: dict[int, np.ndarray] = {}
         self._acc_data: pin.Data | None = None  # for the acceleration term, kept apart from data
-        self._check: tuple[pin.Data, tuple[np.ndarray, ...]] | None = None  # closure_error_at's
+        self._check: ClosedChain | None = None  # the second chain of closure_at
         self._zero_acc = np.zeros(robot.nq)
         self.stamp = 0  #: counts updates, so dependents can cache per configuration
         # the loop frames' rotations and positions: numpy views of ``data.oMf`` (pinocchio writes the
@@ -228,33 +228,16 @@ class ClosedChain:
         self.R_A.dot(self._R_Bt, out=self._R_rel)
         out[3:] = pin.log3(self._R_rel)  # = R_B log₃(R_Bᵀ R_A)
 
-    def closure_at(self, q: np.ndarray, error: np.ndarray, J_c: np.ndarray | None = None) -> None:
-        """:meth:`closure_error_fast` (and, if ``J_c`` is given, J_c on the loop's rows) at another
-        configuration ``q`` (a finite float array of shape (nq,)), from a kinematics pass in data of
-        its own: the last :meth:`update` is left as it was."""
-        model = self.model
+    def closure_at(self, q: np.ndarray, error: np.ndarray, J_c: np.ndarray) -> None:
+        """:meth:`closure_error_fast` and J_c (:meth:`write_J_c`) at another configuration ``q`` (a
+        finite float array of shape (nq,)), through a second chain with data of its own: the last
+        :meth:`update` is left as it was."""
         if self._check is None:
-            data = model.createData()
-            oMa, oMb = data.oMf[self.frame_a], data.oMf[self.frame_b]
-            views = (oMa.translation, oMa.rotation, oMb.translation, oMb.rotation.T)
-            self._check = (data, views)
-        data, (p_a, R_a, p_b, R_bt) = self._check
-        if J_c is None:
-            pin.forwardKinematics(model, data, q)
-        else:
-            pin.computeJointJacobians(model, data, q)  # includes the forward kinematics
-        pin.updateFramePlacement(model, data, self.frame_a)
-        pin.updateFramePlacement(model, data, self.frame_b)
-        np.subtract(p_a, p_b, out=error[:3])
-        R_a.dot(R_bt, out=self._R_rel)
-        error[3:] = pin.log3(self._R_rel)
-        if J_c is not None:
-            J_a = pin.getFrameJacobian(model, data, self.frame_a, LWA)
-            J_b = pin.getFrameJacobian(model, data, self.frame_b, LWA)
-            if self._all_rows:
-                np.subtract(J_a, J_b, out=J_c)
-            else:
-                np.subtract(J_a[self.rows], J_b[self.rows], out=J_c)
+            self._check = ClosedChain(self.robot)
+        check = self._check
+        check.update_unchecked(q)
+        check.closure_error_fast(error)
+        check.write_J_c(J_c)
 
     def closure_jacobian(self) -> np.ndarray:
         """∂e/∂q of :meth:`closure_error`, exact: Jlog₆(M) (ᴬJ_A − Ad(M⁻¹) ᴮJ_B), M = ¹⁰M₁₁, with the

@@ -19,6 +19,7 @@ from typing import Literal
 
 import numpy as np
 
+from qpctrl.checks import check_nonnegative, check_positive
 from qpctrl.closed_chain import ClosedChain
 from qpctrl.constraints import Constraint, JointPositionLimits, LoopClosure, VelocityLimits
 from qpctrl.errors import InfeasibleError, SolverError
@@ -239,12 +240,12 @@ class Controller:
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ValueError(f"tasks/constraints: names must be unique, repeated: {dup}")
-        self.dt = _positive(dt, "dt")
-        self.damping = _nonnegative(damping, "damping")
+        self.dt = check_positive(dt, "dt")
+        self.damping = check_nonnegative(damping, "damping")
         if on_conflict not in ("raise", "soften"):
             raise ValueError(f"on_conflict: expected 'raise' or 'soften', got {on_conflict!r}")
         self.on_conflict: OnConflict = on_conflict
-        self.soften_weight = _positive(soften_weight, "soften_weight")
+        self.soften_weight = check_positive(soften_weight, "soften_weight")
         self.closure = next((c for c in self.constraints if isinstance(c, LoopClosure)), None)
         self.position_limits = next(
             (c for c in self.constraints if isinstance(c, JointPositionLimits)), None
@@ -688,17 +689,3 @@ class Controller:
                 e = task._error
                 mu += float((e * e).dot(lm_weight))
             self._H_diagonal += mu
-
-
-def _positive(value: float, field: str) -> float:
-    v = float(value)
-    if not (np.isfinite(v) and v > 0.0):
-        raise ValueError(f"{field}: expected a finite number > 0, got {value!r}")
-    return v
-
-
-def _nonnegative(value: float, field: str) -> float:
-    v = float(value)
-    if not (np.isfinite(v) and v >= 0.0):
-        raise ValueError(f"{field}: expected a finite number ≥ 0, got {value!r}")
-    return v

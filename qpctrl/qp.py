@@ -35,6 +35,10 @@ QPSOLVERS_BACKENDS: dict[str, dict[str, float | int | bool]] = {
 }
 FAST_BACKENDS = ("daqp-direct", "proxqp-dense")
 _SPARSE_BACKENDS = ("osqp", "clarabel")
+#: backends given the objective scaled to a unit largest diagonal (the same minimiser): with hard
+#: tasks H can be the damping λ I alone, 1e-6, on which piqp stalls at its iteration limit; proxqp
+#: on the other hand reports some scaled problems infeasible, so the others keep theirs
+_SCALED_COST_BACKENDS = ("piqp",)
 _BIG = 1e20  # stands for ±inf where a backend wants finite bounds
 
 
@@ -152,10 +156,8 @@ class QpsolversBackend(Backend):
         h = np.concatenate((u[rows_u], -lo[rows_l])) if qp.n_in else None
         if G is not None and G.shape[0] == 0:
             G = h = None
-        # piqp: the objective scaled to a unit largest diagonal, the same minimiser (with hard tasks
-        # H can be the damping λ I alone, 1e-6, on which piqp stalls at its iteration limit; proxqp
-        # on the other hand reports some scaled problems infeasible, so the others keep theirs)
-        scale = float(np.abs(qp.H.diagonal()).max()) if self.name == "piqp" and qp.n else 0.0
+        scaled = self.name in _SCALED_COST_BACKENDS and qp.n
+        scale = float(np.abs(qp.H.diagonal()).max()) if scaled else 0.0
         scale = 1.0 / scale if scale > 0.0 and np.isfinite(scale) else 1.0
         P = qp.H * scale
         A_eq = A if qp.n_eq else None

@@ -21,6 +21,7 @@ from typing import Literal
 
 import numpy as np
 
+from qpctrl.checks import check_nonnegative
 from qpctrl.closed_chain import ClosedChain
 
 Priority = Literal["hard", "soft"]
@@ -47,7 +48,7 @@ class Task:
         self.gain = _check_gain(gain, f"{name}.gain")
         self.priority: Priority = _check_priority(priority, name)
         self.weight = _check_weight(weight, self.dim, f"{name}.weight")
-        self.lm_damping = _check_lm_damping(lm_damping, f"{name}.lm_damping")
+        self.lm_damping = check_nonnegative(lm_damping, f"{name}.lm_damping", " (1/task unit²)")
         self._error = np.zeros(self.dim)
 
     @property
@@ -71,7 +72,9 @@ class Task:
         if gain is not None:
             self.gain = _check_gain(gain, f"{self.name}.gain")
         if lm_damping is not None:
-            self.lm_damping = _check_lm_damping(lm_damping, f"{self.name}.lm_damping")
+            self.lm_damping = check_nonnegative(
+                lm_damping, f"{self.name}.lm_damping", " (1/task unit²)"
+            )
             Task.revision += 1
         return self
 
@@ -98,13 +101,6 @@ def _check_gain(gain: float, field: str) -> float:
             f"{field}: expected a number in [0, 1] (fraction of the error corrected per step), got {gain!r}"
         )
     return g
-
-
-def _check_lm_damping(value: float, field: str) -> float:
-    v = float(value)
-    if not (np.isfinite(v) and v >= 0.0):
-        raise ValueError(f"{field}: expected a finite number ≥ 0 (1/task unit²), got {value!r}")
-    return v
 
 
 def _check_priority(priority: str, name: str) -> Priority:

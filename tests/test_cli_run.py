@@ -16,7 +16,7 @@ import csv
 import io
 import json
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -30,11 +30,12 @@ import pytest
 
 from qpctrl.controller import Controller, StepResult
 from qpctrl.models import Robot, available, load
-from qpctrl.qp import QP, DaqpDirect, Solution, available_solvers
+from qpctrl.qp import available_solvers
 from qpctrl.scenarios import runner, spec
 from qpctrl.scenarios.cli import main
 
 Array = npt.NDArray[np.float64]
+StopQp = Callable[[int, str], None]  #: the conftest fixture ``stop_qp_at``
 
 pytestmark = [  # qpsolvers' "exited with status ...", osqp's notices
     pytest.mark.filterwarnings("ignore::UserWarning"),
@@ -393,39 +394,13 @@ def test_two_cli_runs_are_bit_identical(tmp_path: Path) -> None:
 
 
 # -- interrupted and failed runs ------------------------------------------------------------------
-def patch_qp_steps(monkeypatch: pytest.MonkeyPatch, at: int, action: str) -> None:
-    """From the QP controller's step ``at`` (0-based): raise KeyboardInterrupt ("interrupt") or make
-    DaqpDirect report no solution on its (feasible) QP ("fail"). The reference runs are untouched."""
-    step = Controller.step
-    solve = DaqpDirect.solve
-    calls: dict[int, int] = {}
-    failing = [False]
-
-    def patched_step(self: Controller, q: Array, dt: float | None = None) -> StepResult:
-        if self.solver_name != "reference":
-            k = calls.get(id(self), 0)
-            calls[id(self)] = k + 1
-            if k >= at:
-                if action == "interrupt":
-                    raise KeyboardInterrupt
-                failing[0] = True
-        return step(self, q, dt)
-
-    def patched_solve(self: DaqpDirect, qp: QP) -> Solution:
-        sol = solve(self, qp)
-        return Solution(None, False, "forced failure", sol.iterations, 0.0) if failing[0] else sol
-
-    monkeypatch.setattr(Controller, "step", patched_step)
-    monkeypatch.setattr(DaqpDirect, "solve", patched_solve)
-
-
 @pytest.mark.parametrize("action", ["interrupt", "fail"])
 def test_a_stopped_run_keeps_its_partial_results(
-    action: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    action: str, tmp_path: Path, stop_qp_at: StopQp
 ) -> None:
     full = runner.run(spec.load("point_to_point", ["duration=1.0"]))
     k = 37
-    patch_qp_steps(monkeypatch, k, action)
+    stop_qp_at(k, action)
     out = tmp_path / "out"
     overrides = ["duration=1.0"] + (["outputs.plots=false"] if action == "fail" else [])
     res = cli(run_args("point_to_point", out, *overrides))
@@ -806,10 +781,8 @@ def test_compare_prints_one_row_per_solver_matching_separate_runs(tmp_path: Path
             assert np.array_equal(a[key], b[key]), (s, key)
 
 
-def test_compare_with_a_failing_solver_exits_1(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    patch_qp_steps(monkeypatch, 20, "fail")
+def test_compare_with_a_failing_solver_exits_1(tmp_path: Path, stop_qp_at: StopQp) -> None:
+    stop_qp_at(20, "fail")
     args = ["compare", "point_to_point", "--solvers", "daqp-direct,reference", "--quiet"]
     res = cli([*args, *sets("duration=0.5")])
     assert res.code == 1

@@ -22,13 +22,13 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from qpctrl.controller import Controller, StepResult
 from qpctrl.models import available, load
-from qpctrl.qp import QP, DaqpDirect, Solution, available_solvers
+from qpctrl.qp import available_solvers
 from qpctrl.scenarios import plots, runner, spec
 from qpctrl.scenarios.spec import ScenarioError
 
 Array = npt.NDArray[np.float64]
+StopQp = Callable[[int, str], None]  #: the conftest fixture ``stop_qp_at``
 
 pytestmark = [  # qpsolvers' "exited with status ...", osqp's notices
     pytest.mark.filterwarnings("ignore::UserWarning"),
@@ -283,30 +283,6 @@ def test_progress_is_called_after_every_step() -> None:
 
 
 # -- stopped runs ---------------------------------------------------------------------------------
-def stop_qp_at(monkeypatch: pytest.MonkeyPatch, at: int, action: str) -> None:
-    """From the QP controller's step ``at`` (0-based): Ctrl-C ("interrupt"), or DaqpDirect reports
-    no solution on its feasible QP ("fail")."""
-    step, solve = Controller.step, DaqpDirect.solve
-    calls: dict[int, int] = {}
-    failing = [False]
-
-    def patched_step(self: Controller, q: Array, dt: float | None = None) -> StepResult:
-        if self.solver_name != "reference":
-            k = calls[id(self)] = calls.get(id(self), -1) + 1
-            if k >= at:
-                if action == "interrupt":
-                    raise KeyboardInterrupt
-                failing[0] = True
-        return step(self, q, dt)
-
-    def patched_solve(self: DaqpDirect, qp: QP) -> Solution:
-        sol = solve(self, qp)
-        return Solution(None, False, "forced failure", sol.iterations, 0.0) if failing[0] else sol
-
-    monkeypatch.setattr(Controller, "step", patched_step)
-    monkeypatch.setattr(DaqpDirect, "solve", patched_solve)
-
-
 def assert_partial(part: runner.RunResult, full: runner.RunResult, k: int) -> None:
     assert part.steps == k and len(part.step_status) == k
     for key in ARRAYS:
@@ -318,10 +294,10 @@ def assert_partial(part: runner.RunResult, full: runner.RunResult, k: int) -> No
 
 
 @pytest.mark.parametrize("k", [1, 53])
-def test_ctrl_c_in_a_step_keeps_the_steps_done(k: int, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_ctrl_c_in_a_step_keeps_the_steps_done(k: int, stop_qp_at: StopQp) -> None:
     s = spec.load("point_to_point", ["duration=1.0"])
     full = runner.run(s)
-    stop_qp_at(monkeypatch, k, "interrupt")
+    stop_qp_at(k, "interrupt")
     part = runner.run(s)
     assert part.status == f"interrupted at step {k}"
     assert_partial(part, full, k)
@@ -340,10 +316,10 @@ def test_ctrl_c_in_the_progress_callback_keeps_the_steps_done() -> None:
     assert_partial(part, full, 40)
 
 
-def test_a_solver_error_keeps_the_steps_done(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_solver_error_keeps_the_steps_done(stop_qp_at: StopQp) -> None:
     s = spec.load("point_to_point", ["duration=1.0"])
     full = runner.run(s)
-    stop_qp_at(monkeypatch, 61, "fail")
+    stop_qp_at(61, "fail")
     part = runner.run(s)
     assert part.status.startswith("failed at step 61: SolverError: solver daqp-direct failed")
     assert "forced failure" in part.status
@@ -352,11 +328,9 @@ def test_a_solver_error_keeps_the_steps_done(monkeypatch: pytest.MonkeyPatch) ->
     assert runner.run(s, solver="reference").status == "ok"
 
 
-def test_partial_results_are_saved_with_their_status(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_partial_results_are_saved_with_their_status(tmp_path: Path, stop_qp_at: StopQp) -> None:
     s = spec.load("point_to_point", ["duration=1.0"])
-    stop_qp_at(monkeypatch, 25, "interrupt")
+    stop_qp_at(25, "interrupt")
     part = runner.run(s)
     runner.check(part)
     paths = runner.save(part, tmp_path)
@@ -372,11 +346,9 @@ def test_partial_results_are_saved_with_their_status(
     assert m["final_task_error"] == float(part.task_error[-1])
 
 
-def test_a_run_stopped_before_its_first_step(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_a_run_stopped_before_its_first_step(tmp_path: Path, stop_qp_at: StopQp) -> None:
     s = spec.load("point_to_point", ["duration=0.3"])
-    stop_qp_at(monkeypatch, 0, "interrupt")
+    stop_qp_at(0, "interrupt")
     part = runner.run(s)
     assert part.status == "interrupted at step 0" and part.steps == 0
     assert part.closest == {} and part.warnings == []
@@ -462,11 +434,11 @@ def not_blank(path: Path) -> None:
     assert len(np.unique(codes)) > 10
 
 
-def test_figures_of_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_figures_of_runs(tmp_path: Path, stop_qp_at: StopQp) -> None:
     s = spec.load("passive_grasp_6dof", ["duration=0.5"])  # 12 joints (the CLI tests draw 10)
     runs: list[runner.RunResult] = [runner.run(s, label="qp")]
     runs.insert(0, runner.run(s, solver="reference", label="pseudo", null_space=False))
-    stop_qp_at(monkeypatch, 20, "interrupt")  # a partial run is drawn as far as it went
+    stop_qp_at(20, "interrupt")  # a partial run is drawn as far as it went
     runs.append(runner.run(s, label="interrupted"))
     draw: list[Callable[[list[runner.RunResult], Path], Path]] = [plots.joints, plots.errors]
     for fn, file in zip(draw, ("joints.png", "errors.png"), strict=True):

@@ -1,0 +1,45 @@
+"""Fixtures shared by the test files."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from qpctrl.controller import Controller, StepResult
+from qpctrl.qp import QP, DaqpDirect, Solution
+
+StopQp = Callable[[int, str], None]
+
+
+@pytest.fixture
+def stop_qp_at(monkeypatch: pytest.MonkeyPatch) -> StopQp:
+    """``stop_qp_at(at, action)``: from the QP controller's step ``at`` (0-based), raise
+    KeyboardInterrupt ("interrupt", a Ctrl-C) or make DaqpDirect report no solution on its feasible
+    QP ("fail"). The reference runs are untouched."""
+
+    def stop(at: int, action: str) -> None:
+        step, solve = Controller.step, DaqpDirect.solve
+        calls: dict[int, int] = {}
+        failing = [False]
+
+        def patched_step(self: Controller, q: np.ndarray, dt: float | None = None) -> StepResult:
+            if self.solver_name != "reference":
+                k = calls[id(self)] = calls.get(id(self), -1) + 1
+                if k >= at:
+                    if action == "interrupt":
+                        raise KeyboardInterrupt
+                    failing[0] = True
+            return step(self, q, dt)
+
+        def patched_solve(self: DaqpDirect, qp: QP) -> Solution:
+            sol = solve(self, qp)
+            if failing[0]:
+                return Solution(None, False, "forced failure", sol.iterations, 0.0)
+            return sol
+
+        monkeypatch.setattr(Controller, "step", patched_step)
+        monkeypatch.setattr(DaqpDirect, "solve", patched_solve)
+
+    return stop
