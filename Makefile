@@ -42,6 +42,7 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	rm -rf .typecheck && mkdir -p .typecheck/qpctrl
 	for f in qpctrl/*.py qpctrl/py.typed; do ln -s ../../$$f .typecheck/qpctrl/; done
+	for d in qpctrl/*/; do ln -s ../../$$d .typecheck/qpctrl/$$(basename $$d); done
 	for d in tasks constraints models scenarios; do ln -s ../../$$d .typecheck/qpctrl/$$d; done
 	MYPYPATH=.typecheck $(BIN)/mypy -p qpctrl
 	MYPYPATH=.typecheck:bench $(BIN)/mypy tests app.py bench

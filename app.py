@@ -28,8 +28,7 @@ import viser
 from viser import uplot
 from viser.extras import ViserUrdf
 
-from qpctrl.controller import Controller
-from qpctrl.qp import available_solvers
+from qpctrl.control import Controller, available_solvers
 from qpctrl.scenarios import runner
 from qpctrl.scenarios import spec as scenario_spec
 from qpctrl.tasks import ObjectPointTask, ObjectPoseTask, PointOnPlaneTask, Task
@@ -39,7 +38,7 @@ MODES = {
     "point to point": ("point_to_point", "nao_t14"),
     "6-DOF passive grasp": ("object_pose", "nao_t14_passive_grasp"),
 }
-SOLVERS = [*available_solvers(), "reference"]
+SOLVERS = available_solvers()
 HISTORY = 300  # samples in the joint plot
 MAX_SPEED = 0.2  #: m/s: how fast the task's target follows a dragged gizmo
 MAX_TURN = 2.0  #: rad/s: how fast the pose target turns towards a dragged gizmo

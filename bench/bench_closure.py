@@ -18,11 +18,11 @@ from collections.abc import Sequence
 import numpy as np
 
 import qpctrl.scenarios.benchmark as benchmark
-from qpctrl.closed_chain import ClosedChain
 from qpctrl.constraints import JointPositionLimits, LoopClosure, VelocityLimits
-from qpctrl.controller import Controller
+from qpctrl.control import Controller
+from qpctrl.kinematics import ClosedChain
 from qpctrl.tasks import ObjectFrame, ObjectPointTask
-from qpctrl.trajectory import Segment, Trajectory
+from qpctrl.tasks.trajectory import Segment, Trajectory
 
 DURATIONS = (1.0, 0.5, 0.25, 0.15, 0.1, 0.07, 0.05)  #: s, for the 3 cm move
 VARIANTS: dict[str, dict[str, bool | int]] = {

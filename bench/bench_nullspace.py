@@ -20,8 +20,7 @@ import daqp
 import numpy as np
 
 import qpctrl.scenarios.benchmark as benchmark
-from qpctrl.controller import Controller
-from qpctrl.qp import QP
+from qpctrl.control import QP, Controller
 from qpctrl.tasks import ObjectFrame, ObjectPointTask
 
 

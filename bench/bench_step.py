@@ -30,9 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import peers
 
 import qpctrl.scenarios.benchmark as benchmark
-from qpctrl.controller import Controller
+from qpctrl.control import Controller, available_solvers
 from qpctrl.models import from_urdf
-from qpctrl.qp import available_solvers
 from qpctrl.tasks import ObjectFrame, ObjectPointTask
 
 
@@ -101,7 +100,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         path = peers.export_peer_urdf(folder)
         runs: list[tuple[str, Callable[[], peers.PeerRun]]] = []
         if args.only != "peers":
-            for solver in [*available_solvers(), "reference"]:
+            for solver in available_solvers():
                 runs.append(
                     (
                         f"qpctrl/{solver}",

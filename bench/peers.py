@@ -41,7 +41,7 @@ import pinocchio as pin
 
 import qpctrl.scenarios.benchmark as benchmark
 from qpctrl.models import Robot
-from qpctrl.trajectory import Trajectory
+from qpctrl.tasks.trajectory import Trajectory
 
 OBJECT_FRAME = "object"
 RIGHT, LEFT = "r_gripper", "l_gripper"

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from qpctrl.checks import check_positive
-from qpctrl.closed_chain import ClosedChain
+from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
+from qpctrl.priority import Priority
 
 from .base import Constraint
 
@@ -37,17 +38,21 @@ class LoopClosure(Constraint):
     ``max_corrections`` steps (0 turns it off); QP backends only (``"reference"`` is the paper's
     law, as published).
 
-    Hard (an equality) by default; ``hard=False`` makes it the cost ``weight`` · ‖J_c q̇ − rhs‖².
+    Hard (an equality) by default; ``priority="soft"`` makes it the cost ``weight`` ·
+    ‖J_c q̇ − rhs‖², like any term (:mod:`qpctrl.priority`). ``error`` is the closure error
+    [p_A − p_B; log₃(R_A R_Bᵀ)] (m, rad; frame-0 axes) found by the last step.
     """
 
     kind = "equality"
+    unit = "m/s, rad/s"
+    error_dim = 6
 
     def __init__(
         self,
         robot: Robot,
         gain: float = 1.0,
-        hard: bool = True,
-        weight: float = 1e4,
+        priority: Priority = "hard",
+        weight: float | np.ndarray = 1e4,
         drift_compensation: bool = True,
         name: str = "loop_closure",
         check_step: float = 0.01,
@@ -55,13 +60,10 @@ class LoopClosure(Constraint):
         tolerance: float = 1e-8,
         max_corrections: int = 3,
     ) -> None:
-        super().__init__(name)
         robot.loop_frames  # noqa: B018  (raises for an open chain)
         self.dim = len(robot.loop_rows)
+        super().__init__(name, priority, weight)
         self.gain = check_positive(gain, f"{name}.gain", upper=1.0)
-        self.hard = bool(hard)
-        self.weight = check_positive(weight, f"{name}.weight")
-        self.error = np.zeros(6)  #: the closure error found by the last step, frame-0 axes
         self.drift_compensation = bool(drift_compensation)
         self._rows = np.array(robot.loop_rows, dtype=int)
         self._all_rows = self.dim == 6
@@ -87,6 +89,10 @@ class LoopClosure(Constraint):
         self._next_error = np.zeros(6)
         self._q_next: np.ndarray | None = None  # q the last step produced
         self._rhs: np.ndarray | None = None
+        self._refined = False  # this step's rows were rewritten by the drift model
+
+    def error_parts(self) -> list[tuple[str, slice, str]]:
+        return [("position", slice(0, 3), "m"), ("rotation", slice(3, 6), "rad")]
 
     def rows(
         self, chain: ClosedChain, dt: float, C: np.ndarray, lower: np.ndarray, upper: np.ndarray
@@ -109,6 +115,30 @@ class LoopClosure(Constraint):
         if upper is not lower:
             upper[:] = lower
         self._rhs = lower
+        self._refined = False
+
+    def after_solve(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> bool:
+        """When q̇ jumped (:meth:`needs_refinement`), model this step's drift (:meth:`refine`) and
+        ask for a second solve (a hard closure only: a soft one is a cost)."""
+        if not self.hard or not self.needs_refinement(qdot):
+            return False
+        self.refine(chain, qdot.copy(), dt)
+        self._refined = True
+        return True
+
+    def needs_projection(self, speed2: float, dt: float) -> bool:
+        """A fast step (‖q̇‖ dt > ``check_step``), a change of drift (‖q̇ dt‖ ‖Δq̇ dt‖ >
+        ``check_change``) or a step whose drift was modelled: check the closure it leaves."""
+        dt2 = dt * dt
+        return bool(
+            self.hard
+            and self.max_corrections
+            and (
+                self._refined
+                or speed2 * dt2 > self.check_step2
+                or speed2 * self.change2 * dt2 * dt2 > self.check_change**2
+            )
+        )
 
     def needs_refinement(self, qdot: np.ndarray) -> bool:
         """True when q̇ jumped from the last step's by more than ``jump`` (rad/s, any joint): the drift
@@ -165,6 +195,7 @@ class LoopClosure(Constraint):
         """Forget the drift estimate (e.g. after a jump in q)."""
         self._q_next = None
         self._last_qdot = np.zeros_like(self._last_qdot)
+        self._refined = False
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
         """|J_c q̇ − rhs|_∞ for this step's right-hand side."""

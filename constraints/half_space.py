@@ -1,13 +1,12 @@
-"""Keep a point on a link in a half-space n·p ≥ d (002's virtual objects: an elbow off an obstacle)."""
+"""Keep a point on a link in a half-space n·p ≥ d (an elbow off an obstacle)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from qpctrl.checks import check_positive
-from qpctrl.closed_chain import ClosedChain
-from qpctrl.tasks import LinkPoint
-from qpctrl.tasks.base import check_vector
+from qpctrl.checks import check_positive, check_vector
+from qpctrl.kinematics import ClosedChain, LinkPoint
+from qpctrl.priority import Priority
 
 from .base import Constraint
 
@@ -16,10 +15,14 @@ class LinkHalfSpace(Constraint):
     """n·(p + J_p q̇ dt) ≥ d linearised over one step, with a ``gain`` ∈ (0, 1] on the approach:
 
     nᵀ J_p q̇ ≥ gain (d − nᵀ p) / dt.
+
+    Hard by default; ``priority="soft"`` lets the point enter the half-space at the cost ``weight``
+    · s² (s the slack of the row, m/s).
     """
 
     kind = "rows"
     dim = 1
+    unit = "m/s"
 
     def __init__(
         self,
@@ -29,8 +32,10 @@ class LinkHalfSpace(Constraint):
         gain: float = 1.0,
         margin: float = 0.0,
         name: str | None = None,
+        priority: Priority = "hard",
+        weight: float = 1e3,
     ) -> None:
-        super().__init__(name or f"{point.frame}_half_space")
+        super().__init__(name or f"{point.frame}_half_space", priority, weight)
         self.point = point
         n = check_vector(normal, (3,), f"{self.name}.normal")
         norm = float(np.linalg.norm(n))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from qpctrl.checks import check_positive
-from qpctrl.closed_chain import ClosedChain
+from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
 
 from .base import Constraint
@@ -19,10 +19,13 @@ class JointPositionLimits(Constraint):
     """
 
     kind = "box"
+    priorities = ("hard",)
+    unit = "rad"
 
     def __init__(
         self, robot: Robot, gain: float = 1.0, margin: float = 0.0, name: str = "joint_limits"
     ) -> None:
+        self.dim = robot.nq
         super().__init__(name)
         self.gain = check_positive(gain, f"{name}.gain", upper=1.0)
         m = float(margin)
@@ -74,8 +77,11 @@ class VelocityLimits(Constraint):
 
     kind = "box"
     constant = True
+    priorities = ("hard",)
+    unit = "rad/s"
 
     def __init__(self, robot: Robot, scale: float = 1.0, name: str = "velocity_limits") -> None:
+        self.dim = robot.nq
         super().__init__(name)
         self.scale = check_positive(scale, f"{name}.scale", upper=1.0)
         self.limit = self.scale * robot.velocity_limit

@@ -17,9 +17,9 @@ import numpy as np
 import pinocchio as pin
 
 from qpctrl.checks import check_positive
-from qpctrl.closed_chain import LWA, ClosedChain
+from qpctrl.kinematics import LWA, ClosedChain, loop_chains
 from qpctrl.models import Robot
-from qpctrl.screws import loop_chains
+from qpctrl.priority import Priority
 
 from .base import Constraint
 
@@ -28,6 +28,7 @@ class SingularityBarrier(Constraint):
     """σ_min of each chosen arm's Jacobian stays above ``threshold`` (one row per arm)."""
 
     kind = "rows"
+    unit = "1/s"
 
     def __init__(
         self,
@@ -37,8 +38,9 @@ class SingularityBarrier(Constraint):
         gain: float = 0.1,
         step: float = 1e-7,
         name: str = "singularity_barrier",
+        priority: Priority = "hard",
+        weight: float = 1e3,
     ) -> None:
-        super().__init__(name)
         if chains not in ("a", "b", "both"):
             raise ValueError(f"{name}.chains: expected 'a', 'b' or 'both', got {chains!r}")
         self.threshold = check_positive(threshold, f"{name}.threshold")
@@ -50,6 +52,7 @@ class SingularityBarrier(Constraint):
         picks["both"] = picks["a"] + picks["b"]
         self._chains = [(robot.frame_id(f), np.array(cols, dtype=int)) for f, cols in picks[chains]]
         self.dim = len(self._chains)
+        super().__init__(name, priority, weight)
         self.model = robot.model
         self._data = robot.model.createData()
         self.sigma = np.zeros(self.dim)  #: σ_min of each arm at the last step

@@ -1,17 +1,17 @@
 """Robot models of qpctrl: MDH tables, pinocchio models, URDF export, and the shipped robots.
 
-``qpctrl.models.load(name)`` returns a :class:`Robot` whose ``.model`` is the ``pinocchio.Model``.
+``qpctrl.models.load(name)`` returns a shipped :class:`Robot` (its ``.model`` is the
+``pinocchio.Model``); :func:`from_urdf` makes one from any URDF.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
-import numpy as np
-import pinocchio as pin
+from qpctrl.checks import closest
 
+from .loading import from_urdf, package_roots, parse_urdf, resolve_path
 from .mdh import (
     FIXED,
     PRISMATIC,
@@ -26,7 +26,7 @@ from .mdh import (
 )
 from .nao import GRASP_POSTURE, nao_t14, nao_t14_passive_grasp
 from .planar import planar_5_5
-from .robot import GRASP_FRAME, Robot, add_grasp_frame
+from .robot import GRASP_FRAME, JointLocus, Robot, RobotFacts, add_grasp_frame
 
 _REGISTRY: dict[str, Callable[..., Robot]] = {
     "nao_t14": nao_t14,
@@ -41,36 +41,16 @@ def available() -> list[str]:
 
 
 def load(name: str, **kwargs: Any) -> Robot:
-    """A shipped robot by name (see :func:`available`); keyword arguments go to its builder
-    (e.g. ``q_grasp`` for the grasp configuration)."""
+    """A shipped robot by name (see :func:`available`; any other robot: :func:`from_urdf`); keyword
+    arguments go to its builder (e.g. ``q_grasp`` for the grasp configuration)."""
     if name not in _REGISTRY:
-        raise KeyError(f"unknown model {name!r}; available models: {', '.join(available())}")
-    return _REGISTRY[name](**kwargs)
-
-
-def from_urdf(
-    path: str | Path,
-    loop: tuple[str, str] | None = None,
-    q_grasp: np.ndarray | None = None,
-    passive: tuple[str, ...] = (),
-) -> Robot:
-    """A robot from any URDF that pinocchio loads, with an optional loop-closure spec.
-
-    ``loop`` names two frames (A, B). With ``q_grasp`` the grasp is taken there: a frame ``grasp`` is
-    added on A's body coinciding with B (eq. 1 of 000) and the loop is (``grasp``, B); without it, A
-    and B themselves must coincide when the chain is closed.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"path: no URDF file at {str(path)!r}")
-    model = pin.buildModelFromUrdf(str(path))
-    robot = Robot(name=str(model.name), model=model, loop=loop, contacts=loop, passive=passive,
-                  q_grasp=np.zeros(model.nq))  # fmt: skip
-    if loop is not None and q_grasp is not None:
-        robot = add_grasp_frame(
-            robot, loop[0], loop[1], robot.check_configuration(q_grasp, "q_grasp")
+        near = closest(str(name), available())
+        hint = f" (closest: {', '.join(repr(n) for n in near)})" if near else ""
+        raise KeyError(
+            f"model: unknown model {name!r}{hint}; shipped models: {', '.join(available())} "
+            "(any other robot: from_urdf)"
         )
-    return robot
+    return _REGISTRY[name](**kwargs)
 
 
 __all__ = [
@@ -79,10 +59,12 @@ __all__ = [
     "GRASP_POSTURE",
     "PRISMATIC",
     "REVOLUTE",
+    "JointLocus",
     "LinkInertia",
     "MDHRow",
     "MDHTable",
     "Robot",
+    "RobotFacts",
     "TableError",
     "add_grasp_frame",
     "available",
@@ -93,5 +75,8 @@ __all__ = [
     "mdh_transform",
     "nao_t14",
     "nao_t14_passive_grasp",
+    "package_roots",
+    "parse_urdf",
     "planar_5_5",
+    "resolve_path",
 ]

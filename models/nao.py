@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from .mdh import FIXED, REVOLUTE, LinkInertia, MDHRow, MDHTable, build_model, mdh_from_transform
-from .robot import GRASP_FRAME, Robot
+from .robot import GRASP_FRAME, JointLocus, Robot, RobotFacts
 
 # Maker's dimensions (m)
 SHOULDER_OFFSET_Z = 0.100  # b1
@@ -53,6 +53,66 @@ GRASP_POSTURE: dict[str, float] = {
     "RWristYaw": 0.0,
     "LWristYaw": 0.0,
 }
+
+
+def nao_facts(passive_grasp: bool = False) -> RobotFacts:
+    """What the papers state of the NAO's closed chain, derived from its dimensions.
+
+    Limb singularities (001 Table 2), in the robot's own joint convention. J_r at the S-joint centre E
+    (eq. 34) is [s₁ s₂ s₃ s₄ s₅; s₁×r₁ s₂×r₂ 0 0 0], block triangular: it loses rank iff [s₃ s₄ s₅]
+    does or [s₁×r₁ s₂×r₂] does (s₁ ⊥ s₂, and E is never on s₂):
+
+    - s₃ ∥ s₅ (Table 2, row 3): ElbowRoll = 0 or −π (the forearm along the upper arm; θ₄ has no
+      offset);
+    - E on the shoulder axis s₁ (row 6; it also covers s₁×r₁ ∥ s₂×r₂): E − U = R_y(pitch) R_z(roll)
+      (r₃, ∓d₃, 0) (− for the right arm) is along y iff r₃ cos(roll) ± d₃ sin(roll) = 0, so
+      RShoulderRoll = atan(−r₃/d₃) (mod π) and LShoulderRoll = atan(r₃/d₃) (mod π): 001's eq. (35),
+      which holds in the robot's convention; in Table 1's θ₂ = roll + π/2 it reads atan(d₃/r₃).
+
+    On the passive-grasp model (``passive_grasp=True``) each chain gains its grasp joint, so only the
+    joint centres are declared. The constraint singularity (001 eq. 35) needs both ShoulderRolls on those loci at once. The
+    default actuation scheme is 000 §3.3's [q1 q2 q3 q7]; its singularity conditions are the
+    ``"nao_1237"`` set of :mod:`qpctrl.analysis.loci`, written in terms of the joint centres U_r, A
+    (right shoulder and elbow), U_l, B (left).
+    """
+    r3, d3 = UPPER_ARM_LENGTH, ELBOW_OFFSET_Y
+    elbow = "s3 ∥ s5: the forearm along the upper arm"
+    shoulder = "the S-joint centre on the shoulder axis s1"
+    loci: list[JointLocus] = []
+    for side, sign in (("R", -1.0), ("L", 1.0)):
+        roll = math.atan(sign * r3 / d3)
+        for joint, value, condition, source in (
+            ("ElbowRoll", 0.0, elbow, "001 Table 2, row 3"),
+            ("ElbowRoll", -math.pi, elbow, "001 Table 2, row 3"),
+            ("ShoulderRoll", roll, shoulder, "001 Table 2, row 6; eq. 35"),
+            ("ShoulderRoll", _wrap(roll + math.pi), shoulder, "001 Table 2, row 6; eq. 35"),
+        ):
+            loci.append(JointLocus(side + joint, value, condition, source))
+    centres = {
+        "U_r": ("RShoulderPitch", "RShoulderRoll"),
+        "A": ("RElbowYaw", "RElbowRoll", "RWristYaw"),
+        "U_l": ("LShoulderPitch", "LShoulderRoll"),
+        "B": ("LElbowYaw", "LElbowRoll", "LWristYaw"),
+    }
+    if passive_grasp:  # the grasp joints join the arms' chains: the loci above do not carry over
+        return RobotFacts(centres=centres)
+    return RobotFacts(
+        default_scheme=(1, 2, 3, 7),
+        limb_loci=tuple(loci),
+        constraint_loci=(
+            (
+                ("RShoulderRoll", "LShoulderRoll"),
+                "both S-joint centres on the shoulder axis s1 = s6 (001 eq. 35)",
+            ),
+        ),
+        centres=centres,
+        scheme_conditions={(1, 2, 3, 7): "nao_1237"},
+    )
+
+
+def _wrap(a: float) -> float:
+    """Angle in [−π, π)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _limits(side: str) -> list[tuple[float, float]]:
@@ -229,6 +289,7 @@ def nao_t14(q_grasp: np.ndarray | None = None) -> Robot:
         q_grasp=q.copy(),
         table=table,
         regrasp=nao_t14,
+        facts=nao_facts(),
     )
 
 
@@ -304,6 +365,7 @@ def nao_t14_passive_grasp(q_grasp: np.ndarray | None = None, axis: str = "contac
         q_grasp=q,
         table=table,
         regrasp=lambda qq: nao_t14_passive_grasp(qq, axis),
+        facts=nao_facts(passive_grasp=True),
     )
 
 

@@ -1,13 +1,16 @@
-"""A robot: a pinocchio model, the loop that closes it, and which joints are passive.
+"""A robot: a pinocchio model, the loop that closes it, which joints are passive, and its own facts.
 
 A :class:`Robot` is what the rest of qpctrl consumes. ``robot.model`` is a ``pinocchio.Model``;
 ``robot.loop`` is the pair of frames (A, B) that must coincide while the object is held (frame 11 and
 frame 10 of 000 §2); ``robot.contacts`` are the two frames the grasp is taken from (the grippers), and
-``robot.grasp(q)`` re-takes the grasp at a configuration (eq. 1-2 of 000).
+``robot.grasp(q)`` re-takes the grasp at a configuration (eq. 1-2 of 000). ``robot.facts`` holds what
+is known of this robot only (its singular loci, the actuation scheme its paper uses): the analysis
+reads it from there, never from the robot's name.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -15,12 +18,52 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from qpctrl.checks import suggestion
+from qpctrl.errors import ModelError
+
 from .mdh import MDHTable
 
 GRASP_FRAME = "grasp"
-#: frames of the held object's default point (midpoint of the contacts, base orientation, at the
-#: grasp), one on each chain: on the body of loop frame A and on the body of loop frame B.
+#: frames of the held object's point (by default the midpoint of the contacts with the base's
+#: orientation, at the grasp), one on each chain: on the body of loop frame A and on that of B.
 OBJECT_FRAMES = ("object_a", "object_b")
+#: a loop is closed at q_grasp when its frames are within this (m and rad)
+CLOSED_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class JointLocus:
+    """A singular set of one arm, ``joint = value`` whatever the other joints (rad, the robot's own
+    convention), declared by the model that knows its geometry; ``condition`` says what degenerates
+    and ``source`` where the paper states it. :mod:`qpctrl.analysis` checks each declared locus."""
+
+    joint: str
+    value: float
+    condition: str
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class RobotFacts:
+    """What holds for one robot only, declared by its model (empty for a URDF robot).
+
+    Attributes:
+        default_scheme: the actuation scheme (1-based joint numbers) the analysis checks by default
+            (000 §3.3's [1 2 3 7] for the NAO).
+        limb_loci: the arms' singular sets (001 Table 2), see :class:`JointLocus`.
+        constraint_loci: groups of joints that are each on one of their limb loci at a constraint
+            singularity (001 eq. 35: both ShoulderRolls), with the condition.
+        centres: named points where joint axes meet ("A": the right S-joint centre ...), each with the
+            joints whose axes meet there (the analysis names them in its verdicts).
+        scheme_conditions: for an actuation scheme (1-based joint numbers), the name of its
+            singularity conditions in :mod:`qpctrl.analysis.loci` (the NAO's [1 2 3 7]).
+    """
+
+    default_scheme: tuple[int, ...] | None = None
+    limb_loci: tuple[JointLocus, ...] = ()
+    constraint_loci: tuple[tuple[tuple[str, ...], str], ...] = ()
+    centres: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    scheme_conditions: Mapping[tuple[int, ...], str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -34,10 +77,13 @@ class Robot:
         contacts: (A0, B) the frames the grasp is taken from; A is a fixed frame that the grasp adds on
             A0's body so that it coincides with B at the grasp configuration (eq. 1 of 000).
         passive: names of unactuated joints (the passive grasp joints of 000 Table 2).
-        q_grasp: configuration at which the grasp was taken (the loop is closed there).
+        q_grasp: configuration at which the grasp was taken (the loop is closed there: checked).
         table: the MDH table the model was built from, if any.
         loop_rows: which rows of the 6-D relative twist [v; ω] the loop constrains: all six for a
             spatial loop, (0, 1, 5) = (v_x, v_y, ω_z) for a loop in the x-y plane.
+        object_offset: the held object's frame relative to the contacts' midpoint (base axes) at the
+            grasp: identity by default (the object point is the midpoint).
+        facts: what holds for this robot only (:class:`RobotFacts`).
     """
 
     name: str
@@ -49,17 +95,25 @@ class Robot:
     table: MDHTable | None = None
     loop_rows: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
     regrasp: Callable[[np.ndarray], Robot] | None = field(default=None, repr=False, compare=False)
+    object_offset: pin.SE3 = field(default_factory=pin.SE3.Identity, repr=False, compare=False)
+    facts: RobotFacts = field(default_factory=RobotFacts, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.model.nq != self.model.nv:
-            raise ValueError(
-                f"model {self.name!r}: only one-DOF joints are supported (nq={self.model.nq}, nv={self.model.nv})"
+            odd = [
+                str(self.model.names[j])
+                for j in range(1, self.model.njoints)
+                if self.model.joints[j].nq != 1 or self.model.joints[j].nv != 1
+            ]
+            raise ModelError(
+                f"model {self.name!r}: only one-DOF joints are supported (nq={self.model.nq}, "
+                f"nv={self.model.nv}); not one-DOF: {', '.join(odd[:5])} (lock them)"
             )
         if self.loop is not None:
             for name in self.loop:
-                self.frame_id(name)
+                self.frame_id(name, "loop")
         for name in self.passive:
-            self.joint_index(name)
+            self.joint_index(name, "passive")
         if (
             not self.loop_rows
             or any(r not in range(6) for r in self.loop_rows)
@@ -68,12 +122,44 @@ class Robot:
             raise ValueError(
                 f"loop_rows: expected distinct row indices in 0..5, got {self.loop_rows!r}"
             )
+        if self.loop is not None and len(self.q_grasp) == self.nq:
+            self._check_closed()
         closed = (
             self.loop is not None and self.contacts is not None and len(self.q_grasp) == self.nq
         )
         if closed and not self.model.existFrame(OBJECT_FRAMES[0]):
             assert self.loop is not None and self.contacts is not None
-            place_object_frames(self.model, self.loop, self.contacts, self.q_grasp)
+            place_object_frames(
+                self.model, self.loop, self.contacts, self.q_grasp, self.object_offset
+            )
+
+    def _check_closed(self) -> None:
+        """The loop frames coincide at ``q_grasp`` (on the loop's rows), else ModelError with both
+        distances and the fix."""
+        assert self.loop is not None
+        distance, angle = self.loop_gap(self.q_grasp)
+        if distance > CLOSED_TOL or angle > CLOSED_TOL:
+            a, b = self.loop
+            raise ModelError(
+                f"robot {self.name!r}: the loop frames {a!r} and {b!r} are {distance:.4g} m and "
+                f"{angle:.4g} rad apart at its grasp posture q_grasp, so the object is not held. "
+                f"Give q_grasp= (the configuration where the hands hold the object; the grasp is "
+                f"taken there), or load the robot open (contacts=({a!r}, {b!r}) instead of loop=) "
+                f"and call robot.grasp(q)"
+            )
+
+    def loop_gap(self, q: np.ndarray) -> tuple[float, float]:
+        """Distance (m) and angle (rad) between the loop frames at ``q``, on the loop's rows."""
+        a, b = self.loop_frames
+        data = self.model.createData()
+        pin.framesForwardKinematics(self.model, data, np.asarray(q, dtype=float))
+        oMa, oMb = data.oMf[self.frame_id(a)], data.oMf[self.frame_id(b)]
+        d = oMa.translation - oMb.translation
+        w = pin.log3(oMa.rotation @ oMb.rotation.T)
+        rows = self.loop_rows
+        dv = [d[i] for i in rows if i < 3]
+        dw = [w[i - 3] for i in rows if i >= 3]
+        return math.sqrt(sum(x * x for x in dv)), math.sqrt(sum(x * x for x in dw))
 
     @property
     def loop_frames(self) -> tuple[str, str]:
@@ -110,34 +196,74 @@ class Robot:
     def effort_limit(self) -> np.ndarray:
         return np.array(self.model.effortLimit, dtype=float)
 
-    def joint_index(self, name: str) -> int:
-        """Index of a joint in q (and q̇); KeyError lists the valid names."""
-        names = self.joint_names
-        if name not in names:
-            raise KeyError(
-                f"unknown joint {name!r} in model {self.name!r}; valid joints: {', '.join(names)}"
+    def joint_index(self, key: str | int, field_name: str = "joint") -> int:
+        """Index in q (and q̇) of a joint given by name, by 1-based number as in the papers (``7``)
+        or as ``"q7"``. KeyError names the closest valid joints; ValueError a number out of range."""
+        if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+            k = int(key)
+            if not 1 <= k <= self.nq:
+                raise ValueError(
+                    f"{field_name}: joint number {k} out of range 1..{self.nq} of {self.name!r}"
+                )
+            return k - 1
+        if not isinstance(key, str):
+            raise ValueError(
+                f"{field_name}: expected a joint name or a 1-based joint number, got {key!r}"
             )
-        return names.index(name)
+        names = self.joint_names
+        if key in names:
+            return names.index(key)
+        if key.startswith("q") and key[1:].isdigit():
+            return self.joint_index(int(key[1:]), field_name)
+        raise KeyError(
+            f"{field_name}: unknown joint {key!r} in model {self.name!r}{suggestion(key, names)}"
+        )
 
-    def frame_id(self, name: str) -> int:
-        """pinocchio frame index; KeyError lists the valid frame names."""
+    def joint_indices(
+        self, keys: Sequence[str | int], field_name: str = "joints", sort: bool = True
+    ) -> tuple[int, ...]:
+        """q indices of several joints (see :meth:`joint_index`), sorted unless ``sort`` is False;
+        ValueError on a repeat."""
+        if isinstance(keys, str):
+            raise ValueError(f"{field_name}: expected a list of joints, got the string {keys!r}")
+        idx = [self.joint_index(k, field_name) for k in keys]
+        if len(set(idx)) != len(idx):
+            names = self.joint_names
+            twice = sorted({names[i] for i in idx if idx.count(i) > 1})
+            raise ValueError(f"{field_name}: joints given twice: {twice} in {list(keys)!r}")
+        return tuple(sorted(idx)) if sort else tuple(idx)
+
+    def frame_id(self, name: str, field_name: str = "frame") -> int:
+        """pinocchio frame index; KeyError names the closest valid frames."""
         if not self.model.existFrame(name):
             valid = sorted({str(f.name) for f in self.model.frames})
             raise KeyError(
-                f"unknown frame {name!r} in model {self.name!r}; valid frames: {', '.join(valid)}"
+                f"{field_name}: unknown frame {name!r} in model {self.name!r}{suggestion(name, valid)}"
             )
         return int(self.model.getFrameId(name))
 
     def configuration(
-        self, values: Mapping[str, float] | None = None, **kwargs: float
+        self,
+        values: Mapping[str, float] | None = None,
+        base: np.ndarray | None = None,
+        field_name: str = "configuration",
+        **kwargs: float,
     ) -> np.ndarray:
-        """q from joint values by name (missing joints are 0), e.g. ``robot.configuration(RElbowRoll=0.8)``."""
-        q = np.zeros(self.nq)
+        """q from joint values by name (the others from ``base``, default 0), e.g.
+        ``robot.configuration(RElbowRoll=0.8)`` or ``robot.configuration({"q7": 0.1}, robot.q_grasp)``."""
+        q = np.zeros(self.nq) if base is None else self.check_configuration(base).copy()
         for name, value in {**(values or {}), **kwargs}.items():
+            i = self.joint_index(name, field_name)
+            if isinstance(value, bool) or not isinstance(
+                value, (int, float, np.integer, np.floating)
+            ):
+                raise ValueError(
+                    f"{field_name}.{name}: expected a number (rad or m), got {value!r}"
+                )
             v = float(value)
             if not np.isfinite(v):
-                raise ValueError(f"configuration: joint {name!r} must be finite, got {value!r}")
-            q[self.joint_index(name)] = v
+                raise ValueError(f"{field_name}.{name}: expected a finite number, got {value!r}")
+            q[i] = v
         return q
 
     def check_configuration(
@@ -154,19 +280,46 @@ class Robot:
             raise ValueError(f"{field_name}: non-finite values for joints {bad}")
         return arr
 
+    def check_limits(self, q: np.ndarray, field_name: str = "q") -> None:
+        """ValueError naming the first joint of ``q`` outside its position limits."""
+        lo, hi = self.lower, self.upper
+        outside = np.flatnonzero((q < lo) | (q > hi))
+        if outside.size:
+            i = int(outside[0])
+            raise ValueError(
+                f"{field_name}.{self.joint_names[i]}: {q[i]:.6g} is outside the joint's limits "
+                f"[{lo[i]:.6g}, {hi[i]:.6g}]"
+            )
+
     def random_configuration(self, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
         """A uniform random q inside the position limits, shrunk by ``margin`` (rad) on each side."""
         lo, hi = self.lower + margin, self.upper - margin
         return lo + (hi - lo) * rng.random(self.nq)
 
+    def object_placement(self) -> pin.SE3:
+        """The object frame's world placement at ``q_grasp``: the contacts' midpoint (base axes)
+        moved by ``object_offset``."""
+        a, b = self.contacts or self.loop_frames
+        data = self.model.createData()
+        pin.framesForwardKinematics(self.model, data, self.q_grasp)
+        mid = 0.5 * (
+            data.oMf[self.frame_id(a)].translation + data.oMf[self.frame_id(b)].translation
+        )
+        return pin.SE3(np.eye(3), mid) * self.object_offset
+
     # -- grasp ---------------------------------------------------------------------------------
-    def grasp(self, q: Sequence[float] | np.ndarray) -> Robot:
-        """The same robot holding the object with the grasp taken at ``q`` (eq. 1-2 of 000).
+    def grasp(self, q: Sequence[float] | np.ndarray | Mapping[str, float]) -> Robot:
+        """The same robot holding the object with the grasp taken at ``q`` (eq. 1-2 of 000): a
+        vector, or joint values by name (the others from ``q_grasp``, or 0).
 
         Table models are rebuilt with the grasp row's MDH parameters; other models get the grasp frame
         ``"grasp"`` added (or moved) on the body of ``contacts[0]``.
         """
-        qv = self.check_configuration(q, "q_grasp")
+        if isinstance(q, Mapping):
+            base = self.q_grasp if len(self.q_grasp) == self.nq else None
+            qv = self.configuration(q, base, "q_grasp")
+        else:
+            qv = self.check_configuration(q, "q_grasp")
         if self.regrasp is not None:
             return self.regrasp(qv)
         if self.contacts is None:
@@ -202,7 +355,7 @@ def add_grasp_frame(robot: Robot, frame_a: str, frame_b: str, q: np.ndarray) -> 
         model.frames[gid] = frame
     else:
         model.addFrame(pin.Frame(GRASP_FRAME, parent, id_a, placement, pin.FrameType.OP_FRAME))
-    place_object_frames(model, (GRASP_FRAME, frame_b), (frame_a, frame_b), q)
+    place_object_frames(model, (GRASP_FRAME, frame_b), (frame_a, frame_b), q, robot.object_offset)
     return replace(
         robot,
         model=model,
@@ -213,18 +366,22 @@ def add_grasp_frame(robot: Robot, frame_a: str, frame_b: str, q: np.ndarray) -> 
 
 
 def place_object_frames(
-    model: pin.Model, loop: tuple[str, str], contacts: tuple[str, str], q: np.ndarray
+    model: pin.Model,
+    loop: tuple[str, str],
+    contacts: tuple[str, str],
+    q: np.ndarray,
+    offset: pin.SE3 | None = None,
 ) -> None:
-    """Add (or move) the frames :data:`OBJECT_FRAMES` at the contacts' midpoint at ``q``, with the
-    base's orientation: ``object_a`` on the parent joint of ``loop[0]``, ``object_b`` on that of
-    ``loop[1]``. Tasks on the object read their Jacobians straight from pinocchio through them."""
+    """Add (or move) the frames :data:`OBJECT_FRAMES` at the contacts' midpoint at ``q`` (base
+    axes), moved by ``offset``: ``object_a`` on the parent joint of ``loop[0]``, ``object_b`` on that
+    of ``loop[1]``. Tasks on the object read their Jacobians straight from pinocchio through them."""
     data = model.createData()
     pin.framesForwardKinematics(model, data, q)
     mid = 0.5 * (
         data.oMf[model.getFrameId(contacts[0])].translation
         + data.oMf[model.getFrameId(contacts[1])].translation
     )
-    target = pin.SE3(np.eye(3), mid)
+    target = pin.SE3(np.eye(3), mid) if offset is None else pin.SE3(np.eye(3), mid) * offset
     for name, loop_frame in zip(OBJECT_FRAMES, loop, strict=True):
         holder = model.getFrameId(loop_frame)
         parent = model.frames[holder].parentJoint

@@ -7,6 +7,12 @@ class QpctrlError(Exception):
     """Base class of qpctrl's own errors."""
 
 
+class ModelError(QpctrlError, ValueError):
+    """A model that cannot be built or used as asked: a URDF that does not parse, a joint that is not
+    one-DOF, a loop that is open at the grasp posture, a locked joint outside its limits. The message
+    names the field, the value and what was expected."""
+
+
 class ClosureError(QpctrlError, RuntimeError):
     """The loop cannot be closed: the target is unreachable or the passive Jacobian is singular.
 

@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from qpctrl.models import GRASP_POSTURE, Robot, load
-from qpctrl.trajectory import Segment, Trajectory
+from qpctrl.tasks.trajectory import Segment, Trajectory
 
 DT = 0.01
 STEPS = 2500

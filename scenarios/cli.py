@@ -3,8 +3,9 @@
 - ``qpctrl run SCENARIO [--solver NAME|reference] [--out DIR] [--set key=value ...] [--quiet]``
 - ``qpctrl compare SCENARIO --solvers a,b,... [--set key=value ...] [--out DIR] [--quiet]``
 - ``qpctrl list``: the shipped scenarios, the models and the solvers installed here
-- ``qpctrl analyze [--model NAME] [--q name=value ...] [--scheme q1,q2,q3,q7] [--json]``: the closed
-  chain's mobility four ways, motion mode, singularities and actuation-scheme table
+- ``qpctrl analyze [--model NAME | --scenario FILE | --urdf FILE --loop A,B] [--q name=value ...]
+  [--scheme q1,q2,q3,q7] [--json]``: the closed chain's mobility four ways, motion mode,
+  singularities and actuation-scheme table
 - ``qpctrl demo``: the NAO closed chain's mobility and the verdicts on two actuation schemes
 
 Exit codes: 0 ok, 1 the run failed its checks (or was interrupted, or a solver failed), 2 bad input.
@@ -18,9 +19,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from qpctrl.analysis import actuation_scheme, mobility
-from qpctrl.models import available, load
-from qpctrl.qp import available_solvers
+from qpctrl.analysis import actuation_scheme, mobility_rank
+from qpctrl.checks import suggestion
+from qpctrl.control import available_solvers, check_solver
+from qpctrl.errors import ModelError
+from qpctrl.models import Robot, available, from_urdf, load
 
 from . import spec as scenario_spec
 
@@ -37,20 +40,20 @@ def demo(samples: int, seed: int) -> int:
     )
     print(f"{'model':<24}{'joints l':>9}{'rank J_c':>10}{'mobility n':>12}   paper")
     for name, expected in _EXPECTED_MOBILITY.items():
-        mob = mobility(load(name), samples=samples, seed=seed)
+        mob = mobility_rank(load(name), samples=samples, seed=seed)
         ok &= mob.mobility == expected
         print(f"{name:<24}{mob.l:>9}{mob.generic_rank:>10}{mob.mobility:>12}   {expected}")
     print(
         "\nActuation schemes of nao_t14 (q_p = the other joints; G = -G_p^-1 G_a, eq. 11 of 000):"
     )
     robot = load("nao_t14")
-    for scheme, usable in _SCHEMES:
+    for scheme, admissible in _SCHEMES:
         rep = actuation_scheme(robot, scheme, samples=samples, seed=seed)
-        ok &= rep.usable == usable
-        label = "q_a = [" + " ".join(f"q{j}" for j in scheme) + "]"
+        ok &= rep.admissible == admissible
+        label = "q_a = " + rep.label
         print(
-            f"  {label:<22} {rep.verdict:<34} G_p invertible at {rep.invertible}/{rep.samples}, "
-            f"rank G_p {rep.rank_G_p}/{rep.size_G_p}   ({', '.join(rep.actuated)})"
+            f"  {label:<22} {rep.verdict:<38} G_p invertible at {rep.invertible}/{rep.samples}, "
+            f"rank G_p {rep.rank_G_p}/{rep.size_G_p}   ({', '.join(rep.names)})"
         )
     if not ok:
         print("\nMISMATCH with the papers' results", file=sys.stderr)
@@ -94,11 +97,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = scenario_spec.load(args.scenario, args.set)
     solver = args.solver or scenario.controller.solver
-    if solver != "reference" and solver not in available_solvers():
-        where = "--solver" if args.solver else "controller.solver"
-        raise scenario_spec.ScenarioError(
-            f"{where}: unknown solver {solver!r}; available: {', '.join([*available_solvers(), 'reference'])}"
-        )
+    try:
+        check_solver(solver, "--solver" if args.solver else "controller.solver")
+    except ValueError as exc:
+        raise scenario_spec.ScenarioError(str(exc)) from None
     out = Path(args.out) if args.out else Path("out") / scenario.name / solver
     main_label = "qp" if solver != "reference" else "reference"
     result = _run_one(scenario, solver, main_label, args.quiet)
@@ -140,7 +142,9 @@ def _report(result: Any, comparisons: list[Any], written: list[Path]) -> None:
     print(
         f"  final task error {m['final_task_error']:.3g}, closure ≤ {m['max_closure_position_error']:.2e} m / "
         f"{m['max_closure_rotation_error']:.2e} rad, min limit margin {m['min_joint_limit_margin']:.4f} rad, "
-        f"violations {m['limit_violations']}, solve time median {m['solve_time_us']['median']:.1f} µs"
+        f"violations {m['limit_violations']}; step time median {m['step_time_us']['median']:.1f} µs "
+        f"(p90 {m['step_time_us']['p90']:.1f}, max {m['step_time_us']['max']:.1f}), of which the "
+        f"solver's own solve {m['solve_time_us']['median']:.1f} µs"
         if result.steps
         else "  no step completed"
     )
@@ -163,12 +167,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     scenario = scenario_spec.load(args.scenario, args.set)
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
-    valid = [*available_solvers(), "reference"]
     for s in solvers:
-        if s not in valid:
-            raise scenario_spec.ScenarioError(
-                f"--solvers: unknown solver {s!r}; available: {', '.join(valid)}"
-            )
+        try:
+            check_solver(s, "--solvers")
+        except ValueError as exc:
+            raise scenario_spec.ScenarioError(str(exc)) from None
     if not solvers:
         raise scenario_spec.ScenarioError("--solvers: expected a comma-separated list of solvers")
     rows = []
@@ -180,49 +183,96 @@ def cmd_compare(args: argparse.Namespace) -> int:
             save(result, Path(args.out), stem=f"trajectory_{s}")
         ok &= result.status == "ok"
         rows.append(result)
-    print(f"scenario {scenario.name}: {scenario.steps} steps, dt {scenario.controller.dt} s")
-    header = f"{'solver':<14}{'status':<10}{'task error':>12}{'closure m':>11}{'closure rad':>12}{'margin rad':>11}{'violations':>11}{'solve µs':>10}{'p90 µs':>9}"
+    print(
+        f"scenario {scenario.name} ({scenario.model}): {scenario.steps} steps, dt {scenario.controller.dt} s; "
+        "step = the whole control step, solve = the solver's own solve within it"
+    )
+    header = f"{'solver':<14}{'status':<10}{'task error':>12}{'closure m':>11}{'closure rad':>12}{'margin rad':>11}{'violations':>11}{'step µs':>9}{'p90 µs':>9}{'solve µs':>10}"
     print(header)
     print("-" * len(header))
     for r in rows:
         m = r.metrics()
-        st = m["solve_time_us"]
+        st, sv = m["step_time_us"], m["solve_time_us"]
         print(
             f"{r.solver:<14}{('ok' if r.status == 'ok' else 'FAILED'):<10}{m['final_task_error'] or float('nan'):>12.3g}"
             f"{m['max_closure_position_error']:>11.2e}{m['max_closure_rotation_error']:>12.2e}"
             f"{(m['min_joint_limit_margin'] if m['min_joint_limit_margin'] is not None else float('nan')):>11.4f}"
-            f"{m['limit_violations']:>11}{(st['median'] or float('nan')):>10.1f}{(st['p90'] or float('nan')):>9.1f}"
+            f"{m['limit_violations']:>11}{(st['median'] or float('nan')):>9.1f}{(st['p90'] or float('nan')):>9.1f}"
+            f"{(sv['median'] or float('nan')):>10.1f}"
         )
         if r.status != "ok":
             print(f"    {r.solver}: {r.status}", file=sys.stderr)
     return 0 if ok else 1
 
 
-def cmd_analyze(args: argparse.Namespace) -> int:
-    """``qpctrl analyze``: mobility four ways, motion mode, singularities, actuation schemes."""
-    import json
+def _analyze_robot(args: argparse.Namespace) -> tuple[Robot, str]:
+    """The robot ``qpctrl analyze`` looks at, and its label: a shipped model, a scenario's (its
+    grasp at its [initial]), or a URDF with its loop."""
+    chosen = [k for k in ("scenario", "urdf") if getattr(args, k)]
+    if len(chosen) > 1 or (chosen and args.model):
+        raise scenario_spec.ScenarioError("analyze: give one of --model, --scenario, --urdf")
+    if args.scenario:
+        from .runner import build_robot
 
-    from qpctrl.report import analyze, format_report
-
-    if args.model not in available():
+        sc = scenario_spec.load(args.scenario, args.set)
+        robot, _ = build_robot(sc)
+        return robot, sc.model
+    if args.urdf:
+        if not args.loop:
+            raise scenario_spec.ScenarioError(
+                "--loop: expected the two frames that hold the object, e.g. --loop frame_a,frame_b"
+            )
+        loop = [f.strip() for f in args.loop.split(",")]
+        if len(loop) != 2:
+            raise scenario_spec.ScenarioError(
+                f"--loop: expected two frame names a,b, got {args.loop!r}"
+            )
+        joints = [j.strip() for j in args.joints.split(",") if j.strip()] if args.joints else None
+        lock = dict(_name_values(args.lock, "--lock"))
+        try:
+            robot = from_urdf(args.urdf, contacts=(loop[0], loop[1]), joints=joints, lock=lock)
+        except (ModelError, KeyError, ValueError) as exc:
+            text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+            raise scenario_spec.ScenarioError(text.replace("contacts:", "--loop:", 1)) from None
+        return robot.grasp(robot.q_grasp), robot.name
+    name = args.model or "nao_t14"
+    if name not in available():
         raise scenario_spec.ScenarioError(
-            f"--model: unknown model {args.model!r}; available: {', '.join(available())}"
+            f"--model: unknown model {name!r}; shipped: {', '.join(available())} (any other "
+            "robot: --urdf FILE --loop A,B, or --scenario FILE)"
         )
-    robot = load(args.model)
-    q = robot.q_grasp.copy()
-    for item in args.q:
+    return load(name), name
+
+
+def _name_values(items: list[str], flag: str) -> list[tuple[str, float]]:
+    out = []
+    for item in items:
         if "=" not in item:
-            raise scenario_spec.ScenarioError(f"--q: expected name=value, got {item!r}")
+            raise scenario_spec.ScenarioError(f"{flag}: expected name=value, got {item!r}")
         name, raw = item.split("=", 1)
         try:
             value = float(raw)
         except ValueError:
             raise scenario_spec.ScenarioError(
-                f"--q {name}: expected a number (rad), got {raw!r}"
+                f"{flag} {name}: expected a number (rad), got {raw!r}"
             ) from None
+        out.append((name.strip(), value))
+    return out
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    """``qpctrl analyze``: mobility four ways, motion mode, singularities, actuation schemes."""
+    import json
+
+    from qpctrl.analysis import analyze, format_report
+
+    robot, label = _analyze_robot(args)
+    q = robot.q_grasp.copy()
+    for name, value in _name_values(args.q, "--q"):
         if name not in robot.joint_names:
             raise scenario_spec.ScenarioError(
-                f"--q: unknown joint {name!r}; joints of {args.model}: {', '.join(robot.joint_names)}"
+                f"--q: unknown joint {name!r}{suggestion(name, robot.joint_names)} ({robot.nq} "
+                f"joints of {label})"
             )
         q[robot.joint_names.index(name)] = value
     scheme = [s.strip() for s in args.scheme.split(",")] if args.scheme else None
@@ -231,7 +281,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     try:
         report = analyze(robot, q=q, scheme=scheme, samples=args.samples, seed=args.seed)
     except (KeyError, ValueError) as exc:
-        raise scenario_spec.ScenarioError(f"analyze: {exc}") from None
+        text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        raise scenario_spec.ScenarioError(f"analyze: {text}") from None
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0
 
@@ -247,7 +298,7 @@ def cmd_list(_: argparse.Namespace) -> int:
         print(
             f"  {name:<26} {robot.nq} joints, loop {robot.loop}, passive {list(robot.passive) or '-'}"
         )
-    print("solvers: " + ", ".join([*available_solvers(), "reference"]))
+    print("solvers: " + ", ".join(available_solvers()))
     return 0
 
 
@@ -286,7 +337,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_an = sub.add_parser(
         "analyze", help="mobility four ways, motion mode, singularities, actuation schemes"
     )
-    p_an.add_argument("--model", default="nao_t14")
+    p_an.add_argument("--model", help="a shipped model (default nao_t14)")
+    p_an.add_argument("--scenario", help="a scenario's model at its initial configuration")
+    p_an.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a key of --scenario",
+    )
+    p_an.add_argument("--urdf", help="any URDF robot (with --loop)")
+    p_an.add_argument("--loop", help="with --urdf: the two frames holding the object, a,b")
+    p_an.add_argument("--joints", help="with --urdf: the joints kept, a,b,...; the others locked")
+    p_an.add_argument(
+        "--lock",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="with --urdf: a locked joint's value (rad)",
+    )
     p_an.add_argument(
         "--q",
         action="append",

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from qpctrl.checks import suggestion
 from qpctrl.constraints import (
     Constraint,
     JointPositionLimits,
@@ -27,9 +28,11 @@ from qpctrl.constraints import (
     SingularityBarrier,
     VelocityLimits,
 )
-from qpctrl.controller import Controller
-from qpctrl.errors import QpctrlError
-from qpctrl.models import Robot, load
+from qpctrl.control import Controller
+from qpctrl.errors import ModelError, QpctrlError
+from qpctrl.models import Robot, from_urdf, load
+from qpctrl.models.loading import resolve_path
+from qpctrl.records import to_jsonable
 from qpctrl.tasks import (
     JointLimitCriterion,
     ObjectFrame,
@@ -38,8 +41,9 @@ from qpctrl.tasks import (
     PointOnPlaneTask,
     Task,
 )
-from qpctrl.trajectory import Segment, Trajectory
+from qpctrl.tasks.trajectory import Segment, Trajectory
 
+from . import spec as scenario_spec
 from .spec import Scenario, ScenarioError, with_solver
 
 VIOLATION_TOL = 1e-9  #: a step "violates" when a position or velocity limit is exceeded by more
@@ -66,6 +70,7 @@ class RunResult:
     violation: np.ndarray
     limit_margin: np.ndarray
     step_status: list[str]
+    step_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
     status: str = "ok"
     warnings: list[str] = field(default_factory=list)
     checks: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -86,7 +91,9 @@ class RunResult:
         return self.status == "ok" and all(c["ok"] for c in self.checks.values())
 
     def metrics(self) -> dict[str, Any]:
-        st = self.solve_time * 1e6
+        """The run's figures (JSON-ready). ``step_time_us`` is the whole control step (kinematics,
+        assembly, solve, projection, integration: what a control loop pays), ``solve_time_us`` the
+        QP backend's own solve within it."""
         return {
             "scenario": self.scenario.name,
             "label": self.label,
@@ -103,11 +110,8 @@ class RunResult:
             else None,
             "limit_violations": self.violations,
             "max_violation": float(self.violation.max(initial=0.0)),
-            "solve_time_us": {
-                "median": float(np.median(st)) if self.steps else None,
-                "p90": float(np.percentile(st, 90)) if self.steps else None,
-                "max": float(st.max()) if self.steps else None,
-            },
+            "step_time_us": _timing(self.step_time),
+            "solve_time_us": _timing(self.solve_time),
             "checks": self.checks,
             "warnings": self.warnings,
             "closest": self.closest,
@@ -115,14 +119,25 @@ class RunResult:
         }
 
 
+def _timing(seconds: np.ndarray) -> dict[str, float | None]:
+    """Median, p90 and max in µs (None without steps)."""
+    us = np.asarray(seconds, dtype=float) * 1e6
+    if not us.size:
+        return {"median": None, "p90": None, "max": None}
+    return {
+        "median": float(np.median(us)),
+        "p90": float(np.percentile(us, 90)),
+        "max": float(us.max()),
+    }
+
+
 def versions() -> dict[str, str]:
-    import daqp  # noqa: F401
     import qpsolvers
 
-    import qpctrl
+    from qpctrl.version import __version__
 
     return {
-        "qpctrl": qpctrl.__version__,
+        "qpctrl": __version__,
         "python": platform.python_version(),
         "numpy": np.__version__,
         "pinocchio": str(pin.__version__),
@@ -130,24 +145,48 @@ def versions() -> dict[str, str]:
     }
 
 
-def build_robot(scenario: Scenario) -> tuple[Robot, np.ndarray]:
-    """The model with the grasp taken at the scenario's initial configuration (checked in limits)."""
+def _open_robot(scenario: Scenario) -> Robot:
+    """The scenario's model before its grasp: a shipped one, or its URDF robot (open, with the loop
+    frames as contacts). Mistakes are ScenarioErrors naming the ``model.`` field."""
+    spec = scenario.urdf
+    if spec is None:
+        try:
+            return load(scenario.model, **scenario.model_options)
+        except TypeError as exc:
+            raise ScenarioError(
+                f"model: bad options {scenario.model_options} for {scenario.model!r}: {exc}"
+            ) from None
+        except (ModelError, ValueError) as exc:
+            raise ScenarioError(f"model: {exc}") from None
     try:
-        robot = load(scenario.model, **scenario.model_options)
-    except TypeError as exc:
-        raise ScenarioError(
-            f"model: bad options {scenario.model_options} for {scenario.model!r}: {exc}"
-        ) from None
+        path = resolve_path(spec.path, "urdf", Path(spec.base) if spec.base else None)
+        return from_urdf(
+            path,
+            contacts=spec.loop,
+            joints=spec.joints,
+            lock=spec.locked,
+            object_offset=spec.object_offset,
+            passive=spec.passive,
+        )
+    except (ModelError, KeyError, ValueError) as exc:
+        text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        for ours, theirs in (("lock.", "locked."), ("lock:", "locked:"), ("contacts:", "loop:")):
+            if text.startswith(ours):
+                text = theirs + text[len(ours) :]
+        raise ScenarioError(f"model.{text}") from None
+
+
+def build_robot(scenario: Scenario) -> tuple[Robot, np.ndarray]:
+    """The model with the grasp taken at the scenario's initial configuration (checked in limits):
+    joints the scenario does not name keep the model's grasp posture (0 for a URDF robot)."""
+    robot = _open_robot(scenario)
     names = robot.joint_names
-    q = robot.q_grasp.copy()  # joints the scenario does not name keep the model's grasp posture
+    q = robot.q_grasp.copy() if len(robot.q_grasp) == robot.nq else np.zeros(robot.nq)
     for name, value in scenario.initial.items():
         if name not in names:
-            import difflib
-
-            close = difflib.get_close_matches(name, names, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
             raise ScenarioError(
-                f"initial.{name}: unknown joint{hint} (joints of {scenario.model}: {', '.join(names)})"
+                f"initial.{name}: unknown joint{suggestion(name, names)} ({robot.nq} joints of "
+                f"{scenario.model})"
             )
         q[names.index(name)] = value
     for i, name in enumerate(names):
@@ -299,6 +338,7 @@ def run(
         "iterations": np.zeros(steps, dtype=np.int64),
         "violation": np.zeros(steps),
         "limit_margin": np.zeros(steps),
+        "step_time": np.zeros(steps),
     }
     status_list: list[str] = []
     status = "ok"
@@ -316,6 +356,7 @@ def run(
             rec["closure_position"][k] = res.closure_position_error
             rec["closure_rotation"][k] = res.closure_rotation_error
             rec["solve_time"][k] = res.solve_time
+            rec["step_time"][k] = res.step_time
             rec["iterations"][k] = res.iterations
             rec["violation"][k] = res.violation
             rec["limit_margin"][k] = res.limit_margin
@@ -344,6 +385,7 @@ def run(
         closure_position=rec["closure_position"][:done],
         closure_rotation=rec["closure_rotation"][:done],
         solve_time=rec["solve_time"][:done],
+        step_time=rec["step_time"][:done],
         iterations=rec["iterations"][:done],
         violation=rec["violation"][:done],
         limit_margin=rec["limit_margin"][:done],
@@ -446,6 +488,7 @@ def save(result: RunResult, out: Path, stem: str = "trajectory") -> list[Path]:
             closure_position=result.closure_position,
             closure_rotation=result.closure_rotation,
             solve_time=result.solve_time,
+            step_time=result.step_time,
             iterations=result.iterations,
             violation=result.violation,
             limit_margin=result.limit_margin,
@@ -462,13 +505,13 @@ def save(result: RunResult, out: Path, stem: str = "trajectory") -> list[Path]:
             writer = csv.writer(fh)
             writer.writerow(
                 ["t"] + [f"q:{n}" for n in result.joint_names] + [f"qdot:{n}" for n in result.joint_names]
-                + ["task_error", "closure_position", "closure_rotation", "solve_time_us", "iterations", "violation", "limit_margin", "status"]
+                + ["task_error", "closure_position", "closure_rotation", "step_time_us", "solve_time_us", "iterations", "violation", "limit_margin", "status"]
             )  # fmt: skip
             for k in range(result.steps):
                 writer.writerow(
                     [repr(float(result.t[k]))] + [repr(float(v)) for v in result.q[k]] + [repr(float(v)) for v in result.qdot[k]]
                     + [repr(float(result.task_error[k])), repr(float(result.closure_position[k])), repr(float(result.closure_rotation[k])),
-                       repr(float(result.solve_time[k] * 1e6)), int(result.iterations[k]), repr(float(result.violation[k])),
+                       repr(float(result.step_time[k] * 1e6)), repr(float(result.solve_time[k] * 1e6)), int(result.iterations[k]), repr(float(result.violation[k])),
                        repr(float(result.limit_margin[k])), result.step_status[k]]
                 )  # fmt: skip
         paths.append(path)
@@ -481,5 +524,29 @@ def write_metrics(result: RunResult, out: Path, extra: dict[str, Any] | None = N
     data = result.metrics()
     if extra:
         data.update(extra)
-    path.write_text(json.dumps(data, indent=2, default=float))
+    path.write_text(json.dumps(to_jsonable(data), indent=2))
     return path
+
+
+def run_scenario(
+    scenario: Scenario | str | Path,
+    solver: str | None = None,
+    sets: list[str] | None = None,
+    out: str | Path | None = None,
+    null_space: bool | None = None,
+) -> RunResult:
+    """Run a scenario (a :class:`~qpctrl.scenarios.spec.Scenario`, a shipped scenario's name or a
+    TOML file), with ``sets`` overrides (``"controller.dt=0.005"``) and another ``solver`` if
+    given; its checks are evaluated, and with ``out`` its trajectory and metrics.json written there.
+    Returns the :class:`RunResult` (``.passed``, ``.metrics()``, ``.q`` …)."""
+    if not isinstance(scenario, Scenario):
+        scenario = scenario_spec.load(scenario, list(sets or []))
+    elif sets:
+        raise ValueError("sets: give overrides with a scenario's name or file, not a Scenario")
+    result = run(scenario, solver=solver, null_space=null_space)
+    check(result)
+    if out is not None:
+        folder = Path(out)
+        save(result, folder)
+        write_metrics(result, folder)
+    return result

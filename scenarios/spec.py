@@ -5,14 +5,14 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
 
     name = "point_to_point"
     description = "000 Fig. 4-8: the object point moves to a point"
-    model = "nao_t14"                 # or a table: [model] name = "...", axis = "wrist"
+    model = "nao_t14"                 # a shipped model, or a table (below)
     duration = 3.0                    # s
 
     [initial]                         # joint values by name (rad); the grasp is taken here
     RShoulderPitch = 0.3
 
     [controller]
-    solver = "daqp-direct"            # a backend of qpctrl.qp.available_solvers(), or "reference"
+    solver = "daqp-direct"            # a name of qpctrl.control.available_solvers() ("reference": eq. 33-34)
     dt = 0.01
     damping = 1e-6
     joint_limits = true
@@ -50,6 +50,21 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     csv = true
     plots = true
     compare_reference = true          # also run "pseudo" and "joint limit motion" for the plots
+
+``[model]`` as a table names a shipped model with its builder's options (``name = "nao_t14_passive_grasp"``,
+``axis = "wrist"``) or any URDF robot::
+
+    [model]
+    urdf = "robots/talos_arms.urdf"   # relative to the scenario file, absolute, or package://...
+    loop = ["gripper_left_base_link", "gripper_right_base_link"]   # the frames holding the object
+    joints = ["arm_left_1_joint", "arm_left_2_joint"]   # optional: the joints kept; others locked
+    passive = []                      # optional: unactuated joints
+    [model.locked]                    # optional: values of locked joints (default 0)
+    torso_1_joint = 0.0
+    [model.object]                    # optional: the object point from the loop frames' midpoint
+    offset = [0.0, 0.0, 0.0]          # m, base axes
+
+``[initial]`` then gives the grasp configuration by joint name (joints not named: 0).
 
 A point-on-plane waypoint gives the plane: ``normal`` and ``height`` (the plane's offset d = uᵀp₀ +
 height, p₀ the object point at the start). Validation errors are :class:`ScenarioError` (a
@@ -137,12 +152,28 @@ class OutputsSpec:
 
 
 @dataclass(frozen=True)
+class UrdfSpec:
+    """A URDF robot of a scenario: the file (``package://`` or a path, relative ones from the
+    scenario file's folder ``base``), the loop frames, the joints kept (None: all but ``locked``),
+    the locked joints' values, the object's offset from the loop frames' midpoint, passive joints."""
+
+    path: str
+    loop: tuple[str, str]
+    joints: tuple[str, ...] | None = None
+    locked: dict[str, float] = field(default_factory=dict)
+    object_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    passive: tuple[str, ...] = ()
+    base: str = ""
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
-    model: str
+    model: str  #: a shipped model's name, or a URDF robot's label (its file's stem)
     task: TaskSpec
     description: str = ""
     model_options: dict[str, Any] = field(default_factory=dict)
+    urdf: UrdfSpec | None = None
     duration: float = 3.0
     initial: dict[str, float] = field(default_factory=dict)
     controller: ControllerSpec = ControllerSpec()
@@ -167,6 +198,7 @@ _TOP_KEYS = (
     "outputs",
 )
 _MODEL_OPTIONS = ("name", "axis", "base_distance")
+_URDF_KEYS = ("urdf", "loop", "joints", "locked", "object", "passive")
 
 
 def shipped() -> list[str]:
@@ -306,22 +338,29 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
     description = _typed("description", data.get("description", ""), str)
     model = data["model"]
     options: dict[str, Any] = {}
-    if isinstance(model, dict):
+    urdf: UrdfSpec | None = None
+    if isinstance(model, dict) and "urdf" in model:
+        urdf = _urdf(model, source)
+        model = Path(urdf.path.removeprefix("package://")).stem or "urdf"
+    elif isinstance(model, dict):
         for key in model:
             if key not in _MODEL_OPTIONS:
-                raise _unknown("model", key, _MODEL_OPTIONS)
+                raise _unknown("model", key, (*_MODEL_OPTIONS, *_URDF_KEYS))
         if "name" not in model:
-            raise ScenarioError("model.name: missing (the model to load, e.g. 'nao_t14')")
+            raise ScenarioError(
+                "model.name: missing (a shipped model, e.g. 'nao_t14'; or give urdf = \"path\")"
+            )
         options = {k: v for k, v in model.items() if k != "name"}
         model = model["name"]
     model = _typed("model", model, str)
     from qpctrl.models import available
 
-    if model not in available():
+    if urdf is None and model not in available():
         close = difflib.get_close_matches(model, available(), n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
         raise ScenarioError(
-            f"model: unknown model {model!r}{hint} (available: {', '.join(available())})"
+            f"model: unknown model {model!r}{hint} (shipped: {', '.join(available())}; any other "
+            'robot: [model] urdf = "path")'
         )
     duration = _typed("duration", data.get("duration", 3.0), float)
     if duration <= 0:
@@ -352,6 +391,7 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
         description=description,
         model=model,
         model_options=options,
+        urdf=urdf,
         duration=duration,
         initial=initial,
         controller=controller,
@@ -360,6 +400,54 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
         outputs=outputs,
         source=source,
     )
+
+
+def _names(where: str, value: Any) -> tuple[str, ...]:
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise ScenarioError(f"{where}: expected a list of names, got {value!r}")
+    return tuple(value)
+
+
+def _urdf(data: dict[str, Any], source: str) -> UrdfSpec:
+    """The ``[model]`` table of a URDF robot."""
+    for key in data:
+        if key not in _URDF_KEYS:
+            if key in _MODEL_OPTIONS:
+                raise ScenarioError(
+                    f"model.{key}: a shipped model's option; with urdf give {', '.join(_URDF_KEYS)}"
+                )
+            raise _unknown("model", key, _URDF_KEYS)
+    path = _typed("model.urdf", data["urdf"], str, " (a URDF file's path)")
+    if not path.strip():
+        raise ScenarioError("model.urdf: expected a URDF file's path, got an empty string")
+    if "loop" not in data:
+        raise ScenarioError(
+            "model.loop: missing (the two frames that hold the object, e.g. the grippers: "
+            'loop = ["frame_a", "frame_b"])'
+        )
+    loop = _names("model.loop", data["loop"])
+    if len(loop) != 2 or loop[0] == loop[1]:
+        raise ScenarioError(f"model.loop: expected two different frame names, got {list(loop)!r}")
+    joints = _names("model.joints", data["joints"]) if "joints" in data else None
+    locked_raw = data.get("locked", {})
+    if not isinstance(locked_raw, dict):
+        raise ScenarioError(f"model.locked: expected a table of joint values, got {locked_raw!r}")
+    locked = {
+        str(k): _typed(f"model.locked.{k}", v, float, " (rad or m)") for k, v in locked_raw.items()
+    }
+    offset = (0.0, 0.0, 0.0)
+    obj = data.get("object", {})
+    if not isinstance(obj, dict):
+        raise ScenarioError(f"model.object: expected a table (offset = [x, y, z]), got {obj!r}")
+    for key in obj:
+        if key != "offset":
+            raise _unknown("model.object", key, ("offset",))
+    if "offset" in obj:
+        x, y, z = _vector("model.object.offset", obj["offset"])
+        offset = (x, y, z)
+    passive = _names("model.passive", data["passive"]) if "passive" in data else ()
+    base = str(Path(source).resolve().parent) if source else ""
+    return UrdfSpec(path, (loop[0], loop[1]), joints, locked, offset, passive, base)
 
 
 def _task(data: Any) -> TaskSpec:

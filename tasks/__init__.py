@@ -1,9 +1,14 @@
-"""Tasks of the QP: each gives a Jacobian, a desired velocity, a gain, a weight and a priority."""
+"""Tasks of the QP: each gives a Jacobian, a desired velocity, a gain, a priority and a weight;
+and the reference trajectories their targets follow."""
 
-from .base import Priority, Task
-from .cooperative import ObjectFrame, ObjectPointTask, ObjectPoseTask, PointOnPlaneTask
+from qpctrl.kinematics import LinkPoint, ObjectFrame
+from qpctrl.priority import Priority
+
+from .base import Task
+from .cooperative import ObjectPointTask, ObjectPoseTask, PointOnPlaneTask
 from .joints import DampingTask, JointLimitCriterion, PostureTask
-from .link_point import LinkPoint, LinkPointTask
+from .link_point import LinkPointTask
+from .trajectory import Segment, Trajectory, min_jerk
 
 __all__ = [
     "DampingTask",
@@ -16,5 +21,8 @@ __all__ = [
     "PointOnPlaneTask",
     "PostureTask",
     "Priority",
+    "Segment",
     "Task",
+    "Trajectory",
+    "min_jerk",
 ]

@@ -17,118 +17,25 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.closed_chain import LWA, ClosedChain
-from qpctrl.models import Robot
-from qpctrl.models.robot import OBJECT_FRAMES
+from qpctrl.checks import check_vector
+from qpctrl.kinematics import ClosedChain, ObjectFrame
 
-from .base import Priority, Task, check_vector
-
-
-class ObjectFrame:
-    """The held object's frame, seen through both chains (computed once per configuration).
-
-    ``placement`` is the object frame's world pose at ``robot.q_grasp`` (default: at the midpoint of
-    the two contact frames, with the base's orientation).
-    """
-
-    def __init__(self, robot: Robot, placement: pin.SE3 | None = None) -> None:
-        a, b = robot.loop_frames
-        self.frame_a, self.frame_b = robot.frame_id(a), robot.frame_id(b)
-        data = robot.model.createData()
-        pin.framesForwardKinematics(robot.model, data, robot.q_grasp)
-        if placement is None:
-            ca, cb = robot.contacts or robot.loop_frames
-            mid = 0.5 * (
-                data.oMf[robot.frame_id(ca)].translation + data.oMf[robot.frame_id(cb)].translation
-            )
-            placement = pin.SE3(np.eye(3), mid)
-        self.initial = placement.copy()
-        offset_a = data.oMf[self.frame_a].actInv(placement)
-        offset_b = data.oMf[self.frame_b].actInv(placement)
-        self._ta, self._tb = offset_a.translation.copy(), offset_b.translation.copy()
-        self._Ra = offset_a.rotation.copy()
-        self._stamp = -1
-        self._chain: ClosedChain | None = None
-        self._rotation_stamp = -1
-        self.position = placement.translation.copy()
-        self._rotation = placement.rotation.copy()
-        self.J = np.zeros((6, robot.nq))  #: J_tsk at the object point (eq. 30)
-        self.J3 = self.J[:3]  #: its translation rows (a view)
-        # J_tsk = B [⁰J_A; ⁰J_B] with B = ½ [I −[r_A]× I −[r_B]×; 0 I 0 I]
-        self._B = np.zeros((6, 12))
-        self._B[:3, :3] = self._B[:3, 6:9] = 0.5 * np.eye(3)
-        self._B[3:, 3:6] = self._B[3:, 9:] = 0.5 * np.eye(3)
-        # the default point has frames of its own in the model (one per chain): pinocchio then gives
-        # the shifted Jacobians ⁰J_obj,A and ⁰J_obj,B directly
-        self._frames: tuple[int, int] | None = None
-        self._frame_chain: ClosedChain | None = None
-        self._p_a = self._p_b = self.position
-        model = robot.model
-        if all(model.existFrame(f) for f in OBJECT_FRAMES):
-            ids = tuple(model.getFrameId(f) for f in OBJECT_FRAMES)
-            if all(data.oMf[i].isApprox(placement, 1e-12) for i in ids):
-                self._frames = (ids[0], ids[1])
-
-    def update(self, chain: ClosedChain) -> None:
-        """Object position and J_tsk at the chain's configuration; a no-op when already done for it."""
-        if self._stamp == chain.stamp and self._chain is chain:
-            return
-        self._stamp = chain.stamp
-        self._chain = chain
-        if self._frames is not None:
-            fa, fb = self._frames
-            if self._frame_chain is not chain:
-                # views of the chain's frame placements (pinocchio writes them in place)
-                oMf = chain.data.oMf
-                self._p_a, self._p_b = oMf[fa].translation, oMf[fb].translation
-                self._frame_chain = chain
-            model, data = chain.model, chain.data
-            np.add(
-                pin.getFrameJacobian(model, data, fa, LWA),
-                pin.getFrameJacobian(model, data, fb, LWA),
-                out=self.J,
-            )
-            self.J *= 0.5
-            np.add(self._p_a, self._p_b, out=self.position)
-            self.position *= 0.5
-            return
-        ra = chain.R_A @ self._ta  # from A's origin to the point, frame-0 axes
-        rb = chain.R_B @ self._tb
-        pos = self.position
-        np.add(chain.p_A, chain.p_B, out=pos)
-        pos += ra
-        pos += rb
-        pos *= 0.5
-        x, y, z = ra.tolist()
-        self._B[:3, 3:6] = (
-            (0.0, 0.5 * z, -0.5 * y),
-            (-0.5 * z, 0.0, 0.5 * x),
-            (0.5 * y, -0.5 * x, 0.0),
-        )
-        x, y, z = rb.tolist()
-        self._B[:3, 9:] = (
-            (0.0, 0.5 * z, -0.5 * y),
-            (-0.5 * z, 0.0, 0.5 * x),
-            (0.5 * y, -0.5 * x, 0.0),
-        )
-        np.matmul(self._B, chain.J_AB, out=self.J)
-
-    @property
-    def rotation(self) -> np.ndarray:
-        """The object's orientation (through chain A), computed when asked."""
-        if self._rotation_stamp != self._stamp and self._chain is not None:
-            self._rotation_stamp = self._stamp
-            np.matmul(self._chain.R_A, self._Ra, out=self._rotation)
-        return self._rotation
+from .base import Priority, Task
 
 
 class ObjectPointTask(Task):
     """Point to point (eq. 38-39, H₂ = [I₃ 0]): the object point follows a position target.
 
     e = p_ref − p (m, frame-0 axes); J = the translation rows of J_tsk.
+
+    Timing: ``set_target(p, v)`` gives the reference at the step's start, p = p_ref(t_k), and its
+    velocity v = ṗ_ref(t_k) (fed forward). The step asks J q̇ = v + gain (p − x)/dt, so with gain 1
+    the object lands at p + v dt ≈ p_ref(t_k + dt) at the step's end: on a smooth reference the
+    tracking error is ½ p̈_ref dt² (≈ 1e-5 m on the scenarios). Without v the object lags one step.
     """
 
     dim = 3
+    unit = "m"
 
     def __init__(
         self,
@@ -173,6 +80,7 @@ class PointOnPlaneTask(Task):
     """
 
     dim = 1
+    unit = "m"
 
     def __init__(
         self,
@@ -250,6 +158,9 @@ class ObjectPoseTask(Task):
     """
 
     dim = 6
+
+    def error_parts(self) -> list[tuple[str, slice, str]]:
+        return [("position", slice(0, 3), "m"), ("rotation", slice(3, 6), "rad")]
 
     def __init__(
         self,

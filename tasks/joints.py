@@ -6,10 +6,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from qpctrl.closed_chain import ClosedChain
+from qpctrl.checks import check_vector
+from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
 
-from .base import Priority, Task, check_vector
+from .base import Priority, Task
 
 
 class JointLimitCriterion(Task):
@@ -22,6 +23,8 @@ class JointLimitCriterion(Task):
     """
 
     secondary = True
+    priorities = ("soft",)
+    unit = "1/rad"
 
     def __init__(
         self,
@@ -41,7 +44,7 @@ class JointLimitCriterion(Task):
         self.scale[bounded] = 2.0 / np.square(span[bounded])
         if joints is not None:
             mask = np.zeros(robot.nq, dtype=bool)
-            mask[[robot.joint_index(j) for j in joints]] = True
+            mask[list(robot.joint_indices(joints, f"{name}.joints"))] = True
             self.scale[~mask] = 0.0
         self.Z = np.zeros(robot.nq)
 
@@ -65,6 +68,8 @@ class JointLimitCriterion(Task):
 class PostureTask(Task):
     """q̇ = gain (q_ref − q) / dt on all (or some) joints."""
 
+    unit = "rad"
+
     def __init__(
         self,
         robot: Robot,
@@ -77,7 +82,9 @@ class PostureTask(Task):
         lm_damping: float = 0.0,
     ) -> None:
         self.index = np.array(
-            [robot.joint_index(j) for j in joints] if joints is not None else range(robot.nq),
+            robot.joint_indices(joints, f"{name}.joints", sort=False)
+            if joints is not None
+            else range(robot.nq),
             dtype=int,
         )
         self.dim = len(self.index)
@@ -101,6 +108,9 @@ class PostureTask(Task):
 
 class DampingTask(Task):
     """Regularisation ``weight`` · ‖q̇‖² (rows J = I, v* = 0)."""
+
+    priorities = ("soft",)
+    unit = "rad"
 
     def __init__(self, robot: Robot, name: str = "damping", weight: float = 1e-6) -> None:
         self.dim = robot.nq

@@ -7,8 +7,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from qpctrl.controller import Controller, StepResult
-from qpctrl.qp import QP, DaqpDirect, Solution
+from qpctrl.control import QP, Controller, DaqpDirect, Solution, StepResult
 
 StopQp = Callable[[int, str], None]
 

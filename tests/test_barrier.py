@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from qpctrl.closed_chain import ClosedChain
 from qpctrl.constraints import SingularityBarrier
-from qpctrl.controller import Controller
+from qpctrl.control import Controller
+from qpctrl.kinematics import ClosedChain
 from qpctrl.models import load
 from qpctrl.scenarios import runner, spec
 from qpctrl.tasks import ObjectFrame, ObjectPointTask

@@ -21,8 +21,9 @@ def test_demo_prints_the_analysis(capsys: pytest.CaptureFixture[str]) -> None:
     assert lines["nao_t14_passive_grasp"][1:4] == ["12", "6", "6"]
     scheme_ok = next(line for line in out.splitlines() if "[q1 q2 q3 q7]" in line)
     scheme_bad = next(line for line in out.splitlines() if "[q1 q2 q6 q7]" in line)
-    assert " usable " in scheme_ok and "10/10" in scheme_ok
-    assert "unusable at every configuration" in scheme_bad and "rank G_p 5/6" in scheme_bad
+    assert " admissible " in scheme_ok and "10/10" in scheme_ok
+    assert "inadmissible: line through two joint centres" in scheme_bad
+    assert "0/10" in scheme_bad and "rank G_p 5/6" in scheme_bad
 
 
 def test_bad_input_exits_2(capsys: pytest.CaptureFixture[str]) -> None:

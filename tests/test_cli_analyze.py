@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from qpctrl.analysis import mobility
+from qpctrl.analysis import mobility_rank as mobility
+from qpctrl.analysis.singularity import actuation_singularity
 from qpctrl.models import load
 from qpctrl.scenarios.cli import main
-from qpctrl.singularities import actuation_singularity
 
 
 def test_analyze_prints_the_report(capsys: pytest.CaptureFixture[str]) -> None:

@@ -28,9 +28,8 @@ import numpy.typing as npt
 import pinocchio as pin
 import pytest
 
-from qpctrl.controller import Controller, StepResult
+from qpctrl.control import Controller, StepResult, available_solvers
 from qpctrl.models import Robot, available, load
-from qpctrl.qp import available_solvers
 from qpctrl.scenarios import runner, spec
 from qpctrl.scenarios.cli import main
 
@@ -229,6 +228,10 @@ def test_metrics_agree_with_the_npz(shipped: ShippedRun) -> None:
     assert m["min_joint_limit_margin"] == float(z["limit_margin"].min())
     assert m["limit_violations"] == int(np.sum(z["violation"] > LIMIT_TOL))
     assert m["solve_time_us"]["median"] == pytest.approx(float(np.median(z["solve_time"])) * 1e6)
+    for key, value in (("median", np.median), ("max", np.max)):
+        assert m["step_time_us"][key] == pytest.approx(float(value(z["step_time"])) * 1e6)
+    assert m["step_time_us"]["p90"] == pytest.approx(float(np.percentile(z["step_time"], 90)) * 1e6)
+    assert m["step_time_us"]["median"] > m["solve_time_us"]["median"]  # the step holds the solve
 
 
 #: scenarios whose moves are too fast for the paper's law (no projection of fast steps): its runs
@@ -304,7 +307,13 @@ def test_csv_reads_back_as_the_npz(shipped: ShippedRun) -> None:
             "t",
             *(f"q:{n}" for n in joints),
             *(f"qdot:{n}" for n in joints),
-            *("task_error", "closure_position", "closure_rotation", "solve_time_us"),
+            *(
+                "task_error",
+                "closure_position",
+                "closure_rotation",
+                "step_time_us",
+                "solve_time_us",
+            ),
             *("iterations", "violation", "limit_margin", "status"),
         ]
 
@@ -318,6 +327,8 @@ def test_csv_reads_back_as_the_npz(shipped: ShippedRun) -> None:
             assert np.array_equal(column(f"q:{n}"), z["q"][:, j]), (path.name, n)
             assert np.array_equal(column(f"qdot:{n}"), z["qdot"][:, j]), (path.name, n)
         assert np.array_equal(column("solve_time_us"), z["solve_time"] * 1e6)
+        assert np.array_equal(column("step_time_us"), z["step_time"] * 1e6)
+        assert np.all(z["step_time"] >= z["solve_time"])  # the solve is a part of the step
         assert [int(r[col["iterations"]]) for r in rows] == z["iterations"].tolist()
         assert [r[col["status"]] for r in rows] == z["status"].tolist()
 
@@ -374,22 +385,25 @@ def test_two_cli_runs_are_bit_identical(tmp_path: Path) -> None:
     for name in files:
         a, b = npz(first / name), npz(again / name)
         assert a.keys() == b.keys()
-        for key in a.keys() - {"solve_time"}:
+        for key in a.keys() - {"solve_time", "step_time"}:
             assert np.array_equal(a[key], b[key]), (name, key)
     for name in (p.with_suffix(".csv").name for p in first.glob("trajectory*.npz")):
         rows_a = (first / name).read_text().splitlines()
         rows_b = (again / name).read_text().splitlines()
-        timing = rows_a[0].split(",").index("solve_time_us")
+        header = rows_a[0].split(",")
+        timed = {header.index("step_time_us"), header.index("solve_time_us")}
 
-        def untimed(rows: list[str], timing: int = timing) -> list[list[str]]:
-            return [r.split(",")[:timing] + r.split(",")[timing + 1 :] for r in rows]
+        def untimed(rows: list[str], timed: set[int] = timed) -> list[list[str]]:
+            return [[v for i, v in enumerate(r.split(",")) if i not in timed] for r in rows]
 
         assert len(rows_a) > 1 and untimed(rows_a) == untimed(rows_b), name
     ma, mb = metrics(first), metrics(again)
     for m in (ma, mb):
         m.pop("solve_time_us")
+        m.pop("step_time_us")
         for c in m["comparisons"].values():
             c.pop("solve_time_us")
+            c.pop("step_time_us")
     assert ma == mb
 
 
@@ -606,7 +620,7 @@ BAD = [
         (("RElbowRoll = 0.8", "RElbowRoll = 0.0"),)),
     Bad("initial-above-limits", ("initial.RElbowRoll: 2 rad is outside", f"[{ELBOW[0]}, {ELBOW[1]}]"),
         (("RElbowRoll = 0.8", "RElbowRoll = 2.0"),)),
-    Bad("initial-unknown-joint", ("initial.RElboRoll: unknown joint", "did you mean 'RElbowRoll'"),
+    Bad("initial-unknown-joint", ("initial.RElboRoll: unknown joint", "closest: 'RElbowRoll'"),
         (("RElbowRoll = 0.8", "RElboRoll = 0.8"),)),
     Bad("initial-value-type", ("initial.RElbowRoll: expected a number", "'bent'"),
         (("RElbowRoll = 0.8", 'RElbowRoll = "bent"'),)),
@@ -755,11 +769,11 @@ def test_compare_prints_one_row_per_solver_matching_separate_runs(tmp_path: Path
     assert res.code == 0, res.out + res.err
     assert res.err == ""
     lines = res.out.splitlines()
-    assert lines[0] == "scenario point_to_point: 250 steps, dt 0.01 s"
+    assert lines[0].startswith("scenario point_to_point (nao_t14): 250 steps, dt 0.01 s; step = ")
     header = lines[1]
     for column in ("solver", "status", "task error", "closure m", "closure rad", "margin rad"):
         assert column in header
-    assert "violations" in header and "solve µs" in header
+    assert "violations" in header and "step µs" in header and "solve µs" in header
     rows = {line.split()[0]: line.split() for line in lines[3:]}
     assert list(rows) == solvers
     for s in solvers:
@@ -776,8 +790,9 @@ def test_compare_prints_one_row_per_solver_matching_separate_runs(tmp_path: Path
         assert row[5] == f"{m['min_joint_limit_margin']:.4f}"
         assert int(row[6]) == m["limit_violations"] == 0
         assert float(row[7]) > 0 and float(row[8]) >= float(row[7])  # median, p90 µs per step
+        assert 0 < float(row[9]) <= float(row[7])  # the solver's own solve, within the step
         a, b = npz(cmp_out / f"trajectory_{s}.npz"), npz(out / "trajectory.npz")
-        for key in a.keys() - {"solve_time"}:
+        for key in a.keys() - {"solve_time", "step_time"}:
             assert np.array_equal(a[key], b[key]), (s, key)
 
 
@@ -821,7 +836,7 @@ def test_list_names_scenarios_models_and_solvers() -> None:
     assert listed == shipped == sorted(SHORT)
     assert [line.split()[0] for line in lines[models_at + 1 : -1]] == available()
     assert solvers_line.startswith("solvers: ")
-    assert solvers_line[len("solvers: ") :].split(", ") == [*available_solvers(), "reference"]
+    assert solvers_line[len("solvers: ") :].split(", ") == available_solvers()
     for line in lines[1:models_at]:  # each scenario with its model and description
         name, model = line.split()[:2]
         assert model == spec.load(name).model and spec.load(name).description in line

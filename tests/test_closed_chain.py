@@ -6,9 +6,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from qpctrl.analysis import actuation_scheme, mobility
-from qpctrl.closed_chain import ClosedChain, Partition
+from qpctrl.analysis import actuation_scheme
+from qpctrl.analysis import mobility_rank as mobility
 from qpctrl.errors import ClosureError, SingularSchemeError
+from qpctrl.kinematics import ClosedChain, Partition
 from qpctrl.models import Robot, load
 
 SCHEME = ("RShoulderPitch", "RShoulderRoll", "RElbowYaw", "LShoulderRoll")  # [q1 q2 q3 q7]
@@ -314,21 +315,23 @@ def test_mobility_matches_the_papers() -> None:
 def test_actuation_schemes_of_001() -> None:
     robot = load("nao_t14")
     good = actuation_scheme(robot, [1, 2, 3, 7], samples=30)
-    assert good.usable and good.invertible == 30 and good.rank_G_p == 6
+    assert good.admissible and good.invertible == 30 and good.rank_G_p == 6
     bad = actuation_scheme(robot, [1, 2, 6, 7], samples=30)
-    assert not bad.usable and bad.invertible == 0 and bad.rank_G_p == 5
-    assert bad.verdict == "unusable at every configuration"
+    assert not bad.admissible and bad.invertible == 0 and bad.rank_G_p == 5
+    assert bad.verdict == "inadmissible: line through two joint centres"
     # with the cut joint q10 split off, the same verdicts hold
-    assert actuation_scheme(robot, [1, 2, 3, 7], cut=[10], samples=10).usable
-    assert not actuation_scheme(robot, [1, 2, 6, 7], cut=[10], samples=10).usable
+    assert actuation_scheme(robot, [1, 2, 3, 7], cut=[10], samples=10).admissible
+    assert not actuation_scheme(robot, [1, 2, 6, 7], cut=[10], samples=10).admissible
 
 
 def test_passive_grasp_axes_and_admissibility() -> None:
     """Coaxial grasp joints leave the object's spin to the grasp joints: no arm-only scheme works;
     Table 2's wrist-parallel axes admit one."""
     arms = [1, 2, 3, 6, 7, 8]
-    assert not actuation_scheme(load("nao_t14_passive_grasp"), arms, samples=10).usable
-    assert actuation_scheme(load("nao_t14_passive_grasp", axis="wrist"), arms, samples=10).usable
+    assert not actuation_scheme(load("nao_t14_passive_grasp"), arms, samples=10).admissible
+    assert actuation_scheme(
+        load("nao_t14_passive_grasp", axis="wrist"), arms, samples=10
+    ).admissible
 
 
 def test_partition_errors(nao: Robot) -> None:
@@ -336,7 +339,7 @@ def test_partition_errors(nao: Robot) -> None:
         Partition.from_names(nao, SCHEME[:3])
     with pytest.raises(ValueError, match="exactly one"):
         Partition((0, 1, 2, 6), (3, 4, 5, 7, 8, 8)).checked(nao)
-    with pytest.raises(KeyError, match="valid joints"):
+    with pytest.raises(KeyError, match="actuated: unknown joint 'Nope'"):
         Partition.from_names(nao, ("RShoulderPitch", "RShoulderRoll", "RElbowYaw", "Nope"))
     with pytest.raises(ValueError, match="out of range"):
         Partition.from_names(nao, (1, 2, 3, 11))

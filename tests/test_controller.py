@@ -23,10 +23,9 @@ from qpctrl.constraints import (
     LoopClosure,
     VelocityLimits,
 )
-from qpctrl.controller import Controller, StepResult
+from qpctrl.control import Controller, Solution, StepResult, available_solvers
 from qpctrl.errors import InfeasibleError, SolverError
 from qpctrl.models import Robot, load
-from qpctrl.qp import Solution, available_solvers
 from qpctrl.tasks import (
     JointLimitCriterion,
     LinkPoint,
@@ -35,7 +34,7 @@ from qpctrl.tasks import (
     ObjectPoseTask,
     PostureTask,
 )
-from qpctrl.trajectory import Segment, Trajectory, min_jerk
+from qpctrl.tasks.trajectory import Segment, Trajectory, min_jerk
 
 DT = benchmark.DT
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -449,7 +448,7 @@ def test_unknown_solver_lists_the_available_ones(nao: Robot) -> None:
         _controller(nao, solver="gurobi")
     message = str(info.value)
     assert "gurobi" in message
-    for name in [*available_solvers(), "reference"]:
+    for name in available_solvers():
         assert name in message
     ctrl = _controller(nao)
     with pytest.raises(ValueError, match="daqp-direct"):
@@ -657,7 +656,7 @@ def test_an_open_loop_too_far_to_close_in_one_step_is_named() -> None:
     """Starting the passive-grasp model with its grasp joints away from the grasp (taken at 0): the
     loop is open by ~1 rad, more than the velocity bounds can close in one step. The error names the
     closure (not a hard task) and gives its error, as a ClosedChain measures it here."""
-    from qpctrl.closed_chain import ClosedChain
+    from qpctrl.kinematics import ClosedChain
     from qpctrl.models import load
 
     robot = load("nao_t14_passive_grasp")

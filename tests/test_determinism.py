@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from qpctrl.qp import available_solvers
+from qpctrl.control import available_solvers
 
 
 @pytest.mark.parametrize(
-    "solver", [s for s in available_solvers() if s not in ("osqp", "clarabel")]
+    "solver", [s for s in available_solvers(reference=False) if s not in ("osqp", "clarabel")]
 )
 def test_two_processes_give_the_same_trajectory(solver: str, tmp_path: Path) -> None:
     exe = str(Path(sys.executable).with_name("qpctrl"))

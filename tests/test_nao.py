@@ -455,26 +455,33 @@ def test_configuration_by_name(nao: Robot) -> None:
     assert q[9] == -0.5
     assert q[0] == 0.1
     assert nao.joint_index("LElbowRoll") == 8
-    with pytest.raises(ValueError, match=r"configuration: joint 'RElbowRoll' must be finite"):
+    with pytest.raises(ValueError, match=r"configuration.RElbowRoll: expected a finite number"):
         nao.configuration(RElbowRoll=math.nan)
 
 
 def test_unknown_names(nao: Robot) -> None:
-    with pytest.raises(
-        KeyError,
-        match=r"unknown joint 'nope' in model 'nao_t14'; valid joints: " + ", ".join(JOINTS),
-    ):
+    # nothing close: the first five valid names, never the whole list
+    first = ", ".join(repr(j) for j in JOINTS[:5])
+    with pytest.raises(KeyError) as info:
         nao.joint_index("nope")
-    with pytest.raises(KeyError, match=r"unknown joint 'nope'.*valid joints: RShoulderPitch"):
-        nao.configuration(nope=1.0)
+    assert info.value.args[0] == (
+        f"joint: unknown joint 'nope' in model 'nao_t14'; valid: {first}, ... (10 in all)"
+    )
+    # a typo: the closest names only (at most five)
+    with pytest.raises(KeyError) as info:
+        nao.configuration(RElbowRol=1.0)
+    message = info.value.args[0]
+    assert message.startswith(
+        "configuration: unknown joint 'RElbowRol' in model 'nao_t14'; closest: 'RElbowRoll'"
+    )
+    assert "LWristYaw" not in message and message.count("'") <= 2 * 6
+    with pytest.raises(KeyError) as info:
+        nao.frame_id("l_griper")
+    message = info.value.args[0]
+    assert "closest: 'l_gripper'" in message and "r_wrist" not in message
     with pytest.raises(
         KeyError,
-        match=r"unknown frame 'nope' in model 'nao_t14'; valid frames: .*l_gripper.*r_wrist",
-    ):
-        nao.frame_id("nope")
-    with pytest.raises(
-        KeyError,
-        match=r"unknown model 'nope'; available models: nao_t14, nao_t14_passive_grasp, planar_5_5",
+        match=r"model: unknown model 'nope'; shipped models: nao_t14, nao_t14_passive_grasp, planar_5_5 \(any other robot: from_urdf\)",
     ):
         models.load("nope")
     assert models.available() == ["nao_t14", "nao_t14_passive_grasp", "planar_5_5"]

@@ -20,7 +20,7 @@ SUBPACKAGES = {
 CHECK = """
 import json, sys
 import qpctrl, qpctrl.tasks, qpctrl.constraints, qpctrl.models, qpctrl.scenarios
-from qpctrl.analysis import mobility
+from qpctrl.analysis import mobility_rank as mobility
 robot = qpctrl.models.load("nao_t14")
 print(json.dumps({
     "files": {m: sys.modules[m].__file__ for m in %r},

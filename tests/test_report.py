@@ -9,9 +9,10 @@ import re
 import numpy as np
 import pytest
 
+from qpctrl.analysis.report import analyze, format_report
 from qpctrl.models import load
 from qpctrl.models.nao import ELBOW_OFFSET_Y, UPPER_ARM_LENGTH
-from qpctrl.report import analyze, format_report, jsonable
+from qpctrl.records import to_jsonable as jsonable
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +40,10 @@ def test_report_contents_for_the_nao(nao_report: dict[str, object]) -> None:
     assert abs(d["scheme_conditions"]["A_in_plane_s6_B"]) < 1e-12
     roll = [x["value"] for x in d["loci"]["limb"] if x["joint"] == "RShoulderRoll"]
     assert roll[0] == pytest.approx(math.atan(-UPPER_ARM_LENGTH / ELBOW_OFFSET_Y))
-    assert d["loci"]["constraint"]["inside_limits"] is False
+    assert all(x["verified"] and x["measure"] < 1e-8 for x in d["loci"]["limb"])
+    (constraint,) = d["loci"]["constraint"]
+    assert constraint["joints"] == ["RShoulderRoll", "LShoulderRoll"]
+    assert constraint["inside_limits"] is False
     counts = d["schemes"]["counts"]
     assert (counts["total"], counts["admissible"], counts["inadmissible"]) == (210, 139, 71)
     bad = next(s for s in d["schemes"]["schemes"] if s["label"] == "[q1 q2 q6 q7]")

@@ -10,9 +10,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from qpctrl.closed_chain import ClosedChain
-from qpctrl.controller import Controller
+from qpctrl.control import Controller
 from qpctrl.errors import InfeasibleError, SolverError
+from qpctrl.kinematics import ClosedChain
 from qpctrl.models import load
 from qpctrl.tasks import JointLimitCriterion, ObjectFrame, ObjectPointTask, ObjectPoseTask, Task
 

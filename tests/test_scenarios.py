@@ -22,8 +22,8 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
+from qpctrl.control import available_solvers
 from qpctrl.models import available, load
-from qpctrl.qp import available_solvers
 from qpctrl.scenarios import plots, runner, spec
 from qpctrl.scenarios.spec import ScenarioError
 
@@ -200,7 +200,9 @@ def test_initial_configuration_errors() -> None:
     assert str(info.value) == (
         f"initial.LElbowRoll: 0.1 rad is outside the joint's limits [{lo[i]:.6g}, {hi[i]:.6g}]"
     )
-    with pytest.raises(ScenarioError, match=r"initial\.LElbowRol: unknown joint; did you mean"):
+    with pytest.raises(
+        ScenarioError, match=r"initial\.LElbowRol: unknown joint; closest: 'LElbowRoll'"
+    ):
         runner.run(spec.load("point_to_point", ["initial.LElbowRol=0.1"]))
 
 
@@ -240,7 +242,7 @@ def test_every_shipped_scenario_passes_in_process(name: str) -> None:
         assert runner.check(result)["reference_violates"]["ok"] is False
 
 
-@pytest.mark.parametrize("solver", available_solvers())
+@pytest.mark.parametrize("solver", available_solvers(reference=False))
 def test_every_backend_passes_the_limit_scenario(solver: str) -> None:
     """point_to_point_limits in full (hard task, bounds active for hundreds of steps, H the damping
     λ I alone): every backend completes it within its checks (piqp needs the objective scaled)."""
@@ -264,7 +266,7 @@ def test_same_scenario_twice_is_bit_identical(name: str) -> None:
 
 # proxsuite's two backends are left out: their trajectories are not always bit-identical from run
 # to run (two outcomes, |Δq| ≈ 1e-10 rad, depending on the process: see the report)
-DETERMINISTIC = [s for s in [*available_solvers(), "reference"] if not s.startswith("proxqp")]
+DETERMINISTIC = [s for s in available_solvers() if not s.startswith("proxqp")]
 
 
 @pytest.mark.parametrize("solver", DETERMINISTIC)

@@ -9,12 +9,15 @@ import pinocchio as pin
 import pytest
 from scipy.optimize import brentq, least_squares
 
-from qpctrl import screws as sc
-from qpctrl.analysis import closed_samples, rank
-from qpctrl.closed_chain import ClosedChain
+from qpctrl.analysis import mobility
+from qpctrl.analysis import mobility_methods as mob_methods
+from qpctrl.analysis import screws as sc
+from qpctrl.analysis.loci import centres as nao_points
+from qpctrl.kinematics import ClosedChain, closed_samples
+from qpctrl.linalg import rank
 from qpctrl.models import Robot, load
 from qpctrl.models.nao import ELBOW_OFFSET_Y, UPPER_ARM_LENGTH
-from qpctrl.singularities import nao_points
+from qpctrl.records import to_jsonable
 
 DELTA = math.atan(ELBOW_OFFSET_Y / UPPER_ARM_LENGTH)  # 8.13°: the upper arm's offset angle
 
@@ -94,7 +97,7 @@ def test_describe_recovers_pitch_and_axis() -> None:
 def test_screw_systems_span_intersection_reciprocal() -> None:
     rng = np.random.default_rng(4)
     A, B = rng.normal(size=(6, 4)), rng.normal(size=(6, 4))
-    assert sc.rank(A) == 4 and sc.reciprocal(A).shape == (6, 2)
+    assert rank(A) == 4 and sc.reciprocal(A).shape == (6, 2)
     assert np.abs(A.T @ sc.reciprocal(A)).max() < 1e-12
     inter = sc.intersection(A, B)
     assert inter.shape[1] == 2  # 4 + 4 − 6
@@ -167,7 +170,7 @@ def test_each_arm_applies_one_force_through_its_u_and_s_joint_centres(nao: Robot
 )
 def test_mobility_four_ways_agree(name: str, kwargs: dict[str, str], n: int, dof: int) -> None:
     robot = load(name, **kwargs)
-    mob = sc.mobility_all(robot, samples=6, seed=3)
+    mob = mobility(robot, samples=6, seed=3)
     assert (mob.cgk.mobility, mob.rank.mobility, mob.gogu.mobility, mob.screw.mobility) == (n,) * 4
     assert mob.agree and mob.screw.object_dof == dof
     # sample by sample, Gogu and screw theory equal l − rank J_c at the same closed configuration
@@ -175,16 +178,16 @@ def test_mobility_four_ways_agree(name: str, kwargs: dict[str, str], n: int, dof
         closed_samples(robot, 6, 3), mob.gogu.samples, mob.screw.samples, strict=True
     ):
         assert g.mobility == s.mobility == robot.nq - rank(chain.J_c)
-    assert mob.to_dict()["screw"]["object_dof"] == dof
+    assert to_jsonable(mob)["screw"]["object_dof"] == dof
 
 
 def test_screw_systems_of_the_nao(nao: Robot) -> None:
-    mob = sc.mobility_screw(nao, samples=4)
+    mob = mob_methods.mobility_screw(nao, samples=4)
     assert mob.dim_T == (5, 5) and mob.dim_W == (1, 1) and mob.dim_W_c == 2
     assert (mob.object_dof, mob.internal) == (4, 0)
-    gogu = sc.mobility_gogu(nao, samples=4)
+    gogu = mob_methods.mobility_gogu(nao, samples=4)
     assert gogu.dim_E == (5, 5) and gogu.dim_intersection == 4  # eq. (23)
-    assert sc.mobility_cgk(load("planar_5_5")).mobility == 7  # l − 3 for a planar loop
+    assert mob_methods.mobility_cgk(load("planar_5_5")).mobility == 7  # l − 3 for a planar loop
 
 
 # -- motion mode (001 §4.4.2) -----------------------------------------------------------------------------
@@ -196,7 +199,7 @@ def _lines_distance(robot: Robot, q: np.ndarray) -> float:
 
 
 def test_symmetric_posture_is_1T3R_about_the_meeting_point(nao: Robot) -> None:
-    mm = sc.motion_mode(nao)  # the default grasp posture is mirror-symmetric
+    mm = mob_methods.motion_mode(nao)  # the default grasp posture is mirror-symmetric
     assert mm.mode == "1T3R" and mm.relation == "intersecting" and mm.dof == 4
     assert mm.counts == {"translation": 1, "rotation": 3}
     c = np.array(mm.centre)
@@ -218,7 +221,7 @@ def test_intersecting_forces_solved_numerically_give_1T3R(nao: Robot) -> None:
     """Solve LShoulderPitch so the two force lines meet: the root is RShoulderPitch (both lines then
     lie in one plane through the common shoulder axis)."""
     q = nao.random_configuration(np.random.default_rng(2), margin=0.1)
-    assert sc.motion_mode(nao, q).mode == "general"
+    assert mob_methods.motion_mode(nao, q).mode == "general"
 
     def dist(x: float) -> float:
         qq = q.copy()
@@ -228,7 +231,7 @@ def test_intersecting_forces_solved_numerically_give_1T3R(nao: Robot) -> None:
     root = brentq(dist, -1.0, 1.0, xtol=1e-14)
     assert root == pytest.approx(q[0], abs=1e-9)
     q[5] = root
-    mm = sc.motion_mode(nao, q)
+    mm = mob_methods.motion_mode(nao, q)
     assert mm.mode == "1T3R" and mm.relation == "intersecting"
 
 
@@ -240,7 +243,7 @@ def test_parallel_forces_give_2T2R(nao: Robot) -> None:
         q[5] = q[0]
         q[1] = DELTA + float(rng.uniform(-0.3, 0.2))
         q[6] = q[1] - 2 * DELTA
-        mm = sc.motion_mode(nao, q)
+        mm = mob_methods.motion_mode(nao, q)
         assert mm.mode == "2T2R" and mm.relation == "parallel"
         assert mm.counts == {"translation": 2, "rotation": 2}
         f = np.array(mm.constraint_wrenches[0].direction)
@@ -265,14 +268,14 @@ def test_parallel_forces_solved_numerically(nao: Robot) -> None:
     sol = least_squares(residual, q[5:7], xtol=1e-15, ftol=1e-15, gtol=1e-15)
     assert np.abs(residual(sol.x)).max() < 1e-12
     q[5:7] = sol.x
-    assert sc.motion_mode(nao, q).mode == "2T2R"
+    assert mob_methods.motion_mode(nao, q).mode == "2T2R"
 
 
 def test_skew_forces_are_general(nao: Robot) -> None:
     rng = np.random.default_rng(10)
     for _ in range(3):
         q = nao.random_configuration(rng)
-        mm = sc.motion_mode(nao, q)
+        mm = mob_methods.motion_mode(nao, q)
         assert mm.relation == "skew" and mm.mode == "general" and mm.dof == 4
         assert abs(_lines_distance(nao, q)) > 1e-6
         pitches = [t.pitch for t in mm.twists if t.kind == "screw"]
@@ -280,8 +283,8 @@ def test_skew_forces_are_general(nao: Robot) -> None:
 
 
 def test_other_models_motion_modes() -> None:
-    assert sc.motion_mode(load("nao_t14_passive_grasp")).mode == "3T3R"
-    planar = sc.motion_mode(load("planar_5_5"))
+    assert mob_methods.motion_mode(load("nao_t14_passive_grasp")).mode == "3T3R"
+    planar = mob_methods.motion_mode(load("planar_5_5"))
     assert planar.mode == "2T1R" and planar.relation == "n/a"
     rot = next(t for t in planar.twists if t.kind == "rotation")
     assert np.allclose(np.abs(rot.direction), [0, 0, 1])

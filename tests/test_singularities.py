@@ -8,9 +8,12 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq, minimize_scalar
 
-from qpctrl import screws as sc
-from qpctrl import singularities as sg
-from qpctrl.closed_chain import ClosedChain, Partition
+from qpctrl.analysis import loci as lc
+from qpctrl.analysis import schemes as sch
+from qpctrl.analysis import screws as sc
+from qpctrl.analysis import singularity as sg
+from qpctrl.kinematics import ClosedChain, Partition
+from qpctrl.linalg import rank
 from qpctrl.models import Robot, load
 from qpctrl.models.nao import ELBOW_OFFSET_Y as D3
 from qpctrl.models.nao import UPPER_ARM_LENGTH as R3
@@ -25,8 +28,8 @@ def nao() -> Robot:
 
 
 @pytest.fixture(scope="module")
-def table(nao: Robot) -> sg.SchemeTable:
-    return sg.actuation_schemes(nao, samples=5, seed=0)
+def table(nao: Robot) -> sch.SchemeTable:
+    return sch.actuation_schemes(nao, samples=5, seed=0)
 
 
 def _sigma_min_arm(robot: Robot, q: np.ndarray, joints: slice) -> float:
@@ -42,7 +45,7 @@ def _det_G_p(robot: Robot, q: np.ndarray, scheme: list[int]) -> float:
 
 # -- limb singularities ----------------------------------------------------------------------------------
 def test_limb_loci_in_the_robots_convention(nao: Robot) -> None:
-    loci = {(x.joint, round(math.degrees(x.value), 2)): x for x in sg.nao_limb_loci(nao)}
+    loci = {(x.joint, round(math.degrees(x.value), 2)): x for x in lc.limb_loci(nao)}
     assert set(loci) == {
         ("RElbowRoll", 0.0), ("RElbowRoll", -180.0), ("LElbowRoll", 0.0), ("LElbowRoll", -180.0),
         ("RShoulderRoll", -81.87), ("RShoulderRoll", 98.13),
@@ -121,8 +124,8 @@ def test_constraint_singularity_eq_35(nao: Robot) -> None:
         p, s = zeta.line()
         assert zeta.kind == "force" and abs(abs(s[1]) - 1) < 1e-12
         assert np.allclose(p, [0.0, 0.0, 0.1], atol=1e-12)
-    locus = sg.nao_constraint_locus(nao)
-    assert locus["RShoulderRoll"][0] == pytest.approx(ROLL_R) and not locus["inside_limits"]
+    (locus,) = lc.constraint_loci(nao)
+    assert locus.values["RShoulderRoll"][0] == pytest.approx(ROLL_R) and not locus.inside_limits
 
 
 def test_constraint_detector_quiet_elsewhere(nao: Robot) -> None:
@@ -143,11 +146,11 @@ def test_default_grasp_is_an_actuation_singularity_of_1237(nao: Robot) -> None:
     act = sg.actuation_singularity(nao, nao.q_grasp, [1, 2, 3, 7])
     assert act.singular and act.measure < 1e-12 and act.inside_limits
     assert act.info["rank_W"] == 5 and act.info["rank_G_p"] == 5 and act.info["rank_W_c"] == 2
-    cond = sg.nao_1237_conditions(nao, nao.q_grasp)
+    cond = lc.nao_1237_conditions(nao, nao.q_grasp)
     assert abs(cond["A_in_plane_s6_B"]) < 1e-12 and abs(cond["B_in_Pi45"]) > 0.05
     (twist,) = act.degenerate  # a rotation about Π45 ∩ plane(s6, B), through A
     p, s = twist.line()
-    pts = sg.nao_points(nao, nao.q_grasp)
+    pts = lc.centres(nao, nao.q_grasp)
     assert twist.kind == "rotation" and np.linalg.norm(np.cross(pts["A"] - p, s)) < 1e-12
     # breaking the symmetry restores full rank
     q = nao.q_grasp.copy()
@@ -161,14 +164,14 @@ def test_B_in_the_forearm_plane_is_an_actuation_singularity(nao: Robot) -> None:
     def f(x: float) -> float:
         qq = q.copy()
         qq[2] = x
-        return sg.nao_1237_conditions(nao, qq)["B_in_Pi45"]
+        return lc.nao_1237_conditions(nao, qq)["B_in_Pi45"]
 
     q[2] = brentq(f, nao.lower[2], 0.0, xtol=1e-14)
     act = sg.actuation_singularity(nao, q, ["RShoulderPitch", "RShoulderRoll", "q3", 7])
     assert act.singular and act.measure < 1e-10 and act.inside_limits
     assert act.info["rank_G_p"] == 5
     (twist,) = act.degenerate  # the rotation about AB: every wrench meets AB
-    pts = sg.nao_points(nao, q)
+    pts = lc.centres(nao, q)
     p, s = twist.line()
     for point in (pts["A"], pts["B"]):
         assert np.linalg.norm(np.cross(point - p, s)) < 1e-9
@@ -180,7 +183,7 @@ def test_paper_special_cases_of_zeta3(nao: Robot) -> None:
     rng = np.random.default_rng(6)
     for _ in range(5):
         q = nao.random_configuration(rng)
-        c = sg.nao_1237_conditions(nao, q)
+        c = lc.nao_1237_conditions(nao, q)
         assert abs(c["A_in_Pi12"]) == pytest.approx(abs(R3 * math.cos(q[1]) + D3 * math.sin(q[1])))
     q = nao.random_configuration(np.random.default_rng(0), margin=0.1)
     for joint, key in ((0, "B_in_Pi12"), (2, "B_in_Pi45")):  # Π12 through B, then Π45 through B
@@ -188,13 +191,13 @@ def test_paper_special_cases_of_zeta3(nao: Robot) -> None:
         def f(x: float, joint: int = joint, key: str = key) -> float:
             qq = q.copy()
             qq[joint] = x
-            return sg.nao_1237_conditions(nao, qq)[key]
+            return lc.nao_1237_conditions(nao, qq)[key]
 
         xs = np.linspace(nao.lower[joint], nao.upper[joint], 60)
         v = [f(x) for x in xs]
         i = next(i for i in range(59) if v[i] * v[i + 1] < 0)
         q[joint] = brentq(f, xs[i], xs[i + 1], xtol=1e-14)
-    assert sg.nao_1237_conditions(nao, q)["B_on_zeta3"] < 1e-12
+    assert lc.nao_1237_conditions(nao, q)["B_on_zeta3"] < 1e-12
     assert sg.actuation_singularity(nao, q, [1, 2, 3, 7]).singular
 
 
@@ -205,7 +208,7 @@ def test_1237_singular_set_is_the_two_conditions(nao: Robot) -> None:
     signs = set()
     for _ in range(40):
         q = nao.random_configuration(rng)
-        c = sg.nao_1237_conditions(nao, q)
+        c = lc.nao_1237_conditions(nao, q)
         signs.add(np.sign(_det_G_p(nao, q, [1, 2, 3, 7]) * c["B_in_Pi45"] * c["A_in_plane_s6_B"]))
         if min(abs(c["B_in_Pi45"]), abs(c["A_in_plane_s6_B"])) > 1e-3:
             assert not sg.actuation_singularity(nao, q, [1, 2, 3, 7]).singular
@@ -231,15 +234,15 @@ def test_paper_actuation_wrenches_of_1267(nao: Robot) -> None:
     zeta = {j: sg.actuation_wrench(cs, j) for j in (0, 1, 5, 6)}
     forces = [cs.W_a[:, 0], cs.W_b[:, 0], *(z for z in zeta.values() if z is not None)]
     assert len(forces) == 6 and all(sc.describe_wrench(w).kind == "force" for w in forces)
-    pts = sg.nao_points(nao, q)
+    pts = lc.centres(nao, q)
     about_AB = sc.rotation(pts["B"] - pts["A"], pts["A"])
     assert max(abs(sc.reciprocal_product(about_AB, w)) for w in forces) < 1e-12
-    assert sc.rank(np.column_stack(forces)) == 5
-    assert sc.rank(np.column_stack(forces[2:])) == 4
+    assert rank(np.column_stack(forces)) == 5
+    assert rank(np.column_stack(forces[2:])) == 4
     # ζᵃ₁ is a force through A; 001's representative (∥ s2 through A) is in span(ζ₀₁, ζᵃ₁)
     s2 = sc.joint_axes(nao, q)[1].direction
     paper = sc.force(s2, pts["A"])
-    assert sc.rank(np.column_stack((cs.W_a[:, 0], forces[2], paper))) == 2
+    assert rank(np.column_stack((cs.W_a[:, 0], forces[2], paper))) == 2
     # the per-joint wrenches span the W^a of actuation_systems
     sysw = sg.actuation_systems(cs, [0, 1, 5, 6])
     assert np.allclose(
@@ -248,7 +251,7 @@ def test_paper_actuation_wrenches_of_1267(nao: Robot) -> None:
 
 
 # -- the table of the 210 schemes ------------------------------------------------------------------------
-def test_scheme_table_counts(table: sg.SchemeTable) -> None:
+def test_scheme_table_counts(table: sch.SchemeTable) -> None:
     assert table.counts == {
         "total": 210, "admissible": 139, "inadmissible": 71,
         "coaxial passive joints": 70, "line through two joint centres": 1,
@@ -260,7 +263,7 @@ def test_scheme_table_counts(table: sg.SchemeTable) -> None:
     assert all(s.category == "coaxial passive joints" for s in both_passive)
 
 
-def test_named_schemes(table: sg.SchemeTable) -> None:
+def test_named_schemes(table: sch.SchemeTable) -> None:
     bad = table.find([1, 2, 6, 7])
     assert not bad.admissible and bad.category == "line through two joint centres"
     assert bad.ranks_W == (5,) * 5 and (bad.rank_W, bad.rank_W_c, bad.rank_W_a) == (5, 2, 4)
@@ -273,14 +276,14 @@ def test_named_schemes(table: sg.SchemeTable) -> None:
         table.find([1, 2, 3])
 
 
-def test_scheme_table_is_stable_across_seeds(nao: Robot, table: sg.SchemeTable) -> None:
-    other = sg.actuation_schemes(nao, samples=3, seed=11)
+def test_scheme_table_is_stable_across_seeds(nao: Robot, table: sch.SchemeTable) -> None:
+    other = sch.actuation_schemes(nao, samples=3, seed=11)
     assert other.counts == table.counts
     assert [s.admissible for s in other.schemes] == [s.admissible for s in table.schemes]
 
 
 def test_passive_grasp_contact_line_makes_arm_only_schemes_inadmissible() -> None:
-    tab = sg.actuation_schemes(load("nao_t14_passive_grasp"), samples=3)
+    tab = sch.actuation_schemes(load("nao_t14_passive_grasp"), samples=3)
     assert tab.counts["total"] == 924 and all(s.agree for s in tab.schemes)
     arm_only = [s for s in tab.schemes if max(s.actuated) < 10]
     assert len(arm_only) == 210 and not any(s.admissible for s in arm_only)
@@ -288,10 +291,10 @@ def test_passive_grasp_contact_line_makes_arm_only_schemes_inadmissible() -> Non
 
 
 def test_bad_scheme_input(nao: Robot) -> None:
-    with pytest.raises(ValueError, match="repeated"):
-        sg.scheme_indices(nao, [1, 1, 2, 3])
+    with pytest.raises(ValueError, match="twice"):
+        nao.joint_indices([1, 1, 2, 3], "scheme")
     with pytest.raises(ValueError, match="out of range"):
-        sg.scheme_indices(nao, [0, 1, 2, 3])
-    with pytest.raises(KeyError):
-        sg.scheme_indices(nao, ["Nope", 1, 2, 3])
-    assert sg.scheme_indices(nao, ["LShoulderRoll", "q1", 2, "RElbowYaw"]) == (0, 1, 2, 6)
+        nao.joint_indices([0, 1, 2, 3], "scheme")
+    with pytest.raises(KeyError, match="scheme: unknown joint 'Nope'"):
+        nao.joint_indices(["Nope", 1, 2, 3], "scheme")
+    assert nao.joint_indices(["LShoulderRoll", "q1", 2, "RElbowYaw"]) == (0, 1, 2, 6)

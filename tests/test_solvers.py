@@ -23,10 +23,17 @@ from scipy.optimize import lsq_linear
 
 import qpctrl.scenarios.benchmark as benchmark
 from qpctrl.constraints import Constraint, JointPositionLimits, LoopClosure, VelocityLimits
-from qpctrl.controller import Controller, StepResult
+from qpctrl.control import (
+    QP,
+    Controller,
+    DaqpDirect,
+    Solution,
+    StepResult,
+    available_solvers,
+    polish,
+)
 from qpctrl.errors import InfeasibleError, SolverError
 from qpctrl.models import Robot, load
-from qpctrl.qp import QP, DaqpDirect, Solution, available_solvers, polish
 from qpctrl.tasks import (
     JointLimitCriterion,
     ObjectFrame,
@@ -38,7 +45,7 @@ from qpctrl.tasks import (
 
 DAMPING = inspect.signature(Controller).parameters["damping"].default  # the default λ
 
-SOLVERS = available_solvers()
+SOLVERS = available_solvers(reference=False)
 ALL = [*SOLVERS, "reference"]
 DT = 0.01
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -498,7 +505,7 @@ def test_daqp_direct_matches_one_shot_solves_along_the_benchmark() -> None:
         res = ctrl.step(q)
         qp = QP(ctrl.qp.n, ctrl.qp.n_eq, ctrl.qp.n_in)
         for name in ("H", "f", "rows", "upper", "lower"):
-            getattr(qp, name)[:] = res._qp.view(name, res._arena)
+            getattr(qp, name)[:] = res._record.qp.view(name, res._arena)
         x_ref, flag = _fresh_daqp(qp)
         assert flag == 1
         np.testing.assert_allclose(res.qdot, np.clip(x_ref, qp.lb, qp.ub), atol=1e-9)

@@ -14,8 +14,8 @@ import numpy.typing as npt
 import pinocchio as pin
 import pytest
 
-from qpctrl.closed_chain import ClosedChain
 from qpctrl.constraints import LinkHalfSpace
+from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot, load
 from qpctrl.tasks import (
     DampingTask,
@@ -480,12 +480,12 @@ def test_bad_priority(nao: Robot) -> None:
 
 
 def test_unknown_frame_or_joint_lists_valid_names(nao: Robot) -> None:
-    with pytest.raises(KeyError, match="RForeArm") as info:
+    with pytest.raises(KeyError, match="closest: 'RForeArm'") as info:
         LinkPoint(nao, "RForearm")
-    assert "RForearm" in str(info.value) and "l_gripper" in str(info.value)
-    with pytest.raises(KeyError, match="RElbowRoll") as info:
+    assert "RForearm" in str(info.value) and "l_gripper" not in str(info.value)
+    with pytest.raises(KeyError, match=r"closest: .*'RElbowRoll'") as info:
         PostureTask(nao, joints=["RElbow"])
-    assert "RElbow'" in str(info.value) and "LWristYaw" in str(info.value)
+    assert "posture.joints: unknown joint 'RElbow'" in str(info.value)
     with pytest.raises(KeyError, match="RElbowRoll"):
         JointLimitCriterion(nao, joints=["RElbowRoll", "Knee"])
 

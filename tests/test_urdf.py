@@ -14,6 +14,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from qpctrl.errors import ModelError
 from qpctrl.models import Robot, from_urdf, load
 
 pytestmark = pytest.mark.filterwarnings(
@@ -295,7 +296,18 @@ def test_from_urdf_round_trip_grasp(exported: Exported) -> None:
     assert robot.contacts is not None
     a, b = robot.contacts
     rng = np.random.default_rng(5)
-    back = from_urdf(exported.path, loop=(a, b))
+    back = from_urdf(exported.path, contacts=(a, b))  # open: the contacts are apart at q = 0
+    with pytest.raises(ModelError) as info:  # a loop that is open at the grasp posture
+        from_urdf(exported.path, loop=(a, b))
+    d0 = float(
+        np.linalg.norm(
+            _world_frames(back.model, np.zeros(back.nq))[(a, False)][:3, 3]
+            - _world_frames(back.model, np.zeros(back.nq))[(b, False)][:3, 3]
+        )
+    )
+    message = str(info.value)
+    assert f"{d0:.4g} m" in message and " rad apart at its grasp posture" in message
+    assert "Give q_grasp=" in message and "robot.grasp(q)" in message
     q = back.random_configuration(rng)
     held = from_urdf(exported.path, loop=(a, b), q_grasp=q)
     assert held.loop == ("grasp", b)

@@ -23,73 +23,13 @@ import numpy as np
 import pinocchio as pin
 
 from qpctrl.errors import ClosureError, SingularSchemeError
+from qpctrl.linalg import rank
 from qpctrl.models import Robot
+
+from .partition import Partition
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 LOCAL = pin.ReferenceFrame.LOCAL
-
-
-@dataclass(frozen=True)
-class Partition:
-    """Indices (in q) of the actuated, passive and cut joints (eq. 8 of 000).
-
-    Every joint is in exactly one group. |passive| + |cut| must equal the number of loop equations
-    (6 for a spatial loop) so that G_p and G_c are square.
-    """
-
-    actuated: tuple[int, ...]
-    passive: tuple[int, ...]
-    cut: tuple[int, ...] = ()
-
-    @classmethod
-    def from_names(
-        cls, robot: Robot, actuated: Sequence[str | int], cut: Sequence[str | int] = ()
-    ) -> Partition:
-        """The partition with the given actuated and cut joints (by name, or 1-based MDH index like
-        ``"q7"`` or ``7``); every other joint is passive."""
-        a = tuple(_joint(robot, k, "actuated") for k in actuated)
-        c = tuple(_joint(robot, k, "cut") for k in cut)
-        p = tuple(i for i in range(robot.nq) if i not in a and i not in c)
-        return cls(a, p, c).checked(robot)
-
-    def checked(self, robot: Robot) -> Partition:
-        groups = {"actuated": self.actuated, "passive": self.passive, "cut": self.cut}
-        everything = [i for g in groups.values() for i in g]
-        if sorted(everything) != list(range(robot.nq)):
-            dup = sorted({i for i in everything if everything.count(i) > 1})
-            missing = sorted(set(range(robot.nq)) - set(everything))
-            raise ValueError(
-                f"partition: every joint of {robot.name!r} must be in exactly one of actuated/passive/cut; "
-                f"repeated {[robot.joint_names[i] for i in dup if 0 <= i < robot.nq]}, "
-                f"missing {[robot.joint_names[i] for i in missing]}, out of range {[i for i in everything if not 0 <= i < robot.nq]}"
-            )
-        m = len(robot.loop_rows)
-        if len(self.passive) + len(self.cut) != m:
-            raise ValueError(
-                f"partition: |passive| + |cut| must equal the {m} loop equations of {robot.name!r}, "
-                f"got {len(self.passive)} + {len(self.cut)} (actuated: {len(self.actuated)})"
-            )
-        return self
-
-    def names(self, robot: Robot) -> dict[str, list[str]]:
-        n = robot.joint_names
-        return {
-            "actuated": [n[i] for i in self.actuated],
-            "passive": [n[i] for i in self.passive],
-            "cut": [n[i] for i in self.cut],
-        }
-
-
-def _joint(robot: Robot, key: str | int, field_name: str) -> int:
-    """Joint index from a name, a 1-based MDH number (7) or ``"q7"``."""
-    if isinstance(key, (int, np.integer)):
-        k = int(key)
-        if not 1 <= k <= robot.nq:
-            raise ValueError(f"{field_name}: joint number {k} out of range 1..{robot.nq}")
-        return k - 1
-    if key.startswith("q") and key[1:].isdigit():
-        return _joint(robot, int(key[1:]), field_name)
-    return robot.joint_index(key)
 
 
 @dataclass
@@ -432,6 +372,6 @@ def _check_invertible(M: np.ndarray, name: str, rtol: float = 1e-10) -> None:
     sv = np.linalg.svd(M, compute_uv=False)
     if sv[-1] <= rtol * max(1.0, sv[0]):
         raise SingularSchemeError(
-            f"{name} is singular here (σ_min = {sv[-1]:.3g}, rank {int(np.sum(sv > rtol * max(1.0, sv[0])))} of "
+            f"{name} is singular here (σ_min = {sv[-1]:.3g}, rank {rank(M, rtol)} of "
             f"{M.shape[0]}): this actuation scheme cannot drive the closed chain at this configuration"
         )

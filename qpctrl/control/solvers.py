@@ -1,111 +1,67 @@
-"""The QP of one control step and the backends that solve it.
+"""The backends that solve the step's QP, and the one registry of solver names.
 
-    min_x  ½ xᵀ H x + fᵀ x
-    s.t.   A x = b                 (loop closure, hard tasks)
-           l ≤ C x ≤ u             (link half-spaces)
-           lb ≤ x ≤ ub             (joint position limits as velocity bounds, velocity bounds)
+Every name a user can give (``Controller(solver=...)``, ``--solver``, the UI's list, the conflict
+diagnosis' fallbacks) is an entry of :data:`REGISTRY`: the two persistent fast paths, every qpsolvers
+backend that installs as a wheel here, and ``"reference"``, the pseudoinverse law of 000 eq. (33)-(34)
+(no backend: the controller computes it). Adding a backend touches this file only: a qpsolvers
+backend is one entry with its options; a fast path is a :class:`Backend` subclass and its entry.
 
-x = q̇ of the whole closed chain. Every qpsolvers backend installed here is available by its name
-(``proxqp``, ``osqp``, ``daqp``, ``quadprog``, ``clarabel``, ``piqp``) through qpsolvers' uniform call.
-Two persistent fast paths skip qpsolvers' conversions: ``daqp-direct`` (one ``daqp.Model`` that reads
-the QP's own arrays in place, warm-started with the previous active set) and ``proxqp-dense`` (one
-reused proxsuite dense solver, warm-started with the previous solution).
+- ``daqp-direct``: one ``daqp.Model`` that reads the QP's own arrays in place, warm-started with the
+  previous active set;
+- ``proxqp-dense``: one reused proxsuite dense solver, warm-started with the previous solution;
+- ``proxqp``, ``osqp``, ``daqp``, ``quadprog``, ``clarabel``, ``piqp``: through
+  ``qpsolvers.solve_problem`` (general, not the fastest), at tight tolerances.
 """
 
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import dataclass
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import qpsolvers
 from scipy import sparse
-from scipy.linalg.lapack import dgesv as _dgesv
 
-#: qpsolvers backends that install as wheels here, and the tight tolerances we run them with.
-QPSOLVERS_BACKENDS: dict[str, dict[str, float | int | bool]] = {
-    "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0, "mu_eq": 1e-4, "mu_in": 1e-2},
-    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 200000},
-    "daqp": {},
-    "quadprog": {},
-    "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
-    "piqp": {"eps_abs": 1e-9, "eps_rel": 1e-10, "preconditioner_scale_cost": True},
-}
-FAST_BACKENDS = ("daqp-direct", "proxqp-dense")
-_SPARSE_BACKENDS = ("osqp", "clarabel")
-#: backends given the objective scaled to a unit largest diagonal (the same minimiser): with hard
-#: tasks H can be the damping λ I alone, 1e-6, on which piqp stalls at its iteration limit; proxqp
-#: on the other hand reports some scaled problems infeasible, so the others keep theirs
-_SCALED_COST_BACKENDS = ("piqp",)
+from qpctrl.checks import suggestion
+
+from .qp import QP, aligned, aligned_copy, polish
+
+REFERENCE = "reference"
 _BIG = 1e20  # stands for ±inf where a backend wants finite bounds
 
 
-def available_solvers() -> list[str]:
-    """Backend names usable here: the fast paths, then qpsolvers' installed backends."""
-    installed = set(qpsolvers.available_solvers)
-    fast = [name for name in FAST_BACKENDS if name.split("-")[0] in installed]
-    return fast + [name for name in QPSOLVERS_BACKENDS if name in installed]
+@dataclass(frozen=True)
+class SolverEntry:
+    """One solver name.
 
-
-class QP:
-    """Preallocated arrays of the step's QP, filled in place by the controller.
-
-    The rows [C; A] share one matrix and the bounds [lb; l; b] / [ub; u; b] two vectors, laid out as
-    daqp takes them (simple bounds first, then the rows, the equalities last), so the fast path passes
-    them without copying. Call :meth:`sync` after writing ``b``. Every array, and the ``extra`` ones a
-    caller asks for, lives in one buffer ``arena``: a step's QP is saved by one copy of it, and
-    :meth:`view` reads any array back from such a copy.
+    ``kind``: ``"fast"`` (a persistent :class:`Backend` of its own), ``"qpsolvers"`` (through
+    qpsolvers' uniform call) or ``"reference"``. ``requires``: the qpsolvers backend that must be
+    installed. ``options``: the backend's settings (tight tolerances). ``sparse``: it takes CSC
+    matrices. ``scaled_cost``: it gets the objective scaled to a unit largest diagonal (the same
+    minimiser; piqp stalls on H = λI = 1e-6 I, while proxqp reports some scaled problems infeasible).
+    ``polish``: its answer is polished on its active set (:func:`~qpctrl.control.qp.polish`) from
+    aligned inputs, so that it is the same from run to run (proxsuite's vectorised kernels round
+    with the addresses of their inputs). ``diagnosis``: used, in registry order, by the conflict
+    diagnosis (a feasible but nearly singular QP).
     """
 
-    def __init__(
-        self, n: int, n_eq: int, n_in: int, extra: dict[str, tuple[int, ...]] | None = None
-    ) -> None:
-        self.n, self.n_eq, self.n_in = n, n_eq, n_in
-        m = n + n_in + n_eq
-        shapes: dict[str, tuple[int, ...]] = {
-            "H": (n, n),
-            "f": (n,),
-            "rows": (n_in + n_eq, n),
-            "upper": (m,),
-            "lower": (m,),
-            **(extra or {}),
-        }
-        self._offsets: dict[str, tuple[int, tuple[int, ...]]] = {}
-        size = 0
-        for name, shape in shapes.items():
-            self._offsets[name] = (size, shape)
-            size += -(-int(np.prod(shape, dtype=int)) // 8) * 8  # each array on a 64-byte boundary
-        self.arena = aligned((size,))
-        self.H = self.view("H")
-        self.f = self.view("f")
-        self.rows = self.view("rows")
-        self.C = self.rows[:n_in]
-        self.A = self.rows[n_in:]
-        self.upper = self.view("upper")
-        self.lower = self.view("lower")
-        self.ub, self.u, self.b = self.upper[:n], self.upper[n : n + n_in], self.upper[n + n_in :]
-        self.lb, self.l, self._b = self.lower[:n], self.lower[n : n + n_in], self.lower[n + n_in :]
-        self._kkt: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    name: str
+    kind: str
+    requires: str = ""
+    options: dict[str, Any] = field(default_factory=dict)
+    sparse: bool = False
+    scaled_cost: bool = False
+    polish: bool = False
+    diagnosis: bool = False
+    description: str = ""
+    factory: Callable[[QP], Backend] | None = field(default=None, repr=False)
 
-    def view(self, name: str, arena: np.ndarray | None = None) -> np.ndarray:
-        """The array ``name`` in ``arena`` (default: the live one; or a saved copy of it)."""
-        start, shape = self._offsets[name]
-        buf = self.arena if arena is None else arena
-        return buf[start : start + int(np.prod(shape, dtype=int))].reshape(shape)
-
-    def kkt_workspace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """A square matrix, a vector and an identity of size n + n_eq + n_in (for :func:`polish`),
-        allocated once."""
-        if self._kkt is None:
-            size = self.n + self.n_eq + self.n_in
-            self._kkt = (np.zeros((size, size)), np.zeros(size), np.eye(size))
-        return self._kkt
-
-    def sync(self) -> None:
-        """Copy the equality right-hand side ``b`` to the lower bounds' copy of it."""
-        self._b[:] = self.b
+    @property
+    def installed(self) -> bool:
+        return not self.requires or self.requires in qpsolvers.available_solvers
 
 
 @dataclass
@@ -128,15 +84,19 @@ class Backend:
 
 
 class QpsolversBackend(Backend):
-    """Any qpsolvers backend by name, through ``qpsolvers.solve_problem`` (general, not the fastest)."""
+    """Any qpsolvers backend of the registry, through ``qpsolvers.solve_problem``."""
 
     def __init__(self, name: str) -> None:
-        if name not in qpsolvers.available_solvers:
+        entry = solver_entry(name)
+        if entry.kind != "qpsolvers":
+            raise ValueError(f"solver: {name!r} is not a qpsolvers backend")
+        if not entry.installed:
             raise ValueError(
                 f"solver: {name!r} is not installed; available: {', '.join(available_solvers())}"
             )
         self.name = name
-        self.options: dict[str, Any] = dict(QPSOLVERS_BACKENDS.get(name, {}))
+        self.entry = entry
+        self.options: dict[str, Any] = dict(entry.options)
         if name == "proxqp":  # its equality-constrained initial guess ends some feasible steps as
             import proxsuite  # "primal infeasible"; a cold start solves them
 
@@ -156,23 +116,22 @@ class QpsolversBackend(Backend):
         h = np.concatenate((u[rows_u], -lo[rows_l])) if qp.n_in else None
         if G is not None and G.shape[0] == 0:
             G = h = None
-        scaled = self.name in _SCALED_COST_BACKENDS and qp.n
+        entry = self.entry
+        scaled = entry.scaled_cost and qp.n
         scale = float(np.abs(qp.H.diagonal()).max()) if scaled else 0.0
         scale = 1.0 / scale if scale > 0.0 and np.isfinite(scale) else 1.0
         P = qp.H * scale
         A_eq = A if qp.n_eq else None
-        if (
-            self.name in _SPARSE_BACKENDS
-        ):  # they take CSC matrices; convert here, not with a warning
+        if entry.sparse:  # they take CSC matrices; convert here, not with a warning
             P = sparse.csc_matrix(P)
             G = sparse.csc_matrix(G) if G is not None else None
             A_eq = sparse.csc_matrix(A_eq) if A_eq is not None else None
         f = qp.f * scale
-        if self.name == "proxqp":  # fixed alignment: the same rounding from run to run
-            P, f = _aligned_copy(np.asarray(P)), _aligned_copy(f)
-            G = _aligned_copy(G) if G is not None else None
-            h = _aligned_copy(h) if h is not None else None
-            A_eq = _aligned_copy(A_eq) if A_eq is not None else None
+        if entry.polish:  # fixed alignment: the same rounding from run to run
+            P, f = aligned_copy(np.asarray(P)), aligned_copy(f)
+            G = aligned_copy(G) if G is not None else None
+            h = aligned_copy(h) if h is not None else None
+            A_eq = aligned_copy(A_eq) if A_eq is not None else None
         problem = qpsolvers.Problem(
             P=P,
             q=f,
@@ -185,9 +144,11 @@ class QpsolversBackend(Backend):
         )
         start = time.perf_counter()
         try:
-            sol = qpsolvers.solve_problem(
-                problem, solver=self.name, initvals=self._x, **self.options
-            )
+            with warnings.catch_warnings():  # its words reach the user through the status
+                warnings.simplefilter("ignore")
+                sol = qpsolvers.solve_problem(
+                    problem, solver=self.name, initvals=self._x, **self.options
+                )
         except Exception as exc:  # a backend's own error: keep its words
             return Solution(
                 None,
@@ -199,78 +160,12 @@ class QpsolversBackend(Backend):
         elapsed = time.perf_counter() - start
         found = bool(sol.found) and sol.x is not None and bool(np.all(np.isfinite(sol.x)))
         x = np.asarray(sol.x, dtype=float) if found else None
-        if x is not None and self.name == "proxqp":
+        if x is not None and entry.polish:
             x = polish(qp, x)  # deterministic from run to run
         self._x = x.copy() if x is not None else None
         return Solution(
             x, found, _qpsolvers_status(self.name, sol), _qpsolvers_iterations(sol), elapsed
         )
-
-
-def aligned(shape: tuple[int, ...], alignment: int = 64) -> np.ndarray:
-    """A zeroed float array whose data starts on an ``alignment``-byte boundary. Vectorised solvers
-    (proxsuite) round differently with the address of their inputs: fixed alignment makes their
-    results the same from run to run."""
-    n = int(np.prod(shape, dtype=int))
-    buf = np.zeros(n + alignment // 8)
-    offset = (-buf.ctypes.data % alignment) // 8
-    return buf[offset : offset + n].reshape(shape)
-
-
-def _aligned_copy(M: np.ndarray) -> np.ndarray:
-    out = aligned(M.shape)
-    out[...] = M
-    return out
-
-
-def polish(qp: QP, x: np.ndarray, tol: float = 1e-7) -> np.ndarray:
-    """Re-solve the QP's KKT system on the active set found in ``x``, with numpy.
-
-    Bounds with x within ``tol`` of them are held there, rows of C within ``tol`` of a bound hold with
-    equality, like A x = b. One square system of fixed size n + n_eq + n_in gives x and the
-    multipliers: a free variable's row is stationarity, (H x + f + Aᵀλ + Cᵀμ)_i = 0; a fixed one's
-    is x_i = bound; an active row of C is C_j x = bound and an inactive one μ_j = 0. The result is
-    deterministic for the same inputs (the proxsuite backends round differently from run to run)
-    and as accurate as LAPACK; x is returned unchanged if the system is singular or its solution
-    leaves a bound, or lands elsewhere than x (another active set).
-    """
-    n, n_eq, n_in = qp.n, qp.n_eq, qp.n_in
-    K, g, eye = qp.kkt_workspace()
-    e, c = n + n_eq, n + n_eq + n_in
-    at_lb = x <= qp.lb + tol
-    at_ub = x >= qp.ub - tol
-    fixed = at_lb | at_ub
-    K[n:, n:] = 0.0
-    K[:n, :n] = qp.H
-    K[:n, n:e] = qp.A.T
-    K[n:e, :n] = qp.A
-    K[:n, e:] = qp.C.T
-    K[e:, :n] = qp.C
-    np.negative(qp.f, out=g[:n])
-    g[n:e] = qp.b
-    hold = np.zeros(c, dtype=bool)
-    hold[:n] = fixed
-    np.copyto(g[:n], np.where(at_lb, qp.lb, qp.ub), where=fixed)
-    if n_in:
-        cx = qp.C @ x
-        low = np.isfinite(qp.l) & (cx <= qp.l + tol)
-        high = np.isfinite(qp.u) & (cx >= qp.u - tol)
-        g[e:] = np.where(low, qp.l, np.where(high, qp.u, 0.0))
-        hold[e:] = ~(low | high)  # inactive rows: their multiplier is zero
-    np.copyto(K, eye, where=hold[:, None])
-    _, _, sol, info = _dgesv(K, g, overwrite_a=True)  # LAPACK's LU solve, without numpy's checks
-    if info != 0:  # singular
-        return x
-    out = sol[:n]
-    if not math.isfinite(out.dot(out)) or (out < qp.lb - tol).any() or (out > qp.ub + tol).any():
-        return x
-    if n_in:
-        cout = qp.C @ out
-        if (cout < qp.l - tol).any() or (cout > qp.u + tol).any():
-            return x
-    if np.abs(out - x).max() > 1e-3 * max(1.0, float(np.abs(x).max())):
-        return x  # a different active set: keep the solver's answer
-    return out.copy()
 
 
 def _equilibrate(M: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -334,11 +229,11 @@ class DaqpDirect(Backend):
     def __init__(self, qp: QP) -> None:
         import daqp
 
-        for field in ("H", "f", "rows", "upper", "lower"):
-            array = getattr(qp, field)
+        for name in ("H", "f", "rows", "upper", "lower"):
+            array = getattr(qp, name)
             if not (array.flags.c_contiguous and array.dtype == np.float64):
                 raise ValueError(
-                    f"daqp-direct: QP.{field} must be C-contiguous float64 (shared in place)"
+                    f"daqp-direct: QP.{name} must be C-contiguous float64 (shared in place)"
                 )
         self._model = daqp.Model()
         self._ready = False
@@ -437,14 +332,81 @@ class ProxqpDense(Backend):
         return Solution(x_out, found, status, int(info.iter), elapsed)
 
 
-def make_backend(name: str, qp: QP) -> Backend:
-    """A backend by name for problems shaped like ``qp``."""
-    if name == "daqp-direct":
-        return DaqpDirect(qp)
-    if name == "proxqp-dense":
-        return ProxqpDense(qp)
-    if name in QPSOLVERS_BACKENDS:
-        return QpsolversBackend(name)
-    raise ValueError(
-        f"solver: unknown solver {name!r}; available: {', '.join(available_solvers())}, reference"
-    )
+def _entries() -> dict[str, SolverEntry]:
+    tight_proxqp = {"eps_abs": 1e-10, "eps_rel": 0.0, "mu_eq": 1e-4, "mu_in": 1e-2}
+    entries = [
+        SolverEntry("daqp-direct", "fast", "daqp", factory=DaqpDirect,
+                    description="daqp's dual active set on the QP's own arrays, warm-started"),
+        SolverEntry("proxqp-dense", "fast", "proxqp", factory=ProxqpDense, polish=True,
+                    description="one reused proxsuite dense solver, warm-started, polished"),
+        SolverEntry("proxqp", "qpsolvers", "proxqp", tight_proxqp, polish=True,
+                    description="proxsuite through qpsolvers, cold-started, polished"),
+        SolverEntry("osqp", "qpsolvers", "osqp",
+                    {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 200000},
+                    sparse=True, description="ADMM at 1e-9 (1e-10 ends some steps inaccurate)"),
+        SolverEntry("daqp", "qpsolvers", "daqp", diagnosis=True,
+                    description="daqp through qpsolvers"),
+        SolverEntry("quadprog", "qpsolvers", "quadprog", diagnosis=True,
+                    description="Goldfarb-Idnani through qpsolvers"),
+        SolverEntry("clarabel", "qpsolvers", "clarabel",
+                    {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
+                    sparse=True, diagnosis=True, description="interior point at 1e-10"),
+        SolverEntry("piqp", "qpsolvers", "piqp",
+                    {"eps_abs": 1e-9, "eps_rel": 1e-10, "preconditioner_scale_cost": True},
+                    scaled_cost=True, description="proximal interior point at 1e-9"),
+        SolverEntry(REFERENCE, "reference",
+                    description="the pseudoinverse/null-space law of 000 eq. (33)-(34): no "
+                    "inequalities"),
+    ]  # fmt: skip
+    return {e.name: e for e in entries}
+
+
+#: every solver name, in the order they are offered
+REGISTRY: dict[str, SolverEntry] = _entries()
+
+
+def solver_entry(name: str) -> SolverEntry:
+    """The registry entry of a solver name; ValueError with the closest names otherwise."""
+    entry = REGISTRY.get(name) if isinstance(name, str) else None
+    if entry is None:
+        raise ValueError(
+            f"solver: unknown solver {name!r}{suggestion(str(name), REGISTRY)}; available here: "
+            f"{', '.join(available_solvers())}"
+        )
+    return entry
+
+
+def available_solvers(reference: bool = True) -> list[str]:
+    """Solver names usable here, in registry order (the fast paths first; ``"reference"`` last
+    unless ``reference`` is False)."""
+    return [
+        e.name for e in REGISTRY.values() if e.installed and (reference or e.kind != "reference")
+    ]
+
+
+def check_solver(name: str, field_name: str = "solver") -> str:
+    """``name`` if it is a solver usable here, else ValueError naming ``field_name``."""
+    entry = REGISTRY.get(name) if isinstance(name, str) else None
+    if entry is None or not entry.installed:
+        what = "unknown" if entry is None else "not installed"
+        raise ValueError(
+            f"{field_name}: {what} solver {name!r}{suggestion(str(name), REGISTRY) if entry is None else ''}; "
+            f"available here: {', '.join(available_solvers())}"
+        )
+    return name
+
+
+def diagnosis_solvers() -> list[str]:
+    """The qpsolvers backends the conflict diagnosis tries, in order (installed ones only)."""
+    found = [e.name for e in REGISTRY.values() if e.diagnosis and e.installed]
+    return found or available_solvers(reference=False)[-1:]
+
+
+def make_backend(name: str, qp: QP) -> Backend | None:
+    """A backend by name for problems shaped like ``qp`` (None for ``"reference"``)."""
+    entry = REGISTRY[check_solver(name)]
+    if entry.kind == "reference":
+        return None
+    if entry.factory is not None:
+        return entry.factory(qp)
+    return QpsolversBackend(name)

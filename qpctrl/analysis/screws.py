@@ -28,27 +28,25 @@ rest of qpctrl uses [v_p; ω] at a frame origin p (``LOCAL_WORLD_ALIGNED``); v_p
 (:func:`twist_at`), so J_c's columns are these twists moved to the loop frame, with the same rank.
 
 Tolerances: a rank or a null space drops the singular values below ``rtol`` · max(1, σ_max)
-(``rtol`` = :data:`RTOL` = 1e-9 by default, as :func:`qpctrl.analysis.rank`); with unit axes and
-lengths in metres that is a nanometre or a nanoradian. Screw systems are returned as orthonormal
+(``rtol`` = :data:`~qpctrl.linalg.RTOL` = 1e-9 by default, :func:`qpctrl.linalg.rank`); with unit
+axes and lengths in metres that is a nanometre or a nanoradian. The rank of a screw system given as
+k 6-vectors is ``rank(as_system(screws))``. Screw systems are returned as orthonormal
 bases (6×k arrays; k = 0 gives a 6×0 array).
 """
 
 from __future__ import annotations
 
 import math
-from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.analysis import closed_samples
-from qpctrl.analysis import mobility as _rank_mobility
+from qpctrl.kinematics import LoopChains, closed_configuration, loop_chains
+from qpctrl.linalg import RTOL, orth, threshold
 from qpctrl.models import Robot
-
-RTOL = 1e-9
+from qpctrl.records import NOT_JSON
 
 Vector = np.ndarray
 
@@ -139,17 +137,6 @@ class Screw:
     @property
     def is_twist(self) -> bool:
         return self.kind in ("rotation", "translation", "screw")
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-friendly: an infinite pitch is the string ``"inf"``."""
-        return {
-            "kind": self.kind,
-            "pitch": "inf" if math.isinf(self.pitch) else self.pitch,
-            "direction": list(self.direction),
-            "point": None if self.point is None else list(self.point),
-            "magnitude": self.magnitude,
-            "vector": list(self.vector),
-        }
 
     def line(self) -> tuple[np.ndarray, np.ndarray]:
         """(point, unit direction) of the axis; ValueError for an ∞-pitch screw."""
@@ -248,31 +235,10 @@ def as_system(screws: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
     return arr
 
 
-def _threshold(sv: np.ndarray, rtol: float) -> float:
-    return rtol * max(1.0, float(sv[0])) if sv.size else 0.0
-
-
-def rank(screws: np.ndarray | Sequence[Sequence[float]], rtol: float = RTOL) -> int:
-    """Dimension of the screw system spanned by the columns (its order: a k-system)."""
-    S = as_system(screws)
-    if S.shape[1] == 0:
-        return 0
-    sv = np.linalg.svd(S, compute_uv=False)
-    return int(np.sum(sv > _threshold(sv, rtol)))
-
-
-def _orth(M: np.ndarray, rtol: float) -> np.ndarray:
-    """Orthonormal basis of the column space of any matrix."""
-    if M.shape[1] == 0:
-        return np.zeros((M.shape[0], 0))
-    U, sv, _ = np.linalg.svd(M, full_matrices=False)
-    return np.asarray(U[:, : int(np.sum(sv > _threshold(sv, rtol)))])
-
-
 def span(*systems: np.ndarray, rtol: float = RTOL) -> np.ndarray:
     """Orthonormal basis of the sum of screw systems (⊕ of eq. 27-28 of 001)."""
     S = np.hstack([as_system(s) for s in systems]) if systems else np.zeros((6, 0))
-    return _orth(S, rtol)
+    return orth(S, rtol)
 
 
 def reciprocal(screws: np.ndarray, rtol: float = RTOL) -> np.ndarray:
@@ -282,7 +248,7 @@ def reciprocal(screws: np.ndarray, rtol: float = RTOL) -> np.ndarray:
     if S.shape[1] == 0:
         return np.eye(6)
     U, sv, _ = np.linalg.svd(S, full_matrices=True)
-    r = int(np.sum(sv > _threshold(sv, rtol)))
+    r = int(np.sum(sv > threshold(sv, rtol)))
     return np.asarray(U[:, r:])
 
 
@@ -357,7 +323,7 @@ def principal_twists(system: np.ndarray, rtol: float = RTOL) -> PrincipalBasis:
     tol = rtol * max(1.0, float(sv[0]) if sv.size else 0.0)
     Ct = Vt[sv_full <= tol].T  # coefficients of the translations
     Cr = Vt[sv_full > tol].T  # complement: independent ω
-    trans = _orth(Bv @ Ct, rtol)
+    trans = orth(Bv @ Ct, rtol)
     translations = tuple(
         describe_twist(np.concatenate((trans[:, j], np.zeros(3)))) for j in range(trans.shape[1])
     )
@@ -459,50 +425,6 @@ def joint_twists(robot: Robot, q: np.ndarray, joints: Sequence[int] | None = Non
 
 
 @dataclass(frozen=True)
-class LoopChains:
-    """The joints (q indices) of the loop's two serial chains: ``a`` from the trunk to loop frame A
-    (the right arm of the NAO, the chain of eq. 4), ``b`` to loop frame B (the left arm, eq. 5), and
-    ``common`` the joints that move both (a trunk; none on the shipped robots)."""
-
-    a: tuple[int, ...]
-    b: tuple[int, ...]
-    common: tuple[int, ...]
-
-
-def loop_chains(robot: Robot) -> LoopChains:
-    """The two chains of ``robot.loop`` from pinocchio's supports of the loop frames' parent joints."""
-    model = robot.model
-    fa, fb = (robot.frame_id(n) for n in robot.loop_frames)
-
-    def support(fid: int) -> set[int]:
-        joint = model.frames[fid].parentJoint
-        return {int(model.joints[j].idx_q) for j in model.supports[joint] if j > 0}
-
-    sa, sb = support(fa), support(fb)
-    return LoopChains(tuple(sorted(sa - sb)), tuple(sorted(sb - sa)), tuple(sorted(sa & sb)))
-
-
-def closed_configuration(
-    robot: Robot, q: np.ndarray, tol: float = 1e-9
-) -> tuple[Robot, np.ndarray]:
-    """``(robot, q)`` if the loop closes at ``q`` (‖log₆(ᴮM_A)‖ ≤ ``tol``), else the robot with the
-    grasp re-taken at q and its ``q_grasp`` (for the passive-grasp model the grasp joints are then 0).
-
-    The screws of the arms do not depend on the grasp, but those of passive grasp joints do, so every
-    screw computation here is made on a closed configuration.
-    """
-    qv = robot.check_configuration(q)
-    data = robot.model.createData()
-    pin.framesForwardKinematics(robot.model, data, qv)
-    fa, fb = (robot.frame_id(n) for n in robot.loop_frames)
-    err = float(np.linalg.norm(pin.log6(data.oMf[fb].actInv(data.oMf[fa])).vector))
-    if err <= tol:
-        return robot, qv
-    held = robot.grasp(qv)
-    return held, held.q_grasp.copy()
-
-
-@dataclass(frozen=True)
 class ChainScrews:
     """The screw systems of the closed chain at one configuration (orthonormal bases, Plücker about O).
 
@@ -511,9 +433,13 @@ class ChainScrews:
     reciprocal wrench systems W_r, W_l (eq. 27, 31); ``W_c`` the constraint wrench system
     W^c = W_r ⊕ W_l (eq. 28, 32); ``T_obj`` the object's twist system, reciprocal to W^c (eq. 28).
     ``robot`` and ``q`` are the closed configuration they were computed at.
+
+    With a trunk (joints that move both chains, ``chains.common``), the chains' systems are those of
+    their own joints, and the object's twist system is T^c + (T^r ∩ T^l): the trunk's twists move the
+    whole closed chain, the object with it.
     """
 
-    robot: Robot
+    robot: Robot = field(metadata=NOT_JSON)
     q: np.ndarray
     chains: LoopChains
     twists: np.ndarray
@@ -551,283 +477,6 @@ def chain_screws(
         W_a=W_a,
         W_b=W_b,
         W_c=W_c,
-        T_obj=reciprocal(W_c, rtol),
+        T_obj=span(T[:, list(chains.common)], reciprocal(W_c, rtol), rtol=rtol),
         rtol=rtol,
-    )
-
-
-# -- mobility four ways (001 §4) -----------------------------------------------------------------------
-@dataclass(frozen=True)
-class CGKMobility:
-    """Chebychev-Grübler-Kutzbach, eq. (14-15) of 001: n = l − Σ_j c_j over the b independent loops,
-    c_j the loop's independent constraint equations (6 for a spatial loop, 3 for a planar one: the
-    robot's ``loop_rows``)."""
-
-    model: str
-    l: int  # noqa: E741  (the papers' symbol)
-    loops: int
-    constraints: tuple[int, ...]
-    mobility: int
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"method": "cgk", "model": self.model, "l": self.l, "loops": self.loops,
-                "constraints": list(self.constraints), "mobility": self.mobility}  # fmt: skip
-
-
-def mobility_cgk(robot: Robot) -> CGKMobility:
-    """n = l − Σ c_j (eq. 14): one loop of ``len(robot.loop_rows)`` constraints (10 − 6 = 4 for the
-    NAO, eq. 15). CGK counts, it does not look at the geometry: it is wrong for overconstrained loops."""
-    _ = robot.loop_frames  # an open chain has no loop: ValueError
-    c = (len(robot.loop_rows),)
-    return CGKMobility(robot.name, robot.nq, len(c), c, robot.nq - sum(c))
-
-
-@dataclass(frozen=True)
-class RankMobility:
-    """n = l − rank(J_c) (eq. 16-18 of 001), J_c at random closed configurations (the generic rank
-    is the largest seen): :func:`qpctrl.analysis.mobility`."""
-
-    model: str
-    l: int  # noqa: E741
-    generic_rank: int
-    ranks: tuple[int, ...]
-    mobility: int
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"method": "rank", "model": self.model, "l": self.l, "generic_rank": self.generic_rank,
-                "ranks": list(self.ranks), "mobility": self.mobility}  # fmt: skip
-
-
-def mobility_rank(robot: Robot, samples: int = 10, seed: int = 0) -> RankMobility:
-    """The rank method, by :func:`qpctrl.analysis.mobility`."""
-    rep = _rank_mobility(robot, samples=samples, seed=seed)
-    return RankMobility(rep.model, rep.l, rep.generic_rank, rep.ranks, rep.mobility)
-
-
-@dataclass(frozen=True)
-class GoguSample:
-    """Gogu's formula at one configuration: dim E_1, dim E_2, dim(E_1 ∩ E_2) and n (eq. 19)."""
-
-    dim_E: tuple[int, int]
-    dim_intersection: int
-    mobility: int
-
-
-def gogu_at(robot: Robot, q: np.ndarray, rtol: float = RTOL) -> GoguSample:
-    """Eq. (19) of 001 at ``q``: n = l − (dim E_1 + dim E_2) + dim(E_1 ∩ E_2).
-
-    E_i is the operational space of chain i: the span of its joint twists at q (its instantaneous
-    motions relative to the base). The closed loop's velocities are the pairs (q̇_1, q̇_2) with
-    J_1 q̇_1 = J_2 q̇_2, so n = l − dim(E_1 + E_2) and dim(E_1 + E_2) = dim E_1 + dim E_2 −
-    dim(E_1 ∩ E_2): eq. (19). The intersection is computed directly (:func:`intersection`), not
-    through J_c. 001 eq. (20-22) picks five coordinate directions per arm by hand; here E_1 ∩ E_2 is
-    the exact intersection at q (it is the object's twist system, seldom spanned by coordinate
-    directions).
-    """
-    robot, q = closed_configuration(robot, q)
-    chains = loop_chains(robot)
-    T = joint_twists(robot, q)
-    E1, E2 = T[:, list(chains.a)], T[:, list(chains.b)]
-    d1, d2 = rank(E1, rtol), rank(E2, rtol)
-    di = intersection(E1, E2, rtol).shape[1]
-    return GoguSample((d1, d2), di, robot.nq - (d1 + d2) + di)
-
-
-@dataclass(frozen=True)
-class GoguMobility:
-    """Gogu's method over random configurations: the generic mobility (smallest n seen) and each
-    sample's dim E_1, dim E_2, dim(E_1 ∩ E_2)."""
-
-    model: str
-    l: int  # noqa: E741
-    dim_E: tuple[int, int]
-    dim_intersection: int
-    mobility: int
-    samples: tuple[GoguSample, ...]
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"method": "gogu", "model": self.model, "l": self.l, "dim_E": list(self.dim_E),
-                "dim_intersection": self.dim_intersection, "mobility": self.mobility,
-                "per_sample": [s.mobility for s in self.samples]}  # fmt: skip
-
-
-def _sample_configurations(robot: Robot, samples: int, seed: int) -> list[tuple[Robot, np.ndarray]]:
-    return [(c.robot, c.robot.q_grasp.copy()) for c in closed_samples(robot, samples, seed)]
-
-
-def mobility_gogu(
-    robot: Robot, samples: int = 10, seed: int = 0, rtol: float = RTOL
-) -> GoguMobility:
-    """Gogu's method (eq. 19-23 of 001) at the random closed configurations of
-    :func:`qpctrl.analysis.closed_samples` (same seed, same configurations as the rank method)."""
-    per = tuple(gogu_at(r, q, rtol) for r, q in _sample_configurations(robot, samples, seed))
-    best = min(per, key=lambda s: s.mobility)
-    return GoguMobility(robot.name, robot.nq, best.dim_E, best.dim_intersection, best.mobility, per)
-
-
-@dataclass(frozen=True)
-class ScrewSample:
-    """Screw theory at one configuration (001 §4.4.1): the orders of T^r, T^l (twist systems), W_r,
-    W_l (their reciprocals), W^c and the object's twist system; ``object_dof`` = dim T_obj;
-    ``internal`` = the self-motions that leave the object still (l_i − dim T^i per chain, plus the
-    common trunk joints); ``mobility`` = object_dof + internal."""
-
-    dim_T: tuple[int, int]
-    dim_W: tuple[int, int]
-    dim_W_c: int
-    object_dof: int
-    internal: int
-    mobility: int
-
-
-def screw_at(robot: Robot, q: np.ndarray, rtol: float = RTOL) -> ScrewSample:
-    """eq. (27-32) of 001 at ``q``: W_i = reciprocal of T^i, W^c = W_r ⊕ W_l, T_obj = (W^c)^⊥."""
-    cs = chain_screws(robot, q, rtol)
-    dT = (cs.T_a.shape[1], cs.T_b.shape[1])
-    dof = cs.T_obj.shape[1]
-    ch = cs.chains
-    internal = (len(ch.a) - dT[0]) + (len(ch.b) - dT[1]) + len(ch.common)
-    return ScrewSample(
-        dT, (cs.W_a.shape[1], cs.W_b.shape[1]), cs.W_c.shape[1], dof, internal, dof + internal
-    )
-
-
-@dataclass(frozen=True)
-class ScrewMobility:
-    """Screw theory over random configurations: the generic object DOF (largest seen) and mobility
-    (smallest seen), with the orders of the screw systems at a generic sample."""
-
-    model: str
-    l: int  # noqa: E741
-    dim_T: tuple[int, int]
-    dim_W: tuple[int, int]
-    dim_W_c: int
-    object_dof: int
-    internal: int
-    mobility: int
-    samples: tuple[ScrewSample, ...]
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"method": "screw", "model": self.model, "l": self.l, "dim_T": list(self.dim_T),
-                "dim_W": list(self.dim_W), "dim_W_c": self.dim_W_c, "object_dof": self.object_dof,
-                "internal": self.internal, "mobility": self.mobility,
-                "per_sample": [[s.object_dof, s.mobility] for s in self.samples]}  # fmt: skip
-
-
-def mobility_screw(
-    robot: Robot, samples: int = 10, seed: int = 0, rtol: float = RTOL
-) -> ScrewMobility:
-    """Screw theory (eq. 24-32 of 001) at the configurations of :func:`mobility_gogu`."""
-    per = tuple(screw_at(r, q, rtol) for r, q in _sample_configurations(robot, samples, seed))
-    best = max(per, key=lambda s: (s.object_dof, -s.mobility))
-    return ScrewMobility(
-        robot.name, robot.nq, best.dim_T, best.dim_W, best.dim_W_c, best.object_dof, best.internal,
-        min(s.mobility for s in per), per,
-    )  # fmt: skip
-
-
-@dataclass(frozen=True)
-class Mobility:
-    """The four methods side by side (each has ``mobility``); ``agree`` when all four give one n."""
-
-    cgk: CGKMobility
-    rank: RankMobility
-    gogu: GoguMobility
-    screw: ScrewMobility
-
-    @property
-    def agree(self) -> bool:
-        return (
-            len({self.cgk.mobility, self.rank.mobility, self.gogu.mobility, self.screw.mobility})
-            == 1
-        )
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"cgk": self.cgk.to_dict(), "rank": self.rank.to_dict(), "gogu": self.gogu.to_dict(),
-                "screw": self.screw.to_dict(), "agree": self.agree}  # fmt: skip
-
-
-def mobility_all(robot: Robot, samples: int = 10, seed: int = 0, rtol: float = RTOL) -> Mobility:
-    """Mobility four ways (001 §4.1-4.4) on the same random closed configurations."""
-    return Mobility(
-        mobility_cgk(robot),
-        mobility_rank(robot, samples, seed),
-        mobility_gogu(robot, samples, seed, rtol),
-        mobility_screw(robot, samples, seed, rtol),
-    )
-
-
-# -- motion mode (001 §4.4.2) --------------------------------------------------------------------------
-@dataclass(frozen=True)
-class MotionMode:
-    """The object's motion mode at a configuration (001 §4.4.2).
-
-    ``mode``: ``"2T2R"``, ``"1T3R"``, …, from the principal screws of the object's twist system
-    (``twists``: translations, then rotations/screws); ``"general"`` when a principal screw has a
-    finite non-zero pitch. ``constraint_wrenches`` are ζ₀₁, ζ₀₂ when each chain's reciprocal system is
-    one pure force, and ``relation`` how their lines lie (``"parallel"`` gives 2T2R, ``"intersecting"``
-    1T3R, ``"skew"`` general; ``"n/a"`` when the chains do not each apply one force); ``centre`` the
-    intersection point (the centre of the three rotations of 1T3R) when they meet.
-    """
-
-    mode: str
-    dof: int
-    relation: str
-    twists: tuple[Screw, ...]
-    constraint_wrenches: tuple[Screw, ...]
-    centre: tuple[float, ...] | None = None
-    counts: dict[str, int] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "mode": self.mode,
-            "dof": self.dof,
-            "relation": self.relation,
-            "twists": [t.to_dict() for t in self.twists],
-            "constraint_wrenches": [w.to_dict() for w in self.constraint_wrenches],
-            "centre": None if self.centre is None else list(self.centre),
-            "counts": dict(self.counts),
-        }
-
-
-def motion_mode(
-    robot: Robot, q: np.ndarray | None = None, rtol: float = RTOL, tol: float = 1e-9
-) -> MotionMode:
-    """Motion mode of the held object at ``q`` (default: the grasp configuration).
-
-    Each 5-DOF NAO arm's reciprocal is a 1-system, the pure force ζ₀ᵢ along the line through its U-joint
-    centre (shoulder, axes 1-2) and S-joint centre (elbow, axes 3-4-5). Parallel forces → 2T2R,
-    intersecting → 1T3R (three rotations about the meeting point and the translation normal to their
-    plane), skew → general. ``tol`` (m, rad) decides parallel and intersecting lines.
-    """
-    qv = robot.q_grasp if q is None else robot.check_configuration(q)
-    cs = chain_screws(robot, qv, rtol)
-    basis = principal_twists(cs.T_obj, rtol)
-    wrenches: tuple[Screw, ...] = ()
-    relation, centre = "n/a", None
-    if cs.W_a.shape[1] == 1 and cs.W_b.shape[1] == 1:
-        wrenches = (describe_wrench(cs.W_a[:, 0], rtol), describe_wrench(cs.W_b[:, 0], rtol))
-        if all(w.kind == "force" for w in wrenches):
-            relation = line_relation(wrenches[0], wrenches[1], tol)
-            if relation == "intersecting":
-                centre = tuple(float(x) for x in line_intersection(*wrenches))
-    twists = basis.all
-    if centre is not None and basis.label == "1T3R":
-        # the three rotations of 1T3R are about the meeting point: take those representatives
-        c = np.array(centre)
-        moved = []
-        for t in twists:
-            about = rotation(t.direction, c) if t.kind == "rotation" else None
-            inside = about is not None and np.linalg.norm(cs.W_c.T @ about) <= 1e3 * rtol
-            moved.append(describe_twist(about, rtol) if inside and about is not None else t)
-        twists = tuple(moved)
-    counts = Counter(s.kind for s in twists)
-    return MotionMode(
-        mode=basis.label,
-        dof=cs.T_obj.shape[1],
-        relation=relation,
-        twists=twists,
-        constraint_wrenches=wrenches,
-        centre=centre,
-        counts=dict(counts),
     )

@@ -2,57 +2,32 @@
 
 :func:`analyze` gathers 001's analysis of a robot at one configuration into a JSON-serialisable dict:
 the mobility four ways (§4.1-4.4), the object's motion mode (§4.4.2), the limb, constraint and
-actuation singularity checks (§5) with the NAO's singular loci derived in its own joint convention,
-and the table of every actuation scheme (§5.2.2) with its counts. :func:`format_report` turns that
-dict into text.
+actuation singularity checks (§5), the singular loci and scheme conditions the robot's model
+declares (``robot.facts``: the NAO's, derived in its own joint convention), and the table of every
+actuation scheme (§5.2.2) with its counts when there are not too many. :func:`format_report` turns
+that dict into text.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from math import comb
 from typing import Any
 
 import numpy as np
 
+from qpctrl.linalg import RTOL
 from qpctrl.models import Robot
-from qpctrl.screws import RTOL, chain_screws, mobility_all, motion_mode
-from qpctrl.singularities import (
-    actuation_schemes,
-    nao_1237_conditions,
-    nao_constraint_locus,
-    nao_limb_loci,
-    scheme_indices,
-    singularities,
-)
+from qpctrl.records import to_jsonable
+
+from .loci import constraint_loci, limb_loci, scheme_conditions
+from .mobility_methods import mobility, motion_mode
+from .schemes import actuation_schemes, scheme_count
+from .screws import chain_screws
+from .singularity import singularities
 
 #: largest number of schemes the table enumerates (C(nq, n_a)); beyond it the table is skipped
 MAX_SCHEMES = 5000
-#: the scheme of 000 §3.3, checked by default on the NAO
-NAO_SCHEME = (1, 2, 3, 7)
-
-
-def jsonable(value: Any) -> Any:
-    """``value`` with numpy scalars and arrays as Python numbers and lists, tuples as lists, and
-    non-finite floats as the strings ``"inf"``, ``"-inf"``, ``"nan"`` (so ``json.dumps`` accepts it
-    without ``allow_nan``)."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return [jsonable(v) for v in value.tolist()]
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        v = float(value)
-        if math.isfinite(v):
-            return v
-        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
-    return value
 
 
 def analyze(
@@ -63,6 +38,7 @@ def analyze(
     seed: int = 0,
     rtol: float = RTOL,
     table: bool = True,
+    max_schemes: int = MAX_SCHEMES,
 ) -> dict[str, Any]:
     """The analysis of ``robot`` at ``q`` (default: its grasp configuration; where the loop does not
     close at q the grasp is re-taken there) as a JSON-serialisable dict.
@@ -71,21 +47,23 @@ def analyze(
     ``settings``; ``mobility`` (``cgk``, ``rank``, ``gogu``, ``screw``, ``agree``; the sampled
     methods use ``samples`` random closed configurations from ``seed``); ``motion_mode``;
     ``singularities`` (``limb`` per chain, ``constraint``, ``actuation`` for ``scheme``: joint names,
-    1-based numbers or "q7"; by default [q1 q2 q3 q7] on ``nao_t14``, none elsewhere); ``loci`` (the
-    NAO's limb and constraint singular sets, derived; ``nao_t14`` only); ``scheme_conditions`` (the
-    signed distances of :func:`~qpctrl.singularities.nao_1237_conditions` when the scheme is
-    [q1 q2 q3 q7] on ``nao_t14``); ``schemes`` (every actuation scheme classified, with ``counts``;
-    None when ``table`` is False or there are more than :data:`MAX_SCHEMES`).
+    1-based numbers or "q7"; by default the scheme the model declares, ``robot.facts``, none for a
+    URDF robot); ``loci`` (the singular sets the model declares, each verified on the model; None
+    without); ``scheme_conditions`` (the model's singularity conditions of the scheme, if it declares
+    them); ``schemes`` (every actuation scheme classified, with ``counts``; None when ``table`` is
+    False or there are more than ``max_schemes``: ``scheme_count`` says how many, and ``--scheme``
+    checks one).
     """
     q0 = robot.q_grasp if q is None else robot.check_configuration(q)
     cs = chain_screws(robot, q0, rtol)
     held, qc = cs.robot, cs.q
-    nao = robot.name == "nao_t14"
-    if scheme is None and nao:
-        scheme = NAO_SCHEME
-    act = None if scheme is None else scheme_indices(held, scheme)
+    facts = robot.facts
+    if scheme is None and facts.default_scheme is not None:
+        scheme = facts.default_scheme
+    act = None if scheme is None else held.joint_indices(scheme, "scheme")
     sing = singularities(held, qc, None if act is None else [i + 1 for i in act], rtol)
     mode = motion_mode(held, qc, rtol)
+    count = scheme_count(robot)
     out: dict[str, Any] = {
         "model": robot.name,
         "joint_names": held.joint_names,
@@ -95,25 +73,27 @@ def analyze(
             np.all(qc >= held.lower - 1e-12) and np.all(qc <= held.upper + 1e-12)
         ),
         "settings": {"samples": samples, "seed": seed, "rtol": rtol},
-        "mobility": mobility_all(robot, samples, seed, rtol).to_dict(),
-        "motion_mode": mode.to_dict(),
-        "singularities": sing.to_dict(),
+        "mobility": mobility(robot, samples, seed, rtol),
+        "motion_mode": mode,
+        "singularities": sing,
         "loci": None,
         "scheme": None if act is None else [i + 1 for i in act],
         "scheme_conditions": None,
+        "scheme_count": count,
+        "n_actuated": robot.nq - len(robot.loop_rows),
         "schemes": None,
     }
-    if nao:
-        out["loci"] = {
-            "limb": [x.to_dict() for x in nao_limb_loci(held)],
-            "constraint": nao_constraint_locus(held),
-        }
-        if act == tuple(i - 1 for i in NAO_SCHEME):
-            out["scheme_conditions"] = nao_1237_conditions(held, qc)
-    n_act = robot.nq - len(robot.loop_rows)
-    if table and 0 <= n_act <= robot.nq and comb(robot.nq, n_act) <= MAX_SCHEMES:
-        out["schemes"] = actuation_schemes(robot, samples, seed, rtol=rtol).to_dict()
-    return dict(jsonable(out))
+    if facts.limb_loci:
+        loci = limb_loci(held)
+        out["loci"] = {"limb": loci, "constraint": constraint_loci(held, loci)}
+    if act is not None:
+        out["scheme_conditions"] = scheme_conditions(held, qc, [i + 1 for i in act])
+    out["schemes_skipped"] = (
+        None if not table or count <= max_schemes else f"{count} schemes, more than {max_schemes}"
+    )
+    if table and 0 < count <= max_schemes:
+        out["schemes"] = actuation_schemes(robot, samples, seed, rtol=rtol)
+    return dict(to_jsonable(out))
 
 
 def _f(x: Any, digits: int = 3) -> str:
@@ -129,6 +109,11 @@ def _screw_line(s: dict[str, Any]) -> str:
     p = ", ".join(f"{v:+.3f}" for v in s["point"])
     pitch = "" if s["pitch"] == 0 else f", pitch {_f(s['pitch'])} m"
     return f"{s['kind']:<11} about ({d}) through ({p}){pitch}"
+
+
+def label(joints: Sequence[int]) -> str:
+    """The papers' "[q1 q2 q3 q7]" for 1-based joint numbers."""
+    return "[" + " ".join(f"q{j}" for j in joints) + "]"
 
 
 def _check_line(name: str, c: dict[str, Any]) -> str:
@@ -184,22 +169,27 @@ def format_report(d: dict[str, Any]) -> str:
             add(f"  {'':<34} undriven: {_screw_line(t)}")
     if d["scheme_conditions"]:
         c = d["scheme_conditions"]
-        add(
-            "  [q1 q2 q3 q7] singular iff B ∈ Π45 or A ∈ plane(s6, B): signed distances "
-            f"{_f(c['B_in_Pi45'])} m, {_f(c['A_in_plane_s6_B'])} m"
-        )
+        add(f"  {'':<34} the model's conditions of {label(d['scheme'])} (signed distances, m; "
+            "singular where one is 0):")  # fmt: skip
+        add(f"  {'':<34} " + ", ".join(f"{k} {_f(v)}" for k, v in c.items()))
     if d["loci"]:
-        add("\nNAO singular loci (robot's joint convention; any value of the other joints):")
+        add("\nSingular loci the model declares (robot's joint convention; any value of the other "
+            "joints; measure on the locus):")  # fmt: skip
         for x in d["loci"]["limb"]:
             where = "inside" if x["inside_limits"] else f"outside by {x['margin_deg']:.2f}°"
+            ok = "" if x["verified"] else "  NOT VERIFIED on the model"
             add(f"  limb        {x['joint']:<14} = {x['value_deg']:+8.2f}° (θ {x['theta_deg']:+8.2f}°)"
                 f"  {where} [{math.degrees(x['lower']):+.1f}°, {math.degrees(x['upper']):+.1f}°]"
-                f"  {x['condition']}")  # fmt: skip
-        c = d["loci"]["constraint"]
-        add(f"  constraint  RShoulderRoll = {c['RShoulderRoll_deg'][0]:+.2f}° and LShoulderRoll = "
-            f"{c['LShoulderRoll_deg'][0]:+.2f}°  "
-            f"{'inside' if c['inside_limits'] else 'outside'} the limits  ({c['condition']})")  # fmt: skip
+                f"  measure {_f(x['measure'])}  {x['condition']} ({x['source']}){ok}")  # fmt: skip
+        for c in d["loci"]["constraint"]:
+            on = " and ".join(f"{j} = {c['values_deg'][j][0]:+.2f}°" for j in c["joints"])
+            add(f"  constraint  {on}  {'inside' if c['inside_limits'] else 'outside'} the limits"
+                f"  ({c['condition']})")  # fmt: skip
     t = d["schemes"]
+    if t is None and d["schemes_skipped"]:
+        add(f"\nActuation schemes (001 §5.2.2): {d['scheme_count']} choices of {d['n_actuated']} "
+            f"actuated joints, more than the table enumerates; check one with --scheme "
+            "(e.g. --scheme 1,2,3,...), or use qpctrl.analysis.actuation_scheme")  # fmt: skip
     if t is not None:
         cnt = t["counts"]
         add(f"\nActuation schemes (001 §5.2.2): {cnt['total']} choices of {t['n_actuated']} actuated "

@@ -1,0 +1,234 @@
+"""The QP of one control step assembled from its tasks and constraints, by one priority rule.
+
+    min  Σ_soft w_k ‖J_k q̇ − v*_k‖² + Σ_soft rows w_j s_j² + (λ + μ) ‖q̇‖²
+    s.t. J_k q̇ = v*_k                         hard equalities: constraints first, then tasks
+         l_j ≤ C_j q̇ (+ s_j) ≤ u_j            inequality rows (s_j: the slack of a soft row)
+         lb ≤ q̇ ≤ ub                          boxes (joint position limits, velocity bounds)
+
+Every task and every equality or row constraint is hard or soft by the same rule
+(:mod:`qpctrl.priority`): a hard one is a constraint of the QP, a soft one a weighted cost. Boxes are
+always hard. Soft rows are stacked in ``Js``, weighted by √w (the damping as √λ I rows); μ is the soft
+tasks' Levenberg-Marquardt term. An :class:`Assembly` is made once per structure (priorities,
+weights, solver) and refilled in place every step: no allocation in :meth:`Assembly.fill` and
+:meth:`Assembly.cost`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from qpctrl.constraints import Constraint, LoopClosure
+from qpctrl.kinematics import ClosedChain
+from qpctrl.models import Robot
+from qpctrl.tasks import Task
+
+from .qp import QP
+from .result import StepRecord
+
+Term = Task | Constraint
+#: a term's rows in the QP: (term, J, v) for a task or an equality, (c, C, lower, upper) for rows
+Fill = tuple[Callable[..., None], tuple[Any, ...]]
+
+
+class Assembly:
+    """The QP of ``tasks`` and ``constraints`` for one structure, and how to fill it.
+
+    Attributes: ``qp`` (its arrays), ``record`` (the :class:`StepRecord` results read), the lists of
+    hard and soft rows (``hard``, ``soft``: (term, J, v)), ``equalities`` (the hard equality
+    constraints, whose rows come first in A), ``closure`` (the first :class:`LoopClosure`, if any).
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        tasks: Sequence[Task],
+        constraints: Sequence[Constraint],
+        damping: float,
+        chain: ClosedChain,
+        chain_columns: dict[str, np.ndarray],
+        previous: Assembly | None = None,
+    ) -> None:
+        nq = robot.nq
+        self.nq = nq
+        eq_hard = [c for c in constraints if c.kind == "equality" and c.hard]
+        eq_soft = [c for c in constraints if c.kind == "equality" and not c.hard]
+        t_hard = [t for t in tasks if t.hard and not t.secondary]
+        t_soft = [t for t in tasks if not t.hard or t.secondary]
+        in_hard = [c for c in constraints if c.kind == "rows" and c.hard]
+        in_soft = [c for c in constraints if c.kind == "rows" and not c.hard]
+        self.boxes = [c for c in constraints if c.kind == "box"]
+        self.equalities = eq_hard
+        self.closure = next((c for c in constraints if isinstance(c, LoopClosure)), None)
+        n_slack = sum(c.dim for c in in_soft)
+        n = nq + n_slack
+        n_eq = sum(c.dim for c in eq_hard) + sum(t.dim for t in t_hard)
+        n_in = sum(c.dim for c in in_hard) + n_slack
+        n_damp = nq if damping > 0.0 else 0
+        n_soft = sum(t.dim for t in t_soft) + sum(c.dim for c in eq_soft) + n_slack + n_damp
+        # every task's error and every constraint's own error in one buffer (a step copies it once);
+        # the closure error always has six entries there (computed from the chain without a closure)
+        error_terms: list[tuple[str, Term, int]] = [(t.name, t, t.dim) for t in tasks]
+        error_terms += [(c.name, c, c.error_dim) for c in constraints if c.error_dim]
+        n_errors = sum(size for _, _, size in error_terms) + (6 if self.closure is None else 0)
+        extra = {"Js": (n_soft, n), "vs": (n_soft,), "errors": (n_errors,)}
+        qp = QP(n, n_eq, n_in, extra=extra)
+        self.qp = qp
+        self.Js = qp.view("Js")
+        self.vs = qp.view("vs")
+        errors = qp.view("errors")
+        self.errors = errors
+        task_slices: dict[str, slice] = {}
+        start = 0
+        closure_slice = slice(n_errors - 6, n_errors)
+        for name, term, size in error_terms:
+            sl = slice(start, start + size)
+            old = term.error if isinstance(term, Constraint) else term._error
+            errors[sl] = old
+            if isinstance(term, Task):
+                term._error = errors[sl]
+                task_slices[name] = sl
+            else:
+                term.error = errors[sl]
+                if term is self.closure:
+                    closure_slice = sl
+            start += size
+        self.closure_error = errors[closure_slice]
+        if self.closure is None and previous is not None:
+            self.closure_error[:] = previous.closure_error
+        self.sw = np.ones(n_soft)  # √weights
+        self.hard: list[tuple[Term, np.ndarray, np.ndarray]] = []
+        self.soft: list[tuple[Term, np.ndarray, np.ndarray]] = []
+        fills: list[Fill] = []
+        r = 0
+        hard_rows: list[int] = []
+        closure_rows: tuple[str, slice] = ("rows", slice(0, 0))
+        for c in eq_hard:
+            J, b = qp.A[r : r + c.dim, :nq], qp.b[r : r + c.dim]
+            self.hard.append((c, J, b))
+            if c is self.closure:
+                closure_rows = ("rows", slice(n_in + r, n_in + r + c.dim))
+            r += c.dim
+        for t in t_hard:
+            J, b = qp.A[r : r + t.dim, :nq], qp.b[r : r + t.dim]
+            self.hard.append((t, J, b))
+            hard_rows += range(n_in + r, n_in + r + t.dim)
+            r += t.dim
+        s = 0
+        soft_rows: list[int] = []
+        for t in t_soft:
+            self.soft.append((t, self.Js[s : s + t.dim, :nq], self.vs[s : s + t.dim]))
+            self.sw[s : s + t.dim] = np.sqrt(t.row_weights())
+            if not t.secondary:
+                soft_rows += range(s, s + t.dim)
+            s += t.dim
+        for c in eq_soft:
+            self.soft.append((c, self.Js[s : s + c.dim, :nq], self.vs[s : s + c.dim]))
+            self.sw[s : s + c.dim] = np.sqrt(c.row_weights())
+            if c is self.closure:
+                closure_rows = ("Js", slice(s, s + c.dim))
+            s += c.dim
+        k = nq  # the slack variables' columns
+        for c in in_soft:
+            for j in range(c.dim):
+                self.Js[s + j, k + j] = 1.0
+            self.sw[s : s + c.dim] = np.sqrt(c.row_weights())
+            s += c.dim
+            k += c.dim
+        if n_damp:
+            self.Js[s:, :nq] = np.eye(nq)
+            self.sw[s:] = np.sqrt(damping)
+        for term, J, v in self.hard + self.soft:
+            if isinstance(term, Task):
+                fills.append((term.fill, (J, v)))
+            else:
+                fills.append((term.rows, (J, v, v)))
+        self.rows: list[tuple[Constraint, np.ndarray, np.ndarray, np.ndarray]] = []
+        row_slices: dict[str, slice] = {}
+        i = 0
+        k = nq
+        for c in in_hard + in_soft:
+            C = qp.C[i : i + c.dim, :nq]
+            self.rows.append((c, C, qp.l[i : i + c.dim], qp.u[i : i + c.dim]))
+            fills.append((c.rows, self.rows[-1][1:]))
+            row_slices[c.name] = slice(i, i + c.dim)
+            if not c.hard:
+                for j in range(c.dim):
+                    qp.C[i + j, k + j] = 1.0
+                k += c.dim
+            i += c.dim
+        self._fills = fills
+        # Levenberg-Marquardt terms μ = lm_damping · eᵀ W e of the soft tasks that ask for one
+        self.lm_terms = [
+            (t, t.lm_damping * t.row_weights())
+            for t in t_soft
+            if not t.secondary and t.lm_damping > 0.0
+        ]
+        self._H_diagonal = qp.H.reshape(-1)[:: n + 1][:nq]  # a view: H's diagonal (the joints')
+        self._neg_sw = -self.sw
+        # √w repeated along each row: a same-shape product (broadcasting a column costs 3× here)
+        self._sw_rows = np.repeat(self.sw[:, None], n, axis=1)
+        self._Jw = np.zeros_like(self.Js)
+        self._vw = np.zeros_like(self.vs)
+        # the boxes: constant ones once, the others every step (fused where they can be)
+        self.lb, self.ub = qp.lb[:nq], qp.ub[:nq]
+        qp.lb[nq:] = -np.inf
+        qp.ub[nq:] = np.inf
+        self.base_lb = np.full(nq, -np.inf)
+        self.base_ub = np.full(nq, np.inf)
+        for c in self.boxes:
+            if c.constant:
+                c.bounds(chain, 1.0, self.base_lb, self.base_ub)
+        self.dynamic_boxes = [c for c in self.boxes if not c.constant]
+        self.record = StepRecord(
+            qp=qp,
+            nq=nq,
+            joint_names=tuple(robot.joint_names),
+            lower=robot.lower,
+            upper=robot.upper,
+            velocity_limit=robot.velocity_limit,
+            task_rows=(np.array(hard_rows, dtype=int), np.array(soft_rows, dtype=int)),
+            closure_rows=closure_rows,
+            errors=task_slices,
+            closure=closure_slice,
+            row_slices=row_slices,
+            chain_columns=chain_columns,
+        )
+
+    def fill(self, chain: ClosedChain, dt: float, inside: bool) -> None:
+        """Every term's rows and the velocity box, from the updated chain (``inside``: the last q
+        was inside its limits, so the bounds cannot cross)."""
+        for fill, args in self._fills:
+            fill(chain, dt, *args)
+        boxes = self.dynamic_boxes
+        lb, ub = self.lb, self.ub
+        if boxes:
+            boxes[0].bounds_from(chain, dt, self.base_lb, self.base_ub, lb, ub)
+            for c in boxes[1:]:
+                c.bounds(chain, dt, lb, ub)
+        else:
+            lb[:] = self.base_lb
+            ub[:] = self.base_ub
+        if not inside and (crossed := lb > ub).any():
+            # q outside its range faster than the velocity bound can bring it back
+            value = np.where(lb < 0.0, lb, ub)
+            lb[crossed] = value[crossed]
+            ub[crossed] = value[crossed]
+
+    def cost(self) -> None:
+        """H = Σ w Jᵀ J + (λ + μ) I and f = −Σ w Jᵀ v* from the soft rows (λ I as √λ I rows; μ the
+        tasks' Levenberg-Marquardt damping)."""
+        qp = self.qp
+        np.multiply(self.Js, self._sw_rows, out=self._Jw)
+        np.multiply(self.vs, self._neg_sw, out=self._vw)
+        JwT = self._Jw.T
+        JwT.dot(self._Jw, out=qp.H)  # ndarray methods skip numpy's dispatch layer: faster here
+        JwT.dot(self._vw, out=qp.f)
+        if self.lm_terms:  # + μ I, μ = Σ lm_damping · eᵀ W e (errors from this step's fill)
+            mu = 0.0
+            for task, lm_weight in self.lm_terms:
+                e = task._error
+                mu += float((e * e).dot(lm_weight))
+            self._H_diagonal += mu

@@ -1,0 +1,442 @@
+"""The QP controller: one kinematics pass, one QP in q̇ of the whole closed chain, one integration.
+
+    min  Σ_soft w_k ‖J_k q̇ − v*_k‖² + λ ‖q̇‖²                 (tasks, secondary objective Z, damping)
+    s.t. J_c q̇ = −(k_c / dt) e_c                              (loop closure, V_rel = 0 + correction)
+         J_k q̇ = v*_k                                         (hard tasks)
+         k (q_min − q)/dt ≤ q̇ ≤ k (q_max − q)/dt,  |q̇| ≤ q̇_max  (joint limits, velocity bounds)
+         l ≤ C q̇ ≤ u                                          (link half-spaces)
+
+then q ← q + q̇ dt. Every task and constraint is hard or soft by one rule
+(:mod:`qpctrl.control.assembly`); solver ``"reference"`` is the pseudoinverse law of 000 eq. (33)-(34)
+instead of the QP. See :class:`Controller`.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import time
+from collections.abc import Sequence
+from typing import Literal, TextIO
+
+import numpy as np
+
+from qpctrl.checks import check_nonnegative, check_positive
+from qpctrl.constraints import Constraint, JointPositionLimits, LoopClosure, VelocityLimits
+from qpctrl.errors import InfeasibleError, SolverError
+from qpctrl.kinematics import ClosedChain, loop_chains
+from qpctrl.models import Robot
+from qpctrl.priority import Prioritised
+from qpctrl.tasks import Task
+
+from .assembly import Assembly
+from .conflicts import conflicts, diagnose
+from .projection import Projection
+from .reference import reference_law
+from .result import ACTIVE_TOL, StepResult
+from .solvers import Backend, Solution, check_solver, make_backend
+
+OnConflict = Literal["raise", "soften"]
+
+
+class Controller:
+    """The QP whole-arm controller of a closed chain.
+
+    Args:
+        robot: a robot holding the object (``robot.loop`` set).
+        tasks: the tasks (see :mod:`qpctrl.tasks`); names must be unique.
+        constraints: defaults to loop closure, joint position limits and velocity bounds.
+        solver: a name of :func:`qpctrl.control.available_solvers` (``"reference"``: eq. 33-34).
+        dt: control period (s).
+        damping: λ of the regularisation λ‖q̇‖² (keeps H positive definite).
+        on_conflict: ``"raise"`` (default) raises :class:`~qpctrl.errors.InfeasibleError` naming the
+            hard tasks and limits in conflict; ``"soften"`` turns the conflicting hard tasks soft (with
+            weight ``soften_weight``) for that step and reports them in ``result.softened``.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        tasks: Sequence[Task],
+        constraints: Sequence[Constraint] | None = None,
+        solver: str = "daqp-direct",
+        dt: float = 0.01,
+        damping: float = 1e-6,
+        on_conflict: OnConflict = "raise",
+        soften_weight: float = 1e3,
+    ) -> None:
+        self.robot = robot
+        self.chain = ClosedChain(robot)
+        self.tasks = list(tasks)
+        self.constraints = (
+            list(constraints)
+            if constraints is not None
+            else [LoopClosure(robot), JointPositionLimits(robot), VelocityLimits(robot)]
+        )
+        for task in self.tasks:
+            if not isinstance(task, Task):
+                raise ValueError(
+                    f"tasks: expected Task objects, got {type(task).__name__} {task!r}"
+                )
+        for c in self.constraints:
+            if not isinstance(c, Constraint):
+                raise ValueError(
+                    f"constraints: expected Constraint objects, got {type(c).__name__} {c!r}"
+                )
+        names = [t.name for t in self.tasks] + [c.name for c in self.constraints]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"tasks/constraints: names must be unique, repeated: {dup}")
+        self.dt = check_positive(dt, "dt")
+        self.damping = check_nonnegative(damping, "damping")
+        if on_conflict not in ("raise", "soften"):
+            raise ValueError(f"on_conflict: expected 'raise' or 'soften', got {on_conflict!r}")
+        self.on_conflict: OnConflict = on_conflict
+        self.soften_weight = check_positive(soften_weight, "soften_weight")
+        self.closure = next((c for c in self.constraints if isinstance(c, LoopClosure)), None)
+        self.position_limits = next(
+            (c for c in self.constraints if isinstance(c, JointPositionLimits)), None
+        )
+        # the constraints that take part in the step beyond their rows (the closure: drift model,
+        # projection of fast steps, drift record), so the step calls no empty hook
+        self._solved_hooks = [c for c in self.constraints if _overrides(c, "after_solve")]
+        self._projected = [c for c in self.constraints if _overrides(c, "needs_projection")]
+        self._step_hooks = [c for c in self.constraints if _overrides(c, "after_step")]
+        n = robot.nq
+        self._q = np.zeros(n)
+        self._lower = robot.lower
+        self._upper = robot.upper
+        self._names = robot.joint_names
+        chains = loop_chains(robot)
+        self._chain_columns = {
+            "a": np.array(chains.a, dtype=int),
+            "b": np.array(chains.b, dtype=int),
+        }
+        self._layout_key: int | None = None
+        self._solver_revision = 0
+        self._last_q: np.ndarray | None = None
+        self._inside = False  # the last q produced was inside its limits: the bounds cannot cross
+        self.assembly: Assembly | None = None
+        self.last: StepResult | None = None
+        self.solver_name = ""
+        self.set_solver(solver)
+
+    # -- structure --------------------------------------------------------------------------------
+    def set_solver(self, solver: str) -> None:
+        """Switch backend (a name of :func:`qpctrl.control.available_solvers`)."""
+        self.solver_name = check_solver(solver)
+        self._solver_revision += 1
+        self._layout_key = None
+
+    def task(self, name: str) -> Task:
+        for task in self.tasks:
+            if task.name == name:
+                return task
+        raise KeyError(f"unknown task {name!r}; tasks: {', '.join(t.name for t in self.tasks)}")
+
+    def _layout(self) -> None:
+        """The QP's layout for the current priorities, weights and solver (see
+        :class:`~qpctrl.control.assembly.Assembly`)."""
+        self.assembly = a = Assembly(
+            self.robot,
+            self.tasks,
+            self.constraints,
+            self.damping,
+            self.chain,
+            self._chain_columns,
+            self.assembly,
+        )
+        self.qp = a.qp
+        self.backend: Backend | None = make_backend(self.solver_name, a.qp)
+        self._limited = self.position_limits is not None and self.backend is not None
+        self._projections: dict[int, Projection] = {}  # built at the first fast step
+        self._layout_key = Prioritised.revision * 1000003 + self._solver_revision
+
+    # -- the control step -------------------------------------------------------------------------
+    def step(self, q: np.ndarray, dt: float | None = None) -> StepResult:
+        """One control step from ``q``; returns a :class:`StepResult` whose ``q`` is the next configuration."""
+        t0 = time.perf_counter()
+        if q is not self._last_q:  # a q this controller produced is known to be valid
+            self._inside = False
+            q = np.asarray(q, dtype=float)
+            if q.shape != self._q.shape or not np.isfinite(q).all():
+                self.robot.check_configuration(q)  # raises with the field named
+        if dt is None:
+            dt = self.dt
+        elif not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt: expected a finite number > 0 (s), got {dt!r}")
+        if self._layout_key != Prioritised.revision * 1000003 + self._solver_revision:
+            self._layout()
+        assembly = self.assembly
+        assert assembly is not None
+        chain = self.chain
+        chain.update_unchecked(q)
+        assembly.fill(chain, dt, self._inside)
+        if assembly.closure is None:
+            chain.closure_error_fast(assembly.closure_error)
+        softened: tuple[str, ...] = ()
+        backend = self.backend
+        if backend is None:
+            qdot, sol = self._reference(dt)
+        else:
+            assembly.cost()
+            sol = backend.solve(assembly.qp)
+            if not sol.found:  # name the conflict, or soften (on_conflict)
+                sol, softened = self._handle_failure(sol, dt)
+            assert sol.x is not None
+            if self._solved_hooks and self._after_solve(
+                sol.x if assembly.nq == assembly.qp.n else sol.x[: assembly.nq], dt
+            ):
+                iterations = sol.iterations
+                sol, softened = self._solve(dt, softened)
+                sol.iterations += iterations
+            assembly = self.assembly  # softening re-lays the QP out
+            assert assembly is not None and sol.x is not None
+            x = sol.x if assembly.nq == assembly.qp.n else sol.x[: assembly.nq]
+            qdot = np.maximum(x, assembly.lb)  # solver tolerance only: the bounds hold exactly
+            np.minimum(qdot, assembly.ub, out=qdot)
+        speed2 = qdot.dot(qdot)  # ‖q̇‖²: NaN or inf for a NaN or inf q̇ (np.errstate costs 2 µs)
+        if not math.isfinite(speed2):  # a NaN or inf q̇ never leaves the controller
+            raise SolverError(
+                f"solver {self.solver_name} returned a q̇ that is not finite (NaN, inf or beyond "
+                f"1e150 rad/s): {qdot}",
+                self.solver_name,
+                sol.status,
+            )
+        if backend is not None:
+            for c in self._projected:
+                if c.needs_projection(speed2, dt):  # check the constraint the step leaves, close it
+                    projection = self._projections.get(id(c))
+                    if projection is None:
+                        projection = Projection(assembly, c, self.solver_name)
+                        self._projections[id(c)] = projection
+                    qdot, projected = projection.project(chain, assembly.qp, q, qdot, dt)
+                    sol.iterations += projected
+        q_next = qdot * dt
+        q_next += q
+        if self._limited and self._inside:
+            # q was inside and q̇ within k (limits − q)/dt: only rounding can cross a limit
+            np.minimum(q_next, self._upper, out=q_next)
+            np.maximum(q_next, self._lower, out=q_next)
+            inside = True
+        else:
+            margins = np.minimum(q_next - self._lower, self._upper - q_next)
+            if self._limited and margins.min() < 0.0:
+                # q started outside: never step further outside, move back as the bounds allow
+                np.clip(q_next, np.minimum(self._lower, q), np.maximum(self._upper, q), out=q_next)
+                margins = np.minimum(q_next - self._lower, self._upper - q_next)
+            inside = bool(margins.min() >= 0.0)
+        for c in self._step_hooks:
+            c.after_step(chain, qdot, dt, q_next)
+        self._last_q = q_next
+        self._inside = inside
+        res = StepResult()
+        res._record = assembly.record
+        res.q = q_next
+        res.qdot = qdot
+        res.status = sol.status if not softened else f"softened: {', '.join(softened)}"
+        res.softened = softened
+        res.solver = self.solver_name
+        res.implementation = "python"
+        res.iterations = sol.iterations
+        res.solve_time = sol.solve_time
+        res._arena = assembly.qp.arena.copy()
+        res.step_time = time.perf_counter() - t0
+        self.last = res
+        return res
+
+    def _after_solve(self, qdot: np.ndarray, dt: float) -> bool:
+        """The constraints' look at the solution; True when one rewrote its rows (solve again)."""
+        again = False
+        for c in self._solved_hooks:
+            again |= c.after_solve(self.chain, qdot, dt)
+        return again
+
+    def run(self, q: np.ndarray, steps: int) -> list[StepResult]:
+        """``steps`` steps from q with fixed targets (a convenience for tests and scripts)."""
+        out = []
+        for _ in range(steps):
+            res = self.step(q)
+            out.append(res)
+            q = res.q
+        return out
+
+    # -- the reference law and failures -----------------------------------------------------------
+    def _reference(self, dt: float) -> tuple[np.ndarray, Solution]:
+        """000 eq. (33)-(34): the tasks' rows over the equality constraints' rows (the loop closure),
+        Z the secondary tasks' v*; inequalities ignored, as in the paper."""
+        start = time.perf_counter()
+        assembly = self.assembly
+        assert assembly is not None
+        rows, rhs, con_rows, con_rhs = [], [], [], []
+        Z = np.zeros(assembly.nq)
+        for term, J, v in assembly.hard + assembly.soft:
+            if isinstance(term, Constraint):
+                con_rows.append(J)
+                con_rhs.append(v)
+            elif term.secondary:
+                Z += v
+            else:
+                rows.append(J)
+                rhs.append(v)
+        rows += con_rows
+        rhs += con_rhs
+        M = np.vstack(rows) if rows else np.zeros((0, assembly.nq))
+        x = np.concatenate(rhs) if rhs else np.zeros(0)
+        qdot = reference_law(M, x, Z)
+        if self._solved_hooks and self._after_solve(qdot, dt):  # the same closure correction
+            x = np.concatenate(rhs)  # as the QP's (it rewrites the rows' right-hand side)
+            qdot = reference_law(M, x, Z)
+        return qdot, Solution(qdot, True, "solved", 0, time.perf_counter() - start)
+
+    def _solve(self, dt: float, softened: tuple[str, ...]) -> tuple[Solution, tuple[str, ...]]:
+        """Solve the current QP; on failure, name the conflict or soften (``on_conflict``)."""
+        assert self.backend is not None and self.assembly is not None
+        sol = self.backend.solve(self.assembly.qp)
+        if sol.found:
+            return sol, softened
+        return self._handle_failure(sol, dt)
+
+    def _handle_failure(self, sol: Solution, dt: float) -> tuple[Solution, tuple[str, ...]]:
+        """A failed solve: name the hard tasks and bounds in conflict, or report the backend's failure."""
+        assembly = self.assembly
+        assert assembly is not None
+        x, holds = diagnose(assembly)
+        if x is None:
+            raise SolverError(
+                f"solver {self.solver_name} failed ({sol.status}) and so did the diagnosis",
+                self.solver_name,
+                sol.status,
+            )
+        found, hard_tasks = conflicts(assembly, x, holds, dt, self._names)
+        if not found:
+            raise SolverError(
+                f"solver {self.solver_name} failed on a feasible QP: {sol.status}",
+                self.solver_name,
+                sol.status,
+            )
+        if self.on_conflict == "raise" or not hard_tasks or not holds:
+            what = "hard tasks conflict" if hard_tasks else "the loop closure conflicts"
+            raise InfeasibleError(
+                f"{what} with the limits at this step ({sol.status}): {', '.join(found)}", found
+            )
+        saved = [(t, t.priority, t.weight) for t in hard_tasks]
+        try:
+            for t in hard_tasks:
+                t.configure(priority="soft", weight=self.soften_weight)
+            self._layout()
+            res = self._resolve_soft(dt)
+        finally:
+            for t, priority, weight in saved:
+                t.configure(priority=priority, weight=weight)
+        return res, tuple(t.name for t in hard_tasks)
+
+    def _resolve_soft(self, dt: float) -> Solution:
+        """Refill and solve with the current layout (after softening)."""
+        assembly = self.assembly
+        assert assembly is not None and self.backend is not None
+        assembly.fill(self.chain, dt, self._inside)
+        assembly.cost()
+        sol = self.backend.solve(assembly.qp)
+        if not sol.found:
+            raise SolverError(
+                f"solver {self.solver_name} failed after softening: {sol.status}",
+                self.solver_name,
+                sol.status,
+            )
+        return sol
+
+    # -- what the solver did ----------------------------------------------------------------------
+    def dump_status(self, file: TextIO | None = None) -> str:
+        """What the last step did, as PlaCo's ``dump_status``: the solver and its status, each task
+        and constraint with its priority, weight, error (in the error's unit) and residual, the
+        bounds active by joint name. Printed to ``file`` (default: standard output, ``None``
+        prints); returns the text."""
+        text = format_status(self)
+        if file is None:
+            print(text)
+        else:
+            file.write(text + "\n")
+        return text
+
+
+def _overrides(c: Constraint, hook: str) -> bool:
+    return getattr(type(c), hook) is not getattr(Constraint, hook)
+
+
+def _weight(term: Task | Constraint) -> str:
+    w = np.asarray(term.weight, dtype=float)
+    return f"{float(w):g}" if w.ndim == 0 else "[" + " ".join(f"{x:g}" for x in w) + "]"
+
+
+def _error(term: Task | Constraint) -> str:
+    e = term.error if isinstance(term, Constraint) else term._error
+    parts = []
+    for label, sl, unit in term.error_parts():
+        value = math.sqrt(float(e[sl] @ e[sl]))
+        parts.append(f"{label + ' ' if label else ''}{value:.3g}{' ' + unit if unit else ''}")
+    return ", ".join(parts) or "-"
+
+
+def format_status(controller: Controller) -> str:
+    """The text of :meth:`Controller.dump_status`."""
+    c, res, robot = controller, controller.last, controller.robot
+    out = io.StringIO()
+    w = out.write
+    w(f"qpctrl controller on {robot.name!r} ({robot.nq} joints), solver {c.solver_name}, "
+      f"dt {c.dt:g} s, damping {c.damping:g}\n")  # fmt: skip
+    if res is None:
+        w("no step yet\n")
+    else:
+        w(f"last step: {res.status}, {res.iterations} iterations; step {res.step_time * 1e6:.1f} µs "
+          f"(solver's own solve {res.solve_time * 1e6:.1f} µs); closure "
+          f"{res.closure_position_error:.2e} m / {res.closure_rotation_error:.2e} rad; smallest "
+          f"limit margin {res.limit_margin:.4f} rad ({res.limit_joint})\n")  # fmt: skip
+    rows = [("term", "kind", "priority", "weight", "error", "residual")]
+    chain = c.chain
+    qdot = res.qdot if res is not None else None
+    for t in c.tasks:
+        kind = "task (secondary)" if t.secondary else "task"
+        rows.append((t.name, kind, t.priority, _weight(t), _error(t), "-"))
+    for k in c.constraints:
+        residual = "-"
+        if qdot is not None and chain.q.shape == qdot.shape and np.isfinite(chain.q).all():
+            try:
+                residual = f"{k.residual(chain, qdot, c.dt):.3g} {k.unit}".rstrip()
+            except NotImplementedError:
+                residual = "-"
+        weight = "-" if k.hard else _weight(k)
+        rows.append((k.name, k.kind, k.priority, weight, _error(k), residual))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    for r in rows:
+        w("  " + "  ".join(v.ljust(widths[i]) for i, v in enumerate(r)).rstrip() + "\n")
+    if res is not None:
+        active = _active_bounds(c, res)
+        w("active bounds: " + (", ".join(active) if active else "none") + "\n")
+        if res.softened:
+            w(f"softened for this step: {', '.join(res.softened)}\n")
+    return out.getvalue().rstrip("\n")
+
+
+def _active_bounds(c: Controller, res: StepResult) -> list[str]:
+    """ "<joint> <lower|upper> (<position limit|velocity bound>)" for each active bound."""
+    if c.backend is None:
+        return []
+    n = c.robot.nq
+    lb, ub = res._view("lower")[:n], res._view("upper")[:n]
+    vmax = c.robot.velocity_limit
+    out = []
+    for i, name in enumerate(c.robot.joint_names):
+        for side, bound in (("lower", lb[i]), ("upper", ub[i])):
+            at = (
+                res.qdot[i] <= bound + ACTIVE_TOL
+                if side == "lower"
+                else res.qdot[i] >= bound - ACTIVE_TOL
+            )
+            if at:
+                why = "velocity bound" if abs(abs(bound) - vmax[i]) <= 1e-12 else "position limit"
+                out.append(f"{name} {side} ({why}, {bound:+.4g} rad/s)")
+    for name in res.active:
+        if not name.endswith((" lower", " upper")):
+            out.append(f"{name} (row constraint)")
+    return out

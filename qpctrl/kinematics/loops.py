@@ -1,0 +1,83 @@
+"""The loop's two chains, closed configurations, and random closed samples (000 §3.2).
+
+Configurations are sampled at random inside the joint limits and the grasp is re-taken at each one
+(``robot.grasp(q)``), so every sample is a closed configuration of some grasp: the "random
+configurations" of 000 §3.2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from qpctrl.models import Robot
+
+from .chain import ClosedChain
+
+
+@dataclass(frozen=True)
+class LoopChains:
+    """The joints (q indices) of the loop's two serial chains: ``a`` from the trunk to loop frame A
+    (the right arm of the NAO, the chain of eq. 4), ``b`` to loop frame B (the left arm, eq. 5),
+    ``common`` the joints that move both (a trunk: TALOS's torso; none on the NAO), and ``other``
+    the joints that move neither (a head)."""
+
+    a: tuple[int, ...]
+    b: tuple[int, ...]
+    common: tuple[int, ...]
+    other: tuple[int, ...] = ()
+
+
+def loop_chains(robot: Robot) -> LoopChains:
+    """The two chains of ``robot.loop`` from pinocchio's supports of the loop frames' parent joints."""
+    model = robot.model
+    fa, fb = (robot.frame_id(n) for n in robot.loop_frames)
+
+    def support(fid: int) -> set[int]:
+        joint = model.frames[fid].parentJoint
+        return {int(model.joints[j].idx_q) for j in model.supports[joint] if j > 0}
+
+    sa, sb = support(fa), support(fb)
+    other = set(range(robot.nq)) - sa - sb
+    return LoopChains(
+        tuple(sorted(sa - sb)), tuple(sorted(sb - sa)), tuple(sorted(sa & sb)), tuple(sorted(other))
+    )
+
+
+def closed_configuration(
+    robot: Robot, q: np.ndarray, tol: float = 1e-9
+) -> tuple[Robot, np.ndarray]:
+    """``(robot, q)`` if the loop closes at ``q`` (‖log₆(ᴮM_A)‖ ≤ ``tol``), else the robot with the
+    grasp re-taken at q and its ``q_grasp`` (for the passive-grasp model the grasp joints are then 0).
+
+    The screws of the arms do not depend on the grasp, but those of passive grasp joints do, so every
+    screw computation is made on a closed configuration.
+    """
+    qv = robot.check_configuration(q)
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, qv)
+    fa, fb = (robot.frame_id(n) for n in robot.loop_frames)
+    err = float(np.linalg.norm(pin.log6(data.oMf[fb].actInv(data.oMf[fa])).vector))
+    if err <= tol:
+        return robot, qv
+    held = robot.grasp(qv)
+    return held, held.q_grasp.copy()
+
+
+def closed_samples(
+    robot: Robot, samples: int, seed: int = 0, margin: float = 0.05
+) -> list[ClosedChain]:
+    """``samples`` closed chains at random configurations (each with its grasp re-taken there)."""
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise ValueError(f"samples: expected an integer ≥ 1, got {samples!r}")
+    rng = np.random.default_rng(seed)
+    chains = []
+    for _ in range(samples):
+        q = robot.random_configuration(rng, margin)
+        held = robot.grasp(q)
+        chain = ClosedChain(held)
+        chain.update(held.q_grasp)
+        chains.append(chain)
+    return chains

@@ -1,0 +1,90 @@
+"""One priority mechanism for tasks and constraints, as PlaCo has: hard or soft, and a weight.
+
+A **hard** term is a constraint of the QP: an equality (a task, the loop closure) or an inequality (a
+link half-space); a **soft** one is the cost ``weight`` · ‖J q̇ − v*‖² (a soft inequality gets a slack
+variable s with l ≤ C q̇ + s ≤ u and the cost ``weight`` · ‖s‖², as PlaCo does). ``weight`` is a
+number or one per row. Joint position limits and velocity bounds are always hard (a limit is never
+traded for a task): their ``priorities`` is ``("hard",)``.
+
+``configure(priority=..., weight=...)`` changes either; any change bumps :attr:`Prioritised.revision`
+so that every controller lays its QP out again before its next step.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar, Literal, TypeVar
+
+import numpy as np
+
+Priority = Literal["hard", "soft"]
+PRIORITIES: tuple[Priority, ...] = ("hard", "soft")
+
+T = TypeVar("T", bound="Prioritised")
+
+
+class Prioritised:
+    """Base of :class:`~qpctrl.tasks.Task` and :class:`~qpctrl.constraints.Constraint`: a named
+    term of ``dim`` rows with a priority and a weight."""
+
+    #: bumped whenever a term's priority, weight (or a task's LM damping) changes
+    revision: ClassVar[int] = 0
+    #: the priorities this kind of term accepts
+    priorities: ClassVar[tuple[Priority, ...]] = PRIORITIES
+    dim: int = 0
+    name: str = ""
+    priority: Priority = "hard"
+    weight: float | np.ndarray = 1.0
+
+    def _set_priority(self, name: str, priority: str, weight: float | np.ndarray) -> None:
+        self.name = name
+        self.priority = self._check_priority(priority)
+        self.weight = check_weight(weight, self.dim, f"{name}.weight")
+
+    def _check_priority(self, priority: str) -> Priority:
+        if priority not in self.priorities:
+            always = (
+                f" ({type(self).__name__} is always {self.priorities[0]})"
+                if len(self.priorities) == 1
+                else ""
+            )
+            expected = " or ".join(repr(p) for p in self.priorities)
+            raise ValueError(f"{self.name}.priority: expected {expected}, got {priority!r}{always}")
+        return "hard" if priority == "hard" else "soft"
+
+    @property
+    def hard(self) -> bool:
+        """True for a constraint of the QP, False for a weighted cost."""
+        return self.priority == "hard"
+
+    def configure(
+        self: T, priority: Priority | None = None, weight: float | np.ndarray | None = None
+    ) -> T:
+        """Change the priority or the weight (PlaCo's ``configure``); returns the term."""
+        if priority is not None:
+            self.priority = self._check_priority(priority)
+            Prioritised.revision += 1
+        if weight is not None:
+            self.weight = check_weight(weight, self.dim, f"{self.name}.weight")
+            Prioritised.revision += 1
+        return self
+
+    def row_weights(self) -> np.ndarray:
+        """The weight of each of the ``dim`` rows."""
+        return np.broadcast_to(np.asarray(self.weight, dtype=float), (self.dim,)).copy()
+
+
+def check_weight(weight: float | np.ndarray, dim: int, field: str) -> float | np.ndarray:
+    """A weight ≥ 0: one number, or ``dim`` of them."""
+    if isinstance(weight, bool):
+        raise ValueError(f"{field}: expected a finite number ≥ 0, got {weight!r}")
+    try:
+        w = np.asarray(weight, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{field}: expected a finite number ≥ 0, got {weight!r}") from None
+    if w.ndim == 0:
+        if not (np.isfinite(w) and w >= 0.0):
+            raise ValueError(f"{field}: expected a finite number ≥ 0, got {weight!r}")
+        return float(w)
+    if w.shape != (dim,) or not np.all(np.isfinite(w)) or np.any(w < 0.0):
+        raise ValueError(f"{field}: expected a finite number ≥ 0 or {dim} of them, got {weight!r}")
+    return w.copy()

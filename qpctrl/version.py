@@ -1,0 +1,3 @@
+"""qpctrl's version."""
+
+__version__ = "0.1.0"
