@@ -33,11 +33,15 @@ from qpctrl.scenarios import runner
 from qpctrl.scenarios import spec as scenario_spec
 from qpctrl.tasks import ObjectPointTask, ObjectPoseTask, PointOnPlaneTask, Task
 
+#: the panel's task modes: the task type, and for the NAO's shipped models the model that mode needs
+#: (its arms leave the object 4 DOF: a 6-D pose needs the passive grasp joints of 000 Table 2);
+#: any other robot keeps its own model and only changes its task
 MODES = {
     "point on plane": ("point_on_plane", "nao_t14"),
     "point to point": ("point_to_point", "nao_t14"),
     "6-DOF passive grasp": ("object_pose", "nao_t14_passive_grasp"),
 }
+NAO_MODELS = ("nao_t14", "nao_t14_passive_grasp")
 SOLVERS = available_solvers()
 HISTORY = 300  # samples in the joint plot
 MAX_SPEED = 0.2  #: m/s: how fast the task's target follows a dragged gizmo
@@ -93,11 +97,13 @@ class App:
             sc = scenario_spec.load(name)
             if mode is not None:
                 task_type, model = MODES[mode]
+                if sc.urdf is not None or sc.model not in NAO_MODELS:
+                    model = sc.model  # a robot of its own: the mode changes the task only
                 if sc.task.type != task_type or sc.model != model:
                     sc = replace(sc, task=replace(sc.task, type=task_type), model=model)
                     if model == "nao_t14_passive_grasp":
                         sc = replace(sc, model_options={"axis": "wrist"})
-                    else:
+                    elif model in NAO_MODELS:
                         sc = replace(sc, model_options={})
             self.scenario = sc
             self.mode = mode or next(

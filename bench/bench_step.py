@@ -18,7 +18,6 @@ import functools
 import json
 import sys
 import tempfile
-import time
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -39,43 +38,35 @@ def run_qpctrl(
     solver: str, steps: int, task: peers.BenchmarkTask, urdf_path: str | Path
 ) -> peers.PeerRun:
     """The benchmark task with qpctrl on the same URDF as the peers (``from_urdf`` with the grippers
-    as the loop, the grasp taken at the start): a soft ObjectPointTask (H₂ of 000 eq. 39) on the
+    as contacts, the grasp taken at the start): a soft ObjectPointTask (H₂ of 000 eq. 39) on the
     grippers' midpoint, the hard loop closure, joint position limits and velocity bounds (the
     controller's defaults)."""
     names = task.robot.joint_names
-    urdf_robot = from_urdf(urdf_path, loop=("r_gripper", "l_gripper"))
+    urdf_robot = from_urdf(urdf_path, contacts=("r_gripper", "l_gripper"))
     index = peers.joint_permutation(names, urdf_robot.joint_names)
-    q = np.empty(urdf_robot.nq)
-    q[index] = task.q0
-    robot = urdf_robot.grasp(q)
-    obj = ObjectFrame(robot)
-    point = ObjectPointTask(obj, gain=1.0)
+    q0 = np.empty(urdf_robot.nq)
+    q0[index] = task.q0
+    robot = urdf_robot.grasp(q0)
+    point = ObjectPointTask(ObjectFrame(robot), gain=1.0)
     controller = Controller(robot, [point], solver=solver, dt=benchmark.DT, damping=1e-6)
-    p_ref, v_ref = np.empty(3), np.empty(3)
-    step_ns = np.zeros(steps, dtype=np.int64)
-    qs = np.zeros((steps, robot.nq))
-    status = "ok"
-    clock = time.perf_counter_ns
-    reference = task.reference
-    for k in range(steps):
-        try:
-            reference.sample((k + 1) * benchmark.DT, p_ref, v_ref)
-            point.set_target(p_ref)
-            t0 = clock()
-            q = controller.step(q).q
-            step_ns[k] = clock() - t0
-        except Exception as exc:  # keep what was done, with the status
-            status = f"step {k}: {type(exc).__name__}: {exc}"
-            step_ns, qs = step_ns[:k], qs[:k]
-            break
-        qs[k] = q[index]
-    return peers.evaluate(f"qpctrl/{solver}", step_ns, qs, task, status)
+    control = controller.step
+    state = [q0]
+
+    def step() -> None:
+        state[0] = control(state[0]).q
+
+    return peers.timed_run(
+        f"qpctrl/{solver}", steps, task, point.set_target, step, lambda: state[0][index]
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("steps", nargs="?", type=int, default=benchmark.STEPS)
     parser.add_argument("--only", choices=("qpctrl", "peers"), default=None)
+    parser.add_argument(
+        "--solvers", default=None, help="qpctrl's solvers to run, comma-separated (default: all)"
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the rows to this file")
     parser.add_argument(
         "--rounds",
@@ -100,7 +91,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         path = peers.export_peer_urdf(folder)
         runs: list[tuple[str, Callable[[], peers.PeerRun]]] = []
         if args.only != "peers":
-            for solver in available_solvers():
+            chosen = args.solvers.split(",") if args.solvers else available_solvers()
+            for solver in chosen:
                 runs.append(
                     (
                         f"qpctrl/{solver}",

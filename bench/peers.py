@@ -238,8 +238,40 @@ def evaluate(
     )
 
 
-def _status(k: int, error: Exception) -> str:
-    return f"step {k}: {type(error).__name__}: {error}".replace("\n", " ")
+def timed_run(
+    name: str,
+    steps: int,
+    task: BenchmarkTask,
+    set_target: Callable[[np.ndarray], None],
+    step: Callable[[], None],
+    read_q: Callable[[], np.ndarray],
+) -> PeerRun:
+    """The one timed loop of every library: for k = 0 … steps − 1, the object target is set to the
+    reference at t_{k+1} (``set_target``, not timed), ``step()`` does the library's control step
+    (timed with ``time.perf_counter_ns``), and ``read_q()`` gives q_{k+1} in our joint order. An
+    exception ends the run, which keeps the steps done and says why in its status."""
+    dt = benchmark.DT
+    p_ref, v_ref = np.empty(3), np.empty(3)
+    step_ns = np.zeros(steps, dtype=np.int64)
+    qs = np.zeros((steps, task.robot.nq))
+    status = "ok"
+    clock = time.perf_counter_ns
+    reference = task.reference
+    done = 0
+    for k in range(steps):
+        try:
+            reference.sample((k + 1) * dt, p_ref, v_ref)
+            set_target(p_ref)
+            t0 = clock()
+            step()
+            t1 = clock()
+            qs[k] = read_q()
+        except Exception as error:  # keep what was done, with the status
+            status = f"step {k}: {type(error).__name__}: {error}".replace("\n", " ")
+            break
+        step_ns[k] = t1 - t0
+        done = k + 1
+    return evaluate(name, step_ns[:done], qs[:done], task, status)
 
 
 def run_pink(
@@ -293,36 +325,28 @@ def run_pink(
     tasks = [frame_task]
     limits = [ConfigurationLimit(model), VelocityLimit(model)]
     dt = benchmark.DT
-    p_ref, v_ref = np.empty(3), np.empty(3)
     target = configuration.get_transform_frame_to_world(OBJECT_FRAME).copy()  # orientation unused
-    step_ns: list[int] = []
-    qs: list[np.ndarray] = []
-    status = "ok"
-    clock = time.perf_counter_ns
-    for k in range(steps):
-        try:
-            task.reference.sample((k + 1) * dt, p_ref, v_ref)
-            target.translation = p_ref
-            frame_task.set_target(target)
-            t0 = clock()
-            velocity = pink.solve_ik(
-                configuration,
-                tasks,
-                dt,
-                solver=solver,
-                damping=damping,
-                limits=limits,
-                constraints=[closure],
-                **solver_options,
-            )
-            configuration.integrate_inplace(velocity, dt)
-            t1 = clock()
-        except Exception as error:
-            status = _status(k, error)
-            break
-        step_ns.append(t1 - t0)
-        qs.append(configuration.q[index])
-    return evaluate(name or f"pink/{solver}", step_ns, qs, task, status)
+
+    def set_target(p: np.ndarray) -> None:
+        target.translation = p
+        frame_task.set_target(target)
+
+    def step() -> None:
+        velocity = pink.solve_ik(
+            configuration,
+            tasks,
+            dt,
+            solver=solver,
+            damping=damping,
+            limits=limits,
+            constraints=[closure],
+            **solver_options,
+        )
+        configuration.integrate_inplace(velocity, dt)
+
+    return timed_run(
+        name or f"pink/{solver}", steps, task, set_target, step, lambda: configuration.q[index]
+    )
 
 
 def run_placo(steps: int, urdf_path: str | Path) -> PeerRun:
@@ -356,26 +380,18 @@ def run_placo(steps: int, urdf_path: str | Path) -> PeerRun:
     position.configure("object", "soft", 1.0)
     closure = solver.add_relative_frame_task(RIGHT, LEFT, robot.get_T_a_b(RIGHT, LEFT))
     closure.configure("closure", "hard", 1.0, 1.0)
-    dt = benchmark.DT
-    p_ref, v_ref = np.empty(3), np.empty(3)
-    step_ns: list[int] = []
-    qs: list[np.ndarray] = []
-    status = "ok"
-    clock = time.perf_counter_ns
-    for k in range(steps):
-        try:
-            task.reference.sample((k + 1) * dt, p_ref, v_ref)
-            position.target_world = p_ref
-            t0 = clock()
-            solver.solve(True)
-            robot.update_kinematics()
-            t1 = clock()
-        except Exception as error:
-            status = _status(k, error)
-            break
-        step_ns.append(t1 - t0)
-        qs.append(np.array([robot.get_joint(name) for name in names]))
-    return evaluate("placo", step_ns, qs, task, status)
+
+    def set_target(p: np.ndarray) -> None:
+        position.target_world = p
+
+    def step() -> None:
+        solver.solve(True)
+        robot.update_kinematics()
+
+    def read_q() -> np.ndarray:
+        return np.array([robot.get_joint(name) for name in names])
+
+    return timed_run("placo", steps, task, set_target, step, read_q)
 
 
 def settle_steps(

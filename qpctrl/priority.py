@@ -33,11 +33,14 @@ class Prioritised:
     dim: int = 0
     name: str = ""
     priority: Priority = "hard"
+    #: True for a constraint of the QP, False for a weighted cost (kept equal to priority == "hard")
+    hard: bool = True
     weight: float | np.ndarray = 1.0
 
     def _set_priority(self, name: str, priority: str, weight: float | np.ndarray) -> None:
         self.name = name
         self.priority = self._check_priority(priority)
+        self.hard = self.priority == "hard"
         self.weight = check_weight(weight, self.dim, f"{name}.weight")
 
     def _check_priority(self, priority: str) -> Priority:
@@ -51,17 +54,13 @@ class Prioritised:
             raise ValueError(f"{self.name}.priority: expected {expected}, got {priority!r}{always}")
         return "hard" if priority == "hard" else "soft"
 
-    @property
-    def hard(self) -> bool:
-        """True for a constraint of the QP, False for a weighted cost."""
-        return self.priority == "hard"
-
     def configure(
         self: T, priority: Priority | None = None, weight: float | np.ndarray | None = None
     ) -> T:
         """Change the priority or the weight (PlaCo's ``configure``); returns the term."""
         if priority is not None:
             self.priority = self._check_priority(priority)
+            self.hard = self.priority == "hard"
             Prioritised.revision += 1
         if weight is not None:
             self.weight = check_weight(weight, self.dim, f"{self.name}.weight")

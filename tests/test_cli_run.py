@@ -29,7 +29,7 @@ import pinocchio as pin
 import pytest
 
 from qpctrl.control import Controller, StepResult, available_solvers
-from qpctrl.models import Robot, available, load
+from qpctrl.models import Robot, available, from_urdf, load, resolve_path
 from qpctrl.scenarios import runner, spec
 from qpctrl.scenarios.cli import main
 
@@ -52,6 +52,7 @@ SHORT: dict[str, tuple[float, list[tuple[float, int]]]] = {
     # the barrier stops the first move short of its target (by design): the whole run, back home
     "limb_singularity": (5.0, [(5.0, 1)]),
     "fast_move": (0.6, [(0.6, 0)]),  # 0.1 s move + 0.5 s hold
+    "talos_lift": (2.0, [(2.0, 0)]),  # 1.5 s lift + 0.5 s hold (TALOS's arms, a URDF robot)
 }
 LINE_COLOURS = {  # matplotlib's tab: colours the plots use for the QP, "pseudo", "joint limit motion"
     "qp": (0.1216, 0.4667, 0.7059),
@@ -136,6 +137,11 @@ def limits_on(name: str, key: str) -> bool:
 def held_robot(name: str, q0: Array) -> Robot:
     """The scenario's model grasping at the run's start configuration q0 (from the NPZ)."""
     s = spec.load(name)
+    if s.urdf is not None:  # its URDF read by pinocchio, the kept joints by name
+        u = s.urdf
+        return from_urdf(
+            resolve_path(u.path), contacts=u.loop, joints=u.joints, lock=u.locked
+        ).grasp(q0)
     return load(s.model, **s.model_options).grasp(q0)
 
 
@@ -184,7 +190,7 @@ def target_error(name: str, robot: Robot, q0: Array, q: Array, waypoint: int) ->
         u = np.array(wp["normal"]) / np.linalg.norm(wp["normal"])
         return abs(float(u @ (p - p0)) - float(wp.get("height", 0.0)))
     assert kind == "object_pose"
-    R_target = pin.exp3(np.array(wp["rotation"])) @ R0
+    R_target = pin.exp3(np.array(wp.get("rotation", [0.0, 0.0, 0.0]))) @ R0
     return max(
         float(np.linalg.norm(p - (p0 + np.array(wp["offset"])))),
         float(np.linalg.norm(pin.log3(R @ R_target.T))),

@@ -47,6 +47,7 @@ SHORT = {
     "benchmark": 2.6,
     "limb_singularity": 5.0,  # the barrier stops its first move short (by design): the whole run
     "fast_move": 0.6,  # the whole run: 0.1 s move, 0.5 s hold
+    "talos_lift": 2.0,  # the lift (1.5 s) and its hold: TALOS's arms, a URDF robot
 }
 ARRAYS = (
     "t", "q", "qdot", "task_error", "closure_position", "closure_rotation", "iterations",
@@ -81,7 +82,7 @@ def test_every_shipped_scenario_loads(name: str) -> None:
     s = spec.load(name)
     data = raw(name)
     assert s.name == data["name"] == name
-    assert s.model in available() and s.task.type == data["task"]["type"]
+    assert (s.model in available()) != (s.urdf is not None) and s.task.type == data["task"]["type"]
     assert s.duration == data["duration"]
     assert s.steps == math.ceil(round(s.duration / s.controller.dt, 9))
     assert len(s.task.waypoints) == len(data["task"]["waypoints"])
@@ -229,9 +230,11 @@ def test_every_shipped_scenario_passes_in_process(name: str) -> None:
     assert result.q.shape == result.qdot.shape == (s.steps, n)
     assert np.allclose(result.t, s.controller.dt * np.arange(1, s.steps + 1), rtol=0, atol=1e-12)
     assert not any(st.startswith("softened") for st in result.step_status)  # hard tasks held
-    robot = load(s.model, **s.model_options)
+    names = result.joint_names
+    if s.urdf is None:
+        assert names == load(s.model, **s.model_options).joint_names
     for joint, value in s.initial.items():
-        assert result.q0[robot.joint_names.index(joint)] == value
+        assert result.q0[names.index(joint)] == value
     assert result.closure_position.max() <= 1e-6
     if s.controller.joint_limits and s.controller.velocity_limits:
         assert result.violations == 0

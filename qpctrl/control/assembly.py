@@ -15,8 +15,7 @@ weights, solver) and refilled in place every step: no allocation in :meth:`Assem
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -29,8 +28,6 @@ from .qp import QP
 from .result import StepRecord
 
 Term = Task | Constraint
-#: a term's rows in the QP: (term, J, v) for a task or an equality, (c, C, lower, upper) for rows
-Fill = tuple[Callable[..., None], tuple[Any, ...]]
 
 
 class Assembly:
@@ -63,6 +60,7 @@ class Assembly:
         self.equalities = eq_hard
         self.closure = next((c for c in constraints if isinstance(c, LoopClosure)), None)
         n_slack = sum(c.dim for c in in_soft)
+        self.slack = n_slack  #: slack variables (of soft rows) after the joints' q̇
         n = nq + n_slack
         n_eq = sum(c.dim for c in eq_hard) + sum(t.dim for t in t_hard)
         n_in = sum(c.dim for c in in_hard) + n_slack
@@ -101,7 +99,6 @@ class Assembly:
         self.sw = np.ones(n_soft)  # √weights
         self.hard: list[tuple[Term, np.ndarray, np.ndarray]] = []
         self.soft: list[tuple[Term, np.ndarray, np.ndarray]] = []
-        fills: list[Fill] = []
         r = 0
         hard_rows: list[int] = []
         closure_rows: tuple[str, slice] = ("rows", slice(0, 0))
@@ -140,11 +137,14 @@ class Assembly:
         if n_damp:
             self.Js[s:, :nq] = np.eye(nq)
             self.sw[s:] = np.sqrt(damping)
-        for term, J, v in self.hard + self.soft:
-            if isinstance(term, Task):
-                fills.append((term.fill, (J, v)))
-            else:
-                fills.append((term.rows, (J, v, v)))
+        # the fills in one order, without argument packing (a per-step loop): tasks (J, v),
+        # equality constraints (C, b, b), row constraints (C, l, u)
+        self._task_fills = [
+            (t.fill, J, v) for t, J, v in self.hard + self.soft if isinstance(t, Task)
+        ]
+        self._equality_fills = [
+            (c.rows, J, v) for c, J, v in self.hard + self.soft if isinstance(c, Constraint)
+        ]
         self.rows: list[tuple[Constraint, np.ndarray, np.ndarray, np.ndarray]] = []
         row_slices: dict[str, slice] = {}
         i = 0
@@ -152,14 +152,13 @@ class Assembly:
         for c in in_hard + in_soft:
             C = qp.C[i : i + c.dim, :nq]
             self.rows.append((c, C, qp.l[i : i + c.dim], qp.u[i : i + c.dim]))
-            fills.append((c.rows, self.rows[-1][1:]))
             row_slices[c.name] = slice(i, i + c.dim)
             if not c.hard:
                 for j in range(c.dim):
                     qp.C[i + j, k + j] = 1.0
                 k += c.dim
             i += c.dim
-        self._fills = fills
+        self._row_fills = [(c.rows, C, lo, hi) for c, C, lo, hi in self.rows]
         # Levenberg-Marquardt terms μ = lm_damping · eᵀ W e of the soft tasks that ask for one
         self.lm_terms = [
             (t, t.lm_damping * t.row_weights())
@@ -200,8 +199,12 @@ class Assembly:
     def fill(self, chain: ClosedChain, dt: float, inside: bool) -> None:
         """Every term's rows and the velocity box, from the updated chain (``inside``: the last q
         was inside its limits, so the bounds cannot cross)."""
-        for fill, args in self._fills:
-            fill(chain, dt, *args)
+        for fill, J, v in self._task_fills:
+            fill(chain, dt, J, v)
+        for rows, C, b in self._equality_fills:
+            rows(chain, dt, C, b, b)
+        for rows, C, lo, hi in self._row_fills:
+            rows(chain, dt, C, lo, hi)
         boxes = self.dynamic_boxes
         lb, ub = self.lb, self.ub
         if boxes:

@@ -183,16 +183,23 @@ class Controller:
             sol = backend.solve(assembly.qp)
             if not sol.found:  # name the conflict, or soften (on_conflict)
                 sol, softened = self._handle_failure(sol, dt)
-            assert sol.x is not None
-            if self._solved_hooks and self._after_solve(
-                sol.x if assembly.nq == assembly.qp.n else sol.x[: assembly.nq], dt
-            ):
+            x = sol.x
+            assert x is not None
+            if assembly.slack:
+                x = x[: assembly.nq]
+            again = False
+            for c in self._solved_hooks:  # the closure's drift model when q̇ jumped
+                again |= c.after_solve(chain, x, dt)
+            if again:
                 iterations = sol.iterations
                 sol, softened = self._solve(dt, softened)
                 sol.iterations += iterations
-            assembly = self.assembly  # softening re-lays the QP out
-            assert assembly is not None and sol.x is not None
-            x = sol.x if assembly.nq == assembly.qp.n else sol.x[: assembly.nq]
+                assembly = self.assembly  # softening re-lays the QP out
+                assert assembly is not None and sol.x is not None
+                x = sol.x[: assembly.nq] if assembly.slack else sol.x
+            elif softened:
+                assembly = self.assembly
+                assert assembly is not None
             qdot = np.maximum(x, assembly.lb)  # solver tolerance only: the bounds hold exactly
             np.minimum(qdot, assembly.ub, out=qdot)
         speed2 = qdot.dot(qdot)  # ‖q̇‖²: NaN or inf for a NaN or inf q̇ (np.errstate costs 2 µs)
@@ -237,20 +244,12 @@ class Controller:
         res.status = sol.status if not softened else f"softened: {', '.join(softened)}"
         res.softened = softened
         res.solver = self.solver_name
-        res.implementation = "python"
         res.iterations = sol.iterations
         res.solve_time = sol.solve_time
         res._arena = assembly.qp.arena.copy()
         res.step_time = time.perf_counter() - t0
         self.last = res
         return res
-
-    def _after_solve(self, qdot: np.ndarray, dt: float) -> bool:
-        """The constraints' look at the solution; True when one rewrote its rows (solve again)."""
-        again = False
-        for c in self._solved_hooks:
-            again |= c.after_solve(self.chain, qdot, dt)
-        return again
 
     def run(self, q: np.ndarray, steps: int) -> list[StepResult]:
         """``steps`` steps from q with fixed targets (a convenience for tests and scripts)."""
@@ -284,8 +283,11 @@ class Controller:
         M = np.vstack(rows) if rows else np.zeros((0, assembly.nq))
         x = np.concatenate(rhs) if rhs else np.zeros(0)
         qdot = reference_law(M, x, Z)
-        if self._solved_hooks and self._after_solve(qdot, dt):  # the same closure correction
-            x = np.concatenate(rhs)  # as the QP's (it rewrites the rows' right-hand side)
+        again = False
+        for c in self._solved_hooks:  # the same closure correction as the QP's (it rewrites the
+            again |= c.after_solve(self.chain, qdot, dt)  # rows' right-hand side)
+        if again:
+            x = np.concatenate(rhs)
             qdot = reference_law(M, x, Z)
         return qdot, Solution(qdot, True, "solved", 0, time.perf_counter() - start)
 

@@ -60,7 +60,6 @@ class StepResult:
     __slots__ = (
         "_arena",
         "_record",
-        "implementation",
         "iterations",
         "q",
         "qdot",
@@ -79,7 +78,8 @@ class StepResult:
     solve_time: float
     step_time: float
     softened: tuple[str, ...]
-    implementation: str
+    #: which implementation of the step ran
+    implementation = "python"
     _record: StepRecord
     _arena: np.ndarray
 
