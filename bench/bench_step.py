@@ -126,12 +126,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if pink_best:
         print(f"Pink's best: {pink_best['name']} ({pink_us:.1f} µs median)")
-    header = (
-        f"{'run':<22}{'median µs':>10}{'p90 µs':>9}{'×PlaCo':>8}{'÷Pink best':>11}"
-        f"{'closure m':>11}{'closure rad':>12}{'limit viol':>11}{'obj err m':>11}{'settle':>9}  status"
-    )
-    print(header)
-    print("-" * len(header))
+    columns = [("run", "<22"), ("median µs", ">10"), ("p90 µs", ">9"), ("×PlaCo", ">8"),
+               ("÷Pink best", ">11"), ("closure m", ">11"), ("closure rad", ">12"),
+               ("limit viol", ">11"), ("obj err m", ">11"), ("settle", ">9"), ("  status", "")]  # fmt: skip
+    table = []
     for r in rows:
         med = float(r["median_us"])  # type: ignore[arg-type]
         settle = f"{r['settle_max']}" if r["settle_max"] is not None else "-"
@@ -139,12 +137,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             settle += "!"
         r["ratio_placo"] = med / placo
         r["speedup_vs_pink_best"] = pink_us / med
-        print(
-            f"{r['name']!s:<22}{med:>10.1f}{float(r['p90_us']):>9.1f}{med / placo:>8.2f}"  # type: ignore[arg-type]
-            f"{pink_us / med:>11.2f}{float(r['closure_position_max']):>11.2e}"  # type: ignore[arg-type]
-            f"{float(r['closure_rotation_max']):>12.2e}{float(r['limit_violation_max']):>11.2e}"  # type: ignore[arg-type]
-            f"{float(r['object_error_max']):>11.2e}{settle:>9}  {r['status']}"  # type: ignore[arg-type]
-        )
+        figures = (r["p90_us"], r["closure_position_max"], r["closure_rotation_max"],
+                   r["limit_violation_max"], r["object_error_max"])  # fmt: skip
+        p90, cp, cr, lv, oe = (float(x) for x in figures)  # type: ignore[arg-type]
+        table.append([
+            str(r["name"]), f"{med:.1f}", f"{p90:.1f}", f"{med / placo:.2f}", f"{pink_us / med:.2f}",
+            f"{cp:.2e}", f"{cr:.2e}", f"{lv:.2e}", f"{oe:.2e}", settle, f"  {r['status']}",
+        ])  # fmt: skip
+    peers.print_table(columns, table)
     print(
         "×PlaCo: median / PlaCo's median; ÷Pink best: Pink's best median / median (how many times "
         "faster); settle: the most steps any move needed to get within 0.1 mm of its reference for good"

@@ -76,12 +76,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         for side in order:
             exe, tree = trees[side]
             res = probe(exe, tree, args.steps, args.repeats, args.solver)
-            rounds[side].append(min(res["medians"]))  # type: ignore[type-var]
+            medians = [float(m) for m in res["medians"]]  # type: ignore[attr-defined]
+            rounds[side].append(min(medians))
             figures[side] = res
-            print(
-                f"round {r + 1}/{args.rounds} {side:<5} {min(res['medians']):.2f} µs",
-                file=sys.stderr,
-            )  # type: ignore[type-var]
+            print(f"round {r + 1}/{args.rounds} {side:<5} {min(medians):.2f} µs", file=sys.stderr)
     best = {side: min(values) for side, values in rounds.items()}
     print(f"{args.solver} median step over {args.steps} steps, best of {args.repeats} runs a process, "
           f"{args.rounds} rounds alternating (this tree: {HERE.parent}; other: {other})")  # fmt: skip

@@ -460,6 +460,16 @@ def summary(run: PeerRun, move_starts: Sequence[float] | np.ndarray) -> dict[str
     }
 
 
+def print_table(columns: Sequence[tuple[str, str]], rows: Sequence[Sequence[str]]) -> None:
+    """A fixed-width table with a rule under its header: ``columns`` are (title, format spec of
+    its alignment and width, e.g. "<22" or ">10"); every row gives each column's text."""
+    header = "".join(f"{title:{spec}}" for title, spec in columns)
+    print(header)
+    print("-" * len(header))
+    for row in rows:
+        print("".join(f"{text:{spec}}" for text, (_, spec) in zip(row, columns, strict=True)))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Print the full task's table for Pink (every installed backend) and PlaCo."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -496,22 +506,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"move's start until ‖p_object − p_ref‖ ≤ {benchmark.TOLERANCE:g} m for good "
         f"(benchmark SETTLE_STEPS = {benchmark.SETTLE_STEPS})"
     )
-    header = (
-        f"{'peer':<14}{'steps':>6}{'median µs':>11}{'p90 µs':>9}{'closure m':>11}"
-        f"{'closure rad':>12}{'limit viol':>11}{'obj err max':>12}{'settle min/max':>22}  status"
-    )
-    print(header)
-    print("-" * len(header))
+    columns = [("peer", "<14"), ("steps", ">6"), ("median µs", ">11"), ("p90 µs", ">9"),
+               ("closure m", ">11"), ("closure rad", ">12"), ("limit viol", ">11"),
+               ("obj err max", ">12"), ("settle min/max", ">22"), ("  status", "")]  # fmt: skip
+    table = []
     for r in rows:
         settle = f"{_fmt(r['settle_min'])}/{_fmt(r['settle_max'])}"
         if r["unsettled"]:
             settle += f" ({r['unsettled']} never)"
-        print(
-            f"{r['name']:<14}{r['steps']:>6}{r['median_us']:>11.1f}{r['p90_us']:>9.1f}"
-            f"{r['closure_position_max']:>11.2e}{r['closure_rotation_max']:>12.2e}"
-            f"{r['limit_violation_max']:>11.2e}{r['object_error_max']:>12.2e}{settle:>22}  "
-            f"{r['status']}"
-        )
+        table.append([
+            str(r["name"]), str(r["steps"]), f"{r['median_us']:.1f}", f"{r['p90_us']:.1f}",
+            f"{r['closure_position_max']:.2e}", f"{r['closure_rotation_max']:.2e}",
+            f"{r['limit_violation_max']:.2e}", f"{r['object_error_max']:.2e}", settle,
+            f"  {r['status']}",
+        ])  # fmt: skip
+    print_table(columns, table)
     for r in rows:
         print(f"settle steps per move, {r['name']}: {r['settle']}")
     print(

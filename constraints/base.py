@@ -21,6 +21,9 @@ import numpy as np
 from qpctrl.kinematics import ClosedChain
 from qpctrl.priority import Prioritised, Priority
 
+#: a velocity box: (lower bounds, upper bounds) on q̇
+Box = tuple[np.ndarray, np.ndarray]
+
 
 class Constraint(Prioritised):
     """Base class. ``kind`` is "box", "rows" or "equality"."""
@@ -49,19 +52,12 @@ class Constraint(Prioritised):
         """Tighten the velocity box in place (box constraints)."""
         raise NotImplementedError
 
-    def bounds_from(
-        self,
-        chain: ClosedChain,
-        dt: float,
-        base_lb: np.ndarray,
-        base_ub: np.ndarray,
-        lb: np.ndarray,
-        ub: np.ndarray,
-    ) -> None:
-        """``lb, ub = base`` tightened by this constraint (one pass where a subclass can fuse it)."""
-        lb[:] = base_lb
-        ub[:] = base_ub
-        self.bounds(chain, dt, lb, ub)
+    def bounds_from(self, chain: ClosedChain, dt: float, base: Box, out: Box) -> None:
+        """``out = base`` (each an (lb, ub) pair) tightened by this constraint: one pass where a
+        subclass can fuse the copy and its bounds."""
+        out[0][:] = base[0]
+        out[1][:] = base[1]
+        self.bounds(chain, dt, out[0], out[1])
 
     # -- row and equality constraints -------------------------------------------------------------
     def rows(

@@ -8,7 +8,7 @@ from qpctrl.checks import check_positive
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
 
-from .base import Constraint
+from .base import Box, Constraint
 
 
 class JointPositionLimits(Constraint):
@@ -44,17 +44,9 @@ class JointPositionLimits(Constraint):
         self._k_span = np.zeros(robot.nq)
 
     def bounds(self, chain: ClosedChain, dt: float, lb: np.ndarray, ub: np.ndarray) -> None:
-        self.bounds_from(chain, dt, lb, ub, lb, ub)
+        self.bounds_from(chain, dt, (lb, ub), (lb, ub))
 
-    def bounds_from(
-        self,
-        chain: ClosedChain,
-        dt: float,
-        base_lb: np.ndarray,
-        base_ub: np.ndarray,
-        lb: np.ndarray,
-        ub: np.ndarray,
-    ) -> None:
+    def bounds_from(self, chain: ClosedChain, dt: float, base: Box, out: Box) -> None:
         if dt != self._dt:
             self._dt = dt
             np.multiply(self.lower, self.gain / dt, out=self._k_lower)
@@ -63,9 +55,9 @@ class JointPositionLimits(Constraint):
         t = self._t
         np.multiply(chain.q, -self.gain / dt, out=t)
         t += self._k_lower  # k (q_min − q)
-        np.maximum(base_lb, t, out=lb)
+        np.maximum(base[0], t, out=out[0])
         t += self._k_span  # k (q_max − q)
-        np.minimum(base_ub, t, out=ub)
+        np.minimum(base[1], t, out=out[1])
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
         q_next = chain.q + qdot * dt

@@ -93,11 +93,8 @@ def parse_urdf(path: str | Path, field: str = "urdf") -> pin.Model:
         ) from None
     try:
         root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        line, column = exc.position
-        raise ModelError(
-            f"{field}: {str(p)!r} is not valid XML: {exc} (line {line}, column {column})"
-        ) from None
+    except ET.ParseError as exc:  # its message ends with the line and column
+        raise ModelError(f"{field}: {str(p)!r} is not valid XML: {exc}") from None
     if root.tag != "robot":
         raise ModelError(
             f"{field}: {str(p)!r} is not a URDF: its root element is <{root.tag}>, expected <robot>"

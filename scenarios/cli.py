@@ -52,7 +52,7 @@ def demo(samples: int, seed: int) -> int:
         ok &= rep.admissible == admissible
         label = "q_a = " + rep.label
         print(
-            f"  {label:<22} {rep.verdict:<38} G_p invertible at {rep.invertible}/{rep.samples}, "
+            f"  {label:<22} {rep.verdict:<46} G_p invertible at {rep.invertible}/{rep.samples}, "
             f"rank G_p {rep.rank_G_p}/{rep.size_G_p}   ({', '.join(rep.names)})"
         )
     if not ok:
@@ -302,6 +302,11 @@ def cmd_list(_: argparse.Namespace) -> int:
     return 0
 
 
+def _repeated(parser: argparse.ArgumentParser, flag: str, metavar: str, help: str) -> None:
+    """An option that may be given several times (a list)."""
+    parser.add_argument(flag, action="append", default=[], metavar=metavar, help=help)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="qpctrl", description="QP whole-arm controller for two arms holding one object"
@@ -318,20 +323,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_run.add_argument("scenario", help="a shipped scenario's name or a .toml file")
     p_run.add_argument("--solver", help="a solver of `qpctrl list`, or reference")
     p_run.add_argument("--out", help="output folder (default out/SCENARIO/SOLVER)")
-    p_run.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario key, e.g. duration=1.0 or controller.dt=0.005",
-    )
+    _repeated(p_run, "--set", "KEY=VALUE", "override a scenario key, e.g. controller.dt=0.005")
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")
     p_cmp = sub.add_parser("compare", help="run a scenario with several solvers and compare")
     p_cmp.add_argument("scenario")
     p_cmp.add_argument(
         "--solvers", required=True, help="comma-separated, e.g. daqp-direct,osqp,reference"
     )
-    p_cmp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    _repeated(p_cmp, "--set", "KEY=VALUE", "override a scenario key")
     p_cmp.add_argument("--out", help="also write each run's trajectory here")
     p_cmp.add_argument("--quiet", action="store_true")
     p_an = sub.add_parser(
@@ -339,30 +338,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p_an.add_argument("--model", help="a shipped model (default nao_t14)")
     p_an.add_argument("--scenario", help="a scenario's model at its initial configuration")
-    p_an.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a key of --scenario",
-    )
+    _repeated(p_an, "--set", "KEY=VALUE", "override a key of --scenario")
     p_an.add_argument("--urdf", help="any URDF robot (with --loop)")
     p_an.add_argument("--loop", help="with --urdf: the two frames holding the object, a,b")
     p_an.add_argument("--joints", help="with --urdf: the joints kept, a,b,...; the others locked")
-    p_an.add_argument(
-        "--lock",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="with --urdf: a locked joint's value (rad)",
-    )
-    p_an.add_argument(
-        "--q",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="joint value (rad); default: the model's grasp posture",
-    )
+    _repeated(p_an, "--lock", "NAME=VALUE", "with --urdf: a locked joint's value (rad)")
+    _repeated(p_an, "--q", "NAME=VALUE", "joint value (rad); default: the model's grasp posture")
     p_an.add_argument("--scheme", help="actuated joints, e.g. q1,q2,q3,q7 or joint names")
     p_an.add_argument(
         "--samples", type=int, default=5, help="random closed configurations for the generic ranks"

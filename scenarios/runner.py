@@ -47,6 +47,11 @@ from . import spec as scenario_spec
 from .spec import Scenario, ScenarioError, with_solver
 
 VIOLATION_TOL = 1e-9  #: a step "violates" when a position or velocity limit is exceeded by more
+#: the arrays a run records, one row per step
+PER_STEP = (
+    "t", "q", "qdot", "task_error", "closure_position", "closure_rotation", "solve_time",
+    "step_time", "iterations", "violation", "limit_margin",
+)  # fmt: skip
 
 
 @dataclass
@@ -80,6 +85,10 @@ class RunResult:
     @property
     def steps(self) -> int:
         return len(self.t)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The per-step arrays by name (what trajectory.npz holds besides the names and limits)."""
+        return {name: getattr(self, name) for name in PER_STEP}
 
     @property
     def violations(self) -> int:
@@ -327,19 +336,9 @@ def run(
     task, set_target, traj = build_task(scenario, robot)
     controller = build_controller(scenario, robot, task, null_space)
     n, steps, dt = robot.nq, scenario.steps, scenario.controller.dt
-    rec = {
-        "t": np.zeros(steps),
-        "q": np.zeros((steps, n)),
-        "qdot": np.zeros((steps, n)),
-        "task_error": np.zeros(steps),
-        "closure_position": np.zeros(steps),
-        "closure_rotation": np.zeros(steps),
-        "solve_time": np.zeros(steps),
-        "iterations": np.zeros(steps, dtype=np.int64),
-        "violation": np.zeros(steps),
-        "limit_margin": np.zeros(steps),
-        "step_time": np.zeros(steps),
-    }
+    rec = {name: np.zeros(steps) for name in PER_STEP}
+    rec["q"], rec["qdot"] = np.zeros((steps, n)), np.zeros((steps, n))
+    rec["iterations"] = np.zeros(steps, dtype=np.int64)
     status_list: list[str] = []
     status = "ok"
     done = 0
@@ -368,6 +367,7 @@ def run(
         status = f"interrupted at step {done}"
     except QpctrlError as exc:
         status = f"failed at step {done}: {type(exc).__name__}: {exc}"
+    per_step: dict[str, Any] = {name: rec[name][:done] for name in PER_STEP}
     result = RunResult(
         scenario=scenario,
         solver=scenario.controller.solver,
@@ -378,17 +378,7 @@ def run(
         step_status=status_list,
         status=status,
         q0=q0,
-        t=rec["t"][:done],
-        q=rec["q"][:done],
-        qdot=rec["qdot"][:done],
-        task_error=rec["task_error"][:done],
-        closure_position=rec["closure_position"][:done],
-        closure_rotation=rec["closure_rotation"][:done],
-        solve_time=rec["solve_time"][:done],
-        step_time=rec["step_time"][:done],
-        iterations=rec["iterations"][:done],
-        violation=rec["violation"][:done],
-        limit_margin=rec["limit_margin"][:done],
+        **per_step,
     )
     _closest(result, controller, task, traj)
     return result
@@ -479,25 +469,15 @@ def save(result: RunResult, out: Path, stem: str = "trajectory") -> list[Path]:
     paths = []
     if result.scenario.outputs.npz:
         path = out / f"{stem}.npz"
-        np.savez(
-            path,
-            t=result.t,
-            q=result.q,
-            qdot=result.qdot,
-            task_error=result.task_error,
-            closure_position=result.closure_position,
-            closure_rotation=result.closure_rotation,
-            solve_time=result.solve_time,
-            step_time=result.step_time,
-            iterations=result.iterations,
-            violation=result.violation,
-            limit_margin=result.limit_margin,
-            status=np.array(result.step_status, dtype=str),
-            joint_names=np.array(result.joint_names, dtype=str),
-            lower=result.lower,
-            upper=result.upper,
-            q0=result.q0,
-        )
+        contents: dict[str, Any] = {
+            **result.arrays(),
+            "status": np.array(result.step_status, dtype=str),
+            "joint_names": np.array(result.joint_names, dtype=str),
+            "lower": result.lower,
+            "upper": result.upper,
+            "q0": result.q0,
+        }
+        np.savez(path, **contents)
         paths.append(path)
     if result.scenario.outputs.csv:
         path = out / f"{stem}.csv"

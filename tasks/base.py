@@ -17,13 +17,24 @@ of reach gives a damped, steady least-squares motion instead of q̇ jumping betw
 
 from __future__ import annotations
 
+from typing import TypedDict
+
 import numpy as np
 
 from qpctrl.checks import check_fraction, check_nonnegative
 from qpctrl.kinematics import ClosedChain
 from qpctrl.priority import Prioritised, Priority
 
-__all__ = ["Priority", "Task"]
+__all__ = ["Priority", "Task", "TaskOptions"]
+
+
+class TaskOptions(TypedDict, total=False):
+    """The keyword options every task takes (see :class:`Task`)."""
+
+    gain: float
+    weight: float | np.ndarray
+    priority: Priority
+    lm_damping: float
 
 
 class Task(Prioritised):

@@ -14,16 +14,31 @@ six for the object's pose on the passive-grasp model (000 §5.3).
 
 from __future__ import annotations
 
+from typing import Unpack
+
 import numpy as np
 import pinocchio as pin
 
 from qpctrl.checks import check_vector
 from qpctrl.kinematics import ClosedChain, ObjectFrame
 
-from .base import Priority, Task
+from .base import Task, TaskOptions
 
 
-class ObjectPointTask(Task):
+class ObjectTask(Task):
+    """A task on the held object (an :class:`~qpctrl.kinematics.ObjectFrame`); named
+    ``default_name`` unless given a name."""
+
+    default_name = "object"
+
+    def __init__(
+        self, obj: ObjectFrame, name: str | None = None, **options: Unpack[TaskOptions]
+    ) -> None:
+        super().__init__(name or self.default_name, **options)
+        self.obj = obj
+
+
+class ObjectPointTask(ObjectTask):
     """Point to point (eq. 38-39, H₂ = [I₃ 0]): the object point follows a position target.
 
     e = p_ref − p (m, frame-0 axes); J = the translation rows of J_tsk.
@@ -36,18 +51,12 @@ class ObjectPointTask(Task):
 
     dim = 3
     unit = "m"
+    default_name = "object_point"
 
     def __init__(
-        self,
-        obj: ObjectFrame,
-        name: str = "object_point",
-        gain: float = 1.0,
-        weight: float | np.ndarray = 1.0,
-        priority: Priority = "soft",
-        lm_damping: float = 0.0,
+        self, obj: ObjectFrame, name: str | None = None, **options: Unpack[TaskOptions]
     ) -> None:
-        super().__init__(name, gain, weight, priority, lm_damping)
-        self.obj = obj
+        super().__init__(obj, name, **options)
         self.target = obj.initial.translation.copy()
         self.target_velocity = np.zeros(3)
         self._moving = False  # a non-zero feed-forward velocity
@@ -72,7 +81,7 @@ class ObjectPointTask(Task):
             v += self.target_velocity
 
 
-class PointOnPlaneTask(Task):
+class PointOnPlaneTask(ObjectTask):
     """Point on plane (eq. 35-37, H₁ = [uᵀ 0]): the object point converges to the plane uᵀx = d.
 
     One row: e = d − uᵀp (m), J = uᵀ J_tsk[:3]. The plane may move and tilt along the trajectory
@@ -81,20 +90,17 @@ class PointOnPlaneTask(Task):
 
     dim = 1
     unit = "m"
+    default_name = "point_on_plane"
 
     def __init__(
         self,
         obj: ObjectFrame,
         normal: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 1.0),
         offset: float | None = None,
-        name: str = "point_on_plane",
-        gain: float = 1.0,
-        weight: float | np.ndarray = 1.0,
-        priority: Priority = "soft",
-        lm_damping: float = 0.0,
+        name: str | None = None,
+        **options: Unpack[TaskOptions],
     ) -> None:
-        super().__init__(name, gain, weight, priority, lm_damping)
-        self.obj = obj
+        super().__init__(obj, name, **options)
         self.normal = np.zeros(3)
         self.normal_rate = np.zeros(3)
         self.offset = 0.0
@@ -151,30 +157,24 @@ class PointOnPlaneTask(Task):
         )
 
 
-class ObjectPoseTask(Task):
+class ObjectPoseTask(ObjectTask):
     """The object's full pose (6 rows of J_tsk), for the passive-grasp model of 000 §5.3.
 
     e = [p_ref − p; R log₃(Rᵀ R_ref)] (frame-0 axes), J = J_tsk.
     """
 
     dim = 6
+    default_name = "object_pose"
+
+    def __init__(
+        self, obj: ObjectFrame, name: str | None = None, **options: Unpack[TaskOptions]
+    ) -> None:
+        super().__init__(obj, name, **options)
+        self.target = obj.initial.copy()
+        self.target_velocity = np.zeros(6)
 
     def error_parts(self) -> list[tuple[str, slice, str]]:
         return [("position", slice(0, 3), "m"), ("rotation", slice(3, 6), "rad")]
-
-    def __init__(
-        self,
-        obj: ObjectFrame,
-        name: str = "object_pose",
-        gain: float = 1.0,
-        weight: float | np.ndarray = 1.0,
-        priority: Priority = "soft",
-        lm_damping: float = 0.0,
-    ) -> None:
-        super().__init__(name, gain, weight, priority, lm_damping)
-        self.obj = obj
-        self.target = obj.initial.copy()
-        self.target_velocity = np.zeros(6)
 
     def set_target(self, placement: pin.SE3, velocity: np.ndarray | None = None) -> None:
         """Target pose and feed-forward twist [v; ω] (frame-0 axes, at the object point)."""

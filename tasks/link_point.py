@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Unpack
+
 import numpy as np
 
 from qpctrl.checks import check_vector
 from qpctrl.kinematics import ClosedChain, LinkPoint
 
-from .base import Priority, Task
+from .base import Task, TaskOptions
 
 
 class LinkPointTask(Task):
@@ -21,12 +23,9 @@ class LinkPointTask(Task):
         point: LinkPoint,
         target: np.ndarray | None = None,
         name: str | None = None,
-        gain: float = 1.0,
-        weight: float | np.ndarray = 1.0,
-        priority: Priority = "soft",
-        lm_damping: float = 0.0,
+        **options: Unpack[TaskOptions],
     ) -> None:
-        super().__init__(name or f"{point.frame}_point", gain, weight, priority, lm_damping)
+        super().__init__(name or f"{point.frame}_point", **options)
         self.point = point
         self.target = (
             np.zeros(3)

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from collections.abc import Callable
+from functools import cache
+from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -42,3 +47,20 @@ def stop_qp_at(monkeypatch: pytest.MonkeyPatch) -> StopQp:
         monkeypatch.setattr(DaqpDirect, "solve", patched_solve)
 
     return stop
+
+
+@cache
+def load_app() -> ModuleType:
+    """``app.py`` (the browser UI, a top-level script) imported as the module ``app``."""
+    spec = importlib.util.spec_from_file_location("app", Path(__file__).parents[1] / "app.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="session")
+def app_module() -> ModuleType:
+    """The module of ``app.py``."""
+    return load_app()

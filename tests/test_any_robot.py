@@ -129,7 +129,9 @@ def test_object_placement(talos: qpctrl.Robot) -> None:
     moved = qpctrl.from_urdf(
         URDF, loop=LOOP, joints=ARMS, q_grasp=GRASP, object_offset=[0, 0, 0.05]
     )
-    assert np.allclose(ObjectFrame(moved).initial.translation, centre + np.array([0.0, 0.0, 0.05]), atol=1e-12)
+    assert np.allclose(
+        ObjectFrame(moved).initial.translation, centre + np.array([0.0, 0.0, 0.05]), atol=1e-12
+    )
 
 
 def test_a_loop_open_at_the_grasp_posture_is_refused_at_load_time() -> None:
@@ -174,7 +176,7 @@ def test_bad_values_are_named() -> None:
 def test_a_urdf_that_does_not_parse_names_the_line(tmp_path: Path) -> None:
     broken = tmp_path / "broken.urdf"
     broken.write_text('<robot name="x">\n  <link name="a">\n  </lnk>\n</robot>\n')
-    with pytest.raises(ModelError, match=r"is not valid XML: mismatched tag.*\(line 3, column"):
+    with pytest.raises(ModelError, match=r"is not valid XML: mismatched tag: line 3, column 4$"):
         qpctrl.from_urdf(broken, loop=("a", "b"))
     odd = tmp_path / "odd.urdf"
     odd.write_text('<robot name="x"><joint name="j" type="revolute"><parent link="a"/>'
@@ -326,10 +328,26 @@ def test_a_broken_urdf_in_a_scenario(tmp_path: Path, capsys: pytest.CaptureFixtu
     (tmp_path / "robots" / "bad.urdf").write_text('<robot name="x">\n<link name="a">\n</robot>\n')
     path = _scenario_file(tmp_path, "robots/bad.urdf")
     code, _, err = _cli(capsys, "run", str(path), "--quiet")
-    assert code == 2 and "model.urdf:" in err and "is not valid XML" in err and "(line 3," in err
+    assert code == 2 and "model.urdf:" in err and "is not valid XML" in err and ": line 3," in err
 
 
 def test_shipped_scenario_names_its_urdf() -> None:
     sc = scenario_spec.load("talos_lift")
     assert sc.urdf is not None and sc.urdf.path == URDF and sc.urdf.loop == LOOP
     assert sc.model == "talos_reduced" and sc.urdf.joints == tuple(ARMS)
+
+
+def test_joints_outside_the_loop() -> None:
+    """TALOS's head kept movable: its joints move neither hand, so they add to the mobility as
+    internal motions (not to the object's DOF), and a scheme that leaves one passive is refused."""
+    head = ["head_1_joint", "head_2_joint"]
+    robot = qpctrl.from_urdf(URDF, loop=LOOP, joints=ARMS + head, q_grasp=GRASP)
+    m = mobility(robot, samples=3)
+    assert m.agree and m.mobility == 10 and m.screw.object_dof == 6 and m.screw.internal == 4
+    from qpctrl.analysis import actuation_scheme
+
+    good = actuation_scheme(robot, [*range(1, 8), 8, 15, 16], samples=3)  # the head actuated
+    assert good.admissible, good.reason
+    bad = actuation_scheme(robot, list(range(1, 11)), samples=3)  # both head joints passive
+    assert not bad.admissible and bad.category == "passive joint outside the loop"
+    assert "head_1_joint, head_2_joint moves neither loop frame" in bad.reason

@@ -13,9 +13,7 @@ module is skipped. Server state is polled with deadlines, never read after a fix
 from __future__ import annotations
 
 import functools
-import importlib.util
 import socket
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -75,18 +73,6 @@ SETTLE_JS = """async () => {
     }
     return good >= 10;
 }"""
-
-
-def _load_app_module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("app", ROOT / "app.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-app_module = _load_app_module()
 
 
 def _free_port() -> int:
@@ -167,7 +153,7 @@ class Sampler(Generic[T]):
 
 # -- fixtures ---------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def app() -> Iterator[Any]:
+def app(app_module: ModuleType) -> Iterator[Any]:
     application = app_module.App(port=_free_port())
     try:
         wait_until(lambda: getattr(application, "result", None) is not None, what="a first step")
@@ -311,7 +297,7 @@ def test_page_loads_and_connects(app: Any, tab: tuple[Page, Any]) -> None:
     assert page.get_by_text("Closure error (m)").is_visible()
 
 
-def test_mode_and_solver_from_the_browser(app: Any, page: Page) -> None:
+def test_mode_and_solver_from_the_browser(app: Any, page: Page, app_module: ModuleType) -> None:
     start_state(app, page)
     for solver in ("reference", "proxqp-dense"):
         choose_solver(app, page, solver)

@@ -16,18 +16,8 @@ import pinocchio as pin
 import pytest
 
 import qpctrl.models as models
-from qpctrl.models import (
-    FIXED,
-    PRISMATIC,
-    REVOLUTE,
-    LinkInertia,
-    MDHRow,
-    MDHTable,
-    TableError,
-    build_model,
-    mdh_from_transform,
-    mdh_transform,
-)
+from qpctrl.models import FIXED, PRISMATIC, REVOLUTE, LinkInertia, MDHRow, MDHTable, TableError
+from qpctrl.models.mdh import build_model, mdh_from_transform, mdh_transform
 
 TOL = 1e-12
 SHIPPED = ("nao_t14", "nao_t14_passive_grasp", "planar_5_5")
@@ -334,38 +324,25 @@ def test_from_transform_negative_alpha_flips_to_the_convention() -> None:
     )
 
 
-def test_from_transform_parallel_axes_with_offset() -> None:
-    rng = np.random.default_rng(13)
+@pytest.mark.parametrize(
+    ("alpha", "seed"), [(0.0, 13), (math.pi, 14)], ids=["parallel", "antiparallel"]
+)
+def test_from_transform_parallel_and_antiparallel_axes_with_offset(alpha: float, seed: int) -> None:
+    """α = 0: the common normal through the origin of a(j) (b = 0), directed towards z_j (d > 0);
+    α = π: z_j = −z_a(j), p_z = b − r, so with b' = 0 the offset r' = r − b."""
+    rng = np.random.default_rng(seed)
     for _ in range(50):
         gamma, theta = rng.uniform(-math.pi, math.pi, 2)
         b, r = rng.uniform(-1.0, 1.0, 2)
         d = rng.uniform(0.05, 1.0)
-        T = product(gamma, b, 0.0, d, theta, r)
+        T = product(gamma, b, alpha, d, theta, r)
         got = mdh_from_transform(T)
         check_convention(got)
         assert_pose(mdh_transform(*got), T)
-        # α = 0, the common normal through the origin of a(j) (b = 0), directed towards z_j (d > 0)
+        offset = b + r if alpha == 0.0 else r - b
         np.testing.assert_allclose(
             [wrap(got[0] - gamma), got[1], got[2], got[3], wrap(got[4] - theta), got[5]],
-            [0.0, 0.0, 0.0, d, 0.0, b + r],
-            atol=TOL,
-        )
-
-
-def test_from_transform_antiparallel_axes_with_offset() -> None:
-    rng = np.random.default_rng(14)
-    for _ in range(50):
-        gamma, theta = rng.uniform(-math.pi, math.pi, 2)
-        b, r = rng.uniform(-1.0, 1.0, 2)
-        d = rng.uniform(0.05, 1.0)
-        T = product(gamma, b, math.pi, d, theta, r)
-        got = mdh_from_transform(T)
-        check_convention(got)
-        assert_pose(mdh_transform(*got), T)
-        # z_j = −z_a(j): p_z = b − r, so with b' = 0 the offset r' = r − b
-        np.testing.assert_allclose(
-            [wrap(got[0] - gamma), got[1], got[2], got[3], wrap(got[4] - theta), got[5]],
-            [0.0, 0.0, math.pi, d, 0.0, r - b],
+            [0.0, 0.0, alpha, d, 0.0, offset],
             atol=TOL,
         )
 

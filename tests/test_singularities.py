@@ -298,3 +298,25 @@ def test_bad_scheme_input(nao: Robot) -> None:
     with pytest.raises(KeyError, match="scheme: unknown joint 'Nope'"):
         nao.joint_indices(["Nope", 1, 2, 3], "scheme")
     assert nao.joint_indices(["LShoulderRoll", "q1", 2, "RElbowYaw"]) == (0, 1, 2, 6)
+
+
+def test_declared_loci_are_verified_on_the_model(nao: Robot) -> None:
+    """The NAO's loci come from its model's facts and each is checked there; a wrong declaration is
+    flagged (its measure stays away from 0), and a robot without facts has none."""
+    import dataclasses
+
+    from qpctrl.models import JointLocus, RobotFacts
+
+    assert all(x.verified and x.measure < 1e-8 for x in lc.limb_loci(nao))
+    wrong = dataclasses.replace(
+        nao, facts=RobotFacts(limb_loci=(JointLocus("RElbowRoll", 0.5, "not a singularity"),))
+    )
+    (locus,) = lc.limb_loci(wrong)
+    assert not locus.verified and locus.measure > 1e-2
+    assert lc.limb_loci(dataclasses.replace(nao, facts=RobotFacts())) == []
+    assert (
+        lc.scheme_conditions(
+            dataclasses.replace(nao, facts=RobotFacts()), nao.q_grasp, [1, 2, 3, 7]
+        )
+        is None
+    )

@@ -33,10 +33,10 @@ from qpctrl.control import (
     polish,
 )
 from qpctrl.errors import InfeasibleError, SolverError
+from qpctrl.kinematics import ObjectFrame
 from qpctrl.models import Robot, load
 from qpctrl.tasks import (
     JointLimitCriterion,
-    ObjectFrame,
     ObjectPointTask,
     ObjectPoseTask,
     PointOnPlaneTask,

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -50,19 +50,13 @@ class Locus:
     margin: float
     measure: float
     verified: bool
-    __json_extra__ = ("value_deg", "theta_deg", "margin_deg")
+    value_deg: float = field(init=False)  #: the same angles in degrees
+    theta_deg: float = field(init=False)
+    margin_deg: float = field(init=False)
 
-    @property
-    def value_deg(self) -> float:
-        return math.degrees(self.value)
-
-    @property
-    def theta_deg(self) -> float:
-        return math.degrees(self.theta)
-
-    @property
-    def margin_deg(self) -> float:
-        return math.degrees(self.margin)
+    def __post_init__(self) -> None:
+        for name in ("value", "theta", "margin"):
+            object.__setattr__(self, f"{name}_deg", math.degrees(getattr(self, name)))
 
 
 @dataclass(frozen=True)

@@ -111,15 +111,12 @@ def gogu_at(robot: Robot, q: np.ndarray, rtol: float = RTOL) -> GoguSample:
 
 
 @dataclass(frozen=True)
-class GoguMobility:
-    """Gogu's method over random configurations: the generic mobility (smallest n seen) and each
-    sample's dim E_1, dim E_2, dim(E_1 ∩ E_2)."""
+class GoguMobility(GoguSample):
+    """Gogu's method over random configurations: the generic sample's counts (the smallest n seen),
+    and each sample's dim E_1, dim E_2, dim(E_1 ∩ E_2)."""
 
     model: str
     l: int  # noqa: E741
-    dim_E: tuple[int, int]
-    dim_intersection: int
-    mobility: int
     samples: tuple[GoguSample, ...]
     method: str = "gogu"
 
@@ -135,7 +132,7 @@ def mobility_gogu(
     :func:`qpctrl.analysis.closed_samples` (same seed, same configurations as the rank method)."""
     per = tuple(gogu_at(r, q, rtol) for r, q in _sample_configurations(robot, samples, seed))
     best = min(per, key=lambda s: s.mobility)
-    return GoguMobility(robot.name, robot.nq, best.dim_E, best.dim_intersection, best.mobility, per)
+    return GoguMobility(**vars(best), model=robot.name, l=robot.nq, samples=per)
 
 
 @dataclass(frozen=True)
@@ -166,18 +163,12 @@ def screw_at(robot: Robot, q: np.ndarray, rtol: float = RTOL) -> ScrewSample:
 
 
 @dataclass(frozen=True)
-class ScrewMobility:
-    """Screw theory over random configurations: the generic object DOF (largest seen) and mobility
-    (smallest seen), with the orders of the screw systems at a generic sample."""
+class ScrewMobility(ScrewSample):
+    """Screw theory over random configurations: the orders of the screw systems at a generic sample
+    (the largest object DOF seen), the generic mobility (the smallest seen), each sample's."""
 
     model: str
     l: int  # noqa: E741
-    dim_T: tuple[int, int]
-    dim_W: tuple[int, int]
-    dim_W_c: int
-    object_dof: int
-    internal: int
-    mobility: int
     samples: tuple[ScrewSample, ...]
     method: str = "screw"
 
@@ -188,10 +179,8 @@ def mobility_screw(
     """Screw theory (eq. 24-32 of 001) at the configurations of :func:`mobility_gogu`."""
     per = tuple(screw_at(r, q, rtol) for r, q in _sample_configurations(robot, samples, seed))
     best = max(per, key=lambda s: (s.object_dof, -s.mobility))
-    return ScrewMobility(
-        robot.name, robot.nq, best.dim_T, best.dim_W, best.dim_W_c, best.object_dof, best.internal,
-        min(s.mobility for s in per), per,
-    )  # fmt: skip
+    counts = {**vars(best), "mobility": min(s.mobility for s in per)}
+    return ScrewMobility(**counts, model=robot.name, l=robot.nq, samples=per)
 
 
 @dataclass(frozen=True)

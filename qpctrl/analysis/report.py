@@ -28,6 +28,8 @@ from .singularity import singularities
 
 #: largest number of schemes the table enumerates (C(nq, n_a)); beyond it the table is skipped
 MAX_SCHEMES = 5000
+#: the text lists every scheme up to this many, beyond it the inadmissible ones only
+MAX_LISTED = 300
 
 
 def analyze(
@@ -187,9 +189,10 @@ def format_report(d: dict[str, Any]) -> str:
                 f"  ({c['condition']})")  # fmt: skip
     t = d["schemes"]
     if t is None and d["schemes_skipped"]:
+        example = ",".join(str(k) for k in range(1, d["n_actuated"] + 1))
         add(f"\nActuation schemes (001 §5.2.2): {d['scheme_count']} choices of {d['n_actuated']} "
-            f"actuated joints, more than the table enumerates; check one with --scheme "
-            "(e.g. --scheme 1,2,3,...), or use qpctrl.analysis.actuation_scheme")  # fmt: skip
+            f"actuated joints, more than the table enumerates ({MAX_SCHEMES}); check one with "
+            f"--scheme (e.g. --scheme {example}) or qpctrl.analysis.actuation_scheme")  # fmt: skip
     if t is not None:
         cnt = t["counts"]
         add(f"\nActuation schemes (001 §5.2.2): {cnt['total']} choices of {t['n_actuated']} actuated "
@@ -205,9 +208,16 @@ def format_report(d: dict[str, Any]) -> str:
         for reason, labels in reasons.items():
             shown = " ".join(labels[:4]) + (f" … (+{len(labels) - 4})" if len(labels) > 4 else "")
             add(f"  {shown}: {reason}")
-        add(f"  {'scheme':<22}{'verdict':<14}{'G_p':>5}{'W':>4}{'W^c':>5}{'W^a':>5}")
-        for e in t["schemes"]:
+        rows = t["schemes"]
+        listed = rows if len(rows) <= MAX_LISTED else [e for e in rows if not e["admissible"]]
+        if len(listed) < len(rows):
+            add(
+                f"  (the {len(rows) - len(listed)} admissible schemes are not listed; --json has all)"
+            )
+        width = max([22, *(len(e["label"]) + 2 for e in listed)])
+        add(f"  {'scheme':<{width}}{'verdict':<14}{'G_p':>5}{'W':>4}{'W^c':>5}{'W^a':>5}")
+        for e in listed:
             verdict = "admissible" if e["admissible"] else "inadmissible"
-            add(f"  {e['label']:<22}{verdict:<14}{e['rank_G_p']:>5}{e['rank_W']:>4}"
+            add(f"  {e['label']:<{width}}{verdict:<14}{e['rank_G_p']:>5}{e['rank_W']:>4}"
                 f"{e['rank_W_c']:>5}{e['rank_W_a']:>5}")  # fmt: skip
     return "\n".join(lines)

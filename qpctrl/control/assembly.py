@@ -181,6 +181,8 @@ class Assembly:
             if c.constant:
                 c.bounds(chain, 1.0, self.base_lb, self.base_ub)
         self.dynamic_boxes = [c for c in self.boxes if not c.constant]
+        self._base_box = (self.base_lb, self.base_ub)
+        self._box = (self.lb, self.ub)
         self.record = StepRecord(
             qp=qp,
             nq=nq,
@@ -208,7 +210,7 @@ class Assembly:
         boxes = self.dynamic_boxes
         lb, ub = self.lb, self.ub
         if boxes:
-            boxes[0].bounds_from(chain, dt, self.base_lb, self.base_ub, lb, ub)
+            boxes[0].bounds_from(chain, dt, self._base_box, self._box)
             for c in boxes[1:]:
                 c.bounds(chain, dt, lb, ub)
         else:

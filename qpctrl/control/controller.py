@@ -241,6 +241,7 @@ class Controller:
         res._record = assembly.record
         res.q = q_next
         res.qdot = qdot
+        res.start = q
         res.status = sol.status if not softened else f"softened: {', '.join(softened)}"
         res.softened = softened
         res.solver = self.solver_name
@@ -397,12 +398,15 @@ def format_status(controller: Controller) -> str:
     rows = [("term", "kind", "priority", "weight", "error", "residual")]
     chain = c.chain
     qdot = res.qdot if res is not None else None
+    if res is not None and not np.array_equal(chain.q, res.start):  # the chain was moved since
+        chain = ClosedChain(c.robot)
+        chain.update(res.start)
     for t in c.tasks:
         kind = "task (secondary)" if t.secondary else "task"
         rows.append((t.name, kind, t.priority, _weight(t), _error(t), "-"))
     for k in c.constraints:
         residual = "-"
-        if qdot is not None and chain.q.shape == qdot.shape and np.isfinite(chain.q).all():
+        if qdot is not None:
             try:
                 residual = f"{k.residual(chain, qdot, c.dt):.3g} {k.unit}".rstrip()
             except NotImplementedError:

@@ -66,12 +66,15 @@ class StepResult:
         "softened",
         "solve_time",
         "solver",
+        "start",
         "status",
         "step_time",
     )
 
     q: np.ndarray
     qdot: np.ndarray
+    #: the configuration the step started from (the array given to ``step``, not a copy)
+    start: np.ndarray
     status: str
     solver: str
     iterations: int

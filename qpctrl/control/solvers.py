@@ -40,8 +40,9 @@ class SolverEntry:
     ``kind``: ``"fast"`` (a persistent :class:`Backend` of its own), ``"qpsolvers"`` (through
     qpsolvers' uniform call) or ``"reference"``. ``requires``: the qpsolvers backend that must be
     installed. ``options``: the backend's settings (tight tolerances). ``sparse``: it takes CSC
-    matrices. ``scaled_cost``: it gets the objective scaled to a unit largest diagonal (the same
-    minimiser; piqp stalls on H = λI = 1e-6 I, while proxqp reports some scaled problems infeasible).
+    matrices. ``scaled_cost``: it gets an objective whose largest diagonal is below 1 scaled up to 1
+    (the same minimiser; piqp stalls on H = λI = 1e-6 I, while proxqp reports some scaled problems
+    infeasible).
     ``polish``: its answer is polished on its active set (:func:`~qpctrl.control.qp.polish`) from
     aligned inputs, so that it is the same from run to run (proxsuite's vectorised kernels round
     with the addresses of their inputs). ``diagnosis``: used, in registry order, by the conflict
@@ -119,7 +120,9 @@ class QpsolversBackend(Backend):
         entry = self.entry
         scaled = entry.scaled_cost and qp.n
         scale = float(np.abs(qp.H.diagonal()).max()) if scaled else 0.0
-        scale = 1.0 / scale if scale > 0.0 and np.isfinite(scale) else 1.0
+        # up to a unit largest diagonal (H = λI alone: 1e-6), never down (a heavy soft row's
+        # weight would then shrink the rest of the cost below the backend's tolerance)
+        scale = 1.0 / scale if 0.0 < scale < 1.0 else 1.0
         P = qp.H * scale
         A_eq = A if qp.n_eq else None
         if entry.sparse:  # they take CSC matrices; convert here, not with a warning
@@ -139,8 +142,10 @@ class QpsolversBackend(Backend):
             h=h,
             A=A_eq,
             b=b if qp.n_eq else None,
-            lb=np.maximum(qp.lb, -_BIG) if np.isfinite(qp.lb).any() else None,
-            ub=np.minimum(qp.ub, _BIG) if np.isfinite(qp.ub).any() else None,
+            # infinite bounds as they are (slack variables): every backend takes ±inf, and piqp
+            # stalls at its iteration limit on ±1e20 stand-ins
+            lb=qp.lb if np.isfinite(qp.lb).any() else None,
+            ub=qp.ub if np.isfinite(qp.ub).any() else None,
         )
         start = time.perf_counter()
         try:
