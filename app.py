@@ -13,8 +13,9 @@ sees the same state. Bad inputs are refused with a message in the panel and the 
 from __future__ import annotations
 
 import argparse
-import math
 import signal
+import socket
+import sys
 import tempfile
 import threading
 import time
@@ -28,6 +29,7 @@ import viser
 from viser import uplot
 from viser.extras import ViserUrdf
 
+from qpctrl.checks import Range, shorten
 from qpctrl.control import Controller, available_solvers
 from qpctrl.scenarios import runner
 from qpctrl.scenarios import spec as scenario_spec
@@ -47,6 +49,8 @@ HISTORY = 300  # samples in the joint plot
 MAX_SPEED = 0.2  #: m/s: how fast the task's target follows a dragged gizmo
 MAX_TURN = 2.0  #: rad/s: how fast the pose target turns towards a dragged gizmo
 LM_DAMPING = 0.1  #: the tasks' Levenberg-Marquardt damping at start (the panel's slider)
+RATE = Range(1.0, 1000.0, unit="Hz", meaning="the control loop's rate")
+PORT = Range(0, 65535, integer=True, meaning="a TCP port, 0 for any free one")
 
 
 def _wxyz(R: np.ndarray) -> np.ndarray:
@@ -72,12 +76,19 @@ class App:
         scenario: str = "point_to_point",
         rate: float = 100.0,
     ) -> None:
-        if not (math.isfinite(rate) and 1.0 <= rate <= 1000.0):
-            raise ValueError(f"--rate: expected a number of Hz in [1, 1000], got {rate!r}")
-        self.rate = rate
+        self.rate = RATE.check(rate, "--rate")
+        port = int(PORT.check(port, "--port"))
+        runner.build_robot(scenario_spec.load(scenario))  # refused here, before the server starts
+        _check_address(host, port)
         self.lock = threading.RLock()
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        self.host, self.port = host, port
+        try:
+            self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        except (OSError, OverflowError, UnicodeError) as exc:
+            reason = getattr(exc, "strerror", None) or exc
+            raise ValueError(
+                f"--host/--port: cannot serve on {shorten(host)}:{port}: {reason}"
+            ) from None
+        self.host, self.port = host, self.server.get_port()  # viser moves on from a busy port
         self._tmp = tempfile.TemporaryDirectory(prefix="qpctrl-app-")
         self.playing = True
         self.ghost_on = False
@@ -467,7 +478,24 @@ class App:
 
     @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}"
+        host = f"[{self.host}]" if ":" in self.host else self.host  # an IPv6 address
+        return f"http://{host}:{self.port}"
+
+
+def _check_address(host: str, port: int) -> None:
+    """``host`` resolves and this machine can serve on it (viser would retry for ever); ``port``
+    may be busy (viser moves on to the next free one)."""
+    where = f"--host: cannot serve on {shorten(host)}"
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError, ValueError) as exc:
+        raise ValueError(f"{where}: {getattr(exc, 'strerror', None) or exc}") from None
+    family, kind, proto, _, address = infos[0]
+    try:
+        with socket.socket(family, kind, proto) as probe:
+            probe.bind((address[0], 0, *address[2:]))
+    except OSError as exc:
+        raise ValueError(f"{where}: {exc.strerror or exc}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -480,23 +508,36 @@ def main(argv: list[str] | None = None) -> int:
         "--scenario", default="point_to_point", help="a shipped scenario or a .toml file"
     )
     parser.add_argument("--rate", type=float, default=100.0, help="control loop rate (Hz)")
-    args = parser.parse_args(argv)
     try:
-        app = App(args.host, args.port, args.scenario, args.rate)
-    except (scenario_spec.ScenarioError, ValueError) as exc:
-        print(f"app: {exc}")
-        return 2
-    print(f"qpctrl UI at {app.url}  (Ctrl-C to stop)", flush=True)
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse has said what is wrong (exit 2)
+        return int(exc.code or 0)
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+
+    def on_signal(signum: int, frame: object) -> None:
+        if stop.is_set():  # a second Ctrl-C: at once
+            raise KeyboardInterrupt
+        stop.set()
+
+    # Ctrl-C and SIGTERM set ``stop`` (also where a shell started the app with SIGINT ignored)
+    previous = signal.signal(signal.SIGINT, on_signal), signal.signal(signal.SIGTERM, on_signal)
     try:
-        while not stop.is_set():
-            stop.wait(0.5)
-    except KeyboardInterrupt:
-        pass
-    finally:
+        try:
+            app = App(args.host, args.port, args.scenario, args.rate)
+        except (scenario_spec.ScenarioError, ValueError) as exc:
+            print(f"app: {exc}", file=sys.stderr)
+            return 2
+        print(f"qpctrl UI at {app.url}  (Ctrl-C to stop)", flush=True)
+        while not stop.wait(0.5):
+            pass
         app.close()
-        print("stopped", flush=True)
+    except KeyboardInterrupt:
+        print("stopped at once", flush=True)
+        return 130
+    finally:
+        signal.signal(signal.SIGINT, previous[0])
+        signal.signal(signal.SIGTERM, previous[1])
+    print("stopped", flush=True)
     return 0
 
 

@@ -4,12 +4,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from qpctrl.checks import check_positive
+from qpctrl.checks import Range, check_positive
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
 from qpctrl.priority import Priority
 
 from .base import Constraint
+
+#: the loop closure's gain: the fraction of the closure error corrected per step (> 0: a loop
+#: that is not corrected drifts open)
+CLOSURE_GAIN = Range(
+    0.0, 1.0, low_open=True, meaning="the fraction of the closure error corrected per step"
+)
+#: the projection's Newton steps at most (0: no projection)
+CORRECTIONS = Range(0, 100, integer=True)
 
 
 class LoopClosure(Constraint):
@@ -63,7 +71,7 @@ class LoopClosure(Constraint):
         robot.loop_frames  # noqa: B018  (raises for an open chain)
         self.dim = len(robot.loop_rows)
         super().__init__(name, priority, weight)
-        self.gain = check_positive(gain, f"{name}.gain", upper=1.0)
+        self.gain = CLOSURE_GAIN.check(gain, f"{name}.gain")
         self.drift_compensation = bool(drift_compensation)
         self._rows = np.array(robot.loop_rows, dtype=int)
         self._all_rows = self.dim == 6
@@ -75,15 +83,7 @@ class LoopClosure(Constraint):
         self.jump = 0.05  #: rad/s: a q̇ change beyond this triggers :meth:`refine`
         self.check_step = check_step
         self.tolerance = check_positive(tolerance, f"{name}.tolerance")
-        if (
-            isinstance(max_corrections, bool)
-            or not isinstance(max_corrections, int)
-            or max_corrections < 0
-        ):
-            raise ValueError(
-                f"{name}.max_corrections: expected an integer ≥ 0, got {max_corrections!r}"
-            )
-        self.max_corrections = max_corrections
+        self.max_corrections = int(CORRECTIONS.check(max_corrections, f"{name}.max_corrections"))
         self.check_change = check_positive(check_change, f"{name}.check_change")
         self.change2 = 0.0  #: ‖q̇ − q̇_last‖² (rad²/s²) found by the last :meth:`needs_refinement`
         self._next_error = np.zeros(6)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from qpctrl.checks import check_positive, check_vector
+from qpctrl.checks import check_positive, unit_vector
 from qpctrl.kinematics import ClosedChain, LinkPoint
 from qpctrl.priority import Priority
 
@@ -37,11 +37,7 @@ class LinkHalfSpace(Constraint):
     ) -> None:
         super().__init__(name or f"{point.frame}_half_space", priority, weight)
         self.point = point
-        n = check_vector(normal, (3,), f"{self.name}.normal")
-        norm = float(np.linalg.norm(n))
-        if norm < 1e-9:
-            raise ValueError(f"{self.name}.normal: expected a non-zero vector, got {n}")
-        self.normal = n / norm
+        self.normal = unit_vector(normal, f"{self.name}.normal")
         self.offset = float(offset)
         if not np.isfinite(self.offset):
             raise ValueError(f"{self.name}.offset: expected a finite number, got {offset!r}")

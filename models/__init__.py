@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from qpctrl.checks import closest
+from qpctrl.checks import Choice, Range, closest
 
 from .loading import from_urdf, package_roots, parse_urdf, resolve_path
 from .mdh import (
@@ -24,14 +24,21 @@ from .mdh import (
     mdh_from_transform,
     mdh_transform,
 )
-from .nao import GRASP_POSTURE, nao_t14, nao_t14_passive_grasp
-from .planar import planar_5_5
+from .nao import GRASP_POSTURE, PASSIVE_AXES, nao_t14, nao_t14_passive_grasp
+from .planar import BASE_DISTANCE, planar_5_5
 from .robot import GRASP_FRAME, JointLocus, Robot, RobotFacts, add_grasp_frame
 
 _REGISTRY: dict[str, Callable[..., Robot]] = {
     "nao_t14": nao_t14,
     "nao_t14_passive_grasp": nao_t14_passive_grasp,
     "planar_5_5": planar_5_5,
+}
+#: each shipped model's builder options and their valid values (what its builder checks, and what a
+#: scenario's ``[model]`` table may give)
+OPTIONS: dict[str, dict[str, Range | Choice]] = {
+    "nao_t14": {},
+    "nao_t14_passive_grasp": {"axis": PASSIVE_AXES},
+    "planar_5_5": {"base_distance": BASE_DISTANCE},
 }
 
 
@@ -57,6 +64,7 @@ __all__ = [
     "FIXED",
     "GRASP_FRAME",
     "GRASP_POSTURE",
+    "OPTIONS",
     "PRISMATIC",
     "REVOLUTE",
     "JointLocus",

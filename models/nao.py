@@ -21,8 +21,13 @@ from importlib import resources
 import numpy as np
 import pinocchio as pin
 
+from qpctrl.checks import Choice
+
 from .mdh import FIXED, REVOLUTE, LinkInertia, MDHRow, MDHTable, build_model, mdh_from_transform
 from .robot import GRASP_FRAME, JointLocus, Robot, RobotFacts
+
+#: the passive grasp joints' axes of ``nao_t14_passive_grasp``
+PASSIVE_AXES = Choice(("contact_line", "wrist"))
 
 # Maker's dimensions (m)
 SHOULDER_OFFSET_Z = 0.100  # b1
@@ -331,13 +336,11 @@ def nao_t14_passive_grasp(q_grasp: np.ndarray | None = None, axis: str = "contac
     p_r, p_l = frames["r_gripper"][:3, 3], frames["l_gripper"][:3, 3]
     if np.linalg.norm(p_l - p_r) < 1e-6:
         raise ValueError("q_grasp: the two contact points coincide; the grasp axis is undefined")
-    if axis == "contact_line":
+    if PASSIVE_AXES.check(axis, "axis") == "contact_line":
         F_r, F_l = _axis_frame(p_r, p_l - p_r), _axis_frame(p_l, p_l - p_r)
-    elif axis == "wrist":
+    else:
         F_r = _axis_frame(p_r, frames["RWristYaw"][:3, 2])
         F_l = _axis_frame(p_l, frames["LWristYaw"][:3, 2])
-    else:
-        raise ValueError(f"axis: expected 'contact_line' or 'wrist', got {axis!r}")
     passive = [
         MDHRow(j=11, name="RGrasp", antecedent=5, sigma=REVOLUTE, lower=-math.pi, upper=math.pi,
                velocity=20.0, effort=0.0, link="RGraspLink", inertia=None),

@@ -15,8 +15,13 @@ import math
 
 import numpy as np
 
+from qpctrl.checks import Range
+
 from .mdh import FIXED, REVOLUTE, LinkInertia, MDHRow, MDHTable, build_model, mdh_from_transform
 from .robot import GRASP_FRAME, Robot
+
+#: the distance between the two bases: more than 0 (the arms apart), at most twice their reach
+BASE_DISTANCE = Range(0.0, 2.0, low_open=True, unit="m")
 
 LINK_LENGTH = 0.2
 LINK_MASS = 0.5
@@ -27,6 +32,7 @@ INITIAL_POSTURE_DEG = ((90.0, 30.0, -30.0, -30.0, -30.0), (90.0, -30.0, 30.0, 30
 
 def planar_table(base_distance: float = 0.4) -> MDHTable:
     """The two open planar arms and their tip frames."""
+    base_distance = BASE_DISTANCE.check(base_distance, "base_distance")
     inertia = LinkInertia(
         mass=LINK_MASS,
         com=(LINK_COM, 0.0, 0.0),

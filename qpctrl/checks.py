@@ -1,47 +1,141 @@
-"""Checks of arguments: a ValueError that names the field, the value and what was expected, and the
-closest valid names for a mistyped one (never the whole list)."""
+"""Checks of arguments: a ValueError that names the field, the value (shortened) and what was
+expected, and the closest valid names for a mistyped one (never the whole list).
+
+A :class:`Range` is the one statement of a number's valid values: the library checks its arguments
+with it and the scenario files' schema (:mod:`qpctrl.scenarios.spec`) refers to the same objects,
+so a scenario, a ``--set`` value and a Python call are refused alike.
+"""
 
 from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
 #: how many valid names an "unknown name" message suggests at most
 SUGGESTIONS = 5
+#: the longest text of a value an error message quotes
+QUOTE = 60
+
+
+def shorten(value: object, limit: int = QUOTE) -> str:
+    """``repr(value)``, cut to ``limit`` characters (with its length) for an error message."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    return f"{text[: limit - 1]}… ({len(text)} characters)"
+
+
+def shorten_text(text: str, limit: int = QUOTE) -> str:
+    """A name or key as it is when short and printable, else :func:`shorten`'s quote."""
+    return text if len(text) <= limit and text.isprintable() else shorten(text, limit)
+
+
+def shorten_path(path: object, limit: int = 200) -> str:
+    """A path for a message, quoted; a long one keeps its end (where the file's name is)."""
+    text = str(path)
+    if len(text) <= limit and text.isprintable():
+        return repr(text)
+    tail = text[-(limit - 1) :].encode("unicode_escape").decode("ascii")[-(limit - 1) :]
+    return f"'…{tail}' ({len(text)} characters)"
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+@dataclass(frozen=True)
+class Range:
+    """The valid values of one number: between ``low`` and ``high`` (each bound included unless
+    ``low_open``/``high_open``), finite, an integer if ``integer``; ``unit`` and ``meaning`` go into
+    the message."""
+
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+    integer: bool = False
+    unit: str = ""
+    meaning: str = ""
+
+    def describe(self) -> str:
+        """What is expected, in words: "a number in [0, 1] (the fraction ...)"."""
+        kind = "an integer" if self.integer else "a finite number"
+        lo, hi = math.isfinite(self.low), math.isfinite(self.high)
+        if lo and hi:
+            left, right = "(" if self.low_open else "[", ")" if self.high_open else "]"
+            text = f"{kind} in {left}{_fmt(self.low)}, {_fmt(self.high)}{right}"
+        elif lo:
+            text = f"{kind} {'>' if self.low_open else '≥'} {_fmt(self.low)}"
+        elif hi:
+            text = f"{kind} {'<' if self.high_open else '≤'} {_fmt(self.high)}"
+        else:
+            text = kind
+        if self.unit:
+            text += f" ({self.unit})"
+        if self.meaning:
+            text += f": {self.meaning}"
+        return text
+
+    def contains(self, v: float) -> bool:
+        if not math.isfinite(v):
+            return False
+        if v < self.low or v > self.high:
+            return False
+        return not ((self.low_open and v == self.low) or (self.high_open and v == self.high))
+
+    def check(self, value: object, field: str) -> float:
+        """``value`` as a float (an int if ``integer``), else ValueError naming ``field``."""
+        number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+            value, (bool, np.bool_)
+        )
+        if self.integer and number and not isinstance(value, (int, np.integer)):
+            number = False
+        v = cast(float, value)
+        try:
+            inside = number and self.contains(float(v))
+        except OverflowError:  # an int beyond a float's range
+            inside = False
+        if not inside:
+            raise ValueError(f"{field}: expected {self.describe()}, got {shorten(value)}")
+        return int(v) if self.integer else float(v)
+
+
+@dataclass(frozen=True)
+class Choice:
+    """The valid values of a string option."""
+
+    values: tuple[str, ...]
+
+    def check(self, value: object, field: str) -> str:
+        if not isinstance(value, str) or value not in self.values:
+            near = closest(value, self.values) if isinstance(value, str) else []
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            expected = " or ".join(repr(v) for v in self.values)
+            raise ValueError(f"{field}: expected {expected}, got {shorten(value)}{hint}")
+        return value
+
+
+#: numbers > 0 and ≥ 0
+POSITIVE = Range(0.0, low_open=True)
+NONNEGATIVE = Range(0.0)
+#: a count of things
+COUNT = Range(0, integer=True)
 
 
 def check_positive(value: float, field: str, upper: float | None = None) -> float:
     """``value`` as a float, finite and > 0 (and ≤ ``upper`` if given)."""
-    v = _number(value, field)
-    if not math.isfinite(v) or v <= 0.0 or (upper is not None and v > upper):
-        bound = f" and ≤ {upper}" if upper is not None else ""
-        raise ValueError(f"{field}: expected a finite number > 0{bound}, got {value!r}")
-    return v
+    rng = POSITIVE if upper is None else Range(0.0, upper, low_open=True)
+    return rng.check(value, field)
 
 
 def check_nonnegative(value: float, field: str, unit: str = "") -> float:
-    """``value`` as a float, finite and ≥ 0 (``unit``, e.g. " (s)", follows the expectation)."""
-    v = _number(value, field)
-    if not (math.isfinite(v) and v >= 0.0):
-        raise ValueError(f"{field}: expected a finite number ≥ 0{unit}, got {value!r}")
-    return v
-
-
-def check_fraction(value: float, field: str, what: str = "") -> float:
-    """``value`` as a float in [0, 1] (``what`` says what the fraction is of)."""
-    v = _number(value, field)
-    if not (math.isfinite(v) and 0.0 <= v <= 1.0):
-        raise ValueError(f"{field}: expected a number in [0, 1]{what}, got {value!r}")
-    return v
-
-
-def _number(value: object, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{field}: expected a number, got {value!r}")
-    return float(value)
+    """``value`` as a float, finite and ≥ 0 (in ``unit``)."""
+    return Range(0.0, unit=unit).check(value, field)
 
 
 def check_vector(value: object, shape: tuple[int, ...], field: str) -> np.ndarray:
@@ -50,20 +144,40 @@ def check_vector(value: object, shape: tuple[int, ...], field: str) -> np.ndarra
         type(value) is np.ndarray
         and value.dtype == np.float64
         and value.shape == shape
-        and math.isfinite(value.ravel().dot(value.ravel()))
+        and math.isfinite(value.sum())  # NaN and ±inf propagate (a sum overflows only past 1e307)
     ):
         return value  # the common case, checked cheaply
     try:
         arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ValueError(
-            f"{field}: expected numbers of shape {shape}, got {value!r} ({exc})"
+            f"{field}: expected numbers of shape {shape}, got {shorten(value)} ({exc})"
         ) from None
     if arr.shape != shape:
         raise ValueError(f"{field}: expected shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{field}: expected finite numbers, got {arr}")
+        raise ValueError(f"{field}: expected finite numbers, got {shorten(arr.tolist())}")
     return arr
+
+
+def unit_vector(value: object, field: str) -> np.ndarray:
+    """A finite non-zero 3-vector scaled to unit length (scaled by its largest entry first, so
+    that [1e300, 1e300, 0] gives (1, 1, 0)/√2 instead of overflowing)."""
+    v = check_vector(value, (3,), field)
+    big = float(np.abs(v).max())
+    if big == 0.0:
+        raise ValueError(f"{field}: expected a non-zero vector, got {v.tolist()}")
+    u = v / big
+    return np.asarray(u / np.linalg.norm(u))
+
+
+def check_names(value: object, field: str) -> list[str]:
+    """A list of strings (names), else ValueError."""
+    if isinstance(value, str) or not isinstance(value, Sequence):
+        raise ValueError(f"{field}: expected a list of names, got {shorten(value)}")
+    if not all(isinstance(v, str) for v in value):
+        raise ValueError(f"{field}: expected a list of names, got {shorten(list(value))}")
+    return list(value)
 
 
 def closest(name: str, valid: Iterable[str], n: int = SUGGESTIONS) -> list[str]:

@@ -16,7 +16,11 @@ from typing import ClassVar, Literal, TypeVar
 
 import numpy as np
 
+from qpctrl.checks import Range, shorten
+
 Priority = Literal["hard", "soft"]
+#: a term's weight (each row's, when given per row)
+WEIGHT = Range(0.0)
 PRIORITIES: tuple[Priority, ...] = ("hard", "soft")
 
 T = TypeVar("T", bound="Prioritised")
@@ -74,16 +78,16 @@ class Prioritised:
 
 def check_weight(weight: float | np.ndarray, dim: int, field: str) -> float | np.ndarray:
     """A weight ≥ 0: one number, or ``dim`` of them."""
-    if isinstance(weight, bool):
-        raise ValueError(f"{field}: expected a finite number ≥ 0, got {weight!r}")
+    if isinstance(weight, (bool, np.bool_)):
+        return WEIGHT.check(weight, field)
     try:
         w = np.asarray(weight, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{field}: expected a finite number ≥ 0, got {weight!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        return WEIGHT.check(weight, field)
     if w.ndim == 0:
-        if not (np.isfinite(w) and w >= 0.0):
-            raise ValueError(f"{field}: expected a finite number ≥ 0, got {weight!r}")
-        return float(w)
-    if w.shape != (dim,) or not np.all(np.isfinite(w)) or np.any(w < 0.0):
-        raise ValueError(f"{field}: expected a finite number ≥ 0 or {dim} of them, got {weight!r}")
+        return WEIGHT.check(float(w), field)
+    if w.shape != (dim,) or not all(WEIGHT.contains(float(x)) for x in w):
+        raise ValueError(
+            f"{field}: expected {WEIGHT.describe()} or {dim} of them, got {shorten(weight)}"
+        )
     return w.copy()

@@ -14,8 +14,13 @@ Exit codes: 0 ok, 1 the run failed its checks (or was interrupted, or a solver f
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +31,7 @@ from qpctrl.errors import ModelError
 from qpctrl.models import Robot, available, from_urdf, load
 
 from . import spec as scenario_spec
+from .outputs import FolderError, OutputError
 
 _EXPECTED_MOBILITY = {"nao_t14": 4, "nao_t14_passive_grasp": 6}
 _SCHEMES = (((1, 2, 3, 7), True), ((1, 2, 6, 7), False))
@@ -75,63 +81,115 @@ def _progress(
     return update, bar.close
 
 
+class Interrupts:
+    """Ctrl-C during a command (a context manager, in the main thread): the first sets ``event``
+    (the runs stop after their step, the command writes what was done with the status
+    "interrupted" and exits 1); a second raises KeyboardInterrupt at once (exit 130, the output
+    folder left with whole files only)."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self._previous: Any = None
+
+    def __enter__(self) -> threading.Event:
+        try:
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        except ValueError:  # not the main thread: Ctrl-C keeps its default
+            self._previous = None
+        return self.event
+
+    def __exit__(self, *exc: object) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+    def _handler(self, signum: int, frame: object) -> None:
+        if self.event.is_set():
+            raise KeyboardInterrupt
+        self.event.set()
+        print(
+            "\nqpctrl: interrupted; finishing the step and writing what was done "
+            "(Ctrl-C again to stop at once)",
+            file=sys.stderr,
+        )
+
+
 def _run_one(
     scenario: scenario_spec.Scenario,
     solver: str | None,
     label: str,
     quiet: bool,
+    stop: threading.Event,
     null_space: bool | None = None,
 ) -> Any:
     from .runner import run
 
     update, close = _progress(quiet, label, scenario.steps)
     try:
-        return run(scenario, solver=solver, label=label, null_space=null_space, progress=update)
+        return run(
+            scenario, solver=solver, label=label, null_space=null_space, progress=update, stop=stop
+        )
     finally:
         close()
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    from . import plots
-    from .runner import check, save, write_metrics
-
-    scenario = scenario_spec.load(args.scenario, args.set)
-    solver = args.solver or scenario.controller.solver
+def _check_solver(solver: str, field: str) -> str:
     try:
-        check_solver(solver, "--solver" if args.solver else "controller.solver")
+        return check_solver(solver, field)
     except ValueError as exc:
         raise scenario_spec.ScenarioError(str(exc)) from None
-    out = Path(args.out) if args.out else Path("out") / scenario.name / solver
+
+
+def cmd_run(args: argparse.Namespace, stop: threading.Event) -> int:
+    from . import plots
+    from .outputs import OutputFolder, safe_name
+    from .runner import build_robot, check, metrics_of, save
+
+    scenario = scenario_spec.load(args.scenario, args.set)
+    solver = _check_solver(args.solver or scenario.controller.solver,
+                           "--solver" if args.solver else "controller.solver")  # fmt: skip
+    build_robot(scenario)  # the model and [initial] refused here, before any folder is made
+    out = Path(args.out) if args.out else Path("out") / safe_name(scenario.name) / safe_name(solver)
     main_label = "qp" if solver != "reference" else "reference"
-    result = _run_one(scenario, solver, main_label, args.quiet)
-    comparisons = []
-    interrupted = result.status.startswith("interrupted")  # Ctrl-C stops the command, not one run
-    if scenario.outputs.compare_reference and solver != "reference" and not interrupted:
-        comparisons.append(_run_one(scenario, "reference", "pseudo", args.quiet, null_space=False))
-        comparisons.append(
-            _run_one(scenario, "reference", "joint limit motion", args.quiet, null_space=True)
-        )
-    pseudo = next((c for c in comparisons if c.label == "pseudo"), None)
-    if scenario.checks.reference_violates and pseudo is None and not interrupted:
-        pseudo = _run_one(scenario, "reference", "pseudo", args.quiet, null_space=False)
-        comparisons.append(pseudo)
-    check(result, pseudo)
-    written = save(result, out)
-    for c in comparisons:
-        written += save(c, out, stem=f"trajectory_{c.label.replace(' ', '_')}")
-    extra = {
-        "comparisons": {
-            c.label: {k: v for k, v in c.metrics().items() if k not in ("versions", "checks")}
-            for c in comparisons
+    with OutputFolder(out, f"qpctrl run {safe_name(scenario.name)} --solver {solver}") as folder:
+        result = _run_one(scenario, solver, main_label, args.quiet, stop)
+        wanted: list[tuple[str, bool]] = []
+        if scenario.outputs.compare_reference and solver != "reference":
+            wanted = [("pseudo", False), ("joint limit motion", True)]
+        elif scenario.checks.reference_violates:
+            wanted = [("pseudo", False)]
+        comparisons = []
+        for label, null_space in wanted:  # Ctrl-C stops the command, not one run
+            if stop.is_set():
+                break
+            comparisons.append(
+                _run_one(scenario, "reference", label, args.quiet, stop, null_space=null_space)
+            )
+        if stop.is_set() and not result.status.startswith("interrupted"):
+            cut = next((c for c in comparisons if c.status.startswith("interrupted")), None)
+            during = f"the comparison run {cut.label!r}" if cut else "the comparison runs"
+            result.status = f"interrupted during {during} (the run itself completed)"
+        pseudo = next((c for c in comparisons if c.label == "pseudo"), None)
+        check(result, pseudo)
+        with folder.writing():
+            for run in [result, *comparisons]:
+                save(run, folder, stem=_stem(run, result))
+            if scenario.outputs.plots and result.steps:  # (a second Ctrl-C stops them at once)
+                runs = [*comparisons, result]
+                plots.joints(runs, folder.stage("joints.png"))
+                plots.errors(runs, folder.stage("errors.png"))
+        extra: dict[str, Any] = {
+            "comparisons": {
+                c.label: {k: v for k, v in c.metrics().items() if k not in ("versions", "checks")}
+                for c in comparisons
+            }
         }
-    }
-    written.append(write_metrics(result, out, extra))
-    if scenario.outputs.plots and result.steps:
-        runs = [*comparisons, result]
-        written.append(plots.joints(runs, out / "joints.png"))
-        written.append(plots.errors(runs, out / "errors.png"))
+        written = folder.commit(metrics_of(result, extra))
     _report(result, comparisons, written)
     return 0 if result.passed else 1
+
+
+def _stem(run: Any, main: Any) -> str:
+    return "trajectory" if run is main else f"trajectory_{run.label.replace(' ', '_')}"
 
 
 def _report(result: Any, comparisons: list[Any], written: list[Path]) -> None:
@@ -162,27 +220,41 @@ def _report(result: Any, comparisons: list[Any], written: list[Path]) -> None:
     print("  wrote " + ", ".join(str(p) for p in written))
 
 
-def cmd_compare(args: argparse.Namespace) -> int:
-    from .runner import check, save
+def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
+    from contextlib import nullcontext
+
+    from .outputs import OutputFolder
+    from .runner import build_robot, check, metrics_of, save
 
     scenario = scenario_spec.load(args.scenario, args.set)
-    solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
-    for s in solvers:
-        try:
-            check_solver(s, "--solvers")
-        except ValueError as exc:
-            raise scenario_spec.ScenarioError(str(exc)) from None
+    solvers = [_check_solver(s.strip(), "--solvers") for s in args.solvers.split(",") if s.strip()]
+    build_robot(scenario)  # the model and [initial] refused before any folder is made
     if not solvers:
         raise scenario_spec.ScenarioError("--solvers: expected a comma-separated list of solvers")
+    if len(set(solvers)) != len(solvers):
+        raise scenario_spec.ScenarioError(f"--solvers: a solver given twice in {args.solvers!r}")
     rows = []
     ok = True
-    for s in solvers:
-        result = _run_one(scenario, s, s, args.quiet)
-        check(result)
-        if args.out:
-            save(result, Path(args.out), stem=f"trajectory_{s}")
-        ok &= result.status == "ok"
-        rows.append(result)
+    folder = OutputFolder(args.out, f"qpctrl compare {args.solvers}") if args.out else None
+    with folder if folder is not None else nullcontext():
+        for s in solvers:  # Ctrl-C stops the command, not one run
+            if stop.is_set():
+                break
+            result = _run_one(scenario, s, s, args.quiet, stop)
+            check(result)
+            if folder is not None:
+                with folder.writing():
+                    save(result, folder, stem=f"trajectory_{s}")
+            ok &= result.status == "ok"
+            rows.append(result)
+        status = "ok"
+        if stop.is_set():
+            ok = False
+            status = (f"interrupted during {rows[-1].solver!r} ({len(rows) - 1} of {len(solvers)} "
+                      "solvers run whole)" if rows else "interrupted before the first run")  # fmt: skip
+        if folder is not None:
+            folder.commit({"compare": [metrics_of(r) for r in rows], "status": status,
+                           "solvers": solvers})  # fmt: skip
     print(
         f"scenario {scenario.name} ({scenario.model}): {scenario.steps} steps, dt {scenario.controller.dt} s; "
         "step = the whole control step, solve = the solver's own solve within it"
@@ -362,18 +434,42 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"qpctrl demo: --samples must be ≥ 1, got {args.samples}", file=sys.stderr)
                 return 2
             return demo(args.samples, args.seed)
-        if args.command == "run":
-            return cmd_run(args)
-        if args.command == "compare":
-            return cmd_compare(args)
+        if args.command in ("run", "compare"):
+            with Interrupts() as stop:
+                return (cmd_run if args.command == "run" else cmd_compare)(args, stop)
         if args.command == "analyze":
             return cmd_analyze(args)
         if args.command in ("list", "models"):
             return cmd_list(args)
-    except scenario_spec.ScenarioError as exc:
+    except (scenario_spec.ScenarioError, FolderError) as exc:
         print(f"qpctrl {args.command}: {exc}", file=sys.stderr)
         return 2
+    except OutputError as exc:
+        print(f"qpctrl {args.command}: {exc.strerror}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"qpctrl {args.command}: interrupted again: stopped at once; the output folder "
+              "keeps whole files only", file=sys.stderr)  # fmt: skip
+        return 130
     return 2  # pragma: no cover
+
+
+@dataclass(frozen=True)
+class Captured:
+    """One command's exit code, stdout and stderr (:func:`capture`)."""
+
+    code: int
+    out: str
+    err: str
+
+
+def capture(argv: Sequence[str]) -> Captured:
+    """Run ``qpctrl ARGV`` in this process with its output captured (for scripts and tests):
+    ``capture(["run", "point_to_point", "--quiet"]).code``."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(list(argv))
+    return Captured(code, out.getvalue(), err.getvalue())
 
 
 if __name__ == "__main__":  # pragma: no cover

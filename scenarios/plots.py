@@ -52,11 +52,11 @@ def joints(runs: Sequence[RunResult], path: Path, title: str = "") -> Path:
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper right", fontsize=8)
     fig.suptitle(
-        title or f"{first.scenario.name}: joint angles (rad) and limits (dotted) vs time (s)",
+        title or f"{first.scenario.name[:60]}: joint angles (rad) and limits (dotted) vs time (s)",
         fontsize=10,
     )
     fig.tight_layout(rect=(0, 0, 0.92, 0.95))
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
     return path
 
@@ -85,6 +85,6 @@ def errors(runs: Sequence[RunResult], path: Path) -> Path:
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
     return path

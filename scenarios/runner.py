@@ -10,8 +10,8 @@ bit-identical trajectories (the measured solve times aside).
 from __future__ import annotations
 
 import csv
-import json
 import platform
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +44,7 @@ from qpctrl.tasks import (
 from qpctrl.tasks.trajectory import Segment, Trajectory
 
 from . import spec as scenario_spec
+from .outputs import OutputFolder
 from .spec import Scenario, ScenarioError, with_solver
 
 VIOLATION_TOL = 1e-9  #: a step "violates" when a position or velocity limit is exceeded by more
@@ -328,8 +329,13 @@ def run(
     label: str | None = None,
     null_space: bool | None = None,
     progress: Callable[[int, int], None] | None = None,
+    stop: threading.Event | None = None,
 ) -> RunResult:
-    """Run a scenario (optionally with another solver, or with the null-space term on/off)."""
+    """Run a scenario (optionally with another solver, or with the null-space term on/off).
+
+    ``stop``: when set (the command line's first Ctrl-C), the run ends after the current step with
+    the status "interrupted at step k"; a KeyboardInterrupt (a second Ctrl-C) then goes through.
+    Without it a KeyboardInterrupt ends the run the same way (the steps done are kept)."""
     if solver is not None:
         scenario = with_solver(scenario, solver)
     robot, q = build_robot(scenario)
@@ -345,6 +351,9 @@ def run(
     q0 = q.copy()
     try:
         for k in range(steps):
+            if stop is not None and stop.is_set():
+                status = f"interrupted at step {done}"
+                break
             set_target(k * dt)  # the reference at the step's start, with its velocity fed forward
             res = controller.step(q)
             q = res.q
@@ -364,6 +373,8 @@ def run(
             if progress is not None:
                 progress(done, steps)
     except KeyboardInterrupt:
+        if stop is not None:
+            raise  # the second Ctrl-C: stop at once
         status = f"interrupted at step {done}"
     except QpctrlError as exc:
         status = f"failed at step {done}: {type(exc).__name__}: {exc}"
@@ -463,12 +474,12 @@ def check(result: RunResult, reference: RunResult | None = None) -> dict[str, di
     return checks
 
 
-def save(result: RunResult, out: Path, stem: str = "trajectory") -> list[Path]:
-    """Write the trajectory as .npz and .csv under ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
+def save(result: RunResult, folder: OutputFolder, stem: str = "trajectory") -> list[str]:
+    """Stage the trajectory as .npz and .csv in ``folder`` (they take their names when the folder
+    commits); returns the files' names."""
+    names = []
     if result.scenario.outputs.npz:
-        path = out / f"{stem}.npz"
+        name = f"{stem}.npz"
         contents: dict[str, Any] = {
             **result.arrays(),
             "status": np.array(result.step_status, dtype=str),
@@ -477,11 +488,12 @@ def save(result: RunResult, out: Path, stem: str = "trajectory") -> list[Path]:
             "upper": result.upper,
             "q0": result.q0,
         }
-        np.savez(path, **contents)
-        paths.append(path)
+        with folder.stage(name).open("wb") as fh:
+            np.savez(fh, **contents)
+        names.append(name)
     if result.scenario.outputs.csv:
-        path = out / f"{stem}.csv"
-        with path.open("w", newline="") as fh:
+        name = f"{stem}.csv"
+        with folder.stage(name).open("w", newline="") as fh:
             writer = csv.writer(fh)
             writer.writerow(
                 ["t"] + [f"q:{n}" for n in result.joint_names] + [f"qdot:{n}" for n in result.joint_names]
@@ -494,18 +506,16 @@ def save(result: RunResult, out: Path, stem: str = "trajectory") -> list[Path]:
                        repr(float(result.step_time[k] * 1e6)), repr(float(result.solve_time[k] * 1e6)), int(result.iterations[k]), repr(float(result.violation[k])),
                        repr(float(result.limit_margin[k])), result.step_status[k]]
                 )  # fmt: skip
-        paths.append(path)
-    return paths
+        names.append(name)
+    return names
 
 
-def write_metrics(result: RunResult, out: Path, extra: dict[str, Any] | None = None) -> Path:
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "metrics.json"
+def metrics_of(result: RunResult, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The run's metrics (and ``extra``) as JSON values: what metrics.json holds."""
     data = result.metrics()
     if extra:
         data.update(extra)
-    path.write_text(json.dumps(to_jsonable(data), indent=2))
-    return path
+    return dict(to_jsonable(data))
 
 
 def run_scenario(
@@ -526,7 +536,7 @@ def run_scenario(
     result = run(scenario, solver=solver, null_space=null_space)
     check(result)
     if out is not None:
-        folder = Path(out)
-        save(result, folder)
-        write_metrics(result, folder)
+        with OutputFolder(out, f"run_scenario {scenario.name}", field="out") as folder:
+            save(result, folder)
+            folder.commit(metrics_of(result))
     return result

@@ -67,88 +67,174 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
 ``[initial]`` then gives the grasp configuration by joint name (joints not named: 0).
 
 A point-on-plane waypoint gives the plane: ``normal`` and ``height`` (the plane's offset d = uᵀp₀ +
-height, p₀ the object point at the start). Validation errors are :class:`ScenarioError` (a
-ValueError) naming the field, the value and what was expected, with the closest valid key for a typo.
+height, p₀ the object point at the start).
+
+Validation is one layer for files, ``--set`` values and the UI: each field is checked with the same
+:class:`~qpctrl.checks.Range` or :class:`~qpctrl.checks.Choice` object the library checks its
+argument with (the task's ``GAIN``, the closure's ``CLOSURE_GAIN``, the controller's ``PERIOD``,
+...), so nothing is checked twice in two ways. A mistake is a :class:`ScenarioError` (a ValueError)
+of one line naming the field, the value (shortened) and what was expected, with the closest valid
+key for a typo. The file's shape is bounded too: at most 1 MB, nested at most 8 levels, strings of
+at most 4096 characters (a name 100), 10000 items a list; a scenario with no step is refused.
 """
 
 from __future__ import annotations
 
-import difflib
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from qpctrl.checks import (
+    COUNT,
+    POSITIVE,
+    Choice,
+    Range,
+    check_vector,
+    closest,
+    shorten,
+    shorten_path,
+    shorten_text,
+    unit_vector,
+)
+from qpctrl.constraints.closure import CLOSURE_GAIN, CORRECTIONS
+from qpctrl.control.controller import DAMPING, ON_CONFLICT, PERIOD
+from qpctrl.control.solvers import check_solver
+from qpctrl.priority import PRIORITIES, WEIGHT
+from qpctrl.tasks.base import GAIN, LM_DAMPING
 
 TASK_TYPES = ("point_on_plane", "point_to_point", "object_pose")
 PROFILES = ("min_jerk", "linear")
+#: bounds on a scenario file's shape
+MAX_FILE_BYTES = 1_000_000
+MAX_DEPTH = 8
+MAX_STRING = 4096
+MAX_NAME = 100
+MAX_ITEMS = 10_000
+MAX_STEPS = 10_000_000
+#: the scenario's own ranges (its targets stay within a kilometre, its times within 11 days)
+DURATION = Range(0.0, 1e6, low_open=True, unit="s")
+HOLD = Range(0.0, 1e6, unit="s")
+LENGTH = Range(-1e3, 1e3, unit="m")
+ANGLE = Range(-1e3, 1e3, unit="rad")
+JOINT_VALUE = Range(-1e3, 1e3, unit="rad, or m for a prismatic joint")
+BARRIER = Range(0.0, 10.0, meaning="0 for no barrier, else the σ_min each arm keeps")
+
+Check = Callable[[Any, str], Any]
 
 
 class ScenarioError(ValueError):
-    """A bad scenario file or override; the message names the field."""
+    """A bad scenario file or override; the message (one line) names the field."""
+
+
+def _check(check: Check) -> dict[str, Check]:
+    return {"check": check}
+
+
+def _bool(value: Any, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"{where}: expected true or false, got {shorten(value)}")
+    return value
+
+
+def _text(limit: int = MAX_STRING) -> Check:
+    def check(value: Any, where: str) -> str:
+        if not isinstance(value, str):
+            raise ValueError(f"{where}: expected a string, got {shorten(value)}")
+        if len(value) > limit or "\x00" in value:
+            raise ValueError(
+                f"{where}: expected a string of at most {limit} characters without NUL, got "
+                f"{shorten(value)}"
+            )
+        return value
+
+    return check
+
+
+def _vector(rng: Range) -> Check:
+    def check(value: Any, where: str) -> tuple[float, ...]:
+        if not isinstance(value, list) or len(value) != 3:
+            raise ValueError(f"{where}: expected a list of 3 numbers, got {shorten(value)}")
+        return tuple(rng.check(v, f"{where}[{i}]") for i, v in enumerate(value))
+
+    return check
+
+
+def _normal(value: Any, where: str) -> tuple[float, ...]:
+    """A plane's normal: 3 finite numbers, not all 0; kept as the unit vector."""
+    if not isinstance(value, list) or len(value) != 3:
+        raise ValueError(f"{where}: expected a list of 3 numbers, got {shorten(value)}")
+    for i, v in enumerate(value):
+        Range().check(v, f"{where}[{i}]")
+    return tuple(float(x) for x in unit_vector(check_vector(value, (3,), where), where))
+
+
+def _solver(value: Any, where: str) -> str:
+    return check_solver(_text(MAX_NAME)(value, where), where)
 
 
 @dataclass(frozen=True)
 class Waypoint:
     """One move of the task's target, then a hold. Fields used depend on the task type."""
 
-    duration: float = 1.0
-    hold: float = 0.0
-    profile: str = "min_jerk"
-    offset: tuple[float, ...] = (0.0, 0.0, 0.0)  #: m, from the start object point
-    rotation: tuple[float, ...] = (
-        0.0,
-        0.0,
-        0.0,
-    )  #: rad, rotation vector from the start (object_pose)
-    normal: tuple[float, ...] = (0.0, 0.0, 1.0)  #: plane normal (point_on_plane)
-    height: float = 0.0  #: m, plane offset relative to the start point (point_on_plane)
+    duration: float = field(default=1.0, metadata=_check(DURATION.check))
+    hold: float = field(default=0.0, metadata=_check(HOLD.check))
+    profile: str = field(default="min_jerk", metadata=_check(Choice(PROFILES).check))
+    #: m, from the start object point
+    offset: tuple[float, ...] = field(default=(0.0, 0.0, 0.0), metadata=_check(_vector(LENGTH)))
+    #: rad, rotation vector from the start (object_pose)
+    rotation: tuple[float, ...] = field(default=(0.0, 0.0, 0.0), metadata=_check(_vector(ANGLE)))
+    #: plane normal (point_on_plane), kept as a unit vector
+    normal: tuple[float, ...] = field(default=(0.0, 0.0, 1.0), metadata=_check(_normal))
+    #: m, plane offset relative to the start point (point_on_plane)
+    height: float = field(default=0.0, metadata=_check(LENGTH.check))
 
 
 @dataclass(frozen=True)
 class TaskSpec:
-    type: str = "point_to_point"
-    priority: str = "soft"
-    gain: float = 1.0
-    weight: float = 1.0
-    lm_damping: float = 0.0
+    type: str = field(default="point_to_point", metadata=_check(Choice(TASK_TYPES).check))
+    priority: str = field(default="soft", metadata=_check(Choice(PRIORITIES).check))
+    gain: float = field(default=1.0, metadata=_check(GAIN.check))
+    weight: float = field(default=1.0, metadata=_check(WEIGHT.check))
+    lm_damping: float = field(default=0.0, metadata=_check(LM_DAMPING.check))
     waypoints: tuple[Waypoint, ...] = ()
 
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    solver: str = "daqp-direct"
-    dt: float = 0.01
-    damping: float = 1e-6
-    joint_limits: bool = True
-    velocity_limits: bool = True
-    null_space: bool = True
-    null_space_gain: float = 0.05
-    null_space_weight: float = 1e-3
-    closure_gain: float = 1.0
-    closure_corrections: int = 3
-    on_conflict: str = "raise"
-    singularity_barrier: float = 0.0  #: σ_min threshold of each arm's Jacobian; 0 = no barrier
+    solver: str = field(default="daqp-direct", metadata=_check(_solver))
+    dt: float = field(default=0.01, metadata=_check(PERIOD.check))
+    damping: float = field(default=1e-6, metadata=_check(DAMPING.check))
+    joint_limits: bool = field(default=True, metadata=_check(_bool))
+    velocity_limits: bool = field(default=True, metadata=_check(_bool))
+    null_space: bool = field(default=True, metadata=_check(_bool))
+    null_space_gain: float = field(default=0.05, metadata=_check(GAIN.check))
+    null_space_weight: float = field(default=1e-3, metadata=_check(WEIGHT.check))
+    closure_gain: float = field(default=1.0, metadata=_check(CLOSURE_GAIN.check))
+    closure_corrections: int = field(default=3, metadata=_check(CORRECTIONS.check))
+    on_conflict: str = field(default="raise", metadata=_check(ON_CONFLICT.check))
+    #: σ_min threshold of each arm's Jacobian; 0 = no barrier
+    singularity_barrier: float = field(default=0.0, metadata=_check(BARRIER.check))
 
 
 @dataclass(frozen=True)
 class ChecksSpec:
-    target_tolerance: float = 1e-4
-    closure_position: float = 1e-6
-    closure_rotation: float = 1e-5
-    max_violations: int = 0
-    reference_violates: bool = False
+    target_tolerance: float = field(default=1e-4, metadata=_check(POSITIVE.check))
+    closure_position: float = field(default=1e-6, metadata=_check(POSITIVE.check))
+    closure_rotation: float = field(default=1e-5, metadata=_check(POSITIVE.check))
+    max_violations: int = field(default=0, metadata=_check(COUNT.check))
+    reference_violates: bool = field(default=False, metadata=_check(_bool))
 
 
 @dataclass(frozen=True)
 class OutputsSpec:
-    npz: bool = True
-    csv: bool = True
-    plots: bool = True
-    compare_reference: bool = True
+    npz: bool = field(default=True, metadata=_check(_bool))
+    csv: bool = field(default=True, metadata=_check(_bool))
+    plots: bool = field(default=True, metadata=_check(_bool))
+    compare_reference: bool = field(default=True, metadata=_check(_bool))
 
 
 @dataclass(frozen=True)
@@ -183,21 +269,18 @@ class Scenario:
 
     @property
     def steps(self) -> int:
-        return math.ceil(self.duration / self.controller.dt - 1e-9)
+        return steps_of(self.duration, self.controller.dt)
 
 
-_TOP_KEYS = (
-    "name",
-    "description",
-    "model",
-    "duration",
-    "initial",
-    "controller",
-    "task",
-    "checks",
-    "outputs",
-)
-_MODEL_OPTIONS = ("name", "axis", "base_distance")
+def steps_of(duration: float, dt: float) -> int:
+    """The number of steps of dt that cover ``duration`` (a last partial step counts; more than
+    :data:`MAX_STEPS` comes out as ``MAX_STEPS + 1``)."""
+    ratio = duration / dt
+    return math.ceil(ratio - 1e-9) if ratio <= MAX_STEPS else MAX_STEPS + 1
+
+
+_TOP_KEYS = ("name", "description", "model", "duration", "initial", "controller", "task", "checks",
+             "outputs")  # fmt: skip
 _URDF_KEYS = ("urdf", "loop", "joints", "locked", "object", "passive")
 
 
@@ -209,48 +292,105 @@ def shipped() -> list[str]:
 
 def find(name_or_path: str | Path) -> Path:
     """A scenario file by path, or by the name of a shipped one."""
+    text = str(name_or_path)
+    if "\x00" in text or len(text) > MAX_STRING:
+        raise ScenarioError(f"scenario: expected a scenario's name or file, got {shorten(text)}")
     path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
+    try:
+        exists = path.exists()
+    except OSError:  # a name too long for the file system, say
+        exists = False
+    if path.suffix == ".toml" or exists:
         if not path.is_file():
-            raise ScenarioError(f"scenario: no file {str(path)!r}")
+            raise ScenarioError(f"scenario: no file {shorten_path(path)}")
         return path
     root = resources.files("qpctrl.scenarios")
     candidate = root.joinpath(f"{name_or_path}.toml")
     if not candidate.is_file():
-        close = difflib.get_close_matches(str(name_or_path), shipped(), n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise ScenarioError(
-            f"scenario: unknown scenario {str(name_or_path)!r}{hint}; shipped: {', '.join(shipped())}"
+            f"scenario: unknown scenario {shorten(text)}{_did_you_mean(text, shipped())} (shipped: "
+            f"{', '.join(shipped())}; or give a .toml file)"
         )
     return Path(str(candidate))
+
+
+def _toml(text: str, where: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{where}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(
+            f"{where}: not valid TOML here: nested too deeply (at most {MAX_DEPTH} levels)"
+        ) from None
 
 
 def load(name_or_path: str | Path, sets: list[str] | None = None) -> Scenario:
     """Read, override (``--set key=value``, dotted keys) and validate a scenario."""
     path = find(name_or_path)
+    size = path.stat().st_size
+    if size > MAX_FILE_BYTES:
+        raise ScenarioError(
+            f"{path}: the file has {size} bytes; expected a scenario of at most {MAX_FILE_BYTES}"
+        )
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
         raise ScenarioError(
             f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})"
         ) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot be read: {exc.strerror}") from None
+    data = _toml(text, str(path))
     for item in sets or []:
         apply_set(data, item)
+    check_shape(data)
     return parse(data, source=str(path))
+
+
+def check_shape(data: Any) -> None:
+    """The parsed file's shape within bounds: nesting depth, string and list lengths, keys."""
+    stack: list[tuple[Any, str, int]] = [(data, "scenario", 1)]
+    while stack:
+        node, where, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ScenarioError(
+                f"{where}: nested {depth} levels deep; expected at most {MAX_DEPTH}"
+            )
+        if isinstance(node, dict):
+            if len(node) > MAX_ITEMS:
+                raise ScenarioError(f"{where}: {len(node)} keys; expected at most {MAX_ITEMS}")
+            for key, value in node.items():
+                if len(key) > MAX_NAME or not key.isprintable():
+                    raise ScenarioError(
+                        f"{where}: a key of {len(key)} characters ({shorten(key)}); expected a "
+                        f"printable name of at most {MAX_NAME} characters"
+                    )
+                stack.append((value, key if where == "scenario" else f"{where}.{key}", depth + 1))
+        elif isinstance(node, list):
+            if len(node) > MAX_ITEMS:
+                raise ScenarioError(f"{where}: {len(node)} items; expected at most {MAX_ITEMS}")
+            stack += [(v, f"{where}[{i}]", depth + 1) for i, v in enumerate(node)]
+        elif isinstance(node, str) and len(node) > MAX_STRING:
+            raise ScenarioError(
+                f"{where}: a string of {len(node)} characters; expected at most {MAX_STRING}"
+            )
 
 
 def apply_set(data: dict[str, Any], item: str) -> None:
     """Apply one ``key=value`` override; the value is read as TOML (a string if that fails)."""
-    if "=" not in item:
-        raise ScenarioError(f"--set: expected key=value, got {item!r}")
+    if not isinstance(item, str) or "=" not in item:
+        raise ScenarioError(f"--set: expected key=value, got {shorten(item)}")
     key, raw = item.split("=", 1)
     key = key.strip()
+    if not key or len(key) > MAX_STRING:
+        raise ScenarioError(f"--set: expected a key (e.g. controller.dt), got {shorten(key)}")
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
+    except RecursionError:
+        raise ScenarioError(f"--set {shorten_text(key)}: the value is nested too deeply") from None
     parts = key.split(".")
     node: Any = data
     for i, part in enumerate(parts[:-1]):
@@ -259,7 +399,9 @@ def apply_set(data: dict[str, Any], item: str) -> None:
             continue
         node = node.setdefault(part, {})
         if not isinstance(node, (dict, list)):
-            raise ScenarioError(f"--set {key}: {'.'.join(parts[: i + 1])!r} is not a table")
+            raise ScenarioError(
+                f"--set {shorten_text(key)}: {shorten_text('.'.join(parts[: i + 1]))!r} is not a table"
+            )
     if isinstance(node, list):
         node[_index_key(node, parts[-1], key)] = value
     else:
@@ -268,7 +410,9 @@ def apply_set(data: dict[str, Any], item: str) -> None:
 
 def _index_key(node: list[Any], part: str, where: str) -> int:
     if not part.isdigit() or int(part) >= len(node):
-        raise ScenarioError(f"--set {where}: expected an index below {len(node)}, got {part!r}")
+        raise ScenarioError(
+            f"--set {shorten_text(where)}: expected an index below {len(node)}, got {shorten(part)}"
+        )
     return int(part)
 
 
@@ -276,112 +420,76 @@ def _index(node: list[Any], part: str, where: str) -> Any:
     return node[_index_key(node, part, where)]
 
 
+def _did_you_mean(name: str, valid: tuple[str, ...] | list[str]) -> str:
+    near = closest(name, valid, 1)
+    return f"; did you mean {near[0]!r}?" if near else ""
+
+
 def _unknown(where: str, key: str, valid: tuple[str, ...] | list[str]) -> ScenarioError:
-    close = difflib.get_close_matches(key, list(valid), n=1)
-    hint = f"; did you mean {close[0]!r}?" if close else ""
-    return ScenarioError(f"{where}: unknown key {key!r}{hint} (valid: {', '.join(valid)})")
+    return ScenarioError(
+        f"{where}: unknown key {shorten(key)}{_did_you_mean(key, valid)} (valid: {', '.join(valid)})"
+    )
 
 
-def _typed(where: str, value: Any, kind: type, extra: str = "") -> Any:
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(f"{where}: expected a number{extra}, got {value!r}")
-        if not math.isfinite(value):
-            raise ScenarioError(f"{where}: expected a finite number{extra}, got {value!r}")
-        return float(value)
-    if kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(f"{where}: expected an integer{extra}, got {value!r}")
-        return value
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{where}: expected true or false, got {value!r}")
-        return value
-    if kind is str:
-        if not isinstance(value, str):
-            raise ScenarioError(f"{where}: expected a string{extra}, got {value!r}")
-        return value
-    raise TypeError(kind)  # pragma: no cover
+def _value(check: Check, value: Any, where: str) -> Any:
+    """``check(value, where)``, its ValueError as a ScenarioError."""
+    try:
+        return check(value, where)
+    except ScenarioError:
+        raise
+    except (ValueError, KeyError) as exc:
+        text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        raise ScenarioError(text) from None
 
 
-def _vector(where: str, value: Any, n: int = 3) -> tuple[float, ...]:
-    if not isinstance(value, list) or len(value) != n:
-        raise ScenarioError(f"{where}: expected a list of {n} numbers, got {value!r}")
-    return tuple(_typed(f"{where}[{i}]", v, float) for i, v in enumerate(value))
-
-
-def _section(where: str, data: Any, cls: type, positive: tuple[str, ...] = ()) -> Any:
+def _section(where: str, data: Any, cls: type) -> Any:
+    """A dataclass of the section's keys, each checked by its field's ``check``."""
     if not isinstance(data, dict):
-        raise ScenarioError(f"{where}: expected a table, got {data!r}")
-    names = tuple(f.name for f in fields(cls))
-    kinds = {f.name: f.type for f in fields(cls)}
+        raise ScenarioError(f"{where}: expected a table, got {shorten(data)}")
+    checked = {f.name: f.metadata["check"] for f in fields(cls) if "check" in f.metadata}
     values: dict[str, Any] = {}
     for key, value in data.items():
-        if key not in names:
-            raise _unknown(where, key, names)
-        kind = {"float": float, "int": int, "bool": bool, "str": str}[str(kinds[key])]
-        values[key] = _typed(f"{where}.{key}", value, kind)
-        if key in positive and values[key] <= 0:
-            raise ScenarioError(f"{where}.{key}: expected a number > 0, got {value!r}")
+        if key not in checked:
+            raise _unknown(where, key, [f.name for f in fields(cls)])
+        values[key] = _value(checked[key], value, f"{where}.{key}")
     return cls(**values)
 
 
 def parse(data: dict[str, Any], source: str = "") -> Scenario:
     """Validate a scenario read from TOML (see the module docstring for the keys)."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"scenario: expected a table, got {shorten(data)}")
     for key in data:
         if key not in _TOP_KEYS:
             raise _unknown("scenario", key, _TOP_KEYS)
     for key in ("name", "model", "task"):
         if key not in data:
             raise ScenarioError(f"scenario: missing required key {key!r}")
-    name = _typed("name", data["name"], str)
-    description = _typed("description", data.get("description", ""), str)
-    model = data["model"]
-    options: dict[str, Any] = {}
-    urdf: UrdfSpec | None = None
-    if isinstance(model, dict) and "urdf" in model:
-        urdf = _urdf(model, source)
-        model = Path(urdf.path.removeprefix("package://")).stem or "urdf"
-    elif isinstance(model, dict):
-        for key in model:
-            if key not in _MODEL_OPTIONS:
-                raise _unknown("model", key, (*_MODEL_OPTIONS, *_URDF_KEYS))
-        if "name" not in model:
-            raise ScenarioError(
-                "model.name: missing (a shipped model, e.g. 'nao_t14'; or give urdf = \"path\")"
-            )
-        options = {k: v for k, v in model.items() if k != "name"}
-        model = model["name"]
-    model = _typed("model", model, str)
-    from qpctrl.models import available
-
-    if urdf is None and model not in available():
-        close = difflib.get_close_matches(model, available(), n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
+    name = _value(_text(MAX_NAME), data["name"], "name")
+    if not name.strip() or not name.isprintable():
         raise ScenarioError(
-            f"model: unknown model {model!r}{hint} (shipped: {', '.join(available())}; any other "
-            'robot: [model] urdf = "path")'
+            f"name: expected a printable name of at most {MAX_NAME} characters, got {shorten(name)}"
         )
-    duration = _typed("duration", data.get("duration", 3.0), float)
-    if duration <= 0:
-        raise ScenarioError(f"duration: expected a number > 0 (s), got {duration!r}")
+    description = _value(_text(), data.get("description", ""), "description")
+    model, options, urdf = _model(data["model"], source)
+    duration = _value(DURATION.check, data.get("duration", 3.0), "duration")
     initial_raw = data.get("initial", {})
     if not isinstance(initial_raw, dict):
-        raise ScenarioError(f"initial: expected a table of joint values, got {initial_raw!r}")
-    initial = {str(k): _typed(f"initial.{k}", v, float) for k, v in initial_raw.items()}
-    controller = _section("controller", data.get("controller", {}), ControllerSpec, ("dt",))
-    if controller.closure_corrections < 0:
         raise ScenarioError(
-            f"controller.closure_corrections: expected an integer ≥ 0, got {controller.closure_corrections!r}"
+            f"initial: expected a table of joint values, got {shorten(initial_raw)}"
         )
-    if controller.on_conflict not in ("raise", "soften"):
+    initial = {str(k): _value(JOINT_VALUE.check, v, f"initial.{k}") for k, v in initial_raw.items()}
+    controller = _section("controller", data.get("controller", {}), ControllerSpec)
+    steps = steps_of(duration, controller.dt)
+    if steps < 1:
         raise ScenarioError(
-            f"controller.on_conflict: expected 'raise' or 'soften', got {controller.on_conflict!r}"
+            f"duration: {duration:g} s with controller.dt {controller.dt:g} s gives no step; "
+            f"expected a duration of at least one step (≥ dt)"
         )
-    if duration / controller.dt > 1e7:
+    if steps > MAX_STEPS:
         raise ScenarioError(
-            f"controller.dt: {controller.dt!r} s gives {duration / controller.dt:.3g} steps over "
-            f"{duration} s; expected at most 1e7 steps"
+            f"controller.dt: {controller.dt:g} s gives more than {MAX_STEPS:.0e} steps over "
+            f"{duration:g} s (duration); expected at most {MAX_STEPS:.0e} steps"
         )
     checks = _section("checks", data.get("checks", {}), ChecksSpec)
     outputs = _section("outputs", data.get("outputs", {}), OutputsSpec)
@@ -402,9 +510,51 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
     )
 
 
+def _model(model: Any, source: str) -> tuple[str, dict[str, Any], UrdfSpec | None]:
+    """A shipped model's name and options (checked with its builder's ``OPTIONS``), or a URDF's."""
+    from qpctrl.models import OPTIONS, available
+
+    if isinstance(model, dict) and "urdf" in model:
+        urdf = _urdf(model, source)
+        return Path(urdf.path.removeprefix("package://")).stem or "urdf", {}, urdf
+    options: dict[str, Any] = {}
+    if isinstance(model, dict):
+        if "name" not in model:
+            raise ScenarioError(
+                "model.name: missing (a shipped model, e.g. 'nao_t14'; or give urdf = \"path\")"
+            )
+        name = _value(_text(MAX_NAME), model["name"], "model.name")
+        valid = OPTIONS.get(name, {})
+        every = sorted({k for opts in OPTIONS.values() for k in opts})
+        for key, value in model.items():
+            if key == "name":
+                continue
+            if key in _URDF_KEYS:
+                raise ScenarioError(f'model.{key}: a URDF robot\'s key; give urdf = "path" with it')
+            if key in every and key not in valid and name in OPTIONS:
+                takes = ", ".join(valid) if valid else "no option"
+                others = "; ".join(f"{m}: {', '.join(o)}" for m, o in OPTIONS.items() if o)
+                raise ScenarioError(
+                    f"model.{key}: {name!r} takes {takes} (options of the shipped models: {others})"
+                )
+            if key not in valid:
+                raise _unknown("model", key, ["name", *every])
+            options[key] = _value(valid[key].check, value, f"model.{key}")
+    else:
+        name = _value(_text(MAX_NAME), model, "model")
+    if name not in available():
+        raise ScenarioError(
+            f"model: unknown model {shorten(name)}{_did_you_mean(name, available())} (shipped: "
+            f'{", ".join(available())}; any other robot: [model] urdf = "path")'
+        )
+    return name, options, None
+
+
 def _names(where: str, value: Any) -> tuple[str, ...]:
     if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-        raise ScenarioError(f"{where}: expected a list of names, got {value!r}")
+        raise ScenarioError(f"{where}: expected a list of names, got {shorten(value)}")
+    for i, v in enumerate(value):
+        _value(_text(MAX_NAME * 3), v, f"{where}[{i}]")
     return tuple(value)
 
 
@@ -412,12 +562,12 @@ def _urdf(data: dict[str, Any], source: str) -> UrdfSpec:
     """The ``[model]`` table of a URDF robot."""
     for key in data:
         if key not in _URDF_KEYS:
-            if key in _MODEL_OPTIONS:
+            if key in ("axis", "base_distance", "name"):
                 raise ScenarioError(
                     f"model.{key}: a shipped model's option; with urdf give {', '.join(_URDF_KEYS)}"
                 )
             raise _unknown("model", key, _URDF_KEYS)
-    path = _typed("model.urdf", data["urdf"], str, " (a URDF file's path)")
+    path = _value(_text(), data["urdf"], "model.urdf")
     if not path.strip():
         raise ScenarioError("model.urdf: expected a URDF file's path, got an empty string")
     if "loop" not in data:
@@ -427,23 +577,29 @@ def _urdf(data: dict[str, Any], source: str) -> UrdfSpec:
         )
     loop = _names("model.loop", data["loop"])
     if len(loop) != 2 or loop[0] == loop[1]:
-        raise ScenarioError(f"model.loop: expected two different frame names, got {list(loop)!r}")
+        raise ScenarioError(
+            f"model.loop: expected two different frame names, got {shorten(list(loop))}"
+        )
     joints = _names("model.joints", data["joints"]) if "joints" in data else None
     locked_raw = data.get("locked", {})
     if not isinstance(locked_raw, dict):
-        raise ScenarioError(f"model.locked: expected a table of joint values, got {locked_raw!r}")
+        raise ScenarioError(
+            f"model.locked: expected a table of joint values, got {shorten(locked_raw)}"
+        )
     locked = {
-        str(k): _typed(f"model.locked.{k}", v, float, " (rad or m)") for k, v in locked_raw.items()
+        str(k): _value(JOINT_VALUE.check, v, f"model.locked.{k}") for k, v in locked_raw.items()
     }
     offset = (0.0, 0.0, 0.0)
     obj = data.get("object", {})
     if not isinstance(obj, dict):
-        raise ScenarioError(f"model.object: expected a table (offset = [x, y, z]), got {obj!r}")
+        raise ScenarioError(
+            f"model.object: expected a table (offset = [x, y, z]), got {shorten(obj)}"
+        )
     for key in obj:
         if key != "offset":
             raise _unknown("model.object", key, ("offset",))
     if "offset" in obj:
-        x, y, z = _vector("model.object.offset", obj["offset"])
+        x, y, z = _value(_vector(LENGTH), obj["offset"], "model.object.offset")
         offset = (x, y, z)
     passive = _names("model.passive", data["passive"]) if "passive" in data else ()
     base = str(Path(source).resolve().parent) if source else ""
@@ -452,62 +608,13 @@ def _urdf(data: dict[str, Any], source: str) -> UrdfSpec:
 
 def _task(data: Any) -> TaskSpec:
     if not isinstance(data, dict):
-        raise ScenarioError(f"task: expected a table, got {data!r}")
-    names = tuple(f.name for f in fields(TaskSpec))
-    values: dict[str, Any] = {}
-    for key, value in data.items():
-        if key not in names:
-            raise _unknown("task", key, names)
-        if key == "waypoints":
-            continue
-        kind = {"type": str, "priority": str, "gain": float, "weight": float, "lm_damping": float}[
-            key
-        ]
-        values[key] = _typed(f"task.{key}", value, kind)
-    task_type = values.get("type", "point_to_point")
-    if task_type not in TASK_TYPES:
-        close = difflib.get_close_matches(task_type, TASK_TYPES, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise ScenarioError(
-            f"task.type: unknown task type {task_type!r}{hint} (valid: {', '.join(TASK_TYPES)})"
-        )
-    if values.get("priority", "soft") not in ("hard", "soft"):
-        raise ScenarioError(f"task.priority: expected 'hard' or 'soft', got {values['priority']!r}")
+        raise ScenarioError(f"task: expected a table, got {shorten(data)}")
     raw = data.get("waypoints", [])
+    task = _section("task", {k: v for k, v in data.items() if k != "waypoints"}, TaskSpec)
     if not isinstance(raw, list) or not raw:
         raise ScenarioError("task.waypoints: expected at least one [[task.waypoints]] table")
-    wp_names = tuple(f.name for f in fields(Waypoint))
-    waypoints = []
-    for i, wp in enumerate(raw):
-        where = f"task.waypoints[{i}]"
-        if not isinstance(wp, dict):
-            raise ScenarioError(f"{where}: expected a table, got {wp!r}")
-        kw: dict[str, Any] = {}
-        for key, value in wp.items():
-            if key not in wp_names:
-                raise _unknown(where, key, wp_names)
-            if key in ("offset", "rotation", "normal"):
-                kw[key] = _vector(f"{where}.{key}", value)
-            elif key == "profile":
-                kw[key] = _typed(f"{where}.profile", value, str)
-                if kw[key] not in PROFILES:
-                    raise ScenarioError(
-                        f"{where}.profile: expected one of {', '.join(PROFILES)}, got {value!r}"
-                    )
-            else:
-                kw[key] = _typed(f"{where}.{key}", value, float)
-        if kw.get("duration", 1.0) <= 0:
-            raise ScenarioError(
-                f"{where}.duration: expected a number > 0 (s), got {kw['duration']!r}"
-            )
-        if kw.get("hold", 0.0) < 0:
-            raise ScenarioError(f"{where}.hold: expected a number ≥ 0 (s), got {kw['hold']!r}")
-        if "normal" in kw and float(np.linalg.norm(kw["normal"])) < 1e-9:
-            raise ScenarioError(
-                f"{where}.normal: expected a non-zero vector, got {list(kw['normal'])}"
-            )
-        waypoints.append(Waypoint(**kw))
-    return TaskSpec(**values, waypoints=tuple(waypoints))
+    waypoints = tuple(_section(f"task.waypoints[{i}]", wp, Waypoint) for i, wp in enumerate(raw))
+    return replace(task, waypoints=waypoints)
 
 
 def with_solver(scenario: Scenario, solver: str) -> Scenario:

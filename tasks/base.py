@@ -21,11 +21,16 @@ from typing import TypedDict
 
 import numpy as np
 
-from qpctrl.checks import check_fraction, check_nonnegative
+from qpctrl.checks import Range
 from qpctrl.kinematics import ClosedChain
 from qpctrl.priority import Prioritised, Priority
 
-__all__ = ["Priority", "Task", "TaskOptions"]
+__all__ = ["GAIN", "LM_DAMPING", "Priority", "Task", "TaskOptions"]
+
+#: a task's gain: the fraction of its error corrected in one step
+GAIN = Range(0.0, 1.0, meaning="the fraction of the error corrected per step")
+#: a task's Levenberg-Marquardt damping
+LM_DAMPING = Range(0.0, unit="1/task unit²")
 
 
 class TaskOptions(TypedDict, total=False):
@@ -55,8 +60,8 @@ class Task(Prioritised):
         lm_damping: float = 0.0,
     ) -> None:
         self._set_priority(name, priority, weight)
-        self.gain = _check_gain(gain, f"{name}.gain")
-        self.lm_damping = check_nonnegative(lm_damping, f"{name}.lm_damping", " (1/task unit²)")
+        self.gain = GAIN.check(gain, f"{name}.gain")
+        self.lm_damping = LM_DAMPING.check(lm_damping, f"{name}.lm_damping")
         self._error = np.zeros(self.dim)
 
     def configure(
@@ -69,11 +74,9 @@ class Task(Prioritised):
         """Change the priority, weight, gain or LM damping (PlaCo's ``configure``); returns the task."""
         super().configure(priority, weight)
         if gain is not None:
-            self.gain = _check_gain(gain, f"{self.name}.gain")
+            self.gain = GAIN.check(gain, f"{self.name}.gain")
         if lm_damping is not None:
-            self.lm_damping = check_nonnegative(
-                lm_damping, f"{self.name}.lm_damping", " (1/task unit²)"
-            )
+            self.lm_damping = LM_DAMPING.check(lm_damping, f"{self.name}.lm_damping")
             Prioritised.revision += 1
         return self
 
@@ -95,7 +98,3 @@ class Task(Prioritised):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, priority={self.priority!r}, gain={self.gain}, dim={self.dim})"
-
-
-def _check_gain(gain: float, field: str) -> float:
-    return check_fraction(gain, field, " (fraction of the error corrected per step)")

@@ -19,7 +19,7 @@ from typing import Unpack
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.checks import check_vector
+from qpctrl.checks import check_vector, unit_vector
 from qpctrl.kinematics import ClosedChain, ObjectFrame
 
 from .base import Task, TaskOptions
@@ -109,11 +109,7 @@ class PointOnPlaneTask(ObjectTask):
         self.set_plane(u, float(u @ obj.initial.translation) if offset is None else offset)
 
     def _unit(self, normal: np.ndarray | tuple[float, float, float]) -> np.ndarray:
-        u = check_vector(normal, (3,), f"{self.name}.normal")
-        norm = float(np.linalg.norm(u))
-        if norm < 1e-9:
-            raise ValueError(f"{self.name}.normal: expected a non-zero vector, got {u}")
-        return u / norm
+        return unit_vector(normal, f"{self.name}.normal")
 
     def set_plane(
         self,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import signal
 import sys
 from collections.abc import Callable
 from functools import cache
@@ -19,9 +20,10 @@ StopQp = Callable[[int, str], None]
 
 @pytest.fixture
 def stop_qp_at(monkeypatch: pytest.MonkeyPatch) -> StopQp:
-    """``stop_qp_at(at, action)``: from the QP controller's step ``at`` (0-based), raise
-    KeyboardInterrupt ("interrupt", a Ctrl-C) or make DaqpDirect report no solution on its feasible
-    QP ("fail"). The reference runs are untouched."""
+    """``stop_qp_at(at, action)``: at the QP controller's step ``at`` (0-based) send this process a
+    SIGINT ("interrupt", a Ctrl-C: the command line's handler sets its flag, elsewhere Python
+    raises KeyboardInterrupt), or from there on make DaqpDirect report no solution on its
+    feasible QP ("fail"). The reference runs are untouched."""
 
     def stop(at: int, action: str) -> None:
         step, solve = Controller.step, DaqpDirect.solve
@@ -31,9 +33,9 @@ def stop_qp_at(monkeypatch: pytest.MonkeyPatch) -> StopQp:
         def patched_step(self: Controller, q: np.ndarray, dt: float | None = None) -> StepResult:
             if self.solver_name != "reference":
                 k = calls[id(self)] = calls.get(id(self), -1) + 1
-                if k >= at:
-                    if action == "interrupt":
-                        raise KeyboardInterrupt
+                if k == at and action == "interrupt":
+                    signal.raise_signal(signal.SIGINT)
+                if k >= at and action == "fail":
                     failing[0] = True
             return step(self, q, dt)
 

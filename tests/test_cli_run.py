@@ -11,10 +11,9 @@ naming the field and write nothing.
 
 from __future__ import annotations
 
-import contextlib
 import csv
-import io
 import json
+import signal
 import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -31,7 +30,8 @@ import pytest
 from qpctrl.control import Controller, StepResult, available_solvers
 from qpctrl.models import Robot, available, from_urdf, load, resolve_path
 from qpctrl.scenarios import runner, spec
-from qpctrl.scenarios.cli import main
+from qpctrl.scenarios.cli import Captured as Cli
+from qpctrl.scenarios.cli import capture as cli
 
 Array = npt.NDArray[np.float64]
 StopQp = Callable[[int, str], None]  #: the conftest fixture ``stop_qp_at``
@@ -65,21 +65,6 @@ LIMIT_TOL = 1e-9  # runner.VIOLATION_TOL
 
 
 # -- running the command line ---------------------------------------------------------------------
-@dataclass
-class Cli:
-    code: int
-    out: str
-    err: str
-
-
-def cli(argv: Sequence[str]) -> Cli:
-    """``qpctrl ARGV`` in this process, with its exit code, stdout and stderr."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(list(argv))
-    return Cli(code, out.getvalue(), err.getvalue())
-
-
 def sets(*items: str) -> list[str]:
     """``--set`` options."""
     return [arg for item in items for arg in ("--set", item)]
@@ -407,6 +392,7 @@ def test_two_cli_runs_are_bit_identical(tmp_path: Path) -> None:
     for m in (ma, mb):
         m.pop("solve_time_us")
         m.pop("step_time_us")
+        assert m.pop("run_id")  # each run's own
         for c in m["comparisons"].values():
             c.pop("solve_time_us")
             c.pop("step_time_us")
@@ -420,14 +406,16 @@ def test_a_stopped_run_keeps_its_partial_results(
 ) -> None:
     full = runner.run(spec.load("point_to_point", ["duration=1.0"]))
     k = 37
-    stop_qp_at(k, action)
+    stop_qp_at(k, action)  # a Ctrl-C during step 37 lets it finish: 38 steps are kept
     out = tmp_path / "out"
     overrides = ["duration=1.0"] + (["outputs.plots=false"] if action == "fail" else [])
     res = cli(run_args("point_to_point", out, *overrides))
     assert res.code == 1
     m = metrics(out)
     if action == "interrupt":
+        k += 1
         assert m["status"] == f"interrupted at step {k}"
+        assert "qpctrl: interrupted; finishing the step" in res.err
     else:
         assert m["status"].startswith(f"failed at step {k}: SolverError: ")
         assert "daqp-direct" in m["status"] and "forced failure" in m["status"]
@@ -446,17 +434,67 @@ def test_a_stopped_run_keeps_its_partial_results(
     assert set(m["comparisons"]) == expected
 
 
-def test_runs_all_stopped_at_step_0_still_report(
+def test_a_second_interrupt_stops_at_once_leaving_whole_files(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    def interrupted(self: Controller, q: Array, dt: float | None = None) -> StepResult:
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(Controller, "step", interrupted)
+    """A first run writes its set; a second into the same folder gets Ctrl-C twice (the second
+    a KeyboardInterrupt in its step): exit 130 at once, the first run's set as it was, no
+    temporary file left."""
     out = tmp_path / "out"
-    res = cli(run_args("point_to_point", out, "duration=0.5"))
-    assert res.code == 1
-    assert metrics(out)["status"] == "interrupted at step 0"
+    assert cli(run_args("point_to_point", out, "duration=0.3", "outputs.plots=false")).code == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    step = Controller.step
+    calls = [0]
+
+    def twice(self: Controller, q: Array, dt: float | None = None) -> StepResult:
+        calls[0] += 1
+        if calls[0] == 5:
+            signal.raise_signal(signal.SIGINT)  # the first: finish the step
+            signal.raise_signal(signal.SIGINT)  # the second: stop now
+        return step(self, q, dt)
+
+    monkeypatch.setattr(Controller, "step", twice)
+    res = cli(run_args("point_to_point", out, "duration=0.3"))
+    assert res.code == 130 and "interrupted again: stopped at once" in res.err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+@pytest.mark.parametrize("signals", [1, 2], ids=["once", "twice"])
+def test_ctrl_c_while_writing_leaves_a_whole_set(
+    signals: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Ctrl-C while the CSV is being written (the issue: a traceback, a CSV cut at 1318 of 30001
+    lines, no metrics.json): once, the writing goes on and the new set is whole (every CSV row,
+    metrics.json listing the files); twice, exit 130 and the previous set as it was."""
+    out = tmp_path / "out"
+    assert cli(run_args("point_to_point", out, "duration=0.3", "outputs.plots=false")).code == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    rows = [0]
+    real_writer = csv.writer
+
+    class Interrupted:
+        def __init__(self, fh: Any) -> None:
+            self.inner = real_writer(fh)
+
+        def writerow(self, row: Any) -> Any:
+            rows[0] += 1
+            if rows[0] == 50:
+                for _ in range(signals):
+                    signal.raise_signal(signal.SIGINT)
+            return self.inner.writerow(row)
+
+    monkeypatch.setattr(runner.csv, "writer", Interrupted)
+    res = cli(run_args("point_to_point", out, "duration=1.0", "outputs.plots=false"))
+    assert rows[0] >= 50 and "Traceback" not in res.err
+    if signals == 2:
+        assert res.code == 130 and "interrupted again: stopped at once" in res.err
+        assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+        return
+    m = metrics(out)
+    assert m["steps"] == m["steps_planned"] == 100
+    assert sorted(m["files"]) == sorted(p.name for p in out.iterdir())
+    with (out / "trajectory.csv").open() as fh:
+        assert sum(1 for _ in fh) == 101  # the header and every step
 
 
 # -- a target out of reach ------------------------------------------------------------------------
@@ -582,17 +620,20 @@ BAD = [
         (("dt = 0.01", "dtt = 0.01"),)),
     Bad("controller-key-unknown", ("controller: unknown key 'speed'", "valid: solver, dt"),
         (("dt = 0.01", "speed = 2"),)),
-    Bad("dt-string", ("controller.dt: expected a number", "'fast'"), (("dt = 0.01", 'dt = "fast"'),)),
-    Bad("dt-zero", ("controller.dt: expected a number > 0", "got 0"), (("dt = 0.01", "dt = 0"),)),
-    Bad("dt-negative", ("controller.dt: expected a number > 0", "-0.01"),
+    Bad("dt-string", ("controller.dt: expected a finite number > 0 (s)", "'fast'"),
+        (("dt = 0.01", 'dt = "fast"'),)),
+    Bad("dt-zero", ("controller.dt: expected a finite number > 0 (s)", "got 0"),
+        (("dt = 0.01", "dt = 0"),)),
+    Bad("dt-negative", ("controller.dt: expected a finite number > 0 (s)", "-0.01"),
         (("dt = 0.01", "dt = -0.01"),)),
     Bad("dt-nan", ("controller.dt: expected a finite number", "nan"), (("dt = 0.01", "dt = nan"),)),
-    Bad("duration-negative", ("duration: expected a number > 0", "-1.0"),
+    Bad("duration-negative", ("duration: expected a finite number in (0, 1e+06] (s)", "-1.0"),
         (("duration = 0.8", "duration = -1.0"),)),
-    Bad("duration-bool", ("duration: expected a number", "True"),
+    Bad("duration-bool", ("duration: expected a finite number", "True"),
         (("duration = 0.8", "duration = true"),)),
     Bad("name-not-string", ("name: expected a string", "3"), (('name = "bad"', "name = 3"),)),
-    Bad("task-type", ("task.type: unknown task type 'point_to_pont'", "did you mean 'point_to_point'"),
+    Bad("task-type", ("task.type: expected 'point_on_plane' or 'point_to_point' or 'object_pose'",
+                      "got 'point_to_pont'; did you mean 'point_to_point'"),
         (('type = "point_to_point"', 'type = "point_to_pont"'),)),
     Bad("task-key", ("task: unknown key 'gian'", "did you mean 'gain'"),
         (('type = "point_to_point"', 'type = "point_to_point"\ngian = 2.0'),)),
@@ -607,13 +648,13 @@ BAD = [
         (("offset = [0.0, 0.01, 0.0]", "ofset = [0.0, 0.01, 0.0]"),)),
     Bad("offset-length", ("task.waypoints[0].offset: expected a list of 3 numbers", "[0.0, 0.01]"),
         (("offset = [0.0, 0.01, 0.0]", "offset = [0.0, 0.01]"),)),
-    Bad("offset-entry", ("task.waypoints[0].offset[1]: expected a number", "'y'"),
+    Bad("offset-entry", ("task.waypoints[0].offset[1]: expected a finite number", "'y'"),
         (("offset = [0.0, 0.01, 0.0]", 'offset = [0.0, "y", 0.0]'),)),
-    Bad("waypoint-duration", ("task.waypoints[0].duration: expected a number > 0", "0.0"),
+    Bad("waypoint-duration", ("task.waypoints[0].duration: expected a finite number in (0", "0.0"),
         (("duration = 0.3", "duration = 0.0"),)),
-    Bad("waypoint-hold", ("task.waypoints[0].hold: expected a number ≥ 0", "-1.0"),
+    Bad("waypoint-hold", ("task.waypoints[0].hold: expected a finite number in [0", "-1.0"),
         (("duration = 0.3", "duration = 0.3\nhold = -1.0"),)),
-    Bad("waypoint-profile", ("task.waypoints[0].profile: expected one of min_jerk, linear", "'cubic'"),
+    Bad("waypoint-profile", ("task.waypoints[0].profile: expected 'min_jerk' or 'linear'", "'cubic'"),
         (("duration = 0.3", 'duration = 0.3\nprofile = "cubic"'),)),
     Bad("on-conflict", ("controller.on_conflict: expected 'raise' or 'soften'", "'ignore'"),
         (("dt = 0.01", 'dt = 0.01\non_conflict = "ignore"'),)),
@@ -628,7 +669,7 @@ BAD = [
         (("RElbowRoll = 0.8", "RElbowRoll = 2.0"),)),
     Bad("initial-unknown-joint", ("initial.RElboRoll: unknown joint", "closest: 'RElbowRoll'"),
         (("RElbowRoll = 0.8", "RElboRoll = 0.8"),)),
-    Bad("initial-value-type", ("initial.RElbowRoll: expected a number", "'bent'"),
+    Bad("initial-value-type", ("initial.RElbowRoll: expected a finite number", "'bent'"),
         (("RElbowRoll = 0.8", 'RElbowRoll = "bent"'),)),
     Bad("unknown-model", ("model: unknown model 'nao_t15'", "did you mean 'nao_t14'"),
         (('model = "nao_t14"', 'model = "nao_t15"'),)),
@@ -636,7 +677,8 @@ BAD = [
         (('model = "nao_t14"', 'model = { axis = "wrist" }'),)),
     Bad("model-option-typo", ("model: unknown key 'axes'", "did you mean 'axis'"),
         (('model = "nao_t14"', 'model = { name = "nao_t14", axes = "wrist" }'),)),
-    Bad("model-option-unsupported", ("model: bad options", "'axis'", "'nao_t14'"),
+    Bad("model-option-unsupported", ("model.axis: 'nao_t14' takes no option",
+                                     "nao_t14_passive_grasp: axis"),
         (('model = "nao_t14"', 'model = { name = "nao_t14", axis = "wrist" }'),)),
     Bad("invalid-toml", ("not valid TOML",), (("duration = 0.8", "duration = = 0.5"),)),
     Bad("set-without-equals", ("--set: expected key=value", "'duration'"), args=("--set", "duration")),
@@ -645,7 +687,7 @@ BAD = [
     Bad("set-not-a-table", ("--set duration.x", "'duration' is not a table"),
         args=("--set", "duration.x=1")),
     Bad("set-unknown-key", ("controller: unknown key 'gain'",), args=("--set", "controller.gain=2")),
-    Bad("set-wrong-type", ("controller.dt: expected a number", "'fast'"),
+    Bad("set-wrong-type", ("controller.dt: expected a finite number > 0", "'fast'"),
         args=("--set", "controller.dt=fast")),
     Bad("unknown-solver", ("--solver: unknown solver 'daqq'", "daqp-direct", "reference"),
         args=("--solver", "daqq")),
@@ -731,6 +773,7 @@ def test_run_writes_under_out_scenario_solver_by_default(
     assert res.code == 0
     out = tmp_path / "out" / "point_on_plane" / "daqp-direct"
     assert {p.name for p in out.iterdir()} == {"trajectory.npz", "trajectory.csv", "metrics.json"}
+    assert metrics(out)["files"] == ["trajectory.csv", "trajectory.npz", "metrics.json"]
     assert str(out.relative_to(tmp_path) / "trajectory.npz") in res.out
 
 
@@ -826,7 +869,7 @@ def test_compare_bad_scenario_exits_2(tmp_path: Path) -> None:
     out = tmp_path / "out"
     args = ["compare", "point_to_point", "--solvers", "osqp", "--out", str(out)]
     res = cli([*args, *sets("controller.dt=0")])
-    assert_bad(res, ("controller.dt: expected a number > 0",), out, command="compare")
+    assert_bad(res, ("controller.dt: expected a finite number > 0 (s)",), out, command="compare")
 
 
 # -- list -----------------------------------------------------------------------------------------

@@ -329,9 +329,15 @@ def test_step_result_fields_reference_solver() -> None:
     q = benchmark.start_configuration(robot)
     task = ObjectPointTask(ObjectFrame(robot))
     task.set_target(benchmark.object_point(robot, q) + 0.002)
-    res = Controller(robot, [task], solver="reference", dt=DT).step(q)
+    ctrl = Controller(robot, [task], solver="reference", dt=DT)
+    res = ctrl.step(q)
     assert res.solver == "reference"
-    assert res.status == "solved"
+    # a 3.5 mm jump in one step of the plain law opens the loop; the status says by how much, and
+    # that is what the loop frames are apart after the step (pinocchio, here)
+    assert res.status.startswith("opens the loop: ")
+    gap = float(res.status.split(": ")[1].split(" m")[0])
+    after = ctrl.step(res.q)
+    assert after.closure_position_error == pytest.approx(gap, rel=1e-2)
     assert res.iterations == 0
     assert res.solve_time > 0.0
     assert res.task_errors["object_point"] == pytest.approx(0.002 * np.sqrt(3), abs=1e-9)

@@ -25,6 +25,7 @@ import pytest
 from qpctrl.control import available_solvers
 from qpctrl.models import available, load
 from qpctrl.scenarios import plots, runner, spec
+from qpctrl.scenarios.outputs import OutputFolder
 from qpctrl.scenarios.spec import ScenarioError
 
 Array = npt.NDArray[np.float64]
@@ -88,6 +89,9 @@ def test_every_shipped_scenario_loads(name: str) -> None:
     assert len(s.task.waypoints) == len(data["task"]["waypoints"])
     for wp, wp_raw in zip(s.task.waypoints, data["task"]["waypoints"], strict=True):
         for key, value in wp_raw.items():
+            if key == "normal":  # kept as the unit vector
+                np.testing.assert_allclose(wp.normal, np.array(value) / np.linalg.norm(value))
+                continue
             assert getattr(wp, key) == (tuple(value) if isinstance(value, list) else value)
     assert s.initial == data.get("initial", {})
     assert Path(s.source).name == f"{name}.toml"
@@ -173,7 +177,7 @@ def test_apply_set_on_a_table() -> None:
         ),
         (
             {"name": "x", "model": "nao_t14", "task": {"waypoints": [{}]}, "duration": math.inf},
-            "duration: expected a finite number, got inf",
+            "duration: expected a finite number in (0, 1e+06] (s), got inf",
         ),
     ],
 )
@@ -338,9 +342,11 @@ def test_partial_results_are_saved_with_their_status(tmp_path: Path, stop_qp_at:
     stop_qp_at(25, "interrupt")
     part = runner.run(s)
     runner.check(part)
-    paths = runner.save(part, tmp_path)
-    assert [p.name for p in paths] == ["trajectory.npz", "trajectory.csv"]
-    metrics_path = runner.write_metrics(part, tmp_path, {"extra": 1})
+    with OutputFolder(tmp_path, "test") as folder:
+        assert runner.save(part, folder) == ["trajectory.npz", "trajectory.csv"]
+        paths = folder.commit(runner.metrics_of(part, {"extra": 1}))
+    assert [p.name for p in paths] == ["trajectory.csv", "trajectory.npz", "metrics.json"]
+    metrics_path = paths[-1]
     with np.load(tmp_path / "trajectory.npz") as z:
         assert z["q"].shape == (25, len(part.joint_names)) and len(z["status"]) == 25
         assert np.array_equal(z["q"], part.q) and np.array_equal(z["q0"], part.q0)
@@ -349,6 +355,7 @@ def test_partial_results_are_saved_with_their_status(tmp_path: Path, stop_qp_at:
     assert m["status"] == "interrupted at step 25" and m["passed"] is False
     assert m["steps"] == 25 and m["steps_planned"] == 100 and m["extra"] == 1
     assert m["final_task_error"] == float(part.task_error[-1])
+    assert m["files"] == ["trajectory.csv", "trajectory.npz", "metrics.json"]
 
 
 def test_a_run_stopped_before_its_first_step(tmp_path: Path, stop_qp_at: StopQp) -> None:
@@ -362,10 +369,12 @@ def test_a_run_stopped_before_its_first_step(tmp_path: Path, stop_qp_at: StopQp)
     m = part.metrics()
     assert m["final_task_error"] is None and m["min_joint_limit_margin"] is None
     assert m["solve_time_us"] == {"median": None, "p90": None, "max": None}
-    runner.save(part, tmp_path)
+    with OutputFolder(tmp_path, "test") as folder:
+        runner.save(part, folder)
+        metrics_path = folder.commit(runner.metrics_of(part))[-1]
     with np.load(tmp_path / "trajectory.npz") as z:
         assert z["q"].shape == (0, len(part.joint_names))
-    assert json.loads(runner.write_metrics(part, tmp_path).read_text())["steps"] == 0
+    assert json.loads(metrics_path.read_text())["steps"] == 0
 
 
 # -- a target out of reach ------------------------------------------------------------------------

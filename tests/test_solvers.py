@@ -197,7 +197,9 @@ def test_hard_task_and_closure_equal_pseudoinverse_law(
         ctrl = Controller(robot, [task, crit], cons, solver=solver, dt=DT, damping=0.0)
         res = ctrl.step(q)
         assert res.active == [], solver
-        assert res.status == "solved", solver
+        # the plain law on a large step may leave the loop apart (0.2 mm here): it says so
+        ok = ("solved", "opens the loop: ") if solver == "reference" else ("solved",)
+        assert res.status == "solved" or res.status.startswith(ok), (solver, res.status)
         err = float(np.abs(res.qdot - expected).max())
         assert err <= 1e-6, f"{solver}: |q̇ − law| = {err:.3g}"
         np.testing.assert_allclose(res.q, q + DT * res.qdot, atol=1e-14)
@@ -215,7 +217,8 @@ def test_hard_task_without_limit_constraints_equals_law(solver: str) -> None:
     closure = LoopClosure(robot, drift_compensation=False, max_corrections=0)
     ctrl = Controller(robot, [make(), crit], [closure], solver=solver, damping=0.0)
     res = ctrl.step(q)
-    assert res.status == "solved"
+    ok = ("solved", "opens the loop: ") if solver == "reference" else ("solved",)
+    assert res.status.startswith(ok), res.status
     assert np.abs(res.qdot - expected).max() <= 1e-6
 
 
@@ -591,9 +594,18 @@ def test_every_backend_projects_fast_steps(solver: str) -> None:
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"max_corrections": -1}, r"loop_closure\.max_corrections: expected an integer ≥ 0"),
-        ({"max_corrections": 1.5}, r"loop_closure\.max_corrections: expected an integer ≥ 0"),
-        ({"max_corrections": True}, r"loop_closure\.max_corrections: expected an integer ≥ 0"),
+        (
+            {"max_corrections": -1},
+            r"loop_closure\.max_corrections: expected an integer in \[0, 100\]",
+        ),
+        (
+            {"max_corrections": 1.5},
+            r"loop_closure\.max_corrections: expected an integer in \[0, 100\]",
+        ),
+        (
+            {"max_corrections": True},
+            r"loop_closure\.max_corrections: expected an integer in \[0, 100\]",
+        ),
         ({"check_step": 0.0}, r"loop_closure\.check_step: expected a finite number > 0"),
         ({"tolerance": np.nan}, r"loop_closure\.tolerance: expected a finite number > 0"),
     ],

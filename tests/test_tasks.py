@@ -497,8 +497,11 @@ def test_zero_plane_normal(nao: Robot) -> None:
     task = PointOnPlaneTask(obj)
     with pytest.raises(ValueError, match=r"point_on_plane\.normal"):
         task.set_plane(np.zeros(3), 0.1)
-    with pytest.raises(ValueError, match=r"point_on_plane\.normal"):
-        task.set_plane_through(np.array([0.0, 1e-12, 0.0]), np.zeros(3))
+    # a normal is a direction whatever its length: tiny and huge ones are scaled, never overflow
+    task.set_plane_through(np.array([0.0, 1e-12, 0.0]), np.zeros(3))
+    np.testing.assert_allclose(task.normal, [0.0, 1.0, 0.0], atol=0.0)
+    task.set_plane(np.array([1e300, 1e300, 0.0]), 0.1)
+    np.testing.assert_allclose(task.normal, [2**-0.5, 2**-0.5, 0.0], rtol=1e-15)
     with pytest.raises(ValueError, match=r"point_on_plane\.normal"):
         task.set_plane(np.array([np.nan, 0.0, 1.0]), 0.1)
     with pytest.raises(ValueError, match=r"point_on_plane\.offset"):

@@ -56,6 +56,31 @@ def diagnose(assembly: Assembly) -> tuple[np.ndarray | None, bool]:
     return None, False
 
 
+def closest_closure(assembly: Assembly, task_weight: float = 1e-3) -> np.ndarray | None:
+    """The q̇ within the bounds and rows that best keeps the hard equality constraints (the loop
+    closure): min ‖A_c q̇ − b_c‖² + ``task_weight`` ‖A_t q̇ − b_t‖² + 1e-8 ‖q̇‖², the hard tasks
+    yielding first. None if no backend solves it."""
+    qp = assembly.qp
+    n_con = sum(c.dim for c in assembly.equalities)
+    w = np.ones(qp.n_eq)
+    w[n_con:] = task_weight
+    J = qp.A * np.sqrt(w)[:, None]
+    v = qp.b * np.sqrt(w)
+    relaxed = QP(qp.n, 0, qp.n_in)
+    G = J.T @ J
+    scale = 1.0 / max(1.0, float(np.abs(G.diagonal()).max()))
+    relaxed.H[:] = G * scale
+    relaxed.H.flat[:: qp.n + 1] += 1e-8
+    relaxed.f[:] = -(J.T @ v) * scale
+    relaxed.C[:], relaxed.l[:], relaxed.u[:] = qp.C, qp.l, qp.u
+    relaxed.lb[:], relaxed.ub[:] = qp.lb, qp.ub
+    for name in diagnosis_solvers():
+        sol = QpsolversBackend(name).solve(relaxed)
+        if sol.x is not None:
+            return sol.x
+    return None
+
+
 def conflicts(
     assembly: Assembly, x: np.ndarray, holds: bool, dt: float, joint_names: list[str]
 ) -> tuple[list[str], list[Task]]:

@@ -21,7 +21,7 @@ from typing import Literal, TextIO
 
 import numpy as np
 
-from qpctrl.checks import check_nonnegative, check_positive
+from qpctrl.checks import NONNEGATIVE, POSITIVE, Choice, Range
 from qpctrl.constraints import Constraint, JointPositionLimits, LoopClosure, VelocityLimits
 from qpctrl.errors import InfeasibleError, SolverError
 from qpctrl.kinematics import ClosedChain, loop_chains
@@ -30,13 +30,22 @@ from qpctrl.priority import Prioritised
 from qpctrl.tasks import Task
 
 from .assembly import Assembly
-from .conflicts import conflicts, diagnose
+from .conflicts import closest_closure, conflicts, diagnose
 from .projection import Projection
-from .reference import reference_law
+from .reference import SIGMA_FLOOR, ReferenceStep, guarded_law
 from .result import ACTIVE_TOL, StepResult
 from .solvers import Backend, Solution, check_solver, make_backend
 
 OnConflict = Literal["raise", "soften"]
+#: what a step does when its hard terms conflict with the limits
+ON_CONFLICT = Choice(("raise", "soften"))
+#: the control period
+PERIOD = Range(0.0, low_open=True, unit="s")
+#: the reference law's step "opens the loop" when it leaves the loop frames this far apart (m),
+#: and more than twice as far as at its start
+REFERENCE_OPENS = 1e-5
+#: the damping λ of λ‖q̇‖²
+DAMPING = NONNEGATIVE
 
 
 class Controller:
@@ -87,12 +96,12 @@ class Controller:
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ValueError(f"tasks/constraints: names must be unique, repeated: {dup}")
-        self.dt = check_positive(dt, "dt")
-        self.damping = check_nonnegative(damping, "damping")
-        if on_conflict not in ("raise", "soften"):
-            raise ValueError(f"on_conflict: expected 'raise' or 'soften', got {on_conflict!r}")
-        self.on_conflict: OnConflict = on_conflict
-        self.soften_weight = check_positive(soften_weight, "soften_weight")
+        self.dt = PERIOD.check(dt, "dt")
+        self.damping = DAMPING.check(damping, "damping")
+        self.on_conflict: OnConflict = (
+            "soften" if ON_CONFLICT.check(on_conflict, "on_conflict") == "soften" else "raise"
+        )
+        self.soften_weight = POSITIVE.check(soften_weight, "soften_weight")
         self.closure = next((c for c in self.constraints if isinstance(c, LoopClosure)), None)
         self.position_limits = next(
             (c for c in self.constraints if isinstance(c, JointPositionLimits)), None
@@ -104,6 +113,7 @@ class Controller:
         self._step_hooks = [c for c in self.constraints if _overrides(c, "after_step")]
         n = robot.nq
         self._q = np.zeros(n)
+        self._J_probe = np.zeros((len(robot.loop_rows), n)) if robot.loop is not None else None
         self._lower = robot.lower
         self._upper = robot.upper
         self._names = robot.joint_names
@@ -164,7 +174,7 @@ class Controller:
         if dt is None:
             dt = self.dt
         elif not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"dt: expected a finite number > 0 (s), got {dt!r}")
+            PERIOD.check(dt, "dt")  # raises, naming the field
         if self._layout_key != Prioritised.revision * 1000003 + self._solver_revision:
             self._layout()
         assembly = self.assembly
@@ -242,7 +252,10 @@ class Controller:
         res.q = q_next
         res.qdot = qdot
         res.start = q
-        res.status = sol.status if not softened else f"softened: {', '.join(softened)}"
+        res.status = sol.status
+        if softened:
+            extra = f" ({sol.status})" if sol.status != "solved" else ""
+            res.status = f"softened: {', '.join(softened)}{extra}"
         res.softened = softened
         res.solver = self.solver_name
         res.iterations = sol.iterations
@@ -263,13 +276,16 @@ class Controller:
 
     # -- the reference law and failures -----------------------------------------------------------
     def _reference(self, dt: float) -> tuple[np.ndarray, Solution]:
-        """000 eq. (33)-(34): the tasks' rows over the equality constraints' rows (the loop closure),
-        Z the secondary tasks' v*; inequalities ignored, as in the paper."""
+        """000 eq. (33)-(34): the tasks' rows and the equality constraints' rows (the loop closure),
+        Z the secondary tasks' v*; the joint limits ignored, as in the paper; guarded (damped where
+        ill-conditioned, the task part scaled onto the velocity bounds: see
+        :mod:`qpctrl.control.reference`), each guard and an opening loop named in the status."""
         start = time.perf_counter()
         assembly = self.assembly
         assert assembly is not None
+        n = assembly.nq
         rows, rhs, con_rows, con_rhs = [], [], [], []
-        Z = np.zeros(assembly.nq)
+        Z = np.zeros(n)
         for term, J, v in assembly.hard + assembly.soft:
             if isinstance(term, Constraint):
                 con_rows.append(J)
@@ -279,18 +295,46 @@ class Controller:
             else:
                 rows.append(J)
                 rhs.append(v)
-        rows += con_rows
-        rhs += con_rhs
-        M = np.vstack(rows) if rows else np.zeros((0, assembly.nq))
-        x = np.concatenate(rhs) if rhs else np.zeros(0)
-        qdot = reference_law(M, x, Z)
+
+        def law() -> ReferenceStep:
+            return guarded_law(
+                np.vstack(rows) if rows else np.zeros((0, n)),
+                np.concatenate(rhs) if rhs else np.zeros(0),
+                np.vstack(con_rows) if con_rows else np.zeros((0, n)),
+                np.concatenate(con_rhs) if con_rhs else np.zeros(0),
+                Z,
+                self.robot.velocity_limit,
+            )
+
+        step = law()
         again = False
         for c in self._solved_hooks:  # the same closure correction as the QP's (it rewrites the
-            again |= c.after_solve(self.chain, qdot, dt)  # rows' right-hand side)
+            again |= c.after_solve(self.chain, step.qdot, dt)  # rows' right-hand side)
         if again:
-            x = np.concatenate(rhs)
-            qdot = reference_law(M, x, Z)
-        return qdot, Solution(qdot, True, "solved", 0, time.perf_counter() - start)
+            step = law()
+        qdot, notes = step.qdot, []
+        if step.damping > 0.0:
+            notes.append(f"damped: σ_min {step.sigma_min:.2e} < {SIGMA_FLOOR:g}")
+        if step.scale < 1.0:
+            notes.append(f"scaled ×{step.scale:.3g} onto the velocity bounds (closure included)")
+        elif step.task_scale < 1.0:
+            notes.append(f"task scaled ×{step.task_scale:.3g} onto the velocity bounds")
+        if self.closure is not None and self._J_probe is not None and np.isfinite(qdot).all():
+            now = float(np.linalg.norm(assembly.closure_error[:3]))
+            after = np.zeros(6)
+            self.chain.closure_at(self.chain.q + qdot * dt, after, self._J_probe)
+            gap = float(np.linalg.norm(after[:3]))
+            if gap > max(REFERENCE_OPENS, 2.0 * now):
+                notes.append(f"opens the loop: {gap:.2e} m at the step's end")
+        q_next = self.chain.q + qdot * dt
+        margins = np.minimum(q_next - self._lower, self._upper - q_next)
+        worst = int(np.argmin(margins))
+        if margins[worst] < 0.0:  # the paper's law ignores the limits: say so, never "solved"
+            notes.append(
+                f"beyond the joint limits: {self._names[worst]} by {-margins[worst]:.3g} rad"
+            )
+        status = "; ".join(notes) or "solved"
+        return qdot, Solution(qdot, True, status, 0, time.perf_counter() - start)
 
     def _solve(self, dt: float, softened: tuple[str, ...]) -> tuple[Solution, tuple[str, ...]]:
         """Solve the current QP; on failure, name the conflict or soften (``on_conflict``)."""
@@ -318,6 +362,8 @@ class Controller:
                 self.solver_name,
                 sol.status,
             )
+        if self.on_conflict == "soften" and not holds:
+            return self._closest_closure(sol, found, dt)
         if self.on_conflict == "raise" or not hard_tasks or not holds:
             what = "hard tasks conflict" if hard_tasks else "the loop closure conflicts"
             raise InfeasibleError(
@@ -333,6 +379,37 @@ class Controller:
             for t, priority, weight in saved:
                 t.configure(priority=priority, weight=weight)
         return res, tuple(t.name for t in hard_tasks)
+
+    def _closest_closure(
+        self, sol: Solution, found: list[str], dt: float
+    ) -> tuple[Solution, tuple[str, ...]]:
+        """``on_conflict="soften"`` and the closure itself conflicts with the bounds: the bounded
+        q̇ that keeps it best (:func:`~qpctrl.control.conflicts.closest_closure`); the status gives
+        the closure error the step leaves (m / rad, at its end) and the rows' residual."""
+        assembly = self.assembly
+        assert assembly is not None
+        x = closest_closure(assembly)
+        if x is None:
+            raise InfeasibleError(
+                f"the loop closure conflicts with the limits at this step ({sol.status}) and no "
+                f"bounded least-squares closure was found: {', '.join(found)}",
+                found,
+            )
+        n_con = sum(c.dim for c in assembly.equalities)
+        qp = assembly.qp
+        residual = float(np.abs(qp.A[:n_con] @ x[: assembly.nq] - qp.b[:n_con]).max(initial=0.0))
+        names = tuple(c.name for c in assembly.equalities) + tuple(
+            t.name for t, *_ in assembly.hard if isinstance(t, Task)
+        )
+        left = ""
+        if self.closure is not None and self._J_probe is not None:
+            after = np.zeros(6)
+            self.chain.closure_at(self.chain.q + x[: assembly.nq] * dt, after, self._J_probe)
+            left = (f"leaves {np.linalg.norm(after[:3]):.3g} m / {np.linalg.norm(after[3:]):.3g} "
+                    "rad at the step's end, ")  # fmt: skip
+        units = ", ".join(c.unit for c in assembly.equalities)
+        status = f"closest closure within the bounds: {left}residual {residual:.3g} ({units})"
+        return Solution(x, True, status, sol.iterations, sol.solve_time), names
 
     def _resolve_soft(self, dt: float) -> Solution:
         """Refill and solve with the current layout (after softening)."""

@@ -67,8 +67,9 @@ class SolverEntry:
 
 @dataclass
 class Solution:
-    """What a backend returns: ``x`` (None unless ``found``), a readable ``status``, iterations, and
-    the solve time in seconds as measured around the backend call."""
+    """What a backend returns: ``x`` (None unless ``found``), a readable ``status``, iterations (0
+    where the backend does not report them), and the solve time in seconds as measured around the
+    backend call."""
 
     x: np.ndarray | None
     found: bool
@@ -200,9 +201,11 @@ def _qpsolvers_iterations(sol: qpsolvers.Solution) -> int:
             continue
         for key in ("iter", "iterations", "iter_count"):
             value = source.get(key) if isinstance(source, dict) else getattr(source, key, None)
+            if isinstance(value, np.ndarray) and value.size:  # quadprog: [iterations, inactive]
+                value = value.flat[0]
             if isinstance(value, (int, np.integer)):
                 return int(value)
-    return -1
+    return 0  # the backend does not say (clarabel)
 
 
 _DAQP_STATUS = {
