@@ -5,10 +5,17 @@ With J_X the Jacobian of loop frame X over its chain's joints (6 × 5 for a NAO 
 
     σ(q + q̇ dt) ≈ σ + dt ∇σ·q̇ ≥ σ₀,   i.e.   ∇σ · q̇ ≥ gain (σ₀ − σ) / dt,
 
-where ∂σ/∂q_i = uᵀ (∂J_X/∂q_i) v (the derivative of a simple singular value), ∂J_X/∂q_i by forward
-differences of the joint Jacobians (one extra pinocchio pass per joint of the chain, on a data of its
-own: this constraint is not in the fast path). Both arms' barriers together also keep the closed chain
-off its constraint singularities, which on the NAO need both arms singular at once (001 eq. 35).
+where ∂σ/∂q_i = uᵀ (∂J_X/∂q_i) v (the derivative of a simple singular value). ∂J_X/∂q_i is exact
+and needs no extra kinematics: with the columns J_j = [a_j; z_j] of the serial chain (ancestors first,
+LOCAL_WORLD_ALIGNED at the frame's origin p: a_j = z_j × (p − p_j) for a revolute joint, [d_j; 0] for
+a prismatic one), a joint i turns every later column, ∂J_j/∂q_i = [z_i × a_j; z_i × z_j] for j ≥ i,
+and moves p for the earlier ones, ∂J_j/∂q_i = [z_j × a_i; 0] for j < i, so
+
+    ∂σ/∂q_i = z_i · Σ_{j≥i} v_j (a_j × u_l + z_j × u_a) + a_i · Σ_{j<i} v_j (u_l × z_j)
+
+(u = [u_l; u_a]): two cumulative sums over the chain, from the step's own Jacobians (no Python loop
+over joints; one SVD per arm). Both arms' barriers together also keep the closed chain off its
+constraint singularities, which on the NAO need both arms singular at once (001 eq. 35).
 """
 
 from __future__ import annotations
@@ -25,7 +32,11 @@ from .base import Constraint
 
 
 class SingularityBarrier(Constraint):
-    """σ_min of each chosen arm's Jacobian stays above ``threshold`` (one row per arm)."""
+    """σ_min of each chosen arm's Jacobian stays above ``threshold`` (one row per arm).
+
+    ``step`` (the finite-difference step of earlier versions) is still checked and kept, unused:
+    the gradient is analytic (:func:`sigma_gradient`, tested against central differences to 1e-10).
+    """
 
     kind = "rows"
     unit = "1/s"
@@ -51,6 +62,10 @@ class SingularityBarrier(Constraint):
         picks = {"a": [(loop[0], split.a)], "b": [(loop[1], split.b)]}
         picks["both"] = picks["a"] + picks["b"]
         self._chains = [(robot.frame_id(f), np.array(cols, dtype=int)) for f, cols in picks[chains]]
+        #: which of the chain's loop-frame Jacobians (J_A, J_B) each row reads, and its columns
+        sides = {"a": [("a", split.a)], "b": [("b", split.b)]}
+        sides["both"] = sides["a"] + sides["b"]
+        self._sides = [(side, np.array(cols, dtype=int)) for side, cols in sides[chains]]
         self.dim = len(self._chains)
         super().__init__(name, priority, weight)
         self.model = robot.model
@@ -73,22 +88,38 @@ class SingularityBarrier(Constraint):
     def rows(
         self, chain: ClosedChain, dt: float, C: np.ndarray, lower: np.ndarray, upper: np.ndarray
     ) -> None:
-        q = chain.q
-        base = self._jacobians(q)
         C[:] = 0.0
-        for k, (J, (_, cols)) in enumerate(zip(base, self._chains, strict=True)):
+        for k, (side, cols) in enumerate(self._sides):
+            J = (chain.J_A if side == "a" else chain.J_B)[:, cols]
             U, s, Vt = np.linalg.svd(J, full_matrices=False)
-            u, v = U[:, -1], Vt[-1]
+            C[k, cols] = sigma_gradient(J, U[:, -1], Vt[-1])
             self.sigma[k] = s[-1]
-            for col in cols:
-                dq = q.copy()
-                dq[col] += self.step
-                dJ = (self._jacobians(dq)[k] - J) / self.step
-                C[k, col] = u @ dJ @ v
-                self._gradient[k, col] = C[k, col]
             lower[k] = self.gain * (self.threshold - s[-1]) / dt
             upper[k] = np.inf
+        self._gradient[:] = C
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
         need = self.gain * (self.threshold - self.sigma) / dt - self._gradient @ qdot
         return float(max(0.0, float(np.max(need))))
+
+
+def sigma_gradient(J: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """∂σ/∂q over a serial chain's columns (ancestors first) of the simple singular value σ = uᵀJv
+    of its LOCAL_WORLD_ALIGNED Jacobian J (6 × m): the module's formula, two cumulative sums (the
+    cross products x × w as x [w]×, one matrix product)."""
+    K = np.zeros((6, 3))  # [[u_l]×; [u_a]×]
+    K[:3] = _skew(u[:3])
+    K[3:] = _skew(u[3:])
+    vj = v[:, None]
+    later = vj * (J.T @ K)  # v_j (a_j × u_l + z_j × u_a)
+    z = J[3:].T
+    earlier = vj * (z @ K[:3])  # v_j (z_j × u_l) = −v_j (u_l × z_j)
+    S = np.cumsum(later[::-1], axis=0)[::-1]  # Σ_{j ≥ i}
+    T = np.cumsum(earlier, axis=0) - earlier  # Σ_{j < i}, with the sign above
+    return np.asarray((z * S).sum(axis=1) - (J[:3].T * T).sum(axis=1))
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    """[w]×, so that x [w]× = x × w for a row x."""
+    x, y, z = w.tolist()
+    return np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)))

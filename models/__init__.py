@@ -24,7 +24,7 @@ from .mdh import (
     mdh_from_transform,
     mdh_transform,
 )
-from .nao import GRASP_POSTURE, PASSIVE_AXES, nao_t14, nao_t14_passive_grasp
+from .nao import GRASP_POSTURE, PASSIVE_AXES, POSE_VARIANT, nao_t14, nao_t14_passive_grasp
 from .planar import BASE_DISTANCE, planar_5_5
 from .robot import GRASP_FRAME, JointLocus, Robot, RobotFacts, add_grasp_frame
 
@@ -40,6 +40,9 @@ OPTIONS: dict[str, dict[str, Range | Choice]] = {
     "nao_t14_passive_grasp": {"axis": PASSIVE_AXES},
     "planar_5_5": {"base_distance": BASE_DISTANCE},
 }
+#: for a shipped model whose arms leave the object fewer than 6 DOF, the model (and its options)
+#: that gives it a full 6-D pose: the same arms with passive grasp joints (000 §5.3)
+POSE_VARIANTS: dict[str, tuple[str, dict[str, str]]] = {"nao_t14": POSE_VARIANT}
 
 
 def available() -> list[str]:
@@ -65,6 +68,7 @@ __all__ = [
     "GRASP_FRAME",
     "GRASP_POSTURE",
     "OPTIONS",
+    "POSE_VARIANTS",
     "PRISMATIC",
     "REVOLUTE",
     "JointLocus",

@@ -11,7 +11,8 @@ joint's limits, a loop that is open at the grasp posture.
 
 URDF paths may be ``package://PACKAGE/path``: PACKAGE is looked for in the folders of
 ``ROS_PACKAGE_PATH``, in ``share/`` of each ``AMENT_PREFIX_PATH`` entry, and in the robots folder of
-the ``example-robot-data`` wheel when it is installed (``package://talos_data/robots/talos_reduced.urdf``).
+the ``example-robot-data`` wheel when it is installed (``package://talos_data/robots/talos_reduced.urdf``,
+and its meshes' ``package://example-robot-data/robots/...``).
 """
 
 from __future__ import annotations
@@ -43,10 +44,10 @@ def package_roots() -> list[Path]:
         from importlib.metadata import PackageNotFoundError, distribution
 
         try:
-            robots = distribution("example-robot-data").locate_file(
-                "cmeel.prefix/share/example-robot-data/robots"
-            )
-            roots.append(Path(str(robots)))
+            share = Path(str(distribution("example-robot-data").locate_file("cmeel.prefix/share")))
+            # its robots' packages (talos_data, ...), and itself: its meshes are named
+            # package://example-robot-data/robots/...
+            roots += [share / "example-robot-data" / "robots", share]
         except PackageNotFoundError:
             pass
     except ImportError:  # pragma: no cover

@@ -28,6 +28,9 @@ from .robot import GRASP_FRAME, JointLocus, Robot, RobotFacts
 
 #: the passive grasp joints' axes of ``nao_t14_passive_grasp``
 PASSIVE_AXES = Choice(("contact_line", "wrist"))
+#: the NAO T14's arms leave the object 4 DOF: a 6-D object pose needs the passive grasp joints of
+#: 000 Table 2, here about the wrist axes (the model and its options)
+POSE_VARIANT: tuple[str, dict[str, str]] = ("nao_t14_passive_grasp", {"axis": "wrist"})
 
 # Maker's dimensions (m)
 SHOULDER_OFFSET_Z = 0.100  # b1

@@ -227,6 +227,7 @@ def build_task(
         "weight": spec.weight,
         "priority": spec.priority,
         "lm_damping": spec.lm_damping,
+        "sr_damping": spec.sr_damping,
     }
     if spec.type == "point_to_point":
         task: Task = ObjectPointTask(obj, name="object_point", **kw)
@@ -281,7 +282,7 @@ def build_task(
             for i, w in enumerate(spec.waypoints)
         ]
     )
-    pose = ObjectPoseTask(obj, name="object_pose", **kw)
+    pose = ObjectPoseTask(obj, name="object_pose", length=spec.length or None, **kw)
     x, xd = np.zeros(6), np.zeros(6)
 
     def set_pose(t: float) -> None:
@@ -318,6 +319,7 @@ def build_controller(
             dt=c.dt,
             damping=c.damping,
             on_conflict="soften" if c.on_conflict == "soften" else "raise",
+            max_step=c.max_step,
         )
     except ValueError as exc:
         raise ScenarioError(f"controller: {exc}") from None

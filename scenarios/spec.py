@@ -24,6 +24,7 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     closure_corrections = 3           # Newton projections onto the closure on fast steps (0: off)
     on_conflict = "raise"             # or "soften"
     singularity_barrier = 0.0         # > 0: keep σ_min of each arm's Jacobian above this
+    max_step = 0.25                   # the trust region: |q̇_i| dt ≤ max_step (rad) at every step
 
     [task]
     type = "point_to_point"           # point_on_plane | point_to_point | object_pose
@@ -31,6 +32,8 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     gain = 1.0
     weight = 1.0
     lm_damping = 0.0                  # Levenberg-Marquardt μ = lm_damping · weight · ‖e‖² (soft)
+    sr_damping = 0.01                 # singularity-robust μ_s = sr_damping · weight · ‖e‖ (soft)
+    length = 0.0                      # object_pose: the characteristic length L (m; 0: the default)
 
     [[task.waypoints]]                # offsets from the start (m); rotation as a rotation vector (rad)
     offset = [0.0, 0.03, 0.03]
@@ -101,10 +104,10 @@ from qpctrl.checks import (
     unit_vector,
 )
 from qpctrl.constraints.closure import CLOSURE_GAIN, CORRECTIONS
-from qpctrl.control.controller import DAMPING, ON_CONFLICT, PERIOD
+from qpctrl.control.controller import DAMPING, MAX_STEP, MAX_STEP_RANGE, ON_CONFLICT, PERIOD
 from qpctrl.control.solvers import check_solver
 from qpctrl.priority import PRIORITIES, WEIGHT
-from qpctrl.tasks.base import GAIN, LM_DAMPING
+from qpctrl.tasks.base import GAIN, LM_DAMPING, SR_DAMPING, SR_DAMPING_RANGE
 
 TASK_TYPES = ("point_on_plane", "point_to_point", "object_pose")
 PROFILES = ("min_jerk", "linear")
@@ -122,6 +125,9 @@ LENGTH = Range(-1e3, 1e3, unit="m")
 ANGLE = Range(-1e3, 1e3, unit="rad")
 JOINT_VALUE = Range(-1e3, 1e3, unit="rad, or m for a prismatic joint")
 BARRIER = Range(0.0, 10.0, meaning="0 for no barrier, else the σ_min each arm keeps")
+TASK_LENGTH = Range(
+    0.0, 1e3, unit="m", meaning="0 for the default, else the object pose's characteristic length"
+)
 
 Check = Callable[[Any, str], Any]
 
@@ -200,6 +206,9 @@ class TaskSpec:
     gain: float = field(default=1.0, metadata=_check(GAIN.check))
     weight: float = field(default=1.0, metadata=_check(WEIGHT.check))
     lm_damping: float = field(default=0.0, metadata=_check(LM_DAMPING.check))
+    sr_damping: float = field(default=SR_DAMPING, metadata=_check(SR_DAMPING_RANGE.check))
+    #: object_pose: the characteristic length L (m); 0 for the task's default
+    length: float = field(default=0.0, metadata=_check(TASK_LENGTH.check))
     waypoints: tuple[Waypoint, ...] = ()
 
 
@@ -218,6 +227,8 @@ class ControllerSpec:
     on_conflict: str = field(default="raise", metadata=_check(ON_CONFLICT.check))
     #: σ_min threshold of each arm's Jacobian; 0 = no barrier
     singularity_barrier: float = field(default=0.0, metadata=_check(BARRIER.check))
+    #: the trust region δ: |q̇_i| dt ≤ δ at every step (rad, or m for a prismatic joint)
+    max_step: float = field(default=MAX_STEP, metadata=_check(MAX_STEP_RANGE.check))
 
 
 @dataclass(frozen=True)

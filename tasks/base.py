@@ -13,6 +13,30 @@ reference's feed-forward velocity. Priorities are those of every term of the QP
 ``lm_damping`` (≥ 0) adds the Levenberg-Marquardt term μ‖q̇‖², μ = lm_damping · eᵀ W e, to the cost of a
 soft task (as Pink's tasks do): negligible near the target, it grows with the error, so a target out
 of reach gives a damped, steady least-squares motion instead of q̇ jumping between its bounds.
+
+``sr_damping`` k (≥ 0, in the task's unit per rad², default :data:`SR_DAMPING` = 0.01) adds the
+singularity-robust term μ_s = k √(w_max eᵀWe) (= k w ‖e‖ for one weight w) to μ: Levenberg-Marquardt
+damping linear in the error (Fan & Yuan 2005; Sugihara 2011 keeps a constant bias for the same
+reason), on by default. Why linear: where the closed chain's task Jacobian J N (N spanning the
+closure's null space) loses rank, at a fold of the task map such as the workspace's boundary, a
+target beyond the fold leaves an error e along the lost direction; along it x(s) ≈ x_f − ½κs²
+(κ the fold's curvature, task unit per rad²) and the damped step s ← s + g e σ/(σ² + μ/w), σ = −κs,
+maps s to s (1 − g κ e w/μ) near the fold: it converges iff μ/w > g κ ‖e‖ / 2, and else flips sign
+every step between the bounds (the NAO's 5-DOF arms dragged to their reach: q̇ at ±8.3 rad/s for
+ever). A term in ‖e‖² (``lm_damping``) meets that only for errors above κ/(2 lm_damping), centimetres;
+one in ‖e‖ meets it at every error once k > g κ / 2. On the NAO, 80 fast drags to the edge of its
+reach (random goals 6 cm away, the browser UI's settings) needed k between 1e-3 and 3e-3 m/rad² to
+settle (κ ≤ 6e-3 m/rad²); 0.01 leaves a factor 3 and settles all 80 (without it 20 of 40 chatter
+with ``lm_damping`` 0, 2 of 40 with 0.1). Its price is a lag of k ‖e‖/σ² of each step on a soft task
+(σ its singular value along the motion): nothing for a target fed forward (e ≈ ½ p̈ dt²), 0.4 % on
+the benchmark, which aims at p_ref(t + dt) without a velocity so that e is a whole step (its object
+error 1.2e-6 → 3.3e-6 m); at rest (e → 0) it vanishes and the target is reached exactly. Relative to
+the weight, it acts the same on a task softened at weight 1000 as at weight 1. A hard task is an
+equality and gets none: the controller's trust region bounds its step (``max_step``). The arms' own
+σ_min need no barrier for this (within the joint limits they stayed ≥ 0.010 in those drags, 0.017
+and 0.036 at the issue's goal, the same with or without the damping); the
+:class:`~qpctrl.constraints.SingularityBarrier` keeps a larger floor when asked
+(``controller.singularity_barrier``), at the price of reach.
 """
 
 from __future__ import annotations
@@ -25,12 +49,24 @@ from qpctrl.checks import Range
 from qpctrl.kinematics import ClosedChain
 from qpctrl.priority import Prioritised, Priority
 
-__all__ = ["GAIN", "LM_DAMPING", "Priority", "Task", "TaskOptions"]
+__all__ = [
+    "GAIN",
+    "LM_DAMPING",
+    "SR_DAMPING",
+    "SR_DAMPING_RANGE",
+    "Priority",
+    "Task",
+    "TaskOptions",
+]
 
 #: a task's gain: the fraction of its error corrected in one step
 GAIN = Range(0.0, 1.0, meaning="the fraction of the error corrected per step")
 #: a task's Levenberg-Marquardt damping
 LM_DAMPING = Range(0.0, unit="1/task unit²")
+#: a task's singularity-robust damping k (μ_s = k w ‖e‖)
+SR_DAMPING_RANGE = Range(0.0, unit="task unit per rad²")
+#: its default: 3× the largest k the NAO's reach needed (see the module's docstring)
+SR_DAMPING = 1e-2
 
 
 class TaskOptions(TypedDict, total=False):
@@ -40,6 +76,7 @@ class TaskOptions(TypedDict, total=False):
     weight: float | np.ndarray
     priority: Priority
     lm_damping: float
+    sr_damping: float
 
 
 class Task(Prioritised):
@@ -50,6 +87,15 @@ class Task(Prioritised):
     secondary: bool = False
     #: the unit of the error's rows (for a mixed error, see :meth:`error_parts`)
     unit: str = ""
+    #: the rows a hard task gives up first when it conflicts with the limits (``on_conflict=
+    #: "soften"``): the controller moves them to the cost and keeps the others as equalities, before
+    #: it softens the whole task (None: all at once). :class:`~qpctrl.tasks.ObjectPoseTask`'s
+    #: rotation rows: the position is held and the rotation goes as far as the limits let it.
+    yields: slice | None = None
+    #: the part named in the step's status when only :attr:`yields` was softened
+    yields_label: str = ""
+    #: set by the controller while a conflict has this task's :attr:`yields` rows in the cost
+    yielded: bool = False
 
     def __init__(
         self,
@@ -58,10 +104,12 @@ class Task(Prioritised):
         weight: float | np.ndarray = 1.0,
         priority: Priority = "soft",
         lm_damping: float = 0.0,
+        sr_damping: float = SR_DAMPING,
     ) -> None:
         self._set_priority(name, priority, weight)
         self.gain = GAIN.check(gain, f"{name}.gain")
         self.lm_damping = LM_DAMPING.check(lm_damping, f"{name}.lm_damping")
+        self.sr_damping = SR_DAMPING_RANGE.check(sr_damping, f"{name}.sr_damping")
         self._error = np.zeros(self.dim)
 
     def configure(
@@ -70,13 +118,18 @@ class Task(Prioritised):
         weight: float | np.ndarray | None = None,
         gain: float | None = None,
         lm_damping: float | None = None,
+        sr_damping: float | None = None,
     ) -> Task:
-        """Change the priority, weight, gain or LM damping (PlaCo's ``configure``); returns the task."""
+        """Change the priority, weight, gain, LM or singularity-robust damping (PlaCo's
+        ``configure``); returns the task."""
         super().configure(priority, weight)
         if gain is not None:
             self.gain = GAIN.check(gain, f"{self.name}.gain")
         if lm_damping is not None:
             self.lm_damping = LM_DAMPING.check(lm_damping, f"{self.name}.lm_damping")
+            Prioritised.revision += 1
+        if sr_damping is not None:
+            self.sr_damping = SR_DAMPING_RANGE.check(sr_damping, f"{self.name}.sr_damping")
             Prioritised.revision += 1
         return self
 

@@ -14,15 +14,23 @@ six for the object's pose on the passive-grasp model (000 §5.3).
 
 from __future__ import annotations
 
+import math
 from typing import Unpack
 
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.checks import check_vector, unit_vector
+from qpctrl.checks import Range, check_vector, unit_vector
 from qpctrl.kinematics import ClosedChain, ObjectFrame
+from qpctrl.priority import Prioritised, Priority
 
 from .base import Task, TaskOptions
+
+#: an object pose task's characteristic length L (m)
+LENGTH = Range(0.0, low_open=True, unit="m", meaning="the length a turn of 1 rad weighs as")
+#: L when the contacts coincide at the grasp (closer than MIN_DEFAULT_LENGTH)
+DEFAULT_LENGTH = 0.1
+MIN_DEFAULT_LENGTH = 0.01
 
 
 class ObjectTask(Task):
@@ -154,20 +162,72 @@ class PointOnPlaneTask(ObjectTask):
 
 
 class ObjectPoseTask(ObjectTask):
-    """The object's full pose (6 rows of J_tsk), for the passive-grasp model of 000 §5.3.
+    """The object's full pose (6 rows of J_tsk, eq. 30), for the passive-grasp model of 000 §5.3.
 
-    e = [p_ref − p; R log₃(Rᵀ R_ref)] (frame-0 axes), J = J_tsk.
+    e = [p_ref − p; R log₃(Rᵀ R_ref)] (m and rad, frame-0 axes), J = J_tsk.
+
+    **Units.** Position and rotation are weighed in one unit through a characteristic length L
+    (``length``, m): the rotation rows count L² times the position rows, so that the cost is
+    w (‖J_p q̇ − v*_p‖² + L² ‖J_r q̇ − v*_r‖²) in (m/s)², a turn θ weighing as a displacement L θ,
+    and :meth:`error_norm` is √(‖e_p‖² + L² ‖e_r‖²) (m). By default L is half the distance between
+    the two contacts at the grasp (:attr:`~qpctrl.kinematics.ObjectFrame.half_width`: how far a
+    hand moves when the object turns; 0.096 m on the NAO, 0.14 m for TALOS's 28 cm box), or
+    :data:`DEFAULT_LENGTH` when the contacts coincide.
+
+    **Priority of the position.** A hard pose task that conflicts with the limits (``on_conflict=
+    "soften"``) first yields its rotation rows only (:attr:`~qpctrl.tasks.Task.yields`): the
+    position stays an equality and the rotation goes as far as the limits (or the workspace's
+    boundary) allow; the step's status then reads ``"softened: object_pose (rotation)"`` and the
+    task's error keeps the rotation still to go. Only if even the position cannot hold is the whole
+    task softened.
     """
 
     dim = 6
     default_name = "object_pose"
+    yields: slice | None = slice(3, 6)
+    yields_label = "rotation"
 
     def __init__(
-        self, obj: ObjectFrame, name: str | None = None, **options: Unpack[TaskOptions]
+        self,
+        obj: ObjectFrame,
+        name: str | None = None,
+        length: float | None = None,
+        **options: Unpack[TaskOptions],
     ) -> None:
+        self.length = DEFAULT_LENGTH
         super().__init__(obj, name, **options)
+        if length is None:
+            length = obj.half_width if obj.half_width >= MIN_DEFAULT_LENGTH else DEFAULT_LENGTH
+        self.length = LENGTH.check(length, f"{self.name}.length")
         self.target = obj.initial.copy()
         self.target_velocity = np.zeros(6)
+
+    def configure(
+        self,
+        priority: Priority | None = None,
+        weight: float | np.ndarray | None = None,
+        gain: float | None = None,
+        lm_damping: float | None = None,
+        sr_damping: float | None = None,
+        length: float | None = None,
+    ) -> ObjectPoseTask:
+        """:meth:`Task.configure`, and the characteristic length L (m)."""
+        super().configure(priority, weight, gain, lm_damping, sr_damping)
+        if length is not None:
+            self.length = LENGTH.check(length, f"{self.name}.length")
+            Prioritised.revision += 1
+        return self
+
+    def row_weights(self) -> np.ndarray:
+        """The weight of each row: ``weight``, the rotation rows' times L²."""
+        w = super().row_weights()
+        w[3:] *= self.length * self.length
+        return w
+
+    def error_norm(self) -> float:
+        """√(‖e_p‖² + L² ‖e_r‖²) (m): the position error and the rotation's, as a length."""
+        e = self._error
+        return math.sqrt(float(e[:3] @ e[:3]) + self.length**2 * float(e[3:] @ e[3:]))
 
     def error_parts(self) -> list[tuple[str, slice, str]]:
         return [("position", slice(0, 3), "m"), ("rotation", slice(3, 6), "rad")]

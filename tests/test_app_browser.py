@@ -1,18 +1,29 @@
-"""The browser UI (``app.py``) driven in a real headless Chromium by Playwright.
+"""The browser UI (``app.py``, :mod:`qpctrl.ui`) driven in a real headless Chromium by Playwright.
 
-The page loads and connects, the panel is there, the mode and solver dropdowns change the server's
-controller, Reset restores the start, a mouse drag of the target gizmo moves the target and the
-closed chain follows it, two tabs share one state, and a screenshot is saved (tests/output/app.png
-and docs/app_screenshot.png for the README).
+Item 12 of the UI issue, one or more tests each: the robot is visible at load (its drawn pixels
+span at least 40 % of the view's height), with a ground grid and world axes; the plot has data and
+draws them, and one joint can be picked; the shortcuts (space, S, R, H); a typed target moves the
+gizmo and the object, an absurd one is refused; a recording is downloaded in ``qpctrl run``'s
+columns; a loaded scenario plays its waypoints under play/pause; the joint table matches the
+server's q and highlights the joints near a limit; the messages are current; the readouts have
+units and the server's values; the responsiveness is measured (reported in
+tests/output/ui_timings.json, not asserted: these machines are noisy); a mouse drag of the gizmo
+keeps the closure; two tabs share one state; the README's screenshot; any robot (TALOS).
 
 The browser is Debian's Chromium (/usr/bin/chromium; ``.ci/run`` installs it); without it the
-module is skipped. Server state is polled with deadlines, never read after a fixed sleep: on a
+module is skipped. One app and one browser tab serve the module (each test first puts the app in
+the state it needs); server state is polled with deadlines, never read after a fixed sleep: on a
 2-core machine the software WebGL renderer needs a few seconds to settle after each load.
 """
 
 from __future__ import annotations
 
-import functools
+import contextlib
+import csv
+import io
+import json
+import math
+import re
 import socket
 import threading
 import time
@@ -22,10 +33,13 @@ from types import ModuleType
 from typing import Any, Generic, TypeVar
 
 import numpy as np
-import pinocchio as pin
 import pytest
+import viser
 
-from qpctrl.tasks import ObjectPointTask, PointOnPlaneTask
+from qpctrl.errors import ModelError
+from qpctrl.models import resolve_path
+from qpctrl.scenarios import runner
+from qpctrl.scenarios import spec as scenario_spec
 
 CHROMIUM = Path("/usr/bin/chromium")
 if not CHROMIUM.exists():
@@ -44,6 +58,7 @@ from playwright.sync_api import (  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 T = TypeVar("T")
 OUTPUT = ROOT / "tests" / "output"
+TIMINGS = OUTPUT / "ui_timings.json"
 CHROMIUM_ARGS = [
     "--headless",
     "--no-sandbox",
@@ -56,11 +71,14 @@ CHROMIUM_ARGS = [
 ]
 VIEWPORT: ViewportSize = {"width": 960, "height": 600}  # software WebGL: fewer pixels to draw
 SCREENSHOT: ViewportSize = {"width": 1280, "height": 800}
+SMALL: ViewportSize = {"width": 800, "height": 500}  # TALOS's meshes: slow in software WebGL
 TIMEOUT_MS = 30_000  # any single browser action
 CLOSURE_BOUND = 1e-6  # m: 0.001 mm
 RESET_MESSAGE = "reset to the start configuration"
-GIZMO_SCALE = 0.08  # app.py's target gizmo (m)
-TORSO = np.array([-0.02, 0.0, 0.02])  # app.py's torso box (m)
+SCENARIO = "point_to_point"  # the app's start
+TALOS_URDF = "package://talos_data/robots/talos_reduced.urdf"  # talos_lift's robot
+NEAR_LIMIT_DEG = 5.0  # the issue: joints within 5° of a limit are highlighted
+PIXEL_CHANGE = 30  # a pixel "changed" when a channel moved by more than this (of 255)
 # Resolves once 10 consecutive animation frames took < 50 ms each (shaders compiled), or after 30 s.
 SETTLE_JS = """async () => {
     const t0 = performance.now();
@@ -73,6 +91,61 @@ SETTLE_JS = """async () => {
     }
     return good >= 10;
 }"""
+# Animation frames the page draws in ``ms`` milliseconds.
+FRAMES_JS = """async (ms) => {
+    let n = 0;
+    const t0 = performance.now();
+    while (performance.now() - t0 < ms) {
+        await new Promise((r) => requestAnimationFrame(r));
+        n += 1;
+    }
+    return [n, performance.now() - t0];
+}"""
+# The intervals (ms) between the animation frames the page draws in ``ms`` milliseconds.
+INTERVALS_JS = """async (ms) => {
+    const out = [];
+    const t0 = performance.now();
+    let last = t0;
+    while (last - t0 < ms) {
+        await new Promise((r) => requestAnimationFrame(r));
+        const now = performance.now();
+        out.push(now - last);
+        last = now;
+    }
+    return out;
+}"""
+# The panel's markdown tables: per table its rows, per row its cells (text, highlighted).
+TABLES_JS = """() => [...document.querySelectorAll('table')].map((table) =>
+    [...table.querySelectorAll('tbody tr')].map((tr) => [...tr.querySelectorAll('td')].map((td) =>
+        [td.innerText.trim(), td.querySelector('span[style*="color"]') !== null])))"""
+# The message board: the markdown just before the readouts' table (its first cell "status").
+MESSAGES_JS = """() => {
+    const cell = [...document.querySelectorAll('td')].find((td) => td.innerText.trim() === 'status');
+    const box = cell && cell.closest('table').parentElement.closest('div[style*="max-width"]');
+    const board = box && box.previousElementSibling;
+    return board ? [...board.querySelectorAll('p')].map((p) => [p.innerText.trim(),
+        p.querySelector('strong') !== null]) : null;
+}"""
+# Hide or show the control panel (the floating panel whose header says "Connected"); its box.
+PANEL_JS = """(hidden) => {
+    const panel = document.querySelector('[data-qpctrl-test-panel]') ||
+        [...document.querySelectorAll('.mantine-Paper-root')]
+            .find((e) => e.innerText.trim().startsWith('Connected'));
+    if (!panel) return null;
+    panel.setAttribute('data-qpctrl-test-panel', '1');
+    panel.style.visibility = hidden ? 'hidden' : '';
+    const r = panel.getBoundingClientRect();
+    return [r.x, r.y, r.width, r.height];
+}"""
+_timings: dict[str, Any] = {}
+
+
+def report(key: str, value: Any) -> None:
+    """Record a measured timing in tests/output/ui_timings.json and print it (never asserted)."""
+    _timings[key] = value
+    OUTPUT.mkdir(exist_ok=True)
+    TIMINGS.write_text(json.dumps(_timings, indent=2) + "\n")
+    print(f"ui timing: {key} = {value}")
 
 
 def _free_port() -> int:
@@ -91,8 +164,31 @@ def wait_until(condition: Callable[[], object], timeout: float = 15.0, what: str
         time.sleep(0.02)
 
 
-def settle(page: Page) -> None:
-    assert page.evaluate(SETTLE_JS), "the renderer did not settle within 30 s"
+def settle(page: Page, app: Any) -> None:
+    """Until the page draws fast again (after a load, a resize, a camera move), with the app
+    paused meanwhile: while it plays, the scene's joint updates keep the renderer at a few
+    frames per second, even with the robot still."""
+    with paused(app):
+        assert page.evaluate(SETTLE_JS), "the renderer did not settle within 30 s"
+
+
+@contextlib.contextmanager
+def paused(app: Any) -> Iterator[None]:
+    """The app paused in the block, and playing again after it if it was."""
+    was = app.session.playing
+    pause(app)
+    try:
+        yield
+    finally:
+        if was and not app.session.playing:
+            app.toggle_play()
+
+
+def frames(page: Page, n: int = 3) -> None:
+    """Let the page draw ``n`` animation frames."""
+    page.evaluate(
+        "async (n) => { for (let i = 0; i < n; i++) await new Promise(requestAnimationFrame); }", n
+    )
 
 
 def _rotation(wxyz: np.ndarray) -> np.ndarray:
@@ -151,12 +247,45 @@ class Sampler(Generic[T]):
         self._thread.join()
 
 
+def pixels(png: bytes) -> np.ndarray:
+    with Image.open(io.BytesIO(png)) as image:
+        return np.asarray(image.convert("RGB"), dtype=np.int16)
+
+
+def solid(mask: np.ndarray, times: int = 2) -> np.ndarray:
+    """The mask eroded ``times`` times by a 3×3 square: thin lines (the grid, edges that
+    antialias differently between two screenshots) go, the robot's surfaces stay."""
+    m = mask.copy()
+    for _ in range(times):
+        e = np.zeros_like(m)
+        e[1:-1, 1:-1] = np.logical_and.reduce(
+            [m[1 + dy : m.shape[0] - 1 + dy, 1 + dx : m.shape[1] - 1 + dx]
+             for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+        )  # fmt: skip
+        m = e
+    return m
+
+
+def changed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The pixels that differ between two screenshots (a boolean image)."""
+    return np.asarray(np.abs(a - b).max(axis=2) > PIXEL_CHANGE)
+
+
 # -- fixtures ---------------------------------------------------------------------------------------
+def start_app(app_module: ModuleType, scenario: str = SCENARIO) -> Any:
+    application = app_module.App(port=_free_port(), scenario=scenario)
+    try:
+        wait_until(lambda: application.session.result is not None, what="a first step")
+    except BaseException:
+        application.close()
+        raise
+    return application
+
+
 @pytest.fixture(scope="module")
 def app(app_module: ModuleType) -> Iterator[Any]:
-    application = app_module.App(port=_free_port())
+    application = start_app(app_module)
     try:
-        wait_until(lambda: getattr(application, "result", None) is not None, what="a first step")
         yield application
     finally:
         application.close()
@@ -171,6 +300,7 @@ def context(tmp_path_factory: pytest.TempPathFactory) -> Iterator[BrowserContext
             args=CHROMIUM_ARGS,
             headless=True,
             viewport=VIEWPORT,
+            accept_downloads=True,
         )
         ctx.set_default_timeout(TIMEOUT_MS)
         try:
@@ -179,17 +309,21 @@ def context(tmp_path_factory: pytest.TempPathFactory) -> Iterator[BrowserContext
             ctx.close()
 
 
-def open_tab(context: BrowserContext, app: Any, settled: bool = True) -> tuple[Page, Any]:
+def open_tab(
+    context: BrowserContext, app: Any, settled: bool = True, viewport: ViewportSize | None = None
+) -> tuple[Page, Any]:
     """A new tab on the app, connected (and settled), with the server's handle of its client."""
     before = set(app.server.get_clients())
     page = context.new_page()
+    if viewport is not None:
+        page.set_viewport_size(viewport)
     page.goto(app.url)
     page.get_by_role("button", name="Reset").wait_for()  # the GUI came over the websocket
     wait_until(lambda: set(app.server.get_clients()) - before != set(), what="the client")
     (client_id,) = set(app.server.get_clients()) - before
     client = app.server.get_clients()[client_id]
     if settled:
-        settle(page)
+        settle(page, app)
     wait_until(lambda: _camera_known(client), what="the client's camera")
     return page, client
 
@@ -201,8 +335,17 @@ def _camera_known(client: Any) -> bool:
         return False
 
 
+def close_toast(page: Page) -> None:
+    """Close the "Software WebGL rendering detected" notification (it covers the top left)."""
+    toast = page.get_by_role("alert").filter(has_text="Software WebGL rendering detected")
+    if toast.count():
+        toast.get_by_role("button").click()
+        toast.wait_for(state="hidden")
+
+
 @pytest.fixture(scope="module")
 def tab(context: BrowserContext, app: Any) -> tuple[Page, Any]:
+    """The module's tab; its camera is the app's framing until a test moves it."""
     return open_tab(context, app)
 
 
@@ -211,17 +354,792 @@ def page(tab: tuple[Page, Any]) -> Page:
     return tab[0]
 
 
+# -- helpers: the app's state -------------------------------------------------------------------------
+def fresh(app: Any, scenario: str = SCENARIO, playing: bool = True) -> None:
+    """The app on ``scenario`` from its start (loaded server side: the tests' setup), playing or
+    paused, not recording, the ghost off."""
+    app.session.set_recording(False)
+    app.session.set_ghost(False)
+    app.load(scenario)
+    if app.session.playing != playing:
+        app.toggle_play()
+    wait_until(lambda: app.session.world.base.name == scenario, what=f"scenario {scenario}")
+
+
+def pause(app: Any) -> None:
+    if app.session.playing:
+        app.toggle_play()
+    with app.session.lock:  # a step that had started before the pause has finished
+        pass
+
+
+def target(app: Any) -> np.ndarray:
+    return np.array(app.session.target().translation, dtype=float)
+
+
+def object_position(app: Any) -> np.ndarray:
+    with app.session.lock:
+        return np.array(app.session.world.obj.position, dtype=float)
+
+
+def messages(app: Any) -> list[str]:
+    return list(app.session.messages.texts())
+
+
+# -- helpers: the page ----------------------------------------------------------------------------------
 def choose(page: Page, dropdown: str, option: str) -> None:
     page.get_by_role("combobox", name=dropdown).click()
     page.get_by_role("option", name=option, exact=True).click()
 
 
-def view(client: Any, page: Page, look_at: np.ndarray, position: np.ndarray) -> Any:
+def dropdown_options(page: Page, dropdown: str) -> list[str]:
+    """The options a dropdown offers in the browser (opened, read, closed)."""
+    box = page.get_by_role("combobox", name=dropdown)
+    box.click()
+    options = page.get_by_role("option")
+    options.first.wait_for()
+    names = [o.inner_text().strip() for o in options.all()]
+    box.press("Escape")
+    return names
+
+
+def vector_inputs(page: Page, label: str) -> Locator:
+    """The number inputs of a vector control (three for a vector3), found from its label."""
+    return page.locator(
+        f'xpath=//label[normalize-space()="{label}"]'
+        '/ancestor::div[contains(@class, "mantine-Flex-root")][1]//input[@inputmode="decimal"]'
+    )
+
+
+def shown_vector(page: Page, label: str) -> list[str]:
+    return [i.input_value() for i in vector_inputs(page, label).all()]
+
+
+def type_vector(page: Page, label: str, values: list[str], only: int | None = None) -> None:
+    """Type values into a vector control's fields (a field applies its value as it changes)."""
+    inputs = vector_inputs(page, label)
+    assert inputs.count() == len(values), f"{label}: {inputs.count()} fields"
+    for i, text in enumerate(values):
+        if only is None or i == only:
+            inputs.nth(i).fill(text)
+
+
+def tables(page: Page) -> list[list[list[tuple[str, bool]]]]:
+    return [
+        [[(str(c[0]), bool(c[1])) for c in row] for row in table]
+        for table in page.evaluate(TABLES_JS)
+    ]
+
+
+def readouts(page: Page) -> dict[str, str]:
+    """The readouts table as shown: label -> value text."""
+    for table in tables(page):
+        if table and table[0] and table[0][0][0] == "status":
+            return {row[0][0]: row[1][0] for row in table if len(row) == 2}
+    pytest.fail("no readouts table on the page")
+
+
+def joint_table(page: Page) -> list[list[tuple[str, bool]]]:
+    """The rows of the Joints folder's table (cells: text, highlighted)."""
+    for table in tables(page):
+        if table and len(table[0]) == 6 and table[0][0][0] != "status":
+            return table
+    return []
+
+
+def board(page: Page) -> list[tuple[str, bool]]:
+    """The message board as shown: (text, bold) per message, the first is the most important."""
+    shown = page.evaluate(MESSAGES_JS)
+    assert shown is not None, "no message board before the readouts table"
+    return [(str(t), bool(b)) for t, b in shown]
+
+
+def number(text: str) -> float:
+    """The first number in a readout's text."""
+    match = re.search(r"[-+]?\d+(?:\.\d*)?(?:e[-+]?\d+)?", text)
+    assert match, f"no number in {text!r}"
+    return float(match.group())
+
+
+def expand_folder(page: Page, label: str) -> None:
+    """Open a panel folder (a click on its title) unless it is open."""
+    title = page.locator("div.mantine-Paper-root").filter(has_text=re.compile(rf"^{label}$")).first
+    title.scroll_into_view_if_needed()
+    if title.locator("svg.tabler-icon-chevron-down").count():
+        title.click()
+
+
+def scroll_panel_to_top(page: Page) -> None:
+    """Scroll the control panel (and any scrolled box in it) back to its top."""
+    page.evaluate(
+        "() => document.querySelectorAll('*').forEach((e) => { if (e.scrollTop) e.scrollTop = 0; })"
+    )
+
+
+def focus_view(page: Page) -> None:
+    """Focus the 3-D view (viser's command hotkeys ignore keys typed into an input): a click on
+    the canvas's top left corner (the notification closed), away from the gizmo and the robot."""
+    close_toast(page)
+    box = canvas_box(page)
+    page.mouse.click(box["x"] + 8, box["y"] + 8)
+    assert page.evaluate("() => document.activeElement?.tagName") not in ("INPUT", "TEXTAREA")
+
+
+def robot_mask(app: Any, page: Page) -> tuple[np.ndarray, list[float]]:
+    """The 3-D view's pixels the robot, its body and the object draw (a screenshot with them shown
+    against one with them hidden from the server; the panel hidden meanwhile), and the panel's
+    box (x, y, width, height)."""
+    scene = app.scene
+    robot_nodes = [scene.object_box] + ([scene._body_box] if scene._body_box is not None else [])
+    panel = page.evaluate(PANEL_JS, True)
+    assert panel is not None, "no control panel found"
+    try:
+        return _robot_mask(scene, robot_nodes, page), list(panel)
+    finally:
+        assert page.evaluate(PANEL_JS, False) is not None, "the panel is lost"
+
+
+def _robot_mask(scene: Any, robot_nodes: list[Any], page: Page) -> np.ndarray:
+    lights = scene.server.scene.configure_default_lights
+    before = screenshot_when(page, lambda image: True, quiet=0.5)
+    lights(True, cast_shadow=False)  # the shadows on the ground are not the robot
+    try:
+        try:
+            scene.urdf_view.show_visual = False
+            for node in robot_nodes:
+                node.visible = False
+            hidden = screenshot_when(
+                page, lambda image: changed(image, before).sum() > 500, quiet=0.5
+            )
+        finally:
+            scene.urdf_view.show_visual = True
+            for node in robot_nodes:
+                node.visible = True
+        # shown again (the messages arrive in order: the shadows are off by now)
+        shown = screenshot_when(page, lambda image: changed(image, hidden).sum() > 500, quiet=0.5)
+    finally:
+        lights(True, cast_shadow=True)
+    return changed(shown, hidden)
+
+
+def screenshot_when(
+    page: Page, condition: Callable[[np.ndarray], object], quiet: float = 0.0
+) -> np.ndarray:
+    """A screenshot of the page that meets ``condition`` once the page has drawn the same for
+    ``quiet`` seconds and two frames (the scene's changes drawn), within 30 s."""
+    deadline = time.monotonic() + 30.0
+    last = pixels(page.screenshot())
+    since = time.monotonic()
+    while True:
+        frames(page, 1)
+        now = pixels(page.screenshot())
+        if changed(now, last).sum():
+            since = time.monotonic()
+        elif time.monotonic() - since >= quiet and condition(now):
+            return now
+        if time.monotonic() > deadline:
+            OUTPUT.mkdir(exist_ok=True)
+            for name, image in (("last", last), ("now", now)):
+                Image.fromarray(image.astype(np.uint8)).save(OUTPUT / f"unsettled_{name}.png")
+            pytest.fail(
+                f"the view did not settle: {int(changed(now, last).sum())} pixels changed "
+                f"between the last two frames (tests/output/unsettled_*.png), condition "
+                f"{bool(condition(now))}, frames in 1 s: {page.evaluate(FRAMES_JS, 1000)}"
+            )
+        last = now
+
+
+# -- 1. the robot is visible at load -------------------------------------------------------------
+def test_robot_fills_the_view_at_load(app: Any, tab: tuple[Page, Any]) -> None:
+    """With the tab as it loaded (no camera move), the robot's and the object's pixels span at
+    least 40 % of the view's height; a ground grid and world axes exist."""
+    page, _ = tab
+    pause(app)
+    close_toast(page)
+    try:
+        mask, panel = robot_mask(app, page)
+    finally:
+        app.toggle_play()
+    OUTPUT.mkdir(exist_ok=True)
+    mask = solid(mask)
+    Image.fromarray((mask * 255).astype(np.uint8)).save(OUTPUT / "robot_pixels.png")
+    rows = np.flatnonzero(mask.sum(axis=1) >= 3)
+    cols = np.flatnonzero(mask.sum(axis=0) >= 3)
+    assert len(rows) and len(cols), "no robot pixels at all"
+    height = VIEWPORT["height"]
+    span = (rows[-1] - rows[0] + 1) / height
+    under_panel = mask[:, int(panel[0]) :].sum() / mask.sum()
+    report(
+        "robot_at_load",
+        {
+            "height_fraction": round(float(span), 3),
+            "width_fraction": round(float((cols[-1] - cols[0] + 1) / VIEWPORT["width"]), 3),
+            "pixels_under_the_panel_fraction": round(float(under_panel), 3),
+            "viewport": [VIEWPORT["width"], VIEWPORT["height"]],
+        },
+    )
+    assert span >= 0.4, (
+        f"the robot spans {span:.0%} of the view's height (rows {rows[0]}-{rows[-1]})"
+    )
+
+    nodes = dict(app.server.scene._handle_from_node_name)
+    grids = [h for h in nodes.values() if isinstance(h, viser.GridHandle) and h.visible]
+    assert grids, "no ground grid"
+    f = app.scene.framing
+    assert min(grids[0].width, grids[0].height) >= f.size, "the grid is smaller than the robot"
+    assert float(grids[0].position[2]) <= f.floor + 1e-9, "the grid is above the robot's feet"
+    axes = [
+        h
+        for h in nodes.values()
+        if isinstance(h, viser.FrameHandle)
+        and h.show_axes
+        and h.axes_length > 0
+        and np.allclose(h.position, 0.0)
+        and h.name.count("/") == 1
+    ]
+    assert axes, "no world axes at the origin"
+
+
+# -- 2. the plot -------------------------------------------------------------------------------------
+def plot_pixels(page: Page) -> np.ndarray:
+    """The plotting area of the uplot chart (its overlay's box), as drawn."""
+    over = page.locator(".uplot .u-over").first
+    over.scroll_into_view_if_needed()
+    box = over.bounding_box()
+    assert box and box["width"] > 20 and box["height"] > 20, f"plotting area {box}"
+    return pixels(page.screenshot(clip=box))
+
+
+def coloured(image: np.ndarray) -> int:
+    """Pixels of a saturated colour (the series' strokes; the grid and the axes are grey)."""
+    return int(((image.max(axis=2) - image.min(axis=2)) > 80).sum())
+
+
+def test_plot_has_data_and_draws_them(app: Any, page: Page) -> None:
+    fresh(app)
+    names = app.session.world.robot.joint_names
+
+    def since_the_load() -> bool:  # the history starts again at a load
+        t = np.asarray(app.panel.plot.data[0], dtype=float)
+        return bool(len(t) >= 5 and t[-1] <= app.session.t)
+
+    wait_until(since_the_load, what="plot samples since the load")
+    data = [np.asarray(a, dtype=float) for a in app.panel.plot.data]
+    t = data[0]
+    assert len(data) == 1 + len(names) + 2  # time, each joint, the limits 0 and 1
+    assert np.all(np.diff(t) > 0), f"time not increasing: {t}"
+    assert t[-1] < 60.0, f"time is not in seconds since the load: {t[-1]}"
+    assert t[-1] == pytest.approx(app.session.t, abs=2.0)
+    for series in data[1:]:
+        assert len(series) == len(t) and np.all(np.isfinite(series))
+    assert np.all((data[1] >= -1e-9) & (data[1] <= 1 + 1e-9)), "normalised positions outside 0..1"
+    # the browser draws it (paused from here: the page draws faster)
+    pause(app)
+    expand_folder(page, "Plot")
+    wait_until(lambda: coloured(plot_pixels(page)) > 100, what="coloured pixels in the plot")
+
+    # one joint, with its limits
+    joint = names[len(names) // 2 + 3]  # a left-arm joint
+    old = app.panel.plot
+    choose(page, "Plot", joint)
+    wait_until(lambda: app.panel.plot is not old, what="a new chart")
+    wait_until(lambda: len(app.panel.plot.data) == 4, what="one joint's series")
+    j = names.index(joint)
+    robot = app.session.world.robot
+    labels = [s.get("label") for s in app.panel.plot.series]
+    assert any(joint in str(label) for label in labels), labels
+    wait_until(lambda: len(app.panel.plot.data[0]) >= 2, what="samples of the joint")
+    t1, q, lower, upper = (np.asarray(a, dtype=float) for a in app.panel.plot.data)
+    np.testing.assert_allclose(lower, robot.lower[j])
+    np.testing.assert_allclose(upper, robot.upper[j])
+    assert np.all((q >= robot.lower[j] - 1e-9) & (q <= robot.upper[j] + 1e-9))
+    assert np.all(np.diff(t1) >= 0)
+    page.locator(".uplot .u-title", has_text=joint).wait_for()
+    page.locator(".uplot .u-legend", has_text=joint).first.wait_for()
+    wait_until(lambda: coloured(plot_pixels(page)) > 100, what="the joint's curve drawn")
+    choose(page, "Plot", str(app.panel.plot_choice.options[0]))
+    wait_until(lambda: len(app.panel.plot.data) == 1 + len(names) + 2, what="all joints again")
+    app.toggle_play()
+
+
+def test_plot_keeps_its_history_while_paused(app: Any) -> None:
+    """Paused, the time stands still: the chart gets no new samples (the same t again and again
+    would fill its history, 200 samples, with one point in 25 s) and nothing is sent."""
+    fresh(app)
+
+    def since_the_load() -> bool:
+        t = np.asarray(app.panel.plot.data[0], dtype=float)
+        return bool(len(t) >= 5 and 0.0 < t[-1] <= app.session.t)
+
+    wait_until(since_the_load, what="plot samples since the load")
+    pause(app)
+    with app.session.lock:
+        t_paused = app.session.t
+    refreshes = app.panel.refreshes
+    wait_until(lambda: app.panel.refreshes >= refreshes + 2, what="two panel refreshes")
+    sent = app.panel.plot.data  # the chart's data once the pause reached the panel
+    wait_until(lambda: app.panel.refreshes >= refreshes + 7, what="five more panel refreshes")
+    t = np.asarray(app.panel.plot.data[0], dtype=float)
+    assert app.panel.plot.data is sent, "the chart's data were sent again while paused"
+    assert t[-1] == pytest.approx(t_paused, abs=1e-12)
+    repeated = int((np.diff(t) == 0).sum())
+    app.toggle_play()
+    assert repeated == 0, f"{repeated} samples repeat t = {t[-1]:.2f} s while paused: {t[-8:]}"
+    wait_until(lambda: float(app.panel.plot.data[0][-1]) > t_paused, what="samples again")
+
+
+# -- 3. shortcuts ------------------------------------------------------------------------------------
+def test_shortcuts(app: Any, page: Page) -> None:
+    fresh(app)
+    focus_view(page)
+    page.keyboard.press("Space")
+    wait_until(lambda: not app.session.playing, what="space to pause")
+    steps = app.session.steps
+    page.keyboard.press("s")
+    wait_until(lambda: app.session.steps >= steps + 1, what="S to step")
+    with app.session.lock:
+        assert app.session.steps == steps + 1, "S stepped more than once"
+    page.keyboard.press("Space")
+    wait_until(lambda: app.session.playing, what="space to play")
+
+    # move the arms, pause, R: back to the start
+    app.set_target(target(app) + np.array([0.0, 0.0, 0.02]))
+    wait_until(lambda: np.abs(app.session.q - app.session.world.q0).max() > 1e-3, what="a move")
+    page.keyboard.press("Space")
+    wait_until(lambda: not app.session.playing, what="space to pause")
+    app.session.messages.clear("event.reset")
+    page.keyboard.press("r")
+    wait_until(lambda: RESET_MESSAGE in messages(app), what="R to reset")
+    with app.session.lock:
+        np.testing.assert_array_equal(app.session.q, app.session.world.q0)
+        assert app.session.t == 0.0
+    page.get_by_text(RESET_MESSAGE).first.wait_for()
+
+    # H hides and shows the help
+    help_text = page.get_by_text("Drag the gizmo")
+    assert app.panel.help.visible and help_text.is_visible()
+    page.keyboard.press("h")
+    wait_until(lambda: not app.panel.help.visible, what="H to hide the help")
+    help_text.wait_for(state="hidden")
+    page.keyboard.press("h")
+    wait_until(lambda: app.panel.help.visible, what="H to show the help")
+    help_text.wait_for()
+    app.toggle_play()
+
+
+def test_every_control_has_a_tooltip(app: Any, page: Page) -> None:
+    """Every input of the panel has a hint, and the browser shows it on hover."""
+    fresh(app)
+    controls = {
+        name: handle
+        for name, handle in vars(app.panel).items()
+        if hasattr(handle, "hint") and hasattr(handle, "label")  # the inputs and buttons
+    }
+    assert len(controls) >= 19, sorted(controls)  # 3 button groups, 16 inputs
+    missing = [name for name, handle in controls.items() if not getattr(handle, "hint", None)]
+    assert not missing, f"controls without a tooltip: {missing}"
+    scroll_panel_to_top(page)
+    panel = app.panel
+    for what, handle in (
+        (page.get_by_role("button", name="Reset"), panel.run),
+        (page.get_by_role("button", name="CSV", exact=True), panel.download),
+        (page.get_by_role("checkbox", name="Record"), panel.record),
+    ):
+        what.scroll_into_view_if_needed()
+        what.hover()
+        page.get_by_role("tooltip").filter(has_text=handle.hint).wait_for()
+        page.mouse.move(2, 2)
+    page.mouse.move(2, 2)
+
+
+# -- 4. a typed target ------------------------------------------------------------------------------
+def test_typed_target_moves_the_gizmo_and_the_object(app: Any, page: Page) -> None:
+    """Typed while paused (the target still), then played: the gizmo goes to the typed target
+    and the object follows it to within 1 mm."""
+    fresh(app, playing=False)
+    typed = np.round(target(app) + np.array([-0.005, -0.01, 0.015]), 3)
+    type_vector(page, "Target (m)", [f"{v:.3f}" for v in typed])
+    wait_until(
+        lambda: app.session.goal is not None and np.allclose(app.session.goal.translation, typed),
+        what=f"the typed target {typed} on the server (goal {goal(app)})",
+    )
+    assert app.session.following == "target"
+    wait_until(
+        lambda: np.allclose(app.scene.target_gizmo.position, typed, atol=1e-9),
+        what="the gizmo at the typed target",
+    )
+    assert [float(v) for v in shown_vector(page, "Target (m)")] == pytest.approx(typed)
+    app.toggle_play()
+    wait_until(
+        lambda: np.linalg.norm(object_position(app) - typed) < 1e-3,
+        timeout=10.0,
+        what="the object within 1 mm of the typed target",
+    )
+    wait_until(lambda: number(readouts(page)["object to target"]) < 1.0, what="the readout < 1 mm")
+    assert "mm" in readouts(page)["object to target"]
+
+
+def test_typed_target_while_the_scenario_plays(app: Any, page: Page) -> None:
+    """Typed while the scenario's target moves (the readouts show it moving): the typed values
+    are the goal, and the field shows them."""
+    fresh(app)
+    wait_until(lambda: app.session.t > 0.2, what="the scenario to play")
+    first = readouts(page).get("target")
+    wait_until(
+        lambda: readouts(page).get("target") not in (first, None), what="the target row to move"
+    )
+    assert readouts(page)["target"].endswith(" m")
+    typed = np.round(target(app) + np.array([-0.005, -0.01, 0.015]), 3)
+    type_vector(page, "Target (m)", [f"{v:.3f}" for v in typed])
+    wait_until(
+        lambda: app.session.goal is not None and np.allclose(app.session.goal.translation, typed),
+        timeout=5.0,
+        what=f"the typed target {typed} on the server (goal {goal(app)}, field {shown_vector(page, 'Target (m)')})",
+    )
+    wait_until(
+        lambda: np.allclose([float(v) for v in shown_vector(page, "Target (m)")], typed),
+        timeout=5.0,
+        what=f"the field to show the goal {typed} (it shows {shown_vector(page, 'Target (m)')})",
+    )
+
+
+def test_absurd_typed_target_is_refused(app: Any, page: Page) -> None:
+    fresh(app, playing=False)
+    typed = np.round(target(app) + np.array([0.0, 0.01, 0.0]), 3)
+    type_vector(page, "Target (m)", [f"{v:.3f}" for v in typed])
+    wait_until(
+        lambda: app.session.goal is not None and np.allclose(app.session.goal.translation, typed),
+        what="a typed target",
+    )
+    shown = shown_vector(page, "Target (m)")
+    app.session.messages.clear("event.refused")
+    with app.session.lock:  # paused: nothing moves unless an input changes it
+        before = app.session.goal.copy(), app.session.world.task.target.copy(), app.session.q.copy()
+    for absurd in ("1000000000", "1e309"):
+        type_vector(page, "Target (m)", ["", "", absurd], only=2)
+        wait_until(lambda: any("refused" in m for m in messages(app)), what="refused")
+        page.get_by_text("refused (Target (m))").first.wait_for()
+        with app.session.lock:
+            assert app.session.goal == before[0], "the refused target changed the goal"
+            np.testing.assert_array_equal(app.session.world.task.target, before[1])
+            np.testing.assert_array_equal(app.session.q, before[2])
+        wait_until(
+            lambda: shown_vector(page, "Target (m)") == shown,
+            what=f"the field to show the target in force again, not {absurd}",
+        )
+        np.testing.assert_allclose(app.scene.target_gizmo.position, typed, atol=1e-9)
+        app.session.messages.clear("event.refused")
+    app.toggle_play()
+
+
+# -- 5. recording ----------------------------------------------------------------------------------
+def test_recording_downloaded(app: Any, page: Page, tmp_path: Path) -> None:
+    fresh(app)
+    record = page.get_by_role("checkbox", name="Record")
+    record.check()
+    wait_until(lambda: app.session.recording, what="recording")
+    wait_until(lambda: len(app.session.record) >= 100, what="100 recorded steps")
+    record.uncheck()
+    wait_until(lambda: not app.session.recording, what="recording stopped")
+    with app.session.lock:
+        q = np.array(app.session.record.rows["q"])
+        t = np.array(app.session.record.rows["t"])
+    assert len(q) >= 100
+
+    # what `qpctrl run` writes for the same scenario
+    runner.run_scenario(SCENARIO, out=tmp_path / "run")
+    with (tmp_path / "run" / "trajectory.csv").open(newline="") as fh:
+        run_header = next(csv.reader(fh))
+    run_npz = np.load(tmp_path / "run" / "trajectory.npz")
+
+    with page.expect_download() as info:
+        page.get_by_role("button", name="CSV", exact=True).click()
+    download = info.value
+    assert download.suggested_filename.endswith(".csv"), download.suggested_filename
+    with open(download.path(), newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0] == run_header
+    names = app.session.world.robot.joint_names
+    q_cols = [rows[0].index(f"q:{n}") for n in names]
+    body = rows[1:]
+    assert len(body) == len(q)
+    np.testing.assert_array_equal(np.array([[float(r[c]) for c in q_cols] for r in body]), q)
+    np.testing.assert_array_equal(np.array([float(r[0]) for r in body]), t)
+
+    with page.expect_download() as info:
+        page.get_by_role("button", name="npz", exact=True).click()
+    npz = np.load(io.BytesIO(Path(info.value.path()).read_bytes()))
+    assert sorted(npz.files) == sorted(run_npz.files)
+    np.testing.assert_array_equal(npz["q"], q)
+    assert list(npz["joint_names"]) == names
+
+
+# -- 6. a scenario playing -----------------------------------------------------------------------------
+def test_loaded_scenario_plays_its_waypoints(app: Any, page: Page) -> None:
+    fresh(app)
+    name = "point_to_point_limits"
+    spec = scenario_spec.load(name)
+    robot, _ = runner.build_robot(spec)
+    reference_task, play, traj = runner.build_task(spec, robot)
+    reference: Any = reference_task  # an ObjectPointTask (point_to_point_limits)
+    p0 = np.array(reference.obj.initial.translation)
+    first = p0 + np.array(spec.task.waypoints[0].offset)
+
+    choose(page, "Scenario", name)
+    page.get_by_role("button", name="Load scenario").click()
+    wait_until(lambda: app.session.world.base.name == name, what=f"{name} loaded")
+    dt = app.session.world.controller.dt
+
+    def sample() -> tuple[float, np.ndarray]:
+        with app.session.lock:
+            return app.session.t, np.array(app.session.world.task.target)
+
+    def expected(t: float) -> list[np.ndarray]:
+        out = []
+        for s in (t - dt, t):  # the target set before the step that advanced t
+            play(min(max(s, 0.0), traj.duration))
+            out.append(np.array(reference.target))
+        return out
+
+    with Sampler(sample) as samples:
+        wait_until(
+            lambda: np.linalg.norm(object_position(app) - first) < 1e-4,
+            timeout=spec.task.waypoints[0].duration + 8.0,
+            what="the object at the scenario's first waypoint",
+        )
+    assert app.session.following == "scenario"
+    values = [(t, p) for t, p in samples.values if t > 0]
+    assert len(values) > 20
+    errors = [min(float(np.linalg.norm(p - e)) for e in expected(t)) for t, p in values]
+    assert max(errors) < 1e-9, f"the target is off the scenario's trajectory by {max(errors)} m"
+    travelled = max(float(np.linalg.norm(p - p0)) for _, p in values)
+    assert travelled > 0.02, f"the target moved {travelled} m only"
+
+    page.get_by_role("button", name="Pause").click()
+    wait_until(lambda: not app.session.playing, what="paused")
+    with app.session.lock:
+        t_paused = app.session.t
+    with Sampler(lambda: app.session.t) as times:
+        page.get_by_role("button", name="Play").wait_for()
+        frames(page, 10)
+    assert set(times.values) == {t_paused}, "the time went on while paused"
+    page.get_by_role("button", name="Play").click()
+    wait_until(lambda: app.session.t > t_paused, what="the time to go on")
+
+
+# -- 7. the joint table -------------------------------------------------------------------------------
+def test_joint_table_matches_the_servers_q(app: Any, page: Page) -> None:
+    fresh(app, "point_to_point_limits")
+    robot = app.session.world.robot
+    names = robot.joint_names
+
+    def margins() -> np.ndarray:
+        with app.session.lock:
+            q = app.session.q.copy()
+        return np.degrees(np.minimum(q - robot.lower, robot.upper - q))
+
+    wait_until(
+        lambda: margins().min() < NEAR_LIMIT_DEG - 0.5, timeout=10.0, what="a joint near a limit"
+    )
+    pause(app)
+    q = np.degrees(app.session.q)
+    near = {n for n, m in zip(names, margins(), strict=True) if m < NEAR_LIMIT_DEG}
+    expand_folder(page, "Joints")
+
+    def shown_q() -> list[float]:
+        return [float(r[1][0]) for r in joint_table(page) if len(r) == 6]
+
+    wait_until(
+        lambda: len(shown_q()) == len(names) and np.allclose(shown_q(), q, atol=0.006),
+        what="the joint table to show the server's q",
+    )
+    table = joint_table(page)
+    assert [r[0][0] for r in table] == names
+    for row, j in zip(table, range(len(names)), strict=True):
+        values = [float(c[0]) for c in row[1:]]
+        assert values[0] == pytest.approx(q[j], abs=0.006)
+        assert values[2] == pytest.approx(math.degrees(robot.lower[j]), abs=0.006)
+        assert values[3] == pytest.approx(math.degrees(robot.upper[j]), abs=0.006)
+        assert values[4] == pytest.approx(margins()[j], abs=0.006)
+    highlighted = {r[0][0] for r in table if all(c[1] for c in r)}
+    plain = {r[0][0] for r in table if not any(c[1] for c in r)}
+    assert highlighted == near, f"highlighted {highlighted}, within 5° of a limit {near}"
+    assert plain == set(names) - near
+    wait_until(lambda: set(app.scene.warned_joints()) == near, what=f"{near} marked in 3-D")
+    app.toggle_play()
+
+
+# -- 8. messages --------------------------------------------------------------------------------------
+def test_messages_are_current(app: Any, page: Page) -> None:
+    fresh(app)
+    page.get_by_role("button", name="Pause").click()
+    wait_until(lambda: not app.session.playing, what="paused")
+
+    def shown() -> list[str]:
+        return [t for t, _ in board(page)]
+
+    wait_until(lambda: any(t.startswith("paused") for t in shown()), what="'paused' on the board")
+    app.session.messages.clear("event.refused")
+    type_vector(page, "Target (m)", ["", "", "1000000000"], only=2)
+    wait_until(lambda: shown() and "refused" in shown()[0], what="'refused' first on the board")
+    assert board(page)[0][1], "the most important message is not bold"
+    assert any(t.startswith("paused") for t in shown())
+    wait_until(lambda: shown() == messages(app), what=f"the board to list {messages(app)}")
+    page.get_by_role("button", name="Play").click()
+    wait_until(lambda: not any(t.startswith("paused") for t in shown()), what="'paused' gone")
+    app.session.messages.clear("event.refused")
+    wait_until(lambda: not any("refused" in t for t in shown()), what="'refused' gone")
+
+
+def test_the_ghost_has_its_object_and_readouts(app: Any, page: Page) -> None:
+    """The ghost (000's pseudoinverse law from the same start) on point_to_point_limits, turned
+    on from the browser: drawn with its own object, and its own readout row (target error,
+    closure, limit violation) the same as the server's."""
+    fresh(app, "point_to_point_limits", playing=False)
+    box = page.get_by_role("checkbox", name="Ghost (pseudoinverse law)")
+    box.scroll_into_view_if_needed()
+    box.check()
+    wait_until(lambda: app.session.ghost_on, what="the ghost on")
+    app.toggle_play()
+    wait_until(
+        lambda: np.abs(app.session.q_ghost - app.session.world.q0).max() > 1e-2,
+        timeout=10.0,
+        what="the ghost to move",
+    )
+    wait_until(lambda: app.scene.ghost_object.visible, what="the ghost's object shown")
+    assert app.scene.ghost_view.show_visual
+    with app.session.lock:
+        ghost_obj = np.array(app.session.world.ghost_obj.position)
+        ghost_q = app.session.q_ghost.copy()
+    assert np.all(np.isfinite(ghost_q))
+    pause(app)
+    server = app.session.readouts().ghost
+    assert server.startswith("ghost (pseudoinverse law): target error ") and "mm" in server
+    wait_until(
+        lambda: readouts(page).get("ghost") == server,
+        what=f"the ghost's row to read {server!r} (it reads {readouts(page).get('ghost')!r}; "
+        f"messages {messages(app)}, readouts {readouts(page)})",
+    )
+    wait_until(
+        lambda: np.allclose(app.scene.ghost_object.position, app.session.world.ghost_obj.position),
+        what="the ghost's object drawn where the ghost holds it",
+    )
+    assert np.linalg.norm(ghost_obj - object_position(app)) < 0.2  # the same task, nearby
+    box.uncheck()
+    wait_until(lambda: not app.session.ghost_on, what="the ghost off")
+    wait_until(lambda: not app.scene.ghost_object.visible, what="the ghost's object hidden")
+    wait_until(lambda: "ghost" not in readouts(page), what="the ghost's row gone")
+    app.toggle_play()
+
+
+# -- 9. readouts ------------------------------------------------------------------------------------
+def test_readouts_show_units_and_the_servers_values(app: Any, page: Page) -> None:
+    fresh(app)
+    units = {
+        "object to target": "mm",
+        "closure error": "µm",
+        "step time (avg 0.5 s)": "µs",
+        "solver's own solve": "µs",
+        "control rate": "Hz",
+        "smallest limit margin": "°",
+    }
+
+    def all_shown() -> bool:
+        r = readouts(page)
+        return all(label in r and r[label] != "–" for label in units)
+
+    wait_until(all_shown, what="every readout with a value")
+    shown = readouts(page)
+    for label, unit in units.items():
+        assert unit in shown[label], f"{label}: {shown[label]!r} has no {unit}"
+    rate = number(shown["control rate"])
+    assert 0.3 * app.rate < rate <= 1.1 * app.rate, (
+        f"control rate {rate} Hz, the loop's is {app.rate}"
+    )
+    assert number(shown["step time (avg 0.5 s)"]) >= number(shown["solver's own solve"]) > 0
+
+    pause(app)
+    wait_until(lambda: "paused" in readouts(page).get("time", ""), what="the readouts paused")
+    server = app.session.readouts()
+
+    def agrees() -> bool:
+        r = readouts(page)
+        return bool(
+            number(r["object to target"]) == pytest.approx(server.target_error_mm, rel=5e-3)
+            and number(r["closure error"]) == pytest.approx(server.closure_um, rel=5e-3)
+            and number(r["smallest limit margin"]) == pytest.approx(server.margin_deg, abs=0.006)
+            and server.margin_joint in r["smallest limit margin"]
+        )
+
+    wait_until(agrees, what=f"the readouts to show the server's {server}")
+    arms = readouts(page)["σ_min of each arm"]
+    limbs = {k: v for k, v in server.sigma.items() if k.startswith("limb_")}
+    assert len(limbs) == 2, server.sigma
+    for value in limbs.values():
+        assert f"{value:.3g}" in arms, f"σ_min {value:.3g} not in {arms!r}"
+    assert number(readouts(page)["σ_min of the task"]) == pytest.approx(
+        server.sigma["task"], rel=5e-3
+    )
+    app.toggle_play()
+
+
+# -- 10. responsiveness (reported, not asserted) ---------------------------------------------------------
+def test_responsiveness_is_measured(app: Any, page: Page) -> None:
+    fresh(app)
+    focus_view(page)
+    start = target(app)
+    app.latency.clear()
+    for k in range(12):
+        n = len(app.latency)
+        app.set_target(start + np.array([0.0, 0.0, 0.01 if k % 2 == 0 else 0.0]))
+        wait_until(lambda: len(app.latency) > n, what="a transform")  # noqa: B023 (waited here)
+    latency_ms = np.array(app.latency) * 1e3
+    report(
+        "target_to_joint_transform_ms",
+        {
+            "samples": len(latency_ms),
+            "median": round(float(np.median(latency_ms)), 2),
+            "max": round(float(latency_ms.max()), 2),
+        },
+    )
+    # the browser's frame rate: playing with the object on its target (the arms still to the
+    # eye), paused, then while the robot moves (the scenario plays)
+    wait_until(
+        lambda: np.linalg.norm(object_position(app) - target(app)) < 1e-6,
+        what="the object on target",
+    )
+    still_from = app.session.q.copy()
+    count, ms = page.evaluate(FRAMES_JS, 2000)
+    still = count / ms * 1e3
+    drift = float(np.degrees(np.abs(app.session.q - still_from).max()))
+    pause(app)
+    count, ms = page.evaluate(FRAMES_JS, 2000)
+    idle = count / ms * 1e3
+    fresh(app)
+    moving_from = app.session.q.copy()
+    count, ms = page.evaluate(FRAMES_JS, 2000)
+    moving = count / ms * 1e3
+    assert np.abs(app.session.q - moving_from).max() > 1e-3, "the robot did not move meanwhile"
+    report(
+        "browser_fps",
+        {
+            "paused": round(idle, 1),
+            "playing_object_on_target": round(still, 1),
+            "playing_object_on_target_joint_drift_deg_in_2s": round(drift, 5),
+            "robot_moving": round(moving, 1),
+        },
+    )
+    r = app.session.readouts()
+    report("control_loop_hz", round(float(r.rate_hz or 0.0), 1))
+
+
+# -- 11. a mouse drag of the gizmo ----------------------------------------------------------------------
+def view(app: Any, client: Any, page: Page, look_at: np.ndarray, position: np.ndarray) -> Any:
     """Set the client's camera (z up); once the page has drawn it, the camera it reports back."""
     client.camera.up_direction = (0.0, 0.0, 1.0)
     client.camera.position = position
     client.camera.look_at = look_at
-    settle(page)
+    settle(page, app)
     camera = client.camera
     wait_until(
         lambda: (
@@ -233,204 +1151,16 @@ def view(client: Any, page: Page, look_at: np.ndarray, position: np.ndarray) -> 
     return camera
 
 
-def view_target(app: Any, client: Any, page: Page, offset: tuple[float, float, float]) -> Any:
-    """Point the client's camera at the target from ``offset`` (m)."""
-    target = np.asarray(app.task.target, dtype=float).copy()
-    return view(client, page, target, target + np.asarray(offset))
-
-
-def choose_solver(app: Any, page: Page, solver: str) -> None:
-    choose(page, "Solver", solver)
-    wait_until(lambda: app.controller.solver_name == solver, what=f"solver {solver}")
-
-
-def step_from_browser(app: Any, page: Page) -> float:
-    """Click Step (paused); the step's closure error."""
-    steps = app.steps
-    page.get_by_role("button", name="Step").click()
-    wait_until(lambda: app.steps > steps, what="a step")
-    return float(app.result.closure_position_error)
-
-
-def wait_mode(app: Any, mode: str) -> None:
-    """Until the server runs ``mode``: ``load`` sets ``app.mode`` early, under ``app.lock``, and
-    rebuilds the scene (a new target gizmo) after, so take the lock once to see it finished."""
-    wait_until(lambda: app.mode == mode, what=f"mode {mode}")
-    with app.lock:
-        pass
-
-
-def start_state(app: Any, page: Page) -> None:
-    """Playing, point to point, at the start (through the browser)."""
-    if not app.playing:
-        page.get_by_role("button", name="Play").click()
-        wait_until(lambda: app.playing, what="playing")
-    if app.mode != "point to point":
-        choose(page, "Task mode", "point to point")
-        wait_mode(app, "point to point")
-
-
-# -- tests ------------------------------------------------------------------------------------------
-def test_page_loads_and_connects(app: Any, tab: tuple[Page, Any]) -> None:
-    page, _ = tab
-    assert len(app.server.get_clients()) == 1
-    for name in ("Task mode", "Solver", "Scenario"):
-        assert page.get_by_role("combobox", name=name).is_visible()
-    assert page.get_by_role("combobox", name="Task mode").input_value() == "point to point"
-    for name in (
-        "Joint limits",
-        "Velocity bounds",
-        "Null-space joint-limit objective",
-        "Ghost (pseudoinverse law)",
-    ):
-        assert page.get_by_role("checkbox", name=name).count() == 1
-    assert page.get_by_role("checkbox", name="Joint limits").is_checked()
-    assert not page.get_by_role("checkbox", name="Ghost (pseudoinverse law)").is_checked()
-    # Sliders have no accessible name: their <label for=id> gives the slider's root element.
-    for label in ("Task weight", "Task gain"):
-        thumb, number = slider_input(page, label)
-        assert thumb.get_attribute("aria-valuenow") == "1", label
-        assert number.input_value() == "1", label
-    for name in ("Pause", "Step", "Reset", "Load scenario"):
-        assert page.get_by_role("button", name=name).is_visible()
-    assert page.get_by_text("Readouts").is_visible()
-    assert page.get_by_text("Closure error (m)").is_visible()
-
-
-def test_mode_and_solver_from_the_browser(app: Any, page: Page, app_module: ModuleType) -> None:
-    start_state(app, page)
-    for solver in ("reference", "proxqp-dense"):
-        choose_solver(app, page, solver)
-        assert page.get_by_role("combobox", name="Solver").input_value() == solver
-
-    choose(page, "Task mode", "point on plane")
-    wait_mode(app, "point on plane")
-    wait_until(lambda: isinstance(app.task, PointOnPlaneTask), what="a PointOnPlaneTask")
-    # The panel shows the server's solver after the reload.
-    wait_until(
-        lambda: (
-            page.get_by_role("combobox", name="Solver").input_value() == app.controller.solver_name
-        ),
-        what="the panel's solver to match the server's",
-    )
-
-    choose(page, "Task mode", "point to point")
-    wait_mode(app, "point to point")
-    wait_until(lambda: type(app.task) is ObjectPointTask, what="an ObjectPointTask")
-    default = app_module.SOLVERS[0]
-    if app.controller.solver_name != default:
-        choose_solver(app, page, default)
-    assert page.get_by_role("combobox", name="Task mode").input_value() == "point to point"
-
-
-def slider_input(page: Page, label: str) -> tuple[Locator, Locator]:
-    """A slider's thumb (``aria-valuenow``) and its number input, found from its label."""
-    slider_id = page.locator("label", has_text=label).first.get_attribute("for")
-    assert slider_id, label
-    root = page.locator(f'[id="{slider_id}"]')
-    return root.get_by_role("slider"), page.locator(f'[id="{slider_id}"] ~ div input[type="text"]')
-
-
-def set_slider(page: Page, label: str, value: float) -> None:
-    _, number = slider_input(page, label)
-    number.fill(f"{value:g}")
-    number.press("Enter")
-
-
-def test_the_task_weight_survives_a_mode_change(app: Any, page: Page) -> None:
-    start_state(app, page)
-    thumb, _ = slider_input(page, "Task weight")
-    try:
-        set_slider(page, "Task weight", 5.0)
-        wait_until(lambda: app.task.weight == 5.0, what="task weight 5")
-        choose(page, "Task mode", "point on plane")
-        wait_mode(app, "point on plane")
-        shown = float(thumb.get_attribute("aria-valuenow") or "nan")
-        applied = float(app.task.weight)
-    finally:
-        set_slider(page, "Task weight", 1.0)
-        wait_until(lambda: app.task.weight == 1.0, what="task weight 1")
-        start_state(app, page)
-    assert shown == 5.0
-    assert applied == shown, f"the panel shows weight {shown}, the task has {applied}"
-
-
-def _lm_is(app: Any, value: float) -> bool:
-    return bool(app.task.lm_damping == value)
-
-
-def _reversals(qdot: np.ndarray) -> int:
-    """Steps where some joint reverses a velocity of more than 1 rad/s."""
-    flips = (np.sign(qdot[1:]) * np.sign(qdot[:-1]) < 0) & (np.abs(qdot[1:]) > 1.0)
-    return int(flips.any(axis=1).sum())
-
-
-def test_a_target_out_of_reach_gives_a_steady_arm(app: Any, page: Page) -> None:
-    """The goal 0.3 m out of reach, 150 steps from the browser's Step button each time: with the
-    panel's LM damping (0.1 at start) q̇ settles; set to 0 in the browser, the softened task's q̇
-    reverses at its bounds on most steps. The loop stays closed either way."""
-    start_state(app, page)
-    thumb, _ = slider_input(page, "Task LM damping")
-    assert thumb.get_attribute("aria-valuenow") == "0.1"
-    assert app.task.lm_damping == 0.1
-    page.get_by_role("button", name="Pause").click()
-    wait_until(lambda: not app.playing, what="paused")
-    runs: dict[float, tuple[int, float]] = {}
-    try:
-        for lm in (0.1, 0.0):
-            set_slider(page, "Task LM damping", lm)
-            wait_until(functools.partial(_lm_is, app, lm), what=f"LM damping {lm}")
-            reset_from_browser(app, page)
-            with app.lock:
-                app.goal = pin.SE3(np.eye(3), app.task.target + np.array([0.3, 0.0, 0.0]))
-            qdot, closure = [], []
-            for _ in range(150):
-                app.step_once()
-                qdot.append(app.result.qdot.copy())
-                closure.append(float(app.result.closure_position_error))
-            runs[lm] = (_reversals(np.array(qdot)), max(closure))
-    finally:
-        set_slider(page, "Task LM damping", 0.1)
-        wait_until(lambda: app.task.lm_damping == 0.1, what="LM damping 0.1")
-        page.get_by_role("button", name="Play").click()
-        wait_until(lambda: app.playing, what="playing")
-        reset_from_browser(app, page)
-    assert runs[0.1][0] <= 5, runs
-    assert runs[0.0][0] > 50, runs
-    assert max(runs[0.1][1], runs[0.0][1]) <= CLOSURE_BOUND, runs
-
-
-def test_reset_restores_the_start(app: Any, page: Page) -> None:
-    start_state(app, page)
-    start = np.asarray(app.task.obj.initial.translation, dtype=float).copy()
-    app.set_target(start + np.array([0.0, 0.0, 0.03]))
-    wait_until(lambda: np.linalg.norm(app.q - app.q0) > 1e-3, what="the arms to move")
-    wait_until(lambda: np.linalg.norm(app.task.obj.position - start) > 0.01, what="the object")
-
-    app.message = ""  # so that the reset's own message proves it finished
-    page.get_by_role("button", name="Reset").click()
-    wait_until(lambda: app.message == RESET_MESSAGE, what="the reset to finish")
-    with app.lock:  # the loop steps under this lock: a consistent snapshot
-        # From q0 the start target is already reached: the steps since the reset kept q0.
-        np.testing.assert_allclose(app.q, app.q0, atol=1e-6)
-        np.testing.assert_allclose(app.task.target, start, atol=1e-12)
-        np.testing.assert_allclose(app.task.obj.position, start, atol=1e-6)
-        np.testing.assert_allclose(app.target_gizmo.position, start, atol=1e-12)
-    page.wait_for_function(
-        "t => [...document.querySelectorAll('input')].some((i) => i.value === t)",
-        arg=RESET_MESSAGE,
-    )
-
-
 def grab_target_z_arrow(app: Any, client: Any, page: Page) -> tuple[np.ndarray, np.ndarray, float]:
     """Where to grab the target gizmo's z arrow on the page, the arrow's direction there (a unit
-    vector in pixels) and its pixels per metre, seen from a camera close to the target."""
-    camera = view_target(app, client, page, (0.45, 0.30, 0.20))
-    gizmo = app.target_gizmo
+    vector in pixels) and its pixels per metre, seen from a camera near the target."""
+    gizmo = app.scene.target_gizmo
+    centre = np.asarray(gizmo.position, dtype=float).copy()
+    scale = float(gizmo.scale)
+    camera = view(app, client, page, centre, centre + 4.0 * scale * np.array([0.8, 0.55, 0.35]))
     axis = _rotation(np.asarray(gizmo.wxyz, dtype=float))[:, 2]
-    # Halfway along the arrow: clear of the plane squares (0.14-0.37 of the gizmo's scale off
-    # the axes), of the rotation arcs (radius 0.65 of the scale) and above the object box.
-    grab = np.asarray(gizmo.position, dtype=float) + 0.5 * GIZMO_SCALE * axis
+    # Halfway along the arrow: clear of the plane squares, of the rotation arcs and of the object.
+    grab = centre + 0.6 * scale * axis
     canvas = canvas_box(page)
     start_px = project(camera, canvas, grab)
     direction_px = project(camera, canvas, grab + 0.01 * axis) - start_px
@@ -448,186 +1178,125 @@ def drag(page: Page, start: np.ndarray, end: np.ndarray, moves: int) -> None:
     page.mouse.up()
 
 
-def readout(page: Page, label: str) -> str:
-    """The value shown in a read-only text field of the panel: the first input after its label."""
-    return (
-        page.locator("label", has_text=label)
-        .first.locator("xpath=following::input[1]")
-        .input_value()
-    )
-
-
-def goal(app: Any) -> np.ndarray:
-    """Where the dragged gizmo asks the target to go (the task's target follows it at a bounded
-    speed, app.MAX_SPEED)."""
-    g = app.goal
-    return np.asarray(app.task.target if g is None else g.translation, dtype=float).copy()
+def goal(app: Any) -> np.ndarray | None:
+    g = app.session.goal
+    return None if g is None else np.array(g.translation, dtype=float)
 
 
 def wait_goal_still(app: Any, quiet: float = 0.3) -> np.ndarray:
-    """The gizmo's goal once it has not changed for ``quiet`` seconds (the drag's last update)."""
+    """The user's goal once it has not changed for ``quiet`` seconds (the drag's last update)."""
     deadline = time.monotonic() + 15.0
+    wait_until(lambda: goal(app) is not None, what="a goal from the drag")
     last = goal(app)
     since = time.monotonic()
     while time.monotonic() - since < quiet:
         assert time.monotonic() < deadline, "the goal kept moving"
         time.sleep(0.02)
         now = goal(app)
-        if not np.array_equal(now, last):
+        if now is None or last is None or not np.array_equal(now, last):
             last, since = now, time.monotonic()
+    assert last is not None
     return last
-
-
-def wait_target_still(app: Any, quiet: float = 0.3) -> np.ndarray:
-    """The task's target once it has not changed for ``quiet`` seconds (the drag's last update)."""
-    deadline = time.monotonic() + 15.0
-    last = np.asarray(app.task.target, dtype=float).copy()
-    since = time.monotonic()
-    while time.monotonic() - since < quiet:
-        assert time.monotonic() < deadline, "the target kept moving"
-        time.sleep(0.02)
-        now = np.asarray(app.task.target, dtype=float).copy()
-        if not np.array_equal(now, last):
-            last, since = now, time.monotonic()
-    return last
-
-
-def reset_from_browser(app: Any, page: Page) -> None:
-    app.message = ""  # so that the reset's own message proves it finished
-    page.get_by_role("button", name="Reset").click()
-    wait_until(lambda: app.message == RESET_MESSAGE, what="the reset to finish")
 
 
 def test_drag_the_target_gizmo(app: Any, tab: tuple[Page, Any]) -> None:
     page, client = tab
-    start_state(app, page)
-    target0 = np.asarray(app.task.target, dtype=float).copy()
-    obj0 = np.asarray(app.task.obj.position, dtype=float).copy()
-    assert np.linalg.norm(obj0 - target0) < 1e-6
+    fresh(app)
+    wait_until(
+        lambda: app.session.t > app.session.world.duration, timeout=10.0, what="the scenario done"
+    )
+    target0 = target(app)
+    obj0 = object_position(app)
+    assert np.linalg.norm(obj0 - target0) < 1e-4
+    assert app.session.goal is None
     start_px, direction_px, px_per_m = grab_target_z_arrow(app, client, page)
-    axis = _rotation(np.asarray(app.target_gizmo.wxyz, dtype=float))[:, 2]
+    axis = _rotation(np.asarray(app.scene.target_gizmo.wxyz, dtype=float))[:, 2]
     drag_px = 0.018 * px_per_m  # 18 mm in 12 moves of 1.5 mm
+    app.latency.clear()
 
     def sample() -> tuple[float, float]:
-        with app.lock:
-            error = float(app.result.closure_position_error)
-            distance = float(np.linalg.norm(app.task.obj.position - app.task.target))
-        return error, distance
+        with app.session.lock:
+            res = app.session.result
+            error = float(res.closure_position_error) if res is not None else math.inf
+        return error, 0.0
 
     with Sampler(sample) as samples:
         drag(page, start_px, start_px + drag_px * direction_px, moves=12)
-        target1 = wait_target_still(app)
-        moved = target1 - target0
+        goal1 = wait_goal_still(app)
+        moved = goal1 - target0
         assert np.linalg.norm(moved) > 0.005, f"the drag moved the target by {moved} only"
         assert moved @ axis > 0.99 * np.linalg.norm(moved), f"moved {moved}, not along {axis}"
         assert np.linalg.norm(moved) == pytest.approx(drag_px / px_per_m, rel=0.3)
         wait_until(
-            lambda: np.linalg.norm(app.task.obj.position - target1) < 1e-4,
+            lambda: np.linalg.norm(object_position(app) - goal1) < 1e-4,
             timeout=5.0,
-            what="the object to reach the target",
+            what="the object to reach the dragged target",
         )
-    obj1 = np.asarray(app.task.obj.position, dtype=float).copy()
+    if app.latency:
+        report(
+            "gizmo_drag_to_joint_transform_ms",
+            {
+                "samples": len(app.latency),
+                "median": round(float(np.median(app.latency)) * 1e3, 2),
+                "max": round(float(np.max(app.latency)) * 1e3, 2),
+            },
+        )
+    obj1 = object_position(app)
     errors = [e for e, _ in samples.values]
-    distances = [d for _, d in samples.values]
-    # The object went from 18 mm short of the dragged target to on it, along the drag.
-    assert np.linalg.norm(obj0 - target1) > 0.005 and distances[-1] < 1e-4
-    assert np.linalg.norm(obj1 - obj0) >= 1e-3
+    assert np.linalg.norm(obj1 - obj0) >= 5e-3
     assert (obj1 - obj0) @ moved > 0.99 * np.linalg.norm(obj1 - obj0) * np.linalg.norm(moved)
     assert len(errors) > 50
     assert max(errors) <= CLOSURE_BOUND, f"closure error up to {max(errors):.2e} m"
-
-    reset_from_browser(app, page)
-    np.testing.assert_allclose(app.task.target, target0, atol=1e-12)
-
-
-def test_a_quick_drag_keeps_the_closure(app: Any, tab: tuple[Page, Any]) -> None:
-    page, client = tab
-    start_state(app, page)
-    target0 = np.asarray(app.task.target, dtype=float).copy()
-    start_px, direction_px, px_per_m = grab_target_z_arrow(app, client, page)
-    page.get_by_role("button", name="Pause").click()
-    wait_until(lambda: not app.playing, what="paused")
-    errors: list[float] = []
-    try:
-        # One quick 25 mm drag while paused, then control steps from the browser's Step button.
-        drag(page, start_px, start_px + 0.025 * px_per_m * direction_px, moves=1)
-        target1 = wait_goal_still(app)
-        jump = float(np.linalg.norm(target1 - target0))
-        if jump < 0.02:
-            pytest.fail(f"the drag moved the goal by {target1 - target0} only")
-        # the target follows at most MAX_SPEED·dt per step: the jump takes this many steps, plus a few
-        steps = int(np.ceil(jump / (app.MAX_SPEED * app.controller.dt))) + 4
-        errors += [step_from_browser(app, page) for _ in range(steps)]
-        if np.linalg.norm(app.task.obj.position - target1) > 1e-4:
-            pytest.fail(f"the object did not reach the target in {steps} steps")
-    finally:
-        page.get_by_role("button", name="Play").click()
-        wait_until(lambda: app.playing, what="playing")
-        reset_from_browser(app, page)
-    assert max(errors) <= CLOSURE_BOUND, f"closure error after the jump: {errors}"
+    np.testing.assert_allclose(app.scene.target_gizmo.position, goal1, atol=1e-9)
+    app.scene.frame_client(client)  # the app's view again
 
 
-def test_readouts_show_the_server_values(app: Any, page: Page) -> None:
-    start_state(app, page)
-    page.get_by_role("button", name="Pause").click()
-    wait_until(lambda: not app.playing, what="paused")
-    try:
-        shown: dict[str, float] = {}
-        for label, handle in (
-            ("Joint-limit margin (rad)", app.gui_margin),
-            ("Singularity σ_min", app.gui_sigma),
-        ):
-            shown[label] = float(readout(page, label))
-            server = float(handle.value)
-            if not 0.0 < server < 1.0:
-                pytest.fail(f"{label}: {server} on the server, expected a fraction to compare")
-    finally:
-        page.get_by_role("button", name="Play").click()
-        wait_until(lambda: app.playing, what="playing")
-    assert shown["Joint-limit margin (rad)"] == pytest.approx(float(app.gui_margin.value), rel=1e-3)
-    assert shown["Singularity σ_min"] == pytest.approx(float(app.gui_sigma.value), rel=1e-3)
-
-
-def test_two_tabs(app: Any, context: BrowserContext, page: Page) -> None:
-    start_state(app, page)
+# -- 12. two tabs, the screenshot ----------------------------------------------------------------------
+def test_two_tabs_share_one_state(app: Any, context: BrowserContext, page: Page) -> None:
+    """Play, pause and a typed target from a second tab: the server and the first tab follow."""
+    fresh(app, playing=False)
     other, _ = open_tab(context, app, settled=False)
     try:
         wait_until(lambda: len(app.server.get_clients()) == 2, what="two clients")
+        other.get_by_role("button", name="Play").click()
+        wait_until(lambda: app.session.playing, what="playing")
+        page.get_by_role("button", name="Pause").wait_for()
         other.get_by_role("button", name="Pause").click()
-        wait_until(lambda: not app.playing, what="paused")
+        wait_until(lambda: not app.session.playing, what="paused")
         page.get_by_role("button", name="Play").wait_for()
-        time.sleep(0.05)  # a step that had started before the pause
-        steps = app.steps
-        time.sleep(0.2)
-        assert app.steps == steps  # the loop really is paused
-
-        page.get_by_role("button", name="Play").click()
-        wait_until(lambda: app.playing, what="playing")
-        other.get_by_role("button", name="Pause").wait_for()
-        wait_until(lambda: app.steps > steps + 5, what="steps again")
+        with app.session.lock:
+            steps = app.session.steps
+        typed = np.round(target(app) + np.array([0.0, 0.0, 0.01]), 3)
+        type_vector(other, "Target (m)", [f"{v:.3f}" for v in typed])
+        wait_until(
+            lambda: np.allclose([float(v) for v in shown_vector(page, "Target (m)")], typed),
+            what="the first tab to show the target typed in the second",
+        )
+        assert goal(app) == pytest.approx(typed)
+        assert app.session.steps == steps  # still paused
     finally:
         other.close()
     wait_until(lambda: len(app.server.get_clients()) == 1, what="one client after closing a tab")
+    app.toggle_play()
 
 
 def test_screenshot(app: Any, tab: tuple[Page, Any]) -> None:
     page, client = tab
-    start_state(app, page)
-    toast = page.get_by_role("alert").filter(has_text="Software WebGL rendering detected")
-    if toast.count():
-        toast.get_by_role("button").click()
-        toast.wait_for(state="hidden")
+    fresh(app)
+    close_toast(page)
+    app.scene.frame_client(client)
     page.set_viewport_size(SCREENSHOT)
     try:
         wait_until(
             lambda: canvas_box(page)["width"] == SCREENSHOT["width"], what="the larger canvas"
         )
-        # Torso, both arms and the object, a little left of centre (the panel is on the right).
-        middle = (np.asarray(app.task.target, dtype=float) + TORSO) / 2
-        offset = np.array([0.32, -0.30, 0.18])
-        right = np.cross(-offset, (0.0, 0.0, 1.0))
-        shift = 0.07 * right / np.linalg.norm(right)
-        view(client, page, middle + shift, middle + shift + offset)
+        wait_until(
+            lambda: app.session.t > app.session.world.duration, timeout=10.0, what="the scenario"
+        )
+        page.mouse.move(2, 2)  # (no gizmo highlighted under the mouse)
+        scroll_panel_to_top(page)
+        settle(page, app)  # (paused meanwhile)
+        wait_until(lambda: ", playing," in readouts(page).get("time", ""), what="the panel playing")
         png = page.screenshot()
     finally:
         page.set_viewport_size(VIEWPORT)
@@ -635,9 +1304,62 @@ def test_screenshot(app: Any, tab: tuple[Page, Any]) -> None:
     paths = (OUTPUT / "app.png", ROOT / "docs" / "app_screenshot.png")
     for path in paths:
         path.write_bytes(png)
-    with Image.open(paths[0]) as image:
-        pixels = np.asarray(image.convert("RGB"), dtype=float)
-    assert pixels.shape == (SCREENSHOT["height"], SCREENSHOT["width"], 3)
-    scene = pixels[:, : SCREENSHOT["width"] * 2 // 3]  # left of the panel: the 3D view
+    image = pixels(png).astype(float)
+    assert image.shape == (SCREENSHOT["height"], SCREENSHOT["width"], 3)
+    scene = image[:, : SCREENSHOT["width"] * 2 // 3]  # left of the panel: the 3D view
     assert scene.std() > 10.0, "the 3D view is blank"
     assert len(np.unique(scene.reshape(-1, 3), axis=0)) > 200
+
+
+# -- 13. any robot ---------------------------------------------------------------------------------------
+def test_nao_offers_the_passive_grasp_pose_mode(app: Any, page: Page) -> None:
+    fresh(app, playing=False)
+    label = "6-D pose (passive grasp joints)"
+    assert label in app.session.world.modes
+    assert "6-D pose" not in app.session.world.modes  # the NAO's arms leave the object 4 DOF
+    assert dropdown_options(page, "Task mode") == list(app.session.world.modes)
+    app.toggle_play()
+
+
+def test_talos_loads_with_its_meshes(
+    app: Any, app_module: ModuleType, context: BrowserContext
+) -> None:
+    """TALOS (talos_lift, example-robot-data's URDF): drawn with its meshes, the 6-D pose mode
+    offered, its robot's pixels at least 40 % of the view's height. (The module's app is paused
+    meanwhile: one tab drawing at a time.)"""
+    try:
+        resolve_path(TALOS_URDF, "urdf", None)
+    except ModelError:
+        pytest.skip("TALOS's URDF is absent (pip install example-robot-data)")
+    talos = start_app(app_module, "talos_lift")
+    try:
+        assert talos.scene.meshes, "TALOS drawn without its meshes"
+        assert "6-D pose" in talos.session.world.modes
+        assert talos.session.world.mode == "6-D pose"
+        with paused(app):
+            # (not settled: with TALOS's meshes about one frame a second takes ~0.9 s here)
+            page, _ = open_tab(context, talos, settled=False, viewport=SMALL)
+            try:
+                assert page.get_by_role("combobox", name="Task mode").input_value() == "6-D pose"
+                close_toast(page)
+                with paused(talos):
+                    intervals = np.array(page.evaluate(INTERVALS_JS, 1500))
+                    mask, _ = robot_mask(talos, page)
+                mask = solid(mask)
+                rows = np.flatnonzero(mask.sum(axis=1) >= 3)
+                assert len(rows), "TALOS draws no pixels"
+                span = (rows[-1] - rows[0] + 1) / SMALL["height"]
+                report(
+                    "talos_at_load",
+                    {
+                        "height_fraction": round(float(span), 3),
+                        "paused_fps": round(float(len(intervals) / intervals.sum() * 1e3), 1),
+                        "paused_frame_ms_median": round(float(np.median(intervals)), 1),
+                        "paused_frame_ms_max": round(float(intervals.max()), 1),
+                    },
+                )
+                assert span >= 0.4, f"TALOS spans {span:.0%} of the view's height"
+            finally:
+                page.close()
+    finally:
+        talos.close()

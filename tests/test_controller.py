@@ -122,11 +122,13 @@ class Run:
     reference: Trajectory
 
 
-def run_benchmark(solver: str, steps: int) -> Run:
+def run_benchmark(solver: str, steps: int, sr_damping: float | None = None) -> Run:
     robot = benchmark.robot()
     q = benchmark.start_configuration(robot)
     ref = benchmark.reference(benchmark.object_point(robot, q), steps, DT)
     task = ObjectPointTask(ObjectFrame(robot))
+    if sr_damping is not None:
+        task.configure(sr_damping=sr_damping)
     ctrl = Controller(robot, [task], solver=solver, dt=DT)
     qs, qdots, closure, violation, status = [q], [], [], [], []
     for k in range(steps):
@@ -211,7 +213,16 @@ def test_benchmark_short_run(solver: str, daqp_run: Run) -> None:
     run = run_benchmark(solver, 300)
     check_run(run, (benchmark.CLOSURE_POSITION_TOL, benchmark.CLOSURE_ROTATION_TOL))
     # same motion as daqp-direct in task space; the self-motion is free to differ
-    assert np.abs(run.object_error - daqp_run.object_error[:301]).max() <= 1e-6
+    if solver == "reference":
+        # the law has no singularity-robust damping: compare with the QP without it too; with it
+        # (the default μ_s = 0.01 ‖e‖ on this soft task, e a whole step of the reference) the QP's
+        # object lags the law's by at most 2.7e-6 m
+        plain = run_benchmark("daqp-direct", 300, sr_damping=0.0)
+        assert np.abs(run.object_error - plain.object_error).max() <= 1e-6
+        lag = np.abs(run.object_error - daqp_run.object_error[:301]).max()
+        assert 1e-6 < lag <= 3e-6
+    else:
+        assert np.abs(run.object_error - daqp_run.object_error[:301]).max() <= 1e-6
 
 
 # -- a joint driven into its limit --------------------------------------------------------------------
@@ -631,7 +642,9 @@ def test_configure_priority_mid_run() -> None:
     robot = benchmark.robot()
     q = benchmark.start_configuration(robot)
     obj = ObjectFrame(robot)
-    task = ObjectPointTask(obj, gain=0.5)
+    # (without the singularity-robust damping, which scales with the weight: a weight of 1e6 then
+    # makes the task nearly exact)
+    task = ObjectPointTask(obj, gain=0.5, sr_damping=0.0)
     task.set_target(obj.initial.translation + np.array([0.0, 0.004, 0.004]))
     posture = PostureTask(robot, target=q + 0.02, gain=0.1, weight=1.0)  # pulls elsewhere
     ctrl = Controller(robot, [task, posture], dt=DT)

@@ -20,6 +20,7 @@ LEVELS: list[tuple[str, ...]] = [
     ("control",),
     ("analysis", "dynamics", "compliance"),
     ("scenarios",),
+    ("ui",),  # the browser UI (app.py starts it)
 ]
 LEVEL = {wing: k for k, wings in enumerate(LEVELS) for wing in wings}
 #: where each wing's sources are (the card's top-level folders are mapped into the namespace)
@@ -33,6 +34,7 @@ FOLDERS = {
     "analysis": ROOT / "qpctrl" / "analysis",
     "dynamics": ROOT / "qpctrl" / "dynamics",
     "compliance": ROOT / "qpctrl" / "compliance",
+    "ui": ROOT / "qpctrl" / "ui",
 }
 
 

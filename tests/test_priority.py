@@ -11,7 +11,6 @@ from __future__ import annotations
 import io
 import itertools
 import warnings
-from types import ModuleType
 
 import numpy as np
 import pinocchio as pin
@@ -98,7 +97,8 @@ def test_a_soft_closure_is_its_weighted_cost(nao: Robot, solver: str) -> None:
     res = ctrl.step(q)
     assert res.active == [] and ctrl.qp.n_eq == 0  # no equality left: the closure is in the cost
     v, r = (target - k["p_obj"]) / DT, -k["e_c"] / DT
-    H = k["J_obj"].T @ k["J_obj"] + w * k["J_c"].T @ k["J_c"] + LAMBDA * np.eye(nao.nq)
+    mu_s = task.sr_damping * float(np.linalg.norm(target - k["p_obj"]))  # singularity-robust μ_s
+    H = k["J_obj"].T @ k["J_obj"] + w * k["J_c"].T @ k["J_c"] + (LAMBDA + mu_s) * np.eye(nao.nq)
     g = k["J_obj"].T @ v + w * k["J_c"].T @ r
     expected = np.linalg.solve(H, g)
 
@@ -113,7 +113,7 @@ def test_a_soft_closure_is_its_weighted_cost(nao: Robot, solver: str) -> None:
     closure.configure(priority="hard")
     hard = ctrl.step(q)
     assert ctrl.qp.n_eq == 6 and np.abs(k["J_c"] @ hard.qdot - r).max() <= 1e-8
-    H = k["J_obj"].T @ k["J_obj"] + LAMBDA * np.eye(nao.nq)
+    H = k["J_obj"].T @ k["J_obj"] + (LAMBDA + mu_s) * np.eye(nao.nq)
     expected = _kkt(H, k["J_obj"].T @ v, k["J_c"], r)
     assert np.abs(k["J_obj"] @ (hard.qdot - expected)).max() <= 1e-7
     if solver in EXACT:
@@ -227,7 +227,8 @@ def test_dump_status_names_terms_units_and_active_bounds(nao: Robot) -> None:
     lines = text.splitlines()
     assert (
         lines[0]
-        == "qpctrl controller on 'nao_t14' (10 joints), solver daqp-direct, dt 0.01 s, damping 1e-06"
+        == "qpctrl controller on 'nao_t14' (10 joints), solver daqp-direct, dt 0.01 s, damping 1e-06, "
+        "trust region 0.25 rad a step"
     )
     assert lines[1].startswith(f"last step: {res.status}, {res.iterations} iterations; step ")
     assert "solver's own solve" in lines[1] and f"({res.limit_joint})" in lines[1]
@@ -250,13 +251,13 @@ def test_dump_status_names_terms_units_and_active_bounds(nao: Robot) -> None:
 
 
 # -- the solver registry ---------------------------------------------------------------------------
-def test_one_registry_of_solver_names(
-    capsys: pytest.CaptureFixture[str], app_module: ModuleType
-) -> None:
+def test_one_registry_of_solver_names(capsys: pytest.CaptureFixture[str]) -> None:
     names = available_solvers()
     assert names[-1] == "reference" and names[:2] == ["daqp-direct", "proxqp-dense"]
     assert names == [n for n, e in REGISTRY.items() if e.installed]
-    assert names == app_module.SOLVERS  # the UI's list
+    from qpctrl.ui.session import solvers as ui_solvers
+
+    assert ui_solvers() == names[:-1]  # the UI's list: the QP backends (the reference is its ghost)
     assert main(["list"]) == 0
     listed = next(
         line for line in capsys.readouterr().out.splitlines() if line.startswith("solvers:")

@@ -427,16 +427,22 @@ def _flips(qdot: np.ndarray) -> int:
 
 
 def test_lm_damping_stops_the_chatter_on_a_target_out_of_reach() -> None:
-    """A soft task of weight 1000 on a target 0.2 m out of reach: without LM damping q̇ reverses at
-    its bounds on most of the 70 steps; with lm_damping 0.1 (μ = 0.1 · 1000 · ‖e‖² ≈ 4) it settles, and the
-    object ends as close to the target (the least-squares point) within 1 mm."""
+    """A soft task of weight 1000 on a target 0.2 m out of reach: without any damping (sr_damping 0,
+    lm_damping 0) q̇ reverses at its bounds on most of the 70 steps (54); with lm_damping 0.1 (μ =
+    0.1 · 1000 · ‖e‖² ≈ 4) it settles, and so it does with the default singularity-robust damping
+    alone (μ_s = 0.01 · 1000 · ‖e‖ ≈ 2); the object ends as close to the target (the least-squares
+    point) within 1 mm."""
     soft = [*FAR, "task.priority=soft", "task.weight=1000"]
-    chatter = runner.run(spec.load("point_to_point", soft))
-    damped = runner.run(spec.load("point_to_point", [*soft, "task.lm_damping=0.1"]))
+    chatter = runner.run(spec.load("point_to_point", [*soft, "task.sr_damping=0"]))
+    damped = runner.run(
+        spec.load("point_to_point", [*soft, "task.sr_damping=0", "task.lm_damping=0.1"])
+    )
+    robust = runner.run(spec.load("point_to_point", soft))
     assert _flips(chatter.qdot) > 40  # of 70 steps
-    assert _flips(damped.qdot) <= 2
-    assert abs(damped.task_error[-1] - chatter.task_error[-1]) < 1e-3
-    assert damped.closure_position.max() <= 1e-6 and damped.violation.max() <= 0.0
+    for run in (damped, robust):
+        assert _flips(run.qdot) <= 2
+        assert abs(run.task_error[-1] - chatter.task_error[-1]) < 1e-3
+        assert run.closure_position.max() <= 1e-6 and run.violation.max() <= 0.0
 
 
 # -- figures --------------------------------------------------------------------------------------

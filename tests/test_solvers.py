@@ -44,6 +44,8 @@ from qpctrl.tasks import (
 )
 
 DAMPING = inspect.signature(Controller).parameters["damping"].default  # the default λ
+#: the tasks' default singularity-robust damping: μ_s = SR_DAMPING · w ‖e‖ on a soft task
+SR_DAMPING = inspect.signature(Task).parameters["sr_damping"].default
 
 SOLVERS = available_solvers(reference=False)
 ALL = [*SOLVERS, "reference"]
@@ -240,9 +242,11 @@ def benchmark_state() -> tuple[Robot, np.ndarray, np.ndarray]:
 def _soft_solution(
     robot: Robot, q: np.ndarray, target: np.ndarray, weight_jlc: float, damping: float
 ) -> np.ndarray:
-    """min ‖J q̇ − v*‖² + w‖q̇ − Z‖² + λ‖q̇‖² s.t. J_c q̇ = −e_c/dt, in the null space of J_c (numpy)."""
+    """min ‖J q̇ − v*‖² + w‖q̇ − Z‖² + (λ + μ_s)‖q̇‖² s.t. J_c q̇ = −e_c/dt, in the null space of J_c
+    (numpy); μ_s = SR_DAMPING ‖e‖, the task's singularity-robust damping."""
     kin = Kinematics(robot, q)
     J, v = kin.J_tsk[:3], (target - kin.point) / DT
+    damping += SR_DAMPING * float(np.linalg.norm(target - kin.point))  # + μ_s (weight 1)
     b = -kin.e_c / DT
     q_p = np.linalg.lstsq(kin.J_c, b, rcond=None)[0]
     _, _, Vt = np.linalg.svd(kin.J_c)
@@ -304,13 +308,14 @@ def _kkt_check(
     robot: Robot, q: np.ndarray, target: np.ndarray, res: StepResult, vmax: np.ndarray
 ) -> None:
     """The KKT conditions of the step's QP, written out here (so the solution is THE optimum of
-    ½q̇ᵀHq̇ + fᵀq̇, H = JᵀJ + λI, s.t. J_c q̇ = −e_c/dt, |q̇| ≤ q̇_max): q̇ is feasible and there are
+    ½q̇ᵀHq̇ + fᵀq̇, H = JᵀJ + (λ + μ_s)I, s.t. J_c q̇ = −e_c/dt, |q̇| ≤ q̇_max): q̇ is feasible and there are
     multipliers λ (free, closure) and ν ≥ 0 (the active bounds only) with
     Hq̇ + f + J_cᵀλ + Σ_upper ν e_i − Σ_lower ν e_i = 0."""
     kin = Kinematics(robot, q)
     n = robot.nq
     J, v = kin.J_tsk[:3], (target - kin.point) / DT
-    Hm = J.T @ J + DAMPING * np.eye(n)
+    mu_s = SR_DAMPING * float(np.linalg.norm(target - kin.point))  # the singularity-robust μ_s
+    Hm = J.T @ J + (DAMPING + mu_s) * np.eye(n)
     qd = res.qdot
     grad = Hm @ qd - J.T @ v
     assert np.abs(kin.J_c @ qd + kin.e_c / DT).max() <= 1e-9
@@ -517,8 +522,8 @@ def test_daqp_direct_matches_one_shot_solves_along_the_benchmark() -> None:
 
 # -- Levenberg-Marquardt damping and the closure's corrections of fast steps ------------------------
 def test_lm_damping_adds_mu_identity_to_the_hessian() -> None:
-    """H = w J_tskᵀ J_tsk (translation rows) + (λ + μ) I with μ = lm_damping · w ‖e‖², from
-    pinocchio's Jacobians here; f = −w J_tskᵀ (gain/dt) e (no LM term)."""
+    """H = w J_tskᵀ J_tsk (translation rows) + (λ + μ + μ_s) I with μ = lm_damping · w ‖e‖² and
+    μ_s = sr_damping · w ‖e‖, from pinocchio's Jacobians here; f = −w J_tskᵀ (gain/dt) e (no LM term)."""
     robot = benchmark.robot()
     q = benchmark.start_configuration(robot)
     weight, lm, gain = 3.0, 0.7, 0.5
@@ -530,7 +535,8 @@ def test_lm_damping_adds_mu_identity_to_the_hessian() -> None:
     kin = Kinematics(robot, q)
     J, e = kin.J_tsk[:3], target - kin.point
     mu = lm * weight * float(e @ e)
-    H = weight * J.T @ J + (DAMPING + mu) * np.eye(robot.nq)
+    mu_s = SR_DAMPING * weight * float(np.linalg.norm(e))  # the singularity-robust term
+    H = weight * J.T @ J + (DAMPING + mu + mu_s) * np.eye(robot.nq)
     np.testing.assert_allclose(res._view("H"), H, rtol=0, atol=1e-10)
     np.testing.assert_allclose(res._view("f"), -weight * J.T @ (gain / DT * e), atol=1e-10)
     plain = Controller(robot, [task.configure(lm_damping=0.0)], solver="daqp-direct", dt=DT)

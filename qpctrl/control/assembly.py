@@ -3,19 +3,24 @@
     min  Σ_soft w_k ‖J_k q̇ − v*_k‖² + Σ_soft rows w_j s_j² + (λ + μ) ‖q̇‖²
     s.t. J_k q̇ = v*_k                         hard equalities: constraints first, then tasks
          l_j ≤ C_j q̇ (+ s_j) ≤ u_j            inequality rows (s_j: the slack of a soft row)
-         lb ≤ q̇ ≤ ub                          boxes (joint position limits, velocity bounds)
+         lb ≤ q̇ ≤ ub                          boxes (joint position limits, velocity bounds, and
+                                              the trust region |q̇_i| dt ≤ δ_i, always)
 
 Every task and every equality or row constraint is hard or soft by the same rule
 (:mod:`qpctrl.priority`): a hard one is a constraint of the QP, a soft one a weighted cost. Boxes are
-always hard. Soft rows are stacked in ``Js``, weighted by √w (the damping as √λ I rows); μ is the soft
-tasks' Levenberg-Marquardt term. An :class:`Assembly` is made once per structure (priorities,
-weights, solver) and refilled in place every step: no allocation in :meth:`Assembly.fill` and
-:meth:`Assembly.cost`.
+always hard. Soft rows are stacked in ``Js``, weighted by √w (the damping λ as √λ I rows); μ is the
+soft tasks' damping from this step's errors, μ = Σ lm_damping · eᵀWe + sr_damping · √(w_max eᵀWe)
+(Levenberg-Marquardt and singularity-robust, :mod:`qpctrl.tasks.base`), added to H's diagonal.
+A hard task that has yielded rows to a conflict (:attr:`~qpctrl.tasks.Task.yields`, a pose's
+rotation) is split: those rows in the cost, the others equalities. An :class:`Assembly` is made once
+per structure (priorities, weights, solver) and refilled in place every step: no allocation in
+:meth:`Assembly.fill` and :meth:`Assembly.cost` (but for a split task's rows, only while split).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -28,6 +33,10 @@ from .qp import QP
 from .result import StepRecord
 
 Term = Task | Constraint
+#: a task's fill: (chain, dt, J, v*) → None
+Fill = Callable[[ClosedChain, float, np.ndarray, np.ndarray], None]
+#: one block of a task's rows in the QP: (J, v*, which of the task's rows)
+Part = tuple[np.ndarray, np.ndarray, slice | np.ndarray]
 
 
 class Assembly:
@@ -47,6 +56,7 @@ class Assembly:
         chain: ClosedChain,
         chain_columns: dict[str, np.ndarray],
         previous: Assembly | None = None,
+        max_step: np.ndarray | None = None,
     ) -> None:
         nq = robot.nq
         self.nq = nq
@@ -54,6 +64,10 @@ class Assembly:
         eq_soft = [c for c in constraints if c.kind == "equality" and not c.hard]
         t_hard = [t for t in tasks if t.hard and not t.secondary]
         t_soft = [t for t in tasks if not t.hard or t.secondary]
+        # a hard task that has yielded rows (a conflict softened them first, see Task.yields):
+        # those rows in the cost, the others kept as equalities
+        split = {id(t): _split(t) for t in t_hard if t.yielded}
+        t_soft += [t for t in t_hard if id(t) in split]
         in_hard = [c for c in constraints if c.kind == "rows" and c.hard]
         in_soft = [c for c in constraints if c.kind == "rows" and not c.hard]
         self.boxes = [c for c in constraints if c.kind == "box"]
@@ -62,10 +76,12 @@ class Assembly:
         n_slack = sum(c.dim for c in in_soft)
         self.slack = n_slack  #: slack variables (of soft rows) after the joints' q̇
         n = nq + n_slack
-        n_eq = sum(c.dim for c in eq_hard) + sum(t.dim for t in t_hard)
+        hard_dim = {id(t): len(split[id(t)][0]) if id(t) in split else t.dim for t in t_hard}
+        soft_dim = {id(t): len(split[id(t)][1]) if id(t) in split else t.dim for t in t_soft}
+        n_eq = sum(c.dim for c in eq_hard) + sum(hard_dim.values())
         n_in = sum(c.dim for c in in_hard) + n_slack
         n_damp = nq if damping > 0.0 else 0
-        n_soft = sum(t.dim for t in t_soft) + sum(c.dim for c in eq_soft) + n_slack + n_damp
+        n_soft = sum(soft_dim.values()) + sum(c.dim for c in eq_soft) + n_slack + n_damp
         # every task's error and every constraint's own error in one buffer (a step copies it once);
         # the closure error always has six entries there (computed from the chain without a closure)
         error_terms: list[tuple[str, Term, int]] = [(t.name, t, t.dim) for t in tasks]
@@ -108,19 +124,25 @@ class Assembly:
             if c is self.closure:
                 closure_rows = ("rows", slice(n_in + r, n_in + r + c.dim))
             r += c.dim
+        task_fills: dict[int, tuple[Task, list[Part]]] = {}
         for t in t_hard:
-            J, b = qp.A[r : r + t.dim, :nq], qp.b[r : r + t.dim]
+            m = hard_dim[id(t)]
+            J, b = qp.A[r : r + m, :nq], qp.b[r : r + m]
             self.hard.append((t, J, b))
-            hard_rows += range(n_in + r, n_in + r + t.dim)
-            r += t.dim
+            task_fills.setdefault(id(t), (t, []))[1].append((J, b, _rows(split, t, 0)))
+            hard_rows += range(n_in + r, n_in + r + m)
+            r += m
         s = 0
         soft_rows: list[int] = []
         for t in t_soft:
-            self.soft.append((t, self.Js[s : s + t.dim, :nq], self.vs[s : s + t.dim]))
-            self.sw[s : s + t.dim] = np.sqrt(t.row_weights())
+            m = soft_dim[id(t)]
+            J, v = self.Js[s : s + m, :nq], self.vs[s : s + m]
+            self.soft.append((t, J, v))
+            task_fills.setdefault(id(t), (t, []))[1].append((J, v, _rows(split, t, 1)))
+            self.sw[s : s + m] = np.sqrt(t.row_weights()[_rows(split, t, 1)])
             if not t.secondary:
-                soft_rows += range(s, s + t.dim)
-            s += t.dim
+                soft_rows += range(s, s + m)
+            s += m
         for c in eq_soft:
             self.soft.append((c, self.Js[s : s + c.dim, :nq], self.vs[s : s + c.dim]))
             self.sw[s : s + c.dim] = np.sqrt(c.row_weights())
@@ -139,9 +161,13 @@ class Assembly:
             self.sw[s:] = np.sqrt(damping)
         # the fills in one order, without argument packing (a per-step loop): tasks (J, v),
         # equality constraints (C, b, b), row constraints (C, l, u)
-        self._task_fills = [
-            (t.fill, J, v) for t, J, v in self.hard + self.soft if isinstance(t, Task)
-        ]
+        self._task_fills: list[tuple[Fill, np.ndarray, np.ndarray]] = []
+        for t, parts in task_fills.values():
+            if id(t) in split:
+                whole = _SplitFill(t, parts, nq)
+                self._task_fills.append((whole, whole.J, whole.v))
+            else:
+                self._task_fills.append((t.fill, parts[0][0], parts[0][1]))
         self._equality_fills = [
             (c.rows, J, v) for c, J, v in self.hard + self.soft if isinstance(c, Constraint)
         ]
@@ -159,12 +185,26 @@ class Assembly:
                 k += c.dim
             i += c.dim
         self._row_fills = [(c.rows, C, lo, hi) for c, C, lo, hi in self.rows]
-        # Levenberg-Marquardt terms μ = lm_damping · eᵀ W e of the soft tasks that ask for one
-        self.lm_terms = [
-            (t, t.lm_damping * t.row_weights())
-            for t in t_soft
-            if not t.secondary and t.lm_damping > 0.0
-        ]
+        # the soft tasks' (a split task's soft rows') damping μ, as weights on e∘e (e: the task's
+        # error, a view): Levenberg-Marquardt's lm_damping · eᵀWe and the singularity-robust
+        # sr_damping · √(w_max eᵀWe) (see qpctrl.tasks.base), for one weight on every row the
+        # number sr_damping · w (μ_s = that · ‖e‖, one dot product)
+        self.damping_terms: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | float]] = []
+        for t in t_soft:
+            W = np.zeros(t.dim)
+            W[_rows(split, t, 1)] = t.row_weights()[_rows(split, t, 1)]
+            w_max = float(W.max(initial=0.0))
+            lm = t.lm_damping * W if t.lm_damping > 0.0 else None
+            sr: np.ndarray | float = 0.0
+            if t.sr_damping > 0.0 and w_max > 0.0:
+                sr = t.sr_damping * w_max if W.min() == w_max else t.sr_damping**2 * w_max * W
+            if not t.secondary and (lm is not None or np.any(sr)):
+                self.damping_terms.append((t._error, lm, sr))
+        # the common case, one soft task of one weight without LM: μ_s = c ‖e‖ in one dot product
+        one = self.damping_terms[0] if len(self.damping_terms) == 1 else None
+        self._sr_only = (
+            (one[0], one[2]) if one and one[1] is None and type(one[2]) is float else None
+        )
         self._H_diagonal = qp.H.reshape(-1)[:: n + 1][:nq]  # a view: H's diagonal (the joints')
         self._neg_sw = -self.sw
         # √w repeated along each row: a same-shape product (broadcasting a column costs 3× here)
@@ -175,11 +215,16 @@ class Assembly:
         self.lb, self.ub = qp.lb[:nq], qp.ub[:nq]
         qp.lb[nq:] = -np.inf
         qp.ub[nq:] = np.inf
-        self.base_lb = np.full(nq, -np.inf)
-        self.base_ub = np.full(nq, np.inf)
+        self.const_lb = np.full(nq, -np.inf)  # the constant boxes (velocity bounds)
+        self.const_ub = np.full(nq, np.inf)
         for c in self.boxes:
             if c.constant:
-                c.bounds(chain, 1.0, self.base_lb, self.base_ub)
+                c.bounds(chain, 1.0, self.const_lb, self.const_ub)
+        #: the trust region |q̇_i| dt ≤ δ_i (None: none), folded into the base box for each dt
+        self.max_step = max_step
+        self.base_lb = self.const_lb.copy()
+        self.base_ub = self.const_ub.copy()
+        self._base_dt = -1.0  # the dt the base box was made for
         self.dynamic_boxes = [c for c in self.boxes if not c.constant]
         self._base_box = (self.base_lb, self.base_ub)
         self._box = (self.lb, self.ub)
@@ -207,6 +252,11 @@ class Assembly:
             rows(chain, dt, C, b, b)
         for rows, C, lo, hi in self._row_fills:
             rows(chain, dt, C, lo, hi)
+        if dt != self._base_dt:  # the trust region ±δ/dt on the constant boxes, once per dt
+            self._base_dt = dt
+            if self.max_step is not None:
+                np.maximum(self.const_lb, -self.max_step / dt, out=self.base_lb)
+                np.minimum(self.const_ub, self.max_step / dt, out=self.base_ub)
         boxes = self.dynamic_boxes
         lb, ub = self.lb, self.ub
         if boxes:
@@ -231,9 +281,47 @@ class Assembly:
         JwT = self._Jw.T
         JwT.dot(self._Jw, out=qp.H)  # ndarray methods skip numpy's dispatch layer: faster here
         JwT.dot(self._vw, out=qp.f)
-        if self.lm_terms:  # + μ I, μ = Σ lm_damping · eᵀ W e (errors from this step's fill)
+        if self._sr_only is not None:  # + μ_s I
+            e, c = self._sr_only
+            self._H_diagonal += c * math.sqrt(e.dot(e))
+        elif self.damping_terms:  # + μ I (errors from this step's fill)
             mu = 0.0
-            for task, lm_weight in self.lm_terms:
-                e = task._error
-                mu += float((e * e).dot(lm_weight))
+            for e, lm_weight, sr_weight in self.damping_terms:
+                if lm_weight is not None:  # lm_damping · eᵀWe
+                    mu += float((e * e).dot(lm_weight))
+                if type(sr_weight) is float:  # sr_damping · w ‖e‖
+                    mu += sr_weight * math.sqrt(e.dot(e))
+                else:  # sr_damping · √(w_max eᵀWe)
+                    mu += math.sqrt(float((e * e).dot(sr_weight)))
             self._H_diagonal += mu
+
+
+def _split(task: Task) -> tuple[np.ndarray, np.ndarray]:
+    """The rows a hard task keeps as equalities and the rows it has yielded to the cost."""
+    rows = np.arange(task.dim)
+    soft = rows[task.yields] if task.yields is not None else rows[:0]
+    return np.setdiff1d(rows, soft), soft
+
+
+def _rows(
+    split: dict[int, tuple[np.ndarray, np.ndarray]], task: Task, part: int
+) -> slice | np.ndarray:
+    """A task's rows in its hard (``part`` 0) or soft (1) block: all of them unless it is split."""
+    return split[id(task)][part] if id(task) in split else slice(0, task.dim)
+
+
+class _SplitFill:
+    """The fill of a task split between the equalities and the cost: its rows into a buffer of its
+    own, then each part to its block (only while a conflict has it split)."""
+
+    def __init__(self, task: Task, parts: list[Part], nq: int) -> None:
+        self.task = task
+        self.parts = parts
+        self.J = np.zeros((task.dim, nq))
+        self.v = np.zeros(task.dim)
+
+    def __call__(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
+        self.task.fill(chain, dt, J, v)
+        for J_part, v_part, rows in self.parts:
+            J_part[:] = J[rows]
+            v_part[:] = v[rows]

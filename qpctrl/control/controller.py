@@ -1,12 +1,14 @@
 """The QP controller: one kinematics pass, one QP in q̇ of the whole closed chain, one integration.
 
-    min  Σ_soft w_k ‖J_k q̇ − v*_k‖² + λ ‖q̇‖²                 (tasks, secondary objective Z, damping)
+    min  Σ_soft w_k ‖J_k q̇ − v*_k‖² + (λ + μ) ‖q̇‖²           (tasks, secondary objective Z, damping)
     s.t. J_c q̇ = −(k_c / dt) e_c                              (loop closure, V_rel = 0 + correction)
          J_k q̇ = v*_k                                         (hard tasks)
          k (q_min − q)/dt ≤ q̇ ≤ k (q_max − q)/dt,  |q̇| ≤ q̇_max  (joint limits, velocity bounds)
+         |q̇_i| dt ≤ δ_i                                       (the trust region, always there)
          l ≤ C q̇ ≤ u                                          (link half-spaces)
 
-then q ← q + q̇ dt. Every task and constraint is hard or soft by one rule
+then q ← q + q̇ dt. μ is the soft tasks' damping, singularity-robust and Levenberg-Marquardt
+(:mod:`qpctrl.tasks.base`). Every task and constraint is hard or soft by one rule
 (:mod:`qpctrl.control.assembly`); solver ``"reference"`` is the pseudoinverse law of 000 eq. (33)-(34)
 instead of the QP. See :class:`Controller`.
 """
@@ -21,7 +23,7 @@ from typing import Literal, TextIO
 
 import numpy as np
 
-from qpctrl.checks import NONNEGATIVE, POSITIVE, Choice, Range
+from qpctrl.checks import NONNEGATIVE, POSITIVE, Choice, Range, shorten
 from qpctrl.constraints import Constraint, JointPositionLimits, LoopClosure, VelocityLimits
 from qpctrl.errors import InfeasibleError, SolverError
 from qpctrl.kinematics import ClosedChain, loop_chains
@@ -46,6 +48,13 @@ PERIOD = Range(0.0, low_open=True, unit="s")
 REFERENCE_OPENS = 1e-5
 #: the damping λ of λ‖q̇‖²
 DAMPING = NONNEGATIVE
+#: the trust region δ of every step, |q̇_i| dt ≤ δ_i
+MAX_STEP_RANGE = Range(
+    0.0, low_open=True, unit="rad, or m for a prismatic joint",
+    meaning="the most a joint moves in one step (the trust region)",
+)  # fmt: skip
+#: its default
+MAX_STEP = 0.25
 
 
 class Controller:
@@ -60,7 +69,18 @@ class Controller:
         damping: λ of the regularisation λ‖q̇‖² (keeps H positive definite).
         on_conflict: ``"raise"`` (default) raises :class:`~qpctrl.errors.InfeasibleError` naming the
             hard tasks and limits in conflict; ``"soften"`` turns the conflicting hard tasks soft (with
-            weight ``soften_weight``) for that step and reports them in ``result.softened``.
+            weight ``soften_weight``) for that step and reports them in ``result.softened``; a task
+            with rows it yields first (:attr:`~qpctrl.tasks.Task.yields`: a pose's rotation) has
+            only those softened if that is enough, and is reported as ``"object_pose (rotation)"``.
+        max_step: the trust region δ (rad, or m for a prismatic joint; one number or one per
+            joint): every step keeps |q̇_i| dt ≤ δ_i, with or without velocity bounds and for every
+            solver (the reference law is scaled onto it). The default :data:`MAX_STEP` = 0.25 rad
+            lies above each of the NAO's velocity bounds × 0.01 s (the fastest, WristYaw at
+            24.6 rad/s, moves 0.246 rad a step), so with them on at dt ≤ 0.01 s it changes nothing;
+            without them it keeps the first-order model of the step valid: a hard task whose
+            linearised solution would flip the arms (the 5-DOF NAO arms near their reach, the
+            object 9-33 cm off in one step) conflicts with it instead and is softened or refused.
+            It costs nothing per step (folded into the constant bounds once per dt).
     """
 
     def __init__(
@@ -73,6 +93,7 @@ class Controller:
         damping: float = 1e-6,
         on_conflict: OnConflict = "raise",
         soften_weight: float = 1e3,
+        max_step: float | np.ndarray = MAX_STEP,
     ) -> None:
         self.robot = robot
         self.chain = ClosedChain(robot)
@@ -102,6 +123,7 @@ class Controller:
             "soften" if ON_CONFLICT.check(on_conflict, "on_conflict") == "soften" else "raise"
         )
         self.soften_weight = POSITIVE.check(soften_weight, "soften_weight")
+        self.max_step = _max_step(max_step, robot)
         self.closure = next((c for c in self.constraints if isinstance(c, LoopClosure)), None)
         self.position_limits = next(
             (c for c in self.constraints if isinstance(c, JointPositionLimits)), None
@@ -155,6 +177,7 @@ class Controller:
             self.chain,
             self._chain_columns,
             self.assembly,
+            self.max_step,
         )
         self.qp = a.qp
         self.backend: Backend | None = make_backend(self.solver_name, a.qp)
@@ -252,6 +275,7 @@ class Controller:
         res.q = q_next
         res.qdot = qdot
         res.start = q
+        res.dt = dt
         res.status = sol.status
         if softened:
             extra = f" ({sol.status})" if sol.status != "solved" else ""
@@ -296,6 +320,9 @@ class Controller:
                 rows.append(J)
                 rhs.append(v)
 
+        # the velocity bounds, within the trust region (|q̇| dt ≤ δ holds for every solver)
+        vmax = np.minimum(self.robot.velocity_limit, self.max_step / dt)
+
         def law() -> ReferenceStep:
             return guarded_law(
                 np.vstack(rows) if rows else np.zeros((0, n)),
@@ -303,7 +330,7 @@ class Controller:
                 np.vstack(con_rows) if con_rows else np.zeros((0, n)),
                 np.concatenate(con_rhs) if con_rhs else np.zeros(0),
                 Z,
-                self.robot.velocity_limit,
+                vmax,
             )
 
         step = law()
@@ -371,12 +398,26 @@ class Controller:
             )
         saved = [(t, t.priority, t.weight) for t in hard_tasks]
         try:
+            if any(t.yields is not None for t in hard_tasks):
+                # first only the rows the tasks yield (a pose's rotation), the others kept hard
+                for t in hard_tasks:
+                    t.yielded = t.yields is not None
+                    t.configure(priority=None if t.yielded else "soft", weight=self.soften_weight)
+                self._layout()
+                res = self._resolve_soft(dt, final=False)
+                if res.found:
+                    names = [f"{t.name} ({t.yields_label})" if t.yielded else t.name
+                             for t in hard_tasks]  # fmt: skip
+                    return res, tuple(names)
+                for t in hard_tasks:
+                    t.yielded = False
             for t in hard_tasks:
                 t.configure(priority="soft", weight=self.soften_weight)
             self._layout()
             res = self._resolve_soft(dt)
         finally:
             for t, priority, weight in saved:
+                t.yielded = False
                 t.configure(priority=priority, weight=weight)
         return res, tuple(t.name for t in hard_tasks)
 
@@ -411,14 +452,15 @@ class Controller:
         status = f"closest closure within the bounds: {left}residual {residual:.3g} ({units})"
         return Solution(x, True, status, sol.iterations, sol.solve_time), names
 
-    def _resolve_soft(self, dt: float) -> Solution:
-        """Refill and solve with the current layout (after softening)."""
+    def _resolve_soft(self, dt: float, final: bool = True) -> Solution:
+        """Refill and solve with the current layout (after softening); a failure raises when
+        ``final``, else it is returned."""
         assembly = self.assembly
         assert assembly is not None and self.backend is not None
         assembly.fill(self.chain, dt, self._inside)
         assembly.cost()
         sol = self.backend.solve(assembly.qp)
-        if not sol.found:
+        if not sol.found and final:
             raise SolverError(
                 f"solver {self.solver_name} failed after softening: {sol.status}",
                 self.solver_name,
@@ -438,6 +480,22 @@ class Controller:
         else:
             file.write(text + "\n")
         return text
+
+
+def _max_step(value: float | np.ndarray, robot: Robot) -> np.ndarray:
+    """The trust region δ (one number, or one per joint) as one per joint, checked."""
+    if np.ndim(value) == 0:
+        return np.full(robot.nq, MAX_STEP_RANGE.check(value, "max_step"))
+    try:
+        step = np.asarray(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        step = np.zeros(0)
+    if step.shape != (robot.nq,) or not all(map(MAX_STEP_RANGE.contains, step)):
+        raise ValueError(
+            f"max_step: expected {MAX_STEP_RANGE.describe()}, or {robot.nq} of them (one per "
+            f"joint of {robot.name}), got {shorten(value)}"
+        )
+    return step.copy()
 
 
 def _overrides(c: Constraint, hook: str) -> bool:
@@ -463,8 +521,10 @@ def format_status(controller: Controller) -> str:
     c, res, robot = controller, controller.last, controller.robot
     out = io.StringIO()
     w = out.write
+    lo, hi = float(c.max_step.min()), float(c.max_step.max())
+    trust = f"{hi:g}" if lo == hi else f"{lo:g}-{hi:g}"
     w(f"qpctrl controller on {robot.name!r} ({robot.nq} joints), solver {c.solver_name}, "
-      f"dt {c.dt:g} s, damping {c.damping:g}\n")  # fmt: skip
+      f"dt {c.dt:g} s, damping {c.damping:g}, trust region {trust} rad a step\n")  # fmt: skip
     if res is None:
         w("no step yet\n")
     else:
@@ -508,6 +568,7 @@ def _active_bounds(c: Controller, res: StepResult) -> list[str]:
     n = c.robot.nq
     lb, ub = res._view("lower")[:n], res._view("upper")[:n]
     vmax = c.robot.velocity_limit
+    trust = c.max_step / res.dt  # the trust region's bound at this step
     out = []
     for i, name in enumerate(c.robot.joint_names):
         for side, bound in (("lower", lb[i]), ("upper", ub[i])):
@@ -517,7 +578,12 @@ def _active_bounds(c: Controller, res: StepResult) -> list[str]:
                 else res.qdot[i] >= bound - ACTIVE_TOL
             )
             if at:
-                why = "velocity bound" if abs(abs(bound) - vmax[i]) <= 1e-12 else "position limit"
+                if abs(abs(bound) - vmax[i]) <= 1e-12:
+                    why = "velocity bound"
+                elif abs(abs(bound) - trust[i]) <= 1e-9 * trust[i]:
+                    why = "trust region"
+                else:
+                    why = "position limit"
                 out.append(f"{name} {side} ({why}, {bound:+.4g} rad/s)")
     for name in res.active:
         if not name.endswith((" lower", " upper")):

@@ -60,6 +60,7 @@ class StepResult:
     __slots__ = (
         "_arena",
         "_record",
+        "dt",
         "iterations",
         "q",
         "qdot",
@@ -75,6 +76,8 @@ class StepResult:
     qdot: np.ndarray
     #: the configuration the step started from (the array given to ``step``, not a copy)
     start: np.ndarray
+    #: the step's period (s)
+    dt: float
     status: str
     solver: str
     iterations: int

@@ -39,6 +39,15 @@ class ObjectFrame:
         if placement is None:
             placement = robot.object_placement()
         self.initial = placement.copy()
+        contacts = robot.contacts or robot.loop_frames
+        #: half the distance between the two contacts (the hands) at the grasp (m): a turn θ of the
+        #: object moves each hand by about ``half_width`` · θ
+        self.half_width = 0.5 * float(
+            np.linalg.norm(
+                data.oMf[robot.frame_id(contacts[0])].translation
+                - data.oMf[robot.frame_id(contacts[1])].translation
+            )
+        )
         offset_a = data.oMf[self.frame_a].actInv(placement)
         offset_b = data.oMf[self.frame_b].actInv(placement)
         self._ta, self._tb = offset_a.translation.copy(), offset_b.translation.copy()

@@ -1,0 +1,278 @@
+"""qpctrl's browser UI: drag task targets and watch the closed chain follow (viser).
+
+    python app.py [--host 127.0.0.1] [--port 8080] [--scenario point_to_point] [--rate 100]
+
+:class:`App` puts a :class:`~qpctrl.ui.session.Session` behind a viser server: the
+:class:`~qpctrl.ui.scene.Scene` (the robot from its URDF, the object, the gizmos, the ghost) and the
+:class:`~qpctrl.ui.panel.Panel`. The control loop runs in its own thread at ``rate`` Hz; the scene
+is drawn at :data:`DRAW_HZ` (and at once after a target moved), the panel refreshed at
+:data:`PANEL_HZ`. UI actions build what they change outside the loop's lock and swap it in, so the
+loop is never held longer than one step. Every browser tab sees the same state.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import viser
+
+from qpctrl.checks import Range, shorten
+from qpctrl.scenarios import spec as scenario_spec
+
+from .panel import Panel
+from .scene import Scene, window
+from .session import Session
+
+RATE = Range(1.0, 1000.0, unit="Hz", meaning="the control loop's rate")
+PORT = Range(0, 65535, integer=True, meaning="a TCP port, 0 for any free one")
+DRAW_HZ = 30.0  #: scene updates per second
+PANEL_HZ = 8.0  #: readout, table and plot updates per second
+
+
+class App:
+    """The server, the scene, the panel and the control loop (see the module docstring)."""
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        scenario: str | Path = "point_to_point",
+        rate: float = 100.0,
+    ) -> None:
+        self.rate = RATE.check(rate, "--rate")
+        port = int(PORT.check(port, "--port"))
+        self.session = Session(scenario, self.rate)  # the scenario refused here, before the server
+        _check_address(host, port)
+        try:
+            self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        except (OSError, OverflowError, UnicodeError) as exc:
+            reason = getattr(exc, "strerror", None) or exc
+            raise ValueError(
+                f"--host/--port: cannot serve on {shorten(host)}:{port}: {reason}"
+            ) from None
+        self.host, self.port = host, self.server.get_port()  # viser moves on from a busy port
+        self.server.scene.set_up_direction("+z")
+        self._scene_lock = threading.RLock()
+        self.scene = Scene(self.server, self._drag_target, self._drag_plane)
+        self.scene.show(self.session)
+        self._scene_generation = self.session.generation
+        self.panel = Panel(self.server, self)
+        self.server.on_client_connect(self._on_connect)
+        self._stop = threading.Event()
+        self._urgent = threading.Event()  # a target moved: draw after the next step
+        self.goal_time = 0.0  #: time.perf_counter() of the last target a user gave
+        self.latency: list[float] = []  #: s from a target update to the first joint transform sent
+        self.draws = 0
+        self._thread = threading.Thread(target=self._loop, name="qpctrl-control", daemon=True)
+        self._thread.start()
+
+    # -- actions (from the panel, the gizmos, the keys, or Python) --------------------------------------
+    def toggle_play(self) -> None:
+        self.session.playing = not self.session.playing
+        self.panel.sync()
+
+    def step_once(self) -> None:
+        """One control step (and a draw), as the Step button does."""
+        self.session.step()
+        self._draw()
+
+    def reset(self) -> None:
+        self.session.reset()
+        self._rescene()
+
+    def load(self, scenario: str | Path) -> None:
+        self.session.load(scenario)
+        self._rescene()
+
+    def set_mode(self, mode: str) -> None:
+        self.session.set_mode(mode)
+        self._rescene()
+
+    def configure(self, **changes: Any) -> None:
+        self.session.configure(**changes)
+
+    def set_goal(self, position: Any, rotation: Any | None = None, source: str = "target") -> None:
+        self.session.set_goal(position, rotation, source)
+        self._target_moved()
+
+    def set_target(self, position: Any) -> None:
+        """Move the target from Python, as a user's drag or typed target would."""
+        self.set_goal(position, None, "target")
+
+    def set_plane(self, normal: Any, point: Any, source: str = "plane") -> None:
+        self.session.set_plane(normal, point, source)
+        self._target_moved()
+
+    def download(self, kind: str, client: viser.ClientHandle | None) -> None:
+        name, content = self.session.export(kind)
+        target = client if client is not None else self.server
+        target.send_file_download(name, content, save_immediately=True)
+
+    def _drag_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
+        try:
+            self.set_goal(position, rotation if self.session.world.pose else None, "gizmo")
+        except ValueError as exc:  # a non-finite gizmo: refused, the target stays
+            self.session.messages.post("event.refused", "error", f"refused (gizmo): {exc}")
+
+    def _drag_plane(self, normal: np.ndarray, point: np.ndarray) -> None:
+        try:
+            self.set_plane(normal, point, "plane gizmo")
+        except ValueError as exc:
+            self.session.messages.post("event.refused", "error", f"refused (plane gizmo): {exc}")
+
+    def _target_moved(self) -> None:
+        self.goal_time = time.perf_counter()
+        self._urgent.set()
+
+    def _rescene(self) -> None:
+        """After a new world: the scene's nodes for it (a new robot's geometry only if the robot
+        changed), built here, not in the loop; the panel shows the world in force."""
+        with self._scene_lock:
+            self.scene.show(self.session)
+            self._scene_generation = self.session.generation
+        self.panel.sync()
+        self._draw()
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        self.scene.frame_client(client)
+        threading.Thread(target=self._reframe, args=(client,), daemon=True).start()
+
+    def _reframe(self, client: viser.ClientHandle, timeout: float = 5.0) -> None:
+        """Frame a new client again for its window's shape once it reports it (its first camera
+        message, within ``timeout`` s), unless its camera was moved meanwhile."""
+        framing = self.scene.framing
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not self._stop.is_set():
+            if window(client) is not None:
+                with self._scene_lock:
+                    if (
+                        framing is not None
+                        and self.scene.framing is framing
+                        and np.allclose(client.camera.position, framing.position, atol=1e-4)
+                    ):
+                        self.scene.frame_client(client)
+                return
+            time.sleep(0.05)
+
+    # -- the loop -----------------------------------------------------------------------------------------
+    def _draw(self) -> None:
+        with self._scene_lock, self.session.lock:
+            if self._scene_generation != self.session.generation:
+                return  # the scene for the new world is being built
+            before = self.scene.last_update
+            self.scene.draw(self.session, time.perf_counter())
+            self.draws += 1
+            if (
+                self.goal_time
+                and self.scene.last_update != before
+                and self.scene.last_update > self.goal_time
+            ):
+                self.latency.append(self.scene.last_update - self.goal_time)
+                del self.latency[:-100]
+                self.goal_time = 0.0
+
+    def _loop(self) -> None:
+        period = 1.0 / self.rate
+        next_tick = time.perf_counter()
+        last_draw = last_panel = 0.0
+        while not self._stop.is_set():
+            next_tick += period
+            if self.session.playing:
+                self.session.step()
+            now = time.perf_counter()
+            try:
+                if self._urgent.is_set() or now - last_draw >= 1.0 / DRAW_HZ:
+                    self._urgent.clear()
+                    last_draw = now
+                    self._draw()
+                if now - last_panel >= 1.0 / PANEL_HZ:
+                    last_panel = now
+                    with self.session.lock:
+                        t, q = self.session.t, self.session.q.copy()
+                    self.panel.refresh(t, q)
+            except Exception as exc:  # a client that disconnects mid-update, say
+                self.session.messages.post("event.display", "warning", f"display: {exc}")
+            delay = next_tick - time.perf_counter()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_tick = time.perf_counter()
+
+    def close(self) -> None:
+        """Stop the loop and the server."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.server.stop()
+        self.scene.close()
+
+    @property
+    def url(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host  # an IPv6 address
+        return f"http://{host}:{self.port}"
+
+
+def _check_address(host: str, port: int) -> None:
+    """``host`` resolves and this machine can serve on it (viser would retry for ever); ``port``
+    may be busy (viser moves on to the next free one)."""
+    where = f"--host: cannot serve on {shorten(host)}"
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError, ValueError) as exc:
+        raise ValueError(f"{where}: {getattr(exc, 'strerror', None) or exc}") from None
+    family, kind, proto, _, address = infos[0]
+    try:
+        with socket.socket(family, kind, proto) as probe:
+            probe.bind((address[0], 0, *address[2:]))
+    except OSError as exc:
+        raise ValueError(f"{where}: {exc.strerror or exc}") from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="qpctrl's browser UI (viser)")
+    parser.add_argument(
+        "--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)"
+    )
+    parser.add_argument("--port", type=int, default=8080)
+    parser.add_argument(
+        "--scenario", default="point_to_point", help="a shipped scenario or any .toml file"
+    )
+    parser.add_argument("--rate", type=float, default=100.0, help="control loop rate (Hz)")
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse has said what is wrong (exit 2)
+        return int(exc.code or 0)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        if stop.is_set():  # a second Ctrl-C: at once
+            raise KeyboardInterrupt
+        stop.set()
+
+    # Ctrl-C and SIGTERM set ``stop`` (also where a shell started the app with SIGINT ignored)
+    previous = signal.signal(signal.SIGINT, on_signal), signal.signal(signal.SIGTERM, on_signal)
+    try:
+        try:
+            app = App(args.host, args.port, args.scenario, args.rate)
+        except (scenario_spec.ScenarioError, ValueError) as exc:
+            print(f"app: {exc}", file=sys.stderr)
+            return 2
+        print(f"qpctrl UI at {app.url}  (Ctrl-C to stop)", flush=True)
+        while not stop.wait(0.5):
+            pass
+        app.close()
+    except KeyboardInterrupt:
+        print("stopped at once", flush=True)
+        return 130
+    finally:
+        signal.signal(signal.SIGINT, previous[0])
+        signal.signal(signal.SIGTERM, previous[1])
+    print("stopped", flush=True)
+    return 0

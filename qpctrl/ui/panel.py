@@ -1,0 +1,487 @@
+"""The UI's control panel (viser GUI): help and shortcuts, run controls with the recording, the
+task (mode, typed target or plane, weight, gain, damping), the controller's settings, the readouts
+with their units, the messages, the joint table and the plot.
+
+Every control has a tooltip. An input is validated before anything changes: a refused value leaves
+the app as it was and the control shows the value in force again; sliders' number fields are
+clamped to the sliders' ranges. The panel is refreshed from the session (what the controller
+runs), and a text is sent only when it changed.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pinocchio as pin
+import viser
+from viser import uplot
+
+from qpctrl.scenarios import spec as scenario_spec
+
+from .session import GAIN_SLIDER, LM_SLIDER, MAX_SPEED, WEIGHT_SLIDER, Readouts, Session, solvers
+
+if TYPE_CHECKING:
+    from .app import App
+
+HISTORY = 200  #: plot samples (at the panel's refresh rate)
+ECHO_S = 1.5  #: a vector field's component equal to a value the panel sent this recently is an echo
+ALL_JOINTS = "all joints, normalised"
+HELP = f"""\
+**Drag the gizmo** on the orange object (arrows move the target, rings turn it in 6-D mode; in
+point-on-plane mode the blue plane's gizmo moves and tilts the plane), or type the target under
+*Task*. The arms follow at up to {MAX_SPEED:g} m/s within the loop closure, the joint limits and
+the velocity bounds. Joints within 5° of a limit turn orange in 3-D and in *Joints*.
+**Keys** (3-D view focused): **space** play/pause · **S** step · **R** reset · **H** help.
+"""
+PALETTE = ("#1c7ed6", "#e8590c", "#2f9e44", "#ae3ec9", "#f08c00", "#0c8599", "#c2255c",
+           "#5c940d", "#364fc7", "#862e9c", "#d9480f", "#087f5b", "#a61e4d", "#495057")  # fmt: skip
+
+
+def _fmt(value: float | None, spec: str, unit: str) -> str:
+    return "–" if value is None or not math.isfinite(value) else f"{value:{spec}} {unit}"
+
+
+def _three(v: Any, digits: int) -> tuple[float, float, float]:
+    return (round(float(v[0]), digits), round(float(v[1]), digits), round(float(v[2]), digits))
+
+
+class Panel:
+    """See the module docstring; ``app`` takes the actions."""
+
+    def __init__(self, server: viser.ViserServer, app: App) -> None:
+        self.server = server
+        self.app = app
+        self._local = threading.local()  # echo suppression: per thread (see _updating)
+        self._texts: dict[int, str] = {}
+        self._lock = threading.Lock()
+        self._sent: dict[int, deque[tuple[float, tuple[float, float, float]]]] = {}
+        gui = server.gui
+        gui.configure_theme(control_width="large")
+        self.help = gui.add_markdown(HELP)
+        with gui.add_folder("Readouts"):
+            self.messages = gui.add_markdown("")
+            self.readouts = gui.add_markdown("")
+        with gui.add_folder("Run"):
+            # (button groups: viser draws the tooltip of a group, not of a lone button)
+            self.run = gui.add_button_group("Loop", ("Pause", "Step", "Reset"),
+                                            hint="Pause or play the control loop (space); one control step while paused (S); back to the start configuration and target (R)")  # fmt: skip
+            self.record = gui.add_checkbox("Record", False,
+                                           hint="Record every step (the columns of `qpctrl run`'s trajectory files)")  # fmt: skip
+            self.download = gui.add_button_group("Download", ("CSV", "npz"),
+                                                 hint="The recording as trajectory.csv or trajectory.npz")  # fmt: skip
+            self.scenario = gui.add_dropdown("Scenario", scenario_spec.shipped(),
+                                             initial_value=self._shipped_or_first(app.session),
+                                             hint="A shipped scenario (app.py --scenario FILE opens any)")  # fmt: skip
+            self.load = gui.add_button_group("Open", ("Load scenario",),
+                                             hint="Load the chosen scenario and play its waypoints and plane motion under play/pause")  # fmt: skip
+        with gui.add_folder("Task"):
+            world = app.session.world
+            self.mode = gui.add_dropdown("Task mode", list(world.modes), initial_value=world.mode,
+                                         hint="The task: the modes this robot supports")  # fmt: skip
+            target = app.session.target()
+            self.target = gui.add_vector3("Target (m)", tuple(target.translation), step=0.001,
+                                          hint="The object point's target, world axes; Enter to apply")  # fmt: skip
+            self.rpy = gui.add_vector3("Target roll, pitch, yaw (°)", self._rpy(target.rotation), step=0.1,
+                                       hint="6-D mode: the object's target orientation (fixed axes x, y, z)")  # fmt: skip
+            self.normal = gui.add_vector3("Plane normal", (0.0, 0.0, 1.0), step=0.01,
+                                          hint="Point on plane: the plane's normal (any length)")  # fmt: skip
+            self.plane_point = gui.add_vector3("Plane point (m)", tuple(target.translation), step=0.001,
+                                               hint="Point on plane: a point the plane goes through")  # fmt: skip
+            s = world.settings
+            self.weight = gui.add_slider("Task weight", WEIGHT_SLIDER.low, WEIGHT_SLIDER.high, 0.01, s.weight,
+                                         hint="The task's weight in the QP's cost (soft tasks)")  # fmt: skip
+            self.gain = gui.add_slider("Task gain", GAIN_SLIDER.low, GAIN_SLIDER.high, 0.01, s.gain,
+                                       hint="The fraction of the task error corrected per step")  # fmt: skip
+            self.lm = gui.add_slider("Task LM damping", LM_SLIDER.low, LM_SLIDER.high, 0.01, s.lm_damping,
+                                     hint="Levenberg-Marquardt damping μ = λ·‖e‖²: a steady arm on a target out of reach")  # fmt: skip
+        with gui.add_folder("Controller"):
+            options = solvers()
+            self.solver = gui.add_dropdown("Solver", options, initial_value=s.solver if s.solver in options else options[0],
+                                           hint="The QP backend of the controller")  # fmt: skip
+            self.limits = gui.add_checkbox(
+                "Joint limits", s.joint_limits, hint="Joint position limits as hard bounds"
+            )
+            self.velocity = gui.add_checkbox(
+                "Velocity bounds", s.velocity_limits, hint="Joint velocity bounds as hard bounds"
+            )
+            self.null = gui.add_checkbox("Null-space joint-limit objective", s.null_space,
+                                         hint="The joint-limit criterion Z of 000 §5.2 as a secondary cost")  # fmt: skip
+            self.ghost = gui.add_checkbox("Ghost (pseudoinverse law)", False,
+                                          hint="The same task run by 000 eq. 33 from the same start, drawn translucent")  # fmt: skip
+        with gui.add_folder("Joints", expand_by_default=False):
+            self.joints = gui.add_markdown("")
+        self._plot_folder = gui.add_folder("Plot")
+        with self._plot_folder:
+            self.plot_choice = gui.add_dropdown("Plot", [ALL_JOINTS, *world.robot.joint_names], initial_value=ALL_JOINTS,
+                                                hint="All joints' positions between their limits (0 and 1), or one joint in rad")  # fmt: skip
+        self.plot: Any = None
+        self._history_t = np.zeros(0)
+        self._history_q = np.zeros((0, world.robot.nq))
+        self._plot_key: tuple[Any, ...] | None = None
+        self.refreshes = 0  #: refresh() calls so far
+        self._shown_target = np.array(target.translation)
+        self._wire()
+        self.sync()
+
+    @staticmethod
+    def _shipped_or_first(session: Session) -> str:
+        shipped = scenario_spec.shipped()
+        name = session.world.base.name
+        return name if name in shipped else shipped[0]
+
+    @staticmethod
+    def _rpy(R: np.ndarray) -> tuple[float, float, float]:
+        r = np.degrees(pin.rpy.matrixToRpy(np.asarray(R)))
+        return (float(r[0]), float(r[1]), float(r[2]))
+
+    # -- actions ----------------------------------------------------------------------------------------
+    def _run_button(self, option: str) -> None:
+        app = self.app
+        if option in ("Play", "Pause"):
+            app.toggle_play()
+        elif option == "Step":
+            self._guard("Step", app.step_once)
+        elif option == "Reset":
+            self._guard("Reset", app.reset)
+
+    def _wire(self) -> None:
+        app = self.app
+        self.run.on_click(lambda e: self._run_button(str(e.target.value)))
+        self.record.on_update(
+            lambda _: self._guard(
+                "Record", lambda: app.session.set_recording(bool(self.record.value))
+            )
+        )
+        self.download.on_click(
+            lambda e: self._guard(
+                f"Download {e.target.value}",
+                lambda: app.download(str(e.target.value).lower(), e.client),
+            )
+        )
+        self.load.on_click(
+            lambda _: self._guard("Load scenario", lambda: app.load(str(self.scenario.value)))
+        )
+        self.mode.on_update(
+            lambda _: self._guard("Task mode", lambda: app.set_mode(str(self.mode.value)))
+        )
+        self.target.on_update(lambda _: self._guard("Target (m)", self._typed_target))
+        self.rpy.on_update(lambda _: self._guard("Target roll, pitch, yaw (°)", self._typed_target))
+        self.normal.on_update(lambda _: self._guard("Plane normal", self._typed_plane))
+        self.plane_point.on_update(lambda _: self._guard("Plane point (m)", self._typed_plane))
+        self._bind_slider(self.weight, "weight", WEIGHT_SLIDER)
+        self._bind_slider(self.gain, "gain", GAIN_SLIDER)
+        self._bind_slider(self.lm, "lm_damping", LM_SLIDER)
+        self.solver.on_update(
+            lambda _: self._guard("Solver", lambda: app.configure(solver=str(self.solver.value)))
+        )
+        self._bind_flag(self.limits, "joint_limits")
+        self._bind_flag(self.velocity, "velocity_limits")
+        self._bind_flag(self.null, "null_space")
+        self.ghost.on_update(
+            lambda _: self._guard("Ghost", lambda: app.session.set_ghost(bool(self.ghost.value)))
+        )
+        self.plot_choice.on_update(lambda _: self._guard("Plot", self._rebuild_plot))
+        self._bind_key("Play / pause", "space", app.toggle_play)
+        self._bind_key("Step", "S", app.step_once)
+        self._bind_key("Reset", "R", app.reset)
+        self._bind_key("Help", "H", self.toggle_help)
+
+    def _bind_slider(self, handle: Any, key: str, rng: Any) -> None:
+        handle.on_update(lambda _: self._slider(handle, key, rng))
+
+    def _bind_flag(self, handle: Any, key: str) -> None:
+        handle.on_update(
+            lambda _: self._guard(
+                handle.label, lambda: self.app.configure(**{key: bool(handle.value)})
+            )
+        )
+
+    def _bind_key(self, label: str, key: Any, fn: Callable[[], Any]) -> None:
+        command = self.server.gui.add_command(label, hotkey=key, description=f"key {key}")
+        command.on_trigger(lambda _: self._guard(label, fn))
+
+    @property
+    def _updating(self) -> bool:
+        """This thread is writing the panel's values: their callbacks (which viser calls at once,
+        in the assigning thread) are echoes, not a user's input; other threads' inputs go on."""
+        return bool(getattr(self._local, "updating", False))
+
+    def toggle_help(self) -> None:
+        self.help.visible = not self.help.visible
+
+    def _guard(self, label: str, fn: Callable[[], Any]) -> None:
+        """Run an action from a control; a refused input leaves everything as it was, says why,
+        and the panel shows the values in force again."""
+        if self._updating:
+            return
+        try:
+            fn()
+        except Exception as exc:  # the user's input, refused: the loop goes on
+            self.app.session.messages.post("event.refused", "error", f"refused ({label}): {exc}")
+        self.sync()
+
+    def _slider(self, handle: Any, key: str, rng: Any) -> None:
+        if self._updating:
+            return
+        value = handle.value
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            v = math.nan
+        if not math.isfinite(v):
+            self.app.session.messages.post(
+                "event.refused", "error", f"refused ({handle.label}): {value!r} is not a number"
+            )
+            self.sync()
+            return
+        clamped = min(max(v, rng.low), rng.high)
+        if clamped != v:
+            self.app.session.messages.post(
+                "event.clamped", "info", f"{handle.label}: {v:g} is outside the slider's range "
+                f"[{rng.low:g}, {rng.high:g}]: {clamped:g} applied")  # fmt: skip
+        self._guard(handle.label, lambda: self.app.configure(**{key: clamped}))
+
+    def _typed(self, handle: Any, in_force: np.ndarray) -> np.ndarray:
+        """A vector field's value as the user typed it: a component equal to the one the panel
+        itself sent last, or in the last ECHO_S seconds, is not the user's (a field sends all
+        three components; the others may be stale, e.g. while a scenario moves the target, or
+        an echo of a value the panel sent as the user typed): it is the value in force."""
+        typed = np.array(handle.value, dtype=float)
+        now = time.monotonic()
+        history = self._sent.get(id(handle), ())
+        sent = [v for t, v in history if now - t < ECHO_S] + [v for _, v in history][-1:]
+        for i in range(3):
+            if any(abs(typed[i] - v[i]) <= 1e-9 * max(1.0, abs(v[i])) for v in sent):
+                typed[i] = in_force[i]
+        return typed
+
+    def _send(self, handle: Any, value: tuple[float, float, float]) -> None:
+        """Show a value in a vector field, remembered for :meth:`_typed`."""
+        now = time.monotonic()
+        history = self._sent.setdefault(id(handle), deque(maxlen=64))
+        while len(history) > 1 and now - history[0][0] > ECHO_S:
+            history.popleft()
+        history.append((now, value))
+        handle.value = value
+
+    def _typed_target(self) -> None:
+        session = self.app.session
+        target = session.target()
+        p = self._typed(self.target, np.asarray(target.translation))
+        world = session.world
+        R = None
+        if world.pose:
+            rpy = self._typed(self.rpy, np.asarray(self._rpy(target.rotation)))
+            r = np.radians(rpy)
+            if not np.all(np.isfinite(r)):
+                raise ValueError(f"expected 3 finite angles (°), got {self.rpy.value!r}")
+            R = pin.rpy.rpyToMatrix(*r)
+        self.app.set_goal(p, R, source="typed target")
+
+    def _typed_plane(self) -> None:
+        target = self.app.session.target()
+        normal = self._typed(self.normal, np.asarray(target.rotation[:, 2]))
+        point = self._typed(self.plane_point, np.asarray(target.translation))
+        self.app.set_plane(normal, point, source="typed plane")
+
+    # -- showing the session ------------------------------------------------------------------------------
+    def sync(self) -> None:
+        """Every control shows what is in force (after any action, refused or not)."""
+        session = self.app.session
+        with self._lock:
+            self._local.updating = True
+            try:
+                world = session.world
+                s = world.settings
+                if list(self.mode.options) != list(world.modes):
+                    self.mode.options = list(world.modes)
+                self.mode.value = world.mode
+                self.solver.value = (
+                    s.solver if s.solver in self.solver.options else self.solver.value
+                )
+                self.limits.value, self.velocity.value, self.null.value = (
+                    s.joint_limits,
+                    s.velocity_limits,
+                    s.null_space,
+                )
+                self.weight.value, self.gain.value, self.lm.value = s.weight, s.gain, s.lm_damping
+                self.ghost.value = session.ghost_on
+                self.record.value = session.recording
+                run = ("Pause" if session.playing else "Play", "Step", "Reset")
+                if tuple(self.run.options) != run:
+                    self.run.options = run
+                self.rpy.visible = world.pose
+                self.target.visible = not world.plane
+                self.normal.visible = self.plane_point.visible = world.plane
+                names = [ALL_JOINTS, *world.robot.joint_names]
+                if list(self.plot_choice.options) != names:
+                    self.plot_choice.options = names
+                    self.plot_choice.value = ALL_JOINTS
+                self._show_target(force=True)
+            finally:
+                self._local.updating = False
+
+    def _show_target(self, force: bool = False) -> None:
+        target = self.app.session.target()
+        p = np.array(target.translation)
+        if not force and np.abs(p - self._shown_target).max() < 1e-4:
+            return
+        self._shown_target = p
+        self._send(self.target, _three(p, 4))
+        self._send(self.plane_point, _three(p, 4))
+        if self.app.session.world.pose:
+            self._send(self.rpy, _three(self._rpy(target.rotation), 2))
+        if self.app.session.world.plane:
+            self._send(self.normal, _three(target.rotation[:, 2], 4))
+
+    def refresh(self, t: float, q: np.ndarray) -> None:
+        """The readouts, the messages, the joint table and the plot (from the loop, ~10 Hz)."""
+        session = self.app.session
+        self.refreshes += 1
+        r = session.readouts()
+        self._set(self.readouts, self._readouts_text(r))
+        self._set(self.messages, self._messages_text(r))
+        self._set(self.joints, self._joints_text())
+        if not (session.playing and session.following == "scenario"):
+            # (the scenario's moving target is in the readouts: a field rewritten 8 times a second
+            # echoes back what it was sent and cannot be typed into)
+            with self._lock:
+                self._local.updating = True
+                try:
+                    self._show_target()
+                finally:
+                    self._local.updating = False
+        self._sample(t, q)
+
+    def _set(self, handle: Any, text: str) -> None:
+        if self._texts.get(id(handle)) != text:
+            self._texts[id(handle)] = text
+            handle.content = text
+
+    @staticmethod
+    def _readouts_text(r: Readouts) -> str:
+        err = _fmt(r.target_error_mm, ".3g", "mm")
+        if r.target_error_deg is not None:
+            err += f" · {r.target_error_deg:.3g}°"
+        arms = " · ".join(
+            f"{v:.3g} ({k.removeprefix('limb_')})"
+            for k, v in r.sigma.items()
+            if k.startswith("limb_")
+        )
+        following = {"scenario": "on the scenario's waypoints", "target": "on your target",
+                     "start": "at the start"}[r.following]  # fmt: skip
+        rows = [
+            ("status", r.status.replace("|", "/")),
+            ("object to target", err),
+            ("target", "(" + ", ".join(f"{v:.4f}" for v in r.target_m) + ") m"),
+            (
+                "closure error",
+                f"{_fmt(r.closure_um, '.3g', 'µm')} · {_fmt(r.closure_rad, '.2g', 'rad')}",
+            ),
+            ("step time (avg 0.5 s)", _fmt(r.step_us, ".1f", "µs")),
+            ("solver's own solve", _fmt(r.solve_us, ".1f", "µs")),
+            ("control rate", _fmt(r.rate_hz, ".1f", "Hz")),
+            ("smallest limit margin", f"{_fmt(r.margin_deg, '.2f', '°')} ({r.margin_joint})"),
+            ("σ_min of each arm", arms or "–"),
+            ("σ_min of the task", _fmt(r.sigma.get("task"), ".3g", "")),
+            ("time", f"{r.time_s:.2f} s, {'playing' if r.playing else 'paused'}, {following}"),
+        ]
+        if r.recording:
+            rows.append(("recording", f"{r.recording} steps"))
+        if r.ghost:
+            rows.append(("ghost", r.ghost))
+        return "| | |\n|:--|:--|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
+
+    @staticmethod
+    def _messages_text(r: Readouts) -> str:
+        if not r.messages:
+            return "*no messages*"
+        return "\n\n".join(f"**{m}**" if i == 0 else m for i, m in enumerate(r.messages))
+
+    def _joints_text(self) -> str:
+        rows = [
+            "| joint | q (°) | q̇ (°/s) | lower (°) | upper (°) | margin (°) |",
+            "|:--|--:|--:|--:|--:|--:|",
+        ]
+        for j in self.app.session.joint_rows():
+            cells = [j.name] + [
+                f"{math.degrees(v):.2f}" for v in (j.q, j.qdot, j.lower, j.upper, j.margin)
+            ]
+            if j.near:
+                cells = [f'<span style="color:#d9480f"><b>{c}</b></span>' for c in cells]
+            rows.append("| " + " | ".join(cells) + " |")
+        return "\n".join(rows)
+
+    # -- the plot ------------------------------------------------------------------------------------------
+    def _sample(self, t: float, q: np.ndarray) -> None:
+        if len(self._history_q) and self._history_q.shape[1] != len(q):
+            self._history_t, self._history_q = np.zeros(0), np.zeros((0, len(q)))
+        if len(self._history_t) and t < self._history_t[-1]:  # a reset or a load: start again
+            self._history_t, self._history_q = np.zeros(0), np.zeros((0, len(q)))
+        if len(self._history_t) and t == self._history_t[-1]:  # paused: the time stands still
+            if np.array_equal(self._history_q[-1], q) and self.plot is not None:
+                return  # nothing new to send
+            self._history_q[-1] = q  # (a step that changed nothing in time: a reset at t = 0)
+        else:
+            self._history_t = np.append(self._history_t, t)[-HISTORY:]
+            self._history_q = np.vstack((self._history_q, q))[-HISTORY:]
+        world = self.app.session.world
+        key = (str(self.plot_choice.value), tuple(world.robot.joint_names))
+        if key != self._plot_key or self.plot is None:
+            self._rebuild_plot()
+        if len(self._history_t) >= 2:
+            self.plot.data = self._plot_data()
+
+    def _rebuild_plot(self) -> None:
+        """A new chart for the choice (only then: the data are updated in place)."""
+        world = self.app.session.world
+        choice = str(self.plot_choice.value)
+        names = world.robot.joint_names
+        if choice == ALL_JOINTS:
+            series = [uplot.Series(label="t (s)")]
+            series += [
+                uplot.Series(label=n, stroke=PALETTE[i % len(PALETTE)], width=1.5)
+                for i, n in enumerate(names)
+            ]
+            series += [uplot.Series(label="lower limit", stroke="#868e96", dash=(6.0, 4.0)),
+                       uplot.Series(label="upper limit", stroke="#868e96", dash=(6.0, 4.0))]  # fmt: skip
+            title, ylabel = "joint positions between their limits", "(q − q_min)/(q_max − q_min)"
+        else:
+            series = [uplot.Series(label="t (s)"), uplot.Series(label=f"{choice} (rad)", stroke=PALETTE[0], width=1.5),
+                      uplot.Series(label="lower limit", stroke="#e03131", dash=(6.0, 4.0)),
+                      uplot.Series(label="upper limit", stroke="#e03131", dash=(6.0, 4.0))]  # fmt: skip
+            title, ylabel = f"{choice} and its limits", "rad"
+        if self.plot is not None:
+            self.plot.remove()
+        self._plot_key = (choice, tuple(names))
+        with self._plot_folder:
+            self.plot = self.server.gui.add_uplot(
+                data=self._plot_data(len(series)),
+                series=tuple(series),
+                title=title,
+                scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
+                axes=(uplot.Axis(label="time (s)"), uplot.Axis(label=ylabel)),
+                aspect=1.4,
+            )
+
+    def _plot_data(self, count: int | None = None) -> tuple[np.ndarray, ...]:
+        world = self.app.session.world
+        t = self._history_t if len(self._history_t) >= 2 else np.zeros(2)
+        qs = self._history_q if len(self._history_t) >= 2 else np.zeros((2, world.robot.nq))
+        lo, hi = world.robot.lower, world.robot.upper
+        choice = str(self.plot_choice.value)
+        if choice == ALL_JOINTS or choice not in world.robot.joint_names:
+            span = np.where(hi > lo, hi - lo, 1.0)
+            normalised = (qs - lo) / span
+            out = (t, *normalised.T, np.zeros_like(t), np.ones_like(t))
+        else:
+            j = world.robot.joint_names.index(choice)
+            out = (t, qs[:, j], np.full_like(t, lo[j]), np.full_like(t, hi[j]))
+        assert count is None or len(out) == count
+        return tuple(np.asarray(a, dtype=float) for a in out)

@@ -1,0 +1,405 @@
+"""The UI's 3-D scene (viser): the robot from its URDF (the scenario's own file with its meshes where
+they load, else the model's primitive geometry), the held object, a body between the arms' bases,
+the ground grid and the world axes, the target gizmo (and the plane's, in point-on-plane mode),
+warning markers on joints near a limit, and the ghost with its own object.
+
+The camera frames the robot at load (its bounding box about 60 % of the view's height). Static
+geometry is built once per robot: a reset or a mode change on the same robot keeps it. A draw sends
+only what changed (viser skips unchanged properties; the joints are not updated when q is not).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import viser
+from viser.extras import ViserUrdf
+
+from qpctrl.errors import ModelError
+from qpctrl.models import resolve_path
+
+from .session import AT_LIMIT, NEAR_LIMIT, Session, World
+
+ROBOT_FRACTION = 0.8  #: the robot's bounding box's projection: this fraction of the view's height
+WIDTH_FRACTION = 0.95  #: ... and within this fraction of the free half-width left of the panel
+PANEL_PX = 400.0  #: the width viser's control panel (control_width "large") covers on the right
+VIEW = (1280.0, 800.0)  #: the window size assumed until a client reports its own
+WARNING = (255, 150, 0)  #: joints within NEAR_LIMIT of a limit
+AT_LIMIT_COLOUR = (220, 30, 30)  #: joints at a limit
+GHOST = (0.55, 0.6, 0.95, 0.35)
+OBJECT = (230, 150, 40)
+
+
+def _wxyz(R: np.ndarray) -> np.ndarray:
+    q = pin.Quaternion(np.asarray(R, dtype=float))
+    return np.array([q.w, q.x, q.y, q.z])
+
+
+def rotation_of(wxyz: Any) -> np.ndarray:
+    """A rotation matrix from a (w, x, y, z) quaternion (normalised); ValueError if not finite."""
+    v = np.asarray(wxyz, dtype=float)
+    if v.shape != (4,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) < 1e-12:
+        raise ValueError(f"orientation: expected a finite quaternion (w, x, y, z), got {wxyz!r}")
+    w, x, y, z = (float(c) for c in v)
+    return np.asarray(pin.Quaternion(w, x, y, z).normalized().toRotationMatrix())
+
+
+def window(client: viser.ClientHandle) -> tuple[float, float] | None:
+    """The client's canvas size (device pixels), or None before its first camera message."""
+    try:
+        camera = client.camera
+        w, h = float(camera.image_width), float(camera.image_height)
+    except (AssertionError, AttributeError):  # viser asserts before the first camera message
+        return None
+    return (w, h) if w > 0 and h > 0 else None
+
+
+@dataclass(frozen=True)
+class Framing:
+    """The robot's bounding box at its start and the camera that frames it."""
+
+    centre: np.ndarray
+    size: float  #: the box's largest side (m)
+    floor: float  #: z of the box's bottom
+    position: np.ndarray
+    look_at: np.ndarray
+
+
+def free_fraction(width_px: float) -> float:
+    """The fraction of a view ``width_px`` wide left of the control panel (at least half)."""
+    return max(0.5, 1.0 - PANEL_PX / max(float(width_px), 1.0))
+
+
+def framing(
+    world: World, fov: float, aspect: float = VIEW[0] / VIEW[1], free: float | None = None
+) -> Framing:
+    """Frame the robot: its joints, frames and object at q0, seen from the front, to the side and
+    above, at the distance where their bounding box's projection is ``ROBOT_FRACTION`` of the
+    view's height (vertical field of view ``fov``, rad) and within WIDTH_FRACTION of the half-width
+    left of the control panel from its middle, centred there (``free``: its fraction of the width, by
+    default that of a VIEW-sized window)."""
+    free = free_fraction(VIEW[0]) if free is None else min(max(float(free), 0.2), 1.0)
+    data = world.robot.model.createData()
+    pin.framesForwardKinematics(world.robot.model, data, world.q0)
+    points = np.array([f.translation for f in data.oMf] + [world.obj.position])
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre = (lo + hi) / 2
+    size = max(float((hi - lo).max()), 0.05)
+    corners = np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    )
+    direction = np.array([1.0, 0.6, 0.75])
+    direction /= np.linalg.norm(direction)
+    forward = -direction
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    tan = math.tan(fov / 2.0)
+
+    def camera(d: float) -> np.ndarray:
+        # at distance d, shifted sideways so that the box's centre is at the middle of the free
+        # part of the view: normalised u = free - 1 (u from -1 at the left to 1)
+        return centre + d * direction + (1.0 - free) * d * tan * aspect * right
+
+    def fractions(d: float) -> tuple[float, float]:
+        # seen from camera(d), in normalised view coordinates (-1 to 1): half the box's height,
+        # and how far its farther side reaches from the middle of the free part (u = free - 1)
+        rel = corners - camera(d)
+        z = rel @ forward
+        v, u = (rel @ up) / (z * tan), (rel @ right) / (z * tan * aspect)
+        return float(v.max() - v.min()) / 2.0, float(np.abs(u - (free - 1.0)).max())
+
+    near, far = 0.6 * size, 50.0 * size  # the projection shrinks with the distance: bisect
+    for _ in range(60):
+        d = 0.5 * (near + far)
+        height, reach = fractions(d)
+        too_big = height > ROBOT_FRACTION or reach > WIDTH_FRACTION * free
+        near, far = (d, far) if too_big else (near, d)
+    position = camera(far)
+    look_at = position - far * direction
+    return Framing(centre, size, float(lo[2]), position, look_at)
+
+
+class Scene:
+    """See the module docstring. ``on_target(position, rotation)`` and ``on_plane(normal,
+    point)`` are called when a user moves a gizmo."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        on_target: Callable[[np.ndarray, np.ndarray], None],
+        on_plane: Callable[[np.ndarray, np.ndarray], None],
+    ) -> None:
+        self.server = server
+        self.on_target = on_target
+        self.on_plane = on_plane
+        self._tmp = tempfile.TemporaryDirectory(prefix="qpctrl-scene-")
+        self._robot_key: tuple[Any, ...] | None = None
+        self._count = 0
+        self.meshes = False  #: the robot drawn with its URDF's meshes (else primitives)
+        self._body_box: Any = None
+        self.framing: Framing | None = None
+        self._world: World | None = None
+        self.urdf_view: ViserUrdf | None = None
+        self.ghost_view: ViserUrdf | None = None
+        self.target_gizmo: Any = None
+        self.plane_gizmo: Any = None
+        self._drawn_q: np.ndarray | None = None
+        self._drawn_ghost: np.ndarray | None = None
+        self._mode_key: tuple[Any, ...] | None = None
+        self.dragging = False
+        self.last_update = 0.0  #: time.perf_counter() of the last joint transform sent
+
+    def close(self) -> None:
+        self._tmp.cleanup()
+
+    # -- building -----------------------------------------------------------------------------------
+    def show(self, session: Session) -> None:
+        """Build what the session's world needs that is not there yet (called from the loop when the
+        world changed): the robot's geometry only for a new robot, the task's nodes per mode."""
+        world = session.world
+        key = (world.robot.name, world.robot.nq, world.scenario.urdf, world.scenario.model_options)
+        if key != self._robot_key:
+            self._build_robot(world)
+            self._robot_key = key
+            self._mode_key = None
+        mode_key = (key, world.mode, session.generation)
+        if mode_key != self._mode_key:
+            self._build_task_nodes(world, session)
+            self._mode_key = mode_key
+        self._drawn_q = self._drawn_ghost = None
+
+    def _build_robot(self, world: World) -> None:
+        scene = self.server.scene
+        with warnings.catch_warnings():  # ViserUrdf removes children its root removal took
+            warnings.simplefilter("ignore", UserWarning)
+            for view in (self.urdf_view, self.ghost_view):
+                if view is not None:
+                    view.remove()
+        self._count += 1
+        root, ghost_root = f"/robot{self._count}", f"/ghost{self._count}"
+        for marker in getattr(self, "markers", []):  # (the other nodes are replaced by name)
+            marker.remove()
+        urdf, self.meshes = self._urdf(world)
+        self.urdf_view = ViserUrdf(self.server, urdf, root_node_name=root)
+        self.ghost_view = ViserUrdf(
+            self.server, urdf, root_node_name=ghost_root, mesh_color_override=GHOST
+        )
+        self.ghost_view.show_visual = False
+        names = list(self.urdf_view.get_actuated_joint_names())
+        robot_names = world.robot.joint_names
+        locked = dict(world.scenario.urdf.locked) if world.scenario.urdf is not None else {}
+        # the drawn URDF's joints from q: the robot's own, the locked ones at their values
+        self._urdf_index = np.array(
+            [robot_names.index(n) if n in robot_names else -1 for n in names]
+        )
+        self._urdf_fixed = np.array([locked.get(n, 0.0) for n in names])
+        fov = float(self.server.initial_camera.fov)
+        f = framing(world, fov)
+        self.framing = f
+        self._world = world
+        cell = 0.05 if f.size < 1.0 else 0.1
+        scene.add_grid(
+            "/ground", width=max(2.0, 6 * f.size), height=max(2.0, 6 * f.size), cell_size=cell,
+            section_size=5 * cell, position=(f.centre[0], f.centre[1], f.floor - 0.02),
+        )  # fmt: skip
+        scene.add_frame("/world", axes_length=0.2 * f.size, axes_radius=0.004 * f.size)
+        if not self.meshes:  # (a robot drawn with its meshes has its own body)
+            self._body(world)
+        elif self._body_box is not None:
+            self._body_box.remove()
+            self._body_box = None
+        self.server.initial_camera.position = tuple(f.position)
+        self.server.initial_camera.look_at = tuple(f.look_at)
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        for client in self.server.get_clients().values():
+            self.frame_client(client)
+        width = float(np.linalg.norm(self._contact_distance(world)))
+        self.object_dims = (0.04, max(width - 0.02, 0.02), 0.04)
+        self.object_box = scene.add_box("/object", color=OBJECT, dimensions=self.object_dims,
+                                        opacity=0.85)  # fmt: skip
+        self.ghost_object = scene.add_box("/ghost_object", color=(140, 150, 240),
+                                          dimensions=self.object_dims, opacity=0.35, visible=False)  # fmt: skip
+        # a marker per joint, shown in the warning colour near a limit
+        radius = 0.045 * f.size
+        self.markers = [
+            scene.add_icosphere(f"/joints/{name}", radius=radius, color=WARNING, visible=False)
+            for name in robot_names
+        ]
+        self._marker_state = [""] * len(robot_names)
+        self._joint_ids = np.array([world.robot.model.getJointId(n) for n in robot_names])
+
+    def frame_client(self, client: viser.ClientHandle) -> None:
+        """Point a client's camera at the robot (at load, and for a new robot), framed for the
+        shape of the client's window once it has reported it (a VIEW-shaped one until then).
+        The panel's share of the width is that of a VIEW-wide window: the client reports its
+        canvas in device pixels at a varying pixel ratio, not the window's CSS width."""
+        f = self.framing
+        if f is None:
+            return
+        size = window(client)
+        if size is not None and self._world is not None:
+            w, h = size
+            f = framing(self._world, float(client.camera.fov), w / h)
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+        client.camera.position = tuple(f.position)
+        client.camera.look_at = tuple(f.look_at)
+
+    def _urdf(self, world: World) -> tuple[Any, bool]:
+        """The URDF drawn: the scenario's own with its meshes when they all load, else the
+        model's primitive geometry (what :meth:`Robot.to_urdf` writes)."""
+        spec = world.scenario.urdf
+        if spec is not None:
+            try:
+                import yourdfpy
+
+                path = resolve_path(spec.path, "urdf", Path(spec.base) if spec.base else None)
+
+                def handler(fname: str) -> str:
+                    return (
+                        str(resolve_path(fname, "mesh", path.parent))
+                        if "://" in fname
+                        else str((path.parent / fname) if not Path(fname).is_absolute() else fname)
+                    )
+
+                urdf = yourdfpy.URDF.load(str(path), filename_handler=handler, build_scene_graph=True,
+                                          load_meshes=True)  # fmt: skip
+                if urdf.scene is not None and len(urdf.scene.geometry):
+                    return urdf, True
+            except (ModelError, OSError, ValueError, KeyError, ImportError):
+                pass
+        path = Path(self._tmp.name) / f"{world.robot.name}_{self._count}.urdf"
+        world.robot.to_urdf(path)
+        return path, False
+
+    def _contact_distance(self, world: World) -> np.ndarray:
+        data = world.robot.model.createData()
+        pin.framesForwardKinematics(world.robot.model, data, world.q0)
+        a, b = world.robot.contacts or world.robot.loop_frames
+        return np.asarray(
+            data.oMf[world.robot.frame_id(a)].translation
+            - data.oMf[world.robot.frame_id(b)].translation
+        )
+
+    def _body(self, world: World) -> None:
+        """A translucent box between the joints that hang from the base (an arm's first), from the
+        model: no robot's geometry is written here."""
+        model = world.robot.model
+        data = model.createData()
+        pin.forwardKinematics(model, data, world.q0)
+        bases = [data.oMi[j].translation for j in range(1, model.njoints) if model.parents[j] == 0]
+        if self._body_box is not None:
+            self._body_box.remove()
+            self._body_box = None
+        if len(bases) < 2:
+            return
+        a, b = np.array(bases[0]), np.array(bases[-1])
+        width = float(np.linalg.norm(a - b))
+        if width < 1e-3:
+            return
+        centre = (a + b) / 2 - np.array([0.0, 0.0, 0.5 * width])
+        self._body_box = self.server.scene.add_box(
+            "/body", color=(185, 185, 190), dimensions=(0.45 * width, 0.8 * width, 1.0 * width),
+            position=centre + np.array([-0.3 * width, 0.0, 0.0]), opacity=0.55,
+        )  # fmt: skip
+
+    def _build_task_nodes(self, world: World, session: Session) -> None:
+        scene = self.server.scene
+        for handle in (self.target_gizmo, self.plane_gizmo, getattr(self, "plane_mesh", None)):
+            if handle is not None:
+                handle.remove()
+        self.plane_gizmo = self.plane_mesh = None
+        target = session.target()
+        # its arrows stick out of the object, and it is drawn over it (never hidden inside)
+        size = self.framing.size if self.framing else 0.3
+        scale = max(0.55 * max(self.object_dims), 0.2 * size)
+        self.target_gizmo = scene.add_transform_controls(
+            "/target", scale=scale, line_width=4.0, depth_test=False, position=target.translation,
+            wxyz=_wxyz(target.rotation), disable_rotations=not world.pose, disable_sliders=True,
+            visible=not world.plane,
+        )  # fmt: skip
+        self.target_gizmo.on_update(self._on_target)
+        if world.plane:
+            self.plane_gizmo = scene.add_transform_controls(
+                "/plane", scale=scale, line_width=4.0, depth_test=False, disable_sliders=True,
+                position=target.translation, wxyz=_wxyz(target.rotation),
+            )  # fmt: skip
+            side = 1.5 * max(self.object_dims) + 0.1
+            self.plane_mesh = scene.add_box("/plane/surface", color=(90, 160, 230),
+                                            dimensions=(side, side, 0.002), opacity=0.35)  # fmt: skip
+            self.plane_gizmo.on_update(self._on_plane)
+
+    # -- user drags -----------------------------------------------------------------------------------
+    def _on_target(self, event: Any) -> None:
+        gizmo = self.target_gizmo
+        self.dragging = getattr(event, "phase", "update") != "end" if event is not None else False
+        self.on_target(np.asarray(gizmo.position, dtype=float), rotation_of(gizmo.wxyz))
+
+    def _on_plane(self, event: Any) -> None:
+        gizmo = self.plane_gizmo
+        self.dragging = getattr(event, "phase", "update") != "end" if event is not None else False
+        R = rotation_of(gizmo.wxyz)
+        self.on_plane(R[:, 2], np.asarray(gizmo.position, dtype=float))
+
+    # -- drawing --------------------------------------------------------------------------------------
+    def draw(self, session: Session, now: float) -> None:
+        """Send what changed since the last draw (call with the session's lock held)."""
+        world = session.world
+        assert self.urdf_view is not None and self.ghost_view is not None
+        if self._drawn_q is None or not np.array_equal(self._drawn_q, session.q):
+            self.urdf_view.update_cfg(self._urdf_cfg(session.q))
+            self._drawn_q = session.q.copy()
+            self.last_update = now
+        self.object_box.position = world.obj.position
+        self.object_box.wxyz = _wxyz(world.obj.rotation)
+        ghost = session.ghost_on
+        self.ghost_view.show_visual = ghost
+        self.ghost_object.visible = ghost
+        if ghost and (
+            self._drawn_ghost is None or not np.array_equal(self._drawn_ghost, session.q_ghost)
+        ):
+            self.ghost_view.update_cfg(self._urdf_cfg(session.q_ghost))
+            self._drawn_ghost = session.q_ghost.copy()
+            self.ghost_object.position = world.ghost_obj.position
+            self.ghost_object.wxyz = _wxyz(world.ghost_obj.rotation)
+        if not self.dragging:  # typed targets and the scenario's reference move the gizmo
+            target = session.target()
+            gizmo = self.plane_gizmo if world.plane else self.target_gizmo
+            if gizmo is not None:
+                gizmo.position = target.translation
+                gizmo.wxyz = _wxyz(target.rotation)
+        self._markers(session)
+
+    def _urdf_cfg(self, q: np.ndarray) -> np.ndarray:
+        cfg = self._urdf_fixed.copy()
+        mask = self._urdf_index >= 0
+        cfg[mask] = q[self._urdf_index[mask]]
+        return cfg
+
+    def _markers(self, session: Session) -> None:
+        world = session.world
+        r = world.robot
+        margins = np.minimum(session.q - r.lower, r.upper - session.q)
+        data = world.chain.data
+        for i, marker in enumerate(self.markers):
+            state = "at" if margins[i] < AT_LIMIT else "near" if margins[i] < NEAR_LIMIT else ""
+            if state:
+                marker.position = data.oMi[int(self._joint_ids[i])].translation
+            if state != self._marker_state[i]:
+                if state:
+                    marker.color = AT_LIMIT_COLOUR if state == "at" else WARNING
+                marker.visible = bool(state)
+                self._marker_state[i] = state
+
+    def warned_joints(self) -> list[str]:
+        """The joints drawn in a warning colour now (for the tests and the panel)."""
+        names = [m.name.rsplit("/", 1)[-1] for m in getattr(self, "markers", [])]
+        return [n for n, s in zip(names, self._marker_state, strict=False) if s]

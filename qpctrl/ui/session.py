@@ -1,0 +1,847 @@
+"""The browser UI's state and logic, without a browser (the App puts it behind viser; the tests
+drive it directly).
+
+A :class:`Session` holds a :class:`World`: one scenario with a task mode applied (its robot, start
+configuration, task and QP controller, and the ghost: the same task run by the pseudoinverse law,
+000 eq. 33), and what moves it: the target a user drags or types (followed at a bounded speed,
+:data:`MAX_SPEED`, :data:`MAX_TURN`) or the scenario's own waypoints played as ``qpctrl run`` plays
+them. Every change is transactional: the input is validated first (a refused one changes
+nothing), the new world or controllers are built outside the lock and swapped in, so the control
+loop is never held longer than one step. It also keeps the recording (the columns of ``qpctrl
+run``'s trajectory files), the timings over the last half second, and the figures the panel shows,
+with their units (:meth:`Session.readouts`, :meth:`Session.joint_rows`).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from qpctrl.checks import Range
+from qpctrl.control import Controller, StepResult, available_solvers, check_solver
+from qpctrl.kinematics import ClosedChain, ObjectFrame
+from qpctrl.linalg import rank
+from qpctrl.models import POSE_VARIANTS, Robot
+from qpctrl.priority import WEIGHT as TASK_WEIGHT
+from qpctrl.scenarios import runner
+from qpctrl.scenarios import spec as scenario_spec
+from qpctrl.scenarios.outputs import OutputFolder, safe_name
+from qpctrl.tasks import ObjectPointTask, ObjectPoseTask, PointOnPlaneTask, Task
+from qpctrl.tasks.base import GAIN as GAIN_RANGE
+from qpctrl.tasks.base import LM_DAMPING
+
+from .messages import MessageBoard
+
+MAX_SPEED = 0.2  #: m/s: how fast the task's target follows a dragged or typed target
+MAX_TURN = 2.0  #: rad/s: how fast the pose target turns towards it
+NEAR_LIMIT = math.radians(5.0)  #: a joint this close to a limit is highlighted (rad)
+AT_LIMIT = 1e-3  #: rad: a joint this close is "at its limit"
+WINDOW = 0.5  #: s of wall time the timings and the control rate are averaged over
+CHATTER_STEPS = 100  #: q̇ sign reversals are counted over this many steps
+CHATTER_REVERSALS = 5  #: more reversals than this (of a joint moving > 10 % of its bound): chatter
+STALL_STEPS = 50  #: the object "gets no closer" when its distance to the target settles over these
+MAX_RECORD_SECONDS = 600.0  #: the recording stops after this much simulated time
+GHOST_DIVERGED = 0.01  #: m: the ghost is stopped when its loop opens this far
+#: the panel's slider ranges (the library's own ranges are checked too)
+WEIGHT_SLIDER = Range(0.01, 10.0, meaning="the task's weight (the panel's slider range)")
+GAIN_SLIDER = Range(0.01, 1.0, meaning="the fraction of the task error corrected per step")
+LM_SLIDER = Range(0.0, 1.0, unit="1/task unit²", meaning="the task's Levenberg-Marquardt damping")
+POSITION = Range(-10.0, 10.0, unit="m")
+ANGLE_DEG = Range(-360.0, 360.0, unit="°")
+
+
+@dataclass(frozen=True)
+class Mode:
+    """A task mode of the panel: the scenario task type, and the shipped model it needs (None: the
+    scenario's own robot) with that model's options."""
+
+    label: str
+    task_type: str
+    model: str | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The panel's settings in force."""
+
+    solver: str
+    joint_limits: bool
+    velocity_limits: bool
+    null_space: bool
+    weight: float
+    gain: float
+    lm_damping: float
+
+    @classmethod
+    def of(cls, scenario: scenario_spec.Scenario) -> Settings:
+        c, t = scenario.controller, scenario.task
+        return cls(
+            solver=c.solver,
+            joint_limits=c.joint_limits,
+            velocity_limits=c.velocity_limits,
+            null_space=c.null_space,
+            weight=min(max(t.weight, WEIGHT_SLIDER.low), WEIGHT_SLIDER.high),
+            gain=min(max(t.gain, GAIN_SLIDER.low), GAIN_SLIDER.high),
+            lm_damping=min(max(t.lm_damping, LM_SLIDER.low), LM_SLIDER.high),
+        )
+
+    def checked(self) -> Settings:
+        """These settings, or ValueError naming the first bad one."""
+        check_solver(self.solver, "solver")
+        for name in ("joint_limits", "velocity_limits", "null_space"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name}: expected true or false, got {getattr(self, name)!r}")
+        WEIGHT_SLIDER.check(self.weight, "weight")
+        TASK_WEIGHT.check(self.weight, "weight")
+        GAIN_SLIDER.check(self.gain, "gain")
+        GAIN_RANGE.check(self.gain, "gain")
+        LM_SLIDER.check(self.lm_damping, "lm_damping")
+        LM_DAMPING.check(self.lm_damping, "lm_damping")
+        return self
+
+
+def pose_dof(robot: Robot, q: np.ndarray) -> int:
+    """The object's degrees of freedom at q: the rank of its 6-D Jacobian on the closure's null
+    space (J_tsk N, N = I − J_c⁺ J_c): 6 for a full 6-D pose, fewer where the arms leave the
+    object less (000 §5.3)."""
+    chain = ClosedChain(robot)
+    chain.update(q)
+    obj = ObjectFrame(robot)
+    obj.update(chain)
+    J_c = np.array(chain.J_c)  # (a property: the loop's rows, eq. 7)
+    N = np.eye(robot.nq) - np.linalg.pinv(J_c) @ J_c
+    return rank(obj.J @ N)
+
+
+def modes_for(base: scenario_spec.Scenario, robot: Robot, q0: np.ndarray) -> dict[str, Mode]:
+    """The modes the scenario's robot supports: the point tasks always; a 6-D pose where its
+    arms leave the object 6 DOF, or through the model's passive-grasp variant
+    (:data:`qpctrl.models.POSE_VARIANTS`)."""
+    modes = {
+        "point to point": Mode("point to point", "point_to_point"),
+        "point on plane": Mode("point on plane", "point_on_plane"),
+    }
+    if pose_dof(robot, q0) >= 6:
+        modes["6-D pose"] = Mode("6-D pose", "object_pose")
+    elif base.urdf is None and base.model in POSE_VARIANTS:
+        model, options = POSE_VARIANTS[base.model]
+        label = "6-D pose (passive grasp joints)"
+        modes[label] = Mode(label, "object_pose", model, dict(options))
+    return modes
+
+
+def _default_waypoint() -> scenario_spec.Waypoint:
+    """A waypoint that holds the start (the target then comes from the user)."""
+    return scenario_spec.Waypoint(duration=1.0, hold=0.0)
+
+
+@dataclass
+class World:
+    """One scenario with a mode applied: what the control loop steps."""
+
+    base: scenario_spec.Scenario  #: the scenario as loaded
+    scenario: scenario_spec.Scenario  #: with the mode and the settings applied
+    mode: str
+    modes: dict[str, Mode]
+    settings: Settings
+    robot: Robot
+    q0: np.ndarray
+    task: Task
+    play: Callable[[float], None]  #: sets the task's target for time t (the scenario's waypoints)
+    controller: Controller
+    ghost_task: Task
+    ghost_play: Callable[[float], None]
+    ghost: Controller
+    duration: float  #: the waypoints' total time (s)
+    chain: ClosedChain  #: for the display and readouts: the configuration after the last step
+    obj: ObjectFrame
+    ghost_chain: ClosedChain
+    ghost_obj: ObjectFrame
+
+    @property
+    def pose(self) -> bool:
+        return isinstance(self.task, ObjectPoseTask)
+
+    @property
+    def plane(self) -> bool:
+        return isinstance(self.task, PointOnPlaneTask)
+
+
+def build_world(base: scenario_spec.Scenario, mode: str | None, settings: Settings | None) -> World:
+    """A world for ``base`` in ``mode`` (None: the scenario's own task) with ``settings`` (None:
+    the scenario's). ScenarioError or ValueError on anything wrong, before anything changes."""
+    robot0, q00 = runner.build_robot(base)
+    modes = modes_for(base, robot0, q00)
+    own = next(
+        (m for m in modes.values() if m.task_type == base.task.type and m.model is None), None
+    )
+    if mode is None:
+        chosen = own or next(iter(modes.values()))
+        if base.task.type == "object_pose" and own is None:
+            raise ValueError(f"{base.name}: an object_pose task on a robot without a 6-D pose mode")
+    elif mode not in modes:
+        raise ValueError(f"mode: expected one of {', '.join(map(repr, modes))}, got {mode!r}")
+    else:
+        chosen = modes[mode]
+    settings = (settings or Settings.of(base)).checked()
+    sc = base
+    if chosen.task_type != base.task.type or chosen.model is not None:
+        spec = replace(base.task, type=chosen.task_type, waypoints=(_default_waypoint(),))
+        sc = replace(sc, task=spec)
+        if chosen.model is not None:
+            sc = replace(sc, model=chosen.model, model_options=dict(chosen.options), urdf=None)
+    sc = replace(
+        sc,
+        task=replace(
+            sc.task, weight=settings.weight, gain=settings.gain, lm_damping=settings.lm_damping
+        ),
+        controller=replace(
+            sc.controller,
+            solver=settings.solver,
+            joint_limits=settings.joint_limits,
+            velocity_limits=settings.velocity_limits,
+            null_space=settings.null_space,
+            on_conflict="soften",
+        ),
+    )
+    # the same robot unless the mode needs another model (built from the same start)
+    robot, q0 = (robot0, q00) if chosen.model is None else runner.build_robot(sc)
+    task, play, traj = runner.build_task(sc, robot)
+    ghost_task, ghost_play, _ = runner.build_task(sc, robot)
+    controller = runner.build_controller(sc, robot, task)
+    ghost_sc = replace(sc, controller=replace(sc.controller, solver="reference"))
+    ghost = runner.build_controller(ghost_sc, robot, ghost_task)
+    chain, ghost_chain = ClosedChain(robot), ClosedChain(robot)
+    chain.update(q0)
+    ghost_chain.update(q0)
+    obj, ghost_obj = ObjectFrame(robot), ObjectFrame(robot)
+    obj.update(chain)
+    ghost_obj.update(ghost_chain)
+    return World(
+        base=base,
+        scenario=sc,
+        mode=chosen.label,
+        modes=modes,
+        settings=settings,
+        robot=robot,
+        q0=q0.copy(),
+        task=task,
+        play=play,
+        controller=controller,
+        ghost_task=ghost_task,
+        ghost_play=ghost_play,
+        ghost=ghost,
+        duration=float(traj.duration),
+        chain=chain,
+        obj=obj,
+        ghost_chain=ghost_chain,
+        ghost_obj=ghost_obj,
+    )
+
+
+@dataclass(frozen=True)
+class Readouts:
+    """What the panel shows, with units (None: not available yet)."""
+
+    status: str
+    target_error_mm: float | None  #: the object (or the plane's point) against the user's target
+    target_error_deg: float | None  #: 6-D mode: the orientation's error
+    target_m: tuple[float, float, float]  #: where the target is now (m, world axes)
+    closure_um: float | None
+    closure_rad: float | None
+    step_us: float | None  #: whole control step, averaged over the last WINDOW s
+    solve_us: float | None  #: the solver's own solve within it
+    rate_hz: float | None  #: steps per second reached over the last WINDOW s
+    margin_deg: float | None  #: the smallest joint-limit margin
+    margin_joint: str
+    sigma: dict[str, float]  #: σ_min of each arm (limb_...), of J_c and of the task rows
+    playing: bool
+    following: str  #: "scenario", "target" or "start"
+    time_s: float  #: simulated time since the load or reset
+    recording: int  #: steps recorded
+    ghost: str  #: the ghost's line ("" when off)
+    messages: list[str]
+
+
+@dataclass(frozen=True)
+class JointRow:
+    name: str
+    q: float
+    qdot: float
+    lower: float
+    upper: float
+    margin: float  #: rad, to the nearer limit (negative: beyond it)
+    near: bool  #: within NEAR_LIMIT of a limit
+
+
+class Recording:
+    """The steps recorded, in the columns of ``qpctrl run``'s trajectory files."""
+
+    def __init__(self) -> None:
+        self.rows: dict[str, list[Any]] = {name: [] for name in runner.PER_STEP}
+        self.rows["q"], self.rows["qdot"] = [], []
+        self.status: list[str] = []
+
+    def __len__(self) -> int:
+        return len(self.rows["t"])
+
+    def add(self, t: float, res: StepResult, task_error: float) -> None:
+        r = self.rows
+        r["t"].append(t)
+        r["q"].append(res.q.copy())
+        r["qdot"].append(res.qdot.copy())
+        r["task_error"].append(task_error)
+        r["closure_position"].append(res.closure_position_error)
+        r["closure_rotation"].append(res.closure_rotation_error)
+        r["solve_time"].append(res.solve_time)
+        r["step_time"].append(res.step_time)
+        r["iterations"].append(res.iterations)
+        r["violation"].append(res.violation)
+        r["limit_margin"].append(res.limit_margin)
+        self.status.append(res.status)
+
+    def result(self, world: World) -> runner.RunResult:
+        n = world.robot.nq
+        arrays: dict[str, Any] = {}
+        for name, values in self.rows.items():
+            if name in ("q", "qdot"):
+                arrays[name] = np.array(values).reshape(-1, n)
+            elif name == "iterations":
+                arrays[name] = np.array(values, dtype=np.int64)
+            else:
+                arrays[name] = np.array(values, dtype=float)
+        return runner.RunResult(
+            scenario=world.scenario,
+            solver=world.settings.solver,
+            label="ui recording",
+            joint_names=world.robot.joint_names,
+            lower=world.robot.lower,
+            upper=world.robot.upper,
+            step_status=list(self.status),
+            q0=world.q0,
+            **arrays,
+        )
+
+
+class Session:
+    """See the module docstring. ``rate``: the control loop's rate (Hz), for the readouts."""
+
+    MAX_SPEED = MAX_SPEED
+    MAX_TURN = MAX_TURN
+
+    def __init__(self, scenario: str | Path | scenario_spec.Scenario, rate: float = 100.0) -> None:
+        self.lock = threading.RLock()
+        self.messages = MessageBoard()
+        self.rate = rate
+        base = (
+            scenario
+            if isinstance(scenario, scenario_spec.Scenario)
+            else scenario_spec.load(scenario)
+        )
+        self.playing = True
+        self.ghost_on = False
+        self.recording = False
+        self.record = Recording()
+        self.generation = 0  #: counts worlds: the scene rebuilds what a new world changes
+        self._install(build_world(base, None, None))
+
+    # -- the world: load, mode, settings, reset -------------------------------------------------------
+    def _install(self, world: World, keep_ghost: bool = False) -> None:
+        """Swap in a new world (under the lock: a few assignments)."""
+        with self.lock:
+            self.world = world
+            self.q = world.q0.copy()
+            self.q_ghost = world.q0.copy()
+            self.qdot = np.zeros(world.robot.nq)
+            self.result: StepResult | None = None
+            self.goal: pin.SE3 | None = None  #: the user's target (gizmo or typed)
+            self.following = "scenario"  #: "scenario": the waypoints play; "target": the user's
+            self.t = 0.0
+            self.steps = 0
+            self.ghost_stopped = ""
+            self._times = np.full((1024, 3), np.nan)  # wall time, step time, solve time
+            self._qdots = np.zeros((CHATTER_STEPS, world.robot.nq))
+            self._errors = np.zeros(CHATTER_STEPS)  # m: the object's distance to the target
+            self._k = 0
+            self.generation = getattr(self, "generation", 0) + 1
+            self.messages.clear_prefix("condition.")
+            self._refresh_display()
+
+    def load(self, scenario: str | Path | scenario_spec.Scenario) -> None:
+        """Load a scenario (its own task, settings and waypoints, played from t = 0)."""
+        base = (
+            scenario
+            if isinstance(scenario, scenario_spec.Scenario)
+            else scenario_spec.load(scenario)
+        )
+        world = build_world(base, None, None)  # outside the lock: refused before any change
+        self._install(world)
+        self.record = Recording()
+        self.messages.post(
+            "event.loaded", "info", f"loaded {base.name} ({world.mode}): playing its waypoints"
+        )
+
+    def set_mode(self, mode: str) -> None:
+        """The same scenario in another task mode, with the settings in force."""
+        world = build_world(self.world.base, mode, self.world.settings)
+        self._install(world)
+        self.following = "start"
+        self.messages.post("event.mode", "info", f"mode: {world.mode}")
+
+    def configure(self, **changes: Any) -> Settings:
+        """Change settings (``solver=``, ``joint_limits=``, ``weight=``...): validated first; the
+        task's own settings are applied at once, the controller's by new controllers built outside
+        the lock and swapped in."""
+        world = self.world
+        try:
+            new = replace(world.settings, **changes).checked()
+        except TypeError as exc:
+            raise ValueError(f"settings: {exc}") from None
+        task_keys = {"weight", "gain", "lm_damping"}
+        if set(changes) <= task_keys:
+            with self.lock:
+                for task in (world.task, world.ghost_task):
+                    task.configure(weight=new.weight, gain=new.gain, lm_damping=new.lm_damping)
+                world.settings = new
+            return new
+        sc = replace(
+            world.scenario,
+            task=replace(
+                world.scenario.task, weight=new.weight, gain=new.gain, lm_damping=new.lm_damping
+            ),
+            controller=replace(
+                world.scenario.controller,
+                solver=new.solver,
+                joint_limits=new.joint_limits,
+                velocity_limits=new.velocity_limits,
+                null_space=new.null_space,
+            ),
+        )
+        for task in (world.task, world.ghost_task):
+            task.configure(weight=new.weight, gain=new.gain, lm_damping=new.lm_damping)
+        controller = runner.build_controller(sc, world.robot, world.task)
+        ghost_sc = replace(sc, controller=replace(sc.controller, solver="reference"))
+        ghost = runner.build_controller(ghost_sc, world.robot, world.ghost_task)
+        with self.lock:
+            world.scenario, world.settings = sc, new
+            world.controller, world.ghost = controller, ghost
+        return new
+
+    def reset(self) -> None:
+        """Back to the start configuration and the start target (the scenario plays again); the
+        settings in force are kept; the robot's geometry is not rebuilt."""
+        world = self.world
+        fresh = build_world(world.base, world.mode, world.settings)
+        fresh.modes = world.modes
+        generation = self.generation
+        self._install(fresh)
+        self.generation = generation  # same robot: the scene keeps its geometry
+        self.messages.post("event.reset", "info", "reset to the start configuration")
+
+    # -- targets ---------------------------------------------------------------------------------------
+    def set_goal(self, position: Any, rotation: Any | None = None, source: str = "target") -> None:
+        """The user's target: a position (m) and in 6-D mode a rotation matrix; followed at a
+        bounded speed. Refused (nothing changes) unless finite and of the right shape."""
+        p = np.asarray(position, dtype=float) if _is_numeric(position) else None
+        if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"{source}: expected 3 finite numbers (m), got {position!r}")
+        if np.abs(p).max() > POSITION.high:
+            raise ValueError(
+                f"{source}: expected coordinates within ±{POSITION.high:g} m, got {p.tolist()}"
+            )
+        R = None
+        if rotation is not None:
+            R = np.asarray(rotation, dtype=float) if _is_numeric(rotation) else None
+            if R is None or R.shape != (3, 3) or not np.all(np.isfinite(R)):
+                raise ValueError(f"{source}: expected a finite rotation, got {rotation!r}")
+            if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+                raise ValueError(f"{source}: expected a rotation matrix (orthonormal, det 1)")
+        with self.lock:
+            rot = (
+                R
+                if R is not None
+                else (self.goal.rotation if self.goal is not None else self._target_rotation())
+            )
+            self.goal = pin.SE3(rot, p)
+            self.following = "target"
+            self.messages.clear("condition.out_of_reach")
+
+    def set_plane(self, normal: Any, point: Any, source: str = "plane") -> None:
+        """Point on plane: the plane through ``point`` with ``normal`` (both checked finite, the
+        normal non-zero)."""
+        n = np.asarray(normal, dtype=float) if _is_numeric(normal) else None
+        p = np.asarray(point, dtype=float) if _is_numeric(point) else None
+        if n is None or n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-9:
+            raise ValueError(
+                f"{source}.normal: expected 3 finite numbers, not all 0, got {normal!r}"
+            )
+        if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"{source}.point: expected 3 finite numbers (m), got {point!r}")
+        world = self.world
+        if not world.plane:
+            raise ValueError(f"{source}: the task is not point on plane (mode {world.mode!r})")
+        with self.lock:
+            for task in (world.task, world.ghost_task):
+                assert isinstance(task, PointOnPlaneTask)
+                task.set_plane_through(n / np.linalg.norm(n), p)
+            self.goal = pin.SE3(_frame_with_z(n), p)
+            self.following = "target"
+
+    def _target_rotation(self) -> np.ndarray:
+        """The target's orientation: the pose task's, else the world axes (a point target)."""
+        task = self.world.task
+        if isinstance(task, ObjectPoseTask):
+            return np.array(task.target.rotation)
+        return np.eye(3)
+
+    def target(self) -> pin.SE3:
+        """Where the target is now (the user's, or the scenario's reference when it plays)."""
+        with self.lock:
+            if self.goal is not None and self.following == "target":
+                return self.goal.copy()
+            task = self.world.task
+            if isinstance(task, ObjectPoseTask):
+                return task.target.copy()
+            if isinstance(task, ObjectPointTask):
+                return pin.SE3(self._target_rotation(), np.array(task.target))
+            assert isinstance(task, PointOnPlaneTask)
+            p = np.array(self.world.obj.position)
+            p += (task.offset - float(task.normal @ p)) * task.normal
+            return pin.SE3(_frame_with_z(task.normal), p)
+
+    def _follow(self, dt: float) -> None:
+        """Move the tasks' targets towards the user's target by at most MAX_SPEED·dt (and
+        MAX_TURN·dt), with that motion fed forward; or play the scenario's waypoints."""
+        world = self.world
+        if self.following == "scenario":
+            world.play(min(self.t, world.duration))
+            if self.ghost_on:
+                world.ghost_play(min(self.t, world.duration))
+            return
+        goal = self.goal
+        if goal is None or self.following != "target":
+            return
+        for task in (world.task, world.ghost_task):
+            if isinstance(task, ObjectPointTask):
+                d = goal.translation - task.target
+                n = float(np.linalg.norm(d))
+                step = d if n <= self.MAX_SPEED * dt else d * (self.MAX_SPEED * dt / n)
+                task.set_target(task.target + step, step / dt if n > 1e-12 else None)
+            elif isinstance(task, ObjectPoseTask):
+                cur = task.target
+                d = goal.translation - cur.translation
+                n = float(np.linalg.norm(d))
+                step = d if n <= self.MAX_SPEED * dt else d * (self.MAX_SPEED * dt / n)
+                w = pin.log3(goal.rotation @ cur.rotation.T)
+                a = float(np.linalg.norm(w))
+                turn = w if a <= self.MAX_TURN * dt else w * (self.MAX_TURN * dt / a)
+                task.set_target(pin.SE3(pin.exp3(turn) @ cur.rotation, cur.translation + step))
+
+    # -- the step --------------------------------------------------------------------------------------
+    def step(self) -> StepResult | None:
+        """One control step of the QP (and of the ghost when on); a refused step keeps q and says
+        why in the messages. Returns the step's result (None if refused)."""
+        with self.lock:
+            world = self.world
+            dt = world.controller.dt
+            self._follow(dt)
+            try:
+                res = world.controller.step(self.q)
+            except Exception as exc:  # a conflict or a solver failure: keep q, report, go on
+                self.messages.post("event.step", "error", f"step refused: {exc}")
+                return None
+            self.messages.clear("event.step")
+            self.q = res.q
+            self.qdot = res.qdot
+            self.result = res
+            self.steps += 1
+            self.t = self.steps * dt  # (as the runner counts: k·dt, not a running sum)
+            k = self._k % len(self._times)
+            self._times[k] = (time.perf_counter(), res.step_time, res.solve_time)
+            self._qdots[self._k % CHATTER_STEPS] = res.qdot
+            self._k += 1
+            if self.ghost_on and not self.ghost_stopped:
+                self._step_ghost()
+            self._refresh_display()
+            self._errors[(self._k - 1) % CHATTER_STEPS] = self._distance()
+            if self.recording:
+                self.record.add(self.t, res, float(world.task.error_norm()))
+                if self.t >= MAX_RECORD_SECONDS:
+                    self.recording = False
+                    self.messages.post(
+                        "event.record", "warning", f"recording stopped at {MAX_RECORD_SECONDS:g} s"
+                    )
+            return res
+
+    def _step_ghost(self) -> None:
+        world = self.world
+        try:
+            q = world.ghost.step(self.q_ghost).q
+        except Exception as exc:
+            self.ghost_stopped = f"ghost stopped: {exc}"
+            return
+        world.ghost_chain.update(q)
+        gap = float(np.linalg.norm(world.ghost_chain.closure_error()[:3]))
+        if not np.all(np.isfinite(q)) or gap > GHOST_DIVERGED:
+            self.ghost_stopped = (
+                f"ghost stopped: the pseudoinverse law diverged (its loop open by {gap * 1e3:.3g} mm)"
+                if np.isfinite(gap)
+                else "ghost stopped: the pseudoinverse law diverged (q not finite)"
+            )
+            return
+        self.q_ghost = q
+
+    def _refresh_display(self) -> None:
+        world = self.world
+        world.chain.update(self.q)
+        world.obj.update(world.chain)
+        if self.ghost_on:
+            world.ghost_chain.update(self.q_ghost)
+            world.ghost_obj.update(world.ghost_chain)
+
+    def set_ghost(self, on: bool) -> None:
+        with self.lock:
+            self.ghost_on = bool(on)
+            self.q_ghost = self.q.copy()
+            self.ghost_stopped = ""
+            world = self.world
+            for task, ghost_task in ((world.task, world.ghost_task),):
+                _copy_target(task, ghost_task)
+            self._refresh_display()
+
+    def set_recording(self, on: bool) -> None:
+        with self.lock:
+            if on and not self.recording:
+                self.record = Recording()
+            self.recording = bool(on)
+
+    def export(self, kind: str) -> tuple[str, bytes]:
+        """The recording as ``qpctrl run`` writes it: ``kind`` "csv" or "npz"; (file name, bytes)."""
+        if kind not in ("csv", "npz"):
+            raise ValueError(f"kind: expected 'csv' or 'npz', got {kind!r}")
+        with self.lock:
+            if not len(self.record):
+                raise ValueError("recording: nothing recorded yet (tick Record, then play)")
+            result = self.record.result(self.world)
+        with tempfile.TemporaryDirectory(prefix="qpctrl-ui-") as tmp:
+            with OutputFolder(
+                Path(tmp) / "out", "qpctrl app recording", field="recording"
+            ) as folder:
+                runner.save(result, folder)
+                folder.commit(runner.metrics_of(result))
+            name = f"{safe_name(self.world.base.name)}_recording.{kind}"
+            return name, (Path(tmp) / "out" / f"trajectory.{kind}").read_bytes()
+
+    # -- what the panel shows ----------------------------------------------------------------------------
+    def readouts(self) -> Readouts:
+        with self.lock:
+            world, res = self.world, self.result
+            target = self.target()
+            err_mm, err_deg = self._distance() * 1e3, None
+            if world.pose:
+                err_deg = math.degrees(
+                    float(np.linalg.norm(pin.log3(target.rotation @ world.obj.rotation.T)))
+                )
+            closure = world.chain.closure_error()
+            times = self._times[~np.isnan(self._times[:, 0])]
+            recent = times[times[:, 0] > time.perf_counter() - WINDOW]
+            margins = np.minimum(self.q - world.robot.lower, world.robot.upper - self.q)
+            j = int(np.argmin(margins))
+            sigma = res.singularity_measures if res is not None else {}
+            ghost = ""
+            if self.ghost_on:
+                ghost = self.ghost_stopped or self._ghost_line()
+            self._conditions(margins, err_mm)
+            return Readouts(
+                status=res.status if res is not None else "not stepped yet",
+                target_error_mm=err_mm,
+                target_error_deg=err_deg,
+                target_m=(
+                    float(target.translation[0]),
+                    float(target.translation[1]),
+                    float(target.translation[2]),
+                ),
+                closure_um=float(np.linalg.norm(closure[:3])) * 1e6,
+                closure_rad=float(np.linalg.norm(closure[3:])),
+                step_us=float(recent[:, 1].mean()) * 1e6 if len(recent) else None,
+                solve_us=float(recent[:, 2].mean()) * 1e6 if len(recent) else None,
+                rate_hz=(len(recent) - 1) / float(recent[-1, 0] - recent[0, 0])
+                if len(recent) > 2 and recent[-1, 0] > recent[0, 0]
+                else None,
+                margin_deg=math.degrees(float(margins[j])),
+                margin_joint=world.robot.joint_names[j],
+                sigma=dict(sigma),
+                playing=self.playing,
+                following=self.following,
+                time_s=self.t,
+                recording=len(self.record) if self.recording or len(self.record) else 0,
+                ghost=ghost,
+                messages=self.messages.texts(),
+            )
+
+    def _distance(self) -> float:
+        """m: the object (its point) from the target now: the user's, or the task's own."""
+        world = self.world
+        task = world.task
+        if isinstance(task, PointOnPlaneTask):
+            if self.goal is not None and self.following == "target":
+                n = self.goal.rotation[:, 2]
+                return abs(float(n @ (world.obj.position - self.goal.translation)))
+            return abs(task.offset - float(task.normal @ world.obj.position))
+        return float(np.linalg.norm(self.target().translation - world.obj.position))
+
+    def _ghost_line(self) -> str:
+        world = self.world
+        target = self.target()
+        gq = self.q_ghost
+        beyond = np.maximum(world.robot.lower - gq, gq - world.robot.upper)
+        worst = int(np.argmax(beyond))
+        gap = float(np.linalg.norm(world.ghost_chain.closure_error()[:3]))
+        err = float(np.linalg.norm(target.translation - world.ghost_obj.position)) * 1e3
+        text = f"ghost (pseudoinverse law): target error {err:.3g} mm, closure {gap * 1e6:.3g} µm, "
+        if beyond[worst] > 0.0:
+            return (
+                text
+                + f"{world.robot.joint_names[worst]} {math.degrees(beyond[worst]):.3g}° beyond its limit"
+            )
+        return text + "within the joint limits"
+
+    def _conditions(self, margins: np.ndarray, err_mm: float | None) -> None:
+        """The messages that hold now (called with the lock held)."""
+        m, world, res = self.messages, self.world, self.result
+        if not self.playing:
+            m.hold("condition.paused", "info", "paused: space or Play to go on, S to step")
+        else:
+            m.clear("condition.paused")
+        at = np.flatnonzero(margins < AT_LIMIT)
+        if len(at):
+            names = world.robot.joint_names
+            parts = []
+            for i in at[:4]:
+                side = (
+                    "lower"
+                    if self.q[i] - world.robot.lower[i] < world.robot.upper[i] - self.q[i]
+                    else "upper"
+                )
+                bound = world.robot.lower[i] if side == "lower" else world.robot.upper[i]
+                parts.append(f"{names[i]} at its {side} limit ({math.degrees(bound):.1f}°)")
+            m.hold("condition.limit", "warning", "; ".join(parts))
+        else:
+            m.clear("condition.limit")
+        if res is not None and res.softened:
+            m.hold("condition.softened", "warning",
+                   f"softened this step: {', '.join(res.softened)} (hard, but in conflict with the limits)")  # fmt: skip
+        else:
+            m.clear("condition.softened")
+        joint, reversals = self.chatter()
+        if joint is not None:
+            m.hold("condition.chatter", "warning",
+                   f"chatter: {joint}'s q̇ reversed {reversals} times in the last {CHATTER_STEPS} steps")  # fmt: skip
+        else:
+            m.clear("condition.chatter")
+        reached = self._target_reached_by_task()
+        if err_mm is not None and err_mm > 1.0 and reached and self._settled():
+            m.hold("condition.out_of_reach", "warning",
+                   f"target out of reach: the object stays {err_mm:.3g} mm from it, the closest it gets")  # fmt: skip
+        else:
+            m.clear("condition.out_of_reach")
+        if self.ghost_on and self.ghost_stopped:
+            m.hold("condition.ghost", "warning", self.ghost_stopped)
+        else:
+            m.clear("condition.ghost")
+
+    def _target_reached_by_task(self) -> bool:
+        """The speed-limited internal target has caught up with the user's (or the waypoints are
+        done): the object's remaining error is the arm's, not the follower's."""
+        task = self.world.task
+        if self.following == "scenario":
+            return self.t >= self.world.duration
+        if self.goal is None:
+            return True
+        if isinstance(task, ObjectPointTask):
+            return float(np.linalg.norm(task.target - self.goal.translation)) < 1e-9
+        if isinstance(task, ObjectPoseTask):
+            return float(np.linalg.norm(task.target.translation - self.goal.translation)) < 1e-9
+        return True
+
+    def _settled(self) -> bool:
+        """The object gets no closer: its distance to the target changed by less than 0.1 mm
+        over the last STALL_STEPS steps (whether the arms stand still or chatter)."""
+        if self._k < STALL_STEPS:
+            return False
+        recent = self._errors[np.arange(self._k - STALL_STEPS, self._k) % CHATTER_STEPS]
+        return bool(recent.max() - recent.min() < 1e-4)
+
+    def chatter(self) -> tuple[str | None, int]:
+        """The joint whose q̇ reversed its sign most over the last CHATTER_STEPS steps (only
+        reversals while moving > 10 % of its velocity bound count), if more than
+        CHATTER_REVERSALS times."""
+        n = min(self._k, CHATTER_STEPS)
+        if n < 3:
+            return None, 0
+        order = np.arange(self._k - n, self._k) % CHATTER_STEPS
+        v = self._qdots[order]
+        fast = np.abs(v) > 0.1 * self.world.robot.velocity_limit
+        flips = (np.sign(v[1:]) * np.sign(v[:-1]) < 0) & fast[1:] & fast[:-1]
+        counts = flips.sum(axis=0)
+        j = int(np.argmax(counts))
+        if counts[j] > CHATTER_REVERSALS:
+            return self.world.robot.joint_names[j], int(counts[j])
+        return None, 0
+
+    def joint_rows(self) -> list[JointRow]:
+        with self.lock:
+            r, q, qdot = self.world.robot, self.q.copy(), self.qdot.copy()
+        margins = np.minimum(q - r.lower, r.upper - q)
+        return [
+            JointRow(
+                name,
+                float(q[i]),
+                float(qdot[i]),
+                float(r.lower[i]),
+                float(r.upper[i]),
+                float(margins[i]),
+                bool(margins[i] < NEAR_LIMIT),
+            )
+            for i, name in enumerate(r.joint_names)
+        ]
+
+
+def _copy_target(src: Task, dst: Task) -> None:
+    if isinstance(src, ObjectPointTask) and isinstance(dst, ObjectPointTask):
+        dst.set_target(np.array(src.target))
+    elif isinstance(src, ObjectPoseTask) and isinstance(dst, ObjectPoseTask):
+        dst.set_target(src.target.copy())
+    elif isinstance(src, PointOnPlaneTask) and isinstance(dst, PointOnPlaneTask):
+        dst.set_plane(np.array(src.normal), float(src.offset))
+
+
+def _is_numeric(value: Any) -> bool:
+    try:
+        return np.asarray(value).dtype.kind in "iuf"
+    except (TypeError, ValueError):
+        return False
+
+
+def _frame_with_z(u: np.ndarray) -> np.ndarray:
+    """A rotation whose z axis is u (normalised)."""
+    z = np.asarray(u, dtype=float) / np.linalg.norm(u)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack((x, np.cross(z, x), z))
+
+
+def solvers() -> list[str]:
+    """The solvers the panel offers (the QP backends installed; the reference law is the ghost)."""
+    return [s for s in available_solvers() if s != "reference"]
