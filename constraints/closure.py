@@ -66,7 +66,7 @@ class LoopClosure(Constraint):
         check_step: float = 0.01,
         check_change: float = 2.5e-6,
         tolerance: float = 1e-8,
-        max_corrections: int = 3,
+        max_corrections: int = 6,
     ) -> None:
         robot.loop_frames  # noqa: B018  (raises for an open chain)
         self.dim = len(robot.loop_rows)

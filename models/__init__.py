@@ -25,7 +25,14 @@ from .mdh import (
     mdh_transform,
 )
 from .nao import GRASP_POSTURE, PASSIVE_AXES, POSE_VARIANT, nao_t14, nao_t14_passive_grasp
-from .planar import BASE_DISTANCE, planar_5_5
+from .planar import (
+    BASE_DISTANCE,
+    CONTACTS,
+    ContactMatrices,
+    contact_matrices,
+    contact_matrix,
+    planar_5_5,
+)
 from .robot import GRASP_FRAME, JointLocus, Robot, RobotFacts, add_grasp_frame
 
 _REGISTRY: dict[str, Callable[..., Robot]] = {
@@ -38,7 +45,7 @@ _REGISTRY: dict[str, Callable[..., Robot]] = {
 OPTIONS: dict[str, dict[str, Range | Choice]] = {
     "nao_t14": {},
     "nao_t14_passive_grasp": {"axis": PASSIVE_AXES},
-    "planar_5_5": {"base_distance": BASE_DISTANCE},
+    "planar_5_5": {"base_distance": BASE_DISTANCE, "contact": CONTACTS},
 }
 #: for a shipped model whose arms leave the object fewer than 6 DOF, the model (and its options)
 #: that gives it a full 6-D pose: the same arms with passive grasp joints (000 §5.3)
@@ -71,6 +78,7 @@ __all__ = [
     "POSE_VARIANTS",
     "PRISMATIC",
     "REVOLUTE",
+    "ContactMatrices",
     "JointLocus",
     "LinkInertia",
     "MDHRow",
@@ -81,6 +89,8 @@ __all__ = [
     "add_grasp_frame",
     "available",
     "build_model",
+    "contact_matrices",
+    "contact_matrix",
     "from_urdf",
     "load",
     "mdh_from_transform",

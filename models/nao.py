@@ -326,10 +326,18 @@ def nao_t14_passive_grasp(q_grasp: np.ndarray | None = None, axis: str = "contac
       leaves both grasp joints passive has a singular G_p, and a kinematic controller must drive the
       spin through the grasp joints themselves.
     - ``axis="wrist"``: each parallel to its own forearm (wrist-yaw) axis, as Table 2's rows 11-12 with
-      γ = b = α = 0 relative to frames 5 and 10; the two axes are distinct and schemes such as
-      [q1 q2 q3 q6 q7 q8] are admissible.
+      b = α = 0 relative to frames 5 and 10; the two axes are distinct and schemes such as
+      [q1 q2 q3 q6 q7 q8] are admissible. Rows 11-12 are (γ, b, α, d, r) = (−π/2, 0, 0,
+      HandOffsetZ, HandOffsetX), not Table 2's γ = 0: with Table 1's θ₅ = θ₁₀ = 0 (the robot's joint
+      frames: x₅ along the torso's y at q = 0) the contact point is at (0, −HandOffsetZ, HandOffsetX)
+      in frame 5 (10), off the x₅-z₅ plane that holds every γ = b = α = 0 axis, and the common normal
+      is −y₅. The printed γ = 0 rows (same d, θ, r) pass 17.41 mm (√2·HandOffsetZ; 12.31 mm at best,
+      with d = 0) from the contact points; they describe the same robot exactly only with θ₅ = θ₁₀
+      = −π/2 in Table 1 (``tests/test_table2.py``).
 
-    The MDH parameters come from eq. (1)-(2).
+    Row 12 hangs on link 10 (the left wrist), not on the printed a(12) = 6: on the left shoulder link
+    the object would not follow the left forearm (q7-q10 would leave it still). The MDH parameters
+    come from eq. (1)-(2).
     ``q_grasp`` may have 10 entries (the arms) or 12 (the passive joints are then ignored: the grasp
     is taken with them at 0).
     """

@@ -147,7 +147,11 @@ def cmd_run(args: argparse.Namespace, stop: threading.Event) -> int:
     scenario = scenario_spec.load(args.scenario, args.set)
     solver = _check_solver(args.solver or scenario.controller.solver,
                            "--solver" if args.solver else "controller.solver")  # fmt: skip
-    build_robot(scenario)  # the model and [initial] refused here, before any folder is made
+    robot, _ = build_robot(scenario)  # the model and [initial] refused here, before any folder
+    try:  # is made, and the joints to draw
+        robot.joint_indices(list(scenario.outputs.joints), "outputs.joints")
+    except ValueError as exc:
+        raise scenario_spec.ScenarioError(str(exc)) from None
     out = Path(args.out) if args.out else Path("out") / safe_name(scenario.name) / safe_name(solver)
     main_label = "qp" if solver != "reference" else "reference"
     with OutputFolder(out, f"qpctrl run {safe_name(scenario.name)} --solver {solver}") as folder:
@@ -175,7 +179,7 @@ def cmd_run(args: argparse.Namespace, stop: threading.Event) -> int:
                 save(run, folder, stem=_stem(run, result))
             if scenario.outputs.plots and result.steps:  # (a second Ctrl-C stops them at once)
                 runs = [*comparisons, result]
-                plots.joints(runs, folder.stage("joints.png"))
+                plots.joints(runs, folder.stage("joints.png"), joints=scenario.outputs.joints)
                 plots.errors(runs, folder.stage("errors.png"))
         extra: dict[str, Any] = {
             "comparisons": {

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -11,14 +12,16 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 
 if TYPE_CHECKING:
     from .runner import RunResult
 
+#: 000 Fig. 4-8: "pseudo" dashed, "joint limit motion" solid; the QP dotted over them
 _STYLE = {
     "pseudo": ("tab:red", "--"),
-    "joint limit motion": ("tab:green", "-."),
-    "qp": ("tab:blue", "-"),
+    "joint limit motion": ("tab:green", "-"),
+    "qp": ("tab:blue", ":"),
 }
 
 
@@ -26,25 +29,47 @@ def _style(label: str) -> tuple[str, str]:
     return _STYLE.get(label, ("tab:blue", "-"))
 
 
-def joints(runs: Sequence[RunResult], path: Path, title: str = "") -> Path:
-    """One panel per joint with its limits, one curve per run (000 Fig. 4-8: "pseudo", "joint limit
-    motion" and the QP)."""
+@dataclass
+class Drawn:
+    """What a figure drew, for the tests: per panel (a joint's name) per curve (a run's label)
+    the (t, q) arrays, and each panel's horizontal lines (the limits)."""
+
+    path: Path
+    curves: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = field(default_factory=dict)
+    lines: dict[str, tuple[float, ...]] = field(default_factory=dict)
+
+
+def joints(
+    runs: Sequence[RunResult], path: Path, title: str = "", joints: Sequence[str] = ()
+) -> Drawn:
+    """One panel per joint (``joints``: these, in this order; default all) with its limits as
+    lines, one curve per run (000 Fig. 4-8: "pseudo" dashed, "joint limit motion" solid, the QP
+    dotted). Panels are titled q_j (the joint's 1-based index, 000's numbering) and its name."""
     first = runs[0]
-    n = len(first.joint_names)
+    names = list(joints) or list(first.joint_names)
+    index = [first.joint_names.index(n) for n in names]
+    n = len(names)
     cols = 5 if n % 5 == 0 else 4
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(
-        rows, cols, figsize=(3.2 * cols, 2.4 * rows), sharex=True, squeeze=False
+        rows, cols, figsize=(3.2 * cols, 2.6 * rows), sharex=True, squeeze=False
     )
-    for i, name in enumerate(first.joint_names):
-        ax = axes[i // cols][i % cols]
+    drawn = Drawn(path)
+    for k, (name, i) in enumerate(zip(names, index, strict=True)):
+        ax = axes[k // cols][k % cols]
+        drawn.curves[name] = {}
         for run in runs:
             color, ls = _style(run.label)
-            t = [0.0, *run.t.tolist()]
-            ax.plot(t, [run.q0[i], *run.q[:, i].tolist()], ls, color=color, lw=1.4, label=run.label)
-        ax.axhline(first.lower[i], color="k", lw=0.8, ls=":")
-        ax.axhline(first.upper[i], color="k", lw=0.8, ls=":")
-        ax.set_title(name, fontsize=9)
+            t = np.concatenate(([0.0], run.t))
+            q = np.concatenate(([run.q0[i]], run.q[:, i]))
+            lw = 2.2 if run.label == "qp" else 1.4
+            ax.plot(t, q, ls, color=color, lw=lw, label=run.label)
+            drawn.curves[name][run.label] = (t, q)
+        for limit in (first.lower[i], first.upper[i]):
+            ax.axhline(limit, color="0.3", lw=1.0)
+        drawn.lines[name] = (float(first.lower[i]), float(first.upper[i]))
+        ax.set_title(f"q{i + 1} ({name})", fontsize=9)
+        ax.set_xlabel("t (s)", fontsize=7)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
     for j in range(n, rows * cols):
@@ -52,20 +77,26 @@ def joints(runs: Sequence[RunResult], path: Path, title: str = "") -> Path:
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper right", fontsize=8)
     fig.suptitle(
-        title or f"{first.scenario.name[:60]}: joint angles (rad) and limits (dotted) vs time (s)",
+        title or f"{first.scenario.name[:60]}: joint angles (rad) and limits (lines) vs time (s)",
         fontsize=10,
     )
     fig.tight_layout(rect=(0, 0, 0.92, 0.95))
     fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
-    return path
+    return drawn
 
 
-def errors(runs: Sequence[RunResult], path: Path) -> Path:
-    """Task error and closure errors against time."""
+def errors(runs: Sequence[RunResult], path: Path) -> Drawn:
+    """Task error and closure errors against time (what was drawn: panels "task error",
+    "closure position", "closure rotation")."""
+    drawn = Drawn(path, {"task error": {}, "closure position": {}, "closure rotation": {}})
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.6))
     for run in runs:
         color, ls = _style(run.label)
+        ls = "-" if run.label == "qp" else ls  # (dotted only over the joint curves)
+        drawn.curves["task error"][run.label] = (run.t, run.task_error)
+        drawn.curves["closure position"][run.label] = (run.t, run.closure_position)
+        drawn.curves["closure rotation"][run.label] = (run.t, run.closure_rotation)
         a.semilogy(run.t, run.task_error + 1e-16, ls, color=color, label=run.label)
         b.semilogy(
             run.t, run.closure_position + 1e-16, ls, color=color, label=f"{run.label}: position (m)"
@@ -87,4 +118,4 @@ def errors(runs: Sequence[RunResult], path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
-    return path
+    return drawn

@@ -100,6 +100,15 @@ class RunResult:
     def passed(self) -> bool:
         return self.status == "ok" and all(c["ok"] for c in self.checks.values())
 
+    def joint_margins(self) -> dict[str, float]:
+        """Each joint's smallest limit margin over the run, min(q − q_min, q_max − q) (rad;
+        negative: beyond a limit), the start included."""
+        q = np.vstack((self.q0[None, :], self.q)) if len(self.q0) else self.q
+        if not len(q):
+            return {}
+        m = np.minimum(q - self.lower, self.upper - q).min(axis=0)
+        return {n: float(v) for n, v in zip(self.joint_names, m, strict=True)}
+
     def metrics(self) -> dict[str, Any]:
         """The run's figures (JSON-ready). ``step_time_us`` is the whole control step (kinematics,
         assembly, solve, projection, integration: what a control loop pays), ``solve_time_us`` the
@@ -118,6 +127,7 @@ class RunResult:
             "min_joint_limit_margin": float(self.limit_margin.min(initial=np.inf))
             if self.steps
             else None,
+            "joint_margins": self.joint_margins(),
             "limit_violations": self.violations,
             "max_violation": float(self.violation.max(initial=0.0)),
             "step_time_us": _timing(self.step_time),
@@ -309,7 +319,8 @@ def build_controller(
         constraints.append(SingularityBarrier(robot, threshold=c.singularity_barrier))
     tasks: list[Task] = [task]
     if c.null_space if null_space is None else null_space:
-        tasks.append(JointLimitCriterion(robot, gain=c.null_space_gain, weight=c.null_space_weight))
+        tasks.append(JointLimitCriterion(robot, gain=c.null_space_gain, weight=c.null_space_weight,
+                                         kind=c.null_space_criterion, max_step=c.null_space_step))  # fmt: skip
     try:
         return Controller(
             robot,

@@ -18,10 +18,12 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     joint_limits = true
     velocity_limits = true
     null_space = true                 # the joint-limit criterion Z of 000 §5.2
-    null_space_gain = 0.05
+    null_space_criterion = "steep"    # or "classic" (see tasks.JointLimitCriterion)
+    null_space_gain = 0.3             # the fraction of the criterion's excess asked for per step
+    null_space_step = 0.01            # the largest joint step the criterion asks for (rad)
     null_space_weight = 1e-3
     closure_gain = 1.0
-    closure_corrections = 3           # Newton projections onto the closure on fast steps (0: off)
+    closure_corrections = 6           # Newton projections onto the closure on fast steps (0: off)
     on_conflict = "raise"             # or "soften"
     singularity_barrier = 0.0         # > 0: keep σ_min of each arm's Jacobian above this
     max_step = 0.25                   # the trust region: |q̇_i| dt ≤ max_step (rad) at every step
@@ -53,6 +55,7 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     csv = true
     plots = true
     compare_reference = true          # also run "pseudo" and "joint limit motion" for the plots
+    joints = []                       # the joints drawn in joints.png (empty: all)
 
 ``[model]`` as a table names a shipped model with its builder's options (``name = "nao_t14_passive_grasp"``,
 ``axis = "wrist"``) or any URDF robot::
@@ -108,6 +111,7 @@ from qpctrl.control.controller import DAMPING, MAX_STEP, MAX_STEP_RANGE, ON_CONF
 from qpctrl.control.solvers import check_solver
 from qpctrl.priority import PRIORITIES, WEIGHT
 from qpctrl.tasks.base import GAIN, LM_DAMPING, SR_DAMPING, SR_DAMPING_RANGE
+from qpctrl.tasks.joints import CRITERIA, CRITERION_STEP
 
 TASK_TYPES = ("point_on_plane", "point_to_point", "object_pose")
 PROFILES = ("min_jerk", "linear")
@@ -220,10 +224,12 @@ class ControllerSpec:
     joint_limits: bool = field(default=True, metadata=_check(_bool))
     velocity_limits: bool = field(default=True, metadata=_check(_bool))
     null_space: bool = field(default=True, metadata=_check(_bool))
-    null_space_gain: float = field(default=0.05, metadata=_check(GAIN.check))
+    null_space_criterion: str = field(default="steep", metadata=_check(CRITERIA.check))
+    null_space_gain: float = field(default=0.3, metadata=_check(GAIN.check))
+    null_space_step: float = field(default=0.01, metadata=_check(CRITERION_STEP.check))
     null_space_weight: float = field(default=1e-3, metadata=_check(WEIGHT.check))
     closure_gain: float = field(default=1.0, metadata=_check(CLOSURE_GAIN.check))
-    closure_corrections: int = field(default=3, metadata=_check(CORRECTIONS.check))
+    closure_corrections: int = field(default=6, metadata=_check(CORRECTIONS.check))
     on_conflict: str = field(default="raise", metadata=_check(ON_CONFLICT.check))
     #: σ_min threshold of each arm's Jacobian; 0 = no barrier
     singularity_barrier: float = field(default=0.0, metadata=_check(BARRIER.check))
@@ -246,6 +252,8 @@ class OutputsSpec:
     csv: bool = field(default=True, metadata=_check(_bool))
     plots: bool = field(default=True, metadata=_check(_bool))
     compare_reference: bool = field(default=True, metadata=_check(_bool))
+    #: the joints drawn in joints.png (names; empty: all)
+    joints: tuple[str, ...] = field(default=(), metadata=_check(lambda v, w: _names(w, v)))
 
 
 @dataclass(frozen=True)
@@ -573,7 +581,7 @@ def _urdf(data: dict[str, Any], source: str) -> UrdfSpec:
     """The ``[model]`` table of a URDF robot."""
     for key in data:
         if key not in _URDF_KEYS:
-            if key in ("axis", "base_distance", "name"):
+            if key in ("axis", "base_distance", "contact", "name"):
                 raise ScenarioError(
                     f"model.{key}: a shipped model's option; with urdf give {', '.join(_URDF_KEYS)}"
                 )

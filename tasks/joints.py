@@ -2,24 +2,51 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
 
-from qpctrl.checks import check_vector
+from qpctrl.checks import Choice, Range, check_vector
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
 
 from .base import Priority, Task
 
+#: the steep criterion's zone: the fraction of a joint's range, next to each limit, where it acts
+ZONE = Range(0.0, 0.5, low_open=True)
+#: the joint-limit criteria (see :class:`JointLimitCriterion`)
+CRITERIA = Choice(("steep", "classic"))
+#: the largest joint step the criterion asks for in one control step (rad)
+CRITERION_STEP = Range(0.0, 0.1, low_open=True, unit="rad")
+
 
 class JointLimitCriterion(Task):
-    """Keep the joints away from their limits (000 §5.2, Fig. 4-8).
+    """Keep the joints away from their limits: the optimisation term Z of 000 eq. (33) (§5.2,
+    Fig. 4-8), Z = −α ∇φ(q). 000 does not give φ; two are offered (Δ = q_max − q_min, q̄ the
+    middle of the range):
 
-    φ(q) = Σ_i ((q_i − q̄_i) / (q_max,i − q_min,i))², q̄ the middle of the range, and
-    Z = −α ∇φ = −2α (q − q̄) / Δ², with α = ``gain`` / dt (so ``gain`` is, as for every task, a
-    dimensionless step fraction). The reference law (eq. 33) projects Z into the null space of HJ_ext;
-    in the QP it is the secondary cost ``weight`` · ‖q̇ − Z‖² (rows J = I, v* = Z).
+    - ``kind="steep"`` (default), built on the criterion of Zghal, Dubey & Euler (ICRA 1990),
+      z_i(q) = Δ_i² / (4 (q_max,i − q_i)(q_i − q_min,i)), 1 at the middle and unbounded at a
+      limit, z_i' = Δ_i² (2q_i − q_max,i − q_min,i) / (4 (q_max,i − q_i)² (q_i − q_min,i)²), made
+      to act only within ``zone`` · Δ_i of a limit: with e_i the zone's edge on the joint's side,
+      φ(q) = Σ_{i in its zone} z_i(q) − z_i(e_i) − z_i'(e_i)(q_i − e_i) (zero, with a zero
+      slope, at the edge: C¹ and convex). Its gradient is dominated by the joint nearest a limit,
+      so that after the projection P of eq. (34) the step still moves that joint away from its
+      limit (P's diagonal is ≥ 0), and it asks for no motion while every joint is clear of its
+      limits. The classic criterion weighs every joint's distance from its middle alike: on the NAO
+      the projected sum drove the joint nearest its limit further in (in ``point_to_point_limits``
+      LElbowRoll 0.0896 rad beyond its limit with it, 0.0523 rad with the plain pseudoinverse).
+    - ``kind="classic"`` (Liégeois 1977): φ(q) = Σ_i ((q_i − q̄_i)/Δ_i)², ∇φ = 2 (q − q̄)/Δ².
+
+    The gain: the step asked for is a Newton step for the fraction ``gain`` of φ (whose least value
+    is 0): Z dt = −gain φ ∇φ / ‖∇φ‖²,
+    so that its size does not depend on the criterion's scale, capped at ``max_step`` rad on any
+    joint (the steep gradient is unbounded at a limit). The reference law projects Z into the null
+    space of H J_ext; where the projected term would move a joint within ``guard`` rad of a limit
+    towards that limit it is dropped for the step (:attr:`toward`: −1 near the lower limit, +1 near
+    the upper, 0 elsewhere), so it never makes a small margin smaller than the pseudoinverse's
+    step does. In the QP it is the secondary cost ``weight`` · ‖q̇ − Z‖² (rows J = I, v* = Z).
     """
 
     secondary = True
@@ -30,36 +57,88 @@ class JointLimitCriterion(Task):
         self,
         robot: Robot,
         name: str = "joint_limit_criterion",
-        gain: float = 0.05,
+        gain: float = 0.3,
         weight: float | np.ndarray = 1e-3,
         joints: Sequence[str] | None = None,
+        kind: str = "steep",
+        max_step: float = 0.01,
+        zone: float = 0.2,
+        guard: bool = True,
     ) -> None:
         self.dim = robot.nq
         super().__init__(name, gain, weight, "soft")
+        self.kind = CRITERIA.check(kind, f"{name}.kind")
+        self.max_step = CRITERION_STEP.check(max_step, f"{name}.max_step")
+        self.zone = ZONE.check(zone, f"{name}.zone")
+        if not isinstance(guard, bool):
+            raise ValueError(f"{name}.guard: expected True or False, got {guard!r}")
+        self.guard = guard
         lo, hi = robot.lower, robot.upper
-        self.middle = 0.5 * (lo + hi)
         span = hi - lo
-        bounded = np.isfinite(span) & (span > 0.0)
-        self.scale = np.zeros(robot.nq)
-        self.scale[bounded] = 2.0 / np.square(span[bounded])
+        self.bounded = np.isfinite(span) & (span > 0.0)
         if joints is not None:
             mask = np.zeros(robot.nq, dtype=bool)
             mask[list(robot.joint_indices(joints, f"{name}.joints"))] = True
-            self.scale[~mask] = 0.0
+            self.bounded &= mask
+        self.lower = np.where(self.bounded, lo, -1.0)
+        self.upper = np.where(self.bounded, hi, 1.0)
+        self.middle = np.where(self.bounded, 0.5 * (lo + hi), 0.0)
+        self.span = np.where(self.bounded, span, 1.0)
+        self.scale = np.where(self.bounded, 2.0 / np.square(self.span), 0.0)  # classic: 2/Δ²
         self.Z = np.zeros(robot.nq)
+        self._g = np.zeros(robot.nq)
+
+    def _zghal(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Zghal's terms Δ²/(4(q_max − q)(q − q_min)) and their derivatives, per joint."""
+        above, below = self.upper - q, q - self.lower
+        value = np.square(self.span) / (4.0 * above * below)
+        slope = np.square(self.span) * (2.0 * q - self.upper - self.lower)
+        slope /= 4.0 * np.square(above) * np.square(below)
+        return value, slope
 
     def value(self, q: np.ndarray) -> float:
-        """φ(q)."""
-        return float(0.5 * np.sum(self.scale * np.square(q - self.middle)))
+        """φ(q) (inf at or beyond a limit for the steep criterion)."""
+        q = np.asarray(q, dtype=float)
+        if self.kind == "classic":
+            return float(0.5 * np.sum(self.scale * np.square(q - self.middle)))
+        if np.any(self.bounded & ((q >= self.upper) | (q <= self.lower))):
+            return math.inf
+        value, _ = self._zghal(q)
+        edge = np.where(q > self.middle, self.upper - self.zone * self.span,
+                        self.lower + self.zone * self.span)  # fmt: skip
+        at, slope = self._zghal(edge)
+        inside = self.bounded & (np.abs(q - self.middle) > np.abs(edge - self.middle))
+        return float(np.sum(np.where(inside, value - at - slope * (q - edge), 0.0)))
 
     def gradient(self, q: np.ndarray) -> np.ndarray:
-        """∇φ(q) = 2 (q − q̄) / Δ²."""
-        return np.asarray(self.scale * (q - self.middle))
+        """∇φ(q) (see the class docstring); at or beyond a limit the steep one is taken at
+        1e-6 rad inside it, pointing back inside."""
+        q = np.asarray(q, dtype=float)
+        if self.kind == "classic":
+            return np.asarray(self.scale * (q - self.middle))
+        qc = np.clip(q, self.lower + 1e-6, self.upper - 1e-6)
+        _, slope = self._zghal(qc)
+        edge = np.where(qc > self.middle, self.upper - self.zone * self.span,
+                        self.lower + self.zone * self.span)  # fmt: skip
+        _, at = self._zghal(edge)
+        inside = self.bounded & (np.abs(qc - self.middle) > np.abs(edge - self.middle))
+        return np.asarray(np.where(inside, slope - at, 0.0))
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
-        np.subtract(chain.q, self.middle, out=self._error)
-        self._error *= -self.scale  # e = −∇φ
-        np.multiply(self._error, self.gain / dt, out=self.Z)
+        q = chain.q
+        g = self._g
+        g[:] = self.gradient(q)
+        np.negative(g, out=self._error)  # e = −∇φ
+        norm2 = float(g @ g)
+        excess = max(0.0, self.value(q)) if norm2 > 0.0 else 0.0
+        if not math.isfinite(excess):
+            excess = 1.0 / self.gain  # beyond a limit: the capped step
+        step = self.gain * excess / norm2 if norm2 > 0.0 else 0.0
+        np.multiply(self._error, step, out=self.Z)  # the joint step Z dt
+        biggest = float(np.abs(self.Z).max(initial=0.0))
+        if biggest > self.max_step:
+            self.Z *= self.max_step / biggest
+        self.Z /= dt
         v[:] = self.Z
         J[:] = 0.0
         np.fill_diagonal(J, 1.0)

@@ -53,6 +53,7 @@ SHORT: dict[str, tuple[float, list[tuple[float, int]]]] = {
     "limb_singularity": (5.0, [(5.0, 1)]),
     "fast_move": (0.6, [(0.6, 0)]),  # 0.1 s move + 0.5 s hold
     "talos_lift": (2.0, [(2.0, 0)]),  # 1.5 s lift + 0.5 s hold (TALOS's arms, a URDF robot)
+    "joint_limit_optimisation": (3.0, [(3.0, 0)]),  # 2 s move + 1 s hold (000 Fig. 4-8)
 }
 LINE_COLOURS = {  # matplotlib's tab: colours the plots use for the QP, "pseudo", "joint limit motion"
     "qp": (0.1216, 0.4667, 0.7059),

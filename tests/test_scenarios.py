@@ -49,6 +49,7 @@ SHORT = {
     "limb_singularity": 5.0,  # the barrier stops its first move short (by design): the whole run
     "fast_move": 0.6,  # the whole run: 0.1 s move, 0.5 s hold
     "talos_lift": 2.0,  # the lift (1.5 s) and its hold: TALOS's arms, a URDF robot
+    "joint_limit_optimisation": 3.0,  # the whole run: the move (2 s) and its hold
 }
 ARRAYS = (
     "t", "q", "qdot", "task_error", "closure_position", "closure_rotation", "iterations",
@@ -460,8 +461,24 @@ def test_figures_of_runs(tmp_path: Path, stop_qp_at: StopQp) -> None:
     runs.insert(0, runner.run(s, solver="reference", label="pseudo", null_space=False))
     stop_qp_at(20, "interrupt")  # a partial run is drawn as far as it went
     runs.append(runner.run(s, label="interrupted"))
-    draw: list[Callable[[list[runner.RunResult], Path], Path]] = [plots.joints, plots.errors]
+    draw: list[Callable[[list[runner.RunResult], Path], plots.Drawn]] = [plots.joints, plots.errors]
     for fn, file in zip(draw, ("joints.png", "errors.png"), strict=True):
-        path = fn(runs, tmp_path / file)
+        drawn = fn(runs, tmp_path / file)
+        path = drawn.path
         assert path == tmp_path / file and path.stat().st_size > 10_000
         not_blank(path)
+        for panel, curves in drawn.curves.items():  # every run drawn, as far as it went
+            assert [len(tq[1]) for tq in curves.values()] == [
+                len(r.t) + (file == "joints.png") for r in runs
+            ]
+            for r in runs:  # the curves are the runs' own numbers
+                t, y = curves[r.label]
+                if file == "joints.png":
+                    i = r.joint_names.index(panel)
+                    np.testing.assert_array_equal(y, np.concatenate(([r.q0[i]], r.q[:, i])))
+                    assert drawn.lines[panel] == (r.lower[i], r.upper[i])
+                else:
+                    own = {"task error": r.task_error, "closure position": r.closure_position,
+                           "closure rotation": r.closure_rotation}[panel]  # fmt: skip
+                    np.testing.assert_array_equal(y, own)
+                    np.testing.assert_array_equal(t, r.t)

@@ -103,8 +103,20 @@ def _shift(J: np.ndarray, r: np.ndarray) -> np.ndarray:
 
 
 def _jlc_Z(robot: Robot, q: np.ndarray, gain: float, dt: float) -> np.ndarray:
+    """Z of the classic criterion φ = Σ((q − q̄)/Δ)², written out: the Newton step for the fraction
+    ``gain`` of φ, −gain φ ∇φ/‖∇φ‖², per dt (below the criterion's cap here)."""
     lo, hi = robot.lower, robot.upper
-    return np.asarray(-(gain / dt) * 2.0 * (q - 0.5 * (lo + hi)) / (hi - lo) ** 2)
+    g = 2.0 * (q - 0.5 * (lo + hi)) / (hi - lo) ** 2
+    phi = float(np.sum(((q - 0.5 * (lo + hi)) / (hi - lo)) ** 2))
+    step = -gain * phi * g / float(g @ g)
+    assert np.abs(step).max() <= 0.1
+    return np.asarray(step / dt)
+
+
+def _classic(robot: Robot, gain: float, weight: float = 1e-3) -> JointLimitCriterion:
+    """The classic criterion as eq. (33) uses it (no guard), capped high enough not to bind."""
+    return JointLimitCriterion(robot, name="jlc", gain=gain, weight=weight, kind="classic",
+                               max_step=0.1, guard=False)  # fmt: skip
 
 
 def _limits(robot: Robot, scale: float = 1.0, drift: bool = False) -> list[Constraint]:
@@ -193,7 +205,7 @@ def test_hard_task_and_closure_equal_pseudoinverse_law(
         assert np.abs(expected - M_pinv @ x).max() > 1e-3  # Z matters: the null space is not empty
     for solver in ALL:
         task = make()  # fresh tasks per controller
-        crit = JointLimitCriterion(robot, name="jlc", gain=gain, weight=1.0)
+        crit = _classic(robot, gain, 1.0)
         # the issue's statement uses the plain correction J_c q̇ = −e_c/dt: no drift compensation
         cons = _limits(robot, drift=False)
         ctrl = Controller(robot, [task, crit], cons, solver=solver, dt=DT, damping=0.0)
@@ -215,7 +227,7 @@ def test_hard_task_without_limit_constraints_equals_law(solver: str) -> None:
     Z = _jlc_Z(robot, q, 0.05, DT)
     M_pinv = np.linalg.pinv(M)
     expected = M_pinv @ x + (np.eye(robot.nq) - M_pinv @ M) @ Z
-    crit = JointLimitCriterion(robot, name="jlc", gain=0.05, weight=1.0)
+    crit = _classic(robot, 0.05, 1.0)
     closure = LoopClosure(robot, drift_compensation=False, max_corrections=0)
     ctrl = Controller(robot, [make(), crit], [closure], solver=solver, damping=0.0)
     res = ctrl.step(q)
@@ -288,7 +300,7 @@ def test_benchmark_soft_step_with_criterion_backends_agree(
     expected = _soft_solution(robot, q, target, 1e-3, DAMPING)
     task = ObjectPointTask(ObjectFrame(robot))
     task.set_target(target)
-    crit = JointLimitCriterion(robot, name="jlc")
+    crit = _classic(robot, 0.05)
     res = Controller(
         robot, [task, crit], _limits(robot, drift=False), solver=solver, dt=benchmark.DT
     ).step(q)

@@ -9,6 +9,8 @@ v* = v_ff + gain · e / dt written out here.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
@@ -351,35 +353,100 @@ def test_damping_task_fill() -> None:
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_joint_limit_criterion(seed: int) -> None:
+def test_joint_limit_criterion_classic(seed: int) -> None:
     robot = load("nao_t14_passive_grasp")
     rng = np.random.default_rng(30 + seed)
     q = robot.random_configuration(rng, margin=0.05)
     lo, hi = robot.lower, robot.upper
     mid, span = 0.5 * (lo + hi), hi - lo
     gain = 0.05
-    crit = JointLimitCriterion(robot, gain=gain, name="jlc")
+    crit = JointLimitCriterion(robot, gain=gain, name="jlc", kind="classic", max_step=0.1)
     assert crit.secondary
-    # φ(q) = Σ ((q − q̄) / Δ)²  (000 §5.2), written out here
-    assert crit.value(q) == pytest.approx(float(np.sum(((q - mid) / span) ** 2)), rel=1e-12)
+    # φ(q) = Σ ((q − q̄) / Δ)²  (Liégeois), written out here
+    phi = float(np.sum(((q - mid) / span) ** 2))
+    assert crit.value(q) == pytest.approx(phi, rel=1e-12)
     grad = crit.gradient(q)
     assert np.abs(grad - _fd(lambda x: [crit.value(x)], q, 1)[0]).max() <= FD_TOL
     J, v = _fill(crit, _chain(robot, q), robot.nq)
-    Z = -(gain / DT) * grad
-    np.testing.assert_allclose(crit.Z, Z, rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(v, Z, rtol=1e-12, atol=1e-15)
+    step = -gain * phi * grad / float(grad @ grad)  # the Newton step for the fraction gain of φ
+    if np.abs(step).max() > 0.1:
+        step *= 0.1 / np.abs(step).max()
+    np.testing.assert_allclose(crit.Z, step / DT, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(v, step / DT, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(crit.error, -grad, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(J, np.eye(robot.nq), atol=0.0)
-    # moving along Z decreases φ (and a step of dt moves q a fraction `gain` of the way: φ shrinks)
-    for s in (1e-4, 1e-2, 1.0):
-        assert crit.value(q + s * DT * Z) < crit.value(q)
+    for s in (1e-4, 1e-2, 1.0):  # moving along Z decreases φ
+        assert crit.value(q + s * DT * crit.Z) < crit.value(q)
     # restricted to some joints: the others get no gradient
-    part = JointLimitCriterion(robot, joints=["RElbowRoll", "LGrasp"], name="jlc2")
+    part = JointLimitCriterion(robot, joints=["RElbowRoll", "LGrasp"], name="jlc2", kind="classic")
     g = part.gradient(q)
     keep = [robot.joint_names.index("RElbowRoll"), robot.joint_names.index("LGrasp")]
     others = np.setdiff1d(np.arange(robot.nq), keep)
     np.testing.assert_allclose(g[others], 0.0, atol=0.0)
     np.testing.assert_allclose(g[keep], 2.0 * (q - mid)[keep] / span[keep] ** 2, rtol=1e-12)
+
+
+def _zghal_written_out(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, zone: float) -> float:
+    """The steep criterion written out from its definition, joint by joint (a loop on purpose)."""
+    total = 0.0
+    for qi, a, b in zip(q, lo, hi, strict=True):
+        span = b - a
+
+        def z(x: float, a: float = a, b: float = b, span: float = span) -> float:
+            return span * span / (4.0 * (b - x) * (x - a))
+
+        def dz(x: float, a: float = a, b: float = b, span: float = span) -> float:
+            return span * span * (2.0 * x - a - b) / (4.0 * (b - x) ** 2 * (x - a) ** 2)
+
+        edge = b - zone * span if qi > 0.5 * (a + b) else a + zone * span
+        if abs(qi - 0.5 * (a + b)) > abs(edge - 0.5 * (a + b)):
+            total += z(qi) - z(edge) - dz(edge) * (qi - edge)
+    return total
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_joint_limit_criterion_steep(seed: int) -> None:
+    """The default criterion (Zghal's, acting within 20 % of the range of each limit): its value
+    written out, its gradient against finite differences, zero and flat at the zone's edge, the
+    Newton step capped, and the step moves the joint nearest a limit away from it."""
+    robot = load("nao_t14")
+    rng = np.random.default_rng(40 + seed)
+    lo, hi = robot.lower, robot.upper
+    span = hi - lo
+    crit = JointLimitCriterion(robot, name="jl")
+    assert crit.kind == "steep" and crit.gain == 0.3 and crit.zone == 0.2
+    q = robot.random_configuration(rng, margin=0.05)
+    j = int(rng.integers(robot.nq))
+    q[j] = hi[j] - 0.05 * span[j]  # one joint deep in its upper zone
+    assert crit.value(q) == pytest.approx(_zghal_written_out(q, lo, hi, 0.2), rel=1e-12)
+    grad = crit.gradient(q)
+    fd = _fd(lambda x: [crit.value(x)], q, 1)[0]
+    assert np.abs(grad - fd).max() <= 1e-5 * max(1.0, float(np.abs(grad).max()))
+    assert grad[j] > 0.0  # φ grows towards the upper limit
+    _fill(crit, _chain(robot, q), robot.nq)
+    step = -crit.gain * crit.value(q) * grad / float(grad @ grad)
+    if np.abs(step).max() > crit.max_step:
+        step *= crit.max_step / np.abs(step).max()
+    np.testing.assert_allclose(crit.Z * DT, step, rtol=1e-12, atol=1e-15)
+    assert crit.Z[j] < 0.0 and np.abs(crit.Z * DT).max() <= crit.max_step * (1 + 1e-12)
+    # at the middle, and at the zone's edge: no value, no slope (C¹)
+    middle = 0.5 * (lo + hi)
+    assert crit.value(middle) == 0.0 and not crit.gradient(middle).any()
+    edge = middle.copy()
+    edge[j] = hi[j] - 0.2 * span[j]
+    for h in (1e-4, 1e-6):
+        inside = edge.copy()
+        inside[j] += h
+        assert 0.0 < crit.value(inside) < 1e3 * h * h  # second order: the slope is 0 at the edge
+    _fill(crit, _chain(robot, middle), robot.nq)
+    assert not crit.Z.any()  # nothing near a limit: no self-motion
+    at = q.copy()
+    at[j] = hi[j]
+    assert crit.value(at) == math.inf and crit.gradient(at)[j] > 0.0
+    with pytest.raises(ValueError, match=r"jl\.kind: expected 'steep' or 'classic', got 'stepe'"):
+        JointLimitCriterion(robot, name="jl", kind="stepe")
+    with pytest.raises(ValueError, match=r"jl\.zone"):
+        JointLimitCriterion(robot, name="jl", zone=0.7)
 
 
 # -- bad inputs ---------------------------------------------------------------------------------------

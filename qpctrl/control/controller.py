@@ -310,12 +310,14 @@ class Controller:
         n = assembly.nq
         rows, rhs, con_rows, con_rhs = [], [], [], []
         Z = np.zeros(n)
+        guard = False
         for term, J, v in assembly.hard + assembly.soft:
             if isinstance(term, Constraint):
                 con_rows.append(J)
                 con_rhs.append(v)
             elif term.secondary:
                 Z += v
+                guard |= bool(getattr(term, "guard", False))  # (the joint-limit criterion's)
             else:
                 rows.append(J)
                 rhs.append(v)
@@ -331,6 +333,7 @@ class Controller:
                 np.concatenate(con_rhs) if con_rhs else np.zeros(0),
                 Z,
                 vmax,
+                limits=(self.chain.q, self._lower, self._upper, dt) if guard and Z.any() else None,
             )
 
         step = law()

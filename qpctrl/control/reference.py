@@ -37,13 +37,14 @@ SIGMA_FLOOR = 1e-3
 class ReferenceStep:
     """The law's q̇; the smallest singular value kept of the rows (inf without rows) and the
     largest damping λ used (0: exact pseudoinverses); the task part's scale s and the whole q̇'s
-    (1: not scaled)."""
+    (1: not scaled); the fraction of the null-space term kept."""
 
     qdot: np.ndarray
     sigma_min: float
     damping: float
     task_scale: float = 1.0
     scale: float = 1.0
+    null_scale: float = 1.0  #: the fraction of the null-space term P Z kept (see ``limits``)
 
 
 def _pinv(M: np.ndarray, rcond: float, floor: float) -> tuple[np.ndarray, float, float]:
@@ -67,9 +68,14 @@ def guarded_law(
     vmax: np.ndarray | None = None,
     rcond: float = 1e-10,
     sigma_floor: float = SIGMA_FLOOR,
+    limits: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None,
 ) -> ReferenceStep:
     """Eq. (33)-(34) with the task rows ``B``, ``v`` and the closure rows ``A``, ``r``, guarded
-    (see the module docstring); ``vmax`` the velocity bounds (None: no scaling)."""
+    (see the module docstring); ``vmax`` the velocity bounds (None: no scaling). ``limits``:
+    (q, q_min, q_max, dt); with them the projected term P Z is shortened (halved up to 4 times,
+    then dropped) until it does not make the smallest joint-limit margin at the step's end smaller
+    than the step without it does: the null-space term never brings the joint nearest a limit
+    nearer than the pseudoinverse alone."""
     n = max(B.shape[1], A.shape[1])
     A_pinv, smin_a, lam_a = _pinv(A, rcond, sigma_floor)
     q_a = A_pinv @ r
@@ -77,15 +83,32 @@ def guarded_law(
     BN = B @ N
     BN_pinv, smin_b, lam_b = _pinv(BN, rcond, sigma_floor)
     rest = BN_pinv @ (v - B @ q_a)
-    if Z is not None:
-        rest += (N - BN_pinv @ BN) @ Z
-    task_scale, scale = 1.0, 1.0
-    if vmax is not None:
-        task_scale, scale = _scales(q_a, rest, vmax)
-    qdot = scale * (q_a + task_scale * rest)
-    if vmax is not None:  # the scales put q̇ on the bounds up to rounding: exactly within them
-        np.clip(qdot, -vmax, vmax, out=qdot)
-    return ReferenceStep(qdot, min(smin_a, smin_b), max(lam_a, lam_b), task_scale, scale)
+    PZ = None if Z is None else (N - BN_pinv @ BN) @ Z
+
+    def finish(null: float) -> tuple[np.ndarray, float, float]:
+        full = rest if PZ is None or null == 0.0 else rest + null * PZ
+        task_scale, scale = 1.0, 1.0
+        if vmax is not None:
+            task_scale, scale = _scales(q_a, full, vmax)
+        qdot = scale * (q_a + task_scale * full)
+        if vmax is not None:  # the scales put q̇ on the bounds up to rounding: exactly within them
+            np.clip(qdot, -vmax, vmax, out=qdot)
+        return qdot, task_scale, scale
+
+    null = 0.0 if PZ is None else 1.0
+    qdot, task_scale, scale = finish(null)
+    if PZ is not None and limits is not None:
+        q, lower, upper, dt = limits
+
+        def smallest(qd: np.ndarray) -> float:
+            end = q + qd * dt
+            return float(np.minimum(end - lower, upper - end).min(initial=np.inf))
+
+        without = smallest(finish(0.0)[0])
+        while null > 0.0 and smallest(qdot) < without:
+            null = null / 2.0 if null > 1.0 / 16.0 else 0.0
+            qdot, task_scale, scale = finish(null)
+    return ReferenceStep(qdot, min(smin_a, smin_b), max(lam_a, lam_b), task_scale, scale, null)
 
 
 def _scales(q_a: np.ndarray, rest: np.ndarray, vmax: np.ndarray) -> tuple[float, float]:
