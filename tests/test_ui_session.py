@@ -271,6 +271,21 @@ def test_chatter_is_detected_from_q_dot_reversals() -> None:
     assert s.chatter() == (None, 0)
 
 
+def test_turning_a_running_ghost_on_again_changes_nothing() -> None:
+    """A repeated checkbox event (two tabs, a re-sent value) must not restart the ghost."""
+    s = Session("point_to_point_limits")
+    s.set_ghost(True)
+    for _ in range(50):
+        s.step()
+    ghost = s.q_ghost.copy()
+    assert not np.array_equal(ghost, s.world.q0)
+    s.set_ghost(True)
+    np.testing.assert_array_equal(s.q_ghost, ghost)
+    s.set_ghost(False)
+    s.set_ghost(True)  # off and on again: from the current state
+    np.testing.assert_array_equal(s.q_ghost, s.q)
+
+
 def test_the_ghost_says_what_the_pseudoinverse_law_does_and_stops_when_it_diverges() -> None:
     s = Session("point_to_point_limits")
     s.set_ghost(True)

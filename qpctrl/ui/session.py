@@ -610,7 +610,11 @@ class Session:
             world.ghost_obj.update(world.ghost_chain)
 
     def set_ghost(self, on: bool) -> None:
+        """The ghost on (from the current state) or off; turning on a running ghost changes
+        nothing (a repeated checkbox event must not restart it), a stopped one restarts."""
         with self.lock:
+            if on and self.ghost_on and not self.ghost_stopped:
+                return
             self.ghost_on = bool(on)
             self.q_ghost = self.q.copy()
             self.ghost_stopped = ""

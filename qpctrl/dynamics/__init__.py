@@ -1,0 +1,18 @@
+"""Closed-loop dynamics (000 §4): the inverse dynamic model of the closed chain (eq. 13, 21-24), its
+minimum-norm version for redundant actuators (eq. 25-27), the direct model (§4.3), and a simulator
+that integrates it (RK4, Baumgarte's stabilisation of the closure)."""
+
+from qpctrl.errors import SingularSchemeError
+
+from .closed_loop import OBJECT_BOX, ClosedLoopDynamics, ReducedTerms, box_inertia
+from .simulation import SimulationRecord, simulate
+
+__all__ = [
+    "OBJECT_BOX",
+    "ClosedLoopDynamics",
+    "ReducedTerms",
+    "SimulationRecord",
+    "SingularSchemeError",
+    "box_inertia",
+    "simulate",
+]

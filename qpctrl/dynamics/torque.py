@@ -1,0 +1,288 @@
+"""A torque-level QP for the closed chain (beyond 000, in the way TSID does it).
+
+Unknowns x = [q̈; τ; λ] (all joints' accelerations, all joints' torques, the loop's constraint
+forces). Per step, at (q, q̇):
+
+    min  Σ_k w_k ‖J_k q̈ − a*_k‖² + w_d ‖q̈ + K q̇‖² + ε (‖q̈‖² + ‖τ‖² + ‖λ‖²)
+    s.t. M q̈ + h = τ + J_cᵀ λ                                  (the equations of motion of the cut tree)
+         J_c q̈ = −J̇_c q̇ − K_p e_c − K_d J_c q̇                    (the closure at acceleration level)
+         τ_i = 0 on the joints that are not actuated, |τ_i| ≤ τ_max,i on those that are
+         q̈ within the joint velocity bounds and the position limits one step ahead
+
+The tasks are the kinematic controller's classes (:mod:`qpctrl.tasks`), used at acceleration
+level: a*_k = K_p e_k + K_d (ė*_k − J_k q̇) − J̇_k q̇ (+ K_i ∫ e_k dt, the task-space PID of 000
+Fig. 10), with e_k the task's own error and ė*_k its target's velocity where it has one; J̇_k q̇ by a
+forward difference of J_k along q̇. With no bound active the solution is the computed-torque law
+(the closed-loop inverse model of eq. 21-24 applied to the task's q̈); where that law would exceed
+an effort limit the QP keeps |τ| within it and the task error left is reported.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from qpctrl.checks import Range, check_vector
+from qpctrl.control.qp import QP
+from qpctrl.control.solvers import QpsolversBackend, Solution, available_solvers, check_solver
+from qpctrl.errors import SolverError
+from qpctrl.kinematics import ClosedChain
+from qpctrl.models import Robot
+from qpctrl.tasks import Task
+
+from .closed_loop import ClosedLoopDynamics
+from .ordering import depth_first
+
+GAIN = Range(0.0, 1e6, unit="1/s²")
+REGULARISATION = Range(0.0, 1.0)
+FD_STEP = 1e-7  #: s: the forward difference of the tasks' Jacobians along q̇
+FALLBACKS = ("daqp", "proxqp", "clarabel")  #: tried in turn when a step's backend fails
+
+
+@dataclass
+class TaskGains:
+    """A task's gains at acceleration level: K_p (1/s²), K_d (1/s), K_i (1/s³) and its weight."""
+
+    kp: float = 100.0
+    kd: float = 20.0
+    ki: float = 0.0
+    weight: float = 1.0
+
+
+@dataclass
+class TorqueStep:
+    """One torque-QP step: q̈, τ (all joints), λ, the status, and what was left of the tasks."""
+
+    qdd: np.ndarray
+    tau: np.ndarray
+    lam: np.ndarray
+    status: str
+    saturated: list[str] = field(default_factory=list)  #: joints at their effort limit
+    task_residual: float = 0.0  #: ‖J q̈ − a*‖ over the tasks (1/s² units of each task)
+    solve_time: float = 0.0
+
+
+class TorqueQP:
+    """See the module docstring. ``model`` is the pinocchio model of the dynamics (default the
+    robot's; in the robot's joint order, or numbered depth first with ``tree`` as
+    :class:`qpctrl.dynamics.ClosedLoopDynamics` builds it with the held object attached: see
+    :meth:`from_dynamics`); ``actuated`` the joints driven (indices into q); ``effort`` their
+    limits (default the model's)."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        tasks: Sequence[Task],
+        actuated: Sequence[int],
+        model: pin.Model | None = None,
+        gains: Sequence[TaskGains] | None = None,
+        tree: np.ndarray | None = None,
+        dt: float = 1e-3,
+        closure_kp: float = 400.0,
+        closure_kd: float = 40.0,
+        effort: np.ndarray | None = None,
+        joint_limits: bool = True,
+        velocity_limits: bool = True,
+        solver: str = "daqp",
+        regularisation: float = 1e-9,
+        damping_weight: float = 1e-5,
+        damping_gain: float = 10.0,
+    ) -> None:
+        self.robot = robot
+        # pinocchio's CRBA needs the joints numbered depth first (:mod:`.ordering`): the dynamics
+        # runs on such a copy, ``tree`` mapping its coordinates to the robot's (q_tree = q[tree])
+        if tree is None:
+            self.model, self.tree = depth_first(robot.model if model is None else model)
+        else:
+            self.model, self.tree = model if model is not None else robot.model, np.asarray(tree)
+        self.data = self.model.createData()
+        self.tasks = list(tasks)
+        n = robot.nq
+        idx = np.asarray(list(actuated), dtype=int)
+        if idx.ndim != 1 or len(idx) == 0 or idx.min() < 0 or idx.max() >= n:
+            raise ValueError(
+                f"actuated: expected joint indices in 0..{n - 1}, got {list(actuated)}"
+            )
+        self.actuated = np.unique(idx)
+        self.gains = list(gains) if gains is not None else [TaskGains() for _ in self.tasks]
+        if len(self.gains) != len(self.tasks):
+            raise ValueError(
+                f"gains: expected one TaskGains per task ({len(self.tasks)}), got {len(self.gains)}"
+            )
+        for k, g in enumerate(self.gains):
+            for name in ("kp", "kd", "ki"):
+                GAIN.check(getattr(g, name), f"gains[{k}].{name}")
+        self.dt = Range(0.0, 1.0, low_open=True, unit="s").check(dt, "dt")
+        self.closure_kp = GAIN.check(closure_kp, "closure_kp")
+        self.closure_kd = GAIN.check(closure_kd, "closure_kd")
+        limit = np.asarray(robot.effort_limit if effort is None else effort, dtype=float)
+        self.effort = check_vector(limit, (n,), "effort")
+        if np.any(self.effort[self.actuated] <= 0.0):
+            bad = [robot.joint_names[i] for i in self.actuated if self.effort[i] <= 0.0]
+            raise ValueError(f"effort: the actuated joints {bad} have no effort limit (> 0 N·m)")
+        self.joint_limits = bool(joint_limits)
+        self.velocity_limits = bool(velocity_limits)
+        self.solver = check_solver(solver, "solver")
+        # the first that solves a step: the one asked for, then the fallbacks (this KKT-shaped QP
+        # is badly scaled, ‖M‖ ~ 1e-3 on the NAO: an active-set, an ADMM-like and an interior-point
+        # backend rarely all fail on one step)
+        names = [self.solver] + [
+            s for s in FALLBACKS if s != self.solver and s in available_solvers()
+        ]
+        self.backends = [QpsolversBackend(name) for name in names]
+        self.regularisation = REGULARISATION.check(regularisation, "regularisation")
+        self.damping_weight = REGULARISATION.check(damping_weight, "damping_weight")
+        self.damping_gain = GAIN.check(damping_gain, "damping_gain")
+        self.chain = ClosedChain(robot)
+        self._probe = ClosedChain(robot)
+        m = len(robot.loop_rows)
+        self.m = m
+        self.qp = QP(2 * n + m, n + m, 0)
+        self.integral = [np.zeros(t.dim) for t in self.tasks]
+        self._J = [np.zeros((t.dim, n)) for t in self.tasks]
+        self._v = [np.zeros(t.dim) for t in self.tasks]
+
+    @classmethod
+    def from_dynamics(
+        cls, dynamics: ClosedLoopDynamics, tasks: Sequence[Task], **options: Any
+    ) -> TorqueQP:
+        """The QP on a :class:`~qpctrl.dynamics.ClosedLoopDynamics`' model (the held object's
+        inertia attached) and its actuation scheme."""
+        return cls(dynamics.robot, tasks, list(dynamics.actuated), model=dynamics.model,
+                   tree=dynamics.tree, **options)  # fmt: skip
+
+    def reset(self) -> None:
+        """Forget the integral terms."""
+        for s in self.integral:
+            s[:] = 0.0
+
+    def _task_rows(self, q: np.ndarray, qd: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(J_k, a*_k) per task at (q, q̇)."""
+        speed = float(np.linalg.norm(qd))
+        drift: list[np.ndarray] = []
+        if speed > 0.0:  # J̇ q̇ ≈ (J(q + ε q̇) − J(q)) q̇ / ε, the tasks filled at q + ε q̇ first
+            eps = FD_STEP
+            self._probe.update(q + eps * qd)
+            for t, J, v in zip(self.tasks, self._J, self._v, strict=True):
+                t.fill(self._probe, self.dt, J, v)
+                drift.append(J @ qd)
+        rows = []
+        for k, (t, g, J, v) in enumerate(
+            zip(self.tasks, self.gains, self._J, self._v, strict=True)
+        ):
+            t.fill(self.chain, self.dt, J, v)
+            e = np.array(t.error)
+            Jqd = J @ qd
+            jdot_qd = (drift[k] - Jqd) / FD_STEP if drift else np.zeros(t.dim)
+            ref = np.asarray(getattr(t, "target_velocity", np.zeros(t.dim)), dtype=float)
+            ref = ref if ref.shape == (t.dim,) else np.zeros(t.dim)
+            self.integral[k] += e * self.dt
+            a = g.kp * e + g.kd * (ref - Jqd) + g.ki * self.integral[k] - jdot_qd
+            rows.append((J.copy(), a))
+        return rows
+
+    def _solve(self, qp: QP) -> Solution:
+        sol = self.backends[0].solve(qp)
+        for backend in self.backends[1:]:
+            if self._usable(sol):
+                break
+            sol = backend.solve(qp)
+        return sol
+
+    @staticmethod
+    def _usable(sol: Solution) -> bool:
+        return bool(sol.found and sol.x is not None and math.isfinite(float(sol.x @ sol.x)))
+
+    def step(self, q: np.ndarray, qd: np.ndarray) -> TorqueStep:
+        """The torques for the state (q, q̇); see the module docstring."""
+        robot, model, data, n, m = self.robot, self.model, self.data, self.robot.nq, self.m
+        q = robot.check_configuration(q)
+        qd = robot.check_configuration(qd, "qd")
+        chain = self.chain
+        chain.update(q)
+        rows = self._task_rows(q, qd)
+        tree = self.tree
+        M_tree = pin.crba(model, data, q[tree])
+        M = np.zeros((n, n))
+        M[np.ix_(tree, tree)] = np.triu(M_tree) + np.triu(M_tree, 1).T
+        h = np.zeros(n)
+        h[tree] = pin.rnea(model, data, q[tree], qd[tree], np.zeros(n))
+        J_c = chain.J_c
+        bias = chain.acceleration_term(q, qd)
+        e6 = np.zeros(6)
+        chain.closure_error_fast(e6)  # world axes, as J_c's rows
+        e_c = e6[chain.rows]
+        qp = self.qp
+        N = 2 * n + m
+        H = np.zeros((N, N))
+        f = np.zeros(N)
+        for (J, a), g in zip(rows, self.gains, strict=True):
+            H[:n, :n] += g.weight * J.T @ J
+            f[:n] -= g.weight * J.T @ a
+        # the joints' damping w ‖q̈ + K q̇‖²: the motions no task controls (the null space) come to
+        # rest instead of drifting; at rest it asks nothing (no steady-state error)
+        H[:n, :n] += (self.regularisation + self.damping_weight) * np.eye(n)
+        f[:n] += self.damping_weight * self.damping_gain * qd
+        H[n : 2 * n, n : 2 * n] += self.regularisation * np.eye(n)
+        H[2 * n :, 2 * n :] += self.regularisation * np.eye(m)
+        qp.H[:] = H
+        qp.f[:] = f
+        qp.A[:] = 0.0
+        qp.A[:n, :n] = M
+        qp.A[:n, n : 2 * n] = -np.eye(n)
+        qp.A[:n, 2 * n :] = -J_c.T
+        qp.b[:n] = -h
+        qp.A[n:, :n] = J_c
+        qp.b[n:] = -bias - self.closure_kp * e_c - self.closure_kd * (J_c @ qd)
+        qp.sync()
+        lb = np.full(N, -np.inf)
+        ub = np.full(N, np.inf)
+        dt = self.dt
+        if self.velocity_limits:
+            vmax = robot.velocity_limit
+            lb[:n] = np.maximum(lb[:n], (-vmax - qd) / dt)
+            ub[:n] = np.minimum(ub[:n], (vmax - qd) / dt)
+        if self.joint_limits:
+            lo = 2.0 * (robot.lower - q - qd * dt) / (dt * dt)
+            hi = 2.0 * (robot.upper - q - qd * dt) / (dt * dt)
+            lb[:n] = np.maximum(lb[:n], lo)
+            ub[:n] = np.minimum(ub[:n], hi)
+            crossed = lb[:n] > ub[:n]  # no acceleration keeps both: the position limit first
+            lb[:n][crossed] = np.minimum(lo, hi)[crossed]
+            ub[:n][crossed] = lb[:n][crossed]
+        driven = np.zeros(n, dtype=bool)
+        driven[self.actuated] = True
+        lb[n : 2 * n] = np.where(driven, -self.effort, 0.0)
+        ub[n : 2 * n] = np.where(driven, self.effort, 0.0)
+        qp.lb[:] = lb
+        qp.ub[:] = ub
+        sol = self._solve(qp)
+        relaxed = ""
+        if not self._usable(sol):
+            # the joint bounds one step ahead can ask more than the efforts give: keep the
+            # efforts, let the accelerations go (the equations of motion and the closure hold)
+            first = sol.status
+            qp.lb[:n], qp.ub[:n] = -np.inf, np.inf
+            sol = self._solve(qp)
+            if not self._usable(sol):
+                raise SolverError(
+                    f"torque QP: no solution even without the joint bounds ({first}; {sol.status})",
+                    self.solver,
+                    sol.status,
+                )
+            relaxed = f"joint bounds dropped for the step ({first}); "
+        x = sol.x
+        assert x is not None
+        qdd, tau, lam = x[:n].copy(), x[n : 2 * n].copy(), x[2 * n :].copy()
+        tau[~driven] = 0.0
+        np.clip(tau, -self.effort, self.effort, out=tau)
+        at = [robot.joint_names[i] for i in self.actuated
+              if abs(tau[i]) >= self.effort[i] * (1.0 - 1e-9)]  # fmt: skip
+        residual = float(np.sqrt(sum(float(np.sum((J @ qdd - a) ** 2)) for J, a in rows)))
+        status = relaxed + ("solved" if not at else f"effort limit: {', '.join(at)}")
+        return TorqueStep(qdd, tau, lam, status, at, residual, sol.solve_time)
