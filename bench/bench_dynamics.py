@@ -4,7 +4,8 @@ On ``nao_t14`` holding the default 0.1 kg box at an asymmetric grasp (the defaul
 one is an actuation singularity of [q1 q2 q3 q7]), random closed states (q closed by ClosedChain's
 Newton projection, q̇ in the null space of J_c) and random torques: the median time of
 ``ClosedLoopDynamics.inverse`` (eq. 13, RNEA, eq. 21), ``.direct`` and ``.accelerations`` (§4.3),
-one RK4 step of ``simulate`` (four direct models), and pinocchio's ``constraintDynamics`` (a 6-D
+one RK4 step of ``simulate`` (four direct models), one step of the torque-level QP
+(``TorqueQP.step``, the object point held: its whole step, kinematics, J̇ q̇, the QP), and pinocchio's ``constraintDynamics`` (a 6-D
 ``RigidConstraintModel`` between the loop frames, memory allocated once, μ = 0), all timed in the
 same rounds (each state calls every operation in turn, so the VM's drift hits them alike). The
 largest |q̈ − q̈_pinocchio| over the states is printed too.
@@ -24,8 +25,10 @@ from scipy.linalg import null_space
 
 import qpctrl
 from qpctrl.dynamics import ClosedLoopDynamics, simulate
+from qpctrl.dynamics.torque import TorqueQP
 from qpctrl.errors import ClosureError
-from qpctrl.kinematics import ClosedChain, Partition
+from qpctrl.kinematics import ClosedChain, ObjectFrame, Partition
+from qpctrl.tasks import ObjectPointTask
 
 SCHEME = (1, 2, 3, 7)
 
@@ -114,6 +117,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         simulate(dyn, step_q, step_v, zero_t, duration=0.2, dt=1e-3)
         sim.append((time.perf_counter_ns() - t0) / 1e3 / 200)
 
+    # one torque-QP step (000 Fig. 10's controller): the object point held, on the same states
+    task = ObjectPointTask(ObjectFrame(robot))
+    torque_qp = TorqueQP.from_dynamics(dyn, [task], effort=np.full(robot.nq, 100.0))
+    qp_times: list[float] = []
+    for _ in range(args.rounds):
+        for q_i, v_i, _ in sample:
+            t0 = time.perf_counter_ns()
+            torque_qp.step(q_i, v_i)
+            qp_times.append((time.perf_counter_ns() - t0) / 1e3)
+
     reference = float(np.median(times["pinocchio constraintDynamics"]))
     print(
         f"nao_t14, scheme [q1 q2 q3 q7], 0.1 kg box; {len(sample)} random closed states × "
@@ -127,6 +140,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{name:<36}{med:>11.1f}{p90:>9.1f}{med / reference:>13.2f}")
     med = float(np.median(sim))
     print(f"{'simulate: one RK4 step (4 stages)':<36}{med:>11.1f}{'':>9}{med / reference:>13.2f}")
+    med, p90 = float(np.median(qp_times)), float(np.percentile(qp_times, 90))
+    print(f"{'TorqueQP.step (object point)':<36}{med:>11.1f}{p90:>9.1f}{med / reference:>13.2f}")
     print(f"largest |q̈ − q̈_pinocchio| over the states: {gap:.1e} rad/s²")
     return 0
 

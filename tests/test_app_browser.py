@@ -54,6 +54,7 @@ from playwright.sync_api import (  # noqa: E402
     ViewportSize,
     sync_playwright,
 )
+from playwright.sync_api import TimeoutError as PlaywrightTimeout  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 T = TypeVar("T")
@@ -728,8 +729,9 @@ def test_shortcuts(app: Any, page: Page) -> None:
 
 
 def test_every_control_has_a_tooltip(app: Any, page: Page) -> None:
-    """Every input of the panel has a hint, and the browser shows it on hover."""
-    fresh(app)
+    """Every input of the panel has a hint, and the browser shows it on hover (paused: the
+    readouts above keep their size)."""
+    fresh(app, playing=False)
     controls = {
         name: handle
         for name, handle in vars(app.panel).items()
@@ -745,9 +747,17 @@ def test_every_control_has_a_tooltip(app: Any, page: Page) -> None:
         (page.get_by_role("button", name="CSV", exact=True), panel.download),
         (page.get_by_role("checkbox", name="Record"), panel.record),
     ):
-        what.scroll_into_view_if_needed()
-        what.hover()
-        page.get_by_role("tooltip").filter(has_text=handle.hint).wait_for()
+        tip = page.get_by_role("tooltip").filter(has_text=handle.hint)
+        for _ in range(10):  # the panel's text above may grow meanwhile and move the control
+            what.scroll_into_view_if_needed()
+            what.hover()
+            try:
+                tip.wait_for(timeout=3000)  # (viser opens a tooltip after 500 ms of hovering)
+                break
+            except PlaywrightTimeout:
+                page.mouse.move(2, 2)
+        else:
+            pytest.fail(f"no tooltip {handle.hint!r} after 10 hovers")
         page.mouse.move(2, 2)
     page.mouse.move(2, 2)
 

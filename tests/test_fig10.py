@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from qpctrl.dynamics import ClosedLoopDynamics, SimulationRecord, simulate
-from qpctrl.dynamics.torque import TaskGains, TorqueQP
+from qpctrl.dynamics.torque import ComputedTorque, TaskGains, TorqueQP
 from qpctrl.kinematics import ClosedChain
+from qpctrl.models import Robot
 from qpctrl.scenarios import runner
 from qpctrl.scenarios import spec as scenario_spec
 from qpctrl.tasks import ObjectFrame, ObjectPoseTask
@@ -78,3 +79,79 @@ def test_a_pd_leaves_an_offset_the_integral_term_removes(runs: dict) -> None:
     assert abs(_pose_error(task_pd, rec_pd, end - 1000) - offset) < 1e-5 * max(1.0, offset / 1e-3)
     assert _pose_error(task_pid, rec_pid, end) < 1e-6
     assert _pose_error(task_pid, rec_pid, end) < 1e-3 * offset
+
+
+def _start(
+    controller_mass: float = 0.1,
+) -> tuple[Robot, np.ndarray, ClosedLoopDynamics, ClosedLoopDynamics]:
+    robot, q0 = runner.build_robot(scenario_spec.load("passive_grasp_6dof", POSTURE))
+    plant = ClosedLoopDynamics(robot, SCHEME, object_mass=0.1)
+    model = (
+        plant
+        if controller_mass == 0.1
+        else ClosedLoopDynamics(robot, SCHEME, object_mass=controller_mass)
+    )
+    return robot, q0, plant, model
+
+
+def _pose_task(robot: Robot, step: np.ndarray) -> ObjectPoseTask:
+    task = ObjectPoseTask(ObjectFrame(robot))
+    goal = task.obj.initial.copy()
+    goal.translation = goal.translation + step
+    task.set_target(goal)
+    return task
+
+
+def test_the_computed_torque_law_is_the_qps_where_no_limit_is_active() -> None:
+    """The PID through the closed-loop inverse model (eq. 21-24) and through the torque QP give
+    the same τ_a on a 6-D task with as many actuators as the object's DOF."""
+    robot, q0, plant, _ = _start()
+    rng = np.random.default_rng(3)
+    qd = plant.velocity(q0, rng.normal(0.0, 0.02, 6))
+    gains = [TaskGains(kp=400.0, kd=40.0, ki=0.0)]
+    law = ComputedTorque(plant, [_pose_task(robot, STEP)], gains=gains, dt=DT).step(q0, qd)
+    strong = np.where(robot.effort_limit > 0, 100.0, 0.0)  # no limit active (the law has none)
+    # the QP's joint damping and regularisation off: they bias a 6-D task whose J S is this ill
+    # conditioned (σ_min 0.045: the default damping moves τ by 0.25 N·m here)
+    qp = TorqueQP.from_dynamics(plant, [_pose_task(robot, STEP)], gains=gains, dt=DT,
+                                effort=strong, damping_weight=0.0, regularisation=1e-12).step(q0, qd)  # fmt: skip
+    assert qp.status == "solved"
+    np.testing.assert_allclose(qp.tau[plant.actuated], law.tau_a, atol=1e-5)
+
+
+def test_the_computed_torque_pid_removes_the_offset_too() -> None:
+    robot, q0, plant, light = _start(0.09)
+    errors = {}
+    for ki in (0.0, 1000.0):  # (K_i = 2000, which the QP takes, makes the clipped law diverge)
+        task = _pose_task(robot, STEP)
+        law = ComputedTorque(light, [task], gains=[TaskGains(kp=400.0, kd=40.0, ki=ki)], dt=DT)
+        limit = robot.effort_limit[plant.actuated]  # the motors saturate
+
+        def torque(
+            t: float, q: np.ndarray, qd: np.ndarray, law: ComputedTorque = law,
+            limit: np.ndarray = limit,
+        ) -> np.ndarray:  # fmt: skip
+            return np.clip(law.step(q, qd).tau_a, -limit, limit)
+
+        rec = simulate(plant, q0, np.zeros(robot.nq), torque, DURATION, DT)
+        assert rec.status == "completed", rec.message
+        errors[ki] = _pose_error(task, rec, len(rec.t) - 1)
+    assert errors[0.0] > 1e-3 and errors[1000.0] < 1e-5 and errors[1000.0] < 2e-3 * errors[0.0]
+
+
+def test_a_demanding_step_the_law_asks_beyond_the_limits_the_qp_holds_them() -> None:
+    """5 cm in one step with K_p = 1e4: the computed-torque law asks more than the NAO's motors
+    give; the torque QP's τ stays within every limit and names the joints at their limits, the
+    accelerations it gives being the chain's under those torques (the direct model)."""
+    robot, q0, plant, _ = _start()
+    big = np.array([0.0, 0.0, 0.05])
+    gains = [TaskGains(kp=1e4, kd=200.0)]
+    qd = np.zeros(robot.nq)
+    law = ComputedTorque(plant, [_pose_task(robot, big)], gains=gains, dt=DT).step(q0, qd)
+    assert law.ratio > 1.0 and law.beyond
+    step = TorqueQP.from_dynamics(plant, [_pose_task(robot, big)], gains=gains, dt=DT).step(q0, qd)
+    limit = robot.effort_limit[plant.actuated]
+    tau_a = step.tau[plant.actuated]
+    assert np.all(np.abs(tau_a) <= limit * (1 + 1e-9))
+    assert step.saturated and step.status.startswith("effort limit: ")
+    np.testing.assert_allclose(step.qdd, plant.accelerations(q0, qd, tau_a), atol=1e-6)

@@ -286,3 +286,55 @@ class TorqueQP:
         residual = float(np.sqrt(sum(float(np.sum((J @ qdd - a) ** 2)) for J, a in rows)))
         status = relaxed + ("solved" if not at else f"effort limit: {', '.join(at)}")
         return TorqueStep(qdd, tau, lam, status, at, residual, sol.solve_time)
+
+
+@dataclass
+class TorqueCommand:
+    """One computed-torque step: the law's τ_a (in the scheme's order, as computed: it may exceed
+    the limits), q̈_a, and the actuators the law drives beyond their effort limit."""
+
+    tau_a: np.ndarray
+    qdd_a: np.ndarray
+    beyond: list[str]
+    ratio: float  #: the largest |τ_i| / τ_max,i
+
+
+class ComputedTorque:
+    """000 Fig. 10's task-space PID through the closed-loop inverse model (eq. 13, 21-24): the same
+    task classes and gains as :class:`TorqueQP`, the task acceleration a* made by the actuated
+    joints' q̈_a = (J S)⁺ (a* − J c) (q̈ = S q̈_a + c, :meth:`ClosedLoopDynamics.terms`), then
+    τ_a = M_a q̈_a + h_a. No limit enters the law: where it asks more than an actuator gives, the
+    command says so (a motor then saturates; :class:`TorqueQP` keeps the limits instead)."""
+
+    def __init__(
+        self,
+        dynamics: ClosedLoopDynamics,
+        tasks: Sequence[Task],
+        gains: Sequence[TaskGains] | None = None,
+        dt: float = 1e-3,
+    ) -> None:
+        self.dynamics = dynamics
+        robot = dynamics.robot
+        # the task rows and their a* as the torque QP makes them (one code path for both laws)
+        self._rows = TorqueQP(robot, tasks, list(dynamics.actuated), model=dynamics.model,
+                              tree=dynamics.tree, gains=gains, dt=dt)  # fmt: skip
+        self.tasks = self._rows.tasks
+        self.effort = robot.effort_limit[dynamics.actuated]
+        self._names = [robot.joint_names[i] for i in dynamics.actuated]
+
+    def step(self, q: np.ndarray, qd: np.ndarray) -> TorqueCommand:
+        robot = self.dynamics.robot
+        q = robot.check_configuration(q)
+        qd = robot.check_configuration(qd, "qd")
+        terms = self.dynamics.terms(q, qd)
+        self._rows.chain.update(q)
+        rows = self._rows._task_rows(q, qd)
+        J = np.vstack([Jk for Jk, _ in rows])
+        a = np.concatenate([ak for _, ak in rows])
+        JS = J @ terms.S
+        qdd_a = np.linalg.lstsq(JS, a - J @ terms.c, rcond=None)[0]
+        tau_a = terms.M_a @ qdd_a + terms.h_a
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratios = np.where(self.effort > 0, np.abs(tau_a) / self.effort, np.inf)
+        beyond = [n for n, r in zip(self._names, ratios, strict=True) if r > 1.0]
+        return TorqueCommand(tau_a, qdd_a, beyond, float(ratios.max(initial=0.0)))
