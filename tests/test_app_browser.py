@@ -54,6 +54,7 @@ from playwright.sync_api import (  # noqa: E402
     ViewportSize,
     sync_playwright,
 )
+from playwright.sync_api import Error as PlaywrightError  # noqa: E402
 from playwright.sync_api import TimeoutError as PlaywrightTimeout  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -611,6 +612,15 @@ def plot_pixels(page: Page) -> np.ndarray:
     return pixels(page.screenshot(clip=box))
 
 
+def plot_colour(page: Page) -> int:
+    """Coloured pixels in the plotting area; 0 while the chart is being replaced (its element
+    detached between finding it and taking the picture: the next poll finds the new one)."""
+    try:
+        return coloured(plot_pixels(page))
+    except PlaywrightError:
+        return 0
+
+
 def coloured(image: np.ndarray) -> int:
     """Pixels of a saturated colour (the series' strokes; the grid and the axes are grey)."""
     return int(((image.max(axis=2) - image.min(axis=2)) > 80).sum())
@@ -637,7 +647,7 @@ def test_plot_has_data_and_draws_them(app: Any, page: Page) -> None:
     # the browser draws it (paused from here: the page draws faster)
     pause(app)
     expand_folder(page, "Plot")
-    wait_until(lambda: coloured(plot_pixels(page)) > 100, what="coloured pixels in the plot")
+    wait_until(lambda: plot_colour(page) > 100, what="coloured pixels in the plot")
 
     # one joint, with its limits
     joint = names[len(names) // 2 + 3]  # a left-arm joint
@@ -657,7 +667,7 @@ def test_plot_has_data_and_draws_them(app: Any, page: Page) -> None:
     assert np.all(np.diff(t1) >= 0)
     page.locator(".uplot .u-title", has_text=joint).wait_for()
     page.locator(".uplot .u-legend", has_text=joint).first.wait_for()
-    wait_until(lambda: coloured(plot_pixels(page)) > 100, what="the joint's curve drawn")
+    wait_until(lambda: plot_colour(page) > 100, what="the joint's curve drawn")
     choose(page, "Plot", str(app.panel.plot_choice.options[0]))
     wait_until(lambda: len(app.panel.plot.data) == 1 + len(names) + 2, what="all joints again")
     app.toggle_play()

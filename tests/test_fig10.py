@@ -2,7 +2,9 @@
 NAO (``axis="wrist"``, scheme [q1 q2 q3 q6 q7 q8]), simulated by :func:`qpctrl.dynamics.simulate`
 under gravity. The controller's model holds a 0.09 kg object where the plant's holds 0.1 kg: the PD
 leaves the offset that weight difference asks for, the integral term removes it; with the model
-right, the PD alone reaches the target. The NAO's own effort limits hold throughout."""
+right, the PD alone reaches the target. The NAO's own effort limits hold throughout. The same PID
+through the closed-loop inverse model (:class:`~qpctrl.dynamics.torque.ComputedTorque`, the motors
+clipping its torques), its τ against the QP's, and a step the law cannot give within the limits."""
 
 from __future__ import annotations
 
@@ -25,7 +27,9 @@ DT = 1e-3
 DURATION = 3.0
 
 
-def _run(controller_mass: float, ki: float) -> tuple[SimulationRecord, ObjectPoseTask, TorqueQP]:
+def _start(
+    controller_mass: float = 0.1,
+) -> tuple[Robot, np.ndarray, ClosedLoopDynamics, ClosedLoopDynamics]:
     robot, q0 = runner.build_robot(scenario_spec.load("passive_grasp_6dof", POSTURE))
     plant = ClosedLoopDynamics(robot, SCHEME, object_mass=0.1)
     model = (
@@ -33,10 +37,20 @@ def _run(controller_mass: float, ki: float) -> tuple[SimulationRecord, ObjectPos
         if controller_mass == 0.1
         else ClosedLoopDynamics(robot, SCHEME, object_mass=controller_mass)
     )
+    return robot, q0, plant, model
+
+
+def _pose_task(robot: Robot, step: np.ndarray) -> ObjectPoseTask:
     task = ObjectPoseTask(ObjectFrame(robot))
     goal = task.obj.initial.copy()
-    goal.translation = goal.translation + STEP
+    goal.translation = goal.translation + step
     task.set_target(goal)
+    return task
+
+
+def _run(controller_mass: float, ki: float) -> tuple[SimulationRecord, ObjectPoseTask, TorqueQP]:
+    robot, q0, plant, model = _start(controller_mass)
+    task = _pose_task(robot, STEP)
     ctrl = TorqueQP.from_dynamics(model, [task], gains=[TaskGains(kp=400.0, kd=40.0, ki=ki)], dt=DT)
 
     def torque(t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
@@ -79,27 +93,6 @@ def test_a_pd_leaves_an_offset_the_integral_term_removes(runs: dict) -> None:
     assert abs(_pose_error(task_pd, rec_pd, end - 1000) - offset) < 1e-5 * max(1.0, offset / 1e-3)
     assert _pose_error(task_pid, rec_pid, end) < 1e-6
     assert _pose_error(task_pid, rec_pid, end) < 1e-3 * offset
-
-
-def _start(
-    controller_mass: float = 0.1,
-) -> tuple[Robot, np.ndarray, ClosedLoopDynamics, ClosedLoopDynamics]:
-    robot, q0 = runner.build_robot(scenario_spec.load("passive_grasp_6dof", POSTURE))
-    plant = ClosedLoopDynamics(robot, SCHEME, object_mass=0.1)
-    model = (
-        plant
-        if controller_mass == 0.1
-        else ClosedLoopDynamics(robot, SCHEME, object_mass=controller_mass)
-    )
-    return robot, q0, plant, model
-
-
-def _pose_task(robot: Robot, step: np.ndarray) -> ObjectPoseTask:
-    task = ObjectPoseTask(ObjectFrame(robot))
-    goal = task.obj.initial.copy()
-    goal.translation = goal.translation + step
-    task.set_target(goal)
-    return task
 
 
 def test_the_computed_torque_law_is_the_qps_where_no_limit_is_active() -> None:
