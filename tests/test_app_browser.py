@@ -1035,10 +1035,14 @@ def test_the_ghost_has_its_object_and_readouts(app: Any, page: Page) -> None:
     pause(app)
     server = app.session.readouts().ghost
     assert server.startswith("ghost (pseudoinverse law): target error ") and "mm" in server
+
+    def shows_the_servers() -> bool:  # (each poll reads both again: the page lags by a refresh)
+        return readouts(page).get("ghost") == app.session.readouts().ghost
+
     wait_until(
-        lambda: readouts(page).get("ghost") == server,
-        what=f"the ghost's row to read {server!r} (it reads {readouts(page).get('ghost')!r}; "
-        f"messages {messages(app)}, readouts {readouts(page)})",
+        shows_the_servers,
+        what=f"the ghost's row to read the server's {app.session.readouts().ghost!r} (it reads "
+        f"{readouts(page).get('ghost')!r}; messages {messages(app)})",
     )
     wait_until(
         lambda: np.allclose(app.scene.ghost_object.position, app.session.world.ghost_obj.position),
