@@ -436,3 +436,19 @@ def test_a_target_update_reaches_the_joints_and_is_timed(app: App) -> None:
         time.sleep(0.01)
     assert app.latency and 0.0 < app.latency[-1] < 10.0
     app.reset()
+
+
+def test_no_step_follows_a_pause(app: App) -> None:
+    """Paused under the lock, the loop takes no further step (it checks under the same lock)."""
+    if not app.session.playing:
+        app.toggle_play()
+    deadline = time.monotonic() + 10
+    while app.session.steps < 3 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    app.toggle_play()
+    assert not app.session.playing
+    steps = app.session.steps
+    time.sleep(0.2)  # 20 periods of the loop
+    assert app.session.steps == steps
+    assert app.session.step_if_playing() is None and app.session.steps == steps
+    app.toggle_play()

@@ -76,7 +76,9 @@ class App:
 
     # -- actions (from the panel, the gizmos, the keys, or Python) --------------------------------------
     def toggle_play(self) -> None:
-        self.session.playing = not self.session.playing
+        """Play or pause; under the session's lock, so no step starts after a pause returns."""
+        with self.session.lock:
+            self.session.playing = not self.session.playing
         self.panel.sync()
 
     def step_once(self) -> None:
@@ -185,8 +187,7 @@ class App:
         last_draw = last_panel = 0.0
         while not self._stop.is_set():
             next_tick += period
-            if self.session.playing:
-                self.session.step()
+            self.session.step_if_playing()
             now = time.perf_counter()
             try:
                 if self._urgent.is_set() or now - last_draw >= 1.0 / DRAW_HZ:

@@ -548,6 +548,12 @@ class Session:
                 task.set_target(pin.SE3(pin.exp3(turn) @ cur.rotation, cur.translation + step))
 
     # -- the step --------------------------------------------------------------------------------------
+    def step_if_playing(self) -> StepResult | None:
+        """:meth:`step` if playing, checked under the lock (the loop's call: a pause taken under
+        the lock is never followed by a step)."""
+        with self.lock:
+            return self.step() if self.playing else None
+
     def step(self) -> StepResult | None:
         """One control step of the QP (and of the ghost when on); a refused step keeps q and says
         why in the messages. Returns the step's result (None if refused)."""
