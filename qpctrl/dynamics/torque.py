@@ -161,8 +161,10 @@ class TorqueQP:
         for s in self.integral:
             s[:] = 0.0
 
-    def _task_rows(self, q: np.ndarray, qd: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """(J_k, a*_k) per task at (q, q̇)."""
+    def task_rows(self, q: np.ndarray, qd: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(J_k, a*_k) per task at (q, q̇) (the kinematics updated at q here; the integral terms
+        advance by one step: call it once per control step)."""
+        self.chain.update(q)
         speed = float(np.linalg.norm(qd))
         drift: list[np.ndarray] = []
         if speed > 0.0:  # J̇ q̇ ≈ (J(q + ε q̇) − J(q)) q̇ / ε, the tasks filled at q + ε q̇ first
@@ -204,8 +206,7 @@ class TorqueQP:
         q = robot.check_configuration(q)
         qd = robot.check_configuration(qd, "qd")
         chain = self.chain
-        chain.update(q)
-        rows = self._task_rows(q, qd)
+        rows = self.task_rows(q, qd)
         tree = self.tree
         M_tree = pin.crba(model, data, q[tree])
         M = np.zeros((n, n))
@@ -327,8 +328,7 @@ class ComputedTorque:
         q = robot.check_configuration(q)
         qd = robot.check_configuration(qd, "qd")
         terms = self.dynamics.terms(q, qd)
-        self._rows.chain.update(q)
-        rows = self._rows._task_rows(q, qd)
+        rows = self._rows.task_rows(q, qd)
         J = np.vstack([Jk for Jk, _ in rows])
         a = np.concatenate([ak for _, ak in rows])
         JS = J @ terms.S
