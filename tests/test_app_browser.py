@@ -341,8 +341,13 @@ def close_toast(page: Page) -> None:
     """Close the "Software WebGL rendering detected" notification (it covers the top left)."""
     toast = page.get_by_role("alert").filter(has_text="Software WebGL rendering detected")
     if toast.count():
-        toast.get_by_role("button").click()
-        toast.wait_for(state="hidden")
+        try:  # (with TALOS's meshes a frame can take a second: the click may not land in time)
+            toast.get_by_role("button").click(timeout=5000)
+            toast.wait_for(state="hidden", timeout=5000)
+        except PlaywrightTimeout:
+            page.evaluate(
+                "() => document.querySelectorAll('[role=alert]').forEach((e) => e.remove())"
+            )
 
 
 @pytest.fixture(scope="module")
