@@ -142,7 +142,8 @@ def _check_solver(solver: str, field: str) -> str:
 def cmd_run(args: argparse.Namespace, stop: threading.Event) -> int:
     from . import plots
     from .outputs import OutputFolder, safe_name
-    from .runner import build_robot, check, metrics_of, save
+    from .runner import build_robot, check, main_label, metrics_of, save
+    from .runner import comparisons as comparison_runs
 
     scenario = scenario_spec.load(args.scenario, args.set)
     solver = _check_solver(args.solver or scenario.controller.solver,
@@ -153,27 +154,19 @@ def cmd_run(args: argparse.Namespace, stop: threading.Event) -> int:
     except ValueError as exc:
         raise scenario_spec.ScenarioError(str(exc)) from None
     out = Path(args.out) if args.out else Path("out") / safe_name(scenario.name) / safe_name(solver)
-    main_label = "qp" if solver != "reference" else "reference"
     with OutputFolder(out, f"qpctrl run {safe_name(scenario.name)} --solver {solver}") as folder:
-        result = _run_one(scenario, solver, main_label, args.quiet, stop)
-        wanted: list[tuple[str, bool]] = []
-        if scenario.outputs.compare_reference and solver != "reference":
-            wanted = [("pseudo", False), ("joint limit motion", True)]
-        elif scenario.checks.reference_violates:
-            wanted = [("pseudo", False)]
+        result = _run_one(scenario, solver, main_label(scenario, solver), args.quiet, stop)
         comparisons = []
-        for label, null_space in wanted:  # Ctrl-C stops the command, not one run
-            if stop.is_set():
+        for label, other, variant, null_space in comparison_runs(scenario, solver):
+            if stop.is_set():  # Ctrl-C stops the command, not one run
                 break
-            comparisons.append(
-                _run_one(scenario, "reference", label, args.quiet, stop, null_space=null_space)
-            )
+            comparisons.append(_run_one(variant, other, label, args.quiet, stop, null_space))
         if stop.is_set() and not result.status.startswith("interrupted"):
             cut = next((c for c in comparisons if c.status.startswith("interrupted")), None)
             during = f"the comparison run {cut.label!r}" if cut else "the comparison runs"
             result.status = f"interrupted during {during} (the run itself completed)"
-        pseudo = next((c for c in comparisons if c.label == "pseudo"), None)
-        check(result, pseudo)
+        reference = next((c for c in comparisons if c.label in ("pseudo", "computed torque")), None)
+        check(result, reference)
         with folder.writing():
             for run in [result, *comparisons]:
                 save(run, folder, stem=_stem(run, result))
@@ -181,6 +174,8 @@ def cmd_run(args: argparse.Namespace, stop: threading.Event) -> int:
                 runs = [*comparisons, result]
                 plots.joints(runs, folder.stage("joints.png"), joints=scenario.outputs.joints)
                 plots.errors(runs, folder.stage("errors.png"))
+                if result.dynamic:
+                    plots.torques(runs, folder.stage("torques.png"))
         extra: dict[str, Any] = {
             "comparisons": {
                 c.label: {k: v for k, v in c.metrics().items() if k not in ("versions", "checks")}
@@ -210,9 +205,19 @@ def _report(result: Any, comparisons: list[Any], written: list[Path]) -> None:
         if result.steps
         else "  no step completed"
     )
-    for c in comparisons:
+    if result.dynamic and result.steps:
         print(
-            f"  {c.label:<20} final task error {c.task_error[-1]:.3g}, limit violations {c.violations} (max {c.violation.max(initial=0.0):.3g})"
+            f"  {m['dynamics']['law']}: largest |τ|/τ_max {m['max_torque_ratio']:.3g}, "
+            f"{m['steps_saturated']} steps with an actuator at its effort limit, final pose error "
+            f"{m['final_pose_error']:.3g}, closure drift ≤ {m['max_closure_drift']['position_m']:.2e} m"
+        )
+    for c in comparisons:
+        torques = (
+            f", largest |τ|/τ_max asked {c.metrics()['max_torque_ratio']:.3g}" if c.dynamic else ""
+        )
+        print(
+            f"  {c.label:<20} final task error {c.task_error[-1] if c.steps else float('nan'):.3g}, "
+            f"limit violations {c.violations} (max {c.violation.max(initial=0.0):.3g}){torques}"
         )
     for name, c in result.checks.items():
         print(
@@ -367,7 +372,8 @@ def cmd_list(_: argparse.Namespace) -> int:
     print("scenarios:")
     for name in scenario_spec.shipped():
         s = scenario_spec.load(name)
-        print(f"  {name:<26} {s.model:<24} {s.description}")
+        kind = "(dynamic) " if s.type == "dynamic" else ""
+        print(f"  {name:<26} {s.model:<24} {kind}{s.description}")
     print("models:")
     for name in available():
         robot = load(name)

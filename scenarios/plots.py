@@ -6,7 +6,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -22,6 +22,10 @@ _STYLE = {
     "pseudo": ("tab:red", "--"),
     "joint limit motion": ("tab:green", "-"),
     "qp": ("tab:blue", ":"),
+    # dynamic runs: the PID (qp) against the PD and the computed-torque law
+    "pd": ("tab:orange", "--"),
+    "computed torque": ("tab:red", "--"),
+    "torque qp": ("tab:purple", "-"),
 }
 
 
@@ -68,22 +72,32 @@ def joints(
         for limit in (first.lower[i], first.upper[i]):
             ax.axhline(limit, color="0.3", lw=1.0)
         drawn.lines[name] = (float(first.lower[i]), float(first.upper[i]))
-        ax.set_title(f"q{i + 1} ({name})", fontsize=9)
-        ax.set_xlabel("t (s)", fontsize=7)
-        ax.tick_params(labelsize=7)
-        ax.grid(alpha=0.3)
+        _panel(ax, f"q{i + 1} ({name})")
+    title = (
+        title or f"{first.scenario.name[:60]}: joint angles (rad) and limits (lines) vs time (s)"
+    )
+    _finish(fig, axes, n, title, path, right=0.92)
+    return drawn
+
+
+def _panel(ax: Any, title: str) -> None:
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("t (s)", fontsize=7)
+    ax.tick_params(labelsize=7)
+    ax.grid(alpha=0.3)
+
+
+def _finish(fig: Any, axes: Any, n: int, title: str, path: Path, right: float) -> None:
+    """Blank the grid's unused panels, one legend (the first panel's), the title; write the PNG."""
+    rows, cols = axes.shape
     for j in range(n, rows * cols):
         axes[j // cols][j % cols].axis("off")
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper right", fontsize=8)
-    fig.suptitle(
-        title or f"{first.scenario.name[:60]}: joint angles (rad) and limits (lines) vs time (s)",
-        fontsize=10,
-    )
-    fig.tight_layout(rect=(0, 0, 0.92, 0.95))
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0, right, 0.95))
     fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
-    return drawn
 
 
 def errors(runs: Sequence[RunResult], path: Path) -> Drawn:
@@ -118,4 +132,43 @@ def errors(runs: Sequence[RunResult], path: Path) -> Drawn:
     fig.tight_layout()
     fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
+    return drawn
+
+
+def torques(runs: Sequence[RunResult], path: Path) -> Drawn:
+    """A dynamic run's torques: one panel per actuator, the torque applied over each step (N·m)
+    of every run against the effort limits ±τ_max (lines); where a run's law asked more than was
+    applied (the computed-torque law, clipped by the motors), what it asked as a thin line."""
+    first = runs[0]
+    names = list(first.torque_names)
+    n = len(names)
+    cols = 3 if n % 3 == 0 else 4 if n > 4 else n
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(3.6 * cols, 2.7 * rows), sharex=True, squeeze=False
+    )
+    drawn = Drawn(path)
+    for i, name in enumerate(names):
+        ax = axes[i // cols][i % cols]
+        drawn.curves[name] = {}
+        limit = float(first.effort[i])
+        for run in runs:
+            color, ls = _style(run.label)
+            ls = "-" if run.label == "qp" else ls
+            ax.plot(run.t, run.tau[:, i], ls, color=color, lw=1.6, label=run.label)
+            drawn.curves[name][run.label] = (run.t, run.tau[:, i])
+            if np.any(run.tau_asked[:, i] != run.tau[:, i]):
+                ax.plot(run.t, run.tau_asked[:, i], "-", color=color, lw=0.6, alpha=0.6,
+                        label=f"{run.label}: asked")  # fmt: skip
+                drawn.curves[name][f"{run.label}: asked"] = (run.t, run.tau_asked[:, i])
+        for line in (-limit, limit):
+            ax.axhline(line, color="0.3", lw=1.0)
+        drawn.lines[name] = (-limit, limit)
+        top = max(limit, *(float(np.abs(r.tau[:, i]).max(initial=0.0)) for r in runs))
+        ax.set_ylim(-1.15 * top, 1.15 * top)  # (what the law asked beyond may leave the panel)
+        _panel(ax, f"{name} (τ_max {limit:.3g} N·m)")
+    title = (
+        f"{first.scenario.name[:60]}: actuator torques (N·m) and effort limits (lines) vs time (s)"
+    )
+    _finish(fig, axes, n, title, path, right=0.9)
     return drawn

@@ -30,6 +30,7 @@ from qpctrl.constraints import (
 )
 from qpctrl.control import Controller
 from qpctrl.errors import ModelError, QpctrlError
+from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot, from_urdf, load
 from qpctrl.models.loading import resolve_path
 from qpctrl.records import to_jsonable
@@ -82,14 +83,28 @@ class RunResult:
     checks: dict[str, dict[str, Any]] = field(default_factory=dict)
     q0: np.ndarray = field(default_factory=lambda: np.zeros(0))
     closest: dict[str, Any] = field(default_factory=dict)
+    #: a dynamic run's actuators, the torques applied over each step (N·m, the motors' limits
+    #: clipping what the computed-torque law asks), what the law asked, the effort limits, and
+    #: the plant's and law's description
+    torque_names: list[str] = field(default_factory=list)
+    tau: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    tau_asked: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    effort: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    dynamics: dict[str, Any] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
         return len(self.t)
 
+    @property
+    def dynamic(self) -> bool:
+        return bool(self.torque_names)
+
     def arrays(self) -> dict[str, np.ndarray]:
-        """The per-step arrays by name (what trajectory.npz holds besides the names and limits)."""
-        return {name: getattr(self, name) for name in PER_STEP}
+        """The per-step arrays by name (what trajectory.npz holds besides the names and limits;
+        a dynamic run's ``tau`` and ``tau_asked`` too)."""
+        names = PER_STEP + (("tau", "tau_asked") if self.dynamic else ())
+        return {name: getattr(self, name) for name in names}
 
     @property
     def violations(self) -> int:
@@ -109,10 +124,37 @@ class RunResult:
         m = np.minimum(q - self.lower, self.upper - q).min(axis=0)
         return {n: float(v) for n, v in zip(self.joint_names, m, strict=True)}
 
+    def torque_ratios(self) -> dict[str, float]:
+        """Each actuator's largest |τ| / τ_max the law asked over the run (a dynamic run)."""
+        if not len(self.tau_asked):
+            return {}
+        r = (np.abs(self.tau_asked) / self.effort).max(axis=0)
+        return {n: float(v) for n, v in zip(self.torque_names, r, strict=True)}
+
+    def dynamic_metrics(self) -> dict[str, Any]:
+        """A dynamic run's figures: the largest |τ|/τ_max asked, the steps with an actuator at its
+        limit, the steps with an applied torque beyond it, the final pose (task) error, the
+        largest closure drift; and the plant and law."""
+        from .dynamic import saturation
+
+        ratio, at, beyond = saturation(self)
+        return {
+            "max_torque_ratio": ratio,
+            "torque_ratios": self.torque_ratios(),
+            "steps_saturated": at,
+            "effort_violations": beyond,
+            "final_pose_error": float(self.task_error[-1]) if self.steps else None,
+            "max_closure_drift": {
+                "position_m": float(self.closure_position.max(initial=0.0)),
+                "rotation_rad": float(self.closure_rotation.max(initial=0.0)),
+            },
+            "dynamics": self.dynamics,
+        }
+
     def metrics(self) -> dict[str, Any]:
         """The run's figures (JSON-ready). ``step_time_us`` is the whole control step (kinematics,
-        assembly, solve, projection, integration: what a control loop pays), ``solve_time_us`` the
-        QP backend's own solve within it."""
+        assembly, solve, projection, integration: what a control loop pays; a dynamic run's: the
+        law's step, not the simulator's), ``solve_time_us`` the QP backend's own solve within it."""
         return {
             "scenario": self.scenario.name,
             "label": self.label,
@@ -135,6 +177,7 @@ class RunResult:
             "checks": self.checks,
             "warnings": self.warnings,
             "closest": self.closest,
+            **(self.dynamic_metrics() if self.dynamic else {}),
             "versions": versions(),
         }
 
@@ -351,6 +394,11 @@ def run(
     Without it a KeyboardInterrupt ends the run the same way (the steps done are kept)."""
     if solver is not None:
         scenario = with_solver(scenario, solver)
+    if scenario.type == "dynamic":
+        from .dynamic import run_dynamic
+
+        solver = scenario.controller.solver
+        return run_dynamic(scenario, solver, label or solver, progress, stop)
     robot, q = build_robot(scenario)
     task, set_target, traj = build_task(scenario, robot)
     controller = build_controller(scenario, robot, task, null_space)
@@ -404,11 +452,45 @@ def run(
         q0=q0,
         **per_step,
     )
-    _closest(result, controller, task, traj)
+    closest_approach(result, controller.chain, task, traj)
     return result
 
 
-def _closest(result: RunResult, controller: Controller, task: Task, traj: Trajectory) -> None:
+def main_label(scenario: Scenario, solver: str) -> str:
+    """The main run's label: "qp", or the reference law's name."""
+    if solver != "reference":
+        return "qp"
+    return "computed torque" if scenario.type == "dynamic" else "reference"
+
+
+def comparisons(scenario: Scenario, solver: str) -> list[tuple[str, str, Scenario, bool | None]]:
+    """The comparison runs ``qpctrl run`` adds (label, solver, scenario, null_space): a kinematic
+    scenario's "pseudo" and "joint limit motion" (the reference law without and with 000 §5.2's
+    criterion); a dynamic one's ``[dynamics] compare``: "pd" (K_i = 0), "computed torque" (the
+    law of 000 Fig. 10), "torque qp"."""
+    out: list[tuple[str, str, Scenario, bool | None]] = []
+    if scenario.type == "dynamic":
+        if not (scenario.outputs.compare_reference or scenario.checks.law_saturates):
+            return out
+        from .dynamic import without_integral
+
+        for name in scenario.dynamics.compare:
+            if name == "pd" and scenario.dynamics.ki > 0.0:
+                out.append(("pd", solver, without_integral(scenario), None))
+            elif name == "computed_torque" and solver != "reference":
+                out.append(("computed torque", "reference", scenario, None))
+            elif name == "torque_qp" and solver == "reference":
+                out.append(("torque qp", "daqp", scenario, None))
+        return out
+    if scenario.outputs.compare_reference and solver != "reference":
+        return [("pseudo", "reference", scenario, False),
+                ("joint limit motion", "reference", scenario, True)]  # fmt: skip
+    if scenario.checks.reference_violates:
+        return [("pseudo", "reference", scenario, False)]
+    return out
+
+
+def closest_approach(result: RunResult, chain: ClosedChain, task: Task, traj: Trajectory) -> None:
     """Warn when the final target is not reached, with the closest the run came to it (the task's
     error against its final target, at every step's configuration)."""
     if not result.steps:
@@ -421,8 +503,8 @@ def _closest(result: RunResult, controller: Controller, task: Task, traj: Trajec
     points = np.empty((result.steps, 3))
     target = getattr(task, "target", None)
     for k, q in enumerate(result.q):
-        controller.chain.update(q)
-        obj.update(controller.chain)
+        chain.update(q)
+        obj.update(chain)
         points[k] = obj.position
         if isinstance(task, PointOnPlaneTask):
             distances[k] = abs(task.offset - float(task.normal @ obj.position))
@@ -483,6 +565,14 @@ def check(result: RunResult, reference: RunResult | None = None) -> dict[str, di
             "ok": ok,
             "value": None if reference is None else reference.violations,
         }
+    if result.dynamic:
+        from .dynamic import AT_LIMIT, saturation
+
+        ratio = saturation(result)[0]
+        checks["effort_limits"] = {"ok": ratio <= 1.0 + AT_LIMIT, "value": ratio, "limit": 1.0}
+    if c.law_saturates:
+        asked = None if reference is None else saturation(reference)[0]
+        checks["law_saturates"] = {"ok": asked is not None and asked > 1.0, "value": asked}
     result.checks = checks
     return checks
 
@@ -501,6 +591,9 @@ def save(result: RunResult, folder: OutputFolder, stem: str = "trajectory") -> l
             "upper": result.upper,
             "q0": result.q0,
         }
+        if result.dynamic:
+            contents["torque_names"] = np.array(result.torque_names, dtype=str)
+            contents["effort"] = result.effort
         with folder.stage(name).open("wb") as fh:
             np.savez(fh, **contents)
         names.append(name)
@@ -508,13 +601,16 @@ def save(result: RunResult, folder: OutputFolder, stem: str = "trajectory") -> l
         name = f"{stem}.csv"
         with folder.stage(name).open("w", newline="") as fh:
             writer = csv.writer(fh)
+            actuators = result.torque_names
             writer.writerow(
                 ["t"] + [f"q:{n}" for n in result.joint_names] + [f"qdot:{n}" for n in result.joint_names]
+                + [f"tau:{n}" for n in actuators] + [f"tau_asked:{n}" for n in actuators]
                 + ["task_error", "closure_position", "closure_rotation", "step_time_us", "solve_time_us", "iterations", "violation", "limit_margin", "status"]
             )  # fmt: skip
             for k in range(result.steps):
                 writer.writerow(
                     [repr(float(result.t[k]))] + [repr(float(v)) for v in result.q[k]] + [repr(float(v)) for v in result.qdot[k]]
+                    + ([repr(float(v)) for v in result.tau[k]] + [repr(float(v)) for v in result.tau_asked[k]] if actuators else [])
                     + [repr(float(result.task_error[k])), repr(float(result.closure_position[k])), repr(float(result.closure_rotation[k])),
                        repr(float(result.step_time[k] * 1e6)), repr(float(result.solve_time[k] * 1e6)), int(result.iterations[k]), repr(float(result.violation[k])),
                        repr(float(result.limit_margin[k])), result.step_status[k]]

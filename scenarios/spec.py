@@ -41,7 +41,7 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     offset = [0.0, 0.03, 0.03]
     duration = 1.0
     hold = 1.5
-    profile = "min_jerk"              # or "linear"
+    profile = "min_jerk"              # or "linear", or "step" (the target jumps at the move's start)
 
     [checks]
     target_tolerance = 1e-4           # final task error (m)
@@ -71,6 +71,27 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     offset = [0.0, 0.0, 0.0]          # m, base axes
 
 ``[initial]`` then gives the grasp configuration by joint name (joints not named: 0).
+
+``type = "dynamic"`` makes the run drive torques on the simulated closed chain (000 §4, Fig. 10)
+instead of q̇: the task is the same, at acceleration level through a PID; ``controller.dt`` is both
+the control period and the simulator's step; ``controller.solver`` is the torque QP's backend, or
+``"reference"`` for the computed-torque law of the closed-loop inverse model (the motors clip its
+torques). Its ``[dynamics]`` table (every key has a default)::
+
+    [dynamics]
+    actuated = [1, 2, 3, 6, 7, 8]     # joint names or 1-based numbers (empty: the model's scheme)
+    object_mass = 0.1                 # kg, the plant's object (a 0.10 x 0.05 x 0.05 m box)
+    model_object_mass = 0.09          # kg, the controller's model of it (default: the plant's)
+    gravity = [0.0, 0.0, -9.81]       # m/s², base axes
+    kp = 400.0                        # 1/s², the task's PID
+    kd = 40.0                         # 1/s
+    ki = 2000.0                       # 1/s³ (0: a PD)
+    closure_kp = 400.0                # the torque QP's closure at acceleration level (1/s², 1/s)
+    closure_kd = 40.0
+    baumgarte = 20.0                  # rad/s, the simulator's closure stabilisation (≤ 1/dt)
+    compare = ["pd", "computed_torque"]   # comparison runs: "pd", "computed_torque", "torque_qp"
+
+``checks.law_saturates = true`` asks the computed-torque comparison to exceed an effort limit.
 
 A point-on-plane waypoint gives the plane: ``normal`` and ``height`` (the plane's offset d = uᵀp₀ +
 height, p₀ the object point at the start).
@@ -109,12 +130,21 @@ from qpctrl.checks import (
 from qpctrl.constraints.closure import CLOSURE_GAIN, CORRECTIONS
 from qpctrl.control.controller import DAMPING, MAX_STEP, MAX_STEP_RANGE, ON_CONFLICT, PERIOD
 from qpctrl.control.solvers import check_solver
+from qpctrl.dynamics.closed_loop import OBJECT_MASS
+from qpctrl.dynamics.simulation import BAUMGARTE
+from qpctrl.dynamics.torque import GAIN as ACCELERATION_GAIN
 from qpctrl.priority import PRIORITIES, WEIGHT
 from qpctrl.tasks.base import GAIN, LM_DAMPING, SR_DAMPING, SR_DAMPING_RANGE
 from qpctrl.tasks.joints import CRITERIA, CRITERION_STEP
+from qpctrl.tasks.trajectory import PROFILES
 
 TASK_TYPES = ("point_on_plane", "point_to_point", "object_pose")
-PROFILES = ("min_jerk", "linear")
+#: a kinematic scenario drives q̇ (the QP of 000 §5); a dynamic one drives torques on the simulated
+#: closed chain (000 §4 and Fig. 10)
+SCENARIO_TYPES = ("kinematic", "dynamic")
+#: the runs a dynamic scenario adds for comparison: the same law without its integral term, the
+#: computed-torque law of 000 Fig. 10 (the motors clipping it), the torque QP
+DYNAMIC_COMPARISONS = ("pd", "computed_torque", "torque_qp")
 #: bounds on a scenario file's shape
 MAX_FILE_BYTES = 1_000_000
 MAX_DEPTH = 8
@@ -244,6 +274,70 @@ class ChecksSpec:
     closure_rotation: float = field(default=1e-5, metadata=_check(POSITIVE.check))
     max_violations: int = field(default=0, metadata=_check(COUNT.check))
     reference_violates: bool = field(default=False, metadata=_check(_bool))
+    #: dynamic: the computed-torque comparison must ask more than an effort limit here
+    law_saturates: bool = field(default=False, metadata=_check(_bool))
+
+
+def _scheme(value: Any, where: str) -> tuple[str | int, ...]:
+    """An actuation scheme: joint names or 1-based joint numbers (checked against the robot when
+    the run builds it)."""
+    if not isinstance(value, list) or not value:
+        raise ValueError(
+            f"{where}: expected a list of joint names or 1-based joint numbers, got {shorten(value)}"
+        )
+    out: list[str | int] = []
+    for i, v in enumerate(value):
+        if isinstance(v, bool) or not isinstance(v, (int, str)):
+            raise ValueError(
+                f"{where}[{i}]: expected a joint name or a 1-based joint number, got {shorten(v)}"
+            )
+        out.append(_text(MAX_NAME * 3)(v, f"{where}[{i}]") if isinstance(v, str) else v)
+    return tuple(out)
+
+
+def _gravity(value: Any, where: str) -> tuple[float, ...]:
+    return _vector(Range(-1e3, 1e3, unit="m/s²"))(value, where)
+
+
+def _comparisons(value: Any, where: str) -> tuple[str, ...]:
+    names = _names(where, value)
+    for i, name in enumerate(names):
+        Choice(DYNAMIC_COMPARISONS).check(name, f"{where}[{i}]")
+    if len(set(names)) != len(names):
+        raise ValueError(f"{where}: a run named twice in {shorten(list(names))}")
+    return names
+
+
+@dataclass(frozen=True)
+class DynamicsSpec:
+    """``[dynamics]`` of a ``type = "dynamic"`` scenario: the plant (the closed chain under
+    gravity with the held object, simulated by :func:`qpctrl.dynamics.simulate` at the
+    controller's ``dt``) and the task-space PID at acceleration level (000 Fig. 10). The law is
+    the torque QP (:class:`~qpctrl.dynamics.torque.TorqueQP`, its backend ``controller.solver``)
+    or, with ``solver = "reference"``, the computed-torque law through the closed-loop inverse
+    model (:class:`~qpctrl.dynamics.torque.ComputedTorque`), its torques clipped to the motors'
+    effort limits."""
+
+    #: the actuated joints (names or 1-based numbers); empty: the model's default scheme
+    actuated: tuple[str | int, ...] = field(default=(), metadata=_check(_scheme))
+    object_mass: float = field(default=0.1, metadata=_check(OBJECT_MASS.check))  #: kg, the plant's
+    #: kg, the object the controller's model holds (a model error: the integral term's work);
+    #: negative: the plant's
+    model_object_mass: float = field(default=-1.0, metadata=_check(OBJECT_MASS.check))
+    gravity: tuple[float, ...] = field(default=(0.0, 0.0, -9.81), metadata=_check(_gravity))
+    kp: float = field(default=400.0, metadata=_check(ACCELERATION_GAIN.check))  #: 1/s²
+    kd: float = field(default=40.0, metadata=_check(ACCELERATION_GAIN.check))  #: 1/s
+    ki: float = field(default=0.0, metadata=_check(ACCELERATION_GAIN.check))  #: 1/s³
+    closure_kp: float = field(default=400.0, metadata=_check(ACCELERATION_GAIN.check))  #: 1/s²
+    closure_kd: float = field(default=40.0, metadata=_check(ACCELERATION_GAIN.check))  #: 1/s
+    #: rad/s, the simulator's Baumgarte stabilisation of the closure (≤ 1/dt)
+    baumgarte: float = field(default=20.0, metadata=_check(BAUMGARTE.check))
+    #: the comparison runs (outputs.compare_reference): "pd", "computed_torque", "torque_qp"
+    compare: tuple[str, ...] = field(default=("pd",), metadata=_check(_comparisons))
+
+    @property
+    def controller_mass(self) -> float:
+        return self.object_mass if self.model_object_mass < 0.0 else self.model_object_mass
 
 
 @dataclass(frozen=True)
@@ -285,6 +379,8 @@ class Scenario:
     checks: ChecksSpec = ChecksSpec()
     outputs: OutputsSpec = OutputsSpec()
     source: str = ""  #: where it was read from
+    type: str = "kinematic"  #: or "dynamic" (see :data:`SCENARIO_TYPES`)
+    dynamics: DynamicsSpec = DynamicsSpec()
 
     @property
     def steps(self) -> int:
@@ -298,8 +394,8 @@ def steps_of(duration: float, dt: float) -> int:
     return math.ceil(ratio - 1e-9) if ratio <= MAX_STEPS else MAX_STEPS + 1
 
 
-_TOP_KEYS = ("name", "description", "model", "duration", "initial", "controller", "task", "checks",
-             "outputs")  # fmt: skip
+_TOP_KEYS = ("name", "description", "type", "model", "duration", "initial", "controller", "dynamics",
+             "task", "checks", "outputs")  # fmt: skip
 _URDF_KEYS = ("urdf", "loop", "joints", "locked", "object", "passive")
 
 
@@ -513,6 +609,14 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
     checks = _section("checks", data.get("checks", {}), ChecksSpec)
     outputs = _section("outputs", data.get("outputs", {}), OutputsSpec)
     task = _task(data["task"])
+    kind = _value(Choice(SCENARIO_TYPES).check, data.get("type", "kinematic"), "type")
+    if "dynamics" in data and kind != "dynamic":
+        raise ScenarioError('dynamics: a dynamic scenario\'s table; give type = "dynamic" with it')
+    dynamics = _section("dynamics", data.get("dynamics", {}), DynamicsSpec)
+    if kind == "dynamic":
+        _check_dynamic(controller, dynamics, checks)
+    elif checks.law_saturates:
+        raise ScenarioError('checks.law_saturates: a dynamic scenario\'s check (type = "dynamic")')
     return Scenario(
         name=name,
         description=description,
@@ -526,7 +630,28 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
         checks=checks,
         outputs=outputs,
         source=source,
+        type=kind,
+        dynamics=dynamics,
     )
+
+
+def _check_dynamic(controller: ControllerSpec, dynamics: DynamicsSpec, checks: ChecksSpec) -> None:
+    """What a dynamic scenario needs of its other sections."""
+    if dynamics.baumgarte * controller.dt > 1.0:
+        raise ScenarioError(
+            f"dynamics.baumgarte: {dynamics.baumgarte:g} rad/s with controller.dt "
+            f"{controller.dt:g} s; expected at most 1/dt = {1.0 / controller.dt:g} rad/s"
+        )
+    if checks.reference_violates:
+        raise ScenarioError(
+            "checks.reference_violates: a kinematic scenario's check; a dynamic one has "
+            "checks.law_saturates (the computed-torque law asks more than an effort limit)"
+        )
+    if checks.law_saturates and "computed_torque" not in dynamics.compare:
+        raise ScenarioError(
+            "checks.law_saturates: needs the computed-torque comparison run; add "
+            '"computed_torque" to dynamics.compare'
+        )
 
 
 def _model(model: Any, source: str) -> tuple[str, dict[str, Any], UrdfSpec | None]:
@@ -543,6 +668,11 @@ def _model(model: Any, source: str) -> tuple[str, dict[str, Any], UrdfSpec | Non
                 "model.name: missing (a shipped model, e.g. 'nao_t14'; or give urdf = \"path\")"
             )
         name = _value(_text(MAX_NAME), model["name"], "model.name")
+        if name not in available():
+            raise ScenarioError(
+                f"model.name: unknown model {shorten(name)}{_did_you_mean(name, available())} "
+                f"(shipped: {', '.join(available())})"
+            )
         valid = OPTIONS.get(name, {})
         every = sorted({k for opts in OPTIONS.values() for k in opts})
         for key, value in model.items():

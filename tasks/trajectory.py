@@ -23,10 +23,14 @@ def min_jerk(tau: float) -> tuple[float, float, float]:
     )
 
 
+PROFILES = ("min_jerk", "linear", "step")
+
+
 @dataclass(frozen=True)
 class Segment:
-    """A move from ``start`` to ``end`` over ``duration`` s (``profile`` "min_jerk" or "linear"),
-    then a hold of ``hold`` s at ``end``."""
+    """A move from ``start`` to ``end`` over ``duration`` s (``profile`` "min_jerk" or "linear";
+    "step": the reference jumps to ``end`` at the segment's start, with no velocity, and stays
+    there for ``duration`` and the hold), then a hold of ``hold`` s at ``end``."""
 
     start: np.ndarray
     end: np.ndarray
@@ -39,8 +43,10 @@ class Segment:
             raise ValueError(f"duration: expected a finite number > 0, got {self.duration!r}")
         if not (np.isfinite(self.hold) and self.hold >= 0.0):
             raise ValueError(f"hold: expected a finite number ≥ 0, got {self.hold!r}")
-        if self.profile not in ("min_jerk", "linear"):
-            raise ValueError(f"profile: expected 'min_jerk' or 'linear', got {self.profile!r}")
+        if self.profile not in PROFILES:
+            raise ValueError(
+                f"profile: expected one of {', '.join(PROFILES)}, got {self.profile!r}"
+            )
         for name in ("start", "end"):
             value = np.asarray(getattr(self, name), dtype=float)
             if not np.all(np.isfinite(value)):
@@ -73,6 +79,8 @@ class Trajectory:
         tau = (t - self._start_list[k]) / seg.duration
         if seg.profile == "min_jerk":
             s, ds, _ = min_jerk(tau)
+        elif seg.profile == "step":
+            s, ds = (1.0 if tau >= 0.0 else 0.0), 0.0
         else:
             s, ds = (min(max(tau, 0.0), 1.0), 1.0 if 0.0 < tau < 1.0 else 0.0)
         np.multiply(self._delta[k], s, out=out_p)

@@ -55,6 +55,14 @@ SHORT: dict[str, tuple[float, list[tuple[float, int]]]] = {
     "talos_lift": (2.0, [(2.0, 0)]),  # 1.5 s lift + 0.5 s hold (TALOS's arms, a URDF robot)
     "joint_limit_optimisation": (3.0, [(3.0, 0)]),  # 2 s move + 1 s hold (000 Fig. 4-8)
 }
+#: shipped dynamic scenario -> (comparison runs, [(a time its reference rests on a waypoint, which,
+#: the pose error there: m and rad)])
+DYNAMIC: dict[str, tuple[set[str], list[tuple[float, int, float]]]] = {
+    "dynamic_pid_step": ({"pd", "computed_torque"}, [(3.0, 0, 1e-6)]),  # a 1 cm step, 3 s
+    # 1.5 s moves, 1 s and 1.5 s holds: 1.7e-5 rad left at the end of the first, still decaying
+    "dynamic_pid_trajectory": ({"pd", "computed_torque"}, [(2.5, 0, 3e-5), (5.5, 1, 1e-5)]),
+    "torque_limits": ({"computed_torque"}, [(1.5, 0, 1e-5)]),  # a 2 cm step at K_p = 1e4
+}
 LINE_COLOURS = {  # matplotlib's tab: colours the plots use for the QP, "pseudo", "joint limit motion"
     "qp": (0.1216, 0.4667, 0.7059),
     "pseudo": (0.8392, 0.1529, 0.1569),
@@ -90,7 +98,8 @@ def shipped_run(name: str, factory: pytest.TempPathFactory) -> ShippedRun:
     """``qpctrl run NAME --set duration=...`` once per session (several tests read its outputs)."""
     if name not in _RUNS:
         out = factory.mktemp(name)
-        _RUNS[name] = ShippedRun(name, out, cli(run_args(name, out, f"duration={SHORT[name][0]}")))
+        overrides = [f"duration={SHORT[name][0]}"] if name in SHORT else []  # a dynamic one: whole
+        _RUNS[name] = ShippedRun(name, out, cli(run_args(name, out, *overrides)))
     return _RUNS[name]
 
 
@@ -185,7 +194,9 @@ def target_error(name: str, robot: Robot, q0: Array, q: Array, waypoint: int) ->
 
 # -- every shipped scenario -----------------------------------------------------------------------
 def test_the_table_covers_every_shipped_scenario() -> None:
-    assert sorted(SHORT) == spec.shipped()
+    assert sorted([*SHORT, *DYNAMIC]) == spec.shipped()
+    assert all(spec.load(n).type == "kinematic" for n in SHORT)
+    assert all(spec.load(n).type == "dynamic" for n in DYNAMIC)
 
 
 def test_shipped_scenario_passes_its_checks(shipped: ShippedRun) -> None:
@@ -655,7 +666,7 @@ BAD = [
         (("duration = 0.3", "duration = 0.0"),)),
     Bad("waypoint-hold", ("task.waypoints[0].hold: expected a finite number in [0", "-1.0"),
         (("duration = 0.3", "duration = 0.3\nhold = -1.0"),)),
-    Bad("waypoint-profile", ("task.waypoints[0].profile: expected 'min_jerk' or 'linear'", "'cubic'"),
+    Bad("waypoint-profile", ("task.waypoints[0].profile: expected 'min_jerk' or 'linear' or 'step'", "'cubic'"),
         (("duration = 0.3", 'duration = 0.3\nprofile = "cubic"'),)),
     Bad("on-conflict", ("controller.on_conflict: expected 'raise' or 'soften'", "'ignore'"),
         (("dt = 0.01", 'dt = 0.01\non_conflict = "ignore"'),)),
@@ -883,10 +894,184 @@ def test_list_names_scenarios_models_and_solvers() -> None:
     listed = [line.split()[0] for line in lines[1:models_at]]
     shipped = sorted(p.name[:-5] for p in resources.files("qpctrl.scenarios").iterdir()
                      if p.name.endswith(".toml"))  # fmt: skip
-    assert listed == shipped == sorted(SHORT)
+    assert listed == shipped == sorted([*SHORT, *DYNAMIC])
     assert [line.split()[0] for line in lines[models_at + 1 : -1]] == available()
     assert solvers_line.startswith("solvers: ")
     assert solvers_line[len("solvers: ") :].split(", ") == available_solvers()
     for line in lines[1:models_at]:  # each scenario with its model and description
         name, model = line.split()[:2]
         assert model == spec.load(name).model and spec.load(name).description in line
+        assert ("(dynamic)" in line) == (name in DYNAMIC)
+
+
+# -- dynamic scenarios (000 §4, Fig. 10): the closed chain simulated under the torques ------------
+@pytest.fixture(params=sorted(DYNAMIC))
+def dynamic(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> ShippedRun:
+    return shipped_run(str(request.param), tmp_path_factory)
+
+
+def actuators(name: str) -> tuple[Robot, list[int]]:
+    """The scenario's model (its own grasp) and its actuated joints' indices, from the TOML."""
+    s = spec.load(name)
+    robot = load(s.model, **s.model_options)
+    scheme = raw_toml(name)["dynamics"]["actuated"]
+    return robot, [int(j) - 1 if isinstance(j, int) else robot.joint_names.index(j) for j in scheme]
+
+
+def comparison_stem(label: str) -> str:
+    return f"trajectory_{label}"
+
+
+def test_dynamic_scenario_passes_its_checks_with_its_outputs(dynamic: ShippedRun) -> None:
+    res = dynamic.result
+    assert res.code == 0, res.out + res.err
+    assert res.err == ""
+    m = metrics(dynamic.out)
+    data = raw_toml(dynamic.name)
+    assert m["passed"] is True and m["status"] == "ok"
+    assert m["steps"] == m["steps_planned"] == round(data["duration"] / data["controller"]["dt"])
+    expected = {"completed", "target_reached", "closure_position", "closure_rotation",
+                "limit_violations", "effort_limits"}  # fmt: skip
+    if data["checks"].get("law_saturates"):
+        expected |= {"law_saturates"}
+    assert set(m["checks"]) == expected and all(c["ok"] for c in m["checks"].values())
+    runs, _ = DYNAMIC[dynamic.name]
+    labels = {"pd": "pd", "computed_torque": "computed torque"}
+    assert set(m["comparisons"]) == {labels[r] for r in runs}
+    files = {p.name for p in dynamic.out.iterdir()}
+    stems = {"trajectory"} | {comparison_stem(r) for r in runs}
+    assert files == {"metrics.json", "joints.png", "errors.png", "torques.png"} | {
+        f"{s}.{ext}" for s in stems for ext in ("npz", "csv")
+    }
+    assert f"scenario {dynamic.name} with daqp: ok" in res.out
+    assert m["dynamics"]["law"] == "torque QP (daqp)"
+    assert (
+        m["comparisons"].get(
+            "computed torque", {"dynamics": {"law": "computed torque (000 Fig. 10)"}}
+        )["dynamics"]["law"]
+        == "computed torque (000 Fig. 10)"
+    )
+
+
+def test_dynamic_runs_recomputed_from_the_npz(dynamic: ShippedRun) -> None:
+    """The torque QP's run, from its files alone: the loop closed at every saved configuration, the
+    joint and velocity limits and the model's effort limits held, the metrics as the arrays give
+    them, and the target reached at each rest (the object's frame recomputed with pinocchio)."""
+    z = npz(dynamic.out / "trajectory.npz")
+    m = metrics(dynamic.out)
+    robot, driven = actuators(dynamic.name)
+    held = held_robot(dynamic.name, z["q0"])
+    assert list(z["torque_names"]) == [robot.joint_names[i] for i in driven]
+    effort = robot.effort_limit[driven]
+    assert np.array_equal(z["effort"], effort)
+    errors = np.array([closure_errors(held, q) for q in z["q"]])
+    assert errors[:, 0].max() <= CLOSURE_M and errors[:, 1].max() <= CLOSURE_RAD
+    q, qd, tau = z["q"], z["qdot"], z["tau"]
+    assert np.all(q >= held.lower - LIMIT_TOL) and np.all(q <= held.upper + LIMIT_TOL)
+    assert np.all(np.abs(qd) <= held.velocity_limit + LIMIT_TOL)
+    assert np.all(np.abs(tau) <= effort * (1 + 1e-9))
+    assert np.array_equal(z["tau_asked"], tau)  # the QP's torques are applied as they are
+    ratio = np.abs(tau) / effort
+    assert m["max_torque_ratio"] == pytest.approx(float(ratio.max()), rel=1e-12)
+    assert m["steps_saturated"] == int(np.sum(np.any(ratio >= 1 - 1e-9, axis=1)))
+    assert m["effort_violations"] == 0
+    assert m["final_pose_error"] == m["final_task_error"] == float(z["task_error"][-1])
+    assert m["max_closure_drift"]["position_m"] == float(z["closure_position"].max())
+    # the t column: the samples after the start, at 1 kHz
+    np.testing.assert_allclose(z["t"], 1e-3 * np.arange(1, len(z["t"]) + 1), rtol=0, atol=1e-12)
+    for t_rest, waypoint, tolerance in DYNAMIC[dynamic.name][1]:
+        k = int(np.argmin(np.abs(z["t"] - t_rest)))
+        assert abs(z["t"][k] - t_rest) < 1e-9
+        error = target_error(dynamic.name, held, z["q0"], q[k], waypoint)
+        assert error <= tolerance, (t_rest, waypoint, error)
+
+
+def test_dynamic_csv_reads_back_as_the_npz(dynamic: ShippedRun) -> None:
+    for path in sorted(dynamic.out.glob("trajectory*.csv")):
+        z = npz(path.with_suffix(".npz"))
+        with path.open(newline="") as fh:
+            header, *rows = list(csv.reader(fh))
+        joints = [str(n) for n in z["joint_names"]]
+        driven = [str(n) for n in z["torque_names"]]
+        assert header[: 1 + 2 * len(joints) + 2 * len(driven)] == [
+            "t", *(f"q:{n}" for n in joints), *(f"qdot:{n}" for n in joints),
+            *(f"tau:{n}" for n in driven), *(f"tau_asked:{n}" for n in driven),
+        ]  # fmt: skip
+        col = {h: i for i, h in enumerate(header)}
+        assert len(rows) == len(z["t"])
+        for j, n in enumerate(driven):
+            assert np.array_equal([float(r[col[f"tau:{n}"]]) for r in rows], z["tau"][:, j])
+            assert np.array_equal(
+                [float(r[col[f"tau_asked:{n}"]]) for r in rows], z["tau_asked"][:, j]
+            )
+        assert np.array_equal([float(r[col["task_error"]]) for r in rows], z["task_error"])
+
+
+def pose_errors(name: str, z: dict[str, Any]) -> np.ndarray:
+    """The final waypoint's pose error (max of m and rad) at every row, recomputed."""
+    held = held_robot(name, z["q0"])
+    last = len(raw_toml(name)["task"]["waypoints"]) - 1
+    return np.array([target_error(name, held, z["q0"], q, last) for q in z["q"]])
+
+
+def test_fig10_the_integral_term_removes_the_offset_a_pd_leaves(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    """000 Fig. 10 on a step: the controller's model holds 0.09 kg where the plant holds 0.1 kg. The
+    PD (K_i = 0) settles with an offset, the PID through the torque QP and through the closed-loop
+    inverse model (computed torque) converge to the target: recomputed from the NPZs."""
+    run = shipped_run("dynamic_pid_step", tmp_path_factory)
+    pid = pose_errors(run.name, npz(run.out / "trajectory.npz"))
+    pd = pose_errors(run.name, npz(run.out / "trajectory_pd.npz"))
+    ct = pose_errors(run.name, npz(run.out / "trajectory_computed_torque.npz"))
+    assert pd[-1] > 5e-4  # the offset: the 10 g the model misses, held by the PD's stiffness
+    assert abs(pd[-1] - pd[-1000]) < 1e-2 * pd[-1]  # settled, not converging
+    assert pid[-1] < 1e-6 and pid[-1] < 1e-3 * pd[-1]
+    assert ct[-1] < 1e-5 and ct[-1] < 1e-2 * pd[-1]
+    assert pid[-1] < pid[-1000] * 0.1  # still decaying (58× over the last second), no offset
+
+
+def test_fig10_a_pose_trajectory_is_tracked_and_converges(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    run = shipped_run("dynamic_pid_trajectory", tmp_path_factory)
+    for stem, bound in (("trajectory", 1e-5), ("trajectory_computed_torque", 1e-5)):
+        z = npz(run.out / f"{stem}.npz")
+        held = held_robot(run.name, z["q0"])
+        first_rest = int(np.argmin(np.abs(z["t"] - 2.5)))  # the end of the first hold
+        assert target_error(run.name, held, z["q0"], z["q"][first_rest], 0) < 3 * bound, stem
+        assert pose_errors(run.name, z)[-1] < bound, stem
+        assert float(z["task_error"].max()) < 2e-3  # tracking while the target moves
+    pd = pose_errors(run.name, npz(run.out / "trajectory_pd.npz"))
+    assert pd[-1] > 5e-4
+
+
+def test_torque_limits_the_law_saturates_and_fails_the_qp_holds_and_converges(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    """The computed-torque law asks orders of magnitude more than the NAO's motors give: clipped,
+    it is at its limits nearly throughout and never reaches the target; the torque QP keeps every
+    effort, joint and velocity limit and converges."""
+    run = shipped_run("torque_limits", tmp_path_factory)
+    robot, driven = actuators(run.name)
+    effort = robot.effort_limit[driven]
+    law = npz(run.out / "trajectory_computed_torque.npz")
+    qp = npz(run.out / "trajectory.npz")
+    asked = np.abs(law["tau_asked"]) / effort
+    assert asked.max() > 1e3
+    np.testing.assert_array_equal(law["tau"], np.clip(law["tau_asked"], -effort, effort))
+    at_limit = np.any(np.abs(law["tau"]) >= effort * (1 - 1e-12), axis=1)
+    assert at_limit.mean() > 0.5
+    assert pose_errors(run.name, law)[-1] > 1e-2
+    m = metrics(run.out)
+    assert m["checks"]["law_saturates"] == {
+        "ok": True,
+        "value": m["comparisons"]["computed torque"]["max_torque_ratio"],
+    }
+    assert m["comparisons"]["computed torque"]["max_torque_ratio"] == pytest.approx(
+        float(asked.max()), rel=1e-12
+    )
+    ratio = np.abs(qp["tau"]) / effort
+    assert ratio.max() <= 1 + 1e-9 and np.sum(np.any(ratio >= 1 - 1e-9, axis=1)) > 100
+    assert pose_errors(run.name, qp)[-1] < 1e-5
+    assert "computed torque" in run.result.out and "largest |τ|/τ_max asked" in run.result.out

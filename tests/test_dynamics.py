@@ -13,7 +13,7 @@ ClosedChain's Newton projection, q̇ drawn in scipy's null space of J_c.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import cache
 
 import numpy as np
@@ -525,6 +525,46 @@ def test_simulation_stops_with_a_status_and_keeps_what_it_computed() -> None:
     nao = qpctrl.load("nao_t14")  # the symmetric grasp: an actuation singularity at once
     rec = simulate(nao, nao.q_grasp, v0, np.zeros(4), duration=0.01, actuated=SCHEME)
     assert rec.status == "singular" and "G_p" in rec.message and len(rec.t) == 0
+
+
+def test_simulation_ends_on_a_controller_failure_a_stop_or_a_ctrl_c() -> None:
+    """A QpctrlError from the torque function ("failed"), ``stop()`` ("interrupted") and a
+    KeyboardInterrupt without ``stop`` ("interrupted") end the run with the rows done; with
+    ``stop`` given, a KeyboardInterrupt goes through (the caller's second Ctrl-C)."""
+    robot = nao_held()
+    dyn = ClosedLoopDynamics(robot, SCHEME)
+    q0, v0 = robot.q_grasp, np.zeros(robot.nq)
+    full = simulate(dyn, q0, v0, np.full(4, 0.1), duration=0.02)
+
+    def raising(
+        error: BaseException, at: float
+    ) -> Callable[[float, np.ndarray, np.ndarray], object]:
+        def torque(t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+            if t >= at - 1e-12:
+                raise error
+            return np.full(4, 0.1)
+
+        return torque
+
+    rec = simulate(dyn, q0, v0, raising(QpctrlError("the solver gave up"), 0.007), duration=0.02)
+    assert rec.status == "failed" and rec.message == (
+        "at t = 0.007 s: QpctrlError: the solver gave up"
+    )
+    assert len(rec.t) == 7 and np.array_equal(rec.q, full.q[:7])
+    rec = simulate(dyn, q0, v0, raising(KeyboardInterrupt(), 0.005), duration=0.02)
+    assert rec.status == "interrupted" and len(rec.t) == 5 and np.array_equal(rec.qd, full.qd[:5])
+    calls = [0]
+
+    def stop() -> bool:
+        calls[0] += 1
+        return calls[0] > 9
+
+    rec = simulate(dyn, q0, v0, np.full(4, 0.1), duration=0.02, stop=stop)
+    assert rec.status == "interrupted" and rec.message == "stopped at t = 0.009 s"
+    assert len(rec.t) == 9 and np.array_equal(rec.q, full.q[:9])
+    with pytest.raises(KeyboardInterrupt):
+        simulate(dyn, q0, v0, raising(KeyboardInterrupt(), 0.005), duration=0.02,
+                 stop=lambda: False)  # fmt: skip
 
 
 # -- bad inputs name the field ---------------------------------------------------------------------

@@ -50,6 +50,10 @@ SHORT = {
     "fast_move": 0.6,  # the whole run: 0.1 s move, 0.5 s hold
     "talos_lift": 2.0,  # the lift (1.5 s) and its hold: TALOS's arms, a URDF robot
     "joint_limit_optimisation": 3.0,  # the whole run: the move (2 s) and its hold
+    # dynamic (simulated at 1 kHz): the whole runs, the PID's error decaying to its tolerance
+    "dynamic_pid_step": 3.0,
+    "dynamic_pid_trajectory": 5.5,
+    "torque_limits": 1.5,
 }
 ARRAYS = (
     "t", "q", "qdot", "task_error", "closure_position", "closure_rotation", "iterations",

@@ -14,8 +14,10 @@ a critically damped correction of the drift at ``baumgarte`` = ω rad/s (default
 §4.3's; off it, they pull the state back without a projection step, so q and q̇ stay smooth and the
 RK4 step stays one-step (no Newton iterations).
 
-A non-finite state or torque, a joint speed above ``max_speed`` or a closure error above ``max_drift``
-stops the run with a status; what was computed until then is kept.
+A non-finite state or torque, a joint speed above ``max_speed``, a closure error above ``max_drift``,
+a :class:`~qpctrl.errors.QpctrlError` from the torque function (a controller's solver failing), a
+``stop()`` that returns True or a Ctrl-C stops the run with a status; what was computed until then
+is kept.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from qpctrl.checks import Range, check_vector, shorten
-from qpctrl.errors import SingularSchemeError
+from qpctrl.errors import QpctrlError, SingularSchemeError
 from qpctrl.kinematics import Partition
 from qpctrl.models import Robot
 
@@ -57,8 +59,9 @@ class SimulationRecord:
     ``drift_rotation`` (rad, ‖log₃(R_A R_Bᵀ)‖) and ``drift_velocity`` (‖J_c q̇‖, m/s and rad/s on
     the loop's rows). ``status`` is ``"completed"``, ``"non-finite"`` (a NaN or inf state or
     torque), ``"diverged"`` (a speed above max_speed or a drift above max_drift: the row that
-    showed it is the last) or ``"singular"`` (the scheme met an actuation singularity); ``message``
-    says what happened and when.
+    showed it is the last), ``"singular"`` (the scheme met an actuation singularity), ``"failed"``
+    (the torque function raised a QpctrlError) or ``"interrupted"`` (``stop()`` or a Ctrl-C);
+    ``message`` says what happened and when.
     """
 
     t: np.ndarray
@@ -119,6 +122,7 @@ def simulate(
     baumgarte: float = 20.0,
     max_speed: float = 1e3,
     max_drift: float = 1e-3,
+    stop: Callable[[], bool] | None = None,
 ) -> SimulationRecord:
     """Integrate the closed chain from (q0, q̇0) for ``duration`` s under ``torque`` (see the module
     docstring: RK4 on (q, q̇), Baumgarte's stabilisation of the closure).
@@ -136,6 +140,9 @@ def simulate(
         baumgarte: ω (rad/s) of the stabilisation, ≤ 1/dt (0: none).
         max_speed: a joint speed (rad/s) that stops the run as diverged.
         max_drift: a closure error (m or rad) that stops the run as diverged.
+        stop: called before each sample; True ends the run as "interrupted". Without it a
+            KeyboardInterrupt ends the run the same way (with it, a KeyboardInterrupt goes through:
+            the caller's second Ctrl-C).
     """
     dyn = _dynamics(dynamics, actuated)
     nq, n = dyn.nq, dyn.n
@@ -175,90 +182,103 @@ def simulate(
     stage = dyn._stage
     model, data = dyn.model, dyn.data
     lin = dyn.rows < 3
-    for k in range(K):
-        t = k * h
-        if constant is None:
-            assert callable(torque)
-            tau = np.asarray(torque(t, q[place], v[place]), dtype=float)
-            if tau.shape != (n,):
-                raise ValueError(
-                    f"torque: the function returned shape {tau.shape} at t = {t:g} s, expected "
-                    f"({n},) (the scheme {dyn.label}'s torques)"
+    t = 0.0
+    try:
+        for k in range(K):
+            t = k * h
+            if stop is not None and stop():
+                status, message = "interrupted", f"stopped at t = {t:g} s"
+                break
+            if constant is None:
+                assert callable(torque)
+                try:
+                    tau = np.asarray(torque(t, q[place], v[place]), dtype=float)
+                except QpctrlError as exc:
+                    status, message = "failed", f"at t = {t:g} s: {type(exc).__name__}: {exc}"
+                    break
+                if tau.shape != (n,):
+                    raise ValueError(
+                        f"torque: the function returned shape {tau.shape} at t = {t:g} s, expected "
+                        f"({n},) (the scheme {dyn.label}'s torques)"
+                    )
+                if not math.isfinite(float(tau.sum())):
+                    status = "non-finite"
+                    message = f"torque(t = {t:g} s) returned {shorten(tau.tolist())}"
+                    break
+            else:
+                tau = constant
+            try:
+                stage(q, v, tau, kp, kd, a1)  # also the sample's M, placements and J_c
+            except SingularSchemeError as exc:
+                status, message = "singular", f"at t = {t:g} s: {exc}"
+                break
+            e = dyn._closure_error()
+            t_rec[k] = t
+            q_rec[k], v_rec[k], tau_rec[k] = q, v, tau
+            kin[k] = 0.5 * float(v @ (dyn._M @ v))
+            pot[k] = float(pin.computePotentialEnergy(model, data))
+            d_pos[k] = float(np.linalg.norm(e[lin]))
+            d_rot[k] = float(np.linalg.norm(e[~lin]))
+            d_vel[k] = float(np.linalg.norm(dyn._J_c @ v))
+            recorded = k + 1
+            fastest = float(np.abs(v).max())
+            if fastest > speed_limit or max(d_pos[k], d_rot[k]) > drift_limit:
+                status = "diverged"
+                message = (
+                    f"at t = {t:g} s: joint speed {fastest:.3g} rad/s (max_speed {speed_limit:g}), "
+                    f"closure drift {d_pos[k]:.3g} m / {d_rot[k]:.3g} rad (max_drift {drift_limit:g})"
                 )
-            if not math.isfinite(float(tau.sum())):
-                status = "non-finite"
-                message = f"torque(t = {t:g} s) returned {shorten(tau.tolist())}"
                 break
-        else:
-            tau = constant
-        try:
-            stage(q, v, tau, kp, kd, a1)  # also the sample's M, placements and J_c
-        except SingularSchemeError as exc:
-            status, message = "singular", f"at t = {t:g} s: {exc}"
-            break
-        e = dyn._closure_error()
-        t_rec[k] = t
-        q_rec[k], v_rec[k], tau_rec[k] = q, v, tau
-        kin[k] = 0.5 * float(v @ (dyn._M @ v))
-        pot[k] = float(pin.computePotentialEnergy(model, data))
-        d_pos[k] = float(np.linalg.norm(e[lin]))
-        d_rot[k] = float(np.linalg.norm(e[~lin]))
-        d_vel[k] = float(np.linalg.norm(dyn._J_c @ v))
-        recorded = k + 1
-        fastest = float(np.abs(v).max())
-        if fastest > speed_limit or max(d_pos[k], d_rot[k]) > drift_limit:
-            status = "diverged"
-            message = (
-                f"at t = {t:g} s: joint speed {fastest:.3g} rad/s (max_speed {speed_limit:g}), "
-                f"closure drift {d_pos[k]:.3g} m / {d_rot[k]:.3g} rad (max_drift {drift_limit:g})"
-            )
-            break
-        if k == steps:
-            break
-        try:
-            # RK4 on (q, q̇), τ held: k1 = (v, a1) was the sample's
-            np.multiply(v, 0.5 * h, out=qs)
-            qs += q
-            np.multiply(a1, 0.5 * h, out=v2)
+            if k == steps:
+                break
+            try:
+                # RK4 on (q, q̇), τ held: k1 = (v, a1) was the sample's
+                np.multiply(v, 0.5 * h, out=qs)
+                qs += q
+                np.multiply(a1, 0.5 * h, out=v2)
+                v2 += v
+                stage(qs, v2, tau, kp, kd, a2)
+                np.multiply(v2, 0.5 * h, out=qs)
+                qs += q
+                np.multiply(a2, 0.5 * h, out=v3)
+                v3 += v
+                stage(qs, v3, tau, kp, kd, a3)
+                np.multiply(v3, h, out=qs)
+                qs += q
+                np.multiply(a3, h, out=v4)
+                v4 += v
+                stage(qs, v4, tau, kp, kd, a4)
+            except SingularSchemeError as exc:
+                status, message = "singular", f"in the step from t = {t:g} s: {exc}"
+                break
+            except (ValueError, np.linalg.LinAlgError) as exc:  # a non-finite intermediate state
+                if not (np.all(np.isfinite(qs)) and np.all(np.isfinite(v4))):
+                    status, message = "non-finite", f"in the step from t = {t:g} s: {exc}"
+                    break
+                raise
+            # q += h/6 (v + 2 v2 + 2 v3 + v4), q̇ += h/6 (a1 + 2 a2 + 2 a3 + a4)
+            v2 += v3
+            v2 *= 2.0
             v2 += v
-            stage(qs, v2, tau, kp, kd, a2)
-            np.multiply(v2, 0.5 * h, out=qs)
-            qs += q
-            np.multiply(a2, 0.5 * h, out=v3)
-            v3 += v
-            stage(qs, v3, tau, kp, kd, a3)
-            np.multiply(v3, h, out=qs)
-            qs += q
-            np.multiply(a3, h, out=v4)
-            v4 += v
-            stage(qs, v4, tau, kp, kd, a4)
-        except SingularSchemeError as exc:
-            status, message = "singular", f"in the step from t = {t:g} s: {exc}"
-            break
-        except (ValueError, np.linalg.LinAlgError) as exc:  # a non-finite intermediate state
-            if not (np.all(np.isfinite(qs)) and np.all(np.isfinite(v4))):
-                status, message = "non-finite", f"in the step from t = {t:g} s: {exc}"
+            v2 += v4
+            a2 += a3
+            a2 *= 2.0
+            a2 += a1
+            a2 += a4
+            qs[:] = q
+            qs += (h / 6.0) * v2
+            vs[:] = v
+            vs += (h / 6.0) * a2
+            if not (math.isfinite(float(qs.sum())) and math.isfinite(float(vs.sum()))):
+                status = "non-finite"
+                message = f"the state became non-finite in the step from t = {t:g} s"
                 break
+            q, qs = qs, q
+            v, vs = vs, v
+    except KeyboardInterrupt:  # rows are recorded whole: the record ends at the last
+        if stop is not None:  # (with stop(): the caller's second Ctrl-C, which goes through)
             raise
-        # q += h/6 (v + 2 v2 + 2 v3 + v4), q̇ += h/6 (a1 + 2 a2 + 2 a3 + a4)
-        v2 += v3
-        v2 *= 2.0
-        v2 += v
-        v2 += v4
-        a2 += a3
-        a2 *= 2.0
-        a2 += a1
-        a2 += a4
-        qs[:] = q
-        qs += (h / 6.0) * v2
-        vs[:] = v
-        vs += (h / 6.0) * a2
-        if not (math.isfinite(float(qs.sum())) and math.isfinite(float(vs.sum()))):
-            status = "non-finite"
-            message = f"the state became non-finite in the step from t = {t:g} s"
-            break
-        q, qs = qs, q
-        v, vs = vs, v
+        status, message = "interrupted", f"Ctrl-C in the step from t = {t:g} s"
     stabilisation = (
         f"Baumgarte, ω = {omega:g} rad/s (k_p = ω², k_d = 2ω)" if omega > 0.0 else "none"
     )

@@ -42,6 +42,7 @@ GAIN = Range(0.0, 1e6, unit="1/s²")
 REGULARISATION = Range(0.0, 1.0)
 FD_STEP = 1e-7  #: s: the forward difference of the tasks' Jacobians along q̇
 FALLBACKS = ("daqp", "proxqp", "clarabel")  #: tried in turn when a step's backend fails
+RANK_RTOL = 1e-10  #: E's rank: its singular values above this times the largest
 
 
 @dataclass
@@ -64,7 +65,8 @@ class TorqueStep:
     status: str
     saturated: list[str] = field(default_factory=list)  #: joints at their effort limit
     task_residual: float = 0.0  #: ‖J q̈ − a*‖ over the tasks (1/s² units of each task)
-    solve_time: float = 0.0
+    solve_time: float = 0.0  #: s, the backend's own solve
+    iterations: int = 0  #: the backend's (0 where it does not report them)
 
 
 class TorqueQP:
@@ -142,7 +144,24 @@ class TorqueQP:
         self._probe = ClosedChain(robot)
         m = len(robot.loop_rows)
         self.m = m
-        self.qp = QP(2 * n + m, n + m, 0)
+        # x = [q̈; τ; λ] and its equalities E x = e (the equations of motion, the closure, τ = 0 on
+        # the passive joints), eliminated each step: x = x₀ + Z y over E's null space (an SVD),
+        # the QP in y alone (the actuators' freedom: as many unknowns as the mobility for an
+        # exactly actuated scheme), its rows the bounded entries of x. Both the metres-and-radians
+        # closure rows and the 1e-3 kg·m² mass matrix leave the reduced QP: it is well scaled.
+        N = 2 * n + m
+        passive = np.setdiff1d(np.arange(n), self.actuated)
+        self._driven = np.zeros(n, dtype=bool)
+        self._driven[self.actuated] = True
+        self._H, self._f = np.zeros((N, N)), np.zeros(N)
+        self._E = np.zeros((n + m + len(passive), N))
+        self._e = np.zeros(n + m + len(passive))
+        self._E[:n, n : 2 * n] = -np.eye(n)
+        self._E[n + m + np.arange(len(passive)), n + passive] = 1.0
+        #: the entries of x with bounds: every q̈, the actuated τ
+        self._bounded = np.concatenate((np.arange(n), n + self.actuated))
+        self._qps: dict[int, QP] = {}
+        self.equality_residual = 0.0  #: ‖E x − e‖ of the last step (a singular scheme: > 0)
         self.integral = [np.zeros(t.dim) for t in self.tasks]
         self._J = [np.zeros((t.dim, n)) for t in self.tasks]
         self._v = [np.zeros(t.dim) for t in self.tasks]
@@ -188,6 +207,25 @@ class TorqueQP:
             rows.append((J.copy(), a))
         return rows
 
+    def _reduced_qp(self, k: int) -> QP:
+        """The reduced QP with k unknowns (k: E's null-space dimension, fixed but at a singular
+        scheme), allocated once per k."""
+        qp = self._qps.get(k)
+        if qp is None:
+            qp = self._qps[k] = QP(k, 0, len(self._bounded))
+            qp.lb[:], qp.ub[:] = -np.inf, np.inf  # y is free: the bounds are x's, rows of C
+        return qp
+
+    def _eliminate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """E's singular values, a basis Z of its null space and the least-squares x₀ of E x = e
+        (exact unless the scheme is singular, where ‖E x₀ − e‖ is kept in ``equality_residual``)."""
+        E, e = self._E, self._e
+        U, sv, Vt = np.linalg.svd(E)
+        r = int(np.sum(sv > RANK_RTOL * sv[0]))
+        x0 = Vt[:r].T @ ((U[:, :r].T @ e) / sv[:r])
+        self.equality_residual = float(np.linalg.norm(E @ x0 - e))
+        return sv, Vt[r:].T, x0
+
     def _solve(self, qp: QP) -> Solution:
         sol = self.backends[0].solve(qp)
         for backend in self.backends[1:]:
@@ -218,10 +256,10 @@ class TorqueQP:
         e6 = np.zeros(6)
         chain.closure_error_fast(e6)  # world axes, as J_c's rows
         e_c = e6[chain.rows]
-        qp = self.qp
         N = 2 * n + m
-        H = np.zeros((N, N))
-        f = np.zeros(N)
+        H, f, E, e = self._H, self._f, self._E, self._e
+        H[:] = 0.0
+        f[:] = 0.0
         for (J, a), g in zip(rows, self.gains, strict=True):
             H[:n, :n] += g.weight * J.T @ J
             f[:n] -= g.weight * J.T @ a
@@ -229,18 +267,14 @@ class TorqueQP:
         # rest instead of drifting; at rest it asks nothing (no steady-state error)
         H[:n, :n] += (self.regularisation + self.damping_weight) * np.eye(n)
         f[:n] += self.damping_weight * self.damping_gain * qd
-        H[n : 2 * n, n : 2 * n] += self.regularisation * np.eye(n)
-        H[2 * n :, 2 * n :] += self.regularisation * np.eye(m)
-        qp.H[:] = H
-        qp.f[:] = f
-        qp.A[:] = 0.0
-        qp.A[:n, :n] = M
-        qp.A[:n, n : 2 * n] = -np.eye(n)
-        qp.A[:n, 2 * n :] = -J_c.T
-        qp.b[:n] = -h
-        qp.A[n:, :n] = J_c
-        qp.b[n:] = -bias - self.closure_kp * e_c - self.closure_kd * (J_c @ qd)
-        qp.sync()
+        H[n:, n:] += self.regularisation * np.eye(n + m)
+        # the equalities E x = e: the equations of motion, the closure, τ = 0 on passive joints
+        E[:n, :n] = M
+        E[:n, 2 * n :] = -J_c.T
+        e[:n] = -h
+        E[n : n + m, :n] = J_c
+        e[n : n + m] = -bias - self.closure_kp * e_c - self.closure_kd * (J_c @ qd)
+        _, Z, x0 = self._eliminate()
         lb = np.full(N, -np.inf)
         ub = np.full(N, np.inf)
         dt = self.dt
@@ -256,19 +290,23 @@ class TorqueQP:
             crossed = lb[:n] > ub[:n]  # no acceleration keeps both: the position limit first
             lb[:n][crossed] = np.minimum(lo, hi)[crossed]
             ub[:n][crossed] = lb[:n][crossed]
-        driven = np.zeros(n, dtype=bool)
-        driven[self.actuated] = True
-        lb[n : 2 * n] = np.where(driven, -self.effort, 0.0)
-        ub[n : 2 * n] = np.where(driven, self.effort, 0.0)
-        qp.lb[:] = lb
-        qp.ub[:] = ub
+        driven = self._driven
+        lb[n : 2 * n][driven] = -self.effort[driven]
+        ub[n : 2 * n][driven] = self.effort[driven]
+        bounded = self._bounded
+        qp = self._reduced_qp(Z.shape[1])
+        qp.H[:] = Z.T @ H @ Z
+        qp.f[:] = Z.T @ (H @ x0 + f)
+        qp.C[:] = Z[bounded]
+        qp.l[:] = lb[bounded] - x0[bounded]
+        qp.u[:] = ub[bounded] - x0[bounded]
         sol = self._solve(qp)
         relaxed = ""
         if not self._usable(sol):
             # the joint bounds one step ahead can ask more than the efforts give: keep the
             # efforts, let the accelerations go (the equations of motion and the closure hold)
             first = sol.status
-            qp.lb[:n], qp.ub[:n] = -np.inf, np.inf
+            qp.l[:n], qp.u[:n] = -np.inf, np.inf
             sol = self._solve(qp)
             if not self._usable(sol):
                 raise SolverError(
@@ -277,8 +315,8 @@ class TorqueQP:
                     sol.status,
                 )
             relaxed = f"joint bounds dropped for the step ({first}); "
-        x = sol.x
-        assert x is not None
+        assert sol.x is not None
+        x = x0 + Z @ sol.x
         qdd, tau, lam = x[:n].copy(), x[n : 2 * n].copy(), x[2 * n :].copy()
         tau[~driven] = 0.0
         np.clip(tau, -self.effort, self.effort, out=tau)
@@ -286,7 +324,7 @@ class TorqueQP:
               if abs(tau[i]) >= self.effort[i] * (1.0 - 1e-9)]  # fmt: skip
         residual = float(np.sqrt(sum(float(np.sum((J @ qdd - a) ** 2)) for J, a in rows)))
         status = relaxed + ("solved" if not at else f"effort limit: {', '.join(at)}")
-        return TorqueStep(qdd, tau, lam, status, at, residual, sol.solve_time)
+        return TorqueStep(qdd, tau, lam, status, at, residual, sol.solve_time, sol.iterations)
 
 
 @dataclass

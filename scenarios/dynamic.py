@@ -1,0 +1,216 @@
+"""Run a dynamic scenario (``type = "dynamic"``): the task-space PID of 000 Fig. 10 on the simulated
+closed chain.
+
+The plant is :class:`~qpctrl.dynamics.ClosedLoopDynamics` with the scenario's object (``[dynamics]
+object_mass``, gravity), integrated by :func:`~qpctrl.dynamics.simulate` (RK4, Baumgarte) at the
+controller's ``dt``; the controller's own model holds ``model_object_mass``. Each step the task's
+target is set for the sample's time and the law gives the actuators' torques, held over the step:
+the torque QP (:class:`~qpctrl.dynamics.torque.TorqueQP`, effort, joint and velocity limits as
+constraints) or, with ``solver = "reference"``, the computed-torque law through the closed-loop
+inverse model (:class:`~qpctrl.dynamics.torque.ComputedTorque`), which knows no limit: the motors
+clip what it asks, and the run records both what it asked and what was applied.
+
+A run's row k is the sample t_k = k dt (k = 1 … steps): q and q̇ there, the task error there (against
+the target of t_k), the closure drift, and the torque applied over the step that ended there (with
+what the law asked for it and the solve that gave it). A failed or interrupted simulation keeps its
+rows with the status, as a kinematic run does.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from qpctrl.dynamics import ClosedLoopDynamics, simulate
+from qpctrl.dynamics.torque import ComputedTorque, TaskGains, TorqueQP
+from qpctrl.kinematics import ClosedChain
+
+from .spec import Scenario, ScenarioError
+
+#: the torque QP's qpsolvers backend for a kinematic fast path's name
+BACKEND = {"daqp-direct": "daqp", "proxqp-dense": "proxqp"}
+#: a torque at its limit, relative (as TorqueQP decides "effort limit")
+AT_LIMIT = 1e-9
+
+
+def backend(solver: str) -> str:
+    """The torque QP's backend for a scenario's solver (the fast paths are kinematic)."""
+    return BACKEND.get(solver, solver)
+
+
+def law_name(solver: str) -> str:
+    return (
+        "computed torque (000 Fig. 10)"
+        if solver == "reference"
+        else f"torque QP ({backend(solver)})"
+    )
+
+
+def without_integral(scenario: Scenario) -> Scenario:
+    """The scenario with a PD (K_i = 0): the comparison run "pd"."""
+    return replace(scenario, dynamics=replace(scenario.dynamics, ki=0.0))
+
+
+def build_dynamics(scenario: Scenario, robot: Any) -> tuple[ClosedLoopDynamics, ClosedLoopDynamics]:
+    """The plant and the controller's model of it (the same object if their objects agree)."""
+    d = scenario.dynamics
+    scheme = list(d.actuated) or robot.facts.default_scheme
+    if not scheme:
+        raise ScenarioError(
+            f"dynamics.actuated: {scenario.model!r} declares no default actuation scheme; give "
+            f"actuated = [...] (joint names or 1-based numbers)"
+        )
+    try:
+        plant = ClosedLoopDynamics(
+            robot, list(scheme), object_mass=d.object_mass, gravity=d.gravity
+        )
+        model = plant
+        if d.controller_mass != d.object_mass:
+            model = ClosedLoopDynamics(robot, list(scheme), object_mass=d.controller_mass,
+                                       gravity=d.gravity)  # fmt: skip
+    except (KeyError, ValueError) as exc:
+        text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        raise ScenarioError(f"dynamics.{text}" if text.startswith("actuated") else
+                            f"dynamics: {text}") from None  # fmt: skip
+    limits = robot.effort_limit[plant.actuated]
+    if np.any(limits <= 0.0):
+        bad = [robot.joint_names[i] for i, v in zip(plant.actuated, limits, strict=True) if v <= 0]
+        raise ScenarioError(
+            f"dynamics.actuated: {bad} have no effort limit in {scenario.model!r}'s model (a "
+            f"dynamic run needs each actuator's limit, N·m)"
+        )
+    return plant, model
+
+
+def run_dynamic(
+    scenario: Scenario,
+    solver: str,
+    label: str,
+    progress: Callable[[int, int], None] | None = None,
+    stop: threading.Event | None = None,
+) -> Any:
+    """One dynamic run (see the module docstring); returns a :class:`~.runner.RunResult` with its
+    torque fields filled."""
+    from .runner import RunResult, build_robot, build_task, closest_approach
+
+    robot, q0 = build_robot(scenario)
+    task, set_target, traj = build_task(scenario, robot)
+    plant, model = build_dynamics(scenario, robot)
+    c, d = scenario.controller, scenario.dynamics
+    dt, steps = c.dt, scenario.steps
+    gains = [TaskGains(kp=d.kp, kd=d.kd, ki=d.ki)]
+    qp: TorqueQP | None = None
+    law: ComputedTorque | None = None
+    try:
+        if solver == "reference":
+            law = ComputedTorque(model, [task], gains=gains, dt=dt)
+        else:
+            qp = TorqueQP.from_dynamics(
+                model, [task], gains=gains, dt=dt, closure_kp=d.closure_kp,
+                closure_kd=d.closure_kd, joint_limits=c.joint_limits,
+                velocity_limits=c.velocity_limits, solver=backend(solver),
+            )  # fmt: skip
+    except ValueError as exc:
+        raise ScenarioError(f"controller: {exc}") from None
+    actuated = plant.actuated
+    effort = robot.effort_limit[actuated]
+    K = steps + 1
+    errors, solve, step_time = np.zeros(K), np.zeros(K), np.zeros(K)
+    iterations = np.zeros(K, dtype=np.int64)
+    asked = np.zeros((K, len(actuated)))
+    statuses = [""] * K
+
+    def torque(t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        k = round(t / dt)
+        set_target(t)
+        start = time.perf_counter()
+        if qp is not None:
+            out = qp.step(q, qd)
+            tau = out.tau[actuated]
+            asked[k] = tau
+            statuses[k] = out.status
+            solve[k], iterations[k] = out.solve_time, out.iterations
+        else:
+            assert law is not None
+            cmd = law.step(q, qd)
+            asked[k] = cmd.tau_a
+            tau = np.clip(cmd.tau_a, -effort, effort)  # the motors saturate
+            statuses[k] = "solved" if not cmd.beyond else f"clipped: {', '.join(cmd.beyond)}"
+        step_time[k] = time.perf_counter() - start
+        errors[k] = task.error_norm()
+        if progress is not None and k:
+            progress(k, steps)
+        return tau
+
+    rec = simulate(plant, q0, np.zeros(robot.nq), torque, steps * dt, dt,
+                   baumgarte=d.baumgarte, stop=stop.is_set if stop is not None else None)  # fmt: skip
+    rows = max(0, len(rec.t) - 1)
+    status = _status(rec.status, rec.message, rows)
+    q, qd = rec.q[1:], rec.qd[1:]
+    margin = np.minimum(q - robot.lower, robot.upper - q).min(axis=1, initial=np.inf)
+    speed = (np.abs(qd) - robot.velocity_limit).max(axis=1, initial=-np.inf)
+    result = RunResult(
+        scenario=scenario,
+        solver=solver,
+        label=label,
+        joint_names=robot.joint_names,
+        lower=robot.lower,
+        upper=robot.upper,
+        t=rec.t[1:].copy(),
+        q=q.copy(),
+        qdot=qd.copy(),
+        task_error=errors[1 : rows + 1].copy(),
+        closure_position=rec.drift_position[1:].copy(),
+        closure_rotation=rec.drift_rotation[1:].copy(),
+        solve_time=solve[:rows].copy(),
+        iterations=iterations[:rows].copy(),
+        violation=np.maximum(0.0, np.maximum(-margin, speed)),
+        limit_margin=margin,
+        step_status=statuses[:rows],
+        step_time=step_time[:rows].copy(),
+        status=status,
+        q0=q0,
+        torque_names=[robot.joint_names[i] for i in actuated],
+        tau=rec.tau[:rows].copy(),
+        tau_asked=asked[:rows].copy(),
+        effort=effort.copy(),
+        dynamics={
+            "law": law_name(solver),
+            "actuated": [robot.joint_names[i] for i in actuated],
+            "object_mass_kg": d.object_mass,
+            "model_object_mass_kg": d.controller_mass,
+            "gravity_m_s2": list(d.gravity),
+            "gains": {"kp": d.kp, "kd": d.kd, "ki": d.ki},
+            "integrator": rec.integrator,
+            "stabilisation": rec.stabilisation,
+            "simulation": {"status": rec.status, "message": rec.message},
+        },
+    )
+    closest_approach(result, ClosedChain(robot), task, traj)
+    return result
+
+
+def _status(status: str, message: str, rows: int) -> str:
+    """A run's status from the simulation's (as a kinematic run words it)."""
+    if status == "completed":
+        return "ok"
+    if status == "interrupted":
+        return f"interrupted at step {rows}"
+    return f"failed at step {rows}: {status}: {message}"
+
+
+def saturation(result: Any) -> tuple[float, int, int]:
+    """(the largest |τ| / τ_max the law asked, the steps with an actuator at its limit, the steps
+    with an applied torque beyond one)."""
+    if not len(result.tau):
+        return 0.0, 0, 0
+    ratio = float((np.abs(result.tau_asked) / result.effort).max())
+    applied = np.abs(result.tau) / result.effort
+    at = int(np.sum(np.any(applied >= 1.0 - AT_LIMIT, axis=1)))
+    beyond = int(np.sum(np.any(applied > 1.0 + AT_LIMIT, axis=1)))
+    return ratio, at, beyond
