@@ -32,23 +32,12 @@ from qpctrl.kinematics import ClosedChain
 
 from .spec import Scenario, ScenarioError
 
-#: the torque QP's qpsolvers backend for a kinematic fast path's name
-BACKEND = {"daqp-direct": "daqp", "proxqp-dense": "proxqp"}
 #: a torque at its limit, relative (as TorqueQP decides "effort limit")
 AT_LIMIT = 1e-9
 
 
-def backend(solver: str) -> str:
-    """The torque QP's backend for a scenario's solver (the fast paths are kinematic)."""
-    return BACKEND.get(solver, solver)
-
-
 def law_name(solver: str) -> str:
-    return (
-        "computed torque (000 Fig. 10)"
-        if solver == "reference"
-        else f"torque QP ({backend(solver)})"
-    )
+    return "computed torque (000 Fig. 10)" if solver == "reference" else f"torque QP ({solver})"
 
 
 def without_integral(scenario: Scenario) -> Scenario:
@@ -113,7 +102,7 @@ def run_dynamic(
             qp = TorqueQP.from_dynamics(
                 model, [task], gains=gains, dt=dt, closure_kp=d.closure_kp,
                 closure_kd=d.closure_kd, joint_limits=c.joint_limits,
-                velocity_limits=c.velocity_limits, solver=backend(solver),
+                velocity_limits=c.velocity_limits, solver=solver,
             )  # fmt: skip
     except ValueError as exc:
         raise ScenarioError(f"controller: {exc}") from None

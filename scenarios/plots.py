@@ -29,6 +29,20 @@ _STYLE = {
 }
 
 
+#: a dynamic run's legend: what its label stands for
+_DYNAMIC_NAMES = {
+    "qp": "PID, torque QP",
+    "pd": "PD (K_i = 0), torque QP",
+    "computed torque": "PID, computed torque (motors clip)",
+    "torque qp": "PID, torque QP",
+}
+
+
+def _name(run: RunResult) -> str:
+    """The run's name in a legend (a dynamic run's law and controller in words)."""
+    return _DYNAMIC_NAMES.get(run.label, run.label) if run.dynamic else run.label
+
+
 def _style(label: str) -> tuple[str, str]:
     return _STYLE.get(label, ("tab:blue", "-"))
 
@@ -67,7 +81,7 @@ def joints(
             t = np.concatenate(([0.0], run.t))
             q = np.concatenate(([run.q0[i]], run.q[:, i]))
             lw = 2.2 if run.label == "qp" else 1.4
-            ax.plot(t, q, ls, color=color, lw=lw, label=run.label)
+            ax.plot(t, q, ls, color=color, lw=lw, label=_name(run))
             drawn.curves[name][run.label] = (t, q)
         for limit in (first.lower[i], first.upper[i]):
             ax.axhline(limit, color="0.3", lw=1.0)
@@ -111,9 +125,13 @@ def errors(runs: Sequence[RunResult], path: Path) -> Drawn:
         drawn.curves["task error"][run.label] = (run.t, run.task_error)
         drawn.curves["closure position"][run.label] = (run.t, run.closure_position)
         drawn.curves["closure rotation"][run.label] = (run.t, run.closure_rotation)
-        a.semilogy(run.t, run.task_error + 1e-16, ls, color=color, label=run.label)
+        a.semilogy(run.t, run.task_error + 1e-16, ls, color=color, label=_name(run))
         b.semilogy(
-            run.t, run.closure_position + 1e-16, ls, color=color, label=f"{run.label}: position (m)"
+            run.t,
+            run.closure_position + 1e-16,
+            ls,
+            color=color,
+            label=f"{_name(run)}: position (m)",
         )
         b.semilogy(
             run.t,
@@ -121,9 +139,10 @@ def errors(runs: Sequence[RunResult], path: Path) -> Drawn:
             ls,
             color=color,
             alpha=0.5,
-            label=f"{run.label}: rotation (rad)",
+            label=f"{_name(run)}: rotation (rad)",
         )
-    a.set_title("task error")
+    pose = runs[0].scenario.task.type == "object_pose"
+    a.set_title("task error (m; a pose: √(‖e_p‖² + L²‖e_r‖²))" if pose else "task error (m)")
     b.set_title("closure error")
     for ax in (a, b):
         ax.set_xlabel("t (s)")
@@ -155,11 +174,11 @@ def torques(runs: Sequence[RunResult], path: Path) -> Drawn:
         for run in runs:
             color, ls = _style(run.label)
             ls = "-" if run.label == "qp" else ls
-            ax.plot(run.t, run.tau[:, i], ls, color=color, lw=1.6, label=run.label)
+            ax.plot(run.t, run.tau[:, i], ls, color=color, lw=1.6, label=_name(run))
             drawn.curves[name][run.label] = (run.t, run.tau[:, i])
             if np.any(run.tau_asked[:, i] != run.tau[:, i]):
                 ax.plot(run.t, run.tau_asked[:, i], "-", color=color, lw=0.6, alpha=0.6,
-                        label=f"{run.label}: asked")  # fmt: skip
+                        label=f"{_name(run)}: asked")  # fmt: skip
                 drawn.curves[name][f"{run.label}: asked"] = (run.t, run.tau_asked[:, i])
         for line in (-limit, limit):
             ax.axhline(line, color="0.3", lw=1.0)

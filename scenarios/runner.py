@@ -480,7 +480,7 @@ def comparisons(scenario: Scenario, solver: str) -> list[tuple[str, str, Scenari
             elif name == "computed_torque" and solver != "reference":
                 out.append(("computed torque", "reference", scenario, None))
             elif name == "torque_qp" and solver == "reference":
-                out.append(("torque qp", "daqp", scenario, None))
+                out.append(("torque qp", "daqp-direct", scenario, None))
         return out
     if scenario.outputs.compare_reference and solver != "reference":
         return [("pseudo", "reference", scenario, False),

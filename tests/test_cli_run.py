@@ -61,7 +61,7 @@ DYNAMIC: dict[str, tuple[set[str], list[tuple[float, int, float]]]] = {
     "dynamic_pid_step": ({"pd", "computed_torque"}, [(3.0, 0, 1e-6)]),  # a 1 cm step, 3 s
     # 1.5 s moves, 1 s and 1.5 s holds: 1.7e-5 rad left at the end of the first, still decaying
     "dynamic_pid_trajectory": ({"pd", "computed_torque"}, [(2.5, 0, 3e-5), (5.5, 1, 1e-5)]),
-    "torque_limits": ({"computed_torque"}, [(1.5, 0, 1e-5)]),  # a 2 cm step at K_p = 1e4
+    "torque_limits": ({"computed_torque"}, [(2.0, 0, 1e-5)]),  # a 2 cm step at K_p = 1e4
 }
 LINE_COLOURS = {  # matplotlib's tab: colours the plots use for the QP, "pseudo", "joint limit motion"
     "qp": (0.1216, 0.4667, 0.7059),
@@ -943,8 +943,8 @@ def test_dynamic_scenario_passes_its_checks_with_its_outputs(dynamic: ShippedRun
     assert files == {"metrics.json", "joints.png", "errors.png", "torques.png"} | {
         f"{s}.{ext}" for s in stems for ext in ("npz", "csv")
     }
-    assert f"scenario {dynamic.name} with daqp: ok" in res.out
-    assert m["dynamics"]["law"] == "torque QP (daqp)"
+    assert f"scenario {dynamic.name} with daqp-direct: ok" in res.out
+    assert m["dynamics"]["law"] == "torque QP (daqp-direct)"
     assert (
         m["comparisons"].get(
             "computed torque", {"dynamics": {"law": "computed torque (000 Fig. 10)"}}

@@ -123,8 +123,7 @@ def test_the_torques_are_the_torque_qps_at_each_recorded_state(short_run: runner
     model = ClosedLoopDynamics(robot, list(s.dynamics.actuated), object_mass=0.09)
     task, set_target, _ = runner.build_task(s, robot)
 
-    qp = TorqueQP.from_dynamics(model, [task], gains=[TaskGains(400.0, 40.0, 1000.0)], dt=1e-3,
-                                solver="daqp")  # fmt: skip
+    qp = TorqueQP.from_dynamics(model, [task], gains=[TaskGains(400.0, 40.0, 1000.0)], dt=1e-3)  # fmt: skip
     states = [(q0, np.zeros(robot.nq)), *zip(r.q, r.qdot, strict=True)]
     for k in range(r.steps):
         set_target(k * 1e-3)
@@ -160,9 +159,9 @@ def test_the_pd_comparison_is_the_same_run_without_its_integral() -> None:
     s = spec.load("dynamic_pid_step", SHORT)
     pd = without_integral(s)
     assert pd.dynamics.ki == 0.0 and pd.dynamics.kp == s.dynamics.kp
-    runs = runner.comparisons(s, "daqp")
+    runs = runner.comparisons(s, "daqp-direct")
     assert [(label, solver) for label, solver, _, _ in runs] == [
-        ("pd", "daqp"),
+        ("pd", "daqp-direct"),
         ("computed torque", "reference"),
     ]
     assert runs[0][2] == pd

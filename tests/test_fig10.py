@@ -104,12 +104,16 @@ def test_the_computed_torque_law_is_the_qps_where_no_limit_is_active() -> None:
     gains = [TaskGains(kp=400.0, kd=40.0, ki=0.0)]
     law = ComputedTorque(plant, [_pose_task(robot, STEP)], gains=gains, dt=DT).step(q0, qd)
     strong = np.where(robot.effort_limit > 0, 100.0, 0.0)  # no limit active (the law has none)
-    # the QP's joint damping and regularisation off: they bias a 6-D task whose J S is this ill
-    # conditioned (σ_min 0.045: the default damping moves τ by 0.25 N·m here)
+    # with the QP's defaults: its joint damping acts only on motions no task controls (none
+    # here: the 6-D task takes all six), so it biases nothing even though J S is ill conditioned
+    # (σ_min 0.045; a damping on every joint moved τ by 0.25 N·m here)
     qp = TorqueQP.from_dynamics(plant, [_pose_task(robot, STEP)], gains=gains, dt=DT,
-                                effort=strong, damping_weight=0.0, regularisation=1e-12).step(q0, qd)  # fmt: skip
+                                effort=strong).step(q0, qd)  # fmt: skip
     assert qp.status == "solved"
     np.testing.assert_allclose(qp.tau[plant.actuated], law.tau_a, atol=1e-5)
+    off = TorqueQP.from_dynamics(plant, [_pose_task(robot, STEP)], gains=gains, dt=DT,
+                                 effort=strong, damping_weight=0.0, regularisation=1e-12).step(q0, qd)  # fmt: skip
+    np.testing.assert_allclose(qp.tau, off.tau, atol=1e-5)
 
 
 def test_the_computed_torque_pid_removes_the_offset_too() -> None:

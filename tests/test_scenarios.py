@@ -53,7 +53,7 @@ SHORT = {
     # dynamic (simulated at 1 kHz): the whole runs, the PID's error decaying to its tolerance
     "dynamic_pid_step": 3.0,
     "dynamic_pid_trajectory": 5.5,
-    "torque_limits": 1.5,
+    "torque_limits": 2.0,
 }
 ARRAYS = (
     "t", "q", "qdot", "task_error", "closure_position", "closure_rotation", "iterations",
@@ -228,10 +228,12 @@ def test_with_solver() -> None:
 def test_every_shipped_scenario_passes_in_process(name: str) -> None:
     s = short(name)
     result = runner.run(s)
-    pseudo = None
+    pseudo = law = None
     if s.checks.reference_violates:
         pseudo = runner.run(s, solver="reference", label="pseudo", null_space=False)
-    checks = runner.check(result, pseudo)
+    if s.checks.law_saturates:  # a dynamic scenario's: the computed-torque law asks too much
+        law = runner.run(s, solver="reference", label="computed torque")
+    checks = runner.check(result, pseudo or law)
     assert result.passed, checks
     assert result.status == "ok" and result.steps == s.steps and not result.warnings
     assert result.solver == s.controller.solver and result.label == s.controller.solver
@@ -252,6 +254,9 @@ def test_every_shipped_scenario_passes_in_process(name: str) -> None:
         assert pseudo.violations > 0
         # without the pseudoinverse run this check cannot pass
         assert runner.check(result)["reference_violates"]["ok"] is False
+    if law is not None:
+        assert checks["law_saturates"]["ok"] and checks["law_saturates"]["value"] > 1.0
+        assert runner.check(result)["law_saturates"]["ok"] is False
 
 
 @pytest.mark.parametrize("solver", available_solvers(reference=False))

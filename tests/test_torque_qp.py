@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from scipy.linalg import null_space
 
 from qpctrl.dynamics.torque import TaskGains, TorqueQP
 from qpctrl.kinematics import ClosedChain
@@ -187,3 +188,31 @@ def test_its_torques_are_the_closed_loop_inverse_models(seed: int) -> None:
     assert step.status == "solved"
     law = dyn.inverse(q0, qd, step.qdd[dyn.actuated])
     np.testing.assert_allclose(step.tau[dyn.actuated], law, atol=1e-6)
+
+
+def test_the_elimination_over_the_equalities_null_space(nao: Robot) -> None:
+    """x = x₀ + Z y spans exactly {x: E x = e} (the equations of motion, the closure, τ = 0 on the
+    passive joints): Z orthonormal and E Z = 0 against scipy's null space; and where E loses rank
+    (a repeated row, as a singular loop would give) the SVD branch's x₀ is the least-squares
+    solution and its residual is reported."""
+    rng = np.random.default_rng(4)
+    q, qd = _closed_state(nao, rng)
+    ctrl = _controller(nao, np.array([0.0, 0.01, 0.0]))
+    ctrl.step(q, qd)
+    E, e = ctrl._E.copy(), ctrl._e.copy()
+    Z, x0 = ctrl._eliminate()
+    assert Z.shape == (E.shape[1], E.shape[1] - np.linalg.matrix_rank(E)) == (26, 4)
+    np.testing.assert_allclose(Z.T @ Z, np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(E @ Z, 0.0, atol=1e-12)
+    np.testing.assert_allclose(E @ x0, e, atol=1e-10)
+    ref = null_space(E)
+    np.testing.assert_allclose(Z @ Z.T, ref @ ref.T, atol=1e-10)  # the same subspace
+    assert ctrl.equality_residual == 0.0
+    ctrl._E[-1], ctrl._e[-1] = ctrl._E[0], ctrl._e[0] + 1.0  # rank lost, inconsistent
+    Z, x0 = ctrl._eliminate()
+    lsq = np.linalg.lstsq(ctrl._E, ctrl._e, rcond=None)[0]
+    np.testing.assert_allclose(x0, lsq, atol=1e-8)
+    assert Z.shape[1] == 5 and ctrl.equality_residual == pytest.approx(
+        float(np.linalg.norm(ctrl._E @ lsq - ctrl._e)), rel=1e-8
+    )
+    np.testing.assert_allclose(ctrl._E @ Z, 0.0, atol=1e-10)

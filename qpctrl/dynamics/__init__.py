@@ -5,11 +5,12 @@ that integrates it (RK4, Baumgarte's stabilisation of the closure)."""
 from qpctrl.errors import SingularSchemeError
 
 from .closed_loop import OBJECT_BOX, ClosedLoopDynamics, ReducedTerms, box_inertia
-from .simulation import SimulationRecord, simulate
+from .simulation import Integrator, SimulationRecord, simulate
 
 __all__ = [
     "OBJECT_BOX",
     "ClosedLoopDynamics",
+    "Integrator",
     "ReducedTerms",
     "SimulationRecord",
     "SingularSchemeError",

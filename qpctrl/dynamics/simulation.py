@@ -174,9 +174,9 @@ def simulate(
     t_rec, kin, pot = np.zeros(K), np.zeros(K), np.zeros(K)
     q_rec, v_rec, tau_rec = np.zeros((K, nq)), np.zeros((K, nq)), np.zeros((K, n))
     d_pos, d_rot, d_vel = np.zeros(K), np.zeros(K), np.zeros(K)
-    a1, a2, a3, a4 = (np.zeros(nq) for _ in range(4))
+    a1 = np.zeros(nq)
     qs, vs = np.zeros(nq), np.zeros(nq)
-    v2, v3, v4 = (np.zeros(nq) for _ in range(3))
+    rk4 = _RK4(dyn, h, kp, kd)
     status, message = "completed", f"{steps} steps of {h:g} s"
     recorded = 0
     stage = dyn._stage
@@ -232,43 +232,15 @@ def simulate(
             if k == steps:
                 break
             try:
-                # RK4 on (q, q̇), τ held: k1 = (v, a1) was the sample's
-                np.multiply(v, 0.5 * h, out=qs)
-                qs += q
-                np.multiply(a1, 0.5 * h, out=v2)
-                v2 += v
-                stage(qs, v2, tau, kp, kd, a2)
-                np.multiply(v2, 0.5 * h, out=qs)
-                qs += q
-                np.multiply(a2, 0.5 * h, out=v3)
-                v3 += v
-                stage(qs, v3, tau, kp, kd, a3)
-                np.multiply(v3, h, out=qs)
-                qs += q
-                np.multiply(a3, h, out=v4)
-                v4 += v
-                stage(qs, v4, tau, kp, kd, a4)
+                rk4.finish(q, v, tau, a1, qs, vs)  # k1 = (v, a1) was the sample's
             except SingularSchemeError as exc:
                 status, message = "singular", f"in the step from t = {t:g} s: {exc}"
                 break
             except (ValueError, np.linalg.LinAlgError) as exc:  # a non-finite intermediate state
-                if not (np.all(np.isfinite(qs)) and np.all(np.isfinite(v4))):
+                if not rk4.finite():
                     status, message = "non-finite", f"in the step from t = {t:g} s: {exc}"
                     break
                 raise
-            # q += h/6 (v + 2 v2 + 2 v3 + v4), q̇ += h/6 (a1 + 2 a2 + 2 a3 + a4)
-            v2 += v3
-            v2 *= 2.0
-            v2 += v
-            v2 += v4
-            a2 += a3
-            a2 *= 2.0
-            a2 += a1
-            a2 += a4
-            qs[:] = q
-            qs += (h / 6.0) * v2
-            vs[:] = v
-            vs += (h / 6.0) * a2
             if not (math.isfinite(float(qs.sum())) and math.isfinite(float(vs.sum()))):
                 status = "non-finite"
                 message = f"the state became non-finite in the step from t = {t:g} s"
@@ -300,6 +272,99 @@ def simulate(
         integrator="RK4 on (q, q̇), torque held over each step",
         stabilisation=stabilisation,
     )
+
+
+class _RK4:
+    """Classical RK4 on (q, q̇) under a held τ, the stages :meth:`ClosedLoopDynamics._stage` with
+    Baumgarte's terms, in the tree's order; work arrays allocated once."""
+
+    def __init__(self, dyn: ClosedLoopDynamics, h: float, kp: float, kd: float) -> None:
+        self.stage, self.h, self.kp, self.kd = dyn._stage, h, kp, kd
+        nq = dyn.nq
+        self.a2, self.a3, self.a4 = (np.zeros(nq) for _ in range(3))
+        self.v2, self.v3, self.v4 = (np.zeros(nq) for _ in range(3))
+        self.qs = np.zeros(nq)
+
+    def finish(
+        self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, a1: np.ndarray,
+        q_out: np.ndarray, v_out: np.ndarray,
+    ) -> None:  # fmt: skip
+        """The step from (q, v) given k1 = (v, a1): the new state into (q_out, v_out)."""
+        stage, h, kp, kd = self.stage, self.h, self.kp, self.kd
+        a2, a3, a4, v2, v3, v4, qs = self.a2, self.a3, self.a4, self.v2, self.v3, self.v4, self.qs
+        np.multiply(v, 0.5 * h, out=qs)
+        qs += q
+        np.multiply(a1, 0.5 * h, out=v2)
+        v2 += v
+        stage(qs, v2, tau, kp, kd, a2)
+        np.multiply(v2, 0.5 * h, out=qs)
+        qs += q
+        np.multiply(a2, 0.5 * h, out=v3)
+        v3 += v
+        stage(qs, v3, tau, kp, kd, a3)
+        np.multiply(v3, h, out=qs)
+        qs += q
+        np.multiply(a3, h, out=v4)
+        v4 += v
+        stage(qs, v4, tau, kp, kd, a4)
+        # q += h/6 (v + 2 v2 + 2 v3 + v4), q̇ += h/6 (a1 + 2 a2 + 2 a3 + a4)
+        v2 += v3
+        v2 *= 2.0
+        v2 += v
+        v2 += v4
+        a2 += a3
+        a2 *= 2.0
+        a2 += a1
+        a2 += a4
+        q_out[:] = q
+        q_out += (h / 6.0) * v2
+        v_out[:] = v
+        v_out += (h / 6.0) * a2
+
+    def finite(self) -> bool:
+        """Whether the last stages' states were finite."""
+        return bool(np.all(np.isfinite(self.qs)) and np.all(np.isfinite(self.v4)))
+
+
+class Integrator:
+    """:func:`simulate`'s step, one at a time, for a loop that steps the plant itself (the browser
+    UI): ``step(q, qd, tau_a)`` returns the state ``dt`` later (RK4, Baumgarte at ``baumgarte``
+    rad/s), in the robot's joint order. A non-finite state raises ValueError; an actuation
+    singularity SingularSchemeError."""
+
+    def __init__(self, dynamics: ClosedLoopDynamics, dt: float = 1e-3, baumgarte: float = 20.0):
+        if not isinstance(dynamics, ClosedLoopDynamics):
+            raise ValueError(f"dynamics: expected a ClosedLoopDynamics, got {shorten(dynamics)}")
+        self.dynamics = dynamics
+        self.dt = DT.check(dt, "dt")
+        omega = BAUMGARTE.check(baumgarte, "baumgarte")
+        if omega * self.dt > 1.0:
+            raise ValueError(
+                f"baumgarte: expected at most 1/dt = {1.0 / self.dt:g} rad/s, got {omega:g}"
+            )
+        self._rk4 = _RK4(dynamics, self.dt, omega * omega, 2.0 * omega)
+        self._tree, self._place = dynamics.tree, np.argsort(dynamics.tree)
+        nq = dynamics.nq
+        self._a1, self._q, self._v = np.zeros(nq), np.zeros(nq), np.zeros(nq)
+
+    def step(
+        self, q: np.ndarray, qd: np.ndarray, tau_a: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        dyn, rk4 = self.dynamics, self._rk4
+        tau = check_vector(tau_a, (dyn.n,), "tau_a")
+        qt = check_vector(q, (dyn.nq,), "q")[self._tree]
+        vt = check_vector(qd, (dyn.nq,), "qd")[self._tree]
+        rk4.stage(qt, vt, tau, rk4.kp, rk4.kd, self._a1)
+        rk4.finish(qt, vt, tau, self._a1, self._q, self._v)
+        if not (np.all(np.isfinite(self._q)) and np.all(np.isfinite(self._v))):
+            raise ValueError(f"the state became non-finite in a step of {self.dt:g} s")
+        return self._q[self._place].copy(), self._v[self._place].copy()
+
+    def closure_error(self) -> tuple[float, float]:
+        """The closure drift (m, rad) at the last step's start."""
+        e = self.dynamics._closure_error()
+        lin = self.dynamics.rows < 3
+        return float(np.linalg.norm(e[lin])), float(np.linalg.norm(e[~lin]))
 
 
 def _check_closed(dyn: ClosedLoopDynamics, q: np.ndarray, v: np.ndarray) -> None:

@@ -3,11 +3,15 @@
 Unknowns x = [q̈; τ; λ] (all joints' accelerations, all joints' torques, the loop's constraint
 forces). Per step, at (q, q̇):
 
-    min  Σ_k w_k ‖J_k q̈ − a*_k‖² + w_d ‖q̈ + K q̇‖² + ε (‖q̈‖² + ‖τ‖² + ‖λ‖²)
+    min  Σ_k w_k ‖J_k q̈ − a*_k‖² + w_d ‖q̈ + K q̇‖²_(no task) + ε (‖q̈‖² + ‖τ‖² + ‖λ‖²)
     s.t. M q̈ + h = τ + J_cᵀ λ                                  (the equations of motion of the cut tree)
          J_c q̈ = −J̇_c q̇ − K_p e_c − K_d J_c q̇                    (the closure at acceleration level)
          τ_i = 0 on the joints that are not actuated, |τ_i| ≤ τ_max,i on those that are
          q̈ within the joint velocity bounds and the position limits one step ahead
+
+(‖·‖²_(no task): the joints' damping acts on the motions no task controls only, a lower priority
+than every task.) The equalities are eliminated (x = x₀ + Z y over their null space, a QR) and
+the QP is solved in y alone: as many unknowns as the actuators' freedom, well scaled.
 
 The tasks are the kinematic controller's classes (:mod:`qpctrl.tasks`), used at acceleration
 level: a*_k = K_p e_k + K_d (ė*_k − J_k q̇) − J̇_k q̇ (+ K_i ∫ e_k dt, the task-space PID of 000
@@ -26,10 +30,17 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import solve_triangular
 
 from qpctrl.checks import Range, check_vector
 from qpctrl.control.qp import QP
-from qpctrl.control.solvers import QpsolversBackend, Solution, available_solvers, check_solver
+from qpctrl.control.solvers import (
+    Backend,
+    Solution,
+    available_solvers,
+    check_solver,
+    make_backend,
+)
 from qpctrl.errors import SolverError
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
@@ -41,7 +52,7 @@ from .ordering import depth_first
 GAIN = Range(0.0, 1e6, unit="1/s²")
 REGULARISATION = Range(0.0, 1.0)
 FD_STEP = 1e-7  #: s: the forward difference of the tasks' Jacobians along q̇
-FALLBACKS = ("daqp", "proxqp", "clarabel")  #: tried in turn when a step's backend fails
+FALLBACKS = ("daqp-direct", "proxqp", "clarabel")  #: tried in turn when a step's backend fails
 RANK_RTOL = 1e-10  #: E's rank: its singular values above this times the largest
 
 
@@ -90,8 +101,8 @@ class TorqueQP:
         effort: np.ndarray | None = None,
         joint_limits: bool = True,
         velocity_limits: bool = True,
-        solver: str = "daqp",
-        regularisation: float = 1e-9,
+        solver: str = "daqp-direct",
+        regularisation: float = 1e-12,
         damping_weight: float = 1e-5,
         damping_gain: float = 10.0,
     ) -> None:
@@ -130,13 +141,18 @@ class TorqueQP:
         self.joint_limits = bool(joint_limits)
         self.velocity_limits = bool(velocity_limits)
         self.solver = check_solver(solver, "solver")
-        # the first that solves a step: the one asked for, then the fallbacks (this KKT-shaped QP
-        # is badly scaled, ‖M‖ ~ 1e-3 on the NAO: an active-set, an ADMM-like and an interior-point
-        # backend rarely all fail on one step)
-        names = [self.solver] + [
+        if self.solver == "reference":
+            raise ValueError(
+                "solver: 'reference' is the kinematic pseudoinverse law; the torque QP takes a QP "
+                f"backend ({', '.join(available_solvers(reference=False))}); the computed-torque "
+                "law is ComputedTorque"
+            )
+        # the first that solves a step: the one asked for, then the fallbacks (an active-set, an
+        # ADMM-like and an interior-point backend rarely all fail on one step)
+        self._names = [self.solver] + [
             s for s in FALLBACKS if s != self.solver and s in available_solvers()
         ]
-        self.backends = [QpsolversBackend(name) for name in names]
+        self._backends: dict[int, list[Backend]] = {}
         self.regularisation = REGULARISATION.check(regularisation, "regularisation")
         self.damping_weight = REGULARISATION.check(damping_weight, "damping_weight")
         self.damping_gain = GAIN.check(damping_gain, "damping_gain")
@@ -214,21 +230,32 @@ class TorqueQP:
         if qp is None:
             qp = self._qps[k] = QP(k, 0, len(self._bounded))
             qp.lb[:], qp.ub[:] = -np.inf, np.inf  # y is free: the bounds are x's, rows of C
+            backends = [make_backend(name, qp) for name in self._names]
+            self._backends[k] = [b for b in backends if b is not None]
         return qp
 
-    def _eliminate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """E's singular values, a basis Z of its null space and the least-squares x₀ of E x = e
-        (exact unless the scheme is singular, where ‖E x₀ − e‖ is kept in ``equality_residual``)."""
+    def _eliminate(self) -> tuple[np.ndarray, np.ndarray]:
+        """A basis Z of E's null space and the least-squares x₀ of E x = e: a QR of Eᵀ (E has full
+        row rank but at a singular scheme, where an SVD decides the rank and ‖E x₀ − e‖ is kept in
+        ``equality_residual``)."""
         E, e = self._E, self._e
+        rows = E.shape[0]
+        Q, R = np.linalg.qr(E.T, mode="complete")
+        d = np.abs(np.diagonal(R))
+        if d.min() > RANK_RTOL * d.max():
+            x0 = Q[:, :rows] @ solve_triangular(R[:rows], e, trans="T", check_finite=False)
+            self.equality_residual = 0.0
+            return Q[:, rows:], x0
         U, sv, Vt = np.linalg.svd(E)
         r = int(np.sum(sv > RANK_RTOL * sv[0]))
         x0 = Vt[:r].T @ ((U[:, :r].T @ e) / sv[:r])
         self.equality_residual = float(np.linalg.norm(E @ x0 - e))
-        return sv, Vt[r:].T, x0
+        return Vt[r:].T, x0
 
     def _solve(self, qp: QP) -> Solution:
-        sol = self.backends[0].solve(qp)
-        for backend in self.backends[1:]:
+        backends = self._backends[qp.n]
+        sol = backends[0].solve(qp)
+        for backend in backends[1:]:
             if self._usable(sol):
                 break
             sol = backend.solve(qp)
@@ -263,10 +290,7 @@ class TorqueQP:
         for (J, a), g in zip(rows, self.gains, strict=True):
             H[:n, :n] += g.weight * J.T @ J
             f[:n] -= g.weight * J.T @ a
-        # the joints' damping w ‖q̈ + K q̇‖²: the motions no task controls (the null space) come to
-        # rest instead of drifting; at rest it asks nothing (no steady-state error)
-        H[:n, :n] += (self.regularisation + self.damping_weight) * np.eye(n)
-        f[:n] += self.damping_weight * self.damping_gain * qd
+        H[:n, :n] += self.regularisation * np.eye(n)
         H[n:, n:] += self.regularisation * np.eye(n + m)
         # the equalities E x = e: the equations of motion, the closure, τ = 0 on passive joints
         E[:n, :n] = M
@@ -274,7 +298,7 @@ class TorqueQP:
         e[:n] = -h
         E[n : n + m, :n] = J_c
         e[n : n + m] = -bias - self.closure_kp * e_c - self.closure_kd * (J_c @ qd)
-        _, Z, x0 = self._eliminate()
+        Z, x0 = self._eliminate()
         lb = np.full(N, -np.inf)
         ub = np.full(N, np.inf)
         dt = self.dt
@@ -297,6 +321,18 @@ class TorqueQP:
         qp = self._reduced_qp(Z.shape[1])
         qp.H[:] = Z.T @ H @ Z
         qp.f[:] = Z.T @ (H @ x0 + f)
+        if self.damping_weight > 0.0:
+            # the joints' damping w ‖Z_q P y + x₀_q + K q̇‖² on the motions no task controls, P the
+            # projector onto the null space of the tasks' rows in y (J Z_q): they come to rest
+            # instead of drifting, and the damping cannot pull a task (a lower priority: none is
+            # biased, even a fully constrained 6-D pose, where P = 0); at rest it asks nothing
+            Zq = Z[:n]
+            J_all = np.vstack([J for J, _ in rows]) if rows else np.zeros((0, n))
+            A = J_all @ Zq
+            B = Zq - Zq @ (np.linalg.pinv(A, rcond=1e-10) @ A)
+            w = self.damping_weight
+            qp.H += w * (B.T @ B)
+            qp.f += w * (B.T @ (x0[:n] + self.damping_gain * qd))
         qp.C[:] = Z[bounded]
         qp.l[:] = lb[bounded] - x0[bounded]
         qp.u[:] = ub[bounded] - x0[bounded]
@@ -358,6 +394,7 @@ class ComputedTorque:
         self._rows = TorqueQP(robot, tasks, list(dynamics.actuated), model=dynamics.model,
                               tree=dynamics.tree, gains=gains, dt=dt)  # fmt: skip
         self.tasks = self._rows.tasks
+        self.integral = self._rows.integral  #: the PID's integral terms, one per task
         self.effort = robot.effort_limit[dynamics.actuated]
         self._names = [robot.joint_names[i] for i in dynamics.actuated]
 

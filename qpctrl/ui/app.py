@@ -100,6 +100,8 @@ class App:
 
     def configure(self, **changes: Any) -> None:
         self.session.configure(**changes)
+        if "dynamics" in changes:  # a restart from the start configuration
+            self._rescene()
 
     def set_goal(self, position: Any, rotation: Any | None = None, source: str = "target") -> None:
         self.session.set_goal(position, rotation, source)

@@ -24,7 +24,16 @@ from viser import uplot
 
 from qpctrl.scenarios import spec as scenario_spec
 
-from .session import GAIN_SLIDER, LM_SLIDER, MAX_SPEED, WEIGHT_SLIDER, Readouts, Session, solvers
+from .session import (
+    DYNAMICS,
+    GAIN_SLIDER,
+    LM_SLIDER,
+    MAX_SPEED,
+    WEIGHT_SLIDER,
+    Readouts,
+    Session,
+    solvers,
+)
 
 if TYPE_CHECKING:
     from .app import App
@@ -45,6 +54,18 @@ PALETTE = ("#1c7ed6", "#e8590c", "#2f9e44", "#ae3ec9", "#f08c00", "#0c8599", "#c
 
 def _fmt(value: float | None, spec: str, unit: str) -> str:
     return "–" if value is None or not math.isfinite(value) else f"{value:{spec}} {unit}"
+
+
+def _torques_text(torques: tuple[tuple[str, float, float, float], ...]) -> str:
+    """Each actuator's τ / τ_max (N·m) and percentage; at its limit in bold, with what the law
+    asked where it asked more (the computed-torque law, clipped)."""
+    parts = []
+    for name, tau, asked, limit in torques:
+        text = f"{name} {tau:+.3f} / {limit:.3g} ({100.0 * abs(tau) / limit:.0f} %)"
+        if abs(asked) > limit * (1 + 1e-9):
+            text += f", asked {asked:+.3g}"
+        parts.append(f"**{text}**" if abs(tau) >= limit * (1 - 1e-9) else text)
+    return " · ".join(parts) or "–"
 
 
 def _three(v: Any, digits: int) -> tuple[float, float, float]:
@@ -112,6 +133,10 @@ class Panel:
             )
             self.null = gui.add_checkbox("Null-space joint-limit objective", s.null_space,
                                          hint="The joint-limit criterion Z of 000 §5.2 as a secondary cost")  # fmt: skip
+            self.dynamics = gui.add_dropdown("Dynamics", list(DYNAMICS.values), initial_value=s.dynamics,
+                                             hint="Off: the kinematic QP. Torque QP or computed torque: the closed chain simulated "
+                                                  "(RK4, 1 ms) under that law's torques, a task-space PID (000 Fig. 10) within the "
+                                                  "effort limits; restarts from the start")  # fmt: skip
             self.ghost = gui.add_checkbox("Ghost (pseudoinverse law)", False,
                                           hint="The same task run by 000 eq. 33 from the same start, drawn translucent")  # fmt: skip
         with gui.add_folder("Joints", expand_by_default=False):
@@ -185,6 +210,11 @@ class Panel:
         self._bind_flag(self.null, "null_space")
         self.ghost.on_update(
             lambda _: self._guard("Ghost", lambda: app.session.set_ghost(bool(self.ghost.value)))
+        )
+        self.dynamics.on_update(
+            lambda _: self._guard(
+                "Dynamics", lambda: app.configure(dynamics=str(self.dynamics.value))
+            )
         )
         self.plot_choice.on_update(lambda _: self._guard("Plot", self._rebuild_plot))
         self._bind_key("Play / pause", "space", app.toggle_play)
@@ -312,6 +342,7 @@ class Panel:
                 )
                 self.weight.value, self.gain.value, self.lm.value = s.weight, s.gain, s.lm_damping
                 self.ghost.value = session.ghost_on
+                self.dynamics.value = s.dynamics
                 self.record.value = session.recording
                 run = ("Pause" if session.playing else "Play", "Step", "Reset")
                 if tuple(self.run.options) != run:
@@ -392,6 +423,9 @@ class Panel:
             ("σ_min of the task", _fmt(r.sigma.get("task"), ".3g", "")),
             ("time", f"{r.time_s:.2f} s, {'playing' if r.playing else 'paused'}, {following}"),
         ]
+        if r.law:
+            rows.append(("dynamics", f"{r.law}: the chain simulated under its torques"))
+            rows.append(("torques / effort limits", _torques_text(r.torques)))
         if r.recording:
             rows.append(("recording", f"{r.recording} steps"))
         if r.ghost:
@@ -405,14 +439,19 @@ class Panel:
         return "\n\n".join(f"**{m}**" if i == 0 else m for i, m in enumerate(r.messages))
 
     def _joints_text(self) -> str:
+        joints = self.app.session.joint_rows()
+        dynamic = any(j.effort is not None for j in joints)
+        extra = " τ (N·m) | τ_max (N·m) |" if dynamic else ""
         rows = [
-            "| joint | q (°) | q̇ (°/s) | lower (°) | upper (°) | margin (°) |",
-            "|:--|--:|--:|--:|--:|--:|",
+            "| joint | q (°) | q̇ (°/s) | lower (°) | upper (°) | margin (°) |" + extra,
+            "|:--|--:|--:|--:|--:|--:|" + ("--:|--:|" if dynamic else ""),
         ]
-        for j in self.app.session.joint_rows():
+        for j in joints:
             cells = [j.name] + [
                 f"{math.degrees(v):.2f}" for v in (j.q, j.qdot, j.lower, j.upper, j.margin)
             ]
+            if dynamic:
+                cells += [f"{v:.3f}" if v is not None else "–" for v in (j.tau, j.effort)]
             if j.near:
                 cells = [f'<span style="color:#d9480f"><b>{c}</b></span>' for c in cells]
             rows.append("| " + " | ".join(cells) + " |")

@@ -26,12 +26,15 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.checks import Range
+from qpctrl.checks import Choice, Range
 from qpctrl.control import Controller, StepResult, available_solvers, check_solver
+from qpctrl.dynamics import ClosedLoopDynamics, Integrator, SingularSchemeError
+from qpctrl.dynamics.torque import ComputedTorque, TaskGains, TorqueQP
 from qpctrl.kinematics import ClosedChain, ObjectFrame
 from qpctrl.linalg import rank
 from qpctrl.models import POSE_VARIANTS, Robot
 from qpctrl.priority import WEIGHT as TASK_WEIGHT
+from qpctrl.scenarios import dynamic as scenario_dynamic
 from qpctrl.scenarios import runner
 from qpctrl.scenarios import spec as scenario_spec
 from qpctrl.scenarios.outputs import OutputFolder, safe_name
@@ -56,6 +59,10 @@ WEIGHT_SLIDER = Range(0.01, 10.0, meaning="the task's weight (the panel's slider
 GAIN_SLIDER = Range(0.01, 1.0, meaning="the fraction of the task error corrected per step")
 LM_SLIDER = Range(0.0, 1.0, unit="1/task unit²", meaning="the task's Levenberg-Marquardt damping")
 POSITION = Range(-10.0, 10.0, unit="m")
+#: the panel's dynamics: off (the kinematic QP steps q̇), or the closed chain simulated under the
+#: torques of the torque QP or of the computed-torque law (000 Fig. 10's PID, the motors clipping)
+DYNAMICS = Choice(("off", "torque QP", "computed torque"))
+SIMULATION_DT = 1e-3  #: s: the simulator's step in dynamic mode for a kinematic scenario
 ANGLE_DEG = Range(-360.0, 360.0, unit="°")
 
 
@@ -81,12 +88,18 @@ class Settings:
     weight: float
     gain: float
     lm_damping: float
+    dynamics: str = "off"  #: one of :data:`DYNAMICS`
 
     @classmethod
     def of(cls, scenario: scenario_spec.Scenario) -> Settings:
         c, t = scenario.controller, scenario.task
+        dynamics = "off"
+        if scenario.type == "dynamic":
+            dynamics = "computed torque" if c.solver == "reference" else "torque QP"
+        solver = "daqp-direct" if c.solver == "reference" else c.solver
         return cls(
-            solver=c.solver,
+            dynamics=dynamics,
+            solver=solver,
             joint_limits=c.joint_limits,
             velocity_limits=c.velocity_limits,
             null_space=c.null_space,
@@ -107,6 +120,7 @@ class Settings:
         GAIN_RANGE.check(self.gain, "gain")
         LM_SLIDER.check(self.lm_damping, "lm_damping")
         LM_DAMPING.check(self.lm_damping, "lm_damping")
+        DYNAMICS.check(self.dynamics, "dynamics")
         return self
 
 
@@ -145,6 +159,96 @@ def _default_waypoint() -> scenario_spec.Waypoint:
     return scenario_spec.Waypoint(duration=1.0, hold=0.0)
 
 
+@dataclass(frozen=True)
+class DynamicStep:
+    """What one panel step did in dynamic mode (the fields of a kinematic
+    :class:`~qpctrl.control.StepResult` the panel reads, and the torques): ``substeps`` law steps
+    and integration steps of ``dt``; ``tau`` the last torques applied (N·m, the actuators'),
+    ``asked`` what the law asked for them."""
+
+    q: np.ndarray
+    qdot: np.ndarray
+    status: str
+    iterations: int
+    solve_time: float  #: s, the backends' own solves, per substep
+    step_time: float  #: s, a law's step and an integration step, per substep
+    closure_position_error: float
+    closure_rotation_error: float
+    limit_margin: float
+    violation: float
+    tau: np.ndarray
+    asked: np.ndarray
+    substeps: int
+    softened: tuple[str, ...] = ()
+    singularity_measures: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class Plant:
+    """A world's dynamic mode: the simulated closed chain (its object's mass, gravity), the law
+    that drives it on the controller's model, and the integrator (RK4, Baumgarte: as ``qpctrl
+    run`` simulates a dynamic scenario)."""
+
+    law_name: str
+    dynamics: ClosedLoopDynamics
+    law: TorqueQP | ComputedTorque
+    integrator: Integrator
+    dt: float
+    substeps: int  #: simulation steps per panel step (real time at the loop's rate)
+    names: list[str]  #: the actuators
+    effort: np.ndarray  #: their limits (N·m)
+
+    def command(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray, str, Any]:
+        """(τ applied, τ asked, the status, the torque QP's step or None) at (q, q̇)."""
+        if isinstance(self.law, TorqueQP):
+            out = self.law.step(q, qd)
+            tau = out.tau[self.dynamics.actuated]
+            return tau, tau, out.status, out
+        cmd = self.law.step(q, qd)
+        applied = np.clip(cmd.tau_a, -self.effort, self.effort)  # the motors saturate
+        status = "solved" if not cmd.beyond else f"clipped: {', '.join(cmd.beyond)}"
+        return applied, cmd.tau_a, status, None
+
+
+def build_plant(
+    sc: scenario_spec.Scenario, robot: Robot, q0: np.ndarray, task: Task, law: str, period: float
+) -> Plant:
+    """The dynamic mode ``law`` for the scenario: its ``[dynamics]`` table (a kinematic scenario:
+    the defaults, the robot's default actuation scheme); ValueError when the scheme is singular at
+    the start or the robot has none."""
+    try:
+        plant, model = scenario_dynamic.build_dynamics(sc, robot)
+        plant.terms(q0, np.zeros(robot.nq))  # an actuation singularity at the start: refused
+    except SingularSchemeError as exc:
+        raise ValueError(
+            f"dynamics: the actuation scheme is singular at the start ({exc})"
+        ) from None
+    d = sc.dynamics
+    dt = sc.controller.dt if sc.type == "dynamic" else SIMULATION_DT
+    gains = [TaskGains(kp=d.kp, kd=d.kd, ki=d.ki)]
+    driver: TorqueQP | ComputedTorque
+    if law == "computed torque":
+        driver = ComputedTorque(model, [task], gains=gains, dt=dt)
+    else:
+        driver = TorqueQP.from_dynamics(
+            model, [task], gains=gains, dt=dt, closure_kp=d.closure_kp, closure_kd=d.closure_kd,
+            joint_limits=sc.controller.joint_limits, velocity_limits=sc.controller.velocity_limits,
+            solver=sc.controller.solver,
+        )  # fmt: skip
+    return Plant(
+        law_name=scenario_dynamic.law_name(
+            "reference" if law == "computed torque" else sc.controller.solver
+        ),
+        dynamics=plant,
+        law=driver,
+        integrator=Integrator(plant, dt, baumgarte=d.baumgarte),
+        dt=dt,
+        substeps=max(1, round(period / dt)),
+        names=[robot.joint_names[i] for i in plant.actuated],
+        effort=robot.effort_limit[plant.actuated].copy(),
+    )
+
+
 @dataclass
 class World:
     """One scenario with a mode applied: what the control loop steps."""
@@ -167,6 +271,13 @@ class World:
     obj: ObjectFrame
     ghost_chain: ClosedChain
     ghost_obj: ObjectFrame
+    plant: Plant | None = None  #: the dynamic mode (None: kinematic)
+
+    @property
+    def dt(self) -> float:
+        """s: the time one step of the loop's state advances (a simulation step in dynamic
+        mode)."""
+        return self.plant.dt if self.plant is not None else self.controller.dt
 
     @property
     def pose(self) -> bool:
@@ -177,9 +288,15 @@ class World:
         return isinstance(self.task, PointOnPlaneTask)
 
 
-def build_world(base: scenario_spec.Scenario, mode: str | None, settings: Settings | None) -> World:
+def build_world(
+    base: scenario_spec.Scenario,
+    mode: str | None,
+    settings: Settings | None,
+    period: float = 0.01,
+) -> World:
     """A world for ``base`` in ``mode`` (None: the scenario's own task) with ``settings`` (None:
-    the scenario's). ScenarioError or ValueError on anything wrong, before anything changes."""
+    the scenario's); ``period``: the loop's (s; a dynamic mode simulates that much per step).
+    ScenarioError or ValueError on anything wrong, before anything changes."""
     robot0, q00 = runner.build_robot(base)
     modes = modes_for(base, robot0, q00)
     own = next(
@@ -227,7 +344,11 @@ def build_world(base: scenario_spec.Scenario, mode: str | None, settings: Settin
     obj, ghost_obj = ObjectFrame(robot), ObjectFrame(robot)
     obj.update(chain)
     ghost_obj.update(ghost_chain)
+    plant = None
+    if settings.dynamics != "off":
+        plant = build_plant(sc, robot, q0, task, settings.dynamics, period)
     return World(
+        plant=plant,
         base=base,
         scenario=sc,
         mode=chosen.label,
@@ -271,6 +392,9 @@ class Readouts:
     recording: int  #: steps recorded
     ghost: str  #: the ghost's line ("" when off)
     messages: list[str]
+    #: dynamic mode: the law, and per actuator (name, τ applied, τ asked, τ_max) in N·m
+    law: str = ""
+    torques: tuple[tuple[str, float, float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -282,6 +406,8 @@ class JointRow:
     upper: float
     margin: float  #: rad, to the nearer limit (negative: beyond it)
     near: bool  #: within NEAR_LIMIT of a limit
+    tau: float | None = None  #: N·m, dynamic mode, an actuator: the torque applied
+    effort: float | None = None  #: N·m, its limit
 
 
 class Recording:
@@ -290,13 +416,17 @@ class Recording:
     def __init__(self) -> None:
         self.rows: dict[str, list[Any]] = {name: [] for name in runner.PER_STEP}
         self.rows["q"], self.rows["qdot"] = [], []
+        self.rows["tau"], self.rows["tau_asked"] = [], []  # dynamic mode
         self.status: list[str] = []
 
     def __len__(self) -> int:
         return len(self.rows["t"])
 
-    def add(self, t: float, res: StepResult, task_error: float) -> None:
+    def add(self, t: float, res: StepResult | DynamicStep, task_error: float) -> None:
         r = self.rows
+        if isinstance(res, DynamicStep):
+            r["tau"].append(res.tau.copy())
+            r["tau_asked"].append(res.asked.copy())
         r["t"].append(t)
         r["q"].append(res.q.copy())
         r["qdot"].append(res.qdot.copy())
@@ -313,7 +443,20 @@ class Recording:
     def result(self, world: World) -> runner.RunResult:
         n = world.robot.nq
         arrays: dict[str, Any] = {}
+        plant = world.plant
+        torques: dict[str, Any] = {}
+        if plant is not None and len(self.rows["tau"]) == len(self):
+            na = len(plant.names)
+            torques = {
+                "torque_names": list(plant.names),
+                "tau": np.array(self.rows["tau"]).reshape(-1, na),
+                "tau_asked": np.array(self.rows["tau_asked"]).reshape(-1, na),
+                "effort": plant.effort.copy(),
+                "dynamics": {"law": plant.law_name, "dt_s": plant.dt},
+            }
         for name, values in self.rows.items():
+            if name in ("tau", "tau_asked"):
+                continue
             if name in ("q", "qdot"):
                 arrays[name] = np.array(values).reshape(-1, n)
             elif name == "iterations":
@@ -330,6 +473,7 @@ class Recording:
             step_status=list(self.status),
             q0=world.q0,
             **arrays,
+            **torques,
         )
 
 
@@ -342,7 +486,8 @@ class Session:
     def __init__(self, scenario: str | Path | scenario_spec.Scenario, rate: float = 100.0) -> None:
         self.lock = threading.RLock()
         self.messages = MessageBoard()
-        self.rate = rate
+        self.rate = Range(0.0, 1e4, low_open=True, unit="Hz").check(rate, "rate")
+        self.period = 1.0 / self.rate
         base = (
             scenario
             if isinstance(scenario, scenario_spec.Scenario)
@@ -353,7 +498,7 @@ class Session:
         self.recording = False
         self.record = Recording()
         self.generation = 0  #: counts worlds: the scene rebuilds what a new world changes
-        self._install(build_world(base, None, None))
+        self._install(build_world(base, None, None, self.period))
 
     # -- the world: load, mode, settings, reset -------------------------------------------------------
     def _install(self, world: World, keep_ghost: bool = False) -> None:
@@ -363,7 +508,7 @@ class Session:
             self.q = world.q0.copy()
             self.q_ghost = world.q0.copy()
             self.qdot = np.zeros(world.robot.nq)
-            self.result: StepResult | None = None
+            self.result: StepResult | DynamicStep | None = None
             self.goal: pin.SE3 | None = None  #: the user's target (gizmo or typed)
             self.following = "scenario"  #: "scenario": the waypoints play; "target": the user's
             self.t = 0.0
@@ -384,7 +529,7 @@ class Session:
             if isinstance(scenario, scenario_spec.Scenario)
             else scenario_spec.load(scenario)
         )
-        world = build_world(base, None, None)  # outside the lock: refused before any change
+        world = build_world(base, None, None, self.period)  # (outside the lock: refused first)
         self._install(world)
         self.record = Recording()
         self.messages.post(
@@ -393,7 +538,7 @@ class Session:
 
     def set_mode(self, mode: str) -> None:
         """The same scenario in another task mode, with the settings in force."""
-        world = build_world(self.world.base, mode, self.world.settings)
+        world = build_world(self.world.base, mode, self.world.settings, self.period)
         self._install(world)
         self.following = "start"
         self.messages.post("event.mode", "info", f"mode: {world.mode}")
@@ -408,6 +553,17 @@ class Session:
         except TypeError as exc:
             raise ValueError(f"settings: {exc}") from None
         task_keys = {"weight", "gain", "lm_damping"}
+        if "dynamics" in changes and new.dynamics != world.settings.dynamics:
+            fresh = build_world(world.base, world.mode, new, self.period)  # refused: no change
+            fresh.modes = world.modes
+            generation = self.generation
+            self._install(fresh)
+            self.generation = generation  # same robot: the scene keeps its geometry
+            self.messages.post("event.dynamics", "info", f"dynamics: {new.dynamics}" + (
+                f" ({fresh.plant.law_name}, simulated at {fresh.plant.dt * 1e3:g} ms); restarted "
+                "from the start configuration" if fresh.plant is not None else
+                " (the kinematic QP); restarted from the start configuration"))  # fmt: skip
+            return new
         if set(changes) <= task_keys:
             with self.lock:
                 for task in (world.task, world.ghost_task):
@@ -432,16 +588,22 @@ class Session:
         controller = runner.build_controller(sc, world.robot, world.task)
         ghost_sc = replace(sc, controller=replace(sc.controller, solver="reference"))
         ghost = runner.build_controller(ghost_sc, world.robot, world.ghost_task)
+        plant = world.plant
+        if plant is not None:  # the torque QP's bounds and backend follow the settings
+            plant = build_plant(sc, world.robot, world.q0, world.task, new.dynamics, self.period)
         with self.lock:
             world.scenario, world.settings = sc, new
             world.controller, world.ghost = controller, ghost
+            if plant is not None and world.plant is not None:
+                plant.law = _carry_integral(world.plant.law, plant.law)
+                world.plant = plant
         return new
 
     def reset(self) -> None:
         """Back to the start configuration and the start target (the scenario plays again); the
         settings in force are kept; the robot's geometry is not rebuilt."""
         world = self.world
-        fresh = build_world(world.base, world.mode, world.settings)
+        fresh = build_world(world.base, world.mode, world.settings, self.period)
         fresh.modes = world.modes
         generation = self.generation
         self._install(fresh)
@@ -548,35 +710,41 @@ class Session:
                 task.set_target(pin.SE3(pin.exp3(turn) @ cur.rotation, cur.translation + step))
 
     # -- the step --------------------------------------------------------------------------------------
-    def step_if_playing(self) -> StepResult | None:
+    def step_if_playing(self) -> StepResult | DynamicStep | None:
         """:meth:`step` if playing, checked under the lock (the loop's call: a pause taken under
         the lock is never followed by a step)."""
         with self.lock:
             return self.step() if self.playing else None
 
-    def step(self) -> StepResult | None:
+    def step(self) -> StepResult | DynamicStep | None:
         """One control step of the QP (and of the ghost when on); a refused step keeps q and says
         why in the messages. Returns the step's result (None if refused)."""
         with self.lock:
             world = self.world
-            dt = world.controller.dt
-            self._follow(dt)
-            try:
-                res = world.controller.step(self.q)
-            except Exception as exc:  # a conflict or a solver failure: keep q, report, go on
-                self.messages.post("event.step", "error", f"step refused: {exc}")
-                return None
+            res: StepResult | DynamicStep | None
+            if world.plant is not None:
+                res = self._step_dynamics(world, world.plant)
+                if res is None:
+                    return None
+            else:
+                dt = world.controller.dt
+                self._follow(dt)
+                try:
+                    res = world.controller.step(self.q)
+                except Exception as exc:  # a conflict or a solver failure: keep q, report, go on
+                    self.messages.post("event.step", "error", f"step refused: {exc}")
+                    return None
+                self.steps += 1
+                self.t = self.steps * dt  # (as the runner counts: k·dt, not a running sum)
             self.messages.clear("event.step")
             self.q = res.q
             self.qdot = res.qdot
             self.result = res
-            self.steps += 1
-            self.t = self.steps * dt  # (as the runner counts: k·dt, not a running sum)
             k = self._k % len(self._times)
             self._times[k] = (time.perf_counter(), res.step_time, res.solve_time)
             self._qdots[self._k % CHATTER_STEPS] = res.qdot
             self._k += 1
-            if self.ghost_on and not self.ghost_stopped:
+            if self.ghost_on and not self.ghost_stopped and world.plant is None:
                 self._step_ghost()
             self._refresh_display()
             self._errors[(self._k - 1) % CHATTER_STEPS] = self._distance()
@@ -588,6 +756,44 @@ class Session:
                         "event.record", "warning", f"recording stopped at {MAX_RECORD_SECONDS:g} s"
                     )
             return res
+
+    def _step_dynamics(self, world: World, plant: Plant) -> DynamicStep | None:
+        """``plant.substeps`` steps of the law and the simulated chain (lock held); a law or an
+        integration that fails keeps the state of the last whole step, says why, and stops there."""
+        q, qd = self.q, self.qdot
+        solve = spent = 0.0
+        iterations, status = 0, ""
+        tau = asked = np.zeros(len(plant.names))
+        done = 0
+        start = time.perf_counter()
+        for _ in range(plant.substeps):
+            self._follow(plant.dt)
+            try:
+                tau, asked, status, out = plant.command(q, qd)
+                q, qd = plant.integrator.step(q, qd, tau)
+            except Exception as exc:  # a solver failure, a singular scheme, a non-finite state
+                self.messages.post("event.step", "error", f"step refused: {exc}")
+                if not done:
+                    return None
+                break
+            if out is not None:
+                solve += out.solve_time
+                iterations += out.iterations
+            done += 1
+            self.steps += 1
+            self.t = self.steps * plant.dt
+        spent = time.perf_counter() - start
+        world.chain.update(q)
+        e = world.chain.closure_error()
+        margins = np.minimum(q - world.robot.lower, world.robot.upper - q)
+        speed = float((np.abs(qd) - world.robot.velocity_limit).max())
+        return DynamicStep(
+            q=q, qdot=qd, status=status, iterations=iterations, solve_time=solve / done,
+            step_time=spent / done, closure_position_error=float(np.linalg.norm(e[:3])),
+            closure_rotation_error=float(np.linalg.norm(e[3:])),
+            limit_margin=float(margins.min()), violation=max(0.0, -float(margins.min()), speed),
+            tau=np.array(tau), asked=np.array(asked), substeps=done,
+        )  # fmt: skip
 
     def _step_ghost(self) -> None:
         world = self.world
@@ -619,6 +825,10 @@ class Session:
         """The ghost on (from the current state) or off; turning on a running ghost changes
         nothing (a repeated checkbox event must not restart it), a stopped one restarts."""
         with self.lock:
+            if on and self.world.plant is not None:
+                raise ValueError(
+                    "ghost: the pseudoinverse law is kinematic; turn dynamics off to compare with it"
+                )
             if on and self.ghost_on and not self.ghost_stopped:
                 return
             self.ghost_on = bool(on)
@@ -672,7 +882,18 @@ class Session:
             if self.ghost_on:
                 ghost = self.ghost_stopped or self._ghost_line()
             self._conditions(margins, err_mm)
+            plant = world.plant
+            torques: tuple[tuple[str, float, float, float], ...] = ()
+            if plant is not None:
+                tau, asked = (res.tau, res.asked) if isinstance(res, DynamicStep) else (
+                    np.zeros(len(plant.names)), np.zeros(len(plant.names)))  # fmt: skip
+                torques = tuple(
+                    (n, float(a), float(b), float(c))
+                    for n, a, b, c in zip(plant.names, tau, asked, plant.effort, strict=True)
+                )
             return Readouts(
+                law=plant.law_name if plant is not None else "",
+                torques=torques,
                 status=res.status if res is not None else "not stepped yet",
                 target_error_mm=err_mm,
                 target_error_deg=err_deg,
@@ -812,7 +1033,13 @@ class Session:
     def joint_rows(self) -> list[JointRow]:
         with self.lock:
             r, q, qdot = self.world.robot, self.q.copy(), self.qdot.copy()
+            plant, res = self.world.plant, self.result
         margins = np.minimum(q - r.lower, r.upper - q)
+        tau: dict[int, tuple[float, float]] = {}
+        if plant is not None:
+            applied = res.tau if isinstance(res, DynamicStep) else np.zeros(len(plant.names))
+            tau = {int(i): (float(applied[k]), float(plant.effort[k]))
+                   for k, i in enumerate(plant.dynamics.actuated)}  # fmt: skip
         return [
             JointRow(
                 name,
@@ -822,9 +1049,19 @@ class Session:
                 float(r.upper[i]),
                 float(margins[i]),
                 bool(margins[i] < NEAR_LIMIT),
+                *(tau.get(i, (None, None))),
             )
             for i, name in enumerate(r.joint_names)
         ]
+
+
+def _carry_integral(
+    old: TorqueQP | ComputedTorque, new: TorqueQP | ComputedTorque
+) -> TorqueQP | ComputedTorque:
+    """``new`` with ``old``'s integral terms (a settings change does not restart the PID)."""
+    for a, b in zip(old.integral, new.integral, strict=True):
+        b[:] = a
+    return new
 
 
 def _copy_target(src: Task, dst: Task) -> None:
