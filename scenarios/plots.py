@@ -29,18 +29,14 @@ _STYLE = {
 }
 
 
-#: a dynamic run's legend: what its label stands for
-_DYNAMIC_NAMES = {
-    "qp": "PID, torque QP",
-    "pd": "PD (K_i = 0), torque QP",
-    "computed torque": "PID, computed torque (motors clip)",
-    "torque qp": "PID, torque QP",
-}
-
-
 def _name(run: RunResult) -> str:
-    """The run's name in a legend (a dynamic run's law and controller in words)."""
-    return _DYNAMIC_NAMES.get(run.label, run.label) if run.dynamic else run.label
+    """The run's name in a legend (a dynamic run's controller and law in words: "PID, torque QP",
+    "PD, computed torque (motors clip)")."""
+    if not run.dynamic:
+        return run.label
+    pid = "PID" if run.dynamics.get("gains", {}).get("ki", 0.0) > 0.0 else "PD"
+    law = "computed torque (motors clip)" if run.solver == "reference" else "torque QP"
+    return f"{pid}, {law}"
 
 
 def _style(label: str) -> tuple[str, str]:
@@ -101,15 +97,22 @@ def _panel(ax: Any, title: str) -> None:
     ax.grid(alpha=0.3)
 
 
-def _finish(fig: Any, axes: Any, n: int, title: str, path: Path, right: float) -> None:
-    """Blank the grid's unused panels, one legend (the first panel's), the title; write the PNG."""
+def _finish(
+    fig: Any, axes: Any, n: int, title: str, path: Path, right: float, below: bool = False
+) -> None:
+    """Blank the grid's unused panels, one legend (the first panel's: at the right, or ``below``
+    the panels in a row), the title; write the PNG."""
     rows, cols = axes.shape
     for j in range(n, rows * cols):
         axes[j // cols][j % cols].axis("off")
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="upper right", fontsize=8)
+    if below:
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3), fontsize=8)
+    else:
+        fig.legend(handles, labels, loc="upper right", fontsize=8)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0, right, 0.95))
+    bottom = 0.04 + 0.035 * math.ceil(len(labels) / 3) if below else 0.0
+    fig.tight_layout(rect=(0, bottom, right, 0.95))
     fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
 
@@ -189,5 +192,5 @@ def torques(runs: Sequence[RunResult], path: Path) -> Drawn:
     title = (
         f"{first.scenario.name[:60]}: actuator torques (N·m) and effort limits (lines) vs time (s)"
     )
-    _finish(fig, axes, n, title, path, right=0.9)
+    _finish(fig, axes, n, title, path, right=1.0, below=True)
     return drawn

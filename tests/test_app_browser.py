@@ -8,7 +8,8 @@ columns; a loaded scenario plays its waypoints under play/pause; the joint table
 server's q and highlights the joints near a limit; the messages are current; the readouts have
 units and the server's values; the responsiveness is measured (reported in
 tests/output/ui_timings.json, not asserted: these machines are noisy); a mouse drag of the gizmo
-keeps the closure; two tabs share one state; the README's screenshot; any robot (TALOS).
+keeps the closure; two tabs share one state; the README's screenshot; any robot (TALOS); the
+Dynamics mode (torque QP, computed torque, off) switched from the browser, its torques the server's.
 
 The browser is Debian's Chromium (/usr/bin/chromium; ``.ci/run`` installs it); without it the
 module is skipped. One app and one browser tab serve the module (each test first puts the app in
@@ -1392,3 +1393,182 @@ def test_talos_loads_with_its_meshes(
                 page.close()
     finally:
         talos.close()
+
+
+# -- 14. the dynamic mode --------------------------------------------------------------------------------
+DYNAMIC_SCENARIO = "dynamic_pid_step"  # a dynamic scenario: it opens in the torque QP's mode
+TORQUES_ROW = "torques / effort limits"
+# One actuator in the torques row: "RShoulderPitch -0.548 / 1.33 (41 %)", and ", asked -2.38"
+# where the law asked more than the limit (the computed-torque law, clipped).
+TORQUE_ENTRY = re.compile(
+    r"(?P<name>\S+) (?P<tau>[-+]\d+\.\d{3}) / (?P<limit>\S+) \((?P<pct>\d+) %\)"
+    r"(?:, asked (?P<asked>[-+]\S+))?"
+)
+Torque = tuple[str, float, float, int, float | None]  # name, τ, τ_max, %, τ asked (shown)
+
+
+def shown_torques(page: Page) -> list[Torque] | None:
+    """The torques row as the page shows it, per actuator; None without the row, or with an
+    entry not in the row's form."""
+    text = readouts(page).get(TORQUES_ROW)
+    if text is None:
+        return None
+    out: list[Torque] = []
+    for part in text.split(" · "):
+        m = TORQUE_ENTRY.fullmatch(part.strip())
+        if m is None:
+            return None
+        asked = m["asked"]
+        out.append(
+            (m["name"], float(m["tau"]), float(m["limit"]), int(m["pct"]),
+             None if asked is None else float(asked))
+        )  # fmt: skip
+    return out
+
+
+def torques_agree(
+    shown: list[Torque] | None, server: tuple[tuple[str, float, float, float], ...]
+) -> bool:
+    """The page's torques are the server's (name, τ applied, τ asked, τ_max) within the rounding
+    shown: τ to 0.001 N·m, τ_max and τ asked to 3 digits, the percentage to 1 %."""
+    if shown is None or len(shown) != len(server):
+        return False
+    for (name, tau, limit, pct, asked), (s_name, s_tau, s_asked, s_limit) in zip(
+        shown, server, strict=True
+    ):
+        beyond = abs(s_asked) > s_limit * (1 + 1e-9)
+        if not (
+            name == s_name
+            and abs(tau - s_tau) <= 5e-4 + 1e-9
+            and limit == pytest.approx(s_limit, rel=5e-3)
+            and abs(pct - 100.0 * abs(s_tau) / s_limit) <= 0.5 + 1e-6
+            and (asked is not None) == beyond
+            and (asked is None or asked == pytest.approx(s_asked, rel=5e-3))
+        ):
+            return False
+    return True
+
+
+def dynamic_joint_table(page: Page) -> list[list[tuple[str, bool]]]:
+    """The Joints table's rows in a dynamic mode (two more cells: τ and τ_max, N·m)."""
+    for table in tables(page):
+        if table and len(table[0]) == 8:
+            return table
+    return []
+
+
+def joint_torques_agree(page: Page, app: Any) -> bool:
+    rows = dynamic_joint_table(page)
+    server = app.session.joint_rows()
+    if [r[0][0] for r in rows] != [j.name for j in server]:
+        return False
+    for row, j in zip(rows, server, strict=True):
+        tau, effort = row[6][0], row[7][0]
+        if j.tau is None or j.effort is None:
+            if (tau, effort) != ("–", "–"):
+                return False
+        elif abs(float(tau) - j.tau) > 5e-4 + 1e-9 or abs(float(effort) - j.effort) > 5e-4 + 1e-9:
+            return False
+    return True
+
+
+def play_then_pause(app: Any, page: Page, seconds: float) -> None:
+    """Play from the browser until the session's time passes ``seconds``, then pause from it."""
+    page.get_by_role("button", name="Play").click()
+    wait_until(lambda: app.session.playing, what="playing")
+    wait_until(lambda: app.session.t > seconds, timeout=60.0, what=f"{seconds} s simulated")
+    page.get_by_role("button", name="Pause").click()
+    wait_until(lambda: not app.session.playing, what="paused")
+    page.get_by_role("button", name="Play").wait_for()
+
+
+def check_torques(app: Any, page: Page, law: str) -> None:
+    """Paused: the page's dynamics row names ``law``, its torques row is the server's, six
+    actuators, each within its effort limit, under load (gravity: not all zero)."""
+    wait_until(lambda: law in readouts(page).get("dynamics", ""), what=f"the law {law!r} shown")
+
+    def agrees() -> bool:  # (each poll reads both again: the page lags by a refresh)
+        return torques_agree(shown_torques(page), app.session.readouts().torques)
+
+    wait_until(
+        agrees,
+        what=f"the page's torques {readouts(page).get(TORQUES_ROW)!r} to be the server's "
+        f"{app.session.readouts().torques}",
+    )
+    shown = shown_torques(page)
+    server = app.session.readouts().torques
+    assert shown is not None and len(shown) == 6, shown
+    assert [s[0] for s in shown] == list(app.session.world.plant.names)
+    for (name, tau, limit, _, _), (_, s_tau, _, s_limit) in zip(shown, server, strict=True):
+        assert abs(tau) <= limit, f"{name}: |τ| {tau} above τ_max {limit} on the page"
+        assert abs(s_tau) <= s_limit * (1 + 1e-12), f"{name}: |τ| {s_tau} above τ_max {s_limit}"
+    assert max(abs(s[1]) for s in shown) > 0.01, f"no torque under gravity: {shown}"
+
+
+def test_dynamics_mode_from_the_browser(app: Any, page: Page) -> None:
+    """dynamic_pid_step loaded from the panel opens in the torque QP's mode; played, the page's
+    readouts show the law and each actuator's τ / τ_max (the server's, within the limits), the
+    Joints table their τ and τ_max; the Dynamics dropdown then switches to the computed-torque
+    law (a restart, its torques shown) and off (the kinematic QP, no torques row)."""
+    fresh(app, playing=False)
+    choose(page, "Scenario", DYNAMIC_SCENARIO)
+    page.get_by_role("button", name="Load scenario").click()
+    wait_until(lambda: app.session.world.base.name == DYNAMIC_SCENARIO, what="the scenario loaded")
+    settle(page, app)  # (another robot: the passive grasp joints' NAO drawn)
+    dynamics = page.get_by_role("combobox", name="Dynamics")
+    dynamics.scroll_into_view_if_needed()
+    wait_until(lambda: dynamics.input_value() == "torque QP", what="'torque QP' in the dropdown")
+    assert app.session.world.settings.dynamics == "torque QP"
+    assert app.session.world.plant is not None
+    assert app.session.world.plant.law_name == "torque QP (daqp-direct)"
+    assert dropdown_options(page, "Dynamics") == ["off", "torque QP", "computed torque"]
+
+    # the torque QP
+    play_then_pause(app, page, 0.3)
+    check_torques(app, page, "torque QP (daqp-direct)")
+    expand_folder(page, "Joints")
+    page.locator("th", has_text="τ_max (N·m)").first.wait_for()
+    page.locator("th", has_text="τ (N·m)").first.wait_for()
+    wait_until(
+        lambda: joint_torques_agree(page, app),
+        what=f"the Joints table's τ, τ_max to be the server's (it shows {dynamic_joint_table(page)})",
+    )
+
+    # the computed-torque law (paused: the restart leaves the time at 0)
+    with app.session.lock:
+        t_before = app.session.t
+    assert t_before > 0.3
+    choose(page, "Dynamics", "computed torque")
+    wait_until(
+        lambda: (
+            app.session.world.plant is not None
+            and app.session.world.plant.law_name == "computed torque (000 Fig. 10)"
+        ),
+        what="the computed-torque law on the server",
+    )
+    with app.session.lock:
+        assert app.session.t == 0.0 and app.session.steps == 0, "not restarted"
+        np.testing.assert_array_equal(app.session.q, app.session.world.q0)
+        assert app.session.world.settings.dynamics == "computed torque"
+    wait_until(lambda: dynamics.input_value() == "computed torque", what="the dropdown's value")
+    wait_until(
+        lambda: readouts(page).get("time", "").startswith("0.00 s, paused"),
+        what="the page's time back to 0",
+    )
+    play_then_pause(app, page, 0.2)
+    check_torques(app, page, "computed torque (000 Fig. 10)")
+    assert "torque QP" not in readouts(page)["dynamics"]
+
+    # off: the kinematic QP
+    choose(page, "Dynamics", "off")
+    wait_until(lambda: app.session.world.plant is None, what="the dynamics off on the server")
+    with app.session.lock:
+        assert app.session.t == 0.0 and app.session.world.settings.dynamics == "off"
+    wait_until(lambda: dynamics.input_value() == "off", what="'off' in the dropdown")
+    wait_until(
+        lambda: TORQUES_ROW not in readouts(page) and "dynamics" not in readouts(page),
+        what=f"the dynamics rows gone (the page shows {readouts(page)})",
+    )
+    wait_until(lambda: len(joint_table(page)) > 0, what="the Joints table without τ columns")
+    assert not dynamic_joint_table(page)
+    app.toggle_play()

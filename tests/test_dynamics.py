@@ -23,7 +23,7 @@ from scipy.linalg import null_space
 from scipy.optimize import minimize
 
 import qpctrl
-from qpctrl.dynamics import ClosedLoopDynamics, SingularSchemeError, simulate
+from qpctrl.dynamics import ClosedLoopDynamics, Integrator, SingularSchemeError, simulate
 from qpctrl.dynamics.ordering import depth_first, depth_first_order
 from qpctrl.errors import ClosureError, ModelError, QpctrlError
 from qpctrl.kinematics import ClosedChain, Partition
@@ -665,3 +665,24 @@ def test_a_robot_without_a_scheme_is_refused() -> None:
     planar, _ = robot_and_scheme("planar_5_5")
     with pytest.raises(ValueError, match=r"actuated: 'planar_5_5' declares no default"):
         simulate(planar, planar.q_grasp, np.zeros(10), np.zeros(7), duration=0.01)
+
+
+def test_the_integrator_steps_as_simulate_does() -> None:
+    """Integrator.step, called in turn, gives simulate()'s states bit for bit (the UI's plant and
+    ``qpctrl run``'s are one scheme); bad inputs name the field."""
+    robot = nao_held()
+    dyn = ClosedLoopDynamics(robot, SCHEME)
+    q0, v0 = robot.q_grasp, np.zeros(robot.nq)
+    tau = np.array([0.3, -0.2, 0.1, 0.05])
+    rec = simulate(dyn, q0, v0, tau, duration=0.05)
+    step = Integrator(dyn, 1e-3)
+    q, qd = q0.copy(), v0.copy()
+    for k in range(1, 51):
+        q, qd = step.step(q, qd, tau)
+        assert np.array_equal(q, rec.q[k]) and np.array_equal(qd, rec.qd[k]), k
+    with pytest.raises(ValueError, match=r"tau_a: expected shape \(4,\)"):
+        step.step(q, qd, np.zeros(3))
+    with pytest.raises(ValueError, match="baumgarte: expected at most 1/dt = 1000"):
+        Integrator(dyn, 1e-3, baumgarte=2000.0)
+    with pytest.raises(ValueError, match="dynamics: expected a ClosedLoopDynamics"):
+        Integrator(robot)  # type: ignore[arg-type]

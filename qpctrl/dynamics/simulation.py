@@ -360,12 +360,6 @@ class Integrator:
             raise ValueError(f"the state became non-finite in a step of {self.dt:g} s")
         return self._q[self._place].copy(), self._v[self._place].copy()
 
-    def closure_error(self) -> tuple[float, float]:
-        """The closure drift (m, rad) at the last step's start."""
-        e = self.dynamics._closure_error()
-        lin = self.dynamics.rows < 3
-        return float(np.linalg.norm(e[lin])), float(np.linalg.norm(e[~lin]))
-
 
 def _check_closed(dyn: ClosedLoopDynamics, q: np.ndarray, v: np.ndarray) -> None:
     """q0 closes the loop and qd0 is a closed-loop velocity (both in the tree's order), else

@@ -158,6 +158,12 @@ class TorqueQP:
         self.damping_gain = GAIN.check(damping_gain, "damping_gain")
         self.chain = ClosedChain(robot)
         self._probe = ClosedChain(robot)
+        self._joint_names = robot.joint_names
+        self._eye = np.eye(n)
+        self._M = np.zeros((n, n))
+        self._tree_block = np.ix_(self.tree, self.tree)
+        self._lower = np.tril_indices(n, -1)
+        self._rest = np.arange(n, 2 * n + len(robot.loop_rows))
         m = len(robot.loop_rows)
         self.m = m
         # x = [q̈; τ; λ] and its equalities E x = e (the equations of motion, the closure, τ = 0 on
@@ -199,12 +205,17 @@ class TorqueQP:
     def task_rows(self, q: np.ndarray, qd: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """(J_k, a*_k) per task at (q, q̇) (the kinematics updated at q here; the integral terms
         advance by one step: call it once per control step)."""
-        self.chain.update(q)
+        robot = self.robot
+        return self._task_rows(robot.check_configuration(q), robot.check_configuration(qd, "qd"))
+
+    def _task_rows(self, q: np.ndarray, qd: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """:meth:`task_rows` for checked arrays."""
+        self.chain.update_unchecked(q)
         speed = float(np.linalg.norm(qd))
         drift: list[np.ndarray] = []
         if speed > 0.0:  # J̇ q̇ ≈ (J(q + ε q̇) − J(q)) q̇ / ε, the tasks filled at q + ε q̇ first
             eps = FD_STEP
-            self._probe.update(q + eps * qd)
+            self._probe.update_unchecked(q + eps * qd)
             for t, J, v in zip(self.tasks, self._J, self._v, strict=True):
                 t.fill(self._probe, self.dt, J, v)
                 drift.append(J @ qd)
@@ -271,11 +282,12 @@ class TorqueQP:
         q = robot.check_configuration(q)
         qd = robot.check_configuration(qd, "qd")
         chain = self.chain
-        rows = self.task_rows(q, qd)
+        rows = self._task_rows(q, qd)
         tree = self.tree
-        M_tree = pin.crba(model, data, q[tree])
-        M = np.zeros((n, n))
-        M[np.ix_(tree, tree)] = np.triu(M_tree) + np.triu(M_tree, 1).T
+        M_tree = pin.crba(model, data, q[tree])  # (its upper triangle)
+        M_tree[self._lower] = M_tree.T[self._lower]
+        M = self._M
+        M[self._tree_block] = M_tree
         h = np.zeros(n)
         h[tree] = pin.rnea(model, data, q[tree], qd[tree], np.zeros(n))
         J_c = chain.J_c
@@ -290,8 +302,8 @@ class TorqueQP:
         for (J, a), g in zip(rows, self.gains, strict=True):
             H[:n, :n] += g.weight * J.T @ J
             f[:n] -= g.weight * J.T @ a
-        H[:n, :n] += self.regularisation * np.eye(n)
-        H[n:, n:] += self.regularisation * np.eye(n + m)
+        H[:n, :n] += self.regularisation * self._eye
+        H[self._rest, self._rest] += self.regularisation  # (τ and λ: their diagonal)
         # the equalities E x = e: the equations of motion, the closure, τ = 0 on passive joints
         E[:n, :n] = M
         E[:n, 2 * n :] = -J_c.T
@@ -328,11 +340,12 @@ class TorqueQP:
             # biased, even a fully constrained 6-D pose, where P = 0); at rest it asks nothing
             Zq = Z[:n]
             J_all = np.vstack([J for J, _ in rows]) if rows else np.zeros((0, n))
-            A = J_all @ Zq
-            B = Zq - Zq @ (np.linalg.pinv(A, rcond=1e-10) @ A)
-            w = self.damping_weight
-            qp.H += w * (B.T @ B)
-            qp.f += w * (B.T @ (x0[:n] + self.damping_gain * qd))
+            P = _null_projector(J_all @ Zq)
+            if P is not None:
+                B = Zq @ P
+                w = self.damping_weight
+                qp.H += w * (B.T @ B)
+                qp.f += w * (B.T @ (x0[:n] + self.damping_gain * qd))
         qp.C[:] = Z[bounded]
         qp.l[:] = lb[bounded] - x0[bounded]
         qp.u[:] = ub[bounded] - x0[bounded]
@@ -356,11 +369,27 @@ class TorqueQP:
         qdd, tau, lam = x[:n].copy(), x[n : 2 * n].copy(), x[2 * n :].copy()
         tau[~driven] = 0.0
         np.clip(tau, -self.effort, self.effort, out=tau)
-        at = [robot.joint_names[i] for i in self.actuated
-              if abs(tau[i]) >= self.effort[i] * (1.0 - 1e-9)]  # fmt: skip
+        names = self._joint_names
+        at = [names[i] for i in self.actuated if abs(tau[i]) >= self.effort[i] * (1.0 - 1e-9)]
         residual = float(np.sqrt(sum(float(np.sum((J @ qdd - a) ** 2)) for J, a in rows)))
         status = relaxed + ("solved" if not at else f"effort limit: {', '.join(at)}")
         return TorqueStep(qdd, tau, lam, status, at, residual, sol.solve_time, sol.iterations)
+
+
+def _null_projector(A: np.ndarray) -> np.ndarray | None:
+    """I − A⁺A, the projector onto A's null space (None where it is 0: A of full column rank), by
+    a QR of Aᵀ where A has full row rank, else by A⁺."""
+    rows, cols = A.shape
+    if rows >= cols:
+        sv = np.linalg.svd(A, compute_uv=False)
+        if sv.size and sv[-1] > 1e-10 * sv[0]:
+            return None
+        return np.eye(cols) - np.linalg.pinv(A, rcond=1e-10) @ A
+    Q, R = np.linalg.qr(A.T)
+    d = np.abs(np.diagonal(R))
+    if d.size and d.min() > 1e-10 * d.max():
+        return np.eye(cols) - Q @ Q.T
+    return np.eye(cols) - np.linalg.pinv(A, rcond=1e-10) @ A
 
 
 @dataclass
