@@ -148,7 +148,11 @@ def cmd_run(args: argparse.Namespace, stop: threading.Event) -> int:
     scenario = scenario_spec.load(args.scenario, args.set)
     solver = _check_solver(args.solver or scenario.controller.solver,
                            "--solver" if args.solver else "controller.solver")  # fmt: skip
-    robot, _ = build_robot(scenario)  # the model and [initial] refused here, before any folder
+    robot, q0 = build_robot(scenario)  # the model and [initial] refused here, before any folder
+    if scenario.type == "dynamic":  # (and a dynamic scenario's scheme)
+        from .dynamic import preflight
+
+        preflight(scenario, robot, q0)
     try:  # is made, and the joints to draw
         robot.joint_indices(list(scenario.outputs.joints), "outputs.joints")
     except ValueError as exc:
@@ -237,7 +241,11 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
 
     scenario = scenario_spec.load(args.scenario, args.set)
     solvers = [_check_solver(s.strip(), "--solvers") for s in args.solvers.split(",") if s.strip()]
-    build_robot(scenario)  # the model and [initial] refused before any folder is made
+    robot, q0 = build_robot(scenario)  # the model and [initial] refused before any folder
+    if scenario.type == "dynamic":
+        from .dynamic import preflight
+
+        preflight(scenario, robot, q0)
     if not solvers:
         raise scenario_spec.ScenarioError("--solvers: expected a comma-separated list of solvers")
     if len(set(solvers)) != len(solvers):

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from qpctrl.dynamics import ClosedLoopDynamics, simulate
+from qpctrl.dynamics import ClosedLoopDynamics, SingularSchemeError, simulate
 from qpctrl.dynamics.torque import ComputedTorque, TaskGains, TorqueQP
 from qpctrl.kinematics import ClosedChain
 
@@ -74,6 +74,20 @@ def build_dynamics(scenario: Scenario, robot: Any) -> tuple[ClosedLoopDynamics, 
             f"dynamic run needs each actuator's limit, N·m)"
         )
     return plant, model
+
+
+def preflight(scenario: Scenario, robot: Any, q0: np.ndarray) -> None:
+    """Refuse, before anything runs or is written, a dynamic scenario whose scheme the model
+    cannot take or whose scheme is singular at the start (a ScenarioError naming
+    ``dynamics.actuated``)."""
+    plant, _ = build_dynamics(scenario, robot)
+    try:
+        plant.terms(q0, np.zeros(robot.nq))
+    except SingularSchemeError as exc:
+        raise ScenarioError(
+            f"dynamics.actuated: singular at the initial configuration ({exc}); choose another "
+            f"scheme or start elsewhere"
+        ) from None
 
 
 def run_dynamic(

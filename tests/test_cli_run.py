@@ -706,6 +706,15 @@ BAD = [
     Bad("unknown-scenario", ("unknown scenario 'point_to_pint'", "did you mean 'point_to_point'"),
         scenario="point_to_pint"),
     Bad("missing-file", ("scenario: no file", "missing.toml"), scenario="missing.toml"),
+    # a dynamic scenario's scheme: refused before anything runs or is written
+    Bad("dynamic-scheme-size", ("dynamics.actuated: expected 6 joints", "got 2"),
+        args=("--set", "dynamics.actuated=[1,2]"), scenario="dynamic_pid_step"),
+    Bad("dynamic-scheme-singular", ("dynamics.actuated: singular at the initial configuration", "G_p is singular"),
+        args=("--set", "initial.RWristYaw=0.0", "--set", "initial.LWristYaw=0.0"), scenario="dynamic_pid_step"),
+    Bad("dynamic-table-on-a-kinematic-scenario", ("dynamics: a dynamic scenario's table",),
+        args=("--set", "dynamics.kp=1.0"), scenario="point_to_point"),
+    Bad("dynamic-baumgarte", ("dynamics.baumgarte: 5000 rad/s with controller.dt 0.001 s",),
+        args=("--set", "dynamics.baumgarte=5000.0"), scenario="dynamic_pid_step"),
 ]  # fmt: skip
 
 

@@ -216,3 +216,39 @@ def test_the_elimination_over_the_equalities_null_space(nao: Robot) -> None:
         float(np.linalg.norm(ctrl._E @ lsq - ctrl._e)), rel=1e-8
     )
     np.testing.assert_allclose(ctrl._E @ Z, 0.0, atol=1e-10)
+
+
+def test_point_on_plane_and_posture_tasks_at_acceleration_level(nao: Robot) -> None:
+    """The kinematic controller's other task classes in the torque QP: the object point onto a
+    plane 1 cm below (one row) and a posture task towards the start on the motions left, simulated
+    2 s at 1 kHz under gravity on the chain's own dynamics. The loop stays closed, every effort
+    limit holds, the chain comes to rest on the plane; the posture, a soft task weighted against
+    the plane, moves the point off it by an amount proportional to its weight (1e-3: 2.7e-5 m,
+    1e-5: 100 times less), as a weighted QP does."""
+    from qpctrl.dynamics import ClosedLoopDynamics, simulate
+    from qpctrl.tasks import PointOnPlaneTask, PostureTask
+
+    dyn = ClosedLoopDynamics(nao, [i + 1 for i in SCHEME])
+    q0 = nao.q_grasp.copy()
+    off: dict[float, float] = {}
+    for weight in (1e-3, 1e-5):
+        plane = PointOnPlaneTask(ObjectFrame(nao))
+        height = float(plane.obj.initial.translation[2]) - 0.01
+        plane.set_plane(np.array([0.0, 0.0, 1.0]), height)
+        posture = PostureTask(nao, target=q0)
+        gains = [TaskGains(kp=400.0, kd=40.0), TaskGains(kp=25.0, kd=10.0, weight=weight)]
+        ctrl = TorqueQP.from_dynamics(dyn, [plane, posture], gains=gains, dt=DT)
+
+        def torque(t: float, q: np.ndarray, qd: np.ndarray, ctrl: TorqueQP = ctrl) -> np.ndarray:
+            return np.asarray(ctrl.step(q, qd).tau[dyn.actuated])
+
+        rec = simulate(dyn, q0, np.zeros(nao.nq), torque, 2.0, DT)
+        assert rec.status == "completed", rec.message
+        assert float(rec.drift_position.max()) < 1e-6
+        assert np.all(np.abs(rec.tau) <= nao.effort_limit[dyn.actuated] * (1 + 1e-9))
+        assert float(np.abs(rec.qd[-1]).max()) < 1e-3  # at rest
+        chain = ClosedChain(nao)
+        chain.update(rec.q[-1])
+        plane.obj.update(chain)
+        off[weight] = abs(float(plane.obj.position[2]) - height)
+    assert off[1e-5] < 1e-6 and 30.0 < off[1e-3] / off[1e-5] < 300.0, off

@@ -1,0 +1,6 @@
+"""Multi-point compliance control (002): the joint stiffness that realises a desired compliance of
+the held object and of virtual objects on the links (eq. 28-50)."""
+
+from .stiffness import StiffnessSolution, joint_stiffness, max_rank_decomposition
+
+__all__ = ["StiffnessSolution", "joint_stiffness", "max_rank_decomposition"]
