@@ -1,6 +1,8 @@
 """Multi-point compliance control (002): the joint stiffness that realises a desired compliance of
-the held object and of virtual objects on the links (eq. 28-50)."""
+the held object and of virtual objects on the links (eq. 28-50), and the compliance a closed chain
+physically shows under a joint stiffness (its statics: the reference a small force measures)."""
 
+from .statics import static_compliance
 from .stiffness import StiffnessSolution, joint_stiffness, max_rank_decomposition
 
-__all__ = ["StiffnessSolution", "joint_stiffness", "max_rank_decomposition"]
+__all__ = ["StiffnessSolution", "joint_stiffness", "max_rank_decomposition", "static_compliance"]
