@@ -2,7 +2,16 @@
 the held object and of virtual objects on the links (eq. 28-50), and the compliance a closed chain
 physically shows under a joint stiffness (its statics: the reference a small force measures)."""
 
+from .multipoint import Maps, MultiPointCompliance, VirtualObject
 from .statics import static_compliance
 from .stiffness import StiffnessSolution, joint_stiffness, max_rank_decomposition
 
-__all__ = ["StiffnessSolution", "joint_stiffness", "max_rank_decomposition", "static_compliance"]
+__all__ = [
+    "Maps",
+    "MultiPointCompliance",
+    "StiffnessSolution",
+    "VirtualObject",
+    "joint_stiffness",
+    "max_rank_decomposition",
+    "static_compliance",
+]
