@@ -22,15 +22,19 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from qpctrl.dynamics import ClosedLoopDynamics, SingularSchemeError, simulate
 from qpctrl.dynamics.torque import ComputedTorque, TaskGains, TorqueQP
 from qpctrl.kinematics import ClosedChain
+from qpctrl.models import Robot
 
 from .spec import Scenario, ScenarioError
+
+if TYPE_CHECKING:
+    from .runner import RunResult
 
 #: a torque at its limit, relative (as TorqueQP decides "effort limit")
 AT_LIMIT = 1e-9
@@ -45,7 +49,9 @@ def without_integral(scenario: Scenario) -> Scenario:
     return replace(scenario, dynamics=replace(scenario.dynamics, ki=0.0))
 
 
-def build_dynamics(scenario: Scenario, robot: Any) -> tuple[ClosedLoopDynamics, ClosedLoopDynamics]:
+def build_dynamics(
+    scenario: Scenario, robot: Robot
+) -> tuple[ClosedLoopDynamics, ClosedLoopDynamics]:
     """The plant and the controller's model of it (the same object if their objects agree)."""
     d = scenario.dynamics
     scheme = list(d.actuated) or robot.facts.default_scheme
@@ -76,7 +82,7 @@ def build_dynamics(scenario: Scenario, robot: Any) -> tuple[ClosedLoopDynamics, 
     return plant, model
 
 
-def preflight(scenario: Scenario, robot: Any, q0: np.ndarray) -> None:
+def preflight(scenario: Scenario, robot: Robot, q0: np.ndarray) -> None:
     """Refuse, before anything runs or is written, a dynamic scenario whose scheme the model
     cannot take or whose scheme is singular at the start (a ScenarioError naming
     ``dynamics.actuated``)."""
@@ -96,7 +102,7 @@ def run_dynamic(
     label: str,
     progress: Callable[[int, int], None] | None = None,
     stop: threading.Event | None = None,
-) -> Any:
+) -> RunResult:
     """One dynamic run (see the module docstring); returns a :class:`~.runner.RunResult` with its
     torque fields filled."""
     from .runner import RunResult, build_robot, build_task, closest_approach
@@ -207,7 +213,7 @@ def _status(status: str, message: str, rows: int) -> str:
     return f"failed at step {rows}: {status}: {message}"
 
 
-def saturation(result: Any) -> tuple[float, int, int]:
+def saturation(result: RunResult) -> tuple[float, int, int]:
     """(the largest |τ| / τ_max the law asked, the steps with an actuator at its limit, the steps
     with an applied torque beyond one)."""
     if not len(result.tau):
