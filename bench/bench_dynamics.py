@@ -21,13 +21,11 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import null_space
 
 import qpctrl
 from qpctrl.dynamics import ClosedLoopDynamics, simulate
 from qpctrl.dynamics.torque import TorqueQP
-from qpctrl.errors import ClosureError
-from qpctrl.kinematics import ClosedChain, ObjectFrame, Partition
+from qpctrl.kinematics import ObjectFrame, closed_state_near
 from qpctrl.tasks import ObjectPointTask
 
 SCHEME = (1, 2, 3, 7)
@@ -38,19 +36,11 @@ def states(
 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """``count`` random closed (q, q̇) with random torques τ_a."""
     rng = np.random.default_rng(seed)
-    chain = ClosedChain(robot, Partition.from_names(robot, list(SCHEME)))
     a = [k - 1 for k in SCHEME]
     out: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     while len(out) < count:
-        q = robot.q_grasp + rng.normal(0.0, 0.05, robot.nq)
-        q[a] = robot.q_grasp[a] + rng.normal(0.0, 0.02, len(a))
-        try:
-            q = chain.close(q)
-        except ClosureError:
-            continue
-        chain.update(q)
-        N = null_space(chain.J_c)
-        out.append((q, N @ rng.normal(size=N.shape[1]), rng.normal(0.0, 0.3, len(a))))
+        q, qd = closed_state_near(robot, rng, a)
+        out.append((q, qd, rng.normal(0.0, 0.3, len(a))))
     return out
 
 

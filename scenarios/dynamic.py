@@ -21,7 +21,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -30,6 +30,7 @@ from qpctrl.dynamics import ClosedLoopDynamics, SingularSchemeError, simulate
 from qpctrl.dynamics.torque import ComputedTorque, TaskGains, TorqueQP
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
+from qpctrl.tasks import Task
 
 from .spec import Scenario, ScenarioError
 
@@ -42,6 +43,57 @@ AT_LIMIT = 1e-9
 
 def law_name(solver: str) -> str:
     return "computed torque (000 Fig. 10)" if solver == "reference" else f"torque QP ({solver})"
+
+
+@dataclass(frozen=True)
+class Command:
+    """One step of a :class:`TorqueLaw`: the torques applied (N·m, the actuators'), what the law
+    asked for them, its status, and the torque QP's solve (0 for the computed-torque law)."""
+
+    tau: np.ndarray
+    asked: np.ndarray
+    status: str
+    solve_time: float = 0.0
+    iterations: int = 0
+
+
+class TorqueLaw:
+    """A dynamic scenario's law on the controller's model: the torque QP (backend ``solver``) or,
+    for ``solver = "reference"``, the computed-torque law with the motors clipping what it asks;
+    the task-space PID with the scenario's gains. ``qpctrl run`` and the browser UI step it."""
+
+    def __init__(
+        self, scenario: Scenario, model: ClosedLoopDynamics, task: Task, solver: str, dt: float
+    ) -> None:
+        c, d = scenario.controller, scenario.dynamics
+        gains = [TaskGains(kp=d.kp, kd=d.kd, ki=d.ki)]
+        self.name = law_name(solver)
+        self.actuated = model.actuated
+        self.effort = model.robot.effort_limit[model.actuated]
+        self.law: TorqueQP | ComputedTorque
+        if solver == "reference":
+            self.law = ComputedTorque(model, [task], gains=gains, dt=dt)
+        else:
+            self.law = TorqueQP.from_dynamics(
+                model, [task], gains=gains, dt=dt, closure_kp=d.closure_kp,
+                closure_kd=d.closure_kd, joint_limits=c.joint_limits,
+                velocity_limits=c.velocity_limits, solver=solver,
+            )  # fmt: skip
+
+    @property
+    def integral(self) -> list[np.ndarray]:
+        """The PID's integral terms, one per task."""
+        return self.law.integral
+
+    def __call__(self, q: np.ndarray, qd: np.ndarray) -> Command:
+        if isinstance(self.law, TorqueQP):
+            out = self.law.step(q, qd)
+            tau = out.tau[self.actuated]
+            return Command(tau, tau, out.status, out.solve_time, out.iterations)
+        cmd = self.law.step(q, qd)
+        applied = np.clip(cmd.tau_a, -self.effort, self.effort)  # the motors saturate
+        status = "solved" if not cmd.beyond else f"clipped: {', '.join(cmd.beyond)}"
+        return Command(applied, cmd.tau_a, status)
 
 
 def without_integral(scenario: Scenario) -> Scenario:
@@ -112,22 +164,11 @@ def run_dynamic(
     plant, model = build_dynamics(scenario, robot)
     c, d = scenario.controller, scenario.dynamics
     dt, steps = c.dt, scenario.steps
-    gains = [TaskGains(kp=d.kp, kd=d.kd, ki=d.ki)]
-    qp: TorqueQP | None = None
-    law: ComputedTorque | None = None
     try:
-        if solver == "reference":
-            law = ComputedTorque(model, [task], gains=gains, dt=dt)
-        else:
-            qp = TorqueQP.from_dynamics(
-                model, [task], gains=gains, dt=dt, closure_kp=d.closure_kp,
-                closure_kd=d.closure_kd, joint_limits=c.joint_limits,
-                velocity_limits=c.velocity_limits, solver=solver,
-            )  # fmt: skip
+        law = TorqueLaw(scenario, model, task, solver, dt)
     except ValueError as exc:
         raise ScenarioError(f"controller: {exc}") from None
-    actuated = plant.actuated
-    effort = robot.effort_limit[actuated]
+    actuated, effort = plant.actuated, law.effort
     K = steps + 1
     errors, solve, step_time = np.zeros(K), np.zeros(K), np.zeros(K)
     iterations = np.zeros(K, dtype=np.int64)
@@ -138,23 +179,14 @@ def run_dynamic(
         k = round(t / dt)
         set_target(t)
         start = time.perf_counter()
-        if qp is not None:
-            out = qp.step(q, qd)
-            tau = out.tau[actuated]
-            asked[k] = tau
-            statuses[k] = out.status
-            solve[k], iterations[k] = out.solve_time, out.iterations
-        else:
-            assert law is not None
-            cmd = law.step(q, qd)
-            asked[k] = cmd.tau_a
-            tau = np.clip(cmd.tau_a, -effort, effort)  # the motors saturate
-            statuses[k] = "solved" if not cmd.beyond else f"clipped: {', '.join(cmd.beyond)}"
+        cmd = law(q, qd)
+        asked[k], statuses[k] = cmd.asked, cmd.status
+        solve[k], iterations[k] = cmd.solve_time, cmd.iterations
         step_time[k] = time.perf_counter() - start
         errors[k] = task.error_norm()
         if progress is not None and k:
             progress(k, steps)
-        return tau
+        return cmd.tau
 
     rec = simulate(plant, q0, np.zeros(robot.nq), torque, steps * dt, dt,
                    baumgarte=d.baumgarte, stop=stop.is_set if stop is not None else None)  # fmt: skip
@@ -189,7 +221,7 @@ def run_dynamic(
         tau_asked=asked[:rows].copy(),
         effort=effort.copy(),
         dynamics={
-            "law": law_name(solver),
+            "law": law.name,
             "actuated": [robot.joint_names[i] for i in actuated],
             "object_mass_kg": d.object_mass,
             "model_object_mass_kg": d.controller_mass,

@@ -25,8 +25,8 @@ from scipy.optimize import minimize
 import qpctrl
 from qpctrl.dynamics import ClosedLoopDynamics, Integrator, SingularSchemeError, simulate
 from qpctrl.dynamics.ordering import depth_first, depth_first_order
-from qpctrl.errors import ClosureError, ModelError, QpctrlError
-from qpctrl.kinematics import ClosedChain, Partition
+from qpctrl.errors import ModelError, QpctrlError
+from qpctrl.kinematics import ClosedChain, Partition, closed_state_near
 from qpctrl.models import Robot, resolve_path
 
 SCHEME = (1, 2, 3, 7)  # [q1 q2 q3 q7], 000 §3.3
@@ -100,19 +100,8 @@ def closed_state(
 ) -> tuple[np.ndarray, np.ndarray]:
     """A random closed state: q near the grasp, closed by the Newton projection of the passive
     joints; q̇ a random vector of scipy's null space of J_c (norm ``speed``)."""
-    chain = ClosedChain(robot, Partition.from_names(robot, [i + 1 for i in actuated]))
-    for _ in range(50):
-        q = robot.q_grasp + rng.normal(0.0, 0.05, robot.nq)
-        q[list(actuated)] = robot.q_grasp[list(actuated)] + rng.normal(0.0, 0.02, len(actuated))
-        try:
-            q = chain.close(q)
-        except ClosureError:
-            continue
-        chain.update(q)
-        N = null_space(chain.J_c)
-        v = N @ rng.normal(size=N.shape[1])
-        return q, speed * v / np.linalg.norm(v)
-    raise AssertionError("no closed state found")
+    q, v = closed_state_near(robot, rng, actuated, attempts=50)
+    return q, speed * v / np.linalg.norm(v)
 
 
 def pinocchio_qdd(

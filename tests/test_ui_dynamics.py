@@ -157,10 +157,9 @@ def test_the_app_offers_the_dynamics_and_shows_the_torques() -> None:
         assert "torques / effort limits" in text and "torque QP (daqp-direct)" in text
         assert "τ (N·m)" in app.panel.joints.content
         app.panel.dynamics.value = "off"  # type: ignore[misc]  # a user's choice: its callback
-        deadline = 50
-        while app.session.world.plant is not None and deadline:
+        deadline = time.monotonic() + 30.0  # (a new world and its scene: slow on a busy machine)
+        while app.session.world.plant is not None and time.monotonic() < deadline:
             time.sleep(0.05)
-            deadline -= 1
         assert app.session.world.plant is None
     finally:
         app.close()

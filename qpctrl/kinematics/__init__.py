@@ -2,7 +2,7 @@
 chains, closing a configuration, random closed samples, and the points tasks and constraints read."""
 
 from .chain import LOCAL, LWA, Blocks, ClosedChain
-from .loops import LoopChains, closed_configuration, closed_samples, loop_chains
+from .loops import LoopChains, closed_configuration, closed_samples, closed_state_near, loop_chains
 from .partition import Partition
 from .points import LinkPoint, ObjectFrame
 
@@ -17,5 +17,6 @@ __all__ = [
     "Partition",
     "closed_configuration",
     "closed_samples",
+    "closed_state_near",
     "loop_chains",
 ]

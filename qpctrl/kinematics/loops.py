@@ -7,14 +7,18 @@ configurations" of 000 §3.2.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import null_space
 
+from qpctrl.errors import ClosureError
 from qpctrl.models import Robot
 
 from .chain import ClosedChain
+from .partition import Partition
 
 
 @dataclass(frozen=True)
@@ -81,3 +85,33 @@ def closed_samples(
         chain.update(held.q_grasp)
         chains.append(chain)
     return chains
+
+
+def closed_state_near(
+    robot: Robot,
+    rng: np.random.Generator,
+    fixed: Sequence[int],
+    spread: float = 0.05,
+    fixed_spread: float = 0.02,
+    attempts: int = 1000,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A random closed state of ``robot`` near its grasp (its grasp kept, unlike
+    :func:`closed_samples`): q = q_grasp + N(0, ``spread``) on every joint (``fixed_spread`` on
+    ``fixed``, q indices), closed by the Newton projection of the other joints (a draw it cannot
+    close is drawn again, at most ``attempts`` times: else ClosureError); q̇ = N z with N an
+    orthonormal basis of J_c's null space and z ~ N(0, I) (a closed-loop velocity)."""
+    fix = [int(i) for i in fixed]
+    chain = ClosedChain(robot, Partition.from_names(robot, [i + 1 for i in fix]))
+    for _ in range(attempts):
+        q = robot.q_grasp + rng.normal(0.0, spread, robot.nq)
+        q[fix] = robot.q_grasp[fix] + rng.normal(0.0, fixed_spread, len(fix))
+        try:
+            q = chain.close(q)
+        except ClosureError:
+            continue
+        chain.update(q)
+        N = null_space(chain.J_c)
+        return q, N @ rng.normal(size=N.shape[1])
+    raise ClosureError(
+        f"no closed state near the grasp of {robot.name!r} in {attempts} draws", "unreachable", 0.0
+    )

@@ -29,7 +29,6 @@ import pinocchio as pin
 from qpctrl.checks import Choice, Range
 from qpctrl.control import Controller, StepResult, available_solvers, check_solver
 from qpctrl.dynamics import ClosedLoopDynamics, Integrator, SingularSchemeError
-from qpctrl.dynamics.torque import ComputedTorque, TaskGains, TorqueQP
 from qpctrl.kinematics import ClosedChain, ObjectFrame
 from qpctrl.linalg import rank
 from qpctrl.models import POSE_VARIANTS, Robot
@@ -191,23 +190,12 @@ class Plant:
 
     law_name: str
     dynamics: ClosedLoopDynamics
-    law: TorqueQP | ComputedTorque
+    law: scenario_dynamic.TorqueLaw
     integrator: Integrator
     dt: float
     substeps: int  #: simulation steps per panel step (real time at the loop's rate)
     names: list[str]  #: the actuators
     effort: np.ndarray  #: their limits (N·m)
-
-    def command(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray, str, Any]:
-        """(τ applied, τ asked, the status, the torque QP's step or None) at (q, q̇)."""
-        if isinstance(self.law, TorqueQP):
-            out = self.law.step(q, qd)
-            tau = out.tau[self.dynamics.actuated]
-            return tau, tau, out.status, out
-        cmd = self.law.step(q, qd)
-        applied = np.clip(cmd.tau_a, -self.effort, self.effort)  # the motors saturate
-        status = "solved" if not cmd.beyond else f"clipped: {', '.join(cmd.beyond)}"
-        return applied, cmd.tau_a, status, None
 
 
 def build_plant(
@@ -225,27 +213,17 @@ def build_plant(
         ) from None
     d = sc.dynamics
     dt = sc.controller.dt if sc.type == "dynamic" else SIMULATION_DT
-    gains = [TaskGains(kp=d.kp, kd=d.kd, ki=d.ki)]
-    driver: TorqueQP | ComputedTorque
-    if law == "computed torque":
-        driver = ComputedTorque(model, [task], gains=gains, dt=dt)
-    else:
-        driver = TorqueQP.from_dynamics(
-            model, [task], gains=gains, dt=dt, closure_kp=d.closure_kp, closure_kd=d.closure_kd,
-            joint_limits=sc.controller.joint_limits, velocity_limits=sc.controller.velocity_limits,
-            solver=sc.controller.solver,
-        )  # fmt: skip
+    solver = "reference" if law == "computed torque" else sc.controller.solver
+    driver = scenario_dynamic.TorqueLaw(sc, model, task, solver, dt)
     return Plant(
-        law_name=scenario_dynamic.law_name(
-            "reference" if law == "computed torque" else sc.controller.solver
-        ),
+        law_name=driver.name,
         dynamics=plant,
         law=driver,
         integrator=Integrator(plant, dt, baumgarte=d.baumgarte),
         dt=dt,
         substeps=max(1, round(period / dt)),
         names=[robot.joint_names[i] for i in plant.actuated],
-        effort=robot.effort_limit[plant.actuated].copy(),
+        effort=driver.effort.copy(),
     )
 
 
@@ -761,7 +739,7 @@ class Session:
         """``plant.substeps`` steps of the law and the simulated chain (lock held); a law or an
         integration that fails keeps the state of the last whole step, says why, and stops there."""
         q, qd = self.q, self.qdot
-        solve = spent = 0.0
+        solve = 0.0
         iterations, status = 0, ""
         tau = asked = np.zeros(len(plant.names))
         done = 0
@@ -769,16 +747,16 @@ class Session:
         for _ in range(plant.substeps):
             self._follow(plant.dt)
             try:
-                tau, asked, status, out = plant.command(q, qd)
-                q, qd = plant.integrator.step(q, qd, tau)
+                cmd = plant.law(q, qd)
+                q, qd = plant.integrator.step(q, qd, cmd.tau)
             except Exception as exc:  # a solver failure, a singular scheme, a non-finite state
                 self.messages.post("event.step", "error", f"step refused: {exc}")
                 if not done:
                     return None
                 break
-            if out is not None:
-                solve += out.solve_time
-                iterations += out.iterations
+            tau, asked, status = cmd.tau, cmd.asked, cmd.status
+            solve += cmd.solve_time
+            iterations += cmd.iterations
             done += 1
             self.steps += 1
             self.t = self.steps * plant.dt
@@ -1056,8 +1034,8 @@ class Session:
 
 
 def _carry_integral(
-    old: TorqueQP | ComputedTorque, new: TorqueQP | ComputedTorque
-) -> TorqueQP | ComputedTorque:
+    old: scenario_dynamic.TorqueLaw, new: scenario_dynamic.TorqueLaw
+) -> scenario_dynamic.TorqueLaw:
     """``new`` with ``old``'s integral terms (a settings change does not restart the PID)."""
     for a, b in zip(old.integral, new.integral, strict=True):
         b[:] = a
