@@ -146,6 +146,8 @@ def cmd_run(args: argparse.Namespace, stop: threading.Event) -> int:
     from .runner import comparisons as comparison_runs
 
     scenario = scenario_spec.load(args.scenario, args.set)
+    if scenario.type == "compliance":
+        return _run_compliance(args, scenario, stop)
     solver = _check_solver(args.solver or scenario.controller.solver,
                            "--solver" if args.solver else "controller.solver")  # fmt: skip
     robot, q0 = build_robot(scenario)  # the model and [initial] refused here, before any folder
@@ -189,6 +191,54 @@ def cmd_run(args: argparse.Namespace, stop: threading.Event) -> int:
         written = folder.commit(metrics_of(result, extra))
     _report(result, comparisons, written)
     return 0 if result.passed else 1
+
+
+def _run_compliance(
+    args: argparse.Namespace, scenario: scenario_spec.Scenario, stop: threading.Event
+) -> int:
+    """``qpctrl run`` of a compliance scenario (scenarios.compliance): both runs, their samples,
+    Fig. 6-7's figures, metrics.json with the claims as checks; exit 1 if a claim fails."""
+    from qpctrl.records import to_jsonable
+
+    from . import plots
+    from .compliance import CompliancePlant, claims, metrics, run_compliance, save_run
+    from .outputs import OutputFolder, safe_name
+    from .runner import build_robot
+
+    if args.solver:
+        raise scenario_spec.ScenarioError(
+            f"--solver: {args.solver!r}, but a compliance scenario runs 002's joint PD (no "
+            "solver); leave --solver out"
+        )
+    robot, q0 = build_robot(scenario)
+    plant = CompliancePlant(scenario, robot, q0)  # a bad design refused before any folder
+    plant.preflight(scenario.controller.dt)
+    out = Path(args.out) if args.out else Path("out") / safe_name(scenario.name) / "pd"
+    say = None if args.quiet else (lambda text: print(f"  {text}", file=sys.stderr))
+    with OutputFolder(out, f"qpctrl run {safe_name(scenario.name)}") as folder:
+        _, runs = run_compliance(scenario, robot, q0, stop, say, plant)
+        checks = claims(runs)
+        with folder.writing():
+            for run in runs:
+                save_run(run, folder, scenario, robot)
+            if scenario.outputs.plots and runs:
+                plots.compliance_displacements(runs, folder.stage("displacements.png"))
+                plots.compliance_postures(plant, runs, folder.stage("postures.png"))
+        data = metrics(scenario, runs, checks)
+        written = folder.commit(to_jsonable(data))
+    print(f"scenario {scenario.name}: {data['status']}")
+    for run in runs:
+        m = run.metrics()
+        obj = ", ".join(f"{x:.3g}" for x in m["object_displacement"] or [])
+        virt = "; ".join(f"{n} ({', '.join(f'{x:.3g}' for x in v)})"
+                         for n, v in (m["virtual_object_displacement"] or {}).items())  # fmt: skip
+        print(f"  {run.label:<12} {run.status}: object ({obj}) m, m, rad; virtual {virt} "
+              f"(x_vo, y_vo m, φ rad)")  # fmt: skip
+    for name, c in checks.items():
+        print(f"  check {name:<24} {'ok' if c['ok'] else 'FAILED'}  {c.get('value')!s}"
+              + (f" (limit {c['limit']})" if "limit" in c else ""))  # fmt: skip
+    print("  wrote " + ", ".join(str(p) for p in written))
+    return 0 if data["passed"] else 1
 
 
 def _stem(run: Any, main: Any) -> str:
@@ -380,7 +430,7 @@ def cmd_list(_: argparse.Namespace) -> int:
     print("scenarios:")
     for name in scenario_spec.shipped():
         s = scenario_spec.load(name)
-        kind = "(dynamic) " if s.type == "dynamic" else ""
+        kind = f"({s.type}) " if s.type != "kinematic" else ""
         print(f"  {name:<26} {s.model:<24} {kind}{s.description}")
     print("models:")
     for name in available():

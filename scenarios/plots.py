@@ -14,7 +14,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from .compliance import TITLES as TITLE
+
 if TYPE_CHECKING:
+    from .compliance import CompliancePlant, ComplianceRun
     from .runner import RunResult
 
 #: 000 Fig. 4-8: "pseudo" dashed, "joint limit motion" solid; the QP dotted over them
@@ -194,3 +197,112 @@ def torques(runs: Sequence[RunResult], path: Path) -> Drawn:
     )
     _finish(fig, axes, n, title, path, right=1.0, below=True)
     return drawn
+
+
+_COMPLIANCE_STYLE = {"mpcc": ("tab:blue", "-"), "object_only": ("tab:red", "--")}
+
+
+def compliance_displacements(runs: Sequence[ComplianceRun], path: Path) -> Drawn:
+    """002 Fig. 6(b) and 7(b): the virtual objects' displacements in their frames (dx_vo, dy_vo
+    in m, dφ_vo in rad) and the object's (dx, dy, dφ, base axes) against time, one curve per run
+    (what was drawn: panels "<name>: dx_vo" …, "object: dx" …)."""
+    first = runs[0]
+    panels = [(f"{n}: {c}", i, k) for i, n in enumerate(first.names)
+              for k, c in enumerate(("dx_vo (m)", "dy_vo (m)", "dφ_vo (rad)"))]  # fmt: skip
+    panels += [(f"object: {c}", -1, k) for k, c in enumerate(("dx (m)", "dy (m)", "dφ (rad)"))]
+    rows = len(panels) // 3
+    fig, axes = plt.subplots(rows, 3, figsize=(11, 2.8 * rows), sharex=True, squeeze=False)
+    drawn = Drawn(path)
+    for p, (title, i, k) in enumerate(panels):
+        ax = axes[p // 3][p % 3]
+        drawn.curves[title] = {}
+        for run in runs:
+            color, ls = _COMPLIANCE_STYLE.get(run.label, ("tab:green", "-"))
+            y = run.object[:, k] if i < 0 else run.virtual[:, i, k]
+            ax.plot(run.t, y, ls, color=color, lw=1.4, label=TITLE.get(run.label, run.label))
+            drawn.curves[title][run.label] = (run.t, y)
+        _panel(ax, title)
+    _finish(
+        fig,
+        axes,
+        len(panels),
+        f"{first.names and 'virtual object and '}object displacements vs time (s)",
+        path,
+        right=1.0,
+        below=True,
+    )
+    return drawn
+
+
+def compliance_postures(plant: CompliancePlant, runs: Sequence[ComplianceRun], path: Path) -> Drawn:
+    """002 Fig. 6(a) and 7(a): the arms at the start and at the end of each run (links as
+    segments from joint to joint, the object between the contacts), the obstacles as rectangles,
+    the force as an arrow on the object (what was drawn: per run the joints' (x, y) at the start
+    and the end)."""
+    import pinocchio as pin
+
+    robot = plant.robot
+    model, data = robot.model, robot.model.createData()
+    chains = _arm_chains(robot)
+
+    def points_at(q: np.ndarray) -> list[np.ndarray]:
+        pin.framesForwardKinematics(model, data, q)
+        return [np.array([data.oMi[j].translation[:2] for j in chain]
+                         + [data.oMf[tip].translation[:2]]) for chain, tip in chains]  # fmt: skip
+
+    start = points_at(runs[0].q[0])
+    moved = max(float(np.abs(np.vstack(points_at(r.q[-1])) - np.vstack(start)).max()) for r in runs)
+    gain = max(1.0, float(10 ** np.floor(np.log10(0.05 / moved)))) if moved > 0 else 1.0
+    fig, axes = plt.subplots(1, len(runs), figsize=(5.2 * len(runs), 5.2), squeeze=False)
+    drawn = Drawn(path)
+    for ax, run in zip(axes[0], runs, strict=False):
+        drawn.curves[run.label] = {}
+        for when, q, ls, alpha in (("start", run.q[0], "-", 0.35), ("end", run.q[-1], "-", 1.0)):
+            points = points_at(q)
+            if when == "end":  # the displacements magnified by ``gain`` (said in the title)
+                points = [s0 + gain * (p - s0) for s0, p in zip(start, points, strict=True)]
+            for pts in points:
+                ax.plot(pts[:, 0], pts[:, 1], "o" + ls, color="tab:blue" if when == "end" else "0.4",
+                        alpha=alpha, ms=3, lw=2)  # fmt: skip
+            tips = np.array([p[-1] for p in points])
+            ax.plot(tips[:, 0], tips[:, 1], "-", color="tab:brown", lw=5, alpha=alpha)
+            drawn.curves[run.label][when] = (np.vstack(points)[:, 0], np.vstack(points)[:, 1])
+        for o in plant.scenario.compliance.obstacles:
+            ax.add_patch(
+                plt.Rectangle(
+                    o.min, o.max[0] - o.min[0], o.max[1] - o.min[1], color="0.2", alpha=0.6
+                )
+            )
+        f = plant.scenario.compliance.force
+        pin.framesForwardKinematics(model, data, run.q[0])
+        c = data.oMf[robot.frame_id("object_a")].translation[:2]
+        scale = 0.1 / max(float(np.hypot(f[0], f[1])), 1e-12)
+        ax.annotate("", xy=(c[0] + scale * f[0], c[1] + scale * f[1]), xytext=tuple(c),
+                    arrowprops={"arrowstyle": "->", "color": "tab:red"})  # fmt: skip
+        ax.set_aspect("equal")
+        ax.set_title(f"{TITLE.get(run.label, run.label)}: {run.status}", fontsize=9)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.grid(alpha=0.3)
+    drawn.lines["gain"] = (gain,)
+    shown = f"end (blue, displacements × {gain:g})" if gain > 1.0 else "end (blue)"
+    fig.suptitle(
+        f"start (grey) and {shown}; force {tuple(plant.scenario.compliance.force)} (N, N, N·m; arrow)",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, format="png")
+    plt.close(fig)
+    return drawn
+
+
+def _arm_chains(robot: Any) -> list[tuple[list[int], int]]:
+    """Each arm's joints (ids, base first) and its tip frame."""
+    model = robot.model
+    out = []
+    for name in robot.contacts or ():
+        fid = robot.frame_id(name, "contacts")
+        chain = [int(j) for j in model.supports[model.frames[fid].parentJoint] if j > 0]
+        chain = [j for j in chain if model.names[j] not in robot.passive]
+        out.append((chain, fid))
+    return out

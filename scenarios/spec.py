@@ -140,8 +140,9 @@ from qpctrl.tasks.trajectory import PROFILES
 
 TASK_TYPES = ("point_on_plane", "point_to_point", "object_pose")
 #: a kinematic scenario drives q̇ (the QP of 000 §5); a dynamic one drives torques on the simulated
-#: closed chain (000 §4 and Fig. 10)
-SCENARIO_TYPES = ("kinematic", "dynamic")
+#: closed chain (000 §4 and Fig. 10); a compliance one holds the object with 002's joint PD under an
+#: external force, with and without virtual objects on the links (002 §4, Fig. 5-7)
+SCENARIO_TYPES = ("kinematic", "dynamic", "compliance")
 #: the runs a dynamic scenario adds for comparison: the same law without its integral term, the
 #: computed-torque law of 000 Fig. 10 (the motors clipping it), the torque QP
 DYNAMIC_COMPARISONS = ("pd", "computed_torque", "torque_qp")
@@ -340,6 +341,96 @@ class DynamicsSpec:
         return self.object_mass if self.model_object_mass < 0.0 else self.model_object_mass
 
 
+def _compliance(value: Any, where: str) -> tuple[float, ...]:
+    """A 3×3 planar compliance (m/N, m/N, rad/(N·m)): 3 numbers (its diagonal) or 3 rows of 3;
+    positive semi-definite (checked by qpctrl.compliance when the run builds it)."""
+    entry = Range(0.0, 1e6, unit="m/N or rad/(N·m)")
+    if isinstance(value, list) and len(value) == 3 and all(isinstance(r, list) for r in value):
+        rows = [_vector(Range(-1e6, 1e6, unit="m/N or rad/(N·m)"))(r, f"{where}[{i}]")
+                for i, r in enumerate(value)]  # fmt: skip
+        return tuple(x for r in rows for x in r)
+    diagonal = _vector(entry)(value, where)
+    return (diagonal[0], 0.0, 0.0, 0.0, diagonal[1], 0.0, 0.0, 0.0, diagonal[2])
+
+
+def _point2(value: Any, where: str) -> tuple[float, float]:
+    if not isinstance(value, list) or len(value) != 2:
+        raise ValueError(f"{where}: expected a list of 2 numbers (x, y in m), got {shorten(value)}")
+    return LENGTH.check(value[0], f"{where}[0]"), LENGTH.check(value[1], f"{where}[1]")
+
+
+@dataclass(frozen=True)
+class VirtualObjectSpec:
+    """One ``[[compliance.virtual_objects]]``: 002's virtual object on a link (eq. 13-22)."""
+
+    link: str = field(
+        default="", metadata=_check(_text(MAX_NAME))
+    )  #: the joint whose body holds it
+    #: m, in that joint's frame (planar_5_5: x along the link)
+    point: tuple[float, ...] = field(default=(0.0, 0.0, 0.0), metadata=_check(_vector(LENGTH)))
+    compliance: tuple[float, ...] = field(
+        default=(0.01, 0.0005, 0.005), metadata=_check(_compliance)
+    )
+    weight: float = field(default=1.0, metadata=_check(Range(0.0, 1e6, low_open=True).check))
+    axes: str = field(default="link", metadata=_check(Choice(("link", "base")).check))
+    name: str = field(default="", metadata=_check(_text(MAX_NAME)))
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    """One ``[[compliance.obstacles]]``: a rectangle of the plane (base axes, m) the virtual
+    objects' links must stay clear of."""
+
+    min: tuple[float, float] = field(default=(0.0, 0.0), metadata=_check(_point2))
+    max: tuple[float, float] = field(default=(0.0, 0.0), metadata=_check(_point2))
+    name: str = field(default="", metadata=_check(_text(MAX_NAME)))
+
+
+def _tables(cls: type, limit: int = 16) -> Check:
+    def check(value: Any, where: str) -> tuple[Any, ...]:
+        if not isinstance(value, list) or len(value) > limit:
+            raise ValueError(
+                f"{where}: expected a list of at most {limit} tables, got {shorten(value)}"
+            )
+        return tuple(_section(f"{where}[{i}]", v, cls) for i, v in enumerate(value))
+
+    return check
+
+
+FORCE = Range(-1e4, 1e4, unit="N or N·m")
+
+
+@dataclass(frozen=True)
+class ComplianceSpec:
+    """``[compliance]`` of a ``type = "compliance"`` scenario (002 §4): the object's desired
+    compliance and its rows' weight in eq. (34), the virtual objects, the external force on the
+    object's centre, the plant's object, the stiffness added on the motions 002's K_j leaves free,
+    eq. (51)'s damping (mode-wise at ``damping_ratio``) and the obstacles."""
+
+    object_compliance: tuple[float, ...] = field(
+        default=(0.01, 0.0, 0.0, 0.0, 0.001, 0.0, 0.0, 0.0, 0.1), metadata=_check(_compliance)
+    )
+    object_weight: float = field(default=1.0, metadata=_check(Range(0.0, 1e6, low_open=True).check))
+    virtual_objects: tuple[VirtualObjectSpec, ...] = field(
+        default=(), metadata=_check(_tables(VirtualObjectSpec))
+    )
+    #: (f_x N, f_y N, m_z N·m) on the object's centre, base axes, from t = 0
+    force: tuple[float, ...] = field(default=(0.0, 0.0, 0.0), metadata=_check(_vector(FORCE)))
+    object_mass: float = field(default=5.0, metadata=_check(OBJECT_MASS.check))  #: kg
+    #: kg·m² about the plane's normal
+    object_inertia: float = field(
+        default=0.5, metadata=_check(Range(0.0, 1e6, low_open=True, unit="kg·m²").check)
+    )
+    #: N·m/rad on the chain's motions K_j does not resist (qpctrl.compliance.stiffen_free_motions)
+    free_stiffness: float = field(
+        default=5.0, metadata=_check(Range(0.0, 1e9, low_open=True, unit="N·m/rad").check)
+    )
+    damping_ratio: float = field(
+        default=1.0, metadata=_check(Range(0.0, 100.0, low_open=True).check)
+    )
+    obstacles: tuple[ObstacleSpec, ...] = field(default=(), metadata=_check(_tables(ObstacleSpec)))
+
+
 @dataclass(frozen=True)
 class OutputsSpec:
     npz: bool = field(default=True, metadata=_check(_bool))
@@ -379,8 +470,9 @@ class Scenario:
     checks: ChecksSpec = ChecksSpec()
     outputs: OutputsSpec = OutputsSpec()
     source: str = ""  #: where it was read from
-    type: str = "kinematic"  #: or "dynamic" (see :data:`SCENARIO_TYPES`)
+    type: str = "kinematic"  #: or "dynamic", "compliance" (see :data:`SCENARIO_TYPES`)
     dynamics: DynamicsSpec = DynamicsSpec()
+    compliance: ComplianceSpec = ComplianceSpec()
 
     @property
     def steps(self) -> int:
@@ -395,7 +487,7 @@ def steps_of(duration: float, dt: float) -> int:
 
 
 _TOP_KEYS = ("name", "description", "type", "model", "duration", "initial", "controller", "dynamics",
-             "task", "checks", "outputs")  # fmt: skip
+             "compliance", "task", "checks", "outputs")  # fmt: skip
 _URDF_KEYS = ("urdf", "loop", "joints", "locked", "object", "passive")
 
 
@@ -577,9 +669,19 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
     for key in data:
         if key not in _TOP_KEYS:
             raise _unknown("scenario", key, _TOP_KEYS)
-    for key in ("name", "model", "task"):
+    kind = _value(Choice(SCENARIO_TYPES).check, data.get("type", "kinematic"), "type")
+    if "compliance" in data and kind != "compliance":
+        raise ScenarioError(
+            'compliance: a compliance scenario\'s table; give type = "compliance" with it'
+        )
+    for key in ("name", "model", "task") if kind != "compliance" else ("name", "model"):
         if key not in data:
             raise ScenarioError(f"scenario: missing required key {key!r}")
+    if kind == "compliance" and "task" in data:
+        raise ScenarioError(
+            "task: a compliance scenario holds the object still with 002's joint PD (no task); "
+            'remove [task], or give type = "kinematic" or "dynamic"'
+        )
     name = _value(_text(MAX_NAME), data["name"], "name")
     if not name.strip() or not name.isprintable():
         raise ScenarioError(
@@ -608,8 +710,8 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
         )
     checks = _section("checks", data.get("checks", {}), ChecksSpec)
     outputs = _section("outputs", data.get("outputs", {}), OutputsSpec)
-    task = _task(data["task"])
-    kind = _value(Choice(SCENARIO_TYPES).check, data.get("type", "kinematic"), "type")
+    task = _task(data["task"]) if "task" in data else TaskSpec()
+    compliance = _section("compliance", data.get("compliance", {}), ComplianceSpec)
     if "dynamics" in data and kind != "dynamic":
         raise ScenarioError('dynamics: a dynamic scenario\'s table; give type = "dynamic" with it')
     dynamics = _section("dynamics", data.get("dynamics", {}), DynamicsSpec)
@@ -632,6 +734,7 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
         source=source,
         type=kind,
         dynamics=dynamics,
+        compliance=compliance,
     )
 
 

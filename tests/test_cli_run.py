@@ -192,11 +192,16 @@ def target_error(name: str, robot: Robot, q0: Array, q: Array, waypoint: int) ->
     )
 
 
+#: compliance scenarios (002 §4), run whole by tests/test_compliance_runs.py
+COMPLIANCE = ("mpcc_planar",)
+
+
 # -- every shipped scenario -----------------------------------------------------------------------
 def test_the_table_covers_every_shipped_scenario() -> None:
-    assert sorted([*SHORT, *DYNAMIC]) == spec.shipped()
+    assert sorted([*SHORT, *DYNAMIC, *COMPLIANCE]) == spec.shipped()
     assert all(spec.load(n).type == "kinematic" for n in SHORT)
     assert all(spec.load(n).type == "dynamic" for n in DYNAMIC)
+    assert all(spec.load(n).type == "compliance" for n in COMPLIANCE)
 
 
 def test_shipped_scenario_passes_its_checks(shipped: ShippedRun) -> None:
@@ -903,7 +908,7 @@ def test_list_names_scenarios_models_and_solvers() -> None:
     listed = [line.split()[0] for line in lines[1:models_at]]
     shipped = sorted(p.name[:-5] for p in resources.files("qpctrl.scenarios").iterdir()
                      if p.name.endswith(".toml"))  # fmt: skip
-    assert listed == shipped == sorted([*SHORT, *DYNAMIC])
+    assert listed == shipped == sorted([*SHORT, *DYNAMIC, *COMPLIANCE])
     assert [line.split()[0] for line in lines[models_at + 1 : -1]] == available()
     assert solvers_line.startswith("solvers: ")
     assert solvers_line[len("solvers: ") :].split(", ") == available_solvers()
@@ -911,6 +916,7 @@ def test_list_names_scenarios_models_and_solvers() -> None:
         name, model = line.split()[:2]
         assert model == spec.load(name).model and spec.load(name).description in line
         assert ("(dynamic)" in line) == (name in DYNAMIC)
+        assert ("(compliance)" in line) == (name in COMPLIANCE)
 
 
 # -- dynamic scenarios (000 §4, Fig. 10): the closed chain simulated under the torques ------------

@@ -89,3 +89,39 @@ def test_an_unheld_point_is_refused() -> None:
                           joints=list(range(10)))  # fmt: skip
     with pytest.raises(ValueError, match=r"K_j: expected shape \(10, 10\)"):
         static_compliance(robot, robot.q_grasp, np.eye(3), ["object_a"], joints=list(range(10)))
+
+
+def test_stiffening_the_free_motions_keeps_the_objects_compliance() -> None:
+    """002's K_j for the object alone has rank 3: six of the chain's nine motions are free. With
+    ``stiffness`` k on them the chain's reduced stiffness Nᵀ K N is full rank, its new eigenvalues
+    are k, the object's compliance is unchanged (1e-9 relative) and a point on a link, of infinite
+    compliance before, now has a finite one."""
+    from scipy.linalg import null_space
+
+    from qpctrl.compliance import stiffen_free_motions
+
+    robot = planar_5_5(contact="point")
+    q = robot.q_grasp
+    cm = contact_matrices(robot, q)
+    arm = list(cm.arm_joints)
+    K = joint_stiffness(cm.beta_o, cm.G_o, C_O).K_j
+    K2 = stiffen_free_motions(robot, q, K, 5.0, joints=arm)
+    chain = ClosedChain(robot)
+    chain.update(q)
+    N = null_space(np.array(chain.J_c))
+    before = np.linalg.eigvalsh(N[arm].T @ K @ N[arm])
+    after = np.linalg.eigvalsh(N[arm].T @ K2 @ N[arm])
+    free = before < 1e-8 * before.max()
+    assert int(np.sum(free)) == 6  # nine motions, three held
+    np.testing.assert_allclose(
+        after, np.sort(np.concatenate((before[~free], np.full(6, 5.0)))), rtol=1e-9
+    )
+    np.testing.assert_allclose(
+        static_compliance(robot, q, K2, ["object_a"], joints=arm), C_O, rtol=1e-9, atol=1e-12
+    )
+    with pytest.raises(ValueError, match="compliance is infinite"):
+        static_compliance(robot, q, K, [("q1_3", (0.1, 0.0, 0.0))], joints=arm)
+    link = static_compliance(robot, q, K2, [("q1_3", (0.1, 0.0, 0.0))], joints=arm)
+    assert np.isfinite(link).all() and float(np.linalg.eigvalsh(link).min()) > 0.0
+    with pytest.raises(ValueError, match="stiffness"):
+        stiffen_free_motions(robot, q, K, 0.0, joints=arm)

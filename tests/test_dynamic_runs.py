@@ -35,7 +35,7 @@ def base(**dynamics: Any) -> dict[str, Any]:
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
-        (lambda d: d.update(type="dynamik"), "type: expected 'kinematic' or 'dynamic', got 'dynamik'; did you mean 'dynamic'?"),
+        (lambda d: d.update(type="dynamik"), "type: expected 'kinematic' or 'dynamic' or 'compliance', got 'dynamik'; did you mean 'dynamic'?"),
         (lambda d: d.pop("type"), 'dynamics: a dynamic scenario\'s table; give type = "dynamic"'),
         (lambda d: d["dynamics"].update(actuated=[]), "dynamics.actuated: expected a list of joint"),
         (lambda d: d["dynamics"].update(actuated=[1, 2.5]), "dynamics.actuated[1]: expected a joint"),

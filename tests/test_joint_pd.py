@@ -126,3 +126,48 @@ def test_bad_arguments_name_the_field() -> None:
         JointPD(dyn, K, np.eye(10), q0[ARM], [0, 12])
     with pytest.raises(KeyError, match="frame: unknown frame 'objet'"):
         JointPD(dyn, K, np.eye(10), q0[ARM], ARM, "objet", np.zeros(6))
+
+
+@pytest.mark.parametrize("zeta", [1.0, 0.5])
+def test_critical_damping_damps_every_mode_at_its_ratio(zeta: float) -> None:
+    """The linearised chain at rest, M_a ẍ + B_a ẋ + K_a x = 0 with K_a = S_jᵀ K S_j and
+    B_a = S_jᵀ B S_j (the matrices rebuilt here from ``terms``): its state matrix's eigenvalues
+    have the damping ratio −Re λ / |λ| = ζ for every mode (ζ = 1: real double roots, B_a M_a⁻¹ B_a =
+    4 K_a)."""
+    from qpctrl.dynamics import critical_damping
+
+    _, dyn, K, q0 = _setup()
+    B = critical_damping(dyn, q0, K, ARM, zeta)
+    T = dyn.terms(q0, np.zeros(12))
+    S_j = T.S[ARM]
+    K_a, B_a = S_j.T @ K @ S_j, S_j.T @ B @ S_j
+    assert float(np.linalg.eigvalsh(B).min()) > -1e-9 * float(np.abs(B).max())
+    if zeta == 1.0:
+        np.testing.assert_allclose(
+            B_a @ np.linalg.solve(T.M_a, B_a),
+            4.0 * K_a,
+            rtol=1e-8,
+            atol=1e-8 * float(np.abs(K_a).max()),
+        )
+    n = K_a.shape[0]
+    A = np.block(
+        [
+            [np.zeros((n, n)), np.eye(n)],
+            [-np.linalg.solve(T.M_a, K_a), -np.linalg.solve(T.M_a, B_a)],
+        ]
+    )
+    lam = np.linalg.eigvals(A)
+    if zeta == 0.5:
+        np.testing.assert_allclose(-lam.real / np.abs(lam), 0.5, rtol=1e-6)
+    else:  # a double root splits by ~√ε·ω numerically: still (nearly) real
+        assert float(np.max(np.abs(lam.imag) / np.abs(lam))) < 1e-4
+
+
+def test_critical_damping_refuses_joints_that_miss_a_motion() -> None:
+    from qpctrl.dynamics import critical_damping
+
+    _, dyn, K, q0 = _setup()
+    with pytest.raises(ValueError, match=r"joints: \[0, 1, 2\] do not see every motion"):
+        critical_damping(dyn, q0, K[:3, :3], [0, 1, 2])
+    with pytest.raises(ValueError, match="zeta"):
+        critical_damping(dyn, q0, K, ARM, 0.0)

@@ -46,6 +46,36 @@ def _pose(robot: object, q: np.ndarray, joint: str, local: np.ndarray) -> tuple[
     return np.asarray(M.act(local))[:2], float(np.arctan2(R[1, 0], R[0, 0]))
 
 
+def _in_base(robot: object, q: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """C given in link 3's axes (002's Σ_vo: x along the link) in the base's: the link's angle
+    from its two joints' positions (independent of the joint frame's rotation)."""
+    model = robot.model  # type: ignore[attr-defined]
+    data = model.createData()
+    pin.forwardKinematics(model, data, q)
+    d = (
+        data.oMi[model.getJointId("q1_4")].translation
+        - data.oMi[model.getJointId("q1_3")].translation
+    )
+    a = np.arctan2(d[1], d[0])
+    R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return R @ C @ R.T
+
+
+def test_a_virtual_objects_compliance_in_base_axes_is_taken_as_given() -> None:
+    robot = planar_5_5(contact="point")
+    C = np.array([[0.01, 0.002, 0.0], [0.002, 0.0005, 0.0], [0.0, 0.0, 0.005]])
+    link = MultiPointCompliance(robot, C_O, [VirtualObject("q1_3", MIDDLE, C)]).maps()
+    base = MultiPointCompliance(robot, C_O, [VirtualObject("q1_3", MIDDLE, C, axes="base")]).maps()
+    np.testing.assert_array_equal(base.C_desired[:3, :3], C)
+    np.testing.assert_allclose(
+        link.C_desired[:3, :3], _in_base(robot, robot.q_grasp, C), atol=1e-15
+    )
+    # link 3 stands along the base's y at the grasp: the link's x is the base's y
+    assert link.C_desired[1, 1] == pytest.approx(C[0, 0]) and link.C_desired[0, 0] == pytest.approx(
+        C[1, 1]
+    )
+
+
 def test_virtual_arm_1_is_the_points_jacobian_on_the_proximal_joints(setup: tuple) -> None:
     robot, mp = setup
     q = robot.q_grasp
@@ -115,7 +145,7 @@ def test_the_concatenated_maps(setup: tuple) -> None:
         np.testing.assert_array_equal(m.beta[6:], m.contacts.beta_o)
         np.testing.assert_array_equal(m.G[:6, :3], np.vstack((np.eye(3), np.eye(3))))
         np.testing.assert_array_equal(m.G[6:, 3:], m.contacts.G_o)
-        np.testing.assert_array_equal(m.C_desired[:3, :3], C_V)
+        np.testing.assert_allclose(m.C_desired[:3, :3], _in_base(robot, q, C_V), atol=1e-18)
         np.testing.assert_array_equal(m.C_desired[3:, 3:], C_O)
         assert np.linalg.matrix_rank(m.beta) == 7 and np.linalg.matrix_rank(m.G) == 6
     assert not mp.solve().exact
@@ -153,6 +183,7 @@ def test_with_the_object_alone_the_compliance_is_realised_exactly() -> None:
         ({"virtual_objects": [VirtualObject("contact_1", MIDDLE, C_V)]}, r"virtual_objects\[0\]\.link: 'contact_1' is on neither arm"),
         ({"virtual_objects": [VirtualObject("q1_3", MIDDLE, -C_V)]}, r"virtual_objects\[0\]\.compliance: expected a positive semi-definite"),
         ({"virtual_objects": [VirtualObject("q1_3", MIDDLE, C_V, weight=0.0)]}, r"virtual_objects\[0\]\.weight"),
+        ({"virtual_objects": [VirtualObject("q1_3", MIDDLE, C_V, axes="world")]}, r"virtual_objects\[0\]\.axes: expected one of \('link', 'base'\), got 'world'"),
         ({"virtual_objects": [VirtualObject("q1_3", SHORT_POINT, C_V)]}, r"virtual_objects\[0\]\.point: expected shape \(3,\)"),
         ({"object_compliance": np.eye(2)}, r"object_compliance: expected shape \(3, 3\)"),
     ],

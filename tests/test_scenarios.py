@@ -80,7 +80,8 @@ def raw(name: str) -> dict[str, Any]:
 
 # -- scenario files -------------------------------------------------------------------------------
 def test_shipped_lists_the_toml_files() -> None:
-    assert spec.shipped() == sorted(SHORT)
+    # (and the compliance scenarios, which have no task: tests/test_compliance_runs.py)
+    assert spec.shipped() == sorted([*SHORT, "mpcc_planar"])
 
 
 @pytest.mark.parametrize("name", sorted(SHORT))

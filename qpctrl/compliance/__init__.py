@@ -3,7 +3,7 @@ the held object and of virtual objects on the links (eq. 28-50), and the complia
 physically shows under a joint stiffness (its statics: the reference a small force measures)."""
 
 from .multipoint import Maps, MultiPointCompliance, VirtualObject
-from .statics import static_compliance
+from .statics import static_compliance, stiffen_free_motions
 from .stiffness import StiffnessSolution, joint_stiffness, max_rank_decomposition
 
 __all__ = [
@@ -14,4 +14,5 @@ __all__ = [
     "joint_stiffness",
     "max_rank_decomposition",
     "static_compliance",
+    "stiffen_free_motions",
 ]

@@ -23,7 +23,8 @@ the contact to p, which eq. 20 as printed leaves out). S_vi = [I I], H_vi = I, s
 β_vi = J_vi (eq. 13-19). All planar vectors in the base's axes.
 
 **Concatenated** (eq. 23-27): β = [β_v1; …; β_o], G = block-diag[G_v1, …, G_o], the desired C* =
-block-diag[C_v1, …, C_o] (no cross compliance asked for) and W block-diagonal from the weights.
+block-diag[C_v1, …, C_o] (no cross compliance asked for; a virtual object's C_vi turned from its
+link's axes to the base's) and W block-diagonal from the weights.
 """
 
 from __future__ import annotations
@@ -42,19 +43,23 @@ from .statics import static_compliance
 from .stiffness import StiffnessSolution, check_compliance, joint_stiffness
 
 L = 3  #: the object space's dimension in the plane (x, y, rotation)
+AXES = ("link", "base")  #: the axes a virtual object's compliance is given in
 
 
 @dataclass(frozen=True)
 class VirtualObject:
     """002's virtual object: a point ``point`` (m) fixed in the frame of joint ``link`` (its body
-    carries it), whose compliance ``compliance`` (3×3: m/N, m/N, rad/(N·m), base axes) is asked
-    for, with the weight ``weight`` of its rows in eq. (34)."""
+    carries it), whose compliance ``compliance`` (3×3: m/N, m/N, rad/(N·m)) is asked for, with the
+    weight ``weight`` of its rows in eq. (34). ``axes``: the compliance's axes, "link" (002's
+    virtual object frame Σ_vo: the link's joint frame, x along a link of ``planar_5_5``, y across
+    it) or "base"."""
 
     link: str
     point: tuple[float, float, float]
     compliance: np.ndarray
     weight: float = 1.0
     name: str = ""
+    axes: str = "link"
 
 
 @dataclass(frozen=True)
@@ -113,6 +118,8 @@ class MultiPointCompliance:
                     f"{[robot.joint_names[i] for i in self.arm_joints]})"
                 )
             check_compliance(v.compliance, L, f"{where}.compliance")
+            if v.axes not in AXES:
+                raise ValueError(f"{where}.axes: expected one of {AXES}, got {v.axes!r}")
             _weight(v.weight, f"{where}.weight")
             point = check_vector(v.point, (3,), f"{where}.point")
             self._placed.append((arm, int(model.getJointId(v.link)), point))
@@ -135,7 +142,7 @@ class MultiPointCompliance:
             J_vs.append(J_v)
             blocks.append(J_v)
             Gs.append(np.vstack((np.eye(L), np.eye(L))))  # G_vi = H_vi S_viᵀ = [I; I] (eq. 18)
-            Cs.append(np.asarray(v.compliance, dtype=float))
+            Cs.append(self._in_base(v, data.oMi[jid].rotation))
             ws.append(np.full(2 * L, float(v.weight)))
         blocks.append(cm.beta_o)
         Gs.append(cm.G_o)
@@ -150,6 +157,17 @@ class MultiPointCompliance:
             contacts=cm,
             J_v=J_vs,
         )
+
+    @staticmethod
+    def _in_base(v: VirtualObject, rotation: np.ndarray) -> np.ndarray:
+        """The virtual object's compliance in base axes: R C Rᵀ with R the link's planar rotation
+        (axes = "link"), or as given."""
+        C = np.asarray(v.compliance, dtype=float)
+        if v.axes == "base":
+            return C
+        R = np.eye(L)
+        R[:2, :2] = np.asarray(rotation)[:2, :2]
+        return R @ C @ R.T
 
     def _virtual_jacobian(
         self,

@@ -6,7 +6,7 @@ external wrench for it (002 eq. 51)."""
 from qpctrl.errors import SingularSchemeError
 
 from .closed_loop import OBJECT_BOX, ClosedLoopDynamics, ReducedTerms, box_inertia
-from .pd import JointPD
+from .pd import JointPD, critical_damping
 from .simulation import Integrator, SimulationRecord, simulate
 
 __all__ = [
@@ -18,5 +18,6 @@ __all__ = [
     "SimulationRecord",
     "SingularSchemeError",
     "box_inertia",
+    "critical_damping",
     "simulate",
 ]

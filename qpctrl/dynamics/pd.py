@@ -19,9 +19,46 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.checks import check_vector
+from qpctrl.checks import Range, check_vector
 
 from .closed_loop import ClosedLoopDynamics
+
+
+def critical_damping(
+    dynamics: ClosedLoopDynamics,
+    q: np.ndarray,
+    K: np.ndarray,
+    joints: Sequence[int],
+    zeta: float = 1.0,
+) -> np.ndarray:
+    """A damping B on ``joints`` that damps every mode of the stiffness ``K`` (on the same joints)
+    at the ratio ``zeta`` at q (002 leaves eq. 51's B_j to the designer).
+
+    In the scheme's coordinates (q̇ = S q̇_a, :meth:`ClosedLoopDynamics.terms` at rest) the chain's
+    inertia is M_a and the stiffness K_a = S_jᵀ K S_j (S_j: S's rows of ``joints``). With
+    A = M_a^-½ K_a M_a^-½ = U diag(ω²) Uᵀ, B_a = M_a^½ U diag(2 ζ ω) Uᵀ M_a^½ (so that, for ζ = 1,
+    B_a M_a⁻¹ B_a = 4 K_a: each mode critically damped), and B = S_j⁺ᵀ B_a S_j⁺ (S_jᵀ B S_j = B_a).
+    Unlike B ∝ K, the damping rate of a stiff mode is ω, not ∝ ω²: a fixed-step integrator stays
+    stable at dt ≲ 1/ω_max."""
+    ratio = Range(0.0, low_open=True, meaning="a damping ratio").check(zeta, "zeta")
+    idx = [int(j) for j in joints]
+    Kv = check_vector(K, (len(idx), len(idx)), "K")
+    terms = dynamics.terms(q, np.zeros(dynamics.robot.nq))
+    S_j = terms.S[idx]
+    if np.linalg.matrix_rank(S_j) < S_j.shape[1]:
+        raise ValueError(
+            f"joints: {idx} do not see every motion of the scheme {dynamics.label} "
+            "(S's rows of them lose rank): no damping on them can reach every mode"
+        )
+    w, V = np.linalg.eigh(terms.M_a)
+    root, inv_root = (V * np.sqrt(w)) @ V.T, (V / np.sqrt(w)) @ V.T
+    K_a = S_j.T @ (0.5 * (Kv + Kv.T)) @ S_j
+    a, U = np.linalg.eigh(inv_root @ K_a @ inv_root)
+    B_a = root @ (U * (2.0 * ratio * np.sqrt(np.clip(a, 0.0, None)))) @ U.T @ root
+    P = np.linalg.pinv(S_j)
+    B = P.T @ B_a @ P
+    return np.asarray(0.5 * (B + B.T))
+
 
 Wrench = Callable[[float], np.ndarray]  #: t -> [f; m] (N, N·m, base axes)
 

@@ -1,0 +1,454 @@
+"""Run a compliance scenario (``type = "compliance"``): 002 §4's simulation (Fig. 5-7) on a planar
+two-arm robot holding an object, once with the multi-point compliance (the object's and the virtual
+objects') and once with the object's compliance only.
+
+Each run designs the joint stiffness at the start posture θ(0) and simulates 002's PD (eq. 51),
+τ = K (θ(0) − θ) − B θ̇ on the arm joints, with the scenario's force on the object's centre from
+t = 0 (:class:`~qpctrl.dynamics.JointPD` on :class:`~qpctrl.dynamics.ClosedLoopDynamics`, RK4 at
+``controller.dt``, no gravity: the robot lies in a horizontal plane):
+
+- K = 002's K_j (eq. 32-49, :class:`~qpctrl.compliance.MultiPointCompliance`, with the rows'
+  weights of eq. 34) plus ``free_stiffness`` on the chain's motions K_j does not resist
+  (:func:`~qpctrl.compliance.stiffen_free_motions`: K_j is singular, against the claim after
+  eq. 49, and the chain would drift along them), which leaves the designed points' compliance as
+  it was;
+- B, which 002 does not give: every mode of K damped at ``damping_ratio`` at θ(0)
+  (:func:`~qpctrl.dynamics.critical_damping`).
+
+A run records, at every step, the object's displacement (x, y in m, φ in rad, base axes: the
+``object_a`` frame from its start), each virtual object's displacement in its own frame Σ_vo at the
+start (x_vo along the link, y_vo across it, φ_vo: 002 Fig. 6(b), 7(b)), and each virtual object's
+link's clearance from each obstacle (m: the distance from the link's segment, joint to next joint,
+to the rectangle; where it crosses the rectangle, minus the depth of its deepest point). The
+steady state is the last sample. A run that fails (a diverged simulation: RK4 at a ``dt`` too long
+for the stiffest mode) keeps its rows and says so.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from qpctrl.compliance import MultiPointCompliance, VirtualObject, stiffen_free_motions
+from qpctrl.dynamics import (
+    ClosedLoopDynamics,
+    JointPD,
+    SingularSchemeError,
+    critical_damping,
+    simulate,
+)
+from qpctrl.models import Robot
+
+from .spec import ComplianceSpec, Scenario, ScenarioError
+
+RUNS = ("mpcc", "object_only")  #: the two runs of 002 §4 (Fig. 6 and Fig. 7)
+TITLES = {"mpcc": "multi-point compliance (002 Fig. 6)", "object_only": "object only (002 Fig. 7)"}
+#: a step of dt is stable for RK4 with the PD held over it while ω_max dt stays below this
+OMEGA_DT = 0.5
+OBJECT_FRAME = "object_a"  #: the object's centre, where the force acts
+
+
+def _matrix(values: tuple[float, ...]) -> np.ndarray:
+    return np.asarray(values, dtype=float).reshape(3, 3)
+
+
+def virtual_objects(spec: ComplianceSpec) -> list[VirtualObject]:
+    return [
+        VirtualObject(
+            v.link,
+            (v.point[0], v.point[1], v.point[2]),
+            _matrix(v.compliance),
+            v.weight,
+            v.name or v.link,
+            v.axes,
+        )
+        for v in spec.virtual_objects
+    ]
+
+
+@dataclass
+class Design:
+    """One run's PD: K and B on the arm joints (N·m/rad, N·m·s/rad, ``joints`` order), 002's K_j
+    before ``free_stiffness`` was added, whether eq. (29) was solved exactly, and the stiffest
+    mode's ω (rad/s)."""
+
+    label: str
+    K: np.ndarray
+    B: np.ndarray
+    K_j: np.ndarray
+    exact: bool
+    omega_max: float
+    joints: list[int]
+
+
+class CompliancePlant:
+    """The robot, its closed-loop dynamics with the scenario's object, and both runs' designs: what
+    a run and the browser UI share. ``force`` (f_x, f_y, m_z) is read by the PD at every step."""
+
+    def __init__(self, scenario: Scenario, robot: Robot, q0: np.ndarray) -> None:
+        spec = scenario.compliance
+        self.scenario, self.robot, self.q0 = scenario, robot, np.asarray(q0, dtype=float).copy()
+        C_o = _matrix(spec.object_compliance)
+        try:
+            self.multi = MultiPointCompliance(
+                robot, C_o, virtual_objects(spec), object_weight=spec.object_weight
+            )
+            self.object_only = MultiPointCompliance(robot, C_o, object_weight=spec.object_weight)
+        except ValueError as exc:
+            raise ScenarioError(
+                f"compliance.{exc}"
+                if "objects[" in str(exc) or "object_" in str(exc)
+                else f"model: {exc}"
+            ) from None
+        if not spec.virtual_objects:
+            raise ScenarioError(
+                "compliance.virtual_objects: expected at least one virtual object (the runs "
+                "compare the object's compliance with and without them)"
+            )
+        joints = self.multi.arm_joints
+        self.dynamics = self._plant(joints)
+        self.designs = {
+            "mpcc": self._design("mpcc", self.multi, joints),
+            "object_only": self._design("object_only", self.object_only, joints),
+        }
+        self.force = np.array(spec.force, dtype=float)
+
+    def _plant(self, joints: list[int]) -> ClosedLoopDynamics:
+        """The closed-loop dynamics on a scheme of as many arm joints as the mobility (the PD
+        drives every arm joint through the scheme's equivalent torques): the arm joints less the
+        first one whose loss leaves the scheme regular at the grasp."""
+        spec, robot = self.scenario.compliance, self.robot
+        mobility = robot.nq - len(robot.loop_rows)
+        inertia = np.diag([spec.object_inertia / 2, spec.object_inertia / 2, spec.object_inertia])
+        for drop in joints:
+            scheme = [j + 1 for j in joints if j != drop]
+            if len(scheme) != mobility:
+                break
+            try:
+                return ClosedLoopDynamics(robot, scheme, object_mass=spec.object_mass,
+                                          object_inertia=inertia, gravity=(0.0, 0.0, 0.0))  # fmt: skip
+            except SingularSchemeError:
+                continue
+        raise ScenarioError(
+            f"model: {robot.name!r} has no actuation scheme of its arm joints less one "
+            f"(mobility {mobility}, {len(joints)} arm joints) regular at the grasp"
+        )
+
+    def _design(self, label: str, mp: MultiPointCompliance, joints: list[int]) -> Design:
+        spec = self.scenario.compliance
+        sol = mp.solve(self.q0)
+        K = stiffen_free_motions(self.robot, self.q0, sol.K_j, spec.free_stiffness, joints)
+        B = critical_damping(self.dynamics, self.q0, K, joints, spec.damping_ratio)
+        T = self.dynamics.terms(self.q0, np.zeros(self.robot.nq))
+        S = T.S[joints]
+        w, V = np.linalg.eigh(T.M_a)
+        inv_root = (V / np.sqrt(w)) @ V.T
+        omega = float(
+            np.sqrt(max(np.linalg.eigvalsh(inv_root @ S.T @ K @ S @ inv_root).max(), 0.0))
+        )
+        return Design(label, K, B, sol.K_j, sol.exact, omega, list(joints))
+
+    def pd(self, label: str, force: Callable[[float], np.ndarray] | None = None) -> JointPD:
+        """The run's PD, its wrench ``force(t)`` (default: this plant's ``force``, read each step)."""
+        d = self.designs[label]
+        wrench = force or (
+            lambda t: np.array([self.force[0], self.force[1], 0.0, 0.0, 0.0, self.force[2]])
+        )
+        return JointPD(self.dynamics, d.K, d.B, self.q0[d.joints], d.joints, OBJECT_FRAME, wrench)
+
+    def preflight(self, dt: float) -> None:
+        """ScenarioError if ``dt`` is too long for a run's stiffest mode (RK4 would diverge)."""
+        for d in self.designs.values():
+            if d.omega_max * dt > OMEGA_DT:
+                raise ScenarioError(
+                    f"controller.dt: {dt:g} s is too long for the {d.label} run's stiffest mode "
+                    f"(ω = {d.omega_max:.4g} rad/s); expected at most {OMEGA_DT / d.omega_max:.3g} s "
+                    f"(ω dt ≤ {OMEGA_DT})"
+                )
+
+
+@dataclass
+class ComplianceRun:
+    """One run: the samples t_k (s), q, the object's displacement (k × 3), each virtual object's
+    (k × n × 3, its Σ_vo), each (virtual object, obstacle) pair's clearance (k × n × m, m), the
+    arm torques (k × joints), the simulation's status and message, and its design."""
+
+    label: str
+    design: Design
+    t: np.ndarray
+    q: np.ndarray
+    object: np.ndarray
+    virtual: np.ndarray
+    clearance: np.ndarray
+    tau: np.ndarray
+    status: str
+    message: str
+    names: list[str] = field(default_factory=list)  #: the virtual objects'
+
+    @property
+    def steps(self) -> int:
+        return max(0, len(self.t) - 1)
+
+    @property
+    def completed(self) -> bool:
+        return self.status == "completed"
+
+    def metrics(self) -> dict[str, Any]:
+        last = -1
+        tail = max(1, len(self.t) // 10)
+        settled = (
+            float(np.abs(self.object[-tail:] - self.object[last]).max()) if len(self.t) else None
+        )
+        return {
+            "status": self.status,
+            "message": self.message,
+            "steps": self.steps,
+            "object_displacement": self.object[last].tolist() if len(self.t) else None,
+            "virtual_object_displacement": {
+                n: self.virtual[last, i].tolist() for i, n in enumerate(self.names)
+            }
+            if len(self.t)
+            else None,
+            "min_clearance_m": float(self.clearance.min()) if self.clearance.size else None,
+            "settled_within": settled,
+            "exact": self.design.exact,
+            "omega_max": self.design.omega_max,
+            "K_j_rank": int(
+                np.linalg.matrix_rank(
+                    self.design.K_j, tol=1e-9 * max(float(np.abs(self.design.K_j).max()), 1e-300)
+                )
+            ),
+        }
+
+
+class Recorder:
+    """What a run measures at its samples (module docstring): :meth:`measure` over a run's q rows
+    (displacements from the first row), :meth:`at` for one configuration (from the plant's start)."""
+
+    def __init__(self, plant: CompliancePlant) -> None:
+        robot = plant.robot
+        model = robot.model
+        self.model, self.data = model, model.createData()
+        self.object = robot.frame_id(OBJECT_FRAME)
+        self.links = []
+        for v in plant.multi.virtual_objects:
+            jid = int(model.getJointId(v.link))
+            child = next((k for k in range(1, model.njoints) if model.parents[k] == jid), None)
+            self.links.append((jid, np.asarray(v.point, dtype=float), child))
+        self.obstacles = [
+            (np.array(o.min), np.array(o.max)) for o in plant.scenario.compliance.obstacles
+        ]
+        self.q0 = plant.q0
+
+    def at(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(the object's displacement (3), each virtual object's (n × 3), each clearance (n × m))
+        at q from the plant's start."""
+        obj, virt, clear = self.measure(np.vstack((self.q0, q)))
+        return obj[1], virt[1], clear[1]
+
+    def measure(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        model, data = self.model, self.data
+        n, nv, no = len(qs), len(self.links), len(self.obstacles)
+        obj, virt, clear = np.zeros((n, 3)), np.zeros((n, nv, 3)), np.zeros((n, nv, no))
+        start: list[tuple[np.ndarray, float, np.ndarray]] = []
+        for k, q in enumerate(qs):  # one forward kinematics a sample (post-processing)
+            pin.framesForwardKinematics(model, data, q)
+            M = data.oMf[self.object]
+            obj[k] = (M.translation[0], M.translation[1], _angle(M.rotation))
+            for i, (jid, point, child) in enumerate(self.links):
+                L = data.oMi[jid]
+                p = np.asarray(L.act(point))[:2]
+                a = _angle(L.rotation)
+                if k == 0:
+                    start.append((p, a, np.asarray(L.rotation)[:2, :2].copy()))
+                p0, a0, R0 = start[i]
+                virt[k, i] = (*(R0.T @ (p - p0)), _wrap(a - a0))
+                end = (np.asarray(data.oMi[child].translation) if child is not None
+                       else np.asarray(L.act(2.0 * point)))[:2]  # fmt: skip
+                start_point = np.asarray(L.translation)[:2]
+                for j, (lo, hi) in enumerate(self.obstacles):
+                    clear[k, i, j] = _clearance(start_point, end, lo, hi)
+        if n:
+            obj[:, :2] -= obj[0, :2]
+            obj[:, 2] = _wrap(obj[:, 2] - obj[0, 2])
+        return obj, virt, clear
+
+
+def _angle(R: np.ndarray) -> float:
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def _wrap(a: Any) -> Any:
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _clearance(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """Segment ab's clearance from the rectangle [lo, hi] (m): the distance when it does not cross
+    it (the least of the ends' distances to the rectangle and the corners' to the segment), else
+    minus its deepest point's depth (the depth, min of the four faces' distances, is concave and
+    piecewise linear along the segment: its maximum is at an end of the part inside or where two
+    faces' distances cross)."""
+    d = b - a
+    t0, t1 = 0.0, 1.0  # Liang-Barsky: the part of the segment inside the rectangle's slabs
+    for axis in range(2):
+        if abs(d[axis]) < 1e-300:
+            if not lo[axis] <= a[axis] <= hi[axis]:
+                t0, t1 = 1.0, 0.0
+            continue
+        ta, tb = (lo[axis] - a[axis]) / d[axis], (hi[axis] - a[axis]) / d[axis]
+        t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
+    if t0 <= t1:
+        # the faces' distances along the segment: c + g t (x − lo, hi − x, y − lo, hi − y)
+        c = np.array([a[0] - lo[0], hi[0] - a[0], a[1] - lo[1], hi[1] - a[1]])
+        g = np.array([d[0], -d[0], d[1], -d[1]])
+        i, j = np.triu_indices(4, 1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cross = (c[j] - c[i]) / (g[i] - g[j])
+        ts = np.concatenate(([t0, t1], cross[np.isfinite(cross) & (cross >= t0) & (cross <= t1)]))
+        return -float((c[:, None] + g[:, None] * ts[None, :]).min(axis=0).max())
+    corners = np.array([[lo[0], lo[1]], [lo[0], hi[1]], [hi[0], lo[1]], [hi[0], hi[1]]])
+    u = np.clip((corners - a) @ d / max(float(d @ d), 1e-300), 0.0, 1.0)
+    to_corners = np.linalg.norm(a + u[:, None] * d - corners, axis=1)
+    ends = np.linalg.norm(
+        np.maximum(np.maximum(lo - np.vstack((a, b)), np.vstack((a, b)) - hi), 0.0), axis=1
+    )
+    return float(min(to_corners.min(), ends.min()))
+
+
+def run_compliance(
+    scenario: Scenario,
+    robot: Robot,
+    q0: np.ndarray,
+    stop: threading.Event | None = None,
+    progress: Callable[[str], None] | None = None,
+    plant: CompliancePlant | None = None,
+) -> tuple[CompliancePlant, list[ComplianceRun]]:
+    """Both runs of the scenario (see the module docstring), the multi-point one first."""
+    if plant is None:
+        plant = CompliancePlant(scenario, robot, q0)
+    plant.preflight(scenario.controller.dt)
+    recorder = Recorder(plant)
+    names = [v.name or v.link for v in plant.multi.virtual_objects]
+    runs = []
+    for label in RUNS:
+        if stop is not None and stop.is_set():
+            break
+        if progress:
+            progress(
+                f"{label}: simulating {scenario.duration:g} s at dt {scenario.controller.dt:g} s"
+            )
+        pd = plant.pd(label)
+        torques: list[np.ndarray] = []
+
+        def law(
+            t: float,
+            q: np.ndarray,
+            qd: np.ndarray,
+            pd: JointPD = pd,
+            out: list[np.ndarray] = torques,
+        ) -> np.ndarray:
+            tau = pd(t, q, qd)
+            out.append(pd.last.copy())
+            return tau
+
+        rec = simulate(plant.dynamics, plant.q0, np.zeros(robot.nq), law, scenario.duration,
+                       scenario.controller.dt, stop=stop.is_set if stop is not None else None)  # fmt: skip
+        obj, virt, clear = recorder.measure(rec.q)
+        n = len(rec.t)
+        tau = np.array(torques[:n]) if torques else np.zeros((0, len(plant.designs[label].joints)))
+        runs.append(ComplianceRun(label, plant.designs[label], rec.t, rec.q, obj, virt, clear, tau,
+                                  rec.status, rec.message, names))  # fmt: skip
+    return plant, runs
+
+
+def claims(runs: list[ComplianceRun]) -> dict[str, dict[str, Any]]:
+    """002 §4's claims, measured (both runs completed): the object's steady-state displacement the
+    same within 10 % (‖Δ(x, y)‖ over the object-only run's), the first virtual object's y_vo and φ_vo
+    displacement with multi-point compliance at most half the object-only run's, and the
+    multi-point run's links clear of every obstacle."""
+    by = {r.label: r for r in runs}
+    if set(by) != set(RUNS) or not all(r.completed for r in runs):
+        missing = [r.label + f" ({r.status})" for r in runs if not r.completed]
+        return {"runs_completed": {"ok": False, "value": missing or "a run is missing"}}
+    m, o = by["mpcc"], by["object_only"]
+    obj = float(
+        np.linalg.norm(m.object[-1, :2] - o.object[-1, :2]) / np.linalg.norm(o.object[-1, :2])
+    )
+    y = float(abs(m.virtual[-1, 0, 1]) / max(abs(o.virtual[-1, 0, 1]), 1e-300))
+    rot = float(abs(m.virtual[-1, 0, 2]) / max(abs(o.virtual[-1, 0, 2]), 1e-300))
+    out = {
+        "object_agrees": {"ok": obj <= 0.1, "value": obj, "limit": 0.1},
+        "virtual_y_halved": {"ok": y <= 0.5, "value": y, "limit": 0.5},
+        "virtual_rotation_halved": {"ok": rot <= 0.5, "value": rot, "limit": 0.5},
+    }
+    if m.clearance.size:
+        c = float(m.clearance.min())
+        out["clear_of_obstacles"] = {"ok": c > 0.0, "value": c, "limit": 0.0}
+    return out
+
+
+def save_run(run: ComplianceRun, folder: Any, scenario: Scenario, robot: Robot) -> list[str]:
+    """Stage a run's samples as ``compliance_<label>.npz`` and ``.csv`` (t, q, the object's and the
+    virtual objects' displacements, the clearances, the arm torques)."""
+    import csv
+
+    names = []
+    stem = f"compliance_{run.label}"
+    if scenario.outputs.npz:
+        with folder.stage(f"{stem}.npz").open("wb") as fh:
+            np.savez(fh, t=run.t, q=run.q, object=run.object, virtual=run.virtual,
+                     clearance=run.clearance, tau=run.tau, K=run.design.K, B=run.design.B,
+                     K_j=run.design.K_j, joint_names=np.array(robot.joint_names, dtype=str),
+                     virtual_names=np.array(run.names, dtype=str), status=np.array(run.status))  # fmt: skip
+        names.append(f"{stem}.npz")
+    if scenario.outputs.csv:
+        arm = [robot.joint_names[j] for j in run.design.joints]
+        with folder.stage(f"{stem}.csv").open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["t", *(f"q:{n}" for n in robot.joint_names), "object_dx", "object_dy", "object_dphi",
+                        *(f"{v}:{c}" for v in run.names for c in ("dx_vo", "dy_vo", "dphi_vo")),
+                        *(f"clearance:{v}:{k}" for v in run.names for k in range(run.clearance.shape[2])),
+                        *(f"tau:{n}" for n in arm)])  # fmt: skip
+            for k in range(len(run.t)):
+                tau = run.tau[k] if k < len(run.tau) else np.full(len(arm), np.nan)
+                w.writerow([repr(float(x)) for x in (run.t[k], *run.q[k], *run.object[k],
+                            *run.virtual[k].ravel(), *run.clearance[k].ravel(), *tau)])  # fmt: skip
+        names.append(f"{stem}.csv")
+    return names
+
+
+def metrics(
+    scenario: Scenario, runs: list[ComplianceRun], checks: dict[str, dict[str, Any]]
+) -> dict[str, Any]:
+    """metrics.json of a compliance run: its status, the claims as checks, each run's steady state
+    under ``comparisons`` and the design's settings."""
+    from .runner import versions
+
+    spec = scenario.compliance
+    incomplete = [r for r in runs if not r.completed]
+    status = "ok" if not incomplete and len(runs) == len(RUNS) else (
+        "; ".join(f"{r.label}: {r.status} ({r.message})" for r in incomplete) or "interrupted"
+    )  # fmt: skip
+    return {
+        "scenario": scenario.name,
+        "type": "compliance",
+        "status": status,
+        "passed": status == "ok" and all(c["ok"] for c in checks.values()),
+        "checks": checks,
+        "comparisons": {r.label: r.metrics() for r in runs},
+        "design": {
+            "force": list(spec.force),
+            "object_weight": spec.object_weight,
+            "virtual_object_weights": [v.weight for v in spec.virtual_objects],
+            "free_stiffness": spec.free_stiffness,
+            "damping_ratio": spec.damping_ratio,
+            "dt": scenario.controller.dt,
+            "duration": scenario.duration,
+        },
+        "versions": versions(),
+    }

@@ -1,0 +1,273 @@
+"""Compliance scenarios (scenarios/compliance.py, 002 §4 Fig. 5-7): the ``[compliance]`` table's
+validation, the shipped ``mpcc_planar`` against 002's claims (the object's steady state within 10 %
+of the object-only run's, the virtual object's y_vo and rotation at most half, the link clear of
+the obstacles), the steady states against the chain's linear statics under the same stiffness
+(qpctrl.compliance.static_compliance, an independent computation), the recorded displacements
+recomputed from the recorded q with pinocchio, the outputs, and a run that fails keeping its rows."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from qpctrl.compliance import static_compliance
+from qpctrl.scenarios import cli, plots, spec
+from qpctrl.scenarios.compliance import (
+    RUNS,
+    CompliancePlant,
+    ComplianceRun,
+    claims,
+    run_compliance,
+)
+from qpctrl.scenarios.runner import build_robot
+from qpctrl.scenarios.spec import ScenarioError
+
+
+def table() -> dict[str, Any]:
+    data: dict[str, Any] = spec._toml(
+        spec.find("mpcc_planar").read_text(encoding="utf-8"), "mpcc_planar"
+    )
+    return data
+
+
+@pytest.fixture(scope="module")
+def shipped() -> tuple[CompliancePlant, list[ComplianceRun]]:
+    scenario = spec.load("mpcc_planar")
+    robot, q0 = build_robot(scenario)
+    return run_compliance(scenario, robot, q0)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d.update(task={"type": "point_to_point"}), "task: a compliance scenario holds the object still"),
+        (lambda d: d.update(type="kinematic"), "compliance: a compliance scenario's table; give type = \"compliance\""),
+        (lambda d: d["compliance"].update(force=[1.0, 2.0]), r"compliance.force: expected a list of 3 numbers"),
+        (lambda d: d["compliance"].update(object_compliance=[0.01, -0.001, 0.1]), r"compliance.object_compliance\[1\]"),
+        (lambda d: d["compliance"].update(object_weight=0.0), "compliance.object_weight"),
+        (lambda d: d["compliance"].update(free_stiffness=-1.0), "compliance.free_stiffness"),
+        (lambda d: d["compliance"]["virtual_objects"][0].update(axes="world"), r"compliance.virtual_objects\[0\].axes: expected"),
+        (lambda d: d["compliance"]["virtual_objects"][0].update(colour="red"), r"compliance.virtual_objects\[0\]: unknown key 'colour'"),
+        (lambda d: d["compliance"]["obstacles"][0].update(min=[0.0]), r"compliance.obstacles\[0\].min: expected a list of 2 numbers"),
+        (lambda d: d["compliance"].update(obstacles={"min": [0, 0]}), "compliance.obstacles: expected a list of at most 16 tables"),
+    ],
+)  # fmt: skip
+def test_compliance_table_errors_name_the_field(edit: Any, message: str) -> None:
+    data = table()
+    edit(data)
+    with pytest.raises(ScenarioError, match=message):
+        spec.parse(data)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d["compliance"]["virtual_objects"][0].update(link="q1_9"), r"compliance.virtual_objects\[0\].link: unknown joint 'q1_9'"),
+        (lambda d: d["compliance"].update(virtual_objects=[]), "compliance.virtual_objects: expected at least one"),
+        (lambda d: d.update(model="nao_t14"), "model: .*planar"),
+        (lambda d: d["controller"].update(dt=0.001), r"controller.dt: 0.001 s is too long for the mpcc run's stiffest mode \(ω = 1[12]\d\d rad/s\); expected at most 0.000\d+ s \(ω dt ≤ 0.5\)"),
+    ],
+)  # fmt: skip
+def test_a_design_that_cannot_run_is_refused_before_any_step(edit: Any, message: str) -> None:
+    data = table()
+    edit(data)
+    scenario = spec.parse(data)
+    with pytest.raises(ScenarioError, match=message):
+        robot, q0 = build_robot(scenario)
+        CompliancePlant(scenario, robot, q0).preflight(scenario.controller.dt)
+
+
+def test_the_paper_claims_hold_on_the_shipped_scenario(
+    shipped: tuple[CompliancePlant, list[ComplianceRun]],
+) -> None:
+    """002 §4: "the displacements of the object in the steady state … are almost the same", "the
+    effect of the MPCC appears clearly" on the virtual object; measured here (at 1 N): the object
+    5 % apart, y_vo 0.43 and φ_vo 0.016 of the object-only run's, the link 0.4 mm clear."""
+    _, runs = shipped
+    assert [r.label for r in runs] == list(RUNS) and all(r.completed for r in runs)
+    c = claims(runs)
+    assert all(v["ok"] for v in c.values()), c
+    assert c["object_agrees"]["value"] < 0.08
+    assert c["virtual_y_halved"]["value"] < 0.47 and c["virtual_rotation_halved"]["value"] < 0.05
+    m, o = runs
+    # the object-only run's link does move across by more than the walls' 1 mm gap allows
+    assert abs(o.virtual[-1, 0, 1]) > 1e-3 > abs(m.virtual[-1, 0, 1])
+    for r in runs:  # settled: the last 10 % of the run moves the object by < 0.1 % of its shift
+        assert r.metrics()["settled_within"] < 1e-3 * float(np.abs(r.object[-1]).max())
+
+
+def test_steady_states_are_the_linear_statics_of_each_design() -> None:
+    """At 1/100 of the shipped force (0.01 N) the chain's statics under each run's K (the design
+    plus the free motions' stiffness) at θ(0), times the force, give the steady displacements to
+    1 % of the largest component. (At the shipped 1 N the translations agree to 7 %, but the soft
+    object rotation, 0.1 rad/(N·m), picks up the force's moment about the moved contacts: 3e-4 rad
+    against 2e-5 in the multi-point run.)"""
+    scenario = spec.load("mpcc_planar", ["compliance.force=[-0.001, -0.01, 0.0]"])
+    robot, q0 = build_robot(scenario)
+    plant, runs = run_compliance(scenario, robot, q0)
+    f = np.array(plant.scenario.compliance.force)
+    v = plant.multi.virtual_objects[0]
+    model, data = robot.model, robot.model.createData()
+    pin.forwardKinematics(model, data, q0)
+    R0 = np.asarray(data.oMi[model.getJointId(v.link)].rotation)[:2, :2]
+    for r in runs:
+        assert r.completed
+        C = static_compliance(
+            robot, q0, r.design.K, [(v.link, v.point), "object_a"], joints=r.design.joints
+        )
+        lin = C[:, 3:] @ f
+        np.testing.assert_allclose(
+            r.object[-1], lin[3:], rtol=0.0, atol=0.01 * float(np.abs(lin[3:]).max())
+        )
+        virt = np.array([*(R0.T @ lin[:2]), lin[2]])
+        np.testing.assert_allclose(
+            r.virtual[-1, 0], virt, rtol=0.0, atol=0.01 * float(np.abs(virt).max())
+        )
+
+
+def _segment_to_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """The exact distance between segment ab and a rectangle it does not cross: the least of the
+    ends' distances to the rectangle and the corners' distances to the segment."""
+
+    def to_box(p: np.ndarray) -> float:
+        return float(np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0)))
+
+    def to_segment(c: np.ndarray) -> float:
+        u = np.clip(np.dot(c - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+        return float(np.linalg.norm(a + u * (b - a) - c))
+
+    corners = [np.array([x, y]) for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]
+    return min(to_box(a), to_box(b), *(to_segment(c) for c in corners))
+
+
+def test_recorded_displacements_are_the_recorded_configurations(
+    shipped: tuple[CompliancePlant, list[ComplianceRun]],
+) -> None:
+    """Every 500th sample: the object's frame and the link's middle recomputed from q with
+    pinocchio's frame placements (the virtual object in the link's start frame), and the
+    clearance from the link's two end joints: the exact segment-to-rectangle distance where the
+    link is clear, minus the depth of its deepest point where it enters a wall, at least the deepest of 2001
+    points along it and within 1e-6 m of it."""
+    plant, runs = shipped
+    robot = plant.robot
+    model, data = robot.model, robot.model.createData()
+    fid = model.getFrameId("object_a")
+    j3, j4 = model.getJointId("q1_3"), model.getJointId("q1_4")
+    walls = plant.scenario.compliance.obstacles
+    for r in runs:
+        pin.framesForwardKinematics(model, data, r.q[0])
+        o0 = data.oMf[fid].copy()
+        L0 = data.oMi[j3].copy()
+        for k in range(0, len(r.t), 500):
+            pin.framesForwardKinematics(model, data, r.q[k])
+            d = o0.inverse() * data.oMf[fid]  # (the object's start frame is the base's axes turned)
+            moved = data.oMf[fid].translation - o0.translation
+            np.testing.assert_allclose(r.object[k, :2], moved[:2], atol=1e-12)
+            assert r.object[k, 2] == pytest.approx(pin.log3(d.rotation)[2], abs=1e-12)
+            mid = np.array([0.1, 0.0, 0.0])  # L0⁻¹ p − L0⁻¹ p0 = R0ᵀ (p − p0)
+            np.testing.assert_allclose(
+                r.virtual[k, 0, :2], (L0.inverse().act(data.oMi[j3].act(mid)) - mid)[:2], atol=1e-12
+            )
+            turned = pin.log3(L0.rotation.T @ data.oMi[j3].rotation)[2]
+            assert r.virtual[k, 0, 2] == pytest.approx(turned, abs=1e-12)
+            a, b = data.oMi[j3].translation[:2], data.oMi[j4].translation[:2]
+            for j, w in enumerate(walls):
+                lo, hi = np.array(w.min), np.array(w.max)
+                pts = a + np.linspace(0.0, 1.0, 2001)[:, None] * (b - a)
+                depth = np.minimum(pts - lo, hi - pts).min(axis=1)  # > 0 inside the wall
+                if depth.max() > 0.0:  # the link crosses the wall: minus its deepest point's depth
+                    assert (
+                        depth.max() - 1e-12 <= -r.clearance[k, 0, j] <= depth.max() + 1e-6
+                    )  # (samples: ≤ the true)
+                else:
+                    assert r.clearance[k, 0, j] == pytest.approx(
+                        _segment_to_box(a, b, lo, hi), abs=1e-12
+                    )
+        if r.label == "mpcc":
+            assert r.clearance.min() > 0.0
+        else:  # the object-only run's link enters the left wall (002 Fig. 7's collision)
+            assert r.clearance[:, 0, 0].min() < -1e-4
+
+
+def test_qpctrl_run_writes_the_runs_figures_and_metrics(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    code = cli.main(["run", "mpcc_planar", "--out", str(out), "--set", "duration=0.5"])
+    text = capsys.readouterr().out
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["comparisons"]) == set(RUNS) and m["status"] == "ok"
+    assert code == (0 if m["passed"] else 1)
+    for label in RUNS:
+        got = np.load(out / f"compliance_{label}.npz")
+        c = m["comparisons"][label]
+        np.testing.assert_allclose(got["object"][-1], c["object_displacement"], rtol=1e-12)
+        np.testing.assert_allclose(
+            got["virtual"][-1, 0], c["virtual_object_displacement"]["link 3 of arm 1"], rtol=1e-12
+        )
+        rows = np.loadtxt(out / f"compliance_{label}.csv", delimiter=",", skiprows=1)
+        assert len(rows) == len(got["t"]) == 2501
+        np.testing.assert_array_equal(rows[:, 0], got["t"])
+    for name in ("displacements.png", "postures.png"):
+        assert (out / name).stat().st_size > 10_000
+    assert "check object_agrees" in text and "mpcc" in text
+
+
+def test_the_figures_draw_the_runs_arrays(
+    shipped: tuple[CompliancePlant, list[ComplianceRun]], tmp_path: Path
+) -> None:
+    plant, runs = shipped
+    drawn = plots.compliance_displacements(runs, tmp_path / "d.png")
+    for r in runs:
+        t, y = drawn.curves["link 3 of arm 1: dy_vo (m)"][r.label]
+        np.testing.assert_array_equal(t, r.t)
+        np.testing.assert_array_equal(y, r.virtual[:, 0, 1])
+        np.testing.assert_array_equal(drawn.curves["object: dφ (rad)"][r.label][1], r.object[:, 2])
+    postures = plots.compliance_postures(plant, runs, tmp_path / "p.png")
+    assert postures.lines["gain"][0] >= 10.0  # mm displacements magnified, the title says by what
+
+
+def test_solver_is_refused_and_a_diverging_run_keeps_its_rows(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert cli.main(["run", "mpcc_planar", "--solver", "osqp", "--out", str(tmp_path / "a")]) == 2
+    assert (
+        "--solver: 'osqp', but a compliance scenario runs 002's joint PD" in capsys.readouterr().err
+    )
+    assert not (tmp_path / "a").exists()
+    # a stiffer virtual object makes the stiffest mode too fast for dt: refused up front; the
+    # preflight's bound bypassed, the simulation diverges and the run keeps its rows
+    scenario = spec.load("mpcc_planar", ["duration=0.3"])
+    robot, q0 = build_robot(scenario)
+    plant = CompliancePlant(scenario, robot, q0)
+    for d in plant.designs.values():
+        d.omega_max = 0.0  # (the bound no longer applies)
+    scenario_fast = spec.load("mpcc_planar", ["duration=0.3", "controller.dt=0.003"])
+    plant.scenario = scenario_fast
+    _, runs = run_compliance(scenario_fast, robot, q0, plant=plant)
+    mpcc = runs[0]
+    assert mpcc.status == "diverged" and 1 < len(mpcc.t) < 101
+    assert np.isfinite(mpcc.object).all() and len(mpcc.object) == len(mpcc.t)
+    assert not claims(runs)["runs_completed"]["ok"]
+
+
+def test_a_stop_request_keeps_what_was_run() -> None:
+    scenario = spec.load("mpcc_planar", ["duration=0.5"])
+    robot, q0 = build_robot(scenario)
+    stop = threading.Event()
+    calls = []
+
+    def progress(text: str) -> None:
+        calls.append(text)
+        if len(calls) == 2:  # before the second run
+            stop.set()
+
+    _, runs = run_compliance(scenario, robot, q0, stop, progress)
+    assert [r.label for r in runs] == ["mpcc", "object_only"][: len(runs)]
+    assert runs[0].completed and (len(runs) == 1 or runs[1].status == "interrupted")
