@@ -232,8 +232,12 @@ def _run_compliance(
         obj = ", ".join(f"{x:.3g}" for x in m["object_displacement"] or [])
         virt = "; ".join(f"{n} ({', '.join(f'{x:.3g}' for x in v)})"
                          for n, v in (m["virtual_object_displacement"] or {}).items())  # fmt: skip
-        print(f"  {run.label:<12} {run.status}: object ({obj}) m, m, rad; virtual {virt} "
-              f"(x_vo, y_vo m, φ rad)")  # fmt: skip
+        units = (
+            ("m, m, rad", "x_vo, y_vo m, φ_vo rad")
+            if run.space == "plane"
+            else ("m", "x_vo, y_vo, z_vo m")
+        )
+        print(f"  {run.label:<12} {run.status}: object ({obj}) {units[0]}; virtual {virt} ({units[1]})")  # fmt: skip
     for name, c in checks.items():
         print(f"  check {name:<24} {'ok' if c['ok'] else 'FAILED'}  {c.get('value')!s}"
               + (f" (limit {c['limit']})" if "limit" in c else ""))  # fmt: skip

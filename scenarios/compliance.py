@@ -16,8 +16,9 @@ t = 0 (:class:`~qpctrl.dynamics.JointPD` on :class:`~qpctrl.dynamics.ClosedLoopD
   (:func:`~qpctrl.dynamics.critical_damping`).
 
 A run records, at every step, the object's displacement (x, y in m, φ in rad, base axes: the
-``object_a`` frame from its start), each virtual object's displacement in its own frame Σ_vo at the
-start (x_vo along the link, y_vo across it, φ_vo: 002 Fig. 6(b), 7(b)), and each virtual object's
+``object_a`` frame from its start; x, y, z in translation), each virtual object's displacement in its
+own frame Σ_vo at the start (x_vo along the link, y_vo across it, φ_vo: 002 Fig. 6(b), 7(b); the
+base's axes for ``axes = "base"``), and each virtual object's
 link's clearance from each obstacle (m: the distance from the link's segment, joint to next joint,
 to the rectangle; where it crosses the rectangle, minus the depth of its deepest point). The
 steady state is the last sample. A run that fails (a diverged simulation: RK4 at a ``dt`` too long
@@ -33,15 +34,25 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import null_space, qr
 
-from qpctrl.compliance import MultiPointCompliance, VirtualObject, stiffen_free_motions
+from qpctrl.compliance import (
+    ROWS,
+    MultiPointCompliance,
+    Target,
+    VirtualObject,
+    design_stiffness,
+    stiffen_free_motions,
+)
 from qpctrl.dynamics import (
     ClosedLoopDynamics,
     JointPD,
     SingularSchemeError,
+    box_inertia,
     critical_damping,
     simulate,
 )
+from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
 
 from .spec import ComplianceSpec, Scenario, ScenarioError
@@ -51,6 +62,12 @@ TITLES = {"mpcc": "multi-point compliance (002 Fig. 6)", "object_only": "object 
 #: a step of dt is stable for RK4 with the PD held over it while ω_max dt stays below this
 OMEGA_DT = 0.5
 OBJECT_FRAME = "object_a"  #: the object's centre, where the force acts
+#: the displacement's components (name, unit) in each space: the object's, and a virtual object's
+#: in its link's frame (suffix _vo)
+COMPONENTS = {
+    "plane": (("dx", "m"), ("dy", "m"), ("dphi", "rad")),
+    "translation": (("dx", "m"), ("dy", "m"), ("dz", "m")),
+}
 
 
 def _matrix(values: tuple[float, ...]) -> np.ndarray:
@@ -88,77 +105,144 @@ class Design:
 
 class CompliancePlant:
     """The robot, its closed-loop dynamics with the scenario's object, and both runs' designs: what
-    a run and the browser UI share. ``force`` (f_x, f_y, m_z) is read by the PD at every step."""
+    a run and the browser UI share. ``force`` (3 numbers in the scenario's space: f_x, f_y, m_z in
+    the plane; f_x, f_y, f_z in translation) is read by the PD at every step."""
 
     def __init__(self, scenario: Scenario, robot: Robot, q0: np.ndarray) -> None:
         spec = scenario.compliance
         self.scenario, self.robot, self.q0 = scenario, robot, np.asarray(q0, dtype=float).copy()
-        C_o = _matrix(spec.object_compliance)
-        try:
-            self.multi = MultiPointCompliance(
-                robot, C_o, virtual_objects(spec), object_weight=spec.object_weight
-            )
-            self.object_only = MultiPointCompliance(robot, C_o, object_weight=spec.object_weight)
-        except ValueError as exc:
-            raise ScenarioError(
-                f"compliance.{exc}"
-                if "objects[" in str(exc) or "object_" in str(exc)
-                else f"model: {exc}"
-            ) from None
         if not spec.virtual_objects:
             raise ScenarioError(
                 "compliance.virtual_objects: expected at least one virtual object (the runs "
                 "compare the object's compliance with and without them)"
             )
-        joints = self.multi.arm_joints
-        self.dynamics = self._plant(joints)
-        self.designs = {
-            "mpcc": self._design("mpcc", self.multi, joints),
-            "object_only": self._design("object_only", self.object_only, joints),
-        }
+        if spec.space != "plane" and (spec.design == "transmission" or spec.obstacles):
+            what = (
+                'design = "transmission" (002\'s eq. 20 maps)'
+                if spec.design == "transmission"
+                else "obstacles (rectangles)"
+            )
+            raise ScenarioError(
+                f"compliance.space: {spec.space!r}, but {what} exist in the plane only; give "
+                'space = "plane"'
+                + (', or design = "statics"' if spec.design == "transmission" else "")
+            )
+        self.virtual = virtual_objects(spec)
+        for k, v in enumerate(self.virtual):
+            if v.link not in robot.joint_names:
+                raise ScenarioError(
+                    f"compliance.virtual_objects[{k}].link: unknown joint {v.link!r} of {robot.name!r}"
+                )
+        if spec.design == "transmission":
+            C_o = _matrix(spec.object_compliance)
+            try:
+                multi = MultiPointCompliance(
+                    robot, C_o, self.virtual, object_weight=spec.object_weight
+                )
+                alone = MultiPointCompliance(robot, C_o, object_weight=spec.object_weight)
+            except ValueError as exc:
+                text = str(exc)
+                raise ScenarioError(
+                    f"compliance.{text}"
+                    if "objects[" in text or "object_" in text
+                    else f"model: {text}"
+                ) from None
+            self.joints = list(multi.arm_joints)
+        else:
+            self.joints = [i for i, n in enumerate(robot.joint_names) if n not in robot.passive]
+        self.dynamics = self._plant(self.joints)
+        if spec.design == "transmission":
+            self.designs = {
+                "mpcc": self._transmission("mpcc", multi),
+                "object_only": self._transmission("object_only", alone),
+            }
+        else:
+            self.designs = {
+                "mpcc": self._statics("mpcc", with_virtual=True),
+                "object_only": self._statics("object_only", with_virtual=False),
+            }
         self.force = np.array(spec.force, dtype=float)
 
     def _plant(self, joints: list[int]) -> ClosedLoopDynamics:
-        """The closed-loop dynamics on a scheme of as many arm joints as the mobility (the PD
-        drives every arm joint through the scheme's equivalent torques): the arm joints less the
-        first one whose loss leaves the scheme regular at the grasp."""
+        """The closed-loop dynamics on a scheme of as many driven joints as the mobility (the PD
+        drives all of them through the scheme's equivalent torques): the best-conditioned set at
+        the start, by a column-pivoted QR of the closure's null space on the driven joints."""
         spec, robot = self.scenario.compliance, self.robot
-        mobility = robot.nq - len(robot.loop_rows)
-        inertia = np.diag([spec.object_inertia / 2, spec.object_inertia / 2, spec.object_inertia])
-        for drop in joints:
-            scheme = [j + 1 for j in joints if j != drop]
-            if len(scheme) != mobility:
-                break
-            try:
-                return ClosedLoopDynamics(robot, scheme, object_mass=spec.object_mass,
-                                          object_inertia=inertia, gravity=(0.0, 0.0, 0.0))  # fmt: skip
-            except SingularSchemeError:
-                continue
-        raise ScenarioError(
-            f"model: {robot.name!r} has no actuation scheme of its arm joints less one "
-            f"(mobility {mobility}, {len(joints)} arm joints) regular at the grasp"
-        )
+        chain = ClosedChain(robot)
+        chain.update(self.q0)
+        N = null_space(np.array(chain.J_c))
+        _, _, order = qr(N[joints].T, pivoting=True)
+        scheme = sorted(joints[i] + 1 for i in order[: N.shape[1]])
+        if spec.space == "plane":
+            inertia = np.diag(
+                [spec.object_inertia / 2, spec.object_inertia / 2, spec.object_inertia]
+            )
+        else:
+            inertia = box_inertia(spec.object_mass)
+        try:
+            return ClosedLoopDynamics(robot, scheme, object_mass=spec.object_mass,
+                                      object_inertia=inertia, gravity=(0.0, 0.0, 0.0))  # fmt: skip
+        except SingularSchemeError as exc:
+            raise ScenarioError(f"model: {robot.name!r} at its start: {exc}") from None
 
-    def _design(self, label: str, mp: MultiPointCompliance, joints: list[int]) -> Design:
+    def _transmission(self, label: str, mp: MultiPointCompliance) -> Design:
+        """002's own design (eq. 32-49 on eq. 20's maps), with ``free_stiffness`` added."""
         spec = self.scenario.compliance
         sol = mp.solve(self.q0)
-        K = stiffen_free_motions(self.robot, self.q0, sol.K_j, spec.free_stiffness, joints)
-        B = critical_damping(self.dynamics, self.q0, K, joints, spec.damping_ratio)
+        K = stiffen_free_motions(self.robot, self.q0, sol.K_j, spec.free_stiffness, self.joints)
+        return self._finish(label, K, sol.K_j, sol.exact)
+
+    def _statics(self, label: str, with_virtual: bool) -> Design:
+        """002's eq. (34)-(40) on the chain's statics (qpctrl.compliance.design_stiffness)."""
+        spec = self.scenario.compliance
+        rows = ROWS[spec.space]
+        targets = [
+            Target(
+                OBJECT_FRAME, _matrix(spec.object_compliance), rows, spec.object_weight, "object"
+            )
+        ]
+        if with_virtual:
+            targets += [
+                Target((v.link, v.point), self._in_base(v), rows, v.weight, v.name)
+                for v in self.virtual
+            ]
+        d = design_stiffness(self.robot, self.q0, targets, spec.free_stiffness, self.joints)
+        return self._finish(label, d.K_j, d.K_j, d.exact)
+
+    def _in_base(self, v: VirtualObject) -> np.ndarray:
+        """A virtual object's compliance in base axes (turned from its link's at the start)."""
+        C = np.asarray(v.compliance, dtype=float)
+        if v.axes == "base":
+            return C
+        model = self.robot.model
+        data = model.createData()
+        pin.forwardKinematics(model, data, self.q0)
+        R = np.asarray(data.oMi[model.getJointId(v.link)].rotation)
+        if self.scenario.compliance.space == "plane":
+            R = np.block([[R[:2, :2], np.zeros((2, 1))], [np.zeros((1, 2)), np.ones((1, 1))]])
+        return np.asarray(R @ C @ R.T)
+
+    def _finish(self, label: str, K: np.ndarray, K_j: np.ndarray, exact: bool) -> Design:
+        spec = self.scenario.compliance
+        B = critical_damping(self.dynamics, self.q0, K, self.joints, spec.damping_ratio)
         T = self.dynamics.terms(self.q0, np.zeros(self.robot.nq))
-        S = T.S[joints]
+        S = T.S[self.joints]
         w, V = np.linalg.eigh(T.M_a)
         inv_root = (V / np.sqrt(w)) @ V.T
-        omega = float(
-            np.sqrt(max(np.linalg.eigvalsh(inv_root @ S.T @ K @ S @ inv_root).max(), 0.0))
-        )
-        return Design(label, K, B, sol.K_j, sol.exact, omega, list(joints))
+        top = float(np.linalg.eigvalsh(inv_root @ S.T @ K @ S @ inv_root).max())
+        return Design(label, K, B, K_j, exact, float(np.sqrt(max(top, 0.0))), list(self.joints))
+
+    def wrench(self) -> np.ndarray:
+        """The force as the wrench [f; m] (N, N·m, base axes) on the object's centre."""
+        f = self.force
+        if self.scenario.compliance.space == "plane":
+            return np.array([f[0], f[1], 0.0, 0.0, 0.0, f[2]])
+        return np.array([f[0], f[1], f[2], 0.0, 0.0, 0.0])
 
     def pd(self, label: str, force: Callable[[float], np.ndarray] | None = None) -> JointPD:
         """The run's PD, its wrench ``force(t)`` (default: this plant's ``force``, read each step)."""
         d = self.designs[label]
-        wrench = force or (
-            lambda t: np.array([self.force[0], self.force[1], 0.0, 0.0, 0.0, self.force[2]])
-        )
+        wrench = force or (lambda t: self.wrench())
         return JointPD(self.dynamics, d.K, d.B, self.q0[d.joints], d.joints, OBJECT_FRAME, wrench)
 
     def preflight(self, dt: float) -> None:
@@ -189,6 +273,7 @@ class ComplianceRun:
     status: str
     message: str
     names: list[str] = field(default_factory=list)  #: the virtual objects'
+    space: str = "plane"  #: the displacements' components (:data:`COMPONENTS`)
 
     @property
     def steps(self) -> int:
@@ -236,10 +321,11 @@ class Recorder:
         self.model, self.data = model, model.createData()
         self.object = robot.frame_id(OBJECT_FRAME)
         self.links = []
-        for v in plant.multi.virtual_objects:
+        self.plane = plant.scenario.compliance.space == "plane"
+        for v in plant.virtual:
             jid = int(model.getJointId(v.link))
             child = next((k for k in range(1, model.njoints) if model.parents[k] == jid), None)
-            self.links.append((jid, np.asarray(v.point, dtype=float), child))
+            self.links.append((jid, np.asarray(v.point, dtype=float), child, v.axes == "link"))
         self.obstacles = [
             (np.array(o.min), np.array(o.max)) for o in plant.scenario.compliance.obstacles
         ]
@@ -252,30 +338,44 @@ class Recorder:
         return obj[1], virt[1], clear[1]
 
     def measure(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Over q rows: the object's displacement (x, y, φ in the plane; x, y, z in translation,
+        base axes), each virtual object's in its axes (its link's frame at the first row, or the
+        base's: x_vo, y_vo, φ_vo in the plane, three translations otherwise), each clearance."""
         model, data = self.model, self.data
         n, nv, no = len(qs), len(self.links), len(self.obstacles)
         obj, virt, clear = np.zeros((n, 3)), np.zeros((n, nv, 3)), np.zeros((n, nv, no))
-        start: list[tuple[np.ndarray, float, np.ndarray]] = []
+        start: list[tuple[np.ndarray, np.ndarray]] = []
+        o0 = np.zeros(3)
         for k, q in enumerate(qs):  # one forward kinematics a sample (post-processing)
             pin.framesForwardKinematics(model, data, q)
             M = data.oMf[self.object]
-            obj[k] = (M.translation[0], M.translation[1], _angle(M.rotation))
-            for i, (jid, point, child) in enumerate(self.links):
+            pose = (
+                np.array([M.translation[0], M.translation[1], _angle(M.rotation)])
+                if self.plane
+                else np.array(M.translation)
+            )
+            if k == 0:
+                o0 = pose
+            obj[k] = pose - o0
+            for i, (jid, point, child, in_link) in enumerate(self.links):
                 L = data.oMi[jid]
-                p = np.asarray(L.act(point))[:2]
-                a = _angle(L.rotation)
-                if k == 0:
-                    start.append((p, a, np.asarray(L.rotation)[:2, :2].copy()))
-                p0, a0, R0 = start[i]
-                virt[k, i] = (*(R0.T @ (p - p0)), _wrap(a - a0))
+                if k == 0:  # Σ_vo: the link's frame at the start (or the base's axes)
+                    R = np.asarray(L.rotation).copy() if in_link else np.eye(3)
+                    start.append((np.asarray(L.act(point)), R))
+                p0, R0 = start[i]
+                local = R0.T @ (np.asarray(L.act(point)) - p0)
+                virt[k, i] = (
+                    (local[0], local[1], _angle(R0.T @ L.rotation)) if self.plane else local
+                )
+                if not self.obstacles:
+                    continue
                 end = (np.asarray(data.oMi[child].translation) if child is not None
                        else np.asarray(L.act(2.0 * point)))[:2]  # fmt: skip
                 start_point = np.asarray(L.translation)[:2]
                 for j, (lo, hi) in enumerate(self.obstacles):
                     clear[k, i, j] = _clearance(start_point, end, lo, hi)
-        if n:
-            obj[:, :2] -= obj[0, :2]
-            obj[:, 2] = _wrap(obj[:, 2] - obj[0, 2])
+        if n and self.plane:
+            obj[:, 2] = _wrap(obj[:, 2])
         return obj, virt, clear
 
 
@@ -333,7 +433,7 @@ def run_compliance(
         plant = CompliancePlant(scenario, robot, q0)
     plant.preflight(scenario.controller.dt)
     recorder = Recorder(plant)
-    names = [v.name or v.link for v in plant.multi.virtual_objects]
+    names = [v.name or v.link for v in plant.virtual]
     runs = []
     for label in RUNS:
         if stop is not None and stop.is_set():
@@ -362,30 +462,36 @@ def run_compliance(
         n = len(rec.t)
         tau = np.array(torques[:n]) if torques else np.zeros((0, len(plant.designs[label].joints)))
         runs.append(ComplianceRun(label, plant.designs[label], rec.t, rec.q, obj, virt, clear, tau,
-                                  rec.status, rec.message, names))  # fmt: skip
+                                  rec.status, rec.message, names, scenario.compliance.space))  # fmt: skip
     return plant, runs
 
 
 def claims(runs: list[ComplianceRun]) -> dict[str, dict[str, Any]]:
     """002 §4's claims, measured (both runs completed): the object's steady-state displacement the
-    same within 10 % (‖Δ(x, y)‖ over the object-only run's), the first virtual object's y_vo and φ_vo
-    displacement with multi-point compliance at most half the object-only run's, and the
-    multi-point run's links clear of every obstacle."""
+    same within 10 % (‖Δ‖ of its translation over the object-only run's); in the plane, the first
+    virtual object's y_vo and φ_vo displacement with multi-point compliance at most half the
+    object-only run's (in translation, its displacement's norm); and the multi-point run's links
+    clear of every obstacle."""
     by = {r.label: r for r in runs}
     if set(by) != set(RUNS) or not all(r.completed for r in runs):
         missing = [r.label + f" ({r.status})" for r in runs if not r.completed]
         return {"runs_completed": {"ok": False, "value": missing or "a run is missing"}}
     m, o = by["mpcc"], by["object_only"]
-    obj = float(
-        np.linalg.norm(m.object[-1, :2] - o.object[-1, :2]) / np.linalg.norm(o.object[-1, :2])
-    )
-    y = float(abs(m.virtual[-1, 0, 1]) / max(abs(o.virtual[-1, 0, 1]), 1e-300))
-    rot = float(abs(m.virtual[-1, 0, 2]) / max(abs(o.virtual[-1, 0, 2]), 1e-300))
-    out = {
-        "object_agrees": {"ok": obj <= 0.1, "value": obj, "limit": 0.1},
-        "virtual_y_halved": {"ok": y <= 0.5, "value": y, "limit": 0.5},
-        "virtual_rotation_halved": {"ok": rot <= 0.5, "value": rot, "limit": 0.5},
-    }
+    plane = m.space == "plane"
+    t = slice(0, 2) if plane else slice(0, 3)
+    obj = float(np.linalg.norm(m.object[-1, t] - o.object[-1, t]) / np.linalg.norm(o.object[-1, t]))
+    out = {"object_agrees": {"ok": obj <= 0.1, "value": obj, "limit": 0.1}}
+
+    def ratio(a: Any, b: Any) -> float:
+        return float(np.linalg.norm(a) / max(float(np.linalg.norm(b)), 1e-300))
+
+    if plane:
+        for key, k in (("virtual_y_halved", 1), ("virtual_rotation_halved", 2)):
+            r = ratio(m.virtual[-1, 0, k], o.virtual[-1, 0, k])
+            out[key] = {"ok": r <= 0.5, "value": r, "limit": 0.5}
+    else:
+        r = ratio(m.virtual[-1, 0], o.virtual[-1, 0])
+        out["virtual_halved"] = {"ok": r <= 0.5, "value": r, "limit": 0.5}
     if m.clearance.size:
         c = float(m.clearance.min())
         out["clear_of_obstacles"] = {"ok": c > 0.0, "value": c, "limit": 0.0}
@@ -410,8 +516,9 @@ def save_run(run: ComplianceRun, folder: Any, scenario: Scenario, robot: Robot) 
         arm = [robot.joint_names[j] for j in run.design.joints]
         with folder.stage(f"{stem}.csv").open("w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(["t", *(f"q:{n}" for n in robot.joint_names), "object_dx", "object_dy", "object_dphi",
-                        *(f"{v}:{c}" for v in run.names for c in ("dx_vo", "dy_vo", "dphi_vo")),
+            parts = [c for c, _ in COMPONENTS[run.space]]
+            w.writerow(["t", *(f"q:{n}" for n in robot.joint_names), *(f"object_{c}" for c in parts),
+                        *(f"{v}:{c}_vo" for v in run.names for c in parts),
                         *(f"clearance:{v}:{k}" for v in run.names for k in range(run.clearance.shape[2])),
                         *(f"tau:{n}" for n in arm)])  # fmt: skip
             for k in range(len(run.t)):

@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from .compliance import COMPONENTS
 from .compliance import TITLES as TITLE
 
 if TYPE_CHECKING:
@@ -207,9 +208,10 @@ def compliance_displacements(runs: Sequence[ComplianceRun], path: Path) -> Drawn
     in m, dφ_vo in rad) and the object's (dx, dy, dφ, base axes) against time, one curve per run
     (what was drawn: panels "<name>: dx_vo" …, "object: dx" …)."""
     first = runs[0]
-    panels = [(f"{n}: {c}", i, k) for i, n in enumerate(first.names)
-              for k, c in enumerate(("dx_vo (m)", "dy_vo (m)", "dφ_vo (rad)"))]  # fmt: skip
-    panels += [(f"object: {c}", -1, k) for k, c in enumerate(("dx (m)", "dy (m)", "dφ (rad)"))]
+    parts = [(c.replace("phi", "φ"), u) for c, u in COMPONENTS[first.space]]
+    panels = [(f"{n}: {c}_vo ({u})", i, k) for i, n in enumerate(first.names)
+              for k, (c, u) in enumerate(parts)]  # fmt: skip
+    panels += [(f"object: {c} ({u})", -1, k) for k, (c, u) in enumerate(parts)]
     rows = len(panels) // 3
     fig, axes = plt.subplots(rows, 3, figsize=(11, 2.8 * rows), sharex=True, squeeze=False)
     drawn = Drawn(path)
@@ -237,8 +239,9 @@ def compliance_displacements(runs: Sequence[ComplianceRun], path: Path) -> Drawn
 def compliance_postures(plant: CompliancePlant, runs: Sequence[ComplianceRun], path: Path) -> Drawn:
     """002 Fig. 6(a) and 7(a): the arms at the start and at the end of each run (links as
     segments from joint to joint, the object between the contacts), the obstacles as rectangles,
-    the force as an arrow on the object (what was drawn: per run the joints' (x, y) at the start
-    and the end)."""
+    the force as an arrow on the object; in the plane's axes, or for a spatial robot the force's
+    main axis and the base axis along which the robot spreads most besides it (what was drawn: per run the joints' coordinates on them at
+    the start and the end, and ``lines["gain"]``, the end's magnification)."""
     import pinocchio as pin
 
     robot = plant.robot
@@ -247,12 +250,23 @@ def compliance_postures(plant: CompliancePlant, runs: Sequence[ComplianceRun], p
 
     def points_at(q: np.ndarray) -> list[np.ndarray]:
         pin.framesForwardKinematics(model, data, q)
-        return [np.array([data.oMi[j].translation[:2] for j in chain]
-                         + [data.oMf[tip].translation[:2]]) for chain, tip in chains]  # fmt: skip
+        return [np.array([data.oMi[j].translation for j in chain]
+                         + [data.oMf[tip].translation]) for chain, tip in chains]  # fmt: skip
 
     start = points_at(runs[0].q[0])
+    every = np.vstack(start)
+    if plant.scenario.compliance.space == "plane":
+        axes_shown = [0, 1]
+    else:  # the force's main axis and the one the robot spreads most along besides it
+        force_axis = int(np.argmax(np.abs(plant.wrench()[:3])))
+        spread = [a for a in np.argsort(np.ptp(every, axis=0))[::-1] if a != force_axis]
+        axes_shown = sorted([force_axis, int(spread[0])])
+    u, v = axes_shown
+    names = "xyz"
+    plane = plant.scenario.compliance.space == "plane"
     moved = max(float(np.abs(np.vstack(points_at(r.q[-1])) - np.vstack(start)).max()) for r in runs)
-    gain = max(1.0, float(10 ** np.floor(np.log10(0.05 / moved)))) if moved > 0 else 1.0
+    steps = [m * 10.0**e for e in range(7) for m in (1.0, 2.0, 5.0)]  # 1, 2, 5, 10, …
+    gain = max([g for g in steps if g * moved <= 0.05] or [1.0]) if moved > 0 else 1.0
     fig, axes = plt.subplots(1, len(runs), figsize=(5.2 * len(runs), 5.2), squeeze=False)
     drawn = Drawn(path)
     for ax, run in zip(axes[0], runs, strict=False):
@@ -262,32 +276,46 @@ def compliance_postures(plant: CompliancePlant, runs: Sequence[ComplianceRun], p
             if when == "end":  # the displacements magnified by ``gain`` (said in the title)
                 points = [s0 + gain * (p - s0) for s0, p in zip(start, points, strict=True)]
             for pts in points:
-                ax.plot(pts[:, 0], pts[:, 1], "o" + ls, color="tab:blue" if when == "end" else "0.4",
+                ax.plot(pts[:, u], pts[:, v], "o" + ls, color="tab:blue" if when == "end" else "0.4",
                         alpha=alpha, ms=3, lw=2)  # fmt: skip
             tips = np.array([p[-1] for p in points])
-            ax.plot(tips[:, 0], tips[:, 1], "-", color="tab:brown", lw=5, alpha=alpha)
-            drawn.curves[run.label][when] = (np.vstack(points)[:, 0], np.vstack(points)[:, 1])
+            ax.plot(tips[:, u], tips[:, v], "-", color="tab:brown", lw=5, alpha=alpha)
+            drawn.curves[run.label][when] = (np.vstack(points)[:, u], np.vstack(points)[:, v])
+            for vo in plant.virtual:  # each virtual object, a star (magnified as the arms)
+                pin.forwardKinematics(model, data, q)
+                p_v = np.asarray(data.oMi[model.getJointId(vo.link)].act(np.asarray(vo.point)))
+                if when == "end":
+                    pin.forwardKinematics(model, data, run.q[0])
+                    p0 = np.asarray(data.oMi[model.getJointId(vo.link)].act(np.asarray(vo.point)))
+                    p_v = p0 + gain * (p_v - p0)
+                ax.plot(p_v[u], p_v[v], "*", color="tab:orange", ms=11, alpha=alpha,
+                        label=f"virtual object: {vo.name}" if when == "end" else None)  # fmt: skip
         for o in plant.scenario.compliance.obstacles:
             ax.add_patch(
                 plt.Rectangle(
                     o.min, o.max[0] - o.min[0], o.max[1] - o.min[1], color="0.2", alpha=0.6
                 )
             )
-        f = plant.scenario.compliance.force
+        f = plant.wrench()[:3]  # the force (N, base axes)
         pin.framesForwardKinematics(model, data, run.q[0])
-        c = data.oMf[robot.frame_id("object_a")].translation[:2]
-        scale = 0.1 / max(float(np.hypot(f[0], f[1])), 1e-12)
-        ax.annotate("", xy=(c[0] + scale * f[0], c[1] + scale * f[1]), xytext=tuple(c),
-                    arrowprops={"arrowstyle": "->", "color": "tab:red"})  # fmt: skip
+        c = data.oMf[robot.frame_id("object_a")].translation[[u, v]]
+        scale = 0.05 / max(float(np.hypot(f[u], f[v])), 1e-12)
+        tip = (c[0] + scale * f[u], c[1] + scale * f[v])
+        ax.annotate(
+            "", xy=tip, xytext=tuple(c), arrowprops={"arrowstyle": "->", "color": "tab:red"}
+        )
+        ax.update_datalim([tuple(c), tip])  # (an annotation does not widen the view by itself)
+        ax.autoscale_view()
         ax.set_aspect("equal")
         ax.set_title(f"{TITLE.get(run.label, run.label)}: {run.status}", fontsize=9)
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
+        ax.set_xlabel(f"{names[u]} (m)")
+        ax.set_ylabel(f"{names[v]} (m)")
         ax.grid(alpha=0.3)
     drawn.lines["gain"] = (gain,)
     shown = f"end (blue, displacements × {gain:g})" if gain > 1.0 else "end (blue)"
     fig.suptitle(
-        f"start (grey) and {shown}; force {tuple(plant.scenario.compliance.force)} (N, N, N·m; arrow)",
+        f"start (grey) and {shown}; force {tuple(plant.scenario.compliance.force)} "
+        f"({'N, N, N·m' if plane else 'N'}; arrow)",
         fontsize=9,
     )
     fig.tight_layout()

@@ -398,15 +398,25 @@ def _tables(cls: type, limit: int = 16) -> Check:
 
 
 FORCE = Range(-1e4, 1e4, unit="N or N·m")
+COMPLIANCE_DESIGNS = ("transmission", "statics")
+COMPLIANCE_SPACES = ("plane", "translation")
 
 
 @dataclass(frozen=True)
 class ComplianceSpec:
-    """``[compliance]`` of a ``type = "compliance"`` scenario (002 §4): the object's desired
-    compliance and its rows' weight in eq. (34), the virtual objects, the external force on the
-    object's centre, the plant's object, the stiffness added on the motions 002's K_j leaves free,
-    eq. (51)'s damping (mode-wise at ``damping_ratio``) and the obstacles."""
+    """``[compliance]`` of a ``type = "compliance"`` scenario (002 §4): the design and its space,
+    the object's desired compliance and its rows' weight in eq. (34), the virtual objects, the
+    external force on the object's centre, the plant's object (``object_inertia`` about the
+    plane's normal; in translation the object is the 0.10 × 0.05 × 0.05 m box of its mass), the
+    stiffness added on the motions the design leaves free, eq. (51)'s damping (mode-wise at
+    ``damping_ratio``) and the obstacles (rectangles of the plane)."""
 
+    #: "transmission": 002's own maps (eq. 1-27, MultiPointCompliance: the plane only); "statics":
+    #: 002's eq. (34)-(40) on the chain's statics (qpctrl.compliance.design_stiffness: any robot)
+    design: str = field(default="transmission", metadata=_check(Choice(COMPLIANCE_DESIGNS).check))
+    #: the three components every compliance, force and displacement has: "plane" (x, y, rotation
+    #: about z) or "translation" (x, y, z)
+    space: str = field(default="plane", metadata=_check(Choice(COMPLIANCE_SPACES).check))
     object_compliance: tuple[float, ...] = field(
         default=(0.01, 0.0, 0.0, 0.0, 0.001, 0.0, 0.0, 0.0, 0.1), metadata=_check(_compliance)
     )

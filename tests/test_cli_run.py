@@ -193,7 +193,7 @@ def target_error(name: str, robot: Robot, q0: Array, q: Array, waypoint: int) ->
 
 
 #: compliance scenarios (002 §4), run whole by tests/test_compliance_runs.py
-COMPLIANCE = ("mpcc_planar",)
+COMPLIANCE = ("mpcc_nao", "mpcc_planar")
 
 
 # -- every shipped scenario -----------------------------------------------------------------------

@@ -70,7 +70,8 @@ def test_compliance_table_errors_name_the_field(edit: Any, message: str) -> None
     [
         (lambda d: d["compliance"]["virtual_objects"][0].update(link="q1_9"), r"compliance.virtual_objects\[0\].link: unknown joint 'q1_9'"),
         (lambda d: d["compliance"].update(virtual_objects=[]), "compliance.virtual_objects: expected at least one"),
-        (lambda d: d.update(model="nao_t14"), "model: .*planar"),
+        (lambda d: d.update(model="nao_t14"), "compliance.virtual_objects\\[0\\].link: unknown joint 'q1_3' of 'nao_t14'"),
+        (lambda d: d.update(model="nao_t14") or d["compliance"]["virtual_objects"][0].update(link="RElbowRoll"), "model: .*planar"),
         (lambda d: d["controller"].update(dt=0.001), r"controller.dt: 0.001 s is too long for the mpcc run's stiffest mode \(ω = 1[12]\d\d rad/s\); expected at most 0.000\d+ s \(ω dt ≤ 0.5\)"),
     ],
 )  # fmt: skip
@@ -112,7 +113,7 @@ def test_steady_states_are_the_linear_statics_of_each_design() -> None:
     robot, q0 = build_robot(scenario)
     plant, runs = run_compliance(scenario, robot, q0)
     f = np.array(plant.scenario.compliance.force)
-    v = plant.multi.virtual_objects[0]
+    v = plant.virtual[0]
     model, data = robot.model, robot.model.createData()
     pin.forwardKinematics(model, data, q0)
     R0 = np.asarray(data.oMi[model.getJointId(v.link)].rotation)[:2, :2]
@@ -271,3 +272,63 @@ def test_a_stop_request_keeps_what_was_run() -> None:
     _, runs = run_compliance(scenario, robot, q0, stop, progress)
     assert [r.label for r in runs] == ["mpcc", "object_only"][: len(runs)]
     assert runs[0].completed and (len(runs) == 1 or runs[1].status == "interrupted")
+
+
+def test_the_nao_keeps_its_object_and_stiffens_its_elbow(tmp_path: Path) -> None:
+    """mpcc_nao (design = "statics", the rigid grasp's 4 motions): both runs' object steady
+    displacements are the designed C_o f = (0, 0, −5 mm) to 2 % of it (1 N: 5 mm on a 0.2 m
+    robot), the elbow's displacement with the virtual object is 0.38 of the object-only run's
+    (the statics' 0.37 at an infinitesimal force), and the recorded elbow displacement is the
+    joint's origin recomputed from q with pinocchio."""
+    code = cli.main(["run", "mpcc_nao", "--out", str(tmp_path)])
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert code == 0 and m["passed"] and m["status"] == "ok"
+    c = m["checks"]
+    assert c["object_agrees"]["value"] < 0.03 and 0.33 < c["virtual_halved"]["value"] < 0.42
+    for label in RUNS:
+        got = np.load(tmp_path / f"compliance_{label}.npz")
+        np.testing.assert_allclose(got["object"][-1], [0.0, 0.0, -0.005], atol=2e-4)
+        robot, _ = build_robot(spec.load("mpcc_nao"))
+        model, data = robot.model, robot.model.createData()
+        jid = model.getJointId("RElbowRoll")
+        pin.forwardKinematics(model, data, got["q"][0])
+        p0 = data.oMi[jid].translation.copy()
+        pin.forwardKinematics(model, data, got["q"][-1])
+        np.testing.assert_allclose(
+            got["virtual"][-1, 0], data.oMi[jid].translation - p0, atol=1e-12
+        )
+    assert (tmp_path / "postures.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d["compliance"].update(space="translation"), r"compliance.space: 'translation', but design = \"transmission\""),
+        (lambda d: d["compliance"].update(space="translation", design="statics"), r"compliance.space: 'translation', but obstacles"),
+        (lambda d: d["compliance"].update(design="exact"), r"compliance.design: expected"),
+    ],
+)  # fmt: skip
+def test_a_design_and_space_that_do_not_go_together_are_refused(edit: Any, message: str) -> None:
+    data = table()
+    edit(data)
+    with pytest.raises(ScenarioError, match=message):
+        scenario = spec.parse(data)
+        robot, q0 = build_robot(scenario)
+        CompliancePlant(scenario, robot, q0)
+
+
+def test_the_statics_design_of_the_planar_scenario_realises_c_star_at_small_force() -> None:
+    """design = "statics" on mpcc_planar: the object's and the virtual object's compliance are
+    realisable on the chain's statics (nine motions for six rows): the statics gives C* to 1e-9,
+    where 002's transmission maps (rank 7) leave the fit of the shipped weights."""
+    scenario = spec.load("mpcc_planar", ['compliance.design="statics"'])
+    robot, q0 = build_robot(scenario)
+    plant = CompliancePlant(scenario, robot, q0)
+    d = plant.designs["mpcc"]
+    assert d.exact
+    v = plant.virtual[0]
+    C = static_compliance(robot, q0, d.K, [(v.link, v.point), "object_a"], joints=d.joints)
+    C_v = plant._in_base(v)
+    np.testing.assert_allclose(C[:3, :3], C_v, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(C[3:, 3:], np.diag([0.01, 0.001, 0.1]), rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(C[:3, 3:], 0.0, atol=1e-12)  # no cross compliance asked, none had

@@ -81,7 +81,7 @@ def raw(name: str) -> dict[str, Any]:
 # -- scenario files -------------------------------------------------------------------------------
 def test_shipped_lists_the_toml_files() -> None:
     # (and the compliance scenarios, which have no task: tests/test_compliance_runs.py)
-    assert spec.shipped() == sorted([*SHORT, "mpcc_planar"])
+    assert spec.shipped() == sorted([*SHORT, "mpcc_nao", "mpcc_planar"])
 
 
 @pytest.mark.parametrize("name", sorted(SHORT))
