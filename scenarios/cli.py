@@ -1,7 +1,8 @@
 """The ``qpctrl`` command line.
 
 - ``qpctrl run SCENARIO [--solver NAME|reference] [--out DIR] [--set key=value ...] [--quiet]``
-- ``qpctrl compare SCENARIO --solvers a,b,... [--set key=value ...] [--out DIR] [--quiet]``
+- ``qpctrl compare SCENARIO --solvers a,b,...,placo,pink [--set key=value ...] [--out DIR]
+  [--csv FILE] [--plot FILE] [--quiet]``: our backends and the peers PlaCo and Pink (scenarios.peers)
 - ``qpctrl list``: the shipped scenarios, the models and the solvers installed here
 - ``qpctrl analyze [--model NAME | --scenario FILE | --urdf FILE --loop A,B] [--q name=value ...]
   [--scheme q1,q2,q3,q7] [--json]``: the closed chain's mobility four ways, motion mode,
@@ -288,18 +289,36 @@ def _report(result: Any, comparisons: list[Any], written: list[Path]) -> None:
 
 
 def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
+    """Our solvers and the peers (PlaCo, Pink: scenarios.peers) on one scenario: a table (and
+    ``--csv``, ``--plot``, ``--out``)."""
     from contextlib import nullcontext
 
+    from . import plots
     from .outputs import OutputFolder
+    from .peers import check_peer, is_peer, run_peer
     from .runner import build_robot, check, metrics_of, save
 
     scenario = scenario_spec.load(args.scenario, args.set)
-    solvers = [_check_solver(s.strip(), "--solvers") for s in args.solvers.split(",") if s.strip()]
+    solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
+    for s in solvers:
+        if is_peer(s):
+            check_peer(s)
+            if scenario.type != "kinematic":
+                raise scenario_spec.ScenarioError(
+                    f"--solvers: {s!r} runs kinematic scenarios; {scenario.name!r} is {scenario.type}"
+                )
+        else:
+            _check_solver(s, "--solvers")
     robot, q0 = build_robot(scenario)  # the model and [initial] refused before any folder
     if scenario.type == "dynamic":
         from .dynamic import preflight
 
         preflight(scenario, robot, q0)
+    if scenario.type == "compliance":
+        raise scenario_spec.ScenarioError(
+            f"scenario: {scenario.name!r} is a compliance scenario (002's joint PD, no solver to "
+            "compare); run it with qpctrl run"
+        )
     if not solvers:
         raise scenario_spec.ScenarioError("--solvers: expected a comma-separated list of solvers")
     if len(set(solvers)) != len(solvers):
@@ -311,12 +330,16 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
         for s in solvers:  # Ctrl-C stops the command, not one run
             if stop.is_set():
                 break
-            result = _run_one(scenario, s, s, args.quiet, stop)
+            result = (
+                run_peer(scenario, s, stop)
+                if is_peer(s)
+                else _run_one(scenario, s, s, args.quiet, stop)
+            )
             check(result)
-            if folder is not None:
+            if folder is not None and result.steps:
                 with folder.writing():
-                    save(result, folder, stem=f"trajectory_{s}")
-            ok &= result.status == "ok"
+                    save(result, folder, stem=f"trajectory_{s.replace('/', '_')}")
+            ok &= result.status == "ok" or result.status.startswith("not expressible")
             rows.append(result)
         status = "ok"
         if stop.is_set():
@@ -324,28 +347,77 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
             status = (f"interrupted during {rows[-1].solver!r} ({len(rows) - 1} of {len(solvers)} "
                       "solvers run whole)" if rows else "interrupted before the first run")  # fmt: skip
         if folder is not None:
+            with folder.writing():
+                if args.plot is None and [r for r in rows if r.steps]:
+                    plots.errors([r for r in rows if r.steps], folder.stage("errors.png"))
             folder.commit({"compare": [metrics_of(r) for r in rows], "status": status,
                            "solvers": solvers})  # fmt: skip
+    table = _comparison_table(rows)
     print(
         f"scenario {scenario.name} ({scenario.model}): {scenario.steps} steps, dt {scenario.controller.dt} s; "
-        "step = the whole control step, solve = the solver's own solve within it"
+        "step = the whole control step, solve = the solver's own solve within it (a peer's: its step)"
     )
-    header = f"{'solver':<14}{'status':<10}{'task error':>12}{'closure m':>11}{'closure rad':>12}{'margin rad':>11}{'violations':>11}{'step µs':>9}{'p90 µs':>9}{'solve µs':>10}"
-    print(header)
-    print("-" * len(header))
+    widths = (14, 16, 12, 11, 12, 11, 11, 9, 9, 10)
+    print(
+        "".join(
+            f"{h:>{w}}" if i > 1 else f"{h:<{w}}"
+            for i, (h, w) in enumerate(zip(table[0], widths, strict=True))
+        )
+    )
+    print("-" * sum(widths))
+    for row in table[1:]:
+        print(
+            "".join(
+                f"{v:>{w}}" if i > 1 else f"{v:<{w}}"
+                for i, (v, w) in enumerate(zip(row, widths, strict=True))
+            )
+        )
+    for r in rows:
+        if r.status != "ok":
+            print(f"    {r.solver}: {r.status}", file=sys.stderr)
+    if args.csv:
+        import csv
+
+        with open(args.csv, "w", newline="") as fh:
+            csv.writer(fh).writerows(_comparison_table(rows, raw=True))
+    if args.plot and [r for r in rows if r.steps]:
+        plots.errors([r for r in rows if r.steps], Path(args.plot))
+    return 0 if ok else 1
+
+
+def _comparison_table(rows: list[Any], raw: bool = False) -> list[list[str]]:
+    """The comparison's header and one row per run (``raw``: full-precision values for CSV)."""
+    header = ["solver", "status", "task error", "closure m", "closure rad", "margin rad",
+              "violations", "step µs", "p90 µs", "solve µs"]  # fmt: skip
+    if raw:
+        header = ["solver", "status", "final_task_error", "max_closure_position_m",
+                  "max_closure_rotation_rad", "min_limit_margin_rad", "limit_violations",
+                  "step_us_median", "step_us_p90", "solve_us_median"]  # fmt: skip
+    out = [header]
+
+    def fmt(value: Any, spec: str) -> str:
+        if value is None or (isinstance(value, float) and value != value):
+            return "" if raw else "—"
+        return repr(float(value)) if raw else format(value, spec)
+
     for r in rows:
         m = r.metrics()
         st, sv = m["step_time_us"], m["solve_time_us"]
-        print(
-            f"{r.solver:<14}{('ok' if r.status == 'ok' else 'FAILED'):<10}{m['final_task_error'] or float('nan'):>12.3g}"
-            f"{m['max_closure_position_error']:>11.2e}{m['max_closure_rotation_error']:>12.2e}"
-            f"{(m['min_joint_limit_margin'] if m['min_joint_limit_margin'] is not None else float('nan')):>11.4f}"
-            f"{m['limit_violations']:>11}{(st['median'] or float('nan')):>9.1f}{(st['p90'] or float('nan')):>9.1f}"
-            f"{(sv['median'] or float('nan')):>10.1f}"
+        short = (
+            "ok"
+            if r.status == "ok"
+            else "n/a"
+            if r.status.startswith("not expressible")
+            else "FAILED"
         )
-        if r.status != "ok":
-            print(f"    {r.solver}: {r.status}", file=sys.stderr)
-    return 0 if ok else 1
+        out.append([
+            r.solver, r.status if raw else short,
+            fmt(m["final_task_error"], ".3g"), fmt(m["max_closure_position_error"] if r.steps else None, ".2e"),
+            fmt(m["max_closure_rotation_error"] if r.steps else None, ".2e"),
+            fmt(m["min_joint_limit_margin"], ".4f"), str(m["limit_violations"]) if r.steps else ("" if raw else "—"),
+            fmt(st["median"], ".1f"), fmt(st["p90"], ".1f"), fmt(sv["median"], ".1f"),
+        ])  # fmt: skip
+    return out
 
 
 def _analyze_robot(args: argparse.Namespace) -> tuple[Robot, str]:
@@ -472,10 +544,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_cmp = sub.add_parser("compare", help="run a scenario with several solvers and compare")
     p_cmp.add_argument("scenario")
     p_cmp.add_argument(
-        "--solvers", required=True, help="comma-separated, e.g. daqp-direct,osqp,reference"
+        "--solvers",
+        required=True,
+        help="comma-separated, e.g. daqp-direct,osqp,reference,placo,pink (pink/<backend>: Pink on that qpsolvers backend)",
     )
     _repeated(p_cmp, "--set", "KEY=VALUE", "override a scenario key")
     p_cmp.add_argument("--out", help="also write each run's trajectory here")
+    p_cmp.add_argument("--csv", help="write the table as CSV here (full precision)")
+    p_cmp.add_argument("--plot", help="draw the task and closure errors against time here (PNG)")
     p_cmp.add_argument("--quiet", action="store_true")
     p_an = sub.add_parser(
         "analyze", help="mobility four ways, motion mode, singularities, actuation schemes"

@@ -183,8 +183,9 @@ class RunResult:
 
 
 def _timing(seconds: np.ndarray) -> dict[str, float | None]:
-    """Median, p90 and max in µs (None without steps)."""
+    """Median, p90 and max in µs (None without steps, or without a finite time)."""
     us = np.asarray(seconds, dtype=float) * 1e6
+    us = us[np.isfinite(us)]  # (a peer's run has no solve time of its own: NaN)
     if not us.size:
         return {"median": None, "p90": None, "max": None}
     return {

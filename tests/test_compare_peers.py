@@ -1,0 +1,119 @@
+"""The peers PlaCo and Pink on every shipped kinematic scenario (scenarios/peers.py), against
+qpctrl's own run of it with the same damping and no null-space criterion (the peers have none):
+the same final configuration where the problem's solution is unique, the same task convergence,
+our closure no worse than theirs, and what each peer cannot do said in its row; and ``qpctrl
+compare`` with peers, ``--csv`` and ``--plot``."""
+
+from __future__ import annotations
+
+import csv
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qpctrl.scenarios import runner, spec
+from qpctrl.scenarios.cli import capture as cli
+from qpctrl.scenarios.peers import run_peer
+from qpctrl.scenarios.spec import ScenarioError
+
+KINEMATIC = sorted(n for n in spec.shipped() if spec.load(n).type == "kinematic")
+#: the final configurations agree to this (rad) where the solution is unique; limb_singularity
+#: drives the arm into a singular posture, where the closed chain's motion is not unique
+SAME_Q = {"placo": 3e-4, "pink": 3e-4}  #: (neither feeds the target's velocity forward)
+SINGULAR = {"limb_singularity": 5e-2}
+PLANE = ("point_on_plane", "point_on_plane_tilting")
+
+
+@cache
+def ours(name: str) -> runner.RunResult:
+    return runner.run(spec.load(name), null_space=False)
+
+
+@pytest.mark.parametrize("peer", ["placo", "pink"])
+@pytest.mark.parametrize("name", KINEMATIC)
+def test_each_peer_on_each_shipped_scenario(name: str, peer: str) -> None:
+    scenario = spec.load(name)
+    mine, theirs = ours(name), run_peer(scenario, peer)
+    if peer == "pink" and name in PLANE:
+        assert theirs.status.startswith("not expressible: Pink cannot express point_on_plane")
+        assert theirs.steps == 0
+        return
+    assert theirs.status == "ok" and theirs.steps == mine.steps == scenario.steps
+    np.testing.assert_array_equal(theirs.t, mine.t)
+    # the same convergence: both at the final target (the task error at the last step's start)
+    assert mine.task_error[-1] < 1e-9 and theirs.task_error[-1] < 1e-9
+    # the same final configuration (our joint order)
+    tol = SINGULAR.get(name, SAME_Q[peer])
+    assert float(np.abs(theirs.q[-1] - mine.q[-1]).max()) < tol
+    # our closure no worse than theirs, at every step's start
+    assert mine.closure_position.max() <= theirs.closure_position.max()
+    assert mine.closure_rotation.max() <= theirs.closure_rotation.max()
+    assert mine.violations == 0
+    if peer == "placo":
+        assert theirs.violations == 0
+
+
+def test_pink_exceeds_a_position_limit_by_up_to_a_few_micro_radians() -> None:
+    """A finding (docs/comparison.md): on point_to_point_limits Pink's ConfigurationLimit lets q
+    pass a joint limit by 7.1e-7 rad with daqp (on 200 of 400 steps) and 4.9e-6 rad with proxqp (23);
+    PlaCo and qpctrl stay within 1e-9."""
+    scenario = spec.load("point_to_point_limits")
+    daqp, proxqp = run_peer(scenario, "pink"), run_peer(scenario, "pink/proxqp")
+    for run, top, steps in ((daqp, 1e-6, 200), (proxqp, 1e-5, 23)):
+        excess = np.maximum(run.q - run.upper, run.lower - run.q).max()
+        assert 1e-7 < excess < top and run.violations == steps
+        assert run.violation.max() == pytest.approx(excess, rel=1e-9)  # the position limit
+    assert (
+        run_peer(scenario, "placo").violation.max() < 1e-9
+        and ours("point_to_point_limits").violations == 0
+    )
+
+
+def test_compare_with_peers_writes_the_table_as_csv_and_a_plot(tmp_path: Path) -> None:
+    out, png = tmp_path / "table.csv", tmp_path / "errors.png"
+    res = cli(["compare", "point_on_plane", "--solvers", "daqp-direct,placo,pink", "--quiet",
+               "--set", "controller.null_space=false", "--csv", str(out), "--plot", str(png)])  # fmt: skip
+    assert res.code == 0, res.err
+    rows = list(csv.DictReader(out.open()))
+    assert [r["solver"] for r in rows] == ["daqp-direct", "placo", "pink"]
+    assert rows[2]["status"].startswith("not expressible") and rows[2]["final_task_error"] == ""
+    assert "n/a" in res.out and "not expressible" in res.err
+    placo = run_peer(spec.load("point_on_plane", ["controller.null_space=false"]), "placo")
+    assert float(rows[1]["max_closure_position_m"]) == float(placo.closure_position.max())
+    assert float(rows[1]["final_task_error"]) == float(placo.task_error[-1])
+    assert rows[1]["solve_us_median"] == ""  # a peer has no solve time of its own
+    assert png.stat().st_size > 10_000
+
+
+def test_peer_names_and_scenario_types_are_checked() -> None:
+    res = cli(["compare", "point_to_point", "--solvers", "pink/nosuch", "--quiet"])
+    assert (
+        res.code == 2
+        and "--solvers: 'pink/nosuch': Pink's backend 'nosuch' is not an installed" in res.err
+    )
+    res = cli(["compare", "dynamic_pid_step", "--solvers", "placo", "--quiet"])
+    assert (
+        res.code == 2
+        and "'placo' runs kinematic scenarios; 'dynamic_pid_step' is dynamic" in res.err
+    )
+    with pytest.raises(ScenarioError, match="is not a peer"):
+        run_peer(spec.load("point_to_point"), "drake")
+
+
+def test_a_peer_failing_mid_run_keeps_its_rows(monkeypatch: pytest.MonkeyPatch) -> None:
+    import placo
+
+    calls = {"n": 0}
+    solve = placo.KinematicsSolver.solve
+
+    def failing(self: object, apply: bool) -> object:
+        calls["n"] += 1
+        if calls["n"] > 5:
+            raise RuntimeError("infeasible")
+        return solve(self, apply)
+
+    monkeypatch.setattr(placo.KinematicsSolver, "solve", failing)
+    run = run_peer(spec.load("point_to_point"), "placo")
+    assert run.steps == 5 and run.status == "failed at step 5: RuntimeError: infeasible"
