@@ -3,6 +3,8 @@
 - ``qpctrl run SCENARIO [--solver NAME|reference] [--out DIR] [--set key=value ...] [--quiet]``
 - ``qpctrl compare SCENARIO --solvers a,b,...,placo,pink [--set key=value ...] [--out DIR]
   [--csv FILE] [--plot FILE] [--quiet]``: our backends and the peers PlaCo and Pink (scenarios.peers)
+- ``qpctrl sweep SPEC.toml --out TABLE.csv [--workers N | --scheduler tcp://HOST:PORT] [--quiet]``:
+  a grid of scenarios × solvers × random cases × parameters on Dask (scenarios.sweep)
 - ``qpctrl list``: the shipped scenarios, the models and the solvers installed here
 - ``qpctrl analyze [--model NAME | --scenario FILE | --urdf FILE --loop A,B] [--q name=value ...]
   [--scheme q1,q2,q3,q7] [--json]``: the closed chain's mobility four ways, motion mode,
@@ -68,13 +70,13 @@ def demo(samples: int, seed: int) -> int:
 
 
 def _progress(
-    quiet: bool, label: str, total: int
+    quiet: bool, label: str, total: int, unit: str = "step"
 ) -> tuple[Callable[[int, int], None] | None, Callable[[], None]]:
     if quiet:
         return None, lambda: None
     from tqdm import tqdm
 
-    bar = tqdm(total=total, desc=label, unit="step", file=sys.stderr, leave=False, mininterval=0.2)
+    bar = tqdm(total=total, desc=label, unit=unit, file=sys.stderr, leave=False, mininterval=0.2)
 
     def update(done: int, _total: int) -> None:
         bar.update(done - bar.n)
@@ -385,6 +387,40 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
     return 0 if ok else 1
 
 
+def cmd_sweep(args: argparse.Namespace, stop: threading.Event) -> int:
+    """``qpctrl sweep SPEC.toml --out TABLE.csv``: scenarios.sweep on Dask (or in this process)."""
+    from . import sweep
+
+    spec = sweep.load(args.spec)
+    if args.workers is not None and args.workers < 0:
+        raise scenario_spec.ScenarioError(
+            f"--workers: expected 0 (this process) or more, got {args.workers}"
+        )
+    if args.scheduler and args.workers is not None:
+        raise scenario_spec.ScenarioError("--workers: give it or --scheduler, not both")
+    if args.scheduler and not args.scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://")):
+        raise scenario_spec.ScenarioError(
+            f"--scheduler: expected an address like tcp://HOST:PORT, got {args.scheduler!r}"
+        )
+    table = Path(args.out)
+    total = len(spec.runs())
+    update, close = _progress(args.quiet, spec.name, total - len(sweep.done_ids(table)), "run")
+    try:
+        summary = sweep.sweep(spec, table, args.workers, args.scheduler, update, stop)
+    finally:
+        close()
+    where = args.scheduler or (
+        "this process"
+        if args.workers == 0
+        else f"{args.workers or 'one per core'} worker processes"
+    )
+    print(f"sweep {spec.name}: {summary['run']} rows run ({summary['skipped']} already in {table}), "
+          f"{summary['not_ok']} not ok, {summary['steps']} steps in {summary['seconds']:.1f} s "
+          f"({(summary['steps_per_second'] or 0.0):.0f} steps/s) on {where}"
+          + ("; interrupted: rerun to go on" if summary["interrupted"] else ""))  # fmt: skip
+    return 1 if summary["interrupted"] else 0
+
+
 def _comparison_table(rows: list[Any], raw: bool = False) -> list[list[str]]:
     """The comparison's header and one row per run (``raw``: full-precision values for CSV)."""
     header = ["solver", "status", "task error", "closure m", "closure rad", "margin rad",
@@ -553,6 +589,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_cmp.add_argument("--csv", help="write the table as CSV here (full precision)")
     p_cmp.add_argument("--plot", help="draw the task and closure errors against time here (PNG)")
     p_cmp.add_argument("--quiet", action="store_true")
+    p_sw = sub.add_parser("sweep", help="run a grid of scenarios, solvers and random cases on Dask")
+    p_sw.add_argument(
+        "spec", help="a sweep file (TOML: scenarios, solvers, cases, seeds, parameters)"
+    )
+    p_sw.add_argument(
+        "--out", required=True, help="the results table (CSV; a rerun skips its rows)"
+    )
+    p_sw.add_argument(
+        "--workers", type=int, help="local worker processes (default one per core; 0: this process)"
+    )
+    p_sw.add_argument("--scheduler", help="an existing Dask scheduler, tcp://HOST:PORT")
+    p_sw.add_argument("--quiet", action="store_true", help="no progress bar")
     p_an = sub.add_parser(
         "analyze", help="mobility four ways, motion mode, singularities, actuation schemes"
     )
@@ -582,9 +630,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"qpctrl demo: --samples must be ≥ 1, got {args.samples}", file=sys.stderr)
                 return 2
             return demo(args.samples, args.seed)
-        if args.command in ("run", "compare"):
+        if args.command in ("run", "compare", "sweep"):
             with Interrupts() as stop:
-                return (cmd_run if args.command == "run" else cmd_compare)(args, stop)
+                command = {"run": cmd_run, "compare": cmd_compare, "sweep": cmd_sweep}[args.command]
+                return command(args, stop)
         if args.command == "analyze":
             return cmd_analyze(args)
         if args.command in ("list", "models"):

@@ -1,0 +1,188 @@
+"""``qpctrl sweep`` (scenarios/sweep.py): the sweep file's checks, the rows of a sweep on a Dask
+LocalCluster of two worker processes equal to the same sweep in one process (times aside), each row
+equal to the run it stands for, a worker killed mid-sweep losing no row, a stopped sweep resumed
+without a row twice, and a failure kept as a row with its status."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from qpctrl.scenarios import runner, sweep
+from qpctrl.scenarios.cli import capture as cli
+from qpctrl.scenarios.spec import ScenarioError
+
+TIMES = ("wall_s", "step_us_median")
+SMALL = """
+name = "small"
+scenarios = ["point_to_point", "point_on_plane"]
+solvers = ["daqp-direct", "placo", "pink"]
+cases = ["reachable", "unreachable", "grasp"]
+seeds = 2
+move = 0.3
+hold = 0.1
+"""
+
+
+def _write(tmp: Path, text: str = SMALL) -> Path:
+    path = tmp / "sweep.toml"
+    path.write_text(text)
+    return path
+
+
+def _rows(table: Path) -> dict[str, dict[str, str]]:
+    with table.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    ids = [r["id"] for r in rows]
+    assert len(ids) == len(set(ids)), "a row written twice"
+    return {r["id"]: {k: v for k, v in r.items() if k not in TIMES} for r in rows}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[sweep.SweepSpec, dict[str, Any]]:
+    folder = tmp_path_factory.mktemp("sweep")
+    spec = sweep.load(_write(folder))
+    summary = sweep.sweep(spec, folder / "one.csv", workers=0)
+    assert summary["run"] == len(spec.runs()) == 2 * 3 * 3 * 2
+    return spec, _rows(folder / "one.csv")
+
+
+def test_two_workers_give_the_rows_of_one_process(
+    reference: tuple[sweep.SweepSpec, dict[str, Any]], tmp_path: Path
+) -> None:
+    spec, one = reference
+    summary = sweep.sweep(spec, tmp_path / "two.csv", workers=2)
+    assert summary["run"] == len(one) and not summary["interrupted"]
+    assert _rows(tmp_path / "two.csv") == one
+
+
+def test_each_row_is_the_run_it_stands_for(
+    reference: tuple[sweep.SweepSpec, dict[str, Any]],
+) -> None:
+    """Rows recomputed directly (runner.run / peers.run_peer on scenario_of(case)): the same
+    status, steps and final task error; every failure is a status (here Pink's plane), no NaN,
+    no limit violation by our solver or PlaCo; unreachable targets end far, reachable ones at 0."""
+    from qpctrl.scenarios.peers import run_peer
+
+    spec, one = reference
+    for case in spec.runs()[::7]:
+        row = one[case.id]
+        scenario = sweep.scenario_of(case)
+        run = (
+            run_peer(scenario, case.solver)
+            if case.solver in ("placo", "pink")
+            else runner.run(scenario, solver=case.solver)
+        )
+        assert row["status"] == run.status and int(row["steps"]) == run.steps
+        if run.steps:
+            assert float(row["final_task_error"]) == float(run.task_error[-1])
+    for row in one.values():
+        assert row["non_finite"] in ("False", "")
+        if row["solver"] == "pink" and row["scenario"] == "point_on_plane":
+            assert row["status"].startswith("not expressible")
+            continue
+        assert row["status"] == "ok" and row["limit_violations"] == (
+            "0" if row["solver"] != "pink" else row["limit_violations"]
+        )
+        error = float(row["final_task_error"])
+        assert (error > 1e-2) if row["case"] == "unreachable" else (error < 1e-6)
+
+
+def test_a_killed_worker_loses_no_row(
+    reference: tuple[sweep.SweepSpec, dict[str, Any]], tmp_path: Path
+) -> None:
+    from distributed import Client, LocalCluster
+
+    spec, one = reference
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, Client(cluster) as client:  # fmt: skip
+        pids = list(client.run(os.getpid).values())
+        killed: list[int] = []
+
+        def progress(done: int, total: int) -> None:
+            if done == 3 and not killed:  # mid-sweep: one worker dies with its tasks
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+
+        summary = sweep.sweep(
+            spec, tmp_path / "killed.csv", scheduler=cluster.scheduler_address, progress=progress
+        )
+    assert killed and summary["run"] == len(one)
+    assert _rows(tmp_path / "killed.csv") == one
+
+
+def test_a_stopped_sweep_resumes_without_a_row_twice(
+    reference: tuple[sweep.SweepSpec, dict[str, Any]], tmp_path: Path
+) -> None:
+    spec, one = reference
+    stop = threading.Event()
+
+    def progress(done: int, total: int) -> None:
+        if done == 5:
+            stop.set()
+
+    first = sweep.sweep(spec, tmp_path / "t.csv", workers=0, progress=progress, stop=stop)
+    assert first["interrupted"] and first["run"] == 5 and len(_rows(tmp_path / "t.csv")) == 5
+    second = sweep.sweep(spec, tmp_path / "t.csv", workers=0)
+    assert second["skipped"] == 5 and second["run"] == len(one) - 5
+    assert _rows(tmp_path / "t.csv") == one
+
+
+def test_a_run_that_raises_is_a_row_with_its_status(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    spec = sweep.load(
+        _write(tmp_path, SMALL.replace('["daqp-direct", "placo", "pink"]', '["daqp-direct"]'))
+    )
+
+    def broken(*args: Any, **kwargs: Any) -> Any:
+        raise RuntimeError("the machine caught fire")
+
+    monkeypatch.setattr(runner, "run", broken)
+    sweep.sweep(spec, tmp_path / "t.csv", workers=0)
+    rows = _rows(tmp_path / "t.csv")
+    assert len(rows) == len(spec.runs()) and all(
+        r["status"] == "error: RuntimeError: the machine caught fire" for r in rows.values()
+    )
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (SMALL + "colour = 1\n", "sweep: unknown key 'colour'"),
+        (SMALL.replace('cases = ["reachable", "unreachable", "grasp"]', 'cases = ["reachabel"]'), r"cases\[0\]: expected .nominal. or .reachable."),
+        (SMALL.replace('"placo", "pink"', '"placo", "drake"'), "solvers"),
+        (SMALL.replace('"point_on_plane"', '"dynamic_pid_step"'), r"scenarios\[1\]: 'dynamic_pid_step' is a dynamic scenario"),
+        (SMALL.replace("seeds = 2", "seeds = 0"), "seeds: expected an integer in 1..100000, got 0"),
+        (SMALL + '[parameters]\n"controller.dt" = [-1.0]\n', "controller.dt"),
+        (SMALL.replace('scenarios = ["point_to_point", "point_on_plane"]', ""), "sweep: missing required key 'scenarios'"),
+    ],
+)  # fmt: skip
+def test_a_bad_sweep_file_is_refused_naming_the_field(
+    tmp_path: Path, text: str, message: str
+) -> None:
+    with pytest.raises(ScenarioError, match=message):
+        sweep.load(_write(tmp_path, text))
+
+
+def test_the_command_line(tmp_path: Path) -> None:
+    path = _write(
+        tmp_path,
+        SMALL.replace('["daqp-direct", "placo", "pink"]', '["placo"]').replace(
+            "seeds = 2", "seeds = 1"
+        ),
+    )
+    res = cli(["sweep", str(path), "--out", str(tmp_path / "t.csv"), "--workers", "0", "--quiet"])
+    assert res.code == 0 and "6 rows run (0 already in" in res.out
+    res = cli(["sweep", str(path), "--out", str(tmp_path / "t.csv"), "--workers", "0", "--quiet"])
+    assert res.code == 0 and "0 rows run (6 already in" in res.out
+    assert cli(["sweep", str(path), "--out", str(tmp_path / "u.csv"), "--workers", "-1"]).code == 2
+    res = cli(
+        ["sweep", str(path), "--out", str(tmp_path / "u.csv"), "--scheduler", "localhost:8786"]
+    )
+    assert res.code == 2 and "--scheduler: expected an address like tcp://HOST:PORT" in res.err
