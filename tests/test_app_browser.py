@@ -9,7 +9,9 @@ server's q and highlights the joints near a limit; the messages are current; the
 units and the server's values; the responsiveness is measured (reported in
 tests/output/ui_timings.json, not asserted: these machines are noisy); a mouse drag of the gizmo
 keeps the closure; two tabs share one state; the README's screenshot; any robot (TALOS); the
-Dynamics mode (torque QP, computed torque, off) switched from the browser, its torques the server's.
+Dynamics mode (torque QP, computed torque, off) switched from the browser, its torques the server's;
+the compliance mode (mpcc_planar, 002): framed at load, the force gizmo dragged with the mouse, a
+force typed and released, the displacement readouts the server's.
 
 The browser is Debian's Chromium (/usr/bin/chromium; ``.ci/run`` installs it); without it the
 module is skipped. One app and one browser tab serve the module (each test first puts the app in
@@ -1572,3 +1574,171 @@ def test_dynamics_mode_from_the_browser(app: Any, page: Page) -> None:
     wait_until(lambda: len(joint_table(page)) > 0, what="the Joints table without τ columns")
     assert not dynamic_joint_table(page)
     app.toggle_play()
+
+
+# -- 15. the compliance mode (002) --------------------------------------------------------------------
+COMPLIANCE_SCENARIO = "mpcc_planar"  # type = "compliance": it opens in the compliance mode
+DESIGNS = ["multi-point compliance (virtual object on)", "object only"]
+VIRTUAL_ROW = "virtual object (link 3 of arm 1)"
+
+
+def numbers(text: str) -> list[float]:
+    """Every number in a readout's text, in order."""
+    return [float(m) for m in re.findall(r"[-+]?\d+(?:\.\d*)?(?:e[-+]?\d+)?", text)]
+
+
+def slider_input(page: Page, label: str) -> Locator:
+    """A slider's number field: the slider's element is the one its ``<label for=...>`` names (an
+    id that may start with a digit), the field is in its next sibling."""
+    box = page.locator("label").filter(has_text=re.compile(rf"^{re.escape(label)}$")).first
+    uuid = box.get_attribute("for")
+    assert uuid, f"no label {label!r}"
+    return page.locator(f'[id="{uuid}"] + div input[inputmode="decimal"]')
+
+
+def wait_force_still(sim: Any, quiet: float = 0.3) -> np.ndarray:
+    """The compliance mode's force once it has not changed for ``quiet`` seconds."""
+    deadline = time.monotonic() + 15.0
+    last, since = sim.force, time.monotonic()
+    while time.monotonic() - since < quiet:
+        assert time.monotonic() < deadline, "the force kept changing"
+        time.sleep(0.02)
+        if not np.array_equal(sim.force, last):
+            last, since = sim.force, time.monotonic()
+    return np.asarray(last)
+
+
+def compliance_agrees(page: Page, server: Any) -> bool:
+    """The page's readouts are the server's compliance readouts within the rounding shown (the
+    displacements to 1e-4 mm and mrad, the force to 1e-3 N and N·m, the clearances to 1e-3 mm)."""
+    r = readouts(page)
+    try:
+        obj = numbers(r["object displacement"])
+        virt = numbers(r[VIRTUAL_ROW])
+        force = numbers(r["force, moment"])
+        walls = [numbers(r[f"clearance to the {w}"])[0] for w in ("left wall", "right wall")]
+        time_s = numbers(r["time"])[0]
+    except (KeyError, IndexError):
+        return False
+    return bool(
+        np.allclose(obj, server.object, atol=5.1e-5)
+        and np.allclose(virt[:3], server.virtual[0][1:], atol=5.1e-5)
+        and np.allclose(force[:3], server.force, atol=5.1e-4)
+        and np.allclose(walls, [c[2] for c in server.clearance], atol=5.1e-4)
+        and abs(time_s - server.time_s) <= 5.1e-4
+    )
+
+
+def test_compliance_mode_from_the_browser(app: Any, tab: tuple[Page, Any]) -> None:
+    """mpcc_planar loaded from the panel opens in the compliance mode (002): its robot framed at
+    load (at least 40 % of the view's height), the design offered; a mouse drag of the force
+    gizmo's x arrow sets f_x to the drag times the gizmo's gain (0.2 N/cm); played, the page's
+    readouts show the object's and the virtual object's displacements, the force and the walls'
+    clearances: the server's; a force typed in f_y's field and Release reach the server. The
+    screenshot is tests/output/ui_compliance.png."""
+    page, client = tab
+    fresh(app, playing=False)
+    choose(page, "Scenario", COMPLIANCE_SCENARIO)
+    page.get_by_role("button", name="Load scenario").click()
+    wait_until(lambda: app.session.world.base.name == COMPLIANCE_SCENARIO, what="the scenario")
+    wait_until(lambda: app.scene.force_gizmo is not None, timeout=30.0, what="the force gizmo")
+    sim = app.session.world.compliance
+    assert sim is not None
+    settle(page, app)
+    design = page.get_by_role("combobox", name="Design")
+    design.scroll_into_view_if_needed()
+    wait_until(lambda: design.input_value() == DESIGNS[0], what="the multi-point design shown")
+    assert dropdown_options(page, "Design") == DESIGNS
+    assert not page.get_by_role("combobox", name="Task mode").is_visible()
+    scroll_panel_to_top(page)
+    # the robot framed at load (the camera as the app set it)
+    close_toast(page)
+    mask, _ = robot_mask(app, page)
+    rows = np.flatnonzero(solid(mask).sum(axis=1) >= 3)
+    assert len(rows), "the planar robot draws no pixels"
+    span = (rows[-1] - rows[0] + 1) / VIEWPORT["height"]
+    report("compliance_robot_at_load", {"height_fraction": round(float(span), 3)})
+    assert span >= 0.4, f"the planar robot spans {span:.0%} of the view's height"
+
+    # drag the force gizmo's x arrow by 5 cm (seen from above it): f_x += 0.2 N/cm × 5 cm = 1 N
+    gizmo = app.scene.force_gizmo
+    centre = np.asarray(gizmo.position, dtype=float).copy()
+    scale = float(gizmo.scale)
+    camera = view(app, client, page, centre, centre + 4.0 * scale * np.array([0.25, -0.35, 1.0]))
+    axis = _rotation(np.asarray(gizmo.wxyz, dtype=float))[:, 0]
+    grab = centre + 0.6 * scale * axis
+    canvas = canvas_box(page)
+    start_px = project(camera, canvas, grab)
+    direction_px = project(camera, canvas, grab + 0.01 * axis) - start_px
+    px_per_m = float(np.linalg.norm(direction_px)) / 0.01
+    force0 = sim.force
+    drag(
+        page, start_px, start_px + 0.05 * px_per_m * direction_px / np.linalg.norm(direction_px), 10
+    )
+    force1 = wait_force_still(sim)
+    moved = force1 - force0
+    gain = sim.gain_n_per_m
+    assert gain == 20.0  # N/m: 0.2 N/cm
+    assert moved[0] == pytest.approx(0.05 * gain * (axis @ [1.0, 0.0, 0.0]), rel=0.3), moved
+    assert abs(moved[1]) < 0.05 * abs(moved[0]) and moved[2] == 0.0, f"not along x: {moved}"
+    assert sim.force_source == "the gizmo"
+    wait_until(
+        lambda: np.allclose(gizmo.position, cm_gizmo(sim), atol=1e-9), what="the gizmo at its force"
+    )
+    app.scene.frame_client(client)
+
+    # played: the page's readouts are the server's
+    play_then_pause(app, page, 0.05)
+    server = app.session.compliance_readouts()
+    wait_until(lambda: compliance_agrees(page, server), what=f"the page to show {server}")
+    assert math.hypot(server.object[0], server.object[1]) > 1e-3, server.object  # mm: it moved
+    assert abs(server.virtual[0][2]) > 1e-4, server.virtual
+    r = readouts(page)
+    for label, unit in (("object displacement", "mrad"), (VIRTUAL_ROW, "mm"),
+                        ("clearance to the left wall", "mm"), ("force, moment", "N·m"),
+                        ("simulation speed", "× real time")):  # fmt: skip
+        assert unit in r[label], f"{label}: {r[label]!r} has no {unit}"
+    assert r["status"] == "paused" and r["design"].startswith(DESIGNS[0])
+    report("compliance_real_time", r["simulation speed"])
+
+    # a force typed into f_y's number field, then Release
+    field = slider_input(page, "Force f_y (N)")
+    field.scroll_into_view_if_needed()
+    field.fill("-2.5")
+    field.press("Enter")
+    wait_until(lambda: sim.force[1] == -2.5, what="f_y typed")
+    assert sim.force[0] == pytest.approx(force1[0], abs=5e-3)  # (f_x shown to 0.01 N)
+    wait_until(lambda: "-2.500" in readouts(page)["force, moment"], what="f_y on the page")
+    page.get_by_role("button", name="Release").click()
+    wait_until(lambda: not sim.force.any(), what="the force released")
+    wait_until(lambda: "released" in readouts(page)["force, moment"], what="'released' shown")
+
+    # the screenshot (the app's framing, a larger window, the scenario's force again, played)
+    page.get_by_role("button", name="Scenario's force").click()
+    wait_until(lambda: sim.force[1] == -1.0, what="the scenario's force")
+    app.reset()
+    page.set_viewport_size(SCREENSHOT)
+    try:
+        wait_until(lambda: canvas_box(page)["width"] == SCREENSHOT["width"], what="the canvas")
+        app.scene.frame_client(client)
+        app.toggle_play()
+        wait_until(lambda: app.session.t > 0.5, timeout=30.0, what="0.5 s simulated")
+        pause(app)
+        page.mouse.move(2, 2)
+        scroll_panel_to_top(page)
+        settle(page, app)
+        server = app.session.compliance_readouts()
+        wait_until(lambda: compliance_agrees(page, server), what="the readouts paused")
+        OUTPUT.mkdir(exist_ok=True)
+        (OUTPUT / "ui_compliance.png").write_bytes(page.screenshot())
+    finally:
+        page.set_viewport_size(VIEWPORT)
+    app.scene.frame_client(client)
+    app.toggle_play()
+
+
+def cm_gizmo(sim: Any) -> np.ndarray:
+    """Where the force gizmo is drawn for the force in force (qpctrl.ui.compliance)."""
+    from qpctrl.ui.compliance import gizmo_pose
+
+    return np.asarray(gizmo_pose(sim)[0])

@@ -7,7 +7,9 @@
 :class:`~qpctrl.ui.panel.Panel`. The control loop runs in its own thread at ``rate`` Hz; the scene
 is drawn at :data:`DRAW_HZ` (and at once after a target moved), the panel refreshed at
 :data:`PANEL_HZ`. UI actions build what they change outside the loop's lock and swap it in, so the
-loop is never held longer than one step. Every browser tab sees the same state.
+loop is never held longer than one step. Every browser tab sees the same state. A
+``type = "compliance"`` scenario opens in compliance mode (002's planar simulation, the user
+pulling the object with the force gizmo: :mod:`qpctrl.ui.compliance`).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import viser
 from qpctrl.checks import Range, shorten
 from qpctrl.scenarios import spec as scenario_spec
 
+from . import compliance as cm
 from .panel import Panel
 from .scene import Scene, window
 from .session import Session
@@ -61,7 +64,7 @@ class App:
         self.host, self.port = host, self.server.get_port()  # viser moves on from a busy port
         self.server.scene.set_up_direction("+z")
         self._scene_lock = threading.RLock()
-        self.scene = Scene(self.server, self._drag_target, self._drag_plane)
+        self.scene = Scene(self.server, self._drag_target, self._drag_plane, self._drag_force)
         self.scene.show(self.session)
         self._scene_generation = self.session.generation
         self.panel = Panel(self.server, self)
@@ -114,6 +117,47 @@ class App:
     def set_plane(self, normal: Any, point: Any, source: str = "plane") -> None:
         self.session.set_plane(normal, point, source)
         self._target_moved()
+
+    # compliance mode (002): the force on the object, the design, the arrows' magnification
+    def set_force(self, force: Any) -> None:
+        """The force (f_x N, f_y N, m_z N·m) from Python, as the panel's fields set it."""
+        self.session.set_force(force)
+        self._force_moved()
+
+    def set_force_component(self, name: str, value: Any) -> None:
+        self.session.set_force_component(name, value)
+        self._force_moved()
+
+    def release(self) -> None:
+        self.session.release()
+        self._force_moved()
+
+    def scenario_force(self) -> None:
+        self.session.scenario_force()
+        self._force_moved()
+
+    def set_design(self, design: str) -> None:
+        """The compliance design (a restart from the start posture, the force kept)."""
+        self.session.set_design(design)
+        self._rescene()
+
+    def set_gizmo_gain(self, gain: str) -> None:
+        self.session.set_gizmo_gain(gain)
+        self._force_moved()
+
+    def set_arrow_scale(self, value: Any) -> None:
+        self.scene.arrow_scale = cm.ARROW_SCALE.check(value, "Displacement arrows (×)")
+        self._urgent.set()
+
+    def _drag_force(self, position: np.ndarray, rotation: np.ndarray) -> None:
+        try:
+            self.session.set_force_from_gizmo(position, rotation)
+        except ValueError as exc:  # a non-finite gizmo: refused, the force stays
+            self.session.messages.post("event.refused", "error", f"refused (force gizmo): {exc}")
+        self._force_moved()
+
+    def _force_moved(self) -> None:
+        self._urgent.set()  # (drawn after the next step; the panel shows it at its refresh)
 
     def download(self, kind: str, client: viser.ClientHandle | None) -> None:
         name, content = self.session.export(kind)

@@ -2,6 +2,12 @@
 task (mode, typed target or plane, weight, gain, damping), the controller's settings, the readouts
 with their units, the messages, the joint table and the plot.
 
+In compliance mode (a ``type = "compliance"`` scenario: 002, Jazidie et al. 1993, multi-point
+compliance control) the task's and the controller's folders give way to *Compliance*: the design
+(multi-point or object only), the force's components, Release, the scenario's force, and the
+magnification of the displacement arrows; the readouts show the force, the object's and the virtual
+objects' displacements, the clearance to each wall and the simulation's speed and status.
+
 Every control has a tooltip. An input is validated before anything changes: a refused value leaves
 the app as it was and the control shows the value in force again; sliders' number fields are
 clamped to the sliders' ranges. The panel is refreshed from the session (what the controller
@@ -24,6 +30,8 @@ from viser import uplot
 
 from qpctrl.scenarios import spec as scenario_spec
 
+from . import compliance as cm
+from .compliance import ComplianceReadouts
 from .session import (
     DYNAMICS,
     GAIN_SLIDER,
@@ -48,6 +56,17 @@ point-on-plane mode the blue plane's gizmo moves and tilts the plane), or type t
 the velocity bounds. Joints within 5° of a limit turn orange in 3-D and in *Joints*.
 **Keys** (3-D view focused): **space** play/pause · **S** step · **R** reset · **H** help.
 """
+HELP_COMPLIANCE = f"""\
+**Compliance mode** (002, multi-point compliance control). **Drag the force gizmo** at the
+object (its arrows or its square: in the plane): its offset from the object's rest times the
+*gizmo gain* is the force (**0.2 N/cm** by default, up to 5 N/cm), its turn the moment,
+**{cm.MOMENT_GAIN * math.pi / 180:g} N·m per degree**; or type the force under *Compliance*.
+The purple arrow is the force (from the object to the gizmo at rest); the orange and green
+arrows are the object's and the virtual object's displacements, magnified. The walls are translucent,
+red while the link's centreline is inside one.
+**Keys** (3-D view focused): **space** play/pause · **S** step · **R** reset · **H** help.
+"""
+DISPLACEMENTS = "displacements (mm, mrad)"
 PALETTE = ("#1c7ed6", "#e8590c", "#2f9e44", "#ae3ec9", "#f08c00", "#0c8599", "#c2255c",
            "#5c940d", "#364fc7", "#862e9c", "#d9480f", "#087f5b", "#a61e4d", "#495057")  # fmt: skip
 
@@ -68,6 +87,10 @@ def _torques_text(torques: tuple[tuple[str, float, float, float], ...]) -> str:
     return " · ".join(parts) or "–"
 
 
+def _red(text: str) -> str:
+    return f'<span style="color:#e03131"><b>{text}</b></span>'
+
+
 def _three(v: Any, digits: int) -> tuple[float, float, float]:
     return (round(float(v[0]), digits), round(float(v[1]), digits), round(float(v[2]), digits))
 
@@ -81,6 +104,9 @@ class Panel:
         self._local = threading.local()  # echo suppression: per thread (see _updating)
         self._texts: dict[int, str] = {}
         self._lock = threading.Lock()
+        #: the plot's history and chart: the loop's refresh and a user's choice (viser's thread)
+        #: may rebuild it at once (viser refuses a folder entered from two threads)
+        self._plot_lock = threading.RLock()
         self._sent: dict[int, deque[tuple[float, tuple[float, float, float]]]] = {}
         gui = server.gui
         gui.configure_theme(control_width="large")
@@ -101,8 +127,32 @@ class Panel:
                                              hint="A shipped scenario (app.py --scenario FILE opens any)")  # fmt: skip
             self.load = gui.add_button_group("Open", ("Load scenario",),
                                              hint="Load the chosen scenario and play its waypoints and plane motion under play/pause")  # fmt: skip
-        with gui.add_folder("Task"):
-            world = app.session.world
+        world = app.session.world
+        self._compliance_folder = gui.add_folder("Compliance (002)")
+        with self._compliance_folder:
+            self.design = gui.add_dropdown("Design", list(cm.DESIGN.values), initial_value=cm.DESIGN.values[0],
+                                           hint="002's joint stiffness from the object's and the virtual object's desired compliances (Fig. 6), "
+                                                "or from the object's alone (Fig. 7); a change restarts from the start posture, the force kept")  # fmt: skip
+            lim, mom = cm.FORCE.high, cm.MOMENT.high
+            self.force_fx = gui.add_slider("Force f_x (N)", -lim, lim, 0.01, 0.0,
+                                           hint=f"The force on the object's centre along the base's x (±{lim:g} N)")  # fmt: skip
+            self.force_fy = gui.add_slider("Force f_y (N)", -lim, lim, 0.01, 0.0,
+                                           hint=f"The force on the object's centre along the base's y (±{lim:g} N)")  # fmt: skip
+            self.force_mz = gui.add_slider("Moment m_z (N·m)", -mom, mom, 0.01, 0.0,
+                                           hint=f"The moment on the object about the plane's normal (±{mom:g} N·m; the gizmo's turn, 0.01 N·m/°)")  # fmt: skip
+            self.force_fz = gui.add_slider("Force f_z (N)", -lim, lim, 0.01, 0.0, visible=False,
+                                           hint=f"The force on the object's centre along the base's z (±{lim:g} N)")  # fmt: skip
+            self.gizmo_gain = gui.add_dropdown("Gizmo gain", list(cm.GAIN.values), initial_value=cm.GAIN.values[0],
+                                               hint="The force per cm of the force gizmo's offset from the object's rest (0.2 N/cm: 1 N at 5 cm; 5 N/cm: 50 N at 10 cm)")  # fmt: skip
+            self.force_buttons = gui.add_button_group("Force", ("Release", "Scenario's force"),
+                                                      hint="Release: the force to zero (the object springs back). Scenario's force: the scenario's own")  # fmt: skip
+            self.arrow_scale = gui.add_slider("Displacement arrows (×)", cm.ARROW_SCALE.low, cm.ARROW_SCALE.high, 1.0, 100.0,
+                                              hint="The magnification of the object's (orange) and the virtual object's (green) displacement arrows")  # fmt: skip
+        self._force_sliders = {"f_x": self.force_fx, "f_y": self.force_fy, "m_z": self.force_mz,
+                               "f_z": self.force_fz}  # fmt: skip
+        self._shown_force: np.ndarray | None = None
+        self._task_folder = gui.add_folder("Task")
+        with self._task_folder:
             self.mode = gui.add_dropdown("Task mode", list(world.modes), initial_value=world.mode,
                                          hint="The task: the modes this robot supports")  # fmt: skip
             target = app.session.target()
@@ -121,7 +171,8 @@ class Panel:
                                        hint="The fraction of the task error corrected per step")  # fmt: skip
             self.lm = gui.add_slider("Task LM damping", LM_SLIDER.low, LM_SLIDER.high, 0.01, s.lm_damping,
                                      hint="Levenberg-Marquardt damping μ = λ·‖e‖²: a steady arm on a target out of reach")  # fmt: skip
-        with gui.add_folder("Controller"):
+        self._controller_folder = gui.add_folder("Controller")
+        with self._controller_folder:
             options = solvers()
             self.solver = gui.add_dropdown("Solver", options, initial_value=s.solver if s.solver in options else options[0],
                                            hint="The QP backend of the controller")  # fmt: skip
@@ -148,6 +199,7 @@ class Panel:
         self.plot: Any = None
         self._history_t = np.zeros(0)
         self._history_q = np.zeros((0, world.robot.nq))
+        self._history_d = np.zeros((0, 0))  # compliance mode: the displacements shown
         self._plot_key: tuple[Any, ...] | None = None
         self.refreshes = 0  #: refresh() calls so far
         self._shown_target = np.array(target.translation)
@@ -217,6 +269,22 @@ class Panel:
             )
         )
         self.plot_choice.on_update(lambda _: self._guard("Plot", self._rebuild_plot))
+        self.design.on_update(
+            lambda _: self._guard("Design", lambda: app.set_design(str(self.design.value)))
+        )
+        for name, handle in self._force_sliders.items():
+            self._bind_force(handle, name)
+        self.force_buttons.on_click(lambda e: self._force_button(str(e.target.value)))
+        self.gizmo_gain.on_update(
+            lambda _: self._guard(
+                "Gizmo gain", lambda: app.set_gizmo_gain(str(self.gizmo_gain.value))
+            )
+        )
+        self.arrow_scale.on_update(
+            lambda _: self._guard(
+                "Displacement arrows (×)", lambda: app.set_arrow_scale(self.arrow_scale.value)
+            )
+        )
         self._bind_key("Play / pause", "space", app.toggle_play)
         self._bind_key("Step", "S", app.step_once)
         self._bind_key("Reset", "R", app.reset)
@@ -224,6 +292,16 @@ class Panel:
 
     def _bind_slider(self, handle: Any, key: str, rng: Any) -> None:
         handle.on_update(lambda _: self._slider(handle, key, rng))
+
+    def _bind_force(self, handle: Any, name: str) -> None:
+        rng = cm.MOMENT if name == "m_z" else cm.FORCE
+        handle.on_update(lambda _: self._slider(handle, name, rng, force=True))
+
+    def _force_button(self, option: str) -> None:
+        if option == "Release":
+            self._guard("Release", self.app.release)
+        else:
+            self._guard(option, self.app.scenario_force)
 
     def _bind_flag(self, handle: Any, key: str) -> None:
         handle.on_update(
@@ -256,7 +334,7 @@ class Panel:
             self.app.session.messages.post("event.refused", "error", f"refused ({label}): {exc}")
         self.sync()
 
-    def _slider(self, handle: Any, key: str, rng: Any) -> None:
+    def _slider(self, handle: Any, key: str, rng: Any, force: bool = False) -> None:
         if self._updating:
             return
         value = handle.value
@@ -275,6 +353,9 @@ class Panel:
             self.app.session.messages.post(
                 "event.clamped", "info", f"{handle.label}: {v:g} is outside the slider's range "
                 f"[{rng.low:g}, {rng.high:g}]: {clamped:g} applied")  # fmt: skip
+        if force:  # a component of the compliance mode's force
+            self._guard(handle.label, lambda: self.app.set_force_component(key, clamped))
+            return
         self._guard(handle.label, lambda: self.app.configure(**{key: clamped}))
 
     def _typed(self, handle: Any, in_force: np.ndarray) -> np.ndarray:
@@ -350,13 +431,50 @@ class Panel:
                 self.rpy.visible = world.pose
                 self.target.visible = not world.plane
                 self.normal.visible = self.plane_point.visible = world.plane
-                names = [ALL_JOINTS, *world.robot.joint_names]
+                names = self._plot_options()
                 if list(self.plot_choice.options) != names:
                     self.plot_choice.options = names
-                    self.plot_choice.value = ALL_JOINTS
+                    self.plot_choice.value = names[0]
                 self._show_target(force=True)
+                self._show_mode()
             finally:
                 self._local.updating = False
+
+    def _plot_options(self) -> list[str]:
+        world = self.app.session.world
+        first = [DISPLACEMENTS] if world.compliance is not None else []
+        return [*first, ALL_JOINTS, *world.robot.joint_names]
+
+    def _show_mode(self) -> None:
+        """The folders and controls of the mode in force (compliance or a task mode)."""
+        sim = self.app.session.world.compliance
+        on = sim is not None
+        self._compliance_folder.visible = on
+        self._task_folder.visible = self._controller_folder.visible = not on
+        self.record.visible = self.download.visible = not on
+        text = HELP_COMPLIANCE if on else HELP
+        if self.help.content != text:
+            self.help.content = text
+        if sim is None:
+            return
+        self.design.value = sim.label
+        self.gizmo_gain.value = sim.gain
+        self.force_mz.visible = sim.space == "plane"
+        self.force_fz.visible = sim.space != "plane"
+        self._show_force(force=True)
+
+    def _show_force(self, force: bool = False) -> None:
+        """The force in force in its fields (only when it changed: a field rewritten while typed
+        into is not the user's), under _updating."""
+        sim = self.app.session.world.compliance
+        if sim is None:
+            return
+        f = sim.force
+        if not force and self._shown_force is not None and np.array_equal(f, self._shown_force):
+            return
+        self._shown_force = f
+        for (name, _), v in zip(cm.FORCES[sim.space], f, strict=True):
+            self._force_sliders[name].value = round(float(v), 2)
 
     def _show_target(self, force: bool = False) -> None:
         target = self.app.session.target()
@@ -375,6 +493,9 @@ class Panel:
         """The readouts, the messages, the joint table and the plot (from the loop, ~10 Hz)."""
         session = self.app.session
         self.refreshes += 1
+        if session.world.compliance is not None:
+            self._refresh_compliance()
+            return
         r = session.readouts()
         self._set(self.readouts, self._readouts_text(r))
         self._set(self.messages, self._messages_text(r))
@@ -389,6 +510,67 @@ class Panel:
                 finally:
                     self._local.updating = False
         self._sample(t, q)
+
+    def _refresh_compliance(self) -> None:
+        session = self.app.session
+        c = session.compliance_readouts()
+        self._set(self.readouts, self._compliance_text(c))
+        self._set(self.messages, self._messages_text(c))
+        self._set(self.joints, self._joints_text())
+        with self._lock:
+            self._local.updating = True
+            try:
+                self._show_force()
+            finally:
+                self._local.updating = False
+        shown = [*c.object] + [x for v in c.virtual for x in v[1:]]
+        self._sample(c.time_s, np.array(c.q), np.array(shown))
+
+    @staticmethod
+    def _compliance_text(c: ComplianceReadouts) -> str:
+        """The compliance mode's readouts table (first row: the status)."""
+        f = c.force
+        if c.space == "plane":
+            force = (f"({f[0]:+.3f}, {f[1]:+.3f}) N, m_z {f[2]:+.3f} N·m "
+                     f"(‖f‖ {math.hypot(f[0], f[1]):.3f} N, {c.force_source})")  # fmt: skip
+            gain = f"{c.gain} of offset, {cm.MOMENT_GAIN * math.pi / 180:g} N·m/° of turn"
+        else:
+            force = f"({f[0]:+.3f}, {f[1]:+.3f}, {f[2]:+.3f}) N (‖f‖ {math.sqrt(sum(x * x for x in f)):.3f} N, {c.force_source})"
+            gain = f"{c.gain} of offset"
+
+        def shown(values: tuple[float, ...], suffix: str = "") -> str:
+            return ", ".join(
+                f"{n}{suffix} {_fmt(v, '+.4f', u)}"
+                for (n, u, _), v in zip(c.shown, values, strict=True)
+            )
+
+        status = c.status if not c.diverged else _red(c.status)
+        rows = [
+            ("status", status),
+            ("design", f"{c.design}: {c.title}"),
+            ("force" if c.space != "plane" else "force, moment", force),
+            ("gizmo gain", gain),
+            ("object displacement", shown(c.object) + " (base axes)"),
+        ]
+        for name, *values in c.virtual:
+            rows.append((f"virtual object ({name})", shown(tuple(values), "_vo") +
+                         (" (its link's frame: x along the link)" if c.space == "plane" else " (its frame)")))  # fmt: skip
+        single = len(c.virtual) == 1
+        for name, wall, mm in c.clearance:
+            key = f"clearance to the {wall}" if single else f"clearance {name} to the {wall}"
+            value = _fmt(mm, "+.3f", "mm")
+            rows.append((key, _red(f"{value}: collision (inside)") if mm < 0 else value))
+        speed = _fmt(c.real_time, ".2f", "× real time")
+        rows += [
+            ("time", f"{c.time_s:.3f} s simulated, {'playing' if c.playing else 'paused'}"),
+            ("simulation speed", f"{speed} ({c.substeps} RK4 steps of {c.dt * 1e3:g} ms a tick)"),
+            (
+                "step time (avg 0.5 s)",
+                _fmt(c.step_us, ".1f", "µs") + " (002's PD and one RK4 step)",
+            ),
+            ("closure error", _fmt(c.closure_um, ".3g", "µm")),
+        ]
+        return "| | |\n|:--|:--|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
 
     def _set(self, handle: Any, text: str) -> None:
         if self._texts.get(id(handle)) != text:
@@ -433,7 +615,7 @@ class Panel:
         return "| | |\n|:--|:--|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
 
     @staticmethod
-    def _messages_text(r: Readouts) -> str:
+    def _messages_text(r: Readouts | ComplianceReadouts) -> str:
         if not r.messages:
             return "*no messages*"
         return "\n\n".join(f"**{m}**" if i == 0 else m for i, m in enumerate(r.messages))
@@ -441,10 +623,11 @@ class Panel:
     def _joints_text(self) -> str:
         joints = self.app.session.joint_rows()
         dynamic = any(j.effort is not None for j in joints)
-        extra = " τ (N·m) | τ_max (N·m) |" if dynamic else ""
+        pd = not dynamic and any(j.tau is not None for j in joints)  # compliance mode: 002's PD
+        extra = " τ (N·m) | τ_max (N·m) |" if dynamic else " τ (N·m) |" if pd else ""
         rows = [
             "| joint | q (°) | q̇ (°/s) | lower (°) | upper (°) | margin (°) |" + extra,
-            "|:--|--:|--:|--:|--:|--:|" + ("--:|--:|" if dynamic else ""),
+            "|:--|--:|--:|--:|--:|--:|" + ("--:|--:|" if dynamic else "--:|" if pd else ""),
         ]
         for j in joints:
             cells = [j.name] + [
@@ -452,37 +635,74 @@ class Panel:
             ]
             if dynamic:
                 cells += [f"{v:.3f}" if v is not None else "–" for v in (j.tau, j.effort)]
+            elif pd:
+                cells.append(f"{j.tau:.4f}" if j.tau is not None else "–")
             if j.near:
                 cells = [f'<span style="color:#d9480f"><b>{c}</b></span>' for c in cells]
             rows.append("| " + " | ".join(cells) + " |")
         return "\n".join(rows)
 
     # -- the plot ------------------------------------------------------------------------------------------
-    def _sample(self, t: float, q: np.ndarray) -> None:
-        if len(self._history_q) and self._history_q.shape[1] != len(q):
+    def _sample(self, t: float, q: np.ndarray, shown: np.ndarray | None = None) -> None:
+        """One sample of the plot's history: t, q and (compliance mode) the displacements shown."""
+        with self._plot_lock:
+            self._sample_locked(t, q, shown)
+
+    def _sample_locked(self, t: float, q: np.ndarray, shown: np.ndarray | None) -> None:
+        d = np.zeros(0) if shown is None else np.asarray(shown, dtype=float)
+        restart = len(self._history_t) and (
+            self._history_q.shape[1] != len(q) or self._history_d.shape[1] != len(d)
+            or t < self._history_t[-1]  # a reset or a load: start again
+        )  # fmt: skip
+        if restart or not len(self._history_t):
             self._history_t, self._history_q = np.zeros(0), np.zeros((0, len(q)))
-        if len(self._history_t) and t < self._history_t[-1]:  # a reset or a load: start again
-            self._history_t, self._history_q = np.zeros(0), np.zeros((0, len(q)))
+            self._history_d = np.zeros((0, len(d)))
         if len(self._history_t) and t == self._history_t[-1]:  # paused: the time stands still
-            if np.array_equal(self._history_q[-1], q) and self.plot is not None:
+            if (np.array_equal(self._history_q[-1], q) and np.array_equal(self._history_d[-1], d)
+                    and self.plot is not None):  # fmt: skip
                 return  # nothing new to send
             self._history_q[-1] = q  # (a step that changed nothing in time: a reset at t = 0)
+            self._history_d[-1] = d
         else:
             self._history_t = np.append(self._history_t, t)[-HISTORY:]
             self._history_q = np.vstack((self._history_q, q))[-HISTORY:]
+            self._history_d = np.vstack((self._history_d, d))[-HISTORY:]
         world = self.app.session.world
-        key = (str(self.plot_choice.value), tuple(world.robot.joint_names))
+        key = (self._choice(world), tuple(world.robot.joint_names))
         if key != self._plot_key or self.plot is None:
             self._rebuild_plot()
         if len(self._history_t) >= 2:
-            self.plot.data = self._plot_data()
+            self.plot.data = self._plot_data(None, world)
 
     def _rebuild_plot(self) -> None:
         """A new chart for the choice (only then: the data are updated in place)."""
-        world = self.app.session.world
+        with self._plot_lock:
+            self._rebuild_plot_locked()
+
+    def _choice(self, world: Any) -> str:
+        """The plot's choice for ``world``: all joints where the choice is not one of its own (a
+        world swapped in before the panel's options follow)."""
         choice = str(self.plot_choice.value)
+        if choice == DISPLACEMENTS and world.compliance is not None:
+            return choice
+        return choice if choice in world.robot.joint_names else ALL_JOINTS
+
+    def _rebuild_plot_locked(self) -> None:
+        world = self.app.session.world
+        choice = self._choice(world)
         names = world.robot.joint_names
-        if choice == ALL_JOINTS:
+        sim = world.compliance
+        if choice == DISPLACEMENTS and sim is not None:
+            shown = cm.SHOWN[sim.space]
+            series = [uplot.Series(label="t (s)")]
+            labels = [f"object {n} ({u})" for n, u, _ in shown] + [
+                f"{v} {n}_vo ({u})" for v in sim.virtual_names for n, u, _ in shown]  # fmt: skip
+            for i, label in enumerate(labels):  # (the virtual objects' dashed)
+                colour = PALETTE[i % 3]
+                series.append(uplot.Series(label=label, stroke=colour, width=1.5, dash=(6.0, 3.0))
+                              if i >= 3 else uplot.Series(label=label, stroke=colour, width=1.5))  # fmt: skip
+            title, ylabel = "the object's and the virtual objects' displacements", "mm, mrad"
+        elif choice == ALL_JOINTS:
             series = [uplot.Series(label="t (s)")]
             series += [
                 uplot.Series(label=n, stroke=PALETTE[i % len(PALETTE)], width=1.5)
@@ -496,26 +716,38 @@ class Panel:
                       uplot.Series(label="lower limit", stroke="#e03131", dash=(6.0, 4.0)),
                       uplot.Series(label="upper limit", stroke="#e03131", dash=(6.0, 4.0))]  # fmt: skip
             title, ylabel = f"{choice} and its limits", "rad"
-        if self.plot is not None:
-            self.plot.remove()
-        self._plot_key = (choice, tuple(names))
-        with self._plot_folder:
+        data = self._plot_data(len(series), world)
+        old = self.plot
+        with self._plot_folder:  # (the new chart first: a failure leaves the old one in place)
             self.plot = self.server.gui.add_uplot(
-                data=self._plot_data(len(series)),
+                data=data,
                 series=tuple(series),
                 title=title,
                 scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
                 axes=(uplot.Axis(label="time (s)"), uplot.Axis(label=ylabel)),
                 aspect=1.4,
             )
+        self._plot_key = (choice, tuple(names))
+        if old is not None:
+            old.remove()
 
-    def _plot_data(self, count: int | None = None) -> tuple[np.ndarray, ...]:
-        world = self.app.session.world
+    def _plot_data(self, count: int | None = None, world: Any = None) -> tuple[np.ndarray, ...]:
+        """The chart's series for ``world`` (None: the session's now) from the history (zeros
+        where the history is another robot's: a world swapped in since the last sample)."""
+        world = self.app.session.world if world is None else world
         t = self._history_t if len(self._history_t) >= 2 else np.zeros(2)
         qs = self._history_q if len(self._history_t) >= 2 else np.zeros((2, world.robot.nq))
+        if qs.shape[1] != world.robot.nq:
+            qs = np.zeros((len(t), world.robot.nq))
         lo, hi = world.robot.lower, world.robot.upper
-        choice = str(self.plot_choice.value)
-        if choice == ALL_JOINTS or choice not in world.robot.joint_names:
+        choice = self._choice(world)
+        if choice == DISPLACEMENTS:
+            width = 3 * (1 + len(world.compliance.virtual_names))
+            ds = self._history_d if len(self._history_t) >= 2 else np.zeros((2, width))
+            if ds.shape[1] != width:
+                ds = np.zeros((len(t), width))
+            out = (t, *ds.T)
+        elif choice == ALL_JOINTS:
             span = np.where(hi > lo, hi - lo, 1.0)
             normalised = (qs - lo) / span
             out = (t, *normalised.T, np.zeros_like(t), np.ones_like(t))

@@ -1,7 +1,13 @@
 """The UI's 3-D scene (viser): the robot from its URDF (the scenario's own file with its meshes where
 they load, else the model's primitive geometry), the held object, a body between the arms' bases,
 the ground grid and the world axes, the target gizmo (and the plane's, in point-on-plane mode),
-warning markers on joints near a limit, and the ghost with its own object.
+warning markers on joints near a limit, and the ghost with its own object. In compliance mode
+(002, Jazidie et al. 1993) the target gizmo gives way to the force gizmo at the object's rest (in
+the plane), with the force drawn as a purple arrow at the object's centre (from it to where the
+gizmo is for that force at rest: the gizmo's gain), the obstacles as translucent thin boxes (red while a link's centreline is
+inside), each virtual object as a frame on its link (x along it), and the object's and the
+virtual objects' displacements from their rests as arrows magnified :attr:`Scene.arrow_scale`
+times.
 
 The camera frames the robot at load (its bounding box about 60 % of the view's height). Static
 geometry is built once per robot: a reset or a mode change on the same robot keeps it. A draw sends
@@ -26,6 +32,7 @@ from viser.extras import ViserUrdf
 from qpctrl.errors import ModelError
 from qpctrl.models import resolve_path
 
+from . import compliance as cm
 from .session import AT_LIMIT, NEAR_LIMIT, Session, World
 
 ROBOT_FRACTION = 0.8  #: the robot's bounding box's projection: this fraction of the view's height
@@ -36,11 +43,30 @@ WARNING = (255, 150, 0)  #: joints within NEAR_LIMIT of a limit
 AT_LIMIT_COLOUR = (220, 30, 30)  #: joints at a limit
 GHOST = (0.55, 0.6, 0.95, 0.35)
 OBJECT = (230, 150, 40)
+WALL = (120, 125, 135)  #: an obstacle
+WALL_HIT = (230, 40, 40)  #: an obstacle a link's centreline is inside
+FORCE = (112, 72, 232)  #: the force arrow (purple: not one of the gizmo's axis colours)
+VIRTUAL = (47, 158, 68)  #: a virtual object (translucent under the object-only design)
+VIRTUAL_ARROW = (8, 127, 91)  #: its displacement arrow
 
 
 def _wxyz(R: np.ndarray) -> np.ndarray:
     q = pin.Quaternion(np.asarray(R, dtype=float))
     return np.array([q.w, q.x, q.y, q.z])
+
+
+def _flat(world: World) -> bool:
+    """The robot's joints at q0 lie in a horizontal plane (a planar robot)."""
+    data = world.robot.model.createData()
+    pin.forwardKinematics(world.robot.model, data, world.q0)
+    z = np.array([m.translation[2] for m in data.oMi])
+    return bool(np.ptp(z) < 1e-6)
+
+
+def _yaw(angle: float) -> np.ndarray:
+    """The rotation by ``angle`` (rad) about z."""
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def rotation_of(wxyz: Any) -> np.ndarray:
@@ -82,7 +108,8 @@ def framing(
     world: World, fov: float, aspect: float = VIEW[0] / VIEW[1], free: float | None = None
 ) -> Framing:
     """Frame the robot: its joints, frames and object at q0, seen from the front, to the side and
-    above, at the distance where their bounding box's projection is ``ROBOT_FRACTION`` of the
+    above (a robot lying flat in a horizontal plane, as the planar ones do: from above, tilted
+    towards its bases, which are then at the bottom of the view), at the distance where their bounding box's projection is ``ROBOT_FRACTION`` of the
     view's height (vertical field of view ``fov``, rad) and within WIDTH_FRACTION of the half-width
     left of the control panel from its middle, centred there (``free``: its fraction of the width, by
     default that of a VIEW-sized window)."""
@@ -96,7 +123,8 @@ def framing(
     corners = np.array(
         [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
     )
-    direction = np.array([1.0, 0.6, 0.75])
+    flat = float(hi[2] - lo[2]) < 1e-3 * size
+    direction = np.array([0.0, -0.35, 1.0]) if flat else np.array([1.0, 0.6, 0.75])
     direction /= np.linalg.norm(direction)
     forward = -direction
     right = np.cross(forward, (0.0, 0.0, 1.0))
@@ -115,7 +143,9 @@ def framing(
         rel = corners - camera(d)
         z = rel @ forward
         v, u = (rel @ up) / (z * tan), (rel @ right) / (z * tan * aspect)
-        return float(v.max() - v.min()) / 2.0, float(np.abs(u - (free - 1.0)).max())
+        # (seen from above, the near side is the larger: within the view's middle ± the fraction)
+        half = float(np.abs(v).max()) if flat else float(v.max() - v.min()) / 2.0
+        return half, float(np.abs(u - (free - 1.0)).max())
 
     near, far = 0.6 * size, 50.0 * size  # the projection shrinks with the distance: bisect
     for _ in range(60):
@@ -137,10 +167,15 @@ class Scene:
         server: viser.ViserServer,
         on_target: Callable[[np.ndarray, np.ndarray], None],
         on_plane: Callable[[np.ndarray, np.ndarray], None],
+        on_force: Callable[[np.ndarray, np.ndarray], None] | None = None,
     ) -> None:
         self.server = server
         self.on_target = on_target
         self.on_plane = on_plane
+        self.on_force = on_force  #: compliance mode: the force gizmo moved (position, rotation)
+        self.force_gizmo: Any = None
+        self._compliance_nodes: list[Any] = []
+        self.arrow_scale = 100.0  #: the displacement arrows' magnification (cm.ARROW_SCALE)
         self._tmp = tempfile.TemporaryDirectory(prefix="qpctrl-scene-")
         self._robot_key: tuple[Any, ...] | None = None
         self._count = 0
@@ -212,9 +247,9 @@ class Scene:
             section_size=5 * cell, position=(f.centre[0], f.centre[1], f.floor - 0.02),
         )  # fmt: skip
         scene.add_frame("/world", axes_length=0.2 * f.size, axes_radius=0.004 * f.size)
-        if not self.meshes:  # (a robot drawn with its meshes has its own body)
-            self._body(world)
-        elif self._body_box is not None:
+        if not self.meshes and not _flat(world):  # (with its meshes it has its own; a planar
+            self._body(world)  # robot's bases sit in its plane, on no body)
+        if (self.meshes or _flat(world)) and self._body_box is not None:
             self._body_box.remove()
             self._body_box = None
         self.server.initial_camera.position = tuple(f.position)
@@ -316,7 +351,13 @@ class Scene:
         for handle in (self.target_gizmo, self.plane_gizmo, getattr(self, "plane_mesh", None)):
             if handle is not None:
                 handle.remove()
-        self.plane_gizmo = self.plane_mesh = None
+        self.plane_gizmo = self.plane_mesh = self.target_gizmo = None
+        for handle in self._compliance_nodes:
+            handle.remove()
+        self._compliance_nodes, self.force_gizmo = [], None
+        if world.compliance is not None:
+            self._build_compliance(world, world.compliance)
+            return
         target = session.target()
         # its arrows stick out of the object, and it is drawn over it (never hidden inside)
         size = self.framing.size if self.framing else 0.3
@@ -337,11 +378,92 @@ class Scene:
                                             dimensions=(side, side, 0.002), opacity=0.35)  # fmt: skip
             self.plane_gizmo.on_update(self._on_plane)
 
+    def _build_compliance(self, world: World, sim: cm.ComplianceSim) -> None:
+        """The compliance mode's nodes (module docstring), at the start posture."""
+        scene = self.server.scene
+        size = self.framing.size if self.framing else 0.5
+        z = sim.plane_z
+        spec = world.scenario.compliance
+        nodes = self._compliance_nodes
+        self.walls: list[Any] = []
+        for k, (o, name) in enumerate(zip(spec.obstacles, sim.obstacle_names, strict=True)):
+            lo, hi = np.array(o.min, dtype=float), np.array(o.max, dtype=float)
+            box = scene.add_box(f"/compliance/wall{k}", color=WALL, opacity=0.45,
+                                dimensions=(hi[0] - lo[0], hi[1] - lo[1], 0.03),
+                                position=((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, z))  # fmt: skip
+            # (the label on the wall's outer side: away from the walls' middle)
+            middle = np.mean(
+                [(np.array(w.min) + np.array(w.max)) / 2 for w in spec.obstacles], axis=0
+            )
+            left = (lo[0] + hi[0]) / 2 < middle[0]
+            scene.add_label(f"/compliance/wall{k}/label", name, font_screen_scale=0.8,
+                                    position=(-(hi[0] - lo[0]) / 2 - 0.005 if left else (hi[0] - lo[0]) / 2 + 0.005, 0.0, 0.02),
+                                    anchor="center-right" if left else "center-left")  # fmt: skip
+            self.walls.append(box)
+            nodes.append(box)  # (its label goes with it)
+        # the virtual objects: their link's joint, point, and rest point (at θ(0))
+        model = world.robot.model
+        data = model.createData()
+        pin.forwardKinematics(model, data, world.q0)
+        self._virtual: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self.virtual_frames: list[Any] = []
+        self.virtual_boxes: list[Any] = []
+        for k, (v, name) in enumerate(zip(spec.virtual_objects, sim.virtual_names, strict=True)):
+            jid = int(model.getJointId(v.link))
+            point = np.array(v.point, dtype=float)
+            rest = np.array(data.oMi[jid].act(point))
+            frame = scene.add_frame(f"/compliance/virtual{k}", axes_length=0.06 * size / 0.85,
+                                    axes_radius=0.003, position=rest,
+                                    wxyz=_wxyz(data.oMi[jid].rotation))  # fmt: skip
+            box = scene.add_box(f"/compliance/virtual{k}/box", color=VIRTUAL, opacity=0.85,
+                                dimensions=(0.035, 0.035, 0.035))  # fmt: skip
+            scene.add_label(f"/compliance/virtual{k}/label", f"virtual object ({name})",
+                                    font_screen_scale=0.8, position=(0.0, 0.0, 0.03),
+                                    anchor="bottom-center")  # fmt: skip
+            self._virtual.append((jid, point, rest))
+            self.virtual_frames.append(frame)
+            self.virtual_boxes.append(box)
+            nodes.append(frame)  # (its box and label go with it)
+        self._virtual_design = ""
+        head = 0.025 * size / 0.85
+        # (thick: it shows around the gizmo's lines, drawn over it)
+        self.force_arrow = scene.add_arrows("/compliance/force", points=np.zeros((1, 2, 3)),
+                                            colors=FORCE, shaft_radius=0.25 * head,
+                                            head_radius=0.6 * head, head_length=head,
+                                            visible=False)  # fmt: skip
+        self.force_label = scene.add_label("/compliance/force_label", "", font_screen_scale=0.8,
+                                           anchor="center-right", visible=False)  # fmt: skip
+        count = 1 + len(self._virtual)
+        colours = np.array([OBJECT] + [VIRTUAL_ARROW] * len(self._virtual), dtype=np.uint8)
+        self.displacement_arrows = scene.add_arrows("/compliance/displacements",
+                                                    points=np.zeros((count, 2, 3)), colors=colours,
+                                                    shaft_radius=0.15 * head, head_radius=0.35 * head,
+                                                    head_length=0.7 * head, visible=False)  # fmt: skip
+        marker = scene.add_icosphere("/compliance/object_rest", radius=0.006, color=(90, 90, 90),
+                                     position=sim.rest)  # fmt: skip
+        nodes += [self.force_arrow, self.force_label, self.displacement_arrows, marker]
+        plane = sim.space == "plane"
+        position, yaw = cm.gizmo_pose(sim)
+        self.force_gizmo = scene.add_transform_controls(
+            "/compliance/force_gizmo", scale=0.12 * size, line_width=2.5,
+            depth_test=False, active_axes=(True, True, not plane), disable_sliders=not plane,
+            disable_rotations=not plane, position=position, wxyz=_wxyz(_yaw(yaw)),
+        )  # fmt: skip
+        self.force_gizmo.on_update(self._on_force)
+        nodes.append(self.force_gizmo)
+        self._drawn_force: tuple[Any, ...] | None = None
+
     # -- user drags -----------------------------------------------------------------------------------
     def _on_target(self, event: Any) -> None:
         gizmo = self.target_gizmo
         self.dragging = getattr(event, "phase", "update") != "end" if event is not None else False
         self.on_target(np.asarray(gizmo.position, dtype=float), rotation_of(gizmo.wxyz))
+
+    def _on_force(self, event: Any) -> None:
+        gizmo = self.force_gizmo
+        self.dragging = getattr(event, "phase", "update") != "end" if event is not None else False
+        if self.on_force is not None and gizmo is not None:
+            self.on_force(np.asarray(gizmo.position, dtype=float), rotation_of(gizmo.wxyz))
 
     def _on_plane(self, event: Any) -> None:
         gizmo = self.plane_gizmo
@@ -370,13 +492,69 @@ class Scene:
             self._drawn_ghost = session.q_ghost.copy()
             self.ghost_object.position = world.ghost_obj.position
             self.ghost_object.wxyz = _wxyz(world.ghost_obj.rotation)
-        if not self.dragging:  # typed targets and the scenario's reference move the gizmo
+        if world.compliance is not None:
+            self._draw_compliance(session, world, world.compliance)
+        elif not self.dragging:  # typed targets and the scenario's reference move the gizmo
             target = session.target()
             gizmo = self.plane_gizmo if world.plane else self.target_gizmo
             if gizmo is not None:
                 gizmo.position = target.translation
                 gizmo.wxyz = _wxyz(target.rotation)
         self._markers(session)
+
+    def _draw_compliance(self, session: Session, world: World, sim: cm.ComplianceSim) -> None:
+        """The force arrow, the displacement arrows, the virtual objects, the walls' colours and
+        (unless dragged) the force gizmo, for the state and the force in force."""
+        if self.force_gizmo is None:
+            return
+        data = world.chain.data  # (at session.q: the session's display update)
+        centre = np.array(data.oMf[sim.frame].translation)
+        f = sim.force
+        vector = (np.array([f[0], f[1], 0.0]) if sim.space == "plane" else f) / sim.gain_n_per_m
+        points = [centre]
+        for jid, point, _ in self._virtual:
+            points.append(np.array(data.oMi[jid].act(point)))
+        key = (tuple(f), tuple(session.q), self.arrow_scale, sim.design, sim.gain, self.dragging)
+        if key == self._drawn_force:
+            return
+        self._drawn_force = key
+        long = float(np.linalg.norm(vector)) > 1e-6
+        if long:
+            self.force_arrow.points = np.array([[centre, centre + vector]])
+        self.force_arrow.visible = long
+        self.force_label.visible = long
+        if long:  # its size beside it, left of the arrow's middle (the gizmo's handles: right)
+            names = cm.FORCES[sim.space]
+            text = ", ".join(f"{n} {v:+.2f} {u}" for (n, u), v in zip(names, f, strict=True) if v)
+            if self.force_label.text != text:
+                self.force_label.text = text
+            self.force_label.position = centre + 0.5 * vector - np.array([0.015, 0.0, 0.0])
+        rests = [sim.rest] + [rest for _, _, rest in self._virtual]
+        arrows = np.array(
+            [[r, r + self.arrow_scale * (p - r)] for r, p in zip(rests, points, strict=True)]
+        )
+        moved = bool(np.linalg.norm(arrows[:, 1] - arrows[:, 0], axis=1).max() > 1e-4)
+        if moved:
+            self.displacement_arrows.points = arrows
+        self.displacement_arrows.visible = moved
+        for frame, (jid, _, _), p in zip(
+            self.virtual_frames, self._virtual, points[1:], strict=True
+        ):
+            frame.position = p
+            frame.wxyz = _wxyz(data.oMi[jid].rotation)
+        if sim.design != self._virtual_design:  # translucent when the design ignores it
+            self._virtual_design = sim.design
+            for box in self.virtual_boxes:
+                box.opacity = 0.85 if sim.design == "mpcc" else 0.3
+        if self.walls:
+            _, _, clear = session.compliance_measure()
+            hit = np.asarray((np.asarray(clear) < 0.0).any(axis=0))
+            for box, inside in zip(self.walls, hit, strict=True):
+                box.color = WALL_HIT if inside else WALL
+        if not self.dragging:
+            position, yaw = cm.gizmo_pose(sim)
+            self.force_gizmo.position = position
+            self.force_gizmo.wxyz = _wxyz(_yaw(yaw))
 
     def _urdf_cfg(self, q: np.ndarray) -> np.ndarray:
         cfg = self._urdf_fixed.copy()

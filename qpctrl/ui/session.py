@@ -10,6 +10,12 @@ nothing), the new world or controllers are built outside the lock and swapped in
 loop is never held longer than one step. It also keeps the recording (the columns of ``qpctrl
 run``'s trajectory files), the timings over the last half second, and the figures the panel shows,
 with their units (:meth:`Session.readouts`, :meth:`Session.joint_rows`).
+
+A ``type = "compliance"`` scenario opens in compliance mode instead of a task mode (002, Jazidie et
+al. 1993, multi-point compliance control; :mod:`qpctrl.ui.compliance`): each step integrates the
+closed chain under the design's joint PD and the force the user applies
+(:meth:`Session.set_force`, :meth:`Session.set_force_from_gizmo`, :meth:`Session.release`,
+:meth:`Session.set_design`; :meth:`Session.compliance_readouts`).
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import math
 import tempfile
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -41,6 +48,8 @@ from qpctrl.tasks import ObjectPointTask, ObjectPoseTask, PointOnPlaneTask, Task
 from qpctrl.tasks.base import GAIN as GAIN_RANGE
 from qpctrl.tasks.base import LM_DAMPING
 
+from . import compliance as cm
+from .compliance import ComplianceReadouts, ComplianceSim, ComplianceStep
 from .messages import MessageBoard
 
 MAX_SPEED = 0.2  #: m/s: how fast the task's target follows a dragged or typed target
@@ -250,11 +259,16 @@ class World:
     ghost_chain: ClosedChain
     ghost_obj: ObjectFrame
     plant: Plant | None = None  #: the dynamic mode (None: kinematic)
+    #: compliance mode (a ``type = "compliance"`` scenario; the task and the controllers are then a
+    #: placeholder that holds the start, never stepped)
+    compliance: ComplianceSim | None = None
 
     @property
     def dt(self) -> float:
         """s: the time one step of the loop's state advances (a simulation step in dynamic
-        mode)."""
+        and in compliance mode)."""
+        if self.compliance is not None:
+            return self.compliance.dt
         return self.plant.dt if self.plant is not None else self.controller.dt
 
     @property
@@ -273,8 +287,11 @@ def build_world(
     period: float = 0.01,
 ) -> World:
     """A world for ``base`` in ``mode`` (None: the scenario's own task) with ``settings`` (None:
-    the scenario's); ``period``: the loop's (s; a dynamic mode simulates that much per step).
-    ScenarioError or ValueError on anything wrong, before anything changes."""
+    the scenario's); ``period``: the loop's (s; a dynamic mode simulates that much per step). A
+    compliance scenario opens in compliance mode (:func:`compliance_world`). ScenarioError or
+    ValueError on anything wrong, before anything changes."""
+    if base.type == "compliance":
+        return compliance_world(base, mode, settings, period)
     robot0, q00 = runner.build_robot(base)
     modes = modes_for(base, robot0, q00)
     own = next(
@@ -311,41 +328,52 @@ def build_world(
     )
     # the same robot unless the mode needs another model (built from the same start)
     robot, q0 = (robot0, q00) if chosen.model is None else runner.build_robot(sc)
+    parts = _task_parts(sc, robot, q0)
+    plant = None
+    if settings.dynamics != "off":
+        plant = build_plant(sc, robot, q0, parts["task"], settings.dynamics, period)
+    return World(plant=plant, base=base, scenario=sc, mode=chosen.label, modes=modes,
+                 settings=settings, robot=robot, q0=q0.copy(), **parts)  # fmt: skip
+
+
+def compliance_world(
+    base: scenario_spec.Scenario, mode: str | None, settings: Settings | None, period: float
+) -> World:
+    """A compliance scenario's world (002's simulation, :mod:`qpctrl.ui.compliance`): its
+    robot at its start posture, the plant and both designs (multi-point first), and, for the
+    parts of a World a task mode uses, a point-to-point task at the start posture (built, never
+    stepped: the mode's panel refuses task settings)."""
+    if mode is not None and mode != cm.MODE:
+        raise ValueError(f"mode: expected {cm.MODE!r} (a compliance scenario), got {mode!r}")
+    robot, q0 = runner.build_robot(base)
+    sim = cm.build_compliance(base, robot, q0, period)
+    settings = (settings or Settings.of(base)).checked()
+    spec = replace(base.task, type="point_to_point", waypoints=(_default_waypoint(),))
+    sc = replace(base, task=spec)
+    return World(
+        base=base, scenario=sc, mode=cm.MODE, modes={cm.MODE: Mode(cm.MODE, "compliance")},
+        settings=settings, robot=robot, q0=sim.plant.q0.copy(), compliance=sim,
+        **_task_parts(sc, robot, sim.plant.q0),
+    )  # fmt: skip
+
+
+def _task_parts(sc: scenario_spec.Scenario, robot: Robot, q0: np.ndarray) -> dict[str, Any]:
+    """A World's task side at q0: the task and its controller, the ghost's (the reference law),
+    both chains and object frames updated there, the task's duration."""
     task, play, traj = runner.build_task(sc, robot)
     ghost_task, ghost_play, _ = runner.build_task(sc, robot)
-    controller = runner.build_controller(sc, robot, task)
     ghost_sc = replace(sc, controller=replace(sc.controller, solver="reference"))
-    ghost = runner.build_controller(ghost_sc, robot, ghost_task)
     chain, ghost_chain = ClosedChain(robot), ClosedChain(robot)
     chain.update(q0)
     ghost_chain.update(q0)
     obj, ghost_obj = ObjectFrame(robot), ObjectFrame(robot)
     obj.update(chain)
     ghost_obj.update(ghost_chain)
-    plant = None
-    if settings.dynamics != "off":
-        plant = build_plant(sc, robot, q0, task, settings.dynamics, period)
-    return World(
-        plant=plant,
-        base=base,
-        scenario=sc,
-        mode=chosen.label,
-        modes=modes,
-        settings=settings,
-        robot=robot,
-        q0=q0.copy(),
-        task=task,
-        play=play,
-        controller=controller,
-        ghost_task=ghost_task,
-        ghost_play=ghost_play,
-        ghost=ghost,
-        duration=float(traj.duration),
-        chain=chain,
-        obj=obj,
-        ghost_chain=ghost_chain,
-        ghost_obj=ghost_obj,
-    )
+    return {"task": task, "play": play, "controller": runner.build_controller(sc, robot, task),
+            "ghost_task": ghost_task, "ghost_play": ghost_play,
+            "ghost": runner.build_controller(ghost_sc, robot, ghost_task),
+            "duration": float(traj.duration), "chain": chain, "obj": obj,
+            "ghost_chain": ghost_chain, "ghost_obj": ghost_obj}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -486,7 +514,7 @@ class Session:
             self.q = world.q0.copy()
             self.q_ghost = world.q0.copy()
             self.qdot = np.zeros(world.robot.nq)
-            self.result: StepResult | DynamicStep | None = None
+            self.result: StepResult | DynamicStep | ComplianceStep | None = None
             self.goal: pin.SE3 | None = None  #: the user's target (gizmo or typed)
             self.following = "scenario"  #: "scenario": the waypoints play; "target": the user's
             self.t = 0.0
@@ -496,6 +524,15 @@ class Session:
             self._qdots = np.zeros((CHATTER_STEPS, world.robot.nq))
             self._errors = np.zeros(CHATTER_STEPS)  # m: the object's distance to the target
             self._k = 0
+            #: compliance mode: why the simulation stopped ("" while it runs), and per tick the
+            #: wall time and the simulated time (the real-time factor)
+            self.diverged = ""
+            self._ticks: deque[tuple[float, float]] = deque(maxlen=1024)
+            self._speed: float | None = None  #: simulated s per wall s, the last measured
+            self._step_s: float | None = None  #: s per integration step, the last measured
+            self._measured: tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = (
+                None
+            )
             self.generation = getattr(self, "generation", 0) + 1
             self.messages.clear_prefix("condition.")
             self._refresh_display()
@@ -510,9 +547,12 @@ class Session:
         world = build_world(base, None, None, self.period)  # (outside the lock: refused first)
         self._install(world)
         self.record = Recording()
-        self.messages.post(
-            "event.loaded", "info", f"loaded {base.name} ({world.mode}): playing its waypoints"
-        )
+        if world.compliance is not None:
+            self.recording = False  # (compliance mode records nothing)
+        what = "playing its waypoints"
+        if world.compliance is not None:
+            what = f"{world.compliance.label}, pull the object with the force gizmo"
+        self.messages.post("event.loaded", "info", f"loaded {base.name} ({world.mode}): {what}")
 
     def set_mode(self, mode: str) -> None:
         """The same scenario in another task mode, with the settings in force."""
@@ -526,6 +566,11 @@ class Session:
         task's own settings are applied at once, the controller's by new controllers built outside
         the lock and swapped in."""
         world = self.world
+        if world.compliance is not None:
+            raise ValueError(
+                f"settings: {', '.join(changes) or 'none'}: compliance mode has no task or "
+                "controller settings (002's joint PD drives the arms; choose the design and the force)"
+            )
         try:
             new = replace(world.settings, **changes).checked()
         except TypeError as exc:
@@ -583,15 +628,21 @@ class Session:
         world = self.world
         fresh = build_world(world.base, world.mode, world.settings, self.period)
         fresh.modes = world.modes
+        text = "reset to the start configuration"
+        if fresh.compliance is not None and world.compliance is not None:
+            fresh.compliance.design = world.compliance.design  # (the design and the gain kept)
+            fresh.compliance.gain = world.compliance.gain
+            text += f" and the scenario's force {_force_text(fresh.compliance)}"
         generation = self.generation
         self._install(fresh)
         self.generation = generation  # same robot: the scene keeps its geometry
-        self.messages.post("event.reset", "info", "reset to the start configuration")
+        self.messages.post("event.reset", "info", text)
 
     # -- targets ---------------------------------------------------------------------------------------
     def set_goal(self, position: Any, rotation: Any | None = None, source: str = "target") -> None:
         """The user's target: a position (m) and in 6-D mode a rotation matrix; followed at a
         bounded speed. Refused (nothing changes) unless finite and of the right shape."""
+        self._no_target(source)
         p = np.asarray(position, dtype=float) if _is_numeric(position) else None
         if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError(f"{source}: expected 3 finite numbers (m), got {position!r}")
@@ -619,6 +670,7 @@ class Session:
     def set_plane(self, normal: Any, point: Any, source: str = "plane") -> None:
         """Point on plane: the plane through ``point`` with ``normal`` (both checked finite, the
         normal non-zero)."""
+        self._no_target(source)
         n = np.asarray(normal, dtype=float) if _is_numeric(normal) else None
         p = np.asarray(point, dtype=float) if _is_numeric(point) else None
         if n is None or n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-9:
@@ -636,6 +688,220 @@ class Session:
                 task.set_plane_through(n / np.linalg.norm(n), p)
             self.goal = pin.SE3(_frame_with_z(n), p)
             self.following = "target"
+
+    def _no_target(self, source: str) -> None:
+        if self.world.compliance is not None:
+            raise ValueError(
+                f"{source}: compliance mode has no task target; pull the object with the force "
+                "gizmo or type the force (Compliance)"
+            )
+
+    # -- compliance mode (002) ----------------------------------------------------------------------
+    def _sim(self, source: str) -> ComplianceSim:
+        sim = self.world.compliance
+        if sim is None:
+            raise ValueError(
+                f'{source}: only in compliance mode (load a type = "compliance" scenario, '
+                f"e.g. mpcc_planar); {self.world.base.name} is in {self.world.mode!r}"
+            )
+        return sim
+
+    def set_force(self, force: Any, source: str = "force", origin: str = "typed") -> np.ndarray:
+        """The force on the object's centre, (f_x N, f_y N, m_z N·m) in base axes (in translation
+        (f_x, f_y, f_z) N), from the next integration step on (the simulation goes on); ValueError
+        naming the component (``source``.f_y: within ±50 N, m_z within ±1.5 N·m), nothing
+        changed. ``origin`` is shown beside it ("typed", "the gizmo", ...)."""
+        sim = self._sim(source)
+        f = cm.check_force(force, source, sim.space)
+        with self.lock:
+            sim.plant.force = f.copy()
+            sim.force_source = "released" if not f.any() else origin
+        return f
+
+    def set_force_component(self, name: str, value: Any) -> np.ndarray:
+        """One component of the force (``name`` "f_x", "f_y", "m_z" in the plane, or "f_z" in
+        translation), the others kept."""
+        sim = self._sim(f"force.{name}")
+        Choice(sim.components).check(name, "force component")
+        with self.lock:
+            f = sim.force
+            try:
+                f[sim.components.index(name)] = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"force.{name}: expected a number, got {value!r}") from None
+            return self.set_force(f, "force")
+
+    def set_force_from_gizmo(self, position: Any, rotation: Any) -> np.ndarray:
+        """The force of a force gizmo at ``position`` (m) turned by ``rotation`` (a rotation
+        matrix): (f_x, f_y) = the gain × its offset from the object's rest in the plane, m_z =
+        MOMENT_GAIN × its turn about the normal, clamped to the ranges (and said so)."""
+        sim = self._sim("force gizmo")
+        f, clamped = cm.force_of_gizmo(sim, position, rotation)
+        with self.lock:
+            sim.plant.force = f.copy()
+            sim.force_source = "the gizmo"
+        if clamped:
+            bounds = f"±{cm.FORCE.high:g} N" + (
+                f" / ±{cm.MOMENT.high:g} N·m" if sim.space == "plane" else ""
+            )
+            self.messages.post("event.clamped", "info",
+                               f"force gizmo: {', '.join(clamped)} clamped to {bounds}")  # fmt: skip
+        return f
+
+    def set_gizmo_gain(self, gain: str) -> None:
+        """The force gizmo's gain (a label of :data:`compliance.GAINS`); the force is kept (the
+        gizmo moves to it)."""
+        sim = self._sim("gizmo gain")
+        label = cm.GAIN.check(gain, "gizmo gain")
+        with self.lock:
+            sim.gain = label
+
+    def release(self) -> None:
+        """The force to zero (the object springs back to its rest under the design's PD)."""
+        self.set_force(np.zeros(3), "release", "released")
+
+    def scenario_force(self) -> None:
+        """The scenario's own force again."""
+        sim = self._sim("scenario force")
+        self.set_force(sim.scenario_force, "scenario force", "the scenario's")
+
+    def set_design(self, design: str) -> None:
+        """The design driving the arms: a label of :data:`compliance.DESIGNS` or its run ("mpcc",
+        "object_only"). A change restarts from the start posture θ(0) with the force kept (each
+        design's response from rest, as 002 Fig. 6-7 compare them); the same design changes
+        nothing."""
+        sim = self._sim("design")
+        key = cm.design_key(design)
+        if key == sim.design:
+            return
+        world = self.world
+        generation = self.generation
+        with self.lock:
+            sim.design = key
+            self._install(world)  # the same world, from θ(0), its force kept
+            self.generation = generation  # (the same robot and nodes)
+        self.messages.post("event.design", "info", f"design: {sim.label}; restarted from the start "
+                           f"posture, force {_force_text(sim)} kept")  # fmt: skip
+
+    def _step_compliance(self, world: World, sim: ComplianceSim) -> ComplianceStep | None:
+        """``sim.substeps`` integration steps under the design's PD (lock held); a divergence or a
+        failed step stops the simulation there (the last finite state kept) until a reset."""
+        if self.diverged:
+            self.messages.post(
+                "event.step",
+                "error",
+                f"not stepped: the simulation {self.diverged}; Reset (R) restarts it",
+            )
+            return None
+        start = time.perf_counter()
+        q, qd, done, why = cm.integrate(sim, self.q, self.qdot, self.steps, sim.substeps,
+                                        world.robot.joint_names)  # fmt: skip
+        spent = time.perf_counter() - start
+        self.steps += done
+        self.t = self.steps * sim.dt
+        world.chain.update(q)
+        e = world.chain.closure_error()
+        gap, turn = float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
+        if not why and max(gap, turn) > cm.MAX_DRIFT:
+            why = (f"the loop opened by {gap * 1e3:.3g} mm / {turn:.3g} rad at t = {self.t:.4f} s "
+                   f"(more than {cm.MAX_DRIFT:g})")  # fmt: skip
+        if why:
+            self.diverged = f"diverged: {why}"
+            self.messages.hold("condition.diverged", "error",
+                               f"simulation stopped, {self.diverged}. Reset (R) restarts from the start posture")  # fmt: skip
+        now = time.perf_counter()
+        self._ticks.append((now, self.t))
+        if not done:
+            world.chain.update(self.q)
+            return None
+        res = ComplianceStep(
+            q=q, qdot=qd, status="diverged" if why else "running", substeps=done,
+            step_time=spent / done, closure_position_error=gap, closure_rotation_error=turn,
+            tau=np.array(sim.pd.last), stopped=why,
+        )  # fmt: skip
+        self.messages.clear("event.step")
+        self.q, self.qdot, self.result = q, qd, res
+        self._times[self._k % len(self._times)] = (now, res.step_time, 0.0)
+        self._qdots[self._k % CHATTER_STEPS] = qd
+        self._k += 1
+        self._refresh_display()
+        return res
+
+    def compliance_measure(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """At the state in force: the object's displacement (dx, dy m, dφ rad), each virtual
+        object's in its frame at θ(0) (n × 3), each clearance (n × m, m; < 0 inside), from
+        :class:`~qpctrl.scenarios.compliance.Recorder` (computed once per state)."""
+        sim = self._sim("compliance_measure")
+        with self.lock:
+            cached = self._measured
+            if cached is None or not np.array_equal(cached[0], self.q):
+                cached = (self.q.copy(), sim.recorder.at(self.q))
+                self._measured = cached
+            return cached[1]
+
+    def compliance_readouts(self) -> ComplianceReadouts:
+        """What the panel shows in compliance mode (and the conditions that hold: paused, a
+        divergence, a link inside a wall)."""
+        sim = self._sim("compliance_readouts")
+        with self.lock:
+            obj, virt, clear = self.compliance_measure()
+            world = self.world
+            closure = world.chain.closure_error()
+            now = time.perf_counter()
+            times = self._times[~np.isnan(self._times[:, 0])]
+            recent = times[times[:, 0] > now - WINDOW]
+            ticks = [(w, t) for w, t in self._ticks if w > now - WINDOW]
+            # (paused: the speed and the step time of the last WINDOW s played)
+            if len(ticks) > 2 and ticks[-1][0] > ticks[0][0]:
+                self._speed = (ticks[-1][1] - ticks[0][1]) / (ticks[-1][0] - ticks[0][0])
+            if len(recent):
+                self._step_s = float(recent[:, 1].mean())
+            f = sim.force
+            names, walls = sim.virtual_names, sim.obstacle_names
+            clearance = tuple(
+                (names[i], walls[j], float(clear[i, j]) * 1e3)
+                for i in range(len(names)) for j in range(len(walls))
+            )  # fmt: skip
+            m = self.messages
+            if not self.playing:
+                m.hold("condition.paused", "info", "paused: space or Play to go on, S to step")
+            else:
+                m.clear("condition.paused")
+            inside = [c for c in clearance if c[2] < 0.0]
+            if inside:
+                m.hold("condition.collision", "warning", "; ".join(
+                    f"collision: {n}'s centreline {-c:.3g} mm inside the {w}" for n, w, c in inside))  # fmt: skip
+            else:
+                m.clear("condition.collision")
+            status = self.diverged or (
+                "not stepped yet" if self.result is None and not self.steps
+                else "running" if self.playing else "paused"
+            )  # fmt: skip
+            return ComplianceReadouts(
+                status=status,
+                design=sim.label,
+                title=sim.title,
+                force=(float(f[0]), float(f[1]), float(f[2])),
+                force_source=sim.force_source,
+                gain=sim.gain,
+                object=(float(obj[0]) * 1e3, float(obj[1]) * 1e3, float(obj[2]) * 1e3),
+                virtual=tuple(
+                    (names[i], float(v[0]) * 1e3, float(v[1]) * 1e3, float(v[2]) * 1e3)
+                    for i, v in enumerate(virt)
+                ),
+                q=tuple(float(x) for x in self.q),
+                space=sim.space,
+                clearance=clearance,
+                time_s=self.t,
+                real_time=self._speed,
+                step_us=self._step_s * 1e6 if self._step_s is not None else None,
+                substeps=sim.substeps,
+                dt=sim.dt,
+                closure_um=float(np.linalg.norm(closure[:3])) * 1e6,
+                playing=self.playing,
+                diverged=self.diverged,
+                messages=self.messages.texts(),
+            )
 
     def _target_rotation(self) -> np.ndarray:
         """The target's orientation: the pose task's, else the world axes (a point target)."""
@@ -688,17 +954,21 @@ class Session:
                 task.set_target(pin.SE3(pin.exp3(turn) @ cur.rotation, cur.translation + step))
 
     # -- the step --------------------------------------------------------------------------------------
-    def step_if_playing(self) -> StepResult | DynamicStep | None:
+    def step_if_playing(self) -> StepResult | DynamicStep | ComplianceStep | None:
         """:meth:`step` if playing, checked under the lock (the loop's call: a pause taken under
         the lock is never followed by a step)."""
         with self.lock:
             return self.step() if self.playing else None
 
-    def step(self) -> StepResult | DynamicStep | None:
+    def step(self) -> StepResult | DynamicStep | ComplianceStep | None:
         """One control step of the QP (and of the ghost when on); a refused step keeps q and says
-        why in the messages. Returns the step's result (None if refused)."""
+        why in the messages. Returns the step's result (None if refused). In compliance mode,
+        :attr:`ComplianceSim.substeps` integration steps of the closed chain under the design's PD
+        and the force in force."""
         with self.lock:
             world = self.world
+            if world.compliance is not None:
+                return self._step_compliance(world, world.compliance)
             res: StepResult | DynamicStep | None
             if world.plant is not None:
                 res = self._step_dynamics(world, world.plant)
@@ -803,6 +1073,10 @@ class Session:
         """The ghost on (from the current state) or off; turning on a running ghost changes
         nothing (a repeated checkbox event must not restart it), a stopped one restarts."""
         with self.lock:
+            if on and self.world.compliance is not None:
+                raise ValueError(
+                    "ghost: the pseudoinverse law follows a task; compliance mode has none"
+                )
             if on and self.world.plant is not None:
                 raise ValueError(
                     "ghost: the pseudoinverse law is kinematic; turn dynamics off to compare with it"
@@ -818,6 +1092,11 @@ class Session:
             self._refresh_display()
 
     def set_recording(self, on: bool) -> None:
+        if on and self.world.compliance is not None:
+            raise ValueError(
+                "recording: not in compliance mode (`qpctrl run "
+                f"{self.world.base.name}` writes both designs' samples)"
+            )
         with self.lock:
             if on and not self.recording:
                 self.record = Recording()
@@ -1011,10 +1290,13 @@ class Session:
     def joint_rows(self) -> list[JointRow]:
         with self.lock:
             r, q, qdot = self.world.robot, self.q.copy(), self.qdot.copy()
-            plant, res = self.world.plant, self.result
+            plant, res, sim = self.world.plant, self.result, self.world.compliance
         margins = np.minimum(q - r.lower, r.upper - q)
-        tau: dict[int, tuple[float, float]] = {}
-        if plant is not None:
+        tau: dict[int, tuple[float, float | None]] = {}
+        if sim is not None:  # 002's PD on the arm joints (no effort limits: the paper has none)
+            applied = res.tau if isinstance(res, ComplianceStep) else np.zeros(len(sim.pd.joints))
+            tau = {int(j): (float(applied[k]), None) for k, j in enumerate(sim.pd.joints)}
+        elif plant is not None:
             applied = res.tau if isinstance(res, DynamicStep) else np.zeros(len(plant.names))
             tau = {int(i): (float(applied[k]), float(plant.effort[k]))
                    for k, i in enumerate(plant.dynamics.actuated)}  # fmt: skip
@@ -1031,6 +1313,15 @@ class Session:
             )
             for i, name in enumerate(r.joint_names)
         ]
+
+
+def _force_text(sim: ComplianceSim) -> str:
+    f = sim.force
+    return (
+        "("
+        + ", ".join(f"{n} {v:g} {u}" for (n, u), v in zip(cm.FORCES[sim.space], f, strict=True))
+        + ")"
+    )
 
 
 def _carry_integral(
