@@ -7,11 +7,14 @@ Each run designs the joint stiffness at the start posture θ(0) and simulates 00
 t = 0 (:class:`~qpctrl.dynamics.JointPD` on :class:`~qpctrl.dynamics.ClosedLoopDynamics`, RK4 at
 ``controller.dt``, no gravity: the robot lies in a horizontal plane):
 
-- K = 002's K_j (eq. 32-49, :class:`~qpctrl.compliance.MultiPointCompliance`, with the rows'
-  weights of eq. 34) plus ``free_stiffness`` on the chain's motions K_j does not resist
+- K (``design = "transmission"``, the plane only) = 002's K_j (eq. 32-49,
+  :class:`~qpctrl.compliance.MultiPointCompliance`, with the rows' weights of eq. 34) plus
+  ``free_stiffness`` on the chain's motions K_j does not resist
   (:func:`~qpctrl.compliance.stiffen_free_motions`: K_j is singular, against the claim after
   eq. 49, and the chain would drift along them), which leaves the designed points' compliance as
-  it was;
+  it was; or (``design = "statics"``, any robot, ``space = "plane"`` or ``"translation"``) eq.
+  (34)-(40) on the chain's statics (:func:`~qpctrl.compliance.design_stiffness`, the free motions
+  given ``free_stiffness`` there);
 - B, which 002 does not give: every mode of K damped at ``damping_ratio`` at θ(0)
   (:func:`~qpctrl.dynamics.critical_damping`).
 
@@ -90,9 +93,9 @@ def virtual_objects(spec: ComplianceSpec) -> list[VirtualObject]:
 
 @dataclass
 class Design:
-    """One run's PD: K and B on the arm joints (N·m/rad, N·m·s/rad, ``joints`` order), 002's K_j
-    before ``free_stiffness`` was added, whether eq. (29) was solved exactly, and the stiffest
-    mode's ω (rad/s)."""
+    """One run's PD: K and B on the arm joints (N·m/rad, N·m·s/rad, ``joints`` order), the
+    design's own K_j (002's, before ``free_stiffness`` was added; the statics design's K itself),
+    whether the desired compliance is realised exactly, and the stiffest mode's ω (rad/s)."""
 
     label: str
     K: np.ndarray
