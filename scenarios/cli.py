@@ -648,6 +648,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"qpctrl {args.command}: interrupted again: stopped at once; the output folder "
               "keeps whole files only", file=sys.stderr)  # fmt: skip
         return 130
+    except Exception as exc:  # a library's cleanup failing on the second Ctrl-C it was cut by
+        if not isinstance(exc.__context__, KeyboardInterrupt):
+            raise
+        print(f"qpctrl {args.command}: interrupted again: stopped at once; the output folder "
+              "keeps whole files only", file=sys.stderr)  # fmt: skip
+        return 130
     return 2  # pragma: no cover
 
 

@@ -506,10 +506,12 @@ def save_run(run: ComplianceRun, folder: Any, scenario: Scenario, robot: Robot) 
     virtual objects' displacements, the clearances, the arm torques)."""
     import csv
 
+    from .outputs import interrupts_held
+
     names = []
     stem = f"compliance_{run.label}"
     if scenario.outputs.npz:
-        with folder.stage(f"{stem}.npz").open("wb") as fh:
+        with folder.stage(f"{stem}.npz").open("wb") as fh, interrupts_held():
             np.savez(fh, t=run.t, q=run.q, object=run.object, virtual=run.virtual,
                      clearance=run.clearance, tau=run.tau, K=run.design.K, B=run.design.B,
                      K_j=run.design.K_j, joint_names=np.array(robot.joint_names, dtype=str),

@@ -113,7 +113,7 @@ class OutputFolder:
     def close(self) -> None:
         """Remove what was staged and not committed, and let the folder go (interrupts held back
         meanwhile, so a second Ctrl-C cannot leave a temporary file behind)."""
-        with _interrupts_held():
+        with interrupts_held():
             for tmp in self._staged.values():
                 tmp.unlink(missing_ok=True)
             self._staged.clear()
@@ -167,7 +167,7 @@ class OutputFolder:
             "remove": sorted((set(old) - set(names)) | ({METRICS} if METRICS in old else set())),
             "rename": [[self._staged[n].name, n] for n in [*names, METRICS]],
         }
-        with _interrupts_held():
+        with interrupts_held():
             try:
                 tmp = self.path / f"{JOURNAL}.{self.token}.tmp"
                 tmp.write_text(json.dumps(journal))
@@ -241,7 +241,7 @@ def _fsync(path: Path) -> None:
 
 
 @contextlib.contextmanager
-def _interrupts_held() -> Iterator[None]:
+def interrupts_held() -> Iterator[None]:
     """Hold Ctrl-C back (in the main thread): a SIGINT meanwhile, or one already pending for the
     Python handler, is delivered to the previous handler once the block is done, so a second
     Ctrl-C's KeyboardInterrupt comes after the commit, never in the middle of it."""

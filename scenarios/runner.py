@@ -45,7 +45,7 @@ from qpctrl.tasks import (
 from qpctrl.tasks.trajectory import Segment, Trajectory
 
 from . import spec as scenario_spec
-from .outputs import OutputFolder
+from .outputs import OutputFolder, interrupts_held
 from .spec import Scenario, ScenarioError, with_solver
 
 VIOLATION_TOL = 1e-9  #: a step "violates" when a position or velocity limit is exceeded by more
@@ -595,8 +595,8 @@ def save(result: RunResult, folder: OutputFolder, stem: str = "trajectory") -> l
         if result.dynamic:
             contents["torque_names"] = np.array(result.torque_names, dtype=str)
             contents["effort"] = result.effort
-        with folder.stage(name).open("wb") as fh:
-            np.savez(fh, **contents)
+        with folder.stage(name).open("wb") as fh, interrupts_held():  # (a zip cut by a
+            np.savez(fh, **contents)  # second Ctrl-C fails its own cleanup: held for the write)
         names.append(name)
     if result.scenario.outputs.csv:
         name = f"{stem}.csv"

@@ -368,8 +368,9 @@ def run_local(cases: Iterable[Case]) -> Iterator[dict[str, Any]]:
 def run_dask(cases: list[Case], workers: int | None = None, scheduler: str | None = None,
              retries: int = 2) -> Iterator[dict[str, Any]]:  # fmt: skip
     """The rows from Dask as they finish: a LocalCluster of ``workers`` processes (default one
-    per core, one thread each) or the scheduler at ``scheduler`` (tcp://host:port); a task whose
-    worker dies is resubmitted up to ``retries`` times by the scheduler."""
+    per core, one thread each) or the scheduler at ``scheduler`` (tcp://host:port). A task whose
+    worker dies is retried: by the scheduler (``allowed-failures``), and by this function when its
+    result cannot be had (a worker killed holding a finished row), up to ``retries`` more times."""
     from dask import config
     from distributed import Client, LocalCluster, as_completed
 
@@ -382,10 +383,30 @@ def run_dask(cases: list[Case], workers: int | None = None, scheduler: str | Non
         else:
             client = Client(scheduler)
         try:
-            futures = client.map(run_case, cases, key=[f"case-{zlib.crc32(c.id.encode()):08x}-{i}" for i, c in enumerate(cases)],
-                                 retries=retries, pure=False)  # fmt: skip
-            for future in as_completed(futures):
-                yield future.result()
+            which: dict[str, tuple[Case, int]] = {}
+
+            def submit(case: Case, attempt: int) -> Any:
+                key = f"case-{zlib.crc32(case.id.encode()):08x}-{len(which)}"
+                future = client.submit(run_case, case, key=key, retries=retries, pure=False)
+                which[key] = (case, attempt)
+                return future
+
+            pending = as_completed([submit(c, 0) for c in cases])
+            for future in pending:
+                case, attempt = which[str(future.key)]
+                try:
+                    row = future.result()
+                except Exception as exc:  # the row was lost with its worker: run it again
+                    if attempt >= retries:
+                        row = {"id": case.id, "scenario": case.scenario, "solver": case.solver,
+                               "case": case.case, "seed": case.seed, "steps": 0,
+                               "parameters": json.dumps(dict(case.parameters), sort_keys=True),
+                               "status": f"error: lost {attempt + 1} times on the cluster: "
+                                         f"{type(exc).__name__}: {exc}"}  # fmt: skip
+                    else:
+                        pending.add(submit(case, attempt + 1))
+                        continue
+                yield row
         finally:
             client.close()
             if cluster is not None:

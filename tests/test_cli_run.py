@@ -1090,3 +1090,35 @@ def test_torque_limits_the_law_saturates_and_fails_the_qp_holds_and_converges(
     assert ratio.max() <= 1 + 1e-9 and np.sum(np.any(ratio >= 1 - 1e-9, axis=1)) > 100
     assert pose_errors(run.name, qp)[-1] < 1e-5
     assert "computed torque" in run.result.out and "largest |τ|/τ_max asked" in run.result.out
+
+
+def test_a_cleanup_failing_on_the_second_ctrl_c_is_the_second_ctrl_c(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A library cut by the second Ctrl-C may fail its own cleanup (numpy's savez: "Can't close the
+    ZIP file while there is an open writing handle"): that is the second Ctrl-C, exit 130, one line,
+    no traceback; any other error still raises."""
+    from qpctrl.scenarios import cli as cli_module
+
+    def cut(args: Any, stop: Any) -> int:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise ValueError(
+                "Can't close the ZIP file while there is an open writing handle"
+            ) from None
+
+    monkeypatch.setattr(cli_module, "cmd_run", cut)
+    res = cli(["run", "point_to_point"])
+    assert (
+        res.code == 130
+        and "interrupted again: stopped at once" in res.err
+        and "Traceback" not in res.err
+    )
+
+    def broken(args: Any, stop: Any) -> int:
+        raise ValueError("a real bug")
+
+    monkeypatch.setattr(cli_module, "cmd_run", broken)
+    with pytest.raises(ValueError, match="a real bug"):
+        cli_module.main(["run", "point_to_point"])

@@ -100,8 +100,9 @@ def test_a_killed_worker_loses_no_row(
     from distributed import Client, LocalCluster
 
     spec, one = reference
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, Client(cluster) as client:  # fmt: skip
-        pids = list(client.run(os.getpid).values())
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:  # fmt: skip
+        with Client(cluster) as client:  # (closed before the sweep's own client connects)
+            pids = list(client.run(os.getpid).values())
         killed: list[int] = []
 
         def progress(done: int, total: int) -> None:
