@@ -37,7 +37,6 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import null_space, qr
 
 from qpctrl.compliance import (
     ROWS,
@@ -55,7 +54,7 @@ from qpctrl.dynamics import (
     critical_damping,
     simulate,
 )
-from qpctrl.kinematics import ClosedChain
+from qpctrl.kinematics import ClosedChain, well_conditioned_scheme
 from qpctrl.models import Robot
 
 from .spec import ComplianceSpec, Scenario, ScenarioError
@@ -173,9 +172,7 @@ class CompliancePlant:
         spec, robot = self.scenario.compliance, self.robot
         chain = ClosedChain(robot)
         chain.update(self.q0)
-        N = null_space(np.array(chain.J_c))
-        _, _, order = qr(N[joints].T, pivoting=True)
-        scheme = sorted(joints[i] + 1 for i in order[: N.shape[1]])
+        scheme = [j + 1 for j in well_conditioned_scheme(chain, joints)]
         if spec.space == "plane":
             inertia = np.diag(
                 [spec.object_inertia / 2, spec.object_inertia / 2, spec.object_inertia]

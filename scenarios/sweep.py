@@ -224,12 +224,17 @@ def _target(
     """One waypoint (an inline TOML table) at the case's random target."""
     import pinocchio as pin
 
-    from qpctrl.kinematics import ClosedChain, ObjectFrame, closed_state_near
+    from qpctrl.kinematics import (
+        ClosedChain,
+        ObjectFrame,
+        closed_state_near,
+        well_conditioned_scheme,
+    )
 
     chain, obj = ClosedChain(robot), ObjectFrame(robot)
     chain.update(robot.q_grasp)
     obj.update(chain)
-    fixed = _scheme(chain)
+    fixed = well_conditioned_scheme(chain)
     p0, R0 = obj.position.copy(), obj.rotation.copy()
     kind = scenario.task.type
     timing = f"duration = {case.move!r}, hold = {case.hold!r}"
@@ -270,18 +275,6 @@ def _target(
         rotation = pin.log3(obj.rotation @ R0.T)
         return f"{{ offset = {offset.tolist()}, rotation = {np.asarray(rotation).tolist()}, {timing} }}"
     return f"{{ offset = {offset.tolist()}, {timing} }}"
-
-
-def _scheme(chain: Any) -> list[int]:
-    """As many non-passive joints as the chain's mobility, the best conditioned at the grasp (a
-    column-pivoted QR of J_c's null space): the joints a random closed state is drawn on."""
-    from scipy.linalg import null_space, qr
-
-    robot = chain.robot
-    driven = [i for i, n in enumerate(robot.joint_names) if n not in robot.passive]
-    N = null_space(np.array(chain.J_c))
-    _, _, order = qr(N[driven].T, pivoting=True)
-    return sorted(driven[i] for i in order[: N.shape[1]])
 
 
 def run_case(case: Case) -> dict[str, Any]:

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import block_diag
 
 from qpctrl.checks import Range, check_vector
 from qpctrl.models import Robot
@@ -148,11 +149,11 @@ class MultiPointCompliance:
         Gs.append(cm.G_o)
         Cs.append(self.C_o)
         ws.append(np.full(cm.beta_o.shape[0], self.object_weight))
-        G = _block_diag(Gs)
+        G = block_diag(*Gs)
         return Maps(
             beta=np.vstack(blocks),
             G=G,
-            C_desired=_block_diag(Cs),
+            C_desired=block_diag(*Cs),
             W=np.diag(np.concatenate(ws)),
             contacts=cm,
             J_v=J_vs,
@@ -245,17 +246,6 @@ def _planar_column(data: pin.Data, model: pin.Model, j: int, p: np.ndarray) -> n
     c = data.oMi[jid].translation
     r = p - c
     return np.array([-r[1], r[0], 1.0])
-
-
-def _block_diag(blocks: Sequence[np.ndarray]) -> np.ndarray:
-    rows = sum(b.shape[0] for b in blocks)
-    cols = sum(b.shape[1] for b in blocks)
-    out = np.zeros((rows, cols))
-    i = j = 0
-    for b in blocks:
-        out[i : i + b.shape[0], j : j + b.shape[1]] = b
-        i, j = i + b.shape[0], j + b.shape[1]
-    return out
 
 
 def _weight(value: object, field: str) -> float:

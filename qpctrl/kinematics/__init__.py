@@ -2,7 +2,14 @@
 chains, closing a configuration, random closed samples, and the points tasks and constraints read."""
 
 from .chain import LOCAL, LWA, Blocks, ClosedChain
-from .loops import LoopChains, closed_configuration, closed_samples, closed_state_near, loop_chains
+from .loops import (
+    LoopChains,
+    closed_configuration,
+    closed_samples,
+    closed_state_near,
+    loop_chains,
+    well_conditioned_scheme,
+)
 from .partition import Partition
 from .points import LinkPoint, ObjectFrame
 
@@ -19,4 +26,5 @@ __all__ = [
     "closed_samples",
     "closed_state_near",
     "loop_chains",
+    "well_conditioned_scheme",
 ]

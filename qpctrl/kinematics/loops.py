@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import null_space
+from scipy.linalg import null_space, qr
 
 from qpctrl.errors import ClosureError
 from qpctrl.models import Robot
@@ -115,3 +115,16 @@ def closed_state_near(
     raise ClosureError(
         f"no closed state near the grasp of {robot.name!r} in {attempts} draws", "unreachable", 0.0
     )
+
+
+def well_conditioned_scheme(chain: ClosedChain, joints: Sequence[int] | None = None) -> list[int]:
+    """As many of ``joints`` (q indices; default the non-passive ones) as the chain's mobility,
+    the best conditioned at the chain's last update: the first pivots of a column-pivoted QR of
+    the closure's null space restricted to them (sorted). A scheme to actuate, or to draw random
+    closed states on."""
+    robot = chain.robot
+    driven = ([i for i, n in enumerate(robot.joint_names) if n not in robot.passive]
+              if joints is None else [int(j) for j in joints])  # fmt: skip
+    N = null_space(np.array(chain.J_c))
+    _, _, order = qr(N[driven].T, pivoting=True)
+    return sorted(driven[i] for i in order[: N.shape[1]])

@@ -16,11 +16,12 @@ runs), and a text is sent only when it changed.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -402,43 +403,48 @@ class Panel:
         self.app.set_plane(normal, point, source="typed plane")
 
     # -- showing the session ------------------------------------------------------------------------------
-    def sync(self) -> None:
-        """Every control shows what is in force (after any action, refused or not)."""
-        session = self.app.session
+    @contextlib.contextmanager
+    def _programmatic(self) -> Iterator[None]:
+        """Controls set by the panel itself (under its lock): their callbacks know it and do not
+        echo the values back to the session."""
         with self._lock:
             self._local.updating = True
             try:
-                world = session.world
-                s = world.settings
-                if list(self.mode.options) != list(world.modes):
-                    self.mode.options = list(world.modes)
-                self.mode.value = world.mode
-                self.solver.value = (
-                    s.solver if s.solver in self.solver.options else self.solver.value
-                )
-                self.limits.value, self.velocity.value, self.null.value = (
-                    s.joint_limits,
-                    s.velocity_limits,
-                    s.null_space,
-                )
-                self.weight.value, self.gain.value, self.lm.value = s.weight, s.gain, s.lm_damping
-                self.ghost.value = session.ghost_on
-                self.dynamics.value = s.dynamics
-                self.record.value = session.recording
-                run = ("Pause" if session.playing else "Play", "Step", "Reset")
-                if tuple(self.run.options) != run:
-                    self.run.options = run
-                self.rpy.visible = world.pose
-                self.target.visible = not world.plane
-                self.normal.visible = self.plane_point.visible = world.plane
-                names = self._plot_options()
-                if list(self.plot_choice.options) != names:
-                    self.plot_choice.options = names
-                    self.plot_choice.value = names[0]
-                self._show_target(force=True)
-                self._show_mode()
+                yield
             finally:
                 self._local.updating = False
+
+    def sync(self) -> None:
+        """Every control shows what is in force (after any action, refused or not)."""
+        session = self.app.session
+        with self._programmatic():
+            world = session.world
+            s = world.settings
+            if list(self.mode.options) != list(world.modes):
+                self.mode.options = list(world.modes)
+            self.mode.value = world.mode
+            self.solver.value = s.solver if s.solver in self.solver.options else self.solver.value
+            self.limits.value, self.velocity.value, self.null.value = (
+                s.joint_limits,
+                s.velocity_limits,
+                s.null_space,
+            )
+            self.weight.value, self.gain.value, self.lm.value = s.weight, s.gain, s.lm_damping
+            self.ghost.value = session.ghost_on
+            self.dynamics.value = s.dynamics
+            self.record.value = session.recording
+            run = ("Pause" if session.playing else "Play", "Step", "Reset")
+            if tuple(self.run.options) != run:
+                self.run.options = run
+            self.rpy.visible = world.pose
+            self.target.visible = not world.plane
+            self.normal.visible = self.plane_point.visible = world.plane
+            names = self._plot_options()
+            if list(self.plot_choice.options) != names:
+                self.plot_choice.options = names
+                self.plot_choice.value = names[0]
+            self._show_target(force=True)
+            self._show_mode()
 
     def _plot_options(self) -> list[str]:
         world = self.app.session.world
@@ -503,12 +509,8 @@ class Panel:
         if not (session.playing and session.following == "scenario"):
             # (the scenario's moving target is in the readouts: a field rewritten 8 times a second
             # echoes back what it was sent and cannot be typed into)
-            with self._lock:
-                self._local.updating = True
-                try:
-                    self._show_target()
-                finally:
-                    self._local.updating = False
+            with self._programmatic():
+                self._show_target()
         self._sample(t, q)
 
     def _refresh_compliance(self) -> None:
@@ -517,12 +519,8 @@ class Panel:
         self._set(self.readouts, self._compliance_text(c))
         self._set(self.messages, self._messages_text(c))
         self._set(self.joints, self._joints_text())
-        with self._lock:
-            self._local.updating = True
-            try:
-                self._show_force()
-            finally:
-                self._local.updating = False
+        with self._programmatic():
+            self._show_force()
         shown = [*c.object] + [x for v in c.virtual for x in v[1:]]
         self._sample(c.time_s, np.array(c.q), np.array(shown))
 
