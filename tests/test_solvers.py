@@ -8,6 +8,7 @@ two loop frames, not read from the controller.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import inspect
 import sys
@@ -743,3 +744,95 @@ def test_fast_moves_keep_the_loop_closed() -> None:
     assert step > 0.1
     assert default <= 1e-7
     assert 1e-5 < drift < plain
+
+
+# -- the rescue of proxqp's and osqp's failures on the robustness sweep's QPs ---------------------
+FAILING_QPS = Path(__file__).with_name("data") / "robustness_failing_qps.npz"
+
+
+def _failing_qps() -> list[tuple[str, str, dict[str, np.ndarray]]]:
+    """The QPs (box bounds and equalities, after softening, f up to 1.4e3) of the robustness sweep's
+    six failing runs, captured at their failing steps (``scenarios/sweeps/robustness.toml``)."""
+    data = np.load(FAILING_QPS)
+    tags = sorted({key.split("|")[0] for key in data.files})
+    return [
+        (tag, tag.split(".")[1], {f: data[f"{tag}|{f}"] for f in ("H", "f", "A", "b", "lb", "ub")})
+        for tag in tags
+    ]
+
+
+def _qp_of(arrays: dict[str, np.ndarray]) -> QP:
+    n, n_eq = arrays["H"].shape[0], arrays["A"].shape[0]
+    qp = QP(n, n_eq, 0)
+    qp.H[:] = arrays["H"]
+    qp.f[:] = arrays["f"]
+    qp.A[:] = arrays["A"]
+    qp.b[:] = arrays["b"]
+    qp.lb[:] = arrays["lb"]
+    qp.ub[:] = arrays["ub"]
+    qp.sync()
+    return qp
+
+
+@pytest.mark.parametrize(
+    ("tag", "solver", "arrays"), _failing_qps(), ids=lambda v: v if isinstance(v, str) else ""
+)
+def test_rescue_solves_the_sweeps_failing_qps(
+    tag: str, solver: str, arrays: dict[str, np.ndarray], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The backend solves these feasible, well-conditioned QPs on which its registry settings alone
+    failed in the sweep (the rescue: cold, the cost divided by its largest entry) and returns the
+    minimiser that quadprog and a KKT solve on quadprog's active bounds give."""
+    import qpsolvers
+
+    from qpctrl.control.solvers import REGISTRY, ProxqpDense, QpsolversBackend, make_backend
+
+    entry = REGISTRY[solver]
+    assert entry.rescue is not None
+    problem = qpsolvers.Problem(P=arrays["H"], q=arrays["f"], A=arrays["A"], b=arrays["b"],
+                                lb=arrays["lb"], ub=arrays["ub"])  # fmt: skip
+    reference = qpsolvers.solve_problem(problem, "quadprog")
+    assert reference.found and reference.x is not None
+    x_ref = reference.x
+    # an independent check of optimality: KKT on the active bounds at quadprog's answer
+    active = np.isclose(x_ref, arrays["lb"], atol=1e-12) | np.isclose(
+        x_ref, arrays["ub"], atol=1e-12
+    )
+    free = ~active
+    H, f, A, b = arrays["H"], arrays["f"], arrays["A"], arrays["b"]
+    x_kkt = x_ref.copy()
+    Hf = H[np.ix_(free, free)]
+    rhs_f = -f[free] - H[np.ix_(free, active)] @ x_ref[active]
+    rhs_b = b - A[:, active] @ x_ref[active]
+    K = np.block([[Hf, A[:, free].T], [A[:, free], np.zeros((A.shape[0], A.shape[0]))]])
+    x_kkt[free] = np.linalg.solve(K, np.concatenate((rhs_f, rhs_b)))[: int(free.sum())]
+    assert np.abs(x_kkt - x_ref).max() <= 1e-10
+
+    qp = _qp_of(arrays)
+    plain = make_backend(solver, qp)  # without the rescue: the sweep's failure
+    if isinstance(plain, QpsolversBackend):
+        plain.entry = dataclasses.replace(plain.entry, rescue=None)
+        assert not plain.solve(qp).found
+    else:
+        assert isinstance(plain, ProxqpDense)
+
+        class RescuedError(Exception):
+            pass
+
+        def reached(qp: QP) -> None:
+            raise RescuedError
+
+        monkeypatch.setattr(plain, "_rescue_solver", reached)
+        with pytest.raises(RescuedError):
+            plain.solve(qp)
+    backend = make_backend(solver, qp)
+    assert backend is not None
+    sol = backend.solve(qp)
+    assert sol.found, sol.status
+    assert sol.x is not None
+    # to 5e-9: on two of them (point to point) joints at their limits leave fewer free velocities
+    # than closure rows, the polish cannot apply and the answer is the backend's at its rescue
+    # tolerance (1e-9 on the cost of unit size); the controller then clips q̇ to the bounds
+    assert np.abs(sol.x - x_ref).max() <= 5e-9
+    assert np.abs(A @ sol.x - b).max() <= 2e-9
+    assert np.all(sol.x >= arrays["lb"] - 2e-9) and np.all(sol.x <= arrays["ub"] + 2e-9)

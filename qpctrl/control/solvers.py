@@ -46,7 +46,12 @@ class SolverEntry:
     ``polish``: its answer is polished on its active set (:func:`~qpctrl.control.qp.polish`) from
     aligned inputs, so that it is the same from run to run (proxsuite's vectorised kernels round
     with the addresses of their inputs). ``diagnosis``: used, in registry order, by the conflict
-    diagnosis (a feasible but nearly singular QP).
+    diagnosis (a feasible but nearly singular QP). ``rescue``: settings of a second, cold attempt
+    when the first fails, on the cost divided by its largest entry (:func:`cost_scale`): a softened
+    task's weight makes f reach 1e3, where an absolute tolerance of 1e-10 asks for 13 digits of the
+    dual residual; proxqp then stops at its iteration limit or calls a feasible QP infeasible, and
+    osqp at its iteration limit (the robustness sweep's failures; the rescued answer is polished or
+    the backend's own polish, so only the failing steps change).
     """
 
     name: str
@@ -57,6 +62,7 @@ class SolverEntry:
     scaled_cost: bool = False
     polish: bool = False
     diagnosis: bool = False
+    rescue: dict[str, Any] | None = None
     description: str = ""
     factory: Callable[[QP], Backend] | None = field(default=None, repr=False)
 
@@ -124,6 +130,31 @@ class QpsolversBackend(Backend):
         # up to a unit largest diagonal (H = λI alone: 1e-6), never down (a heavy soft row's
         # weight would then shrink the rest of the cost below the backend's tolerance)
         scale = 1.0 / scale if 0.0 < scale < 1.0 else 1.0
+        sol = self._attempt(qp, scale, A, b, G, h, self._x, self.options)
+        if not sol.found and entry.rescue is not None:  # cold, on the normalised cost
+            again = self._attempt(
+                qp, cost_scale(qp), A, b, G, h, None, {**self.options, **entry.rescue}
+            )
+            again.iterations += max(sol.iterations, 0)
+            again.solve_time += sol.solve_time
+            if again.found:
+                sol = again
+        self._x = sol.x.copy() if sol.x is not None else None
+        return sol
+
+    def _attempt(
+        self,
+        qp: QP,
+        scale: float,
+        A: np.ndarray,
+        b: np.ndarray,
+        G: np.ndarray | None,
+        h: np.ndarray | None,
+        initvals: np.ndarray | None,
+        options: dict[str, Any],
+    ) -> Solution:
+        """One call of the backend on the equilibrated rows and the cost times ``scale``."""
+        entry = self.entry
         P = qp.H * scale
         A_eq = A if qp.n_eq else None
         if entry.sparse:  # they take CSC matrices; convert here, not with a warning
@@ -153,7 +184,7 @@ class QpsolversBackend(Backend):
             with warnings.catch_warnings():  # its words reach the user through the status
                 warnings.simplefilter("ignore")
                 sol = qpsolvers.solve_problem(
-                    problem, solver=self.name, initvals=self._x, **self.options
+                    problem, solver=self.name, initvals=initvals, **options
                 )
         except Exception as exc:  # a backend's own error: keep its words
             return Solution(
@@ -168,10 +199,16 @@ class QpsolversBackend(Backend):
         x = np.asarray(sol.x, dtype=float) if found else None
         if x is not None and entry.polish:
             x = polish(qp, x)  # deterministic from run to run
-        self._x = x.copy() if x is not None else None
         return Solution(
             x, found, _qpsolvers_status(self.name, sol), _qpsolvers_iterations(sol), elapsed
         )
+
+
+def cost_scale(qp: QP) -> float:
+    """1 / the cost's largest entry (of H and f) when it is above 1, else 1: the same minimiser,
+    a cost of unit size for an absolute tolerance."""
+    size = max(float(np.abs(qp.H).max(initial=0.0)), float(np.abs(qp.f).max(initial=0.0)))
+    return 1.0 / size if size > 1.0 else 1.0
 
 
 def _equilibrate(M: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -303,6 +340,23 @@ class ProxqpDense(Backend):
         self._ub = aligned((qp.n,))
         self._l = aligned((qp.n_in,))
         self._u = aligned((qp.n_in,))
+        self._rescue = dict(REGISTRY[self.name].rescue or {})
+        self._rescue_mu = {k: self._rescue.pop(k) for k in ("mu_eq", "mu_in") if k in self._rescue}
+        self._rescuer: Any = None
+
+    def _rescue_solver(self, qp: QP) -> Any:
+        """A second dense solver for the rescue (initialised on each use, so that the first one's
+        warm start and preconditioner stay those of the steps)."""
+        if self._rescuer is None:
+            self._rescuer = self._proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
+            settings = self._rescuer.settings
+            for key in ("eps_rel", "eps_primal_inf", "eps_dual_inf", "verbose"):
+                setattr(settings, key, getattr(self.solver.settings, key))
+            settings.eps_abs = self.solver.settings.eps_abs
+            for key, value in self._rescue.items():
+                setattr(settings, key, value)
+            settings.initial_guess = self._cold
+        return self._rescuer
 
     def solve(self, qp: QP) -> Solution:
         qp.sync()
@@ -321,23 +375,35 @@ class ProxqpDense(Backend):
         else:
             self.solver.init(qp.H, qp.f, A, b, C, lower, upper, self._lb, self._ub)
             self._initialised = True
+        solved = self._proxqp.QPSolverOutput.PROXQP_SOLVED
         self.solver.solve()
         info = self.solver.results.info
-        found = info.status == self._proxqp.QPSolverOutput.PROXQP_SOLVED
-        if not found and self.solver.settings.initial_guess == self._warm:
+        status_out, iterations = info.status, int(info.iter)
+        if status_out != solved and self.solver.settings.initial_guess == self._warm:
             # a warm start from a distant previous solution can end in a false infeasibility: retry cold
             self.solver.settings.initial_guess = self._cold
             self.solver.solve()
-            info = self.solver.results.info
-            found = info.status == self._proxqp.QPSolverOutput.PROXQP_SOLVED
+            status_out = self.solver.results.info.status
+            iterations += int(self.solver.results.info.iter)
+        results = self.solver.results
+        if status_out != solved:  # the registry's rescue: cold, on the normalised cost
+            rescue = self._rescue_solver(qp)
+            scale = cost_scale(qp)
+            H, f = aligned_copy(qp.H * scale), aligned_copy(qp.f * scale)
+            rescue.init(H, f, A, b, C, lower, upper, self._lb, self._ub, **self._rescue_mu)
+            rescue.solve()
+            iterations += int(rescue.results.info.iter)
+            if rescue.results.info.status == solved:
+                status_out, results = solved, rescue.results
+        found = status_out == solved
         self.solver.settings.initial_guess = self._warm if found else self._cold
         elapsed = time.perf_counter() - start
-        status = "solved" if found else str(info.status).rsplit(".", 1)[-1].lower()
-        x = self.solver.results.x
+        status = "solved" if found else str(status_out).rsplit(".", 1)[-1].lower()
+        x = results.x
         if found and not np.all(np.isfinite(x)):
             found, status = False, "non-finite solution"
         x_out = polish(qp, np.array(x)) if found else None  # deterministic from run to run
-        return Solution(x_out, found, status, int(info.iter), elapsed)
+        return Solution(x_out, found, status, iterations, elapsed)
 
 
 def _entries() -> dict[str, SolverEntry]:
@@ -346,12 +412,14 @@ def _entries() -> dict[str, SolverEntry]:
         SolverEntry("daqp-direct", "fast", "daqp", factory=DaqpDirect,
                     description="daqp's dual active set on the QP's own arrays, warm-started"),
         SolverEntry("proxqp-dense", "fast", "proxqp", factory=ProxqpDense, polish=True,
+                    rescue={"eps_abs": 1e-9, "mu_eq": 1e-4, "mu_in": 1e-2},
                     description="one reused proxsuite dense solver, warm-started, polished"),
         SolverEntry("proxqp", "qpsolvers", "proxqp", tight_proxqp, polish=True,
+                    rescue={"eps_abs": 1e-9},
                     description="proxsuite through qpsolvers, cold-started, polished"),
         SolverEntry("osqp", "qpsolvers", "osqp",
                     {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 200000},
-                    sparse=True, description="ADMM at 1e-9 (1e-10 ends some steps inaccurate)"),
+                    sparse=True, rescue={}, description="ADMM at 1e-9 (1e-10 ends some steps inaccurate)"),
         SolverEntry("daqp", "qpsolvers", "daqp", diagnosis=True,
                     description="daqp through qpsolvers"),
         SolverEntry("quadprog", "qpsolvers", "quadprog", diagnosis=True,
