@@ -11,7 +11,9 @@ STAMP := $(VENV)/.qpctrl-installed
 CHROMIUM := /usr/bin/chromium
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-$(STAMP): pyproject.toml constraints.txt
+# The install builds the compiled step (csrc/step.cpp with pybind11 against the pin wheel's
+# pinocchio, daqp's C sources from daqp's source distribution): about a minute here.
+$(STAMP): pyproject.toml constraints.txt setup.py csrc/step.cpp
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev]"
 	touch $(STAMP)
@@ -41,7 +43,7 @@ lint: $(STAMP)
 # links laid out as the installed package (qpctrl/, qpctrl/tasks -> tasks/, ...).
 typecheck: $(STAMP)
 	rm -rf .typecheck && mkdir -p .typecheck/qpctrl
-	for f in qpctrl/*.py qpctrl/py.typed; do ln -s ../../$$f .typecheck/qpctrl/; done
+	for f in qpctrl/*.py qpctrl/*.pyi qpctrl/py.typed; do ln -s ../../$$f .typecheck/qpctrl/; done
 	for d in qpctrl/*/; do ln -s ../../$$d .typecheck/qpctrl/$$(basename $$d); done
 	for d in tasks constraints models scenarios; do ln -s ../../$$d .typecheck/qpctrl/$$d; done
 	MYPYPATH=.typecheck $(BIN)/mypy -p qpctrl

@@ -29,18 +29,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import peers
 
 import qpctrl.scenarios.benchmark as benchmark
-from qpctrl.control import Controller, available_solvers
+from qpctrl.control import Controller, available_solvers, compiled
 from qpctrl.models import from_urdf
 from qpctrl.tasks import ObjectFrame, ObjectPointTask
 
 
-def run_qpctrl(
-    solver: str, steps: int, task: peers.BenchmarkTask, urdf_path: str | Path
-) -> peers.PeerRun:
-    """The benchmark task with qpctrl on the same URDF as the peers (``from_urdf`` with the grippers
-    as contacts, the grasp taken at the start): a soft ObjectPointTask (H₂ of 000 eq. 39) on the
-    grippers' midpoint, the hard loop closure, joint position limits and velocity bounds (the
-    controller's defaults)."""
+def _controller(
+    task: peers.BenchmarkTask, urdf_path: str | Path, solver: str, implementation: str
+) -> tuple[Controller, ObjectPointTask, np.ndarray, np.ndarray]:
+    """The benchmark's controller on the peers' URDF, its task, start q and the joints' order."""
     names = task.robot.joint_names
     urdf_robot = from_urdf(urdf_path, contacts=("r_gripper", "l_gripper"))
     index = peers.joint_permutation(names, urdf_robot.joint_names)
@@ -48,15 +45,74 @@ def run_qpctrl(
     q0[index] = task.q0
     robot = urdf_robot.grasp(q0)
     point = ObjectPointTask(ObjectFrame(robot), gain=1.0)
-    controller = Controller(robot, [point], solver=solver, dt=benchmark.DT, damping=1e-6)
+    controller = Controller(robot, [point], solver=solver, dt=benchmark.DT, damping=1e-6,
+                            implementation=implementation)  # fmt: skip
+    return controller, point, q0, index
+
+
+def run_qpctrl(
+    solver: str,
+    steps: int,
+    task: peers.BenchmarkTask,
+    urdf_path: str | Path,
+    implementation: str = "python",
+) -> peers.PeerRun:
+    """The benchmark task with qpctrl on the same URDF as the peers (``from_urdf`` with the grippers
+    as contacts, the grasp taken at the start): a soft ObjectPointTask (H₂ of 000 eq. 39) on the
+    grippers' midpoint, the hard loop closure, joint position limits and velocity bounds (the
+    controller's defaults)."""
+    controller, point, q0, index = _controller(task, urdf_path, solver, implementation)
     control = controller.step
     state = [q0]
 
     def step() -> None:
         state[0] = control(state[0]).q
 
-    return peers.timed_run(
-        f"qpctrl/{solver}", steps, task, point.set_target, step, lambda: state[0][index]
+    name = f"qpctrl/{solver}" + (" (compiled)" if implementation == "compiled" else "")
+    return peers.timed_run(name, steps, task, point.set_target, step, lambda: state[0][index])
+
+
+def breakdown(task: peers.BenchmarkTask, urdf_path: str | Path, repeats: int = 20000) -> None:
+    """Where the compiled step's time goes, mid-move on the benchmark task: its parts in C++
+    (``CompiledStep.phase_times``) and the whole C++ step, repeated from one q; the whole
+    ``Controller.step`` (its checks, the StepResult and its snapshot of the QP), each step from the
+    last one's q with the target held."""
+    import time
+
+    controller, point, q, _ = _controller(task, urdf_path, compiled.SOLVER, "compiled")
+    robot = controller.robot
+    for k in range(150):  # to the middle of the first move
+        point.set_target(task.reference((k + 1) * benchmark.DT)[0])
+        q = controller.step(q).q
+    plan = controller._plan
+    assert plan is not None
+    core, n = plan.core, robot.nq
+    qdot, q_next = np.empty(n), np.empty(n)
+
+    def median_us(call: Callable[[], object]) -> float:
+        times = np.empty(repeats)
+        clock = time.perf_counter
+        for i in range(repeats):
+            t0 = clock()
+            call()
+            times[i] = clock() - t0
+        return float(np.median(times)) * 1e6
+
+    inner = median_us(lambda: core.step(q, benchmark.DT, True, False, qdot, q_next))
+    state = [controller.step(q).q]
+
+    def along() -> None:  # each step from the last one's q, as a control loop runs
+        state[0] = controller.step(state[0]).q
+
+    whole = median_us(along)
+    parts = {k: v / 1e3 for k, v in core.phase_times(q, benchmark.DT, True, repeats).items()}
+    rest = inner - sum(parts.values())
+    print(f"\nwhere the compiled step's time goes (medians of {repeats} steps mid-move, µs):")
+    for name, value in parts.items():
+        print(f"  {name:<28}{value:7.2f}")
+    print(f"  {'clip, checks, integration':<28}{rest:7.2f}   (the C++ call {inner:.2f} in all)")
+    print(
+        f"  {'Python, the result object':<28}{whole - inner:7.2f}   (Controller.step {whole:.2f})"
     )
 
 
@@ -76,6 +132,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         "from its best round (the lowest median): this VM's speed drifts by up to 2x between "
         "processes and over time (default 3)",
     )
+    parser.add_argument(
+        "--breakdown", action="store_true",
+        help="also print where the compiled step's time goes (its parts, the C++ call, the Python)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f"STEPS must be ≥ 1, got {args.steps}")
@@ -92,6 +152,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         runs: list[tuple[str, Callable[[], peers.PeerRun]]] = []
         if args.only != "peers":
             chosen = args.solvers.split(",") if args.solvers else available_solvers()
+            if compiled.available() and compiled.SOLVER in chosen:  # the compiled step, and the
+                runs.append(  # Python one below it
+                    (
+                        f"qpctrl/{compiled.SOLVER} (compiled)",
+                        functools.partial(
+                            run_qpctrl, compiled.SOLVER, args.steps, task, path, "compiled"
+                        ),
+                    )
+                )
             for solver in chosen:
                 runs.append(
                     (
@@ -126,7 +195,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if pink_best:
         print(f"Pink's best: {pink_best['name']} ({pink_us:.1f} µs median)")
-    columns = [("run", "<22"), ("median µs", ">10"), ("p90 µs", ">9"), ("×PlaCo", ">8"),
+    columns = [("run", "<33"), ("median µs", ">10"), ("p90 µs", ">9"), ("×PlaCo", ">8"),
                ("÷Pink best", ">11"), ("closure m", ">11"), ("closure rad", ">12"),
                ("limit viol", ">11"), ("obj err m", ">11"), ("settle", ">9"), ("  status", "")]  # fmt: skip
     table = []
@@ -151,6 +220,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=2, default=str))
+    if args.breakdown and compiled.available():
+        with tempfile.TemporaryDirectory(prefix="qpctrl-bench-") as folder:
+            breakdown(task, peers.export_peer_urdf(folder))
     return 0
 
 

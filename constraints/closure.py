@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from qpctrl.checks import Range, check_positive
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
-from qpctrl.priority import Priority
+from qpctrl.priority import Prioritised, Priority
 
 from .base import Constraint
 
@@ -18,6 +20,20 @@ CLOSURE_GAIN = Range(
 )
 #: the projection's Newton steps at most (0: no projection)
 CORRECTIONS = Range(0, 100, integer=True)
+
+
+def _setting(name: str) -> property:
+    """An attribute whose change bumps :attr:`Prioritised.parameters` (a compiled step holds it)."""
+    key = "_" + name
+
+    def get(self: LoopClosure) -> Any:
+        return getattr(self, key)
+
+    def set(self: LoopClosure, value: Any) -> None:
+        setattr(self, key, value)
+        Prioritised.parameters += 1
+
+    return property(get, set)
 
 
 class LoopClosure(Constraint):
@@ -93,6 +109,13 @@ class LoopClosure(Constraint):
 
     def error_parts(self) -> list[tuple[str, slice, str]]:
         return [("position", slice(0, 3), "m"), ("rotation", slice(3, 6), "rad")]
+
+    # the settings a compiled step holds: a change tells it to read them again
+    gain = _setting("gain")
+    drift_compensation = _setting("drift_compensation")
+    jump = _setting("jump")
+    check_change = _setting("check_change")
+    max_corrections = _setting("max_corrections")
 
     def rows(
         self, chain: ClosedChain, dt: float, C: np.ndarray, lower: np.ndarray, upper: np.ndarray
@@ -171,7 +194,7 @@ class LoopClosure(Constraint):
         np.multiply(e, 1.0 / dt, out=self._scaled)
         self._predicted += self._scaled
         self._q_next = q_next
-        self._last_qdot = qdot
+        self._last_qdot[:] = qdot  # a buffer of its own (the compiled step reads it in place)
 
     @property
     def check_step(self) -> float:
@@ -181,6 +204,7 @@ class LoopClosure(Constraint):
     @check_step.setter
     def check_step(self, value: float) -> None:
         self._check_step = check_positive(value, f"{self.name}.check_step")
+        Prioritised.parameters += 1
         self.check_step2 = self._check_step**2  #: its square, compared with ‖q̇‖² dt²
 
     def miss(self, chain: ClosedChain, q_next: np.ndarray, J_c: np.ndarray) -> np.ndarray:
@@ -194,7 +218,7 @@ class LoopClosure(Constraint):
     def reset(self) -> None:
         """Forget the drift estimate (e.g. after a jump in q)."""
         self._q_next = None
-        self._last_qdot = np.zeros_like(self._last_qdot)
+        self._last_qdot[:] = 0.0
         self._refined = False
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:

@@ -32,6 +32,9 @@ class Prioritised:
 
     #: bumped whenever a term's priority, weight (or a task's LM damping) changes
     revision: ClassVar[int] = 0
+    #: bumped by any change of a parameter a compiled step holds (a task's gain, the closure's
+    #: settings), so that it refreshes them (see qpctrl.control.compiled)
+    parameters: ClassVar[int] = 0
     #: the priorities this kind of term accepts
     priorities: ClassVar[tuple[Priority, ...]] = PRIORITIES
     dim: int = 0

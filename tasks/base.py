@@ -112,6 +112,16 @@ class Task(Prioritised):
         self.sr_damping = SR_DAMPING_RANGE.check(sr_damping, f"{name}.sr_damping")
         self._error = np.zeros(self.dim)
 
+    @property
+    def gain(self) -> float:
+        """The fraction of the error corrected in one step."""
+        return self._gain
+
+    @gain.setter
+    def gain(self, value: float) -> None:
+        self._gain = GAIN.check(value, f"{self.name}.gain")
+        Prioritised.parameters += 1
+
     def configure(
         self,
         priority: Priority | None = None,

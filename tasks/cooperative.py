@@ -109,15 +109,33 @@ class PointOnPlaneTask(ObjectTask):
         **options: Unpack[TaskOptions],
     ) -> None:
         super().__init__(obj, name, **options)
-        self.normal = np.zeros(3)
-        self.normal_rate = np.zeros(3)
-        self.offset = 0.0
-        self.offset_rate = 0.0
+        #: [u; u̇; d; ḋ] in one buffer (the compiled step reads it in place)
+        self.plane = np.zeros(8)
+        self.normal = self.plane[:3]
+        self.normal_rate = self.plane[3:6]
         u = self._unit(normal)
         self.set_plane(u, float(u @ obj.initial.translation) if offset is None else offset)
 
     def _unit(self, normal: np.ndarray | tuple[float, float, float]) -> np.ndarray:
         return unit_vector(normal, f"{self.name}.normal")
+
+    @property
+    def offset(self) -> float:
+        """d of the plane uᵀx = d (m)."""
+        return float(self.plane[6])
+
+    @offset.setter
+    def offset(self, value: float) -> None:
+        self.plane[6] = value
+
+    @property
+    def offset_rate(self) -> float:
+        """ḋ (m/s)."""
+        return float(self.plane[7])
+
+    @offset_rate.setter
+    def offset_rate(self, value: float) -> None:
+        self.plane[7] = value
 
     def set_plane(
         self,
@@ -199,8 +217,21 @@ class ObjectPoseTask(ObjectTask):
         if length is None:
             length = obj.half_width if obj.half_width >= MIN_DEFAULT_LENGTH else DEFAULT_LENGTH
         self.length = LENGTH.check(length, f"{self.name}.length")
+        #: [p_ref; R_ref column by column] of the target (the compiled step reads it in place)
+        self.target_buffer = np.zeros(12)
         self.target = obj.initial.copy()
         self.target_velocity = np.zeros(6)
+
+    @property
+    def target(self) -> pin.SE3:
+        """The target pose (a copy: set it with :meth:`set_target` or by assigning an SE3)."""
+        return self._target.copy()
+
+    @target.setter
+    def target(self, placement: pin.SE3) -> None:
+        self._target = placement.copy()
+        self.target_buffer[:3] = placement.translation
+        self.target_buffer[3:] = placement.rotation.reshape(-1, order="F")  # as pinocchio holds it
 
     def configure(
         self,
@@ -249,8 +280,9 @@ class ObjectPoseTask(ObjectTask):
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
         self.obj.update(chain)
         R = self.obj.rotation
-        self._error[:3] = self.target.translation - self.obj.position
-        self._error[3:] = R @ pin.log3(R.T @ self.target.rotation)
+        target = self._target
+        self._error[:3] = target.translation - self.obj.position
+        self._error[3:] = R @ pin.log3(R.T @ target.rotation)
         J[:] = self.obj.J
         np.multiply(self._error, self.gain / dt, out=v)
         v += self.target_velocity

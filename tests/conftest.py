@@ -23,7 +23,8 @@ def stop_qp_at(monkeypatch: pytest.MonkeyPatch) -> StopQp:
     """``stop_qp_at(at, action)``: at the QP controller's step ``at`` (0-based) send this process a
     SIGINT ("interrupt", a Ctrl-C: the command line's handler sets its flag, elsewhere Python
     raises KeyboardInterrupt), or from there on make DaqpDirect report no solution on its
-    feasible QP ("fail"). The reference runs are untouched."""
+    feasible QP ("fail": the controller runs its Python step from there on, whose backend that
+    is). The reference runs are untouched."""
 
     def stop(at: int, action: str) -> None:
         step, solve = Controller.step, DaqpDirect.solve
@@ -37,6 +38,7 @@ def stop_qp_at(monkeypatch: pytest.MonkeyPatch) -> StopQp:
                     signal.raise_signal(signal.SIGINT)
                 if k >= at and action == "fail":
                     failing[0] = True
+                    self.implementation, self._plan = "python", None  # DaqpDirect's step
             return step(self, q, dt)
 
         def patched_solve(self: DaqpDirect, qp: QP) -> Solution:

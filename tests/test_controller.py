@@ -496,6 +496,8 @@ def test_joint_limit_criterion_with_default_constraints(nao: Robot) -> None:
 
 def test_step_never_returns_nan(nao: Robot, monkeypatch: pytest.MonkeyPatch) -> None:
     ctrl = _controller(nao)
+    ctrl.implementation = "python"  # the Python step: its backend is the one patched
+    ctrl.set_solver("daqp-direct")
     q = nao.q_grasp.copy()
     res = ctrl.step(q)
     assert np.all(np.isfinite(res.q)) and np.all(np.isfinite(res.qdot))

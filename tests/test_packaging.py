@@ -19,6 +19,16 @@ SUBPACKAGES = {
 }
 CHECK = """
 import json, sys
+
+def step_implementation():
+    import qpctrl.scenarios.benchmark as b
+    from qpctrl.control import Controller
+    from qpctrl.kinematics import ObjectFrame
+    from qpctrl.tasks import ObjectPointTask
+    nao = b.robot()
+    return Controller(nao, [ObjectPointTask(ObjectFrame(nao))]).step(
+        b.start_configuration(nao)).implementation
+
 import qpctrl, qpctrl.tasks, qpctrl.constraints, qpctrl.models, qpctrl.scenarios
 from qpctrl.analysis import mobility_rank as mobility
 robot = qpctrl.models.load("nao_t14")
@@ -26,6 +36,7 @@ print(json.dumps({
     "files": {m: sys.modules[m].__file__ for m in %r},
     "nq": robot.nq,
     "mobility": mobility(robot, samples=3).mobility,
+    "compiled": step_implementation(),
 }))
 """
 
@@ -86,7 +97,29 @@ def test_wheel_installs_and_imports(tmp_path: Path) -> None:
     for module, file in result["files"].items():
         assert Path(file).resolve().is_relative_to(site.resolve()), (module, file)
     assert result["nq"] == 10 and result["mobility"] == 4
+    assert result["compiled"] == "compiled"  # the wheel's compiled step (qpctrl/_step*.so) ran
+    assert list((site / "qpctrl").glob("_step*.so"))
     assert (site / "qpctrl" / "models" / "nao_arm_inertia.csv").is_file()
     assert (site / "qpctrl" / "py.typed").is_file()
     entry_points = next(site.glob("qpctrl-*.dist-info")) / "entry_points.txt"
     assert "qpctrl = qpctrl.scenarios.cli:main" in entry_points.read_text()
+
+
+def test_the_build_pins_are_the_constraints() -> None:
+    """The compiled step's build requirements and daqp's sources are the pinned versions: the pin
+    it links is the one installed, daqp's sources (its fallback) are the daqp wheel's version."""
+    import re
+    import tomllib
+
+    pins = dict(
+        line.strip().split("==")
+        for line in (ROOT / "constraints.txt").read_text().splitlines()
+        if "==" in line
+    )
+    build = tomllib.loads((ROOT / "pyproject.toml").read_text())["build-system"]["requires"]
+    pinned = [r.split("==") for r in build if "==" in r]
+    assert {name for name, _ in pinned} >= {"pin", "pybind11", "cmeel-eigen"}
+    for name, version in pinned:
+        assert pins[name] == version, name
+    daqp = re.search(r'DAQP_VERSION = "([^"]+)"', (ROOT / "setup.py").read_text())
+    assert daqp is not None and pins["daqp"] == daqp.group(1)

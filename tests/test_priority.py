@@ -17,7 +17,14 @@ import pinocchio as pin
 import pytest
 
 from qpctrl.constraints import JointPositionLimits, LinkHalfSpace, LoopClosure, VelocityLimits
-from qpctrl.control import REGISTRY, Controller, available_solvers, check_solver, solver_entry
+from qpctrl.control import (
+    REGISTRY,
+    Controller,
+    available_solvers,
+    check_solver,
+    compiled,
+    solver_entry,
+)
 from qpctrl.errors import InfeasibleError
 from qpctrl.kinematics import LinkPoint, ObjectFrame
 from qpctrl.models import Robot, load
@@ -230,7 +237,11 @@ def test_dump_status_names_terms_units_and_active_bounds(nao: Robot) -> None:
         == "qpctrl controller on 'nao_t14' (10 joints), solver daqp-direct, dt 0.01 s, damping 1e-06, "
         "trust region 0.25 rad a step"
     )
-    assert lines[1].startswith(f"last step: {res.status}, {res.iterations} iterations; step ")
+    assert res.implementation == "python"  # the posture task has no compiled counterpart
+    ran = f"python step ({ctrl.python_reason})"
+    assert lines[1].startswith(
+        f"last step: {res.status}, {res.iterations} iterations, {ran}; step "
+    )
     assert "solver's own solve" in lines[1] and f"({res.limit_joint})" in lines[1]
     rows = {line.split()[0]: line for line in lines[3:] if not line.startswith("active")}
     e = res.task_error("object_point")
@@ -268,7 +279,9 @@ def test_one_registry_of_solver_names(capsys: pytest.CaptureFixture[str]) -> Non
         res = Controller(robot, [ObjectPointTask(ObjectFrame(robot))], solver=name).step(
             robot.q_grasp
         )
-        assert res.solver == name and res.implementation == "python"
+        # daqp-direct: the compiled step (the extension built), every other one: the Python step
+        expected = "compiled" if name == "daqp-direct" and compiled.available() else "python"
+        assert res.solver == name and res.implementation == expected
     with pytest.raises(
         ValueError, match=r"solver: unknown solver 'daqp-dirct'; closest: 'daqp-direct'"
     ):

@@ -442,7 +442,8 @@ def test_failing_backend_on_feasible_qp_raises_solver_error(
     q = benchmark.start_configuration(robot)
     task = ObjectPointTask(ObjectFrame(robot))
     task.set_target(benchmark.object_point(robot, q) + 0.001)
-    ctrl = Controller(robot, [task], solver="daqp-direct", dt=DT)
+    # the Python step: its backend is the one made to fail
+    ctrl = Controller(robot, [task], solver="daqp-direct", dt=DT, implementation="python")
     ctrl.step(q)
     assert ctrl.backend is not None
     monkeypatch.setattr(ctrl.backend, "solve", _failing("cycling"))
@@ -459,7 +460,8 @@ def test_failing_backend_under_a_strong_pull_raises_solver_error(
     q = benchmark.start_configuration(robot)
     task = ObjectPointTask(ObjectFrame(robot))
     task.set_target(benchmark.object_point(robot, q) + np.array([0.0, 0.03, 0.03]))
-    ctrl = Controller(robot, [task], _limits(robot, 0.05), solver="daqp-direct", dt=DT)
+    ctrl = Controller(robot, [task], _limits(robot, 0.05), solver="daqp-direct", dt=DT,
+                      implementation="python")  # fmt: skip
     ctrl.step(q)
     assert ctrl.backend is not None
     assert np.abs(ctrl.qp.b).max() <= 1e-12  # q̇ = 0 satisfies the closure and the bounds
@@ -748,11 +750,15 @@ def test_fast_moves_keep_the_loop_closed() -> None:
 
 # -- the rescue of proxqp's and osqp's failures on the robustness sweep's QPs ---------------------
 FAILING_QPS = Path(__file__).with_name("data") / "robustness_failing_qps.npz"
+#: the failures of the 25-seed slice (the others: the whole sweep's)
+SLICE = {"passive_grasp_6dof.osqp.10", "passive_grasp_6dof.osqp.16", "point_on_plane.proxqp-dense.17",
+         "point_on_plane.proxqp.7", "point_to_point.proxqp-dense.12", "point_to_point.proxqp.10"}  # fmt: skip
 
 
 def _failing_qps() -> list[tuple[str, str, dict[str, np.ndarray]]]:
     """The QPs (box bounds and equalities, after softening, f up to 1.4e3) of the robustness sweep's
-    six failing runs, captured at their failing steps (``scenarios/sweeps/robustness.toml``)."""
+    failing runs, captured at their failing steps (``scenarios/sweeps/robustness.toml``: the six
+    of its 25-seed slice, and five more of the whole sweep's point to point)."""
     data = np.load(FAILING_QPS)
     tags = sorted({key.split("|")[0] for key in data.files})
     return [
@@ -781,14 +787,15 @@ def test_rescue_solves_the_sweeps_failing_qps(
     tag: str, solver: str, arrays: dict[str, np.ndarray], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The backend solves these feasible, well-conditioned QPs on which its registry settings alone
-    failed in the sweep (the rescue: cold, the cost divided by its largest entry) and returns the
-    minimiser that quadprog and a KKT solve on quadprog's active bounds give."""
+    failed in the sweep (the rescue: cold, the cost divided by its largest entry; for proxqp then
+    its own box constraints at 1e-9 and 1e-7, polished) and returns the minimiser that quadprog and
+    a KKT solve on quadprog's active bounds give."""
     import qpsolvers
 
     from qpctrl.control.solvers import REGISTRY, ProxqpDense, QpsolversBackend, make_backend
 
     entry = REGISTRY[solver]
-    assert entry.rescue is not None
+    assert entry.rescue is not None or entry.box_rescue
     problem = qpsolvers.Problem(P=arrays["H"], q=arrays["f"], A=arrays["A"], b=arrays["b"],
                                 lb=arrays["lb"], ub=arrays["ub"])  # fmt: skip
     reference = qpsolvers.solve_problem(problem, "quadprog")
@@ -811,28 +818,21 @@ def test_rescue_solves_the_sweeps_failing_qps(
     qp = _qp_of(arrays)
     plain = make_backend(solver, qp)  # without the rescue: the sweep's failure
     if isinstance(plain, QpsolversBackend):
-        plain.entry = dataclasses.replace(plain.entry, rescue=None)
-        assert not plain.solve(qp).found
+        plain.entry = dataclasses.replace(plain.entry, rescue=None, box_rescue=False)
     else:
         assert isinstance(plain, ProxqpDense)
-
-        class RescuedError(Exception):
-            pass
-
-        def reached(qp: QP) -> None:
-            raise RescuedError
-
-        monkeypatch.setattr(plain, "_rescue_solver", reached)
-        with pytest.raises(RescuedError):
-            plain.solve(qp)
+        plain._rescue = None
+    assert not plain.solve(qp).found
     backend = make_backend(solver, qp)
     assert backend is not None
     sol = backend.solve(qp)
     assert sol.found, sol.status
     assert sol.x is not None
-    # to 5e-9: on two of them (point to point) joints at their limits leave fewer free velocities
-    # than closure rows, the polish cannot apply and the answer is the backend's at its rescue
-    # tolerance (1e-9 on the cost of unit size); the controller then clips q̇ to the bounds
-    assert np.abs(sol.x - x_ref).max() <= 5e-9
-    assert np.abs(A @ sol.x - b).max() <= 2e-9
-    assert np.all(sol.x >= arrays["lb"] - 2e-9) and np.all(sol.x <= arrays["ub"] + 2e-9)
+    # where joints at their limits leave fewer free velocities than closure rows, the polish cannot
+    # apply and the answer is the backend's at its rescue tolerance (the slice's two point to point
+    # QPs at 1e-9 on the cost of unit size: 5e-9; the whole sweep's, solved only at 1e-7: 1e-6, as
+    # daqp's own primal tolerance); the controller then clips q̇ to the bounds
+    tol = 5e-9 if tag in SLICE else 1e-6
+    assert np.abs(sol.x - x_ref).max() <= tol
+    assert np.abs(A @ sol.x - b).max() <= tol
+    assert np.all(sol.x >= arrays["lb"] - tol) and np.all(sol.x <= arrays["ub"] + tol)

@@ -252,11 +252,8 @@ class Assembly:
             rows(chain, dt, C, b, b)
         for rows, C, lo, hi in self._row_fills:
             rows(chain, dt, C, lo, hi)
-        if dt != self._base_dt:  # the trust region ±δ/dt on the constant boxes, once per dt
-            self._base_dt = dt
-            if self.max_step is not None:
-                np.maximum(self.const_lb, -self.max_step / dt, out=self.base_lb)
-                np.minimum(self.const_ub, self.max_step / dt, out=self.base_ub)
+        if dt != self._base_dt:
+            self.base_box(dt)
         boxes = self.dynamic_boxes
         lb, ub = self.lb, self.ub
         if boxes:
@@ -271,6 +268,13 @@ class Assembly:
             value = np.where(lb < 0.0, lb, ub)
             lb[crossed] = value[crossed]
             ub[crossed] = value[crossed]
+
+    def base_box(self, dt: float) -> None:
+        """The trust region ±δ/dt folded into the constant boxes, once per dt."""
+        self._base_dt = dt
+        if self.max_step is not None:
+            np.maximum(self.const_lb, -self.max_step / dt, out=self.base_lb)
+            np.minimum(self.const_ub, self.max_step / dt, out=self.base_ub)
 
     def cost(self) -> None:
         """H = Σ w Jᵀ J + (λ + μ) I and f = −Σ w Jᵀ v* from the soft rows (λ I as √λ I rows; μ the

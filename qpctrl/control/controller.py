@@ -31,12 +31,13 @@ from qpctrl.models import Robot
 from qpctrl.priority import Prioritised
 from qpctrl.tasks import Task
 
+from . import compiled
 from .assembly import Assembly
 from .conflicts import closest_closure, conflicts, diagnose
 from .projection import Projection
 from .reference import SIGMA_FLOOR, ReferenceStep, guarded_law
 from .result import ACTIVE_TOL, StepResult
-from .solvers import Backend, Solution, check_solver, make_backend
+from .solvers import _DAQP_STATUS, Backend, Solution, check_solver, make_backend
 
 OnConflict = Literal["raise", "soften"]
 #: what a step does when its hard terms conflict with the limits
@@ -81,6 +82,11 @@ class Controller:
             linearised solution would flip the arms (the 5-DOF NAO arms near their reach, the
             object 9-33 cm off in one step) conflicts with it instead and is softened or refused.
             It costs nothing per step (folded into the constant bounds once per dt).
+        implementation: ``"auto"`` (default) runs the compiled step (:mod:`qpctrl.control.compiled`)
+            when every task and constraint has a compiled counterpart and the solver is
+            ``"daqp-direct"``, the Python step otherwise; ``"compiled"`` requires it (ValueError
+            naming what has no counterpart); ``"python"`` runs the Python step, the reference. Each
+            result's ``implementation`` says which ran (a step a conflict re-lays out runs in Python).
     """
 
     def __init__(
@@ -94,9 +100,11 @@ class Controller:
         on_conflict: OnConflict = "raise",
         soften_weight: float = 1e3,
         max_step: float | np.ndarray = MAX_STEP,
+        implementation: str = "auto",
     ) -> None:
         self.robot = robot
-        self.chain = ClosedChain(robot)
+        self._chain = ClosedChain(robot)
+        self._chain_q: np.ndarray | None = None  # the q the chain has yet to be updated to
         self.tasks = list(tasks)
         self.constraints = (
             list(constraints)
@@ -151,12 +159,22 @@ class Controller:
         self.assembly: Assembly | None = None
         self.last: StepResult | None = None
         self.solver_name = ""
+        self.implementation = compiled.IMPLEMENTATION.check(implementation, "implementation")
+        self._plan: compiled.Plan | None = None
+        #: why the last layout runs in Python ("" when it runs compiled)
+        self.python_reason = ""
         self.set_solver(solver)
 
     # -- structure --------------------------------------------------------------------------------
     def set_solver(self, solver: str) -> None:
         """Switch backend (a name of :func:`qpctrl.control.available_solvers`)."""
-        self.solver_name = check_solver(solver)
+        name = check_solver(solver)
+        previous, self.solver_name = self.solver_name, name
+        if self.implementation == "compiled":
+            reason = compiled.unsupported(self)
+            if reason:
+                self.solver_name = previous
+                raise ValueError(f"implementation: 'compiled' cannot run this controller: {reason}")
         self._solver_revision += 1
         self._layout_key = None
 
@@ -184,6 +202,11 @@ class Controller:
         self._limited = self.position_limits is not None and self.backend is not None
         self._projections: dict[int, Projection] = {}  # built at the first fast step
         self._layout_key = Prioritised.revision * 1000003 + self._solver_revision
+        self._plan = None
+        if self.implementation != "python":
+            self._plan, self.python_reason = compiled.plan(self, a)
+        else:
+            self.python_reason = "implementation='python'"
 
     # -- the control step -------------------------------------------------------------------------
     def step(self, q: np.ndarray, dt: float | None = None) -> StepResult:
@@ -200,20 +223,44 @@ class Controller:
             PERIOD.check(dt, "dt")  # raises, naming the field
         if self._layout_key != Prioritised.revision * 1000003 + self._solver_revision:
             self._layout()
+        plan = self._plan
+        if plan is not None:
+            return self._compiled_step(plan, q, dt, t0)
         assembly = self.assembly
         assert assembly is not None
-        chain = self.chain
+        chain = self._chain
         chain.update_unchecked(q)
+        self._chain_q = None
         assembly.fill(chain, dt, self._inside)
         if assembly.closure is None:
             chain.closure_error_fast(assembly.closure_error)
-        softened: tuple[str, ...] = ()
         backend = self.backend
         if backend is None:
             qdot, sol = self._reference(dt)
-        else:
-            assembly.cost()
-            sol = backend.solve(assembly.qp)
+            return self._finish(q, dt, t0, sol, qdot)
+        assembly.cost()
+        return self._finish(q, dt, t0, backend.solve(assembly.qp))
+
+    def _finish(
+        self,
+        q: np.ndarray,
+        dt: float,
+        t0: float,
+        sol: Solution,
+        qdot: np.ndarray | None = None,
+        softened: tuple[str, ...] = (),
+        hooks: bool = True,
+        implementation: str = "python",
+    ) -> StepResult:
+        """The step after its first solve: the failure's handling, the closure's drift model (when
+        ``hooks``), the clip of q̇ to its bounds, the projection of a fast step, the integration and
+        the result. With ``qdot`` given (the reference law's, or a clipped solution whose hooks
+        ran) it starts at the projection."""
+        assembly = self.assembly
+        assert assembly is not None
+        chain = self._chain
+        backend = self.backend
+        if qdot is None:
             if not sol.found:  # name the conflict, or soften (on_conflict)
                 sol, softened = self._handle_failure(sol, dt)
             x = sol.x
@@ -221,8 +268,9 @@ class Controller:
             if assembly.slack:
                 x = x[: assembly.nq]
             again = False
-            for c in self._solved_hooks:  # the closure's drift model when q̇ jumped
-                again |= c.after_solve(chain, x, dt)
+            if hooks:
+                for c in self._solved_hooks:  # the closure's drift model when q̇ jumped
+                    again |= c.after_solve(chain, x, dt)
             if again:
                 iterations = sol.iterations
                 sol, softened = self._solve(dt, softened)
@@ -270,24 +318,99 @@ class Controller:
             c.after_step(chain, qdot, dt, q_next)
         self._last_q = q_next
         self._inside = inside
+        status = sol.status
+        if softened:
+            extra = f" ({sol.status})" if sol.status != "solved" else ""
+            status = f"softened: {', '.join(softened)}{extra}"
+        return self._result(assembly, q, q_next, qdot, dt, status, softened, sol.iterations,
+                            sol.solve_time, implementation, t0)  # fmt: skip
+
+    def _result(
+        self,
+        assembly: Assembly,
+        q: np.ndarray,
+        q_next: np.ndarray,
+        qdot: np.ndarray,
+        dt: float,
+        status: str,
+        softened: tuple[str, ...],
+        iterations: int,
+        solve_time: float,
+        implementation: str,
+        t0: float,
+    ) -> StepResult:
+        """The step's result (with its snapshot of the QP), kept as ``last``."""
         res = StepResult()
         res._record = assembly.record
         res.q = q_next
         res.qdot = qdot
         res.start = q
         res.dt = dt
-        res.status = sol.status
-        if softened:
-            extra = f" ({sol.status})" if sol.status != "solved" else ""
-            res.status = f"softened: {', '.join(softened)}{extra}"
+        res.status = status
         res.softened = softened
         res.solver = self.solver_name
-        res.iterations = sol.iterations
-        res.solve_time = sol.solve_time
+        res.iterations = iterations
+        res.solve_time = solve_time
+        res.implementation = implementation
         res._arena = assembly.qp.arena.copy()
         res.step_time = time.perf_counter() - t0
         self.last = res
         return res
+
+    def _compiled_step(
+        self, plan: compiled.Plan, q: np.ndarray, dt: float, t0: float
+    ) -> StepResult:
+        """The step by the compiled core (:mod:`qpctrl.control.compiled`); where it hands the step
+        back (a failed solve, the closure's drift model, a fast step's projection) the Python step
+        goes on from there on the same arrays."""
+        if plan.parameters != Prioritised.parameters:  # a gain or a closure setting changed
+            plan.refresh()
+        assembly = self.assembly
+        assert assembly is not None
+        if dt != assembly._base_dt:
+            assembly.base_box(dt)
+        core = plan.core
+        res = core.run(q, dt, self._inside, t0, self)
+        if type(res) is not int:  # done: the result, and the bookkeeping of _finish
+            return res
+        closure = plan.closure
+        code, qdot, q_next, continuing = res, core.last_qdot, core.last_q_next, core.last_continuing
+        # handed back: the Python step goes on from where the compiled one stopped
+        chain = self._chain
+        chain.update_unchecked(q)
+        self._chain_q = None
+        closure._continuing = continuing
+        closure._refined = False
+        closure.change2 = core.change2
+        if code == 2:  # q̇ jumped: the drift model for this q̇, and the second solve (compiled)
+            closure.refine(chain, core.x.copy(), dt)
+            closure._refined = True
+            code = core.resolve(q, dt, qdot, q_next)  # its iterations include the first solve's
+            sol = self._compiled_solution(core)
+            if code == 1:  # the conflict's diagnosis and softening: Python's
+                return self._finish(q, dt, t0, sol, hooks=False)
+            # 0 (no projection: max_corrections = 0), 3 or 4: on from the clipped q̇
+            return self._finish(q, dt, t0, sol, qdot, implementation="compiled")
+        sol = self._compiled_solution(core)
+        if code == 1:  # the conflict's diagnosis and softening: Python's
+            return self._finish(q, dt, t0, sol)
+        return self._finish(q, dt, t0, sol, qdot, implementation="compiled")  # codes 3 and 4
+
+    @staticmethod
+    def _compiled_solution(core: object) -> Solution:
+        flag = core.exitflag  # type: ignore[attr-defined]
+        found = flag in (1, 2)
+        status = "solved" if flag == 1 else _DAQP_STATUS.get(flag, f"daqp exit flag {flag}")
+        x = core.x.copy() if found else None  # type: ignore[attr-defined]
+        return Solution(x, found, status, core.iterations, core.solve_time)  # type: ignore[attr-defined]
+
+    @property
+    def chain(self) -> ClosedChain:
+        """The closed chain's kinematics, at the configuration the last step started from."""
+        if self._chain_q is not None:  # the compiled step ran: bring the Python chain up to date
+            self._chain.update_unchecked(self._chain_q)
+            self._chain_q = None
+        return self._chain
 
     def run(self, q: np.ndarray, steps: int) -> list[StepResult]:
         """``steps`` steps from q with fixed targets (a convenience for tests and scripts)."""
@@ -531,7 +654,9 @@ def format_status(controller: Controller) -> str:
     if res is None:
         w("no step yet\n")
     else:
-        w(f"last step: {res.status}, {res.iterations} iterations; step {res.step_time * 1e6:.1f} µs "
+        where = "" if res.implementation == "compiled" else f" ({c.python_reason})"
+        w(f"last step: {res.status}, {res.iterations} iterations, {res.implementation} step"
+          f"{where}; step {res.step_time * 1e6:.1f} µs "
           f"(solver's own solve {res.solve_time * 1e6:.1f} µs); closure "
           f"{res.closure_position_error:.2e} m / {res.closure_rotation_error:.2e} rad; smallest "
           f"limit margin {res.limit_margin:.4f} rad ({res.limit_joint})\n")  # fmt: skip

@@ -61,6 +61,7 @@ class StepResult:
         "_arena",
         "_record",
         "dt",
+        "implementation",
         "iterations",
         "q",
         "qdot",
@@ -80,12 +81,12 @@ class StepResult:
     dt: float
     status: str
     solver: str
+    #: "compiled" or "python": which implementation of the step ran
+    implementation: str
     iterations: int
     solve_time: float
     step_time: float
     softened: tuple[str, ...]
-    #: which implementation of the step ran
-    implementation = "python"
     _record: StepRecord
     _arena: np.ndarray
 

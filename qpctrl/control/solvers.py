@@ -51,7 +51,9 @@ class SolverEntry:
     task's weight makes f reach 1e3, where an absolute tolerance of 1e-10 asks for 13 digits of the
     dual residual; proxqp then stops at its iteration limit or calls a feasible QP infeasible, and
     osqp at its iteration limit (the robustness sweep's failures; the rescued answer is polished or
-    the backend's own polish, so only the failing steps change).
+    the backend's own polish, so only the failing steps change). ``box_rescue``: then
+    :class:`ProxqpRescue` (proxsuite with its own box constraints, the bounds qpsolvers turns into
+    rows, at eps_abs 1e-9 then 1e-7, polished).
     """
 
     name: str
@@ -63,6 +65,7 @@ class SolverEntry:
     polish: bool = False
     diagnosis: bool = False
     rescue: dict[str, Any] | None = None
+    box_rescue: bool = False
     description: str = ""
     factory: Callable[[QP], Backend] | None = field(default=None, repr=False)
 
@@ -110,6 +113,7 @@ class QpsolversBackend(Backend):
 
             self.options["initial_guess"] = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
         self._x: np.ndarray | None = None
+        self._box_rescue: ProxqpRescue | None = None
 
     def solve(self, qp: QP) -> Solution:
         qp.sync()
@@ -139,6 +143,14 @@ class QpsolversBackend(Backend):
             again.solve_time += sol.solve_time
             if again.found:
                 sol = again
+        if not sol.found and entry.box_rescue:
+            if self._box_rescue is None:
+                self._box_rescue = ProxqpRescue(qp)
+            start = time.perf_counter()
+            x, iterations = self._box_rescue.solve(qp)
+            if x is not None:
+                sol = Solution(x, True, "solved", max(sol.iterations, 0) + iterations,
+                               sol.solve_time + time.perf_counter() - start)  # fmt: skip
         self._x = sol.x.copy() if sol.x is not None else None
         return sol
 
@@ -316,6 +328,53 @@ class DaqpDirect(Backend):
         return sol
 
 
+class ProxqpRescue:
+    """The rescue of a failed proxqp solve: proxsuite's dense solver with its own box constraints
+    (qpsolvers passes the bounds as rows), cold, on the cost divided by its largest entry
+    (:func:`cost_scale`) and the equilibrated equalities, with proxqp's proximal parameters
+    (μ_eq 1e-4, μ_in 1e-2), at eps_abs 1e-9 and, failing that, 1e-7; the answer polished on its
+    active set (:func:`~qpctrl.control.qp.polish`). On the robustness sweep's failures proxqp
+    (through qpsolvers) and proxqp-dense stopped at a false primal infeasibility or the iteration
+    limit; these settings found the minimiser on each (tests/test_solvers.py)."""
+
+    TOLERANCES = (1e-9, 1e-7)
+
+    def __init__(self, qp: QP) -> None:
+        import proxsuite
+
+        self._proxqp = proxsuite.proxqp
+        self.solver = proxsuite.proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
+        settings = self.solver.settings
+        settings.eps_rel = 0.0
+        settings.eps_primal_inf = settings.eps_dual_inf = 1e-12
+        settings.verbose = False
+        settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+
+    def solve(self, qp: QP) -> tuple[np.ndarray | None, int]:
+        """The polished minimiser (None if not found) and the iterations spent."""
+        qp.sync()
+        scale = cost_scale(qp)
+        H, f = aligned_copy(qp.H * scale), aligned_copy(qp.f * scale)
+        A, b = (aligned_copy(m) for m in _equilibrate(qp.A, qp.b)) if qp.n_eq else (None, None)
+        C, u = _equilibrate(qp.C, qp.u)
+        _, lo = _equilibrate(qp.C, qp.l)
+        C_in = aligned_copy(C) if qp.n_in else None
+        lower = aligned_copy(np.maximum(lo, -_BIG)) if qp.n_in else None
+        upper = aligned_copy(np.minimum(u, _BIG)) if qp.n_in else None
+        lb, ub = aligned_copy(np.maximum(qp.lb, -_BIG)), aligned_copy(np.minimum(qp.ub, _BIG))
+        iterations = 0
+        for eps in self.TOLERANCES:
+            self.solver.settings.eps_abs = eps
+            self.solver.init(H, f, A, b, C_in, lower, upper, lb, ub, mu_eq=1e-4, mu_in=1e-2)
+            self.solver.solve()
+            iterations += int(self.solver.results.info.iter)
+            x = np.array(self.solver.results.x)
+            if (self.solver.results.info.status == self._proxqp.QPSolverOutput.PROXQP_SOLVED
+                    and np.all(np.isfinite(x))):  # fmt: skip
+                return polish(qp, x), iterations
+        return None, iterations
+
+
 class ProxqpDense(Backend):
     """One proxsuite dense solver reused across steps (``update`` then ``solve``), warm-started with
     the previous solution; box constraints handled natively."""
@@ -340,23 +399,7 @@ class ProxqpDense(Backend):
         self._ub = aligned((qp.n,))
         self._l = aligned((qp.n_in,))
         self._u = aligned((qp.n_in,))
-        self._rescue = dict(REGISTRY[self.name].rescue or {})
-        self._rescue_mu = {k: self._rescue.pop(k) for k in ("mu_eq", "mu_in") if k in self._rescue}
-        self._rescuer: Any = None
-
-    def _rescue_solver(self, qp: QP) -> Any:
-        """A second dense solver for the rescue (initialised on each use, so that the first one's
-        warm start and preconditioner stay those of the steps)."""
-        if self._rescuer is None:
-            self._rescuer = self._proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
-            settings = self._rescuer.settings
-            for key in ("eps_rel", "eps_primal_inf", "eps_dual_inf", "verbose"):
-                setattr(settings, key, getattr(self.solver.settings, key))
-            settings.eps_abs = self.solver.settings.eps_abs
-            for key, value in self._rescue.items():
-                setattr(settings, key, value)
-            settings.initial_guess = self._cold
-        return self._rescuer
+        self._rescue = ProxqpRescue(qp) if REGISTRY[self.name].box_rescue else None
 
     def solve(self, qp: QP) -> Solution:
         qp.sync()
@@ -385,21 +428,19 @@ class ProxqpDense(Backend):
             self.solver.solve()
             status_out = self.solver.results.info.status
             iterations += int(self.solver.results.info.iter)
-        results = self.solver.results
-        if status_out != solved:  # the registry's rescue: cold, on the normalised cost
-            rescue = self._rescue_solver(qp)
-            scale = cost_scale(qp)
-            H, f = aligned_copy(qp.H * scale), aligned_copy(qp.f * scale)
-            rescue.init(H, f, A, b, C, lower, upper, self._lb, self._ub, **self._rescue_mu)
-            rescue.solve()
-            iterations += int(rescue.results.info.iter)
-            if rescue.results.info.status == solved:
-                status_out, results = solved, rescue.results
+        x_rescued = None
+        if status_out != solved and self._rescue is not None:  # the registry's rescue
+            x_rescued, more = self._rescue.solve(qp)
+            iterations += more
+            if x_rescued is not None:
+                status_out = solved
         found = status_out == solved
         self.solver.settings.initial_guess = self._warm if found else self._cold
         elapsed = time.perf_counter() - start
         status = "solved" if found else str(status_out).rsplit(".", 1)[-1].lower()
-        x = results.x
+        if x_rescued is not None:  # (polished)
+            return Solution(x_rescued, True, status, iterations, elapsed)
+        x = self.solver.results.x
         if found and not np.all(np.isfinite(x)):
             found, status = False, "non-finite solution"
         x_out = polish(qp, np.array(x)) if found else None  # deterministic from run to run
@@ -412,10 +453,10 @@ def _entries() -> dict[str, SolverEntry]:
         SolverEntry("daqp-direct", "fast", "daqp", factory=DaqpDirect,
                     description="daqp's dual active set on the QP's own arrays, warm-started"),
         SolverEntry("proxqp-dense", "fast", "proxqp", factory=ProxqpDense, polish=True,
-                    rescue={"eps_abs": 1e-9, "mu_eq": 1e-4, "mu_in": 1e-2},
+                    box_rescue=True,
                     description="one reused proxsuite dense solver, warm-started, polished"),
         SolverEntry("proxqp", "qpsolvers", "proxqp", tight_proxqp, polish=True,
-                    rescue={"eps_abs": 1e-9},
+                    rescue={"eps_abs": 1e-9}, box_rescue=True,
                     description="proxsuite through qpsolvers, cold-started, polished"),
         SolverEntry("osqp", "qpsolvers", "osqp",
                     {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 200000},

@@ -595,7 +595,11 @@ class Panel:
                 "closure error",
                 f"{_fmt(r.closure_um, '.3g', 'µm')} · {_fmt(r.closure_rad, '.2g', 'rad')}",
             ),
-            ("step time (avg 0.5 s)", _fmt(r.step_us, ".1f", "µs")),
+            (
+                "step time (avg 0.5 s)",
+                _fmt(r.step_us, ".1f", "µs")
+                + (f", {r.implementation} step" if r.implementation else ""),
+            ),
             ("solver's own solve", _fmt(r.solve_us, ".1f", "µs")),
             ("control rate", _fmt(r.rate_hz, ".1f", "Hz")),
             ("smallest limit margin", f"{_fmt(r.margin_deg, '.2f', '°')} ({r.margin_joint})"),

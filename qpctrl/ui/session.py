@@ -401,6 +401,9 @@ class Readouts:
     #: dynamic mode: the law, and per actuator (name, τ applied, τ asked, τ_max) in N·m
     law: str = ""
     torques: tuple[tuple[str, float, float, float], ...] = ()
+    #: which implementation ran the last step: "compiled" or "python" (and why: a term without a
+    #: compiled counterpart, another solver)
+    implementation: str = ""
 
 
 @dataclass(frozen=True)
@@ -1148,9 +1151,14 @@ class Session:
                     (n, float(a), float(b), float(c))
                     for n, a, b, c in zip(plant.names, tau, asked, plant.effort, strict=True)
                 )
+            ran = ""
+            if res is not None and hasattr(res, "implementation"):  # a QP step (not a law's)
+                why = world.controller.python_reason
+                ran = res.implementation + (f" ({why})" if res.implementation == "python" else "")
             return Readouts(
                 law=plant.law_name if plant is not None else "",
                 torques=torques,
+                implementation=ran,
                 status=res.status if res is not None else "not stepped yet",
                 target_error_mm=err_mm,
                 target_error_deg=err_deg,

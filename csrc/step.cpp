@@ -1,0 +1,1211 @@
+// qpctrl's compiled control step (qpctrl._step): the Python step of qpctrl.control.Controller for
+// the built-in terms, in one call.
+//
+// The Python side (qpctrl/control/compiled.py) lays the QP out (qpctrl.control.assembly.Assembly:
+// every array, block and weight) and hands this module the model's joints and the addresses of
+// those arrays once; each step then runs here without a Python call:
+//
+//   kinematics  pinocchio's computeJointJacobians, updateFramePlacements and getFrameJacobian
+//               (LOCAL_WORLD_ALIGNED) on the model rebuilt here (revolute joints);
+//   terms       the loop closure J_c q̇ = −(gain/dt) e_c (+ the measured drift; 000 eq. 7, 14),
+//               the object point (eq. 38-39), point on plane (eq. 35-37) and pose (eq. 30) tasks,
+//               hard or soft, the joint-limit criterion Z (§5.2), the joint position limits and the
+//               velocity bounds as a box;
+//   cost        H = Σ w Jᵀ J + (λ + μ) I, f = −Σ w Jᵀ v* (the soft rows, μ the tasks' damping);
+//   solve       daqp's dual active set, warm-started with the last active set, on those arrays;
+//   step        q̇ clipped to its box, the closure's drift model check, the fast-step check,
+//               q + q̇ dt kept within the limits, the drift the step predicts for the next one.
+//
+// Each operation is the one the Python step does, in the same order and through the same code: the
+// pin wheel's pinocchio library, the BLAS functions numpy calls (with numpy's arguments), the daqp
+// wheel's solver functions; the two steps then give the same q̇ to the bit (tests/test_compiled.py).
+// What the Python step does rarely (a failed solve, the closure's drift model after a jump of q̇,
+// the projection of a fast step) is handed back to it: the step's code says where it stopped.
+
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/multibody/data.hpp>
+#include <pinocchio/multibody/model.hpp>
+#include <pinocchio/spatial/explog.hpp>
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+extern "C" {
+#include "api.h"
+#include "constants.h"
+#include "types.h"
+#include "utils.h"
+}
+
+namespace py = pybind11;
+
+namespace {
+
+// -- arrays shared with Python ---------------------------------------------------------------------
+// A view of a float64 numpy array (C-contiguous, or a 2-D one whose rows are contiguous) kept alive
+// by a reference to its owner.
+struct View {
+    double* data = nullptr;
+    py::ssize_t rows = 0, cols = 0, stride = 0;  // stride: between rows, in doubles
+    py::object owner;
+
+    double& operator()(py::ssize_t i, py::ssize_t j) const { return data[i * stride + j]; }
+    double& operator[](py::ssize_t i) const { return data[i]; }
+};
+
+View view(const py::handle& obj, const char* what, int ndim) {
+    Py_buffer buffer;
+    if (PyObject_GetBuffer(obj.ptr(), &buffer, PyBUF_STRIDES | PyBUF_FORMAT | PyBUF_WRITABLE) != 0) {
+        throw py::error_already_set();
+    }
+    View v;
+    bool ok = buffer.ndim == ndim && buffer.itemsize == 8 && buffer.format &&
+              std::string(buffer.format) == "d";
+    if (ok && ndim == 1) {
+        ok = buffer.strides[0] == 8 || buffer.shape[0] <= 1;
+        v.rows = buffer.shape[0];
+        v.cols = 1;
+        v.stride = 1;
+    } else if (ok && ndim == 2) {
+        ok = (buffer.strides[1] == 8 || buffer.shape[1] <= 1) && buffer.strides[0] % 8 == 0;
+        v.rows = buffer.shape[0];
+        v.cols = buffer.shape[1];
+        v.stride = buffer.strides[0] / 8;
+    }
+    v.data = static_cast<double*>(buffer.buf);
+    PyBuffer_Release(&buffer);
+    if (!ok) {
+        throw std::invalid_argument(std::string("qpctrl._step: ") + what +
+                                    " must be a float64 array with contiguous rows");
+    }
+    v.owner = py::reinterpret_borrow<py::object>(obj);
+    return v;
+}
+
+View view_item(const py::dict& d, const char* key, int ndim) {
+    if (!d.contains(key)) {
+        throw std::invalid_argument(std::string("qpctrl._step: missing array ") + key);
+    }
+    return view(d[key], key, ndim);
+}
+
+// -- daqp: the daqp wheel's own functions -------------------------------------------------------------
+// The Python step's solver is the daqp wheel's extension module, which exports daqp's C functions;
+// given their addresses (qpctrl.control.compiled reads them from that module) the compiled step calls
+// the same machine code on the same arrays, so the two solves agree to the bit. Otherwise it calls
+// its own build of daqp's sources (the same version; another compiler may round differently).
+struct DaqpApi {
+    void (*allocate_settings)(DAQPWorkspace*) = allocate_daqp_settings;
+    int (*setup)(DAQPProblem*, DAQPWorkspace*, c_float*, int) = setup_daqp_main;
+    int (*update)(int, DAQPWorkspace*, DAQPProblem*) = daqp_update_ldp;
+    void (*solve)(DAQPResult*, DAQPWorkspace*) = daqp_solve;
+    void (*free_workspace)(DAQPWorkspace*) = free_daqp_workspace;
+    void (*free_ldp)(DAQPWorkspace*) = free_daqp_ldp;
+};
+
+// -- numpy's own BLAS --------------------------------------------------------------------------------
+// The Python step's sums (H = Jwᵀ Jw, f = Jwᵀ vw, J_c q̇, the dot products) are numpy's, which calls
+// its BLAS (OpenBLAS, whose kernels fuse and order the products their own way). Given the addresses
+// of the same functions (qpctrl.control.compiled finds them in numpy's OpenBLAS), the compiled step
+// makes the same calls with the same arguments as numpy does, and gets the same bits; without them
+// it sums in plain loops (the same to rounding).
+typedef void (*Syrk)(int, int, int, int64_t, int64_t, double, const double*, int64_t, double,
+                     double*, int64_t);
+typedef void (*Gemv)(int, int, int64_t, int64_t, double, const double*, int64_t, const double*,
+                     int64_t, double, double*, int64_t);
+typedef double (*Dot)(int64_t, const double*, int64_t, const double*, int64_t);
+typedef void (*Gemm)(int, int, int, int64_t, int64_t, int64_t, double, const double*, int64_t,
+                     const double*, int64_t, double, double*, int64_t);
+enum { ROW_MAJOR = 101, COL_MAJOR = 102, NO_TRANS = 111, TRANS = 112, UPPER = 121 };
+
+struct Blas {
+    Syrk syrk = nullptr;
+    Gemv gemv = nullptr;
+    Dot dot = nullptr;
+    Gemm gemm = nullptr;
+
+    // C = op(A) op(B) for 3 × 3 row-major buffers (op: the transpose for TRANS), as numpy's dot and
+    // matmul call dgemm on them (a column-major rotation, pinocchio's, is its transpose's buffer)
+    void mul33(int ta, int tb, const double* A, const double* B, double* C) const {
+        if (gemm != nullptr) {
+            gemm(ROW_MAJOR, ta, tb, 3, 3, 3, 1.0, A, 3, B, 3, 0.0, C, 3);
+            return;
+        }
+        for (int i = 0; i < 3; ++i) {
+            for (int j = 0; j < 3; ++j) {
+                double acc = 0.0;
+                for (int k = 0; k < 3; ++k) {
+                    const double a = ta == NO_TRANS ? A[3 * i + k] : A[3 * k + i];
+                    const double b = tb == NO_TRANS ? B[3 * k + j] : B[3 * j + k];
+                    acc += a * b;
+                }
+                C[3 * i + j] = acc;
+            }
+        }
+    }
+
+    // y = xᵀ A for A (3 × n) row-major with row stride ld (numpy's u @ A: dgemv column-major)
+    void vec_times_rows(int64_t n, const double* x, const double* A, int64_t ld, double* y) const {
+        if (gemv != nullptr && ld == n) {
+            gemv(COL_MAJOR, NO_TRANS, n, 3, 1.0, A, n, x, 1, 0.0, y, 1);
+            return;
+        }
+        for (int64_t c = 0; c < n; ++c) y[c] = x[0] * A[c] + x[1] * A[ld + c] + x[2] * A[2 * ld + c];
+    }
+
+    double ddot(int64_t n, const double* x, const double* y) const {
+        if (dot != nullptr) return dot(n, x, 1, y, 1);
+        double acc = 0.0;
+        for (int64_t i = 0; i < n; ++i) acc += x[i] * y[i];
+        return acc;
+    }
+
+    // y = A x, A (m × n) with contiguous rows (numpy: a C-contiguous matrix times a vector)
+    void rows_times(int64_t m, int64_t n, const double* A, int64_t ld, const double* x, double* y) const {
+        if (gemv != nullptr && ld == n) {
+            gemv(ROW_MAJOR, NO_TRANS, m, n, 1.0, A, n, x, 1, 0.0, y, 1);
+            return;
+        }
+        for (int64_t i = 0; i < m; ++i) {
+            double acc = 0.0;
+            for (int64_t j = 0; j < n; ++j) acc += A[i * ld + j] * x[j];
+            y[i] = acc;
+        }
+    }
+};
+
+// -- small 3-D algebra -----------------------------------------------------------------------------
+// log₃(R) of a row-major 3 × 3 buffer: pinocchio's (as its Python binding computes it)
+void log3(const double* R, double* w) {
+    Eigen::Matrix3d M;
+    for (int a = 0; a < 3; ++a) {
+        for (int b = 0; b < 3; ++b) M(a, b) = R[3 * a + b];
+    }
+    const Eigen::Vector3d v = pinocchio::log3(M);
+    for (int i = 0; i < 3; ++i) w[i] = v[i];
+}
+
+// -- the kinematics: pinocchio's ----------------------------------------------------------------------
+// The model is rebuilt here from the Python model's joints (revolute, about x, y, z or an axis) and
+// placements, with only the frames the terms read; the algorithms are the ones pinocchio's Python
+// bindings call (computeJointJacobians, updateFramePlacements, getFrameJacobian in
+// LOCAL_WORLD_ALIGNED), instantiated in the same library (libpinocchio_default of the pin wheel), so
+// the placements and Jacobians are the Python step's to the bit.
+struct Tree {
+    int nq = 0;
+    int njoints = 0;
+    pinocchio::Model model;
+    pinocchio::Data data;
+    Eigen::VectorXd q;
+    pinocchio::Data::Matrix6x J;
+    std::vector<pinocchio::FrameIndex> frames;  // the frames of interest, in the model built here
+    std::vector<double> foR, fop;               // their placements at the last update (row-major R)
+
+    static pinocchio::SE3 se3(const py::list& pl) {
+        Eigen::Matrix3d R;
+        Eigen::Vector3d p;
+        for (int a = 0; a < 3; ++a) {
+            for (int b = 0; b < 3; ++b) R(a, b) = pl[3 * a + b].cast<double>();
+            p(a) = pl[9 + a].cast<double>();
+        }
+        return pinocchio::SE3(R, p);
+    }
+
+    void build(const py::list& parents, const py::list& idx_q, const py::list& placements,
+               const py::list& axes, const py::list& kinds, const py::list& frame_specs) {
+        njoints = static_cast<int>(parents.size());
+        for (int j = 1; j < njoints; ++j) {
+            const pinocchio::SE3 M = se3(placements[j]);
+            const int parent = parents[j].cast<int>();
+            const std::string name = "joint_" + std::to_string(j);
+            const std::string kind = kinds[j].cast<std::string>();
+            pinocchio::JointIndex id;
+            if (kind == "JointModelRX") {
+                id = model.addJoint(parent, pinocchio::JointModelRX(), M, name);
+            } else if (kind == "JointModelRY") {
+                id = model.addJoint(parent, pinocchio::JointModelRY(), M, name);
+            } else if (kind == "JointModelRZ") {
+                id = model.addJoint(parent, pinocchio::JointModelRZ(), M, name);
+            } else if (kind == "JointModelRevoluteUnaligned") {
+                py::list ax = axes[j];
+                Eigen::Vector3d axis(ax[0].cast<double>(), ax[1].cast<double>(), ax[2].cast<double>());
+                id = model.addJoint(parent, pinocchio::JointModelRevoluteUnaligned(axis), M, name);
+            } else {
+                throw std::invalid_argument("qpctrl._step: joint " + std::to_string(j) + " is a " + kind +
+                                            " (compiled: revolute joints)");
+            }
+            if (static_cast<int>(id) != j || model.joints[id].idx_q() != idx_q[j].cast<int>()) {
+                throw std::invalid_argument("qpctrl._step: the joints must come in their model's order");
+            }
+        }
+        nq = model.nq;
+        for (auto item : frame_specs) {
+            py::tuple fr = item.cast<py::tuple>();
+            const auto joint = static_cast<pinocchio::JointIndex>(fr[0].cast<int>());
+            const std::string name = "frame_" + std::to_string(frames.size());
+            frames.push_back(model.addFrame(
+                pinocchio::Frame(name, joint, se3(fr[1].cast<py::list>()), pinocchio::OP_FRAME)));
+        }
+        data = pinocchio::Data(model);
+        q = Eigen::VectorXd::Zero(nq);
+        J = pinocchio::Data::Matrix6x::Zero(6, model.nv);
+        foR.assign(9 * frames.size(), 0.0);
+        fop.assign(3 * frames.size(), 0.0);
+    }
+
+    void update(const double* q_in) {
+        for (int i = 0; i < nq; ++i) q[i] = q_in[i];
+        pinocchio::computeJointJacobians(model, data, q);
+        pinocchio::updateFramePlacements(model, data);
+        for (size_t f = 0; f < frames.size(); ++f) {
+            const pinocchio::SE3& M = data.oMf[frames[f]];
+            for (int a = 0; a < 3; ++a) {
+                for (int b = 0; b < 3; ++b) foR[9 * f + 3 * a + b] = M.rotation()(a, b);
+                fop[3 * f + a] = M.translation()(a);
+            }
+        }
+    }
+
+    // frame f's rotation as pinocchio stores it (column-major)
+    const double* rotation(int f) const { return data.oMf[frames[f]].rotation().data(); }
+
+    // ⁰J of frame f (LOCAL_WORLD_ALIGNED, 6 × nq) into J_out, row-major with row stride ld
+    void jacobian(int f, double* J_out, py::ssize_t ld) {
+        J.setZero();
+        pinocchio::getFrameJacobian(model, data, frames[f], pinocchio::LOCAL_WORLD_ALIGNED, J);
+        for (int r = 0; r < 6; ++r) {
+            for (int c = 0; c < nq; ++c) J_out[r * ld + c] = J(r, c);
+        }
+    }
+};
+
+// -- the terms -------------------------------------------------------------------------------------
+enum TaskKind { OBJECT_POINT = 0, POINT_ON_PLANE = 1, OBJECT_POSE = 2, JOINT_LIMITS = 3 };
+
+// numpy's sum of a contiguous array (its pairwise summation, for the sizes of a joint vector: below
+// 8 in order, else 8 partial sums, added as a tree, then the rest in order)
+double numpy_sum(const double* a, int n) {
+    if (n < 8) {
+        double res = 0.0;
+        for (int i = 0; i < n; ++i) res += a[i];
+        return res;
+    }
+    if (n > 128) {  // its recursion's first split (not reached by a robot's joints)
+        const int n2 = (n / 2) - ((n / 2) % 8);
+        return numpy_sum(a, n2) + numpy_sum(a + n2, n - n2);
+    }
+    double r[8];
+    for (int j = 0; j < 8; ++j) r[j] = a[j];
+    int i = 8;
+    for (; i < n - (n % 8); i += 8) {
+        for (int j = 0; j < 8; ++j) r[j] += a[i + j];
+    }
+    double res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+    for (; i < n; ++i) res += a[i];
+    return res;
+}
+
+// The joint-limit criterion's arrays (qpctrl.tasks.JointLimitCriterion): per joint
+struct Criterion {
+    View lower, upper, middle, span, scale, bounded, Z;
+    bool steep = true;
+    double zone = 0.2, max_step = 0.01;
+    std::vector<double> g, terms;
+
+    // Zghal's term Δ²/(4(q_max − q)(q − q_min)) and its derivative at x, joint i
+    void zghal(int i, double x, double& value, double& slope) const {
+        const double above = upper[i] - x, below = x - lower[i];
+        const double s2 = span[i] * span[i];
+        value = s2 / (4.0 * above * below);
+        slope = s2 * (2.0 * x - upper[i] - lower[i]);
+        slope /= 4.0 * (above * above) * (below * below);
+    }
+
+    double edge(int i, double x) const {
+        return x > middle[i] ? upper[i] - zone * span[i] : lower[i] + zone * span[i];
+    }
+
+    double value(const double* q, int nq) {  // φ(q) (inf at or beyond a limit: steep)
+        if (!steep) {
+            for (int i = 0; i < nq; ++i) {
+                const double d = q[i] - middle[i];
+                terms[i] = scale[i] * (d * d);
+            }
+            return 0.5 * numpy_sum(terms.data(), nq);
+        }
+        for (int i = 0; i < nq; ++i) {
+            if (bounded[i] != 0.0 && (q[i] >= upper[i] || q[i] <= lower[i])) return INFINITY;
+        }
+        for (int i = 0; i < nq; ++i) {
+            const double e = edge(i, q[i]);
+            const bool inside = bounded[i] != 0.0 && std::fabs(q[i] - middle[i]) > std::fabs(e - middle[i]);
+            double v, sl, at, at_slope;
+            zghal(i, q[i], v, sl);
+            zghal(i, e, at, at_slope);
+            terms[i] = inside ? v - at - at_slope * (q[i] - e) : 0.0;
+        }
+        return numpy_sum(terms.data(), nq);
+    }
+
+    void gradient(const double* q, int nq) {
+        for (int i = 0; i < nq; ++i) {
+            if (!steep) {
+                g[i] = scale[i] * (q[i] - middle[i]);
+                continue;
+            }
+            const double qc = std::fmin(std::fmax(q[i], lower[i] + 1e-6), upper[i] - 1e-6);
+            double v, slope, at_v, at;
+            zghal(i, qc, v, slope);
+            const double e = edge(i, qc);
+            zghal(i, e, at_v, at);
+            const bool inside = bounded[i] != 0.0 && std::fabs(qc - middle[i]) > std::fabs(e - middle[i]);
+            g[i] = inside ? slope - at : 0.0;
+        }
+    }
+};
+
+struct TaskTerm {
+    int kind;
+    View J, v, error;       // the task's block of rows (A or Js), its v*, its error
+    View target;            // point: p_ref (3); pose: [p_ref; R_ref row-major] (12)
+    View target_velocity;   // point: 3; pose: 6
+    View plane;             // plane: [u (3); u̇ (3); d; ḋ]
+    double gain = 1.0;
+    Criterion criterion;    // the joint-limit criterion's
+};
+
+struct Step {
+    Tree tree;
+    int nq = 0, n = 0, n_in = 0, n_eq = 0, m = 0;
+    // the QP's arrays (qpctrl.control.qp.QP)
+    View H, f, rows, upper, lower, Js, vs, sw_rows, Jw, vw, neg_sw, H_diagonal;
+    // frames of interest: 0 = A, 1 = B, 2, 3 = the object frames (if the model has them)
+    int fa_obj = -1, fb_obj = -1;
+    View obj_Ra;  // the object's orientation in frame A
+    std::vector<double> J_A, J_B, J_oa, J_ob, J_obj;  // 6 × nq each
+    double obj_p[3] = {0, 0, 0}, obj_R[9] = {0};
+    bool obj_needed = false;
+    // the closure
+    bool has_closure = false, closure_hard = true, drift = true, closure_all_rows = true;
+    std::vector<int> closure_rows;
+    View closure_C, closure_b, closure_error, predicted, last_qdot;
+    double closure_gain = 1.0, jump = 0.05, check_step2 = 1e-4, check_change = 2.5e-6;
+    int max_corrections = 6;
+    // the tasks and the damping μ of the soft ones
+    std::vector<TaskTerm> tasks;
+    struct Damping {
+        View error;
+        bool lm = false;
+        View lm_weight;
+        bool sr_scalar = true;
+        double sr = 0.0;
+        View sr_weight;
+        std::vector<double> squares;  // e ∘ e
+    };
+    std::vector<Damping> damping;
+    // the boxes
+    View lb, ub, base_lb, base_ub;
+    bool has_limits = false;
+    View q_lower, q_upper;  // the position limits' own (with their margin)
+    double limit_gain = 1.0, limit_dt = -1.0;
+    std::vector<double> k_lower, k_upper, k_span, t;
+    View robot_lower, robot_upper;  // the model's limits (for the integration's clip)
+    bool limited = false;           // position limits and a QP backend
+    Blas blas;
+    // daqp
+    DaqpApi daqp;
+    DAQPWorkspace work{};
+    DAQPProblem problem{};
+    std::vector<int> sense;
+    std::vector<double> x, lam;
+    bool ready = false;
+    bool has_work = false;
+    // the last step
+    int exitflag = 0, iterations = 0;
+    double solve_time = 0.0;
+    double change2 = 0.0;
+    bool refined = false;
+    bool inside = false;
+    std::vector<double> diff, scaled;  // q̇ − q̇_last; e / dt
+
+    ~Step() {
+        if (has_work) {
+            daqp.free_workspace(&work);
+            daqp.free_ldp(&work);
+        } else if (work.settings != nullptr) {
+            free(work.settings);
+        }
+    }
+
+    // the closure's settings (LoopClosure's attributes of the same names)
+    void closure_settings(const py::dict& c) {
+        drift = c["drift_compensation"].cast<bool>();
+        closure_gain = c["gain"].cast<double>();
+        jump = c["jump"].cast<double>();
+        check_step2 = c["check_step2"].cast<double>();
+        check_change = c["check_change"].cast<double>();
+        max_corrections = c["max_corrections"].cast<int>();
+    }
+
+    // -- kinematics and fills ---------------------------------------------------------------------
+    // the object point and J_tsk (eq. 30) from its two frames in the model (ObjectFrame's own way):
+    // J = ½ (⁰J_obj,A + ⁰J_obj,B), p = ½ (p_a + p_b); its orientation R = R_A R_a
+    void object_update() {
+        tree.jacobian(fa_obj, J_oa.data(), nq);
+        tree.jacobian(fb_obj, J_ob.data(), nq);
+        for (int i = 0; i < 6 * nq; ++i) J_obj[i] = (J_oa[i] + J_ob[i]) * 0.5;
+        for (int i = 0; i < 3; ++i) obj_p[i] = (tree.fop[3 * fa_obj + i] + tree.fop[3 * fb_obj + i]) * 0.5;
+        blas.mul33(TRANS, NO_TRANS, tree.rotation(0), obj_Ra.data, obj_R);
+    }
+
+    void fill_closure(double dt, bool continuing) {
+        double* e = closure_error.data;
+        const double* pA = &tree.fop[0];
+        const double* pB = &tree.fop[3];
+        for (int i = 0; i < 3; ++i) e[i] = pA[i] - pB[i];
+        double Rrel[9];  // R_A.dot(R_Bᵀ) (numpy, on pinocchio's column-major rotations)
+        blas.mul33(TRANS, NO_TRANS, tree.rotation(0), tree.rotation(1), Rrel);
+        log3(Rrel, e + 3);
+        const int mc = static_cast<int>(closure_rows.size());
+        for (int r = 0; r < mc; ++r) {
+            const int row = closure_rows[r];
+            double* C = &closure_C(r, 0);
+            const double* a = &J_A[row * nq];
+            const double* b = &J_B[row * nq];
+            for (int c = 0; c < nq; ++c) C[c] = a[c] - b[c];
+            const double er = e[row];
+            double rhs;
+            if (continuing) {
+                rhs = er * (-(closure_gain + 1.0) / dt);
+                rhs += predicted[r];
+            } else {
+                rhs = er * (-closure_gain / dt);
+            }
+            closure_b[r] = rhs;
+        }
+        refined = false;
+    }
+
+    const double* q_now = nullptr;  // the step's q (for the joint-space terms)
+
+    void fill_task(TaskTerm& t, double dt) {
+        double* e = t.error.data;
+        const double k = t.gain / dt;
+        if (t.kind == OBJECT_POINT) {
+            for (int i = 0; i < 3; ++i) e[i] = t.target[i] - obj_p[i];
+            for (int i = 0; i < 3; ++i) {
+                std::memcpy(&t.J(i, 0), &J_obj[i * nq], sizeof(double) * nq);
+                t.v[i] = e[i] * k + t.target_velocity[i];
+            }
+        } else if (t.kind == POINT_ON_PLANE) {
+            const double* u = t.plane.data;
+            const double* du = u + 3;
+            const double d = u[6], dd = u[7];
+            e[0] = d - blas.ddot(3, u, obj_p);
+            blas.vec_times_rows(nq, u, J_obj.data(), nq, &t.J(0, 0));  // uᵀ J_tsk[:3]
+            t.v[0] = dd - blas.ddot(3, du, obj_p) + k * e[0];
+        } else if (t.kind == JOINT_LIMITS) {  // Z dt = −gain φ ∇φ / ‖∇φ‖², capped; J = I
+            Criterion& c = t.criterion;
+            c.gradient(q_now, nq);
+            for (int i = 0; i < nq; ++i) e[i] = -c.g[i];
+            const double norm2 = blas.ddot(nq, c.g.data(), c.g.data());
+            double excess = norm2 > 0.0 ? std::fmax(0.0, c.value(q_now, nq)) : 0.0;
+            if (!std::isfinite(excess)) excess = 1.0 / t.gain;  // beyond a limit: the capped step
+            const double step = norm2 > 0.0 ? t.gain * excess / norm2 : 0.0;
+            double biggest = 0.0;
+            for (int i = 0; i < nq; ++i) {
+                c.Z[i] = e[i] * step;
+                biggest = std::fmax(biggest, std::fabs(c.Z[i]));
+            }
+            if (biggest > c.max_step) {
+                const double scale = c.max_step / biggest;
+                for (int i = 0; i < nq; ++i) c.Z[i] *= scale;
+            }
+            for (int i = 0; i < nq; ++i) {
+                c.Z[i] /= dt;
+                t.v[i] = c.Z[i];
+                double* row = &t.J(i, 0);
+                std::memset(row, 0, sizeof(double) * nq);
+                row[i] = 1.0;
+            }
+        } else {  // OBJECT_POSE: e = [p_ref − p; R log₃(Rᵀ R_ref)]
+            const double* tp = t.target.data;
+            const double* tR = tp + 3;
+            for (int i = 0; i < 3; ++i) e[i] = tp[i] - obj_p[i];
+            double Rt_ref[9], w[3];  // R.T @ R_ref (R_ref column-major, as pinocchio's SE3 holds it)
+            blas.mul33(TRANS, TRANS, obj_R, tR, Rt_ref);
+            log3(Rt_ref, w);
+            blas.rows_times(3, 3, obj_R, 3, w, e + 3);  // R @ w
+            for (int i = 0; i < 6; ++i) {
+                std::memcpy(&t.J(i, 0), &J_obj[i * nq], sizeof(double) * nq);
+                t.v[i] = e[i] * k + t.target_velocity[i];
+            }
+        }
+    }
+
+    void fill_boxes(const double* q, double dt, bool was_inside) {
+        double* l = lb.data;
+        double* u = ub.data;
+        if (has_limits) {
+            if (dt != limit_dt) {
+                limit_dt = dt;
+                for (int i = 0; i < nq; ++i) {
+                    k_lower[i] = q_lower[i] * (limit_gain / dt);
+                    k_upper[i] = q_upper[i] * (limit_gain / dt);
+                    k_span[i] = k_upper[i] - k_lower[i];
+                }
+            }
+            const double kq = -limit_gain / dt;
+            for (int i = 0; i < nq; ++i) {
+                double ti = q[i] * kq;
+                ti += k_lower[i];
+                l[i] = std::fmax(base_lb[i], ti);
+                ti += k_span[i];
+                u[i] = std::fmin(base_ub[i], ti);
+            }
+        } else {
+            for (int i = 0; i < nq; ++i) {
+                l[i] = base_lb[i];
+                u[i] = base_ub[i];
+            }
+        }
+        if (!was_inside) {  // q outside its range faster than the velocity bound brings it back
+            for (int i = 0; i < nq; ++i) {
+                if (l[i] > u[i]) {
+                    const double value = l[i] < 0.0 ? l[i] : u[i];
+                    l[i] = value;
+                    u[i] = value;
+                }
+            }
+        }
+    }
+
+    void cost() {
+        const py::ssize_t ns = Js.rows;
+        for (py::ssize_t s = 0; s < ns; ++s) {
+            for (int c = 0; c < n; ++c) Jw(s, c) = Js(s, c) * sw_rows(s, c);
+            vw[s] = vs[s] * neg_sw[s];
+        }
+        if (blas.syrk != nullptr && blas.gemv != nullptr && Jw.stride == n && H.stride == n) {
+            // numpy's JwT.dot(Jw, out=H): syrk on the upper triangle, mirrored; JwT.dot(vw): gemv
+            blas.syrk(ROW_MAJOR, UPPER, TRANS, n, ns, 1.0, Jw.data, n, 0.0, H.data, n);
+            for (int i = 0; i < n; ++i) {
+                for (int j = i + 1; j < n; ++j) H(j, i) = H(i, j);
+            }
+            blas.gemv(COL_MAJOR, NO_TRANS, n, ns, 1.0, Jw.data, n, vw.data, 1, 0.0, f.data, 1);
+        } else {
+            for (int i = 0; i < n; ++i) {
+                for (int j = i; j < n; ++j) {
+                    double acc = 0.0;
+                    for (py::ssize_t s = 0; s < ns; ++s) acc += Jw(s, i) * Jw(s, j);
+                    H(i, j) = acc;
+                    H(j, i) = acc;
+                }
+                double acc = 0.0;
+                for (py::ssize_t s = 0; s < ns; ++s) acc += Jw(s, i) * vw[s];
+                f[i] = acc;
+            }
+        }
+        if (damping.empty()) return;
+        double mu = 0.0;
+        for (Damping& d : damping) {
+            const py::ssize_t m_e = d.error.rows;
+            if (d.lm || !d.sr_scalar) {
+                for (py::ssize_t i = 0; i < m_e; ++i) d.squares[i] = d.error[i] * d.error[i];
+            }
+            if (d.lm) mu += blas.ddot(m_e, d.squares.data(), d.lm_weight.data);  // eᵀWe
+            if (d.sr_scalar) {
+                mu += d.sr * std::sqrt(blas.ddot(m_e, d.error.data, d.error.data));  // k w ‖e‖
+            } else {
+                mu += std::sqrt(blas.ddot(m_e, d.squares.data(), d.sr_weight.data));
+            }
+        }
+        for (int i = 0; i < nq; ++i) H(i, i) += mu;
+    }
+
+    // -- the solve: daqp.Model's setup / update(H=...) / solve, as qpctrl's DaqpDirect calls them --
+    bool solve() {
+        const auto start = std::chrono::steady_clock::now();
+        const bool found = solve_untimed();
+        solve_time = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+        return found;
+    }
+
+    bool solve_untimed() {
+        // qp.sync(): the equalities' lower bounds are their upper ones
+        for (int i = 0; i < n_eq; ++i) lower[n + n_in + i] = upper[n + n_in + i];
+        int flag;
+        if (ready) {
+            problem.sense = work.sense;  // warm: the last solve's active set
+            flag = daqp.update(DAQP_UPDATE_Rinv | DAQP_UPDATE_sense, &work, &problem);
+        } else {
+            for (int i = 0; i < n + n_in; ++i) sense[i] = 0;  // cold: no constraint assumed active
+            for (int i = n + n_in; i < m; ++i) sense[i] = 5;
+            problem.n = n;
+            problem.m = m;
+            problem.ms = n;
+            problem.H = H.data;
+            problem.f = f.data;
+            problem.A = rows.data;
+            problem.bupper = upper.data;
+            problem.blower = lower.data;
+            problem.sense = sense.data();
+            problem.break_points = nullptr;
+            problem.nh = 0;
+            problem.problem_type = 0;
+            DAQPSettings saved;
+            bool restore = work.settings != nullptr;
+            if (restore) saved = *work.settings;
+            if (has_work) {
+                daqp.free_workspace(&work);
+                daqp.free_ldp(&work);
+            } else if (work.settings != nullptr) {
+                free(work.settings);
+                work.settings = nullptr;
+            }
+            daqp.allocate_settings(&work);
+            if (restore) *work.settings = saved;
+            double setup_time = 0.0;
+            flag = daqp.setup(&problem, &work, &setup_time, 0);
+            if (flag < 0) {
+                daqp.allocate_settings(&work);
+                if (restore) *work.settings = saved;
+                has_work = false;
+            } else {
+                if (restore) *work.settings = saved;
+                has_work = true;
+            }
+        }
+        if (flag < 0) {  // found before iterating (crossed bounds, H not positive definite)
+            exitflag = flag;
+            iterations = 0;
+            ready = false;
+            return false;
+        }
+        DAQPResult res{};
+        res.x = x.data();
+        res.lam = lam.data();
+        daqp.solve(&res, &work);
+        exitflag = res.exitflag;
+        iterations = res.iter;
+        ready = exitflag == 1 || exitflag == 2;
+        return ready;
+    }
+
+    // -- after the solve ----------------------------------------------------------------------------
+    bool needs_refinement() {  // LoopClosure.needs_refinement on the QP's x
+        if (!has_closure || !closure_hard) return false;
+        if (!drift) {
+            change2 = 0.0;
+            return false;
+        }
+        for (int i = 0; i < nq; ++i) diff[i] = x[i] - last_qdot[i];
+        change2 = blas.ddot(nq, diff.data(), diff.data());
+        return change2 > jump * jump;
+    }
+
+    // the rest of the step from the solve's x: 0 done, 3 the fast-step projection is needed (q̇ in
+    // qdot), 4 q̇ is not finite
+    int finish(const double* q, double dt, double* qdot, double* q_next, double& speed2) {
+        for (int i = 0; i < nq; ++i) {
+            double v = std::fmax(x[i], lb[i]);
+            v = std::fmin(v, ub[i]);
+            qdot[i] = v;
+        }
+        const double s2 = blas.ddot(nq, qdot, qdot);
+        speed2 = s2;
+        if (!std::isfinite(s2)) return 4;
+        if (has_closure && closure_hard && max_corrections > 0) {
+            const double dt2 = dt * dt;
+            if (refined || s2 * dt2 > check_step2 ||
+                s2 * change2 * dt2 * dt2 > check_change * check_change) {
+                return 3;
+            }
+        }
+        integrate(q, dt, qdot, q_next);
+        return 0;
+    }
+
+    void integrate(const double* q, double dt, const double* qdot, double* q_next) {
+        for (int i = 0; i < nq; ++i) q_next[i] = qdot[i] * dt + q[i];
+        const double* lo = robot_lower.data;
+        const double* hi = robot_upper.data;
+        if (limited && inside) {  // q inside and q̇ within its bounds: only rounding can cross
+            for (int i = 0; i < nq; ++i) {
+                q_next[i] = std::fmax(std::fmin(q_next[i], hi[i]), lo[i]);
+            }
+        } else {
+            double margin = INFINITY;
+            for (int i = 0; i < nq; ++i) margin = std::fmin(margin, std::fmin(q_next[i] - lo[i], hi[i] - q_next[i]));
+            if (limited && margin < 0.0) {  // never further outside; back as the bounds allow
+                margin = INFINITY;
+                for (int i = 0; i < nq; ++i) {
+                    const double a = std::fmin(lo[i], q[i]), b = std::fmax(hi[i], q[i]);
+                    q_next[i] = std::fmin(std::fmax(q_next[i], a), b);
+                    margin = std::fmin(margin, std::fmin(q_next[i] - lo[i], hi[i] - q_next[i]));
+                }
+            }
+            inside = margin >= 0.0;
+        }
+        if (has_closure && drift) {  // LoopClosure.after_step: e_predicted / dt = J_c q̇ + e / dt
+            const int mc = static_cast<int>(closure_rows.size());
+            blas.rows_times(mc, nq, closure_C.data, closure_C.stride, qdot, predicted.data);
+            for (int r = 0; r < mc; ++r) predicted[r] += closure_error[closure_rows[r]] * (1.0 / dt);
+            for (int i = 0; i < nq; ++i) last_qdot[i] = qdot[i];
+        }
+    }
+};
+
+double* out_array(const py::handle& obj, py::ssize_t n, const char* what) {
+    View v = view(obj, what, 1);
+    if (v.rows != n) throw std::invalid_argument(std::string("qpctrl._step: ") + what + " has the wrong size");
+    return v.data;
+}
+
+}  // namespace
+
+class CompiledStep {
+  public:
+    explicit CompiledStep(const py::dict& spec);
+    // One step from q (float64, nq): returns 0 done (q̇ and q_next written), 1 the solve failed,
+    // 2 the closure's drift model is needed (refine, then resolve), 3 the projection of a fast step
+    // is needed (q̇ written), 4 q̇ is not finite (written).
+    int step(const py::handle& q, double dt, bool was_inside, bool continuing, const py::handle& qdot,
+             const py::handle& q_next);
+    int step_at(const double* q, double dt, bool was_inside, bool continuing, double* qdot,
+                double* q_next);
+    int resolve(const py::handle& q, double dt, const py::handle& qdot, const py::handle& q_next);
+    // The whole step of Controller._compiled_step when nothing is handed back: step() into new q̇
+    // and q arrays, then the StepResult (its fields as the Python step sets them, the QP's snapshot)
+    // and the controller's and the closure's bookkeeping (bind() named them); returns the result,
+    // or the code of step() (the arrays then in last_qdot, last_q_next) for the Python step to go on.
+    py::object run(const py::handle& q, double dt, bool was_inside, double t0,
+                   const py::handle& controller);
+    bool last_continuing() const { return last_continuing_; }
+    void bind(const py::dict& objects);
+    py::object last_qdot() const { return last_qdot_; }
+    py::object last_q_next() const { return last_q_next_; }
+    void integrate(const py::handle& q, double dt, const py::handle& qdot, const py::handle& q_next) {
+        s_.integrate(out_array(q, s_.nq, "q"), dt, out_array(qdot, s_.nq, "qdot"),
+                     out_array(q_next, s_.nq, "q_next"));
+    }
+    // the settings the terms may change between steps: the tasks' gains, the closure's
+    void configure(const py::list& gains, const py::dict& closure) {
+        if (static_cast<size_t>(gains.size()) != s_.tasks.size()) {
+            throw std::invalid_argument("qpctrl._step: one gain per task expected");
+        }
+        for (size_t i = 0; i < s_.tasks.size(); ++i) s_.tasks[i].gain = gains[i].cast<double>();
+        s_.closure_settings(closure);
+    }
+    void set_inside(bool value) { s_.inside = value; }
+    bool inside() const { return s_.inside; }
+    int exitflag() const { return s_.exitflag; }
+    int iterations() const { return s_.iterations; }
+    double solve_time() const { return s_.solve_time; }
+    double change2() const { return s_.change2; }
+    double speed2() const { return speed2_; }
+    void set_refined(bool value) { s_.refined = value; }
+    bool refined() const { return s_.refined; }
+    py::object x() const { return x_; }
+    // the kinematics of q alone (for tests): the frames' placements and Jacobians
+    py::tuple kinematics(const py::handle& q, int frame);
+    // where a step's time goes (bench/bench_step.py): the median ns of each part over `repeats`
+    // steps from q (kinematics, the terms' rows and the box, the cost, the solve); it leaves the
+    // QP as a step from q fills it
+    py::dict phase_times(const py::handle& q, double dt, bool was_inside, int repeats);
+
+  private:
+    Step s_;
+    double speed2_ = 0.0;
+    // run()'s objects: the result class, the record, the QP's arena, the closure, the clock
+    // (time.perf_counter), the field names (interned) and the constant values (not the controller,
+    // which holds this object: it comes with each call)
+    py::object result_cls_, record_, arena_, closure_, clock_, solver_name_;
+    py::object solved_, implementation_, empty_;
+    bool drift_record_ = false;
+    size_t arena_size_ = 0;
+    const double* arena_data_ = nullptr;
+    py::object last_qdot_, last_q_next_;
+    bool last_continuing_ = false;
+    py::object n_record_, n_q_, n_qdot_, n_start_, n_dt_, n_status_, n_softened_, n_solver_,
+        n_iterations_, n_solve_time_, n_implementation_, n_arena_, n_step_time_, n_last_q_,
+        n_inside_, n_last_, n_chain_q_, n_q_next_;
+    py::object x_;  // a numpy view of the solver's x (owned by this object)
+};
+
+CompiledStep::CompiledStep(const py::dict& spec) {
+    Step& s = s_;
+    Tree& tr = s.tree;
+    tr.build(spec["parents"], spec["idx_q"], spec["placements"], spec["axes"], spec["kinds"],
+             spec["frames"]);
+    if (tr.nq != spec["nq"].cast<int>()) throw std::invalid_argument("qpctrl._step: nq");
+    s.nq = tr.nq;
+    const int nq = s.nq;
+    s.J_A.assign(6 * nq, 0.0);
+    s.J_B.assign(6 * nq, 0.0);
+    s.J_oa.assign(6 * nq, 0.0);
+    s.J_ob.assign(6 * nq, 0.0);
+    s.J_obj.assign(6 * nq, 0.0);
+    // the QP
+    py::dict qp = spec["qp"];
+    s.H = view_item(qp, "H", 2);
+    s.f = view_item(qp, "f", 1);
+    s.rows = view_item(qp, "rows", 2);
+    s.upper = view_item(qp, "upper", 1);
+    s.lower = view_item(qp, "lower", 1);
+    s.Js = view_item(qp, "Js", 2);
+    s.vs = view_item(qp, "vs", 1);
+    s.sw_rows = view_item(qp, "sw_rows", 2);
+    s.Jw = view_item(qp, "Jw", 2);
+    s.vw = view_item(qp, "vw", 1);
+    s.neg_sw = view_item(qp, "neg_sw", 1);
+    s.n = static_cast<int>(s.f.rows);
+    s.n_in = spec["n_in"].cast<int>();
+    s.n_eq = spec["n_eq"].cast<int>();
+    s.m = s.n + s.n_in + s.n_eq;
+    if (s.n != nq || s.rows.rows != s.n_in + s.n_eq || s.upper.rows != s.m || s.H.rows != s.n) {
+        throw std::invalid_argument("qpctrl._step: the QP's arrays do not match its sizes");
+    }
+    s.sense.assign(s.m, 0);
+    s.x.assign(s.n, 0.0);
+    s.lam.assign(s.m, 0.0);
+    if (spec.contains("daqp")) {
+        py::tuple d = spec["daqp"];
+        auto address = [&d](int i) { return reinterpret_cast<void*>(d[i].cast<uintptr_t>()); };
+        s.daqp.allocate_settings = reinterpret_cast<void (*)(DAQPWorkspace*)>(address(0));
+        s.daqp.setup = reinterpret_cast<int (*)(DAQPProblem*, DAQPWorkspace*, c_float*, int)>(address(1));
+        s.daqp.update = reinterpret_cast<int (*)(int, DAQPWorkspace*, DAQPProblem*)>(address(2));
+        s.daqp.solve = reinterpret_cast<void (*)(DAQPResult*, DAQPWorkspace*)>(address(3));
+        s.daqp.free_workspace = reinterpret_cast<void (*)(DAQPWorkspace*)>(address(4));
+        s.daqp.free_ldp = reinterpret_cast<void (*)(DAQPWorkspace*)>(address(5));
+    }
+    s.daqp.allocate_settings(&s.work);
+    s.diff.assign(nq, 0.0);
+    if (spec.contains("blas")) {
+        py::tuple b = spec["blas"];
+        s.blas.syrk = reinterpret_cast<Syrk>(b[0].cast<uintptr_t>());
+        s.blas.gemv = reinterpret_cast<Gemv>(b[1].cast<uintptr_t>());
+        s.blas.dot = reinterpret_cast<Dot>(b[2].cast<uintptr_t>());
+        s.blas.gemm = reinterpret_cast<Gemm>(b[3].cast<uintptr_t>());
+    }
+    // the object
+    s.obj_needed = spec["object"].cast<bool>();
+    if (s.obj_needed) {
+        py::dict obj = spec["object_frame"];
+        py::tuple ids = obj["frames"];
+        s.fa_obj = ids[0].cast<int>();
+        s.fb_obj = ids[1].cast<int>();
+        s.obj_Ra = view_item(obj, "Ra", 1);
+    }
+    // the closure
+    if (spec.contains("closure")) {
+        py::dict c = spec["closure"];
+        s.has_closure = true;
+        s.closure_hard = c["hard"].cast<bool>();
+        s.closure_settings(c);
+        for (auto r : c["rows"].cast<py::list>()) s.closure_rows.push_back(r.cast<int>());
+        s.closure_C = view_item(c, "C", 2);
+        s.closure_b = view_item(c, "b", 1);
+        s.closure_error = view_item(c, "error", 1);
+        s.predicted = view_item(c, "predicted", 1);
+        s.last_qdot = view_item(c, "last_qdot", 1);
+    }
+    for (auto item : spec["tasks"].cast<py::list>()) {
+        py::dict d = item.cast<py::dict>();
+        TaskTerm t;
+        t.kind = d["kind"].cast<int>();
+        t.gain = d["gain"].cast<double>();
+        t.J = view_item(d, "J", 2);
+        t.v = view_item(d, "v", 1);
+        t.error = view_item(d, "error", 1);
+        if (t.kind == POINT_ON_PLANE) {
+            t.plane = view_item(d, "plane", 1);
+        } else if (t.kind == JOINT_LIMITS) {
+            Criterion& c = t.criterion;
+            c.lower = view_item(d, "lower", 1);
+            c.upper = view_item(d, "upper", 1);
+            c.middle = view_item(d, "middle", 1);
+            c.span = view_item(d, "span", 1);
+            c.scale = view_item(d, "scale", 1);
+            c.bounded = view_item(d, "bounded", 1);
+            c.Z = view_item(d, "Z", 1);
+            c.steep = d["steep"].cast<bool>();
+            c.zone = d["zone"].cast<double>();
+            c.max_step = d["max_step"].cast<double>();
+            c.g.assign(nq, 0.0);
+            c.terms.assign(nq, 0.0);
+        } else {
+            t.target = view_item(d, "target", 1);
+            t.target_velocity = view_item(d, "target_velocity", 1);
+        }
+        s.tasks.push_back(t);
+    }
+    for (auto item : spec["damping"].cast<py::list>()) {
+        py::dict d = item.cast<py::dict>();
+        Step::Damping dm;
+        dm.error = view_item(d, "error", 1);
+        dm.lm = d.contains("lm");
+        if (dm.lm) dm.lm_weight = view_item(d, "lm", 1);
+        dm.sr_scalar = d.contains("sr");
+        if (dm.sr_scalar) {
+            dm.sr = d["sr"].cast<double>();
+        } else {
+            dm.sr_weight = view_item(d, "sr_weight", 1);
+        }
+        dm.squares.assign(dm.error.rows, 0.0);
+        s.damping.push_back(dm);
+    }
+    py::dict box = spec["box"];
+    s.lb = view_item(box, "lb", 1);
+    s.ub = view_item(box, "ub", 1);
+    s.base_lb = view_item(box, "base_lb", 1);
+    s.base_ub = view_item(box, "base_ub", 1);
+    s.robot_lower = view_item(box, "robot_lower", 1);
+    s.robot_upper = view_item(box, "robot_upper", 1);
+    s.limited = box["limited"].cast<bool>();
+    if (box.contains("q_lower")) {
+        s.has_limits = true;
+        s.q_lower = view_item(box, "q_lower", 1);
+        s.q_upper = view_item(box, "q_upper", 1);
+        s.limit_gain = box["gain"].cast<double>();
+        s.k_lower.assign(nq, 0.0);
+        s.k_upper.assign(nq, 0.0);
+        s.k_span.assign(nq, 0.0);
+    }
+    // x as a numpy array over the solver's buffer (its owner: this object, through a capsule)
+    py::module_ np = py::module_::import("numpy");
+    x_ = np.attr("frombuffer")(py::memoryview::from_memory(s.x.data(), sizeof(double) * s.n, false),
+                               np.attr("float64"));
+}
+
+int CompiledStep::step(const py::handle& q_obj, double dt, bool was_inside, bool continuing,
+                       const py::handle& qdot_obj, const py::handle& q_next_obj) {
+    const int nq = s_.nq;
+    return step_at(out_array(q_obj, nq, "q"), dt, was_inside, continuing,
+                   out_array(qdot_obj, nq, "qdot"), out_array(q_next_obj, nq, "q_next"));
+}
+
+int CompiledStep::step_at(const double* q, double dt, bool was_inside, bool continuing, double* qdot,
+                          double* q_next) {
+    Step& s = s_;
+    const int nq = s.nq;
+    s.q_now = q;
+    s.tree.update(q);
+    s.tree.jacobian(0, s.J_A.data(), nq);
+    s.tree.jacobian(1, s.J_B.data(), nq);
+    if (s.obj_needed) s.object_update();
+    for (TaskTerm& t : s.tasks) s.fill_task(t, dt);
+    if (s.has_closure) s.fill_closure(dt, continuing);
+    s.fill_boxes(q, dt, was_inside);
+    s.inside = was_inside;
+    s.cost();
+    if (!s.solve()) return 1;
+    if (s.needs_refinement()) return 2;
+    return s.finish(q, dt, qdot, q_next, speed2_);
+}
+
+void CompiledStep::bind(const py::dict& o) {
+    result_cls_ = o["result"];
+    record_ = o["record"];
+    arena_ = o["arena"];
+    closure_ = o["closure"];
+    clock_ = o["clock"];
+    solver_name_ = o["solver"];
+    View arena = view(arena_, "arena", 1);
+    arena_data_ = arena.data;
+    arena_size_ = static_cast<size_t>(arena.rows);
+    solved_ = py::str("solved");
+    implementation_ = py::str("compiled");
+    empty_ = py::tuple();
+    auto name = [](const char* n) {
+        PyObject* interned = PyUnicode_InternFromString(n);
+        if (interned == nullptr) throw py::error_already_set();
+        return py::reinterpret_steal<py::object>(interned);
+    };
+    n_record_ = name("_record");
+    n_q_ = name("q");
+    n_qdot_ = name("qdot");
+    n_start_ = name("start");
+    n_dt_ = name("dt");
+    n_status_ = name("status");
+    n_softened_ = name("softened");
+    n_solver_ = name("solver");
+    n_iterations_ = name("iterations");
+    n_solve_time_ = name("solve_time");
+    n_implementation_ = name("implementation");
+    n_arena_ = name("_arena");
+    n_step_time_ = name("step_time");
+    n_last_q_ = name("_last_q");
+    n_inside_ = name("_inside");
+    n_last_ = name("last");
+    n_chain_q_ = name("_chain_q");
+    n_q_next_ = name("_q_next");
+}
+
+namespace {
+inline void set(const py::handle& obj, const py::object& name, const py::handle& value) {
+    if (PyObject_SetAttr(obj.ptr(), name.ptr(), value.ptr()) != 0) throw py::error_already_set();
+}
+}  // namespace
+
+py::object CompiledStep::run(const py::handle& q, double dt, bool was_inside, double t0,
+                             const py::handle& controller_) {
+    const py::ssize_t nq = s_.nq;
+    const double* q_data = out_array(q, nq, "q");
+    // the drift compensation goes on when q is the last step's q_next (LoopClosure.rows)
+    bool continuing = false;
+    if (s_.drift) {
+        py::object last = py::reinterpret_steal<py::object>(PyObject_GetAttr(closure_.ptr(), n_q_next_.ptr()));
+        if (!last) throw py::error_already_set();
+        if (last.ptr() == q.ptr()) {
+            continuing = true;
+        } else if (!last.is_none()) {
+            const double* l = out_array(last, nq, "closure._q_next");
+            continuing = std::equal(l, l + nq, q_data);
+        }
+    }
+    py::array_t<double> qdot(nq), q_next(nq);
+    const int code = step_at(q_data, dt, was_inside, continuing, qdot.mutable_data(), q_next.mutable_data());
+    last_continuing_ = continuing;
+    if (code != 0) {
+        last_qdot_ = qdot;
+        last_q_next_ = q_next;
+        return py::int_(code);
+    }
+    if (s_.drift) set(closure_, n_q_next_, q_next);  // LoopClosure.after_step's record
+    set(controller_, n_chain_q_, q);  // the Python chain catches up only when read
+    set(controller_, n_last_q_, q_next);
+    set(controller_, n_inside_, py::bool_(s_.inside));
+    py::object res = result_cls_();
+    set(res, n_record_, record_);
+    set(res, n_q_, q_next);
+    set(res, n_qdot_, qdot);
+    set(res, n_start_, q);
+    set(res, n_dt_, py::float_(dt));
+    if (s_.exitflag == 1) {
+        set(res, n_status_, solved_);
+    } else {  // 2: daqp's soft constraints violated (none here: no soft rows compiled)
+        set(res, n_status_, py::str("solved (soft constraints violated)"));
+    }
+    set(res, n_softened_, empty_);
+    set(res, n_solver_, solver_name_);
+    set(res, n_iterations_, py::int_(s_.iterations));
+    set(res, n_solve_time_, py::float_(s_.solve_time));
+    set(res, n_implementation_, implementation_);
+    py::array_t<double> snapshot(static_cast<py::ssize_t>(arena_size_));
+    std::memcpy(snapshot.mutable_data(), arena_data_, sizeof(double) * arena_size_);
+    set(res, n_arena_, snapshot);
+    const double now = clock_().cast<double>();
+    set(res, n_step_time_, py::float_(now - t0));
+    set(controller_, n_last_, res);
+    return res;
+}
+
+int CompiledStep::resolve(const py::handle& q_obj, double dt, const py::handle& qdot_obj,
+                          const py::handle& q_next_obj) {
+    Step& s = s_;
+    const int nq = s.nq;
+    const int iterations = s.iterations;
+    const double solve_time = s.solve_time;
+    if (!s.solve()) {
+        s.iterations += iterations;
+        return 1;
+    }
+    s.iterations += iterations;
+    s.solve_time += solve_time;
+    s.refined = true;
+    return s.finish(out_array(q_obj, nq, "q"), dt, out_array(qdot_obj, nq, "qdot"),
+                    out_array(q_next_obj, nq, "q_next"), speed2_);
+}
+
+py::tuple CompiledStep::kinematics(const py::handle& q_obj, int frame) {
+    Step& s = s_;
+    const int nq = s.nq;
+    if (frame < 0 || frame >= static_cast<int>(s.tree.frames.size())) {
+        throw std::invalid_argument("qpctrl._step: no such frame");
+    }
+    s.tree.update(out_array(q_obj, nq, "q"));
+    py::list R, p, J;
+    std::vector<double> Jf(6 * nq);
+    s.tree.jacobian(frame, Jf.data(), nq);
+    for (int i = 0; i < 9; ++i) R.append(s.tree.foR[9 * frame + i]);
+    for (int i = 0; i < 3; ++i) p.append(s.tree.fop[3 * frame + i]);
+    for (double v : Jf) J.append(v);
+    return py::make_tuple(R, p, J);
+}
+
+py::dict CompiledStep::phase_times(const py::handle& q_obj, double dt, bool was_inside, int repeats) {
+    Step& s = s_;
+    const double* q = out_array(q_obj, s.nq, "q");
+    using clock = std::chrono::steady_clock;
+    std::vector<double> kin, terms, cost, solve;
+    auto ns = [](clock::time_point a, clock::time_point b) {
+        return std::chrono::duration<double, std::nano>(b - a).count();
+    };
+    for (int k = 0; k < repeats; ++k) {
+        const auto t0 = clock::now();
+        s.q_now = q;
+        s.tree.update(q);
+        s.tree.jacobian(0, s.J_A.data(), s.nq);
+        s.tree.jacobian(1, s.J_B.data(), s.nq);
+        if (s.obj_needed) s.object_update();
+        const auto t1 = clock::now();
+        for (TaskTerm& t : s.tasks) s.fill_task(t, dt);
+        if (s.has_closure) s.fill_closure(dt, false);
+        s.fill_boxes(q, dt, was_inside);
+        const auto t2 = clock::now();
+        s.cost();
+        const auto t3 = clock::now();
+        s.solve_untimed();
+        const auto t4 = clock::now();
+        kin.push_back(ns(t0, t1));
+        terms.push_back(ns(t1, t2));
+        cost.push_back(ns(t2, t3));
+        solve.push_back(ns(t3, t4));
+    }
+    auto median = [](std::vector<double>& v) {
+        std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
+        return v[v.size() / 2];
+    };
+    py::dict out;
+    out["kinematics"] = median(kin);
+    out["terms"] = median(terms);
+    out["cost"] = median(cost);
+    out["solve"] = median(solve);
+    return out;
+}
+
+PYBIND11_MODULE(_step, m) {
+    m.doc() = "qpctrl's compiled control step (see qpctrl.control.compiled)";
+    py::class_<CompiledStep>(m, "CompiledStep")
+        .def(py::init<const py::dict&>())
+        .def("step", &CompiledStep::step)
+        .def("run", &CompiledStep::run)
+        .def("bind", &CompiledStep::bind)
+        .def_property_readonly("last_qdot", &CompiledStep::last_qdot)
+        .def_property_readonly("last_q_next", &CompiledStep::last_q_next)
+        .def_property_readonly("last_continuing", &CompiledStep::last_continuing)
+        .def("resolve", &CompiledStep::resolve)
+        .def("integrate", &CompiledStep::integrate)
+        .def("configure", &CompiledStep::configure)
+        .def("kinematics", &CompiledStep::kinematics)
+        .def("phase_times", &CompiledStep::phase_times)
+        .def_property("inside", &CompiledStep::inside, &CompiledStep::set_inside)
+        .def_property("refined", &CompiledStep::refined, &CompiledStep::set_refined)
+        .def_property_readonly("exitflag", &CompiledStep::exitflag)
+        .def_property_readonly("iterations", &CompiledStep::iterations)
+        .def_property_readonly("solve_time", &CompiledStep::solve_time)
+        .def_property_readonly("change2", &CompiledStep::change2)
+        .def_property_readonly("speed2", &CompiledStep::speed2)
+        .def_property_readonly("x", &CompiledStep::x);
+}

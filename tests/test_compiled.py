@@ -1,0 +1,330 @@
+"""The compiled control step (qpctrl._step) against the Python step, the reference.
+
+Each comparison runs one controller and, at every step, both implementations from the same state:
+the compiled step, then the Python step after the controller's and the closure's state are put back
+as they were (the drift estimate, the last q̇, the last q), on the same QP arrays; each keeps its own
+daqp warm start, as each would alone. The next step starts from the Python step's q. So every
+step's q̇ is compared from one state, whatever the rounding did to the trajectory before.
+
+They agree to the bit: the compiled step runs pinocchio's own algorithms (its library), numpy's own
+BLAS calls for the sums numpy makes (OpenBLAS's syrk, gemm, gemv, dot, called as numpy calls them)
+and the daqp wheel's own solver functions. Without those (another numpy or daqp build) it sums in
+loops and solves with its own build of daqp: the same to rounding (1e-11 on these scenarios, where
+the damping λ = 1e-6 alone holds some directions), and ``test_bitwise_parts_are_found`` says so.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import qpctrl.scenarios.benchmark as benchmark
+from qpctrl.constraints import JointPositionLimits, LoopClosure, VelocityLimits
+from qpctrl.control import Controller, compiled
+from qpctrl.errors import InfeasibleError
+from qpctrl.kinematics import ObjectFrame
+from qpctrl.models import Robot
+from qpctrl.scenarios import spec as scenario_spec
+from qpctrl.scenarios.runner import build_controller, build_robot, build_task
+from qpctrl.tasks import ObjectPointTask, ObjectPoseTask, PostureTask
+
+#: q̇ and q from both implementations, the same bits (see the module docstring)
+EXACT = compiled.numpy_blas() is not None and compiled.daqp_functions() is not None
+TOL = 0.0 if EXACT else 1e-11
+
+pytestmark = pytest.mark.skipif(not compiled.available(), reason="qpctrl._step is not built")
+
+#: every shipped kinematic scenario, and whether it runs compiled (the one that does not: a term
+#: without a compiled counterpart, named)
+SCENARIOS = {
+    "benchmark": "",
+    "fast_move": "",
+    "joint_limit_optimisation": "",
+    "limb_singularity": "constraint 'singularity_barrier' (SingularityBarrier) has no compiled "
+    "counterpart",
+    "passive_grasp_6dof": "",
+    "point_on_plane": "",
+    "point_on_plane_tilting": "",
+    "point_to_point": "",
+    "point_to_point_limits": "",
+    "talos_lift": "",
+}
+
+
+class Recorder:
+    """Stands for the compiled core and records where each step handed back (0: nowhere)."""
+
+    def __init__(self, core: Any) -> None:
+        self.core = core
+        self.codes: Counter[str] = Counter()
+
+    def run(self, *args: Any) -> Any:
+        out = self.core.run(*args)
+        self.codes[str(out) if isinstance(out, int) else "0"] += 1
+        return out
+
+    def resolve(self, *args: Any) -> int:
+        code = int(self.core.resolve(*args))
+        self.codes[f"2->{code}"] += 1
+        return code
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.core, name)
+
+
+def both(c: Controller, q: np.ndarray, codes: Counter[str]) -> tuple[Any, Any]:
+    """One step of each implementation from the same state: (compiled result, Python result)."""
+    closure = c.closure
+    assert closure is not None
+    state = (closure._predicted.copy(), closure._last_qdot.copy(), closure._q_next, c._last_q,
+             c._inside)  # fmt: skip
+    if c._plan is not None and not isinstance(c._plan.core, Recorder):
+        c._plan.core = Recorder(c._plan.core)  # (a plan made by this step: from the next one on)
+    compiled_result = c.step(q)
+    plan = c._plan
+    if plan is not None and isinstance(plan.core, Recorder):
+        codes.update(plan.core.codes)
+        plan.core.codes.clear()
+    if compiled_result.implementation != "compiled":
+        return compiled_result, compiled_result
+    closure._predicted[:] = state[0]
+    closure._last_qdot[:] = state[1]
+    closure._q_next, c._last_q, c._inside = state[2], state[3], state[4]
+    # each implementation keeps its own fast-step projections (their solvers' warm starts)
+    assembly, own = c.assembly, c._projections
+    saved = getattr(c, "python_projections", None)
+    c._projections = saved[1] if saved is not None and saved[0] is assembly else {}
+    implementation, c.implementation, c._plan = c.implementation, "python", None
+    try:
+        python_result = c.step(q)
+    finally:
+        c.implementation = implementation
+        c.python_projections = (c.assembly, c._projections)  # type: ignore[attr-defined]
+        if c.assembly is assembly:
+            c._plan, c._projections = plan, own
+        elif c.assembly is not None:  # the Python step re-laid the QP out (a conflict's end)
+            c._plan, _ = compiled.plan(c, c.assembly)
+    assert python_result.implementation == "python"
+    return compiled_result, python_result
+
+
+def compare_scenario(name: str) -> tuple[float, Counter[str], Counter[str]]:
+    scenario = scenario_spec.load(name)
+    robot, q = build_robot(scenario)
+    task, set_target, _ = build_task(scenario, robot)
+    c = build_controller(scenario, robot, task)
+    dt = scenario.controller.dt
+    worst = 0.0
+    implementations: Counter[str] = Counter()
+    codes: Counter[str] = Counter()
+    for k in range(scenario.steps):
+        set_target(k * dt)
+        rc, rp = both(c, q, codes)
+        implementations[rc.implementation] += 1
+        worst = max(worst, float(np.abs(rc.qdot - rp.qdot).max()), float(np.abs(rc.q - rp.q).max()))
+        assert rc.status == rp.status
+        assert rc.violation == 0.0  # no position or velocity limit exceeded
+        q = rp.q
+    return worst, implementations, codes
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_every_shipped_scenario_gives_the_python_steps_qdot(name: str) -> None:
+    worst, implementations, codes = compare_scenario(name)
+    if SCENARIOS[name]:
+        assert implementations == Counter({"python": implementations.total()})
+        scenario = scenario_spec.load(name)
+        robot, _ = build_robot(scenario)
+        task, _, _ = build_task(scenario, robot)
+        assert compiled.unsupported(build_controller(scenario, robot, task)) == SCENARIOS[name]
+        return
+    assert implementations["compiled"] == implementations.total()
+    assert worst <= TOL, worst
+    if name == "fast_move":  # the closure's drift model and the projection of fast steps
+        assert codes["2"] > 0 and codes["2->3"] == codes["2"]
+
+
+def test_bitwise_parts_are_found() -> None:
+    """Here (numpy's and daqp's wheels) the compiled step finds numpy's BLAS and daqp's functions."""
+    blas, solver = compiled.numpy_blas(), compiled.daqp_functions()
+    assert blas is not None and len(blas) == 4 and all(blas)
+    assert solver is not None and len(solver) == len(compiled.DAQP_FUNCTIONS) and all(solver)
+
+
+def test_kinematics_match_pinocchio() -> None:
+    """The compiled step's frame placements and LOCAL_WORLD_ALIGNED Jacobians (pinocchio's library
+    on the model rebuilt there) are pinocchio's Python ones, to the bit, at random configurations of
+    the NAO and of TALOS (revolute joints about x, y and z)."""
+    rng = np.random.default_rng(3)
+    for name in ("benchmark", "talos_lift"):
+        scenario = scenario_spec.load(name)
+        robot, q0 = build_robot(scenario)
+        task, _, _ = build_task(scenario, robot)
+        c = build_controller(scenario, robot, task)
+        c.step(q0)
+        plan = c._plan
+        assert plan is not None
+        ids = [c.chain.frame_a, c.chain.frame_b, *(task.obj._frames or ())]  # type: ignore[attr-defined]
+        data = robot.model.createData()
+        for _ in range(20):
+            q = rng.uniform(robot.lower, robot.upper)
+            pin.computeJointJacobians(robot.model, data, q)
+            pin.updateFramePlacements(robot.model, data)
+            for k, fid in enumerate(ids):
+                R, p, J = plan.core.kinematics(q, k)
+                assert np.array_equal(np.reshape(R, (3, 3)), data.oMf[fid].rotation)
+                assert np.array_equal(np.asarray(p), data.oMf[fid].translation)
+                J_pin = pin.getFrameJacobian(robot.model, data, fid, pin.LOCAL_WORLD_ALIGNED)
+                assert np.array_equal(np.reshape(J, J_pin.shape), J_pin)
+
+
+def _random_episode(
+    seed: int, hard: bool, steps: int = 150
+) -> tuple[list[tuple[float, bool]], Counter[str], int]:
+    """Random targets on the NAO (within reach and up to 0.15 m beyond, 2 to 40 steps each), an
+    object point task (hard: on_conflict soften) or a pose task, the default limits. Returns each
+    compared step's (|Δq̇|, whether both took as many solver iterations), the hand-backs and the
+    steps a conflict ran in Python."""
+    rng = np.random.default_rng(seed)
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    obj = ObjectFrame(robot)
+    if seed % 3 == 2:
+        task: Any = ObjectPoseTask(obj, priority="hard" if hard else "soft")
+    else:
+        task = ObjectPointTask(obj, priority="hard" if hard else "soft")
+    c = Controller(robot, [task], dt=0.01, on_conflict="soften")
+    codes: Counter[str] = Counter()
+    steps_compared: list[tuple[float, bool]] = []
+    python_steps = 0
+    k = 0
+    while k < steps:
+        p0 = benchmark.object_point(robot, q)
+        goal = p0 + rng.normal(size=3) * rng.uniform(0.01, 0.15)
+        if isinstance(task, ObjectPoseTask):
+            turn = pin.exp3(rng.normal(size=3) * 0.2)
+            task.set_target(pin.SE3(turn @ obj.rotation, goal))
+        else:
+            task.set_target(goal)
+        for _ in range(int(rng.integers(2, 40))):
+            try:
+                rc, rp = both(c, q, codes)
+            except InfeasibleError:
+                return steps_compared, codes, python_steps
+            python_steps += rc.implementation == "python"
+            d = float(np.abs(rc.qdot - rp.qdot).max())
+            steps_compared.append((d, rc.iterations == rp.iterations))
+            assert rc.status == rp.status
+            q = rp.q
+            k += 1
+    return steps_compared, codes, python_steps
+
+
+@pytest.mark.parametrize("hard", [False, True], ids=["soft", "hard"])
+def test_random_episodes_give_the_python_steps_qdot(hard: bool) -> None:
+    """Random episodes, every hand-back exercised: the closure's drift model and the projection
+    (q̇ jumps), failed solves softened in Python (hard targets out of reach). (Without the bitwise
+    parts, daqp's active-set path from two fills equal to 1e-16 may differ on a rare step, seen by
+    the iteration counts; daqp calls a point within its primal tolerance, 1e-6, solved.)"""
+    steps: list[tuple[float, bool]] = []
+    codes: Counter[str] = Counter()
+    python_steps = 0
+    for seed in range(6):
+        s, c, p = _random_episode(seed + (100 if hard else 0), hard)
+        steps += s
+        codes.update(c)
+        python_steps += p
+    off = [(d, same) for d, same in steps if d > TOL]
+    if EXACT:
+        assert not off, off
+    else:
+        assert len(off) <= 0.005 * len(steps), off
+        assert all(d <= 1e-6 and not same for d, same in off), off
+    assert codes["0"] > 0 and codes["2"] > 0 and codes["2->3"] > 0
+    if not hard:
+        assert python_steps == 0
+    if hard:  # conflicts, softened in Python (the step that made a plan is not counted)
+        assert python_steps > 0
+
+
+def test_implementation_choice() -> None:
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot))
+    assert Controller(robot, [task]).step(q).implementation == "compiled"
+    assert Controller(robot, [task], implementation="python").step(q).implementation == "python"
+    osqp = Controller(robot, [task], solver="osqp")
+    assert osqp.step(q).implementation == "python"
+    assert osqp.python_reason == "solver 'osqp' (compiled: 'daqp-direct' only)"
+    with pytest.raises(ValueError, match="implementation: 'compiled' cannot run this controller: "
+                       "solver 'osqp'"):  # fmt: skip
+        Controller(robot, [task], solver="osqp", implementation="compiled")
+    with pytest.raises(ValueError, match=r"task 'posture' \(PostureTask\) has no compiled"):
+        Controller(robot, [task, PostureTask(robot)], implementation="compiled")
+    ctrl = Controller(robot, [task], implementation="compiled")
+    with pytest.raises(ValueError, match="'compiled' cannot run this controller: solver 'osqp'"):
+        ctrl.set_solver("osqp")
+    assert ctrl.solver_name == "daqp-direct"
+    with pytest.raises(
+        ValueError, match="implementation: expected 'auto' or 'compiled' or 'python', got 'fast'"
+    ):
+        Controller(robot, [task], implementation="fast")
+
+
+def test_a_gain_changed_between_steps_is_the_compiled_steps_too() -> None:
+    """configure(gain=...) and the closure's settings, changed mid-run, reach the compiled step."""
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot))
+    task.set_target(benchmark.object_point(robot, q) + np.array([0.0, 0.02, 0.01]))
+    closure = LoopClosure(robot)
+    c = Controller(robot, [task], [closure, JointPositionLimits(robot), VelocityLimits(robot)])
+    codes: Counter[str] = Counter()
+    for k in range(60):
+        if k == 20:
+            task.configure(gain=0.3)
+        if k == 40:
+            closure.gain = 0.5
+            closure.drift_compensation = False
+        rc, rp = both(c, q, codes)
+        assert rc.implementation == "compiled"
+        assert np.abs(rc.qdot - rp.qdot).max() <= TOL
+        if k == 20:  # a different gain: a different step than the old gain's
+            assert c._plan is not None and c._plan.spec["tasks"][0]["gain"] == 1.0
+        q = rp.q
+
+
+def test_the_python_chain_follows_a_compiled_run() -> None:
+    """After compiled steps the controller's chain is at the last step's start when read."""
+    robot: Robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot))
+    task.set_target(benchmark.object_point(robot, q) + 0.01)
+    c = Controller(robot, [task])
+    for _ in range(5):
+        res = c.step(q)
+        q = res.q
+    assert res.implementation == "compiled"
+    assert np.array_equal(c.chain.q, res.start)
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, res.start)
+    assert np.abs(c.chain.p_A - data.oMf[c.chain.frame_a].translation).max() <= 1e-15
+    assert "loop_closure" in c.dump_status(file=None)
+
+
+@pytest.mark.parametrize("name", ["benchmark", "passive_grasp_6dof", "point_on_plane_tilting"])
+def test_without_numpys_blas_and_daqps_functions_it_agrees_to_rounding(
+    name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Where numpy's BLAS or daqp's functions are not found, the compiled step sums in loops and
+    solves with its own build of daqp's sources: the same q̇ to 1e-11 on these scenarios (the
+    damping alone holds some directions there, cond(H) ~1e6)."""
+    monkeypatch.setattr(compiled, "numpy_blas", lambda: None)
+    monkeypatch.setattr(compiled, "daqp_functions", lambda: None)
+    worst, implementations, _ = compare_scenario(name)
+    assert implementations["compiled"] == implementations.total()
+    assert 0.0 < worst <= 1e-11, worst  # not the same bits, the same to rounding
