@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from qpctrl.checks import Range, check_positive
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
-from qpctrl.priority import Prioritised, Priority
+from qpctrl.priority import Prioritised, Priority, setting
 
 from .base import Constraint
 
@@ -20,20 +18,6 @@ CLOSURE_GAIN = Range(
 )
 #: the projection's Newton steps at most (0: no projection)
 CORRECTIONS = Range(0, 100, integer=True)
-
-
-def _setting(name: str) -> property:
-    """An attribute whose change bumps :attr:`Prioritised.parameters` (a compiled step holds it)."""
-    key = "_" + name
-
-    def get(self: LoopClosure) -> Any:
-        return getattr(self, key)
-
-    def set(self: LoopClosure, value: Any) -> None:
-        setattr(self, key, value)
-        Prioritised.parameters += 1
-
-    return property(get, set)
 
 
 class LoopClosure(Constraint):
@@ -111,11 +95,11 @@ class LoopClosure(Constraint):
         return [("position", slice(0, 3), "m"), ("rotation", slice(3, 6), "rad")]
 
     # the settings a compiled step holds: a change tells it to read them again
-    gain = _setting("gain")
-    drift_compensation = _setting("drift_compensation")
-    jump = _setting("jump")
-    check_change = _setting("check_change")
-    max_corrections = _setting("max_corrections")
+    gain = setting("gain")
+    drift_compensation = setting("drift_compensation")
+    jump = setting("jump")
+    check_change = setting("check_change")
+    max_corrections = setting("max_corrections")
 
     def rows(
         self, chain: ClosedChain, dt: float, C: np.ndarray, lower: np.ndarray, upper: np.ndarray

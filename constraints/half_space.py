@@ -6,7 +6,7 @@ import numpy as np
 
 from qpctrl.checks import check_positive, unit_vector
 from qpctrl.kinematics import ClosedChain, LinkPoint
-from qpctrl.priority import Priority
+from qpctrl.priority import Priority, setting
 
 from .base import Constraint
 
@@ -47,6 +47,12 @@ class LinkHalfSpace(Constraint):
             raise ValueError(
                 f"{self.name}.margin: expected a finite number ≥ 0 (m), got {margin!r}"
             )
+
+    # the settings a compiled step holds: a change tells it to read them again
+    normal = setting("normal")
+    offset = setting("offset")
+    gain = setting("gain")
+    margin = setting("margin")
 
     def distance(self, chain: ClosedChain) -> float:
         """n·p − d (m): ≥ 0 inside the half-space."""

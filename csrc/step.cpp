@@ -154,6 +154,15 @@ struct Blas {
         }
     }
 
+    // y = R x for a column-major 3 × 3 R (numpy's matmul of pinocchio's rotation and a vector)
+    void col_major_times(const double* R, const double* x, double* y) const {
+        if (gemv != nullptr) {
+            gemv(COL_MAJOR, NO_TRANS, 3, 3, 1.0, R, 3, x, 1, 0.0, y, 1);
+            return;
+        }
+        for (int i = 0; i < 3; ++i) y[i] = (R[i] * x[0] + R[3 + i] * x[1]) + R[6 + i] * x[2];
+    }
+
     // y = xᵀ A for A (3 × n) row-major with row stride ld (numpy's u @ A: dgemv column-major)
     void vec_times_rows(int64_t n, const double* x, const double* A, int64_t ld, double* y) const {
         if (gemv != nullptr && ld == n) {
@@ -290,7 +299,15 @@ struct Tree {
 };
 
 // -- the terms -------------------------------------------------------------------------------------
-enum TaskKind { OBJECT_POINT = 0, POINT_ON_PLANE = 1, OBJECT_POSE = 2, JOINT_LIMITS = 3 };
+enum TaskKind {
+    OBJECT_POINT = 0,
+    POINT_ON_PLANE = 1,
+    OBJECT_POSE = 2,
+    JOINT_LIMITS = 3,
+    POSTURE = 4,
+    DAMPING = 5,
+    LINK_POINT = 6
+};
 
 // numpy's sum of a contiguous array (its pairwise summation, for the sizes of a joint vector: below
 // 8 in order, else 8 partial sums, added as a tree, then the rest in order)
@@ -382,6 +399,26 @@ struct TaskTerm {
     View plane;             // plane: [u (3); u̇ (3); d; ḋ]
     double gain = 1.0;
     Criterion criterion;    // the joint-limit criterion's
+    std::vector<int> index;  // posture: its joints
+    int point = -1;          // link point: which of Step::points
+    py::object task;         // link point: the Python task (its _has_target, set at the first fill)
+    bool has_target = true;
+};
+
+// A point fixed on a link (qpctrl.kinematics.LinkPoint): its position and ⁰J_p at the last update
+struct Point {
+    int frame = -1;  // in Tree::frames
+    View offset;     // in the frame's axes
+    double p[3] = {0, 0, 0};
+    std::vector<double> J;  // 3 × nq
+    std::vector<double> Jf;  // the frame's 6 × nq
+};
+
+// A hard half-space row n·(p + J_p q̇ dt) ≥ d (qpctrl.constraints.LinkHalfSpace)
+struct HalfSpace {
+    int point = -1;
+    double normal[3] = {0, 0, 1}, offset = 0.0, gain = 1.0, margin = 0.0;
+    View C, lower, upper;  // its row of the QP's C, its bounds
 };
 
 struct Step {
@@ -401,8 +438,10 @@ struct Step {
     View closure_C, closure_b, closure_error, predicted, last_qdot;
     double closure_gain = 1.0, jump = 0.05, check_step2 = 1e-4, check_change = 2.5e-6;
     int max_corrections = 6;
-    // the tasks and the damping μ of the soft ones
+    // the tasks, the link points and half-spaces, and the damping μ of the soft tasks
     std::vector<TaskTerm> tasks;
+    std::vector<Point> points;
+    std::vector<HalfSpace> half_spaces;
     struct Damping {
         View error;
         bool lm = false;
@@ -468,6 +507,31 @@ struct Step {
         blas.mul33(TRANS, NO_TRANS, tree.rotation(0), obj_Ra.data, obj_R);
     }
 
+    // LinkPoint.update: r = R offset, p = p_f + r, J = J_f[:3] − [r]× J_f[3:]
+    void point_update(Point& pt) {
+        tree.jacobian(pt.frame, pt.Jf.data(), nq);
+        double r[3];
+        blas.col_major_times(tree.rotation(pt.frame), pt.offset.data, r);
+        const double* pf = &tree.fop[3 * pt.frame];
+        for (int i = 0; i < 3; ++i) pt.p[i] = pf[i] + r[i];
+        const double* J = pt.Jf.data();
+        for (int c = 0; c < nq; ++c) {
+            const double w0 = J[3 * nq + c], w1 = J[4 * nq + c], w2 = J[5 * nq + c];
+            pt.J[c] = J[c] - (r[1] * w2 - r[2] * w1);
+            pt.J[nq + c] = J[nq + c] - (r[2] * w0 - r[0] * w2);
+            pt.J[2 * nq + c] = J[2 * nq + c] - (r[0] * w1 - r[1] * w0);
+        }
+    }
+
+    // LinkHalfSpace.rows: nᵀ J_p q̇ ≥ −gain (n·p − d − margin) / dt
+    void fill_half_space(HalfSpace& h, double dt) {
+        const Point& pt = points[h.point];
+        const double gap = blas.ddot(3, h.normal, pt.p) - h.offset;
+        blas.vec_times_rows(nq, h.normal, pt.J.data(), nq, h.C.data);
+        h.lower[0] = -h.gain * (gap - h.margin) / dt;
+        h.upper[0] = INFINITY;
+    }
+
     void fill_closure(double dt, bool continuing) {
         double* e = closure_error.data;
         const double* pA = &tree.fop[0];
@@ -514,6 +578,34 @@ struct Step {
             e[0] = d - blas.ddot(3, u, obj_p);
             blas.vec_times_rows(nq, u, J_obj.data(), nq, &t.J(0, 0));  // uᵀ J_tsk[:3]
             t.v[0] = dd - blas.ddot(3, du, obj_p) + k * e[0];
+        } else if (t.kind == POSTURE) {  // e = q_ref − q[index], J = the joints' unit rows
+            const int m_t = static_cast<int>(t.index.size());
+            for (int i = 0; i < m_t; ++i) {
+                e[i] = t.target[i] - q_now[t.index[i]];
+                double* row = &t.J(i, 0);
+                std::memset(row, 0, sizeof(double) * nq);
+                row[t.index[i]] = 1.0;
+                t.v[i] = e[i] * k;
+            }
+        } else if (t.kind == DAMPING) {  // J = I, v* = 0
+            for (int i = 0; i < nq; ++i) {
+                double* row = &t.J(i, 0);
+                std::memset(row, 0, sizeof(double) * nq);
+                row[i] = 1.0;
+                t.v[i] = 0.0;
+            }
+        } else if (t.kind == LINK_POINT) {  // e = p_ref − p, J = ⁰J_p
+            const Point& pt = points[t.point];
+            if (!t.has_target) {  // hold where the point is when first used
+                for (int i = 0; i < 3; ++i) t.target[i] = pt.p[i];
+                t.has_target = true;
+                py::setattr(t.task, "_has_target", py::bool_(true));
+            }
+            for (int i = 0; i < 3; ++i) {
+                e[i] = t.target[i] - pt.p[i];
+                std::memcpy(&t.J(i, 0), &pt.J[i * nq], sizeof(double) * nq);
+                t.v[i] = e[i] * k + t.target_velocity[i];
+            }
         } else if (t.kind == JOINT_LIMITS) {  // Z dt = −gain φ ∇φ / ‖∇φ‖², capped; J = I
             Criterion& c = t.criterion;
             c.gradient(q_now, nq);
@@ -800,12 +892,22 @@ class CompiledStep {
                      out_array(q_next, s_.nq, "q_next"));
     }
     // the settings the terms may change between steps: the tasks' gains, the closure's
-    void configure(const py::list& gains, const py::dict& closure) {
-        if (static_cast<size_t>(gains.size()) != s_.tasks.size()) {
-            throw std::invalid_argument("qpctrl._step: one gain per task expected");
+    void configure(const py::list& gains, const py::dict& closure, const py::list& half_spaces) {
+        if (static_cast<size_t>(gains.size()) != s_.tasks.size() ||
+            static_cast<size_t>(half_spaces.size()) != s_.half_spaces.size()) {
+            throw std::invalid_argument("qpctrl._step: one gain per task, settings per half-space");
         }
         for (size_t i = 0; i < s_.tasks.size(); ++i) s_.tasks[i].gain = gains[i].cast<double>();
         s_.closure_settings(closure);
+        for (size_t i = 0; i < s_.half_spaces.size(); ++i) {
+            HalfSpace& h = s_.half_spaces[i];
+            py::dict d = half_spaces[i].cast<py::dict>();
+            py::list normal = d["normal"];
+            for (int k = 0; k < 3; ++k) h.normal[k] = normal[k].cast<double>();
+            h.offset = d["offset"].cast<double>();
+            h.gain = d["gain"].cast<double>();
+            h.margin = d["margin"].cast<double>();
+        }
     }
     void set_inside(bool value) { s_.inside = value; }
     bool inside() const { return s_.inside; }
@@ -920,6 +1022,24 @@ CompiledStep::CompiledStep(const py::dict& spec) {
         s.predicted = view_item(c, "predicted", 1);
         s.last_qdot = view_item(c, "last_qdot", 1);
     }
+    for (auto item : spec["points"].cast<py::list>()) {
+        py::dict d = item.cast<py::dict>();
+        Point pt;
+        pt.frame = d["frame"].cast<int>();
+        pt.offset = view_item(d, "offset", 1);
+        pt.J.assign(3 * nq, 0.0);
+        pt.Jf.assign(6 * nq, 0.0);
+        s.points.push_back(pt);
+    }
+    for (auto item : spec["half_spaces"].cast<py::list>()) {
+        py::dict d = item.cast<py::dict>();
+        HalfSpace h;
+        h.point = d["point"].cast<int>();
+        h.C = view_item(d, "C", 2);
+        h.lower = view_item(d, "lower", 1);
+        h.upper = view_item(d, "upper", 1);
+        s.half_spaces.push_back(h);
+    }
     for (auto item : spec["tasks"].cast<py::list>()) {
         py::dict d = item.cast<py::dict>();
         TaskTerm t;
@@ -930,6 +1050,16 @@ CompiledStep::CompiledStep(const py::dict& spec) {
         t.error = view_item(d, "error", 1);
         if (t.kind == POINT_ON_PLANE) {
             t.plane = view_item(d, "plane", 1);
+        } else if (t.kind == POSTURE) {
+            t.target = view_item(d, "target", 1);
+            for (auto i : d["index"].cast<py::list>()) t.index.push_back(i.cast<int>());
+        } else if (t.kind == DAMPING) {
+        } else if (t.kind == LINK_POINT) {
+            t.target = view_item(d, "target", 1);
+            t.target_velocity = view_item(d, "target_velocity", 1);
+            t.point = d["point"].cast<int>();
+            t.task = d["task"];
+            t.has_target = d["has_target"].cast<bool>();
         } else if (t.kind == JOINT_LIMITS) {
             Criterion& c = t.criterion;
             c.lower = view_item(d, "lower", 1);
@@ -1004,8 +1134,10 @@ int CompiledStep::step_at(const double* q, double dt, bool was_inside, bool cont
     s.tree.jacobian(0, s.J_A.data(), nq);
     s.tree.jacobian(1, s.J_B.data(), nq);
     if (s.obj_needed) s.object_update();
+    for (Point& pt : s.points) s.point_update(pt);
     for (TaskTerm& t : s.tasks) s.fill_task(t, dt);
     if (s.has_closure) s.fill_closure(dt, continuing);
+    for (HalfSpace& h : s.half_spaces) s.fill_half_space(h, dt);
     s.fill_boxes(q, dt, was_inside);
     s.inside = was_inside;
     s.cost();
@@ -1159,9 +1291,11 @@ py::dict CompiledStep::phase_times(const py::handle& q_obj, double dt, bool was_
         s.tree.jacobian(0, s.J_A.data(), s.nq);
         s.tree.jacobian(1, s.J_B.data(), s.nq);
         if (s.obj_needed) s.object_update();
+        for (Point& pt : s.points) s.point_update(pt);
         const auto t1 = clock::now();
         for (TaskTerm& t : s.tasks) s.fill_task(t, dt);
         if (s.has_closure) s.fill_closure(dt, false);
+        for (HalfSpace& h : s.half_spaces) s.fill_half_space(h, dt);
         s.fill_boxes(q, dt, was_inside);
         const auto t2 = clock::now();
         s.cost();

@@ -12,7 +12,7 @@ so that every controller lays its QP out again before its next step.
 
 from __future__ import annotations
 
-from typing import ClassVar, Literal, TypeVar
+from typing import Any, ClassVar, Literal, TypeVar
 
 import numpy as np
 
@@ -94,3 +94,18 @@ def check_weight(weight: float | np.ndarray, dim: int, field: str) -> float | np
             f"{field}: expected {WEIGHT.describe()} or {dim} of them, got {shorten(weight)}"
         )
     return w.copy()
+
+
+def setting(name: str) -> property:
+    """An attribute of a term whose change bumps :attr:`Prioritised.parameters` (a compiled step
+    holds its value: it reads it again at its next step)."""
+    key = "_" + name
+
+    def get(self: object) -> Any:
+        return getattr(self, key)
+
+    def set_(self: object, value: Any) -> None:
+        setattr(self, key, value)
+        Prioritised.parameters += 1
+
+    return property(get, set_)

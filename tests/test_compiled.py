@@ -23,14 +23,14 @@ import pinocchio as pin
 import pytest
 
 import qpctrl.scenarios.benchmark as benchmark
-from qpctrl.constraints import JointPositionLimits, LoopClosure, VelocityLimits
+from qpctrl.constraints import JointPositionLimits, LinkHalfSpace, LoopClosure, VelocityLimits
 from qpctrl.control import Controller, compiled
 from qpctrl.errors import InfeasibleError
-from qpctrl.kinematics import ObjectFrame
+from qpctrl.kinematics import ClosedChain, LinkPoint, ObjectFrame
 from qpctrl.models import Robot
 from qpctrl.scenarios import spec as scenario_spec
 from qpctrl.scenarios.runner import build_controller, build_robot, build_task
-from qpctrl.tasks import ObjectPointTask, ObjectPoseTask, PostureTask
+from qpctrl.tasks import DampingTask, LinkPointTask, ObjectPointTask, ObjectPoseTask, PostureTask
 
 #: q̇ and q from both implementations, the same bits (see the module docstring)
 EXACT = compiled.numpy_blas() is not None and compiled.daqp_functions() is not None
@@ -263,8 +263,16 @@ def test_implementation_choice() -> None:
     with pytest.raises(ValueError, match="implementation: 'compiled' cannot run this controller: "
                        "solver 'osqp'"):  # fmt: skip
         Controller(robot, [task], solver="osqp", implementation="compiled")
-    with pytest.raises(ValueError, match=r"task 'posture' \(PostureTask\) has no compiled"):
-        Controller(robot, [task, PostureTask(robot)], implementation="compiled")
+
+    class Custom(ObjectPointTask):  # a task of one's own: the Python step
+        pass
+
+    custom = Custom(ObjectFrame(robot), name="mine")
+    with pytest.raises(ValueError, match=r"task 'mine' \(Custom\) has no compiled counterpart"):
+        Controller(robot, [custom], implementation="compiled")
+    mine = Controller(robot, [custom])
+    assert mine.step(q).implementation == "python"  # custom tasks keep working
+    assert mine.python_reason == "task 'mine' (Custom) has no compiled counterpart"
     ctrl = Controller(robot, [task], implementation="compiled")
     with pytest.raises(ValueError, match="'compiled' cannot run this controller: solver 'osqp'"):
         ctrl.set_solver("osqp")
@@ -328,3 +336,48 @@ def test_without_numpys_blas_and_daqps_functions_it_agrees_to_rounding(
     worst, implementations, _ = compare_scenario(name)
     assert implementations["compiled"] == implementations.total()
     assert 0.0 < worst <= 1e-11, worst  # not the same bits, the same to rounding
+
+
+def test_joint_and_link_terms_give_the_python_steps_qdot() -> None:
+    """The posture, damping and link-point tasks and a hard half-space on the right elbow, beside
+    the object point, over random targets (the elbow's target held where it starts, seeded at the
+    first fill as the Python task does; the half-space active on some steps)."""
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    elbow = LinkPoint(robot, "RElbow", (0.02, 0.0, 0.0))
+    start = ClosedChain(robot)
+    start.update(q)
+    elbow.update(start)
+    floor = float(elbow.position[2]) - 0.004  # 4 mm below the elbow: the object's moves reach it
+    point = ObjectPointTask(ObjectFrame(robot))
+    hold = LinkPointTask(elbow, weight=1e-3)  # no target: it holds where it is first used
+    tasks = [
+        point,
+        PostureTask(robot, np.array([0.3]), joints=["LElbowRoll"], weight=1e-2),
+        DampingTask(robot, weight=1e-5),
+        hold,
+    ]
+    half_space = LinkHalfSpace(elbow, np.array([0.0, 0.0, 1.0]), floor, gain=0.5)
+    constraints = [
+        LoopClosure(robot),
+        JointPositionLimits(robot),
+        VelocityLimits(robot),
+        half_space,
+    ]
+    c = Controller(robot, tasks, constraints, on_conflict="soften")
+    rng = np.random.default_rng(7)
+    codes: Counter[str] = Counter()
+    worst, active, k = 0.0, 0, 0
+    for _ in range(12):
+        point.set_target(benchmark.object_point(robot, q) + rng.normal(size=3) * 0.05)
+        if k == 60:
+            half_space.offset -= 0.002  # a setting changed between steps
+        for _ in range(int(rng.integers(5, 25))):
+            rc, rp = both(c, q, codes)
+            assert rc.implementation == "compiled", c.python_reason
+            worst = max(worst, float(np.abs(rc.qdot - rp.qdot).max()))
+            active += half_space.name in rc.active
+            q, k = rp.q, k + 1
+    assert worst <= TOL, worst
+    assert hold._has_target
+    assert active > 0  # the half-space's row bound some steps

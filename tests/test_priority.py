@@ -237,8 +237,9 @@ def test_dump_status_names_terms_units_and_active_bounds(nao: Robot) -> None:
         == "qpctrl controller on 'nao_t14' (10 joints), solver daqp-direct, dt 0.01 s, damping 1e-06, "
         "trust region 0.25 rad a step"
     )
-    assert res.implementation == "python"  # the posture task has no compiled counterpart
-    ran = f"python step ({ctrl.python_reason})"
+    ran = f"{res.implementation} step" + (
+        f" ({ctrl.python_reason})" if res.implementation == "python" else ""
+    )
     assert lines[1].startswith(
         f"last step: {res.status}, {res.iterations} iterations, {ran}; step "
     )

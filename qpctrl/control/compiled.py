@@ -14,10 +14,11 @@ softening), the closure's drift model after a jump of q̇ (:meth:`LoopClosure.re
 solve is compiled again) and the projection of a fast step.
 
 A controller runs compiled when :func:`unsupported` finds nothing: solver ``"daqp-direct"``, tasks
-among :class:`ObjectPointTask`, :class:`PointOnPlaneTask`, :class:`ObjectPoseTask` (on one object
-frame), constraints among :class:`LoopClosure`, :class:`JointPositionLimits`,
-:class:`VelocityLimits`, a model of revolute joints; a layout made by a conflict (a task split or
-softened for one step) runs in Python for that step.
+among :class:`ObjectPointTask`, :class:`PointOnPlaneTask`, :class:`ObjectPoseTask` (on the model's
+object frames), :class:`JointLimitCriterion`, :class:`PostureTask`, :class:`DampingTask`,
+:class:`LinkPointTask`, constraints among :class:`LoopClosure`, :class:`JointPositionLimits`,
+:class:`VelocityLimits` and hard :class:`LinkHalfSpace` rows, a model of revolute joints; a layout
+made by a conflict (a task split or softened for one step) runs in Python for that step.
 """
 
 from __future__ import annotations
@@ -30,9 +31,17 @@ import numpy as np
 import pinocchio as pin
 
 from qpctrl.checks import Choice
-from qpctrl.constraints import JointPositionLimits, LoopClosure, VelocityLimits
+from qpctrl.constraints import JointPositionLimits, LinkHalfSpace, LoopClosure, VelocityLimits
 from qpctrl.priority import Prioritised
-from qpctrl.tasks import JointLimitCriterion, ObjectPointTask, ObjectPoseTask, PointOnPlaneTask
+from qpctrl.tasks import (
+    DampingTask,
+    JointLimitCriterion,
+    LinkPointTask,
+    ObjectPointTask,
+    ObjectPoseTask,
+    PointOnPlaneTask,
+    PostureTask,
+)
 
 from .assembly import Assembly
 from .result import StepResult
@@ -49,8 +58,9 @@ else:
 #: a controller's implementation
 IMPLEMENTATION = Choice(("auto", "compiled", "python"))
 TASKS: dict[type, int] = {ObjectPointTask: 0, PointOnPlaneTask: 1, ObjectPoseTask: 2,
-                          JointLimitCriterion: 3}  # fmt: skip
-CONSTRAINTS = (LoopClosure, JointPositionLimits, VelocityLimits)
+                          JointLimitCriterion: 3, PostureTask: 4, DampingTask: 5,
+                          LinkPointTask: 6}  # fmt: skip
+CONSTRAINTS = (LoopClosure, JointPositionLimits, VelocityLimits, LinkHalfSpace)
 SOLVER = "daqp-direct"
 _AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0),
          "JointModelRZ": (0.0, 0.0, 1.0)}  # fmt: skip
@@ -200,6 +210,18 @@ class Plan:
             assert obj._frames is not None
             frames += list(obj._frames)
             spec["object_frame"] = {"frames": (2, 3), "Ra": obj._Ra.reshape(-1)}
+        # the link points of the tasks and half-spaces, each once, with its frame
+        points: dict[int, int] = {}
+        point_specs: list[dict[str, Any]] = []
+        for term in [*controller.tasks, *controller.constraints]:
+            if not isinstance(term, (LinkPointTask, LinkHalfSpace)):
+                continue
+            point = term.point
+            if id(point) not in points:
+                points[id(point)] = len(point_specs)
+                point_specs.append({"frame": len(frames), "offset": point.offset})
+                frames.append(point.frame_id)
+        spec["points"] = point_specs
         spec.update(_tree(model, frames))
         blas = numpy_blas()
         if blas is not None:
@@ -220,6 +242,14 @@ class Plan:
                                      "error": task._error}  # fmt: skip
             if isinstance(task, PointOnPlaneTask):
                 entry["plane"] = task.plane
+            elif isinstance(task, PostureTask):
+                entry.update(target=task.target, index=[int(i) for i in task.index])
+            elif isinstance(task, LinkPointTask):
+                entry.update(target=task.target, target_velocity=task.target_velocity,
+                             point=points[id(task.point)], task=task,
+                             has_target=bool(task._has_target))  # fmt: skip
+            elif isinstance(task, DampingTask):
+                pass
             elif isinstance(task, JointLimitCriterion):
                 entry.update(
                     lower=task.lower, upper=task.upper, middle=task.middle, span=task.span,
@@ -266,6 +296,14 @@ class Plan:
             assert assembly.dynamic_boxes == [limits]
             box.update(q_lower=limits.lower, q_upper=limits.upper, gain=limits.gain)
         spec["box"] = box
+        #: the half-spaces' rows (hard ones: plan() refused slack; unsupported() any other rows)
+        self.half_spaces: list[LinkHalfSpace] = []
+        rows = []
+        for c, C, lo, hi in assembly.rows:
+            assert isinstance(c, LinkHalfSpace)
+            self.half_spaces.append(c)
+            rows.append({"point": points[id(c.point)], "C": C, "lower": lo, "upper": hi})
+        spec["half_spaces"] = rows
         self.spec = spec
         self.core = _step.CompiledStep(spec)
         self.core.bind({
@@ -273,11 +311,17 @@ class Plan:
             "closure": closure, "clock": time.perf_counter, "solver": controller.solver_name,
         })  # fmt: skip
         self.closure = closure
-        self.parameters = Prioritised.parameters
+        self.refresh()
 
     def refresh(self) -> None:
         """Read the settings it holds again (the tasks' gains, the closure's), when one changed."""
-        self.core.configure([t.gain for t in self.tasks], _closure_settings(self.closure))
+        half_spaces = [
+            {"normal": [float(x) for x in c.normal], "offset": float(c.offset),
+             "gain": float(c.gain), "margin": float(c.margin)}
+            for c in self.half_spaces
+        ]  # fmt: skip
+        self.core.configure([t.gain for t in self.tasks], _closure_settings(self.closure),
+                            half_spaces)  # fmt: skip
         self.parameters = Prioritised.parameters
 
 
@@ -294,7 +338,7 @@ def plan(controller: Any, assembly: Assembly) -> tuple[Plan | None, str]:
     """The compiled step of this layout, or None and why not."""
     reason = unsupported(controller)
     if not reason:
-        if assembly.slack or assembly.rows:
+        if assembly.slack:
             reason = "soft row constraints (slack variables)"
         elif any(not hasattr(fill, "__self__") for fill, _, _ in assembly._task_fills):
             reason = "a task split between the equalities and the cost (a conflict)"
