@@ -475,7 +475,7 @@ struct Step {
     double change2 = 0.0;
     bool refined = false;
     bool inside = false;
-    std::vector<double> diff, scaled;  // q̇ − q̇_last; e / dt
+    std::vector<double> diff;  // q̇ − q̇_last
 
     ~Step() {
         if (has_work) {
@@ -808,14 +808,13 @@ struct Step {
 
     // the rest of the step from the solve's x: 0 done, 3 the fast-step projection is needed (q̇ in
     // qdot), 4 q̇ is not finite
-    int finish(const double* q, double dt, double* qdot, double* q_next, double& speed2) {
+    int finish(const double* q, double dt, double* qdot, double* q_next) {
         for (int i = 0; i < nq; ++i) {
             double v = std::fmax(x[i], lb[i]);
             v = std::fmin(v, ub[i]);
             qdot[i] = v;
         }
         const double s2 = blas.ddot(nq, qdot, qdot);
-        speed2 = s2;
         if (!std::isfinite(s2)) return 4;
         if (has_closure && closure_hard && max_corrections > 0) {
             const double dt2 = dt * dt;
@@ -887,10 +886,6 @@ class CompiledStep {
     void bind(const py::dict& objects);
     py::object last_qdot() const { return last_qdot_; }
     py::object last_q_next() const { return last_q_next_; }
-    void integrate(const py::handle& q, double dt, const py::handle& qdot, const py::handle& q_next) {
-        s_.integrate(out_array(q, s_.nq, "q"), dt, out_array(qdot, s_.nq, "qdot"),
-                     out_array(q_next, s_.nq, "q_next"));
-    }
     // the settings the terms may change between steps: the tasks' gains, the closure's
     void configure(const py::list& gains, const py::dict& closure, const py::list& half_spaces) {
         if (static_cast<size_t>(gains.size()) != s_.tasks.size() ||
@@ -909,15 +904,10 @@ class CompiledStep {
             h.margin = d["margin"].cast<double>();
         }
     }
-    void set_inside(bool value) { s_.inside = value; }
-    bool inside() const { return s_.inside; }
     int exitflag() const { return s_.exitflag; }
     int iterations() const { return s_.iterations; }
     double solve_time() const { return s_.solve_time; }
     double change2() const { return s_.change2; }
-    double speed2() const { return speed2_; }
-    void set_refined(bool value) { s_.refined = value; }
-    bool refined() const { return s_.refined; }
     py::object x() const { return x_; }
     // the kinematics of q alone (for tests): the frames' placements and Jacobians
     py::tuple kinematics(const py::handle& q, int frame);
@@ -928,12 +918,11 @@ class CompiledStep {
 
   private:
     Step s_;
-    double speed2_ = 0.0;
     // run()'s objects: the result class, the record, the QP's arena, the closure, the clock
     // (time.perf_counter), the field names (interned) and the constant values (not the controller,
     // which holds this object: it comes with each call)
     py::object result_cls_, record_, arena_, closure_, clock_, solver_name_;
-    py::object solved_, implementation_, empty_;
+    py::object solved_, soft_violated_, implementation_, empty_;
     bool drift_record_ = false;
     size_t arena_size_ = 0;
     const double* arena_data_ = nullptr;
@@ -1143,7 +1132,7 @@ int CompiledStep::step_at(const double* q, double dt, bool was_inside, bool cont
     s.cost();
     if (!s.solve()) return 1;
     if (s.needs_refinement()) return 2;
-    return s.finish(q, dt, qdot, q_next, speed2_);
+    return s.finish(q, dt, qdot, q_next);
 }
 
 void CompiledStep::bind(const py::dict& o) {
@@ -1156,7 +1145,8 @@ void CompiledStep::bind(const py::dict& o) {
     View arena = view(arena_, "arena", 1);
     arena_data_ = arena.data;
     arena_size_ = static_cast<size_t>(arena.rows);
-    solved_ = py::str("solved");
+    solved_ = o["solved"];  // the statuses of daqp's flags 1 and 2 (qpctrl.control.solvers')
+    soft_violated_ = o["soft_violated"];
     implementation_ = py::str("compiled");
     empty_ = py::tuple();
     auto name = [](const char* n) {
@@ -1224,11 +1214,7 @@ py::object CompiledStep::run(const py::handle& q, double dt, bool was_inside, do
     set(res, n_qdot_, qdot);
     set(res, n_start_, q);
     set(res, n_dt_, py::float_(dt));
-    if (s_.exitflag == 1) {
-        set(res, n_status_, solved_);
-    } else {  // 2: daqp's soft constraints violated (none here: no soft rows compiled)
-        set(res, n_status_, py::str("solved (soft constraints violated)"));
-    }
+    set(res, n_status_, s_.exitflag == 1 ? solved_ : soft_violated_);  // (daqp's flags 1, 2)
     set(res, n_softened_, empty_);
     set(res, n_solver_, solver_name_);
     set(res, n_iterations_, py::int_(s_.iterations));
@@ -1257,7 +1243,7 @@ int CompiledStep::resolve(const py::handle& q_obj, double dt, const py::handle& 
     s.solve_time += solve_time;
     s.refined = true;
     return s.finish(out_array(q_obj, nq, "q"), dt, out_array(qdot_obj, nq, "qdot"),
-                    out_array(q_next_obj, nq, "q_next"), speed2_);
+                    out_array(q_next_obj, nq, "q_next"));
 }
 
 py::tuple CompiledStep::kinematics(const py::handle& q_obj, int frame) {
@@ -1330,16 +1316,12 @@ PYBIND11_MODULE(_step, m) {
         .def_property_readonly("last_q_next", &CompiledStep::last_q_next)
         .def_property_readonly("last_continuing", &CompiledStep::last_continuing)
         .def("resolve", &CompiledStep::resolve)
-        .def("integrate", &CompiledStep::integrate)
         .def("configure", &CompiledStep::configure)
         .def("kinematics", &CompiledStep::kinematics)
         .def("phase_times", &CompiledStep::phase_times)
-        .def_property("inside", &CompiledStep::inside, &CompiledStep::set_inside)
-        .def_property("refined", &CompiledStep::refined, &CompiledStep::set_refined)
         .def_property_readonly("exitflag", &CompiledStep::exitflag)
         .def_property_readonly("iterations", &CompiledStep::iterations)
         .def_property_readonly("solve_time", &CompiledStep::solve_time)
         .def_property_readonly("change2", &CompiledStep::change2)
-        .def_property_readonly("speed2", &CompiledStep::speed2)
         .def_property_readonly("x", &CompiledStep::x);
 }

@@ -45,6 +45,7 @@ from qpctrl.tasks import (
 
 from .assembly import Assembly
 from .result import StepResult
+from .solvers import _DAQP_STATUS as DAQP_STATUS
 
 try:
     import qpctrl._step as _compiled_step
@@ -309,6 +310,7 @@ class Plan:
         self.core.bind({
             "result": StepResult, "record": assembly.record, "arena": qp.arena,
             "closure": closure, "clock": time.perf_counter, "solver": controller.solver_name,
+            "solved": DAQP_STATUS[1], "soft_violated": DAQP_STATUS[2],
         })  # fmt: skip
         self.closure = closure
         self.refresh()
