@@ -26,7 +26,7 @@ import pinocchio as pin
 from qpctrl.checks import check_positive
 from qpctrl.kinematics import LWA, ClosedChain, loop_chains
 from qpctrl.models import Robot
-from qpctrl.priority import Priority
+from qpctrl.priority import Priority, setting
 
 from .base import Constraint
 
@@ -72,6 +72,10 @@ class SingularityBarrier(Constraint):
         self._data = robot.model.createData()
         self.sigma = np.zeros(self.dim)  #: σ_min of each arm at the last step
         self._gradient = np.zeros((self.dim, robot.nq))
+
+    # the settings a compiled step holds: a change tells it to read them again
+    threshold = setting("threshold")
+    gain = setting("gain")
 
     def _jacobians(self, q: np.ndarray) -> list[np.ndarray]:
         pin.computeJointJacobians(self.model, self._data, q)

@@ -9,7 +9,9 @@
 //               (LOCAL_WORLD_ALIGNED) on the model rebuilt here (revolute joints);
 //   terms       the loop closure J_c q̇ = −(gain/dt) e_c (+ the measured drift; 000 eq. 7, 14),
 //               the object point (eq. 38-39), point on plane (eq. 35-37) and pose (eq. 30) tasks,
-//               hard or soft, the joint-limit criterion Z (§5.2), the joint position limits and the
+//               hard or soft, the joint-limit criterion Z (§5.2), the posture, damping and
+//               link-point tasks, the half-space rows and the singularity barrier's σ_min rows
+//               (001 §5.1, LAPACK's dgesdd as numpy calls it), the joint position limits and the
 //               velocity bounds as a box;
 //   cost        H = Σ w Jᵀ J + (λ + μ) I, f = −Σ w Jᵀ v* (the soft rows, μ the tasks' damping);
 //   solve       daqp's dual active set, warm-started with the last active set, on those arrays;
@@ -27,6 +29,7 @@
 #include <pinocchio/multibody/data.hpp>
 #include <pinocchio/multibody/model.hpp>
 #include <pinocchio/spatial/explog.hpp>
+#include <Eigen/SVD>
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 
@@ -63,9 +66,10 @@ struct View {
     double& operator[](py::ssize_t i) const { return data[i]; }
 };
 
-View view(const py::handle& obj, const char* what, int ndim) {
+View view(const py::handle& obj, const char* what, int ndim, bool writable = true) {
     Py_buffer buffer;
-    if (PyObject_GetBuffer(obj.ptr(), &buffer, PyBUF_STRIDES | PyBUF_FORMAT | PyBUF_WRITABLE) != 0) {
+    const int flags = PyBUF_STRIDES | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj.ptr(), &buffer, flags) != 0) {
         throw py::error_already_set();
     }
     View v;
@@ -126,6 +130,10 @@ typedef void (*Gemv)(int, int, int64_t, int64_t, double, const double*, int64_t,
 typedef double (*Dot)(int64_t, const double*, int64_t, const double*, int64_t);
 typedef void (*Gemm)(int, int, int, int64_t, int64_t, int64_t, double, const double*, int64_t,
                      const double*, int64_t, double, double*, int64_t);
+// LAPACK's dgesdd (Fortran, 64-bit integers: numpy's OpenBLAS is ILP64), as numpy's svd calls it
+typedef void (*Gesdd)(const char*, const int64_t*, const int64_t*, double*, const int64_t*, double*,
+                      double*, const int64_t*, double*, const int64_t*, double*, const int64_t*,
+                      int64_t*, int64_t*);
 enum { ROW_MAJOR = 101, COL_MAJOR = 102, NO_TRANS = 111, TRANS = 112, UPPER = 121 };
 
 struct Blas {
@@ -133,6 +141,24 @@ struct Blas {
     Gemv gemv = nullptr;
     Dot dot = nullptr;
     Gemm gemm = nullptr;
+    Gesdd gesdd = nullptr;
+
+    // C = AᵀB for A (k × m) and B (k × 3), row-major with row strides lda and 3 (numpy's A.T @ B
+    // for a C-contiguous A: dgemm with A transposed)
+    void transpose_times(int64_t m, int64_t k, const double* A, int64_t lda, const double* B,
+                         double* C) const {
+        if (gemm != nullptr) {
+            gemm(ROW_MAJOR, TRANS, NO_TRANS, m, 3, k, 1.0, A, lda, B, 3, 0.0, C, 3);
+            return;
+        }
+        for (int64_t i = 0; i < m; ++i) {
+            for (int j = 0; j < 3; ++j) {
+                double acc = 0.0;
+                for (int64_t r = 0; r < k; ++r) acc += A[r * lda + i] * B[3 * r + j];
+                C[3 * i + j] = acc;
+            }
+        }
+    }
 
     // C = op(A) op(B) for 3 × 3 row-major buffers (op: the transpose for TRANS), as numpy's dot and
     // matmul call dgemm on them (a column-major rotation, pinocchio's, is its transpose's buffer)
@@ -421,6 +447,26 @@ struct HalfSpace {
     View C, lower, upper;  // its row of the QP's C, its bounds
 };
 
+// One row of a singularity barrier (qpctrl.constraints.SingularityBarrier): σ_min of an arm's
+// Jacobian (J_A or J_B over the arm's columns, 6 × m) through LAPACK's dgesdd as numpy's svd calls
+// it (full_matrices=False: jobz 'S', the matrix copied column-major, the workspace numpy's query
+// asks for), or Eigen's JacobiSVD without numpy's LAPACK (the same to rounding)
+struct BarrierRow {
+    int side = 0;           // 0: J_A, 1: J_B
+    std::vector<int> cols;  // the arm's columns of q
+    int64_t m = 0, k = 0;   // 6 × m, k = min(6, m) singular values
+    std::vector<double> J, A, s, U, VT, work, K, JK, zK, later, earlier, S, T, g;
+    std::vector<int64_t> iwork;
+    int64_t lwork = 1;
+};
+
+struct Barrier {
+    std::vector<BarrierRow> rows;
+    double threshold = 0.02, gain = 0.1;
+    View C, lower, upper;  // its rows of the QP's C (dim × nq), its bounds
+    View sigma, gradient;  // the constraint's own record (sigma, _gradient)
+};
+
 struct Step {
     Tree tree;
     int nq = 0, n = 0, n_in = 0, n_eq = 0, m = 0;
@@ -442,6 +488,7 @@ struct Step {
     std::vector<TaskTerm> tasks;
     std::vector<Point> points;
     std::vector<HalfSpace> half_spaces;
+    std::vector<Barrier> barriers;
     struct Damping {
         View error;
         bool lm = false;
@@ -530,6 +577,103 @@ struct Step {
         blas.vec_times_rows(nq, h.normal, pt.J.data(), nq, h.C.data);
         h.lower[0] = -h.gain * (gap - h.margin) / dt;
         h.upper[0] = INFINITY;
+    }
+
+    // σ, u, v of a barrier row's J (its smallest singular value and vectors): false if dgesdd did
+    // not converge (numpy's svd raises then)
+    bool smallest_singular(BarrierRow& r, double& sigma, const double*& u, const double*& v) {
+        const int64_t m = r.m, k = r.k;
+        if (blas.gesdd != nullptr) {
+            for (int64_t c = 0; c < m; ++c) {
+                for (int i = 0; i < 6; ++i) r.A[6 * c + i] = r.J[i * m + c];  // column-major
+            }
+            const char jobz = 'S';
+            const int64_t rows = 6, ldvt = k;
+            int64_t info = 0;
+            blas.gesdd(&jobz, &rows, &m, r.A.data(), &rows, r.s.data(), r.U.data(), &rows,
+                       r.VT.data(), &ldvt, r.work.data(), &r.lwork, r.iwork.data(), &info);
+            if (info != 0) return false;
+            sigma = r.s[k - 1];
+            u = &r.U[6 * (k - 1)];  // U's last column (column-major, 6 × k)
+            for (int64_t j = 0; j < m; ++j) r.g[j] = r.VT[(k - 1) + k * j];  // Vᵀ's last row
+            v = r.g.data();
+            return true;
+        }
+        Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>> J(
+            r.J.data(), 6, m);
+        Eigen::JacobiSVD<Eigen::MatrixXd> svd(J, Eigen::ComputeThinU | Eigen::ComputeThinV);
+        sigma = svd.singularValues()[k - 1];
+        for (int i = 0; i < 6; ++i) r.U[i] = svd.matrixU()(i, k - 1);
+        for (int64_t j = 0; j < m; ++j) r.g[j] = svd.matrixV()(j, k - 1);
+        u = r.U.data();
+        v = r.g.data();
+        return true;
+    }
+
+    // SingularityBarrier.rows: ∇σ q̇ ≥ gain (σ₀ − σ) / dt per arm, ∇σ by sigma_gradient (its
+    // formula in its order: two products with [u]×, the cumulative sums, the sums over x, y, z)
+    bool fill_barrier(Barrier& b, double dt) {
+        const py::ssize_t dim = static_cast<py::ssize_t>(b.rows.size());
+        for (py::ssize_t k = 0; k < dim; ++k) std::memset(&b.C(k, 0), 0, sizeof(double) * nq);
+        for (py::ssize_t k = 0; k < dim; ++k) {
+            BarrierRow& r = b.rows[k];
+            const int64_t m = r.m;
+            const double* full = r.side == 0 ? J_A.data() : J_B.data();
+            for (int i = 0; i < 6; ++i) {
+                for (int64_t c = 0; c < m; ++c) r.J[i * m + c] = full[i * nq + r.cols[c]];
+            }
+            double sigma = 0.0;
+            const double* u = nullptr;
+            const double* v = nullptr;
+            if (!smallest_singular(r, sigma, u, v)) return false;
+            double* K = r.K.data();  // [[u_l]×; [u_a]×], 6 × 3
+            for (int h = 0; h < 2; ++h) {
+                const double x = u[3 * h], y = u[3 * h + 1], z = u[3 * h + 2];
+                double* Kh = K + 9 * h;
+                Kh[0] = 0.0, Kh[1] = -z, Kh[2] = y;
+                Kh[3] = z, Kh[4] = 0.0, Kh[5] = -x;
+                Kh[6] = -y, Kh[7] = x, Kh[8] = 0.0;
+            }
+            blas.transpose_times(m, 6, r.J.data(), m, K, r.JK.data());          // J.T @ K
+            blas.transpose_times(m, 3, r.J.data() + 3 * m, m, K, r.zK.data());  // z @ K[:3]
+            for (int64_t j = 0; j < m; ++j) {
+                for (int c = 0; c < 3; ++c) {
+                    r.later[3 * j + c] = v[j] * r.JK[3 * j + c];
+                    r.earlier[3 * j + c] = v[j] * r.zK[3 * j + c];
+                }
+            }
+            for (int c = 0; c < 3; ++c) {  // Σ_{j ≥ i} (a reversed cumsum), Σ_{j < i} = cumsum − own
+                double acc = r.later[3 * (m - 1) + c];
+                r.S[3 * (m - 1) + c] = acc;
+                for (int64_t j = m - 2; j >= 0; --j) {
+                    acc += r.later[3 * j + c];
+                    r.S[3 * j + c] = acc;
+                }
+                acc = r.earlier[c];
+                r.T[c] = acc - r.earlier[c];
+                for (int64_t j = 1; j < m; ++j) {
+                    acc += r.earlier[3 * j + c];
+                    r.T[3 * j + c] = acc - r.earlier[3 * j + c];
+                }
+            }
+            double* C = &b.C(k, 0);
+            const double* J = r.J.data();
+            for (int64_t i = 0; i < m; ++i) {
+                const double* Si = &r.S[3 * i];
+                const double* Ti = &r.T[3 * i];
+                const double za = J[3 * m + i] * Si[0], zb = J[4 * m + i] * Si[1],
+                             zc = J[5 * m + i] * Si[2];
+                const double aa = J[i] * Ti[0], ab = J[m + i] * Ti[1], ac = J[2 * m + i] * Ti[2];
+                C[r.cols[i]] = ((za + zb) + zc) - ((aa + ab) + ac);
+            }
+            b.sigma[k] = sigma;
+            b.lower[k] = b.gain * (b.threshold - sigma) / dt;
+            b.upper[k] = INFINITY;
+        }
+        for (py::ssize_t k = 0; k < dim; ++k) {
+            std::memcpy(&b.gradient(k, 0), &b.C(k, 0), sizeof(double) * nq);
+        }
+        return true;
     }
 
     void fill_closure(double dt, bool continuing) {
@@ -857,10 +1001,38 @@ struct Step {
     }
 };
 
-double* out_array(const py::handle& obj, py::ssize_t n, const char* what) {
-    View v = view(obj, what, 1);
+// numpy's svd's error, raised where it would raise it (dgesdd did not converge)
+[[noreturn]] void svd_error() {
+    py::object error = py::module_::import("numpy.linalg").attr("LinAlgError");
+    PyErr_SetString(error.ptr(), "SVD did not converge");
+    throw py::error_already_set();
+}
+
+// the data of a 1-D float64 array of n: a C-contiguous, aligned numpy array of numpy's own native
+// float64 descriptor directly (the step's q, closure._q_next), any other through the buffer protocol
+double* array_data(const py::handle& obj, py::ssize_t n, const char* what, bool writable) {
+    auto& api = py::detail::npy_api::get();
+    static PyObject* const float64 = api.PyArray_DescrFromType_(py::detail::npy_api::NPY_DOUBLE_);
+    if (api.PyArray_Check_(obj.ptr())) {
+        auto* a = py::detail::array_proxy(obj.ptr());
+        const int need = py::detail::npy_api::NPY_ARRAY_C_CONTIGUOUS_ |
+                         py::detail::npy_api::NPY_ARRAY_ALIGNED_ |
+                         (writable ? py::detail::npy_api::NPY_ARRAY_WRITEABLE_ : 0);
+        if (a->descr == float64 && a->nd == 1 && a->dimensions[0] == n && (a->flags & need) == need) {
+            return reinterpret_cast<double*>(a->data);
+        }
+    }
+    View v = view(obj, what, 1, writable);
     if (v.rows != n) throw std::invalid_argument(std::string("qpctrl._step: ") + what + " has the wrong size");
     return v.data;
+}
+
+double* out_array(const py::handle& obj, py::ssize_t n, const char* what) {
+    return array_data(obj, n, what, true);
+}
+
+const double* in_array(const py::handle& obj, py::ssize_t n, const char* what) {
+    return array_data(obj, n, what, false);
 }
 
 }  // namespace
@@ -882,15 +1054,30 @@ class CompiledStep {
     // or the code of step() (the arrays then in last_qdot, last_q_next) for the Python step to go on.
     py::object run(const py::handle& q, double dt, bool was_inside, double t0,
                    const py::handle& controller);
+    // Controller.step's usual case in one call: q is the controller's last q_next, dt None (its own)
+    // or a positive float, the layout and the terms' settings as this plan has them, the base box
+    // made for this dt; then run() (its result or its code; the step's start time in last_t0).
+    // None where one of those does not hold: Controller.step then goes the whole way.
+    py::object fast(const py::handle& q, const py::handle& dt, const py::handle& controller);
+    double last_t0() const { return last_t0_; }
+    long long parameters = -1;  // Prioritised.parameters when the settings were read (configure)
     bool last_continuing() const { return last_continuing_; }
     void bind(const py::dict& objects);
     py::object last_qdot() const { return last_qdot_; }
     py::object last_q_next() const { return last_q_next_; }
     // the settings the terms may change between steps: the tasks' gains, the closure's
-    void configure(const py::list& gains, const py::dict& closure, const py::list& half_spaces) {
+    void configure(const py::list& gains, const py::dict& closure, const py::list& half_spaces,
+                   const py::list& barriers) {
         if (static_cast<size_t>(gains.size()) != s_.tasks.size() ||
-            static_cast<size_t>(half_spaces.size()) != s_.half_spaces.size()) {
-            throw std::invalid_argument("qpctrl._step: one gain per task, settings per half-space");
+            static_cast<size_t>(half_spaces.size()) != s_.half_spaces.size() ||
+            static_cast<size_t>(barriers.size()) != s_.barriers.size()) {
+            throw std::invalid_argument(
+                "qpctrl._step: one gain per task, settings per half-space and per barrier");
+        }
+        for (size_t i = 0; i < s_.barriers.size(); ++i) {
+            py::tuple d = barriers[i].cast<py::tuple>();
+            s_.barriers[i].threshold = d[0].cast<double>();
+            s_.barriers[i].gain = d[1].cast<double>();
         }
         for (size_t i = 0; i < s_.tasks.size(); ++i) s_.tasks[i].gain = gains[i].cast<double>();
         s_.closure_settings(closure);
@@ -921,7 +1108,12 @@ class CompiledStep {
     // run()'s objects: the result class, the record, the QP's arena, the closure, the clock
     // (time.perf_counter), the field names (interned) and the constant values (not the controller,
     // which holds this object: it comes with each call)
-    py::object result_cls_, record_, arena_, closure_, clock_, solver_name_;
+    py::object result_cls_, record_, arena_, closure_, clock_, solver_name_, prioritised_,
+        assembly_;
+    py::object n_layout_key_, n_solver_revision_, n_revision_, n_parameters_, n_period_,
+        n_base_dt_;
+    double last_t0_ = 0.0;
+    bool own_clock_ = false;  // fast(): the step's times from monotonic() (else from clock_)
     py::object solved_, soft_violated_, implementation_, empty_;
     bool drift_record_ = false;
     size_t arena_size_ = 0;
@@ -964,7 +1156,7 @@ CompiledStep::CompiledStep(const py::dict& spec) {
     s.n_in = spec["n_in"].cast<int>();
     s.n_eq = spec["n_eq"].cast<int>();
     s.m = s.n + s.n_in + s.n_eq;
-    if (s.n != nq || s.rows.rows != s.n_in + s.n_eq || s.upper.rows != s.m || s.H.rows != s.n) {
+    if (s.n < nq || s.rows.rows != s.n_in + s.n_eq || s.upper.rows != s.m || s.H.rows != s.n) {
         throw std::invalid_argument("qpctrl._step: the QP's arrays do not match its sizes");
     }
     s.sense.assign(s.m, 0);
@@ -988,6 +1180,7 @@ CompiledStep::CompiledStep(const py::dict& spec) {
         s.blas.gemv = reinterpret_cast<Gemv>(b[1].cast<uintptr_t>());
         s.blas.dot = reinterpret_cast<Dot>(b[2].cast<uintptr_t>());
         s.blas.gemm = reinterpret_cast<Gemm>(b[3].cast<uintptr_t>());
+        s.blas.gesdd = reinterpret_cast<Gesdd>(b[4].cast<uintptr_t>());
     }
     // the object
     s.obj_needed = spec["object"].cast<bool>();
@@ -1028,6 +1221,49 @@ CompiledStep::CompiledStep(const py::dict& spec) {
         h.lower = view_item(d, "lower", 1);
         h.upper = view_item(d, "upper", 1);
         s.half_spaces.push_back(h);
+    }
+    for (auto item : spec["barriers"].cast<py::list>()) {
+        py::dict d = item.cast<py::dict>();
+        Barrier b;
+        b.C = view_item(d, "C", 2);
+        b.lower = view_item(d, "lower", 1);
+        b.upper = view_item(d, "upper", 1);
+        b.sigma = view_item(d, "sigma", 1);
+        b.gradient = view_item(d, "gradient", 2);
+        for (auto arm : d["arms"].cast<py::list>()) {
+            py::tuple a = arm.cast<py::tuple>();
+            BarrierRow r;
+            r.side = a[0].cast<int>();
+            for (auto c : a[1].cast<py::list>()) r.cols.push_back(c.cast<int>());
+            r.m = static_cast<int64_t>(r.cols.size());
+            r.k = std::min<int64_t>(6, r.m);
+            if (r.m < 2) throw std::invalid_argument("qpctrl._step: a barrier's arm of < 2 joints");
+            const size_t m = static_cast<size_t>(r.m), k = static_cast<size_t>(r.k);
+            r.J.assign(6 * m, 0.0);
+            r.A.assign(6 * m, 0.0);
+            r.s.assign(k, 0.0);
+            r.U.assign(6 * k, 0.0);
+            r.VT.assign(k * m, 0.0);
+            r.iwork.assign(8 * k, 0);
+            for (auto* buffer : {&r.JK, &r.zK, &r.later, &r.earlier, &r.S, &r.T}) buffer->assign(3 * m, 0.0);
+            r.K.assign(18, 0.0);
+            r.g.assign(m, 0.0);
+            if (s.blas.gesdd != nullptr) {  // numpy's workspace query (its size for every call)
+                const char jobz = 'S';
+                const int64_t rows = 6, ldvt = r.k, query = -1;
+                int64_t info = 0;
+                double size = 0.0;
+                s.blas.gesdd(&jobz, &rows, &r.m, r.A.data(), &rows, r.s.data(), r.U.data(), &rows,
+                             r.VT.data(), &ldvt, &size, &query, r.iwork.data(), &info);
+                r.lwork = std::max<int64_t>(1, static_cast<int64_t>(size));
+            }
+            r.work.assign(static_cast<size_t>(r.lwork), 0.0);
+            b.rows.push_back(std::move(r));
+        }
+        if (b.C.rows != static_cast<py::ssize_t>(b.rows.size()) || b.C.cols != nq) {
+            throw std::invalid_argument("qpctrl._step: a barrier's rows do not match its arms");
+        }
+        s.barriers.push_back(std::move(b));
     }
     for (auto item : spec["tasks"].cast<py::list>()) {
         py::dict d = item.cast<py::dict>();
@@ -1110,7 +1346,7 @@ CompiledStep::CompiledStep(const py::dict& spec) {
 int CompiledStep::step(const py::handle& q_obj, double dt, bool was_inside, bool continuing,
                        const py::handle& qdot_obj, const py::handle& q_next_obj) {
     const int nq = s_.nq;
-    return step_at(out_array(q_obj, nq, "q"), dt, was_inside, continuing,
+    return step_at(in_array(q_obj, nq, "q"), dt, was_inside, continuing,
                    out_array(qdot_obj, nq, "qdot"), out_array(q_next_obj, nq, "q_next"));
 }
 
@@ -1127,6 +1363,9 @@ int CompiledStep::step_at(const double* q, double dt, bool was_inside, bool cont
     for (TaskTerm& t : s.tasks) s.fill_task(t, dt);
     if (s.has_closure) s.fill_closure(dt, continuing);
     for (HalfSpace& h : s.half_spaces) s.fill_half_space(h, dt);
+    for (Barrier& b : s.barriers) {
+        if (!s.fill_barrier(b, dt)) svd_error();
+    }
     s.fill_boxes(q, dt, was_inside);
     s.inside = was_inside;
     s.cost();
@@ -1172,6 +1411,14 @@ void CompiledStep::bind(const py::dict& o) {
     n_last_ = name("last");
     n_chain_q_ = name("_chain_q");
     n_q_next_ = name("_q_next");
+    prioritised_ = o["prioritised"];
+    assembly_ = o["assembly"];
+    n_layout_key_ = name("_layout_key");
+    n_solver_revision_ = name("_solver_revision");
+    n_revision_ = name("revision");
+    n_parameters_ = name("parameters");
+    n_period_ = name("dt");
+    n_base_dt_ = name("_base_dt");
 }
 
 namespace {
@@ -1180,10 +1427,83 @@ inline void set(const py::handle& obj, const py::object& name, const py::handle&
 }
 }  // namespace
 
+// time.perf_counter's clock (CLOCK_MONOTONIC on Linux, as std::chrono::steady_clock), in s, without
+// a Python call: fast() times its steps with it (the Python step with time.perf_counter)
+double monotonic() {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+// a new float64 vector of n (numpy's own constructor, without pybind11's shape vectors)
+py::object new_vector(py::ssize_t n, double*& data) {
+    auto& api = py::detail::npy_api::get();
+    PyObject* descr = api.PyArray_DescrFromType_(py::detail::npy_api::NPY_DOUBLE_);
+    if (descr == nullptr) throw py::error_already_set();
+    Py_intptr_t dims[1] = {n};
+    PyObject* a = api.PyArray_NewFromDescr_(api.PyArray_Type_, descr, 1, dims, nullptr, nullptr, 0,
+                                            nullptr);  // (steals descr)
+    if (a == nullptr) throw py::error_already_set();
+    data = reinterpret_cast<double*>(py::detail::array_proxy(a)->data);
+    return py::reinterpret_steal<py::object>(a);
+}
+
+// a Python int attribute as a long long (false if it is not an int)
+bool int_attribute(const py::handle& obj, const py::object& name, long long& value) {
+    py::object v = py::reinterpret_steal<py::object>(PyObject_GetAttr(obj.ptr(), name.ptr()));
+    if (!v) throw py::error_already_set();
+    if (!PyLong_CheckExact(v.ptr())) return false;
+    value = PyLong_AsLongLong(v.ptr());
+    if (value == -1 && PyErr_Occurred()) {
+        PyErr_Clear();
+        return false;
+    }
+    return true;
+}
+
+py::object CompiledStep::fast(const py::handle& q, const py::handle& dt_obj,
+                              const py::handle& controller) {
+    const double t0 = monotonic();
+    PyObject* c = controller.ptr();
+    py::object last_q = py::reinterpret_steal<py::object>(PyObject_GetAttr(c, n_last_q_.ptr()));
+    if (!last_q) throw py::error_already_set();
+    if (last_q.ptr() != q.ptr()) return py::none();  // a q of the caller's: checked in Python
+    long long key = 0, revision = 0, solver_revision = 0, parameters_now = 0;
+    if (!int_attribute(controller, n_layout_key_, key) ||
+        !int_attribute(prioritised_, n_revision_, revision) ||
+        !int_attribute(controller, n_solver_revision_, solver_revision) ||
+        key != revision * 1000003 + solver_revision) {
+        return py::none();  // a new layout is due
+    }
+    if (!int_attribute(prioritised_, n_parameters_, parameters_now) || parameters_now != parameters) {
+        return py::none();  // a setting changed: the plan reads them again
+    }
+    py::object period;
+    if (dt_obj.is_none()) {
+        period = py::reinterpret_steal<py::object>(PyObject_GetAttr(c, n_period_.ptr()));
+        if (!period) throw py::error_already_set();
+    } else {
+        period = py::reinterpret_borrow<py::object>(dt_obj);
+    }
+    if (!PyFloat_CheckExact(period.ptr())) return py::none();
+    const double dt = PyFloat_AS_DOUBLE(period.ptr());
+    if (!(std::isfinite(dt) && dt > 0.0)) return py::none();  // Python names the field
+    py::object base = py::reinterpret_steal<py::object>(PyObject_GetAttr(assembly_.ptr(), n_base_dt_.ptr()));
+    if (!base) throw py::error_already_set();
+    if (!PyFloat_CheckExact(base.ptr()) || PyFloat_AS_DOUBLE(base.ptr()) != dt) return py::none();
+    py::object inside = py::reinterpret_steal<py::object>(PyObject_GetAttr(c, n_inside_.ptr()));
+    if (!inside) throw py::error_already_set();
+    last_t0_ = t0;
+    struct OwnClock {
+        bool& flag;
+        explicit OwnClock(bool& f) : flag(f) { flag = true; }
+        ~OwnClock() { flag = false; }
+    } own(own_clock_);
+    return run(q, dt, inside.ptr() == Py_True, t0, controller);
+}
+
 py::object CompiledStep::run(const py::handle& q, double dt, bool was_inside, double t0,
                              const py::handle& controller_) {
     const py::ssize_t nq = s_.nq;
-    const double* q_data = out_array(q, nq, "q");
+    const double* q_data = in_array(q, nq, "q");
     // the drift compensation goes on when q is the last step's q_next (LoopClosure.rows)
     bool continuing = false;
     if (s_.drift) {
@@ -1192,12 +1512,14 @@ py::object CompiledStep::run(const py::handle& q, double dt, bool was_inside, do
         if (last.ptr() == q.ptr()) {
             continuing = true;
         } else if (!last.is_none()) {
-            const double* l = out_array(last, nq, "closure._q_next");
+            const double* l = in_array(last, nq, "closure._q_next");
             continuing = std::equal(l, l + nq, q_data);
         }
     }
-    py::array_t<double> qdot(nq), q_next(nq);
-    const int code = step_at(q_data, dt, was_inside, continuing, qdot.mutable_data(), q_next.mutable_data());
+    double* qdot_data = nullptr;
+    double* q_next_data = nullptr;
+    py::object qdot = new_vector(nq, qdot_data), q_next = new_vector(nq, q_next_data);
+    const int code = step_at(q_data, dt, was_inside, continuing, qdot_data, q_next_data);
     last_continuing_ = continuing;
     if (code != 0) {
         last_qdot_ = qdot;
@@ -1220,10 +1542,11 @@ py::object CompiledStep::run(const py::handle& q, double dt, bool was_inside, do
     set(res, n_iterations_, py::int_(s_.iterations));
     set(res, n_solve_time_, py::float_(s_.solve_time));
     set(res, n_implementation_, implementation_);
-    py::array_t<double> snapshot(static_cast<py::ssize_t>(arena_size_));
-    std::memcpy(snapshot.mutable_data(), arena_data_, sizeof(double) * arena_size_);
+    double* snapshot_data = nullptr;
+    py::object snapshot = new_vector(static_cast<py::ssize_t>(arena_size_), snapshot_data);
+    std::memcpy(snapshot_data, arena_data_, sizeof(double) * arena_size_);
     set(res, n_arena_, snapshot);
-    const double now = clock_().cast<double>();
+    const double now = own_clock_ ? monotonic() : clock_().cast<double>();
     set(res, n_step_time_, py::float_(now - t0));
     set(controller_, n_last_, res);
     return res;
@@ -1242,7 +1565,7 @@ int CompiledStep::resolve(const py::handle& q_obj, double dt, const py::handle& 
     s.iterations += iterations;
     s.solve_time += solve_time;
     s.refined = true;
-    return s.finish(out_array(q_obj, nq, "q"), dt, out_array(qdot_obj, nq, "qdot"),
+    return s.finish(in_array(q_obj, nq, "q"), dt, out_array(qdot_obj, nq, "qdot"),
                     out_array(q_next_obj, nq, "q_next"));
 }
 
@@ -1252,7 +1575,7 @@ py::tuple CompiledStep::kinematics(const py::handle& q_obj, int frame) {
     if (frame < 0 || frame >= static_cast<int>(s.tree.frames.size())) {
         throw std::invalid_argument("qpctrl._step: no such frame");
     }
-    s.tree.update(out_array(q_obj, nq, "q"));
+    s.tree.update(in_array(q_obj, nq, "q"));
     py::list R, p, J;
     std::vector<double> Jf(6 * nq);
     s.tree.jacobian(frame, Jf.data(), nq);
@@ -1264,7 +1587,7 @@ py::tuple CompiledStep::kinematics(const py::handle& q_obj, int frame) {
 
 py::dict CompiledStep::phase_times(const py::handle& q_obj, double dt, bool was_inside, int repeats) {
     Step& s = s_;
-    const double* q = out_array(q_obj, s.nq, "q");
+    const double* q = in_array(q_obj, s.nq, "q");
     using clock = std::chrono::steady_clock;
     std::vector<double> kin, terms, cost, solve;
     auto ns = [](clock::time_point a, clock::time_point b) {
@@ -1282,6 +1605,9 @@ py::dict CompiledStep::phase_times(const py::handle& q_obj, double dt, bool was_
         for (TaskTerm& t : s.tasks) s.fill_task(t, dt);
         if (s.has_closure) s.fill_closure(dt, false);
         for (HalfSpace& h : s.half_spaces) s.fill_half_space(h, dt);
+        for (Barrier& b : s.barriers) {
+            if (!s.fill_barrier(b, dt)) svd_error();
+        }
         s.fill_boxes(q, dt, was_inside);
         const auto t2 = clock::now();
         s.cost();
@@ -1311,6 +1637,9 @@ PYBIND11_MODULE(_step, m) {
         .def(py::init<const py::dict&>())
         .def("step", &CompiledStep::step)
         .def("run", &CompiledStep::run)
+        .def("fast", &CompiledStep::fast)
+        .def_property_readonly("last_t0", &CompiledStep::last_t0)
+        .def_readwrite("parameters", &CompiledStep::parameters)
         .def("bind", &CompiledStep::bind)
         .def_property_readonly("last_qdot", &CompiledStep::last_qdot)
         .def_property_readonly("last_q_next", &CompiledStep::last_q_next)

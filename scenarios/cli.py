@@ -421,6 +421,16 @@ def cmd_sweep(args: argparse.Namespace, stop: threading.Event) -> int:
     return 1 if summary["interrupted"] else 0
 
 
+def cmd_sweep_report(args: argparse.Namespace) -> int:
+    """``qpctrl sweep-report TABLE.csv [--spec SPEC.toml] [--markdown]``: a sweep table's rows by
+    scenario and solver (runs, failures and their kinds, non-finite runs, limits passed)."""
+    from . import sweep
+
+    spec = sweep.load(args.spec) if args.spec else None
+    print(sweep.format_report(sweep.report(args.table, spec), markdown=args.markdown))
+    return 0
+
+
 def _comparison_table(rows: list[Any], raw: bool = False) -> list[list[str]]:
     """The comparison's header and one row per run (``raw``: full-precision values for CSV)."""
     header = ["solver", "status", "task error", "closure m", "closure rad", "margin rad",
@@ -601,6 +611,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p_sw.add_argument("--scheduler", help="an existing Dask scheduler, tcp://HOST:PORT")
     p_sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    p_rep = sub.add_parser(
+        "sweep-report", help="a sweep table by scenario and solver: failures, NaN, limits passed"
+    )
+    p_rep.add_argument("table", help="a table written by qpctrl sweep (CSV)")
+    p_rep.add_argument("--spec", help="its sweep file: the runs it asks for, in its order")
+    p_rep.add_argument("--markdown", action="store_true", help="a Markdown table")
     p_an = sub.add_parser(
         "analyze", help="mobility four ways, motion mode, singularities, actuation schemes"
     )
@@ -636,6 +652,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return command(args, stop)
         if args.command == "analyze":
             return cmd_analyze(args)
+        if args.command == "sweep-report":
+            return cmd_sweep_report(args)
         if args.command in ("list", "models"):
             return cmd_list(args)
     except (scenario_spec.ScenarioError, FolderError) as exc:

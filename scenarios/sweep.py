@@ -351,6 +351,112 @@ def _cell(value: Any) -> Any:
     return "" if value is None else value
 
 
+# -- the report ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ReportRow:
+    """One scenario × solver of a sweep table: how many runs it has (and the sweep file asks for),
+    how many did not end ``ok`` (and in which case kinds), how many had a non-finite q, how many
+    passed a joint position or velocity limit and by how much at most (rad or rad/s), and the worst
+    closure error (m)."""
+
+    scenario: str
+    solver: str
+    runs: int
+    expected: int | None
+    not_ok: int
+    not_ok_cases: dict[str, int]
+    non_finite: int
+    violating: int
+    max_violation: float
+    max_closure_m: float
+    statuses: dict[str, int]
+
+    @property
+    def rate(self) -> float:
+        """The share of its runs that did not end ``ok``."""
+        return self.not_ok / self.runs if self.runs else 0.0
+
+
+def _number(value: str | None) -> float:
+    try:
+        return float(value) if value not in (None, "") else 0.0
+    except ValueError:
+        return 0.0
+
+
+def report(table: str | Path, spec: SweepSpec | None = None) -> list[ReportRow]:
+    """The sweep table's rows by scenario and solver (in the sweep file's order when ``spec`` is
+    given, with the runs it asks for; else in the table's order). A failed status is counted by its
+    kind, the text before its first colon and any step number (``failed at step k``)."""
+    path = Path(table)
+    if not path.is_file():
+        raise ScenarioError(f"TABLE: no sweep table at {path}")
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        if tuple(reader.fieldnames or ()) != COLUMNS:
+            raise ScenarioError(
+                f"TABLE: {path} is not a sweep table (its columns: {reader.fieldnames})"
+            )
+        rows = list(reader)
+    groups: dict[tuple[str, str], list[dict[str, str]]] = {}
+    for r in rows:
+        groups.setdefault((r["scenario"], r["solver"]), []).append(r)
+    expected: dict[tuple[str, str], int] = {}
+    if spec is not None:
+        for case in spec.runs():
+            key = (case.scenario, case.solver)
+            expected[key] = expected.get(key, 0) + 1
+        order = list(expected) + [k for k in groups if k not in expected]
+    else:
+        order = list(groups)
+    out = []
+    for key in order:
+        runs = groups.get(key, [])
+        bad = [r for r in runs if r["status"] != "ok"]
+        cases: dict[str, int] = {}
+        statuses: dict[str, int] = {}
+        for r in bad:
+            cases[r["case"]] = cases.get(r["case"], 0) + 1
+            kind = r["status"].split(":")[0].strip()
+            if kind.startswith("failed at step"):
+                kind = "failed"
+            statuses[kind] = statuses.get(kind, 0) + 1
+        out.append(ReportRow(
+            scenario=key[0], solver=key[1], runs=len(runs), expected=expected.get(key),
+            not_ok=len(bad), not_ok_cases=cases,
+            non_finite=sum(r["non_finite"] == "True" for r in runs),
+            violating=sum(_number(r["limit_violations"]) > 0 for r in runs),
+            max_violation=max((_number(r["max_violation"]) for r in runs), default=0.0),
+            max_closure_m=max((_number(r["max_closure_position_m"]) for r in runs), default=0.0),
+            statuses=statuses,
+        ))  # fmt: skip
+    return out
+
+
+def format_report(rows: list[ReportRow], markdown: bool = False) -> str:
+    """The report as a text table (or a Markdown one)."""
+    header = ["scenario", "solver", "runs", "not ok", "rate", "non-finite", "past a limit",
+              "max excess", "max closure m", "not ok by case", "statuses"]  # fmt: skip
+    body = []
+    for r in rows:
+        runs = f"{r.runs}" + (f"/{r.expected}" if r.expected is not None else "")
+        body.append([
+            r.scenario, r.solver, runs, str(r.not_ok), f"{100 * r.rate:.2f} %", str(r.non_finite),
+            str(r.violating), f"{r.max_violation:.2g}", f"{r.max_closure_m:.1e}",
+            ", ".join(f"{k} {v}" for k, v in sorted(r.not_ok_cases.items())) or "-",
+            ", ".join(f"{k} {v}" for k, v in sorted(r.statuses.items())) or "-",
+        ])  # fmt: skip
+    if markdown:
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        lines += ["| " + " | ".join(row) + " |" for row in body]
+        return "\n".join(lines)
+    widths = [max(len(h), *(len(row[i]) for row in body)) if body else len(h)
+              for i, h in enumerate(header)]  # fmt: skip
+    lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True))]
+    lines += ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in body]
+    return "\n".join(line.rstrip() for line in lines)
+
+
 # -- running it ----------------------------------------------------------------------------------
 def run_local(cases: Iterable[Case]) -> Iterator[dict[str, Any]]:
     """The rows in this process, one after the other (the reference for the distributed run)."""

@@ -23,11 +23,18 @@ import pinocchio as pin
 import pytest
 
 import qpctrl.scenarios.benchmark as benchmark
-from qpctrl.constraints import JointPositionLimits, LinkHalfSpace, LoopClosure, VelocityLimits
+from qpctrl.constraints import (
+    JointPositionLimits,
+    LinkHalfSpace,
+    LoopClosure,
+    SingularityBarrier,
+    VelocityLimits,
+)
 from qpctrl.control import Controller, compiled
 from qpctrl.errors import InfeasibleError
 from qpctrl.kinematics import ClosedChain, LinkPoint, ObjectFrame
 from qpctrl.models import Robot
+from qpctrl.priority import Priority
 from qpctrl.scenarios import spec as scenario_spec
 from qpctrl.scenarios.runner import build_controller, build_robot, build_task
 from qpctrl.tasks import DampingTask, LinkPointTask, ObjectPointTask, ObjectPoseTask, PostureTask
@@ -44,8 +51,7 @@ SCENARIOS = {
     "benchmark": "",
     "fast_move": "",
     "joint_limit_optimisation": "",
-    "limb_singularity": "constraint 'singularity_barrier' (SingularityBarrier) has no compiled "
-    "counterpart",
+    "limb_singularity": "",
     "passive_grasp_6dof": "",
     "point_on_plane": "",
     "point_on_plane_tilting": "",
@@ -55,7 +61,22 @@ SCENARIOS = {
 }
 
 
-class Recorder:
+class CoreProxy:
+    """Stands for the compiled core: what it does not define is the core's (its attributes too)."""
+
+    core: Any
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.core, name)
+
+    def __setattr__(self, name: str, value: Any) -> None:  # the core's (its parameters)
+        if name in self.__dict__ or name in ("core", "codes", "calls"):
+            object.__setattr__(self, name, value)
+        else:
+            setattr(self.core, name, value)
+
+
+class Recorder(CoreProxy):
     """Stands for the compiled core and records where each step handed back (0: nowhere)."""
 
     def __init__(self, core: Any) -> None:
@@ -67,13 +88,16 @@ class Recorder:
         self.codes[str(out) if isinstance(out, int) else "0"] += 1
         return out
 
+    def fast(self, *args: Any) -> Any:
+        out = self.core.fast(*args)
+        if out is not None:
+            self.codes[str(out) if isinstance(out, int) else "0"] += 1
+        return out
+
     def resolve(self, *args: Any) -> int:
         code = int(self.core.resolve(*args))
         self.codes[f"2->{code}"] += 1
         return code
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.core, name)
 
 
 def both(c: Controller, q: np.ndarray, codes: Counter[str]) -> tuple[Any, Any]:
@@ -151,7 +175,7 @@ def test_every_shipped_scenario_gives_the_python_steps_qdot(name: str) -> None:
 def test_bitwise_parts_are_found() -> None:
     """Here (numpy's and daqp's wheels) the compiled step finds numpy's BLAS and daqp's functions."""
     blas, solver = compiled.numpy_blas(), compiled.daqp_functions()
-    assert blas is not None and len(blas) == 4 and all(blas)
+    assert blas is not None and len(blas) == 5 and all(blas)  # dsyrk, dgemv, ddot, dgemm, dgesdd
     assert solver is not None and len(solver) == len(compiled.DAQP_FUNCTIONS) and all(solver)
 
 
@@ -283,6 +307,71 @@ def test_implementation_choice() -> None:
         Controller(robot, [task], implementation="fast")
 
 
+class Spy(CoreProxy):
+    """Stands for the compiled core and counts which entry each step took: ``fast`` (the whole
+    usual step in one call) or ``run`` (after Controller.step's own checks)."""
+
+    def __init__(self, core: Any) -> None:
+        self.core = core
+        self.calls: Counter[str] = Counter()
+
+    def fast(self, *args: Any) -> Any:
+        out = self.core.fast(*args)
+        self.calls["fast" if out is not None else "declined"] += 1
+        return out
+
+    def run(self, *args: Any) -> Any:
+        self.calls["run"] += 1
+        return self.core.run(*args)
+
+
+def test_the_one_call_step_declines_what_the_python_checks_must_see() -> None:
+    """Controller.step's usual case (q the last step's q, dt its own or a positive float) runs in
+    one call; a q of the caller's, a dt of another type or a bad one and a changed setting go
+    through Controller.step's own checks (a bad dt or q named in the error), with the same q̇
+    as the one-call step from the same state."""
+    robot = benchmark.robot()
+    q0 = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot))
+    c = Controller(robot, [task], implementation="compiled")
+    task.set_target(benchmark.object_point(robot, q0) + np.array([0.03, 0.0, 0.0]))
+    q = c.step(q0).q
+    assert c._plan is not None
+    spy = Spy(c._plan.core)
+    c._plan.core = spy
+    q = c.step(q).q
+    q = c.step(q, 0.01).q
+    assert spy.calls == Counter({"fast": 2})
+    q = c.step(q.copy()).q  # a q of the caller's: checked in Python
+    q = c.step(q, np.float64(0.01)).q  # not a float itself: PERIOD checks it
+    assert spy.calls["run"] == 2 and spy.calls["declined"] == 2
+    with pytest.raises(ValueError, match="dt"):
+        c.step(q, -0.01)
+    frozen = q.copy()
+    frozen.setflags(write=False)  # a read-only q of the caller's: read, never written
+    assert c.step(frozen).implementation == "compiled"
+    q = c.last.q  # type: ignore[union-attr]
+    bad = q.copy()
+    bad[0] = np.nan
+    with pytest.raises(ValueError, match="q"):
+        c.step(bad)
+    task.configure(gain=0.5)
+    before = spy.calls["run"]
+    q = c.step(q).q  # a setting changed (a compiled step reads it again)
+    assert spy.calls["run"] == before + 1 and c._plan.parameters == spy.parameters
+    assert spy.calls["fast"] == 2
+    q = c.step(q).q
+    assert spy.calls["fast"] == 3
+    # the same q̇ from one state by either entry
+    state = (c.closure._predicted.copy(), c.closure._last_qdot.copy(), c.closure._q_next,  # type: ignore[union-attr]
+             c._last_q, c._inside)  # fmt: skip
+    one = c.step(q)
+    c.closure._predicted[:], c.closure._last_qdot[:] = state[0], state[1]  # type: ignore[union-attr]
+    c.closure._q_next, c._last_q, c._inside = state[2], state[3], state[4]  # type: ignore[union-attr]
+    other = c._compiled_step(c._plan, q, c.dt, 0.0)
+    assert spy.calls["fast"] == 4 and np.array_equal(one.qdot, other.qdot)
+
+
 def test_a_gain_changed_between_steps_is_the_compiled_steps_too() -> None:
     """configure(gain=...) and the closure's settings, changed mid-run, reach the compiled step."""
     robot = benchmark.robot()
@@ -324,13 +413,16 @@ def test_the_python_chain_follows_a_compiled_run() -> None:
     assert "loop_closure" in c.dump_status(file=None)
 
 
-@pytest.mark.parametrize("name", ["benchmark", "passive_grasp_6dof", "point_on_plane_tilting"])
+@pytest.mark.parametrize(
+    "name", ["benchmark", "passive_grasp_6dof", "point_on_plane_tilting", "limb_singularity"]
+)
 def test_without_numpys_blas_and_daqps_functions_it_agrees_to_rounding(
     name: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Where numpy's BLAS or daqp's functions are not found, the compiled step sums in loops and
-    solves with its own build of daqp's sources: the same q̇ to 1e-11 on these scenarios (the
-    damping alone holds some directions there, cond(H) ~1e6)."""
+    solves with its own build of daqp's sources (and the barrier's σ_min with Eigen's SVD): the
+    same q̇ to 1e-11 on these scenarios (the damping alone holds some directions there, cond(H)
+    ~1e6)."""
     monkeypatch.setattr(compiled, "numpy_blas", lambda: None)
     monkeypatch.setattr(compiled, "daqp_functions", lambda: None)
     worst, implementations, _ = compare_scenario(name)
@@ -338,17 +430,23 @@ def test_without_numpys_blas_and_daqps_functions_it_agrees_to_rounding(
     assert 0.0 < worst <= 1e-11, worst  # not the same bits, the same to rounding
 
 
-def test_joint_and_link_terms_give_the_python_steps_qdot() -> None:
-    """The posture, damping and link-point tasks and a hard half-space on the right elbow, beside
-    the object point, over random targets (the elbow's target held where it starts, seeded at the
-    first fill as the Python task does; the half-space active on some steps)."""
+def _elbow() -> tuple[Robot, np.ndarray, LinkPoint, float]:
+    """The benchmark's robot, its start q, a point on the right elbow and its height there."""
     robot = benchmark.robot()
     q = benchmark.start_configuration(robot)
     elbow = LinkPoint(robot, "RElbow", (0.02, 0.0, 0.0))
     start = ClosedChain(robot)
     start.update(q)
     elbow.update(start)
-    floor = float(elbow.position[2]) - 0.004  # 4 mm below the elbow: the object's moves reach it
+    return robot, q, elbow, float(elbow.position[2])
+
+
+def test_joint_and_link_terms_give_the_python_steps_qdot() -> None:
+    """The posture, damping and link-point tasks and a hard half-space on the right elbow, beside
+    the object point, over random targets (the elbow's target held where it starts, seeded at the
+    first fill as the Python task does; the half-space active on some steps)."""
+    robot, q, elbow, height = _elbow()
+    floor = height - 0.004  # 4 mm below the elbow: the object's moves reach it
     point = ObjectPointTask(ObjectFrame(robot))
     hold = LinkPointTask(elbow, weight=1e-3)  # no target: it holds where it is first used
     tasks = [
@@ -381,3 +479,93 @@ def test_joint_and_link_terms_give_the_python_steps_qdot() -> None:
     assert worst <= TOL, worst
     assert hold._has_target
     assert active > 0  # the half-space's row bound some steps
+
+
+def test_the_singularity_barrier_gives_the_python_steps_rows_and_qdot() -> None:
+    """Both arms' barriers, binding (the threshold just below σ_min at the start, the object pushed
+    towards the arms' stretch), over random targets: the compiled step's q̇ is the Python step's to
+    the bit, its σ_min is pinocchio's Jacobians' through numpy (1e-12), its rows' gradient central
+    differences of σ_min (1e-5), and a threshold changed between steps is read again."""
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    probe = SingularityBarrier(robot)
+    start = float(probe.measures(q).min())
+    barrier = SingularityBarrier(robot, threshold=start - 0.002, gain=0.5)
+    point = ObjectPointTask(ObjectFrame(robot))
+    constraints = [LoopClosure(robot), JointPositionLimits(robot), VelocityLimits(robot), barrier]
+    c = Controller(robot, [point], constraints, on_conflict="soften")
+    rng = np.random.default_rng(11)
+    codes: Counter[str] = Counter()
+    worst, active, k = 0.0, 0, 0
+    for _ in range(10):
+        push = np.array([0.0, 0.0, -0.08]) + rng.normal(size=3) * 0.03
+        point.set_target(benchmark.object_point(robot, q) + push)
+        if k == 40:
+            barrier.threshold -= 0.004  # a setting changed between steps
+        for _ in range(int(rng.integers(5, 15))):
+            before = q.copy()
+            rc, rp = both(c, q, codes)
+            assert rc.implementation == "compiled", c.python_reason
+            worst = max(worst, float(np.abs(rc.qdot - rp.qdot).max()))
+            active += barrier.name in rc.active
+            q, k = rp.q, k + 1
+        # the compiled step's own rows, at the last q: σ_min and its gradient
+        last = c.step(before)
+        assert last.implementation == "compiled"
+        sigma = barrier.sigma.copy()
+        assert np.abs(sigma - barrier.measures(before)).max() <= 1e-12
+        h = 1e-6
+        fd = np.zeros_like(barrier._gradient)
+        for i in range(robot.nq):
+            dq = np.zeros(robot.nq)
+            dq[i] = h
+            fd[:, i] = (barrier.measures(before + dq) - barrier.measures(before - dq)) / (2 * h)
+        assert np.abs(barrier._gradient - fd).max() <= 1e-5
+        q = last.q
+    assert worst <= TOL, worst
+    assert active > 0  # the barrier bound some steps
+
+
+@pytest.mark.parametrize("priority", ["soft", "hard"])
+def test_soft_rows_with_their_slack_give_the_python_steps_qdot(priority: Priority) -> None:
+    """A soft half-space under the right elbow (its slack variable a column of the QP) beside a
+    soft singularity barrier on both arms (or both hard): over random targets that push the elbow
+    through the half-space, the compiled step's q̇ is the Python step's to the bit; the soft rows
+    give way (a slack > 0 on some steps) where the hard ones hold."""
+    robot, q, elbow, height = _elbow()
+    floor = height - 0.002
+    probe = SingularityBarrier(robot)
+    sigma0 = float(probe.measures(q).min())
+    half_space = LinkHalfSpace(elbow, np.array([0.0, 0.0, 1.0]), floor, gain=0.5,
+                               priority=priority, weight=1e2)  # fmt: skip
+    barrier = SingularityBarrier(robot, threshold=sigma0 - 0.002, gain=0.5, priority=priority,
+                                 weight=1e2)  # fmt: skip
+    point = ObjectPointTask(ObjectFrame(robot))
+    constraints = [LoopClosure(robot), JointPositionLimits(robot), VelocityLimits(robot),
+                   half_space, barrier]  # fmt: skip
+    c = Controller(robot, [point], constraints, on_conflict="soften")
+    rng = np.random.default_rng(5)
+    codes: Counter[str] = Counter()
+    worst, slack, below = 0.0, 0.0, 0.0
+    for _ in range(10):
+        point.set_target(benchmark.object_point(robot, q) + np.array([0.0, 0.0, -0.06])
+                         + rng.normal(size=3) * 0.03)  # fmt: skip
+        for _ in range(int(rng.integers(5, 15))):
+            rc, rp = both(c, q, codes)
+            assert rc.implementation == "compiled", c.python_reason
+            worst = max(worst, float(np.abs(rc.qdot - rp.qdot).max()))
+            assert c.assembly is not None
+            if c.assembly.slack:
+                slack = max(slack, float(np.abs(c._plan.core.x[robot.nq :]).max()))  # type: ignore[union-attr]
+            q = rp.q
+            chain = ClosedChain(robot)
+            chain.update(q)
+            elbow.update(chain)
+            below = max(below, floor - float(elbow.position[2]))
+    assert worst <= TOL, worst
+    if priority == "soft":
+        assert c.assembly is not None and c.assembly.slack == 3
+        assert slack > 0.0  # the soft rows gave way on some steps
+    else:
+        assert c.assembly is not None and c.assembly.slack == 0
+        assert below <= 1e-4  # the hard half-space holds (linearised over a step)

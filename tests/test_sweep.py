@@ -187,3 +187,52 @@ def test_the_command_line(tmp_path: Path) -> None:
         ["sweep", str(path), "--out", str(tmp_path / "u.csv"), "--scheduler", "localhost:8786"]
     )
     assert res.code == 2 and "--scheduler: expected an address like tcp://HOST:PORT" in res.err
+
+
+def _table(path: Path, rows: list[dict[str, Any]]) -> Path:
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, sweep.COLUMNS)
+        writer.writeheader()
+        for r in rows:
+            writer.writerow({k: r.get(k, "") for k in sweep.COLUMNS})
+    return path
+
+
+def test_the_report_counts_each_scenario_and_solver(tmp_path: Path) -> None:
+    """sweep-report on a table of known rows: the runs (against what the sweep file asks for), the
+    failures by case and kind, the non-finite runs, those past a limit and the largest excess."""
+
+    def row(solver: str, case: str, seed: int, status: str = "ok", **extra: Any) -> dict[str, Any]:
+        return {"id": f"point_to_point|{solver}|{case}|{seed}|{{}}", "scenario": "point_to_point",
+                "solver": solver, "case": case, "seed": seed, "parameters": "{}",
+                "status": status, "limit_violations": 0, "max_violation": 0.0,
+                "max_closure_position_m": 1e-8, "non_finite": False, **extra}  # fmt: skip
+
+    table = _table(tmp_path / "t.csv", [
+        row("daqp-direct", "reachable", 0),
+        row("daqp-direct", "unreachable", 0, "failed at step 12: SolverError: daqp: cycling"),
+        row("daqp-direct", "unreachable", 1, "error: ValueError: bad", max_closure_position_m=3e-7),
+        row("pink", "reachable", 0, limit_violations=2, max_violation=9.4e-5, non_finite=True),
+    ])  # fmt: skip
+    spec = sweep.SweepSpec("t", ("point_to_point",), ("pink", "daqp-direct", "placo"),
+                           ("reachable", "unreachable"), seeds=2)  # fmt: skip
+    rows = {r.solver: r for r in sweep.report(table, spec)}
+    assert [r.solver for r in sweep.report(table, spec)] == ["pink", "daqp-direct", "placo"]
+    d = rows["daqp-direct"]
+    assert (d.runs, d.expected, d.not_ok, d.violating, d.non_finite) == (3, 4, 2, 0, 0)
+    assert d.not_ok_cases == {"unreachable": 2} and d.statuses == {"failed": 1, "error": 1}
+    assert d.rate == pytest.approx(2 / 3) and d.max_closure_m == 3e-7
+    p = rows["pink"]
+    assert (p.runs, p.not_ok, p.violating, p.non_finite, p.max_violation) == (1, 0, 1, 1, 9.4e-5)
+    assert (rows["placo"].runs, rows["placo"].expected) == (0, 4)
+    text = sweep.format_report(list(rows.values()))
+    assert "3/4" in text and "66.67 %" in text and "unreachable 2" in text
+    md = sweep.format_report(list(rows.values()), markdown=True)
+    assert md.splitlines()[1].startswith("|---|") and md.count("\n") == 4
+    res = cli(["sweep-report", str(table), "--markdown"])
+    assert res.code == 0 and "| point_to_point | daqp-direct | 3 | 2 |" in res.out
+    res = cli(["sweep-report", str(tmp_path / "none.csv")])
+    assert res.code == 2 and "TABLE: no sweep table at" in res.err
+    (tmp_path / "other.csv").write_text("a,b\n1,2\n")
+    res = cli(["sweep-report", str(tmp_path / "other.csv")])
+    assert res.code == 2 and "is not a sweep table" in res.err

@@ -17,8 +17,9 @@ A controller runs compiled when :func:`unsupported` finds nothing: solver ``"daq
 among :class:`ObjectPointTask`, :class:`PointOnPlaneTask`, :class:`ObjectPoseTask` (on the model's
 object frames), :class:`JointLimitCriterion`, :class:`PostureTask`, :class:`DampingTask`,
 :class:`LinkPointTask`, constraints among :class:`LoopClosure`, :class:`JointPositionLimits`,
-:class:`VelocityLimits` and hard :class:`LinkHalfSpace` rows, a model of revolute joints; a layout
-made by a conflict (a task split or softened for one step) runs in Python for that step.
+:class:`VelocityLimits`, :class:`LinkHalfSpace` and :class:`SingularityBarrier` rows (hard or soft), a
+model of revolute joints; a layout made by a conflict (a task split or softened for one step) runs
+in Python for that step.
 """
 
 from __future__ import annotations
@@ -31,7 +32,13 @@ import numpy as np
 import pinocchio as pin
 
 from qpctrl.checks import Choice
-from qpctrl.constraints import JointPositionLimits, LinkHalfSpace, LoopClosure, VelocityLimits
+from qpctrl.constraints import (
+    JointPositionLimits,
+    LinkHalfSpace,
+    LoopClosure,
+    SingularityBarrier,
+    VelocityLimits,
+)
 from qpctrl.priority import Prioritised
 from qpctrl.tasks import (
     DampingTask,
@@ -61,7 +68,7 @@ IMPLEMENTATION = Choice(("auto", "compiled", "python"))
 TASKS: dict[type, int] = {ObjectPointTask: 0, PointOnPlaneTask: 1, ObjectPoseTask: 2,
                           JointLimitCriterion: 3, PostureTask: 4, DampingTask: 5,
                           LinkPointTask: 6}  # fmt: skip
-CONSTRAINTS = (LoopClosure, JointPositionLimits, VelocityLimits, LinkHalfSpace)
+CONSTRAINTS = (LoopClosure, JointPositionLimits, VelocityLimits, LinkHalfSpace, SingularityBarrier)
 SOLVER = "daqp-direct"
 _AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0),
          "JointModelRZ": (0.0, 0.0, 1.0)}  # fmt: skip
@@ -93,6 +100,8 @@ def unsupported(controller: Any) -> str:
     for c in controller.constraints:
         if type(c) not in CONSTRAINTS:
             return f"constraint {c.name!r} ({type(c).__name__}) has no compiled counterpart"
+        if isinstance(c, SingularityBarrier) and min(len(cols) for _, cols in c._sides) < 2:
+            return f"constraint {c.name!r}: an arm of fewer than 2 joints (numpy's products differ)"
     if not any(isinstance(c, LoopClosure) for c in controller.constraints):
         return "no loop closure"
     if sum(isinstance(c, JointPositionLimits) for c in controller.constraints) > 1:
@@ -122,9 +131,10 @@ def _addresses(lib: Any, names: list[str]) -> tuple[int, ...]:
 
 
 def numpy_blas() -> tuple[int, ...] | None:
-    """The addresses of cblas_dsyrk, cblas_dgemv, cblas_ddot and cblas_dgemm in the BLAS numpy calls
-    (the OpenBLAS its wheel bundles, ``numpy.libs/libscipy_openblas64_*``), or None (another
-    numpy build: the compiled step then sums in loops, the same to rounding)."""
+    """The addresses of cblas_dsyrk, cblas_dgemv, cblas_ddot, cblas_dgemm and LAPACK's dgesdd in
+    the OpenBLAS numpy calls (the one its wheel bundles, ``numpy.libs/libscipy_openblas64_*``), or
+    None (another numpy build: the compiled step then sums in loops and takes Eigen's SVD, the same
+    to rounding)."""
     global _BLAS
     if _BLAS is None:
         import ctypes
@@ -135,6 +145,7 @@ def numpy_blas() -> tuple[int, ...] | None:
         for path in sorted(libs.glob("libscipy_openblas64_*.so")):
             try:
                 names = [f"scipy_cblas_{n}64_" for n in ("dsyrk", "dgemv", "ddot", "dgemm")]
+                names.append("scipy_dgesdd_64_")
                 _BLAS = _addresses(ctypes.CDLL(str(path)), names)
                 break
             except (OSError, AttributeError):
@@ -297,20 +308,32 @@ class Plan:
             assert assembly.dynamic_boxes == [limits]
             box.update(q_lower=limits.lower, q_upper=limits.upper, gain=limits.gain)
         spec["box"] = box
-        #: the half-spaces' rows (hard ones: plan() refused slack; unsupported() any other rows)
+        #: the half-spaces' and barriers' rows, hard or soft (a soft row's slack variable is a
+        #: column of the QP after the joints', set once by the layout; unsupported() refused others)
         self.half_spaces: list[LinkHalfSpace] = []
-        rows = []
+        self.barriers: list[SingularityBarrier] = []
+        rows, barriers = [], []
         for c, C, lo, hi in assembly.rows:
+            if isinstance(c, SingularityBarrier):
+                self.barriers.append(c)
+                arms = [
+                    (0 if side == "a" else 1, [int(i) for i in cols]) for side, cols in c._sides
+                ]
+                barriers.append({"arms": arms, "C": C, "lower": lo, "upper": hi, "sigma": c.sigma,
+                                 "gradient": c._gradient})  # fmt: skip
+                continue
             assert isinstance(c, LinkHalfSpace)
             self.half_spaces.append(c)
             rows.append({"point": points[id(c.point)], "C": C, "lower": lo, "upper": hi})
         spec["half_spaces"] = rows
+        spec["barriers"] = barriers
         self.spec = spec
         self.core = _step.CompiledStep(spec)
         self.core.bind({
             "result": StepResult, "record": assembly.record, "arena": qp.arena,
             "closure": closure, "clock": time.perf_counter, "solver": controller.solver_name,
-            "solved": DAQP_STATUS[1], "soft_violated": DAQP_STATUS[2],
+            "solved": DAQP_STATUS[1], "soft_violated": DAQP_STATUS[2], "prioritised": Prioritised,
+            "assembly": assembly,
         })  # fmt: skip
         self.closure = closure
         self.refresh()
@@ -322,9 +345,10 @@ class Plan:
              "gain": float(c.gain), "margin": float(c.margin)}
             for c in self.half_spaces
         ]  # fmt: skip
+        barriers = [(float(c.threshold), float(c.gain)) for c in self.barriers]
         self.core.configure([t.gain for t in self.tasks], _closure_settings(self.closure),
-                            half_spaces)  # fmt: skip
-        self.parameters = Prioritised.parameters
+                            half_spaces, barriers)  # fmt: skip
+        self.parameters = self.core.parameters = Prioritised.parameters
 
 
 def _closure_settings(closure: LoopClosure) -> dict[str, Any]:
@@ -340,9 +364,7 @@ def plan(controller: Any, assembly: Assembly) -> tuple[Plan | None, str]:
     """The compiled step of this layout, or None and why not."""
     reason = unsupported(controller)
     if not reason:
-        if assembly.slack:
-            reason = "soft row constraints (slack variables)"
-        elif any(not hasattr(fill, "__self__") for fill, _, _ in assembly._task_fills):
+        if any(not hasattr(fill, "__self__") for fill, _, _ in assembly._task_fills):
             reason = "a task split between the equalities and the cost (a conflict)"
         elif len(assembly.dynamic_boxes) > 1 or any(
             not isinstance(c, JointPositionLimits) for c in assembly.dynamic_boxes

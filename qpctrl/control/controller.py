@@ -211,6 +211,14 @@ class Controller:
     # -- the control step -------------------------------------------------------------------------
     def step(self, q: np.ndarray, dt: float | None = None) -> StepResult:
         """One control step from ``q``; returns a :class:`StepResult` whose ``q`` is the next configuration."""
+        plan = self._plan
+        if plan is not None:  # the usual step of a control loop, its checks too, in one call
+            res = plan.core.fast(q, dt, self)
+            if res is not None:
+                if type(res) is not int:
+                    return res
+                period = self.dt if dt is None else float(dt)
+                return self._handed_back(plan, res, q, period, plan.core.last_t0)
         t0 = time.perf_counter()
         if q is not self._last_q:  # a q this controller produced is known to be valid
             self._inside = False
@@ -369,12 +377,19 @@ class Controller:
         assert assembly is not None
         if dt != assembly._base_dt:
             assembly.base_box(dt)
-        core = plan.core
-        res = core.run(q, dt, self._inside, t0, self)
+        res = plan.core.run(q, dt, self._inside, t0, self)
         if type(res) is not int:  # done: the result, and the bookkeeping of _finish
             return res
+        return self._handed_back(plan, res, q, dt, t0)
+
+    def _handed_back(
+        self, plan: compiled.Plan, code: int, q: np.ndarray, dt: float, t0: float
+    ) -> StepResult:
+        """The Python step from where the compiled one stopped (``code``: see
+        :meth:`_compiled_step`), on the same arrays."""
+        core = plan.core
         closure = plan.closure
-        code, qdot, q_next, continuing = res, core.last_qdot, core.last_q_next, core.last_continuing
+        qdot, q_next, continuing = core.last_qdot, core.last_q_next, core.last_continuing
         # handed back: the Python step goes on from where the compiled one stopped
         chain = self._chain
         chain.update_unchecked(q)
@@ -383,7 +398,7 @@ class Controller:
         closure._refined = False
         closure.change2 = core.change2
         if code == 2:  # q̇ jumped: the drift model for this q̇, and the second solve (compiled)
-            closure.refine(chain, core.x.copy(), dt)
+            closure.refine(chain, core.x[: self.robot.nq].copy(), dt)
             closure._refined = True
             code = core.resolve(q, dt, qdot, q_next)  # its iterations include the first solve's
             sol = self._compiled_solution(core)
