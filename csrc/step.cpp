@@ -740,6 +740,8 @@ struct Step {
             }
         } else if (t.kind == LINK_POINT) {  // e = p_ref − p, J = ⁰J_p
             const Point& pt = points[t.point];
+            // (a target set since this plan read the flag: set_target, or another layout's step)
+            if (!t.has_target) t.has_target = t.task.attr("_has_target").cast<bool>();
             if (!t.has_target) {  // hold where the point is when first used
                 for (int i = 0; i < 3; ++i) t.target[i] = pt.p[i];
                 t.has_target = true;

@@ -424,6 +424,76 @@ def test_hard_task_conflict_softened() -> None:
     assert np.linalg.norm(task.target - gripper_midpoint(robot, res.q)) < before
 
 
+def test_softened_steps_take_their_layouts_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A target out of reach softens the hard task at every step: the hard layout and the softened
+    one are each made once and taken again (with their backends and compiled plans), and the steps
+    are those of a controller that lays every QP out anew (1e-12: the kept backends start warm)."""
+    from qpctrl.control import controller as controller_module
+
+    def episode(layouts: int) -> tuple[np.ndarray, int, Controller]:
+        monkeypatch.setattr(controller_module, "LAYOUTS", layouts)
+        robot, q, task, cons = _hard_far()
+        ctrl = Controller(robot, [task], cons, dt=DT, on_conflict="soften")
+        made = []
+        real = controller_module.Assembly
+
+        def counted(*args: object, **kwargs: object) -> object:
+            made.append(1)
+            return real(*args, **kwargs)  # type: ignore[arg-type]
+
+        monkeypatch.setattr(controller_module, "Assembly", counted)
+        qs = []
+        for _ in range(25):
+            res = ctrl.step(q)
+            assert res.softened == ("object_point",)
+            q = res.q
+            qs.append(q)
+        monkeypatch.setattr(controller_module, "Assembly", real)
+        return np.array(qs), len(made), ctrl
+
+    kept, made_kept, ctrl = episode(controller_module.LAYOUTS)
+    fresh, made_fresh, _ = episode(0)
+    assert made_kept == 2  # the hard layout and the softened one, once each
+    assert made_fresh == 2 * 25  # both at every step
+    assert np.abs(kept - fresh).max() <= 1e-12
+    assert len(ctrl._layouts) == 2
+    task = ctrl.tasks[0]
+    assert task.priority == "hard"  # softened for each step only
+    assert ctrl.assembly is not None
+    # the task's error is a view into the layout the controller has now
+    assert np.shares_memory(task._error, ctrl.assembly.errors)
+
+
+def test_a_changed_weight_or_box_is_a_new_layout_and_the_old_one_comes_back() -> None:
+    """A weight changed and changed back: a new layout, then the first one again, whose steps are
+    a new controller's; a constant box changed is never read from a kept layout."""
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot))
+    task.set_target(benchmark.object_point(robot, q) + np.array([0.02, 0.01, 0.0]))
+    velocity = VelocityLimits(robot)
+    cons = [LoopClosure(robot), JointPositionLimits(robot), velocity]
+    ctrl = Controller(robot, [task], cons)
+    ctrl.step(q)
+    first = ctrl.assembly
+    task.configure(weight=5.0)
+    ctrl.step(q)
+    assert ctrl.assembly is not first
+    task.configure(weight=1.0)
+    res = ctrl.step(q)
+    assert ctrl.assembly is first
+    same = ObjectPointTask(ObjectFrame(robot))
+    same.set_target(task.target)
+    other = Controller(robot, [same], cons)
+    assert np.array_equal(other.step(q).qdot, res.qdot)
+    velocity.limit = velocity.limit * 0.5  # a constant box changed (then any re-layout)
+    velocity._neg = -velocity.limit
+    task.configure(weight=1.0)
+    res = ctrl.step(q)
+    assert ctrl.assembly is not first
+    assert np.all(np.abs(res.qdot) <= velocity.limit + 1e-12)
+
+
 # -- bad inputs ---------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def nao() -> Robot:

@@ -97,21 +97,18 @@ class Assembly:
         task_slices: dict[str, slice] = {}
         start = 0
         closure_slice = slice(n_errors - 6, n_errors)
+        #: where each term's error lives in ``errors`` (its ``_error`` or ``error`` is a view there)
+        self._error_slices: list[tuple[Term, slice]] = []
         for name, term, size in error_terms:
             sl = slice(start, start + size)
-            old = term.error if isinstance(term, Constraint) else term._error
-            errors[sl] = old
+            self._error_slices.append((term, sl))
             if isinstance(term, Task):
-                term._error = errors[sl]
                 task_slices[name] = sl
-            else:
-                term.error = errors[sl]
-                if term is self.closure:
-                    closure_slice = sl
+            elif term is self.closure:
+                closure_slice = sl
             start += size
         self.closure_error = errors[closure_slice]
-        if self.closure is None and previous is not None:
-            self.closure_error[:] = previous.closure_error
+        self.adopt(previous)
         self.sw = np.ones(n_soft)  # √weights
         self.hard: list[tuple[Term, np.ndarray, np.ndarray]] = []
         self.soft: list[tuple[Term, np.ndarray, np.ndarray]] = []
@@ -242,6 +239,21 @@ class Assembly:
             row_slices=row_slices,
             chain_columns=chain_columns,
         )
+
+    def adopt(self, previous: Assembly | None) -> None:
+        """Make this layout the terms' (again, for a cached one): each term's error becomes a view
+        into its ``errors``, holding the value it had (``previous``'s closure error too when there is
+        no closure term)."""
+        errors = self.errors
+        for term, sl in self._error_slices:
+            if isinstance(term, Task):
+                errors[sl] = term._error
+                term._error = errors[sl]
+            else:
+                errors[sl] = term.error
+                term.error = errors[sl]
+        if self.closure is None and previous is not None:
+            self.closure_error[:] = previous.closure_error
 
     def fill(self, chain: ClosedChain, dt: float, inside: bool) -> None:
         """Every term's rows and the velocity box, from the updated chain (``inside``: the last q

@@ -290,6 +290,7 @@ class Plan:
         spec["damping"] = damping
         assert closure is not None
         C, b = next((J, v) for c, J, v in assembly.hard + assembly.soft if c is closure)
+        self.closure_rows = (C, b)
         closure._C = C  # the views its rows() would set (its after_step and refine read them)
         closure._rhs = b
         spec["closure"] = {
@@ -337,6 +338,11 @@ class Plan:
         })  # fmt: skip
         self.closure = closure
         self.refresh()
+
+    def adopt(self) -> None:
+        """Make this plan the controller's again (a cached layout's): the closure's views of its
+        rows are this layout's."""
+        self.closure._C, self.closure._rhs = self.closure_rows
 
     def refresh(self) -> None:
         """Read the settings it holds again (the tasks' gains, the closure's), when one changed."""

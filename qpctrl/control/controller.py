@@ -19,7 +19,7 @@ import io
 import math
 import time
 from collections.abc import Sequence
-from typing import Literal, TextIO
+from typing import Any, Literal, TextIO
 
 import numpy as np
 
@@ -38,6 +38,9 @@ from .projection import Projection
 from .reference import SIGMA_FLOOR, ReferenceStep, guarded_law
 from .result import ACTIVE_TOL, StepResult
 from .solvers import _DAQP_STATUS, Backend, Solution, check_solver, make_backend
+
+#: the layouts a controller keeps (its current one, the softened ones of its conflicts)
+LAYOUTS = 4
 
 OnConflict = Literal["raise", "soften"]
 #: what a step does when its hard terms conflict with the limits
@@ -161,6 +164,8 @@ class Controller:
         self.solver_name = ""
         self.implementation = compiled.IMPLEMENTATION.check(implementation, "implementation")
         self._plan: compiled.Plan | None = None
+        #: the layouts made, by structure (the most recently used last): see _layout
+        self._layouts: dict[tuple[Any, ...], tuple[Any, ...]] = {}
         #: why the last layout runs in Python ("" when it runs compiled)
         self.python_reason = ""
         self.set_solver(solver)
@@ -186,27 +191,69 @@ class Controller:
 
     def _layout(self) -> None:
         """The QP's layout for the current priorities, weights and solver (see
-        :class:`~qpctrl.control.assembly.Assembly`)."""
-        self.assembly = a = Assembly(
-            self.robot,
-            self.tasks,
-            self.constraints,
-            self.damping,
-            self.chain,
-            self._chain_columns,
-            self.assembly,
-            self.max_step,
-        )
-        self.qp = a.qp
-        self.backend: Backend | None = make_backend(self.solver_name, a.qp)
-        self._limited = self.position_limits is not None and self.backend is not None
-        self._projections: dict[int, Projection] = {}  # built at the first fast step
-        self._layout_key = Prioritised.revision * 1000003 + self._solver_revision
-        self._plan = None
-        if self.implementation != "python":
-            self._plan, self.python_reason = compiled.plan(self, a)
+        :class:`~qpctrl.control.assembly.Assembly`): a layout made before for the same structure
+        (:meth:`_structure`) is taken again, with its backend and compiled plan (a softened step
+        goes from the hard layout to the soft one and back; ``LAYOUTS`` are kept)."""
+        key = self._structure()
+        cached = self._layouts.pop(key, None)
+        projections: dict[int, Projection]
+        if cached is not None:
+            a, backend, projections, plan, reason = cached
+            if a is not self.assembly:
+                a.adopt(self.assembly)
+                if plan is not None:
+                    plan.adopt()
         else:
-            self.python_reason = "implementation='python'"
+            a = Assembly(
+                self.robot,
+                self.tasks,
+                self.constraints,
+                self.damping,
+                self.chain,
+                self._chain_columns,
+                self.assembly,
+                self.max_step,
+            )
+            backend = make_backend(self.solver_name, a.qp)
+            projections = {}  # built at the first fast step
+        self.assembly = a
+        self.qp = a.qp
+        self.backend: Backend | None = backend
+        self._limited = self.position_limits is not None and self.backend is not None
+        self._projections: dict[int, Projection] = projections
+        self._layout_key = Prioritised.revision * 1000003 + self._solver_revision
+        if cached is None:  # (the plan reads the layout the controller has)
+            plan = None
+            if self.implementation != "python":
+                plan, reason = compiled.plan(self, a)
+            else:
+                reason = "implementation='python'"
+        self._plan = plan
+        self.python_reason = reason
+        self._layouts[key] = (a, backend, projections, plan, reason)
+        while len(self._layouts) > LAYOUTS:
+            del self._layouts[next(iter(self._layouts))]  # the least recently used
+
+    def _structure(self) -> tuple[Any, ...]:
+        """What a layout depends on besides the robot: each term (in order) with its priority,
+        weight, rows yielded, damping and length, the controller's damping, trust region, solver
+        and implementation, and the constant boxes' bounds (read from the terms)."""
+        terms: list[tuple[Any, ...]] = []
+        for t in self.tasks:
+            terms.append((id(t), t.dim, t.priority, _weight_key(t.weight), t.yielded, t.secondary,
+                          t.lm_damping, t.sr_damping, getattr(t, "length", None)))  # fmt: skip
+        for c in self.constraints:
+            terms.append((id(c), c.kind, c.dim, c.priority, _weight_key(c.weight)))
+        boxes = []
+        chain = self.chain
+        for c in self.constraints:
+            if c.kind == "box" and c.constant:
+                lower, upper = np.full(self.robot.nq, -np.inf), np.full(self.robot.nq, np.inf)
+                c.bounds(chain, 1.0, lower, upper)
+                boxes.append(lower.tobytes() + upper.tobytes())
+        step = None if self.max_step is None else np.asarray(self.max_step).tobytes()
+        return (tuple(terms), tuple(boxes), self.damping, step, self.solver_name,
+                self.implementation)  # fmt: skip
 
     # -- the control step -------------------------------------------------------------------------
     def step(self, q: np.ndarray, dt: float | None = None) -> StepResult:
@@ -637,6 +684,10 @@ def _max_step(value: float | np.ndarray, robot: Robot) -> np.ndarray:
             f"joint of {robot.name}), got {shorten(value)}"
         )
     return step.copy()
+
+
+def _weight_key(weight: float | np.ndarray) -> Any:
+    return weight.tobytes() if isinstance(weight, np.ndarray) else float(weight)
 
 
 def _overrides(c: Constraint, hook: str) -> bool:
