@@ -355,14 +355,16 @@ def _cell(value: Any) -> Any:
 @dataclass(frozen=True)
 class ReportRow:
     """One scenario × solver of a sweep table: how many runs it has (and the sweep file asks for),
-    how many did not end ``ok`` (and in which case kinds), how many had a non-finite q, how many
-    passed a joint position or velocity limit and by how much at most (rad or rad/s), and the worst
-    closure error (m)."""
+    how many a peer could not express (its task beyond the peer's terms: not failures), how many
+    did not end ``ok`` (and in which case kinds), how many had a non-finite q, how many passed a
+    joint position or velocity limit and by how much at most (rad or rad/s), and the worst closure
+    error (m)."""
 
     scenario: str
     solver: str
     runs: int
     expected: int | None
+    inexpressible: int
     not_ok: int
     not_ok_cases: dict[str, int]
     non_finite: int
@@ -373,8 +375,13 @@ class ReportRow:
 
     @property
     def rate(self) -> float:
-        """The share of its runs that did not end ``ok``."""
-        return self.not_ok / self.runs if self.runs else 0.0
+        """The share of its runs that did not end ``ok`` (of those its solver could express)."""
+        ran = self.runs - self.inexpressible
+        return self.not_ok / ran if ran else 0.0
+
+
+#: the status of a run whose task its peer cannot express (scenarios.peers)
+INEXPRESSIBLE = "not expressible"
 
 
 def _number(value: str | None) -> float:
@@ -412,7 +419,8 @@ def report(table: str | Path, spec: SweepSpec | None = None) -> list[ReportRow]:
     out = []
     for key in order:
         runs = groups.get(key, [])
-        bad = [r for r in runs if r["status"] != "ok"]
+        inexpressible = sum(r["status"].startswith(INEXPRESSIBLE) for r in runs)
+        bad = [r for r in runs if r["status"] != "ok" and not r["status"].startswith(INEXPRESSIBLE)]
         cases: dict[str, int] = {}
         statuses: dict[str, int] = {}
         for r in bad:
@@ -423,7 +431,7 @@ def report(table: str | Path, spec: SweepSpec | None = None) -> list[ReportRow]:
             statuses[kind] = statuses.get(kind, 0) + 1
         out.append(ReportRow(
             scenario=key[0], solver=key[1], runs=len(runs), expected=expected.get(key),
-            not_ok=len(bad), not_ok_cases=cases,
+            inexpressible=inexpressible, not_ok=len(bad), not_ok_cases=cases,
             non_finite=sum(r["non_finite"] == "True" for r in runs),
             violating=sum(_number(r["limit_violations"]) > 0 for r in runs),
             max_violation=max((_number(r["max_violation"]) for r in runs), default=0.0),
@@ -435,13 +443,14 @@ def report(table: str | Path, spec: SweepSpec | None = None) -> list[ReportRow]:
 
 def format_report(rows: list[ReportRow], markdown: bool = False) -> str:
     """The report as a text table (or a Markdown one)."""
-    header = ["scenario", "solver", "runs", "not ok", "rate", "non-finite", "past a limit",
-              "max excess", "max closure m", "not ok by case", "statuses"]  # fmt: skip
+    header = ["scenario", "solver", "runs", "cannot express", "not ok", "rate", "non-finite",
+              "past a limit", "max excess", "max closure m", "not ok by case", "statuses"]  # fmt: skip
     body = []
     for r in rows:
         runs = f"{r.runs}" + (f"/{r.expected}" if r.expected is not None else "")
         body.append([
-            r.scenario, r.solver, runs, str(r.not_ok), f"{100 * r.rate:.2f} %", str(r.non_finite),
+            r.scenario, r.solver, runs, str(r.inexpressible), str(r.not_ok), f"{100 * r.rate:.2f} %",
+            str(r.non_finite),
             str(r.violating), f"{r.max_violation:.2g}", f"{r.max_closure_m:.1e}",
             ", ".join(f"{k} {v}" for k, v in sorted(r.not_ok_cases.items())) or "-",
             ", ".join(f"{k} {v}" for k, v in sorted(r.statuses.items())) or "-",

@@ -213,6 +213,7 @@ def test_the_report_counts_each_scenario_and_solver(tmp_path: Path) -> None:
         row("daqp-direct", "unreachable", 0, "failed at step 12: SolverError: daqp: cycling"),
         row("daqp-direct", "unreachable", 1, "error: ValueError: bad", max_closure_position_m=3e-7),
         row("pink", "reachable", 0, limit_violations=2, max_violation=9.4e-5, non_finite=True),
+        row("pink", "unreachable", 0, "not expressible: Pink cannot express point_on_plane"),
     ])  # fmt: skip
     spec = sweep.SweepSpec("t", ("point_to_point",), ("pink", "daqp-direct", "placo"),
                            ("reachable", "unreachable"), seeds=2)  # fmt: skip
@@ -223,14 +224,15 @@ def test_the_report_counts_each_scenario_and_solver(tmp_path: Path) -> None:
     assert d.not_ok_cases == {"unreachable": 2} and d.statuses == {"failed": 1, "error": 1}
     assert d.rate == pytest.approx(2 / 3) and d.max_closure_m == 3e-7
     p = rows["pink"]
-    assert (p.runs, p.not_ok, p.violating, p.non_finite, p.max_violation) == (1, 0, 1, 1, 9.4e-5)
+    assert (p.runs, p.inexpressible, p.not_ok, p.rate) == (2, 1, 0, 0.0)  # not a failure
+    assert (p.violating, p.non_finite, p.max_violation) == (1, 1, 9.4e-5)
     assert (rows["placo"].runs, rows["placo"].expected) == (0, 4)
     text = sweep.format_report(list(rows.values()))
     assert "3/4" in text and "66.67 %" in text and "unreachable 2" in text
     md = sweep.format_report(list(rows.values()), markdown=True)
     assert md.splitlines()[1].startswith("|---|") and md.count("\n") == 4
     res = cli(["sweep-report", str(table), "--markdown"])
-    assert res.code == 0 and "| point_to_point | daqp-direct | 3 | 2 |" in res.out
+    assert res.code == 0 and "| point_to_point | daqp-direct | 3 | 0 | 2 |" in res.out
     res = cli(["sweep-report", str(tmp_path / "none.csv")])
     assert res.code == 2 and "TABLE: no sweep table at" in res.err
     (tmp_path / "other.csv").write_text("a,b\n1,2\n")
