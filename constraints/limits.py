@@ -7,6 +7,7 @@ import numpy as np
 from qpctrl.checks import check_positive
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
+from qpctrl.priority import Prioritised
 
 from .base import Box, Constraint
 
@@ -42,6 +43,17 @@ class JointPositionLimits(Constraint):
         self._k_lower = np.zeros(robot.nq)
         self._k_upper = np.zeros(robot.nq)
         self._k_span = np.zeros(robot.nq)
+
+    @property
+    def gain(self) -> float:
+        """How much of the way to a limit one step may go (0 < gain ≤ 1)."""
+        return self._gain
+
+    @gain.setter
+    def gain(self, value: float) -> None:
+        self._gain = check_positive(value, f"{self.name}.gain", upper=1.0)
+        self._dt = -1.0  # the scaled limits are made again at the next step
+        Prioritised.parameters += 1  # and a compiled step reads the gain again
 
     def bounds(self, chain: ClosedChain, dt: float, lb: np.ndarray, ub: np.ndarray) -> None:
         self.bounds_from(chain, dt, (lb, ub), (lb, ub))

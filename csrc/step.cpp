@@ -1069,7 +1069,24 @@ class CompiledStep {
     py::object last_q_next() const { return last_q_next_; }
     // the settings the terms may change between steps: the tasks' gains, the closure's
     void configure(const py::list& gains, const py::dict& closure, const py::list& half_spaces,
-                   const py::list& barriers) {
+                   const py::list& barriers, const py::list& criteria, double limit_gain) {
+        size_t n_criteria = 0;
+        for (const TaskTerm& t : s_.tasks) n_criteria += t.kind == JOINT_LIMITS;
+        if (static_cast<size_t>(criteria.size()) != n_criteria) {
+            throw std::invalid_argument("qpctrl._step: settings per joint-limit criterion");
+        }
+        if (s_.has_limits && limit_gain != s_.limit_gain) {
+            s_.limit_gain = limit_gain;
+            s_.limit_dt = -1.0;  // the scaled limits again at the next step
+        }
+        size_t c = 0;
+        for (TaskTerm& t : s_.tasks) {
+            if (t.kind != JOINT_LIMITS) continue;
+            py::tuple d = criteria[c++].cast<py::tuple>();
+            t.criterion.steep = d[0].cast<bool>();
+            t.criterion.zone = d[1].cast<double>();
+            t.criterion.max_step = d[2].cast<double>();
+        }
         if (static_cast<size_t>(gains.size()) != s_.tasks.size() ||
             static_cast<size_t>(half_spaces.size()) != s_.half_spaces.size() ||
             static_cast<size_t>(barriers.size()) != s_.barriers.size()) {
@@ -1467,7 +1484,7 @@ py::object CompiledStep::fast(const py::handle& q, const py::handle& dt_obj,
     PyObject* c = controller.ptr();
     py::object last_q = py::reinterpret_steal<py::object>(PyObject_GetAttr(c, n_last_q_.ptr()));
     if (!last_q) throw py::error_already_set();
-    if (last_q.ptr() != q.ptr()) return py::none();  // a q of the caller's: checked in Python
+    if (last_q.ptr() != q.ptr() || q.is_none()) return py::none();  // the caller's q: checked in Python
     long long key = 0, revision = 0, solver_revision = 0, parameters_now = 0;
     if (!int_attribute(controller, n_layout_key_, key) ||
         !int_attribute(prioritised_, n_revision_, revision) ||

@@ -47,6 +47,8 @@ class CompiledStep:
         closure: dict[str, Any],
         half_spaces: list[dict[str, Any]],
         barriers: list[tuple[float, float]],
+        criteria: list[tuple[bool, float, float]],
+        limit_gain: float,
     ) -> None: ...
     def kinematics(
         self, q: np.ndarray, frame: int

@@ -12,7 +12,7 @@ import difflib
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
@@ -202,3 +202,26 @@ def suggestion(name: str, valid: Iterable[str], n: int = SUGGESTIONS) -> str:
         return "; there are none"
     more = f", ... ({len(names)} in all)" if len(names) > n else ""
     return f"; valid: {', '.join(repr(v) for v in names[:n])}{more}"
+
+
+def in_place(name: str, size: str | int) -> property:
+    """An array attribute that a compiled step reads in place: assigning it copies the value into
+    the array it has (checked: finite, ``size`` entries, or the attribute ``size`` names), so that
+    the array stays the one the step reads."""
+    key = "_" + name
+
+    def get(self: object) -> Any:
+        return getattr(self, key)
+
+    def set_(self: object, value: Any) -> None:
+        n = size if isinstance(size, int) else int(getattr(self, size))
+        owner = getattr(self, "name", None) or getattr(self, "frame", type(self).__name__)
+        field = f"{owner}.{name}"
+        checked = check_vector(value, (n,), field)
+        array = getattr(self, key, None)
+        if array is None:
+            setattr(self, key, np.array(checked, dtype=float))
+        else:
+            array[:] = checked
+
+    return property(get, set_)

@@ -12,6 +12,7 @@ so that every controller lays its QP out again before its next step.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, ClassVar, Literal, TypeVar
 
 import numpy as np
@@ -96,15 +97,18 @@ def check_weight(weight: float | np.ndarray, dim: int, field: str) -> float | np
     return w.copy()
 
 
-def setting(name: str) -> property:
+def setting(name: str, check: Callable[[Any, str], Any] | None = None) -> property:
     """An attribute of a term whose change bumps :attr:`Prioritised.parameters` (a compiled step
-    holds its value: it reads it again at its next step)."""
+    holds its value: it reads it again at its next step); ``check(value, field)`` returns the
+    value to keep or raises naming the field."""
     key = "_" + name
 
     def get(self: object) -> Any:
         return getattr(self, key)
 
     def set_(self: object, value: Any) -> None:
+        if check is not None:
+            value = check(value, f"{getattr(self, 'name', type(self).__name__)}.{name}")
         setattr(self, key, value)
         Prioritised.parameters += 1
 

@@ -20,7 +20,7 @@ from typing import Unpack
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.checks import Range, check_vector, unit_vector
+from qpctrl.checks import Range, check_vector, in_place, unit_vector
 from qpctrl.kinematics import ClosedChain, ObjectFrame
 from qpctrl.priority import Prioritised, Priority
 
@@ -67,17 +67,18 @@ class ObjectPointTask(ObjectTask):
         super().__init__(obj, name, **options)
         self.target = obj.initial.translation.copy()
         self.target_velocity = np.zeros(3)
-        self._moving = False  # a non-zero feed-forward velocity
+
+    # read in place by a compiled step: assigning them copies into them
+    target = in_place("target", 3)
+    target_velocity = in_place("target_velocity", 3)
 
     def set_target(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
         """Target position (m) and feed-forward velocity (m/s, default 0), frame-0 axes."""
         self.target[:] = check_vector(position, (3,), f"{self.name}.target")
         if velocity is None:
             self.target_velocity[:] = 0.0
-            self._moving = False
         else:
             self.target_velocity[:] = check_vector(velocity, (3,), f"{self.name}.target_velocity")
-            self._moving = True
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
         obj = self.obj
@@ -85,8 +86,7 @@ class ObjectPointTask(ObjectTask):
         np.subtract(self.target, obj.position, out=self._error)
         J[:] = obj.J3
         np.multiply(self._error, self.gain / dt, out=v)
-        if self._moving:
-            v += self.target_velocity
+        v += self.target_velocity
 
 
 class PointOnPlaneTask(ObjectTask):

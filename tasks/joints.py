@@ -7,9 +7,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from qpctrl.checks import Choice, Range, check_vector
+from qpctrl.checks import Choice, Range, check_vector, in_place
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
+from qpctrl.priority import setting
 
 from .base import Priority, Task
 
@@ -87,6 +88,11 @@ class JointLimitCriterion(Task):
         self.scale = np.where(self.bounded, 2.0 / np.square(self.span), 0.0)  # classic: 2/Δ²
         self.Z = np.zeros(robot.nq)
         self._g = np.zeros(robot.nq)
+
+    # the settings a compiled step holds: a change tells it to read them again
+    kind = setting("kind", CRITERIA.check)
+    zone = setting("zone", ZONE.check)
+    max_step = setting("max_step", CRITERION_STEP.check)
 
     def _zghal(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Zghal's terms Δ²/(4(q_max − q)(q − q_min)) and their derivatives, per joint."""
@@ -174,6 +180,8 @@ class PostureTask(Task):
             if target is None
             else check_vector(target, (self.dim,), f"{name}.target").copy()
         )
+
+    target = in_place("target", "dim")  # read in place by a compiled step
 
     def set_target(self, target: np.ndarray) -> None:
         self.target[:] = check_vector(target, (self.dim,), f"{self.name}.target")

@@ -6,7 +6,7 @@ from typing import Unpack
 
 import numpy as np
 
-from qpctrl.checks import check_vector
+from qpctrl.checks import check_vector, in_place
 from qpctrl.kinematics import ClosedChain, LinkPoint
 
 from .base import Task, TaskOptions
@@ -34,6 +34,10 @@ class LinkPointTask(Task):
         )
         self._has_target = target is not None
         self.target_velocity = np.zeros(3)
+
+    # read in place by a compiled step: assigning them copies into them
+    target = in_place("target", 3)
+    target_velocity = in_place("target_velocity", 3)
 
     def set_target(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
         self.target[:] = check_vector(position, (3,), f"{self.name}.target")

@@ -37,7 +37,14 @@ from qpctrl.models import Robot
 from qpctrl.priority import Priority
 from qpctrl.scenarios import spec as scenario_spec
 from qpctrl.scenarios.runner import build_controller, build_robot, build_task
-from qpctrl.tasks import DampingTask, LinkPointTask, ObjectPointTask, ObjectPoseTask, PostureTask
+from qpctrl.tasks import (
+    DampingTask,
+    JointLimitCriterion,
+    LinkPointTask,
+    ObjectPointTask,
+    ObjectPoseTask,
+    PostureTask,
+)
 
 #: q̇ and q from both implementations, the same bits (see the module docstring)
 EXACT = compiled.numpy_blas() is not None and compiled.daqp_functions() is not None
@@ -569,3 +576,79 @@ def test_soft_rows_with_their_slack_give_the_python_steps_qdot(priority: Priorit
     else:
         assert c.assembly is not None and c.assembly.slack == 0
         assert below <= 1e-4  # the hard half-space holds (linearised over a step)
+
+
+def test_settings_and_arrays_changed_between_steps_are_read_by_both_steps() -> None:
+    """The joint-limit criterion's kind, zone and max_step, the joint limits' gain, targets and a
+    link point's offset assigned anew (copied into the arrays the compiled step reads), a
+    feed-forward velocity written in place: each changed mid-run, the compiled step's q̇ stays the
+    Python step's to the bit, across a weight changed and back (a kept layout and plan)."""
+    robot, q, elbow, _ = _elbow()
+    point = ObjectPointTask(ObjectFrame(robot))
+    criterion = JointLimitCriterion(robot, gain=0.5, weight=1e-3)
+    posture = PostureTask(robot, np.array([0.3]), joints=["LElbowRoll"], weight=1e-2)
+    hold = LinkPointTask(elbow, target=np.zeros(3), weight=1e-3)
+    limits = JointPositionLimits(robot)
+    c = Controller(robot, [point, criterion, posture, hold],
+                   [LoopClosure(robot), limits, VelocityLimits(robot)])  # fmt: skip
+    target = benchmark.object_point(robot, q)
+    point.set_target(target + np.array([0.02, 0.01, -0.01]))
+    hold.set_target(target)
+    changes = {
+        5: lambda: setattr(criterion, "zone", 0.45),
+        10: lambda: setattr(criterion, "kind", "classic"),
+        15: lambda: setattr(criterion, "max_step", 0.002),
+        20: lambda: setattr(limits, "gain", 0.3),
+        25: lambda: setattr(point, "target", target + np.array([-0.02, 0.0, 0.01])),
+        30: lambda: setattr(posture, "target", np.array([0.1])),
+        35: lambda: setattr(elbow, "offset", (0.0, 0.01, 0.0)),
+        40: lambda: point.target_velocity.__setitem__(slice(None), (0.0, 0.0, 0.01)),
+        45: lambda: point.configure(weight=2.0),
+        47: lambda: point.configure(weight=1.0),  # the first layout, and its plan, again
+        50: lambda: setattr(criterion, "zone", 0.3),
+    }
+    codes: Counter[str] = Counter()
+    worst = 0.0
+    for k in range(60):
+        if k in changes:
+            changes[k]()
+        rc, rp = both(c, q, codes)
+        assert rc.implementation == "compiled", c.python_reason
+        worst = max(worst, float(np.abs(rc.qdot - rp.qdot).max()))
+        q = rp.q
+    assert worst <= TOL, worst
+    assert len(c._layouts) == 2
+    with pytest.raises(ValueError, match=r"joint_limit_criterion\.zone"):
+        criterion.zone = 0.9
+    with pytest.raises(ValueError, match=r"object_point\.target: expected"):
+        point.target = np.array([np.nan, 0.0, 0.0])
+
+
+def test_a_plan_that_cannot_be_made_leaves_the_python_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A compiled plan that raises on a term's data: "auto" runs the Python step on the new layout
+    (the reason named), "compiled" raises it; a q of None is refused naming q."""
+    robot = benchmark.robot()
+    q0 = benchmark.start_configuration(robot)
+    tasks = [ObjectPointTask(ObjectFrame(robot)) for _ in range(2)]
+    for t in tasks:
+        t.set_target(benchmark.object_point(robot, q0) + np.array([0.02, 0.0, 0.0]))
+
+    def refuse(*_: Any) -> Any:
+        raise TypeError("an array the compiled step cannot read")
+
+    c = Controller(robot, [tasks[0]])
+    reference = Controller(robot, [tasks[1]], implementation="python")
+    q, q_ref = c.step(q0).q, reference.step(q0).q
+    monkeypatch.setattr(compiled, "Plan", refuse)
+    for t in tasks:
+        t.configure(weight=3.0)  # a new layout
+    res, expected = c.step(q), reference.step(q_ref)
+    assert res.implementation == "python" and np.abs(res.qdot).max() > 0.0
+    assert c.python_reason.startswith("the compiled step could not read its terms (TypeError")
+    assert np.abs(res.qdot - expected.qdot).max() <= 1e-12
+    task = tasks[0]
+    task.configure(weight=4.0)
+    with pytest.raises(ValueError, match="implementation: 'compiled' cannot run this controller"):
+        Controller(robot, [task], implementation="compiled").step(q)
+    with pytest.raises(ValueError, match="q: expected shape"):
+        Controller(robot, [task]).step(None)  # type: ignore[arg-type]

@@ -464,6 +464,42 @@ def test_softened_steps_take_their_layouts_again(monkeypatch: pytest.MonkeyPatch
     assert np.shares_memory(task._error, ctrl.assembly.errors)
 
 
+def test_the_rows_a_task_yields_are_part_of_its_layout(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A hard pose in conflict yields its rotation first; its ``yields`` changed to the position
+    rows mid-run: the steps are those of a controller that lays every QP out anew (a kept split
+    layout of the old rows is not taken)."""
+    import pinocchio as pin
+
+    from qpctrl.control import controller as controller_module
+    from qpctrl.tasks import ObjectPoseTask
+
+    def episode(layouts: int) -> list[tuple[str, tuple[str, ...], np.ndarray]]:
+        monkeypatch.setattr(controller_module, "LAYOUTS", layouts)
+        robot = load("nao_t14_passive_grasp", axis="wrist")
+        q = robot.q_grasp.copy()
+        obj = ObjectFrame(robot)
+        pose = ObjectPoseTask(obj, priority="hard", gain=0.2)
+        cons = [LoopClosure(robot), JointPositionLimits(robot), VelocityLimits(robot)]
+        c = Controller(robot, [pose], cons, on_conflict="soften", implementation="python")
+        start = obj.initial
+        turn = pin.exp3(np.array([0.0, 0.0, 0.6])) @ start.rotation
+        pose.set_target(pin.SE3(turn, start.translation))
+        out = []
+        for k in range(10):
+            if k == 5:
+                pose.yields, pose.yields_label = slice(0, 3), "position"
+            res = c.step(q)
+            out.append((res.status, res.softened, res.qdot))
+            q = res.q
+        return out
+
+    kept, fresh = episode(controller_module.LAYOUTS), episode(0)
+    assert any("rotation" in " ".join(s) for _, s, _ in kept[:5])  # the rotation yielded first
+    for (status_k, soft_k, qdot_k), (status_f, soft_f, qdot_f) in zip(kept, fresh, strict=True):
+        assert (status_k, soft_k) == (status_f, soft_f)
+        assert np.abs(qdot_k - qdot_f).max() <= 1e-6
+
+
 def test_a_changed_weight_or_box_is_a_new_layout_and_the_old_one_comes_back() -> None:
     """A weight changed and changed back: a new layout, then the first one again, whose steps are
     a new controller's; a constant box changed is never read from a kept layout."""

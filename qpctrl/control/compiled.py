@@ -305,8 +305,11 @@ class Plan:
             "robot_upper": np.array(robot.upper, dtype=float),
             "limited": bool(controller._limited),
         }  # fmt: skip
+        #: the joint position limits whose box the step makes (their gain a setting)
+        self.limits: JointPositionLimits | None = None
         if assembly.dynamic_boxes:
             assert assembly.dynamic_boxes == [limits]
+            self.limits = limits
             box.update(q_lower=limits.lower, q_upper=limits.upper, gain=limits.gain)
         spec["box"] = box
         #: the half-spaces' and barriers' rows, hard or soft (a soft row's slack variable is a
@@ -352,8 +355,12 @@ class Plan:
             for c in self.half_spaces
         ]  # fmt: skip
         barriers = [(float(c.threshold), float(c.gain)) for c in self.barriers]
+        criteria = [(t.kind == "steep", float(t.zone), float(t.max_step)) for t in self.tasks
+                    if isinstance(t, JointLimitCriterion)]  # fmt: skip
+        limits = self.limits
         self.core.configure([t.gain for t in self.tasks], _closure_settings(self.closure),
-                            half_spaces, barriers)  # fmt: skip
+                            half_spaces, barriers, criteria,
+                            float(limits.gain) if limits is not None else 1.0)  # fmt: skip
         self.parameters = self.core.parameters = Prioritised.parameters
 
 

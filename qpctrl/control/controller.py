@@ -195,6 +195,7 @@ class Controller:
         (:meth:`_structure`) is taken again, with its backend and compiled plan (a softened step
         goes from the hard layout to the soft one and back; ``LAYOUTS`` are kept)."""
         key = self._structure()
+        self._plan = None  # (until this layout's is made: the Python step meanwhile)
         cached = self._layouts.pop(key, None)
         projections: dict[int, Projection]
         if cached is not None:
@@ -224,10 +225,22 @@ class Controller:
         self._layout_key = Prioritised.revision * 1000003 + self._solver_revision
         if cached is None:  # (the plan reads the layout the controller has)
             plan = None
-            if self.implementation != "python":
-                plan, reason = compiled.plan(self, a)
-            else:
+            if self.implementation == "python":
                 reason = "implementation='python'"
+            else:
+                try:
+                    plan, reason = compiled.plan(self, a)
+                except (
+                    TypeError,
+                    ValueError,
+                    AttributeError,
+                ) as exc:  # a term's data it cannot read
+                    if self.implementation == "compiled":
+                        raise ValueError(f"implementation: 'compiled' cannot run this controller: "
+                                         f"{type(exc).__name__}: {exc}") from exc  # fmt: skip
+                    reason = (
+                        f"the compiled step could not read its terms ({type(exc).__name__}: {exc})"
+                    )
         self._plan = plan
         self.python_reason = reason
         self._layouts[key] = (a, backend, projections, plan, reason)
@@ -240,8 +253,9 @@ class Controller:
         and implementation, and the constant boxes' bounds (read from the terms)."""
         terms: list[tuple[Any, ...]] = []
         for t in self.tasks:
-            terms.append((id(t), t.dim, t.priority, _weight_key(t.weight), t.yielded, t.secondary,
-                          t.lm_damping, t.sr_damping, getattr(t, "length", None)))  # fmt: skip
+            yields = None if t.yields is None else tuple(np.arange(t.dim)[t.yields].tolist())
+            terms.append((id(t), t.dim, t.priority, _weight_key(t.weight), t.yielded, yields,
+                          t.secondary, t.lm_damping, t.sr_damping, getattr(t, "length", None)))  # fmt: skip
         for c in self.constraints:
             terms.append((id(c), c.kind, c.dim, c.priority, _weight_key(c.weight)))
         boxes = []
@@ -267,7 +281,7 @@ class Controller:
                 period = self.dt if dt is None else float(dt)
                 return self._handed_back(plan, res, q, period, plan.core.last_t0)
         t0 = time.perf_counter()
-        if q is not self._last_q:  # a q this controller produced is known to be valid
+        if q is not self._last_q or q is None:  # a q this controller produced is known to be valid
             self._inside = False
             q = np.asarray(q, dtype=float)
             if q.shape != self._q.shape or not np.isfinite(q).all():

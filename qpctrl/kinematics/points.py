@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.checks import check_vector
+from qpctrl.checks import check_vector, in_place
 from qpctrl.models import Robot
 from qpctrl.models.robot import OBJECT_FRAMES
 
@@ -143,6 +143,8 @@ class LinkPoint:
         self.J = np.zeros((3, robot.nq))
         self._stamp = -1
         self._chain: ClosedChain | None = None
+
+    offset = in_place("offset", 3)  # read in place by a compiled step
 
     def update(self, chain: ClosedChain) -> None:
         if self._stamp == chain.stamp and self._chain is chain:
