@@ -103,6 +103,13 @@ View view_item(const py::dict& d, const char* key, int ndim) {
     return view(d[key], key, ndim);
 }
 
+// a constraint's rows of the QP: its block of C and its bounds
+void row_views(const py::dict& d, View& C, View& lower, View& upper) {
+    C = view_item(d, "C", 2);
+    lower = view_item(d, "lower", 1);
+    upper = view_item(d, "upper", 1);
+}
+
 // -- daqp: the daqp wheel's own functions -------------------------------------------------------------
 // The Python step's solver is the daqp wheel's extension module, which exports daqp's C functions;
 // given their addresses (qpctrl.control.compiled reads them from that module) the compiled step calls
@@ -1001,6 +1008,29 @@ struct Step {
             for (int i = 0; i < nq; ++i) last_qdot[i] = qdot[i];
         }
     }
+
+    // -- a step's passes, in the Python step's order (the step and phase_times both run these) --
+    // the kinematics pass: pinocchio's, then the loop frames', the object's and the link points'
+    void kinematics(const double* q) {
+        q_now = q;
+        tree.update(q);
+        tree.jacobian(0, J_A.data(), nq);
+        tree.jacobian(1, J_B.data(), nq);
+        if (obj_needed) object_update();
+        for (Point& pt : points) point_update(pt);
+    }
+
+    // every term's rows and the boxes (false: a barrier's SVD did not converge)
+    bool fill(const double* q, double dt, bool was_inside, bool continuing) {
+        for (TaskTerm& t : tasks) fill_task(t, dt);
+        if (has_closure) fill_closure(dt, continuing);
+        for (HalfSpace& h : half_spaces) fill_half_space(h, dt);
+        for (Barrier& b : barriers) {
+            if (!fill_barrier(b, dt)) return false;
+        }
+        fill_boxes(q, dt, was_inside);
+        return true;
+    }
 };
 
 // numpy's svd's error, raised where it would raise it (dgesdd did not converge)
@@ -1236,17 +1266,13 @@ CompiledStep::CompiledStep(const py::dict& spec) {
         py::dict d = item.cast<py::dict>();
         HalfSpace h;
         h.point = d["point"].cast<int>();
-        h.C = view_item(d, "C", 2);
-        h.lower = view_item(d, "lower", 1);
-        h.upper = view_item(d, "upper", 1);
+        row_views(d, h.C, h.lower, h.upper);
         s.half_spaces.push_back(h);
     }
     for (auto item : spec["barriers"].cast<py::list>()) {
         py::dict d = item.cast<py::dict>();
         Barrier b;
-        b.C = view_item(d, "C", 2);
-        b.lower = view_item(d, "lower", 1);
-        b.upper = view_item(d, "upper", 1);
+        row_views(d, b.C, b.lower, b.upper);
         b.sigma = view_item(d, "sigma", 1);
         b.gradient = view_item(d, "gradient", 2);
         for (auto arm : d["arms"].cast<py::list>()) {
@@ -1373,19 +1399,8 @@ int CompiledStep::step_at(const double* q, double dt, bool was_inside, bool cont
                           double* q_next) {
     Step& s = s_;
     const int nq = s.nq;
-    s.q_now = q;
-    s.tree.update(q);
-    s.tree.jacobian(0, s.J_A.data(), nq);
-    s.tree.jacobian(1, s.J_B.data(), nq);
-    if (s.obj_needed) s.object_update();
-    for (Point& pt : s.points) s.point_update(pt);
-    for (TaskTerm& t : s.tasks) s.fill_task(t, dt);
-    if (s.has_closure) s.fill_closure(dt, continuing);
-    for (HalfSpace& h : s.half_spaces) s.fill_half_space(h, dt);
-    for (Barrier& b : s.barriers) {
-        if (!s.fill_barrier(b, dt)) svd_error();
-    }
-    s.fill_boxes(q, dt, was_inside);
+    s.kinematics(q);
+    if (!s.fill(q, dt, was_inside, continuing)) svd_error();
     s.inside = was_inside;
     s.cost();
     if (!s.solve()) return 1;
@@ -1614,20 +1629,9 @@ py::dict CompiledStep::phase_times(const py::handle& q_obj, double dt, bool was_
     };
     for (int k = 0; k < repeats; ++k) {
         const auto t0 = clock::now();
-        s.q_now = q;
-        s.tree.update(q);
-        s.tree.jacobian(0, s.J_A.data(), s.nq);
-        s.tree.jacobian(1, s.J_B.data(), s.nq);
-        if (s.obj_needed) s.object_update();
-        for (Point& pt : s.points) s.point_update(pt);
+        s.kinematics(q);
         const auto t1 = clock::now();
-        for (TaskTerm& t : s.tasks) s.fill_task(t, dt);
-        if (s.has_closure) s.fill_closure(dt, false);
-        for (HalfSpace& h : s.half_spaces) s.fill_half_space(h, dt);
-        for (Barrier& b : s.barriers) {
-            if (!s.fill_barrier(b, dt)) svd_error();
-        }
-        s.fill_boxes(q, dt, was_inside);
+        if (!s.fill(q, dt, was_inside, false)) svd_error();
         const auto t2 = clock::now();
         s.cost();
         const auto t3 = clock::now();
