@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import os
 import signal
 import sys
 import threading
@@ -641,27 +642,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # argparse exits 2 on bad input already
         return int(exc.code or 0)
     try:
-        if args.command == "demo":
-            if args.samples < 1:
-                print(f"qpctrl demo: --samples must be ≥ 1, got {args.samples}", file=sys.stderr)
-                return 2
-            return demo(args.samples, args.seed)
-        if args.command in ("run", "compare", "sweep"):
-            with Interrupts() as stop:
-                command = {"run": cmd_run, "compare": cmd_compare, "sweep": cmd_sweep}[args.command]
-                return command(args, stop)
-        if args.command == "analyze":
-            return cmd_analyze(args)
-        if args.command == "sweep-report":
-            return cmd_sweep_report(args)
-        if args.command in ("list", "models"):
-            return cmd_list(args)
+        code = _command(args)
+        sys.stdout.flush()  # a closed pipe is found here, not at the interpreter's exit
+        return code
     except (scenario_spec.ScenarioError, FolderError) as exc:
         print(f"qpctrl {args.command}: {exc}", file=sys.stderr)
         return 2
     except OutputError as exc:
         print(f"qpctrl {args.command}: {exc.strerror}", file=sys.stderr)
         return 1
+    except BrokenPipeError:  # `qpctrl sweep-report T.csv | head`: the reader has what it wanted
+        _quiet_stdout()
+        return 141  # as a shell reports a command ended by SIGPIPE (128 + 13)
     except KeyboardInterrupt:
         print(f"qpctrl {args.command}: interrupted again: stopped at once; the output folder "
               "keeps whole files only", file=sys.stderr)  # fmt: skip
@@ -672,7 +664,36 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"qpctrl {args.command}: interrupted again: stopped at once; the output folder "
               "keeps whole files only", file=sys.stderr)  # fmt: skip
         return 130
+
+
+def _command(args: argparse.Namespace) -> int:
+    """Run the parsed command (``main`` turns its errors into messages and exit codes)."""
+    if args.command == "demo":
+        if args.samples < 1:
+            print(f"qpctrl demo: --samples must be ≥ 1, got {args.samples}", file=sys.stderr)
+            return 2
+        return demo(args.samples, args.seed)
+    if args.command in ("run", "compare", "sweep"):
+        with Interrupts() as stop:
+            command = {"run": cmd_run, "compare": cmd_compare, "sweep": cmd_sweep}[args.command]
+            return command(args, stop)
+    if args.command == "analyze":
+        return cmd_analyze(args)
+    if args.command == "sweep-report":
+        return cmd_sweep_report(args)
+    if args.command in ("list", "models"):
+        return cmd_list(args)
     return 2  # pragma: no cover
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's flush at exit does not report the
+    closed pipe again (the recipe of Python's signal module documentation)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, io.UnsupportedOperation):  # stdout captured: nothing to flush
+        pass
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,7 @@ scheduler on another worker (``allowed-failures``).
 from __future__ import annotations
 
 import csv
+import gzip
 import itertools
 import json
 import math
@@ -398,13 +399,19 @@ def report(table: str | Path, spec: SweepSpec | None = None) -> list[ReportRow]:
     path = Path(table)
     if not path.is_file():
         raise ScenarioError(f"TABLE: no sweep table at {path}")
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        if tuple(reader.fieldnames or ()) != COLUMNS:
-            raise ScenarioError(
-                f"TABLE: {path} is not a sweep table (its columns: {reader.fieldnames})"
-            )
-        rows = list(reader)
+    gzipped = path.read_bytes()[:2] == b"\x1f\x8b"  # a gzip file's magic (docs/data's table)
+    try:
+        with gzip.open(path, "rt", newline="") if gzipped else path.open(newline="") as fh:
+            reader = csv.DictReader(fh)
+            if tuple(reader.fieldnames or ()) != COLUMNS:
+                raise ScenarioError(
+                    f"TABLE: {path} is not a sweep table (its columns: {reader.fieldnames})"
+                )
+            rows = list(reader)
+    except (UnicodeDecodeError, OSError, EOFError, csv.Error) as exc:
+        raise ScenarioError(
+            f"TABLE: {path} is not a sweep table (a CSV file, or one compressed with gzip): {exc}"
+        ) from None
     groups: dict[tuple[str, str], list[dict[str, str]]] = {}
     for r in rows:
         groups.setdefault((r["scenario"], r["solver"]), []).append(r)

@@ -836,3 +836,115 @@ def test_rescue_solves_the_sweeps_failing_qps(
     assert np.abs(sol.x - x_ref).max() <= tol
     assert np.abs(A @ sol.x - b).max() <= tol
     assert np.all(sol.x >= arrays["lb"] - tol) and np.all(sol.x <= arrays["ub"] + tol)
+
+
+# -- proxsuite's iteration caps: infeasible QPs fail fast, the answers stay --------------------------
+def _box_qp(total: float) -> QP:
+    """x ∈ [-0.1, 0.1]^10 with Σx = total among six equality rows, the other five random, all
+    through one point inside the box (feasible)."""
+    rng = np.random.default_rng(3)
+    n = 10
+    qp = QP(n, 6, 0)
+    qp.H[:] = np.eye(n) + 0.1 * np.ones((n, n))
+    qp.f[:] = rng.normal(size=n)
+    qp.A[0] = 1.0
+    qp.A[1:] = rng.normal(size=(5, n))
+    inside = rng.uniform(-0.05, 0.05, size=n)
+    inside += (total - inside.sum()) / n
+    assert np.abs(inside).max() < 0.1
+    qp.b[:] = qp.A @ inside
+    qp.lb[:] = -0.1
+    qp.ub[:] = 0.1
+    qp.sync()
+    return qp
+
+
+INFEASIBLE_QP = Path(__file__).with_name("data") / "robustness_infeasible_qp.npz"
+
+
+def test_proxsuite_caps_end_infeasible_attempts() -> None:
+    """A softened step's hard attempt in the sweep's passive grasp (the target out of reach: twelve
+    equalities in twelve velocities, their one solution outside the bounds; HiGHS finds no feasible
+    point and the bounds leave an l1 residual of 0.118): proxqp-dense and the rescue stop at their
+    outer-iteration caps and say not found, where uncapped proxsuite spends more than 500 outer
+    iterations to say it (at the 1e-12 infeasibility tolerance); on a QP made feasible they find
+    quadprog's minimiser."""
+    import proxsuite
+    import qpsolvers
+    from scipy.optimize import linprog
+
+    from qpctrl.control.solvers import ProxqpDense, ProxqpRescue
+
+    data = np.load(INFEASIBLE_QP)
+    n, m = data["f"].size, data["b"].size
+    qp = QP(n, m, 0)
+    for name in ("H", "f", "A", "b", "lb", "ub"):
+        getattr(qp, name)[:] = data[name]
+    qp.sync()
+    bounds = list(zip(qp.lb, qp.ub, strict=True))
+    phase_one = linprog(np.zeros(n), A_eq=qp.A, b_eq=qp.b, bounds=bounds, method="highs")
+    assert phase_one.status == 2  # infeasible
+    residual = linprog(np.r_[np.zeros(n), np.ones(2 * m)], A_eq=np.hstack([qp.A, np.eye(m), -np.eye(m)]),
+                       b_eq=qp.b, bounds=bounds + [(0.0, None)] * (2 * m), method="highs")  # fmt: skip
+    assert residual.status == 0 and residual.fun > 0.1
+
+    dense = ProxqpDense(qp)
+    sol = dense.solve(qp)
+    assert not sol.found and sol.x is None
+    assert dense.solver.results.info.iter_ext <= ProxqpDense.MAX_ITER
+    rescue = ProxqpRescue(qp)
+    x, _ = rescue.solve(qp)
+    assert x is None
+    assert rescue.solver.results.info.iter_ext <= ProxqpRescue.MAX_ITER
+    # the caps are what stopped them: uncapped, proxsuite goes on well past them
+    uncapped = proxsuite.proxqp.dense.QP(n, m, 0, True)
+    uncapped.settings.eps_abs, uncapped.settings.eps_rel = 1e-10, 0.0
+    uncapped.settings.eps_primal_inf = uncapped.settings.eps_dual_inf = 1e-12
+    uncapped.settings.verbose = False
+    uncapped.init(qp.H, qp.f, qp.A, qp.b, None, None, None, qp.lb, qp.ub)
+    uncapped.solve()
+    assert uncapped.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+    assert uncapped.results.info.iter_ext > 500
+
+    feasible = _box_qp(0.3)
+    ref = qpsolvers.solve_qp(feasible.H, feasible.f, A=feasible.A, b=feasible.b, lb=feasible.lb,
+                             ub=feasible.ub, solver="quadprog")  # fmt: skip
+    assert ref is not None
+    dense_sol = ProxqpDense(feasible).solve(feasible)
+    assert dense_sol.found and dense_sol.x is not None
+    assert np.abs(dense_sol.x - ref).max() <= 1e-9
+    x_rescued, _ = ProxqpRescue(feasible).solve(feasible)
+    assert x_rescued is not None
+    assert np.abs(x_rescued - ref).max() <= 1e-9
+
+
+#: rows of the robustness sweep's table (docs/data/robustness.csv.gz), made before the caps
+SWEEP_ROWS = {
+    "passive_grasp_6dof|proxqp|unreachable|3|{}": (0.5216984661675267, 8.656337822135584e-08),
+    "point_on_plane|proxqp-dense|unreachable|1|{}": (0.1298628121031108, None),
+}
+
+
+@pytest.mark.parametrize("row_id", sorted(SWEEP_ROWS))
+def test_capped_proxsuite_reproduces_the_sweeps_rows(row_id: str) -> None:
+    """A run of the robustness sweep made before the iteration caps (its row in the committed
+    table) gives the same figures with them: the capped attempts are ones that failed anyway."""
+    import csv
+    import gzip
+
+    from qpctrl.scenarios import sweep
+
+    table = Path(__file__).parents[1] / "docs" / "data" / "robustness.csv.gz"
+    with gzip.open(table, "rt", newline="") as stream:
+        stored = next(r for r in csv.DictReader(stream) if r["id"] == row_id)
+    error, closure = SWEEP_ROWS[row_id]
+    assert float(stored["final_task_error"]) == error
+    scenario, solver, kind, seed, _ = row_id.split("|")
+    row = sweep.run_case(sweep.Case(scenario, solver, kind, int(seed)))
+    assert row["status"] == stored["status"] == "ok"
+    assert row["steps"] == int(stored["steps"])
+    for key in ("final_task_error", "max_closure_position_m", "max_closure_rotation_rad",
+                "min_limit_margin_rad", "max_violation"):  # fmt: skip
+        assert abs(row[key] - float(stored[key])) <= 1e-9 * max(1.0, abs(float(stored[key]))), key
+    if closure is not None:
+        assert abs(row["max_closure_position_m"] - closure) <= 1e-12

@@ -6,6 +6,7 @@ without a row twice, and a failure kept as a row with its status."""
 from __future__ import annotations
 
 import csv
+import gzip
 import os
 import signal
 import threading
@@ -238,3 +239,37 @@ def test_the_report_counts_each_scenario_and_solver(tmp_path: Path) -> None:
     (tmp_path / "other.csv").write_text("a,b\n1,2\n")
     res = cli(["sweep-report", str(tmp_path / "other.csv")])
     assert res.code == 2 and "is not a sweep table" in res.err
+    packed = tmp_path / "t.csv.gz"  # as docs/data keeps it: the same report
+    packed.write_bytes(gzip.compress(table.read_bytes()))
+    assert (
+        cli(["sweep-report", str(packed), "--markdown"]).out
+        == cli(["sweep-report", str(table), "--markdown"]).out
+    )
+    (tmp_path / "bytes.csv").write_bytes(bytes(range(128, 256)))
+    res = cli(["sweep-report", str(tmp_path / "bytes.csv")])
+    assert res.code == 2 and "bytes.csv is not a sweep table (a CSV file" in res.err
+    (tmp_path / "cut.csv.gz").write_bytes(packed.read_bytes()[:40])
+    res = cli(["sweep-report", str(tmp_path / "cut.csv.gz")])
+    assert res.code == 2 and "cut.csv.gz is not a sweep table" in res.err
+
+
+def test_the_report_piped_into_a_reader_that_stops(tmp_path: Path) -> None:
+    """`qpctrl sweep-report T.csv | head -1`: the reader closes the pipe after its line; the
+    command ends quietly (no traceback) with the shell's code for SIGPIPE, 141."""
+    import subprocess
+    import sys
+
+    rows = [{"id": f"point_to_point|{s}|reachable|{k}|{{}}", "scenario": "point_to_point",
+             "solver": s, "case": "reachable", "seed": k, "parameters": "{}", "status": "ok",
+             "limit_violations": 0, "max_violation": 0.0, "max_closure_position_m": 1e-8,
+             "non_finite": False} for s in ("daqp-direct", "osqp", "quadprog") for k in range(3)]  # fmt: skip
+    table = _table(tmp_path / "t.csv", rows)
+    code = ("import sys; from qpctrl.scenarios.cli import main; "
+            "sys.stdout.reconfigure(write_through=False); sys.exit(main(sys.argv[1:]))")  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-c", code, "sweep-report", str(table)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # the reader is gone before the first line is written
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert "Traceback" not in err and "BrokenPipeError" not in err

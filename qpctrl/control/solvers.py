@@ -335,9 +335,19 @@ class ProxqpRescue:
     (μ_eq 1e-4, μ_in 1e-2), at eps_abs 1e-9 and, failing that, 1e-7; the answer polished on its
     active set (:func:`~qpctrl.control.qp.polish`). On the robustness sweep's failures proxqp
     (through qpsolvers) and proxqp-dense stopped at a false primal infeasibility or the iteration
-    limit; these settings found the minimiser on each (tests/test_solvers.py)."""
+    limit; these settings found the minimiser on each (tests/test_solvers.py), in at most 7 outer
+    and 9 inner iterations.
+
+    Most calls are on QPs that are infeasible indeed (a softened step's hard attempt, the target out
+    of reach): the rescue has to fail there, and with its infeasibility tolerance of 1e-12 it ran to
+    proxsuite's default 10 000 outer iterations (0.1 s a call, 28 s of a 150-step run of the
+    sweep's passive grasp). It stops at ``MAX_ITER`` outer and ``MAX_ITER_IN`` inner iterations a
+    tolerance: 7× and 20× what its successes took; the sweep's rows are the same (docs/reliability.md).
+    """
 
     TOLERANCES = (1e-9, 1e-7)
+    MAX_ITER = 50
+    MAX_ITER_IN = 200
 
     def __init__(self, qp: QP) -> None:
         import proxsuite
@@ -349,6 +359,7 @@ class ProxqpRescue:
         settings.eps_primal_inf = settings.eps_dual_inf = 1e-12
         settings.verbose = False
         settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+        settings.max_iter, settings.max_iter_in = self.MAX_ITER, self.MAX_ITER_IN
 
     def solve(self, qp: QP) -> tuple[np.ndarray | None, int]:
         """The polished minimiser (None if not found) and the iterations spent."""
@@ -377,9 +388,16 @@ class ProxqpRescue:
 
 class ProxqpDense(Backend):
     """One proxsuite dense solver reused across steps (``update`` then ``solve``), warm-started with
-    the previous solution; box constraints handled natively."""
+    the previous solution; box constraints handled natively.
+
+    Its infeasibility tolerance of 1e-12 (the default 1e-4 flags feasible steps) makes a QP that is
+    infeasible indeed (a softened step's hard attempt) take 500 to 10 000 outer iterations before
+    proxsuite says so; its solves that succeed took at most 14 on the robustness sweep. It stops at
+    ``MAX_ITER`` outer iterations (7× that): the same answers, the failing attempts 10× cheaper.
+    """
 
     name = "proxqp-dense"
+    MAX_ITER = 100
 
     def __init__(self, qp: QP, eps_abs: float = 1e-10) -> None:
         import proxsuite
@@ -391,6 +409,7 @@ class ProxqpDense(Backend):
         self.solver.settings.eps_primal_inf = 1e-12  # the default 1e-4 flags feasible steps
         self.solver.settings.eps_dual_inf = 1e-12
         self.solver.settings.verbose = False
+        self.solver.settings.max_iter = self.MAX_ITER
         self._warm = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._cold = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
         self.solver.settings.initial_guess = self._cold
