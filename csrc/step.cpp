@@ -32,6 +32,7 @@
 #include <Eigen/SVD>
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
+#include <structmember.h>  // PyMemberDef (a __slots__ field's offset)
 
 #include <algorithm>
 #include <chrono>
@@ -1173,6 +1174,20 @@ class CompiledStep {
         n_iterations_, n_solve_time_, n_implementation_, n_arena_, n_step_time_, n_last_q_,
         n_inside_, n_last_, n_chain_q_, n_q_next_;
     py::object x_;  // a numpy view of the solver's x (owned by this object)
+    // the result's fields written straight into its __slots__ (their byte offsets, in the order of
+    // Field), the object made by the type's allocator: StepResult has neither __init__ nor __new__
+    // of its own, so this is what calling the class does; empty when that does not hold (then
+    // the class is called and each field set by name)
+    enum Field { kRecord, kQ, kQdot, kStart, kDt, kStatus, kSoftened, kSolver, kIterations,
+                 kSolveTime, kImplementation, kArena, kStepTime, kFields };
+    std::vector<py::object> field_names_;
+    std::vector<Py_ssize_t> slot_offsets_;
+    py::object new_result() const;
+  public:
+    // whether results are made by writing their slots (else by calling the class, setting names)
+    bool writes_slots() const { return !slot_offsets_.empty(); }
+  private:
+    void put(const py::object& result, Field field, const py::handle& value) const;
 };
 
 CompiledStep::CompiledStep(const py::dict& spec) {
@@ -1408,6 +1423,12 @@ int CompiledStep::step_at(const double* q, double dt, bool was_inside, bool cont
     return s.finish(q, dt, qdot, q_next);
 }
 
+namespace {
+inline void set(const py::handle& obj, const py::object& name, const py::handle& value) {
+    if (PyObject_SetAttr(obj.ptr(), name.ptr(), value.ptr()) != 0) throw py::error_already_set();
+}
+}  // namespace
+
 void CompiledStep::bind(const py::dict& o) {
     result_cls_ = o["result"];
     record_ = o["record"];
@@ -1453,13 +1474,44 @@ void CompiledStep::bind(const py::dict& o) {
     n_parameters_ = name("parameters");
     n_period_ = name("dt");
     n_base_dt_ = name("_base_dt");
+    field_names_ = {n_record_, n_q_, n_qdot_, n_start_, n_dt_, n_status_, n_softened_,
+                    n_solver_, n_iterations_, n_solve_time_, n_implementation_, n_arena_,
+                    n_step_time_};  // in the order of Field
+    slot_offsets_.clear();
+    PyObject* cls = result_cls_.ptr();
+    if (PyType_Check(cls)) {
+        auto* type = reinterpret_cast<PyTypeObject*>(cls);
+        const bool plain = type->tp_new == PyBaseObject_Type.tp_new &&
+                           type->tp_init == PyBaseObject_Type.tp_init && type->tp_alloc != nullptr;
+        for (int f = 0; plain && f < kFields; ++f) {
+            PyObject* d = _PyType_Lookup(type, field_names_[f].ptr());  // (borrowed)
+            if (d == nullptr || Py_TYPE(d) != &PyMemberDescr_Type) break;
+            const PyMemberDef* m = reinterpret_cast<PyMemberDescrObject*>(d)->d_member;
+            if (m->type != T_OBJECT_EX || (m->flags & READONLY) != 0) break;
+            slot_offsets_.push_back(m->offset);
+        }
+        if (slot_offsets_.size() != static_cast<size_t>(kFields)) slot_offsets_.clear();
+    }
 }
 
-namespace {
-inline void set(const py::handle& obj, const py::object& name, const py::handle& value) {
-    if (PyObject_SetAttr(obj.ptr(), name.ptr(), value.ptr()) != 0) throw py::error_already_set();
+py::object CompiledStep::new_result() const {
+    if (slot_offsets_.empty()) return result_cls_();
+    auto* type = reinterpret_cast<PyTypeObject*>(result_cls_.ptr());
+    PyObject* obj = type->tp_alloc(type, 0);  // every slot NULL (unset)
+    if (obj == nullptr) throw py::error_already_set();
+    return py::reinterpret_steal<py::object>(obj);
 }
-}  // namespace
+
+void CompiledStep::put(const py::object& result, Field field, const py::handle& value) const {
+    if (slot_offsets_.empty()) {
+        set(result, field_names_[field], value);
+        return;
+    }
+    auto** slot = reinterpret_cast<PyObject**>(reinterpret_cast<char*>(result.ptr()) +
+                                               slot_offsets_[field]);
+    Py_XSETREF(*slot, Py_NewRef(value.ptr()));
+}
+
 
 // time.perf_counter's clock (CLOCK_MONOTONIC on Linux, as std::chrono::steady_clock), in s, without
 // a Python call: fast() times its steps with it (the Python step with time.perf_counter)
@@ -1564,24 +1616,24 @@ py::object CompiledStep::run(const py::handle& q, double dt, bool was_inside, do
     set(controller_, n_chain_q_, q);  // the Python chain catches up only when read
     set(controller_, n_last_q_, q_next);
     set(controller_, n_inside_, py::bool_(s_.inside));
-    py::object res = result_cls_();
-    set(res, n_record_, record_);
-    set(res, n_q_, q_next);
-    set(res, n_qdot_, qdot);
-    set(res, n_start_, q);
-    set(res, n_dt_, py::float_(dt));
-    set(res, n_status_, s_.exitflag == 1 ? solved_ : soft_violated_);  // (daqp's flags 1, 2)
-    set(res, n_softened_, empty_);
-    set(res, n_solver_, solver_name_);
-    set(res, n_iterations_, py::int_(s_.iterations));
-    set(res, n_solve_time_, py::float_(s_.solve_time));
-    set(res, n_implementation_, implementation_);
+    py::object res = new_result();
+    put(res, kRecord, record_);
+    put(res, kQ, q_next);
+    put(res, kQdot, qdot);
+    put(res, kStart, q);
+    put(res, kDt, py::float_(dt));
+    put(res, kStatus, s_.exitflag == 1 ? solved_ : soft_violated_);  // (daqp's flags 1, 2)
+    put(res, kSoftened, empty_);
+    put(res, kSolver, solver_name_);
+    put(res, kIterations, py::int_(s_.iterations));
+    put(res, kSolveTime, py::float_(s_.solve_time));
+    put(res, kImplementation, implementation_);
     double* snapshot_data = nullptr;
     py::object snapshot = new_vector(static_cast<py::ssize_t>(arena_size_), snapshot_data);
     std::memcpy(snapshot_data, arena_data_, sizeof(double) * arena_size_);
-    set(res, n_arena_, snapshot);
+    put(res, kArena, snapshot);
     const double now = own_clock_ ? monotonic() : clock_().cast<double>();
-    set(res, n_step_time_, py::float_(now - t0));
+    put(res, kStepTime, py::float_(now - t0));
     set(controller_, n_last_, res);
     return res;
 }
@@ -1654,6 +1706,54 @@ py::dict CompiledStep::phase_times(const py::handle& q_obj, double dt, bool was_
     return out;
 }
 
+namespace {
+// CompiledStep.fast as a METH_FASTCALL function: the call pybind11's dispatch makes (its argument
+// casters, its overload record) costs some 140 ns of the usual step; this one is CPython's own
+// vectorcall. Its self is a capsule holding the CompiledStep and, as its context, a reference to
+// the Python object that owns it (released with the capsule).
+constexpr const char* kFastCapsule = "qpctrl._step.CompiledStep.fast";
+
+PyObject* fast_call(PyObject* self, PyObject* const* args, Py_ssize_t nargs) {
+    if (nargs != 3) {
+        PyErr_Format(PyExc_TypeError, "fast(q, dt, controller) takes 3 arguments, got %zd", nargs);
+        return nullptr;
+    }
+    auto* core = static_cast<CompiledStep*>(PyCapsule_GetPointer(self, kFastCapsule));
+    if (core == nullptr) return nullptr;
+    try {
+        return core->fast(args[0], args[1], args[2]).release().ptr();
+    } catch (py::error_already_set& e) {
+        e.restore();
+    } catch (...) {
+        py::detail::try_translate_exceptions();  // as pybind11 does for a bound method
+    }
+    return nullptr;
+}
+
+PyMethodDef fast_def = {"fast", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)()>(fast_call)),
+                        METH_FASTCALL,
+                        "fast(q, dt, controller): CompiledStep.fast, called through vectorcall"};
+
+void release_owner(PyObject* capsule) {
+    Py_XDECREF(static_cast<PyObject*>(PyCapsule_GetContext(capsule)));
+}
+
+py::object fast_entry(const py::object& owner) {
+    auto* core = owner.cast<CompiledStep*>();
+    PyObject* capsule = PyCapsule_New(core, kFastCapsule, release_owner);
+    if (capsule == nullptr) throw py::error_already_set();
+    if (PyCapsule_SetContext(capsule, Py_NewRef(owner.ptr())) != 0) {
+        Py_DECREF(owner.ptr());
+        Py_DECREF(capsule);
+        throw py::error_already_set();
+    }
+    PyObject* function = PyCFunction_New(&fast_def, capsule);  // (holds the capsule)
+    Py_DECREF(capsule);
+    if (function == nullptr) throw py::error_already_set();
+    return py::reinterpret_steal<py::object>(function);
+}
+}  // namespace
+
 PYBIND11_MODULE(_step, m) {
     m.doc() = "qpctrl's compiled control step (see qpctrl.control.compiled)";
     py::class_<CompiledStep>(m, "CompiledStep")
@@ -1661,6 +1761,8 @@ PYBIND11_MODULE(_step, m) {
         .def("step", &CompiledStep::step)
         .def("run", &CompiledStep::run)
         .def("fast", &CompiledStep::fast)
+        .def("fast_entry", &fast_entry)
+        .def_property_readonly("writes_slots", &CompiledStep::writes_slots)
         .def_property_readonly("last_t0", &CompiledStep::last_t0)
         .def_readwrite("parameters", &CompiledStep::parameters)
         .def("bind", &CompiledStep::bind)

@@ -114,7 +114,8 @@ def both(c: Controller, q: np.ndarray, codes: Counter[str]) -> tuple[Any, Any]:
     state = (closure._predicted.copy(), closure._last_qdot.copy(), closure._q_next, c._last_q,
              c._inside)  # fmt: skip
     if c._plan is not None and not isinstance(c._plan.core, Recorder):
-        c._plan.core = Recorder(c._plan.core)  # (a plan made by this step: from the next one on)
+        recorder = Recorder(c._plan.core)  # (a plan made by this step: from the next one on)
+        c._plan.core, c._plan.fast = recorder, recorder.fast
     compiled_result = c.step(q)
     plan = c._plan
     if plan is not None and isinstance(plan.core, Recorder):
@@ -345,7 +346,7 @@ def test_the_one_call_step_declines_what_the_python_checks_must_see() -> None:
     q = c.step(q0).q
     assert c._plan is not None
     spy = Spy(c._plan.core)
-    c._plan.core = spy
+    c._plan.core, c._plan.fast = spy, spy.fast
     q = c.step(q).q
     q = c.step(q, 0.01).q
     assert spy.calls == Counter({"fast": 2})
@@ -377,6 +378,84 @@ def test_the_one_call_step_declines_what_the_python_checks_must_see() -> None:
     c.closure._q_next, c._last_q, c._inside = state[2], state[3], state[4]  # type: ignore[union-attr]
     other = c._compiled_step(c._plan, q, c.dt, 0.0)
     assert spy.calls["fast"] == 4 and np.array_equal(one.qdot, other.qdot)
+
+
+def test_the_vectorcall_entry_is_the_bound_method() -> None:
+    """``Plan.fast`` (CompiledStep.fast through CPython's vectorcall, the usual step's call) gives
+    the bound method's result from the same state, field for field; its results are StepResults with
+    every slot set (written in place when the class allows it); it refuses a wrong number of
+    arguments, passes an error raised inside on, and keeps the core alive on its own."""
+    import gc
+
+    from qpctrl.control.result import StepResult
+
+    robot = benchmark.robot()
+    q0 = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot))
+    c = Controller(robot, [task], implementation="compiled")
+    task.set_target(benchmark.object_point(robot, q0) + np.array([0.03, 0.0, 0.0]))
+    q = q0
+    for _ in range(30):  # past the first steps, which hand back to refine the drift model
+        q = c.step(q).q
+    plan = c._plan
+    assert plan is not None and plan.core.writes_slots
+    closure = c.closure
+    assert closure is not None
+    state = (closure._predicted.copy(), closure._last_qdot.copy(), closure._q_next, c._last_q,
+             c._inside)  # fmt: skip
+    by_entry = plan.fast(q, None, c)
+    closure._predicted[:], closure._last_qdot[:] = state[0], state[1]
+    closure._q_next, c._last_q, c._inside = state[2], state[3], state[4]
+    by_method = plan.core.fast(q, None, c)
+    assert type(by_entry) is StepResult and type(by_method) is StepResult
+    for name in StepResult.__slots__:  # every slot set, and the same
+        a, b = getattr(by_entry, name), getattr(by_method, name)
+        if name in ("step_time", "solve_time"):  # (times: each its own)
+            assert 0.0 < a < 1.0 and 0.0 < b < 1.0
+        elif isinstance(a, np.ndarray):
+            assert np.array_equal(a, b), name
+        else:
+            assert a == b if name != "_record" else a is b, name
+    assert by_entry.closure_position_error == by_method.closure_position_error
+    with pytest.raises(TypeError, match="takes 3 arguments, got 2"):
+        plan.fast(q, None)
+
+    class Bare:  # no _last_q: the AttributeError comes through
+        pass
+
+    with pytest.raises(AttributeError, match="_last_q"):
+        plan.fast(q, None, Bare())
+    # a result class with an __init__ of its own: called, its fields set by name
+    import time
+
+    from qpctrl.control.compiled import DAQP_STATUS
+    from qpctrl.priority import Prioritised
+
+    class Traced(StepResult):
+        def __init__(self) -> None:
+            self.made = True
+
+    assembly = c.assembly
+    assert assembly is not None
+    bound = {"result": Traced, "record": assembly.record, "arena": assembly.qp.arena,
+             "closure": closure, "clock": time.perf_counter, "solver": c.solver_name,
+             "solved": DAQP_STATUS[1], "soft_violated": DAQP_STATUS[2],
+             "prioritised": Prioritised, "assembly": assembly}  # fmt: skip
+    plan.core.bind(bound)
+    assert not plan.core.writes_slots
+    closure._predicted[:], closure._last_qdot[:] = state[0], state[1]
+    closure._q_next, c._last_q, c._inside = state[2], state[3], state[4]
+    traced = plan.fast(q, None, c)
+    assert type(traced) is Traced and traced.made
+    assert np.array_equal(traced.qdot, by_method.qdot) and traced.status == by_method.status
+    plan.core.bind({**bound, "result": StepResult})
+    assert plan.core.writes_slots
+    entry = plan.fast
+    del plan
+    c._plan = None
+    c._layouts.clear()
+    gc.collect()
+    assert entry(q.copy(), None, c) is None  # not the controller's last q: declined, core alive
 
 
 def test_a_gain_changed_between_steps_is_the_compiled_steps_too() -> None:

@@ -339,6 +339,8 @@ class Plan:
             "solved": DAQP_STATUS[1], "soft_violated": DAQP_STATUS[2], "prioritised": Prioritised,
             "assembly": assembly,
         })  # fmt: skip
+        #: ``core.fast`` through CPython's vectorcall (Controller.step's usual call)
+        self.fast = self.core.fast_entry()
         self.closure = closure
         self.refresh()
 

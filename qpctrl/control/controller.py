@@ -274,7 +274,7 @@ class Controller:
         """One control step from ``q``; returns a :class:`StepResult` whose ``q`` is the next configuration."""
         plan = self._plan
         if plan is not None:  # the usual step of a control loop, its checks too, in one call
-            res = plan.core.fast(q, dt, self)
+            res = plan.fast(q, dt, self)
             if res is not None:
                 if type(res) is not int:
                     return res
