@@ -336,18 +336,20 @@ class ProxqpRescue:
     active set (:func:`~qpctrl.control.qp.polish`). On the robustness sweep's failures proxqp
     (through qpsolvers) and proxqp-dense stopped at a false primal infeasibility or the iteration
     limit; these settings found the minimiser on each (tests/test_solvers.py), in at most 7 outer
-    and 9 inner iterations.
+    and 9 iterations in all.
 
     Most calls are on QPs that are infeasible indeed (a softened step's hard attempt, the target out
     of reach): the rescue has to fail there, and with its infeasibility tolerance of 1e-12 it ran to
     proxsuite's default 10 000 outer iterations (0.1 s a call, 28 s of a 150-step run of the
-    sweep's passive grasp). It stops at ``MAX_ITER`` outer and ``MAX_ITER_IN`` inner iterations a
-    tolerance: 7× and 20× what its successes took; the sweep's rows are the same (docs/reliability.md).
+    sweep's passive grasp; an iteration costs some 10 µs on these 12-variable QPs). It stops at
+    ``MAX_ITER`` outer iterations a tolerance, each of at most ``MAX_ITER_IN`` inner ones: 3× and
+    5× what its successes took (3 ms a failing call); the sweep's rows are the same
+    (docs/reliability.md).
     """
 
     TOLERANCES = (1e-9, 1e-7)
-    MAX_ITER = 50
-    MAX_ITER_IN = 200
+    MAX_ITER = 20
+    MAX_ITER_IN = 50
 
     def __init__(self, qp: QP) -> None:
         import proxsuite
@@ -392,12 +394,15 @@ class ProxqpDense(Backend):
 
     Its infeasibility tolerance of 1e-12 (the default 1e-4 flags feasible steps) makes a QP that is
     infeasible indeed (a softened step's hard attempt) take 500 to 10 000 outer iterations before
-    proxsuite says so; its solves that succeed took at most 14 on the robustness sweep. It stops at
-    ``MAX_ITER`` outer iterations (7× that): the same answers, the failing attempts 10× cheaper.
+    proxsuite says so (15 ms or more on the sweep's 12-variable 6-D poses); its solves that succeed
+    took at most 15 outer and 24 iterations in all on the robustness sweep's runs. It stops at
+    ``MAX_ITER`` outer iterations, each of at most ``MAX_ITER_IN`` inner ones (3× and 2× that): the
+    same answers, a failing attempt 2 ms.
     """
 
     name = "proxqp-dense"
-    MAX_ITER = 100
+    MAX_ITER = 50
+    MAX_ITER_IN = 50
 
     def __init__(self, qp: QP, eps_abs: float = 1e-10) -> None:
         import proxsuite
@@ -409,7 +414,10 @@ class ProxqpDense(Backend):
         self.solver.settings.eps_primal_inf = 1e-12  # the default 1e-4 flags feasible steps
         self.solver.settings.eps_dual_inf = 1e-12
         self.solver.settings.verbose = False
-        self.solver.settings.max_iter = self.MAX_ITER
+        self.solver.settings.max_iter, self.solver.settings.max_iter_in = (
+            self.MAX_ITER,
+            self.MAX_ITER_IN,
+        )
         self._warm = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._cold = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
         self.solver.settings.initial_guess = self._cold
