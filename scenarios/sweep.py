@@ -399,7 +399,8 @@ def report(table: str | Path, spec: SweepSpec | None = None) -> list[ReportRow]:
     path = Path(table)
     if not path.is_file():
         raise ScenarioError(f"TABLE: no sweep table at {path}")
-    gzipped = path.read_bytes()[:2] == b"\x1f\x8b"  # a gzip file's magic (docs/data's table)
+    with path.open("rb") as head:
+        gzipped = head.read(2) == b"\x1f\x8b"  # a gzip file's magic (docs/data's table)
     try:
         with gzip.open(path, "rt", newline="") if gzipped else path.open(newline="") as fh:
             reader = csv.DictReader(fh)
