@@ -1170,9 +1170,7 @@ class CompiledStep {
     const double* arena_data_ = nullptr;
     py::object last_qdot_, last_q_next_;
     bool last_continuing_ = false;
-    py::object n_record_, n_q_, n_qdot_, n_start_, n_dt_, n_status_, n_softened_, n_solver_,
-        n_iterations_, n_solve_time_, n_implementation_, n_arena_, n_step_time_, n_last_q_,
-        n_inside_, n_last_, n_chain_q_, n_q_next_;
+    py::object n_last_q_, n_inside_, n_last_, n_chain_q_, n_q_next_;
     py::object x_;  // a numpy view of the solver's x (owned by this object)
     // the result's fields written straight into its __slots__ (their byte offsets, in the order of
     // Field), the object made by the type's allocator: StepResult has neither __init__ nor __new__
@@ -1448,19 +1446,11 @@ void CompiledStep::bind(const py::dict& o) {
         if (interned == nullptr) throw py::error_already_set();
         return py::reinterpret_steal<py::object>(interned);
     };
-    n_record_ = name("_record");
-    n_q_ = name("q");
-    n_qdot_ = name("qdot");
-    n_start_ = name("start");
-    n_dt_ = name("dt");
-    n_status_ = name("status");
-    n_softened_ = name("softened");
-    n_solver_ = name("solver");
-    n_iterations_ = name("iterations");
-    n_solve_time_ = name("solve_time");
-    n_implementation_ = name("implementation");
-    n_arena_ = name("_arena");
-    n_step_time_ = name("step_time");
+    field_names_.clear();  // the result's fields, in the order of Field
+    for (const char* n : {"_record", "q", "qdot", "start", "dt", "status", "softened", "solver",
+                          "iterations", "solve_time", "implementation", "_arena", "step_time"}) {
+        field_names_.push_back(name(n));
+    }
     n_last_q_ = name("_last_q");
     n_inside_ = name("_inside");
     n_last_ = name("last");
@@ -1474,9 +1464,6 @@ void CompiledStep::bind(const py::dict& o) {
     n_parameters_ = name("parameters");
     n_period_ = name("dt");
     n_base_dt_ = name("_base_dt");
-    field_names_ = {n_record_, n_q_, n_qdot_, n_start_, n_dt_, n_status_, n_softened_,
-                    n_solver_, n_iterations_, n_solve_time_, n_implementation_, n_arena_,
-                    n_step_time_};  // in the order of Field
     slot_offsets_.clear();
     PyObject* cls = result_cls_.ptr();
     if (PyType_Check(cls)) {
@@ -1511,7 +1498,6 @@ void CompiledStep::put(const py::object& result, Field field, const py::handle& 
                                                slot_offsets_[field]);
     Py_XSETREF(*slot, Py_NewRef(value.ptr()));
 }
-
 
 // time.perf_counter's clock (CLOCK_MONOTONIC on Linux, as std::chrono::steady_clock), in s, without
 // a Python call: fast() times its steps with it (the Python step with time.perf_counter)

@@ -74,11 +74,11 @@ class ObjectPointTask(ObjectTask):
 
     def set_target(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
         """Target position (m) and feed-forward velocity (m/s, default 0), frame-0 axes."""
-        self.target[:] = check_vector(position, (3,), f"{self.name}.target")
+        self.target = position  # (checked and copied in place: see ``in_place``)
         if velocity is None:
             self.target_velocity[:] = 0.0
         else:
-            self.target_velocity[:] = check_vector(velocity, (3,), f"{self.name}.target_velocity")
+            self.target_velocity = velocity
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
         obj = self.obj

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from qpctrl.checks import Choice, Range, check_vector, in_place
+from qpctrl.checks import Choice, Range, in_place
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
 from qpctrl.priority import setting
@@ -175,16 +175,13 @@ class PostureTask(Task):
         self.dim = len(self.index)
         super().__init__(name, gain, weight, priority, lm_damping)
         self.nq = robot.nq
-        self.target = (
-            robot.q_grasp[self.index].copy()
-            if target is None
-            else check_vector(target, (self.dim,), f"{name}.target").copy()
-        )
+        # (checked and copied by the in-place property)
+        self.target = robot.q_grasp[self.index] if target is None else target
 
     target = in_place("target", "dim")  # read in place by a compiled step
 
     def set_target(self, target: np.ndarray) -> None:
-        self.target[:] = check_vector(target, (self.dim,), f"{self.name}.target")
+        self.target = target  # (checked and copied in place)
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
         np.subtract(self.target, chain.q[self.index], out=self._error)

@@ -6,7 +6,7 @@ from typing import Unpack
 
 import numpy as np
 
-from qpctrl.checks import check_vector, in_place
+from qpctrl.checks import in_place
 from qpctrl.kinematics import ClosedChain, LinkPoint
 
 from .base import Task, TaskOptions
@@ -27,11 +27,7 @@ class LinkPointTask(Task):
     ) -> None:
         super().__init__(name or f"{point.frame}_point", **options)
         self.point = point
-        self.target = (
-            np.zeros(3)
-            if target is None
-            else check_vector(target, (3,), f"{self.name}.target").copy()
-        )
+        self.target = np.zeros(3) if target is None else target  # (checked, copied)
         self._has_target = target is not None
         self.target_velocity = np.zeros(3)
 
@@ -40,12 +36,11 @@ class LinkPointTask(Task):
     target_velocity = in_place("target_velocity", 3)
 
     def set_target(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
-        self.target[:] = check_vector(position, (3,), f"{self.name}.target")
-        self.target_velocity[:] = (
-            0.0
-            if velocity is None
-            else check_vector(velocity, (3,), f"{self.name}.target_velocity")
-        )
+        self.target = position  # (checked and copied in place)
+        if velocity is None:
+            self.target_velocity[:] = 0.0
+        else:
+            self.target_velocity = velocity
         self._has_target = True
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
