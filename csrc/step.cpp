@@ -32,6 +32,7 @@
 #include <Eigen/SVD>
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
 #include <structmember.h>  // PyMemberDef (a __slots__ field's offset)
 
 #include <algorithm>
@@ -507,6 +508,20 @@ struct Step {
         std::vector<double> squares;  // e ∘ e
     };
     std::vector<Damping> damping;
+    // the soft tasks' adaptive damping ν (Controller._adapt and _progress_step): the controller's
+    // state [ν, r, ‖e‖²_W, tag, judged] and last q̇, this layout's damped rows of Js, their entries
+    // of the errors' buffer and weights, and the layout's tag
+    View progress_state, progress_qdot, errors_buffer;
+    std::vector<int> progress_rows, progress_errors;
+    std::vector<double> progress_w, progress_e, progress_we, progress_J, progress_Jq, progress_new,
+        progress_ones;
+    double progress_tag = -1.0, nu_max = 1e6, progress_floor = 1e-6, energy_floor = 0.0;
+    double reversal_floor = 0.0, reversal_share = 0.01, nu_memory = 1.0;
+
+    // qpctrl.control.assembly.judged
+    bool judged(double rate, double energy, double dt) const {
+        return energy > energy_floor && std::fabs(rate) * dt > progress_floor * energy;
+    }
     // the boxes
     View lb, ub, base_lb, base_ub;
     bool has_limits = false;
@@ -876,7 +891,76 @@ struct Step {
                 mu += std::sqrt(blas.ddot(m_e, d.squares.data(), d.sr_weight.data));
             }
         }
-        for (int i = 0; i < nq; ++i) H(i, i) += mu;
+        const double scaled = progress_state.data[0] * mu;  // ν μ
+        for (int i = 0; i < nq; ++i) H(i, i) += scaled;
+    }
+
+    // Assembly.progress: (r, E) = (Σ eᵀW J q̇, Σ eᵀWe) over the damped rows, as numpy sums them
+    void progress(const double* qd, double& rate, double& energy) {
+        const int64_t m = static_cast<int64_t>(progress_rows.size());
+        for (int64_t r = 0; r < m; ++r) {
+            progress_e[r] = errors_buffer[progress_errors[r]];
+            progress_we[r] = progress_w[r] * progress_e[r];
+            const double* row = &Js(progress_rows[r], 0);
+            std::copy(row, row + nq, progress_J.data() + r * nq);
+        }
+        if (m == 1) {  // numpy's matmul of one row and a vector: a dot product
+            progress_Jq[0] = blas.ddot(nq, progress_J.data(), qd);
+        } else {
+            blas.rows_times(m, nq, progress_J.data(), nq, qd, progress_Jq.data());
+        }
+        rate = blas.ddot(m, progress_we.data(), progress_Jq.data());
+        energy = blas.ddot(m, progress_we.data(), progress_e.data());
+    }
+
+    // Controller._adapt: ν from the last step's q̇ measured against this step's fill
+    void adapt(double dt) {
+        double* st = progress_state.data;
+        if (st[4] != 0.0 || st[3] != progress_tag || progress_rows.empty()) return;
+        st[4] = 1.0;
+        const double r0 = st[1];
+        if (!(r0 > 0.0 && judged(r0, st[2], dt))) return;
+        double r1 = 0.0, energy = 0.0;
+        progress(progress_qdot.data, r1, energy);
+        const double rho = r1 / r0;
+        const double nu = st[0];
+        if (rho < 0.0) {
+            st[0] = std::fmin(nu_max, nu * std::fmin((1.0 - rho) / 0.75, 10.0));
+            st[5] = std::fmax(st[5], st[0]);
+        } else if (rho > 0.5) {
+            st[0] = std::fmax(st[5], nu * std::fmax((1.0 - rho) / 0.75, 0.25));
+        }
+    }
+
+    // Controller._progress_step (or the tag cleared for a layout without damped rows)
+    void progress_step(const double* qd, double dt) {
+        double* st = progress_state.data;
+        if (progress_rows.empty()) {
+            st[3] = -1.0;
+            return;
+        }
+        double* last = progress_qdot.data;
+        double rate = 0.0, energy = 0.0;
+        progress(qd, rate, energy);
+        if (st[3] == progress_tag && energy > energy_floor) {
+            const double n_new = blas.ddot(nq, qd, qd), n_old = blas.ddot(nq, last, last);
+            if (std::fmin(n_new, n_old) * (dt * dt) > reversal_floor) {
+                // the joints that reverse, their share of |q̇ₖ| |q̇ₖ₋₁| (numpy's sum as a dot with ones)
+                double* products = progress_new.data();
+                for (int i = 0; i < nq; ++i) products[i] = std::fmin(qd[i] * last[i], 0.0);
+                const double reversing = -blas.ddot(nq, products, progress_ones.data());
+                const double share = reversing / std::sqrt(n_new * n_old);
+                if (share > reversal_share) {
+                    st[0] = std::fmin(nu_max, st[0] * (1.0 + 2.0 * std::sqrt(share)));
+                    st[5] = std::fmax(st[5], st[0]);
+                }
+            }
+        }
+        st[5] = std::fmax(1.0, st[5] * std::fmax(0.0, 1.0 - dt / nu_memory));
+        st[1] = rate;
+        st[2] = energy;
+        std::copy(qd, qd + nq, last);
+        st[3] = progress_tag;
     }
 
     // -- the solve: daqp.Model's setup / update(H=...) / solve, as qpctrl's DaqpDirect calls them --
@@ -1378,6 +1462,39 @@ CompiledStep::CompiledStep(const py::dict& spec) {
         dm.squares.assign(dm.error.rows, 0.0);
         s.damping.push_back(dm);
     }
+    py::dict progress = spec["progress"];
+    s.progress_state = view_item(progress, "state", 1);
+    s.progress_qdot = view_item(progress, "qdot", 1);
+    s.errors_buffer = view_item(progress, "errors", 1);
+    if (s.progress_state.rows != 6 || s.progress_qdot.rows != nq) {
+        throw std::invalid_argument("qpctrl._step: a progress state of 6 and a q̇ of nq expected");
+    }
+    s.progress_new.assign(nq, 0.0);
+    s.progress_ones.assign(nq, 1.0);
+    s.reversal_floor = progress["reversal_floor"].cast<double>();
+    s.nu_memory = progress["nu_memory"].cast<double>();
+    s.reversal_share = progress["reversal_share"].cast<double>();
+    s.progress_rows = progress["rows"].cast<std::vector<int>>();
+    s.progress_errors = progress["error_rows"].cast<std::vector<int>>();
+    s.progress_w = progress["w"].cast<std::vector<double>>();
+    s.progress_tag = progress["tag"].cast<double>();
+    s.nu_max = progress["nu_max"].cast<double>();
+    s.progress_floor = progress["floor"].cast<double>();
+    s.energy_floor = progress["energy_floor"].cast<double>();
+    const size_t pm = s.progress_rows.size();
+    if (s.progress_errors.size() != pm || s.progress_w.size() != pm) {
+        throw std::invalid_argument("qpctrl._step: progress rows, error rows and weights differ in length");
+    }
+    for (size_t r = 0; r < pm; ++r) {
+        if (s.progress_rows[r] < 0 || s.progress_rows[r] >= s.Js.rows || s.progress_errors[r] < 0 ||
+            s.progress_errors[r] >= s.errors_buffer.rows) {
+            throw std::invalid_argument("qpctrl._step: a progress row out of range");
+        }
+    }
+    s.progress_e.assign(pm, 0.0);
+    s.progress_we.assign(pm, 0.0);
+    s.progress_J.assign(pm * nq, 0.0);
+    s.progress_Jq.assign(pm, 0.0);
     py::dict box = spec["box"];
     s.lb = view_item(box, "lb", 1);
     s.ub = view_item(box, "ub", 1);
@@ -1415,10 +1532,14 @@ int CompiledStep::step_at(const double* q, double dt, bool was_inside, bool cont
     s.kinematics(q);
     if (!s.fill(q, dt, was_inside, continuing)) svd_error();
     s.inside = was_inside;
+    s.progress_state.data[4] = 0.0;  // (Controller.step: ν not judged yet this step)
+    s.adapt(dt);
     s.cost();
     if (!s.solve()) return 1;
     if (s.needs_refinement()) return 2;
-    return s.finish(q, dt, qdot, q_next);
+    const int code = s.finish(q, dt, qdot, q_next);
+    if (code == 0) s.progress_step(qdot, dt);
+    return code;
 }
 
 namespace {

@@ -148,6 +148,7 @@ def from_urdf(
     else:
         model = parse_urdf(source)
         where = str(source)
+    full = model
     model = _reduced(model, joints, lock)
     robot_name = name or str(model.name) or Path(where).stem
     pair = _pair(loop, "loop") if loop is not None else None
@@ -159,7 +160,8 @@ def from_urdf(
     offset = _offset(object_offset)
     probe = Robot(name=robot_name, model=model, passive=tuple(passive))  # names, one-DOF check
     for frame in pair or contact_pair or ():
-        probe.frame_id(frame, "loop" if pair else "contacts")
+        _moved(full, model, frame, probe.frame_id(frame, "loop" if pair else "contacts"),
+               "loop" if pair else "contacts")  # fmt: skip
     q = np.zeros(model.nq)
     if q_grasp is not None:
         if isinstance(q_grasp, Mapping):
@@ -189,6 +191,24 @@ def from_urdf(
         object_offset=offset,
     )  # fmt: skip
     return add_grasp_frame(open_robot, pair[0], pair[1], q)
+
+
+def _moved(full: pin.Model, model: pin.Model, frame: str, fid: int, field: str) -> None:
+    """ModelError unless a kept joint moves loop frame ``frame`` (frame ``fid`` of the reduced
+    ``model``; ``full`` before the joints were locked): a frame fixed to the base holds the object
+    still, and the chain has no object motion at all."""
+    if int(model.frames[fid].parentJoint) != 0:
+        return
+    parent = int(full.frames[full.getFrameId(frame)].parentJoint)
+    path = [str(full.names[j]) for j in full.supports[parent] if j > 0]
+    named = ", ".join(path[:4]) + (f", ... ({len(path)} in all)" if len(path) > 4 else "")
+    how = (f"fixed to the base by its locked joints ({named})" if path
+           else "fixed to the base (no joint between them)")  # fmt: skip
+    raise ModelError(
+        f"{field}: frame {frame!r} is on a body no kept joint moves, {how}: it would hold the "
+        "object still (object DOF 0); keep a joint of its chain movable (joints=, lock=), or hold "
+        "the object with another frame"
+    )
 
 
 def _pair(frames: Sequence[str], field: str) -> tuple[str, str]:

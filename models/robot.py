@@ -137,20 +137,36 @@ class Robot:
         """The loop frames coincide at ``q_grasp`` (on the loop's rows), else ModelError with both
         distances and the fix."""
         assert self.loop is not None
-        distance, angle = self.loop_gap(self.q_grasp)
+        a, b = self.loop
+        self.check_held(
+            self.q_grasp,
+            self.loop,
+            "its grasp posture q_grasp",
+            "Give q_grasp= (the configuration where the hands hold the object; the grasp is "
+            f"taken there), or load the robot open (contacts=({a!r}, {b!r}) instead of loop=) "
+            "and call robot.grasp(q)",
+        )
+
+    def check_held(
+        self, q: np.ndarray, frames: tuple[str, str], at: str, fix: str, where: str = ""
+    ) -> None:
+        """``frames`` coincide at ``q`` (on the loop's rows, within :data:`CLOSED_TOL`), else
+        ModelError with both distances, where (``at``) and the fix: the check of a loop that
+        ``from_urdf`` and a scenario's grasp at its start both make (``where``: the message's
+        field, default the robot)."""
+        distance, angle = self.loop_gap(q, frames)
         if distance > CLOSED_TOL or angle > CLOSED_TOL:
-            a, b = self.loop
+            a, b = frames
             raise ModelError(
-                f"robot {self.name!r}: the loop frames {a!r} and {b!r} are {distance:.4g} m and "
-                f"{angle:.4g} rad apart at its grasp posture q_grasp, so the object is not held. "
-                f"Give q_grasp= (the configuration where the hands hold the object; the grasp is "
-                f"taken there), or load the robot open (contacts=({a!r}, {b!r}) instead of loop=) "
-                f"and call robot.grasp(q)"
+                f"{where or f'robot {self.name!r}'}: the loop frames {a!r} and {b!r} are "
+                f"{distance:.4g} m and {angle:.4g} rad apart at {at}, so the object is not held. "
+                + fix
             )
 
-    def loop_gap(self, q: np.ndarray) -> tuple[float, float]:
-        """Distance (m) and angle (rad) between the loop frames at ``q``, on the loop's rows."""
-        a, b = self.loop_frames
+    def loop_gap(self, q: np.ndarray, frames: tuple[str, str] | None = None) -> tuple[float, float]:
+        """Distance (m) and angle (rad) between the loop frames (or ``frames``) at ``q``, on the
+        loop's rows."""
+        a, b = frames or self.loop_frames
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, np.asarray(q, dtype=float))
         oMa, oMb = data.oMf[self.frame_id(a)], data.oMf[self.frame_id(b)]

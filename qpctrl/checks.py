@@ -126,6 +126,49 @@ NONNEGATIVE = Range(0.0)
 #: a count of things
 COUNT = Range(0, integer=True)
 
+# -- the practical range of each class of number (docs/reliability.md, "Inputs") ------------------
+# Each class has one range, far outside what a real use needs and inside what double precision and
+# the run's budget can carry; the library's arguments and the scenario files are checked with the
+# same objects (the modules' named ranges are these, with their own unit).
+
+#: a cost term's weight (a task's, a constraint's, a row's): the QP adds weighted squares, and a
+#: term lighter than another by more than 1e12 is lost below the solvers' tolerances (1e-9
+#: relative, squared in the cost); 0 is no term at all (remove the task instead). The defaults span
+#: 1e-3 (the joint-limit criterion) to 1e4 (a soft loop closure)
+WEIGHTS = Range(1e-6, 1e6, meaning="a cost term's weight")
+#: a damping (the controller's λ‖q̇‖², a task's Levenberg-Marquardt or singularity-robust one): a
+#: weight on the step itself, so on the weights' scale (0: none); above 1e6 the step is frozen
+DAMPINGS = Range(0.0, 1e6, meaning="a damping, 0 for none")
+#: a held object's mass: a two-arm robot's payload is kilograms (TALOS's arm 6 kg, the NAO's
+#: 0.1); 10 t is beyond any, and the 1e300 kg the reliability issue tried gave torques of 1e133 N·m
+MASSES = Range(0.0, 1e4, unit="kg", meaning="the held object's mass")
+#: the gravity's magnitude: Earth's 9.81, Jupiter's 24.8; 100 m/s² (10 g) covers any planet and an
+#: accelerating base
+GRAVITY = Range(0.0, 100.0, unit="m/s²", meaning="the gravity's magnitude; Earth's is 9.81")
+#: a run's steps: at the fastest step (40 µs) 1e6 steps are 40 s and a CSV of 0.6 GB for 10 joints;
+#: a dynamic step (about 1 ms) makes them 20 minutes
+MAX_STEPS = 1_000_000
+#: random configurations sampled for a generic rank (``analyze --samples``, ``demo --samples``):
+#: each costs a few ms, 1e5 about 10 minutes; the rank is generic from a few
+SAMPLES = Range(1, 100_000, integer=True, meaning="random closed configurations")
+#: a random generator's seed (numpy takes any integer ≥ 0; a seed is a label: the integers a
+#: double holds exactly are plenty)
+SEED = Range(0, 2**53 - 1, integer=True, meaning="a random seed")
+
+
+def check_magnitude(value: object, rng: Range, field: str) -> np.ndarray:
+    """3 finite numbers whose norm is within ``rng`` (a gravity vector, say), else ValueError
+    naming ``field``."""
+    v = check_vector(value, (3,), field)
+    big = float(np.abs(v).max())
+    norm = big * float(np.linalg.norm(v / big)) if big > 0.0 else 0.0
+    if not rng.contains(norm):
+        raise ValueError(
+            f"{field}: expected 3 numbers of magnitude in [{_fmt(rng.low)}, {_fmt(rng.high)}] "
+            f"{rng.unit} ({rng.meaning}), got {shorten(v.tolist())} (magnitude {norm:.4g})"
+        )
+    return v
+
 
 def check_positive(value: float, field: str, upper: float | None = None) -> float:
     """``value`` as a float, finite and > 0 (and ≤ ``upper`` if given)."""

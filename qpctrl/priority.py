@@ -17,11 +17,11 @@ from typing import Any, ClassVar, Literal, TypeVar
 
 import numpy as np
 
-from qpctrl.checks import Range, shorten
+from qpctrl.checks import WEIGHTS, shorten
 
 Priority = Literal["hard", "soft"]
-#: a term's weight (each row's, when given per row)
-WEIGHT = Range(0.0)
+#: a term's weight (each row's, when given per row): [1e-6, 1e6] (qpctrl.checks.WEIGHTS says why)
+WEIGHT = WEIGHTS
 PRIORITIES: tuple[Priority, ...] = ("hard", "soft")
 
 T = TypeVar("T", bound="Prioritised")
@@ -81,7 +81,7 @@ class Prioritised:
 
 
 def check_weight(weight: float | np.ndarray, dim: int, field: str) -> float | np.ndarray:
-    """A weight ≥ 0: one number, or ``dim`` of them."""
+    """A weight in :data:`WEIGHT`'s range: one number, or ``dim`` of them."""
     if isinstance(weight, (bool, np.bool_)):
         return WEIGHT.check(weight, field)
     try:

@@ -23,13 +23,13 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from qpctrl.analysis import actuation_scheme, mobility_rank
-from qpctrl.checks import suggestion
+from qpctrl.checks import SAMPLES, SEED, suggestion
 from qpctrl.control import available_solvers, check_solver
 from qpctrl.errors import ModelError
 from qpctrl.models import Robot, available, from_urdf, load
@@ -85,36 +85,59 @@ def _progress(
     return update, bar.close
 
 
+#: the signals a command takes as Ctrl-C: SIGTERM (``kill PID``, a scheduler's or a container's
+#: stop) keeps what was done as SIGINT does
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 class Interrupts:
-    """Ctrl-C during a command (a context manager, in the main thread): the first sets ``event``
-    (the runs stop after their step, the command writes what was done with the status
+    """Ctrl-C or SIGTERM during a command (a context manager, in the main thread): the first sets
+    ``event`` (the runs stop after their step, the command writes what was done with the status
     "interrupted" and exits 1); a second raises KeyboardInterrupt at once (exit 130, the output
     folder left with whole files only)."""
 
     def __init__(self) -> None:
         self.event = threading.Event()
-        self._previous: Any = None
+        self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> threading.Event:
         try:
-            self._previous = signal.signal(signal.SIGINT, self._handler)
-        except ValueError:  # not the main thread: Ctrl-C keeps its default
-            self._previous = None
+            for sig in STOP_SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handler)
+        except ValueError:  # not the main thread: the signals keep their defaults
+            pass
         return self.event
 
     def __exit__(self, *exc: object) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous.clear()
 
     def _handler(self, signum: int, frame: object) -> None:
         if self.event.is_set():
             raise KeyboardInterrupt
         self.event.set()
+        what = "terminated (SIGTERM)" if signum == signal.SIGTERM else "interrupted"
         print(
-            "\nqpctrl: interrupted; finishing the step and writing what was done "
+            f"\nqpctrl: {what}; finishing the step and writing what was done "
             "(Ctrl-C again to stop at once)",
             file=sys.stderr,
         )
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt as Ctrl-C does (the commands without :class:`Interrupts`:
+    analyze, list, demo, sweep-report), the previous handler given back after."""
+    try:
+        previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _run_one(
@@ -154,15 +177,11 @@ def cmd_run(args: argparse.Namespace, stop: threading.Event) -> int:
         return _run_compliance(args, scenario, stop)
     solver = _check_solver(args.solver or scenario.controller.solver,
                            "--solver" if args.solver else "controller.solver")  # fmt: skip
-    robot, q0 = build_robot(scenario)  # the model and [initial] refused here, before any folder
-    if scenario.type == "dynamic":  # (and a dynamic scenario's scheme)
+    robot, q0 = build_robot(scenario)  # the model, [initial] and the joints to draw refused here,
+    if scenario.type == "dynamic":  # before any folder is made (and a dynamic scenario's scheme)
         from .dynamic import preflight
 
         preflight(scenario, robot, q0)
-    try:  # is made, and the joints to draw
-        robot.joint_indices(list(scenario.outputs.joints), "outputs.joints")
-    except ValueError as exc:
-        raise scenario_spec.ScenarioError(str(exc)) from None
     out = Path(args.out) if args.out else Path("out") / safe_name(scenario.name) / safe_name(solver)
     with OutputFolder(out, f"qpctrl run {safe_name(scenario.name)} --solver {solver}") as folder:
         result = _run_one(scenario, solver, main_label(scenario, solver), args.quiet, stop)
@@ -192,7 +211,10 @@ def cmd_run(args: argparse.Namespace, stop: threading.Event) -> int:
                 for c in comparisons
             }
         }
-        written = folder.commit(metrics_of(result, extra))
+        data = metrics_of(result, extra)
+        if "finite" in data["checks"]:  # a NaN among the figures (null in metrics.json) fails too
+            result.checks["finite"] = data["checks"]["finite"]
+        written = folder.commit(data)
     _report(result, comparisons, written)
     return 0 if result.passed else 1
 
@@ -207,7 +229,7 @@ def _run_compliance(
     from . import plots
     from .compliance import CompliancePlant, claims, metrics, run_compliance, save_run
     from .outputs import OutputFolder, safe_name
-    from .runner import build_robot
+    from .runner import build_robot, finite_metrics
 
     if args.solver:
         raise scenario_spec.ScenarioError(
@@ -228,9 +250,10 @@ def _run_compliance(
             if scenario.outputs.plots and runs:
                 plots.compliance_displacements(runs, folder.stage("displacements.png"))
                 plots.compliance_postures(plant, runs, folder.stage("postures.png"))
-        data = metrics(scenario, runs, checks)
+        data = finite_metrics(metrics(scenario, runs, checks))
         written = folder.commit(to_jsonable(data))
-    print(f"scenario {scenario.name}: {data['status']}")
+    failed = [name for name, c in data["checks"].items() if not c["ok"]]
+    print(f"scenario {scenario.name}: {_headline(data['status'], data['passed'], failed)}")
     for run in runs:
         m = run.metrics()
         obj = ", ".join(f"{x:.3g}" for x in m["object_displacement"] or [])
@@ -249,15 +272,27 @@ def _run_compliance(
     return 0 if data["passed"] else 1
 
 
+def _headline(status: str, passed: bool, failed: list[str]) -> str:
+    """A run's headline word: its status when it passed, else FAILED with the checks that failed
+    (the exit code is 1 then: the headline never says ok above a FAILED check)."""
+    if passed:
+        return status
+    checks = [c for c in failed if c != "completed"]  # (the status says that one)
+    named = f"check{'s' if len(checks) > 1 else ''} {', '.join(checks)} failed" if checks else ""
+    if status == "ok":
+        return f"FAILED ({named})" if named else "FAILED"
+    return f"FAILED ({status}{'; ' + named if named else ''})"
+
+
 def _stem(run: Any, main: Any) -> str:
     return "trajectory" if run is main else f"trajectory_{run.label.replace(' ', '_')}"
 
 
 def _report(result: Any, comparisons: list[Any], written: list[Path]) -> None:
     m = result.metrics()
-    print(
-        f"scenario {result.scenario.name} with {result.solver}: {result.status}, {result.steps}/{result.scenario.steps} steps"
-    )
+    print(f"scenario {result.scenario.name} with {result.solver}: "
+          f"{_headline(result.status, result.passed, result.failed_checks())}, "
+          f"{result.steps}/{result.scenario.steps} steps")  # fmt: skip
     print(
         f"  final task error {m['final_task_error']:.3g}, closure ≤ {m['max_closure_position_error']:.2e} m / "
         f"{m['max_closure_rotation_error']:.2e} rad, min limit margin {m['min_joint_limit_margin']:.4f} rad, "
@@ -326,6 +361,9 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
         raise scenario_spec.ScenarioError("--solvers: expected a comma-separated list of solvers")
     if len(set(solvers)) != len(solvers):
         raise scenario_spec.ScenarioError(f"--solvers: a solver given twice in {args.solvers!r}")
+    for flag, value in (("--csv", args.csv), ("--plot", args.plot)):  # before any run: a typo
+        if value is not None:  # in a path costs no comparison
+            _writable_file(value, flag)
     rows = []
     ok = True
     folder = OutputFolder(args.out, f"qpctrl compare {args.solvers}") if args.out else None
@@ -378,58 +416,175 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
     for r in rows:
         if r.status != "ok":
             print(f"    {r.solver}: {r.status}", file=sys.stderr)
-    if args.csv:
-        import csv
+    try:
+        if args.csv:
+            import csv
 
-        with open(args.csv, "w", newline="") as fh:
-            csv.writer(fh).writerows(_comparison_table(rows, raw=True))
-    if args.plot and [r for r in rows if r.steps]:
-        plots.errors([r for r in rows if r.steps], Path(args.plot))
+            with _written(args.csv, "--csv") as tmp, tmp.open("w", newline="") as fh:
+                csv.writer(fh).writerows(_comparison_table(rows, raw=True))
+        if args.plot and [r for r in rows if r.steps]:
+            with _written(args.plot, "--plot") as tmp:
+                plots.errors([r for r in rows if r.steps], tmp)
+    except OutputError as exc:  # the table above is what was computed: kept on the terminal
+        print(f"qpctrl compare: {exc.strerror}; the table above is what was computed",
+              file=sys.stderr)  # fmt: skip
+        return 1
     return 0 if ok else 1
 
 
+def _writable_file(value: str, flag: str) -> Path:
+    """``value`` as a file that can be written (its folder exists and takes a file; the file, if
+    there, is not a folder and opens for writing), else ScenarioError naming ``flag``: checked
+    before any run, so that nothing computed is lost to a typo in a path."""
+    import tempfile
+
+    from qpctrl.checks import shorten_path
+
+    if not value.strip() or "\x00" in value:
+        raise scenario_spec.ScenarioError(f"{flag}: expected a file's path, got {value!r}")
+    path = Path(value)
+    where = f"{flag}: {shorten_path(value)}"
+    try:
+        if path.is_dir():
+            raise scenario_spec.ScenarioError(f"{where} is a folder; expected a file's path")
+        folder = path.parent
+        if not folder.is_dir():
+            what = "is not a folder" if folder.exists() else "does not exist"
+            raise scenario_spec.ScenarioError(f"{where}: its folder {shorten_path(folder)} {what}")
+        if path.exists():
+            with path.open("ab"):
+                pass
+        else:
+            fd, probe = tempfile.mkstemp(dir=folder, prefix=f".{path.name[:40]}.", suffix=".tmp")
+            os.close(fd)
+            os.unlink(probe)
+    except OSError as exc:
+        raise scenario_spec.ScenarioError(
+            f"{where} cannot be written: {exc.strerror or exc}"
+        ) from None
+    return path
+
+
+@contextlib.contextmanager
+def _written(value: str, flag: str) -> Iterator[Path]:
+    """A temporary path beside ``value`` to write it whole: it takes the name when the block
+    ends (an OSError, a full disk, becomes an OutputError naming ``flag``; no partial file)."""
+    from qpctrl.checks import shorten_path
+
+    path = Path(value)
+    tmp: Path | None = None
+    try:
+        tmp = path.parent / f".{path.name[:40]}.{os.getpid()}.tmp"  # (the umask's permissions)
+        tmp.unlink(missing_ok=True)
+        yield tmp
+        os.replace(tmp, path)
+        tmp = None
+    except OSError as exc:
+        raise OutputError(
+            exc.errno, f"{flag}: could not write {shorten_path(value)}: {exc.strerror or exc}"
+        ) from None
+    finally:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+
+
 def cmd_sweep(args: argparse.Namespace, stop: threading.Event) -> int:
-    """``qpctrl sweep SPEC.toml --out TABLE.csv``: scenarios.sweep on Dask (or in this process)."""
+    """``qpctrl sweep SPEC.toml --out TABLE.csv``: scenarios.sweep on Dask (or in this process).
+    Every option is checked before any work; the first Ctrl-C or SIGTERM stops the sweep with the
+    rows done (exit 1, as the other commands), a rerun goes on from there."""
+    from qpctrl.checks import shorten_path
+
     from . import sweep
 
-    spec = sweep.load(args.spec)
-    if args.workers is not None and args.workers < 0:
-        raise scenario_spec.ScenarioError(
-            f"--workers: expected 0 (this process) or more, got {args.workers}"
-        )
-    if args.scheduler and args.workers is not None:
+    def checked(rule: Any, value: object, flag: str, given: object) -> float:
+        try:
+            return float(rule.check(value, flag))
+        except ValueError:
+            raise scenario_spec.ScenarioError(
+                f"{flag}: expected {rule.describe()}, got {given!r}"
+            ) from None
+
+    table = sweep.check_table_path(args.out)  # --out first: a typo in it costs no work
+    max_runs = None
+    if args.max_runs is not None:
+        try:
+            value: object = float(args.max_runs)
+        except ValueError:
+            value = args.max_runs
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        max_runs = int(checked(sweep.MAX_RUNS, value, "--max-runs", args.max_runs))
+    if args.workers is not None:
+        checked(sweep.WORKERS, args.workers, "--workers", args.workers)
+    if args.scheduler is not None and args.workers is not None:
         raise scenario_spec.ScenarioError("--workers: give it or --scheduler, not both")
-    if args.scheduler and not args.scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://")):
+    if args.scheduler is not None and not args.scheduler.startswith(
+        ("tcp://", "tls://", "inproc://", "ws://", "wss://")
+    ):
         raise scenario_spec.ScenarioError(
             f"--scheduler: expected an address like tcp://HOST:PORT, got {args.scheduler!r}"
         )
-    table = Path(args.out)
-    total = len(spec.runs())
-    update, close = _progress(args.quiet, spec.name, total - len(sweep.done_ids(table)), "run")
+    spec = sweep.load(args.spec, max_runs)
+    bar: list[Any] = []
+
+    def update(done: int, total: int) -> None:
+        if not bar:  # the runs to make are known once the table is read
+            bar.extend(_progress(args.quiet, spec.name, total, "run"))
+        if bar[0] is not None:
+            bar[0](done, total)
+
+    def say(text: str) -> None:
+        print(f"qpctrl sweep: {text}", file=sys.stderr)
+
     try:
-        summary = sweep.sweep(spec, table, args.workers, args.scheduler, update, stop)
+        summary = sweep.sweep(spec, table, args.workers, args.scheduler, update, stop,
+                              retry_errors=args.retry_errors, say=say,
+                              label=f"qpctrl sweep {args.spec} --out {args.out}"[:300])  # fmt: skip
     finally:
-        close()
+        if bar:
+            bar[1]()
     where = args.scheduler or (
         "this process"
         if args.workers == 0
         else f"{args.workers or 'one per core'} worker processes"
     )
-    print(f"sweep {spec.name}: {summary['run']} rows run ({summary['skipped']} already in {table}), "
-          f"{summary['not_ok']} not ok, {summary['steps']} steps in {summary['seconds']:.1f} s "
-          f"({(summary['steps_per_second'] or 0.0):.0f} steps/s) on {where}"
-          + ("; interrupted: rerun to go on" if summary["interrupted"] else ""))  # fmt: skip
-    return 1 if summary["interrupted"] else 0
+    head = (f"sweep {spec.name}: {summary['run']} rows run ({summary['skipped']} already in "
+            f"{shorten_path(table)}), {summary['not_ok']} not ok, {summary['steps']} steps in "
+            f"{summary['seconds']:.1f} s ({(summary['steps_per_second'] or 0.0):.0f} steps/s) "
+            f"on {where}")  # fmt: skip
+    if summary["interrupted"]:
+        print(f"{head}; interrupted after {summary['run']} of the {summary['todo']} runs to make "
+              "(kept in the table; the runs under way dropped): rerun the same command to go on")  # fmt: skip
+        return 1
+    print(head)
+    return 0
 
 
 def cmd_sweep_report(args: argparse.Namespace) -> int:
     """``qpctrl sweep-report TABLE.csv [--spec SPEC.toml] [--markdown]``: a sweep table's rows by
-    scenario and solver (runs, failures and their kinds, non-finite runs, limits passed)."""
+    scenario and solver (runs, failures and their kinds, non-finite runs, limits passed). Whole
+    rows only, each run once; torn or duplicate rows are named on stderr (exit 1), and with
+    ``--spec`` whether the table has every run it asks for."""
     from . import sweep
 
     spec = sweep.load(args.spec) if args.spec else None
-    print(sweep.format_report(sweep.report(args.table, spec), markdown=args.markdown))
-    return 0
+    contents = sweep.read_table(args.table)
+    writer = sweep.writer_of(contents.path)
+    if writer is not None:  # a sweep is writing it: its last line may be the row being written
+        contents = contents.being_written()
+    print(sweep.format_report(sweep.report(contents, spec), markdown=args.markdown))
+    sys.stdout.flush()
+    if writer is not None:
+        print(f"qpctrl sweep-report: TABLE: {contents.path} is being written by a sweep "
+              f"({writer}): the rows so far", file=sys.stderr)  # fmt: skip
+    problems = contents.problems()
+    if problems:
+        print(f"qpctrl sweep-report: TABLE: {contents.path} is not whole: {problems} (not "
+              "counted; a rerun of its sweep sets them aside and runs them again)", file=sys.stderr)  # fmt: skip
+    if spec is not None:
+        _, text = sweep.completeness(contents, spec)
+        print(f"qpctrl sweep-report: {text}", file=sys.stderr)
+    return 1 if problems else 0
 
 
 def _comparison_table(rows: list[Any], raw: bool = False) -> list[list[str]]:
@@ -473,6 +628,12 @@ def _analyze_robot(args: argparse.Namespace) -> tuple[Robot, str]:
     chosen = [k for k in ("scenario", "urdf") if getattr(args, k)]
     if len(chosen) > 1 or (chosen and args.model):
         raise scenario_spec.ScenarioError("analyze: give one of --model, --scenario, --urdf")
+    for flag, value, needs in (("--set", args.set, "scenario"), ("--loop", args.loop, "urdf"),
+                               ("--joints", args.joints, "urdf"), ("--lock", args.lock, "urdf")):  # fmt: skip
+        if value and not getattr(args, needs):
+            raise scenario_spec.ScenarioError(
+                f"{flag}: {value!r} is an option of --{needs} (give --{needs} with it)"
+            )
     if args.scenario:
         from .runner import build_robot
 
@@ -507,6 +668,8 @@ def _analyze_robot(args: argparse.Namespace) -> tuple[Robot, str]:
 
 
 def _name_values(items: list[str], flag: str) -> list[tuple[str, float]]:
+    """``name=value`` items, each value a joint value (scenarios.spec.JOINT_VALUE: finite, within
+    ±1e3 rad or m), else ScenarioError naming ``flag`` and the joint."""
     out = []
     for item in items:
         if "=" not in item:
@@ -518,8 +681,23 @@ def _name_values(items: list[str], flag: str) -> list[tuple[str, float]]:
             raise scenario_spec.ScenarioError(
                 f"{flag} {name}: expected a number (rad), got {raw!r}"
             ) from None
+        try:
+            scenario_spec.JOINT_VALUE.check(value, f"{flag} {name.strip()}")
+        except ValueError as exc:
+            raise scenario_spec.ScenarioError(str(exc)) from None
         out.append((name.strip(), value))
     return out
+
+
+def _count(rule: Any, value: int, flag: str) -> int:
+    """An integer option within ``rule`` (a Range), else ScenarioError in the words of ``--samples:
+    expected ≥ 1 and at most 100000 (...)``."""
+    if not rule.contains(value):
+        raise scenario_spec.ScenarioError(
+            f"{flag}: expected ≥ {rule.low:g} and at most {rule.high:.0f} ({rule.meaning}), got "
+            f"{value}"
+        )
+    return int(value)
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
@@ -538,12 +716,15 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             )
         q[robot.joint_names.index(name)] = value
     scheme = [s.strip() for s in args.scheme.split(",")] if args.scheme else None
-    if args.samples < 1:
-        raise scenario_spec.ScenarioError(f"--samples: expected ≥ 1, got {args.samples}")
+    samples = _count(SAMPLES, args.samples, "--samples")
+    seed = _count(SEED, args.seed, "--seed")
     try:
-        report = analyze(robot, q=q, scheme=scheme, samples=args.samples, seed=args.seed)
+        report = analyze(robot, q=q, scheme=scheme, samples=samples, seed=seed)
     except (KeyError, ValueError) as exc:
         text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        for ours, flag in (("scheme:", "--scheme:"), ("q:", "--q:")):  # the option's own name
+            if text.startswith(ours):
+                raise scenario_spec.ScenarioError(flag + text[len(ours) :]) from None
         raise scenario_spec.ScenarioError(f"analyze: {text}") from None
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0
@@ -605,12 +786,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         "spec", help="a sweep file (TOML: scenarios, solvers, cases, seeds, parameters)"
     )
     p_sw.add_argument(
-        "--out", required=True, help="the results table (CSV; a rerun skips its rows)"
+        "--out",
+        required=True,
+        help="the results table (CSV; a rerun goes on where it stopped, each run once)",
     )
     p_sw.add_argument(
-        "--workers", type=int, help="local worker processes (default one per core; 0: this process)"
+        "--workers",
+        type=int,
+        help="local worker processes, 0 to 256 (default one per core; 0: this process)",
     )
-    p_sw.add_argument("--scheduler", help="an existing Dask scheduler, tcp://HOST:PORT")
+    p_sw.add_argument("--scheduler", help="an existing Dask scheduler, tcp://HOST:PORT (waited "
+                      "for at most 10 s)")  # fmt: skip
+    p_sw.add_argument("--max-runs", help="refuse a sweep of more runs (default: the sweep file's "
+                      "max_runs, else 1e6; at most 1e9)")  # fmt: skip
+    p_sw.add_argument("--retry-errors", action="store_true",
+                      help="run again the table's rows that ended in error (replacing them)")  # fmt: skip
     p_sw.add_argument("--quiet", action="store_true", help="no progress bar")
     p_rep = sub.add_parser(
         "sweep-report", help="a sweep table by scenario and solver: failures, NaN, limits passed"
@@ -642,8 +832,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # argparse exits 2 on bad input already
         return int(exc.code or 0)
     try:
-        code = _command(args)
-        sys.stdout.flush()  # a closed pipe is found here, not at the interpreter's exit
+        with _terminate_as_interrupt():
+            code = _command(args)
+            sys.stdout.flush()  # a closed pipe is found here, not at the interpreter's exit
         return code
     except (scenario_spec.ScenarioError, FolderError) as exc:
         print(f"qpctrl {args.command}: {exc}", file=sys.stderr)
@@ -655,6 +846,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         _quiet_stdout()
         return 141  # as a shell reports a command ended by SIGPIPE (128 + 13)
     except KeyboardInterrupt:
+        if args.command not in _INTERRUPTIBLE:  # its first Ctrl-C or SIGTERM: nothing to keep
+            print(f"qpctrl {args.command}: interrupted", file=sys.stderr)
+            return 130
         print(f"qpctrl {args.command}: interrupted again: stopped at once; the output folder "
               "keeps whole files only", file=sys.stderr)  # fmt: skip
         return 130
@@ -666,14 +860,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+#: the commands that keep what was done on the first Ctrl-C or SIGTERM (:class:`Interrupts`)
+_INTERRUPTIBLE = ("run", "compare", "sweep")
+
+
 def _command(args: argparse.Namespace) -> int:
     """Run the parsed command (``main`` turns its errors into messages and exit codes)."""
     if args.command == "demo":
         if args.samples < 1:
             print(f"qpctrl demo: --samples must be ≥ 1, got {args.samples}", file=sys.stderr)
             return 2
-        return demo(args.samples, args.seed)
-    if args.command in ("run", "compare", "sweep"):
+        return demo(_count(SAMPLES, args.samples, "--samples"), _count(SEED, args.seed, "--seed"))
+    if args.command in _INTERRUPTIBLE:
         with Interrupts() as stop:
             command = {"run": cmd_run, "compare": cmd_compare, "sweep": cmd_sweep}[args.command]
             return command(args, stop)

@@ -206,8 +206,28 @@ class CompliancePlant:
                 Target((v.link, v.point), self._in_base(v), rows, v.weight, v.name)
                 for v in self.virtual
             ]
-        d = design_stiffness(self.robot, self.q0, targets, spec.free_stiffness, self.joints)
+        try:
+            d = design_stiffness(self.robot, self.q0, targets, spec.free_stiffness, self.joints)
+        except ValueError as exc:
+            raise ScenarioError(self._field(str(exc))) from None
         return self._finish(label, d.K_j, d.K_j, d.exact)
+
+    def _field(self, text: str) -> str:
+        """A design's message in the scenario's words: its targets are the object
+        (``compliance.object_*``) and the virtual objects (``compliance.virtual_objects[k]``); its
+        driven joints the model's non-passive ones."""
+        for prefix, name in (("targets[0].compliance", "compliance.object_compliance"),
+                             ("targets[0].weight", "compliance.object_weight")):  # fmt: skip
+            if text.startswith(prefix):
+                return name + text[len(prefix) :]
+        if text.startswith("targets["):
+            k = int(text[len("targets[") : text.index("]")])
+            return f"compliance.virtual_objects[{k - 1}]" + text[text.index("]") + 1 :]
+        if text.startswith("joints:") and " do not" in text:
+            return (f"model: the actuated joints of {self.robot.name!r} (all but its passive "
+                    f"{list(self.robot.passive)}){text[text.index(' do not') :]}; choose a model "
+                    "whose actuated joints hold the chain")  # fmt: skip
+        return f"compliance: {text}"
 
     def _in_base(self, v: VirtualObject) -> np.ndarray:
         """A virtual object's compliance in base axes (turned from its link's at the start)."""
@@ -344,7 +364,7 @@ class Recorder:
         model, data = self.model, self.data
         n, nv, no = len(qs), len(self.links), len(self.obstacles)
         obj, virt, clear = np.zeros((n, 3)), np.zeros((n, nv, 3)), np.zeros((n, nv, no))
-        start: list[tuple[np.ndarray, np.ndarray]] = []
+        start: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         o0 = np.zeros(3)
         for k, q in enumerate(qs):  # one forward kinematics a sample (post-processing)
             pin.framesForwardKinematics(model, data, q)
@@ -360,12 +380,16 @@ class Recorder:
             for i, (jid, point, child, in_link) in enumerate(self.links):
                 L = data.oMi[jid]
                 if k == 0:  # Σ_vo: the link's frame at the start (or the base's axes)
-                    R = np.asarray(L.rotation).copy() if in_link else np.eye(3)
-                    start.append((np.asarray(L.act(point)), R))
-                p0, R0 = start[i]
+                    R_link = np.asarray(L.rotation).copy()
+                    start.append(
+                        (np.asarray(L.act(point)), R_link if in_link else np.eye(3), R_link)
+                    )
+                p0, R0, R_start = start[i]
                 local = R0.T @ (np.asarray(L.act(point)) - p0)
+                # φ_vo: the link's rotation since the start (about the plane's normal, the same in
+                # either axes; measured against the base's axes it would be the link's heading)
                 virt[k, i] = (
-                    (local[0], local[1], _angle(R0.T @ L.rotation)) if self.plane else local
+                    (local[0], local[1], _angle(R_start.T @ L.rotation)) if self.plane else local
                 )
                 if not self.obstacles:
                     continue
@@ -479,7 +503,10 @@ def claims(runs: list[ComplianceRun]) -> dict[str, dict[str, Any]]:
     m, o = by["mpcc"], by["object_only"]
     plane = m.space == "plane"
     t = slice(0, 2) if plane else slice(0, 3)
-    obj = float(np.linalg.norm(m.object[-1, t] - o.object[-1, t]) / np.linalg.norm(o.object[-1, t]))
+    moved = float(np.linalg.norm(o.object[-1, t]))
+    if not moved > 0.0:  # nothing to compare (a zero force): no claim holds vacuously
+        return {"object_moved": {"ok": False, "value": moved, "limit": "> 0 (a non-zero force)"}}
+    obj = float(np.linalg.norm(m.object[-1, t] - o.object[-1, t]) / moved)
     out = {"object_agrees": {"ok": obj <= 0.1, "value": obj, "limit": 0.1}}
 
     def ratio(a: Any, b: Any) -> float:

@@ -14,7 +14,7 @@
   the folder is then unmarked, without metrics.json) completes it first. So metrics.json, when
   there, always describes the set beside it (its run id, status and files); a killed or failed run
   leaves the previous set as it was, and its temporary files are removed on the way out (or by the
-  next run). Interrupts (SIGINT) are held back during the commit.
+  next run). Interrupts (SIGINT, SIGTERM) are held back during the commit.
 
 :func:`safe_name` turns a scenario's name into a folder name that stays inside its parent.
 """
@@ -91,18 +91,10 @@ class OutputFolder:
             fd = os.open(self.path, os.O_RDONLY | os.O_DIRECTORY)
         except OSError as exc:
             raise FolderError(f"{where} cannot be opened: {exc.strerror or exc}") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            raise FolderError(
-                f"{where} is in use by another run ({_read_holder(self.path / HOLDER)}); wait for "
-                "it to end or choose another folder"
-            ) from None
+        take_lock(fd, self.path / HOLDER, f"{where} is in use by another run", "folder")
         try:
             holder = self.path / f"{HOLDER}.{self.token}.tmp"  # the folder takes files: written
-            holder.write_text(json.dumps({"pid": os.getpid(), "run": self.label,
-                                          "since": time.strftime("%Y-%m-%d %H:%M:%S")}))  # fmt: skip
+            holder.write_text(holder_text(self.label))
             os.replace(holder, self.path / HOLDER)
         except OSError as exc:
             os.close(fd)
@@ -224,7 +216,28 @@ class OutputFolder:
                 tmp.unlink(missing_ok=True)
 
 
-def _read_holder(path: Path) -> str:
+def take_lock(fd: int, holder: Path, in_use: str, other: str) -> None:
+    """An exclusive ``flock`` on ``fd`` (held until it is closed), else FolderError: ``in_use``,
+    who holds it (``holder``'s words) and to choose another ``other``; ``fd`` is closed then."""
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise FolderError(
+            f"{in_use} ({read_holder(holder)}); wait for it to end or choose another {other}"
+        ) from None
+
+
+def holder_text(label: str) -> str:
+    """What the holder of a lock says about itself: its pid, its command and its start (JSON; the
+    output folders' ``.qpctrl.run`` and the sweep tables' lock files)."""
+    return json.dumps(
+        {"pid": os.getpid(), "run": label, "since": time.strftime("%Y-%m-%d %H:%M:%S")}
+    )
+
+
+def read_holder(path: Path) -> str:
+    """The holder's words (:func:`holder_text`) as a phrase for a message."""
     try:
         info = json.loads(path.read_text()[:4096])
         return f"pid {info.get('pid')}, {info.get('run')}, since {info.get('since')}"
@@ -240,22 +253,34 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
+#: the signals held back during a commit: Ctrl-C and SIGTERM (which the commands take as Ctrl-C)
+HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 @contextlib.contextmanager
 def interrupts_held() -> Iterator[None]:
-    """Hold Ctrl-C back (in the main thread): a SIGINT meanwhile, or one already pending for the
-    Python handler, is delivered to the previous handler once the block is done, so a second
-    Ctrl-C's KeyboardInterrupt comes after the commit, never in the middle of it."""
+    """Hold Ctrl-C and SIGTERM back (in the main thread): a signal meanwhile, or one already
+    pending for the Python handler, is delivered to its previous handler once the block is done,
+    so a second Ctrl-C's KeyboardInterrupt comes after the commit, never in the middle of it."""
     held: list[tuple[int, Any]] = []
+    previous: dict[int, Any] = {}
     try:
-        previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append((signum, frame)))
+        for sig in HELD_SIGNALS:
+            previous[sig] = signal.signal(sig, lambda signum, frame: held.append((signum, frame)))
     except ValueError:  # not the main thread: no KeyboardInterrupt can be raised here
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
-        if held and callable(previous):
-            previous(*held[0])
-        elif held and previous == signal.SIG_DFL:
-            raise KeyboardInterrupt
+        for number, before in previous.items():
+            signal.signal(number, before)
+        if held:
+            signum, frame = held[0]
+            handler = previous[signum]
+            if callable(handler):
+                handler(signum, frame)
+            elif handler == signal.SIG_DFL and signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            elif handler == signal.SIG_DFL:  # SIGTERM unhandled: it ends the process, now
+                os.kill(os.getpid(), signum)

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.checks import suggestion
+from qpctrl.checks import shorten, suggestion
 from qpctrl.constraints import (
     Constraint,
     JointPositionLimits,
@@ -108,12 +108,28 @@ class RunResult:
 
     @property
     def violations(self) -> int:
-        """Steps at which a position or velocity limit is exceeded (by more than 1e-9)."""
-        return int(np.sum(self.violation > VIOLATION_TOL))
+        """Steps at which a position or velocity limit is exceeded (by more than 1e-9), or not
+        known to be kept (a NaN)."""
+        return int(np.sum(~(self.violation <= VIOLATION_TOL)))
 
     @property
     def passed(self) -> bool:
         return self.status == "ok" and all(c["ok"] for c in self.checks.values())
+
+    def failed_checks(self) -> list[str]:
+        """The names of the checks that failed."""
+        return [name for name, c in self.checks.items() if not c["ok"]]
+
+    def non_finite(self) -> list[str]:
+        """The recorded arrays holding a NaN or an infinity (with the first step of each)."""
+        out = []
+        for name, values in {**self.arrays(), "q0": self.q0}.items():
+            if np.issubdtype(np.asarray(values).dtype, np.floating):
+                bad = ~np.isfinite(values)
+                if bad.any():
+                    rows = np.nonzero(bad.reshape(len(bad), -1).any(axis=1))[0] if bad.ndim else [0]
+                    out.append(f"{name} (step {int(rows[0]) + 1})" if name != "q0" else name)
+        return out
 
     def joint_margins(self) -> dict[str, float]:
         """Each joint's smallest limit margin over the run, min(q − q_min, q_max − q) (rad;
@@ -259,8 +275,58 @@ def build_robot(scenario: Scenario) -> tuple[Robot, np.ndarray]:
                 f"initial.{name}: {q[i]:.6g} rad is outside the joint's limits "
                 f"[{robot.lower[i]:.6g}, {robot.upper[i]:.6g}]"
             )
+    if scenario.urdf is not None:
+        _check_grasp(scenario, robot, q)
+    for i, name in enumerate(scenario.outputs.joints):  # by name: joints.png draws them so
+        if name not in names:
+            raise ScenarioError(
+                f"outputs.joints[{i}]: unknown joint {shorten(name)} of {scenario.model!r} (a "
+                f"joint's name){suggestion(name, names)}"
+            )
+    if len(set(scenario.outputs.joints)) != len(scenario.outputs.joints):
+        raise ScenarioError(
+            f"outputs.joints: a joint named twice in {list(scenario.outputs.joints)}"
+        )
     held = robot.grasp(q)
     return held, held.q_grasp.copy()
+
+
+def _check_grasp(scenario: Scenario, robot: Robot, q: np.ndarray) -> None:
+    """A URDF robot's hands hold the object at the start: with ``[model.object] width``, the loop
+    frames that far apart (to 1 mm); without it, at ``[initial]`` they meet (to 1 mm: a wider
+    object must be stated), and without ``[initial]`` (the default posture, which nobody chose as
+    a grasp) the loop frames coincide, as ``from_urdf(loop)`` requires (its check and message).
+    ScenarioError naming ``initial`` with both distances."""
+    spec = scenario.urdf
+    assert spec is not None and robot.contacts is not None
+    frames = robot.contacts
+    at = "[initial]" if scenario.initial else (
+        "the default posture (no [initial]: every kept joint at 0)")  # fmt: skip
+    if spec.width is None:
+        if scenario.initial:  # the grasp is taken where [initial] puts the hands (from_urdf's
+            distance, angle = robot.loop_gap(q, frames)  # q_grasp=), if they hold it there
+            if distance > scenario_spec.WIDTH_TOL:
+                raise ScenarioError(
+                    f"initial: the loop frames {frames[0]!r} and {frames[1]!r} are {distance:.4g} m "
+                    f"and {angle:.4g} rad apart at [initial], so the hands hold no object there "
+                    f"unless it is that wide: say so with [model.object] width = {distance:.4g} "
+                    "(m), or move [initial] to where the hands meet"
+                )
+            return
+        try:
+            robot.check_held(q, frames, at, "Give [initial]: the joint values where the hands hold "
+                             "the object (the grasp is taken there)", where="initial")  # fmt: skip
+        except ModelError as exc:
+            raise ScenarioError(str(exc)) from None
+        return
+    distance, angle = robot.loop_gap(q, frames)
+    if abs(distance - spec.width) > scenario_spec.WIDTH_TOL:
+        raise ScenarioError(
+            f"initial: the loop frames {frames[0]!r} and {frames[1]!r} are {distance:.4g} m and "
+            f"{angle:.4g} rad apart at {at}, not model.object.width = {spec.width:g} m (to "
+            f"{scenario_spec.WIDTH_TOL * 1e3:g} mm), so the object is not held; move [initial] "
+            "to where the hands hold it"
+        )
 
 
 def _rotvec_rate(r: np.ndarray, rdot: np.ndarray) -> np.ndarray:
@@ -375,6 +441,7 @@ def build_controller(
             damping=c.damping,
             on_conflict="soften" if c.on_conflict == "soften" else "raise",
             max_step=c.max_step,
+            adaptive_damping=c.adaptive_damping,
         )
     except ValueError as exc:
         raise ScenarioError(f"controller: {exc}") from None
@@ -537,6 +604,8 @@ def check(result: RunResult, reference: RunResult | None = None) -> dict[str, di
         "ok": result.status == "ok" and result.steps == result.scenario.steps,
         "value": result.status,
     }
+    bad = result.non_finite()  # every other check on a NaN would read it as passed or failed
+    checks["finite"] = {"ok": not bad, "value": bad or "every recorded value finite"}
     checks["target_reached"] = {
         "ok": final is not None and final <= c.target_tolerance,
         "value": final,
@@ -621,11 +690,40 @@ def save(result: RunResult, folder: OutputFolder, stem: str = "trajectory") -> l
 
 
 def metrics_of(result: RunResult, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The run's metrics (and ``extra``) as JSON values: what metrics.json holds."""
+    """The run's metrics (and ``extra``) as JSON values: what metrics.json holds (never a NaN:
+    :func:`finite_metrics`)."""
     data = result.metrics()
     if extra:
         data.update(extra)
-    return dict(to_jsonable(data))
+    return dict(to_jsonable(finite_metrics(data)))
+
+
+def finite_metrics(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` (metrics.json's, with ``checks`` and ``passed``) with every NaN or infinite number
+    made null and, if there was one, the check ``finite`` failed naming where (and ``passed``
+    false): metrics.json never holds a NaN, and no check passes on one."""
+    found: list[str] = []
+
+    def clean(value: Any, where: str) -> Any:
+        if isinstance(value, dict):
+            return {k: clean(v, f"{where}.{k}" if where else str(k)) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [clean(v, f"{where}[{i}]") for i, v in enumerate(value)]
+        if isinstance(value, np.ndarray):
+            return clean(value.tolist(), where)
+        if isinstance(value, (float, np.floating)) and not np.isfinite(value):
+            found.append(where)
+            return None
+        return value
+
+    out = clean(data, "")
+    if found:
+        checks = dict(out.get("checks") or {})
+        before = checks.get("finite", {}).get("value")
+        named = [*(before if isinstance(before, list) else []), *found[:20]]
+        checks["finite"] = {"ok": False, "value": named}
+        out["checks"], out["passed"] = checks, False
+    return dict(out)
 
 
 def run_scenario(

@@ -27,6 +27,7 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     on_conflict = "raise"             # or "soften"
     singularity_barrier = 0.0         # > 0: keep σ_min of each arm's Jacobian above this
     max_step = 0.25                   # the trust region: |q̇_i| dt ≤ max_step (rad) at every step
+    adaptive_damping = true           # the soft tasks' damping grows where steps overshoot
 
     [task]
     type = "point_to_point"           # point_on_plane | point_to_point | object_pose
@@ -69,8 +70,14 @@ A scenario file looks like this (every key but ``name``, ``model`` and ``[task]`
     torso_1_joint = 0.0
     [model.object]                    # optional: the object point from the loop frames' midpoint
     offset = [0.0, 0.0, 0.0]          # m, base axes
+    width = 0.28                      # optional: m, the loop frames' distance while they hold it
 
-``[initial]`` then gives the grasp configuration by joint name (joints not named: 0).
+``[initial]`` then gives the grasp configuration by joint name (joints not named: 0): the grasp is
+taken there, as ``from_urdf(loop, q_grasp=...)`` takes it, where the loop frames meet (to 1 mm) or,
+with ``width``, are that far apart (to 1 mm): hands apart with no width stated are refused with both
+distances, as is a width they do not have. Without ``[initial]`` the loop frames must coincide at
+the default posture, as ``from_urdf(loop)`` requires: else the scenario is refused with both
+distances.
 
 ``type = "dynamic"`` makes the run drive torques on the simulated closed chain (000 §4, Fig. 10)
 instead of q̇: the task is the same, at acceleration level through a PID; ``controller.dt`` is both
@@ -117,9 +124,11 @@ from typing import Any
 
 from qpctrl.checks import (
     COUNT,
+    MAX_STEPS,
     POSITIVE,
     Choice,
     Range,
+    check_magnitude,
     check_vector,
     closest,
     shorten,
@@ -127,10 +136,11 @@ from qpctrl.checks import (
     shorten_text,
     unit_vector,
 )
+from qpctrl.compliance.stiffness import COMPLIANCE, check_compliance
 from qpctrl.constraints.closure import CLOSURE_GAIN, CORRECTIONS
 from qpctrl.control.controller import DAMPING, MAX_STEP, MAX_STEP_RANGE, ON_CONFLICT, PERIOD
 from qpctrl.control.solvers import check_solver
-from qpctrl.dynamics.closed_loop import OBJECT_MASS
+from qpctrl.dynamics.closed_loop import GRAVITY, OBJECT_MASS
 from qpctrl.dynamics.simulation import BAUMGARTE
 from qpctrl.dynamics.torque import GAIN as ACCELERATION_GAIN
 from qpctrl.priority import PRIORITIES, WEIGHT
@@ -152,7 +162,6 @@ MAX_DEPTH = 8
 MAX_STRING = 4096
 MAX_NAME = 100
 MAX_ITEMS = 10_000
-MAX_STEPS = 10_000_000
 #: the scenario's own ranges (its targets stay within a kilometre, its times within 11 days)
 DURATION = Range(0.0, 1e6, low_open=True, unit="s")
 HOLD = Range(0.0, 1e6, unit="s")
@@ -160,6 +169,10 @@ LENGTH = Range(-1e3, 1e3, unit="m")
 ANGLE = Range(-1e3, 1e3, unit="rad")
 JOINT_VALUE = Range(-1e3, 1e3, unit="rad, or m for a prismatic joint")
 BARRIER = Range(0.0, 10.0, meaning="0 for no barrier, else the σ_min each arm keeps")
+#: a URDF robot's object: the loop frames' distance while they hold it ([model.object] width), and
+#: how closely the start must put them there (joint values written to 3-4 digits: 1 mm)
+WIDTH = Range(0.0, 10.0, unit="m", meaning="the loop frames' distance while they hold the object")
+WIDTH_TOL = 1e-3
 TASK_LENGTH = Range(
     0.0, 1e3, unit="m", meaning="0 for the default, else the object pose's characteristic length"
 )
@@ -266,6 +279,8 @@ class ControllerSpec:
     singularity_barrier: float = field(default=0.0, metadata=_check(BARRIER.check))
     #: the trust region δ: |q̇_i| dt ≤ δ at every step (rad, or m for a prismatic joint)
     max_step: float = field(default=MAX_STEP, metadata=_check(MAX_STEP_RANGE.check))
+    #: the soft tasks' adaptive damping ν (Controller's adaptive_damping)
+    adaptive_damping: bool = field(default=True, metadata=_check(_bool))
 
 
 @dataclass(frozen=True)
@@ -297,7 +312,9 @@ def _scheme(value: Any, where: str) -> tuple[str | int, ...]:
 
 
 def _gravity(value: Any, where: str) -> tuple[float, ...]:
-    return _vector(Range(-1e3, 1e3, unit="m/s²"))(value, where)
+    """3 numbers (m/s², base axes) of a magnitude in the library's GRAVITY range."""
+    x, y, z = check_magnitude(_vector(Range())(value, where), GRAVITY, where)
+    return (float(x), float(y), float(z))
 
 
 def _comparisons(value: Any, where: str) -> tuple[str, ...]:
@@ -342,15 +359,18 @@ class DynamicsSpec:
 
 
 def _compliance(value: Any, where: str) -> tuple[float, ...]:
-    """A 3×3 planar compliance (m/N, m/N, rad/(N·m)): 3 numbers (its diagonal) or 3 rows of 3;
-    positive semi-definite (checked by qpctrl.compliance when the run builds it)."""
-    entry = Range(0.0, 1e6, unit="m/N or rad/(N·m)")
+    """A 3×3 compliance (m/N, m/N, rad/(N·m) in the plane; m/N in translation): 3 numbers (its
+    diagonal) or 3 rows of 3; symmetric positive definite with its eigenvalues in the library's
+    range (qpctrl.compliance.stiffness.check_compliance: a zero compliance is an infinite
+    stiffness, which no design realises)."""
     if isinstance(value, list) and len(value) == 3 and all(isinstance(r, list) for r in value):
-        rows = [_vector(Range(-1e6, 1e6, unit="m/N or rad/(N·m)"))(r, f"{where}[{i}]")
-                for i, r in enumerate(value)]  # fmt: skip
-        return tuple(x for r in rows for x in r)
-    diagonal = _vector(entry)(value, where)
-    return (diagonal[0], 0.0, 0.0, 0.0, diagonal[1], 0.0, 0.0, 0.0, diagonal[2])
+        rows = [_vector(Range())(r, f"{where}[{i}]") for i, r in enumerate(value)]
+        flat = tuple(x for r in rows for x in r)
+    else:  # a diagonal: its entries are the eigenvalues, each checked where it stands
+        d = _vector(COMPLIANCE)(value, where)
+        flat = (d[0], 0.0, 0.0, 0.0, d[1], 0.0, 0.0, 0.0, d[2])
+    check_compliance([flat[0:3], flat[3:6], flat[6:9]], 3, where, definite=True)
+    return flat
 
 
 def _point2(value: Any, where: str) -> tuple[float, float]:
@@ -368,10 +388,10 @@ class VirtualObjectSpec:
     )  #: the joint whose body holds it
     #: m, in that joint's frame (planar_5_5: x along the link)
     point: tuple[float, ...] = field(default=(0.0, 0.0, 0.0), metadata=_check(_vector(LENGTH)))
-    compliance: tuple[float, ...] = field(
-        default=(0.01, 0.0005, 0.005), metadata=_check(_compliance)
+    compliance: tuple[float, ...] = field(  # (the 3 × 3 matrix's 9 entries, row by row)
+        default=(0.01, 0.0, 0.0, 0.0, 0.0005, 0.0, 0.0, 0.0, 0.005), metadata=_check(_compliance)
     )
-    weight: float = field(default=1.0, metadata=_check(Range(0.0, 1e6, low_open=True).check))
+    weight: float = field(default=1.0, metadata=_check(WEIGHT.check))
     axes: str = field(default="link", metadata=_check(Choice(("link", "base")).check))
     name: str = field(default="", metadata=_check(_text(MAX_NAME)))
 
@@ -420,7 +440,7 @@ class ComplianceSpec:
     object_compliance: tuple[float, ...] = field(
         default=(0.01, 0.0, 0.0, 0.0, 0.001, 0.0, 0.0, 0.0, 0.1), metadata=_check(_compliance)
     )
-    object_weight: float = field(default=1.0, metadata=_check(Range(0.0, 1e6, low_open=True).check))
+    object_weight: float = field(default=1.0, metadata=_check(WEIGHT.check))
     virtual_objects: tuple[VirtualObjectSpec, ...] = field(
         default=(), metadata=_check(_tables(VirtualObjectSpec))
     )
@@ -464,6 +484,8 @@ class UrdfSpec:
     object_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     passive: tuple[str, ...] = ()
     base: str = ""
+    #: m, how far apart the loop frames are while they hold the object (None: not checked)
+    width: float | None = None
 
 
 @dataclass(frozen=True)
@@ -542,13 +564,13 @@ def _toml(text: str, where: str) -> dict[str, Any]:
         ) from None
 
 
-def load(name_or_path: str | Path, sets: list[str] | None = None) -> Scenario:
-    """Read, override (``--set key=value``, dotted keys) and validate a scenario."""
-    path = find(name_or_path)
+def read_toml(path: Path, what: str = "a scenario") -> dict[str, Any]:
+    """A TOML file's data (at most MAX_FILE_BYTES, UTF-8; ScenarioError naming the file). ``what``
+    names the file's kind in the size's message (scenarios, sweep files)."""
     size = path.stat().st_size
     if size > MAX_FILE_BYTES:
         raise ScenarioError(
-            f"{path}: the file has {size} bytes; expected a scenario of at most {MAX_FILE_BYTES}"
+            f"{path}: the file has {size} bytes; expected {what} of at most {MAX_FILE_BYTES}"
         )
     try:
         text = path.read_text(encoding="utf-8")
@@ -558,7 +580,13 @@ def load(name_or_path: str | Path, sets: list[str] | None = None) -> Scenario:
         ) from None
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot be read: {exc.strerror}") from None
-    data = _toml(text, str(path))
+    return _toml(text, str(path))
+
+
+def load(name_or_path: str | Path, sets: list[str] | None = None) -> Scenario:
+    """Read, override (``--set key=value``, dotted keys) and validate a scenario."""
+    path = find(name_or_path)
+    data = read_toml(path)
     for item in sets or []:
         apply_set(data, item)
     check_shape(data)
@@ -613,9 +641,9 @@ def apply_set(data: dict[str, Any], item: str) -> None:
     for i, part in enumerate(parts[:-1]):
         if isinstance(node, list):
             node = _index(node, part, ".".join(parts[: i + 1]))
-            continue
-        node = node.setdefault(part, {})
-        if not isinstance(node, (dict, list)):
+        else:
+            node = node.setdefault(part, {})
+        if not isinstance(node, (dict, list)):  # (an item of a list too: [0.0, 0.0].0.x)
             raise ScenarioError(
                 f"--set {shorten_text(key)}: {shorten_text('.'.join(parts[: i + 1]))!r} is not a table"
             )
@@ -858,14 +886,15 @@ def _urdf(data: dict[str, Any], source: str) -> UrdfSpec:
             f"model.object: expected a table (offset = [x, y, z]), got {shorten(obj)}"
         )
     for key in obj:
-        if key != "offset":
-            raise _unknown("model.object", key, ("offset",))
+        if key not in ("offset", "width"):
+            raise _unknown("model.object", key, ("offset", "width"))
     if "offset" in obj:
         x, y, z = _value(_vector(LENGTH), obj["offset"], "model.object.offset")
         offset = (x, y, z)
+    width = _value(WIDTH.check, obj["width"], "model.object.width") if "width" in obj else None
     passive = _names("model.passive", data["passive"]) if "passive" in data else ()
     base = str(Path(source).resolve().parent) if source else ""
-    return UrdfSpec(path, (loop[0], loop[1]), joints, locked, offset, passive, base)
+    return UrdfSpec(path, (loop[0], loop[1]), joints, locked, offset, passive, base, width)
 
 
 def _task(data: Any) -> TaskSpec:

@@ -37,15 +37,22 @@ equality and gets none: the controller's trust region bounds its step (``max_ste
 and 0.036 at the issue's goal, the same with or without the damping); the
 :class:`~qpctrl.constraints.SingularityBarrier` keeps a larger floor when asked
 (``controller.singularity_barrier``), at the price of reach.
+
+The bound k > g κ / 2 depends on the fold's curvature κ, which varies along the reach: on targets
+far out of reach (a plane 0.39 m below the NAO's hands, points 0.3-0.6 m away) 0.01 was not enough
+and the arms flipped between their bounds. The controller therefore scales μ by an adaptive factor
+ν ≥ 1 that grows where a step overshot or reversed the last one and fades back to 1
+(:meth:`qpctrl.control.Controller._adapt`, ``adaptive_damping``, on by default).
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import TypedDict
 
 import numpy as np
 
-from qpctrl.checks import Range
+from qpctrl.checks import DAMPINGS, Range
 from qpctrl.kinematics import ClosedChain
 from qpctrl.priority import Prioritised, Priority
 
@@ -61,10 +68,10 @@ __all__ = [
 
 #: a task's gain: the fraction of its error corrected in one step
 GAIN = Range(0.0, 1.0, meaning="the fraction of the error corrected per step")
-#: a task's Levenberg-Marquardt damping
-LM_DAMPING = Range(0.0, unit="1/task unit²")
+#: a task's Levenberg-Marquardt damping (the dampings' range, qpctrl.checks.DAMPINGS)
+LM_DAMPING = replace(DAMPINGS, unit="1/task unit²")
 #: a task's singularity-robust damping k (μ_s = k w ‖e‖)
-SR_DAMPING_RANGE = Range(0.0, unit="task unit per rad²")
+SR_DAMPING_RANGE = replace(DAMPINGS, unit="task unit per rad²")
 #: its default: 3× the largest k the NAO's reach needed (see the module's docstring)
 SR_DAMPING = 1e-2
 

@@ -1,5 +1,6 @@
 """The browser UI's command line: every bad input exit 2 with one line naming the option, before
-any server starts; Ctrl-C or SIGTERM stops it cleanly (exit 0), a second Ctrl-C at once."""
+any server starts (a busy --port among them: viser would move on to another); --port 0 serves on
+a free port it prints; Ctrl-C or SIGTERM stops it cleanly (exit 0), a second Ctrl-C at once."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import io
 import os
 import select
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -15,6 +17,9 @@ from pathlib import Path
 from types import ModuleType
 
 import pytest
+import viser
+
+from qpctrl.ui import app as ui_app
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,6 +48,12 @@ BAD = [
     (["--scenario", "DEEP"], "nested too deeply"),
     (["--host", "10.255.255.254"], "--host: cannot serve on '10.255.255.254'"),
     (["--host", "bad..host"], "--host: cannot serve on 'bad..host'"),
+    (["--allow-origin", "evil.example"], "--allow-origin: expected an origin as a browser sends it, http(s)://HOST[:PORT] (no path), got 'evil.example'"),
+    (["--allow-origin", "*"], "--allow-origin: expected an origin as a browser sends it"),
+    (["--allow-origin", "https://ui.example.org/app"], "got 'https://ui.example.org/app'"),
+    (["--allow-origin", "ftp://ui.example.org"], "--allow-origin: expected an origin"),
+    (["--scenario", "point_to_point", "--scenario", "/nowhere/y.toml"], "scenario: no file '/nowhere/y.toml'"),
+    (["--scenario", "point_to_point", "--scenario", "point_to_pint"], "did you mean 'point_to_point'"),
 ]  # fmt: skip
 
 
@@ -63,6 +74,56 @@ def test_a_bad_type_is_argparses_message(app_module: ModuleType) -> None:
     assert code == 2 and "argument --port: invalid int value: 'x'" in err
 
 
+def test_a_busy_port_is_an_error_naming_it(app_module: ModuleType) -> None:
+    """viser would move on to the next free port: the app says the port is taken (exit 2)."""
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        code, out, err = _main(app_module, ["--port", str(port)])
+    assert code == 2, out + err
+    assert err == (
+        f"app: --port {port}: cannot serve on 127.0.0.1:{port}: Address already in use (another "
+        "program serves there); choose another port, or --port 0 for any free one\n"
+    )
+    assert "qpctrl UI at" not in out
+
+
+def test_a_port_taken_as_the_ui_starts_is_an_error_too(
+    app_module: ModuleType, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Taken between the check and viser's bind (viser then serves on the next port): refused,
+    the server it started stopped."""
+    monkeypatch.setattr(ui_app, "_check_address", lambda host, port: None)
+    stopped: list[int] = []  # the ports of the servers stopped
+    stop = viser.ViserServer.stop
+
+    def spy(server: viser.ViserServer) -> None:
+        stopped.append(server.get_port())
+        stop(server)
+
+    monkeypatch.setattr(viser.ViserServer, "stop", spy)
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        with pytest.raises(ValueError, match=rf"^--port {port}: cannot serve on 127.0.0.1:{port}: "
+                           "another program took it as the UI started; choose another port, or "
+                           "--port 0 for any free one$"):  # fmt: skip
+            app_module.App(port=port)
+    assert [p for p in stopped if p != port] == stopped and len(stopped) == 1  # the next one's
+
+
+def test_port_0_serves_on_a_free_port_it_names(app_module: ModuleType) -> None:
+    app = app_module.App(port=0)
+    try:
+        assert app.port > 0 and app.url == f"http://127.0.0.1:{app.port}"
+        with socket.create_connection(("127.0.0.1", app.port), timeout=30):
+            pass
+    finally:
+        app.close()
+
+
 def _start(*extra: str) -> tuple[subprocess.Popen[bytes], str]:
     proc = subprocess.Popen(
         [sys.executable, str(ROOT / "app.py"), "--port", "0", *extra],
@@ -74,6 +135,8 @@ def _start(*extra: str) -> tuple[subprocess.Popen[bytes], str]:
         if select.select([proc.stdout], [], [], 0.1)[0]:
             seen += os.read(proc.stdout.fileno(), 4096)
     assert b"qpctrl UI at http://127.0.0.1:" in seen, seen
+    port = int(seen.split(b"qpctrl UI at http://127.0.0.1:", 1)[1].split(b" ", 1)[0])
+    assert port > 0  # --port 0: the one it got, printed
     return proc, seen.decode()
 
 

@@ -214,7 +214,7 @@ def test_shipped_scenario_passes_its_checks(shipped: ShippedRun) -> None:
     assert m["passed"] is True and m["status"] == "ok"
     assert m["steps"] == m["steps_planned"] == round(duration / dt)
     assert all(c["ok"] for c in m["checks"].values()), m["checks"]
-    expected = {"completed", "target_reached", "closure_position", "closure_rotation"}
+    expected = {"completed", "finite", "target_reached", "closure_position", "closure_rotation"}
     expected |= {"limit_violations"}
     if raw_toml(shipped.name).get("checks", {}).get("reference_violates"):
         expected |= {"reference_violates"}
@@ -720,6 +720,21 @@ BAD = [
         args=("--set", "dynamics.kp=1.0"), scenario="point_to_point"),
     Bad("dynamic-baumgarte", ("dynamics.baumgarte: 5000 rad/s with controller.dt 0.001 s",),
         args=("--set", "dynamics.baumgarte=5000.0"), scenario="dynamic_pid_step"),
+    # each class of number within its range (qpctrl.checks): a weight, a mass, the gravity, steps
+    Bad("task-weight-zero", ("task.weight: expected a finite number in [1e-06, 1e+06]: a cost "
+                             "term's weight", "got 0"), args=("--set", "task.weight=0")),
+    Bad("damping-huge", ("controller.damping: expected a finite number in [0, 1e+06]", "1e+308"),
+        args=("--set", "controller.damping=1e308")),
+    Bad("dynamic-mass", ("dynamics.object_mass: expected a finite number in [0, 10000] (kg)",
+                         "got 1e+300"), args=("--set", "dynamics.object_mass=1e300"),
+        scenario="dynamic_pid_step"),
+    Bad("dynamic-gravity", ("dynamics.gravity: expected 3 numbers of magnitude in [0, 100] m/s²",
+                            "(magnitude 1000)"), args=("--set", "dynamics.gravity=[0, 0, -1000]"),
+        scenario="dynamic_pid_step"),
+    Bad("steps", ("controller.dt: 1e-09 s gives more than 1e+06 steps",),
+        args=("--set", "controller.dt=1e-9")),
+    Bad("outputs-joint-typo", ("outputs.joints[0]: unknown joint 'RElbowRol'",
+                               "closest: 'RElbowRoll'"), args=("--set", 'outputs.joints=["RElbowRol"]')),
 ]  # fmt: skip
 
 
@@ -830,7 +845,7 @@ def test_progress_bar_on_stderr_unless_quiet(tmp_path: Path) -> None:
     assert "step" in loud.err and "%|" in loud.err and "/180" in loud.err
     assert quiet.err == ""
     checks = [line for line in loud.out.splitlines() if line.startswith("  check")]
-    assert len(checks) == 5 and checks == [
+    assert len(checks) == 6 and checks == [
         line for line in quiet.out.splitlines() if line.startswith("  check")
     ]
 
@@ -945,7 +960,7 @@ def test_dynamic_scenario_passes_its_checks_with_its_outputs(dynamic: ShippedRun
     data = raw_toml(dynamic.name)
     assert m["passed"] is True and m["status"] == "ok"
     assert m["steps"] == m["steps_planned"] == round(data["duration"] / data["controller"]["dt"])
-    expected = {"completed", "target_reached", "closure_position", "closure_rotation",
+    expected = {"completed", "finite", "target_reached", "closure_position", "closure_rotation",
                 "limit_violations", "effort_limits"}  # fmt: skip
     if data["checks"].get("law_saturates"):
         expected |= {"law_saturates"}

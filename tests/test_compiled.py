@@ -112,7 +112,7 @@ def both(c: Controller, q: np.ndarray, codes: Counter[str]) -> tuple[Any, Any]:
     closure = c.closure
     assert closure is not None
     state = (closure._predicted.copy(), closure._last_qdot.copy(), closure._q_next, c._last_q,
-             c._inside)  # fmt: skip
+             c._inside, c._progress.copy(), c._progress_qdot.copy())  # fmt: skip
     if c._plan is not None and not isinstance(c._plan.core, Recorder):
         recorder = Recorder(c._plan.core)  # (a plan made by this step: from the next one on)
         c._plan.core, c._plan.fast = recorder, recorder.fast
@@ -126,6 +126,8 @@ def both(c: Controller, q: np.ndarray, codes: Counter[str]) -> tuple[Any, Any]:
     closure._predicted[:] = state[0]
     closure._last_qdot[:] = state[1]
     closure._q_next, c._last_q, c._inside = state[2], state[3], state[4]
+    compiled_progress = c._progress.copy(), c._progress_qdot.copy()
+    c._progress[:], c._progress_qdot[:] = state[5], state[6]  # (the adaptive damping's)
     # each implementation keeps its own fast-step projections (their solvers' warm starts)
     assembly, own = c.assembly, c._projections
     saved = getattr(c, "python_projections", None)
@@ -141,6 +143,15 @@ def both(c: Controller, q: np.ndarray, codes: Counter[str]) -> tuple[Any, Any]:
         elif c.assembly is not None:  # the Python step re-laid the QP out (a conflict's end)
             c._plan, _ = compiled.plan(c, c.assembly)
     assert python_result.implementation == "python"
+    # the soft tasks' adaptive damping (ν, the progress measured, the q̇ kept) the same bits, with
+    # numpy's BLAS (its loops otherwise: ν and the tag the same, the sums to rounding)
+    if compiled.numpy_blas() is not None:
+        assert np.array_equal(c._progress, compiled_progress[0]), (c._progress, compiled_progress)
+        assert np.array_equal(c._progress_qdot, compiled_progress[1])
+    else:
+        assert np.array_equal(c._progress[3:5], compiled_progress[0][3:5])
+        np.testing.assert_allclose(c._progress[[0, 5]], compiled_progress[0][[0, 5]], rtol=1e-9)
+        np.testing.assert_allclose(c._progress_qdot, compiled_progress[1], rtol=0, atol=1e-11)
     return compiled_result, python_result
 
 
@@ -402,10 +413,11 @@ def test_the_vectorcall_entry_is_the_bound_method() -> None:
     closure = c.closure
     assert closure is not None
     state = (closure._predicted.copy(), closure._last_qdot.copy(), closure._q_next, c._last_q,
-             c._inside)  # fmt: skip
+             c._inside, c._progress.copy(), c._progress_qdot.copy())  # fmt: skip
     by_entry = plan.fast(q, None, c)
     closure._predicted[:], closure._last_qdot[:] = state[0], state[1]
     closure._q_next, c._last_q, c._inside = state[2], state[3], state[4]
+    c._progress[:], c._progress_qdot[:] = state[5], state[6]  # (the adaptive damping's)
     by_method = plan.core.fast(q, None, c)
     assert type(by_entry) is StepResult and type(by_method) is StepResult
     for name in StepResult.__slots__:  # every slot set, and the same
@@ -445,6 +457,7 @@ def test_the_vectorcall_entry_is_the_bound_method() -> None:
     assert not plan.core.writes_slots
     closure._predicted[:], closure._last_qdot[:] = state[0], state[1]
     closure._q_next, c._last_q, c._inside = state[2], state[3], state[4]
+    c._progress[:], c._progress_qdot[:] = state[5], state[6]  # (the adaptive damping's)
     traced = plan.fast(q, None, c)
     assert type(traced) is Traced and traced.made
     assert np.array_equal(traced.qdot, by_method.qdot) and traced.status == by_method.status

@@ -565,7 +565,7 @@ def test_simulation_ends_on_a_controller_failure_a_stop_or_a_ctrl_c() -> None:
         ({"actuated": "q1"}, r"actuated: expected a list"),
         ({"actuated": [1, 2, 3, 3]}, r"actuated: joints given twice"),
         ({"actuated": [1, 2, 3, 11]}, r"actuated: joint number 11 out of range"),
-        ({"object_mass": -0.1}, r"object_mass: expected a finite number ≥ 0 \(kg\)"),
+        ({"object_mass": -0.1}, r"object_mass: expected a finite number in \[0, 10000\] \(kg\)"),
         ({"object_mass": float("nan")}, r"object_mass"),
         ({"object_inertia": np.eye(2)}, r"object_inertia: expected shape \(3, 3\)"),
         (
@@ -618,7 +618,7 @@ def test_bad_calls_name_the_field() -> None:
     ("kwargs", "message"),
     [
         ({"duration": 0.0}, r"duration: expected a finite number > 0 \(s\)"),
-        ({"duration": 1e5, "dt": 1e-3}, r"duration: .* more than 10000000"),
+        ({"duration": 1e5, "dt": 1e-3}, r"duration: .* more than 1000000"),
         ({"dt": 2.0}, r"dt: expected a finite number in \(0, 1\]"),
         ({"baumgarte": -1.0}, r"baumgarte: expected a finite number ≥ 0"),
         ({"baumgarte": 2000.0}, r"baumgarte: expected at most 1/dt = 1000"),

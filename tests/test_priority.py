@@ -194,7 +194,7 @@ def test_limits_are_always_hard(nao: Robot) -> None:
     with pytest.raises(ValueError, match=r"loop_closure\.priority: expected 'hard' or 'soft'"):
         LoopClosure(nao, priority="firm")  # type: ignore[arg-type]
     with pytest.raises(
-        ValueError, match=r"loop_closure\.weight: expected a finite number ≥ 0 or 6"
+        ValueError, match=r"loop_closure\.weight: expected a finite number in \[1e-06, 1e\+06\]"
     ):
         LoopClosure(nao, weight=np.array([1.0, 2.0]))
 
@@ -258,6 +258,8 @@ def test_dump_status_names_terms_units_and_active_bounds(nao: Robot) -> None:
     assert " hard " in rows["joint_limits"] and "0 rad" in rows["joint_limits"]  # its residual
     active = next(line for line in lines if line.startswith("active bounds:"))
     assert "LShoulderRoll lower (position limit" in active and "rad/s" in active
+    adaptive = next(line for line in lines if line.startswith("adaptive damping:"))
+    assert f"μ ×{ctrl.nu:.3g}" in adaptive and ctrl.nu >= 1.0
     assert "LShoulderRoll lower" in res.active and res.limit_joint == "LShoulderRoll"
     assert res.limit_margin < 1e-9
 

@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import select
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -31,6 +33,9 @@ from qpctrl.scenarios import spec
 from qpctrl.scenarios.cli import Captured as Cli
 from qpctrl.scenarios.cli import capture as cli
 from qpctrl.scenarios.outputs import JOURNAL, OutputFolder, safe_name
+
+if TYPE_CHECKING:
+    from hypothesis.strategies import DataObject, SearchStrategy
 
 ROOT = Path(__file__).resolve().parents[1]
 QPCTRL = [sys.executable, "-m", "qpctrl.scenarios.cli"]
@@ -87,17 +92,18 @@ def _with(key: str, value: str, base: str = BASE) -> str:
 
 #: (field, bad TOML values): out of range, wrong type, non-finite, nested
 NUMBERS = {
-    "duration": ["-1.0", "0", "nan", "inf", "true", '"long"', "[1.0]", "2e6"],
+    "duration": ["-1.0", "0", "nan", "inf", "true", '"long"', "[1.0]", "2e6", "20000"],
     "controller.dt": ["0", "-0.01", "nan", "-inf", '"fast"', "{ a = 1 }", "false"],
-    "controller.damping": ["-1e-6", "nan", '"none"'],
+    "controller.damping": ["-1e-6", "nan", '"none"', "1e308", "2e6"],
     "controller.null_space_gain": ["1.5", "-0.1", "nan"],
-    "controller.null_space_weight": ["-1", "inf"],
+    "controller.null_space_weight": ["-1", "inf", "0", "1e-9"],
     "controller.closure_gain": ["0", "1.5", "-1"],
     "controller.closure_corrections": ["-1", "1.5", "1000", "true"],
     "controller.singularity_barrier": ["-0.1", "11", "nan"],
     "task.gain": ["2", "-0.5", "nan", '"max"'],
-    "task.weight": ["-1", "inf", "[1, 2]"],
-    "task.lm_damping": ["-1", "nan"],
+    "task.weight": ["-1", "inf", "[1, 2]", "0", "1e308", "1e-9", "2e6"],
+    "task.lm_damping": ["-1", "nan", "1e7"],
+    "task.sr_damping": ["-1", "1e308"],
     "task.waypoints.duration": ["0.0", "-1", "nan", "1e7"],
     "task.waypoints.hold": ["-1.0", "inf"],
     "task.waypoints.offset": ["[0.0, 0.01]", '[0.0, "y", 0.0]', "[1e300, 0.0, 0.0]", "[0, 0, nan]",
@@ -111,6 +117,7 @@ NUMBERS = {
     "checks.max_violations": ["-1", "0.5", '"none"'],
     "checks.reference_violates": ['"yes"', "1"],
     "outputs.npz": ['"yes"', "0"],
+    "outputs.joints": ['["RElbowRol"]', '["q4"]', '["RElbowRoll", "RElbowRoll"]', '"RElbowRoll"'],
     "controller.joint_limits": ['"on"'],
     "initial.RElbowRoll": ['"bent"', "nan", "[0.8]", "1e4", "0.0"],
     "initial.RElboRoll": ["0.8"],
@@ -147,6 +154,7 @@ STRUCTURE = {
     "zero-steps-duration": BASE.replace("duration = 0.3", "duration = 1e-300"),
     "zero-steps-dt": BASE.replace("duration = 0.3", "duration = 0.2").replace("dt = 0.01", "dt = 1e300"),
     "too-many-steps": BASE.replace("dt = 0.01", "dt = 1e-9"),
+    "too-many-steps-1e6": BASE.replace("dt = 0.01", "dt = 1e-7"),  # 3e6 steps, 1e7 allowed before
     "big-file": BASE + "# " + "x" * 1_100_000 + "\n",
     "many-waypoints": BASE + "[[task.waypoints]]\noffset = [0.0, 0.0, 0.0]\n" * 0
     + BASE.replace("[[task.waypoints]]", "").split("[checks]")[0][:0]
@@ -164,6 +172,32 @@ for key, values in {**NUMBERS, **CHOICES}.items():
         FILES.append((f"{key}-{k}", _with(key, value), field.split(".")[0]))
 for key, text in STRUCTURE.items():
     FILES.append((key, text, ""))
+#: a URDF robot's grasp (TALOS's arms, talos_lift): the hands apart at the start (no [initial]: the
+#: default posture; or not as far apart as the object's width), a loop frame on a locked body
+TALOS = (ROOT / "scenarios" / "talos_lift.toml").read_text()
+_TALOS_INITIAL = TALOS[TALOS.index("[initial]") : TALOS.index("[controller]")]
+_LEFT_ARM = "joints = [" + ", ".join(f'"arm_left_{i}_joint"' for i in range(1, 8)) + "]"
+URDF_FILES = {
+    "urdf-no-initial": (TALOS.replace(_TALOS_INITIAL, ""),
+                        "initial: the loop frames 'gripper_left_base_link' and "
+                        "'gripper_right_base_link' are 0.588 m and 3.142 rad apart at the default "
+                        "posture"),
+    "urdf-apart-no-width": (TALOS[: TALOS.index("[model.object]")] + TALOS[TALOS.index("[initial]") :],
+                            "initial: the loop frames 'gripper_left_base_link' and "
+                            "'gripper_right_base_link' are 0.2813 m and 2.805 rad apart at [initial], "
+                            "so the hands hold no object there unless it is that wide: say so with "
+                            "[model.object] width = 0.2813 (m)"),
+    "urdf-width": (re.sub(r"width = [0-9.]+", "width = 0.35", TALOS),
+                   "initial: the loop frames 'gripper_left_base_link' and 'gripper_right_base_link' "
+                   "are 0.2813 m and 2.805 rad apart at [initial], not model.object.width = 0.35 m"),
+    "urdf-width-negative": (re.sub(r"width = [0-9.]+", "width = -1", TALOS),
+                            "model.object.width: expected a finite number in [0, 10] (m)"),
+    "urdf-locked-loop-frame": (re.sub(r"joints = \[.*?\]", _LEFT_ARM, TALOS, flags=re.S),
+                               "model.loop: frame 'gripper_right_base_link' is on a body no kept "
+                               "joint moves, fixed to the base by its locked joints (torso_1_joint"),
+}  # fmt: skip
+for key, (text, fragment) in URDF_FILES.items():
+    FILES.append((key, text, fragment))
 
 
 def _one_line_exit_2(res: Cli, command: str = "run") -> None:
@@ -205,6 +239,8 @@ COMMANDS += [
     ("set-no-equals", ["run", "point_to_point", "--set", "duration"]),
     ("set-index", ["run", "point_to_point", "--set", "task.waypoints.9.duration=1"]),
     ("set-not-table", ["run", "point_to_point", "--set", "duration.x=1"]),
+    ("set-item-not-table", ["run", "mpcc_planar", "--set", "compliance.virtual_objects=[0.0, 0.0]",
+                            "--set", "compliance.virtual_objects.0.compliance=1.0"]),  # (a traceback)
     ("set-deep", ["run", "point_to_point", "--set", "duration=" + "[" * 3000 + "]" * 3000]),
     ("set-long-key", ["run", "point_to_point", "--set", "x" * 5000 + "=1"]),
     ("set-name-nul", ["run", "point_to_point", "--set", 'name="a\\u0000b"']),
@@ -232,12 +268,78 @@ COMMANDS += [
     ("analyze-two", ["analyze", "--model", "nao_t14", "--scenario", "point_to_point"]),
     ("demo-samples", ["demo", "--samples", "0"]),
 ]  # fmt: skip
+#: `qpctrl run SCENARIO --set ITEM` beyond a class's range (qpctrl.checks) or shape, and the
+#: field its message names
+RANGES = [
+    ("set-task-weight-0", "point_to_point", "task.weight=0", "task.weight"),
+    ("set-task-weight-1e308", "point_to_point", "task.weight=1e308", "task.weight"),
+    ("set-damping-1e308", "point_to_point", "controller.damping=1e308", "controller.damping"),
+    ("set-dt-1e-9", "point_to_point", "controller.dt=1e-9", "controller.dt"),
+    ("set-steps-2e6", "point_to_point", "duration=20000", "duration"),
+    ("set-outputs-joint", "point_to_point", 'outputs.joints=["RElbowRol"]', "outputs.joints[0]"),
+    ("dynamic-mass-1e300", "dynamic_pid_step", "dynamics.object_mass=1e300", "dynamics.object_mass"),
+    ("dynamic-model-mass", "dynamic_pid_step", "dynamics.model_object_mass=2e4", "dynamics.model_object_mass"),
+    ("dynamic-gravity-1000", "dynamic_pid_step", "dynamics.gravity=[0, 0, -1000]", "dynamics.gravity"),
+    ("dynamic-gravity-huge", "dynamic_pid_step", "dynamics.gravity=[1e300, 1e300, 0]", "dynamics.gravity"),
+    ("dynamic-gravity-nan", "dynamic_pid_step", "dynamics.gravity=[0, nan, 0]", "dynamics.gravity[1]"),
+    ("dynamic-kp", "dynamic_pid_step", "dynamics.kp=1e7", "dynamics.kp"),
+    ("dynamic-weight", "dynamic_pid_step", "task.weight=0", "task.weight"),
+    ("compliance-asymmetric", "mpcc_planar", "compliance.object_compliance=[[0.01, 0.001, 0], [0, 0.001, 0], [0, 0, 0.1]]", "compliance.object_compliance: expected a symmetric matrix"),
+    ("compliance-zero", "mpcc_planar", "compliance.object_compliance=[0, 0, 0]", "compliance.object_compliance[0]: expected a finite number in [1e-09, 1000]"),
+    ("compliance-zero-matrix", "mpcc_planar", "compliance.object_compliance=[[0, 0, 0], [0, 0, 0], [0, 0, 0]]", "compliance.object_compliance: expected a positive definite compliance"),
+    ("compliance-indefinite", "mpcc_planar", "compliance.object_compliance=[[0.01, 0.02, 0], [0.02, 0.001, 0], [0, 0, 0.1]]", "compliance.object_compliance: expected a positive semi-definite"),
+    ("compliance-statics-zero", "mpcc_nao", "compliance.object_compliance=[0, 0, 0]", "compliance.object_compliance[0]: expected a finite number"),
+    ("compliance-statics-zero-matrix", "mpcc_nao", "compliance.object_compliance=[[0, 0, 0], [0, 0, 0], [0, 0, 0]]", "compliance.object_compliance: expected a positive definite"),
+    ("compliance-statics-indefinite", "mpcc_nao", "compliance.object_compliance=[[0.01, 0.02, 0], [0.02, 0.001, 0], [0, 0, 0.1]]", "compliance.object_compliance: expected a positive semi"),
+    ("compliance-virtual-tiny", "mpcc_nao", "compliance.virtual_objects.0.compliance=[1e-12, 1, 1]", "compliance.virtual_objects[0].compliance[0]: expected a finite number in [1e-09"),
+    ("compliance-virtual-huge", "mpcc_planar", "compliance.virtual_objects.0.compliance=[1e4, 1, 1]", "compliance.virtual_objects[0].compliance"),
+    ("compliance-object-weight", "mpcc_planar", "compliance.object_weight=0", "compliance.object_weight"),
+    ("compliance-virtual-weight", "mpcc_planar", "compliance.virtual_objects.0.weight=1e7", "compliance.virtual_objects[0].weight"),
+    ("compliance-mass", "mpcc_planar", "compliance.object_mass=1e300", "compliance.object_mass"),
+    ("compliance-passive-model", "mpcc_nao", 'model="nao_t14_passive_grasp"', "model: the actuated joints of 'nao_t14_passive_grasp'"),
+]  # fmt: skip
+#: ``qpctrl compare point_to_point --solvers daqp-direct FLAG PATH``: checked before any run (the
+#: table is printed after the runs: none is)
+FILES_OUT = [
+    ("compare-csv-proc", "--csv", "/proc/qpctrl/x.csv", "--csv: '/proc/qpctrl/x.csv'"),
+    ("compare-csv-no-folder", "--csv", "/nowhere/x.csv", "its folder '/nowhere' does not exist"),
+    ("compare-csv-a-folder", "--csv", str(ROOT), "is a folder"),
+    ("compare-csv-empty", "--csv", "", "--csv: expected a file's path"),
+    ("compare-plot-under-a-file", "--plot", str(ROOT / "README.md" / "x.png"), "is not a folder"),
+    ("compare-plot-proc", "--plot", "/proc/x.png", "--plot: '/proc/x.png'"),
+]  # fmt: skip
+#: other commands' options: unbounded work, options given without theirs, the ranges elsewhere
+OPTIONS = [
+    ("analyze-samples-1e8", ["analyze", "--samples", "100000000"], "--samples: expected ≥ 1 and at most 100000"),
+    ("analyze-seed", ["analyze", "--seed", "-1"], "--seed: expected ≥ 0"),
+    ("analyze-q-huge", ["analyze", "--q", "RElbowRoll=1e300"], "--q RElbowRoll: expected a finite"),
+    ("analyze-q-nan", ["analyze", "--q", "RElbowRoll=nan"], "--q RElbowRoll"),
+    ("analyze-lock-alone", ["analyze", "--lock", "torso_1_joint=0"], "--lock: "),
+    ("analyze-joints-alone", ["analyze", "--joints", "a,b"], "--joints: "),
+    ("analyze-set-alone", ["analyze", "--set", "duration=1"], "--set: "),
+    ("analyze-loop-alone", ["analyze", "--loop", "a,b"], "--loop: "),
+    ("demo-samples-1e8", ["demo", "--samples", "100000000"], "--samples: expected ≥ 1 and at most 100000"),
+    ("demo-seed", ["demo", "--seed", "-1"], "--seed"),
+    ("compare-dynamic-mass", ["compare", "dynamic_pid_step", "--solvers", "daqp-direct", "--set",
+                              "dynamics.object_mass=1e300"], "dynamics.object_mass"),
+    ("analyze-dynamic-mass", ["analyze", "--scenario", "dynamic_pid_step", "--set",
+                              "dynamics.object_mass=1e300"], "dynamics.object_mass"),
+]  # fmt: skip
+_COMPARE = ["compare", "point_to_point", "--solvers", "daqp-direct"]
+COMMANDS += [(case, ["run", scenario, "--set", item]) for case, scenario, item, _ in RANGES]
+COMMANDS += [(case, [*_COMPARE, flag, path]) for case, flag, path, _ in FILES_OUT]
+COMMANDS += [(case, argv) for case, argv, _ in OPTIONS]
+#: the field each command's message names, as the user wrote it
+NAMED: dict[str, str] = {row[0]: row[-1] for row in [*RANGES, *FILES_OUT]}
+NAMED.update({case: field for case, _, field in OPTIONS})
 
 
 @pytest.mark.parametrize(("case", "argv"), COMMANDS, ids=[c[0] for c in COMMANDS])
 def test_bad_command_line_exits_2_in_one_line(case: str, argv: list[str]) -> None:
     res = cli(argv)
     _one_line_exit_2(res, argv[0])
+    assert NAMED.get(case, "") in res.err
+    assert res.out == "" and not Path("out").exists()  # refused before any run (cwd: a scratch)
 
 
 def test_an_unwritable_folder_is_refused_before_the_run(
@@ -440,19 +542,21 @@ def test_a_killed_rerun_leaves_the_previous_set(tmp_path: Path) -> None:
     assert _set_of(out) == before  # and the dead run's temporary files with the next run
 
 
-def _wait_for(proc: subprocess.Popen[str], text: str, timeout: float) -> str:
-    """Read ``proc``'s stderr (progress bars: no newlines) until ``text`` shows; returns it."""
+def _wait_for(proc: subprocess.Popen[str], text: str | re.Pattern[bytes], timeout: float) -> str:
+    """Read ``proc``'s stderr (progress bars: no newlines) until ``text`` (or the pattern) shows;
+    returns it."""
     assert proc.stderr is not None
+    wanted = re.compile(re.escape(text.encode())) if isinstance(text, str) else text
     fd, seen = proc.stderr.fileno(), b""
     deadline = time.monotonic() + timeout
-    while text.encode() not in seen and time.monotonic() < deadline:
+    while not wanted.search(seen) and time.monotonic() < deadline:
         ready, _, _ = select.select([fd], [], [], 0.05)
         if ready:
             chunk = os.read(fd, 65536)
             if not chunk:
                 break
             seen += chunk
-    assert text.encode() in seen, seen.decode(errors="replace")[-2000:]
+    assert wanted.search(seen), seen.decode(errors="replace")[-2000:]
     return seen.decode(errors="replace")
 
 
@@ -597,6 +701,252 @@ def test_soften_a_closure_conflict_instead_of_raising(solver: str) -> None:
     assert rotation[1] < rotation[0] and rotation[-1] < 1e-12 and res.status == "solved"
 
 
+# -- the edges of issue 26: ranges, grasps, files, headlines, NaN, SIGTERM ---------------------------
+def test_each_class_of_number_has_one_range_for_the_library_and_the_files() -> None:
+    """The weights', dampings', masses', gravity's, compliances' and steps' ranges are one object
+    each (qpctrl.checks), which the library's arguments and the scenario files are checked with: a
+    Python call refuses what a file refuses."""
+    from qpctrl import checks, priority
+    from qpctrl.compliance import Target, design_stiffness, stiffness
+    from qpctrl.control import controller
+    from qpctrl.dynamics import ClosedLoopDynamics, closed_loop, simulate, simulation
+    from qpctrl.tasks import base
+
+    assert priority.WEIGHT is checks.WEIGHTS and spec.WEIGHT is checks.WEIGHTS
+    assert stiffness.ROW_WEIGHT.low == checks.WEIGHTS.low and stiffness.ROW_WEIGHT.high == 1e6
+    assert controller.DAMPING is checks.DAMPINGS
+    assert base.LM_DAMPING.high == base.SR_DAMPING_RANGE.high == checks.DAMPINGS.high == 1e6
+    assert closed_loop.OBJECT_MASS is checks.MASSES and closed_loop.GRAVITY is checks.GRAVITY
+    assert spec.OBJECT_MASS is checks.MASSES and spec.GRAVITY is checks.GRAVITY
+    assert spec.MAX_STEPS is simulation.MAX_STEPS is checks.MAX_STEPS
+    nao = qpctrl.load("nao_t14")
+    obj = qpctrl.ObjectFrame(nao)
+    task = qpctrl.ObjectPointTask(obj)
+    passive = qpctrl.load("nao_t14_passive_grasp", axis="wrist")
+    scheme = [1, 2, 3, 6, 7, 8]
+    calls = [
+        (lambda: qpctrl.ObjectPointTask(obj, weight=0.0), "object_point.weight: expected a finite number in [1e-06, 1e+06]"),
+        (lambda: task.configure(weight=1e308), "object_point.weight"),
+        (lambda: qpctrl.ObjectPointTask(obj, lm_damping=1e7), "object_point.lm_damping"),
+        (lambda: Controller(nao, [task], damping=1e308), "damping: expected a finite number in [0, 1e+06]"),
+        (lambda: ClosedLoopDynamics(passive, scheme, object_mass=1e300), "object_mass: expected a finite number in [0, 10000] (kg)"),
+        (lambda: ClosedLoopDynamics(passive, scheme, gravity=(0.0, 0.0, -1000.0)), "gravity: expected 3 numbers of magnitude in [0, 100]"),
+        (lambda: design_stiffness(nao, nao.q_grasp, [Target("object_a", np.zeros((3, 3)))], 5.0), "targets[0].compliance: expected a positive definite"),
+        (lambda: design_stiffness(nao, nao.q_grasp, [Target("object_a", 1e-3 * np.eye(3), weight=0.0)], 5.0), "targets[0].weight"),
+        (lambda: simulate(ClosedLoopDynamics(passive, scheme), passive.q_grasp, np.zeros(passive.nq),
+                          lambda t, q, qd: np.zeros(6), 2.0, 1e-6), "more than 1000000"),
+    ]  # fmt: skip
+    for call, message in calls:
+        with pytest.raises(ValueError) as info:
+            call()
+        assert message in str(info.value) and "\n" not in str(info.value), str(info.value)
+
+
+def test_the_headline_says_failed_when_a_check_failed(tmp_path: Path) -> None:
+    """Exit 1 with every check listed: the headline says FAILED and which (it said "ok" above a
+    FAILED check); exit 0: the status. A compliance run's the same."""
+    strict = tmp_path / "strict.toml"
+    strict.write_text(_with("checks.target_tolerance", "1e-12"))
+    res = cli(["run", str(strict), "--out", str(tmp_path / "a"), "--quiet"])
+    assert res.code == 1, res.err
+    head = res.out.splitlines()[0]
+    assert (
+        head == "scenario base with daqp-direct: FAILED (check target_reached failed), 30/30 steps"
+    )
+    assert "  check target_reached       FAILED" in res.out
+    assert json.loads((tmp_path / "a" / "metrics.json").read_text())["passed"] is False
+    ok = tmp_path / "ok.toml"
+    ok.write_text(BASE)
+    res = cli(["run", str(ok), "--out", str(tmp_path / "b"), "--quiet"])
+    assert (
+        res.code == 0
+        and res.out.splitlines()[0] == "scenario base with daqp-direct: ok, 30/30 steps"
+    )
+    res = cli(["run", "mpcc_planar", "--set", "duration=0.001", "--set", "outputs.plots=false",
+               "--out", str(tmp_path / "c"), "--quiet"])  # fmt: skip
+    assert res.code == 1  # 5 steps: the virtual object has not settled, its claims fail
+    assert res.out.splitlines()[0].startswith(
+        "scenario mpcc_planar: FAILED (checks virtual_y_halved"
+    )
+
+
+def test_metrics_never_hold_a_nan_and_no_check_passes_on_one() -> None:
+    """A NaN or an infinity in a run's record fails the check "finite" (and a NaN violation
+    counts as one: the limit is not known to be kept); metrics.json makes any non-finite figure
+    null and says where, so it parses as strict JSON and never reads "nan"."""
+    from qpctrl.scenarios import runner
+
+    result = runner.run(spec.parse(__import__("tomllib").loads(BASE)))
+    runner.check(result)
+    assert result.passed and result.checks["finite"]["ok"] is True
+    result.violation[3] = np.nan
+    result.qdot[5, 2] = np.inf
+    checks = runner.check(result)
+    assert checks["finite"] == {"ok": False, "value": ["qdot (step 6)", "violation (step 4)"]}
+    assert checks["limit_violations"] == {"ok": False, "value": 1, "limit": 0}
+    assert not result.passed
+    data = runner.metrics_of(result)
+    text = json.dumps(data, allow_nan=False)  # strict JSON: no NaN, no Infinity
+    assert '"nan"' not in text and '"inf"' not in text and '"-inf"' not in text
+    assert data["passed"] is False and data["max_violation"] is None
+    assert data["checks"]["finite"]["value"] == [
+        "qdot (step 6)",
+        "violation (step 4)",
+        "max_violation",
+    ]
+    nested = {"checks": {"a": {"ok": True}}, "passed": True, "x": [1.0, float("nan")],
+              "y": {"z": np.float64("-inf")}}  # fmt: skip
+    assert runner.finite_metrics(nested) == {
+        "checks": {"a": {"ok": True}, "finite": {"ok": False, "value": ["x[1]", "y.z"]}},
+        "passed": False, "x": [1.0, None], "y": {"z": None},
+    }  # fmt: skip
+
+
+def test_compare_keeps_its_table_when_a_file_cannot_be_written_at_the_end(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """--csv and --plot are checked before any run; a write that fails anyway after the runs (a
+    disk full then) is exit 1 in one line, with the table printed (what was computed) and no
+    partial or temporary file."""
+    from qpctrl.scenarios import plots
+
+    def disk_full(*args: object, **kwargs: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(plots, "errors", disk_full)
+    table, plot = tmp_path / "t.csv", tmp_path / "e.png"
+    res = cli(["compare", "point_to_point", "--solvers", "daqp-direct", "--set", "duration=0.1",
+               "--csv", str(table), "--plot", str(plot), "--quiet"])  # fmt: skip
+    assert res.code == 1, res.err
+    assert res.err == (f"qpctrl compare: --plot: could not write {str(plot)!r}: No space left on "
+                       "device; the table above is what was computed\n")  # fmt: skip
+    assert any(line.startswith("daqp-direct   ok") for line in res.out.splitlines()), res.out
+    assert table.read_text().startswith("solver,status,final_task_error")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.csv"]
+
+
+def test_a_grasp_refused_by_from_urdf_is_refused_by_a_scenario_alike(tmp_path: Path) -> None:
+    """TALOS's grippers are 0.588 m and π rad apart at the default posture: from_urdf(loop) refuses
+    the loop, and a scenario with no [initial] is refused with the same check and distances; with
+    [model.object] width the start must put the grippers that far apart (1 mm); a loop frame on
+    a locked body is refused naming it (it gave "object DOF 0")."""
+    from qpctrl.errors import ModelError
+    from qpctrl.scenarios import runner
+
+    urdf = "package://talos_data/robots/talos_reduced.urdf"
+    loop = ("gripper_left_base_link", "gripper_right_base_link")
+    arms = [f"arm_{s}_{i}_joint" for s in ("left", "right") for i in range(1, 8)]
+    with pytest.raises(ModelError) as info:
+        qpctrl.from_urdf(urdf, loop=loop, joints=arms)
+    assert f"the loop frames {loop[0]!r} and {loop[1]!r} are 0.588 m and 3.142 rad apart at" in str(
+        info.value
+    )
+    with pytest.raises(
+        ModelError, match=r"loop: frame 'gripper_right_base_link' is on a body no kept"
+    ):
+        qpctrl.from_urdf(urdf, loop=loop, joints=arms[:7])
+    with pytest.raises(
+        ModelError, match=r"contacts: frame 'gripper_left_base_link' is on a body no"
+    ):
+        qpctrl.from_urdf(urdf, contacts=loop, joints=arms[7:])
+    path = tmp_path / "held.toml"  # the grippers where talos_lift's [initial] puts them: it loads
+    path.write_text(TALOS)  # (its [model.object] width, 0.2813 m)
+    robot, q0 = runner.build_robot(spec.load(path))
+    assert robot.loop_gap(q0) == pytest.approx((0.0, 0.0), abs=1e-9)
+
+
+def test_a_virtual_objects_base_axes_start_at_zero_and_turn_with_the_link() -> None:
+    """``axes = "base"`` reported a rotation of π/2 at t = 0 (the link's heading, measured from the
+    base's x axis, not from the start): φ_vo is the link's rotation since the start in either axes,
+    and x_vo, y_vo the same displacement turned by the link's start angle."""
+    from qpctrl.scenarios import runner
+    from qpctrl.scenarios.compliance import CompliancePlant, Recorder
+
+    at = {}
+    for axes in ("link", "base"):
+        sc = spec.load("mpcc_planar", [f'compliance.virtual_objects.0.axes="{axes}"'])
+        robot, q0 = runner.build_robot(sc)
+        rec = Recorder(CompliancePlant(sc, robot, q0))
+        assert np.array_equal(rec.at(q0)[1], np.zeros((1, 3)))  # no displacement at the start
+        at[axes] = rec.at(q0 + 0.01)[1][0]
+    assert at["base"][2] == at["link"][2] != 0.0
+    assert np.linalg.norm(at["base"][:2]) == pytest.approx(
+        np.linalg.norm(at["link"][:2]), rel=1e-12
+    )
+    assert abs(at["base"][0] - at["link"][0]) > 1e-3  # the axes differ
+
+
+def test_sigterm_stops_analyze_as_ctrl_c(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A command that keeps nothing (analyze): SIGTERM stops it as Ctrl-C does, exit 130 in one
+    line; the handler is given back when main returns."""
+    import qpctrl.analysis
+
+    def terminated(*args: object, **kwargs: object) -> None:
+        signal.raise_signal(signal.SIGTERM)
+        raise AssertionError("SIGTERM did not stop the command")
+
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(qpctrl.analysis, "analyze", terminated)
+    res = cli(["analyze", "--samples", "2"])
+    assert res.code == 130 and res.err == "qpctrl analyze: interrupted\n", res.err
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def _wait_for_steps(proc: subprocess.Popen[str], label: str, timeout: float) -> str:
+    """Read ``proc``'s stderr until the progress bar ``label`` shows a step done."""
+    return _wait_for(
+        proc, re.compile(re.escape(label).encode() + rb": +\d+%\|[^|]*\| *[1-9]\d*/"), timeout
+    )
+
+
+@pytest.mark.slow
+def test_sigterm_stops_a_run_keeping_what_it_had(tmp_path: Path) -> None:
+    """``kill PID`` (SIGTERM) at step k of a long run: what it had is written as "interrupted at
+    step k" (exit 1), the folder's lock let go (no .qpctrl.run left), no temporary file."""
+    out = tmp_path / "out"
+    proc = _spawn(["run", "benchmark", "--out", str(out), "--set", "duration=1000",
+                   "--set", "outputs.compare_reference=false", "--set", "outputs.plots=false"],
+                  tmp_path)  # fmt: skip
+    seen = _wait_for_steps(proc, "qp", timeout=300)
+    proc.send_signal(signal.SIGTERM)
+    stdout, err = proc.communicate(timeout=300)
+    assert proc.returncode == 1, seen + err
+    assert "terminated (SIGTERM); finishing the step" in err and "Traceback" not in seen + err
+    m = json.loads((out / "metrics.json").read_text())
+    k = m["steps"]
+    assert 0 < k < m["steps_planned"] == 100_000
+    assert m["status"] == f"interrupted at step {k}" and m["passed"] is False
+    assert stdout.startswith(
+        f"scenario benchmark with daqp-direct: FAILED (interrupted at step {k})"
+    )
+    assert sorted(p.name for p in out.iterdir()) == sorted(m["files"])  # no lock, no .tmp
+    with np.load(out / "trajectory.npz") as z:
+        assert len(z["t"]) == k and np.isfinite(z["q"]).all()
+
+
+@pytest.mark.slow
+def test_sigterm_stops_a_comparison_keeping_its_table(tmp_path: Path) -> None:
+    """SIGTERM during compare's first solver: the table of what was run is printed and written
+    (--csv, --out's metrics.json), the next solver never started, exit 1, no lock left."""
+    out, table = tmp_path / "out", tmp_path / "t.csv"
+    proc = _spawn(["compare", "benchmark", "--solvers", "daqp-direct,quadprog",
+                   "--set", "duration=1000", "--out", str(out), "--csv", str(table)],
+                  tmp_path)  # fmt: skip
+    seen = _wait_for_steps(proc, "daqp-direct", timeout=300)
+    proc.send_signal(signal.SIGTERM)
+    stdout, err = proc.communicate(timeout=300)
+    assert proc.returncode == 1, seen + err
+    assert "Traceback" not in seen + err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "interrupted during 'daqp-direct' (0 of 2 solvers run whole)"
+    assert [r["solver"] for r in m["compare"]] == ["daqp-direct"]
+    assert m["compare"][0]["status"].startswith("interrupted at step")
+    rows = table.read_text().splitlines()
+    assert len(rows) == 2 and rows[1].startswith("daqp-direct,interrupted at step")
+    assert "daqp-direct   FAILED" in stdout and "quadprog" not in stdout
+    assert sorted(p.name for p in out.iterdir()) == sorted(m["files"])
+
+
 # -- property-based: scenario files and MDH tables ----------------------------------------------------
 hypothesis = pytest.importorskip("hypothesis")
 st = hypothesis.strategies
@@ -638,6 +988,147 @@ def test_any_scenario_data_parses_or_is_refused_in_one_line(
         assert "\n" not in str(exc) and len(str(exc)) < 1500
         return
     assert scenario.steps >= 1 and np.isfinite(scenario.duration)
+
+
+#: short bases of each type (a few steps, no comparison run, no figure), edited through --set
+_SHORT = ["--set", "outputs.plots=false", "--set", "outputs.compare_reference=false"]
+TYPE_BASES = {
+    "kinematic": ("base", ["--set", "duration=0.03"]),
+    "dynamic": ("dynamic_pid_step", ["--set", "duration=0.003"]),
+    "compliance-plane": ("mpcc_planar", ["--set", "duration=0.0006"]),
+    "compliance-translation": ("mpcc_nao", ["--set", "duration=0.003"]),
+}
+TYPE_KEYS = {
+    "kinematic": ["task.weight", "task.lm_damping", "task.sr_damping", "task.gain", "task.priority",
+                  "task.type", "task.length", "task.waypoints.0.offset", "task.waypoints.0.normal",
+                  "task.waypoints.0.height", "task.waypoints.0.rotation", "task.waypoints.0.profile",
+                  "controller.damping", "controller.max_step", "controller.null_space_weight",
+                  "controller.on_conflict", "controller.closure_corrections", "controller.solver",
+                  "controller.singularity_barrier", "outputs.joints", "initial.RElbowRoll",
+                  "checks.target_tolerance", "model"],
+    "dynamic": ["dynamics.object_mass", "dynamics.model_object_mass", "dynamics.gravity",
+                "dynamics.kp", "dynamics.kd", "dynamics.ki", "dynamics.closure_kp",
+                "dynamics.closure_kd", "dynamics.baumgarte", "dynamics.actuated", "dynamics.compare",
+                "checks.law_saturates", "task.weight", "task.type", "task.priority",
+                "initial.RWristYaw", "controller.solver", "outputs.joints", "model"],
+    "compliance": ["compliance.object_compliance", "compliance.virtual_objects.0.compliance",
+                   "compliance.virtual_objects.0.weight", "compliance.virtual_objects.0.axes",
+                   "compliance.virtual_objects.0.link", "compliance.virtual_objects.0.point",
+                   "compliance.force", "compliance.object_mass", "compliance.object_inertia",
+                   "compliance.free_stiffness", "compliance.damping_ratio", "compliance.design",
+                   "compliance.space", "compliance.object_weight", "compliance.obstacles",
+                   "compliance.virtual_objects", "model"],
+}  # fmt: skip
+#: numbers of every scale and sign, vectors and 3 × 3 matrices of them: the physical edits
+_numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10, 10),
+                     st.sampled_from([0.0, 1e-12, 1e-6, 0.01, 1.0, 100.0, 1e4, 1e6, 1e300]))  # fmt: skip
+_physical = st.one_of(_numbers, st.lists(_numbers, min_size=3, max_size=3),
+                      st.lists(st.lists(_numbers, min_size=3, max_size=3), min_size=3, max_size=3))  # fmt: skip
+#: plausible values (most of them valid somewhere): a run goes on with them
+_sane = st.one_of(st.floats(1e-3, 2.0), st.lists(st.floats(-0.05, 0.05), min_size=3, max_size=3),
+                  st.lists(st.floats(1e-3, 0.1), min_size=3, max_size=3), st.booleans(),
+                  st.sampled_from(["soft", "hard", "base", "link", "statics", "plane", "q1_3",
+                                   "RElbowRoll", "point_on_plane", "object_pose", "reference"]))  # fmt: skip
+_CHOICES: dict[str, list[object]] = {
+    "priority": ["soft", "hard"], "type": ["point_on_plane", "point_to_point", "object_pose"],
+    "axes": ["link", "base"], "design": ["transmission", "statics"], "space": ["plane", "translation"],
+    "on_conflict": ["raise", "soften"], "profile": ["min_jerk", "linear", "step"],
+    "solver": ["daqp-direct", "quadprog", "reference", "osqp"], "link": ["q1_3", "q2_2", "RElbowRoll"],
+    "model": ["nao_t14", "nao_t14_passive_grasp", "planar_5_5"],
+    "joints": [["RElbowRoll"], ["RShoulderPitch", "LShoulderPitch"], ["q1_3"], []],
+    "actuated": [[1, 2, 3, 6, 7, 8], [1, 2, 3, 7, 8, 9], ["RShoulderPitch"]],
+    "compare": [["pd"], ["computed_torque"], ["torque_qp"], []],
+    "virtual_objects": [[], [{"link": "q1_3"}]], "obstacles": [[], [{"min": [0, 0], "max": [0.1, 0.1]}]],
+}  # fmt: skip
+
+
+def _plausible(key: str) -> SearchStrategy[object]:
+    """Values of the kind ``key`` takes (most of them valid): a run goes on with them."""
+    last = key.rsplit(".", 1)[-1]
+    if last in _CHOICES:
+        return st.sampled_from(_CHOICES[last])
+    if last in ("gravity", "force"):
+        return st.lists(st.floats(-20.0, 20.0), min_size=3, max_size=3)
+    if last in ("offset", "point", "normal", "rotation"):
+        return st.lists(st.floats(-0.05, 0.05), min_size=3, max_size=3)
+    if last.endswith("compliance"):
+        return st.lists(st.floats(1e-3, 0.1), min_size=3, max_size=3)
+    if last in ("law_saturates",):
+        return st.booleans()
+    return st.one_of(st.floats(0.0, 2.0), st.sampled_from([1e-3, 0.5, 1.0, 50.0, 400.0]))
+
+
+#: steps: edits that keep a run to a few steps, or are refused
+_timing = st.tuples(st.sampled_from(["duration", "controller.dt"]),
+                    st.sampled_from([0, -1.0, float("nan"), float("inf"), 1e-300, 1e300, 0.0005,
+                                     0.002, "x", [0.001], 2e6]))  # fmt: skip
+
+
+def _toml(value: object) -> str:
+    """``value`` as a TOML literal (for ``--set key=LITERAL``)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float) and value != value:
+        return "nan"
+    if isinstance(value, float) and abs(value) == float("inf"):
+        return "inf" if value > 0 else "-inf"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{json.dumps(k)} = {_toml(v)}" for k, v in value.items()) + " }"
+    return '"none"'  # None: TOML has no null
+
+
+def _strict(constant: str) -> object:
+    raise AssertionError(f"metrics.json holds {constant}")
+
+
+@pytest.mark.parametrize("kind", sorted(TYPE_BASES))
+@hypothesis.settings(max_examples=50, deadline=None,
+                     suppress_health_check=[hypothesis.HealthCheck.function_scoped_fixture])  # fmt: skip
+@hypothesis.given(data=st.data())
+def test_any_scenario_of_any_type_runs_or_is_refused_in_one_line(
+    kind: str, data: DataObject, tmp_path: Path
+) -> None:
+    """Random edits (any value at a key of the type's, physical numbers, vectors, matrices, steps)
+    of a kinematic, a dynamic and two compliance scenarios, run through ``qpctrl run``: refused
+    in one line (exit 2, nothing written) or run (exit 0, or 1 when a check failed: the headline
+    says FAILED), its metrics.json strict JSON whose ``passed`` is the exit code's; never a
+    traceback."""
+    import tempfile
+
+    scenario, short = TYPE_BASES[kind]
+    keys = st.sampled_from(TYPE_KEYS[kind.split("-")[0]])
+    edit = st.one_of(st.tuples(keys, _sane), st.tuples(keys, _sane), st.tuples(keys, _values),
+                     st.tuples(keys, _physical), _timing)  # fmt: skip
+    plausible = keys.flatmap(lambda key: st.tuples(st.just(key), _plausible(key)))
+    edits = data.draw(st.one_of(st.lists(plausible, max_size=3),  # runs, mostly
+                                st.lists(edit, max_size=3)))  # fmt: skip
+    with tempfile.TemporaryDirectory(dir=tmp_path) as scratch:
+        if scenario == "base":
+            scenario = str(Path(scratch) / "base.toml")
+            Path(scenario).write_text(BASE)
+        out = Path(scratch) / "out"
+        sets = [x for key, value in edits for x in ("--set", f"{key}={_toml(value)}")]
+        res = cli(["run", scenario, "--out", str(out), "--quiet", *_SHORT, *short, *sets])
+        assert res.code in (0, 1, 2), res.err
+        assert "Traceback" not in res.err + res.out
+        hypothesis.event(f"exit {res.code}")
+        if res.code == 2:
+            assert res.err.startswith("qpctrl run: ") and res.err.count("\n") == 1, res.err
+            assert len(res.err) < 1500 and not out.exists()
+            return
+        m = json.loads((out / "metrics.json").read_text(), parse_constant=_strict)
+        assert m["passed"] is (res.code == 0)
+        head = next(line for line in res.out.splitlines() if line.startswith("scenario "))
+        assert ("FAILED" in head) is (res.code == 1), res.out
+        assert '"nan"' not in json.dumps(m) and '"inf"' not in json.dumps(m)
 
 
 @hypothesis.settings(max_examples=60, deadline=None)

@@ -141,10 +141,11 @@ def reversals(qdot: np.ndarray) -> np.ndarray:
 
 
 def _drag(
-    steps: int = 300, sr_damping: float | None = None
+    steps: int = 300, sr_damping: float | None = None, adaptive: bool = True
 ) -> tuple[Robot, np.ndarray, ObjectPointTask, Controller, dict[str, np.ndarray]]:
     """The issue's fast drag; per step q̇, the object (pinocchio), each arm's σ_min."""
     robot, q, task_, ctrl = _app(sr_damping=sr_damping)
+    ctrl.adaptive_damping = adaptive
     assert isinstance(task_, ObjectPointTask)
     goal = task_.obj.initial.translation + DRAG
     rec: dict[str, list[np.ndarray]] = {"qdot": [], "p": [], "sigma": []}
@@ -188,13 +189,18 @@ def test_the_fast_drag_settles_instead_of_chattering(
 
 
 def test_without_the_singularity_robust_damping_the_drag_chatters() -> None:
-    """The reproducer is real: with sr_damping 0 (the old default) q̇ flips between its bounds at
-    every one of the last 100 steps (LElbowYaw at ±8.27 rad/s, 4.7° a step)."""
-    robot, _, _, _, rec = _drag(sr_damping=0.0)
+    """The reproducer is real: with sr_damping 0 (the old default) and no adaptive damping q̇
+    flips between its bounds at every one of the last 100 steps (LElbowYaw at ±8.27 rad/s, 4.7° a
+    step); the adaptive damping alone (sr_damping 0) settles it: no reversal, q̇ at rest."""
+    robot, _, _, _, rec = _drag(sr_damping=0.0, adaptive=False)
     flips = reversals(rec["qdot"][-100:])
     assert flips.max() >= 95
     elbow = robot.joint_names.index("LElbowYaw")
     assert np.abs(rec["qdot"][-100:, elbow]).max() == pytest.approx(robot.velocity_limit[elbow])
+    _, _, _, ctrl, rec = _drag(sr_damping=0.0)
+    assert reversals(rec["qdot"][-100:]).max() == 0
+    assert np.abs(rec["qdot"][-50:]).max() < MOVING
+    assert ctrl.nu > 1.0  # (it took the adaptive damping)
 
 
 def test_the_step_hessian_carries_the_damping_terms(
@@ -348,7 +354,7 @@ def test_a_bad_trust_region_names_the_field(value: object, words: str) -> None:
 @pytest.mark.parametrize("value", [-1.0, math.nan, math.inf])
 def test_a_bad_singularity_robust_damping_names_the_field(value: float) -> None:
     robot, _, task, _ = _app()
-    with pytest.raises(ValueError, match=r"object_point\.sr_damping: expected a finite number ≥ 0"):
+    with pytest.raises(ValueError, match=r"object_point\.sr_damping: expected a finite number in"):
         task.configure(sr_damping=value)
     with pytest.raises(ValueError, match=r"object_point\.sr_damping: .* got"):
         ObjectPointTask(ObjectFrame(robot), sr_damping=value)

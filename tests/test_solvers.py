@@ -563,7 +563,7 @@ def test_lm_damping_adds_mu_identity_to_the_hessian() -> None:
 @pytest.mark.parametrize("value", [-1.0, np.nan, np.inf])
 def test_bad_lm_damping_names_the_field(value: float) -> None:
     robot = benchmark.robot()
-    with pytest.raises(ValueError, match=r"object_point\.lm_damping: expected a finite number ≥ 0"):
+    with pytest.raises(ValueError, match=r"object_point\.lm_damping: expected a finite number in"):
         ObjectPointTask(ObjectFrame(robot), lm_damping=value)
     task = ObjectPointTask(ObjectFrame(robot))
     with pytest.raises(ValueError, match=r"object_point\.lm_damping"):
@@ -928,7 +928,9 @@ SWEEP_ROWS = {
 @pytest.mark.parametrize("row_id", sorted(SWEEP_ROWS))
 def test_capped_proxsuite_reproduces_the_sweeps_rows(row_id: str) -> None:
     """A run of the robustness sweep made before the iteration caps (its row in the committed
-    table) gives the same figures with them: the capped attempts are ones that failed anyway."""
+    table) gives the same figures with them: the capped attempts are ones that failed anyway.
+    (The table predates the adaptive damping too, which ends such runs closer to the target: the
+    rerun turns it off, as the table's controller had none.)"""
     import csv
     import gzip
 
@@ -940,7 +942,8 @@ def test_capped_proxsuite_reproduces_the_sweeps_rows(row_id: str) -> None:
     error, closure = SWEEP_ROWS[row_id]
     assert float(stored["final_task_error"]) == error
     scenario, solver, kind, seed, _ = row_id.split("|")
-    row = sweep.run_case(sweep.Case(scenario, solver, kind, int(seed)))
+    off = (("controller.adaptive_damping", False),)
+    row = sweep.run_case(sweep.Case(scenario, solver, kind, int(seed), parameters=off))
     assert row["status"] == stored["status"] == "ok"
     assert row["steps"] == int(stored["steps"])
     for key in ("final_task_error", "max_closure_position_m", "max_closure_rotation_rad",

@@ -160,7 +160,7 @@ def test_a_run_that_raises_is_a_row_with_its_status(
         (SMALL.replace('cases = ["reachable", "unreachable", "grasp"]', 'cases = ["reachabel"]'), r"cases\[0\]: expected .nominal. or .reachable."),
         (SMALL.replace('"placo", "pink"', '"placo", "drake"'), "solvers"),
         (SMALL.replace('"point_on_plane"', '"dynamic_pid_step"'), r"scenarios\[1\]: 'dynamic_pid_step' is a dynamic scenario"),
-        (SMALL.replace("seeds = 2", "seeds = 0"), "seeds: expected an integer in 1..100000, got 0"),
+        (SMALL.replace("seeds = 2", "seeds = 0"), r"seeds: expected an integer in \[1, 100000\]: random cases per kind, got 0"),
         (SMALL + '[parameters]\n"controller.dt" = [-1.0]\n', "controller.dt"),
         (SMALL.replace('scenarios = ["point_to_point", "point_on_plane"]', ""), "sweep: missing required key 'scenarios'"),
     ],
@@ -247,10 +247,10 @@ def test_the_report_counts_each_scenario_and_solver(tmp_path: Path) -> None:
     )
     (tmp_path / "bytes.csv").write_bytes(bytes(range(128, 256)))
     res = cli(["sweep-report", str(tmp_path / "bytes.csv")])
-    assert res.code == 2 and "bytes.csv is not a sweep table (a CSV file" in res.err
+    assert res.code == 2 and "bytes.csv' is not a sweep table (its first line" in res.err
     (tmp_path / "cut.csv.gz").write_bytes(packed.read_bytes()[:40])
     res = cli(["sweep-report", str(tmp_path / "cut.csv.gz")])
-    assert res.code == 2 and "cut.csv.gz is not a sweep table" in res.err
+    assert res.code == 2 and "cut.csv.gz' is not a sweep table (a CSV file" in res.err
 
 
 def test_the_report_piped_into_a_reader_that_stops(tmp_path: Path) -> None:

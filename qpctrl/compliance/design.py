@@ -32,7 +32,7 @@ from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
 
 from .statics import Point, point_jacobian
-from .stiffness import check_compliance
+from .stiffness import ROW_WEIGHT, check_compliance
 
 #: a target's rows of the twist [v; ω] (base axes): names for the usual choices
 ROWS = {"translation": (0, 1, 2), "rotation": (3, 4, 5), "pose": (0, 1, 2, 3, 4, 5),
@@ -113,15 +113,8 @@ def design_stiffness(
         if not isinstance(t, Target):
             raise ValueError(f"{where}: expected a Target, got {type(t).__name__}")
         rows = list(t.row_indices(where))
-        C = check_compliance(t.compliance, len(rows), f"{where}.compliance")
-        if float(np.linalg.eigvalsh(C).min()) <= 1e-12 * max(float(np.abs(C).max()), 1e-300):
-            raise ValueError(
-                f"{where}.compliance: expected a positive definite compliance (a zero compliance "
-                "is an infinite stiffness), got one with a zero eigenvalue"
-            )
-        w = Range(0.0, low_open=True, meaning="a row weight of eq. (34)").check(
-            t.weight, f"{where}.weight"
-        )
+        C = check_compliance(t.compliance, len(rows), f"{where}.compliance", definite=True)
+        w = ROW_WEIGHT.check(t.weight, f"{where}.weight")
         blocks.append(point_jacobian(robot, data, t.point, f"{where}.point")[rows] @ N)
         Cs.append(C)
         ws.append(np.full(len(rows), w))

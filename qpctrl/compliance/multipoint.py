@@ -36,12 +36,12 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import block_diag
 
-from qpctrl.checks import Range, check_vector
+from qpctrl.checks import check_vector
 from qpctrl.models import Robot
 from qpctrl.models.planar import ContactMatrices, contact_matrices
 
 from .statics import static_compliance
-from .stiffness import StiffnessSolution, check_compliance, joint_stiffness
+from .stiffness import ROW_WEIGHT, StiffnessSolution, check_compliance, joint_stiffness
 
 L = 3  #: the object space's dimension in the plane (x, y, rotation)
 AXES = ("link", "base")  #: the axes a virtual object's compliance is given in
@@ -249,4 +249,4 @@ def _planar_column(data: pin.Data, model: pin.Model, j: int, p: np.ndarray) -> n
 
 
 def _weight(value: object, field: str) -> float:
-    return Range(0.0, low_open=True, meaning="a row weight of eq. (34)").check(value, field)
+    return ROW_WEIGHT.check(value, field)

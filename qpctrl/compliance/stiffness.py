@@ -24,16 +24,28 @@ non-singular" holds only when C_j is definite; :attr:`StiffnessSolution.rank` sa
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from qpctrl.checks import check_vector
+from qpctrl.checks import WEIGHTS, Range, check_vector
 
 #: relative tolerance of the ranks (of β, of G, of C_j's eigenvalues)
 RANK_RTOL = 1e-10
 #: how far from symmetric positive semi-definite an input compliance may be (relative)
 PSD_RTOL = 1e-9
+#: a compliance's eigenvalues (the class "matrices" of docs/reliability.md): 1e-9 m/N is a
+#: stiffness of 1 GN/m, a thousand times a stiff industrial arm's; 1e3 m/N moves a metre under a
+#: milligram's weight. A definite compliance (what a design can realise: a zero compliance is an
+#: infinite stiffness) has them all in this range; a semi-definite one (002's C*) its largest
+COMPLIANCE = Range(
+    1e-9,
+    1e3,
+    unit="m/N or rad/(N·m)",
+    meaning="a compliance's eigenvalue (on a diagonal: an entry)",
+)
+#: a row weight of eq. (34) (W): the weights' range of qpctrl.checks.WEIGHTS
+ROW_WEIGHT = replace(WEIGHTS, meaning="a row weight of eq. (34)")
 
 
 @dataclass(frozen=True)
@@ -68,21 +80,36 @@ def max_rank_decomposition(
     return U[:, :s] * sv[:s], Vt[:s]
 
 
-def check_compliance(C: object, size: int, field: str) -> np.ndarray:
-    """A symmetric positive semi-definite (size × size) matrix, else ValueError naming ``field``."""
+def check_compliance(C: object, size: int, field: str, definite: bool = False) -> np.ndarray:
+    """A symmetric positive semi-definite (size × size) matrix whose largest eigenvalue is at most
+    :data:`COMPLIANCE`'s; with ``definite`` every eigenvalue in :data:`COMPLIANCE` (a compliance a
+    stiffness can realise). Else ValueError naming ``field``, the entries or eigenvalue at fault."""
     M = check_vector(C, (size, size), field)
     scale = max(1.0, float(np.abs(M).max()))
-    if np.abs(M - M.T).max() > PSD_RTOL * scale:
+    asym = np.abs(M - M.T)
+    if asym.max() > PSD_RTOL * scale:
+        i, j = (int(k) for k in np.unravel_index(int(np.argmax(asym)), asym.shape))
         raise ValueError(
-            f"{field}: expected a symmetric matrix (a compliance), got one that is not"
+            f"{field}: expected a symmetric matrix (a compliance), got [{i}][{j}] = {M[i, j]:.4g} "
+            f"but [{j}][{i}] = {M[j, i]:.4g}"
         )
-    low = float(np.linalg.eigvalsh(0.5 * (M + M.T)).min())
-    if low < -PSD_RTOL * scale:
+    S = 0.5 * (M + M.T)
+    eig = np.linalg.eigvalsh(S)
+    if float(eig[0]) < -PSD_RTOL * scale:
         raise ValueError(
             f"{field}: expected a positive semi-definite matrix (a compliance), got an eigenvalue "
-            f"{low:.3g}"
+            f"{float(eig[0]):.3g}"
         )
-    return 0.5 * (M + M.T)
+    low, high = COMPLIANCE.low, COMPLIANCE.high
+    if float(eig[-1]) > high or (definite and float(eig[0]) < low):
+        what = "positive definite compliance" if definite else "compliance"
+        zero = " (a zero compliance is an infinite stiffness)" if definite else ""
+        bound = f"in [{low:g}, {high:g}]" if definite else f"at most {high:g}"
+        raise ValueError(
+            f"{field}: expected a {what}, its eigenvalues {bound} {COMPLIANCE.unit}{zero}; got "
+            f"eigenvalues {', '.join(f'{x:.3g}' for x in eig)}"
+        )
+    return S
 
 
 def joint_stiffness(

@@ -10,7 +10,9 @@ Every task and every equality or row constraint is hard or soft by the same rule
 (:mod:`qpctrl.priority`): a hard one is a constraint of the QP, a soft one a weighted cost. Boxes are
 always hard. Soft rows are stacked in ``Js``, weighted by √w (the damping λ as √λ I rows); μ is the
 soft tasks' damping from this step's errors, μ = Σ lm_damping · eᵀWe + sr_damping · √(w_max eᵀWe)
-(Levenberg-Marquardt and singularity-robust, :mod:`qpctrl.tasks.base`), added to H's diagonal.
+(Levenberg-Marquardt and singularity-robust, :mod:`qpctrl.tasks.base`), scaled by the
+controller's adaptive factor ν ≥ 1 (:meth:`~qpctrl.control.Controller._adapt`, from
+:meth:`Assembly.progress`) and added to H's diagonal.
 A hard task that has yielded rows to a conflict (:attr:`~qpctrl.tasks.Task.yields`, a pose's
 rotation) is split: those rows in the cost, the others equalities. An :class:`Assembly` is made once
 per structure (priorities, weights, solver) and refilled in place every step: no allocation in
@@ -31,6 +33,20 @@ from qpctrl.tasks import Task
 
 from .qp import QP
 from .result import StepRecord
+
+#: the largest factor ν of the soft tasks' adaptive damping (see Controller._adapt)
+NU_MAX = 1e6
+#: how long (s) the adaptive damping keeps, as its floor, the ν a bad step took it to
+NU_MEMORY = 0.2
+#: a step whose progress rate |r| dt is below this fraction of ‖e‖²_W is not judged (at rest)
+PROGRESS_FLOOR = 1e-6
+#: a q̇ reversal counts where both steps are longer than this fraction of the trust region
+REVERSAL_FLOOR = 1e-6
+#: a reversal counts where the joints that change sign carry more than this share of |q̇ₖ| |q̇ₖ₋₁|
+#: (an oscillation of a tenth of the speed: a joint crossing zero smoothly carries far less)
+REVERSAL_SHARE = 0.01
+#: nor one whose errors are below this RMS (task unit: m or rad), rounding noise of the kinematics
+ERROR_FLOOR = 1e-12
 
 Term = Task | Constraint
 #: a task's fill: (chain, dt, J, v*) → None
@@ -57,6 +73,7 @@ class Assembly:
         chain_columns: dict[str, np.ndarray],
         previous: Assembly | None = None,
         max_step: np.ndarray | None = None,
+        adaptive: bool = True,
     ) -> None:
         nq = robot.nq
         self.nq = nq
@@ -131,8 +148,10 @@ class Assembly:
             r += m
         s = 0
         soft_rows: list[int] = []
+        block_start: dict[int, int] = {}
         for t in t_soft:
             m = soft_dim[id(t)]
+            block_start[id(t)] = s
             J, v = self.Js[s : s + m, :nq], self.vs[s : s + m]
             self.soft.append((t, J, v))
             task_fills.setdefault(id(t), (t, []))[1].append((J, v, _rows(split, t, 1)))
@@ -197,6 +216,32 @@ class Assembly:
                 sr = t.sr_damping * w_max if W.min() == w_max else t.sr_damping**2 * w_max * W
             if not t.secondary and (lm is not None or np.any(sr)):
                 self.damping_terms.append((t._error, lm, sr))
+        # the damped tasks' rows, for the step's progress rate (see :meth:`progress`): their rows of
+        # Js, their errors' entries and weights (none without the adaptive damping)
+        progress_rows: list[int] = []
+        progress_errors: list[int] = []
+        progress_w: list[float] = []
+        key: list[tuple[int, tuple[int, ...]]] = []
+        for t in t_soft if adaptive else []:
+            if t.secondary or not (t.lm_damping > 0.0 or t.sr_damping > 0.0):
+                continue
+            rows = np.arange(t.dim)[_rows(split, t, 1)]
+            start = block_start[id(t)]
+            progress_rows += range(start, start + len(rows))
+            progress_errors += (task_slices[t.name].start + rows).tolist()
+            progress_w += t.row_weights()[rows].tolist()
+            key.append((id(t), tuple(rows.tolist())))
+        self.progress_rows = np.array(progress_rows, dtype=int)
+        self._progress_errors = np.array(progress_errors, dtype=int)
+        self._progress_w = np.array(progress_w)
+        self._progress_e = np.zeros(len(progress_rows))  # (buffers of progress())
+        self._progress_J = np.zeros((len(progress_rows), nq))
+        #: ‖e‖²_W of errors at ERROR_FLOOR on every damped row: below it a step is not judged
+        self.progress_energy_floor = ERROR_FLOOR**2 * float(sum(progress_w))
+        #: which tasks' rows :meth:`progress` reads (a rate is compared only within one such set)
+        self.progress_key = tuple(key)
+        #: the controller's tag of ``progress_key`` (its adaptive damping compares within one tag)
+        self.progress_tag = -1.0
         # the common case, one soft task of one weight without LM: μ_s = c ‖e‖ in one dot product
         one = self.damping_terms[0] if len(self.damping_terms) == 1 else None
         self._sr_only = (
@@ -288,9 +333,22 @@ class Assembly:
             np.maximum(self.const_lb, -self.max_step / dt, out=self.base_lb)
             np.minimum(self.const_ub, self.max_step / dt, out=self.base_ub)
 
-    def cost(self) -> None:
-        """H = Σ w Jᵀ J + (λ + μ) I and f = −Σ w Jᵀ v* from the soft rows (λ I as √λ I rows; μ the
-        tasks' Levenberg-Marquardt damping)."""
+    def progress(self, qdot: np.ndarray) -> tuple[float, float]:
+        """How fast ``qdot`` takes the damped soft tasks towards their references as they stand,
+        from this step's fill: r = Σ eᵀW J q̇ (task unit²/s: −d/dt of ½ Σ eᵀWe for fixed
+        references), and E = Σ eᵀWe (the controller's adaptive damping reads both)."""
+        rows = self.progress_rows
+        if not len(rows):
+            return 0.0, 0.0
+        e, J = self._progress_e, self._progress_J
+        np.take(self.errors, self._progress_errors, out=e)
+        np.take(self.Js[:, : self.nq], rows, axis=0, out=J)
+        We = self._progress_w * e
+        return float(We @ (J @ qdot)), float(We @ e)
+
+    def cost(self, nu: float = 1.0) -> None:
+        """H = Σ w Jᵀ J + (λ + ν μ) I and f = −Σ w Jᵀ v* from the soft rows (λ I as √λ I rows; μ the
+        tasks' Levenberg-Marquardt damping, ν its adaptive factor: see the controller)."""
         qp = self.qp
         np.multiply(self.Js, self._sw_rows, out=self._Jw)
         np.multiply(self.vs, self._neg_sw, out=self._vw)
@@ -299,7 +357,7 @@ class Assembly:
         JwT.dot(self._vw, out=qp.f)
         if self._sr_only is not None:  # + μ_s I
             e, c = self._sr_only
-            self._H_diagonal += c * math.sqrt(e.dot(e))
+            self._H_diagonal += nu * (c * math.sqrt(e.dot(e)))
         elif self.damping_terms:  # + μ I (errors from this step's fill)
             mu = 0.0
             for e, lm_weight, sr_weight in self.damping_terms:
@@ -309,7 +367,14 @@ class Assembly:
                     mu += sr_weight * math.sqrt(e.dot(e))
                 else:  # sr_damping · √(w_max eᵀWe)
                     mu += math.sqrt(float((e * e).dot(sr_weight)))
-            self._H_diagonal += mu
+            self._H_diagonal += nu * mu
+
+
+def judged(assembly: Assembly, rate: float, energy: float, dt: float) -> bool:
+    """Whether a step of progress rate ``rate`` at errors ``energy`` (:meth:`Assembly.progress`)
+    moved the damped tasks enough to be judged by the adaptive damping: errors above rounding
+    (:data:`ERROR_FLOOR`) and |r| dt above :data:`PROGRESS_FLOOR` of them."""
+    return energy > assembly.progress_energy_floor and abs(rate) * dt > PROGRESS_FLOOR * energy
 
 
 def _split(task: Task) -> tuple[np.ndarray, np.ndarray]:

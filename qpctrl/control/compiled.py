@@ -50,7 +50,7 @@ from qpctrl.tasks import (
     PostureTask,
 )
 
-from .assembly import Assembly
+from .assembly import NU_MAX, NU_MEMORY, PROGRESS_FLOOR, REVERSAL_SHARE, Assembly
 from .result import StepResult
 from .solvers import _DAQP_STATUS as DAQP_STATUS
 
@@ -288,6 +288,16 @@ class Plan:
                 d["sr_weight"] = np.ascontiguousarray(sr, dtype=float)
             damping.append(d)
         spec["damping"] = damping
+        spec["progress"] = {
+            "state": controller._progress, "qdot": controller._progress_qdot,
+            "errors": assembly.errors, "rows": assembly.progress_rows.tolist(),
+            "error_rows": assembly._progress_errors.tolist(),
+            "w": assembly._progress_w.tolist(), "tag": assembly.progress_tag,
+            "nu_max": NU_MAX, "floor": PROGRESS_FLOOR,
+            "energy_floor": assembly.progress_energy_floor,
+            "reversal_floor": controller._reversal_floor, "nu_memory": NU_MEMORY,
+            "reversal_share": REVERSAL_SHARE,
+        }  # fmt: skip
         assert closure is not None
         C, b = next((J, v) for c, J, v in assembly.hard + assembly.soft if c is closure)
         self.closure_rows = (C, b)

@@ -23,7 +23,7 @@ from typing import Any, Literal, TextIO
 
 import numpy as np
 
-from qpctrl.checks import NONNEGATIVE, POSITIVE, Choice, Range, shorten
+from qpctrl.checks import DAMPINGS, POSITIVE, Choice, Range, shorten
 from qpctrl.constraints import Constraint, JointPositionLimits, LoopClosure, VelocityLimits
 from qpctrl.errors import InfeasibleError, SolverError
 from qpctrl.kinematics import ClosedChain, loop_chains
@@ -32,7 +32,7 @@ from qpctrl.priority import Prioritised
 from qpctrl.tasks import Task
 
 from . import compiled
-from .assembly import Assembly
+from .assembly import NU_MAX, NU_MEMORY, REVERSAL_FLOOR, REVERSAL_SHARE, Assembly, judged
 from .conflicts import closest_closure, conflicts, diagnose
 from .projection import Projection
 from .reference import SIGMA_FLOOR, ReferenceStep, guarded_law
@@ -51,7 +51,7 @@ PERIOD = Range(0.0, low_open=True, unit="s")
 #: and more than twice as far as at its start
 REFERENCE_OPENS = 1e-5
 #: the damping λ of λ‖q̇‖²
-DAMPING = NONNEGATIVE
+DAMPING = DAMPINGS  # [0, 1e6]: a weight on the step (qpctrl.checks.DAMPINGS)
 #: the trust region δ of every step, |q̇_i| dt ≤ δ_i
 MAX_STEP_RANGE = Range(
     0.0, low_open=True, unit="rad, or m for a prismatic joint",
@@ -90,6 +90,11 @@ class Controller:
             ``"daqp-direct"``, the Python step otherwise; ``"compiled"`` requires it (ValueError
             naming what has no counterpart); ``"python"`` runs the Python step, the reference. Each
             result's ``implementation`` says which ran (a step a conflict re-lays out runs in Python).
+        adaptive_damping: ``True`` (default): the soft tasks' damping μ is scaled by a factor
+            ν ≥ 1 that grows when a step went past the least error along its direction or
+            reversed the last one, and shrinks back to 1 when steps stay well inside their linear
+            model (:meth:`_adapt`): on a target out of reach the arms come to rest at the closest
+            point instead of chattering between their bounds. ``False``: μ as the tasks give it.
     """
 
     def __init__(
@@ -104,6 +109,7 @@ class Controller:
         soften_weight: float = 1e3,
         max_step: float | np.ndarray = MAX_STEP,
         implementation: str = "auto",
+        adaptive_damping: bool = True,
     ) -> None:
         self.robot = robot
         self._chain = ClosedChain(robot)
@@ -135,6 +141,11 @@ class Controller:
         )
         self.soften_weight = POSITIVE.check(soften_weight, "soften_weight")
         self.max_step = _max_step(max_step, robot)
+        if not isinstance(adaptive_damping, (bool, np.bool_)):
+            raise ValueError(
+                f"adaptive_damping: expected true or false, got {shorten(adaptive_damping)}"
+            )
+        self._adaptive_damping = bool(adaptive_damping)
         self.closure = next((c for c in self.constraints if isinstance(c, LoopClosure)), None)
         self.position_limits = next(
             (c for c in self.constraints if isinstance(c, JointPositionLimits)), None
@@ -168,6 +179,15 @@ class Controller:
         self._layouts: dict[tuple[Any, ...], tuple[Any, ...]] = {}
         #: why the last layout runs in Python ("" when it runs compiled)
         self.python_reason = ""
+        # the soft tasks' adaptive damping (see _adapt), read and written in place by a compiled
+        # step too: [ν, the last step's progress rate r, its ‖e‖²_W, the tag of the tasks it was
+        # measured on (-1: none), 1 once ν was judged this step], and the last step's q̇
+        self._progress = np.array([1.0, 0.0, 0.0, -1.0, 0.0, 1.0])
+        self._progress_qdot = np.zeros(robot.nq)
+        self._ones = np.ones(robot.nq)
+        self._progress_tags: dict[tuple[tuple[int, tuple[int, ...]], ...], float] = {}
+        #: ‖q̇ dt‖² below which a reversal is not counted: steps of REVERSAL_FLOOR of the trust region
+        self._reversal_floor = (REVERSAL_FLOOR * float(self.max_step.max())) ** 2
         self.set_solver(solver)
 
     # -- structure --------------------------------------------------------------------------------
@@ -182,6 +202,19 @@ class Controller:
                 raise ValueError(f"implementation: 'compiled' cannot run this controller: {reason}")
         self._solver_revision += 1
         self._layout_key = None
+
+    @property
+    def adaptive_damping(self) -> bool:
+        """Whether the soft tasks' damping adapts (see the class's arguments)."""
+        return self._adaptive_damping
+
+    @adaptive_damping.setter
+    def adaptive_damping(self, value: bool) -> None:
+        if not isinstance(value, (bool, np.bool_)):
+            raise ValueError(f"adaptive_damping: expected true or false, got {shorten(value)}")
+        self._adaptive_damping = bool(value)
+        self._progress[:] = (1.0, 0.0, 0.0, -1.0, 0.0, 1.0)
+        self._layout_key = None  # a new layout (with or without the damped rows)
 
     def task(self, name: str) -> Task:
         for task in self.tasks:
@@ -214,9 +247,13 @@ class Controller:
                 self._chain_columns,
                 self.assembly,
                 self.max_step,
+                self.adaptive_damping,
             )
             backend = make_backend(self.solver_name, a.qp)
             projections = {}  # built at the first fast step
+        a.progress_tag = self._progress_tags.setdefault(
+            a.progress_key, float(len(self._progress_tags))
+        )
         self.assembly = a
         self.qp = a.qp
         self.backend: Backend | None = backend
@@ -267,7 +304,7 @@ class Controller:
                 boxes.append(lower.tobytes() + upper.tobytes())
         step = None if self.max_step is None else np.asarray(self.max_step).tobytes()
         return (tuple(terms), tuple(boxes), self.damping, step, self.solver_name,
-                self.implementation)  # fmt: skip
+                self.implementation, self.adaptive_damping)  # fmt: skip
 
     # -- the control step -------------------------------------------------------------------------
     def step(self, q: np.ndarray, dt: float | None = None) -> StepResult:
@@ -307,8 +344,58 @@ class Controller:
         if backend is None:
             qdot, sol = self._reference(dt)
             return self._finish(q, dt, t0, sol, qdot)
-        assembly.cost()
+        self._progress[4] = 0.0
+        self._adapt(assembly, dt)
+        assembly.cost(self._progress[0])
         return self._finish(q, dt, t0, backend.solve(assembly.qp))
+
+    @property
+    def nu(self) -> float:
+        """The soft tasks' adaptive damping factor ν ≥ 1 (see :meth:`_adapt`)."""
+        return float(self._progress[0])
+
+    def _adapt(self, assembly: Assembly, dt: float) -> None:
+        """The soft tasks' adaptive damping ν: μ becomes ν μ (:meth:`Assembly.cost`).
+
+        Why: the soft tasks' step is a damped Gauss-Newton step on their squared error. On a
+        target out of reach the error stays large, and where the task Jacobian changes sign
+        across a fold of the reach (the plane's lowest point, the point's closest one) the step
+        jumps across the fold and back: q̇ at its bounds for ever (the chatter of issue 26). The
+        singularity-robust damping μ_s = k w ‖e‖ stops it only where k exceeds half the fold's
+        curvature (:mod:`qpctrl.tasks.base`), which varies along the reach; ν supplies the rest
+        where a step is seen to have overshot, and goes back to 1 where steps stay well inside
+        their linear model (a trust region's rule, Levenberg-Marquardt's ν, measured on the next
+        step's own kinematics pass: no extra pass).
+
+        Two tests, each once a step: (1) here, after the fill, the last step's q̇ against the new
+        errors: its progress rate r = Σ eᵀW J q̇ (:meth:`Assembly.progress`) was r₀ > 0 where it
+        started and is r₁ now; ρ = r₁/r₀ is 1 − αλ for a step of length α along a valley of
+        curvature λ. ρ < 0 (the step went past the least error along its direction): ν ←
+        ν (1 − ρ)/0.75, at most ×10; ρ > 1/2 (well inside): ν ← ν (1 − ρ)/0.75, at least ÷4,
+        down to the floor; kept in between. (2) After the solve (:meth:`_progress_step`), the
+        joints whose q̇ changed sign since the last step: their share s of |q̇ₖ| |q̇ₖ₋₁| raises ν
+        by 1 + 2√s (an oscillation the progress rate cannot see: in the tasks' null space, or
+        driven by hard rows, where r₀ ≤ 0). Each rise lifts the floor to ν; the floor fades back
+        to 1 over :data:`~qpctrl.control.assembly.NU_MEMORY` seconds, so that ν does not fall
+        straight back to where the last oscillation began. Steps too short to judge (errors at
+        rounding, |r| dt below :data:`~qpctrl.control.assembly.PROGRESS_FLOOR` of ‖e‖²_W, q̇ dt
+        below :data:`~qpctrl.control.assembly.REVERSAL_FLOOR` of the trust region) change nothing.
+        Near a reachable target ‖e‖ → 0 and so does μ: ν changes nothing there."""
+        state = self._progress
+        if state[4] != 0.0 or state[3] != assembly.progress_tag or not len(assembly.progress_rows):
+            return
+        state[4] = 1.0
+        r0 = state[1]
+        if not (r0 > 0.0 and judged(assembly, r0, state[2], dt)):
+            return  # the last step hardly moved the tasks, or made them worse: not a step to judge
+        r1 = assembly.progress(self._progress_qdot)[0]
+        rho = r1 / r0
+        nu = state[0]
+        if rho < 0.0:
+            state[0] = min(NU_MAX, nu * min((1.0 - rho) / 0.75, 10.0))
+            state[5] = max(state[5], state[0])
+        elif rho > 0.5:
+            state[0] = max(state[5], nu * max((1.0 - rho) / 0.75, 0.25))
 
     def _finish(
         self,
@@ -387,12 +474,39 @@ class Controller:
             c.after_step(chain, qdot, dt, q_next)
         self._last_q = q_next
         self._inside = inside
+        if len(assembly.progress_rows) and backend is not None:
+            self._progress_step(assembly, qdot, dt)
+        else:
+            self._progress[3] = -1.0
         status = sol.status
         if softened:
             extra = f" ({sol.status})" if sol.status != "solved" else ""
             status = f"softened: {', '.join(softened)}{extra}"
         return self._result(assembly, q, q_next, qdot, dt, status, softened, sol.iterations,
                             sol.solve_time, implementation, t0)  # fmt: skip
+
+    def _progress_step(self, assembly: Assembly, qdot: np.ndarray, dt: float) -> None:
+        """After a step of a layout with damped soft tasks: the reversal test of :meth:`_adapt`
+        (the joints whose q̇ changed sign raise ν by 1 + 2√s), the floor's fading, and this q̇,
+        its progress rate and ‖e‖²_W kept for the next step to judge."""
+        state = self._progress
+        last = self._progress_qdot
+        rate, energy = assembly.progress(qdot)
+        if state[3] == assembly.progress_tag and energy > assembly.progress_energy_floor:
+            n_new, n_old = float(qdot @ qdot), float(last @ last)
+            if min(n_new, n_old) * (dt * dt) > self._reversal_floor:
+                # the joints that reverse, their share s of |q̇ₖ| |q̇ₖ₋₁|
+                reversing = -float(np.minimum(qdot * last, 0.0) @ self._ones)
+                share = reversing / math.sqrt(n_new * n_old)
+                if share > REVERSAL_SHARE:
+                    state[0] = min(NU_MAX, state[0] * (1.0 + 2.0 * math.sqrt(share)))
+                    state[5] = max(state[5], state[0])
+        # the floor ν learnt from the last bad steps fades over NU_MEMORY seconds
+        state[5] = max(1.0, state[5] * max(0.0, 1.0 - dt / NU_MEMORY))
+        state[1] = rate
+        state[2] = energy
+        last[:] = qdot
+        state[3] = assembly.progress_tag
 
     def _result(
         self,
@@ -660,7 +774,8 @@ class Controller:
         assembly = self.assembly
         assert assembly is not None and self.backend is not None
         assembly.fill(self.chain, dt, self._inside)
-        assembly.cost()
+        self._adapt(assembly, dt)
+        assembly.cost(self._progress[0])
         sol = self.backend.solve(assembly.qp)
         if not sol.found and final:
             raise SolverError(
@@ -764,6 +879,9 @@ def format_status(controller: Controller) -> str:
     if res is not None:
         active = _active_bounds(c, res)
         w("active bounds: " + (", ".join(active) if active else "none") + "\n")
+        if c.adaptive_damping:
+            w(f"adaptive damping: the soft tasks' μ ×{c.nu:.3g} (its floor ×{c._progress[5]:.3g}, "
+              f"fading over {NU_MEMORY:g} s)\n")  # fmt: skip
         if res.softened:
             w(f"softened for this step: {', '.join(res.softened)}\n")
     return out.getvalue().rstrip("\n")

@@ -40,7 +40,8 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
-from qpctrl.checks import Range, check_vector, shorten
+from qpctrl.checks import GRAVITY as GRAVITY_RANGE
+from qpctrl.checks import MASSES, check_magnitude, check_vector, shorten
 from qpctrl.errors import SingularSchemeError
 from qpctrl.kinematics import Partition
 from qpctrl.linalg import rank
@@ -53,7 +54,10 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 #: the default held object: a solid box of this size (m, along the object frame's x, y, z)
 OBJECT_BOX = (0.10, 0.05, 0.05)
-OBJECT_MASS = Range(0.0, unit="kg", meaning="the held object's mass")
+#: the held object's mass, [0, 1e4] kg (qpctrl.checks.MASSES says why)
+OBJECT_MASS = MASSES
+#: the gravity vector's magnitude, [0, 100] m/s² (qpctrl.checks.GRAVITY)
+GRAVITY = GRAVITY_RANGE
 #: G_p is singular when σ_min(G_p) ≤ SINGULAR_RTOL · max(1, σ_max(G_p)) (as ClosedChain.G decides)
 SINGULAR_RTOL = 1e-10
 #: the slack of the symmetry and triangle-inequality checks of an inertia matrix (relative)
@@ -174,7 +178,7 @@ class ClosedLoopDynamics:
         self.partition = resolve_scheme(robot, actuated)
         mass = OBJECT_MASS.check(object_mass, "object_mass")
         I_c = box_inertia(mass) if object_inertia is None else check_inertia(object_inertia)
-        g = check_vector(gravity, (3,), "gravity")
+        g = check_magnitude(gravity, GRAVITY, "gravity")
         self.object_mass = mass
         self.object_inertia = I_c
         self.gravity = g.copy()

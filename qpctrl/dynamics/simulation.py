@@ -29,15 +29,13 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.checks import Range, check_vector, shorten
+from qpctrl.checks import MAX_STEPS, Range, check_vector, shorten
 from qpctrl.errors import QpctrlError, SingularSchemeError
 from qpctrl.kinematics import Partition
 from qpctrl.models import Robot
 
 from .closed_loop import ClosedLoopDynamics
 
-#: the longest run, in steps (its record is preallocated)
-MAX_STEPS = 10_000_000
 DURATION = Range(0.0, low_open=True, unit="s", meaning="how long to simulate")
 DT = Range(0.0, 1.0, low_open=True, unit="s", meaning="the integration step")
 BAUMGARTE = Range(0.0, unit="rad/s", meaning="Baumgarte's ω: the closure drift decays as e^(−ωt)")

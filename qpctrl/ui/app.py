@@ -1,6 +1,7 @@
 """qpctrl's browser UI: drag task targets and watch the closed chain follow (viser).
 
-    python app.py [--host 127.0.0.1] [--port 8080] [--scenario point_to_point] [--rate 100]
+    python app.py [--host 127.0.0.1] [--port 8080] [--scenario point_to_point ...] [--rate 100]
+                  [--allow-origin ORIGIN ...]
 
 :class:`App` puts a :class:`~qpctrl.ui.session.Session` behind a viser server: the
 :class:`~qpctrl.ui.scene.Scene` (the robot from its URDF, the object, the gizmos, the ghost) and the
@@ -10,28 +11,38 @@ is drawn at :data:`DRAW_HZ` (and at once after a target moved), the panel refres
 loop is never held longer than one step. Every browser tab sees the same state. A
 ``type = "compliance"`` scenario opens in compliance mode (002's planar simulation, the user
 pulling the object with the force gizmo: :mod:`qpctrl.ui.compliance`).
+
+Who may drive it (:mod:`qpctrl.ui.guard`, docs/reliability.md "The UI's security model"): a
+websocket only from the UI's own page (or an ``--allow-origin``), every message a client sends
+checked before viser reads it, and the Scenario dropdown naming an entry of the server's
+:class:`Catalogue` (the shipped scenarios and the files ``--scenario`` named), never a path.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
+import logging
 import signal
 import socket
 import sys
 import threading
 import time
+from collections.abc import Sequence
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import viser
 
-from qpctrl.checks import Range, shorten
+from qpctrl.checks import Range, shorten, shorten_path
 from qpctrl.scenarios import spec as scenario_spec
 
 from . import compliance as cm
+from .guard import LOG, Guard, OriginPolicy, UnguardedServerError, allowed_origin, guarded_serve
 from .panel import Panel
-from .scene import Scene, window
+from .scene import Scene, rotation_of, window
 from .session import Session
 
 RATE = Range(1.0, 1000.0, unit="Hz", meaning="the control loop's rate")
@@ -40,8 +51,44 @@ DRAW_HZ = 30.0  #: scene updates per second
 PANEL_HZ = 8.0  #: readout, table and plot updates per second
 
 
+class Catalogue:
+    """The scenarios the server offers, by entry: the shipped ones (its scenarios folder) and the
+    files named with ``--scenario`` (each entry the text given, its file resolved at start). A
+    client names an entry, never a path: :meth:`path` refuses anything else before any file is
+    read."""
+
+    def __init__(self, named: Sequence[str | Path] = ()) -> None:
+        root = resources.files("qpctrl.scenarios")
+        self.entries: dict[str, Path] = {
+            name: Path(str(root.joinpath(f"{name}.toml"))) for name in scenario_spec.shipped()
+        }
+        for item in named:
+            label = str(item)
+            if label not in self.entries:  # a file (a shipped name is there already)
+                self.entries[label] = scenario_spec.find(item).resolve()
+
+    @property
+    def names(self) -> list[str]:
+        return list(self.entries)
+
+    def path(self, entry: Any, field: str = "Scenario") -> Path:
+        """The file of ``entry``; ValueError naming ``field`` when it is not one of the entries."""
+        if isinstance(entry, str) and entry in self.entries:
+            return self.entries[entry]
+        names = list(self.entries)
+        listed = ", ".join(map(repr, names[:8])) + (", …" if len(names) > 8 else "")
+        got = shorten_path(entry) if isinstance(entry, str) else shorten(entry)
+        raise ValueError(
+            f"{field}: expected one of the scenarios this server offers ({listed}; app.py "
+            f"--scenario FILE offers a file), got {got}; nothing was read"
+        )
+
+
 class App:
-    """The server, the scene, the panel and the control loop (see the module docstring)."""
+    """The server, the scene, the panel and the control loop (see the module docstring).
+    ``scenario`` opens first; it and each of ``offer`` (names or files) are offered with the shipped
+    scenarios; ``allow_origins`` are origins besides the UI's own page whose websockets are accepted
+    (a proxy's)."""
 
     def __init__(
         self,
@@ -49,19 +96,41 @@ class App:
         port: int = 8080,
         scenario: str | Path = "point_to_point",
         rate: float = 100.0,
+        allow_origins: Sequence[str] = (),
+        offer: Sequence[str | Path] = (),
     ) -> None:
         self.rate = RATE.check(rate, "--rate")
         port = int(PORT.check(port, "--port"))
-        self.session = Session(scenario, self.rate)  # the scenario refused here, before the server
-        _check_address(host, port)
+        origins = [allowed_origin(o) for o in allow_origins]
+        _check_address(host, port)  # (again after the start: viser moves on from a busy port)
+        # the scenarios refused here, before the server
+        self.catalogue = Catalogue([scenario, *offer])
+        for extra in offer:
+            scenario_spec.load(self.catalogue.path(str(extra), "--scenario"))
+        self.session = Session(scenario, self.rate)
+        self.entry = str(scenario)  #: the catalogue's entry in force
+        self.guard = Guard(OriginPolicy(host, origins), self._refused)
         try:
-            self.server = viser.ViserServer(host=host, port=port, verbose=False)
+            with guarded_serve(self.guard):
+                self.server = viser.ViserServer(host=host, port=port, verbose=False)
         except (OSError, OverflowError, UnicodeError) as exc:
             reason = getattr(exc, "strerror", None) or exc
             raise ValueError(
                 f"--host/--port: cannot serve on {shorten(host)}:{port}: {reason}"
             ) from None
-        self.host, self.port = host, self.server.get_port()  # viser moves on from a busy port
+        try:
+            self.guard.require_installed()
+            self.guard.inputs.attach(self.server)
+            if port and self.server.get_port() != port:  # taken since the check: viser moved on
+                shown = f"[{host}]" if ":" in host else host
+                raise ValueError(
+                    f"--port {port}: cannot serve on {shown}:{port}: another program took it as "
+                    "the UI started; choose another port, or --port 0 for any free one"
+                )
+        except BaseException:
+            self.server.stop()
+            raise
+        self.host, self.port = host, self.server.get_port()  # --port 0: the one it got
         self.server.scene.set_up_direction("+z")
         self._scene_lock = threading.RLock()
         self.scene = Scene(self.server, self._drag_target, self._drag_plane, self._drag_force)
@@ -94,8 +163,23 @@ class App:
         self._rescene()
 
     def load(self, scenario: str | Path) -> None:
+        """Load a scenario by name or file (from Python; a client names an entry:
+        :meth:`load_entry`)."""
         self.session.load(scenario)
         self._rescene()
+
+    def load_entry(self, entry: Any) -> None:
+        """Load the catalogue's ``entry`` (the Scenario dropdown's Load): anything else is refused
+        before any file is read."""
+        path = self.catalogue.path(entry)
+        self.session.load(path)
+        self.entry = str(entry)
+        self._rescene()
+
+    def _refused(self, text: str) -> None:
+        """A connection or a client's input the guard refused: named in the messages (and the
+        guard's log line)."""
+        self.session.messages.post("event.refused.client", "error", text)
 
     def set_mode(self, mode: str) -> None:
         self.session.set_mode(mode)
@@ -149,9 +233,9 @@ class App:
         self.scene.arrow_scale = cm.ARROW_SCALE.check(value, "Displacement arrows (×)")
         self._urgent.set()
 
-    def _drag_force(self, position: np.ndarray, rotation: np.ndarray) -> None:
+    def _drag_force(self, position: np.ndarray, wxyz: np.ndarray) -> None:
         try:
-            self.session.set_force_from_gizmo(position, rotation)
+            self.session.set_force_from_gizmo(position, rotation_of(wxyz))
         except ValueError as exc:  # a non-finite gizmo: refused, the force stays
             self.session.messages.post("event.refused", "error", f"refused (force gizmo): {exc}")
         self._force_moved()
@@ -164,15 +248,16 @@ class App:
         target = client if client is not None else self.server
         target.send_file_download(name, content, save_immediately=True)
 
-    def _drag_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
+    def _drag_target(self, position: np.ndarray, wxyz: np.ndarray) -> None:
         try:
+            rotation = rotation_of(wxyz)
             self.set_goal(position, rotation if self.session.world.pose else None, "gizmo")
         except ValueError as exc:  # a non-finite gizmo: refused, the target stays
             self.session.messages.post("event.refused", "error", f"refused (gizmo): {exc}")
 
-    def _drag_plane(self, normal: np.ndarray, point: np.ndarray) -> None:
+    def _drag_plane(self, point: np.ndarray, wxyz: np.ndarray) -> None:
         try:
-            self.set_plane(normal, point, "plane gizmo")
+            self.set_plane(rotation_of(wxyz)[:, 2], point, "plane gizmo")
         except ValueError as exc:
             self.session.messages.post("event.refused", "error", f"refused (plane gizmo): {exc}")
 
@@ -267,19 +352,36 @@ class App:
 
 
 def _check_address(host: str, port: int) -> None:
-    """``host`` resolves and this machine can serve on it (viser would retry for ever); ``port``
-    may be busy (viser moves on to the next free one)."""
+    """``host`` resolves and this machine can serve on it (viser would retry for ever), and
+    ``port`` (unless 0: any free one) is free on each of its addresses (viser would move on to the
+    next free port): probed as asyncio's server binds (SO_REUSEADDR, IPv6 only on IPv6)."""
     where = f"--host: cannot serve on {shorten(host)}"
     try:
-        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
-    except (socket.gaierror, UnicodeError, ValueError) as exc:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError, ValueError, OverflowError) as exc:
         raise ValueError(f"{where}: {getattr(exc, 'strerror', None) or exc}") from None
-    family, kind, proto, _, address = infos[0]
-    try:
-        with socket.socket(family, kind, proto) as probe:
-            probe.bind((address[0], 0, *address[2:]))
-    except OSError as exc:
-        raise ValueError(f"{where}: {exc.strerror or exc}") from None
+    seen: set[tuple[int, str]] = set()
+    for family, kind, proto, _, address in infos:
+        if (family, str(address[0])) in seen:
+            continue
+        seen.add((family, str(address[0])))
+        for probe_port in (0, port) if port else (0,):
+            try:
+                with socket.socket(family, kind, proto) as probe:
+                    probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                    if family == socket.AF_INET6:
+                        probe.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+                    probe.bind((address[0], probe_port, *address[2:]))
+            except OSError as exc:
+                reason = exc.strerror or str(exc)
+                if probe_port == 0:
+                    raise ValueError(f"{where}: {reason}") from None
+                shown = f"[{address[0]}]" if family == socket.AF_INET6 else str(address[0])
+                taken = " (another program serves there)" if exc.errno == errno.EADDRINUSE else ""
+                raise ValueError(
+                    f"--port {port}: cannot serve on {shown}:{port}: {reason}{taken}; choose "
+                    "another port, or --port 0 for any free one"
+                ) from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -287,15 +389,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)"
     )
-    parser.add_argument("--port", type=int, default=8080)
     parser.add_argument(
-        "--scenario", default="point_to_point", help="a shipped scenario or any .toml file"
+        "--port", type=int, default=8080, help="TCP port (default 8080; 0: any free one, printed)"
+    )
+    parser.add_argument(
+        "--scenario",
+        action="append",
+        help="a shipped scenario or any .toml file, opened first (repeat it to offer more files in "
+        "the Scenario dropdown; default point_to_point)",
     )
     parser.add_argument("--rate", type=float, default=100.0, help="control loop rate (Hz)")
+    parser.add_argument(
+        "--allow-origin",
+        action="append",
+        default=[],
+        metavar="ORIGIN",
+        help="accept the UI's websocket from pages of this origin too, http(s)://HOST[:PORT] (a "
+        "proxy's; repeatable). Without it only the UI's own page may drive it",
+    )
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse has said what is wrong (exit 2)
         return int(exc.code or 0)
+    scenarios = args.scenario or ["point_to_point"]
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:
@@ -305,12 +421,19 @@ def main(argv: list[str] | None = None) -> int:
 
     # Ctrl-C and SIGTERM set ``stop`` (also where a shell started the app with SIGINT ignored)
     previous = signal.signal(signal.SIGINT, on_signal), signal.signal(signal.SIGTERM, on_signal)
+    log = logging.StreamHandler(sys.stderr)  # the UI's log: refusals, meshes not found
+    log.setFormatter(logging.Formatter("app: %(levelname)s: %(message)s"))
+    LOG.addHandler(log)
     try:
         try:
-            app = App(args.host, args.port, args.scenario, args.rate)
+            app = App(args.host, args.port, scenarios[0], args.rate, args.allow_origin,
+                      scenarios[1:])  # fmt: skip
         except (scenario_spec.ScenarioError, ValueError) as exc:
             print(f"app: {exc}", file=sys.stderr)
             return 2
+        except UnguardedServerError as exc:
+            print(f"app: {exc}", file=sys.stderr)
+            return 1
         print(f"qpctrl UI at {app.url}  (Ctrl-C to stop)", flush=True)
         while not stop.wait(0.5):
             pass
@@ -321,5 +444,6 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         signal.signal(signal.SIGINT, previous[0])
         signal.signal(signal.SIGTERM, previous[1])
+        LOG.removeHandler(log)
     print("stopped", flush=True)
     return 0

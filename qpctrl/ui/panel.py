@@ -8,9 +8,11 @@ compliance control) the task's and the controller's folders give way to *Complia
 magnification of the displacement arrows; the readouts show the force, the object's and the virtual
 objects' displacements, the clearance to each wall and the simulation's speed and status.
 
-Every control has a tooltip. An input is validated before anything changes: a refused value leaves
-the app as it was and the control shows the value in force again; sliders' number fields are
-clamped to the sliders' ranges. The panel is refreshed from the session (what the controller
+Every control has a tooltip. An input is validated before anything changes (its kind first, by
+:func:`~qpctrl.ui.guard.gui_value`, as the input filter checks a client's message): a refused value
+leaves the app as it was and the control shows the value in force again; sliders' number fields are
+clamped to the sliders' ranges. The Scenario dropdown offers the App's catalogue: Load names an
+entry, never a path. The panel is refreshed from the session (what the controller
 runs), and a text is sent only when it changed.
 """
 
@@ -29,10 +31,11 @@ import pinocchio as pin
 import viser
 from viser import uplot
 
-from qpctrl.scenarios import spec as scenario_spec
+from qpctrl.checks import shorten
 
 from . import compliance as cm
 from .compliance import ComplianceReadouts
+from .guard import gui_value
 from .session import (
     DYNAMICS,
     GAIN_SLIDER,
@@ -40,7 +43,6 @@ from .session import (
     MAX_SPEED,
     WEIGHT_SLIDER,
     Readouts,
-    Session,
     solvers,
 )
 
@@ -110,7 +112,7 @@ class Panel:
         self._plot_lock = threading.RLock()
         self._sent: dict[int, deque[tuple[float, tuple[float, float, float]]]] = {}
         gui = server.gui
-        gui.configure_theme(control_width="large")
+        gui.configure_theme(control_width="large", show_share_button=False)  # (a public URL: no)
         self.help = gui.add_markdown(HELP)
         with gui.add_folder("Readouts"):
             self.messages = gui.add_markdown("")
@@ -123,9 +125,9 @@ class Panel:
                                            hint="Record every step (the columns of `qpctrl run`'s trajectory files)")  # fmt: skip
             self.download = gui.add_button_group("Download", ("CSV", "npz"),
                                                  hint="The recording as trajectory.csv or trajectory.npz")  # fmt: skip
-            self.scenario = gui.add_dropdown("Scenario", scenario_spec.shipped(),
-                                             initial_value=self._shipped_or_first(app.session),
-                                             hint="A shipped scenario (app.py --scenario FILE opens any)")  # fmt: skip
+            self.scenario = gui.add_dropdown("Scenario", app.catalogue.names,
+                                             initial_value=app.entry if app.entry in app.catalogue.entries else app.catalogue.names[0],
+                                             hint="A scenario this server offers: the shipped ones and the files app.py --scenario FILE named")  # fmt: skip
             self.load = gui.add_button_group("Open", ("Load scenario",),
                                              hint="Load the chosen scenario and play its waypoints and plane motion under play/pause")  # fmt: skip
         world = app.session.world
@@ -208,10 +210,10 @@ class Panel:
         self.sync()
 
     @staticmethod
-    def _shipped_or_first(session: Session) -> str:
-        shipped = scenario_spec.shipped()
-        name = session.world.base.name
-        return name if name in shipped else shipped[0]
+    def _value(handle: Any) -> Any:
+        """A control's value, checked by its kind (a dropdown's one of its options, a checkbox's
+        true or false): ValueError otherwise."""
+        return gui_value(handle, handle.value)
 
     @staticmethod
     def _rpy(R: np.ndarray) -> tuple[float, float, float]:
@@ -227,13 +229,15 @@ class Panel:
             self._guard("Step", app.step_once)
         elif option == "Reset":
             self._guard("Reset", app.reset)
+        else:  # (a button group's value is one of its options: the input filter sees to it)
+            self._guard("Loop", lambda: self._value(self.run))
 
     def _wire(self) -> None:
         app = self.app
         self.run.on_click(lambda e: self._run_button(str(e.target.value)))
         self.record.on_update(
             lambda _: self._guard(
-                "Record", lambda: app.session.set_recording(bool(self.record.value))
+                "Record", lambda: app.session.set_recording(self._value(self.record))
             )
         )
         self.download.on_click(
@@ -243,10 +247,10 @@ class Panel:
             )
         )
         self.load.on_click(
-            lambda _: self._guard("Load scenario", lambda: app.load(str(self.scenario.value)))
+            lambda _: self._guard("Load scenario", lambda: app.load_entry(self.scenario.value))
         )
         self.mode.on_update(
-            lambda _: self._guard("Task mode", lambda: app.set_mode(str(self.mode.value)))
+            lambda _: self._guard("Task mode", lambda: app.set_mode(self._value(self.mode)))
         )
         self.target.on_update(lambda _: self._guard("Target (m)", self._typed_target))
         self.rpy.on_update(lambda _: self._guard("Target roll, pitch, yaw (°)", self._typed_target))
@@ -256,29 +260,29 @@ class Panel:
         self._bind_slider(self.gain, "gain", GAIN_SLIDER)
         self._bind_slider(self.lm, "lm_damping", LM_SLIDER)
         self.solver.on_update(
-            lambda _: self._guard("Solver", lambda: app.configure(solver=str(self.solver.value)))
+            lambda _: self._guard("Solver", lambda: app.configure(solver=self._value(self.solver)))
         )
         self._bind_flag(self.limits, "joint_limits")
         self._bind_flag(self.velocity, "velocity_limits")
         self._bind_flag(self.null, "null_space")
         self.ghost.on_update(
-            lambda _: self._guard("Ghost", lambda: app.session.set_ghost(bool(self.ghost.value)))
+            lambda _: self._guard("Ghost", lambda: app.session.set_ghost(self._value(self.ghost)))
         )
         self.dynamics.on_update(
             lambda _: self._guard(
-                "Dynamics", lambda: app.configure(dynamics=str(self.dynamics.value))
+                "Dynamics", lambda: app.configure(dynamics=self._value(self.dynamics))
             )
         )
-        self.plot_choice.on_update(lambda _: self._guard("Plot", self._rebuild_plot))
+        self.plot_choice.on_update(lambda _: self._guard("Plot", self._plot_chosen))
         self.design.on_update(
-            lambda _: self._guard("Design", lambda: app.set_design(str(self.design.value)))
+            lambda _: self._guard("Design", lambda: app.set_design(self._value(self.design)))
         )
         for name, handle in self._force_sliders.items():
             self._bind_force(handle, name)
         self.force_buttons.on_click(lambda e: self._force_button(str(e.target.value)))
         self.gizmo_gain.on_update(
             lambda _: self._guard(
-                "Gizmo gain", lambda: app.set_gizmo_gain(str(self.gizmo_gain.value))
+                "Gizmo gain", lambda: app.set_gizmo_gain(self._value(self.gizmo_gain))
             )
         )
         self.arrow_scale.on_update(
@@ -301,13 +305,15 @@ class Panel:
     def _force_button(self, option: str) -> None:
         if option == "Release":
             self._guard("Release", self.app.release)
-        else:
+        elif option == "Scenario's force":
             self._guard(option, self.app.scenario_force)
+        else:  # (a button group's value is one of its options: the input filter sees to it)
+            self._guard("Force", lambda: self._value(self.force_buttons))
 
     def _bind_flag(self, handle: Any, key: str) -> None:
         handle.on_update(
             lambda _: self._guard(
-                handle.label, lambda: self.app.configure(**{key: bool(handle.value)})
+                handle.label, lambda: self.app.configure(**{key: self._value(handle)})
             )
         )
 
@@ -339,10 +345,11 @@ class Panel:
         if self._updating:
             return
         value = handle.value
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            v = math.nan
+        v = (
+            float(value)
+            if isinstance(value, int | float) and not isinstance(value, bool)
+            else math.nan
+        )
         if not math.isfinite(v):
             self.app.session.messages.post(
                 "event.refused", "error", f"refused ({handle.label}): {value!r} is not a number"
@@ -364,7 +371,12 @@ class Panel:
         itself sent last, or in the last ECHO_S seconds, is not the user's (a field sends all
         three components; the others may be stale, e.g. while a scenario moves the target, or
         an echo of a value the panel sent as the user typed): it is the value in force."""
-        typed = np.array(handle.value, dtype=float)
+        try:
+            typed = np.array(handle.value, dtype=float)
+        except (TypeError, ValueError):
+            typed = np.zeros(0)
+        if typed.shape != (3,):
+            raise ValueError(f"expected 3 numbers, got {shorten(handle.value)}")
         now = time.monotonic()
         history = self._sent.get(id(handle), ())
         sent = [v for t, v in history if now - t < ECHO_S] + [v for _, v in history][-1:]
@@ -675,6 +687,10 @@ class Panel:
             self._rebuild_plot()
         if len(self._history_t) >= 2:
             self.plot.data = self._plot_data(None, world)
+
+    def _plot_chosen(self) -> None:
+        self._value(self.plot_choice)  # one of its options (else refused)
+        self._rebuild_plot()
 
     def _rebuild_plot(self) -> None:
         """A new chart for the choice (only then: the data are updated in place)."""

@@ -1,5 +1,6 @@
-"""The UI's 3-D scene (viser): the robot from its URDF (the scenario's own file with its meshes where
-they load, else the model's primitive geometry), the held object, a body between the arms' bases,
+"""The UI's 3-D scene (viser): the robot from its URDF (the scenario's own file with its meshes when
+they all load, else the model's primitive geometry, with each mesh not found named in the messages
+and the log), the held object, a body between the arms' bases,
 the ground grid and the world axes, the target gizmo (and the plane's, in point-on-plane mode),
 warning markers on joints near a limit, and the ghost with its own object. In compliance mode
 (002, Jazidie et al. 1993) the target gizmo gives way to the force gizmo at the object's rest (in
@@ -16,10 +17,13 @@ only what changed (viser skips unchanged properties; the joints are not updated 
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import tempfile
 import warnings
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,10 +33,12 @@ import pinocchio as pin
 import viser
 from viser.extras import ViserUrdf
 
+from qpctrl.checks import shorten_path
 from qpctrl.errors import ModelError
 from qpctrl.models import resolve_path
 
 from . import compliance as cm
+from .guard import LOG
 from .session import AT_LIMIT, NEAR_LIMIT, Session, World
 
 ROBOT_FRACTION = 0.8  #: the robot's bounding box's projection: this fraction of the view's height
@@ -48,6 +54,7 @@ WALL_HIT = (230, 40, 40)  #: an obstacle a link's centreline is inside
 FORCE = (112, 72, 232)  #: the force arrow (purple: not one of the gizmo's axis colours)
 VIRTUAL = (47, 158, 68)  #: a virtual object (translucent under the object-only design)
 VIRTUAL_ARROW = (8, 127, 91)  #: its displacement arrow
+MESHES_NAMED = 3  #: meshes not found named in the message (the count says how many more)
 
 
 def _wxyz(R: np.ndarray) -> np.ndarray:
@@ -70,12 +77,83 @@ def _yaw(angle: float) -> np.ndarray:
 
 
 def rotation_of(wxyz: Any) -> np.ndarray:
-    """A rotation matrix from a (w, x, y, z) quaternion (normalised); ValueError if not finite."""
-    v = np.asarray(wxyz, dtype=float)
+    """A rotation matrix from a (w, x, y, z) quaternion (normalised); ValueError unless 4 finite
+    numbers, not all (nearly) zero."""
+    try:
+        v = np.asarray(wxyz, dtype=float)
+    except (TypeError, ValueError):
+        v = np.full(1, np.nan)
     if v.shape != (4,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) < 1e-12:
         raise ValueError(f"orientation: expected a finite quaternion (w, x, y, z), got {wxyz!r}")
     w, x, y, z = (float(c) for c in v)
     return np.asarray(pin.Quaternion(w, x, y, z).normalized().toRotationMatrix())
+
+
+def _report_failure(done: Future[None]) -> None:
+    """A gizmo's receiver failing otherwise than on its input (which it reports): in the log."""
+    exc = done.exception() if not done.cancelled() else None
+    if exc is not None:
+        LOG.error(f"gizmo: {exc!r}")
+
+
+def mesh_file(fname: str, urdf: Path) -> Path:
+    """Where a URDF's mesh ``fname`` is: ``package://`` resolved (ModelError when its package or
+    file is not found), ``file://`` and absolute paths as they are, others from the URDF's folder."""
+    if fname.startswith("file://"):
+        return Path(fname[len("file://") :])
+    if "://" in fname:
+        return resolve_path(fname, "mesh", urdf.parent)
+    p = Path(fname)
+    return p if p.is_absolute() else urdf.parent / p
+
+
+def urdf_with_meshes(path: Path) -> tuple[Any | None, str | None]:
+    """The URDF at ``path`` loaded with its meshes to draw (yourdfpy), or None and why not: each
+    visual mesh that cannot be found is named (its link, the file as the URDF writes it, where it
+    was looked for), a mesh that does not load, a file that does not parse. (None, None): a URDF
+    with no visual geometry (the model's primitives are drawn)."""
+    import yourdfpy
+
+    try:
+        bare = yourdfpy.URDF.load(str(path), load_meshes=False, build_scene_graph=False)
+    except Exception as exc:  # yourdfpy's and lxml's own errors: named, never raised
+        return None, f"{shorten_path(path)} could not be read to draw it: {exc}"
+    missing: list[str] = []
+    visuals = meshes = 0
+    for link in bare.robot.links:
+        for visual in link.visuals:
+            visuals += 1
+            mesh = visual.geometry.mesh if visual.geometry is not None else None
+            if mesh is None:
+                continue
+            meshes += 1
+            try:
+                found = mesh_file(mesh.filename, path)
+                where = (
+                    "" if found.is_file() else f"no file {shorten_path(os.path.normpath(found))}"
+                )
+            except ModelError as exc:  # (its text starts with the field and the file: said before)
+                where = str(exc).removeprefix("mesh: ").removeprefix(f"{mesh.filename!r}: ")
+            if where:
+                missing.append(f"{link.name}: {shorten_path(mesh.filename)} ({where})")
+    if missing:
+        shown = "; ".join(missing[:MESHES_NAMED])
+        more = f"; and {len(missing) - MESHES_NAMED} more" if len(missing) > MESHES_NAMED else ""
+        return None, f"{len(missing)} of {meshes} meshes not found: {shown}{more}"
+    if not visuals:
+        return None, None
+    try:
+        urdf = yourdfpy.URDF.load(str(path), build_scene_graph=True, load_meshes=True,
+                                  filename_handler=lambda fname: str(mesh_file(fname, path)))  # fmt: skip
+    except Exception as exc:  # a mesh file that does not load (trimesh's own error)
+        return None, f"its meshes could not be loaded: {exc}"
+    drawn = len(urdf.scene.geometry) if urdf.scene is not None else 0
+    if drawn < visuals:
+        return (
+            None,
+            f"{visuals - drawn} of {visuals} visuals could not be loaded (a mesh file unreadable?)",
+        )
+    return urdf, None
 
 
 def window(client: viser.ClientHandle) -> tuple[float, float] | None:
@@ -159,8 +237,9 @@ def framing(
 
 
 class Scene:
-    """See the module docstring. ``on_target(position, rotation)`` and ``on_plane(normal,
-    point)`` are called when a user moves a gizmo."""
+    """See the module docstring. ``on_target(position, wxyz)``, ``on_plane(position, wxyz)`` and
+    ``on_force(position, wxyz)`` are called with a gizmo's pose when a user moves it (validated
+    there: :func:`rotation_of`)."""
 
     def __init__(
         self,
@@ -180,6 +259,8 @@ class Scene:
         self._robot_key: tuple[Any, ...] | None = None
         self._count = 0
         self.meshes = False  #: the robot drawn with its URDF's meshes (else primitives)
+        #: why the scenario's URDF is drawn as primitives (its meshes not found, ...), or None
+        self.mesh_problem: str | None = None
         self._body_box: Any = None
         self.framing: Framing | None = None
         self._world: World | None = None
@@ -192,8 +273,11 @@ class Scene:
         self._mode_key: tuple[Any, ...] | None = None
         self.dragging = False
         self.last_update = 0.0  #: time.perf_counter() of the last joint transform sent
+        #: the gizmos' moves, one at a time, in the order they came (see _on_target)
+        self._inbox = ThreadPoolExecutor(max_workers=1, thread_name_prefix="qpctrl-gizmo")
 
     def close(self) -> None:
+        self._inbox.shutdown(wait=False, cancel_futures=True)
         self._tmp.cleanup()
 
     # -- building -----------------------------------------------------------------------------------
@@ -206,6 +290,13 @@ class Scene:
             self._build_robot(world)
             self._robot_key = key
             self._mode_key = None
+            if (
+                self.mesh_problem
+            ):  # named in the messages (kept while this robot is shown) and the log
+                session.messages.hold("scene.meshes", "warning", self.mesh_problem)
+                LOG.warning(self.mesh_problem)
+            else:
+                session.messages.clear("scene.meshes")
         mode_key = (key, world.mode, session.generation)
         if mode_key != self._mode_key:
             self._build_task_nodes(world, session)
@@ -290,27 +381,21 @@ class Scene:
 
     def _urdf(self, world: World) -> tuple[Any, bool]:
         """The URDF drawn: the scenario's own with its meshes when they all load, else the
-        model's primitive geometry (what :meth:`Robot.to_urdf` writes)."""
+        model's primitive geometry (what :meth:`Robot.to_urdf` writes), with why in
+        :attr:`mesh_problem` (each mesh not found named)."""
         spec = world.scenario.urdf
+        self.mesh_problem = None
         if spec is not None:
             try:
-                import yourdfpy
-
                 path = resolve_path(spec.path, "urdf", Path(spec.base) if spec.base else None)
-
-                def handler(fname: str) -> str:
-                    return (
-                        str(resolve_path(fname, "mesh", path.parent))
-                        if "://" in fname
-                        else str((path.parent / fname) if not Path(fname).is_absolute() else fname)
-                    )
-
-                urdf = yourdfpy.URDF.load(str(path), filename_handler=handler, build_scene_graph=True,
-                                          load_meshes=True)  # fmt: skip
-                if urdf.scene is not None and len(urdf.scene.geometry):
+            except ModelError as exc:
+                self.mesh_problem = f"{world.robot.name}: drawn as primitives: {exc}"
+            else:
+                urdf, why = urdf_with_meshes(path)
+                if urdf is not None:
                     return urdf, True
-            except (ModelError, OSError, ValueError, KeyError, ImportError):
-                pass
+                if why:
+                    self.mesh_problem = f"{world.robot.name}: drawn as primitives: {why}"
         path = Path(self._tmp.name) / f"{world.robot.name}_{self._count}.urdf"
         world.robot.to_urdf(path)
         return path, False
@@ -367,7 +452,7 @@ class Scene:
             wxyz=_wxyz(target.rotation), disable_rotations=not world.pose, disable_sliders=True,
             visible=not world.plane,
         )  # fmt: skip
-        self.target_gizmo.on_update(self._on_target)
+        self.target_gizmo.on_update(self._target_moved)
         if world.plane:
             self.plane_gizmo = scene.add_transform_controls(
                 "/plane", scale=scale, line_width=4.0, depth_test=False, disable_sliders=True,
@@ -376,7 +461,7 @@ class Scene:
             side = 1.5 * max(self.object_dims) + 0.1
             self.plane_mesh = scene.add_box("/plane/surface", color=(90, 160, 230),
                                             dimensions=(side, side, 0.002), opacity=0.35)  # fmt: skip
-            self.plane_gizmo.on_update(self._on_plane)
+            self.plane_gizmo.on_update(self._plane_moved)
 
     def _build_compliance(self, world: World, sim: cm.ComplianceSim) -> None:
         """The compliance mode's nodes (module docstring), at the start posture."""
@@ -449,27 +534,52 @@ class Scene:
             depth_test=False, active_axes=(True, True, not plane), disable_sliders=not plane,
             disable_rotations=not plane, position=position, wxyz=_wxyz(_yaw(yaw)),
         )  # fmt: skip
-        self.force_gizmo.on_update(self._on_force)
+        self.force_gizmo.on_update(self._force_moved)
         nodes.append(self.force_gizmo)
         self._drawn_force: tuple[Any, ...] | None = None
 
     # -- user drags -----------------------------------------------------------------------------------
-    def _on_target(self, event: Any) -> None:
-        gizmo = self.target_gizmo
-        self.dragging = getattr(event, "phase", "update") != "end" if event is not None else False
-        self.on_target(np.asarray(gizmo.position, dtype=float), rotation_of(gizmo.wxyz))
+    # viser awaits these on its event loop in the order the client's messages came (its thread pool
+    # would run plain callbacks in any order: a drag's end before its last move, an older target
+    # after a newer one). The drag's phase and the gizmo's pose are taken here at once (before the
+    # draw loop puts a gizmo no one drags back on its target) and handed, in order, to one worker
+    # thread: the receiver validates the pose and takes the session's lock there, not on the loop.
+    async def _target_moved(self, event: Any) -> None:
+        self._moved(event, self.target_gizmo, self.on_target, at_once=False)
 
-    def _on_force(self, event: Any) -> None:
-        gizmo = self.force_gizmo
-        self.dragging = getattr(event, "phase", "update") != "end" if event is not None else False
-        if self.on_force is not None and gizmo is not None:
-            self.on_force(np.asarray(gizmo.position, dtype=float), rotation_of(gizmo.wxyz))
+    async def _force_moved(self, event: Any) -> None:
+        self._moved(event, self.force_gizmo, self.on_force, at_once=False)
 
-    def _on_plane(self, event: Any) -> None:
-        gizmo = self.plane_gizmo
-        self.dragging = getattr(event, "phase", "update") != "end" if event is not None else False
-        R = rotation_of(gizmo.wxyz)
-        self.on_plane(R[:, 2], np.asarray(gizmo.position, dtype=float))
+    async def _plane_moved(self, event: Any) -> None:
+        self._moved(event, self.plane_gizmo, self.on_plane, at_once=False)
+
+    # (the same, in the calling thread: a gizmo moved from Python)
+    def _on_target(self, event: Any = None) -> None:
+        self._moved(event, self.target_gizmo, self.on_target)
+
+    def _on_force(self, event: Any = None) -> None:
+        self._moved(event, self.force_gizmo, self.on_force)
+
+    def _on_plane(self, event: Any = None) -> None:
+        self._moved(event, self.plane_gizmo, self.on_plane)
+
+    def _moved(
+        self,
+        event: Any,
+        gizmo: Any,
+        receiver: Callable[[np.ndarray, np.ndarray], None] | None,
+        at_once: bool = True,
+    ) -> None:
+        self.dragging = event is not None and getattr(event, "phase", "update") != "end"
+        gizmo = getattr(event, "target", None) or gizmo  # (a late move of a gizmo replaced since)
+        if receiver is None or gizmo is None:
+            return
+        pose = np.array(gizmo.position), np.array(gizmo.wxyz)
+        if at_once:
+            receiver(*pose)
+            return
+        with contextlib.suppress(RuntimeError):  # (the scene closed)
+            self._inbox.submit(receiver, *pose).add_done_callback(_report_failure)
 
     # -- drawing --------------------------------------------------------------------------------------
     def draw(self, session: Session, now: float) -> None:
