@@ -141,11 +141,7 @@ class Controller:
         )
         self.soften_weight = POSITIVE.check(soften_weight, "soften_weight")
         self.max_step = _max_step(max_step, robot)
-        if not isinstance(adaptive_damping, (bool, np.bool_)):
-            raise ValueError(
-                f"adaptive_damping: expected true or false, got {shorten(adaptive_damping)}"
-            )
-        self._adaptive_damping = bool(adaptive_damping)
+        self._adaptive_damping = _flag(adaptive_damping, "adaptive_damping")
         self.closure = next((c for c in self.constraints if isinstance(c, LoopClosure)), None)
         self.position_limits = next(
             (c for c in self.constraints if isinstance(c, JointPositionLimits)), None
@@ -210,9 +206,7 @@ class Controller:
 
     @adaptive_damping.setter
     def adaptive_damping(self, value: bool) -> None:
-        if not isinstance(value, (bool, np.bool_)):
-            raise ValueError(f"adaptive_damping: expected true or false, got {shorten(value)}")
-        self._adaptive_damping = bool(value)
+        self._adaptive_damping = _flag(value, "adaptive_damping")
         self._progress[:] = (1.0, 0.0, 0.0, -1.0, 0.0, 1.0)
         self._layout_key = None  # a new layout (with or without the damped rows)
 
@@ -813,6 +807,13 @@ def _max_step(value: float | np.ndarray, robot: Robot) -> np.ndarray:
             f"joint of {robot.name}), got {shorten(value)}"
         )
     return step.copy()
+
+
+def _flag(value: object, field: str) -> bool:
+    """A true-or-false setting, checked (ValueError naming ``field``)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{field}: expected true or false, got {shorten(value)}")
+    return bool(value)
 
 
 def _weight_key(weight: float | np.ndarray) -> Any:
