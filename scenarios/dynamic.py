@@ -27,7 +27,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from qpctrl.dynamics import ClosedLoopDynamics, SingularSchemeError, simulate
-from qpctrl.dynamics.torque import ComputedTorque, TaskGains, TorqueQP
+from qpctrl.dynamics.torque import (
+    SETTLE_ANTI_WINDUP,
+    SETTLE_DAMPING,
+    ComputedTorque,
+    TaskGains,
+    TorqueQP,
+)
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
 from qpctrl.tasks import Task
@@ -60,7 +66,9 @@ class Command:
 class TorqueLaw:
     """A dynamic scenario's law on the controller's model: the torque QP (backend ``solver``) or,
     for ``solver = "reference"``, the computed-torque law with the motors clipping what it asks;
-    the task-space PID with the scenario's gains. ``qpctrl run`` and the browser UI step it."""
+    the task-space PID with the scenario's gains. ``qpctrl run`` and the browser UI step it.
+    :attr:`settle` (the scenario's ``dynamics.settle`` at first) turns the torque QP's settling
+    option on or off between steps."""
 
     def __init__(
         self, scenario: Scenario, model: ClosedLoopDynamics, task: Task, solver: str, dt: float
@@ -79,6 +87,21 @@ class TorqueLaw:
                 closure_kd=d.closure_kd, joint_limits=c.joint_limits,
                 velocity_limits=c.velocity_limits, solver=solver,
             )  # fmt: skip
+        self.settle = d.settle
+
+    @property
+    def settle(self) -> bool:
+        """Whether the torque QP settles at targets at the edge of the reach: its damping on
+        every joint (:data:`~qpctrl.dynamics.torque.SETTLE_DAMPING`) and its integral's
+        anti-windup at the effort limits (:data:`~qpctrl.dynamics.torque.SETTLE_ANTI_WINDUP`,
+        1/s). Always False for the computed-torque law (which has no QP to damp)."""
+        return isinstance(self.law, TorqueQP) and self.law.settle_damping > 0.0
+
+    @settle.setter
+    def settle(self, on: bool) -> None:
+        if isinstance(self.law, TorqueQP):
+            self.law.settle_damping = SETTLE_DAMPING if on else 0.0
+            self.law.anti_windup = SETTLE_ANTI_WINDUP if on else 0.0
 
     @property
     def integral(self) -> list[np.ndarray]:

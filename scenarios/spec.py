@@ -350,6 +350,9 @@ class DynamicsSpec:
     closure_kd: float = field(default=40.0, metadata=_check(ACCELERATION_GAIN.check))  #: 1/s
     #: rad/s, the simulator's Baumgarte stabilisation of the closure (≤ 1/dt)
     baumgarte: float = field(default=20.0, metadata=_check(BAUMGARTE.check))
+    #: the torque QP settles at targets at the edge of the reach (a damping on every joint and
+    #: the integral's anti-windup at the effort limits: TorqueQP's settle_damping, anti_windup)
+    settle: bool = field(default=False, metadata=_check(_bool))
     #: the comparison runs (outputs.compare_reference): "pd", "computed_torque", "torque_qp"
     compare: tuple[str, ...] = field(default=("pd",), metadata=_check(_comparisons))
 

@@ -56,7 +56,12 @@ def stop_qp_at(monkeypatch: pytest.MonkeyPatch) -> StopQp:
 @cache
 def load_app() -> ModuleType:
     """``app.py`` (the browser UI, a top-level script) imported as the module ``app``."""
-    spec = importlib.util.spec_from_file_location("app", Path(__file__).parents[1] / "app.py")
+    return _import_file("app", Path(__file__).parents[1] / "app.py")
+
+
+def _import_file(name: str, path: Path) -> ModuleType:
+    """The Python file ``path`` imported as the module ``name`` (registered in sys.modules)."""
+    spec = importlib.util.spec_from_file_location(name, path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
@@ -68,3 +73,17 @@ def load_app() -> ModuleType:
 def app_module() -> ModuleType:
     """The module of ``app.py``."""
     return load_app()
+
+
+@cache
+def load_ui_kit() -> ModuleType:
+    """tests/test_app_browser.py imported as the module ``ui_kit``: its helpers (the browser
+    context, a connected tab, the page's readouts, typing, screenshots) for the other browser
+    suites. Importing it skips the caller where Chromium is absent, as it skips itself."""
+    return _import_file("ui_kit", Path(__file__).with_name("test_app_browser.py"))
+
+
+@pytest.fixture(scope="session")
+def ui_kit() -> ModuleType:
+    """The browser suites' helpers (:func:`load_ui_kit`)."""
+    return load_ui_kit()

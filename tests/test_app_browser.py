@@ -298,9 +298,17 @@ def app(app_module: ModuleType) -> Iterator[Any]:
 
 @pytest.fixture(scope="module")
 def context(tmp_path_factory: pytest.TempPathFactory) -> Iterator[BrowserContext]:
+    with browser_context(tmp_path_factory.mktemp("chromium-profile")) as ctx:
+        yield ctx
+
+
+@contextlib.contextmanager
+def browser_context(profile: Path) -> Iterator[BrowserContext]:
+    """Headless Chromium (Debian's) with a new profile in ``profile``, downloads accepted: the
+    browser suites' one way to start it (each module its own, closed after it)."""
     with sync_playwright() as pw:
         ctx = pw.chromium.launch_persistent_context(
-            tmp_path_factory.mktemp("chromium-profile"),
+            profile,
             executable_path=str(CHROMIUM),
             args=CHROMIUM_ARGS,
             headless=True,
@@ -323,7 +331,9 @@ def open_tab(
     if viewport is not None:
         page.set_viewport_size(viewport)
     page.goto(app.url)
-    page.get_by_role("button", name="Reset").wait_for()  # the GUI came over the websocket
+    page.get_by_role(
+        "button", name="Reset", exact=True
+    ).wait_for()  # the GUI came over the websocket
     wait_until(lambda: set(app.server.get_clients()) - before != set(), what="the client")
     (client_id,) = set(app.server.get_clients()) - before
     client = app.server.get_clients()[client_id]
@@ -425,13 +435,31 @@ def shown_vector(page: Page, label: str) -> list[str]:
     return [i.input_value() for i in vector_inputs(page, label).all()]
 
 
-def type_vector(page: Page, label: str, values: list[str], only: int | None = None) -> None:
-    """Type values into a vector control's fields (a field applies its value as it changes)."""
+def type_into(field: Locator, text: str) -> None:
+    """Replace a number field's text by ``text``, typed character by character as a person does
+    (nothing applied yet: Enter or leaving the field applies it)."""
+    field.click()
+    field.press("ControlOrMeta+a")
+    if text:
+        field.press_sequentially(text)
+    else:
+        field.press("Backspace")
+
+
+def type_vector(
+    page: Page, label: str, values: list[str], only: int | None = None, enter: bool = True
+) -> None:
+    """Type values into a vector control's fields, character by character, then press Enter
+    (``enter``), which applies the field's three texts."""
     inputs = vector_inputs(page, label)
     assert inputs.count() == len(values), f"{label}: {inputs.count()} fields"
+    last = None
     for i, text in enumerate(values):
         if only is None or i == only:
-            inputs.nth(i).fill(text)
+            type_into(inputs.nth(i), text)
+            last = inputs.nth(i)
+    if enter and last is not None:
+        last.press("Enter")
 
 
 def tables(page: Page) -> list[list[list[tuple[str, bool]]]]:
@@ -669,9 +697,11 @@ def test_plot_has_data_and_draws_them(app: Any, page: Page) -> None:
     assert any(joint in str(label) for label in labels), labels
     wait_until(lambda: len(app.panel.plot.data[0]) >= 2, what="samples of the joint")
     t1, q, lower, upper = (np.asarray(a, dtype=float) for a in app.panel.plot.data)
-    np.testing.assert_allclose(lower, robot.lower[j])
-    np.testing.assert_allclose(upper, robot.upper[j])
-    assert np.all((q >= robot.lower[j] - 1e-9) & (q <= robot.upper[j] + 1e-9))
+    np.testing.assert_allclose(lower, np.degrees(robot.lower[j]))  # (in degrees, as the table)
+    np.testing.assert_allclose(upper, np.degrees(robot.upper[j]))
+    assert np.all(
+        (q >= np.degrees(robot.lower[j]) - 1e-7) & (q <= np.degrees(robot.upper[j]) + 1e-7)
+    )
     assert np.all(np.diff(t1) >= 0)
     page.locator(".uplot .u-title", has_text=joint).wait_for()
     page.locator(".uplot .u-legend", has_text=joint).first.wait_for()
@@ -761,7 +791,7 @@ def test_every_control_has_a_tooltip(app: Any, page: Page) -> None:
     scroll_panel_to_top(page)
     panel = app.panel
     for what, handle in (
-        (page.get_by_role("button", name="Reset"), panel.run),
+        (page.get_by_role("button", name="Reset", exact=True), panel.run),
         (page.get_by_role("button", name="CSV", exact=True), panel.download),
         (page.get_by_role("checkbox", name="Record"), panel.record),
     ):
@@ -839,7 +869,8 @@ def test_absurd_typed_target_is_refused(app: Any, page: Page) -> None:
         lambda: app.session.goal is not None and np.allclose(app.session.goal.translation, typed),
         what="a typed target",
     )
-    shown = shown_vector(page, "Target (m)")
+    shown = [float(v) for v in shown_vector(page, "Target (m)")]
+    assert shown == pytest.approx(typed)
     app.session.messages.clear("event.refused")
     with app.session.lock:  # paused: nothing moves unless an input changes it
         before = app.session.goal.copy(), app.session.world.task.target.copy(), app.session.q.copy()
@@ -852,7 +883,7 @@ def test_absurd_typed_target_is_refused(app: Any, page: Page) -> None:
             np.testing.assert_array_equal(app.session.world.task.target, before[1])
             np.testing.assert_array_equal(app.session.q, before[2])
         wait_until(
-            lambda: shown_vector(page, "Target (m)") == shown,
+            lambda: [float(v) for v in shown_vector(page, "Target (m)")] == shown,
             what=f"the field to show the target in force again, not {absurd}",
         )
         np.testing.assert_allclose(app.scene.target_gizmo.position, typed, atol=1e-9)
@@ -870,8 +901,8 @@ def test_recording_downloaded(app: Any, page: Page, tmp_path: Path) -> None:
     record.uncheck()
     wait_until(lambda: not app.session.recording, what="recording stopped")
     with app.session.lock:
-        q = np.array(app.session.record.rows["q"])
-        t = np.array(app.session.record.rows["t"])
+        q = app.session.record.column("q")
+        t = app.session.record.column("t")
     assert len(q) >= 100
 
     # what `qpctrl run` writes for the same scenario
@@ -1042,7 +1073,9 @@ def test_the_ghost_has_its_object_and_readouts(app: Any, page: Page) -> None:
     assert np.all(np.isfinite(ghost_q))
     pause(app)
     server = app.session.readouts().ghost
-    assert server.startswith("ghost (pseudoinverse law): target error ") and "mm" in server
+    assert (
+        server.startswith("the pseudoinverse law of 000 eq. 33: target error ") and "mm" in server
+    )
 
     def shows_the_servers() -> bool:  # (each poll reads both again: the page lags by a refresh)
         return readouts(page).get("ghost") == app.session.readouts().ghost
@@ -1060,7 +1093,7 @@ def test_the_ghost_has_its_object_and_readouts(app: Any, page: Page) -> None:
     box.uncheck()
     wait_until(lambda: not app.session.ghost_on, what="the ghost off")
     wait_until(lambda: not app.scene.ghost_object.visible, what="the ghost's object hidden")
-    wait_until(lambda: "ghost" not in readouts(page), what="the ghost's row gone")
+    wait_until(lambda: readouts(page)["ghost"].startswith("off"), what="the ghost's row: off")
     app.toggle_play()
 
 
@@ -1704,7 +1737,7 @@ def test_compliance_mode_from_the_browser(app: Any, tab: tuple[Page, Any]) -> No
     # a force typed into f_y's number field, then Release
     field = slider_input(page, "Force f_y (N)")
     field.scroll_into_view_if_needed()
-    field.fill("-2.5")
+    type_into(field, "-2.5")
     field.press("Enter")
     wait_until(lambda: sim.force[1] == -2.5, what="f_y typed")
     assert sim.force[0] == pytest.approx(force1[0], abs=5e-3)  # (f_x shown to 0.01 N)

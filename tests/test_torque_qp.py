@@ -252,3 +252,35 @@ def test_point_on_plane_and_posture_tasks_at_acceleration_level(nao: Robot) -> N
         plane.obj.update(chain)
         off[weight] = abs(float(plane.obj.position[2]) - height)
     assert off[1e-5] < 1e-6 and 30.0 < off[1e-3] / off[1e-5] < 300.0, off
+
+
+def test_the_settling_option_is_checked_and_a_scenario_key(nao: Robot) -> None:
+    """The settling option (off by default: the papers' runs unchanged) refuses bad values naming
+    the field; ``dynamics.settle`` turns it on in a scenario's law, and the law can turn it off."""
+    from qpctrl.dynamics.torque import SETTLE_ANTI_WINDUP, SETTLE_DAMPING
+    from qpctrl.scenarios import dynamic, runner
+    from qpctrl.scenarios import spec as scenario_spec
+
+    task = ObjectPointTask(ObjectFrame(nao))
+    with pytest.raises(ValueError, match=r"settle_damping"):
+        TorqueQP(nao, [task], SCHEME, settle_damping=float("nan"))
+    with pytest.raises(ValueError, match=r"anti_windup"):
+        TorqueQP(nao, [task], SCHEME, anti_windup=-1.0)
+    ctrl = TorqueQP(nao, [task], SCHEME)
+    assert ctrl.settle_damping == 0.0 and ctrl.anti_windup == 0.0
+    with pytest.raises(ValueError, match=r"dynamics\.settle"):
+        scenario_spec.load("dynamic_pid_step", ["dynamics.settle=2"])
+    for on in (False, True):
+        sc = scenario_spec.load("dynamic_pid_step", [f"dynamics.settle={str(on).lower()}"])
+        assert sc.dynamics.settle is on
+        robot, _ = runner.build_robot(sc)
+        task_, _, _ = runner.build_task(sc, robot)
+        _, model = dynamic.build_dynamics(sc, robot)
+        law = dynamic.TorqueLaw(sc, model, task_, "daqp-direct", sc.controller.dt)
+        assert law.settle is on
+        assert isinstance(law.law, TorqueQP)
+        assert law.law.settle_damping == (SETTLE_DAMPING if on else 0.0)
+        assert law.law.anti_windup == (SETTLE_ANTI_WINDUP if on else 0.0)
+        law.settle = not on
+        assert law.settle is not on and law.law.settle_damping == (0.0 if on else SETTLE_DAMPING)
+        assert not dynamic.TorqueLaw(sc, model, task_, "reference", sc.controller.dt).settle

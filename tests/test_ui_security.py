@@ -498,7 +498,7 @@ def _bad_messages() -> list[tuple[str, Any, str]]:
                 "part_count": 1,
                 "size_bytes": 10**9,
             },
-            "not a message this UI takes",
+            "no upload button",  # (the Replay folder's upload: tests/test_ui_replay.py)
         ),
         ("a form", {"type": "GuiFormSubmitMessage", "uuid": "x"}, "not a message this UI takes"),
         (
@@ -701,7 +701,9 @@ def test_an_offered_entry_loads_by_its_name(
     _send(client, _gui(app.panel.scenario, str(files["offered"])))
     wait_until(lambda: app.panel.scenario.value == str(files["offered"]), "the choice")
     _send(client, _gui(app.panel.load, "Load scenario"))
-    wait_until(lambda: app.entry == str(files["offered"]), "the offered scenario")
+    wait_until(
+        lambda: app.entry == str(files["offered"]) and not app.loading, "the offered scenario"
+    )
     assert app.session.world.base.name == "offered_copy"
     app.load_entry("point_to_point")
     if app.session.playing:

@@ -17,13 +17,21 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from qpctrl.kinematics import ClosedChain, ObjectFrame
 from qpctrl.scenarios import runner
 from qpctrl.scenarios import spec as scenario_spec
 from qpctrl.scenarios.outputs import OutputFolder
 from qpctrl.tasks import ObjectPointTask, ObjectPoseTask, PointOnPlaneTask
 from qpctrl.ui import App, Session, pose_dof
 from qpctrl.ui import session as ui_session
-from qpctrl.ui.scene import ROBOT_FRACTION, VIEW, WIDTH_FRACTION, framing, free_fraction
+from qpctrl.ui.scene import (
+    GIZMO_MARGIN,
+    ROBOT_FRACTION,
+    VIEW,
+    WIDTH_FRACTION,
+    framing,
+    free_fraction,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 PASSIVE_MODE = "6-D pose (passive grasp joints)"
@@ -230,7 +238,7 @@ def test_the_recording_has_qpctrl_runs_columns(tmp_path: Path) -> None:
         s.step()
     s.set_recording(False)
     name, content = s.export("csv")
-    assert name == "point_to_point_recording.csv"
+    assert name == "point_to_point_recording1.csv"
     ran = runner.run(scenario_spec.load("point_to_point", ["duration=0.1"]))
     with OutputFolder(tmp_path / "run", "test") as folder:
         runner.save(ran, folder)
@@ -239,7 +247,7 @@ def test_the_recording_has_qpctrl_runs_columns(tmp_path: Path) -> None:
     rows = list(csv.reader(io.StringIO(content.decode())))
     assert ",".join(rows[0]) == header and len(rows) == 41
     q = np.array([[float(v) for v in row[1 : 1 + s.world.robot.nq]] for row in rows[1:]])
-    assert np.array_equal(q, np.array(s.record.rows["q"]))
+    assert np.array_equal(q, s.record.column("q"))
     _, npz = s.export("npz")
     with np.load(io.BytesIO(npz)) as data, np.load(tmp_path / "run" / "trajectory.npz") as ref:
         assert set(data.files) == set(ref.files)
@@ -251,6 +259,116 @@ def test_the_recording_has_qpctrl_runs_columns(tmp_path: Path) -> None:
 def test_nothing_recorded_is_said() -> None:
     with pytest.raises(ValueError, match="nothing recorded yet"):
         Session("point_to_point").export("csv")
+
+
+def _held(s: Session, text: str) -> list[str]:
+    """The held messages (no expiry) containing ``text``."""
+    return [m.text for m in s.messages.current() if m.until is None and text in m.text]
+
+
+def test_a_session_open_past_600_s_records_until_its_own_limit() -> None:
+    """The issue's bug: the cap was checked against the session's clock, so a session open over
+    10 minutes recorded 1 step. The clock at 700 s: a recording records, t from its own start
+    (k·dt, as `qpctrl run` counts), and stops at its limit counted from there: the box unticked,
+    a held message with the steps, the rows kept for the download."""
+    s = Session("point_to_point")
+    dt = scenario_spec.load("point_to_point").controller.dt
+    with s.lock:
+        s.steps, s.t = 70_000, 70_000 * dt  # (11 min 40 s of a session left open)
+    s.set_recording(True)
+    for _ in range(50):
+        s.step()
+    assert s.recording and len(s.record) == 50  # (before: 1 step, then unticked)
+    assert s.set_recording_limit(1.0) == 1.0  # (0.5 s recorded: the recording takes it)
+    for _ in range(80):
+        s.step()
+    assert not s.recording, "the recording did not stop at its limit"
+    rec = s.last_recording()
+    assert rec is s.record and rec.ended == "its limit"
+    steps = round(1.0 / dt)
+    assert len(rec) == steps, len(rec)
+    np.testing.assert_allclose(rec.column("t"), dt * np.arange(1, steps + 1), rtol=0, atol=1e-12)
+    (text,) = _held(s, "stopped at its limit")
+    assert f"{steps} steps recorded" in text and "1 s from its start" in text
+    time.sleep(0.01)
+    assert _held(s, "stopped at its limit") == [text]  # (held: not an 8 s event)
+    rows = list(csv.reader(io.StringIO(s.export("csv")[1].decode())))
+    assert len(rows) == steps + 1 and float(rows[-1][0]) == pytest.approx(1.0, abs=1e-12)
+    s.set_recording(True)  # a new one: the message goes, t from 0 again
+    s.step()
+    assert not _held(s, "stopped at its limit")
+    assert s.record.number == 2 and s.record.column("t").tolist() == [pytest.approx(dt)]
+
+
+@pytest.mark.parametrize(
+    "value", [0, 0.5, 1800.5, 1e9, -600, math.nan, math.inf, "600", True, None, [600]]
+)
+def test_the_record_limit_is_checked(value: Any) -> None:
+    s = Session("point_to_point")
+    with pytest.raises(ValueError, match=r"Record limit \(s\): expected a finite number in "
+                       r"\[1, 1800\] \(s\): a recording's length, from its own start, got"):  # fmt: skip
+        s.set_recording_limit(value)
+    assert s.record_limit == ui_session.MAX_RECORD_SECONDS  # (nothing changed)
+
+
+def test_a_shorter_limit_never_stops_the_recording_in_progress() -> None:
+    """A limit typed on the way to another ("1" of "1200") does not cut the recording in progress
+    (it keeps its own, and says so); the next recording takes it."""
+    s = Session("point_to_point")
+    s.set_recording(True)
+    for _ in range(150):
+        s.step()
+    s.set_recording_limit(1)
+    assert s.record.limit == ui_session.MAX_RECORD_SECONDS
+    assert any("from the next recording on" in t for t in s.messages.texts())
+    for _ in range(10):
+        s.step()
+    assert s.recording and len(s.record) == 160
+    s.set_recording(False)
+    s.set_recording(True)
+    assert s.record.limit == 1.0
+
+
+def test_a_reset_while_recording_gives_two_recordings() -> None:
+    """The issue's bug: a Reset while recording joined two runs in one CSV (t from 126.01 back to
+    0.01). Now the Reset ends recording 1 and begins recording 2, each t from its own start,
+    increasing; the downloads give the last one that ended."""
+    s = Session("point_to_point")
+    dt = scenario_spec.load("point_to_point").controller.dt
+    s.set_recording(True)
+    for _ in range(30):
+        s.step()
+    s.reset()
+    first = s.last_recording()
+    assert first is not None and first.number == 1 and first.ended == "the reset"
+    assert any(
+        "recording 1 ended at the reset (30 steps" in t and "recording 2 began" in t
+        for t in s.messages.texts()
+    ), s.messages.texts()
+    assert s.recording and s.record.number == 2
+    for _ in range(20):
+        s.step()
+    assert s.export("csv")[0] == "point_to_point_recording1.csv"  # (the last that ended)
+    s.set_recording(False)
+    second = s.last_recording()
+    assert second is not None and second.number == 2
+    for rec, n in ((first, 30), (second, 20)):
+        t = rec.column("t")
+        np.testing.assert_allclose(t, dt * np.arange(1, n + 1), rtol=0, atol=1e-12)
+        assert (np.diff(t) > 0).all()
+    name, content = s.export("csv")
+    assert name == "point_to_point_recording2.csv"
+    rows = list(csv.reader(io.StringIO(content.decode())))[1:]
+    assert [float(r[0]) for r in rows] == second.column("t").tolist()
+    # a load and a mode change end it too (the box still ticked: a new one each time)
+    s.set_recording(True)
+    s.step()
+    s.set_mode("point on plane")
+    third = s.last_recording()
+    assert third is not None and third.number == 3 and s.record.number == 4 and s.recording
+    s.load("mpcc_planar")  # compliance mode records nothing: the box unticked, said so
+    assert not s.recording and s.last_recording() is third
+    assert any("compliance mode records nothing" in t for t in s.messages.texts())
 
 
 # -- messages, chatter, the ghost ---------------------------------------------------------------------
@@ -292,7 +410,7 @@ def test_the_ghost_says_what_the_pseudoinverse_law_does_and_stops_when_it_diverg
     for _ in range(250):
         s.step()
     line = s.readouts().ghost
-    assert line.startswith("ghost (pseudoinverse law): target error ")
+    assert line.startswith("the pseudoinverse law of 000 eq. 33: target error ")
     assert "beyond its limit" in line  # the scenario's point: the law crosses LElbowRoll's limit
     world = s.world
     ghost_step = world.ghost.step
@@ -308,9 +426,8 @@ def test_the_ghost_says_what_the_pseudoinverse_law_does_and_stops_when_it_diverg
     assert s.ghost_stopped.startswith("ghost stopped: the pseudoinverse law diverged")
     assert np.array_equal(s.q_ghost, before)
     r = s.readouts()
-    assert r.ghost.startswith("ghost stopped") and any(
-        m.startswith("ghost stopped") for m in r.messages
-    )
+    assert r.ghost.startswith("the pseudoinverse law of 000 eq. 33: stopped at 2.51 s, frozen")
+    assert any(m.startswith("ghost stopped") for m in r.messages)
     s.step()
     assert np.array_equal(s.q_ghost, before)  # it stays stopped until the ghost is turned on again
 
@@ -344,7 +461,7 @@ def test_the_readouts_have_units(app: App) -> None:
     while app.session.readouts().rate_hz is None and time.monotonic() < deadline:
         time.sleep(0.05)
     text = app.panel._readouts_text(app.session.readouts())
-    for unit in ("mm", "µm", "rad", "µs", "Hz", "°"):
+    for unit in ("mm", "µm", "µs", "Hz", "°", "× real time"):
         assert unit in text, unit
     table = app.panel._joints_text()
     assert table.startswith("| joint | q (°) | q̇ (°/s) | lower (°) | upper (°) | margin (°) |")
@@ -365,41 +482,28 @@ def test_a_slider_is_clamped_to_its_range_and_a_non_number_refused(app: App) -> 
     panel.sync()
 
 
-def test_a_typed_component_is_the_users_and_an_echo_is_not(app: App) -> None:
-    """A vector field sends its three components: those equal to values the panel itself sent
-    lately (an echo of the moving target reaching the browser as the user types) are the value
-    in force, the others the user's; a non-number stays and is refused."""
-    panel = app.panel
-    field = app.server.gui.add_vector3("a test field", (0.0, 0.0, 0.0))  # (not refreshed)
-    panel._send(field, (0.10, 0.20, 0.30))
-    panel._send(field, (0.11, 0.21, 0.31))  # the target moved on
-    in_force = np.array([0.12, 0.22, 0.32])
-    field.value = (0.5, 0.20, 0.31)  # type: ignore[misc]  # x typed; y, z stale echoes
-    np.testing.assert_array_equal(panel._typed(field, in_force), [0.5, 0.22, 0.32])
-    field.value = (0.5, 0.6, 0.7)  # type: ignore[misc]
-    np.testing.assert_array_equal(panel._typed(field, in_force), [0.5, 0.6, 0.7])
-    field.value = (math.nan, 0.20, 0.31)  # type: ignore[misc]
-    assert math.isnan(panel._typed(field, in_force)[0])
-    panel._sent.pop(id(field))  # nothing sent lately: every component is the user's
-    field.value = (0.10, 0.20, 0.30)  # type: ignore[misc]
-    np.testing.assert_array_equal(panel._typed(field, in_force), [0.10, 0.20, 0.30])
-    field.remove()
-
-
 @pytest.mark.parametrize("aspect", [1.6, 1.0, 2.2])
 def test_the_camera_frames_the_robot(app: App, aspect: float) -> None:
     """The start camera sees the robot's bounding box at ROBOT_FRACTION of the view's height (or
-    reaching WIDTH_FRACTION of the half-width left of the panel from its middle), centred there and
-    inside it: recomputed here with a pinhole camera of the same pose."""
+    reaching WIDTH_FRACTION of the half-width left of the panel from its middle, or farther where
+    a tip of the target gizmo's arrows would leave the view), centred there and inside it, the
+    gizmo's tips inside it too: recomputed here with a pinhole camera of the same pose."""
     fov = float(app.server.initial_camera.fov)
-    f = framing(app.session.world, fov, aspect)
+    reach = app.scene.gizmo_reach  # (the target gizmo about the object: inside the view too)
+    assert reach > 0.0
+    f = framing(app.session.world, fov, aspect, reach=reach)
     if aspect == pytest.approx(VIEW[0] / VIEW[1]):
         assert np.allclose(app.server.initial_camera.position, f.position)
         assert np.allclose(app.server.initial_camera.look_at, f.look_at)
     free = free_fraction(VIEW[0])
     data = app.session.world.robot.model.createData()
     pin.framesForwardKinematics(app.session.world.robot.model, data, app.session.world.q0)
-    points = np.array([fr.translation for fr in data.oMf] + [app.session.world.obj.position])
+    chain = ClosedChain(app.session.world.robot)  # the object at q0
+    chain.update(app.session.world.q0)
+    held = ObjectFrame(app.session.world.robot)
+    held.update(chain)
+    points = np.array([fr.translation for fr in data.oMf] + [held.position])
+    tips = np.asarray(held.position) + reach * np.asarray(held.rotation).T  # the gizmo's
     lo, hi = points.min(axis=0), points.max(axis=0)
     corners = np.array(
         [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
@@ -412,9 +516,15 @@ def test_the_camera_frames_the_robot(app: App, aspect: float) -> None:
     v = (rel @ up) / (rel @ forward) / math.tan(fov / 2)
     u = (rel @ right) / (rel @ forward) / math.tan(fov / 2) / aspect
     height, reach = (v.max() - v.min()) / 2, np.abs(u - (free - 1)).max()
+    rel = tips - f.position
+    tv = (rel @ up) / (rel @ forward) / math.tan(fov / 2)
+    tu = (rel @ right) / (rel @ forward) / math.tan(fov / 2) / aspect
+    assert np.all(np.abs(tv) <= 1 + 1e-6) and np.all((tu >= -1 - 1e-6) & (tu <= 2 * free - 1))
+    edge = max(np.abs(tv).max(), -tu.min(), (tu - (2 * free - 2)).max())  # a tip at an edge
     assert height >= 0.4 and (
         height == pytest.approx(ROBOT_FRACTION, abs=1e-6)
         or reach == pytest.approx(WIDTH_FRACTION * free, abs=1e-6)
+        or edge == pytest.approx(1.0 - GIZMO_MARGIN, abs=1e-6)
     )
     assert height <= ROBOT_FRACTION + 1e-6 and reach <= WIDTH_FRACTION * free + 1e-6
     assert u.min() >= -1.0 and u.max() <= 2 * free - 1, "the box leaves the free part of the view"

@@ -10,7 +10,10 @@ forces). Per step, at (q, q̇):
          q̈ within the joint velocity bounds and the position limits one step ahead
 
 (‖·‖²_(no task): the joints' damping acts on the motions no task controls only, a lower priority
-than every task.) The equalities are eliminated (x = x₀ + Z y over their null space, a QR) and
+than every task.) An option for targets at the edge of the reach (``settle_damping``,
+``anti_windup``; off by default, the papers' runs unchanged): a damping w_s ‖q̈ + K q̇‖² on every
+joint, and the PID's integral taken back by what the QP could not give while a motor is at its
+effort limit (anti-windup by back-calculation). The equalities are eliminated (x = x₀ + Z y over their null space, a QR) and
 the QP is solved in y alone: as many unknowns as the actuators' freedom, well scaled.
 
 The tasks are the kinematic controller's classes (:mod:`qpctrl.tasks`), used at acceleration
@@ -54,6 +57,12 @@ REGULARISATION = Range(0.0, 1.0)
 FD_STEP = 1e-7  #: s: the forward difference of the tasks' Jacobians along q̇
 FALLBACKS = ("daqp-direct", "proxqp", "clarabel")  #: tried in turn when a step's backend fails
 RANK_RTOL = 1e-10  #: E's rank: its singular values above this times the largest
+ANTI_WINDUP = Range(0.0, 1e3, unit="1/s")
+#: the settling option's damping weight (on ‖q̈ + K q̇‖², every joint; the tasks' rows weigh 1)
+#: and its back-calculation gain (1/s): measured on the UI's 16 mm steps of dynamic_pid_step
+#: (docs/ui.md "Dynamic mode"); 1e-5 left the upward step reversing at 2 rad/s on an effort limit
+SETTLE_DAMPING = 1e-4
+SETTLE_ANTI_WINDUP = 10.0
 
 
 @dataclass
@@ -105,6 +114,8 @@ class TorqueQP:
         regularisation: float = 1e-12,
         damping_weight: float = 1e-5,
         damping_gain: float = 10.0,
+        settle_damping: float = 0.0,
+        anti_windup: float = 0.0,
     ) -> None:
         self.robot = robot
         # pinocchio's CRBA needs the joints numbered depth first (:mod:`.ordering`): the dynamics
@@ -156,6 +167,10 @@ class TorqueQP:
         self.regularisation = REGULARISATION.check(regularisation, "regularisation")
         self.damping_weight = REGULARISATION.check(damping_weight, "damping_weight")
         self.damping_gain = GAIN.check(damping_gain, "damping_gain")
+        #: the settling damping's weight on every joint (0: off; see :data:`SETTLE_DAMPING`)
+        self.settle_damping = REGULARISATION.check(settle_damping, "settle_damping")
+        #: 1/s: the integral's back-calculation gain at an effort limit (0: off)
+        self.anti_windup = ANTI_WINDUP.check(anti_windup, "anti_windup")
         self.chain = ClosedChain(robot)
         self._probe = ClosedChain(robot)
         self._joint_names = robot.joint_names
@@ -346,6 +361,15 @@ class TorqueQP:
                 w = self.damping_weight
                 qp.H += w * (B.T @ B)
                 qp.f += w * (B.T @ (x0[:n] + self.damping_gain * qd))
+        if self.settle_damping > 0.0:
+            # the settling damping w_s ‖q̈ + K q̇‖² on every joint (not only the tasks' null
+            # space): the Levenberg-Marquardt damping of the acceleration step, which keeps the
+            # directions the actuators barely drive (near an actuation singularity, ‖S‖ large)
+            # from being asked huge accelerations that saturate the motors and reverse
+            Zq = Z[:n]
+            w = self.settle_damping
+            qp.H += w * (Zq.T @ Zq)
+            qp.f += w * (Zq.T @ (x0[:n] + self.damping_gain * qd))
         qp.C[:] = Z[bounded]
         qp.l[:] = lb[bounded] - x0[bounded]
         qp.u[:] = ub[bounded] - x0[bounded]
@@ -371,6 +395,14 @@ class TorqueQP:
         np.clip(tau, -self.effort, self.effort, out=tau)
         names = self._joint_names
         at = [names[i] for i in self.actuated if abs(tau[i]) >= self.effort[i] * (1.0 - 1e-9)]
+        if self.anti_windup > 0.0 and at:
+            # back-calculation: while a motor is at its effort limit, the task acceleration the
+            # QP could not give (a* − J q̈) is taken back from the integral at the rate K_b, so
+            # that it stops growing against the limit (a target the efforts cannot hold) instead
+            # of winding up; off the limits the integral is the PID's own
+            for k, ((J, a), g) in enumerate(zip(rows, self.gains, strict=True)):
+                if g.ki > 0.0:
+                    self.integral[k] -= (self.dt * self.anti_windup / g.ki) * (a - J @ qdd)
         residual = float(np.sqrt(sum(float(np.sum((J @ qdd - a) ** 2)) for J, a in rows)))
         status = relaxed + ("solved" if not at else f"effort limit: {', '.join(at)}")
         return TorqueStep(qdd, tau, lam, status, at, residual, sol.solve_time, sol.iterations)

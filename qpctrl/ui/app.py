@@ -1,7 +1,7 @@
 """qpctrl's browser UI: drag task targets and watch the closed chain follow (viser).
 
     python app.py [--host 127.0.0.1] [--port 8080] [--scenario point_to_point ...] [--rate 100]
-                  [--allow-origin ORIGIN ...]
+                  [--allow-origin ORIGIN ...] [--replay DIR ...]
 
 :class:`App` puts a :class:`~qpctrl.ui.session.Session` behind a viser server: the
 :class:`~qpctrl.ui.scene.Scene` (the robot from its URDF, the object, the gizmos, the ghost) and the
@@ -36,12 +36,25 @@ from typing import Any
 import numpy as np
 import viser
 
-from qpctrl.checks import Range, shorten, shorten_path
+from qpctrl.checks import Range, shorten, shorten_path, shorten_text
 from qpctrl.scenarios import spec as scenario_spec
 
 from . import compliance as cm
 from .guard import LOG, Guard, OriginPolicy, UnguardedServerError, allowed_origin, guarded_serve
 from .panel import Panel
+from .replay import (
+    LAST_RECORDING,
+    MAX_UPLOAD_BYTES,
+    Player,
+    ReplayError,
+    Trajectory,
+    check_robot,
+    from_recording,
+    read_folder,
+    read_npz,
+    size_text,
+    speed_of,
+)
 from .scene import Scene, rotation_of, window
 from .session import Session
 
@@ -98,6 +111,7 @@ class App:
         rate: float = 100.0,
         allow_origins: Sequence[str] = (),
         offer: Sequence[str | Path] = (),
+        replays: Sequence[str | Path] = (),
     ) -> None:
         self.rate = RATE.check(rate, "--rate")
         port = int(PORT.check(port, "--port"))
@@ -108,6 +122,18 @@ class App:
         for extra in offer:
             scenario_spec.load(self.catalogue.path(str(extra), "--scenario"))
         self.session = Session(scenario, self.rate)
+        #: the replay: the ``--replay`` folders offered by name (read and checked here), the last
+        #: file a client uploaded, the player while replaying (None: live control)
+        self.replays: dict[str, Trajectory] = {}
+        for folder in replays:
+            traj = read_folder(folder)
+            name, k = f"folder: {traj.name}", 2
+            while name in self.replays:
+                name, k = f"folder: {traj.name} ({k})", k + 1
+            self.replays[name] = traj
+        self.uploaded: Trajectory | None = None
+        self.player: Player | None = None
+        self.replay_speed = 1.0
         self.entry = str(scenario)  #: the catalogue's entry in force
         self.guard = Guard(OriginPolicy(host, origins), self._refused)
         try:
@@ -133,6 +159,8 @@ class App:
         self.host, self.port = host, self.server.get_port()  # --port 0: the one it got
         self.server.scene.set_up_direction("+z")
         self._scene_lock = threading.RLock()
+        self._loading_lock = threading.Lock()
+        self.loading = ""  #: the entry being loaded ("" when none)
         self.scene = Scene(self.server, self._drag_target, self._drag_plane, self._drag_force)
         self.scene.show(self.session)
         self._scene_generation = self.session.generation
@@ -154,7 +182,12 @@ class App:
         self.panel.sync()
 
     def step_once(self) -> None:
-        """One control step (and a draw), as the Step button does."""
+        """One control step (and a draw), as the Step button does; while replaying, one
+        recorded row on."""
+        if self.player is not None:
+            self.player.step()
+            self._urgent.set()
+            return
         self.session.step()
         self._draw()
 
@@ -172,9 +205,28 @@ class App:
         """Load the catalogue's ``entry`` (the Scenario dropdown's Load): anything else is refused
         before any file is read."""
         path = self.catalogue.path(entry)
-        self.session.load(path)
-        self.entry = str(entry)
-        self._rescene()
+        with self._loading_lock:
+            if self.loading:
+                raise ValueError(
+                    f"Load scenario: {shorten_text(self.loading)} is loading; wait until it is loaded"
+                )
+            self.loading = str(entry)
+        board = self.session.messages
+        start = time.perf_counter()
+        board.hold("event.loading", "info", f"loading {shorten_text(str(entry))} …")
+        self.panel.show_loading(str(entry))
+        try:
+            self.session.load(path)
+            self.entry = str(entry)
+            self._rescene()
+        finally:
+            board.clear("event.loading")
+            with self._loading_lock:
+                self.loading = ""
+            self.panel.show_loading("")
+        spent = time.perf_counter() - start
+        said = next((m.text for m in board.current() if m.key == "event.loaded"), "")
+        board.post("event.loaded", "info", f"{said or f'loaded {entry}'} (loaded in {spent:.1f} s)")
 
     def _refused(self, text: str) -> None:
         """A connection or a client's input the guard refused: named in the messages (and the
@@ -190,7 +242,15 @@ class App:
         if "dynamics" in changes:  # a restart from the start configuration
             self._rescene()
 
+    def passive_grasp_dynamics(self) -> None:
+        """The "Dynamics on the passive-grasp model" button: that model's 6-D pose mode with the
+        torque QP on, from the start (:meth:`Session.passive_grasp_dynamics`); a new robot's
+        scene."""
+        self.session.passive_grasp_dynamics()
+        self._rescene()
+
     def set_goal(self, position: Any, rotation: Any | None = None, source: str = "target") -> None:
+        self._live(source)
         self.session.set_goal(position, rotation, source)
         self._target_moved()
 
@@ -199,6 +259,7 @@ class App:
         self.set_goal(position, None, "target")
 
     def set_plane(self, normal: Any, point: Any, source: str = "plane") -> None:
+        self._live(source)
         self.session.set_plane(normal, point, source)
         self._target_moved()
 
@@ -233,6 +294,31 @@ class App:
         self.scene.arrow_scale = cm.ARROW_SCALE.check(value, "Displacement arrows (×)")
         self._urgent.set()
 
+    # the view (the View folder): the camera, the layers, the real-time factor
+    def reset_camera(self) -> None:
+        """Every tab's camera back to the framing (the robot and the gizmo in view)."""
+        with self._scene_lock:
+            self.scene.reset_camera()
+
+    def set_follow(self, on: Any) -> None:
+        """The cameras follow the held object (or stay where they are)."""
+        if not isinstance(on, bool):
+            raise ValueError(f"Follow the object: expected on or off, got {shorten(on)}")
+        with self._scene_lock:
+            self.scene.set_follow(on)
+
+    def set_layer(self, name: str, on: Any) -> None:
+        """Show or hide a drawn layer (:data:`~qpctrl.ui.scene.LAYERS`)."""
+        if not isinstance(on, bool):
+            raise ValueError(f"layer {shorten(name)}: expected shown or hidden, got {shorten(on)}")
+        with self._scene_lock, self.session.lock:
+            self.scene.set_layer(name, on)
+        self._urgent.set()
+
+    def set_speed(self, value: Any) -> None:
+        """The real-time factor (simulated time per wall time, 0.1 to 2)."""
+        self.session.set_speed(value)
+
     def _drag_force(self, position: np.ndarray, wxyz: np.ndarray) -> None:
         try:
             self.session.set_force_from_gizmo(position, rotation_of(wxyz))
@@ -247,6 +333,134 @@ class App:
         name, content = self.session.export(kind)
         target = client if client is not None else self.server
         target.send_file_download(name, content, save_immediately=True)
+
+    # -- replay (qpctrl.ui.replay): a recording or a qpctrl run folder, the controller not stepped --
+    def replay_sources(self) -> list[str]:
+        """The replay's sources offered: the last recording, the ``--replay`` folders by name, the
+        file uploaded last."""
+        upload = [f"upload: {self.uploaded.name}"] if self.uploaded is not None else []
+        return [LAST_RECORDING, *self.replays, *upload]
+
+    def _replay_source(self, source: Any) -> Trajectory:
+        if source == LAST_RECORDING:
+            rec = self.session.last_recording()
+            if rec is None:
+                raise ReplayError("nothing recorded yet (tick Record, then play)")
+            return from_recording(rec)
+        if isinstance(source, str) and source in self.replays:
+            return self.replays[source]
+        if self.uploaded is not None and source == f"upload: {self.uploaded.name}":
+            return self.uploaded
+        offered = ", ".join(repr(s) for s in self.replay_sources())
+        raise ValueError(f"Source: expected one of {offered}, got {shorten(source)}")
+
+    def start_replay(self, source: Any) -> None:
+        """Replay ``source`` (one of :meth:`replay_sources`), paused at its start; live control is
+        paused where it is. A trajectory of another robot than the one in force is refused,
+        unless its scenario (a recording's, a folder's metrics.json) is one this server offers:
+        that scenario is then loaded first (and said so)."""
+        traj = self._replay_source(source)
+        session = self.session
+        try:
+            check_robot(traj, session.world.robot, session.world.base.name)
+        except ReplayError:
+            other_scenario = traj.scenario in self.catalogue.entries and traj.scenario != self.entry
+            other_mode = traj.mode is not None and traj.mode != session.world.mode
+            if not (other_scenario or (traj.scenario == self.entry and other_mode)):
+                raise
+            if other_scenario:
+                self.load_entry(traj.scenario)  # (refused with its reason: nothing else changed)
+            if traj.mode is not None and traj.mode != session.world.mode:
+                self.set_mode(traj.mode)
+            did = "loaded" if other_scenario else "switched to"
+            session.messages.post("event.replay.load", "info",
+                                  f"{did} {traj.scenario} ({session.world.mode}) to replay {traj.name}")  # fmt: skip
+            check_robot(traj, session.world.robot, session.world.base.name)
+        with session.lock:
+            session.playing = False
+            player = Player(traj, session.world.robot)
+            player.set_speed(self.replay_speed)
+            self.player = player
+        session.messages.post(
+            "event.replay", "info",
+            f"replaying {traj.name}: {traj.steps} steps, {traj.start:.2f} s to {traj.end:.2f} s; "
+            f"live control paused at t = {session.t:.2f} s (Leave replay goes back to it)",
+        )  # fmt: skip
+        self.panel.sync()
+        self._urgent.set()
+
+    def leave_replay(self) -> None:
+        """Back to live control where it was, paused (nothing to leave: nothing changes)."""
+        player, self.player = self.player, None
+        if player is None:
+            return
+        session = self.session
+        with self._scene_lock, session.lock:
+            world = session.world
+            if self._scene_generation == session.generation:  # the live state drawn again
+                self.scene.draw_configuration(world, session.q, world.chain.data,
+                                              world.obj.position, world.obj.rotation,
+                                              session.target(), time.perf_counter())  # fmt: skip
+            session.playing = False
+        session.messages.post("event.replay", "info", f"left the replay of {player.traj.name}: "
+                              f"live control at t = {session.t:.2f} s, paused (space plays)")  # fmt: skip
+        self.panel.sync()
+        self._draw()
+
+    def upload_replay(self, name: str, content: bytes) -> None:
+        """A trajectory.npz a client uploaded (checked: :func:`~qpctrl.ui.replay.read_npz`, at
+        most MAX_UPLOAD_BYTES), offered as the source "upload: NAME" (the last upload only)."""
+        if len(content) > MAX_UPLOAD_BYTES:
+            raise ReplayError(f"{shorten(name)}: {size_text(len(content))}, more than the "
+                              f"{size_text(MAX_UPLOAD_BYTES)} a replay takes")  # fmt: skip
+        traj = read_npz(content, name)
+        self.uploaded = traj
+        self.session.messages.post("event.replay", "info",
+                                   f"uploaded {traj.name}: {traj.steps} steps, {traj.end:.2f} s; "
+                                   f"Start replays it")  # fmt: skip
+        self.panel.select_replay_source(f"upload: {traj.name}")
+
+    def _replaying(self) -> Player:
+        player = self.player
+        if player is None:
+            raise ValueError("not replaying (choose a source, then Start)")
+        return player
+
+    def seek_replay(self, t: Any) -> None:
+        """The replay's time (s, within the recording's)."""
+        self._replaying().seek(t)
+        self._urgent.set()
+
+    def play_replay(self, on: bool) -> None:
+        self._replaying().play(on)
+        self.panel.sync()
+
+    def set_replay_speed(self, speed: Any) -> None:
+        """The replay's speed (× wall time: a label of SPEEDS or a number in [0.1, 10])."""
+        self.replay_speed = speed_of(speed)  # (kept for the next replay)
+        player = self.player
+        if player is not None:
+            player.set_speed(self.replay_speed)
+
+    def _draw_replay(self) -> None:
+        """The replay's row drawn (the scene's :meth:`~qpctrl.ui.scene.Scene.draw_configuration`)."""
+        player = self.player
+        if player is None:
+            return
+        with self._scene_lock, self.session.lock:
+            if self._scene_generation != self.session.generation:
+                return  # the scene for the new world is being built
+            frame = player.frame()
+            self.scene.draw_configuration(self.session.world, frame.q, player.chain.data,
+                                          player.obj.position, player.obj.rotation, frame.target,
+                                          time.perf_counter())  # fmt: skip
+            self.draws += 1
+
+    def _live(self, source: str) -> None:
+        """ValueError while replaying: the target is live control's."""
+        if self.player is not None:
+            raise ValueError(f"{source}: replaying {self.player.traj.name}; Leave replay (Replay) "
+                             "to move the target")  # fmt: skip
 
     def _drag_target(self, position: np.ndarray, wxyz: np.ndarray) -> None:
         try:
@@ -271,6 +485,11 @@ class App:
         with self._scene_lock:
             self.scene.show(self.session)
             self._scene_generation = self.session.generation
+        player, names = self.player, tuple(self.session.world.robot.joint_names)
+        if player is not None and player.traj.joint_names != names:
+            self.player = None  # (another robot: the replay cannot go on)
+            self.session.messages.post("event.replay", "info", f"left the replay of "
+                                       f"{player.traj.name}: the robot changed")  # fmt: skip
         self.panel.sync()
         self._draw()
 
@@ -297,6 +516,9 @@ class App:
 
     # -- the loop -----------------------------------------------------------------------------------------
     def _draw(self) -> None:
+        if self.player is not None:
+            self._draw_replay()
+            return
         with self._scene_lock, self.session.lock:
             if self._scene_generation != self.session.generation:
                 return  # the scene for the new world is being built
@@ -318,7 +540,11 @@ class App:
         last_draw = last_panel = 0.0
         while not self._stop.is_set():
             next_tick += period
-            self.session.step_if_playing()
+            player = self.player
+            if player is None:
+                self.session.step_if_playing()
+            else:  # replaying: the controller is not stepped; the replay's time moves
+                player.advance()
             now = time.perf_counter()
             try:
                 if self._urgent.is_set() or now - last_draw >= 1.0 / DRAW_HZ:
@@ -407,6 +633,14 @@ def main(argv: list[str] | None = None) -> int:
         help="accept the UI's websocket from pages of this origin too, http(s)://HOST[:PORT] (a "
         "proxy's; repeatable). Without it only the UI's own page may drive it",
     )
+    parser.add_argument(
+        "--replay",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="offer a qpctrl run output folder (its trajectory.npz) in the Replay folder, by its "
+        "name (repeatable); checked at start",
+    )
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse has said what is wrong (exit 2)
@@ -427,7 +661,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             app = App(args.host, args.port, scenarios[0], args.rate, args.allow_origin,
-                      scenarios[1:])  # fmt: skip
+                      scenarios[1:], args.replay)  # fmt: skip
         except (scenario_spec.ScenarioError, ValueError) as exc:
             print(f"app: {exc}", file=sys.stderr)
             return 2

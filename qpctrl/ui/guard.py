@@ -11,7 +11,10 @@ and what a client may send it.
   the messages this UI takes (the camera, the panel's controls, the gizmos, the key commands), each
   field of the type and size it must have, every number finite, a GUI value only for a control that
   exists and of its kind (a dropdown's or a button group's value one of the options the server
-  offers). A refused message is dropped whole: viser never stores it nor sends it to other clients;
+  offers); the typed fields' channel (:mod:`qpctrl.ui.fields`) carries only its records (a
+  length cap, JSON of the expected shape, a registered field), and a vector field's own value
+  updates are drafts, dropped silently (the field's record applies what was typed). A refused
+  message is dropped whole: viser never stores it nor sends it to other clients;
   the refusal is named in the UI's messages and in the log. A finite, nonzero quaternion is
   normalised (a browser's gizmo sends unit quaternions up to rounding); a zero, non-finite, short or
   non-numeric one is refused.
@@ -40,7 +43,7 @@ from collections import Counter
 from collections.abc import Awaitable, Callable, Iterable, Iterator
 from dataclasses import dataclass
 from inspect import isawaitable
-from typing import Any
+from typing import Any, Protocol
 from urllib.parse import urlsplit
 
 import msgspec
@@ -59,6 +62,13 @@ VISER_INFRA = "viser.infra._infra"
 MAX_NAME = 200
 #: a camera's image side (px)
 MAX_PIXELS = 100_000
+#: an uploaded file (the Replay folder's trajectory.npz): at most this many bytes, sent by viser's
+#: client in parts of UPLOAD_PART bytes, at most MAX_UPLOADS under way at once, each for at most
+#: UPLOAD_SECONDS (qpctrl.ui.replay.MAX_UPLOAD_BYTES is the same cap)
+MAX_UPLOAD = 32 * 1024 * 1024
+UPLOAD_PART = 512 * 1024
+MAX_UPLOADS = 2
+UPLOAD_SECONDS = 120.0
 #: the same refusal is logged at most once in this many seconds (a client may repeat it)
 LOG_EVERY = 5.0
 
@@ -215,6 +225,21 @@ class RefusedInputError(ValueError):
     """A client's message refused (its text says why)."""
 
 
+class DraftInput(Exception):  # noqa: N818 (not an error: a draft, dropped silently)
+    """A typed field's own value update (a draft: the field's record applies it,
+    :mod:`qpctrl.ui.fields`): dropped without a refusal."""
+
+
+class Channel(Protocol):
+    """The typed fields' channel (:class:`qpctrl.ui.fields.Fields`), as the input filter asks it."""
+
+    def screen(self, uuid: str, value: Any) -> str | None:
+        """None: not one of its fields (checked as any input); "record": a checked record of its
+        channel, for viser; "draft": a field's own update, dropped. RefusedInputError: a bad
+        record."""
+        ...
+
+
 def _finite(value: Any, what: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise RefusedInputError(f"{what}: expected a number, got {shorten(value)}")
@@ -284,6 +309,24 @@ FIELDS: dict[str, tuple[frozenset[str], frozenset[str]]] = {
     "TransformControlsDragEndMessage": (frozenset({"name"}), frozenset({"owner"})),
     "CommandTriggerMessage": (frozenset({"uuid"}), frozenset()),
     "GuiUpdateMessage": (frozenset({"uuid", "updates"}), frozenset()),
+    # (the Replay folder's upload button: a trajectory.npz, size-capped, ClientInputs._upload_*)
+    "FileTransferStartUpload": (
+        frozenset(
+            {
+                "source_component_uuid",
+                "transfer_uuid",
+                "filename",
+                "mime_type",
+                "part_count",
+                "size_bytes",
+            }
+        ),
+        frozenset(),
+    ),
+    "FileTransferPart": (
+        frozenset({"source_component_uuid", "transfer_uuid", "part_index", "content"}),
+        frozenset(),
+    ),
 }
 
 
@@ -380,6 +423,8 @@ class ClientInputs:
     def __init__(self) -> None:
         #: viser's GUI inputs by uuid (ViserServer.gui's own map; set by :meth:`attach`)
         self._inputs: dict[str, Any] = {}
+        #: the typed fields' channel (set by the panel): its records and its fields' drafts
+        self.channel: Channel | None = None
         self._checks: dict[str, Callable[[dict[str, Any]], None]] = {
             "ViewerCameraMessage": _camera,
             "TransformControlsUpdateMessage": _gizmo,
@@ -387,7 +432,12 @@ class ClientInputs:
             "TransformControlsDragEndMessage": _named("TransformControlsDragEndMessage"),
             "CommandTriggerMessage": _command,
             "GuiUpdateMessage": self._gui,
+            "FileTransferStartUpload": self._upload_start,
+            "FileTransferPart": self._upload_part,
         }
+        #: the uploads under way: transfer uuid → (expiry, parts announced, parts received)
+        self._uploads: dict[str, tuple[float, int, set[int]]] = {}
+        self._uploads_lock = threading.Lock()
 
     def attach(self, server: viser.ViserServer) -> None:
         inputs = getattr(server.gui, "_gui_input_handle_from_uuid", None)
@@ -407,11 +457,77 @@ class ClientInputs:
             raise RefusedInputError(
                 f"{kind}: a client changes a control's value only, got {shorten(updates)}"
             )
+        verdict = None if self.channel is None else self.channel.screen(uuid, updates["value"])
+        if verdict == "record":
+            return
         handle = self._inputs.get(uuid)
         if handle is None:
             raise RefusedInputError(f"{kind}: no control {shorten(uuid)}")
         label = str(getattr(handle, "label", uuid))
         updates["value"] = gui_value(handle, updates["value"], label)
+        if verdict == "draft":  # (checked as any value first: a malformed one is refused)
+            raise DraftInput(uuid)
+
+    def _upload_start(self, m: dict[str, Any]) -> None:
+        """An upload's announcement: to an upload button of the panel, at most MAX_UPLOAD bytes
+        in viser's parts, at most MAX_UPLOADS under way."""
+        kind = "FileTransferStartUpload"
+        _fields(m, kind)
+        uuid = _name(m["source_component_uuid"], f"{kind}.source_component_uuid")
+        if not isinstance(self._inputs.get(uuid), viser.GuiUploadButtonHandle):
+            raise RefusedInputError(f"{kind}: no upload button {shorten(uuid)}")
+        transfer = _name(m["transfer_uuid"], f"{kind}.transfer_uuid")
+        _name(m["filename"], f"{kind}.filename")
+        _name(m["mime_type"], f"{kind}.mime_type")
+        size, parts = m["size_bytes"], m["part_count"]
+        if isinstance(size, bool) or not isinstance(size, int) or not 0 <= size <= MAX_UPLOAD:
+            raise RefusedInputError(
+                f"upload: a file of at most {MAX_UPLOAD // 2**20} MiB, got {shorten(size)} bytes"
+            )
+        if isinstance(parts, bool) or parts != -(-size // UPLOAD_PART):
+            raise RefusedInputError(
+                f"{kind}.part_count: expected {-(-size // UPLOAD_PART)} parts of at most "
+                f"{UPLOAD_PART} bytes for {size} bytes, got {shorten(parts)}"
+            )
+        now = time.monotonic()
+        with self._uploads_lock:
+            for key in [k for k, v in self._uploads.items() if v[0] < now]:
+                del self._uploads[key]
+            if transfer in self._uploads or len(self._uploads) >= MAX_UPLOADS:
+                raise RefusedInputError(
+                    f"upload: {len(self._uploads)} under way already (at most {MAX_UPLOADS})"
+                )
+            if parts:
+                self._uploads[transfer] = (now + UPLOAD_SECONDS, parts, set())
+
+    def _upload_part(self, m: dict[str, Any]) -> None:
+        """A part of an upload announced (its index new and in range, at most UPLOAD_PART
+        bytes)."""
+        kind = "FileTransferPart"
+        _fields(m, kind)
+        if m["source_component_uuid"] is not None:
+            _name(m["source_component_uuid"], f"{kind}.source_component_uuid")
+        transfer = _name(m["transfer_uuid"], f"{kind}.transfer_uuid")
+        index, content = m["part_index"], m["content"]
+        if not isinstance(content, bytes) or len(content) > UPLOAD_PART:
+            got = f"{len(content)}" if isinstance(content, bytes) else f"a {type(content).__name__}"
+            raise RefusedInputError(
+                f"{kind}.content: expected at most {UPLOAD_PART} bytes, got {got}"
+            )
+        with self._uploads_lock:
+            state = self._uploads.get(transfer)
+            if state is None:
+                raise RefusedInputError(f"{kind}: no upload {shorten(transfer)} under way")
+            _, parts, seen = state
+            if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < parts:
+                raise RefusedInputError(
+                    f"{kind}.part_index: expected 0 to {parts - 1}, got {shorten(index)}"
+                )
+            if index in seen:
+                raise RefusedInputError(f"{kind}.part_index: part {index} sent already")
+            seen.add(index)
+            if len(seen) == parts:
+                del self._uploads[transfer]
 
     def check(self, raw: Any) -> Any:
         if not isinstance(raw, bytes):
@@ -450,7 +566,8 @@ class Guard:
         self.report = report
         self.installed = 0  #: viser's serve calls that went through the hook
         self.refused: Counter[str] = Counter()  #: "origin", "input"
-        self.accepted: Counter[str] = Counter()  #: "origin", "input"
+        #: "origin", "input", "draft" (a typed field's own update, dropped)
+        self.accepted: Counter[str] = Counter()
         self._logged: dict[str, float] = {}
         self._lock = threading.Lock()
 
@@ -525,6 +642,10 @@ class Guard:
                     raw = await recv(*args, **kwargs)
                     try:
                         out = self.inputs.check(raw)
+                    except DraftInput:  # a typed field's draft: not the session's, not refused
+                        with self._lock:
+                            self.accepted["draft"] += 1
+                        continue
                     except RefusedInputError as exc:
                         self._refuse("input", f"refused a client's input: {exc}")
                         continue

@@ -1,5 +1,5 @@
 """The UI's control panel (viser GUI): help and shortcuts, run controls with the recording, the
-task (mode, typed target or plane, weight, gain, damping), the controller's settings, the readouts
+replay (qpctrl.ui.replay), the task (mode, typed target or plane, weight, gain, damping), the controller's settings, the readouts
 with their units, the messages, the joint table and the plot.
 
 In compliance mode (a ``type = "compliance"`` scenario: 002, Jazidie et al. 1993, multi-point
@@ -10,8 +10,10 @@ objects' displacements, the clearance to each wall and the simulation's speed an
 
 Every control has a tooltip. An input is validated before anything changes (its kind first, by
 :func:`~qpctrl.ui.guard.gui_value`, as the input filter checks a client's message): a refused value
-leaves the app as it was and the control shows the value in force again; sliders' number fields are
-clamped to the sliders' ranges. The Scenario dropdown offers the App's catalogue: Load names an
+leaves the app as it was and the control shows the value in force again. The number fields (the
+vector fields, the sliders' number boxes) are :mod:`~qpctrl.ui.fields`'s: applied on Enter, a
+stepper's click or leaving the field, their text checked as typed, never rewritten while a tab has
+them focused. The Scenario dropdown offers the App's catalogue: Load names an
 entry, never a path. The panel is refreshed from the session (what the controller
 runs), and a text is sent only when it changed.
 """
@@ -21,9 +23,8 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
-import time
-from collections import deque
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -31,17 +32,26 @@ import pinocchio as pin
 import viser
 from viser import uplot
 
-from qpctrl.checks import shorten
+from qpctrl.checks import shorten_text
 
 from . import compliance as cm
 from .compliance import ComplianceReadouts
+from .fields import Fields, parse_number, range_words
 from .guard import gui_value
+from .replay import MAX_UPLOAD_BYTES, SPEEDS
+from .scene import HIDDEN_LAYERS, LAYERS
 from .session import (
     DYNAMICS,
     GAIN_SLIDER,
     LM_SLIDER,
+    MAX_RECORD_SECONDS,
     MAX_SPEED,
+    PASSIVE_GRASP_DYNAMICS,
+    POSITION,
+    RECORD_LIMIT,
+    SPEED,
     WEIGHT_SLIDER,
+    JointRow,
     Readouts,
     solvers,
 )
@@ -49,8 +59,31 @@ from .session import (
 if TYPE_CHECKING:
     from .app import App
 
+GHOST_HINT = ("The same task run by the pseudoinverse law of 000 eq. 33 from the same start, drawn "
+              "as a translucent magenta shell (kinematic modes only)")  # fmt: skip
+RESET_VIEW = "Reset view"
+LOAD = "Load scenario"  #: the Load button (it reads "Loading … …" while a scenario loads)
+#: what each layer of the View folder's toggles draws
+LAYER_HINTS = {
+    "robot": "The robot (its meshes or its model's primitives) and the body between its arms",
+    "object": "The held object (orange)",
+    "ghost": "The ghost (magenta), when it is on (Controller: Ghost)",
+    "targets": "The target's gizmo (the plane's in point-on-plane mode, the force's in compliance mode)",
+    "plane": "Point on plane: the translucent plane",
+    "object frame": "The held object's frame (x red, y green, z blue)",
+    "joint axes": "Each joint's frame (its axis among them)",
+    "joint markers": "The spheres on joints near (orange) or at (red) a limit",
+    "forces": "Compliance mode: the force arrow and the displacement arrows",
+    "obstacles": "Compliance mode: the walls and the virtual objects",
+    "ground and world axes": "The ground grid and the world's axes",
+}
+Y_AXIS_PX = 56.0  #: the plot's y axis: its values and ticks (px)
+Y_LABEL_PX = 22.0  #: ... and its label (px)
 HISTORY = 200  #: plot samples (at the panel's refresh rate)
-ECHO_S = 1.5  #: a vector field's component equal to a value the panel sent this recently is an echo
+#: the typed roll, pitch and yaw's ranges (°): those Target roll, pitch, yaw shows
+RPY_RANGES = ((-180.0, 180.0), (-90.0, 90.0), (-180.0, 180.0))
+NORMAL_MAX = 1e3  #: a typed plane normal's components (any length up to this)
+TARGET_DIGITS, ANGLE_DIGITS, NORMAL_DIGITS = 4, 2, 4  #: decimals the vector fields show
 ALL_JOINTS = "all joints, normalised"
 HELP = f"""\
 **Drag the gizmo** on the orange object (arrows move the target, rings turn it in 6-D mode; in
@@ -90,8 +123,46 @@ def _torques_text(torques: tuple[tuple[str, float, float, float], ...]) -> str:
     return " · ".join(parts) or "–"
 
 
+STILL = 1e-7  #: rad (and mm, mrad): a plotted value that moved less is unchanged (nothing sent)
+
+
+def _still(q0: np.ndarray, q1: np.ndarray, d0: np.ndarray, d1: np.ndarray) -> bool:
+    """Two plot samples show the same (every value within STILL of the other's)."""
+    return bool(
+        q0.shape == q1.shape
+        and d0.shape == d1.shape
+        and (not len(q0) or np.abs(q0 - q1).max() < STILL)
+        and (not len(d0) or np.abs(d0 - d1).max() < STILL)
+    )
+
+
+#: the readouts table's header (no titles: the label and the value)
+READOUTS_HEAD = "| | |\n|:--|:--|\n"
+LABEL_EM = 10.5  #: the width of the readouts table's labels' column (em): fixed, so it never moves
+
+
+def _label(text: str) -> str:
+    """A readouts label in a box of a fixed width (the table's first column never moves)."""
+    return f'<span style="display:inline-block;width:{LABEL_EM}em">{text}</span>'
+
+
+def _tabular(text: str) -> str:
+    """A readouts value in tabular (fixed-width) figures: a changing number keeps its width."""
+    return f'<span style="font-variant-numeric:tabular-nums">{text}</span>'
+
+
 def _red(text: str) -> str:
     return f'<span style="color:#e03131"><b>{text}</b></span>'
+
+
+@dataclass(frozen=True)
+class Typed:
+    """A vector field's commit: its texts as typed, which boxes were typed into (or stepped; a
+    commit with none applies nothing), and the value in force as the field shows it (rounded)."""
+
+    texts: tuple[str, ...]
+    edited: tuple[bool, ...]
+    shown: tuple[float, ...]
 
 
 def _three(v: Any, digits: int) -> tuple[float, float, float]:
@@ -110,8 +181,10 @@ class Panel:
         #: the plot's history and chart: the loop's refresh and a user's choice (viser's thread)
         #: may rebuild it at once (viser refuses a folder entered from two threads)
         self._plot_lock = threading.RLock()
-        self._sent: dict[int, deque[tuple[float, tuple[float, float, float]]]] = {}
         gui = server.gui
+        #: the typed fields (vectors, sliders' number boxes): applied on Enter, a stepper's click or
+        #: leaving the field; never rewritten while a tab has one focused (qpctrl.ui.fields)
+        self.fields = Fields(server)
         gui.configure_theme(control_width="large", show_share_button=False)  # (a public URL: no)
         self.help = gui.add_markdown(HELP)
         with gui.add_folder("Readouts"):
@@ -122,14 +195,39 @@ class Panel:
             self.run = gui.add_button_group("Loop", ("Pause", "Step", "Reset"),
                                             hint="Pause or play the control loop (space); one control step while paused (S); back to the start configuration and target (R)")  # fmt: skip
             self.record = gui.add_checkbox("Record", False,
-                                           hint="Record every step (the columns of `qpctrl run`'s trajectory files)")  # fmt: skip
+                                           hint="Record every step (the columns of `qpctrl run`'s trajectory files), t from the "
+                                                "recording's start; a Reset, a load or a mode change ends it and begins the next")  # fmt: skip
+            self.record_limit = gui.add_number("Record limit (s)", MAX_RECORD_SECONDS, min=RECORD_LIMIT.low,
+                                               max=RECORD_LIMIT.high, step=1.0,
+                                               hint=f"A recording stops this long after its start ({RECORD_LIMIT.low:g} to "
+                                                    f"{RECORD_LIMIT.high:g} s), its steps kept; the one in progress takes a "
+                                                    "longer limit at once, a shorter one from the next recording")  # fmt: skip
             self.download = gui.add_button_group("Download", ("CSV", "npz"),
-                                                 hint="The recording as trajectory.csv or trajectory.npz")  # fmt: skip
+                                                 hint="The last finished recording (unticked, at its limit or at a Reset) as "
+                                                      "trajectory.csv or .npz; before one has finished, the one in progress so far")  # fmt: skip
             self.scenario = gui.add_dropdown("Scenario", app.catalogue.names,
                                              initial_value=app.entry if app.entry in app.catalogue.entries else app.catalogue.names[0],
                                              hint="A scenario this server offers: the shipped ones and the files app.py --scenario FILE named")  # fmt: skip
-            self.load = gui.add_button_group("Open", ("Load scenario",),
+            self.load = gui.add_button_group("Open", (LOAD,),
                                              hint="Load the chosen scenario and play its waypoints and plane motion under play/pause")  # fmt: skip
+        with gui.add_folder("Replay", expand_by_default=False):
+            sources = app.replay_sources()
+            self.replay_source = gui.add_dropdown("Source", sources, initial_value=sources[0],
+                                                  hint="What to replay: the last recording (as Download gives it), a qpctrl run "
+                                                       "output folder app.py --replay DIR offered, or the file uploaded last")  # fmt: skip
+            self.replay_upload = gui.add_upload_button("Upload trajectory.npz", mime_type=".npz",
+                                                       hint=f"A qpctrl run trajectory.npz (at most {MAX_UPLOAD_BYTES / 2**20:g} MiB) "
+                                                            "of the robot in force, offered as a source")  # fmt: skip
+            self.replay_open = gui.add_button_group("Replay", ("Start", "Leave"),
+                                                    hint="Start: replay the source, paused at its start (live control paused where "
+                                                         "it is). Leave: back to live control where it was, paused")  # fmt: skip
+            self.replay_time = gui.add_slider("Replay time (s)", 0.0, 1.0, 0.01, 0.0, disabled=True,
+                                              hint="The recording's time drawn: the recorded step nearest it")  # fmt: skip
+            self.replay_play = gui.add_button_group("Playback", ("Play", "Step"),
+                                                    hint="Play or pause the replay (from the start again once finished); one "
+                                                         "recorded step on")  # fmt: skip
+            self.replay_speed = gui.add_dropdown("Speed", list(SPEEDS), initial_value="1×",
+                                                 hint="The replay's speed against wall time")  # fmt: skip
         world = app.session.world
         self._compliance_folder = gui.add_folder("Compliance (002)")
         with self._compliance_folder:
@@ -159,21 +257,28 @@ class Panel:
             self.mode = gui.add_dropdown("Task mode", list(world.modes), initial_value=world.mode,
                                          hint="The task: the modes this robot supports")  # fmt: skip
             target = app.session.target()
-            self.target = gui.add_vector3("Target (m)", tuple(target.translation), step=0.001,
-                                          hint="The object point's target, world axes; Enter to apply")  # fmt: skip
-            self.rpy = gui.add_vector3("Target roll, pitch, yaw (°)", self._rpy(target.rotation), step=0.1,
-                                       hint="6-D mode: the object's target orientation (fixed axes x, y, z)")  # fmt: skip
+            self.target = gui.add_vector3("Target (m)", _three(target.translation, TARGET_DIGITS), step=0.001,
+                                          hint=f"The object point's target, world axes, each {POSITION.low:g} to {POSITION.high:g} m. "
+                                               "Type, then Enter, a click elsewhere or an arrow applies it; Esc restores")  # fmt: skip
+            self.rpy = gui.add_vector3("Target roll, pitch, yaw (°)", _three(self._rpy(target.rotation), ANGLE_DIGITS), step=0.1,
+                                       hint="6-D mode: the object's target orientation (fixed axes x, y, z; roll and yaw −180 to 180°, "
+                                            "pitch −90 to 90°). Type, then Enter, a click elsewhere or an arrow applies it; Esc restores")  # fmt: skip
             self.normal = gui.add_vector3("Plane normal", (0.0, 0.0, 1.0), step=0.01,
-                                          hint="Point on plane: the plane's normal (any length)")  # fmt: skip
-            self.plane_point = gui.add_vector3("Plane point (m)", tuple(target.translation), step=0.001,
-                                               hint="Point on plane: a point the plane goes through")  # fmt: skip
+                                          hint="Point on plane: the plane's normal, any length, not (0, 0, 0). "
+                                               "Type, then Enter, a click elsewhere or an arrow applies it; Esc restores")  # fmt: skip
+            self.plane_point = gui.add_vector3("Plane point (m)", _three(target.translation, TARGET_DIGITS), step=0.001,
+                                               hint="Point on plane: a point the plane goes through (m). "
+                                                    "Type, then Enter, a click elsewhere or an arrow applies it; Esc restores")  # fmt: skip
             s = world.settings
             self.weight = gui.add_slider("Task weight", WEIGHT_SLIDER.low, WEIGHT_SLIDER.high, 0.01, s.weight,
-                                         hint="The task's weight in the QP's cost (soft tasks)")  # fmt: skip
+                                         hint=f"The task's weight in the QP's cost (soft tasks), {WEIGHT_SLIDER.low:g} to {WEIGHT_SLIDER.high:g}; "
+                                              "a number typed in its box applies on Enter or a click elsewhere")  # fmt: skip
             self.gain = gui.add_slider("Task gain", GAIN_SLIDER.low, GAIN_SLIDER.high, 0.01, s.gain,
-                                       hint="The fraction of the task error corrected per step")  # fmt: skip
+                                       hint=f"The fraction of the task error corrected per step, {GAIN_SLIDER.low:g} to {GAIN_SLIDER.high:g}; "
+                                            "a number typed in its box applies on Enter or a click elsewhere")  # fmt: skip
             self.lm = gui.add_slider("Task LM damping", LM_SLIDER.low, LM_SLIDER.high, 0.01, s.lm_damping,
-                                     hint="Levenberg-Marquardt damping μ = λ·‖e‖²: a steady arm on a target out of reach")  # fmt: skip
+                                     hint=f"Levenberg-Marquardt damping μ = λ·‖e‖², λ {LM_SLIDER.low:g} to {LM_SLIDER.high:g}: a steady arm on a "
+                                          "target out of reach; a number typed in its box applies on Enter or a click elsewhere")  # fmt: skip
         self._controller_folder = gui.add_folder("Controller")
         with self._controller_folder:
             options = solvers()
@@ -191,21 +296,39 @@ class Panel:
                                              hint="Off: the kinematic QP. Torque QP or computed torque: the closed chain simulated "
                                                   "(RK4, 1 ms) under that law's torques, a task-space PID (000 Fig. 10) within the "
                                                   "effort limits; restarts from the start")  # fmt: skip
-            self.ghost = gui.add_checkbox("Ghost (pseudoinverse law)", False,
-                                          hint="The same task run by 000 eq. 33 from the same start, drawn translucent")  # fmt: skip
+            self.passive_dynamics = gui.add_button(PASSIVE_GRASP_DYNAMICS, visible=False,
+                                                   hint="This robot's motors cannot drive the object at this posture: simulate "
+                                                        "000 §6's passive-grasp model instead (6-D pose mode, the scheme that holds "
+                                                        "the object best from this start), the torque QP on, from the start")  # fmt: skip
+            self.ghost = gui.add_checkbox("Ghost (pseudoinverse law)", False, hint=GHOST_HINT)
+        self._view_folder = gui.add_folder("View")
+        with self._view_folder:
+            self.camera = gui.add_button_group("Camera", (RESET_VIEW,),
+                                               hint="The camera back to the scenario's framing: the robot and the target's gizmo in view")  # fmt: skip
+            self.follow = gui.add_checkbox("Follow the object", False,
+                                           hint="The camera moves with the held object, keeping it where it is in the view")  # fmt: skip
+            self.speed = gui.add_slider("Speed (× real time)", SPEED.low, SPEED.high, 0.1, 1.0,
+                                        hint="Simulated time per wall time: 0.5 runs the control loop's steps (a dynamic or compliance mode's "
+                                             "simulation steps) at half speed, 2 at twice; 1 is real time at the loop's rate")  # fmt: skip
+            with gui.add_folder("Layers", expand_by_default=False):
+                self.layers = {
+                    name: gui.add_checkbox(
+                        f"Show {name}", name not in HIDDEN_LAYERS, hint=LAYER_HINTS[name]
+                    )
+                    for name in LAYERS
+                }
         with gui.add_folder("Joints", expand_by_default=False):
             self.joints = gui.add_markdown("")
         self._plot_folder = gui.add_folder("Plot")
         with self._plot_folder:
             self.plot_choice = gui.add_dropdown("Plot", [ALL_JOINTS, *world.robot.joint_names], initial_value=ALL_JOINTS,
-                                                hint="All joints' positions between their limits (0 and 1), or one joint in rad")  # fmt: skip
+                                                hint="All joints' positions between their limits (0 and 1), or one joint in degrees (as the Joints table)")  # fmt: skip
         self.plot: Any = None
         self._history_t = np.zeros(0)
         self._history_q = np.zeros((0, world.robot.nq))
         self._history_d = np.zeros((0, 0))  # compliance mode: the displacements shown
         self._plot_key: tuple[Any, ...] | None = None
         self.refreshes = 0  #: refresh() calls so far
-        self._shown_target = np.array(target.translation)
         self._wire()
         self.sync()
 
@@ -246,16 +369,36 @@ class Panel:
                 lambda: app.download(str(e.target.value).lower(), e.client),
             )
         )
+        self.record_limit.on_update(
+            lambda _: self._guard("Record limit (s)", lambda: app.session.set_recording_limit(
+                self._value(self.record_limit)))
+        )  # fmt: skip
+        self.replay_open.on_click(lambda e: self._replay_button(str(e.target.value)))
+        self.replay_play.on_click(lambda e: self._replay_button(str(e.target.value)))
+        self.replay_upload.on_upload(lambda e: self._uploaded(e.target))
+        self.replay_time.on_update(
+            lambda _: self._guard("Replay time (s)", lambda: app.seek_replay(
+                self._value(self.replay_time)))
+        )  # fmt: skip
+        self.replay_speed.on_update(
+            lambda _: self._guard("Speed", lambda: app.set_replay_speed(
+                self._value(self.replay_speed)))
+        )  # fmt: skip
         self.load.on_click(
-            lambda _: self._guard("Load scenario", lambda: app.load_entry(self.scenario.value))
+            lambda e: (
+                self._guard("Load scenario", lambda: app.load_entry(self.scenario.value))
+                if e.target.value == LOAD
+                else None
+            )  # ("loading …": the load under way)
         )
         self.mode.on_update(
             lambda _: self._guard("Task mode", lambda: app.set_mode(self._value(self.mode)))
         )
-        self.target.on_update(lambda _: self._guard("Target (m)", self._typed_target))
-        self.rpy.on_update(lambda _: self._guard("Target roll, pitch, yaw (°)", self._typed_target))
-        self.normal.on_update(lambda _: self._guard("Plane normal", self._typed_plane))
-        self.plane_point.on_update(lambda _: self._guard("Plane point (m)", self._typed_plane))
+        # the vector fields: applied from their records only (their own updates are drafts)
+        self._bind_vector(self.target, TARGET_DIGITS, self._typed_target)
+        self._bind_vector(self.rpy, ANGLE_DIGITS, self._typed_rpy)
+        self._bind_vector(self.normal, NORMAL_DIGITS, self._typed_normal)
+        self._bind_vector(self.plane_point, TARGET_DIGITS, self._typed_plane_point)
         self._bind_slider(self.weight, "weight", WEIGHT_SLIDER)
         self._bind_slider(self.gain, "gain", GAIN_SLIDER)
         self._bind_slider(self.lm, "lm_damping", LM_SLIDER)
@@ -273,12 +416,28 @@ class Panel:
                 "Dynamics", lambda: app.configure(dynamics=self._value(self.dynamics))
             )
         )
+        self.passive_dynamics.on_click(
+            lambda _: self._guard(PASSIVE_GRASP_DYNAMICS, app.passive_grasp_dynamics)
+        )
         self.plot_choice.on_update(lambda _: self._guard("Plot", self._plot_chosen))
+        self.camera.on_click(lambda e: self._guard("Camera", lambda: self._camera(e.target.value)))
+        self.follow.on_update(
+            lambda _: self._guard(
+                "Follow the object", lambda: app.set_follow(self._value(self.follow))
+            )
+        )
+        self.speed.on_update(
+            lambda _: self._guard("Speed (× real time)", lambda: app.set_speed(self.speed.value))
+        )
+        self.fields.slider(self.speed, lambda texts, _: self._typed_slider(
+            self.speed, texts, SPEED, app.set_speed))  # fmt: skip
+        for name, handle in self.layers.items():
+            self._bind_layer(name, handle)
         self.design.on_update(
             lambda _: self._guard("Design", lambda: app.set_design(self._value(self.design)))
         )
-        for name, handle in self._force_sliders.items():
-            self._bind_force(handle, name)
+        for name, slider in self._force_sliders.items():
+            self._bind_force(slider, name)
         self.force_buttons.on_click(lambda e: self._force_button(str(e.target.value)))
         self.gizmo_gain.on_update(
             lambda _: self._guard(
@@ -290,17 +449,134 @@ class Panel:
                 "Displacement arrows (×)", lambda: app.set_arrow_scale(self.arrow_scale.value)
             )
         )
+        self.fields.slider(self.arrow_scale, lambda texts, _: self._typed_slider(
+            self.arrow_scale, texts, cm.ARROW_SCALE, self._typed_arrows))  # fmt: skip
+        guard = getattr(app, "guard", None)
+        if guard is not None:  # (the input filter asks the fields about their updates)
+            guard.inputs.channel = self.fields
+        self.fields.start()
         self._bind_key("Play / pause", "space", app.toggle_play)
         self._bind_key("Step", "S", app.step_once)
         self._bind_key("Reset", "R", app.reset)
         self._bind_key("Help", "H", self.toggle_help)
 
+    # -- recording and replay ------------------------------------------------------------------------
+    def _replay_button(self, option: str) -> None:
+        app = self.app
+        if option == "Start":
+            self._guard("Replay Start", lambda: app.start_replay(self._value(self.replay_source)))
+        elif option == "Leave":
+            self._guard("Replay Leave", app.leave_replay)
+        elif option in ("Play", "Pause"):
+            self._guard(f"Replay {option}", lambda: app.play_replay(option == "Play"))
+        elif option == "Step":
+            self._guard("Replay Step", app.step_once)
+        else:  # (a button group's value is one of its options: the input filter sees to it)
+            self._guard("Replay", lambda: self._value(self.replay_open))
+
+    def _uploaded(self, handle: Any) -> None:
+        file = handle.value
+        self._guard(
+            "Upload trajectory.npz",
+            lambda: self.app.upload_replay(str(file.name), bytes(file.content)),
+        )
+
+    def select_replay_source(self, source: str) -> None:
+        """The Source dropdown shows ``source`` (one of the app's replay sources)."""
+        with self._programmatic():
+            self._sync_replay()
+            if source in self.replay_source.options:
+                self.replay_source.value = source
+
+    def _sync_replay(self) -> None:
+        """The Record box and limit, and the Replay folder, as in force (under _programmatic)."""
+        app, session = self.app, self.app.session
+        if self.record.value != session.recording:
+            self.record.value = session.recording
+        if self.record_limit.value != session.record_limit:
+            self.record_limit.value = session.record_limit
+        sources = app.replay_sources()
+        if list(self.replay_source.options) != sources:
+            chosen = self.replay_source.value
+            self.replay_source.options = sources
+            self.replay_source.value = chosen if chosen in sources else sources[0]
+        speed = f"{app.replay_speed:g}×"
+        if speed in SPEEDS and self.replay_speed.value != speed:
+            self.replay_speed.value = speed
+        player = app.player
+        self.replay_time.disabled = player is None  # (viser's button groups cannot be disabled)
+        if player is None:
+            return
+        traj = player.traj
+        step = float(np.median(np.diff(traj.t))) if traj.steps > 1 else 0.01
+        span = (traj.start, max(traj.end, traj.start + step), step)
+        if (self.replay_time.min, self.replay_time.max, self.replay_time.step) != span:
+            self.replay_time.min, self.replay_time.max, self.replay_time.step = span
+        shown = round(min(max(player.time, span[0]), span[1]), 6)
+        if self.replay_time.value != shown:
+            self.replay_time.value = shown
+        options = ("Pause" if player.playing else "Play", "Step")
+        if tuple(self.replay_play.options) != options:
+            self.replay_play.options = options
+
+    def _refresh_replay(self) -> None:
+        """While replaying: the replay's readouts, the recorded row in the joint table, the
+        replay's time on the scrubber, and its q in the plot."""
+        player = self.app.player
+        if player is None:
+            return
+        frame = player.frame()
+        rows = [("replay", player.headline(frame)), *player.readout_rows(frame)[1:]]
+        self._set(self.readouts, READOUTS_HEAD + "\n".join(
+            f"| {_label(k)} | {_tabular(v)} |" for k, v in rows))  # fmt: skip
+        texts = self.app.session.messages.texts()
+        self._set(self.messages, "\n\n".join(f"**{m}**" if i == 0 else m for i, m in enumerate(texts))
+                  if texts else "*no messages*")  # fmt: skip
+        self._set(self.joints, self._joints_text(player.joint_rows(frame)))
+        with self._programmatic():
+            self._sync_replay()
+        self._sample(frame.time, frame.q)
+
+    def _bind_layer(self, name: str, handle: Any) -> None:
+        handle.on_update(
+            lambda _: self._guard(
+                handle.label, lambda: self.app.set_layer(name, self._value(handle))
+            )
+        )
+
+    def show_loading(self, entry: str) -> None:
+        """The Load button says a scenario is loading (``entry``; "" when done: Load again)."""
+        options = (f"Loading {shorten_text(entry)} …",) if entry else (LOAD,)
+        if tuple(self.load.options) != options:
+            self.load.options = options
+
+    def _camera(self, option: Any) -> None:
+        if option != RESET_VIEW:  # (a button group's value is one of its options)
+            self._value(self.camera)
+        self.app.reset_camera()
+
     def _bind_slider(self, handle: Any, key: str, rng: Any) -> None:
+        """A setting's slider: its track applies as it moves, its number box when typed."""
         handle.on_update(lambda _: self._slider(handle, key, rng))
+        self.fields.slider(handle, lambda texts, _: self._typed_slider(
+            handle, texts, rng, lambda v: self.app.configure(**{key: v})))  # fmt: skip
+
+    def _bind_vector(self, handle: Any, digits: int, apply: Callable[[Typed], None]) -> None:
+        """A vector field: its texts checked and applied (``apply``) on Enter, a stepper's click
+        or leaving it, a refusal said and the field restored (:mod:`qpctrl.ui.fields`)."""
+        label = str(handle.label)
+
+        def commit(texts: tuple[str, ...], edited: tuple[bool, ...]) -> None:
+            typed = Typed(texts, edited, tuple(float(v) for v in handle.value))
+            self._guard(label, lambda: apply(typed))
+
+        self.fields.vector(handle, digits, commit)
 
     def _bind_force(self, handle: Any, name: str) -> None:
         rng = cm.MOMENT if name == "m_z" else cm.FORCE
         handle.on_update(lambda _: self._slider(handle, name, rng, force=True))
+        self.fields.slider(handle, lambda texts, _: self._typed_slider(
+            handle, texts, rng, lambda v: self.app.set_force_component(name, v)))  # fmt: skip
 
     def _force_button(self, option: str) -> None:
         if option == "Release":
@@ -342,6 +618,8 @@ class Panel:
         self.sync()
 
     def _slider(self, handle: Any, key: str, rng: Any, force: bool = False) -> None:
+        """A slider's value as its track (or Python) set it: applied, clamped to its range (said);
+        a non-number refused. (Its number box's typed text: :meth:`_typed_slider`.)"""
         if self._updating:
             return
         value = handle.value
@@ -352,67 +630,81 @@ class Panel:
         )
         if not math.isfinite(v):
             self.app.session.messages.post(
-                "event.refused", "error", f"refused ({handle.label}): {value!r} is not a number"
-            )
+                "event.refused", "error", f"refused ({handle.label}): {value} is not a finite "
+                f"number; expected a number {range_words(rng.low, rng.high)}")  # fmt: skip
             self.sync()
             return
         clamped = min(max(v, rng.low), rng.high)
         if clamped != v:
             self.app.session.messages.post(
-                "event.clamped", "info", f"{handle.label}: {v:g} is outside the slider's range "
-                f"[{rng.low:g}, {rng.high:g}]: {clamped:g} applied")  # fmt: skip
+                "event.clamped", "info", f"{handle.label}: {v:g} is outside the slider's range, "
+                f"{range_words(rng.low, rng.high)}: {clamped:g} applied")  # fmt: skip
         if force:  # a component of the compliance mode's force
             self._guard(handle.label, lambda: self.app.set_force_component(key, clamped))
             return
         self._guard(handle.label, lambda: self.app.configure(**{key: clamped}))
 
-    def _typed(self, handle: Any, in_force: np.ndarray) -> np.ndarray:
-        """A vector field's value as the user typed it: a component equal to the one the panel
-        itself sent last, or in the last ECHO_S seconds, is not the user's (a field sends all
-        three components; the others may be stale, e.g. while a scenario moves the target, or
-        an echo of a value the panel sent as the user typed): it is the value in force."""
-        try:
-            typed = np.array(handle.value, dtype=float)
-        except (TypeError, ValueError):
-            typed = np.zeros(0)
-        if typed.shape != (3,):
-            raise ValueError(f"expected 3 numbers, got {shorten(handle.value)}")
-        now = time.monotonic()
-        history = self._sent.get(id(handle), ())
-        sent = [v for t, v in history if now - t < ECHO_S] + [v for _, v in history][-1:]
-        for i in range(3):
-            if any(abs(typed[i] - v[i]) <= 1e-9 * max(1.0, abs(v[i])) for v in sent):
-                typed[i] = in_force[i]
-        return typed
+    def _typed_slider(
+        self, handle: Any, texts: tuple[str, ...], rng: Any, apply: Callable[[float], None]
+    ) -> None:
+        """A slider's number box as typed: a number within the slider's range, applied; refused
+        (said, the box restored) otherwise."""
+        unit = "" if rng.unit in ("", "×") or rng.unit.startswith("1/") else rng.unit
+        self._guard(str(handle.label), lambda: apply(
+            parse_number(texts[0], "", rng.low, rng.high, unit)))  # fmt: skip
 
-    def _send(self, handle: Any, value: tuple[float, float, float]) -> None:
-        """Show a value in a vector field, remembered for :meth:`_typed`."""
-        now = time.monotonic()
-        history = self._sent.setdefault(id(handle), deque(maxlen=64))
-        while len(history) > 1 and now - history[0][0] > ECHO_S:
-            history.popleft()
-        history.append((now, value))
-        handle.value = value
+    def _typed_arrows(self, value: float) -> None:
+        self.app.set_arrow_scale(value)
+        with self._programmatic():
+            self.fields.show(self.arrow_scale, value)
 
-    def _typed_target(self) -> None:
-        session = self.app.session
-        target = session.target()
-        p = self._typed(self.target, np.asarray(target.translation))
-        world = session.world
-        R = None
-        if world.pose:
-            rpy = self._typed(self.rpy, np.asarray(self._rpy(target.rotation)))
-            r = np.radians(rpy)
-            if not np.all(np.isfinite(r)):
-                raise ValueError(f"expected 3 finite angles (°), got {self.rpy.value!r}")
-            R = pin.rpy.rpyToMatrix(*r)
-        self.app.set_goal(p, R, source="typed target")
+    @staticmethod
+    def _numbers(
+        typed: Typed, in_force: Any, ranges: Any, unit: str, names: Any = ("x", "y", "z")
+    ) -> np.ndarray:
+        """A vector field's three texts as numbers: each box typed into (or stepped) as typed,
+        within its (low, high), else ValueError naming the component, the text as typed and the
+        range in words; a box not touched is the value in force itself (``in_force``: not its
+        rounded display, nor a value a focused field was not shown)."""
+        out = np.array(in_force, dtype=float)
+        for i, (text, name, (lo, hi)) in enumerate(zip(typed.texts, names, ranges, strict=True)):
+            if typed.edited[i]:
+                out[i] = parse_number(text, name, lo, hi, unit)
+        return out
 
-    def _typed_plane(self) -> None:
+    def _typed_target(self, typed: Typed) -> None:
+        """Target (m): the goal's position (its rotation kept)."""
+        in_force = self.app.session.target().translation
+        p = self._numbers(typed, in_force, [(POSITION.low, POSITION.high)] * 3, "m")
+        self.app.set_goal(p, None, source="the target")
+
+    def _typed_rpy(self, typed: Typed) -> None:
+        """Target roll, pitch, yaw (°): the goal's rotation (6-D mode), at the target in force."""
+        if not self.app.session.world.pose:
+            raise ValueError("the orientation is a 6-D mode's; this mode targets a point")
         target = self.app.session.target()
-        normal = self._typed(self.normal, np.asarray(target.rotation[:, 2]))
-        point = self._typed(self.plane_point, np.asarray(target.translation))
-        self.app.set_plane(normal, point, source="typed plane")
+        rpy = self._numbers(typed, self._rpy(target.rotation), RPY_RANGES, "°",
+                            ("roll", "pitch", "yaw"))  # fmt: skip
+        R = pin.rpy.rpyToMatrix(*np.radians(rpy))
+        self.app.set_goal(np.array(target.translation), R, source="the orientation")
+
+    def _typed_normal(self, typed: Typed) -> None:
+        """Plane normal: the plane's normal (any length, not zero), through the point in force."""
+        target = self.app.session.target()
+        n = self._numbers(typed, target.rotation[:, 2], [(-NORMAL_MAX, NORMAL_MAX)] * 3, "")
+        if not np.abs(n).max() > 1e-9:
+            shown = ", ".join(t.strip() or "nothing" for t in typed.texts)
+            raise ValueError(
+                f"({shown}) has no direction; expected three numbers not all zero (any length, "
+                f"each from −{NORMAL_MAX:g} to {NORMAL_MAX:g}); the plane is unchanged"
+            )
+        self.app.set_plane(n, np.array(target.translation), source="the plane")
+
+    def _typed_plane_point(self, typed: Typed) -> None:
+        """Plane point (m): a point the plane goes through, its normal in force."""
+        target = self.app.session.target()
+        p = self._numbers(typed, target.translation, [(POSITION.low, POSITION.high)] * 3, "m")
+        self.app.set_plane(np.array(target.rotation[:, 2]), p, source="the plane")
 
     # -- showing the session ------------------------------------------------------------------------------
     @contextlib.contextmanager
@@ -441,10 +733,23 @@ class Panel:
                 s.velocity_limits,
                 s.null_space,
             )
-            self.weight.value, self.gain.value, self.lm.value = s.weight, s.gain, s.lm_damping
+            for slider, v in (
+                (self.weight, s.weight),
+                (self.gain, s.gain),
+                (self.lm, s.lm_damping),
+            ):
+                self.fields.show(slider, v)
             self.ghost.value = session.ghost_on
+            why = session.ghost_unavailable(world)  # (dynamics: the law is kinematic)
+            self.ghost.disabled = bool(why)
+            self.ghost.hint = f"Off here: {why}" if why else GHOST_HINT
+            self.follow.value = self.app.scene.follow
+            self.fields.show(self.speed, session.speed)
+            for name, handle in self.layers.items():
+                handle.value = self.app.scene.layers[name]
             self.dynamics.value = s.dynamics
-            self.record.value = session.recording
+            self.passive_dynamics.visible = bool(session.passive_grasp_offer())
+            self._sync_replay()  # (the Record box, its limit, the Replay folder)
             run = ("Pause" if session.playing else "Play", "Step", "Reset")
             if tuple(self.run.options) != run:
                 self.run.options = run
@@ -455,7 +760,7 @@ class Panel:
             if list(self.plot_choice.options) != names:
                 self.plot_choice.options = names
                 self.plot_choice.value = names[0]
-            self._show_target(force=True)
+            self._show_target()
             self._show_mode()
 
     def _plot_options(self) -> list[str]:
@@ -482,8 +787,8 @@ class Panel:
         self._show_force(force=True)
 
     def _show_force(self, force: bool = False) -> None:
-        """The force in force in its fields (only when it changed: a field rewritten while typed
-        into is not the user's), under _updating."""
+        """The force in force in its fields (sent only when it changed; never into a box a tab
+        has focused: :meth:`Fields.show`), under _updating."""
         sim = self.app.session.world.compliance
         if sim is None:
             return
@@ -492,25 +797,32 @@ class Panel:
             return
         self._shown_force = f
         for (name, _), v in zip(cm.FORCES[sim.space], f, strict=True):
-            self._force_sliders[name].value = round(float(v), 2)
+            self.fields.show(self._force_sliders[name], round(float(v), 2))
 
-    def _show_target(self, force: bool = False) -> None:
+    def _show_target(self) -> None:
+        """The target in force in the vector fields, as they show it (rounded to their decimals):
+        sent when that changed, never into a field a tab has focused (:meth:`Fields.show`), under
+        _updating."""
         target = self.app.session.target()
-        p = np.array(target.translation)
-        if not force and np.abs(p - self._shown_target).max() < 1e-4:
-            return
-        self._shown_target = p
-        self._send(self.target, _three(p, 4))
-        self._send(self.plane_point, _three(p, 4))
+        p = _three(target.translation, TARGET_DIGITS)
+        show = self.fields.show
+        show(self.target, p)
+        show(self.plane_point, p)
         if self.app.session.world.pose:
-            self._send(self.rpy, _three(self._rpy(target.rotation), 2))
+            show(self.rpy, _three(self._rpy(target.rotation), ANGLE_DIGITS))
         if self.app.session.world.plane:
-            self._send(self.normal, _three(target.rotation[:, 2], 4))
+            show(self.normal, _three(target.rotation[:, 2], NORMAL_DIGITS))
 
     def refresh(self, t: float, q: np.ndarray) -> None:
         """The readouts, the messages, the joint table and the plot (from the loop, ~10 Hz)."""
         session = self.app.session
         self.refreshes += 1
+        if self.app.player is not None:  # replaying (the Replay folder)
+            self._refresh_replay()
+            return
+        if self.record.value != session.recording:  # (stopped at its limit: unticked in every tab)
+            with self._programmatic():
+                self.record.value = session.recording
         if session.world.compliance is not None:
             self._refresh_compliance()
             return
@@ -518,11 +830,8 @@ class Panel:
         self._set(self.readouts, self._readouts_text(r))
         self._set(self.messages, self._messages_text(r))
         self._set(self.joints, self._joints_text())
-        if not (session.playing and session.following == "scenario"):
-            # (the scenario's moving target is in the readouts: a field rewritten 8 times a second
-            # echoes back what it was sent and cannot be typed into)
-            with self._programmatic():
-                self._show_target()
+        with self._programmatic():  # (the scenario's moving target too: a focused field is not)
+            self._show_target()
         self._sample(t, q)
 
     def _refresh_compliance(self) -> None:
@@ -589,6 +898,9 @@ class Panel:
 
     @staticmethod
     def _readouts_text(r: Readouts) -> str:
+        """The readouts table: the same rows in every state (a row with nothing to show says so),
+        its labels' column of a fixed width and its numbers in tabular (fixed-width) figures, so
+        that the table keeps its layout as the values change (angles in degrees throughout)."""
         err = _fmt(r.target_error_mm, ".3g", "mm")
         if r.target_error_deg is not None:
             err += f" · {r.target_error_deg:.3g}°"
@@ -599,13 +911,24 @@ class Panel:
         )
         following = {"scenario": "on the scenario's waypoints", "target": "on your target",
                      "start": "at the start"}[r.following]  # fmt: skip
+        if r.finished:
+            following = "<b>scenario finished</b>"
+        closure_deg = None if r.closure_rad is None else math.degrees(r.closure_rad)
+        if r.ghost:
+            ghost = r.ghost.replace("|", "/")
+            if ": stopped at " in ghost:
+                ghost = _red(ghost)
+        elif r.ghost_unavailable:
+            ghost = f"off: {r.ghost_unavailable}"
+        else:
+            ghost = "off (Controller: Ghost)"
         rows = [
             ("status", r.status.replace("|", "/")),
             ("object to target", err),
-            ("target", "(" + ", ".join(f"{v:.4f}" for v in r.target_m) + ") m"),
+            ("target", "(" + ", ".join(f"{v:+.4f}" for v in r.target_m) + ") m"),
             (
                 "closure error",
-                f"{_fmt(r.closure_um, '.3g', 'µm')} · {_fmt(r.closure_rad, '.2g', 'rad')}",
+                f"{_fmt(r.closure_um, '.3g', 'µm')} · {_fmt(closure_deg, '.2g', '°')}",
             ),
             (
                 "step time (avg 0.5 s)",
@@ -618,15 +941,18 @@ class Panel:
             ("σ_min of each arm", arms or "–"),
             ("σ_min of the task", _fmt(r.sigma.get("task"), ".3g", "")),
             ("time", f"{r.time_s:.2f} s, {'playing' if r.playing else 'paused'}, {following}"),
+            ("speed", f"{r.speed:.1f}× real time"),
+            (
+                "dynamics",
+                f"{r.law}: the chain simulated under its torques"
+                if r.law
+                else "off: the kinematic QP",
+            ),
+            ("torques / effort limits", _torques_text(r.torques) if r.law else "–"),
+            ("recording", f"{r.recording} steps" if r.recording else "none"),
+            ("ghost", ghost),
         ]
-        if r.law:
-            rows.append(("dynamics", f"{r.law}: the chain simulated under its torques"))
-            rows.append(("torques / effort limits", _torques_text(r.torques)))
-        if r.recording:
-            rows.append(("recording", f"{r.recording} steps"))
-        if r.ghost:
-            rows.append(("ghost", r.ghost))
-        return "| | |\n|:--|:--|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
+        return READOUTS_HEAD + "\n".join(f"| {_label(k)} | {_tabular(v)} |" for k, v in rows)
 
     @staticmethod
     def _messages_text(r: Readouts | ComplianceReadouts) -> str:
@@ -634,8 +960,9 @@ class Panel:
             return "*no messages*"
         return "\n\n".join(f"**{m}**" if i == 0 else m for i, m in enumerate(r.messages))
 
-    def _joints_text(self) -> str:
-        joints = self.app.session.joint_rows()
+    def _joints_text(self, recorded: list[JointRow] | None = None) -> str:
+        """The joint table: the session's joints, or ``recorded`` (a replay's recorded row)."""
+        joints = self.app.session.joint_rows() if recorded is None else recorded
         dynamic = any(j.effort is not None for j in joints)
         pd = not dynamic and any(j.tau is not None for j in joints)  # compliance mode: 002's PD
         extra = " τ (N·m) | τ_max (N·m) |" if dynamic else " τ (N·m) |" if pd else ""
@@ -671,12 +998,20 @@ class Panel:
         if restart or not len(self._history_t):
             self._history_t, self._history_q = np.zeros(0), np.zeros((0, len(q)))
             self._history_d = np.zeros((0, len(d)))
+        same = len(self._history_t) > 0 and _still(self._history_q[-1], q, self._history_d[-1], d)
         if len(self._history_t) and t == self._history_t[-1]:  # paused: the time stands still
-            if (np.array_equal(self._history_q[-1], q) and np.array_equal(self._history_d[-1], d)
-                    and self.plot is not None):  # fmt: skip
+            if same and self.plot is not None:
                 return  # nothing new to send
             self._history_q[-1] = q  # (a step that changed nothing in time: a reset at t = 0)
             self._history_d[-1] = d
+        elif (
+            same
+            and len(self._history_t) >= 2
+            and _still(self._history_q[-2], q, self._history_d[-2], d)
+            and self.plot is not None
+        ):  # the state stands still as the time goes on: the flat end moves on, nothing is sent
+            self._history_t[-1] = t  # (sent with the next change)
+            return
         else:
             self._history_t = np.append(self._history_t, t)[-HISTORY:]
             self._history_q = np.vstack((self._history_q, q))[-HISTORY:]
@@ -728,12 +1063,12 @@ class Panel:
             ]
             series += [uplot.Series(label="lower limit", stroke="#868e96", dash=(6.0, 4.0)),
                        uplot.Series(label="upper limit", stroke="#868e96", dash=(6.0, 4.0))]  # fmt: skip
-            title, ylabel = "joint positions between their limits", "(q − q_min)/(q_max − q_min)"
+            title, ylabel = "joint positions between their limits", "normalised position"
         else:
-            series = [uplot.Series(label="t (s)"), uplot.Series(label=f"{choice} (rad)", stroke=PALETTE[0], width=1.5),
+            series = [uplot.Series(label="t (s)"), uplot.Series(label=f"{choice} (°)", stroke=PALETTE[0], width=1.5),
                       uplot.Series(label="lower limit", stroke="#e03131", dash=(6.0, 4.0)),
                       uplot.Series(label="upper limit", stroke="#e03131", dash=(6.0, 4.0))]  # fmt: skip
-            title, ylabel = f"{choice} and its limits", "rad"
+            title, ylabel = f"{choice} and its limits (°, as in the Joints table)", "°"
         data = self._plot_data(len(series), world)
         old = self.plot
         with self._plot_folder:  # (the new chart first: a failure leaves the old one in place)
@@ -742,7 +1077,11 @@ class Panel:
                 series=tuple(series),
                 title=title,
                 scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
-                axes=(uplot.Axis(label="time (s)"), uplot.Axis(label=ylabel)),
+                # (the y axis: room for its values and its label, never clipped at the left)
+                axes=(
+                    uplot.Axis(label="time (s)"),
+                    uplot.Axis(label=ylabel, size=Y_AXIS_PX, labelSize=Y_LABEL_PX, labelGap=2.0),
+                ),
                 aspect=1.4,
             )
         self._plot_key = (choice, tuple(names))
@@ -770,7 +1109,8 @@ class Panel:
             normalised = (qs - lo) / span
             out = (t, *normalised.T, np.zeros_like(t), np.ones_like(t))
         else:
-            j = world.robot.joint_names.index(choice)
-            out = (t, qs[:, j], np.full_like(t, lo[j]), np.full_like(t, hi[j]))
+            j = world.robot.joint_names.index(choice)  # (in degrees, as the Joints table)
+            deg = 180.0 / math.pi
+            out = (t, qs[:, j] * deg, np.full_like(t, lo[j] * deg), np.full_like(t, hi[j] * deg))
         assert count is None or len(out) == count
         return tuple(np.asarray(a, dtype=float) for a in out)

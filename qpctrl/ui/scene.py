@@ -33,27 +33,42 @@ import pinocchio as pin
 import viser
 from viser.extras import ViserUrdf
 
-from qpctrl.checks import shorten_path
+from qpctrl.checks import shorten, shorten_path
 from qpctrl.errors import ModelError
-from qpctrl.models import resolve_path
+from qpctrl.kinematics import ClosedChain, ObjectFrame
+from qpctrl.models import Robot, resolve_path
 
 from . import compliance as cm
 from .guard import LOG
 from .session import AT_LIMIT, NEAR_LIMIT, Session, World
 
 ROBOT_FRACTION = 0.8  #: the robot's bounding box's projection: this fraction of the view's height
+GIZMO_MARGIN = 0.06  #: the target gizmo's tips stay this far (of the half-view) inside its edges
 WIDTH_FRACTION = 0.95  #: ... and within this fraction of the free half-width left of the panel
 PANEL_PX = 400.0  #: the width viser's control panel (control_width "large") covers on the right
 VIEW = (1280.0, 800.0)  #: the window size assumed until a client reports its own
 WARNING = (255, 150, 0)  #: joints within NEAR_LIMIT of a limit
 AT_LIMIT_COLOUR = (220, 30, 30)  #: joints at a limit
-GHOST = (0.55, 0.6, 0.95, 0.35)
+#: the ghost: translucent magenta (no other node's colour), its surfaces inflated by GHOST_SHELL
+#: of the robot's size along their normals, so that where it overlaps the robot it shows as a
+#: tinted shell around it instead of hiding inside
+GHOST = (0.86, 0.2, 0.78, 0.4)
+GHOST_OBJECT = (219, 51, 199)
+GHOST_SHELL = 0.008
 OBJECT = (230, 150, 40)
 WALL = (120, 125, 135)  #: an obstacle
 WALL_HIT = (230, 40, 40)  #: an obstacle a link's centreline is inside
 FORCE = (112, 72, 232)  #: the force arrow (purple: not one of the gizmo's axis colours)
 VIRTUAL = (47, 158, 68)  #: a virtual object (translucent under the object-only design)
 VIRTUAL_ARROW = (8, 127, 91)  #: its displacement arrow
+#: rad: a joint that moved less since it was last drawn is not sent again (a robot converging
+#: on its target moves by ~1e-10 rad a step: invisible, and ~60 kB/s a tab)
+STILL_RAD = 1e-7
+#: the drawn layers a user can hide (the View folder's toggles), each shown at the start
+LAYERS = ("robot", "object", "ghost", "targets", "plane", "object frame", "joint axes",
+          "joint markers", "forces", "obstacles", "ground and world axes")  # fmt: skip
+FOLLOW_STEP = 0.002  #: the object's motion (of the robot's size) a following camera waits for
+HIDDEN_LAYERS = ("object frame", "joint axes")  #: the layers hidden at the start
 MESHES_NAMED = 3  #: meshes not found named in the message (the count says how many more)
 
 
@@ -166,6 +181,67 @@ def window(client: viser.ClientHandle) -> tuple[float, float] | None:
     return (w, h) if w > 0 and h > 0 else None
 
 
+class JointPoser:
+    """A :class:`ViserUrdf`'s joint frames posed from a configuration of its actuated joints (its
+    own ``update_cfg`` order), as its ``update_cfg`` poses them, but sending only the frames whose
+    joint moved by more than :data:`STILL_RAD` since they were last sent, and without its scene
+    graph's forward kinematics: with a mesh robot's 59 joint frames its ``update_cfg`` took ~20 ms a
+    draw (each frame's transform from the scene graph, then converted and compared), which held
+    the control loop at 23-39 Hz; this takes ~0.1 ms per joint that moved."""
+
+    def __init__(self, view: ViserUrdf) -> None:
+        urdf = view._urdf
+        names = list(urdf.actuated_joint_names)
+        joints = list(view._joint_map_values)
+        self.frames: list[Any] = list(view._joint_frames)
+        self.scale = float(view._scale)
+        count = len(joints)
+        self.origin = np.array([np.eye(4) if j.origin is None else np.asarray(j.origin, dtype=float)
+                                for j in joints]).reshape(count, 4, 4)  # fmt: skip
+        self.axis = np.zeros((count, 3))
+        self.kind = np.zeros(count, dtype=int)  #: 0 fixed (and floating, planar), 1 turns, 2 slides
+        self.index = np.full(count, -1)  #: its value's index in the configuration (-1: none)
+        self.multiplier = np.ones(count)
+        self.offset = np.zeros(count)
+        for i, j in enumerate(joints):
+            if j.type not in ("revolute", "continuous", "prismatic"):
+                continue
+            self.kind[i] = 2 if j.type == "prismatic" else 1
+            axis = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), dtype=float)
+            self.axis[i] = axis / max(float(np.linalg.norm(axis)), 1e-12)
+            if j.mimic is not None:  # (yourdfpy's rule: a mimic of a joint not actuated stays)
+                self.index[i] = names.index(j.mimic.joint) if j.mimic.joint in names else -1
+                self.multiplier[i], self.offset[i] = j.mimic.multiplier, j.mimic.offset
+            elif j.name in names:
+                self.index[i] = names.index(j.name)
+        self.sent = np.full(count, np.nan)  #: each joint's value last sent (NaN: never)
+        self._values = np.zeros(count)
+
+    def update(self, cfg: np.ndarray) -> int:
+        """Send the frames whose joint moved (all at the first call); how many were sent."""
+        values = self._values
+        values[:] = self.offset
+        has = self.index >= 0
+        values[has] += np.asarray(cfg, dtype=float)[self.index[has]] * self.multiplier[has]
+        moved = np.isnan(self.sent) | ((self.kind > 0) & (np.abs(values - self.sent) > STILL_RAD))
+        for i in np.flatnonzero(moved):
+            T = self.origin[i]
+            v = float(values[i])
+            if self.kind[i] == 1:
+                R = T[:3, :3] @ pin.exp3(self.axis[i] * v)
+                t = T[:3, 3]
+            elif self.kind[i] == 2:
+                R = T[:3, :3]
+                t = T[:3, 3] + T[:3, :3] @ (self.axis[i] * v)
+            else:
+                R, t = T[:3, :3], T[:3, 3]
+            frame = self.frames[i]
+            frame.wxyz = _wxyz(R)
+            frame.position = t * self.scale
+            self.sent[i] = v
+        return int(moved.sum())
+
+
 @dataclass(frozen=True)
 class Framing:
     """The robot's bounding box at its start and the camera that frames it."""
@@ -177,27 +253,54 @@ class Framing:
     look_at: np.ndarray
 
 
+def gizmo_scale(size: float, object_dims: tuple[float, ...]) -> float:
+    """The target gizmo's scale (its arrows' length and its rings' radius, m) for a robot whose
+    bounding box's largest side is ``size`` holding an object of ``object_dims``: small enough
+    that the framing keeps it in view with the robot still filling the view (it is drawn over
+    the object, never hidden inside it)."""
+    return max(0.2 * max(object_dims), 0.15 * size)
+
+
+def gizmo_tips(position: Any, rotation: Any, reach: float) -> np.ndarray:
+    """The tips of a transform gizmo's three arrows (along its frame's x, y and z, ``reach`` m
+    long, from ``position``): its rings are quarter arcs between them."""
+    return np.asarray(position, dtype=float) + reach * np.asarray(rotation, dtype=float).T
+
+
 def free_fraction(width_px: float) -> float:
     """The fraction of a view ``width_px`` wide left of the control panel (at least half)."""
     return max(0.5, 1.0 - PANEL_PX / max(float(width_px), 1.0))
 
 
 def framing(
-    world: World, fov: float, aspect: float = VIEW[0] / VIEW[1], free: float | None = None
+    world: World,
+    fov: float,
+    aspect: float = VIEW[0] / VIEW[1],
+    free: float | None = None,
+    reach: float = 0.0,
 ) -> Framing:
     """Frame the robot: its joints, frames and object at q0, seen from the front, to the side and
     above (a robot lying flat in a horizontal plane, as the planar ones do: from above, tilted
     towards its bases, which are then at the bottom of the view), at the distance where their bounding box's projection is ``ROBOT_FRACTION`` of the
     view's height (vertical field of view ``fov``, rad) and within WIDTH_FRACTION of the half-width
     left of the control panel from its middle, centred there (``free``: its fraction of the width, by
-    default that of a VIEW-sized window)."""
+    default that of a VIEW-sized window). ``reach`` (m): the target gizmo's arrows' length from
+    the object (:func:`gizmo_tips`), kept inside the view too; the framing's ``size`` is the
+    robot's."""
     free = free_fraction(VIEW[0]) if free is None else min(max(float(free), 0.2), 1.0)
     data = world.robot.model.createData()
     pin.framesForwardKinematics(world.robot.model, data, world.q0)
-    points = np.array([f.translation for f in data.oMf] + [world.obj.position])
+    chain = ClosedChain(world.robot)  # (the object at q0, not where it is now)
+    chain.update(world.q0)
+    held = ObjectFrame(world.robot)
+    held.update(chain)
+    points = np.array([f.translation for f in data.oMf] + [held.position])
+    size = max(float((points.max(axis=0) - points.min(axis=0)).max()), 0.05)
+    floor = float(points[:, 2].min())
+    # the gizmo's arrows' tips (its rings are arcs between them): inside the view, not in the box
+    tips = gizmo_tips(held.position, held.rotation, reach) if reach > 0.0 else np.zeros((0, 3))
     lo, hi = points.min(axis=0), points.max(axis=0)
     centre = (lo + hi) / 2
-    size = max(float((hi - lo).max()), 0.05)
     corners = np.array(
         [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
     )
@@ -225,15 +328,27 @@ def framing(
         half = float(np.abs(v).max()) if flat else float(v.max() - v.min()) / 2.0
         return half, float(np.abs(u - (free - 1.0)).max())
 
+    def tips_out(d: float) -> bool:
+        # a gizmo's tip outside the view (less GIZMO_MARGIN) or the free part of its width
+        rel = tips - camera(d)
+        z = rel @ forward
+        v, u = (rel @ up) / (z * tan), (rel @ right) / (z * tan * aspect)
+        edge = 1.0 - GIZMO_MARGIN
+        return bool(len(tips)) and bool(
+            (np.abs(v) > edge).any()
+            or (u < -edge).any()
+            or (u > 2.0 * free - 1.0 - GIZMO_MARGIN).any()
+        )
+
     near, far = 0.6 * size, 50.0 * size  # the projection shrinks with the distance: bisect
     for _ in range(60):
         d = 0.5 * (near + far)
         height, reach = fractions(d)
-        too_big = height > ROBOT_FRACTION or reach > WIDTH_FRACTION * free
+        too_big = height > ROBOT_FRACTION or reach > WIDTH_FRACTION * free or tips_out(d)
         near, far = (d, far) if too_big else (near, d)
     position = camera(far)
     look_at = position - far * direction
-    return Framing(centre, size, float(lo[2]), position, look_at)
+    return Framing(centre, size, floor, position, look_at)
 
 
 class Scene:
@@ -272,6 +387,14 @@ class Scene:
         self._drawn_ghost: np.ndarray | None = None
         self._mode_key: tuple[Any, ...] | None = None
         self.dragging = False
+        #: each layer of LAYERS shown (True) or hidden by the user
+        self.layers: dict[str, bool] = {k: k not in HIDDEN_LAYERS for k in LAYERS}
+        self.follow = False  #: the clients' cameras keep the object in view as it moves
+        self._followed: np.ndarray | None = None  #: where the object was when they last moved
+        self.ground: list[Any] = []  #: the grid and the world axes
+        self.plane_mesh: Any = None
+        self._plane_mode = False  #: the task nodes are point-on-plane mode's
+        self._drawn_force: tuple[Any, ...] | None = None
         self.last_update = 0.0  #: time.perf_counter() of the last joint transform sent
         #: the gizmos' moves, one at a time, in the order they came (see _on_target)
         self._inbox = ThreadPoolExecutor(max_workers=1, thread_name_prefix="qpctrl-gizmo")
@@ -320,6 +443,11 @@ class Scene:
             self.server, urdf, root_node_name=ghost_root, mesh_color_override=GHOST
         )
         self.ghost_view.show_visual = False
+        self._poser, self._ghost_poser = JointPoser(self.urdf_view), JointPoser(self.ghost_view)
+        # (any pose of the drawn robot goes through its poser, a caller of ViserUrdf's own
+        # update_cfg too: the poser knows what each frame shows)
+        self.urdf_view.update_cfg = self._poser.update  # type: ignore[method-assign, assignment]
+        self.ghost_view.update_cfg = self._ghost_poser.update  # type: ignore[method-assign, assignment]
         names = list(self.urdf_view.get_actuated_joint_names())
         robot_names = world.robot.joint_names
         locked = dict(world.scenario.urdf.locked) if world.scenario.urdf is not None else {}
@@ -328,16 +456,23 @@ class Scene:
             [robot_names.index(n) if n in robot_names else -1 for n in names]
         )
         self._urdf_fixed = np.array([locked.get(n, 0.0) for n in names])
+        self._urdf_mask = self._urdf_index >= 0
+        self._cfg = self._urdf_fixed.copy()  # (filled in place by _urdf_cfg)
         fov = float(self.server.initial_camera.fov)
-        f = framing(world, fov)
+        width = float(np.linalg.norm(self._contact_distance(world)))
+        self.object_dims = (0.04, max(width - 0.02, 0.02), 0.04)
+        # (the gizmo's reach from the robot's own size: the framing then keeps it in view)
+        self.gizmo_reach = gizmo_scale(framing(world, fov).size, self.object_dims)
+        f = framing(world, fov, reach=self.gizmo_reach)
         self.framing = f
         self._world = world
         cell = 0.05 if f.size < 1.0 else 0.1
-        scene.add_grid(
+        grid = scene.add_grid(
             "/ground", width=max(2.0, 6 * f.size), height=max(2.0, 6 * f.size), cell_size=cell,
             section_size=5 * cell, position=(f.centre[0], f.centre[1], f.floor - 0.02),
         )  # fmt: skip
-        scene.add_frame("/world", axes_length=0.2 * f.size, axes_radius=0.004 * f.size)
+        axes = scene.add_frame("/world", axes_length=0.2 * f.size, axes_radius=0.004 * f.size)
+        self.ground = [grid, axes]
         if not self.meshes and not _flat(world):  # (with its meshes it has its own; a planar
             self._body(world)  # robot's bases sit in its plane, on no body)
         if (self.meshes or _flat(world)) and self._body_box is not None:
@@ -348,12 +483,19 @@ class Scene:
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         for client in self.server.get_clients().values():
             self.frame_client(client)
-        width = float(np.linalg.norm(self._contact_distance(world)))
-        self.object_dims = (0.04, max(width - 0.02, 0.02), 0.04)
         self.object_box = scene.add_box("/object", color=OBJECT, dimensions=self.object_dims,
                                         opacity=0.85)  # fmt: skip
-        self.ghost_object = scene.add_box("/ghost_object", color=(140, 150, 240),
-                                          dimensions=self.object_dims, opacity=0.35, visible=False)  # fmt: skip
+        self.object_frame = scene.add_frame("/object_frame", axes_length=0.12 * f.size,
+                                            axes_radius=0.003 * f.size)  # fmt: skip
+        for frame in self._poser.frames:  # the joint axes (a layer, shown at the start)
+            frame.axes_length, frame.axes_radius = 0.06 * f.size, 0.0015 * f.size
+        self.ghost_object = scene.add_box("/ghost_object", color=GHOST_OBJECT,
+                                          dimensions=self.object_dims, opacity=0.4, visible=False)  # fmt: skip
+        # a stopped ghost is frozen where it stopped: said so in 3-D too
+        self.ghost_label = scene.add_label("/ghost_object/stopped", "ghost stopped (frozen)",
+                                           font_screen_scale=0.8, anchor="bottom-center",
+                                           position=(0.0, 0.0, 0.03), visible=False)  # fmt: skip
+        self._inflate_ghost(GHOST_SHELL * f.size)
         # a marker per joint, shown in the warning colour near a limit
         radius = 0.045 * f.size
         self.markers = [
@@ -362,6 +504,59 @@ class Scene:
         ]
         self._marker_state = [""] * len(robot_names)
         self._joint_ids = np.array([world.robot.model.getJointId(n) for n in robot_names])
+
+    def _inflate_ghost(self, distance: float) -> None:
+        """Move the ghost's mesh vertices ``distance`` (m) out along their normals (its shell)."""
+        import trimesh
+
+        assert self.ghost_view is not None
+        meshes: list[Any] = list(self.ghost_view._meshes)  # (viser's MeshHandles: colour override)
+        for mesh in meshes:
+            vertices = np.array(mesh.vertices, dtype=np.float64)
+            faces = np.asarray(mesh.faces)
+            if not len(vertices) or not len(faces):
+                continue
+            normals = trimesh.Trimesh(vertices, faces, process=False).vertex_normals
+            mesh.vertices = (vertices + distance * normals).astype(np.float32)
+
+    def set_layer(self, name: str, on: bool) -> None:
+        """Show or hide one of :data:`LAYERS` (ValueError naming it otherwise)."""
+        if name not in self.layers:
+            raise ValueError(f"layer: expected one of {', '.join(LAYERS)}, got {shorten(name)}")
+        self.layers[name] = bool(on)
+        self.apply_layers()
+
+    def apply_layers(self) -> None:
+        """The nodes of each layer shown or hidden as :attr:`layers` says (those a draw shows
+        by the state, the ghost, the markers, the forces, follow it at the next draw)."""
+        shown = self.layers
+        if self.urdf_view is not None:
+            self.urdf_view.show_visual = shown["robot"]
+        if self._body_box is not None:
+            self._body_box.visible = shown["robot"]
+        if getattr(self, "object_box", None) is not None:
+            self.object_box.visible = shown["object"]
+            self.object_frame.visible = shown["object frame"]
+            for frame in self._poser.frames:
+                frame.show_axes = shown["joint axes"]
+        for node in self.ground:
+            node.visible = shown["ground and world axes"]
+        plane = self._plane_mode
+        if self.target_gizmo is not None:
+            self.target_gizmo.visible = shown["targets"] and not plane
+        if self.plane_gizmo is not None:
+            self.plane_gizmo.visible = shown["targets"]
+        if self.plane_mesh is not None:
+            self.plane_mesh.visible = shown["plane"]
+        if self.force_gizmo is not None:
+            self.force_gizmo.visible = shown["targets"]
+        for node in getattr(self, "walls", []) + getattr(self, "virtual_frames", []):
+            node.visible = shown["obstacles"]
+        if not shown["joint markers"]:
+            for marker in getattr(self, "markers", []):
+                marker.visible = False
+            self._marker_state = [""] * len(self._marker_state)
+        self._drawn_force = None  # (the forces' arrows: drawn again)
 
     def frame_client(self, client: viser.ClientHandle) -> None:
         """Point a client's camera at the robot (at load, and for a new robot), framed for the
@@ -374,7 +569,7 @@ class Scene:
         size = window(client)
         if size is not None and self._world is not None:
             w, h = size
-            f = framing(self._world, float(client.camera.fov), w / h)
+            f = framing(self._world, float(client.camera.fov), w / h, reach=self.gizmo_reach)
         client.camera.up_direction = (0.0, 0.0, 1.0)
         client.camera.position = tuple(f.position)
         client.camera.look_at = tuple(f.look_at)
@@ -440,13 +635,17 @@ class Scene:
         for handle in self._compliance_nodes:
             handle.remove()
         self._compliance_nodes, self.force_gizmo = [], None
+        self.walls: list[Any] = []  # (removed with the compliance nodes)
+        self.virtual_frames: list[Any] = []
+        self._plane_mode = world.plane
         if world.compliance is not None:
             self._build_compliance(world, world.compliance)
+            self.apply_layers()
             return
         target = session.target()
         # its arrows stick out of the object, and it is drawn over it (never hidden inside)
         size = self.framing.size if self.framing else 0.3
-        scale = max(0.55 * max(self.object_dims), 0.2 * size)
+        scale = gizmo_scale(size, self.object_dims)
         self.target_gizmo = scene.add_transform_controls(
             "/target", scale=scale, line_width=4.0, depth_test=False, position=target.translation,
             wxyz=_wxyz(target.rotation), disable_rotations=not world.pose, disable_sliders=True,
@@ -459,9 +658,14 @@ class Scene:
                 position=target.translation, wxyz=_wxyz(target.rotation),
             )  # fmt: skip
             side = 1.5 * max(self.object_dims) + 0.1
-            self.plane_mesh = scene.add_box("/plane/surface", color=(90, 160, 230),
-                                            dimensions=(side, side, 0.002), opacity=0.35)  # fmt: skip
+            # (its own node, not the gizmo's child: the gizmo is drawn without a depth test, over
+            # everything, and the plane would be too)
+            self.plane_mesh = scene.add_box("/plane_surface", color=(90, 160, 230),
+                                            dimensions=(side, side, 0.002), opacity=0.35,
+                                            cast_shadow=False, position=target.translation,
+                                            wxyz=_wxyz(target.rotation))  # fmt: skip
             self.plane_gizmo.on_update(self._plane_moved)
+        self.apply_layers()
 
     def _build_compliance(self, world: World, sim: cm.ComplianceSim) -> None:
         """The compliance mode's nodes (module docstring), at the start posture."""
@@ -470,7 +674,7 @@ class Scene:
         z = sim.plane_z
         spec = world.scenario.compliance
         nodes = self._compliance_nodes
-        self.walls: list[Any] = []
+        self.walls = []
         for k, (o, name) in enumerate(zip(spec.obstacles, sim.obstacle_names, strict=True)):
             lo, hi = np.array(o.min, dtype=float), np.array(o.max, dtype=float)
             box = scene.add_box(f"/compliance/wall{k}", color=WALL, opacity=0.45,
@@ -491,7 +695,7 @@ class Scene:
         data = model.createData()
         pin.forwardKinematics(model, data, world.q0)
         self._virtual: list[tuple[int, np.ndarray, np.ndarray]] = []
-        self.virtual_frames: list[Any] = []
+        self.virtual_frames = []
         self.virtual_boxes: list[Any] = []
         for k, (v, name) in enumerate(zip(spec.virtual_objects, sim.virtual_names, strict=True)):
             jid = int(model.getJointId(v.link))
@@ -536,7 +740,7 @@ class Scene:
         )  # fmt: skip
         self.force_gizmo.on_update(self._force_moved)
         nodes.append(self.force_gizmo)
-        self._drawn_force: tuple[Any, ...] | None = None
+        self._drawn_force = None
 
     # -- user drags -----------------------------------------------------------------------------------
     # viser awaits these on its event loop in the order the client's messages came (its thread pool
@@ -586,19 +790,25 @@ class Scene:
         """Send what changed since the last draw (call with the session's lock held)."""
         world = session.world
         assert self.urdf_view is not None and self.ghost_view is not None
-        if self._drawn_q is None or not np.array_equal(self._drawn_q, session.q):
-            self.urdf_view.update_cfg(self._urdf_cfg(session.q))
+        if self._drawn_q is None or np.abs(self._drawn_q - session.q).max() > STILL_RAD:
+            self._poser.update(self._urdf_cfg(session.q))
             self._drawn_q = session.q.copy()
             self.last_update = now
-        self.object_box.position = world.obj.position
-        self.object_box.wxyz = _wxyz(world.obj.rotation)
-        ghost = session.ghost_on
+            self.object_box.position = world.obj.position  # (it moves with q only)
+            self.object_box.wxyz = _wxyz(world.obj.rotation)
+            self.object_frame.position = world.obj.position
+            self.object_frame.wxyz = self.object_box.wxyz
+            if self.follow:
+                self._follow(world.obj.position)
+        ghost = session.ghost_on and self.layers.get("ghost", True)
         self.ghost_view.show_visual = ghost
         self.ghost_object.visible = ghost
+        self.ghost_label.visible = bool(session.ghost_stopped)
         if ghost and (
-            self._drawn_ghost is None or not np.array_equal(self._drawn_ghost, session.q_ghost)
+            self._drawn_ghost is None
+            or np.abs(self._drawn_ghost - session.q_ghost).max() > STILL_RAD
         ):
-            self.ghost_view.update_cfg(self._urdf_cfg(session.q_ghost))
+            self._ghost_poser.update(self._urdf_cfg(session.q_ghost))
             self._drawn_ghost = session.q_ghost.copy()
             self.ghost_object.position = world.ghost_obj.position
             self.ghost_object.wxyz = _wxyz(world.ghost_obj.rotation)
@@ -610,7 +820,41 @@ class Scene:
             if gizmo is not None:
                 gizmo.position = target.translation
                 gizmo.wxyz = _wxyz(target.rotation)
+        if world.plane and world.compliance is None and self.plane_mesh is not None:
+            target = session.target()  # (the plane as the session has it, dragged or not)
+            self.plane_mesh.position = target.translation
+            self.plane_mesh.wxyz = _wxyz(target.rotation)
         self._markers(session)
+
+    def set_follow(self, on: bool) -> None:
+        """The cameras follow the object (each keeps its offset from it as it moves) or not."""
+        self.follow = bool(on)
+        box = getattr(self, "object_box", None)  # (from where the object is drawn now)
+        self._followed = np.array(box.position) if box is not None and on else None
+
+    def _follow(self, position: np.ndarray) -> None:
+        """Move each client's camera (its position and the point it looks at) by the object's
+        motion since the last move, once that is over FOLLOW_STEP of the robot's size."""
+        p = np.asarray(position, dtype=float)
+        if self._followed is None:
+            self._followed = p.copy()
+            return
+        delta = p - self._followed
+        size = self.framing.size if self.framing is not None else 0.3
+        if float(np.linalg.norm(delta)) < FOLLOW_STEP * size:
+            return
+        self._followed = p.copy()
+        for client in self.server.get_clients().values():
+            with contextlib.suppress(AssertionError):  # (before its first camera message)
+                camera = client.camera  # (viser moves the point looked at with the position)
+                camera.position = tuple(np.asarray(camera.position) + delta)
+
+    def reset_camera(self) -> None:
+        """Every client's camera back to the framing (:meth:`frame_client`)."""
+        box = getattr(self, "object_box", None)
+        self._followed = np.array(box.position) if box is not None and self.follow else None
+        for client in self.server.get_clients().values():
+            self.frame_client(client)
 
     def _draw_compliance(self, session: Session, world: World, sim: cm.ComplianceSim) -> None:
         """The force arrow, the displacement arrows, the virtual objects, the walls' colours and
@@ -631,8 +875,9 @@ class Scene:
         long = float(np.linalg.norm(vector)) > 1e-6
         if long:
             self.force_arrow.points = np.array([[centre, centre + vector]])
-        self.force_arrow.visible = long
-        self.force_label.visible = long
+        forces = self.layers["forces"]
+        self.force_arrow.visible = long and forces
+        self.force_label.visible = long and forces
         if long:  # its size beside it, left of the arrow's middle (the gizmo's handles: right)
             names = cm.FORCES[sim.space]
             text = ", ".join(f"{n} {v:+.2f} {u}" for (n, u), v in zip(names, f, strict=True) if v)
@@ -646,7 +891,7 @@ class Scene:
         moved = bool(np.linalg.norm(arrows[:, 1] - arrows[:, 0], axis=1).max() > 1e-4)
         if moved:
             self.displacement_arrows.points = arrows
-        self.displacement_arrows.visible = moved
+        self.displacement_arrows.visible = moved and forces
         for frame, (jid, _, _), p in zip(
             self.virtual_frames, self._virtual, points[1:], strict=True
         ):
@@ -667,18 +912,23 @@ class Scene:
             self.force_gizmo.wxyz = _wxyz(_yaw(yaw))
 
     def _urdf_cfg(self, q: np.ndarray) -> np.ndarray:
-        cfg = self._urdf_fixed.copy()
-        mask = self._urdf_index >= 0
-        cfg[mask] = q[self._urdf_index[mask]]
+        """The drawn URDF's configuration for ``q`` (its locked joints at their values), in one
+        buffer filled in place (read at once by :meth:`JointPoser.update`)."""
+        cfg = self._cfg
+        cfg[self._urdf_mask] = q[self._urdf_index[self._urdf_mask]]
         return cfg
 
     def _markers(self, session: Session) -> None:
-        world = session.world
-        r = world.robot
-        margins = np.minimum(session.q - r.lower, r.upper - session.q)
-        data = world.chain.data
+        self._markers_at(session.world.robot, session.q, session.world.chain.data)
+
+    def _markers_at(self, r: Robot, q: np.ndarray, data: pin.Data) -> None:
+        """The joint markers for ``q`` (``data``: the kinematics there): orange near a limit,
+        red at it, hidden elsewhere or when their layer is off."""
+        margins = np.minimum(q - r.lower, r.upper - q)
+        shown = self.layers["joint markers"]
         for i, marker in enumerate(self.markers):
             state = "at" if margins[i] < AT_LIMIT else "near" if margins[i] < NEAR_LIMIT else ""
+            state = state if shown else ""
             if state:
                 marker.position = data.oMi[int(self._joint_ids[i])].translation
             if state != self._marker_state[i]:
@@ -691,3 +941,41 @@ class Scene:
         """The joints drawn in a warning colour now (for the tests and the panel)."""
         names = [m.name.rsplit("/", 1)[-1] for m in getattr(self, "markers", [])]
         return [n for n, s in zip(names, self._marker_state, strict=False) if s]
+
+    def draw_configuration(
+        self,
+        world: World,
+        q: np.ndarray,
+        data: pin.Data,
+        object_position: np.ndarray,
+        object_rotation: np.ndarray,
+        target: pin.SE3 | None,
+        now: float,
+    ) -> None:
+        """Draw a given configuration instead of the session's (a replay's recorded row; call
+        with the session's lock held): the chain at ``q`` (``data``: its kinematics there), the
+        object at its pose, the joint markers for ``q``, the target's gizmo at ``target`` (hidden
+        when None: none recorded), the ghost hidden. :meth:`draw` draws the session again."""
+        assert self.urdf_view is not None and self.ghost_view is not None
+        if self._drawn_q is None or not np.array_equal(self._drawn_q, q):
+            self.urdf_view.update_cfg(self._urdf_cfg(q))
+            self._drawn_q = np.array(q)
+            self.last_update = now
+        self.object_box.position = object_position
+        self.object_box.wxyz = _wxyz(object_rotation)
+        frame = getattr(self, "object_frame", None)  # (its axes, a layer) and the camera follow
+        if frame is not None:
+            frame.position, frame.wxyz = object_position, self.object_box.wxyz
+        if getattr(self, "follow", False):
+            self._follow(object_position)
+        self.ghost_view.show_visual = False
+        self.ghost_object.visible = False
+        self._drawn_ghost = None
+        if world.compliance is None:
+            gizmo = self.plane_gizmo if world.plane else self.target_gizmo
+            if gizmo is not None:
+                gizmo.visible = target is not None
+                if target is not None and not self.dragging:
+                    gizmo.position = target.translation
+                    gizmo.wxyz = _wxyz(target.rotation)
+        self._markers_at(world.robot, q, data)

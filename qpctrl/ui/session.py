@@ -20,6 +20,7 @@ closed chain under the design's joint PD and the force the user applies
 
 from __future__ import annotations
 
+import itertools
 import math
 import tempfile
 import threading
@@ -33,7 +34,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.checks import Choice, Range
+from qpctrl.checks import Choice, Range, shorten
 from qpctrl.control import Controller, StepResult, available_solvers, check_solver
 from qpctrl.dynamics import ClosedLoopDynamics, Integrator, SingularSchemeError
 from qpctrl.kinematics import ClosedChain, ObjectFrame
@@ -60,8 +61,13 @@ WINDOW = 0.5  #: s of wall time the timings and the control rate are averaged ov
 CHATTER_STEPS = 100  #: q̇ sign reversals are counted over this many steps
 CHATTER_REVERSALS = 5  #: more reversals than this (of a joint moving > 10 % of its bound): chatter
 STALL_STEPS = 50  #: the object "gets no closer" when its distance to the target settles over these
-MAX_RECORD_SECONDS = 600.0  #: the recording stops after this much simulated time
+MAX_RECORD_SECONDS = 600.0  #: s: a recording stops after this much simulated time (by default)
+#: the recording limit a user may set (s of its own time; ~0.34 kB a step kept for 10 joints)
+RECORD_LIMIT = Range(1.0, 1800.0, unit="s", meaning="a recording's length, from its own start")
 GHOST_DIVERGED = 0.01  #: m: the ghost is stopped when its loop opens this far
+GHOST_LABEL = "the pseudoinverse law of 000 eq. 33"  #: what the ghost is (its readout's start)
+#: the real-time factor: simulated time per wall time (the Speed slider's range)
+SPEED = Range(0.1, 2.0, unit="×", meaning="simulated time per wall time (the real-time factor)")
 #: the panel's slider ranges (the library's own ranges are checked too)
 WEIGHT_SLIDER = Range(0.01, 10.0, meaning="the task's weight (the panel's slider range)")
 GAIN_SLIDER = Range(0.01, 1.0, meaning="the fraction of the task error corrected per step")
@@ -72,6 +78,19 @@ POSITION = Range(-10.0, 10.0, unit="m")
 DYNAMICS = Choice(("off", "torque QP", "computed torque"))
 SIMULATION_DT = 1e-3  #: s: the simulator's step in dynamic mode for a kinematic scenario
 ANGLE_DEG = Range(-360.0, 360.0, unit="°")
+#: dynamic mode's divergence guard (compliance mode's, :func:`.compliance.integrate`, on the same
+#: ideas): a joint faster than SPEED_MARGIN × its velocity bound stops the simulation. The bounds
+#: are the motors' speeds; the torque QP keeps them (its runs stay at ≤ 1×), the computed-torque law
+#: knows none: qpctrl run's own computed-torque run of dynamic_pid_step peaks at 1.61× (one arm joint,
+#: 13.3 rad/s at t = 0.2 s) and still settles, so 2× lets a run that recovers go on and stops one
+#: that keeps speeding up (the 16 mm step's reaches 3.7× within 0.2 s of leaving its bounds)
+SPEED_MARGIN = 2.0
+#: rad: a joint beyond a position limit by more stops it (the arms would pass through the body:
+#: a robot's limits are its mechanical stops; the slack only absorbs a bound met to rounding)
+LIMIT_SLACK = math.radians(1.0)
+MAX_DRIFT = cm.MAX_DRIFT  #: m or rad: the loop open by more stops it (as compliance mode, simulate)
+#: the button that takes the default scenario's robot into dynamics: its label in the panel
+PASSIVE_GRASP_DYNAMICS = "Dynamics on the passive-grasp model"
 
 
 @dataclass(frozen=True)
@@ -205,6 +224,111 @@ class Plant:
     substeps: int  #: simulation steps per panel step (real time at the loop's rate)
     names: list[str]  #: the actuators
     effort: np.ndarray  #: their limits (N·m)
+    guard: DivergenceGuard  #: checks every simulated state
+
+
+class DivergenceGuard:
+    """Dynamic mode's divergence guard (the idea of compliance mode's, :func:`.compliance.integrate`):
+    :meth:`check` refuses a simulated state that is not finite, has a joint faster than
+    :data:`SPEED_MARGIN` × its velocity bound, a joint beyond a position limit by more than
+    :data:`LIMIT_SLACK`, or the loop open by more than :data:`MAX_DRIFT` (m or rad). Its work arrays
+    are allocated once (it runs at every simulation step)."""
+
+    def __init__(self, robot: Robot) -> None:
+        self.names = robot.joint_names
+        v = robot.velocity_limit
+        #: rad/s: the speed that stops it, per joint (a joint without a bound: compliance's 1e3)
+        self.speed = np.where(v > 0.0, SPEED_MARGIN * v, cm.MAX_SPEED)
+        self.bound = np.where(v > 0.0, v, np.inf)
+        self.lower, self.upper = robot.lower, robot.upper
+        self.chain = ClosedChain(robot)
+        self._e = np.zeros(6)
+        self._a = np.zeros(robot.nq)
+        self._finite = np.zeros(robot.nq, dtype=bool)
+
+    def check(self, q: np.ndarray, qd: np.ndarray, t: float) -> tuple[str, str]:
+        """("", "") if the state at time ``t`` (s) passes, else (what: a few words for the status,
+        why: the numbers with their units)."""
+        a, ok = self._a, self._finite
+        for x in (q, qd):
+            np.isfinite(x, out=ok)
+            if not ok.all():
+                j = int(np.argmin(ok))
+                which = "position" if x is q else "velocity"
+                return "not finite", f"{self.names[j]}'s {which} is not finite at t = {t:.3f} s"
+        np.abs(qd, out=a)
+        np.subtract(a, self.speed, out=a)
+        j = int(np.argmax(a))
+        if a[j] > 0.0:
+            return "a joint too fast", (
+                f"{self.names[j]} at {abs(qd[j]):.3g} rad/s at t = {t:.3f} s, more than "
+                f"{SPEED_MARGIN:g} × its velocity bound ({self.bound[j]:.3g} rad/s)"
+            )
+        for side, sign, limit in (("lower", -1.0, self.lower), ("upper", 1.0, self.upper)):
+            np.subtract(q, limit, out=a)
+            a *= sign  # > 0: beyond the limit
+            j = int(np.argmax(a))
+            if a[j] > LIMIT_SLACK:
+                return "a joint beyond its limit", (
+                    f"{self.names[j]} at {math.degrees(q[j]):.1f}° at t = {t:.3f} s, "
+                    f"{math.degrees(a[j]):.3g}° beyond its {side} limit "
+                    f"({math.degrees(limit[j]):.1f}°)"
+                )
+        self.chain.update_unchecked(q)
+        self.chain.closure_error_fast(self._e)
+        gap, turn = float(np.linalg.norm(self._e[:3])), float(np.linalg.norm(self._e[3:]))
+        if max(gap, turn) > MAX_DRIFT:
+            return "the loop opened", (
+                f"the loop opened by {gap * 1e3:.3g} mm / {math.degrees(turn):.3g}° at "
+                f"t = {t:.3f} s (more than {MAX_DRIFT * 1e3:g} mm or {MAX_DRIFT:g} rad)"
+            )
+        return "", ""
+
+
+def _scheme_words(robot: Robot, sc: scenario_spec.Scenario) -> str:
+    """The actuated joints of the scenario's scheme, named (or the model's default, said so)."""
+    names: list[str | int] = list(sc.dynamics.actuated) or list(robot.facts.default_scheme or ())
+    shown = [robot.joint_names[int(n) - 1] if isinstance(n, int) else str(n) for n in names]
+    own = "" if sc.dynamics.actuated else f" ({robot.name}'s default actuation scheme)"
+    return ", ".join(shown) + own
+
+
+_SCHEMES: dict[tuple[Any, ...], tuple[str, ...]] = {}  #: well_conditioned_scheme's, computed once
+
+
+def well_conditioned_scheme(
+    robot: Robot, q0: np.ndarray, sc: scenario_spec.Scenario
+) -> tuple[str, ...]:
+    """The actuation scheme that drives the closed chain best from q0: of the sets of as many
+    motored joints (effort limit > 0) as the chain's mobility whose motions fix the others there
+    (no actuation singularity), the one whose motors hold the object against gravity with the most
+    margin (the largest |τ| / τ_max at rest, to 1 %), then the best conditioned (the smallest ‖S‖₂:
+    the least passive motion per actuated one). Its joint names; ValueError where none drives it."""
+    d = sc.dynamics
+    key = (robot.name, tuple(robot.joint_names), q0.tobytes(), d.object_mass, d.gravity)
+    if key in _SCHEMES:
+        return _SCHEMES[key]
+    motored = [i for i in range(robot.nq) if robot.effort_limit[i] > 0.0]
+    mobility = robot.nq - len(robot.loop_rows)
+    best: tuple[float, float, tuple[int, ...]] | None = None
+    for scheme in itertools.combinations(motored, mobility):
+        try:
+            dyn = ClosedLoopDynamics(robot, [i + 1 for i in scheme], object_mass=d.object_mass,
+                                     gravity=d.gravity)  # fmt: skip
+            terms = dyn.terms(q0, np.zeros(robot.nq))
+        except (SingularSchemeError, ValueError):
+            continue
+        load = round(float(np.abs(terms.h_a / robot.effort_limit[list(scheme)]).max()), 2)
+        score = (load, float(np.linalg.norm(terms.S, 2)), scheme)
+        if best is None or score[:2] < best[:2]:
+            best = score
+    if best is None:
+        raise ValueError(
+            f"dynamics: no set of {mobility} of {robot.name}'s motored joints drives the object at "
+            "this posture (each leaves some joint free: an actuation singularity)"
+        )
+    _SCHEMES[key] = tuple(robot.joint_names[i] for i in best[2])
+    return _SCHEMES[key]
 
 
 def build_plant(
@@ -212,14 +336,29 @@ def build_plant(
 ) -> Plant:
     """The dynamic mode ``law`` for the scenario: its ``[dynamics]`` table (a kinematic scenario:
     the defaults, the robot's default actuation scheme); ValueError when the scheme is singular at
-    the start or the robot has none."""
+    the start or the robot has none, said in words, with the way that works where there is one
+    (the :data:`PASSIVE_GRASP_DYNAMICS` button: :meth:`Session.passive_grasp_dynamics`)."""
+    way = (
+        f'; the passive-grasp model can (000 §6): click "{PASSIVE_GRASP_DYNAMICS}" (Controller)'
+        if sc.model in POSE_VARIANTS and sc.urdf is None
+        else "; give the scenario's dynamics.actuated another scheme, or start elsewhere"
+    )
     try:
         plant, model = scenario_dynamic.build_dynamics(sc, robot)
         plant.terms(q0, np.zeros(robot.nq))  # an actuation singularity at the start: refused
-    except SingularSchemeError as exc:
+    except SingularSchemeError:
         raise ValueError(
-            f"dynamics: the actuation scheme is singular at the start ({exc})"
+            f"dynamics: the actuated joints {_scheme_words(robot, sc)} cannot drive the object "
+            "at this posture (with them held, the other joints can still move: an actuation "
+            f"singularity){way}"
         ) from None
+    except scenario_spec.ScenarioError as exc:
+        if sc.dynamics.actuated or robot.facts.default_scheme:
+            raise
+        raise ValueError(
+            f"dynamics: {robot.name} has no actuation scheme (which joints have motors) to "
+            f"simulate{way}"
+        ) from exc
     d = sc.dynamics
     dt = sc.controller.dt if sc.type == "dynamic" else SIMULATION_DT
     solver = "reference" if law == "computed torque" else sc.controller.solver
@@ -233,6 +372,7 @@ def build_plant(
         substeps=max(1, round(period / dt)),
         names=[robot.joint_names[i] for i in plant.actuated],
         effort=driver.effort.copy(),
+        guard=DivergenceGuard(robot),
     )
 
 
@@ -331,6 +471,11 @@ def build_world(
     parts = _task_parts(sc, robot, q0)
     plant = None
     if settings.dynamics != "off":
+        if chosen.model is not None and not sc.dynamics.actuated and not robot.facts.default_scheme:
+            # a mode's own model (000 §6's passive grasp) declares no scheme: the one that drives
+            # the object best from this start (well_conditioned_scheme)
+            scheme = well_conditioned_scheme(robot, q0, sc)
+            sc = replace(sc, dynamics=replace(sc.dynamics, actuated=scheme))
         plant = build_plant(sc, robot, q0, parts["task"], settings.dynamics, period)
     return World(plant=plant, base=base, scenario=sc, mode=chosen.label, modes=modes,
                  settings=settings, robot=robot, q0=q0.copy(), **parts)  # fmt: skip
@@ -404,6 +549,10 @@ class Readouts:
     #: which implementation ran the last step: "compiled" or "python" (and why: a term without a
     #: compiled counterpart, another solver)
     implementation: str = ""
+    finished: bool = False  #: the scenario's waypoints are over (its target holds the last one)
+    speed: float = 1.0  #: the real-time factor in force (simulated time per wall time)
+    #: why the ghost cannot run in this mode ("" where it can: the kinematic QP's modes)
+    ghost_unavailable: str = ""
 
 
 @dataclass(frozen=True)
@@ -420,58 +569,111 @@ class JointRow:
 
 
 class Recording:
-    """The steps recorded, in the columns of ``qpctrl run``'s trajectory files."""
+    """One recording: the steps of one run from its own start (``t`` counted from it, 0 at the
+    tick of Record or at the restart that began it), in the columns of ``qpctrl run``'s trajectory
+    files, and the target in force at each step (for the replay; not exported: the files keep
+    ``qpctrl run``'s columns). ``world``: the world it records (its robot, scenario, settings);
+    ``number`` counts the session's recordings (1, 2, ...); ``start_steps``: the session's step
+    count at its start. The rows are kept in arrays that double when full (no allocation per step
+    but the status's text)."""
 
-    def __init__(self) -> None:
-        self.rows: dict[str, list[Any]] = {name: [] for name in runner.PER_STEP}
-        self.rows["q"], self.rows["qdot"] = [], []
-        self.rows["tau"], self.rows["tau_asked"] = [], []  # dynamic mode
+    SCALARS = ("t", "task_error", "closure_position", "closure_rotation", "solve_time",
+               "step_time", "iterations", "violation", "limit_margin")  # fmt: skip
+
+    def __init__(
+        self,
+        world: World | None = None,
+        number: int = 0,
+        start_steps: int = 0,
+        limit: float = MAX_RECORD_SECONDS,
+    ) -> None:
+        self.world = world
+        self.number = number
+        self.start_steps = start_steps
+        self.limit = limit  #: s from its start: it stops there
+        self.ended = ""  #: why it ended ("" while it records, or before its first step)
         self.status: list[str] = []
+        self._n = 0
+        self._buffers: dict[str, np.ndarray] = {}
 
     def __len__(self) -> int:
-        return len(self.rows["t"])
+        return self._n
 
-    def add(self, t: float, res: StepResult | DynamicStep, task_error: float) -> None:
-        r = self.rows
-        if isinstance(res, DynamicStep):
-            r["tau"].append(res.tau.copy())
-            r["tau_asked"].append(res.asked.copy())
-        r["t"].append(t)
-        r["q"].append(res.q.copy())
-        r["qdot"].append(res.qdot.copy())
-        r["task_error"].append(task_error)
-        r["closure_position"].append(res.closure_position_error)
-        r["closure_rotation"].append(res.closure_rotation_error)
-        r["solve_time"].append(res.solve_time)
-        r["step_time"].append(res.step_time)
-        r["iterations"].append(res.iterations)
-        r["violation"].append(res.violation)
-        r["limit_margin"].append(res.limit_margin)
+    @property
+    def name(self) -> str:
+        """How the panel names it: "recording 2 (point_to_point)"."""
+        scenario = f" ({self.world.base.name})" if self.world is not None else ""
+        return f"recording {self.number}{scenario}"
+
+    @property
+    def duration(self) -> float:
+        """s: the time of its last row (0 when empty)."""
+        return float(self._buffers["t"][self._n - 1]) if self._n else 0.0
+
+    def _grow(self, nq: int, na: int) -> None:
+        size = max(256, 2 * len(self._buffers.get("t", ())))
+        shapes: dict[str, tuple[int, ...]] = {name: () for name in self.SCALARS}
+        shapes.update(q=(nq,), qdot=(nq,), tau=(na,), tau_asked=(na,), target=(3,),
+                      target_rotation=(3, 3))  # fmt: skip
+        grown = {}
+        for name, shape in shapes.items():
+            dtype = np.int64 if name == "iterations" else float
+            grown[name] = np.empty((size, *shape), dtype=dtype)
+            if name in self._buffers:
+                grown[name][: self._n] = self._buffers[name][: self._n]
+        self._buffers = grown
+
+    def add(
+        self, t: float, res: StepResult | DynamicStep, task_error: float, target: pin.SE3
+    ) -> None:
+        """One row: the step ``res`` ending at ``t`` (s from the recording's start), the task's
+        error and the target in force."""
+        na = len(res.tau) if isinstance(res, DynamicStep) else 0
+        if self._n == len(self._buffers.get("t", ())):
+            self._grow(len(res.q), na)
+        b, k = self._buffers, self._n
+        b["t"][k] = t
+        b["q"][k] = res.q
+        b["qdot"][k] = res.qdot
+        if isinstance(res, DynamicStep) and na == b["tau"].shape[1]:
+            b["tau"][k] = res.tau
+            b["tau_asked"][k] = res.asked
+        b["task_error"][k] = task_error
+        b["closure_position"][k] = res.closure_position_error
+        b["closure_rotation"][k] = res.closure_rotation_error
+        b["solve_time"][k] = res.solve_time
+        b["step_time"][k] = res.step_time
+        b["iterations"][k] = res.iterations
+        b["violation"][k] = res.violation
+        b["limit_margin"][k] = res.limit_margin
+        b["target"][k] = target.translation
+        b["target_rotation"][k] = target.rotation
         self.status.append(res.status)
+        self._n += 1
 
-    def result(self, world: World) -> runner.RunResult:
-        n = world.robot.nq
-        arrays: dict[str, Any] = {}
+    def column(self, name: str) -> np.ndarray:
+        """A copy of one column's rows (``t``, ``q``, ``target``, ...; :data:`runner.PER_STEP`)."""
+        if not self._n:
+            return np.zeros((0, 0)) if name in ("q", "qdot", "tau", "tau_asked") else np.zeros(0)
+        return self._buffers[name][: self._n].copy()
+
+    def result(self, world: World | None = None) -> runner.RunResult:
+        """The recording as a :class:`runner.RunResult` (of its own world; ``world`` for a
+        recording made without one)."""
+        world = self.world if self.world is not None else world
+        if world is None:
+            raise ValueError("recording: it records no world")
         plant = world.plant
         torques: dict[str, Any] = {}
-        if plant is not None and len(self.rows["tau"]) == len(self):
-            na = len(plant.names)
+        if plant is not None and self._n and self._buffers["tau"].shape[1] == len(plant.names):
             torques = {
                 "torque_names": list(plant.names),
-                "tau": np.array(self.rows["tau"]).reshape(-1, na),
-                "tau_asked": np.array(self.rows["tau_asked"]).reshape(-1, na),
+                "tau": self.column("tau"),
+                "tau_asked": self.column("tau_asked"),
                 "effort": plant.effort.copy(),
                 "dynamics": {"law": plant.law_name, "dt_s": plant.dt},
             }
-        for name, values in self.rows.items():
-            if name in ("tau", "tau_asked"):
-                continue
-            if name in ("q", "qdot"):
-                arrays[name] = np.array(values).reshape(-1, n)
-            elif name == "iterations":
-                arrays[name] = np.array(values, dtype=np.int64)
-            else:
-                arrays[name] = np.array(values, dtype=float)
+        arrays: dict[str, Any] = {name: self.column(name) for name in runner.PER_STEP}
         return runner.RunResult(
             scenario=world.scenario,
             solver=world.settings.solver,
@@ -504,8 +706,12 @@ class Session:
         )
         self.playing = True
         self.ghost_on = False
-        self.recording = False
-        self.record = Recording()
+        self.speed = 1.0  #: the real-time factor (SPEED): control steps per loop tick
+        self._owed = 0.0  #: the steps owed to the real-time factor (step_if_playing)
+        self.recording = False  #: the Record box: the steps go into ``record``
+        self.record = Recording()  #: the recording in progress, or the last one begun
+        self.last_finished: Recording | None = None  #: the last recording that ended with rows
+        self.record_limit = MAX_RECORD_SECONDS  #: s from a recording's start (RECORD_LIMIT)
         self.generation = 0  #: counts worlds: the scene rebuilds what a new world changes
         self._install(build_world(base, None, None, self.period))
 
@@ -523,11 +729,17 @@ class Session:
             self.t = 0.0
             self.steps = 0
             self.ghost_stopped = ""
+            self.ghost_stopped_t = 0.0  #: the simulated time the ghost stopped at
+            if self.ghost_on and self.ghost_unavailable(world):  # (dynamics, compliance)
+                self.ghost_on = False
+                self.messages.post(
+                    "event.ghost", "info", f"ghost off: {self.ghost_unavailable(world)}"
+                )
             self._times = np.full((1024, 3), np.nan)  # wall time, step time, solve time
             self._qdots = np.zeros((CHATTER_STEPS, world.robot.nq))
             self._errors = np.zeros(CHATTER_STEPS)  # m: the object's distance to the target
             self._k = 0
-            #: compliance mode: why the simulation stopped ("" while it runs), and per tick the
+            #: compliance and dynamic modes: why the simulation stopped ("" while it runs), per tick the
             #: wall time and the simulated time (the real-time factor)
             self.diverged = ""
             self._ticks: deque[tuple[float, float]] = deque(maxlen=1024)
@@ -548,10 +760,9 @@ class Session:
             else scenario_spec.load(scenario)
         )
         world = build_world(base, None, None, self.period)  # (outside the lock: refused first)
-        self._install(world)
-        self.record = Recording()
-        if world.compliance is not None:
-            self.recording = False  # (compliance mode records nothing)
+        with self.lock:  # (no step between the new world and the new recording)
+            self._install(world)
+            self._restart_recording("load")  # (compliance mode records nothing)
         what = "playing its waypoints"
         if world.compliance is not None:
             what = f"{world.compliance.label}, pull the object with the force gizmo"
@@ -560,7 +771,9 @@ class Session:
     def set_mode(self, mode: str) -> None:
         """The same scenario in another task mode, with the settings in force."""
         world = build_world(self.world.base, mode, self.world.settings, self.period)
-        self._install(world)
+        with self.lock:
+            self._install(world)
+            self._restart_recording("mode change")
         self.following = "start"
         self.messages.post("event.mode", "info", f"mode: {world.mode}")
 
@@ -583,7 +796,9 @@ class Session:
             fresh = build_world(world.base, world.mode, new, self.period)  # refused: no change
             fresh.modes = world.modes
             generation = self.generation
-            self._install(fresh)
+            with self.lock:
+                self._install(fresh)
+                self._restart_recording("dynamics change")
             self.generation = generation  # same robot: the scene keeps its geometry
             self.messages.post("event.dynamics", "info", f"dynamics: {new.dynamics}" + (
                 f" ({fresh.plant.law_name}, simulated at {fresh.plant.dt * 1e3:g} ms); restarted "
@@ -625,6 +840,54 @@ class Session:
                 world.plant = plant
         return new
 
+    def passive_grasp_offer(self) -> str:
+        """The task mode the :data:`PASSIVE_GRASP_DYNAMICS` button switches to, or "" where it does
+        not apply: it applies when dynamics is off and the mode in force cannot have it (its
+        robot's actuation scheme is singular at the start, or it has none) while the scenario offers
+        the passive-grasp model's 6-D pose mode (000 §6; :func:`modes_for`). Decided once per
+        world."""
+        world = self.world
+        cached: tuple[World, str] | None = getattr(self, "_offer", None)
+        if cached is not None and cached[0] is world:
+            return cached[1]
+        label = ""
+        passive = [m.label for m in world.modes.values() if m.model is not None]
+        if world.plant is None and world.compliance is None and passive:
+            try:
+                plant, _ = scenario_dynamic.build_dynamics(world.scenario, world.robot)
+                plant.terms(world.q0, np.zeros(world.robot.nq))
+            except (SingularSchemeError, scenario_spec.ScenarioError):
+                label = passive[0] if world.mode not in passive else ""
+        self._offer: tuple[World, str] = (world, label)
+        return label
+
+    def passive_grasp_dynamics(self, law: str = "torque QP") -> None:
+        """The way into dynamics from a posture the robot's scheme cannot drive (the button): the
+        passive-grasp model's 6-D pose mode (:meth:`passive_grasp_offer`), actuated by the scheme
+        that drives it best from this start (:func:`well_conditioned_scheme`), with the dynamics
+        ``law`` on, from the start configuration. Refused (nothing changed) where it does not
+        apply."""
+        label = self.passive_grasp_offer()
+        if not label:
+            raise ValueError(
+                f"{PASSIVE_GRASP_DYNAMICS}: only where dynamics is off and the robot's own "
+                f"actuation scheme cannot drive the object ({self.world.base.name} in mode "
+                f"{self.world.mode!r}: choose the dynamics in the Dynamics list)"
+            )
+        world = self.world
+        new = replace(world.settings, dynamics=DYNAMICS.check(law, "dynamics")).checked()
+        fresh = build_world(world.base, label, new, self.period)  # (outside the lock)
+        assert fresh.plant is not None
+        with self.lock:
+            self._install(fresh)
+            self._restart_recording("dynamics change")
+        self.following = "start"
+        self.messages.post("event.dynamics", "info",
+                           f"dynamics: {law} on the passive-grasp model (mode {label}; actuated: "
+                           f"{', '.join(fresh.plant.names)}, the scheme that holds the object "
+                           "with the most margin from this start); started from the start "
+                           "configuration")  # fmt: skip
+
     def reset(self) -> None:
         """Back to the start configuration and the start target (the scenario plays again); the
         settings in force are kept; the robot's geometry is not rebuilt."""
@@ -637,7 +900,9 @@ class Session:
             fresh.compliance.gain = world.compliance.gain
             text += f" and the scenario's force {_force_text(fresh.compliance)}"
         generation = self.generation
-        self._install(fresh)
+        with self.lock:
+            self._install(fresh)
+            self._restart_recording("reset")
         self.generation = generation  # same robot: the scene keeps its geometry
         self.messages.post("event.reset", "info", text)
 
@@ -648,18 +913,28 @@ class Session:
         self._no_target(source)
         p = np.asarray(position, dtype=float) if _is_numeric(position) else None
         if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise ValueError(f"{source}: expected 3 finite numbers (m), got {position!r}")
+            raise ValueError(
+                f"{source}: expected 3 finite numbers (m), got {_words(position)}; "
+                "the target is unchanged"
+            )
         if np.abs(p).max() > POSITION.high:
             raise ValueError(
-                f"{source}: expected coordinates within ±{POSITION.high:g} m, got {p.tolist()}"
+                f"{source}: expected coordinates within ±{POSITION.high:g} m, got {_words(p)}; "
+                "the target is unchanged"
             )
         R = None
         if rotation is not None:
             R = np.asarray(rotation, dtype=float) if _is_numeric(rotation) else None
             if R is None or R.shape != (3, 3) or not np.all(np.isfinite(R)):
-                raise ValueError(f"{source}: expected a finite rotation, got {rotation!r}")
+                raise ValueError(
+                    f"{source}: expected a rotation (3 by 3 finite numbers), got "
+                    f"{_words(rotation)}; the target is unchanged"
+                )
             if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
-                raise ValueError(f"{source}: expected a rotation matrix (orthonormal, det 1)")
+                raise ValueError(
+                    f"{source}: expected a rotation matrix (orthonormal, determinant 1), got "
+                    f"{_words(R)}; the target is unchanged"
+                )
         with self.lock:
             rot = (
                 R
@@ -678,13 +953,22 @@ class Session:
         p = np.asarray(point, dtype=float) if _is_numeric(point) else None
         if n is None or n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-9:
             raise ValueError(
-                f"{source}.normal: expected 3 finite numbers, not all 0, got {normal!r}"
+                f"{source}: the normal: expected 3 finite numbers, not all 0 (any length), got "
+                f"{_words(normal)}; the plane is unchanged"
             )
         if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise ValueError(f"{source}.point: expected 3 finite numbers (m), got {point!r}")
+            raise ValueError(
+                f"{source}: the point: expected 3 finite numbers (m), got {_words(point)}; the "
+                "plane is unchanged"
+            )
+        if np.abs(p).max() > POSITION.high:
+            raise ValueError(
+                f"{source}: the point: expected coordinates within ±{POSITION.high:g} m, got "
+                f"{_words(p)}; the plane is unchanged"
+            )
         world = self.world
         if not world.plane:
-            raise ValueError(f"{source}: the task is not point on plane (mode {world.mode!r})")
+            raise ValueError(f"{source}: the task is not point on plane (the mode is {world.mode})")
         with self.lock:
             for task in (world.task, world.ghost_task):
                 assert isinstance(task, PointOnPlaneTask)
@@ -961,7 +1245,34 @@ class Session:
         """:meth:`step` if playing, checked under the lock (the loop's call: a pause taken under
         the lock is never followed by a step)."""
         with self.lock:
-            return self.step() if self.playing else None
+            if not self.playing:
+                return None
+            # the real-time factor: speed steps a tick on average (0.5: one every other tick)
+            self._owed = min(self._owed + self.speed, SPEED.high + 1.0)
+            res = None
+            while self._owed >= 1.0 - 1e-9:
+                self._owed -= 1.0
+                res = self.step()
+            return res
+
+    def set_speed(self, value: Any) -> float:
+        """The real-time factor (:data:`SPEED`: simulated time per wall time, 0.1 to 2): the loop
+        runs that many control steps a tick on average (each a dynamic or compliance mode's whole
+        tick of simulation steps). ValueError naming the field otherwise; nothing changes."""
+        v = SPEED.check(value, "Speed (× real time)")
+        with self.lock:
+            self.speed = float(v)
+            self._owed = 0.0
+        return self.speed
+
+    @property
+    def scenario_finished(self) -> bool:
+        """The scenario's waypoints are over (played to their end; the target holds the last)."""
+        return (
+            self.following == "scenario"
+            and self.world.compliance is None
+            and self.t >= self.world.duration
+        )
 
     def step(self) -> StepResult | DynamicStep | ComplianceStep | None:
         """One control step of the QP (and of the ghost when on); a refused step keeps q and says
@@ -1000,33 +1311,64 @@ class Session:
             self._refresh_display()
             self._errors[(self._k - 1) % CHATTER_STEPS] = self._distance()
             if self.recording:
-                self.record.add(self.t, res, float(world.task.error_norm()))
-                if self.t >= MAX_RECORD_SECONDS:
-                    self.recording = False
-                    self.messages.post(
-                        "event.record", "warning", f"recording stopped at {MAX_RECORD_SECONDS:g} s"
-                    )
+                self._record_step(world, res)
             return res
 
+    def _record_step(self, world: World, res: StepResult | DynamicStep) -> None:
+        """The step into the recording, t counted from its start (lock held); at the limit the
+        recording stops (the box unticked) and a held message says so, with the steps kept."""
+        rec = self.record
+        t = (self.steps - rec.start_steps) * world.dt  # (as the runner counts: k·dt)
+        rec.add(t, res, float(world.task.error_norm()), self.target())
+        if t >= rec.limit * (1.0 - 1e-12):
+            self.recording = False
+            self._end_recording("its limit")
+            self.messages.hold(
+                "record.limit",
+                "warning",
+                f"recording {rec.number} stopped at its limit, {rec.limit:g} s from its "
+                f"start: {len(rec)} steps recorded (Download and Replay give them; tick Record "
+                "to record again)",
+            )
+
     def _step_dynamics(self, world: World, plant: Plant) -> DynamicStep | None:
-        """``plant.substeps`` steps of the law and the simulated chain (lock held); a law or an
-        integration that fails keeps the state of the last whole step, says why, and stops there."""
+        """``plant.substeps`` steps of the law and the simulated chain (lock held), each state
+        checked by the plant's :class:`DivergenceGuard`. A law or an integration step that fails,
+        or a state the guard refuses, stops the simulation at the last state that passed (finite,
+        within the guard's bounds): a lasting message says why, the status says "stopped", and no
+        step is taken until a reset or a change that restarts (a new world)."""
+        if self.diverged:
+            self.messages.post("event.step", "error",
+                               f"not stepped: the simulation {self.diverged}; Reset (R) restarts it")  # fmt: skip
+            return None
         q, qd = self.q, self.qdot
         solve = 0.0
         iterations, status = 0, ""
         tau = asked = np.zeros(len(plant.names))
         done = 0
+        what = why = ""
         start = time.perf_counter()
+        # the user's targets may be at the edge of the reach: the torque QP settles there (the
+        # scenario's waypoints play as ``qpctrl run`` does; docs/ui.md "Dynamic mode")
+        plant.law.settle = world.scenario.dynamics.settle or self.following != "scenario"
         for _ in range(plant.substeps):
             self._follow(plant.dt)
+            t = (self.steps + 1) * plant.dt
             try:
                 cmd = plant.law(q, qd)
-                q, qd = plant.integrator.step(q, qd, cmd.tau)
-            except Exception as exc:  # a solver failure, a singular scheme, a non-finite state
-                self.messages.post("event.step", "error", f"step refused: {exc}")
-                if not done:
-                    return None
+                q_next, qd_next = plant.integrator.step(q, qd, cmd.tau)
+            except SingularSchemeError as exc:
+                what = "an actuation singularity"
+                why = f"the actuated joints cannot drive the object in the step to t = {t:.3f} s ({exc})"
+            except Exception as exc:  # a solver failure, a non-finite torque or state
+                what = "the step failed"
+                detail = str(exc).split(", got ")[0]  # (not the non-finite values themselves)
+                why = f"the step to t = {t:.3f} s failed ({detail})"
+            else:
+                what, why = plant.guard.check(q_next, qd_next, t)
+            if why:
                 break
+            q, qd = q_next, qd_next
             tau, asked, status = cmd.tau, cmd.asked, cmd.status
             solve += cmd.solve_time
             iterations += cmd.iterations
@@ -1034,17 +1376,35 @@ class Session:
             self.steps += 1
             self.t = self.steps * plant.dt
         spent = time.perf_counter() - start
+        if why:
+            status = f"stopped: {what}"
+            self.diverged = f"stopped ({what}: {why})"
+            advice = (
+                "the computed-torque law knows no limit (the motors clip it): try a smaller "
+                "target step, or the torque QP (Dynamics), which keeps the effort, velocity and "
+                "joint limits; "
+                if plant.law_name.startswith("computed torque")
+                else "try a smaller target step, with Joint limits and Velocity bounds ticked; "
+            )
+            self.messages.hold("condition.diverged", "error",
+                               f"simulation stopped at t = {self.t:.3f} s: {why}. The state shown "
+                               f"is the last within the bounds; {advice}Reset (R) restarts from "
+                               "the start configuration")  # fmt: skip
         world.chain.update(q)
         e = world.chain.closure_error()
         margins = np.minimum(q - world.robot.lower, world.robot.upper - q)
         speed = float((np.abs(qd) - world.robot.velocity_limit).max())
-        return DynamicStep(
-            q=q, qdot=qd, status=status, iterations=iterations, solve_time=solve / done,
-            step_time=spent / done, closure_position_error=float(np.linalg.norm(e[:3])),
+        res = DynamicStep(
+            q=q, qdot=qd, status=status, iterations=iterations, solve_time=solve / max(done, 1),
+            step_time=spent / max(done, 1), closure_position_error=float(np.linalg.norm(e[:3])),
             closure_rotation_error=float(np.linalg.norm(e[3:])),
             limit_margin=float(margins.min()), violation=max(0.0, -float(margins.min()), speed),
             tau=np.array(tau), asked=np.array(asked), substeps=done,
         )  # fmt: skip
+        if not done:  # stopped at the state in force: it stays, with the status said
+            self.result = res
+            return None
+        return res
 
     def _step_ghost(self) -> None:
         world = self.world
@@ -1052,10 +1412,12 @@ class Session:
             q = world.ghost.step(self.q_ghost).q
         except Exception as exc:
             self.ghost_stopped = f"ghost stopped: {exc}"
+            self.ghost_stopped_t = self.t
             return
         world.ghost_chain.update(q)
         gap = float(np.linalg.norm(world.ghost_chain.closure_error()[:3]))
         if not np.all(np.isfinite(q)) or gap > GHOST_DIVERGED:
+            self.ghost_stopped_t = self.t
             self.ghost_stopped = (
                 f"ghost stopped: the pseudoinverse law diverged (its loop open by {gap * 1e3:.3g} mm)"
                 if np.isfinite(gap)
@@ -1072,18 +1434,26 @@ class Session:
             world.ghost_chain.update(self.q_ghost)
             world.ghost_obj.update(world.ghost_chain)
 
+    @staticmethod
+    def ghost_unavailable(world: World) -> str:
+        """Why the ghost cannot run in ``world``'s mode ("" where it can: the kinematic QP)."""
+        if world.compliance is not None:
+            return "compliance mode has no task for the pseudoinverse law to follow"
+        if world.plant is not None:
+            return (
+                "the pseudoinverse law is kinematic: it does not run under dynamics "
+                "(set Dynamics to off to compare with it)"
+            )
+        return ""
+
     def set_ghost(self, on: bool) -> None:
         """The ghost on (from the current state) or off; turning on a running ghost changes
-        nothing (a repeated checkbox event must not restart it), a stopped one restarts."""
+        nothing (a repeated checkbox event must not restart it), a stopped one restarts. Refused
+        (ValueError) where it cannot run (:meth:`ghost_unavailable`)."""
         with self.lock:
-            if on and self.world.compliance is not None:
-                raise ValueError(
-                    "ghost: the pseudoinverse law follows a task; compliance mode has none"
-                )
-            if on and self.world.plant is not None:
-                raise ValueError(
-                    "ghost: the pseudoinverse law is kinematic; turn dynamics off to compare with it"
-                )
+            why = self.ghost_unavailable(self.world)
+            if on and why:
+                raise ValueError(f"ghost: {why}")
             if on and self.ghost_on and not self.ghost_stopped:
                 return
             self.ghost_on = bool(on)
@@ -1095,6 +1465,9 @@ class Session:
             self._refresh_display()
 
     def set_recording(self, on: bool) -> None:
+        """The Record box: ticked, a new recording begins (t from 0 at this step; a repeated
+        tick changes nothing); unticked, the one in progress ends (its rows kept for the
+        downloads and the replay)."""
         if on and self.world.compliance is not None:
             raise ValueError(
                 "recording: not in compliance mode (`qpctrl run "
@@ -1102,24 +1475,98 @@ class Session:
             )
         with self.lock:
             if on and not self.recording:
-                self.record = Recording()
+                self.messages.clear("record.limit")
+                self._begin_recording()
+            elif not on and self.recording:
+                self._end_recording("unticked")
             self.recording = bool(on)
 
-    def export(self, kind: str) -> tuple[str, bytes]:
-        """The recording as ``qpctrl run`` writes it: ``kind`` "csv" or "npz"; (file name, bytes)."""
-        if kind not in ("csv", "npz"):
-            raise ValueError(f"kind: expected 'csv' or 'npz', got {kind!r}")
+    def set_recording_limit(self, seconds: Any) -> float:
+        """The recording limit (s, counted from each recording's start, :data:`RECORD_LIMIT`);
+        ValueError naming the field and the range, nothing changed. The recording in progress
+        takes it when it is not yet that long (else it keeps its own: a value typed on the way to
+        another never stops it)."""
+        limit = RECORD_LIMIT.check(seconds, "Record limit (s)")
         with self.lock:
-            if not len(self.record):
+            self.record_limit = limit
+            rec = self.record
+            if self.recording and limit != rec.limit:
+                if limit > rec.duration:
+                    rec.limit = limit
+                else:  # (never stopped by a value typed on the way to a longer one)
+                    self.messages.post("event.record.limit", "info",
+                                       f"Record limit {limit:g} s: from the next recording on "
+                                       f"(recording {rec.number} is {rec.duration:.2f} s long "
+                                       f"already; it keeps {rec.limit:g} s)")  # fmt: skip
+        return limit
+
+    def last_recording(self) -> Recording | None:
+        """What the downloads and the replay give: the last recording that ended (unticked, at
+        its limit, or at a reset, a load, a mode or dynamics change), else the one in progress
+        so far; None before any row was recorded."""
+        with self.lock:
+            if self.last_finished is not None:
+                return self.last_finished
+            return self.record if len(self.record) else None
+
+    def _begin_recording(self) -> None:
+        """A new recording from the session's state now (lock held)."""
+        self.record = Recording(self.world, self.record.number + 1, self.steps, self.record_limit)
+
+    def _end_recording(self, why: str) -> None:
+        """The recording in progress ends (lock held); kept as the last finished one if it has
+        rows."""
+        rec = self.record
+        rec.ended = why
+        if len(rec):
+            self.last_finished = rec
+
+    def _restart_recording(self, why: str) -> None:
+        """After a new world (a reset, a load, a mode or dynamics change; lock held): the
+        recording in progress ends there and, the box still ticked, a new one begins (each
+        recording one run, t from its own start). Compliance mode records nothing: the box is
+        unticked."""
+        if not self.recording:
+            return
+        old = self.record
+        self._end_recording(f"the {why}")
+        what = (
+            f"recording {old.number} ended at the {why} ({len(old)} steps, {old.duration:.2f} s; "
+            "Download and Replay give it)"
+            if len(old)
+            else f"recording {old.number} ended at the {why} (no steps)"
+        )
+        if self.world.compliance is not None:
+            self.recording = False
+            self.messages.post("event.record", "info", f"{what}; compliance mode records nothing")
+            return
+        self._begin_recording()
+        self.messages.post(
+            "event.record", "info", f"{what}; recording {self.record.number} began, t from 0"
+        )
+
+    def export(self, kind: str) -> tuple[str, bytes]:
+        """The last recording (:meth:`last_recording`) as ``qpctrl run`` writes it: ``kind``
+        "csv" or "npz"; (file name, bytes)."""
+        if kind not in ("csv", "npz"):
+            raise ValueError(f"kind: expected 'csv' or 'npz', got {shorten(kind)}")
+        with self.lock:
+            rec = self.last_recording()
+            if rec is None:
                 raise ValueError("recording: nothing recorded yet (tick Record, then play)")
-            result = self.record.result(self.world)
+            result = rec.result(self.world)
+        # (both files, whatever the scenario's [outputs] say)
+        result.scenario = replace(
+            result.scenario, outputs=replace(result.scenario.outputs, npz=True, csv=True)
+        )
         with tempfile.TemporaryDirectory(prefix="qpctrl-ui-") as tmp:
             with OutputFolder(
                 Path(tmp) / "out", "qpctrl app recording", field="recording"
             ) as folder:
                 runner.save(result, folder)
                 folder.commit(runner.metrics_of(result))
-            name = f"{safe_name(self.world.base.name)}_recording.{kind}"
+            base = rec.world.base.name if rec.world is not None else self.world.base.name
+            name = f"{safe_name(base)}_recording{rec.number}.{kind}"
             return name, (Path(tmp) / "out" / f"trajectory.{kind}").read_bytes()
 
     # -- what the panel shows ----------------------------------------------------------------------------
@@ -1139,8 +1586,14 @@ class Session:
             j = int(np.argmin(margins))
             sigma = res.singularity_measures if res is not None else {}
             ghost = ""
-            if self.ghost_on:
-                ghost = self.ghost_stopped or self._ghost_line()
+            if self.ghost_on and self.ghost_stopped:  # frozen where it stopped: said so
+                why = self.ghost_stopped.removeprefix("ghost stopped: ")
+                ghost = (
+                    f"{GHOST_LABEL}: stopped at {self.ghost_stopped_t:.2f} s, frozen where it "
+                    f"stopped: {why}"
+                )
+            elif self.ghost_on:
+                ghost = self._ghost_line()
             self._conditions(margins, err_mm)
             plant = world.plant
             torques: tuple[tuple[str, float, float, float], ...] = ()
@@ -1153,7 +1606,13 @@ class Session:
                 )
             ran = ""
             if res is not None and hasattr(res, "implementation"):  # a QP step (not a law's)
-                why = world.controller.python_reason
+                # (python with no reason of the layout's: the compiled step handed this step back,
+                # a conflict between the task and the bounds, diagnosed and softened in Python)
+                why = world.controller.python_reason or (
+                    "the compiled step handed it back: a conflict with the bounds, softened"
+                    if res.softened
+                    else "the compiled step handed it back: its diagnosis runs in Python"
+                )
                 ran = res.implementation + (f" ({why})" if res.implementation == "python" else "")
             return Readouts(
                 law=plant.law_name if plant is not None else "",
@@ -1183,6 +1642,9 @@ class Session:
                 recording=len(self.record) if self.recording or len(self.record) else 0,
                 ghost=ghost,
                 messages=self.messages.texts(),
+                finished=self.scenario_finished,
+                speed=self.speed,
+                ghost_unavailable=self.ghost_unavailable(world),
             )
 
     def _distance(self) -> float:
@@ -1197,6 +1659,8 @@ class Session:
         return float(np.linalg.norm(self.target().translation - world.obj.position))
 
     def _ghost_line(self) -> str:
+        """The ghost's readout (:data:`GHOST_LABEL` first): its object's error to the target,
+        its loop's closure and its worst joint beyond a limit (the law ignores them)."""
         world = self.world
         target = self.target()
         gq = self.q_ghost
@@ -1204,7 +1668,7 @@ class Session:
         worst = int(np.argmax(beyond))
         gap = float(np.linalg.norm(world.ghost_chain.closure_error()[:3]))
         err = float(np.linalg.norm(target.translation - world.ghost_obj.position)) * 1e3
-        text = f"ghost (pseudoinverse law): target error {err:.3g} mm, closure {gap * 1e6:.3g} µm, "
+        text = f"{GHOST_LABEL}: target error {err:.3g} mm, closure {gap * 1e6:.3g} µm, "
         if beyond[worst] > 0.0:
             return (
                 text
@@ -1255,6 +1719,12 @@ class Session:
             m.hold("condition.ghost", "warning", self.ghost_stopped)
         else:
             m.clear("condition.ghost")
+        if self.scenario_finished:
+            m.hold("condition.finished", "info",
+                   f"scenario finished at {world.duration:.2f} s: its target holds the last "
+                   "waypoint; drag or type a target, or Reset (R) to play it again")  # fmt: skip
+        else:
+            m.clear("condition.finished")
 
     def _target_reached_by_task(self) -> bool:
         """The speed-limited internal target has caught up with the user's (or the waypoints are
@@ -1351,15 +1821,41 @@ def _copy_target(src: Task, dst: Task) -> None:
 
 
 def _is_numeric(value: Any) -> bool:
+    """``value`` is numbers (an int, a float, or an array or nested sequence of them; no bools)."""
     try:
         return np.asarray(value).dtype.kind in "iuf"
     except (TypeError, ValueError):
         return False
 
 
+def _words(value: Any) -> str:
+    """A value for a message, as a person writes it: numbers as "(0.1, nan, 0.2)" (rows of a
+    matrix in brackets), a text quoted, anything else by its kind; never a Python repr."""
+    if isinstance(value, str):
+        return f"“{value[:40]}”" + ("…" if len(value) > 40 else "")
+    if _is_numeric(value):
+        a = np.asarray(value, dtype=float)
+        if a.ndim == 0:
+            return f"{float(a):g}"
+        if a.ndim == 1 and a.size <= 12:
+            return "(" + ", ".join(f"{x:g}" for x in a) + ")"
+        if a.ndim == 2 and a.size <= 16:
+            return "[" + "; ".join(", ".join(f"{x:g}" for x in row) for row in a) + "]"
+        return f"{a.size} numbers of shape {' by '.join(map(str, a.shape))}"
+    if value is None:
+        return "nothing"
+    if isinstance(value, list | tuple):
+        return f"{len(value)} items, not all numbers"
+    return f"a {type(value).__name__}"
+
+
 def _frame_with_z(u: np.ndarray) -> np.ndarray:
-    """A rotation whose z axis is u (normalised)."""
-    z = np.asarray(u, dtype=float) / np.linalg.norm(u)
+    """A rotation whose z axis is u (normalised; u finite and not zero, as the callers check:
+    ValueError otherwise, never a NaN frame)."""
+    norm = float(np.linalg.norm(u))
+    if not math.isfinite(norm) or norm < 1e-12:
+        raise ValueError(f"a plane normal: expected a direction, got {_words(u)}")
+    z = np.asarray(u, dtype=float) / norm
     helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     x = np.cross(helper, z)
     x /= np.linalg.norm(x)

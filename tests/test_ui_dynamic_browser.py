@@ -1,0 +1,93 @@
+"""The dynamic mode in a real browser (Chromium, Playwright), as a user meets it on the default
+scenario: choosing dynamics is refused in words, the "Dynamics on the passive-grasp model" button
+is there (only there), one click switches to the passive-grasp model with the torque QP on, the
+simulation runs and the readouts show each actuator's torque against its limit, the server's."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from types import ModuleType
+from typing import Any
+
+import pytest
+from playwright.sync_api import BrowserContext, Page
+
+from qpctrl.ui.session import PASSIVE_GRASP_DYNAMICS
+
+PASSIVE_MODE = "6-D pose (passive grasp joints)"
+
+
+@pytest.fixture(scope="module")
+def kit(ui_kit: ModuleType) -> ModuleType:
+    return ui_kit
+
+
+@pytest.fixture(scope="module")
+def app(kit: ModuleType, app_module: ModuleType) -> Iterator[Any]:
+    application = kit.start_app(app_module)  # the default scenario (point_to_point)
+    try:
+        yield application
+    finally:
+        application.close()
+
+
+@pytest.fixture(scope="module")
+def context(kit: ModuleType, tmp_path_factory: pytest.TempPathFactory) -> Iterator[BrowserContext]:
+    with kit.browser_context(tmp_path_factory.mktemp("chromium-profile")) as ctx:
+        yield ctx
+
+
+@pytest.fixture(scope="module")
+def page(kit: ModuleType, context: BrowserContext, app: Any) -> Page:
+    # (not waiting for the renderer to settle: on a loaded machine it may not within its 30 s,
+    # and nothing here reads pixels; Playwright waits for each control)
+    return kit.open_tab(context, app, settled=False)[0]
+
+
+def test_one_click_from_the_default_scenario_into_dynamics(
+    kit: ModuleType, app: Any, page: Page
+) -> None:
+    session = app.session
+    assert session.world.base.name == "point_to_point" and session.world.plant is None
+    button = page.get_by_role("button", name=PASSIVE_GRASP_DYNAMICS)
+    kit.expand_folder(page, "Controller")
+    button.scroll_into_view_if_needed()
+    button.wait_for(state="visible")
+
+    # choosing dynamics in the dropdown: refused in words, pointing at the button
+    kit.choose(page, "Dynamics", "torque QP")
+    kit.wait_until(
+        lambda: any("cannot drive the object at this posture" in m for m in kit.messages(app)),
+        what="the refusal in the messages",
+    )
+    (refusal,) = [m for m in kit.messages(app) if "cannot drive the object" in m]
+    assert PASSIVE_GRASP_DYNAMICS in refusal and "σ_min" not in refusal
+    assert session.world.plant is None
+    dynamics = page.get_by_role("combobox", name="Dynamics")
+    kit.wait_until(lambda: dynamics.input_value() == "off", what="the dropdown back to 'off'")
+
+    # the button: the passive-grasp model, the torque QP on, running, torques shown
+    button.click()
+    kit.wait_until(
+        lambda: session.world.plant is not None and session.world.mode == PASSIVE_MODE,
+        timeout=60.0,
+        what="dynamics on the passive-grasp model on the server",
+    )
+    plant = session.world.plant
+    assert plant is not None
+    assert plant.law_name == "torque QP (daqp-direct)"
+    kit.wait_until(lambda: dynamics.input_value() == "torque QP", what="'torque QP' shown")
+    kit.wait_until(
+        lambda: page.get_by_role("combobox", name="Task mode").input_value() == PASSIVE_MODE,
+        what="the task mode shown",
+    )
+    button.wait_for(state="hidden")  # (it applies no more)
+    if not session.playing:
+        app.toggle_play()
+    kit.wait_until(lambda: session.t > 0.3, timeout=60.0, what="0.3 s simulated")
+    kit.pause(app)
+    kit.check_torques(app, page, "torque QP (daqp-direct)")
+    status = kit.readouts(page)["status"]
+    assert status.startswith("solved"), status
+    shown = kit.shown_torques(page)
+    assert shown is not None and [s[0] for s in shown] == plant.names
