@@ -1600,9 +1600,13 @@ def test_dynamics_mode_from_the_browser(app: Any, page: Page) -> None:
     with app.session.lock:
         assert app.session.t == 0.0 and app.session.world.settings.dynamics == "off"
     wait_until(lambda: dynamics.input_value() == "off", what="'off' in the dropdown")
+    # (the readouts keep their rows in every state: off, and no torques)
     wait_until(
-        lambda: TORQUES_ROW not in readouts(page) and "dynamics" not in readouts(page),
-        what=f"the dynamics rows gone (the page shows {readouts(page)})",
+        lambda: (
+            readouts(page).get(TORQUES_ROW) == "–"
+            and readouts(page).get("dynamics", "").startswith("off")
+        ),
+        what="the dynamics row off and no torques shown",
     )
     wait_until(lambda: len(joint_table(page)) > 0, what="the Joints table without τ columns")
     assert not dynamic_joint_table(page)

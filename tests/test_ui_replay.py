@@ -24,6 +24,7 @@ from qpctrl.scenarios import runner
 from qpctrl.ui import App
 from qpctrl.ui import guard as ui_guard
 from qpctrl.ui import replay as rp
+from qpctrl.ui.session import MAX_RECORD_SECONDS
 
 DURATION = 0.3  #: s of the run replayed (30 steps of 10 ms)
 
@@ -466,6 +467,7 @@ def test_the_limit_unticks_every_tab_and_an_upload_is_offered(
     limit.click()
     limit.press("Control+a")
     limit.press_sequentially("2")
+    assert app.session.record_limit == MAX_RECORD_SECONDS  # (typed, not applied before Enter)
     limit.press("Enter")
     wait_for(lambda: app.session.record_limit == 2.0, "the limit of 2 s")
     one.get_by_role("checkbox", name="Record").click()

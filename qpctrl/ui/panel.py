@@ -200,8 +200,8 @@ class Panel:
             self.record_limit = gui.add_number("Record limit (s)", MAX_RECORD_SECONDS, min=RECORD_LIMIT.low,
                                                max=RECORD_LIMIT.high, step=1.0,
                                                hint=f"A recording stops this long after its start ({RECORD_LIMIT.low:g} to "
-                                                    f"{RECORD_LIMIT.high:g} s), its steps kept; the one in progress takes a "
-                                                    "longer limit at once, a shorter one from the next recording")  # fmt: skip
+                                                    f"{RECORD_LIMIT.high:g} s; Enter applies), its steps kept; the one in progress "
+                                                    "takes a longer limit at once, a shorter one from the next recording")  # fmt: skip
             self.download = gui.add_button_group("Download", ("CSV", "npz"),
                                                  hint="The last finished recording (unticked, at its limit or at a Reset) as "
                                                       "trajectory.csv or .npz; before one has finished, the one in progress so far")  # fmt: skip
@@ -369,10 +369,9 @@ class Panel:
                 lambda: app.download(str(e.target.value).lower(), e.client),
             )
         )
-        self.record_limit.on_update(
-            lambda _: self._guard("Record limit (s)", lambda: app.session.set_recording_limit(
-                self._value(self.record_limit)))
-        )  # fmt: skip
+        # (a number box: applied on Enter, a stepper's click or leaving it, as typed)
+        self.fields.slider(self.record_limit, lambda texts, _: self._typed_slider(
+            self.record_limit, texts, RECORD_LIMIT, app.session.set_recording_limit))  # fmt: skip
         self.replay_open.on_click(lambda e: self._replay_button(str(e.target.value)))
         self.replay_play.on_click(lambda e: self._replay_button(str(e.target.value)))
         self.replay_upload.on_upload(lambda e: self._uploaded(e.target))
@@ -645,7 +644,7 @@ class Panel:
         self._guard(handle.label, lambda: self.app.configure(**{key: clamped}))
 
     def _typed_slider(
-        self, handle: Any, texts: tuple[str, ...], rng: Any, apply: Callable[[float], None]
+        self, handle: Any, texts: tuple[str, ...], rng: Any, apply: Callable[[float], object]
     ) -> None:
         """A slider's number box as typed: a number within the slider's range, applied; refused
         (said, the box restored) otherwise."""
