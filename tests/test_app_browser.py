@@ -226,6 +226,8 @@ def project(camera: Any, canvas: FloatRect, point: np.ndarray) -> np.ndarray:
 def canvas_box(page: Page) -> FloatRect:
     """The page box of the 3D view (the largest canvas)."""
     boxes = [box for box in (c.bounding_box() for c in page.locator("canvas").all()) if box]
+    if not boxes:  # (none laid out: a resize or a load under way; a wait polls again)
+        return {"x": 0.0, "y": 0.0, "width": 0.0, "height": 0.0}
     return max(boxes, key=lambda b: b["width"] * b["height"])
 
 

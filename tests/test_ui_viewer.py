@@ -267,10 +267,35 @@ def _settle(kit: ModuleType, page: Any, app: Any, tries: int = 4) -> None:
 
 
 @pytest.fixture(scope="module")
-def tab(kit: ModuleType, context: Any, app: Any) -> tuple[Any, Any]:
-    page, client = kit.open_tab(context, app, settled=False)
-    _settle(kit, page, app)
-    return page, client
+def _tabs(kit: ModuleType, context: Any, app: Any) -> dict[str, Any]:
+    return {}
+
+
+def _alive(page: Any) -> bool:
+    """The tab still shows the UI: its panel and its 3-D view (a renderer that crashed or lost
+    its page under load shows neither)."""
+    try:
+        return bool(
+            not page.is_closed()
+            and page.get_by_role("button", name="Reset", exact=True).count()
+            and page.locator("canvas").count()
+        )
+    except Exception:  # (a crashed page answers nothing)
+        return False
+
+
+@pytest.fixture
+def tab(kit: ModuleType, context: Any, app: Any, _tabs: dict[str, Any]) -> tuple[Any, Any]:
+    """The module's tab, opened again if the one before no longer shows the UI (one crash
+    must not fail every test after it)."""
+    current = _tabs.get("tab")
+    if current is None or not _alive(current[0]):
+        if current is not None and not current[0].is_closed():
+            current[0].close()
+        page, client = kit.open_tab(context, app, settled=False)
+        _settle(kit, page, app)
+        current = _tabs["tab"] = (page, client)
+    return current
 
 
 MODES = {  # the screenshots: (scenario, task mode or None, dynamics)
