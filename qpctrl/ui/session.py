@@ -911,17 +911,7 @@ class Session:
         """The user's target: a position (m) and in 6-D mode a rotation matrix; followed at a
         bounded speed. Refused (nothing changes) unless finite and of the right shape."""
         self._no_target(source)
-        p = np.asarray(position, dtype=float) if _is_numeric(position) else None
-        if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise ValueError(
-                f"{source}: expected 3 finite numbers (m), got {_words(position)}; "
-                "the target is unchanged"
-            )
-        if np.abs(p).max() > POSITION.high:
-            raise ValueError(
-                f"{source}: expected coordinates within ±{POSITION.high:g} m, got {_words(p)}; "
-                "the target is unchanged"
-            )
+        p = _position(position, f"{source}: ", "the target is unchanged")
         R = None
         if rotation is not None:
             R = np.asarray(rotation, dtype=float) if _is_numeric(rotation) else None
@@ -950,22 +940,12 @@ class Session:
         normal non-zero)."""
         self._no_target(source)
         n = np.asarray(normal, dtype=float) if _is_numeric(normal) else None
-        p = np.asarray(point, dtype=float) if _is_numeric(point) else None
         if n is None or n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-9:
             raise ValueError(
                 f"{source}: the normal: expected 3 finite numbers, not all 0 (any length), got "
                 f"{_words(normal)}; the plane is unchanged"
             )
-        if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise ValueError(
-                f"{source}: the point: expected 3 finite numbers (m), got {_words(point)}; the "
-                "plane is unchanged"
-            )
-        if np.abs(p).max() > POSITION.high:
-            raise ValueError(
-                f"{source}: the point: expected coordinates within ±{POSITION.high:g} m, got "
-                f"{_words(p)}; the plane is unchanged"
-            )
+        p = _position(point, f"{source}: the point: ", "the plane is unchanged")
         world = self.world
         if not world.plane:
             raise ValueError(f"{source}: the task is not point on plane (the mode is {world.mode})")
@@ -1818,6 +1798,20 @@ def _copy_target(src: Task, dst: Task) -> None:
         dst.set_target(src.target.copy())
     elif isinstance(src, PointOnPlaneTask) and isinstance(dst, PointOnPlaneTask):
         dst.set_plane(np.array(src.normal), float(src.offset))
+
+
+def _position(value: Any, prefix: str, unchanged: str) -> np.ndarray:
+    """A typed or dragged position (m): 3 finite numbers within ±POSITION.high, else ValueError
+    ``prefix`` + what was expected and got, in words, + ``unchanged``."""
+    p = np.asarray(value, dtype=float) if _is_numeric(value) else None
+    if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"{prefix}expected 3 finite numbers (m), got {_words(value)}; {unchanged}")
+    if np.abs(p).max() > POSITION.high:
+        raise ValueError(
+            f"{prefix}expected coordinates within ±{POSITION.high:g} m, got {_words(p)}; "
+            f"{unchanged}"
+        )
+    return p
 
 
 def _is_numeric(value: Any) -> bool:
