@@ -427,13 +427,62 @@ def test_a_sliders_box_applies_on_enter_only(kit: ModuleType, server_app: Any, t
     app.session.messages.clear("event.refused")
     kit.type_into(box, "12")
     box.press("Enter")
-    kit.wait_until(lambda: _refusal(app, "Task weight") is not None, what="12 refused")
-    assert "“12” is outside the range; expected a number from 0.01 to 10" in str(
+    _weight_refused(kit, app, box, "12", 0.5)
+    box.press("Escape")
+    app.configure(weight=1.0)
+    app.panel.sync()
+
+
+def _weight_refused(kit: ModuleType, app: Any, box: Any, text: str, kept: float) -> None:
+    """The Task weight box's ``text`` was refused naming it and the range in words, the box
+    restored to the weight in force, ``kept``, which did not change."""
+    kit.wait_until(lambda: _refusal(app, "Task weight") is not None, what=f"{text} refused")
+    assert f"“{text}” is outside the range; expected a number from 0.01 to 10" in str(
         _refusal(app, "Task weight")
     )
-    kit.wait_until(lambda: box.input_value() == "0.5", what="the box restored")
-    assert app.session.world.settings.weight == 0.5
-    box.press("Escape")
+    kit.wait_until(lambda: box.input_value() == f"{kept:g}", what="the box restored")
+    assert app.session.world.settings.weight == kept
+
+
+def test_the_arrow_keys_step_a_target_and_a_sliders_box(
+    kit: ModuleType, server_app: Any, tab: Any
+) -> None:
+    """The keyboard's Up then Down arrow in the target's z box: z + 0.001 m then z again, applied
+    at each key as a stepper's click (x and y kept in force); in the Task weight slider's box:
+    1 + 0.01 then 1 again; Up at the slider's top (10) is refused naming 10.01 and the range."""
+    app = server_app
+    kit.fresh(app, playing=False)
+    before = _target(app)
+    z = kit.vector_inputs(tab, "Target (m)").nth(2)
+    shown = float(z.input_value())
+    z.click()
+    z.press("ArrowUp")
+    up = float(number_text(shown + 0.001, 6))  # (the text stepped: to the step's decimals)
+    kit.wait_until(lambda: _target(app)[2] == up, what=f"z at {up} (Up)")
+    assert _target(app)[:2].tolist() == before[:2].tolist() and z.input_value() == f"{up:g}"
+    z.press("ArrowDown")
+    kit.wait_until(lambda: _target(app)[2] == shown, what=f"z back at {shown} (Down)")
+    assert _target(app)[:2].tolist() == before[:2].tolist()
+    _click_elsewhere(tab)
+    app.configure(weight=1.0)
+    app.panel.sync()
+    box = kit.slider_input(tab, "Task weight")
+    box.scroll_into_view_if_needed()
+    box.click()
+    box.press("ArrowUp")
+    kit.wait_until(lambda: app.session.world.settings.weight == 1.01, what="the weight 1.01")
+    kit.wait_until(lambda: box.input_value() == "1.01", what="the box at 1.01")
+    box.press("ArrowDown")
+    kit.wait_until(lambda: app.session.world.settings.weight == 1.0, what="the weight 1 again")
+    app.session.messages.clear("event.refused")
+    _click_elsewhere(tab)  # (a focused box is not rewritten by the server)
+    app.configure(weight=10.0)
+    app.panel.sync()
+    kit.wait_until(lambda: box.input_value() == "10", what="the box at 10")
+    box.click()
+    box.press("ArrowUp")
+    _weight_refused(kit, app, box, "10.01", 10.0)
+    _click_elsewhere(tab)
     app.configure(weight=1.0)
     app.panel.sync()
 

@@ -29,8 +29,11 @@ from qpctrl.ui.scene import (
     ROBOT_FRACTION,
     VIEW,
     WIDTH_FRACTION,
+    box_corners,
     framing,
     free_fraction,
+    gizmo_points,
+    waypoint_targets,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -491,7 +494,8 @@ def test_the_camera_frames_the_robot(app: App, aspect: float) -> None:
     fov = float(app.server.initial_camera.fov)
     reach = app.scene.gizmo_reach  # (the target gizmo about the object: inside the view too)
     assert reach > 0.0
-    f = framing(app.session.world, fov, aspect, reach=reach)
+    dims = app.scene.object_dims  # (the object's box at each waypoint's target: in the box)
+    f = framing(app.session.world, fov, aspect, reach=reach, object_dims=dims)
     if aspect == pytest.approx(VIEW[0] / VIEW[1]):
         assert np.allclose(app.server.initial_camera.position, f.position)
         assert np.allclose(app.server.initial_camera.look_at, f.look_at)
@@ -502,8 +506,10 @@ def test_the_camera_frames_the_robot(app: App, aspect: float) -> None:
     chain.update(app.session.world.q0)
     held = ObjectFrame(app.session.world.robot)
     held.update(chain)
-    points = np.array([fr.translation for fr in data.oMf] + [held.position])
-    tips = np.asarray(held.position) + reach * np.asarray(held.rotation).T  # the gizmo's
+    targets = waypoint_targets(app.session.world)
+    points = np.vstack([np.array([fr.translation for fr in data.oMf] + [held.position])]
+                       + [box_corners(t.translation, held.rotation, dims) for t in targets])  # fmt: skip
+    tips = np.vstack([gizmo_points(t.translation, t.rotation, reach) for t in targets])
     lo, hi = points.min(axis=0), points.max(axis=0)
     corners = np.array(
         [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]

@@ -27,10 +27,23 @@ import numpy as np
 import pytest
 import viser
 
+from qpctrl.scenarios import spec as scenario_spec
 from qpctrl.ui import Session
 from qpctrl.ui import session as ui_session
 from qpctrl.ui.panel import Panel
-from qpctrl.ui.scene import LAYERS, JointPoser, gizmo_tips
+from qpctrl.ui.scene import (
+    GIZMO_MARGIN,
+    LAYERS,
+    VIEW,
+    JointPoser,
+    box_corners,
+    framing,
+    free_fraction,
+    gizmo_points,
+    gizmo_scale,
+    gizmo_tips,
+    object_dims_of,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ROOT / "docs" / "figures"
@@ -235,6 +248,70 @@ def test_the_layers_are_named_and_a_bad_one_refused() -> None:
         server.stop()
 
 
+def _view(f: Any, fov: float, aspect: float, points: np.ndarray) -> np.ndarray:
+    """``points`` seen by a pinhole camera at the framing's position looking at its look-at
+    point, z up, vertical field of view ``fov``: normalised view coordinates (u, v), -1 to 1 from
+    the left (bottom) edge to the right (top) one."""
+    forward = (f.look_at - f.position) / np.linalg.norm(f.look_at - f.position)
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel = np.atleast_2d(points) - f.position
+    depth = rel @ forward
+    assert np.all(depth > 0.0), "a point behind the camera"
+    t = math.tan(fov / 2.0)
+    return np.column_stack(((rel @ right) / (depth * t * aspect), (rel @ up) / (depth * t)))
+
+
+@pytest.mark.parametrize("name", scenario_spec.shipped())
+def test_the_framing_keeps_every_waypoint_and_its_gizmo_in_view(name: str) -> None:
+    """With the camera the scene frames a VIEW-sized tab with (the robot at q0, the scenario's
+    waypoints, the target's gizmo at its size), the target the session plays, sampled over the
+    whole scenario, and the target gizmo's arrows' tips and rings there, and the object's box,
+    are inside the view left of the control panel; at the start and the end of each waypoint's
+    hold (a target the object is brought to and held at) the gizmo's tips are GIZMO_MARGIN
+    inside the edges. The framing before (the robot's frames and the object's centre at q0 only,
+    a 4 cm gizmo on the NAO) fails this in all 12 scenarios with waypoints on the NAO: the
+    object's box at the start reached past the left edge (u −1.01 to −1.07), and the gizmo's
+    tips at the last waypoint to u −0.97 to −1.01, past the margin (dynamic_pid_step,
+    dynamic_pid_trajectory, fast_move, passive_grasp_6dof, torque_limits). A compliance
+    scenario plays no waypoints: its object at rest is inside."""
+    s = Session(name)
+    world = s.world
+    fov, aspect = math.radians(75.0), VIEW[0] / VIEW[1]  # (viser's initial camera's fov)
+    dims = object_dims_of(world)
+    reach = gizmo_scale(framing(world, fov).size, dims)  # as the scene sizes the gizmo
+    f = framing(world, fov, aspect, reach=reach, object_dims=dims)
+    right_edge = 2.0 * free_fraction(VIEW[0]) - 1.0  # (u of the control panel's left side)
+    if world.compliance is not None:
+        u, v = _view(f, fov, aspect, np.array(world.obj.position))[0]
+        assert -1.0 < u < right_edge and -1.0 < v < 1.0, f"{name}: the object at ({u}, {v})"
+        return
+    spec = world.scenario.task
+    ends = np.cumsum([w.duration + w.hold for w in spec.waypoints])
+    starts = ends - [w.hold for w in spec.waypoints]  # (each waypoint's target reached)
+    times = np.concatenate((np.linspace(0.0, world.duration, 241), starts, ends))
+    rotation0 = np.array(world.obj.rotation)
+    for t in times:
+        world.play(float(t))
+        target = s.target()  # where the scene draws the gizmo (the plane's point in its mode)
+        gizmo = np.vstack(
+            (gizmo_points(target.translation, target.rotation, reach), target.translation)
+        )
+        box = box_corners(target.translation, target.rotation if world.pose else rotation0, dims)
+        uv = _view(f, fov, aspect, np.vstack((gizmo, box)))
+        where = f"{name} at t = {t:.2f} s: target {np.round(target.translation, 4)}"
+        assert np.all(uv[:, 0] >= -1.0) and np.all(uv[:, 0] <= right_edge), f"{where}: u {uv[:, 0]}"
+        assert np.all(np.abs(uv[:, 1]) <= 1.0), f"{where}: v {uv[:, 1]}"
+        if np.any(np.isclose(t, starts)) or np.any(np.isclose(t, ends)):
+            edge = 1.0 - GIZMO_MARGIN + 1e-6
+            tips = _view(f, fov, aspect, gizmo_tips(target.translation, target.rotation, reach))
+            assert np.all(tips[:, 0] >= -edge) and np.all(np.abs(tips[:, 1]) <= edge), (
+                f"{where}: the gizmo's tips at u {tips[:, 0]}, v {tips[:, 1]}: at the edge"
+            )
+            assert np.all(tips[:, 0] <= right_edge - GIZMO_MARGIN + 1e-6), f"{where}: the panel"
+
+
 # -- in the browser -------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def kit(ui_kit: ModuleType) -> ModuleType:
@@ -356,6 +433,44 @@ def test_a_screenshot_of_each_mode(
             assert box["x"] <= u <= panel[0] and box["y"] <= v <= box["y"] + box["height"], (
                 f"{mode}: the gizmo's extreme {p} drawn at ({u:.0f}, {v:.0f}) px, outside the view"
             )
+
+
+def test_the_object_stays_in_view_at_a_scenarios_end(
+    kit: ModuleType, app: Any, tab: tuple[Any, Any]
+) -> None:
+    """passive_grasp_6dof played to its end (the object moved by 1 cm up and 1 cm across, and
+    turned by 0.05 rad about two axes) with the camera framed at its load: the drawn object's
+    box corners, projected with the camera the tab reports, are inside the 3-D view and left of
+    the control panel. (The framing of the robot alone left a corner of the box just out of the
+    view's left edge, u −1.01, at the start and at the end.)"""
+    page, client = tab
+    kit.fresh(app, "passive_grasp_6dof", playing=False)
+    kit.close_toast(page)
+    app.reset_camera()
+    kit.wait_until(lambda: kit._camera_known(client), what="the camera")
+    app.set_speed(2.0)
+    try:
+        app.toggle_play()
+        kit.wait_until(lambda: app.session.scenario_finished, timeout=60.0, what="the end")
+        kit.pause(app)
+    finally:
+        app.set_speed(1.0)
+    box_node = app.scene.object_box
+    kit.wait_until(
+        lambda: np.allclose(box_node.position, app.session.world.obj.position, atol=1e-9),
+        what="the object drawn where it is",
+    )
+    corners = box_corners(box_node.position, kit._rotation(np.array(box_node.wxyz)),
+                          app.scene.object_dims)  # fmt: skip
+    canvas = kit.canvas_box(page)
+    panel = page.evaluate(kit.PANEL_JS, False)
+    drawn = np.array([kit.project(client.camera, canvas, c) for c in corners])
+    kit.report("object's box at passive_grasp_6dof's end (px, x range)",
+               [round(float(drawn[:, 0].min())), round(float(drawn[:, 0].max()))])  # fmt: skip
+    assert np.all(drawn[:, 0] >= canvas["x"]) and np.all(drawn[:, 0] <= panel[0]), drawn
+    assert np.all(drawn[:, 1] >= canvas["y"]), drawn
+    assert np.all(drawn[:, 1] <= canvas["y"] + canvas["height"]), drawn
+    app.toggle_play()
 
 
 def _ghost_pixels(image: np.ndarray) -> np.ndarray:
@@ -555,7 +670,8 @@ class _Bytes:
 def test_a_tab_receives_little_while_nothing_changes(
     kit: ModuleType, app: Any, tab: tuple[Any, Any], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Paused: nothing is sent (the issue saw ~170 kB/s). Playing with the robot at rest on the
+    """Paused: nothing is sent (the issue saw ~170 kB/s; the readouts' timings no longer drain
+    after a pause). Playing with the robot at rest on the
     scenario's last waypoint: only the clock's readout (it was ~114 kB/s before: the plot's 200
     samples 8 times a second and the joints' transforms for moves of 1e-10 rad)."""
     page, _ = tab
@@ -583,9 +699,12 @@ def test_a_tab_receives_little_while_nothing_changes(
             app.toggle_play()
     kit.report("bytes per second, paused", round(paused))
     kit.report("bytes per second, playing at rest", round(still))
-    # (measured 0 B/s on a quiet machine; under a loaded CI run ~1 kB/s once: a readout's late
-    # change; the issue's ~170 kB/s is the failure this guards against)
-    assert paused < 2_000.0, f"{paused:.0f} B/s sent while paused"
+    # Paused, nothing changes: 0 B/s. (Before, the step time, solve time and control rate,
+    # averaged over the last 0.5 s of wall time, drained for 0.5 s after the pause: 4 readouts
+    # updates of ~0.7 kB each, which under load arrived after "paused" was shown: 977 B/s once;
+    # they now hold the last 0.5 s played.) One readouts update (>= 0.7 kB) in the 3 s window
+    # is over this bound; the issue's ~170 kB/s is the failure it was first written against.
+    assert paused < 200.0, f"{paused:.0f} B/s sent while paused"
     assert still < 20_000.0, f"{still:.0f} B/s sent with the robot at rest"
 
 

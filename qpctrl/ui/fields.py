@@ -12,7 +12,11 @@ works around both with a small script of ours that every tab runs (:data:`SCRIPT
   ``<label for=uuid>`` of their row) the script keeps keystrokes from viser's client: the text
   the user types stays as typed (viser's number box would drop an "e" or a letter) and nothing is
   sent while typing.
-- On focus, Enter, Escape, a stepper click and a loss of focus it reports one small JSON record,
+- The keyboard's Up and Down arrows step the box's text by the field's step (as the stepper
+  arrows do; a text that is not a number is left as typed, and refused as such), reported as a
+  stepper's click is: the value stepped is committed and checked as a typed one.
+- On focus, Enter, Escape, a stepper click or arrow key and a loss of focus it reports one small
+  JSON record,
   ``{"u": field uuid, "e": event, "t": the field's texts, "d": whether each was typed into (or
   stepped) since the field got the focus (or was last restored), "s": sequence, "k": the tab's
   token}``,
@@ -163,6 +167,7 @@ class _Field:
     digits: int  #: decimals shown
     commit: Callable[[tuple[str, ...], tuple[bool, ...]], None]
     drafts: bool  #: its own value updates are drafts (a vector's): dropped by the input filter
+    step: float  #: what a stepper arrow (and the keyboard's Up and Down arrows) adds or takes
 
 
 #: the script every tab runs (see the module docstring); %CONFIG% is replaced by the registry
@@ -264,7 +269,33 @@ SCRIPT = r"""
     e.stopImmediatePropagation();
     if (e.key === "Enter") { e.preventDefault(); send(field, "enter"); }
     else if (e.key === "Escape") { e.preventDefault(); send(field, "escape"); }
+    else if (e.key === "ArrowUp" || e.key === "ArrowDown") {
+      e.preventDefault();
+      stepText(field, e.target, e.key === "ArrowUp" ? 1 : -1);
+    }
   }, true);
+  // The keyboard's Up and Down arrows: the box's text stepped by the field's step (to the
+  // decimals of the step or of the text, whichever has more), then applied as a stepper's click.
+  // A text that is not a number (as the server reads one) is left as typed: the server refuses it.
+  const NUMBER = /^[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?$/;
+  const decimals = (text) => {
+    const m = /\.(\d*)/.exec(text);
+    return m && !/[eE]/.test(text) ? m[1].length : 0;
+  };
+  const stepText = (field, input, sign) => {
+    const step = config.steps[field.uuid];
+    const text = input.value.trim().replace("\u2212", "-");
+    if (step && NUMBER.test(text)) {
+      const next = Number(text) + sign * step;
+      const digits = Math.min(Math.max(decimals(text), decimals(String(step))), 12);
+      let shown = next.toFixed(digits);
+      if (shown.includes(".")) shown = shown.replace(/0+$/, "").replace(/\.$/, "");
+      if (shown === "-0") shown = "0";
+      if (Number.isFinite(next)) setValue.call(input, shown);
+    }
+    touch(field, input);
+    send(field, "step");
+  };
   document.addEventListener("focusin", (e) => {
     const field = own(e);
     if (field && !field.row.contains(e.relatedTarget)) { active = field; send(field, "focus"); }
@@ -328,11 +359,13 @@ class Fields:
         digits: int,
         commit: Callable[[tuple[str, ...], tuple[bool, ...]], None],
     ) -> None:
-        """A vector field (three numbers), shown to ``digits`` decimals; ``commit(texts,
-        edited)`` applies the three texts as typed (``edited``: which the user edited; the
-        others are the value in force as the field showed it)."""
+        """A vector field (three numbers), shown to ``digits`` decimals, stepped by its
+        handle's ``step``; ``commit(texts, edited)`` applies the three texts as typed
+        (``edited``: which the user edited; the others are the value in force as the field
+        showed it)."""
         handle.precision = digits
-        self._fields[handle._impl.uuid] = _Field(handle, 3, digits, commit, drafts=True)
+        step = float(handle.step)
+        self._fields[handle._impl.uuid] = _Field(handle, 3, digits, commit, True, step)
 
     def slider(
         self, handle: Any, commit: Callable[[tuple[str, ...], tuple[bool, ...]], None]
@@ -340,7 +373,8 @@ class Fields:
         """A slider's number box: ``commit((text,), (True,))`` applies its text (the slider's
         track still applies as it is dragged)."""
         digits = int(handle.precision)
-        self._fields[handle._impl.uuid] = _Field(handle, 1, digits, commit, drafts=False)
+        step = float(handle.step)
+        self._fields[handle._impl.uuid] = _Field(handle, 1, digits, commit, False, step)
 
     def start(self) -> None:
         """Send the script to every tab (and, viser replaying it, to those that connect later)."""
@@ -348,7 +382,8 @@ class Fields:
             return
         self._started = True
         config = {"channel": self.channel._impl.uuid,
-                  "fields": {u: f.size for u, f in self._fields.items()}}  # fmt: skip
+                  "fields": {u: f.size for u, f in self._fields.items()},
+                  "steps": {u: f.step for u, f in self._fields.items()}}  # fmt: skip
         source = SCRIPT.replace("%CONFIG%", json.dumps(config)).replace("%MAX_TEXT%", str(MAX_TEXT))
         self.server._websock_server.queue_message(_messages.RunJavascriptMessage(source=source))
 

@@ -10,7 +10,9 @@ inside), each virtual object as a frame on its link (x along it), and the object
 virtual objects' displacements from their rests as arrows magnified :attr:`Scene.arrow_scale`
 times.
 
-The camera frames the robot at load (its bounding box about 60 % of the view's height). Static
+The camera frames the robot at load, with the object and the target's gizmo at each of the
+scenario's waypoints (:func:`framing`: their bounding box at most 80 % of the view's height, the
+gizmo inside the view, left of the control panel). Static
 geometry is built once per robot: a reset or a mode change on the same robot keeps it. A draw sends
 only what changed (viser skips unchanged properties; the joints are not updated when q is not).
 """
@@ -40,10 +42,11 @@ from qpctrl.models import Robot, resolve_path
 
 from . import compliance as cm
 from .guard import LOG
-from .session import AT_LIMIT, NEAR_LIMIT, Session, World
+from .session import AT_LIMIT, NEAR_LIMIT, Session, World, _frame_with_z
 
 ROBOT_FRACTION = 0.8  #: the robot's bounding box's projection: this fraction of the view's height
 GIZMO_MARGIN = 0.06  #: the target gizmo's tips stay this far (of the half-view) inside its edges
+GIZMO_SIZE = 0.25  #: the target gizmo's arrows' length, of the robot's size (:func:`gizmo_scale`)
 WIDTH_FRACTION = 0.95  #: ... and within this fraction of the free half-width left of the panel
 PANEL_PX = 400.0  #: the width viser's control panel (control_width "large") covers on the right
 VIEW = (1280.0, 800.0)  #: the window size assumed until a client reports its own
@@ -244,27 +247,87 @@ class JointPoser:
 
 @dataclass(frozen=True)
 class Framing:
-    """The robot's bounding box at its start and the camera that frames it."""
+    """The bounding box of the robot at its start and of the object at the scenario's waypoints
+    (:func:`framing`), and the camera that frames it."""
 
     centre: np.ndarray
-    size: float  #: the box's largest side (m)
-    floor: float  #: z of the box's bottom
+    size: float  #: the robot's box's largest side (m)
+    floor: float  #: z of the robot's box's bottom
     position: np.ndarray
     look_at: np.ndarray
 
 
 def gizmo_scale(size: float, object_dims: tuple[float, ...]) -> float:
     """The target gizmo's scale (its arrows' length and its rings' radius, m) for a robot whose
-    bounding box's largest side is ``size`` holding an object of ``object_dims``: small enough
-    that the framing keeps it in view with the robot still filling the view (it is drawn over
-    the object, never hidden inside it)."""
-    return max(0.2 * max(object_dims), 0.15 * size)
+    bounding box's largest side is ``size`` holding an object of ``object_dims``: a quarter of
+    the robot's size (~14 % of the view's height), which the framing keeps in view at every
+    waypoint with the robot at ~75 % of the view's height (it is drawn over the object, never
+    hidden inside it). (It was 15 % while the framing saw the start only and the object's last
+    waypoints took the gizmo out of the view at the left; docs/ui.md "The viewer".)"""
+    return max(0.2 * max(object_dims), GIZMO_SIZE * size)
 
 
 def gizmo_tips(position: Any, rotation: Any, reach: float) -> np.ndarray:
     """The tips of a transform gizmo's three arrows (along its frame's x, y and z, ``reach`` m
     long, from ``position``): its rings are quarter arcs between them."""
     return np.asarray(position, dtype=float) + reach * np.asarray(rotation, dtype=float).T
+
+
+def gizmo_points(position: Any, rotation: Any, reach: float) -> np.ndarray:
+    """A transform gizmo's extremes: its arrows' tips (:func:`gizmo_tips`) and its rings' middles
+    (the quarter arcs between two tips bulge out of the line between them to ``reach`` from
+    ``position`` at 45°)."""
+    p = np.asarray(position, dtype=float)
+    axes = reach * np.asarray(rotation, dtype=float).T
+    arcs = [(axes[i] + axes[j]) / math.sqrt(2.0) for i, j in ((0, 1), (1, 2), (0, 2))]
+    return np.vstack((p + axes, p + np.array(arcs)))
+
+
+def waypoint_targets(world: World) -> list[pin.SE3]:
+    """The targets the scenario's waypoints lead to (the world's scenario: its mode applied), the
+    start first, as :func:`scenarios.runner.build_task` makes them and the target's gizmo is drawn
+    at them (:meth:`Session.target`): a point target at the start object point plus the
+    waypoint's ``offset`` (the world's axes); a pose at that point turned by the waypoint's
+    ``rotation`` (a rotation vector, from the start orientation); a plane's point at the start
+    object point moved by ``height`` along the waypoint's normal, its frame's z along it. A
+    compliance world plays no waypoints: its start only."""
+    start = ObjectFrame(world.robot).initial
+    p0, R0 = np.array(start.translation), np.array(start.rotation)
+    spec = world.scenario.task
+    waypoints = spec.waypoints if world.compliance is None else ()
+    if world.plane:
+        first = np.asarray(spec.waypoints[0].normal if spec.waypoints else (0.0, 0.0, 1.0), float)
+        targets = [pin.SE3(_frame_with_z(first), p0)]
+        for w in waypoints:
+            u = np.asarray(w.normal, dtype=float) / float(np.linalg.norm(w.normal))
+            targets.append(pin.SE3(_frame_with_z(u), p0 + float(w.height) * u))
+        return targets
+    if world.pose:
+        return [pin.SE3(R0, p0)] + [
+            pin.SE3(pin.exp3(np.asarray(w.rotation, dtype=float)) @ R0, p0 + np.asarray(w.offset))
+            for w in waypoints
+        ]
+    return [pin.SE3(np.eye(3), p0)] + [
+        pin.SE3(np.eye(3), p0 + np.asarray(w.offset, dtype=float)) for w in waypoints
+    ]
+
+
+def box_corners(position: Any, rotation: Any, dims: Any) -> np.ndarray:
+    """The 8 corners of a box of sides ``dims`` centred at ``position``, turned by ``rotation``."""
+    half = 0.5 * np.asarray(dims, dtype=float)
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+    return np.asarray(position, dtype=float) + (signs * half) @ np.asarray(rotation, float).T
+
+
+def object_dims_of(world: World) -> tuple[float, float, float]:
+    """The drawn object's box (m): 4 cm deep and high, 2 cm short of the hands' distance at q0
+    (from one contact to the other) across."""
+    data = world.robot.model.createData()
+    pin.framesForwardKinematics(world.robot.model, data, world.q0)
+    a, b = world.robot.contacts or world.robot.loop_frames
+    width = float(np.linalg.norm(data.oMf[world.robot.frame_id(a)].translation
+                                 - data.oMf[world.robot.frame_id(b)].translation))  # fmt: skip
+    return (0.04, max(width - 0.02, 0.02), 0.04)
 
 
 def free_fraction(width_px: float) -> float:
@@ -278,15 +341,19 @@ def framing(
     aspect: float = VIEW[0] / VIEW[1],
     free: float | None = None,
     reach: float = 0.0,
+    object_dims: tuple[float, ...] = (),
 ) -> Framing:
     """Frame the robot: its joints, frames and object at q0, seen from the front, to the side and
     above (a robot lying flat in a horizontal plane, as the planar ones do: from above, tilted
     towards its bases, which are then at the bottom of the view), at the distance where their bounding box's projection is ``ROBOT_FRACTION`` of the
     view's height (vertical field of view ``fov``, rad) and within WIDTH_FRACTION of the half-width
     left of the control panel from its middle, centred there (``free``: its fraction of the width, by
-    default that of a VIEW-sized window). ``reach`` (m): the target gizmo's arrows' length from
-    the object (:func:`gizmo_tips`), kept inside the view too; the framing's ``size`` is the
-    robot's."""
+    default that of a VIEW-sized window). The box includes the points the object will visit: the
+    scenario's waypoint targets (:func:`waypoint_targets`; between two, the object moves along
+    the line joining them), and the object's box (``object_dims``, in its start orientation, or
+    the target's in a pose task) at each. ``reach`` (m): the target gizmo's arrows' length: its
+    extremes (:func:`gizmo_points`) at each target are kept inside the view too, left of the
+    panel; the framing's ``size`` is the robot's."""
     free = free_fraction(VIEW[0]) if free is None else min(max(float(free), 0.2), 1.0)
     data = world.robot.model.createData()
     pin.framesForwardKinematics(world.robot.model, data, world.q0)
@@ -294,11 +361,25 @@ def framing(
     chain.update(world.q0)
     held = ObjectFrame(world.robot)
     held.update(chain)
-    points = np.array([f.translation for f in data.oMf] + [held.position])
-    size = max(float((points.max(axis=0) - points.min(axis=0)).max()), 0.05)
-    floor = float(points[:, 2].min())
-    # the gizmo's arrows' tips (its rings are arcs between them): inside the view, not in the box
-    tips = gizmo_tips(held.position, held.rotation, reach) if reach > 0.0 else np.zeros((0, 3))
+    robot = np.array([f.translation for f in data.oMf] + [held.position])
+    size = max(float((robot.max(axis=0) - robot.min(axis=0)).max()), 0.05)
+    floor = float(robot[:, 2].min())
+    # where the object goes (its box at each waypoint's target) and the gizmo there: the box
+    # holds the first, the gizmo's extremes stay inside the view, not in the box
+    targets = waypoint_targets(world)
+    R0 = np.array(held.rotation)
+    visited = [robot] + [
+        box_corners(t.translation, t.rotation if world.pose else R0, object_dims)
+        if object_dims
+        else np.array([t.translation])
+        for t in targets
+    ]
+    points = np.vstack(visited)
+    tips = (
+        np.vstack([gizmo_points(t.translation, t.rotation, reach) for t in targets])
+        if reach > 0.0
+        else np.zeros((0, 3))
+    )
     lo, hi = points.min(axis=0), points.max(axis=0)
     centre = (lo + hi) / 2
     corners = np.array(
@@ -391,6 +472,8 @@ class Scene:
         self.layers: dict[str, bool] = {k: k not in HIDDEN_LAYERS for k in LAYERS}
         self.follow = False  #: the clients' cameras keep the object in view as it moves
         self._followed: np.ndarray | None = None  #: where the object was when they last moved
+        #: per client: the camera positions the follow set, the last one last
+        self._camera_set: dict[int, list[np.ndarray]] = {}
         self.ground: list[Any] = []  #: the grid and the world axes
         self.plane_mesh: Any = None
         self._plane_mode = False  #: the task nodes are point-on-plane mode's
@@ -422,6 +505,12 @@ class Scene:
                 session.messages.clear("scene.meshes")
         mode_key = (key, world.mode, session.generation)
         if mode_key != self._mode_key:
+            if self._world is not world:  # (another scenario's waypoints on the same robot)
+                loaded = self._world is not None and self._world.base.name != world.base.name
+                self._frame(world)
+                if loaded:  # a scenario loaded: the tabs framed for it
+                    for client in self.server.get_clients().values():
+                        self.frame_client(client)
             self._build_task_nodes(world, session)
             self._mode_key = mode_key
         self._drawn_q = self._drawn_ghost = None
@@ -459,13 +548,10 @@ class Scene:
         self._urdf_mask = self._urdf_index >= 0
         self._cfg = self._urdf_fixed.copy()  # (filled in place by _urdf_cfg)
         fov = float(self.server.initial_camera.fov)
-        width = float(np.linalg.norm(self._contact_distance(world)))
-        self.object_dims = (0.04, max(width - 0.02, 0.02), 0.04)
+        self.object_dims = object_dims_of(world)
         # (the gizmo's reach from the robot's own size: the framing then keeps it in view)
         self.gizmo_reach = gizmo_scale(framing(world, fov).size, self.object_dims)
-        f = framing(world, fov, reach=self.gizmo_reach)
-        self.framing = f
-        self._world = world
+        f = self._frame(world)
         cell = 0.05 if f.size < 1.0 else 0.1
         grid = scene.add_grid(
             "/ground", width=max(2.0, 6 * f.size), height=max(2.0, 6 * f.size), cell_size=cell,
@@ -478,9 +564,6 @@ class Scene:
         if (self.meshes or _flat(world)) and self._body_box is not None:
             self._body_box.remove()
             self._body_box = None
-        self.server.initial_camera.position = tuple(f.position)
-        self.server.initial_camera.look_at = tuple(f.look_at)
-        self.server.initial_camera.up = (0.0, 0.0, 1.0)
         for client in self.server.get_clients().values():
             self.frame_client(client)
         self.object_box = scene.add_box("/object", color=OBJECT, dimensions=self.object_dims,
@@ -504,6 +587,18 @@ class Scene:
         ]
         self._marker_state = [""] * len(robot_names)
         self._joint_ids = np.array([world.robot.model.getJointId(n) for n in robot_names])
+
+    def _frame(self, world: World) -> Framing:
+        """The framing of ``world`` (:func:`framing`: the robot, and the object and the target's
+        gizmo at each of its waypoints) in a VIEW-sized window, kept with the world it frames and
+        given to the tabs that connect later (viser's initial camera)."""
+        f = framing(world, float(self.server.initial_camera.fov), reach=self.gizmo_reach,
+                    object_dims=self.object_dims)  # fmt: skip
+        self.framing, self._world = f, world
+        self.server.initial_camera.position = tuple(f.position)
+        self.server.initial_camera.look_at = tuple(f.look_at)
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        return f
 
     def _inflate_ghost(self, distance: float) -> None:
         """Move the ghost's mesh vertices ``distance`` (m) out along their normals (its shell)."""
@@ -569,7 +664,8 @@ class Scene:
         size = window(client)
         if size is not None and self._world is not None:
             w, h = size
-            f = framing(self._world, float(client.camera.fov), w / h, reach=self.gizmo_reach)
+            f = framing(self._world, float(client.camera.fov), w / h, reach=self.gizmo_reach,
+                        object_dims=self.object_dims)  # fmt: skip
         client.camera.up_direction = (0.0, 0.0, 1.0)
         client.camera.position = tuple(f.position)
         client.camera.look_at = tuple(f.look_at)
@@ -594,15 +690,6 @@ class Scene:
         path = Path(self._tmp.name) / f"{world.robot.name}_{self._count}.urdf"
         world.robot.to_urdf(path)
         return path, False
-
-    def _contact_distance(self, world: World) -> np.ndarray:
-        data = world.robot.model.createData()
-        pin.framesForwardKinematics(world.robot.model, data, world.q0)
-        a, b = world.robot.contacts or world.robot.loop_frames
-        return np.asarray(
-            data.oMf[world.robot.frame_id(a)].translation
-            - data.oMf[world.robot.frame_id(b)].translation
-        )
 
     def _body(self, world: World) -> None:
         """A translucent box between the joints that hang from the base (an arm's first), from the
@@ -831,6 +918,7 @@ class Scene:
         self.follow = bool(on)
         box = getattr(self, "object_box", None)  # (from where the object is drawn now)
         self._followed = np.array(box.position) if box is not None and on else None
+        self._camera_set.clear()
 
     def _follow(self, position: np.ndarray) -> None:
         """Move each client's camera (its position and the point it looks at) by the object's
@@ -844,15 +932,23 @@ class Scene:
         if float(np.linalg.norm(delta)) < FOLLOW_STEP * size:
             return
         self._followed = p.copy()
-        for client in self.server.get_clients().values():
+        for cid, client in self.server.get_clients().items():
             with contextlib.suppress(AssertionError):  # (before its first camera message)
                 camera = client.camera  # (viser moves the point looked at with the position)
-                camera.position = tuple(np.asarray(camera.position) + delta)
+                base = np.asarray(camera.position, dtype=float)
+                sent = self._camera_set.setdefault(int(cid), [])
+                # a tab reports its camera as it was: a report of a position set before the last
+                # one came after that was set (it would lose a move): from the last one set
+                if len(sent) > 1 and any(np.allclose(base, x, atol=1e-6) for x in sent[:-1]):
+                    base = sent[-1]
+                camera.position = tuple(base + delta)
+                sent[:] = [*sent[-7:], base + delta]
 
     def reset_camera(self) -> None:
         """Every client's camera back to the framing (:meth:`frame_client`)."""
         box = getattr(self, "object_box", None)
         self._followed = np.array(box.position) if box is not None and self.follow else None
+        self._camera_set.clear()
         for client in self.server.get_clients().values():
             self.frame_client(client)
 

@@ -1561,7 +1561,9 @@ class Session:
                 )
             closure = world.chain.closure_error()
             times = self._times[~np.isnan(self._times[:, 0])]
-            recent = times[times[:, 0] > time.perf_counter() - WINDOW]
+            # (paused: the last WINDOW s played, not a window draining as the clock runs on)
+            end = time.perf_counter() if self.playing or not len(times) else times[:, 0].max()
+            recent = times[times[:, 0] > end - WINDOW]
             margins = np.minimum(self.q - world.robot.lower, world.robot.upper - self.q)
             j = int(np.argmin(margins))
             sigma = res.singularity_measures if res is not None else {}
