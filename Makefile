@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.qpctrl-installed
 
-.PHONY: setup run demo test lint typecheck pytest bench clean
+.PHONY: setup run demo test test-all lint typecheck pytest pytest-slow bench docs clean
 
 # Debian's Chromium for the browser tests (Playwright drives it; it cannot download its own here).
 CHROMIUM := /usr/bin/chromium
@@ -32,8 +32,17 @@ $(CHROMIUM):
 
 test: $(STAMP) $(CHROMIUM) lint typecheck pytest
 
+# The slow tier too (tests marked `slow`: long sweeps, soak runs, the exhaustive browser sessions;
+# docs/reliability.md says which claims rest on them). CI runs this.
+test-all: test pytest-slow
+
 bench: $(STAMP)
 	$(BIN)/python bench/bench_step.py
+
+# The documentation site (mkdocs.yml, docs/): strict, so a broken link, a page missing from the nav or
+# an undocumented public symbol (docs/hooks.py) fails the build. Open site/index.html.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -49,8 +58,14 @@ typecheck: $(STAMP)
 	MYPYPATH=.typecheck $(BIN)/mypy -p qpctrl
 	MYPYPATH=.typecheck:bench $(BIN)/mypy tests app.py bench
 
+# On both cores (pytest-xdist): each test file stays on one worker (its fixtures built once), the
+# browser files share one worker between them (one Chromium at a time); tests/conftest.py groups them.
+PYTEST_WORKERS ?= 2
 pytest: $(STAMP)
-	$(BIN)/pytest
+	$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadgroup
+
+pytest-slow: $(STAMP) $(CHROMIUM)
+	$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadgroup -m slow
 
 clean:
-	rm -rf .typecheck build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf .typecheck site build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -92,18 +92,25 @@ class LoopClosure(Constraint):
         self._refined = False  # this step's rows were rewritten by the drift model
 
     def error_parts(self) -> list[tuple[str, slice, str]]:
+        """The closure error's parts: position (m) and rotation (rad)."""
         return [("position", slice(0, 3), "m"), ("rotation", slice(3, 6), "rad")]
 
     # the settings a compiled step holds: a change tells it to read them again
     gain = setting("gain")
+    """k_c: the fraction of the position-level closure error corrected per step."""
     drift_compensation = setting("drift_compensation")
+    """Whether the last step's second-order drift is fed forward into this step's rows."""
     jump = setting("jump")
+    """The change of q̇ (per step, rad) beyond which a step counts as a jump and the drift is modelled anew."""
     check_change = setting("check_change")
+    """The threshold on ‖q̇ dt‖‖Δq̇ dt‖ (rad²) beyond which the step's real closure error is computed and projected."""
     max_corrections = setting("max_corrections")
+    """The most Newton projections of a step's end onto the closure."""
 
     def rows(
         self, chain: ClosedChain, dt: float, C: np.ndarray, lower: np.ndarray, upper: np.ndarray
     ) -> None:
+        """Write the equality rows J_c q̇ = −(k_c/dt) e_c − drift (eq. 6-7 of 000, with the drift fed forward)."""
         chain.closure_error_fast(self.error)
         e = self.error if self._all_rows else self.error[self._rows]
         chain.write_J_c(C)

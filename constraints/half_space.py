@@ -50,9 +50,13 @@ class LinkHalfSpace(Constraint):
 
     # the settings a compiled step holds: a change tells it to read them again
     normal = setting("normal")
+    """The half-space's unit normal n (frame-0 axes)."""
     offset = setting("offset")
+    """The half-space's offset d (m): the point keeps n·p ≥ d."""
     gain = setting("gain")
+    """The fraction of the gap to the boundary the point may close in one step (0 < gain ≤ 1)."""
     margin = setting("margin")
+    """The distance (m) the point keeps from the boundary."""
 
     def distance(self, chain: ClosedChain) -> float:
         """n·p − d (m): ≥ 0 inside the half-space."""
@@ -62,12 +66,14 @@ class LinkHalfSpace(Constraint):
     def rows(
         self, chain: ClosedChain, dt: float, C: np.ndarray, lower: np.ndarray, upper: np.ndarray
     ) -> None:
+        """Write the row n·J q̇ ≥ −gain · (n·p − d − margin)/dt, the half-space linearised over dt."""
         gap = self.distance(chain)
         C[0] = self.normal @ self.point.J
         lower[0] = -self.gain * (gap - self.margin) / dt
         upper[0] = np.inf
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
+        """How far q̇ falls short of the half-space's row (m/s; 0 when it holds)."""
         self.point.update(chain)
         return float(
             max(

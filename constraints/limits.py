@@ -56,9 +56,11 @@ class JointPositionLimits(Constraint):
         Prioritised.parameters += 1  # and a compiled step reads the gain again
 
     def bounds(self, chain: ClosedChain, dt: float, lb: np.ndarray, ub: np.ndarray) -> None:
+        """Tighten the box [lb, ub] on q̇ to k (q_min − q)/dt ≤ q̇ ≤ k (q_max − q)/dt."""
         self.bounds_from(chain, dt, (lb, ub), (lb, ub))
 
     def bounds_from(self, chain: ClosedChain, dt: float, base: Box, out: Box) -> None:
+        """Write into ``out`` the box ``base`` tightened by the position limits (k (q_min − q)/dt, k (q_max − q)/dt), the scaled limits made once per dt."""
         if dt != self._dt:
             self._dt = dt
             np.multiply(self.lower, self.gain / dt, out=self._k_lower)
@@ -72,6 +74,7 @@ class JointPositionLimits(Constraint):
         np.minimum(base[1], t, out=out[1])
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
+        """How far q + q̇ dt lies outside the position limits (rad; 0 within them)."""
         q_next = chain.q + qdot * dt
         return float(max(0.0, np.max(q_next - self.upper), np.max(self.lower - q_next)))
 
@@ -96,8 +99,10 @@ class VelocityLimits(Constraint):
         self._neg = -self.limit
 
     def bounds(self, chain: ClosedChain, dt: float, lb: np.ndarray, ub: np.ndarray) -> None:
+        """Tighten the box [lb, ub] on q̇ to |q̇| ≤ scale · q̇_max."""
         np.maximum(lb, self._neg, out=lb)
         np.minimum(ub, self.limit, out=ub)
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
+        """How far |q̇| exceeds the velocity bounds (rad/s; 0 within them)."""
         return float(max(0.0, np.max(np.abs(qdot) - self.limit)))

@@ -75,7 +75,9 @@ class SingularityBarrier(Constraint):
 
     # the settings a compiled step holds: a change tells it to read them again
     threshold = setting("threshold")
+    """The floor σ_min of each arm's Jacobian is kept above."""
     gain = setting("gain")
+    """The fraction of the gap to the threshold recovered per step."""
 
     def _jacobians(self, q: np.ndarray) -> list[np.ndarray]:
         pin.computeJointJacobians(self.model, self._data, q)
@@ -92,6 +94,7 @@ class SingularityBarrier(Constraint):
     def rows(
         self, chain: ClosedChain, dt: float, C: np.ndarray, lower: np.ndarray, upper: np.ndarray
     ) -> None:
+        """Write one row per arm: ∇σ_min · q̇ ≥ gain · (threshold − σ_min)/dt (001 §5.1, linearised)."""
         C[:] = 0.0
         for k, (side, cols) in enumerate(self._sides):
             J = (chain.J_A if side == "a" else chain.J_B)[:, cols]
@@ -103,6 +106,7 @@ class SingularityBarrier(Constraint):
         self._gradient[:] = C
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
+        """How far q̇ falls short of the barrier's rows (0 when they hold)."""
         need = self.gain * (self.threshold - self.sigma) / dt - self._gradient @ qdot
         return float(max(0.0, float(np.max(need))))
 

@@ -189,6 +189,7 @@ class Robot:
     # -- names and indices ---------------------------------------------------------------------
     @property
     def nq(self) -> int:
+        """The number of joints (the configuration's size)."""
         return int(self.model.nq)
 
     @property
@@ -198,18 +199,22 @@ class Robot:
 
     @property
     def lower(self) -> np.ndarray:
+        """The joints' lower position limits (rad, m for a prismatic joint)."""
         return np.array(self.model.lowerPositionLimit, dtype=float)
 
     @property
     def upper(self) -> np.ndarray:
+        """The joints' upper position limits (rad, m for a prismatic joint)."""
         return np.array(self.model.upperPositionLimit, dtype=float)
 
     @property
     def velocity_limit(self) -> np.ndarray:
+        """The joints' velocity limits (rad/s)."""
         return np.array(self.model.velocityLimit, dtype=float)
 
     @property
     def effort_limit(self) -> np.ndarray:
+        """The joints' effort limits (N·m, N for a prismatic joint)."""
         return np.array(self.model.effortLimit, dtype=float)
 
     def joint_index(self, key: str | int, field_name: str = "joint") -> int:

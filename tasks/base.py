@@ -160,6 +160,7 @@ class Task(Prioritised):
         return self._error
 
     def error_norm(self) -> float:
+        """‖e‖ of the last :meth:`fill` (in the task's ``unit``)."""
         return float(np.sqrt(self._error @ self._error))
 
     def error_parts(self) -> list[tuple[str, slice, str]]:

@@ -70,7 +70,9 @@ class ObjectPointTask(ObjectTask):
 
     # read in place by a compiled step: assigning them copies into them
     target = in_place("target", 3)
+    """The object point's target position (m, frame-0 axes; assigning copies in place)."""
     target_velocity = in_place("target_velocity", 3)
+    """The target's feed-forward velocity (m/s, frame-0 axes; assigning copies in place)."""
 
     def set_target(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
         """Target position (m) and feed-forward velocity (m/s, default 0), frame-0 axes."""
@@ -81,6 +83,7 @@ class ObjectPointTask(ObjectTask):
             self.target_velocity = velocity
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
+        """Write the rows of H₂ (eq. 38-39 of 000): J = J_tsk's position rows, v* = v_ff + gain · (p_target − p)/dt."""
         obj = self.obj
         obj.update(chain)
         np.subtract(self.target, obj.position, out=self._error)
@@ -168,6 +171,7 @@ class PointOnPlaneTask(ObjectTask):
         self.set_plane(u, float(u @ check_vector(point, (3,), f"{self.name}.point")))
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
+        """Write the row of H₁ (eq. 35-37 of 000): uᵀ J_tsk q̇ = v*, the plane's motion (u̇, ḋ) fed forward."""
         self.obj.update(chain)
         u = self.normal
         self._error[0] = self.offset - float(u @ self.obj.position)
@@ -261,6 +265,7 @@ class ObjectPoseTask(ObjectTask):
         return math.sqrt(float(e[:3] @ e[:3]) + self.length**2 * float(e[3:] @ e[3:]))
 
     def error_parts(self) -> list[tuple[str, slice, str]]:
+        """The pose error's parts: position (m) and rotation (rad)."""
         return [("position", slice(0, 3), "m"), ("rotation", slice(3, 6), "rad")]
 
     def set_target(self, placement: pin.SE3, velocity: np.ndarray | None = None) -> None:
@@ -278,6 +283,7 @@ class ObjectPoseTask(ObjectTask):
         )
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
+        """Write the 6-D rows: the position error and the rotation's (log₃, frame-0 axes), the rotation rows weighed through ``length``."""
         self.obj.update(chain)
         R = self.obj.rotation
         target = self._target

@@ -91,8 +91,11 @@ class JointLimitCriterion(Task):
 
     # the settings a compiled step holds: a change tells it to read them again
     kind = setting("kind", CRITERIA.check)
+    """``"steep"`` (default: Zghal, Dubey & Euler's criterion, acting within ``zone`` of each limit) or ``"classic"`` (Liégeois' Σ((q − q̄)/Δ)²)."""
     zone = setting("zone", ZONE.check)
+    """The fraction of each joint's range, at each limit, where the steep criterion acts (0.2: within 20 %)."""
     max_step = setting("max_step", CRITERION_STEP.check)
+    """The most the criterion's step asks of any joint in one step (rad)."""
 
     def _zghal(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Zghal's terms Δ²/(4(q_max − q)(q − q_min)) and their derivatives, per joint."""
@@ -131,6 +134,7 @@ class JointLimitCriterion(Task):
         return np.asarray(np.where(inside, slope - at, 0.0))
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
+        """Write the criterion's rows: J = I and v* the Newton step (at most :attr:`max_step`) along −∇φ (Z of 000 §5.2)."""
         q = chain.q
         g = self._g
         g[:] = self.gradient(q)
@@ -179,11 +183,14 @@ class PostureTask(Task):
         self.target = robot.q_grasp[self.index] if target is None else target
 
     target = in_place("target", "dim")  # read in place by a compiled step
+    """The joints' target configuration (rad; assigning copies into the array a compiled step reads)."""
 
     def set_target(self, target: np.ndarray) -> None:
+        """Set the joints' target configuration (rad), checked and copied in place."""
         self.target = target  # (checked and copied in place)
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
+        """Write the rows: J selects the task's joints, v* = gain · (q_target − q) / dt."""
         np.subtract(self.target, chain.q[self.index], out=self._error)
         J[:] = 0.0
         J[np.arange(self.dim), self.index] = 1.0
@@ -201,6 +208,7 @@ class DampingTask(Task):
         super().__init__(name, 0.0, weight, "soft")
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
+        """Write the rows: J = I, v* = 0 (the cost ``weight`` · ‖q̇‖²)."""
         J[:] = 0.0
         np.fill_diagonal(J, 1.0)
         v[:] = 0.0

@@ -33,9 +33,12 @@ class LinkPointTask(Task):
 
     # read in place by a compiled step: assigning them copies into them
     target = in_place("target", 3)
+    """The point's target position (m, frame-0 axes; assigning copies in place)."""
     target_velocity = in_place("target_velocity", 3)
+    """The target's feed-forward velocity (m/s, frame-0 axes; assigning copies in place)."""
 
     def set_target(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """Target position (m) and feed-forward velocity (m/s, default 0), frame-0 axes."""
         self.target = position  # (checked and copied in place)
         if velocity is None:
             self.target_velocity[:] = 0.0
@@ -44,6 +47,7 @@ class LinkPointTask(Task):
         self._has_target = True
 
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
+        """Write the rows: the point's Jacobian and v* = v_ff + gain · (p_target − p)/dt (the point held where it is when no target was set)."""
         self.point.update(chain)
         if not self._has_target:  # hold where the point is when first used
             self.target[:] = self.point.position

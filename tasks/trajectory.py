@@ -73,6 +73,7 @@ class Trajectory:
         return self._starts[:-1].copy()
 
     def sample(self, t: float, out_p: np.ndarray, out_v: np.ndarray) -> None:
+        """Write the reference position and velocity at time t (s) into ``out_p`` and ``out_v`` (held at the last point after the end)."""
         k = bisect.bisect_right(self._start_list, t) - 1
         k = min(max(k, 0), len(self.segments) - 1)
         seg = self.segments[k]

@@ -87,3 +87,22 @@ def load_ui_kit() -> ModuleType:
 def ui_kit() -> ModuleType:
     """The browser suites' helpers (:func:`load_ui_kit`)."""
     return load_ui_kit()
+
+
+def _drives_a_browser(path: Path) -> bool:
+    """The test file drives Chromium (it imports Playwright, or takes the browser helpers)."""
+    text = path.read_text(encoding="utf-8")
+    return "playwright" in text or "ui_kit" in text
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Group the tests for ``pytest -n 2 --dist loadgroup`` (make test): each file's tests on one
+    worker, so that its module and session fixtures are built once; every browser file on the
+    same worker, so that one Chromium and one UI server run at a time beside the other worker's
+    CPU-bound tests (two renderers on two cores starve each other)."""
+    browser: dict[Path, bool] = {}
+    for item in items:
+        path = Path(item.path)
+        if path not in browser:
+            browser[path] = path.name != "conftest.py" and _drives_a_browser(path)
+        item.add_marker(pytest.mark.xdist_group("browser" if browser[path] else path.stem))

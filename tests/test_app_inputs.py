@@ -140,7 +140,6 @@ def _start(*extra: str) -> tuple[subprocess.Popen[bytes], str]:
     return proc, seen.decode()
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_stops_the_ui_cleanly(sig: signal.Signals) -> None:
     proc, _ = _start()

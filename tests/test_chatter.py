@@ -6,7 +6,8 @@ more than 10 % of its steps. Before the soft tasks' adaptive damping (``Controll
 default), 48 of 100 unreachable targets chattered at up to 9 rad/s.
 
 Each of the three task kinds (object point, point on plane, object pose on the passive-grasp
-model) is driven to 200 random targets out of reach, cycling through soft and hard priority (a
+model) is driven to 200 random targets out of reach (the soak, in the slow tier: ``make test-all``;
+``make test`` runs the first 16 of each, every combination of the cycled choices), cycling through soft and hard priority (a
 hard one is softened where it conflicts, ``on_conflict="soften"``), the compiled and the Python
 step, the scenario's damping and the UI's (Levenberg-Marquardt 0.1), the target set at once or
 followed as the UI's drag moves it (at most 0.2 m/s and 2 rad/s, the step fed forward), at 100 Hz
@@ -42,7 +43,10 @@ from qpctrl.tasks import ObjectPointTask, ObjectPoseTask, PointOnPlaneTask, Task
 #: the chatter definition (docs/reliability.md)
 SPEED = 0.05  # rad/s
 SHARE = 0.10
-TARGETS = 200  # per task kind
+TARGETS = 200  # per task kind: the soak (the slow tier), on which "0 of 600" rests
+#: per task kind in ``make test``: targets 0-15, every combination of the four cycled choices
+#: (priority, step, set at once or followed, damping) once, target 9 at 500 Hz
+FAST_TARGETS = 16
 RESTING = 1e-4  # m/s: the object at rest
 BASE = {"point": "point_to_point", "plane": "point_on_plane", "pose": "passive_grasp_6dof"}
 MAX_SPEED, MAX_TURN = 0.2, 2.0  # the UI's drag (App.MAX_SPEED, App.MAX_TURN)
@@ -255,14 +259,22 @@ def run(case: Case, reference: dict[str, Reference]) -> dict[str, float]:
             "nu": controller.nu, "rest": held * case.dt, "saddles": saddles}  # fmt: skip
 
 
+@pytest.mark.parametrize(
+    "targets",
+    [FAST_TARGETS, pytest.param(TARGETS, marks=pytest.mark.slow)],
+    ids=["subset", "soak"],
+)
 @pytest.mark.parametrize("kind", ["point", "plane", "pose"])
-def test_unreachable_targets_come_to_rest_at_the_closest_point(kind: str) -> None:
+def test_unreachable_targets_come_to_rest_at_the_closest_point(kind: str, targets: int) -> None:
+    """``targets`` random targets out of reach of one task kind: in ``make test`` the first 16 (each
+    combination of the cycled choices once, one at 500 Hz), the 200 of the soak in the slow tier
+    (``make test-all``; the documented "0 of 600" is the soak's). The checks are the same."""
     reference: dict[str, Reference] = {}
-    rows = [run(Case(kind, i), reference) for i in range(TARGETS)]
+    rows = [run(Case(kind, i), reference) for i in range(targets)]
     share = np.array([r["share"] for r in rows])
     excess = np.array([r["excess"] for r in rows])
     least = np.array([r["least"] for r in rows])
-    print(f"{kind}: {TARGETS} targets, chatter in {int((share > SHARE).sum())} (largest share "
+    print(f"{kind}: {targets} targets, chatter in {int((share > SHARE).sum())} (largest share "
           f"{share.max():.3f}), least distance {least.min():.3f}-{least.max():.3f}, ends "
           f"{excess.max() * 1e3:.3f} mm beyond it at most, {max(r['moved'] for r in rows) * 1e3:.2f}"
           f" mm from its point at most, closure ≤ {max(r['closure'] for r in rows):.1e} m, largest "

@@ -1037,11 +1037,12 @@ def test_dynamic_csv_reads_back_as_the_npz(dynamic: ShippedRun) -> None:
         assert np.array_equal([float(r[col["task_error"]]) for r in rows], z["task_error"])
 
 
-def pose_errors(name: str, z: dict[str, Any]) -> np.ndarray:
-    """The final waypoint's pose error (max of m and rad) at every row, recomputed."""
+def pose_errors(name: str, z: dict[str, Any], rows: Sequence[int] = (-1,)) -> np.ndarray:
+    """The final waypoint's pose error (max of m and rad) at the rows ``rows`` (the last by
+    default), recomputed (the checks read two rows at most: not every one of the thousands)."""
     held = held_robot(name, z["q0"])
     last = len(raw_toml(name)["task"]["waypoints"]) - 1
-    return np.array([target_error(name, held, z["q0"], q, last) for q in z["q"]])
+    return np.array([target_error(name, held, z["q0"], z["q"][k], last) for k in rows])
 
 
 def test_fig10_the_integral_term_removes_the_offset_a_pd_leaves(
@@ -1051,14 +1052,16 @@ def test_fig10_the_integral_term_removes_the_offset_a_pd_leaves(
     PD (K_i = 0) settles with an offset, the PID through the torque QP and through the closed-loop
     inverse model (computed torque) converge to the target: recomputed from the NPZs."""
     run = shipped_run("dynamic_pid_step", tmp_path_factory)
-    pid = pose_errors(run.name, npz(run.out / "trajectory.npz"))
-    pd = pose_errors(run.name, npz(run.out / "trajectory_pd.npz"))
-    ct = pose_errors(run.name, npz(run.out / "trajectory_computed_torque.npz"))
+    pid, pd, ct = (
+        pose_errors(run.name, npz(run.out / f"{stem}.npz"), rows=(-1000, -1))
+        for stem in ("trajectory", "trajectory_pd", "trajectory_computed_torque")
+    )
     assert pd[-1] > 5e-4  # the offset: the 10 g the model misses, held by the PD's stiffness
-    assert abs(pd[-1] - pd[-1000]) < 1e-2 * pd[-1]  # settled, not converging
+    # (index 0: the row 1 s before the end, 1000 samples at 1 kHz)
+    assert abs(pd[-1] - pd[0]) < 1e-2 * pd[-1]  # settled, not converging
     assert pid[-1] < 1e-6 and pid[-1] < 1e-3 * pd[-1]
     assert ct[-1] < 1e-5 and ct[-1] < 1e-2 * pd[-1]
-    assert pid[-1] < pid[-1000] * 0.1  # still decaying (58× over the last second), no offset
+    assert pid[-1] < pid[0] * 0.1  # still decaying (58× over the last second), no offset
 
 
 def test_fig10_a_pose_trajectory_is_tracked_and_converges(

@@ -108,8 +108,12 @@ def test_steady_states_are_the_linear_statics_of_each_design() -> None:
     plus the free motions' stiffness) at θ(0), times the force, give the steady displacements to
     1 % of the largest component. (At the shipped 1 N the translations agree to 7 %, but the soft
     object rotation, 0.1 rad/(N·m), picks up the force's moment about the moved contacts: 3e-4 rad
-    against 2e-5 in the multi-point run.)"""
-    scenario = spec.load("mpcc_planar", ["compliance.force=[-0.001, -0.01, 0.0]"])
+    against 2e-5 in the multi-point run.) Simulated at twice the shipped RK4 step (0.4 ms, ω_max dt
+    = 0.48 within the preflight's 0.5): the steady state is the dynamics' equilibrium whatever the
+    step, and the run settles alike (the worst component 0.29 of the tolerance, as at 0.2 ms)."""
+    scenario = spec.load(
+        "mpcc_planar", ["compliance.force=[-0.001, -0.01, 0.0]", "controller.dt=0.0004"]
+    )
     robot, q0 = build_robot(scenario)
     plant, runs = run_compliance(scenario, robot, q0)
     f = np.array(plant.scenario.compliance.force)

@@ -47,6 +47,8 @@ def test_editable_install_maps_the_folders() -> None:
         assert path == ROOT / folder / "__init__.py", module
 
 
+# the slow tier (``make test-all``, CI): a wheel built and installed, ~10 s and more under load;
+# ``make test`` keeps the editable install's check above
 @pytest.mark.slow
 def test_wheel_installs_and_imports(tmp_path: Path) -> None:
     import json

@@ -505,7 +505,6 @@ def _first_run(out: Path, cwd: Path) -> dict[str, bytes]:
     return _set_of(out)
 
 
-@pytest.mark.slow
 def test_a_full_disk_leaves_the_previous_set(tmp_path: Path) -> None:
     """``ulimit -f`` (the files' size limit) below the new set's size: the run fails to write,
     exits 1 naming the folder, and the folder keeps its previous complete set."""
@@ -520,7 +519,6 @@ def test_a_full_disk_leaves_the_previous_set(tmp_path: Path) -> None:
     assert _set_of(out) == before
 
 
-@pytest.mark.slow
 def test_a_killed_rerun_leaves_the_previous_set(tmp_path: Path) -> None:
     """``kill -9`` while a rerun writes its files: the previous set is as it was, and the next run
     finds no temporary file of the dead one and no stale lock."""
@@ -560,7 +558,6 @@ def _wait_for(proc: subprocess.Popen[str], text: str | re.Pattern[bytes], timeou
     return seen.decode(errors="replace")
 
 
-@pytest.mark.slow
 def test_ctrl_c_during_the_comparison_runs_stops_the_command(tmp_path: Path) -> None:
     """SIGINT while the reference runs: exit 1, metrics.json says interrupted and not passed, no
     further comparison run; a second SIGINT right after: exit 130 with whole files only."""
@@ -899,7 +896,6 @@ def _wait_for_steps(proc: subprocess.Popen[str], label: str, timeout: float) -> 
     )
 
 
-@pytest.mark.slow
 def test_sigterm_stops_a_run_keeping_what_it_had(tmp_path: Path) -> None:
     """``kill PID`` (SIGTERM) at step k of a long run: what it had is written as "interrupted at
     step k" (exit 1), the folder's lock let go (no .qpctrl.run left), no temporary file."""
@@ -924,7 +920,6 @@ def test_sigterm_stops_a_run_keeping_what_it_had(tmp_path: Path) -> None:
         assert len(z["t"]) == k and np.isfinite(z["q"]).all()
 
 
-@pytest.mark.slow
 def test_sigterm_stops_a_comparison_keeping_its_table(tmp_path: Path) -> None:
     """SIGTERM during compare's first solver: the table of what was run is printed and written
     (--csv, --out's metrics.json), the next solver never started, exit 1, no lock left."""

@@ -13,6 +13,7 @@ import math
 import tomllib
 from collections.abc import Callable
 from dataclasses import replace
+from functools import cache
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -50,7 +51,8 @@ SHORT = {
     "fast_move": 0.6,  # the whole run: 0.1 s move, 0.5 s hold
     "talos_lift": 2.0,  # the lift (1.5 s) and its hold: TALOS's arms, a URDF robot
     "joint_limit_optimisation": 3.0,  # the whole run: the move (2 s) and its hold
-    # dynamic (simulated at 1 kHz): the whole runs, the PID's error decaying to its tolerance
+    # dynamic (simulated at 1 kHz): the whole runs, the PID's error decaying to its tolerance (run
+    # whole by tests/test_cli_run.py; here on DYNAMIC_HORIZON, below)
     "dynamic_pid_step": 3.0,
     "dynamic_pid_trajectory": 5.5,
     "torque_limits": 2.0,
@@ -63,6 +65,29 @@ ARRAYS = (
 
 def short(name: str, *sets: str) -> spec.Scenario:
     return spec.load(name, [f"duration={SHORT[name]}", *sets])
+
+
+#: the dynamic scenarios' horizon (s) in process: 500 steps at 1 kHz, every part of the simulated
+#: loop (the torque QP, the integrator, the PID's integral) run on each step. Their whole runs (the
+#: target reached at SHORT's horizon) are checked through ``qpctrl run`` by tests/test_cli_run.py
+#: (test_dynamic_scenario_passes_its_checks_with_its_outputs, the Fig. 10 tests): the same
+#: runner.run and runner.check, on the same scenarios
+DYNAMIC_HORIZON = 0.5
+
+
+def horizon(name: str) -> spec.Scenario:
+    """The scenario on its horizon here: SHORT's, or DYNAMIC_HORIZON for a dynamic one."""
+    if spec.load(name).type == "dynamic":
+        return spec.load(name, [f"duration={DYNAMIC_HORIZON}"])
+    return short(name)
+
+
+@cache
+def first_run(name: str) -> runner.RunResult:
+    """``runner.run(horizon(name))`` once per process: the run checked by
+    test_every_shipped_scenario_passes_in_process is the first of the two compared by
+    test_same_scenario_twice_is_bit_identical (nothing mutates it)."""
+    return runner.run(horizon(name))
 
 
 def same_trajectory(a: runner.RunResult, b: runner.RunResult) -> bool:
@@ -227,15 +252,21 @@ def test_with_solver() -> None:
 # -- runs -----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("name", sorted(SHORT))
 def test_every_shipped_scenario_passes_in_process(name: str) -> None:
-    s = short(name)
-    result = runner.run(s)
+    """Every check passes on SHORT's horizon; a dynamic scenario's on DYNAMIC_HORIZON, all but
+    target_reached (its target reached on the whole run: tests/test_cli_run.py)."""
+    s = horizon(name)
+    result = first_run(name)
     pseudo = law = None
     if s.checks.reference_violates:
         pseudo = runner.run(s, solver="reference", label="pseudo", null_space=False)
     if s.checks.law_saturates:  # a dynamic scenario's: the computed-torque law asks too much
         law = runner.run(s, solver="reference", label="computed torque")
     checks = runner.check(result, pseudo or law)
-    assert result.passed, checks
+    if s.type == "dynamic":
+        assert set(checks) > {"target_reached", "effort_limits"}
+        assert all(c["ok"] for k, c in checks.items() if k != "target_reached"), checks
+    else:
+        assert result.passed, checks
     assert result.status == "ok" and result.steps == s.steps and not result.warnings
     assert result.solver == s.controller.solver and result.label == s.controller.solver
     n = len(result.joint_names)
@@ -274,9 +305,11 @@ def test_every_backend_passes_the_limit_scenario(solver: str) -> None:
 
 @pytest.mark.parametrize("name", sorted(SHORT))
 def test_same_scenario_twice_is_bit_identical(name: str) -> None:
-    s = short(name)
-    a, b = runner.run(s), runner.run(s)
-    assert same_trajectory(a, b)
+    """Two runs of the scenario (its first the one the test above checked), and two of its
+    reference law, bit for bit (a dynamic one on DYNAMIC_HORIZON)."""
+    s = horizon(name)
+    a, b = first_run(name), runner.run(s)
+    assert same_trajectory(a, b) and b.steps == s.steps
     ref_a = runner.run(s, solver="reference", null_space=False)
     ref_b = runner.run(s, solver="reference", null_space=False)
     assert same_trajectory(ref_a, ref_b)

@@ -581,7 +581,6 @@ def test_a_stop_is_seen_with_no_worker_to_run_anything(
     assert not (tmp_path / "t.csv").exists() and not sweep.lock_path(tmp_path / "t.csv").exists()
 
 
-@pytest.mark.slow
 def test_ctrl_c_at_the_terminal_stops_a_sweep_on_workers_quietly(
     tiny: tuple[Path, bytes, dict[str, Any]], tmp_path: Path
 ) -> None:

@@ -296,9 +296,11 @@ def _send(ws: ClientConnection, message: dict[str, Any] | bytes | str) -> None:
 
 
 def _connect(app: App) -> ClientConnection:
-    """A websocket of the UI's own page."""
+    """A websocket of the UI's own page (its close waits 1 s, not websockets' default 10 s, for
+    the server's closing frame: viser did not send one, which cost the module's teardown 10 s)."""
     return connect(f"ws://127.0.0.1:{app.port}", origin=Origin(f"http://127.0.0.1:{app.port}"),
-                   subprotocols=[Subprotocol(PROTOCOL)], open_timeout=TIMEOUT, max_size=None)  # fmt: skip
+                   subprotocols=[Subprotocol(PROTOCOL)], open_timeout=TIMEOUT, max_size=None,
+                   close_timeout=1.0)  # fmt: skip
 
 
 @contextlib.contextmanager

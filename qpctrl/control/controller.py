@@ -211,6 +211,7 @@ class Controller:
         self._layout_key = None  # a new layout (with or without the damped rows)
 
     def task(self, name: str) -> Task:
+        """The task named ``name`` (KeyError listing the tasks' names when there is none)."""
         for task in self.tasks:
             if task.name == name:
                 return task

@@ -32,6 +32,7 @@ class Partition:
         return cls(a, p, c).checked(robot)
 
     def checked(self, robot: Robot) -> Partition:
+        """This partition, checked on ``robot``: every joint in exactly one group, |passive| + |cut| the loop's equations (ValueError naming what is wrong)."""
         groups = {"actuated": self.actuated, "passive": self.passive, "cut": self.cut}
         everything = [i for g in groups.values() for i in g]
         if sorted(everything) != list(range(robot.nq)):
@@ -51,6 +52,7 @@ class Partition:
         return self
 
     def names(self, robot: Robot) -> dict[str, list[str]]:
+        """The joint names of each group (actuated, passive, cut)."""
         n = robot.joint_names
         return {
             "actuated": [n[i] for i in self.actuated],

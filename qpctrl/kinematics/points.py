@@ -145,8 +145,10 @@ class LinkPoint:
         self._chain: ClosedChain | None = None
 
     offset = in_place("offset", 3)  # read in place by a compiled step
+    """The point's offset in its frame (m; assigning copies into the array a compiled step reads)."""
 
     def update(self, chain: ClosedChain) -> None:
+        """Recompute ``position`` and its Jacobian ``J`` (frame-0 axes) from ``chain`` (once per chain update)."""
         if self._stamp == chain.stamp and self._chain is chain:
             return
         self._stamp = chain.stamp
