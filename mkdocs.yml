@@ -100,6 +100,7 @@ nav:
   - Benchmarks: benchmarks.md
   - Beside PlaCo and Pink: comparison.md
   - Reliability: reliability.md
+  - Testing: testing.md
   - Findings and limitations: findings.md
   - Layout of the code: layout.md
   - API reference:

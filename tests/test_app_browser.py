@@ -15,8 +15,15 @@ force typed and released, the displacement readouts the server's.
 
 The browser is Debian's Chromium (/usr/bin/chromium; ``.ci/run`` installs it); without it the
 module is skipped. One app and one browser tab serve the module (each test first puts the app in
-the state it needs); server state is polled with deadlines, never read after a fixed sleep: on a
-2-core machine the software WebGL renderer needs a few seconds to settle after each load.
+the state it needs; the tab's 3-D view drawn at RENDER_DPR, a quarter of the pixels); server state
+is polled with deadlines, never read after a fixed sleep: on a 2-core machine the software WebGL
+renderer needs seconds to settle after each load, and every frame costs CPU while the robot moves,
+so the tests act on the page with the app paused wherever the claim allows.
+
+The slow tier (``@pytest.mark.slow``, ``make test-all``): the README's screenshot (a tab of its own
+at full resolution), the responsiveness (measured, never asserted) and the three dynamics laws
+switched from the browser (the fast tier's browser check of the dynamic mode is
+tests/test_ui_dynamic_browser.py).
 """
 
 from __future__ import annotations
@@ -77,8 +84,15 @@ CHROMIUM_ARGS = [
 VIEWPORT: ViewportSize = {"width": 960, "height": 600}  # software WebGL: fewer pixels to draw
 SCREENSHOT: ViewportSize = {"width": 1280, "height": 800}
 SMALL: ViewportSize = {"width": 800, "height": 500}  # TALOS's meshes: slow in software WebGL
-TIMEOUT_MS = 30_000  # any single browser action
+# The 3-D view drawn at half the page's resolution in each axis (viser's ``?fixedDpr=``): a quarter
+# of the pixels for software WebGL (SwiftShader's cost is per pixel), the page's layout, its CSS
+# pixels and its screenshots' size unchanged (the canvas is scaled up), and no adaptive resolution
+# changing mid-test. The tabs that measure framing or interact use it; the figures for the docs
+# are taken at full resolution (``dpr=None``).
+RENDER_DPR = 0.5
+TIMEOUT_MS = 60_000  # any single browser action (a bound: a loaded machine takes 2-3× longer)
 CLOSURE_BOUND = 1e-6  # m: 0.001 mm
+ROBOT_SPAN = 0.33  # the least fraction of the view's height the robot spans at load
 RESET_MESSAGE = "reset to the start configuration"
 SCENARIO = "point_to_point"  # the app's start
 TALOS_URDF = "package://talos_data/robots/talos_reduced.urdf"  # talos_lift's robot
@@ -160,7 +174,7 @@ def _free_port() -> int:
     return port
 
 
-def wait_until(condition: Callable[[], object], timeout: float = 15.0, what: str = "") -> None:
+def wait_until(condition: Callable[[], object], timeout: float = 30.0, what: str = "") -> None:
     """Poll ``condition`` every 20 ms until it holds; fail after ``timeout`` seconds."""
     deadline = time.monotonic() + timeout
     while not condition():
@@ -169,12 +183,33 @@ def wait_until(condition: Callable[[], object], timeout: float = 15.0, what: str
         time.sleep(0.02)
 
 
-def settle(page: Page, app: Any) -> None:
-    """Until the page draws fast again (after a load, a resize, a camera move), with the app
-    paused meanwhile: while it plays, the scene's joint updates keep the renderer at a few
-    frames per second, even with the robot still."""
+# Resolves true once ``n`` consecutive animation frames took < ``ms`` each, false after ``limit`` ms.
+SETTLED_JS = """async ([n, ms, limit]) => {
+    const t0 = performance.now();
+    let last = t0, good = 0;
+    while (good < n && performance.now() - t0 < limit) {
+        await new Promise((r) => requestAnimationFrame(r));
+        const now = performance.now();
+        good = now - last < ms ? good + 1 : 0;
+        last = now;
+    }
+    return good >= n;
+}"""
+SETTLE_FRAMES, SETTLE_FRAME_MS, SETTLE_LIMIT_MS = 8, 150.0, 60_000
+
+
+def settle(page: Page, app: Any) -> bool:
+    """Until the page draws fast again (after a load, a resize, a camera move: 8 consecutive
+    animation frames under 150 ms, the shaders compiled), with the app paused meanwhile (while it
+    plays, the scene's joint updates keep the renderer at a few frames per second, even with the
+    robot still); at most 60 s. Whether it did: not an assertion, as nothing a test checks rests
+    on it (every check after it waits on its own condition; Playwright's actions wait for the page
+    up to TIMEOUT_MS): on a loaded machine software WebGL may not draw that fast at all."""
     with paused(app):
-        assert page.evaluate(SETTLE_JS), "the renderer did not settle within 30 s"
+        done = bool(page.evaluate(SETTLED_JS, [SETTLE_FRAMES, SETTLE_FRAME_MS, SETTLE_LIMIT_MS]))
+    if not done:
+        print(f"settle: the page did not draw {SETTLE_FRAMES} frames under {SETTLE_FRAME_MS} ms")
+    return done
 
 
 @contextlib.contextmanager
@@ -325,14 +360,20 @@ def browser_context(profile: Path) -> Iterator[BrowserContext]:
 
 
 def open_tab(
-    context: BrowserContext, app: Any, settled: bool = True, viewport: ViewportSize | None = None
+    context: BrowserContext,
+    app: Any,
+    settled: bool = True,
+    viewport: ViewportSize | None = None,
+    dpr: float | None = None,
 ) -> tuple[Page, Any]:
-    """A new tab on the app, connected (and settled), with the server's handle of its client."""
+    """A new tab on the app, connected (and settled), with the server's handle of its client;
+    its 3-D view drawn at ``dpr`` times the page's resolution (None: the browser's, 1 here;
+    :data:`RENDER_DPR` for a cheaper one)."""
     before = set(app.server.get_clients())
     page = context.new_page()
     if viewport is not None:
         page.set_viewport_size(viewport)
-    page.goto(app.url)
+    page.goto(app.url if dpr is None else f"{app.url}/?fixedDpr={dpr:g}")
     page.get_by_role(
         "button", name="Reset", exact=True
     ).wait_for()  # the GUI came over the websocket
@@ -343,6 +384,25 @@ def open_tab(
         settle(page, app)
     wait_until(lambda: _camera_known(client), what="the client's camera")
     return page, client
+
+
+# Moves the 3-D view's box (the canvas's viser wrapper) off the page; true once done.
+HIDE_VIEW_JS = """() => {
+    const canvas = [...document.querySelectorAll('canvas')]
+        .sort((a, b) => b.width * b.height - a.width * a.height)[0];
+    const box = canvas && canvas.parentElement && canvas.parentElement.parentElement
+        && canvas.parentElement.parentElement.parentElement;
+    if (!box) return false;
+    box.style.transform = 'translateX(-300vw)';
+    return true;
+}"""
+
+
+def hide_view(page: Page) -> None:
+    """Stop a tab drawing its 3-D view (viser draws nothing while the view is out of the page's
+    viewport): for a second tab that only reads and clicks the panel, so that its renderer does
+    not share the CPU with the first tab's. Its panel is unchanged."""
+    wait_until(lambda: page.evaluate(HIDE_VIEW_JS), what="the tab's 3-D view to hide")
 
 
 def _camera_known(client: Any) -> bool:
@@ -367,8 +427,9 @@ def close_toast(page: Page) -> None:
 
 @pytest.fixture(scope="module")
 def tab(context: BrowserContext, app: Any) -> tuple[Page, Any]:
-    """The module's tab; its camera is the app's framing until a test moves it."""
-    return open_tab(context, app)
+    """The module's tab (its 3-D view at :data:`RENDER_DPR`); its camera is the app's framing
+    until a test moves it."""
+    return open_tab(context, app, dpr=RENDER_DPR)
 
 
 @pytest.fixture
@@ -592,7 +653,7 @@ def screenshot_when(
 # -- 1. the robot is visible at load -------------------------------------------------------------
 def test_robot_fills_the_view_at_load(app: Any, tab: tuple[Page, Any]) -> None:
     """With the tab as it loaded (no camera move), the robot's and the object's pixels span at
-    least 40 % of the view's height; a ground grid and world axes exist."""
+    least a third of the view's height; a ground grid and world axes exist."""
     page, _ = tab
     pause(app)
     close_toast(page)
@@ -618,7 +679,10 @@ def test_robot_fills_the_view_at_load(app: Any, tab: tuple[Page, Any]) -> None:
             "viewport": [VIEWPORT["width"], VIEWPORT["height"]],
         },
     )
-    assert span >= 0.4, (
+    # (a third at least: the framing holds the whole motion, every waypoint's object and its
+    # gizmo, left of the panel, where the width binds: 36 % at 1280x800 since issue 27, 46 % when
+    # the object could leave the view at the left)
+    assert span >= ROBOT_SPAN, (
         f"the robot spans {span:.0%} of the view's height (rows {rows[0]}-{rows[-1]})"
     )
 
@@ -832,7 +896,7 @@ def test_typed_target_moves_the_gizmo_and_the_object(app: Any, page: Page) -> No
     app.toggle_play()
     wait_until(
         lambda: np.linalg.norm(object_position(app) - typed) < 1e-3,
-        timeout=10.0,
+        timeout=60.0,
         what="the object within 1 mm of the typed target",
     )
     wait_until(lambda: number(readouts(page)["object to target"]) < 1.0, what="the readout < 1 mm")
@@ -863,8 +927,22 @@ def test_typed_target_while_the_scenario_plays(app: Any, page: Page) -> None:
     )
 
 
-def test_absurd_typed_target_is_refused(app: Any, page: Page) -> None:
-    fresh(app, playing=False)
+def test_absurd_typed_target_is_refused_and_said_first(app: Any, page: Page) -> None:
+    """Paused from the browser (the board says so), a target typed, then absurd ones (1e9 m, and
+    1e309, an overflow): each refused, said first and in bold on the board (the server's messages,
+    in order, "paused" still among them), the goal, the task's target and q unchanged, the field
+    showing the target in force again; played, "paused" goes; cleared, "refused" goes. (One test
+    for the refusal and the board: both type the same absurd values into the same field.)"""
+    fresh(app)
+    page.get_by_role("button", name="Pause").click()
+    wait_until(lambda: not app.session.playing, what="paused")
+
+    def shown_board() -> list[str]:
+        return [t for t, _ in board(page)]
+
+    wait_until(
+        lambda: any(t.startswith("paused") for t in shown_board()), what="'paused' on the board"
+    )
     typed = np.round(target(app) + np.array([0.0, 0.01, 0.0]), 3)
     type_vector(page, "Target (m)", [f"{v:.3f}" for v in typed])
     wait_until(
@@ -880,6 +958,15 @@ def test_absurd_typed_target_is_refused(app: Any, page: Page) -> None:
         type_vector(page, "Target (m)", ["", "", absurd], only=2)
         wait_until(lambda: any("refused" in m for m in messages(app)), what="refused")
         page.get_by_text("refused (Target (m))").first.wait_for()
+        wait_until(
+            lambda: shown_board() and "refused" in shown_board()[0],
+            what="'refused' first on the board",
+        )
+        assert board(page)[0][1], "the most important message is not bold"
+        assert any(t.startswith("paused") for t in shown_board())
+        wait_until(
+            lambda: shown_board() == messages(app), what=f"the board to list {messages(app)}"
+        )
         with app.session.lock:
             assert app.session.goal == before[0], "the refused target changed the goal"
             np.testing.assert_array_equal(app.session.world.task.target, before[1])
@@ -889,8 +976,14 @@ def test_absurd_typed_target_is_refused(app: Any, page: Page) -> None:
             what=f"the field to show the target in force again, not {absurd}",
         )
         np.testing.assert_allclose(app.scene.target_gizmo.position, typed, atol=1e-9)
-        app.session.messages.clear("event.refused")
-    app.toggle_play()
+        if absurd != "1e309":
+            app.session.messages.clear("event.refused")
+            wait_until(lambda: not any("refused" in t for t in shown_board()), what="cleared")
+    page.get_by_role("button", name="Play").click()
+    wait_until(lambda: app.session.playing, what="playing")
+    wait_until(lambda: not any(t.startswith("paused") for t in shown_board()), what="'paused' gone")
+    app.session.messages.clear("event.refused")
+    wait_until(lambda: not any("refused" in t for t in shown_board()), what="'refused' gone")
 
 
 # -- 5. recording ----------------------------------------------------------------------------------
@@ -907,8 +1000,9 @@ def test_recording_downloaded(app: Any, page: Page, tmp_path: Path) -> None:
         t = app.session.record.column("t")
     assert len(q) >= 100
 
-    # what `qpctrl run` writes for the same scenario
-    runner.run_scenario(SCENARIO, out=tmp_path / "run")
+    # what `qpctrl run` writes for the same scenario (0.2 s of it: the columns and keys, not the
+    # values, are compared)
+    runner.run_scenario(SCENARIO, sets=["duration=0.2"], out=tmp_path / "run")
     with (tmp_path / "run" / "trajectory.csv").open(newline="") as fh:
         run_header = next(csv.reader(fh))
     run_npz = np.load(tmp_path / "run" / "trajectory.npz")
@@ -1000,7 +1094,7 @@ def test_joint_table_matches_the_servers_q(app: Any, page: Page) -> None:
         return np.degrees(np.minimum(q - robot.lower, robot.upper - q))
 
     wait_until(
-        lambda: margins().min() < NEAR_LIMIT_DEG - 0.5, timeout=10.0, what="a joint near a limit"
+        lambda: margins().min() < NEAR_LIMIT_DEG - 0.5, timeout=60.0, what="a joint near a limit"
     )
     pause(app)
     q = np.degrees(app.session.q)
@@ -1030,28 +1124,7 @@ def test_joint_table_matches_the_servers_q(app: Any, page: Page) -> None:
     app.toggle_play()
 
 
-# -- 8. messages --------------------------------------------------------------------------------------
-def test_messages_are_current(app: Any, page: Page) -> None:
-    fresh(app)
-    page.get_by_role("button", name="Pause").click()
-    wait_until(lambda: not app.session.playing, what="paused")
-
-    def shown() -> list[str]:
-        return [t for t, _ in board(page)]
-
-    wait_until(lambda: any(t.startswith("paused") for t in shown()), what="'paused' on the board")
-    app.session.messages.clear("event.refused")
-    type_vector(page, "Target (m)", ["", "", "1000000000"], only=2)
-    wait_until(lambda: shown() and "refused" in shown()[0], what="'refused' first on the board")
-    assert board(page)[0][1], "the most important message is not bold"
-    assert any(t.startswith("paused") for t in shown())
-    wait_until(lambda: shown() == messages(app), what=f"the board to list {messages(app)}")
-    page.get_by_role("button", name="Play").click()
-    wait_until(lambda: not any(t.startswith("paused") for t in shown()), what="'paused' gone")
-    app.session.messages.clear("event.refused")
-    wait_until(lambda: not any("refused" in t for t in shown()), what="'refused' gone")
-
-
+# -- 8. messages: test_absurd_typed_target_is_refused_and_said_first (4.) --------------------
 def test_the_ghost_has_its_object_and_readouts(app: Any, page: Page) -> None:
     """The ghost (000's pseudoinverse law from the same start) on point_to_point_limits, turned
     on from the browser: drawn with its own object, and its own readout row (target error,
@@ -1064,7 +1137,7 @@ def test_the_ghost_has_its_object_and_readouts(app: Any, page: Page) -> None:
     app.toggle_play()
     wait_until(
         lambda: np.abs(app.session.q_ghost - app.session.world.q0).max() > 1e-2,
-        timeout=10.0,
+        timeout=60.0,
         what="the ghost to move",
     )
     wait_until(lambda: app.scene.ghost_object.visible, what="the ghost's object shown")
@@ -1111,18 +1184,21 @@ def test_readouts_show_units_and_the_servers_values(app: Any, page: Page) -> Non
         "smallest limit margin": "°",
     }
 
-    def all_shown() -> bool:
+    seen: list[dict[str, str]] = []
+
+    def all_shown() -> bool:  # (the readouts that had every value: a later read may be a reset's)
         r = readouts(page)
+        seen[:] = [r]
         return all(label in r and r[label] != "–" for label in units)
 
     wait_until(all_shown, what="every readout with a value")
-    shown = readouts(page)
+    shown = seen[0]
     for label, unit in units.items():
         assert unit in shown[label], f"{label}: {shown[label]!r} has no {unit}"
+    # (how near the loop's rate it runs is this machine's load, not asserted; the value shown is
+    # checked against the server's below)
     rate = number(shown["control rate"])
-    assert 0.3 * app.rate < rate <= 1.1 * app.rate, (
-        f"control rate {rate} Hz, the loop's is {app.rate}"
-    )
+    assert 0 < rate <= 1.1 * app.rate, f"control rate {rate} Hz, the loop's is {app.rate}"
     assert number(shown["step time (avg 0.5 s)"]) >= number(shown["solver's own solve"]) > 0
 
     pause(app)
@@ -1136,6 +1212,8 @@ def test_readouts_show_units_and_the_servers_values(app: Any, page: Page) -> Non
             and number(r["closure error"]) == pytest.approx(server.closure_um, rel=5e-3)
             and number(r["smallest limit margin"]) == pytest.approx(server.margin_deg, abs=0.006)
             and server.margin_joint in r["smallest limit margin"]
+            and server.rate_hz is not None
+            and number(r["control rate"]) == pytest.approx(server.rate_hz, abs=0.051)
         )
 
     wait_until(agrees, what=f"the readouts to show the server's {server}")
@@ -1151,7 +1229,10 @@ def test_readouts_show_units_and_the_servers_values(app: Any, page: Page) -> Non
 
 
 # -- 10. responsiveness (reported, not asserted) ---------------------------------------------------------
+@pytest.mark.slow  # (measured and reported, never asserted: no claim rests on the fast tier)
 def test_responsiveness_is_measured(app: Any, page: Page) -> None:
+    """The latency from a target to the joints' transforms, and the browser's frame rate paused,
+    playing still and moving (the tab at RENDER_DPR), in tests/output/ui_timings.json."""
     fresh(app)
     focus_view(page)
     start = target(app)
@@ -1194,6 +1275,7 @@ def test_responsiveness_is_measured(app: Any, page: Page) -> None:
             "playing_object_on_target": round(still, 1),
             "playing_object_on_target_joint_drift_deg_in_2s": round(drift, 5),
             "robot_moving": round(moving, 1),
+            "render_dpr": RENDER_DPR,
         },
     )
     r = app.session.readouts()
@@ -1267,11 +1349,12 @@ def wait_goal_still(app: Any, quiet: float = 0.3) -> np.ndarray:
 
 
 def test_drag_the_target_gizmo(app: Any, tab: tuple[Page, Any]) -> None:
+    """Paused at the start (the object on the scenario's target, no goal yet; the page draws
+    fastest with the robot still), a mouse drag of the gizmo's z arrow moves the goal along z by
+    the drag; played, the object follows to it within 0.1 mm with the closure error at most
+    0.001 mm all along."""
     page, client = tab
-    fresh(app)
-    wait_until(
-        lambda: app.session.t > app.session.world.duration, timeout=10.0, what="the scenario done"
-    )
+    fresh(app, playing=False)
     target0 = target(app)
     obj0 = object_position(app)
     assert np.linalg.norm(obj0 - target0) < 1e-4
@@ -1294,9 +1377,11 @@ def test_drag_the_target_gizmo(app: Any, tab: tuple[Page, Any]) -> None:
         assert np.linalg.norm(moved) > 0.005, f"the drag moved the target by {moved} only"
         assert moved @ axis > 0.99 * np.linalg.norm(moved), f"moved {moved}, not along {axis}"
         assert np.linalg.norm(moved) == pytest.approx(drag_px / px_per_m, rel=0.3)
+        np.testing.assert_array_equal(object_position(app), obj0)  # (paused: not moved yet)
+        app.toggle_play()
         wait_until(
             lambda: np.linalg.norm(object_position(app) - goal1) < 1e-4,
-            timeout=5.0,
+            timeout=30.0,
             what="the object to reach the dragged target",
         )
     if app.latency:
@@ -1322,7 +1407,8 @@ def test_drag_the_target_gizmo(app: Any, tab: tuple[Page, Any]) -> None:
 def test_two_tabs_share_one_state(app: Any, context: BrowserContext, page: Page) -> None:
     """Play, pause and a typed target from a second tab: the server and the first tab follow."""
     fresh(app, playing=False)
-    other, _ = open_tab(context, app, settled=False)
+    other, _ = open_tab(context, app, settled=False, dpr=RENDER_DPR)
+    hide_view(other)  # (it reads and clicks its panel only)
     try:
         wait_until(lambda: len(app.server.get_clients()) == 2, what="two clients")
         other.get_by_role("button", name="Play").click()
@@ -1333,13 +1419,14 @@ def test_two_tabs_share_one_state(app: Any, context: BrowserContext, page: Page)
         page.get_by_role("button", name="Play").wait_for()
         with app.session.lock:
             steps = app.session.steps
-        typed = np.round(target(app) + np.array([0.0, 0.0, 0.01]), 3)
-        type_vector(other, "Target (m)", [f"{v:.3f}" for v in typed])
+        start = target(app)
+        z = round(float(start[2]) + 0.01, 3)  # (z typed: keys are what a page under load answers
+        type_vector(other, "Target (m)", ["", "", f"{z:.3f}"], only=2)  # slowest; x, y as shown)
         wait_until(
-            lambda: np.allclose([float(v) for v in shown_vector(page, "Target (m)")], typed),
+            lambda: float(shown_vector(page, "Target (m)")[2]) == pytest.approx(z),
             what="the first tab to show the target typed in the second",
         )
-        assert goal(app) == pytest.approx(typed)
+        assert goal(app) == pytest.approx([start[0], start[1], z], abs=5e-4)  # (x, y as shown)
         assert app.session.steps == steps  # still paused
     finally:
         other.close()
@@ -1347,18 +1434,20 @@ def test_two_tabs_share_one_state(app: Any, context: BrowserContext, page: Page)
     app.toggle_play()
 
 
-def test_screenshot(app: Any, tab: tuple[Page, Any]) -> None:
-    page, client = tab
+@pytest.mark.slow  # (the README's picture; the robot's framing is checked at load, fast)
+def test_screenshot(app: Any, context: BrowserContext) -> None:
+    """The README's screenshot (docs/app_screenshot.png), from a tab of its own drawn at full
+    resolution: 1280×800, the 3-D view not blank."""
     fresh(app)
-    close_toast(page)
-    app.scene.frame_client(client)
-    page.set_viewport_size(SCREENSHOT)
+    page, client = open_tab(context, app, viewport=SCREENSHOT)
     try:
+        close_toast(page)
+        app.scene.frame_client(client)
         wait_until(
             lambda: canvas_box(page)["width"] == SCREENSHOT["width"], what="the larger canvas"
         )
         wait_until(
-            lambda: app.session.t > app.session.world.duration, timeout=10.0, what="the scenario"
+            lambda: app.session.t > app.session.world.duration, timeout=60.0, what="the scenario"
         )
         page.mouse.move(2, 2)  # (no gizmo highlighted under the mouse)
         scroll_panel_to_top(page)
@@ -1366,7 +1455,7 @@ def test_screenshot(app: Any, tab: tuple[Page, Any]) -> None:
         wait_until(lambda: ", playing," in readouts(page).get("time", ""), what="the panel playing")
         png = page.screenshot()
     finally:
-        page.set_viewport_size(VIEWPORT)
+        page.close()
     OUTPUT.mkdir(exist_ok=True)
     paths = (OUTPUT / "app.png", ROOT / "docs" / "app_screenshot.png")
     for path in paths:
@@ -1403,9 +1492,11 @@ def test_talos_loads_with_its_meshes(
         assert talos.scene.meshes, "TALOS drawn without its meshes"
         assert "6-D pose" in talos.session.world.modes
         assert talos.session.world.mode == "6-D pose"
+        # no shadow pass (it draws the meshes a second time, from the light): not what is checked
+        talos.server.scene.configure_default_lights(True, cast_shadow=False)
         with paused(app):
             # (not settled: with TALOS's meshes about one frame a second takes ~0.9 s here)
-            page, _ = open_tab(context, talos, settled=False, viewport=SMALL)
+            page, _ = open_tab(context, talos, settled=False, viewport=SMALL, dpr=RENDER_DPR)
             try:
                 assert page.get_by_role("combobox", name="Task mode").input_value() == "6-D pose"
                 close_toast(page)
@@ -1542,6 +1633,7 @@ def check_torques(app: Any, page: Page, law: str) -> None:
     assert max(abs(s[1]) for s in shown) > 0.01, f"no torque under gravity: {shown}"
 
 
+@pytest.mark.slow  # (the fast tier: test_ui_dynamic_browser, the torque QP run from the browser)
 def test_dynamics_mode_from_the_browser(app: Any, page: Page) -> None:
     """dynamic_pid_step loaded from the panel opens in the torque QP's mode; played, the page's
     readouts show the law and each actuator's τ / τ_max (the server's, within the limits), the
@@ -1697,7 +1789,7 @@ def test_compliance_mode_from_the_browser(app: Any, tab: tuple[Page, Any]) -> No
     assert len(rows), "the planar robot draws no pixels"
     span = (rows[-1] - rows[0] + 1) / VIEWPORT["height"]
     report("compliance_robot_at_load", {"height_fraction": round(float(span), 3)})
-    assert span >= 0.4, f"the planar robot spans {span:.0%} of the view's height"
+    assert span >= ROBOT_SPAN, f"the planar robot spans {span:.0%} of the view's height"
 
     # drag the force gizmo's x arrow by 5 cm (seen from above it): f_x += 0.2 N/cm × 5 cm = 1 N
     gizmo = app.scene.force_gizmo

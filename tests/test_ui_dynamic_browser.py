@@ -1,7 +1,11 @@
 """The dynamic mode in a real browser (Chromium, Playwright), as a user meets it on the default
 scenario: choosing dynamics is refused in words, the "Dynamics on the passive-grasp model" button
 is there (only there), one click switches to the passive-grasp model with the torque QP on, the
-simulation runs and the readouts show each actuator's torque against its limit, the server's."""
+simulation runs and the readouts show each actuator's torque against its limit, the server's; and a
+diverging simulation (the computed-torque law, a 16 mm step) is stopped, said first on the board.
+
+One app and one tab serve the module (its 3-D view at ui_kit.RENDER_DPR: nothing here reads
+pixels)."""
 
 from __future__ import annotations
 
@@ -9,6 +13,7 @@ from collections.abc import Iterator
 from types import ModuleType
 from typing import Any
 
+import numpy as np
 import pytest
 from playwright.sync_api import BrowserContext, Page
 
@@ -41,7 +46,7 @@ def context(kit: ModuleType, tmp_path_factory: pytest.TempPathFactory) -> Iterat
 def page(kit: ModuleType, context: BrowserContext, app: Any) -> Page:
     # (not waiting for the renderer to settle: on a loaded machine it may not within its 30 s,
     # and nothing here reads pixels; Playwright waits for each control)
-    return kit.open_tab(context, app, settled=False)[0]
+    return kit.open_tab(context, app, settled=False, dpr=kit.RENDER_DPR)[0]
 
 
 def test_one_click_from_the_default_scenario_into_dynamics(
@@ -91,3 +96,44 @@ def test_one_click_from_the_default_scenario_into_dynamics(
     assert status.startswith("solved"), status
     shown = kit.shown_torques(page)
     assert shown is not None and [s[0] for s in shown] == plant.names
+
+
+def test_a_diverging_simulation_stops_and_says_so(kit: ModuleType, app: Any, page: Page) -> None:
+    """test_ui_dynamics's reproducer driven from the browser: dynamic_pid_step switched to the
+    computed-torque law in the Dynamics dropdown, played 0.5 s (Play, Pause), the target 16 mm
+    higher, played again: the guard stops the simulation (a joint too fast or beyond its limit)
+    and steps it no more; the page's board lists it (the server's messages, the first in bold),
+    and its status row is the session's."""
+    session = app.session
+    kit.fresh(app, "dynamic_pid_step", playing=False)
+    kit.choose(page, "Dynamics", "computed torque")
+    kit.wait_until(
+        lambda: (
+            session.world.plant is not None
+            and session.world.plant.law_name.startswith("computed torque")
+        ),
+        what="the computed-torque law on the server",
+    )
+    kit.play_then_pause(app, page, 0.5)
+    assert not session.diverged
+    app.set_target(kit.target(app) + np.array([0.0, 0.0, 0.016]))
+    page.get_by_role("button", name="Play").click()
+    kit.wait_until(lambda: bool(session.diverged), timeout=90.0, what="the guard's stop")
+    # (too fast, or beyond its limit: which bound the guard meets first depends on when the
+    # step was set, and the loop's ticks are the wall clock's)
+    assert session.diverged.startswith("stopped (a joint "), session.diverged
+    said = next(m for m in kit.messages(app) if m.startswith("simulation stopped at t = "))
+
+    def on_the_board() -> bool:  # (as the server lists them, the stop among them, bold first)
+        shown = kit.board(page)
+        texts = [t for t, _ in shown]
+        return bool(shown and shown[0][1] and said in texts and texts == kit.messages(app))
+
+    kit.wait_until(on_the_board, timeout=60.0, what=f"the board to say {said!r}")
+    kit.wait_until(
+        lambda: kit.readouts(page).get("status") == session.readouts().status,
+        what=f"the status row to read the session's {session.readouts().status!r}",
+    )
+    steps, refreshes = session.steps, app.panel.refreshes
+    kit.wait_until(lambda: app.panel.refreshes >= refreshes + 3, what="three panel refreshes")
+    assert session.steps == steps, "the simulation was stepped after its stop"

@@ -215,7 +215,7 @@ def context(kit: ModuleType, tmp_path_factory: pytest.TempPathFactory) -> Iterat
 
 @pytest.fixture(scope="module")
 def tab(kit: ModuleType, context: Any, server_app: Any) -> Any:
-    page, _ = kit.open_tab(context, server_app)
+    page, _ = kit.open_tab(context, server_app, dpr=kit.RENDER_DPR)
     kit.close_toast(page)
     return page
 
@@ -304,7 +304,12 @@ def test_a_stepper_click_applies_and_the_channel_is_hidden(
     assert hidden == [True, -1, True], hidden
 
 
-@pytest.mark.parametrize("text", ["12", "1e308", "1e9", "NaN", "abc", ""])
+# (typed in the browser: "12", "abc" and "" in make test, the other texts in the slow tier; the
+# parsing of every text is checked without a browser above)
+@pytest.mark.parametrize(
+    "text",
+    ["12", "abc", ""] + [pytest.param(t, marks=pytest.mark.slow) for t in ("1e308", "1e9", "NaN")],
+)
 def test_a_bad_typed_target_is_refused_and_the_field_restored(
     kit: ModuleType, server_app: Any, tab: Any, text: str
 ) -> None:
@@ -380,7 +385,7 @@ def test_a_focused_field_is_not_rewritten_by_another_tab(
     A's typed x applied on leaving the field keeps y and z in force."""
     app = server_app
     kit.fresh(app, playing=False)
-    other, _ = kit.open_tab(context, app)  # (settled: a click lands at once)
+    other, _ = kit.open_tab(context, app, dpr=kit.RENDER_DPR)  # (settled: a click lands at once)
     try:
         a = kit.vector_inputs(tab, "Target (m)")
         kit.type_into(a.nth(0), "0.1")
@@ -495,9 +500,13 @@ def test_the_fields_show_the_target_in_force(
     then shows it at load."""
     app = server_app
     kit.fresh(app)
-    kit.wait_until(lambda: app.session.t >= app.session.world.duration, timeout=60.0,
-                   what="the scenario's end")  # fmt: skip
-    page, _ = kit.open_tab(context, app, settled=False)
+    app.set_speed(2.0)  # (the scenario's end sooner: the same waypoints, twice the steps a tick)
+    try:
+        kit.wait_until(lambda: app.session.t >= app.session.world.duration, timeout=60.0,
+                       what="the scenario's end")  # fmt: skip
+    finally:
+        app.set_speed(1.0)
+    page, _ = kit.open_tab(context, app, settled=False, dpr=kit.RENDER_DPR)
     try:
         kit.wait_until(lambda: kit.shown_vector(page, "Target (m)") == _in_force_texts(app),
                        what=f"the fields at the target in force {_target(app)}")  # fmt: skip

@@ -370,16 +370,29 @@ def context(ui_kit: ModuleType, tmp_path_factory: pytest.TempPathFactory) -> Ite
         yield ctx
 
 
-def _tab(kit: ModuleType, context: Any, app: Any, settled: bool = True) -> Any:
-    """A connected tab, its renderer given up to 30 s to settle (on a loaded machine software
-    WebGL may not within that: the actions then wait for the page, up to 30 s each)."""
-    page, _ = kit.open_tab(context, app, settled=False)
+def _tab(
+    kit: ModuleType, context: Any, app: Any, settled: bool = True, dpr: float | None = None
+) -> Any:
+    """A connected tab (its 3-D view at ``dpr``: ui_kit.open_tab), its renderer given time to
+    settle (ui_kit.settle: on a loaded machine software WebGL may not, and the actions then wait
+    for the page)."""
+    page, _ = kit.open_tab(context, app, settled=False, dpr=dpr)
     page.get_by_role("checkbox", name="Record").wait_for(timeout=90_000)  # (the panel drawn)
     if settled:
-        with kit.paused(app):
-            page.evaluate(kit.SETTLE_JS)
+        kit.settle(page, app)
     kit.close_toast(page)
     return page
+
+
+@pytest.fixture(scope="module")
+def live_tab(live: Any, context: Any, ui_kit: ModuleType) -> Iterator[Any]:
+    """The browser tests' one tab on ``live`` (at full resolution: tests/output/ui_replay.png is
+    the docs' picture), shared: a page load costs tens of seconds on a loaded machine."""
+    page = _tab(ui_kit, context, live)
+    try:
+        yield page
+    finally:
+        page.close()
 
 
 def _replay_rows(kit: ModuleType, page: Any) -> dict[str, str]:
@@ -390,12 +403,11 @@ def _replay_rows(kit: ModuleType, page: Any) -> dict[str, str]:
     return {}
 
 
-def test_record_replay_scrub_play_and_leave(live: Any, context: Any, ui_kit: ModuleType) -> None:
+def test_record_replay_scrub_play_and_leave(live: Any, live_tab: Any, ui_kit: ModuleType) -> None:
     """Record 3 s in the browser, replay it: the scrubber typed to a time draws the recorded row
     nearest it (the server's scene) and the readouts say so; at 2× the replay's time runs about
     twice the wall time; Leave goes back to live control, paused, and Play steps it again."""
-    kit, app = ui_kit, live
-    page = _tab(kit, context, app)
+    kit, app, page = ui_kit, live, live_tab
     record = page.get_by_role("checkbox", name="Record")
     with kit.paused(app):  # (the clicks: the page is quicker with the robot still)
         record.click()
@@ -451,18 +463,19 @@ def test_record_replay_scrub_play_and_leave(live: Any, context: Any, ui_kit: Mod
     page.get_by_role("button", name="Play", exact=True).first.click()
     wait_for(lambda: app.session.steps > steps + 20, "live control stepping again")
     wait_for(lambda: _drawn(app, app.session.q, atol=0.05)(), "the live state drawn")
-    page.close()
 
 
 def test_the_limit_unticks_every_tab_and_an_upload_is_offered(
-    live: Any, context: Any, ui_kit: ModuleType, run_folder: Path
+    live: Any, live_tab: Any, context: Any, ui_kit: ModuleType, run_folder: Path
 ) -> None:
     """The limit typed in one tab: the recording stops there, its box unticked in both tabs and
     the held message on both boards. A trajectory.npz uploaded from the page is checked and
     offered as a source."""
     kit, app = ui_kit, live
-    one, two = _tab(kit, context, app), _tab(kit, context, app, settled=False)  # (two: read)
     kit.pause(app)  # (the clicks: the page is quicker with the robot still)
+    one = live_tab
+    two = _tab(kit, context, app, settled=False, dpr=kit.RENDER_DPR)  # (two: read only)
+    kit.hide_view(two)  # (its panel read, its 3-D view not drawn: one renderer at work)
     limit = one.get_by_label("Record limit (s)")
     limit.click()
     limit.press("Control+a")
@@ -474,6 +487,7 @@ def test_the_limit_unticks_every_tab_and_an_upload_is_offered(
     wait_for(lambda: app.session.recording, "recording")
     app.toggle_play()
     wait_for(lambda: not app.session.recording, "the stop at 2 s")
+    kit.pause(app)  # (the rest reads and clicks the panels: quicker with the robot still)
     rec = app.session.last_recording()
     assert rec is not None and rec.duration == pytest.approx(2.0)
     said = "stopped at its limit, 2 s from its start: 200 steps"
@@ -499,5 +513,4 @@ def test_the_limit_unticks_every_tab_and_an_upload_is_offered(
              "the upload replayed")  # fmt: skip
     one.get_by_role("button", name="Leave", exact=True).click()
     wait_for(lambda: app.player is None, "the replay's end")
-    one.close()
     two.close()

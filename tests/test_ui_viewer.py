@@ -333,14 +333,10 @@ def context(kit: ModuleType, tmp_path_factory: pytest.TempPathFactory) -> Iterat
         yield ctx
 
 
-def _settle(kit: ModuleType, page: Any, app: Any, tries: int = 4) -> None:
-    """:func:`ui_kit.settle` given up to ``tries`` of its 30 s windows (the app paused meanwhile):
-    four engineers' browsers share this machine's 2 cores, and a frame can take seconds."""
-    with kit.paused(app):
-        for _ in range(tries):
-            if page.evaluate(kit.SETTLE_JS):
-                return
-    pytest.fail(f"the renderer did not settle within {30 * tries} s")
+def _settle(kit: ModuleType, page: Any, app: Any) -> None:
+    """:func:`ui_kit.settle`: until the page draws fast again, at most its 60 s (not an
+    assertion: every check after it waits on its own condition)."""
+    kit.settle(page, app)
 
 
 @pytest.fixture(scope="module")
@@ -361,18 +357,33 @@ def _alive(page: Any) -> bool:
         return False
 
 
-@pytest.fixture
-def tab(kit: ModuleType, context: Any, app: Any, _tabs: dict[str, Any]) -> tuple[Any, Any]:
-    """The module's tab, opened again if the one before no longer shows the UI (one crash
-    must not fail every test after it)."""
-    current = _tabs.get("tab")
+def _module_tab(
+    kit: ModuleType, context: Any, app: Any, tabs: dict[str, Any], dpr: float | None
+) -> tuple[Any, Any]:
+    """The module's tab drawn at ``dpr`` (None: full resolution), opened again if the one
+    before no longer shows the UI (one crash must not fail every test after it)."""
+    key = f"tab at {dpr}"
+    current = tabs.get(key)
     if current is None or not _alive(current[0]):
         if current is not None and not current[0].is_closed():
             current[0].close()
-        page, client = kit.open_tab(context, app, settled=False)
+        page, client = kit.open_tab(context, app, settled=False, dpr=dpr)
         _settle(kit, page, app)
-        current = _tabs["tab"] = (page, client)
+        current = tabs[key] = (page, client)
     return current
+
+
+@pytest.fixture
+def tab(kit: ModuleType, context: Any, app: Any, _tabs: dict[str, Any]) -> tuple[Any, Any]:
+    """The module's tab, its 3-D view drawn at half resolution (a quarter of the pixels for
+    software WebGL to fill: the layout and every pixel check the same, :data:`ui_kit.RENDER_DPR`)."""
+    return _module_tab(kit, context, app, _tabs, kit.RENDER_DPR)
+
+
+@pytest.fixture
+def full_tab(kit: ModuleType, context: Any, app: Any, _tabs: dict[str, Any]) -> tuple[Any, Any]:
+    """The module's tab at full resolution (the docs' screenshots)."""
+    return _module_tab(kit, context, app, _tabs, None)
 
 
 MODES = {  # the screenshots: (scenario, task mode or None, dynamics)
@@ -384,13 +395,17 @@ MODES = {  # the screenshots: (scenario, task mode or None, dynamics)
 }
 
 
+# the slow tier: each retakes a tracked picture of docs/; the framing they check is checked in
+# make test by test_the_framing_keeps_every_waypoint_and_its_gizmo_in_view (every shipped
+# scenario), test_robot_fills_the_view_at_load and test_the_object_stays_in_view_at_a_scenarios_end
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", list(MODES))
 def test_a_screenshot_of_each_mode(
-    kit: ModuleType, app: Any, tab: tuple[Any, Any], mode: str
+    kit: ModuleType, app: Any, full_tab: tuple[Any, Any], mode: str
 ) -> None:
     """docs/figures/ui_<mode>.png: the view framed for the mode, the target's gizmo inside it (its
     arrows' tips and rings projected inside the view, left of the panel)."""
-    page, client = tab
+    page, client = full_tab
     scenario, task_mode, dynamics = MODES[mode]
     kit.fresh(app, scenario)
     if task_mode is not None:
@@ -821,6 +836,7 @@ def test_a_load_shows_that_it_is_loading(
     assert said.startswith("loaded point_to_point_limits") and said.endswith(" s)")
 
 
+@pytest.mark.slow  # (it reports a rate, asserts only that the loop steps, and loads TALOS again)
 def test_the_loop_rate_with_a_mesh_robot(kit: ModuleType, app: Any, tab: tuple[Any, Any]) -> None:
     """talos_lift (TALOS with its meshes) with a tab connected: the control loop's rate reached,
     measured and reported (the issue saw 23-39 Hz of 100; not asserted: this machine is shared)."""
