@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib.util
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from functools import cache
 from pathlib import Path
 from types import ModuleType
@@ -19,14 +19,19 @@ StopQp = Callable[[int, str], None]
 
 
 @pytest.fixture
-def stop_qp_at(monkeypatch: pytest.MonkeyPatch) -> StopQp:
+def stop_qp_at(monkeypatch: pytest.MonkeyPatch) -> Iterator[StopQp]:
     """``stop_qp_at(at, action)``: at the QP controller's step ``at`` (0-based) send this process a
     SIGINT ("interrupt", a Ctrl-C: the command line's handler sets its flag, elsewhere Python
     raises KeyboardInterrupt), or from there on make DaqpDirect report no solution on its
     feasible QP ("fail": the controller runs its Python step from there on, whose backend that
-    is). The reference runs are untouched."""
+    is). The reference runs are untouched. An interrupt is Python's own SIGINT handler's for the
+    test (a KeyboardInterrupt; the command line installs its own over it): under a loaded xdist
+    run the suite once saw the signal ignored by a handler another test had left in that worker."""
 
     def stop(at: int, action: str) -> None:
+        if action == "interrupt":  # Python's own Ctrl-C, whatever an earlier test left installed
+            previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+            restore.append(lambda: signal.signal(signal.SIGINT, previous))
         step, solve = Controller.step, DaqpDirect.solve
         calls: dict[int, int] = {}
         failing = [False]
@@ -50,7 +55,10 @@ def stop_qp_at(monkeypatch: pytest.MonkeyPatch) -> StopQp:
         monkeypatch.setattr(Controller, "step", patched_step)
         monkeypatch.setattr(DaqpDirect, "solve", patched_solve)
 
-    return stop
+    restore: list[Callable[[], object]] = []
+    yield stop
+    for undo in restore:
+        undo()
 
 
 @cache
