@@ -28,7 +28,7 @@ demo: $(STAMP)
 
 $(CHROMIUM):
 	$(SUDO) apt-get update
-	DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y chromium
+	DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y chromium libgl1-mesa-dri libegl-mesa0
 
 test: $(STAMP) $(CHROMIUM) lint typecheck pytest
 

@@ -33,6 +33,7 @@ import csv
 import io
 import json
 import math
+import os
 import re
 import socket
 import threading
@@ -71,21 +72,33 @@ ROOT = Path(__file__).resolve().parents[1]
 T = TypeVar("T")
 OUTPUT = ROOT / "tests" / "output"
 TIMINGS = OUTPUT / "ui_timings.json"
+# WebGL through ANGLE on Mesa's EGL (llvmpipe, Debian's libgl1-mesa-dri and libegl-mesa0, which
+# `make test` installs with chromium): measured here, a page's first frame (three.js compiling its
+# shaders) took 2.0 s with an empty Mesa shader cache and 0.6 s with it filled, against 4.6-6.6 s
+# every time with Chromium's own SwiftShader (--disable-gpu), and the browser files ran in 201 s
+# instead of 372 s. llvmpipe draws on one thread (LP_NUM_THREADS=1, BROWSER_ENV): beside the other
+# pytest worker, its default of one thread per core only contended for the two cores (the whole
+# suite on two workers: 364 s, 7 min 39 s of CPU, with it; 317 s, 6 min 51 s, on one thread).
+# Where Mesa's EGL is missing, Chromium falls back to SwiftShader by itself
+# (checked with no EGL vendor library); tests/output/ui_timings.json says which renderer drew.
 CHROMIUM_ARGS = [
     "--headless",
     "--no-sandbox",
-    "--disable-gpu",
+    "--use-gl=angle",
+    "--use-angle=gl-egl",
+    "--ignore-gpu-blocklist",
     "--disable-quic",
     "--no-first-run",
     "--disable-background-networking",
     "--disable-component-update",
     "--disable-sync",
 ]
+BROWSER_ENV: dict[str, str | float | bool] = {**os.environ, "LP_NUM_THREADS": "1"}
 VIEWPORT: ViewportSize = {"width": 960, "height": 600}  # software WebGL: fewer pixels to draw
 SCREENSHOT: ViewportSize = {"width": 1280, "height": 800}
 SMALL: ViewportSize = {"width": 800, "height": 500}  # TALOS's meshes: slow in software WebGL
 # The 3-D view drawn at half the page's resolution in each axis (viser's ``?fixedDpr=``): a quarter
-# of the pixels for software WebGL (SwiftShader's cost is per pixel), the page's layout, its CSS
+# of the pixels for software WebGL (a software renderer's cost is per pixel), the page's layout, its CSS
 # pixels and its screenshots' size unchanged (the canvas is scaled up), and no adaptive resolution
 # changing mid-test. The tabs that measure framing or interact use it; the figures for the docs
 # are taken at full resolution (``dpr=None``).
@@ -313,6 +326,15 @@ def changed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.asarray(np.abs(a - b).max(axis=2) > PIXEL_CHANGE)
 
 
+# The WebGL renderer's name (WEBGL_debug_renderer_info), as a page sees it.
+RENDERER_JS = """() => {
+    const gl = document.createElement('canvas').getContext('webgl2');
+    if (!gl) return 'no WebGL 2';
+    const info = gl.getExtension('WEBGL_debug_renderer_info');
+    return gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER);
+}"""
+
+
 # -- fixtures ---------------------------------------------------------------------------------------
 def start_app(app_module: ModuleType, scenario: str = SCENARIO) -> Any:
     application = app_module.App(port=_free_port(), scenario=scenario)
@@ -348,6 +370,7 @@ def browser_context(profile: Path) -> Iterator[BrowserContext]:
             profile,
             executable_path=str(CHROMIUM),
             args=CHROMIUM_ARGS,
+            env=BROWSER_ENV,
             headless=True,
             viewport=VIEWPORT,
             accept_downloads=True,
@@ -428,8 +451,11 @@ def close_toast(page: Page) -> None:
 @pytest.fixture(scope="module")
 def tab(context: BrowserContext, app: Any) -> tuple[Page, Any]:
     """The module's tab (its 3-D view at :data:`RENDER_DPR`); its camera is the app's framing
-    until a test moves it."""
-    return open_tab(context, app, dpr=RENDER_DPR)
+    until a test moves it. The WebGL renderer that draws it is reported (llvmpipe or
+    SwiftShader: CHROMIUM_ARGS)."""
+    page, client = open_tab(context, app, dpr=RENDER_DPR)
+    report("webgl_renderer", page.evaluate(RENDERER_JS))
+    return page, client
 
 
 @pytest.fixture

@@ -235,6 +235,15 @@ def _in_force_texts(app: Any) -> list[str]:
     return [number_text(v, 4) for v in _target(app)]
 
 
+def _shown_in_force(kit: ModuleType, tab: Any, app: Any) -> list[str]:
+    """The target's field once it shows the value in force (after a load the page can still show
+    the previous scenario's target for a few frames)."""
+    expected = _in_force_texts(app)
+    kit.wait_until(lambda: kit.shown_vector(tab, "Target (m)") == expected,
+                   what=f"the field to show the target in force {expected}")  # fmt: skip
+    return expected
+
+
 def _click_elsewhere(page: Any) -> None:
     """A click on the readouts (nothing there takes the focus)."""
     page.get_by_text("object to target").first.click()
@@ -283,7 +292,7 @@ def test_a_stepper_click_applies_and_the_channel_is_hidden(
     app = server_app
     kit.fresh(app, playing=False)
     before = _target(app)
-    shown = kit.shown_vector(tab, "Target (m)")
+    shown = _shown_in_force(kit, tab, app)
     z = kit.vector_inputs(tab, "Target (m)").nth(2)
     z.hover()
     z.locator("xpath=..//button[@data-direction='up']").click()
@@ -317,7 +326,7 @@ def test_a_bad_typed_target_is_refused_and_the_field_restored(
     kit.fresh(app, playing=False)
     app.session.messages.clear("event.refused")
     before = _target(app)
-    shown = kit.shown_vector(tab, "Target (m)")
+    shown = _shown_in_force(kit, tab, app)
     kit.type_vector(tab, "Target (m)", ["", "", text], only=2)
     kit.wait_until(lambda: _refusal(app, "Target (m)") is not None, what="the refusal")
     message = _refusal(app, "Target (m)")
