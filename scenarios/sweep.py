@@ -1053,7 +1053,7 @@ def dask_client(workers: int | None = None, scheduler: str | None = None,
         return
     wait = SCHEDULER_TIMEOUT if timeout is None else timeout
     try:
-        client = Client(scheduler, timeout=wait)
+        client = _client(Client, scheduler, wait)
     except (ValueError, TypeError) as exc:
         raise ScenarioError(
             f"--scheduler: expected an address like tcp://HOST:PORT, got {shorten(scheduler)} "
@@ -1068,6 +1068,27 @@ def dask_client(workers: int | None = None, scheduler: str | None = None,
         yield client
     finally:
         client.close()
+
+
+#: how many times a client's start is tried when distributed's own event-loop thread does not start
+LOOP_TRIES = 3
+
+
+def _client(client_class: Any, scheduler: str, wait: float) -> Any:
+    """``Client(scheduler, timeout=wait)``, tried again when distributed's event-loop thread did not
+    start within distributed's own 10 s (an AssertionError from its ``LoopRunner``: seen once on a
+    2-core machine under a load of 4-5, before any connection was tried); after
+    :data:`LOOP_TRIES` tries, a ScenarioError saying so."""
+    for attempt in range(LOOP_TRIES):
+        try:
+            return client_class(scheduler, timeout=wait)
+        except AssertionError:
+            if attempt == LOOP_TRIES - 1:
+                raise ScenarioError(
+                    f"--scheduler: Dask's client did not start its event loop ({LOOP_TRIES} tries "
+                    "of distributed's 10 s): the machine is too busy; try again"
+                ) from None
+    raise AssertionError("not reached")
 
 
 def _ignore_interrupts() -> Any:

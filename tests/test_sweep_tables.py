@@ -413,6 +413,31 @@ def test_an_unreachable_scheduler_is_one_line_within_the_timeout(
     assert not table.exists() and not sweep.lock_path(table).exists()
 
 
+def test_a_client_whose_event_loop_did_not_start_is_tried_again() -> None:
+    """distributed's LoopRunner asserts when its event-loop thread does not start within its own
+    10 s (seen once under load): the client is made again, up to LOOP_TRIES times, then one
+    line says so."""
+    calls: list[tuple[str, float]] = []
+
+    def flaky(fails: int) -> Any:
+        def make(scheduler: str, timeout: float) -> Any:
+            calls.append((scheduler, timeout))
+            if len(calls) <= fails:
+                raise AssertionError
+            return "client"
+
+        return make
+
+    assert sweep._client(flaky(sweep.LOOP_TRIES - 1), "tcp://h:1", 2.0) == "client"
+    assert calls == [("tcp://h:1", 2.0)] * sweep.LOOP_TRIES
+    calls.clear()
+    with pytest.raises(
+        ScenarioError, match=r"--scheduler: Dask's client did not start its event loop"
+    ):
+        sweep._client(flaky(sweep.LOOP_TRIES), "tcp://h:1", 2.0)
+    assert len(calls) == sweep.LOOP_TRIES
+
+
 # -- the grid bounded, the file's ranges ---------------------------------------------------------
 def _spec(tmp: Path, text: str) -> Path:
     path = tmp / "s.toml"
