@@ -1878,8 +1878,11 @@ def test_compliance_mode_from_the_browser(app: Any, tab: tuple[Page, Any]) -> No
     try:
         wait_until(lambda: canvas_box(page)["width"] == SCREENSHOT["width"], what="the canvas")
         app.scene.frame_client(client)
-        app.toggle_play()
-        wait_until(lambda: app.session.t > 0.5, timeout=30.0, what="0.5 s simulated")
+        if not app.session.playing:
+            app.toggle_play()
+        # (a bound: with two CPU-bound loops and other sessions beside it the simulation ran at
+        # under 1/60 of real time once, the page drawing at 1280×800)
+        wait_until(lambda: app.session.t > 0.5, timeout=120.0, what="0.5 s simulated")
         pause(app)
         page.mouse.move(2, 2)
         scroll_panel_to_top(page)

@@ -155,6 +155,10 @@ def _red(text: str) -> str:
     return f'<span style="color:#e03131"><b>{text}</b></span>'
 
 
+#: a control that has shown no value yet (:meth:`Panel._put`)
+_UNSHOWN = object()
+
+
 @dataclass(frozen=True)
 class Typed:
     """A vector field's commit: its texts as typed, which boxes were typed into (or stepped; a
@@ -176,6 +180,7 @@ class Panel:
         self.server = server
         self.app = app
         self._local = threading.local()  # echo suppression: per thread (see _updating)
+        self._shown: dict[int, Any] = {}  # per control: the value in force it last showed (_put)
         self._texts: dict[int, str] = {}
         self._lock = threading.Lock()
         #: the plot's history and chart: the loop's refresh and a user's choice (viser's thread)
@@ -490,8 +495,7 @@ class Panel:
     def _sync_replay(self) -> None:
         """The Record box and limit, and the Replay folder, as in force (under _programmatic)."""
         app, session = self.app, self.app.session
-        if self.record.value != session.recording:
-            self.record.value = session.recording
+        self._put(self.record, session.recording)
         if self.record_limit.value != session.record_limit:
             self.record_limit.value = session.record_limit
         sources = app.replay_sources()
@@ -610,11 +614,17 @@ class Panel:
         and the panel shows the values in force again."""
         if self._updating:
             return
+        refused = False
         try:
             fn()
         except Exception as exc:  # the user's input, refused: the loop goes on
             self.app.session.messages.post("event.refused", "error", f"refused ({label}): {exc}")
-        self.sync()
+            refused = True
+        self._local.forced = refused  # (a refusal's sync shows every value in force: see _put)
+        try:
+            self.sync()
+        finally:
+            self._local.forced = False
 
     def _slider(self, handle: Any, key: str, rng: Any, force: bool = False) -> None:
         """A slider's value as its track (or Python) set it: applied, clamped to its range (said);
@@ -717,6 +727,21 @@ class Panel:
             finally:
                 self._local.updating = False
 
+    def _put(self, handle: Any, value: Any) -> None:
+        """Show ``value``, the value in force, in a control (under :meth:`_programmatic`): always
+        in the sync after a refused input (:meth:`_guard`'s, which shows what is in force again);
+        in any other sync (the loop's, an accepted action's, another tab's) only when the value in
+        force changed since this panel last showed it. A sync running in another thread therefore
+        never overwrites what a user has just put in a control before viser has handed it to its
+        callback (which reads the control's value): seen under load, a Record box unticked in the
+        page ticked again by the loop's sync and the recording going on, and a Record box ticked
+        right after a typed limit's Enter unticked by that Enter's sync."""
+        key = id(handle)
+        due = getattr(self._local, "forced", False) or self._shown.get(key, _UNSHOWN) != value
+        if due and handle.value != value:
+            handle.value = value
+        self._shown[key] = value
+
     def sync(self) -> None:
         """Every control shows what is in force (after any action, refused or not)."""
         session = self.app.session
@@ -725,28 +750,27 @@ class Panel:
             s = world.settings
             if list(self.mode.options) != list(world.modes):
                 self.mode.options = list(world.modes)
-            self.mode.value = world.mode
-            self.solver.value = s.solver if s.solver in self.solver.options else self.solver.value
-            self.limits.value, self.velocity.value, self.null.value = (
-                s.joint_limits,
-                s.velocity_limits,
-                s.null_space,
-            )
+            self._put(self.mode, world.mode)
+            if s.solver in self.solver.options:
+                self._put(self.solver, s.solver)
+            self._put(self.limits, s.joint_limits)
+            self._put(self.velocity, s.velocity_limits)
+            self._put(self.null, s.null_space)
             for slider, v in (
                 (self.weight, s.weight),
                 (self.gain, s.gain),
                 (self.lm, s.lm_damping),
             ):
                 self.fields.show(slider, v)
-            self.ghost.value = session.ghost_on
+            self._put(self.ghost, session.ghost_on)
             why = session.ghost_unavailable(world)  # (dynamics: the law is kinematic)
             self.ghost.disabled = bool(why)
             self.ghost.hint = f"Off here: {why}" if why else GHOST_HINT
-            self.follow.value = self.app.scene.follow
+            self._put(self.follow, self.app.scene.follow)
             self.fields.show(self.speed, session.speed)
             for name, handle in self.layers.items():
-                handle.value = self.app.scene.layers[name]
-            self.dynamics.value = s.dynamics
+                self._put(handle, self.app.scene.layers[name])
+            self._put(self.dynamics, s.dynamics)
             self.passive_dynamics.visible = bool(session.passive_grasp_offer())
             self._sync_replay()  # (the Record box, its limit, the Replay folder)
             run = ("Pause" if session.playing else "Play", "Step", "Reset")

@@ -1,0 +1,96 @@
+"""The panel's sync never overwrites a user's input that viser has not yet handed to its callback
+(issue 28: under load a Record box unticked in the page was ticked again by the loop's sync, and the
+recording went on), and still shows every value in force after an action, a refused one included.
+Without a browser: the App's panel, its controls set as viser sets them on a client's message."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from types import ModuleType
+from typing import Any
+
+import pytest
+
+
+@pytest.fixture(scope="module")
+def app(app_module: ModuleType) -> Iterator[Any]:
+    application = app_module.App(port=0)
+    try:
+        deadline = time.monotonic() + 120
+        while application.session.result is None:  # its first step: the loop's start is over
+            assert time.monotonic() < deadline, "the app made no first step in 120 s"
+            time.sleep(0.02)
+        if application.session.playing:
+            application.toggle_play()  # (no step, no scenario end, while the tests set values)
+        yield application
+    finally:
+        application.close()
+
+
+def _elsewhere(fn: Any) -> None:
+    """``fn`` in another thread (as the loop's sync runs), waited for."""
+    thread = threading.Thread(target=fn)
+    thread.start()
+    thread.join(timeout=60)
+    assert not thread.is_alive()
+
+
+def _from_the_page(handle: Any, value: Any) -> None:
+    """What viser does with a client's update before it calls the control's callback."""
+    handle._impl.value = value
+
+
+def test_a_sync_elsewhere_leaves_an_input_its_callback_has_not_read(app: Any) -> None:
+    panel, session = app.panel, app.session
+    session.set_recording(True)
+    panel._guard("Record", lambda: None)
+    record = panel.record
+    assert record.value is True
+    _from_the_page(record, False)  # unticked in the page; the callback not yet called
+    _elsewhere(panel.sync)
+    assert record.value is False, "the loop's sync ticked the box again"
+    assert session.recording  # (nothing applied yet)
+    panel._guard("Record", lambda: session.set_recording(panel._value(record)))  # the callback
+    assert not session.recording and record.value is False
+    # a value in force that changed elsewhere is shown by any sync
+    session.set_recording(True)
+    _elsewhere(panel.sync)
+    assert record.value is True
+    session.set_recording(False)
+    _elsewhere(panel.sync)
+    assert record.value is False
+
+
+def test_a_refused_input_is_shown_as_in_force_again(app: Any) -> None:
+    panel, session = app.panel, app.session
+    panel._guard("Joint limits", lambda: None)
+    limits = panel.limits
+    before = session.world.settings.joint_limits
+    _from_the_page(limits, not before)
+
+    def refuse() -> None:
+        raise ValueError("refused for the test")
+
+    panel._guard("Joint limits", refuse)  # its sync shows the value in force again
+    assert limits.value is before
+    assert any(
+        "refused (Joint limits): refused for the test" in m for m in session.messages.texts()
+    )
+
+
+def test_an_accepted_action_elsewhere_leaves_another_controls_pending_input(app: Any) -> None:
+    """A typed limit's Enter (its sync, in the fields' thread) while a Record tick from the page
+    waits for its callback: the tick stays, and its callback then starts the recording."""
+    panel, session = app.panel, app.session
+    session.set_recording(False)
+    panel._guard("Record", lambda: None)
+    record = panel.record
+    _from_the_page(record, True)
+    _elsewhere(lambda: panel._guard("Record limit (s)", lambda: session.set_recording_limit(2.0)))
+    assert record.value is True and session.record_limit == 2.0
+    panel._guard("Record", lambda: session.set_recording(panel._value(record)))
+    assert session.recording
+    session.set_recording(False)
+    session.set_recording_limit(600)
