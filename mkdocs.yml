@@ -92,6 +92,8 @@ nav:
       - Dynamics and the torque QP: guide/dynamics.md
       - Multi-point compliance: guide/compliance.md
       - Scenarios: guide/scenarios.md
+      - Task and constraint stacks: guide/stacks.md
+      - User-defined tasks: guide/user-tasks.md
       - Compare and sweep (Dask): guide/compare-and-sweep.md
       - Closed-chain analysis: guide/analysis.md
       - The browser UI: guide/browser-ui.md
@@ -109,6 +111,7 @@ nav:
       - Kinematics: api/kinematics.md
       - Tasks: api/tasks.md
       - Constraints: api/constraints.md
+      - Term kinds: api/terms.md
       - Controller: api/control.md
       - Analysis: api/analysis.md
       - Scenarios: api/scenarios.md

@@ -2,11 +2,27 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
-from qpctrl.checks import check_positive, unit_vector
+from qpctrl.checks import Range, check_positive, unit_vector
 from qpctrl.kinematics import ClosedChain, LinkPoint
 from qpctrl.priority import Priority, setting
+from qpctrl.terms import (
+    LENGTH,
+    REQUIRED,
+    BuildContext,
+    Built,
+    Field,
+    TermKind,
+    TermSpec,
+    check_normal,
+    check_text,
+    check_vector3,
+    frame_of,
+    register,
+)
 
 from .base import Constraint
 
@@ -81,3 +97,41 @@ class LinkHalfSpace(Constraint):
                 -self.gain * self.distance(chain) / dt - float(self.normal @ self.point.J @ qdot),
             )
         )
+
+
+# -- the scenario kind (qpctrl.terms) ------------------------------------------------------------
+#: the approach's gain and the margin kept from the plane
+GAIN = Range(0.0, 1.0, low_open=True, meaning="the fraction of the gap closed per step")
+MARGIN = Range(0.0, 1e3, unit="m")
+
+
+def _build(ctx: BuildContext, spec: TermSpec) -> Built:
+    v = spec.values
+    link = frame_of(ctx.robot, v["link"], f"{spec.where}.link")
+    return Built(
+        LinkHalfSpace(
+            LinkPoint(ctx.robot, link, v["point"]),
+            np.array(v["normal"]),
+            v["offset"],
+            gain=v["gain"],
+            margin=v["margin"],
+            name=spec.name,
+            priority=cast(Priority, spec.priority),
+            weight=spec.weight,
+        )
+    )
+
+
+LINK_HALF_SPACE = register(
+    TermKind(
+        "link_half_space", "constraint", LinkHalfSpace,
+        "a point on a link stays on one side of a plane: n·p ≥ offset",
+        (Field("link", check_text(), REQUIRED, "a frame or joint name of the model"),
+         Field("point", check_vector3(LENGTH), (0.0, 0.0, 0.0), "m, in that frame"),
+         Field("normal", check_normal, REQUIRED, "the plane's normal n (base frame)"),
+         Field("offset", LENGTH.check, REQUIRED, "m: the point keeps n·p ≥ offset"),
+         Field("gain", GAIN.check, 1.0, "the fraction of the gap the point may close per step"),
+         Field("margin", MARGIN.check, 0.0, "m kept from the plane")),
+        _build, priority="hard", weight=1e3,
+    )
+)  # fmt: skip

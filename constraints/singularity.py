@@ -23,10 +23,11 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.checks import check_positive
+from qpctrl.checks import Choice, Range, check_positive
 from qpctrl.kinematics import LWA, ClosedChain, loop_chains
 from qpctrl.models import Robot
 from qpctrl.priority import Priority, setting
+from qpctrl.terms import BuildContext, Built, Field, TermKind, TermSpec, register
 
 from .base import Constraint
 
@@ -131,3 +132,28 @@ def _skew(w: np.ndarray) -> np.ndarray:
     """[w]×, so that x [w]× = x × w for a row x."""
     x, y, z = w.tolist()
     return np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)))
+
+
+# -- the scenario kind (qpctrl.terms) ------------------------------------------------------------
+THRESHOLD = Range(0.0, 10.0, low_open=True, meaning="the σ_min each arm keeps")
+BARRIER_GAIN = Range(0.0, 1.0, low_open=True, meaning="the fraction of the shortfall per step")
+
+
+def _build(ctx: BuildContext, spec: TermSpec) -> Built:
+    v = spec.values
+    return Built(SingularityBarrier(ctx.robot, threshold=v["threshold"], chains=v["chains"],
+                                    gain=v["gain"], name=spec.name,
+                                    priority="soft" if spec.priority == "soft" else "hard",
+                                    weight=spec.weight))  # fmt: skip
+
+
+SINGULARITY_BARRIER = register(
+    TermKind(
+        "singularity_barrier", "constraint", SingularityBarrier,
+        "σ_min of each arm's Jacobian kept above a threshold (001 §5.1)",
+        (Field("threshold", THRESHOLD.check, 0.02, "the σ_min each arm keeps"),
+         Field("chains", Choice(("a", "b", "both")).check, "both", "the arms: a, b or both"),
+         Field("gain", BARRIER_GAIN.check, 0.1, "the fraction of the shortfall closed per step")),
+        _build, priority="hard", weight=1e3,
+    )
+)  # fmt: skip

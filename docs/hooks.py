@@ -9,6 +9,7 @@
   be rendered by an API reference page, a ``::: qpctrl.NAME`` line under ``docs/api/``
   (:func:`missing_from_reference`). Each miss is a warning naming the symbol, which
   ``mkdocs build --strict`` turns into a failed build.
+- The stacks guide's table of term kinds is the registry's (:func:`on_page_markdown`).
 - The Sphinx roles the docstrings use (``:class:`~qpctrl.X```) are dropped from the rendered
   pages, the name kept as code (:func:`on_page_content`).
 """
@@ -216,6 +217,21 @@ def on_files(files: Any, config: Any) -> Any:
 
 #: a Sphinx role left in a rendered docstring: ":class:<code>~qpctrl.errors.SolverError"
 SPHINX_ROLE = re.compile(r":(?:mod|func|class|meth|attr|data|exc|obj|const):(<code>)~?")
+
+
+#: where a page shows the registry's table of term kinds (qpctrl.terms.kinds_table)
+KINDS_MARKER = "<!-- term kinds -->"
+
+
+def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
+    """Put the registry's table of term kinds where a page has :data:`KINDS_MARKER` (the stacks
+    guide): the table is the registry's own, never a copy that could drift."""
+    if KINDS_MARKER not in markdown:
+        return markdown
+    import qpctrl.scenarios.spec  # noqa: F401  (imports every task and constraint module)
+    from qpctrl import terms
+
+    return markdown.replace(KINDS_MARKER, terms.kinds_table())
 
 
 def on_page_content(html: str, page: Any, config: Any, files: Any) -> str:

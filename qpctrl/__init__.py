@@ -13,11 +13,19 @@ The public API::
 
 The wings, data flowing one way: ``qpctrl.models`` → ``qpctrl.kinematics`` → ``qpctrl.tasks`` /
 ``qpctrl.constraints`` → ``qpctrl.control`` → ``qpctrl.analysis`` → ``qpctrl.scenarios``.
+
+``import qpctrl`` loads the core only: the models, kinematics, tasks, constraints, control and
+errors, what building a robot, its tasks and a Controller and stepping it takes (qpsolvers and
+scipy not yet: the first Controller loads them, checking its solver's backend). The analysis and
+scenario names (:data:`LAZY`) load their layer on first use (PEP 562's module ``__getattr__``) and
+are kept.
 """
 
 from __future__ import annotations
 
-from qpctrl.analysis import actuation_scheme, analyze, format_report, mobility
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from qpctrl.constraints import (
     Constraint,
     JointPositionLimits,
@@ -37,10 +45,10 @@ from qpctrl.errors import (
 )
 from qpctrl.kinematics import ClosedChain, LinkPoint, ObjectFrame, Partition
 from qpctrl.models import Robot, available, from_urdf, load
-from qpctrl.scenarios.runner import run_scenario
 from qpctrl.tasks import (
     DampingTask,
     JointLimitCriterion,
+    LinkOrientationTask,
     LinkPointTask,
     ObjectPointTask,
     ObjectPoseTask,
@@ -52,6 +60,20 @@ from qpctrl.tasks import (
 )
 from qpctrl.version import __version__
 
+if TYPE_CHECKING:  # the lazy names, as the type checker and the docs see them
+    from qpctrl.analysis import actuation_scheme, analyze, format_report, mobility
+    from qpctrl.scenarios.runner import run_scenario
+
+#: the names loaded on first use, each with the module that defines it: the analysis and scenario
+#: layers are not part of ``import qpctrl``
+LAZY: dict[str, str] = {
+    "actuation_scheme": "qpctrl.analysis",
+    "analyze": "qpctrl.analysis",
+    "format_report": "qpctrl.analysis",
+    "mobility": "qpctrl.analysis",
+    "run_scenario": "qpctrl.scenarios.runner",
+}
+
 __all__ = [
     "ClosedChain",
     "ClosureError",
@@ -62,6 +84,7 @@ __all__ = [
     "JointLimitCriterion",
     "JointPositionLimits",
     "LinkHalfSpace",
+    "LinkOrientationTask",
     "LinkPoint",
     "LinkPointTask",
     "LoopClosure",
@@ -93,3 +116,20 @@ __all__ = [
     "mobility",
     "run_scenario",
 ]
+
+
+if not TYPE_CHECKING:  # the type checker sees the lazy names as imported above, and a typo as one
+
+    def __getattr__(name: str) -> Any:
+        """A name of :data:`LAZY`, imported from its module on first use and kept here (PEP 562)."""
+        module = LAZY.get(name)
+        if module is None:
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+        value = getattr(importlib.import_module(module), name)
+        globals()[name] = value
+        return value
+
+
+def __dir__() -> list[str]:
+    """The module's names with the lazy ones not loaded yet."""
+    return sorted(set(globals()) | set(LAZY))

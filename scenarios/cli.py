@@ -333,18 +333,14 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
 
     from . import plots
     from .outputs import OutputFolder
-    from .peers import check_peer, is_peer, run_peer
+    from .peers import check_scenario, is_peer, run_peer
     from .runner import build_robot, check, metrics_of, save
 
     scenario = scenario_spec.load(args.scenario, args.set)
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     for s in solvers:
         if is_peer(s):
-            check_peer(s)
-            if scenario.type != "kinematic":
-                raise scenario_spec.ScenarioError(
-                    f"--solvers: {s!r} runs kinematic scenarios; {scenario.name!r} is {scenario.type}"
-                )
+            check_scenario(scenario, s)
         else:
             _check_solver(s, "--solvers")
     robot, q0 = build_robot(scenario)  # the model and [initial] refused before any folder

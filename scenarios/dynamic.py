@@ -22,7 +22,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -34,17 +33,13 @@ from qpctrl.dynamics.torque import (
     TaskGains,
     TorqueQP,
 )
-from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
 from qpctrl.tasks import Task
 
+from .result import AT_LIMIT as AT_LIMIT  # re-exported from their old home here
+from .result import RunResult
+from .result import saturation as saturation
 from .spec import Scenario, ScenarioError
-
-if TYPE_CHECKING:
-    from .runner import RunResult
-
-#: a torque at its limit, relative (as TorqueQP decides "effort limit")
-AT_LIMIT = 1e-9
 
 
 def law_name(solver: str) -> str:
@@ -173,17 +168,20 @@ def preflight(scenario: Scenario, robot: Robot, q0: np.ndarray) -> None:
 
 def run_dynamic(
     scenario: Scenario,
+    robot: Robot,
+    q0: np.ndarray,
+    task: Task,
+    set_target: Callable[[float], None],
     solver: str,
     label: str,
     progress: Callable[[int, int], None] | None = None,
     stop: threading.Event | None = None,
 ) -> RunResult:
-    """One dynamic run (see the module docstring); returns a :class:`~.runner.RunResult` with its
-    torque fields filled."""
-    from .runner import RunResult, build_robot, build_task, closest_approach
-
-    robot, q0 = build_robot(scenario)
-    task, set_target, traj = build_task(scenario, robot)
+    """One dynamic run (see the module docstring) of the scenario's ``robot`` from its closed start
+    ``q0``, with its ``task`` and the function that sets the task's target for a time (what
+    :func:`~.runner.build_robot` and :func:`~.runner.build_task` give: :func:`~.runner.run` builds
+    them, calls this and adds the closest approach); returns a :class:`~.result.RunResult` with
+    its torque fields filled."""
     plant, model = build_dynamics(scenario, robot)
     c, d = scenario.controller, scenario.dynamics
     dt, steps = c.dt, scenario.steps
@@ -255,7 +253,6 @@ def run_dynamic(
             "simulation": {"status": rec.status, "message": rec.message},
         },
     )
-    closest_approach(result, ClosedChain(robot), task, traj)
     return result
 
 
@@ -266,15 +263,3 @@ def _status(status: str, message: str, rows: int) -> str:
     if status == "interrupted":
         return f"interrupted at step {rows}"
     return f"failed at step {rows}: {status}: {message}"
-
-
-def saturation(result: RunResult) -> tuple[float, int, int]:
-    """(the largest |τ| / τ_max the law asked, the steps with an actuator at its limit, the steps
-    with an applied torque beyond one)."""
-    if not len(result.tau):
-        return 0.0, 0, 0
-    ratio = float((np.abs(result.tau_asked) / result.effort).max())
-    applied = np.abs(result.tau) / result.effort
-    at = int(np.sum(np.any(applied >= 1.0 - AT_LIMIT, axis=1)))
-    beyond = int(np.sum(np.any(applied > 1.0 + AT_LIMIT, axis=1)))
-    return ratio, at, beyond

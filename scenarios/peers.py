@@ -234,16 +234,28 @@ def _basis(u: np.ndarray) -> np.ndarray:
     return np.vstack((t1, np.cross(u, t1), u))
 
 
+def check_scenario(scenario: Scenario, peer: str, field: str = "--solvers") -> None:
+    """ScenarioError naming ``field`` unless ``peer`` can run ``scenario``: a known peer, a
+    kinematic scenario, its object task alone (the harness gives a peer no stack)."""
+    check_peer(peer, field)
+    if scenario.type != "kinematic":
+        raise ScenarioError(
+            f"{field}: {peer!r} runs kinematic scenarios; {scenario.name!r} is {scenario.type}"
+        )
+    if scenario.tasks or scenario.constraints:
+        names = ", ".join(f"{t.where} {t.kind}" for t in (*scenario.tasks, *scenario.constraints))
+        raise ScenarioError(
+            f"{field}: {peer!r} runs a scenario's object task alone; {scenario.name!r} also has "
+            f"{names} (compare a stack among qpctrl's solvers)"
+        )
+
+
 def run_peer(scenario: Scenario, peer: str, stop: threading.Event | None = None) -> Any:
     """The scenario run by ``peer`` ("placo", "pink", "pink/<backend>"): a RunResult measured on
     our model (module docstring); a task the peer cannot express gives no row and says why."""
     from .runner import RunResult, build_robot, build_task
 
-    if scenario.type != "kinematic":
-        raise ScenarioError(
-            f"--solvers: {peer!r} runs kinematic scenarios; {scenario.name!r} is {scenario.type}"
-        )
-    check_peer(peer)
+    check_scenario(scenario, peer)
     robot, q0 = build_robot(scenario)
     task, set_target, _ = build_task(scenario, robot)
     chain = ClosedChain(robot)

@@ -10,16 +10,15 @@ bit-identical trajectories (the measured solve times aside).
 from __future__ import annotations
 
 import csv
-import platform
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pinocchio as pin
 
+from qpctrl import terms
 from qpctrl.checks import shorten, suggestion
 from qpctrl.constraints import (
     Constraint,
@@ -33,196 +32,25 @@ from qpctrl.errors import ModelError, QpctrlError
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot, from_urdf, load
 from qpctrl.models.loading import resolve_path
+from qpctrl.priority import Priority
 from qpctrl.records import to_jsonable
 from qpctrl.tasks import (
     JointLimitCriterion,
     ObjectFrame,
-    ObjectPointTask,
-    ObjectPoseTask,
     PointOnPlaneTask,
     Task,
 )
-from qpctrl.tasks.trajectory import Segment, Trajectory
+from qpctrl.tasks.trajectory import Trajectory
+from qpctrl.tasks.user import UserTask, load_user_task
+from qpctrl.terms import BuildContext, TermSpec
 
 from . import spec as scenario_spec
+from .dynamic import run_dynamic, without_integral
 from .outputs import OutputFolder, interrupts_held
+from .result import AT_LIMIT, PER_STEP, RunResult, saturation
+from .result import VIOLATION_TOL as VIOLATION_TOL  # re-exported from their old home here
+from .result import versions as versions
 from .spec import Scenario, ScenarioError, with_solver
-
-VIOLATION_TOL = 1e-9  #: a step "violates" when a position or velocity limit is exceeded by more
-#: the arrays a run records, one row per step
-PER_STEP = (
-    "t", "q", "qdot", "task_error", "closure_position", "closure_rotation", "solve_time",
-    "step_time", "iterations", "violation", "limit_margin",
-)  # fmt: skip
-
-
-@dataclass
-class RunResult:
-    """One run's trajectory (one row per completed step) and status."""
-
-    scenario: Scenario
-    solver: str
-    label: str
-    joint_names: list[str]
-    lower: np.ndarray
-    upper: np.ndarray
-    t: np.ndarray
-    q: np.ndarray
-    qdot: np.ndarray
-    task_error: np.ndarray
-    closure_position: np.ndarray
-    closure_rotation: np.ndarray
-    solve_time: np.ndarray
-    iterations: np.ndarray
-    violation: np.ndarray
-    limit_margin: np.ndarray
-    step_status: list[str]
-    step_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    status: str = "ok"
-    warnings: list[str] = field(default_factory=list)
-    checks: dict[str, dict[str, Any]] = field(default_factory=dict)
-    q0: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    closest: dict[str, Any] = field(default_factory=dict)
-    #: a dynamic run's actuators, the torques applied over each step (N·m, the motors' limits
-    #: clipping what the computed-torque law asks), what the law asked, the effort limits, and
-    #: the plant's and law's description
-    torque_names: list[str] = field(default_factory=list)
-    tau: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    tau_asked: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    effort: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    dynamics: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def steps(self) -> int:
-        return len(self.t)
-
-    @property
-    def dynamic(self) -> bool:
-        return bool(self.torque_names)
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The per-step arrays by name (what trajectory.npz holds besides the names and limits;
-        a dynamic run's ``tau`` and ``tau_asked`` too)."""
-        names = PER_STEP + (("tau", "tau_asked") if self.dynamic else ())
-        return {name: getattr(self, name) for name in names}
-
-    @property
-    def violations(self) -> int:
-        """Steps at which a position or velocity limit is exceeded (by more than 1e-9), or not
-        known to be kept (a NaN)."""
-        return int(np.sum(~(self.violation <= VIOLATION_TOL)))
-
-    @property
-    def passed(self) -> bool:
-        return self.status == "ok" and all(c["ok"] for c in self.checks.values())
-
-    def failed_checks(self) -> list[str]:
-        """The names of the checks that failed."""
-        return [name for name, c in self.checks.items() if not c["ok"]]
-
-    def non_finite(self) -> list[str]:
-        """The recorded arrays holding a NaN or an infinity (with the first step of each)."""
-        out = []
-        for name, values in {**self.arrays(), "q0": self.q0}.items():
-            if np.issubdtype(np.asarray(values).dtype, np.floating):
-                bad = ~np.isfinite(values)
-                if bad.any():
-                    rows = np.nonzero(bad.reshape(len(bad), -1).any(axis=1))[0] if bad.ndim else [0]
-                    out.append(f"{name} (step {int(rows[0]) + 1})" if name != "q0" else name)
-        return out
-
-    def joint_margins(self) -> dict[str, float]:
-        """Each joint's smallest limit margin over the run, min(q − q_min, q_max − q) (rad;
-        negative: beyond a limit), the start included."""
-        q = np.vstack((self.q0[None, :], self.q)) if len(self.q0) else self.q
-        if not len(q):
-            return {}
-        m = np.minimum(q - self.lower, self.upper - q).min(axis=0)
-        return {n: float(v) for n, v in zip(self.joint_names, m, strict=True)}
-
-    def torque_ratios(self) -> dict[str, float]:
-        """Each actuator's largest |τ| / τ_max the law asked over the run (a dynamic run)."""
-        if not len(self.tau_asked):
-            return {}
-        r = (np.abs(self.tau_asked) / self.effort).max(axis=0)
-        return {n: float(v) for n, v in zip(self.torque_names, r, strict=True)}
-
-    def dynamic_metrics(self) -> dict[str, Any]:
-        """A dynamic run's figures: the largest |τ|/τ_max asked, the steps with an actuator at its
-        limit, the steps with an applied torque beyond it, the final pose (task) error, the
-        largest closure drift; and the plant and law."""
-        from .dynamic import saturation
-
-        ratio, at, beyond = saturation(self)
-        return {
-            "max_torque_ratio": ratio,
-            "torque_ratios": self.torque_ratios(),
-            "steps_saturated": at,
-            "effort_violations": beyond,
-            "final_pose_error": float(self.task_error[-1]) if self.steps else None,
-            "max_closure_drift": {
-                "position_m": float(self.closure_position.max(initial=0.0)),
-                "rotation_rad": float(self.closure_rotation.max(initial=0.0)),
-            },
-            "dynamics": self.dynamics,
-        }
-
-    def metrics(self) -> dict[str, Any]:
-        """The run's figures (JSON-ready). ``step_time_us`` is the whole control step (kinematics,
-        assembly, solve, projection, integration: what a control loop pays; a dynamic run's: the
-        law's step, not the simulator's), ``solve_time_us`` the QP backend's own solve within it."""
-        return {
-            "scenario": self.scenario.name,
-            "label": self.label,
-            "solver": self.solver,
-            "status": self.status,
-            "passed": self.passed,
-            "steps": self.steps,
-            "steps_planned": self.scenario.steps,
-            "final_task_error": float(self.task_error[-1]) if self.steps else None,
-            "max_closure_position_error": float(self.closure_position.max(initial=0.0)),
-            "max_closure_rotation_error": float(self.closure_rotation.max(initial=0.0)),
-            "min_joint_limit_margin": float(self.limit_margin.min(initial=np.inf))
-            if self.steps
-            else None,
-            "joint_margins": self.joint_margins(),
-            "limit_violations": self.violations,
-            "max_violation": float(self.violation.max(initial=0.0)),
-            "step_time_us": _timing(self.step_time),
-            "solve_time_us": _timing(self.solve_time),
-            "checks": self.checks,
-            "warnings": self.warnings,
-            "closest": self.closest,
-            **(self.dynamic_metrics() if self.dynamic else {}),
-            "versions": versions(),
-        }
-
-
-def _timing(seconds: np.ndarray) -> dict[str, float | None]:
-    """Median, p90 and max in µs (None without steps, or without a finite time)."""
-    us = np.asarray(seconds, dtype=float) * 1e6
-    us = us[np.isfinite(us)]  # (a peer's run has no solve time of its own: NaN)
-    if not us.size:
-        return {"median": None, "p90": None, "max": None}
-    return {
-        "median": float(np.median(us)),
-        "p90": float(np.percentile(us, 90)),
-        "max": float(us.max()),
-    }
-
-
-def versions() -> dict[str, str]:
-    import qpsolvers
-
-    from qpctrl.version import __version__
-
-    return {
-        "qpctrl": __version__,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "pinocchio": str(pin.__version__),
-        "qpsolvers": str(qpsolvers.__version__),
-    }
 
 
 def _open_robot(scenario: Scenario) -> Robot:
@@ -329,89 +157,75 @@ def _check_grasp(scenario: Scenario, robot: Robot, q: np.ndarray) -> None:
         )
 
 
-def _rotvec_rate(r: np.ndarray, rdot: np.ndarray) -> np.ndarray:
-    """ω (frame-0 axes, before the start rotation) of R(t) = exp(r(t)): ω = J_l(r) ṙ."""
-    return np.asarray(pin.Jexp3(r).T @ rdot) if np.linalg.norm(r) > 0 else rdot.copy()
+def task_term(scenario: Scenario) -> TermSpec:
+    """The scenario's primary (object) task as the registry's term spec (qpctrl.terms)."""
+    spec = scenario.task
+    kind = terms.get(spec.type, "task", "task.type")
+    values = {"gain": spec.gain, "lm_damping": spec.lm_damping, "sr_damping": spec.sr_damping}
+    if "length" in (f.name for f in kind.fields):
+        values["length"] = spec.length
+    names = [f.name for f in kind.waypoint_fields]
+    waypoints = tuple({n: getattr(w, n) for n in names} for w in spec.waypoints)
+    name = kind.label or kind.name
+    return TermSpec(kind.name, name, spec.priority, spec.weight, values, waypoints, "task")
+
+
+def build_context(scenario: Scenario, robot: Robot) -> BuildContext:
+    """What the scenario's terms are built from: the robot, the scenario's folder, one object
+    frame."""
+    base = Path(scenario.source).resolve().parent if scenario.source else None
+    return BuildContext(robot, base, lambda: ObjectFrame(robot))
 
 
 def build_task(
-    scenario: Scenario, robot: Robot
+    scenario: Scenario, robot: Robot, context: BuildContext | None = None
 ) -> tuple[Task, Callable[[float], None], Trajectory]:
-    """The scenario's task and a function that sets its target for time t."""
-    spec = scenario.task
-    obj = ObjectFrame(robot)
-    p0 = obj.initial.translation.copy()
-    R0 = obj.initial.rotation.copy()
-    kw: dict[str, Any] = {
-        "gain": spec.gain,
-        "weight": spec.weight,
-        "priority": spec.priority,
-        "lm_damping": spec.lm_damping,
-        "sr_damping": spec.sr_damping,
-    }
-    if spec.type == "point_to_point":
-        task: Task = ObjectPointTask(obj, name="object_point", **kw)
-        points = [p0] + [p0 + np.array(w.offset) for w in spec.waypoints]
-        traj = Trajectory(
-            [
-                Segment(points[i], points[i + 1], w.duration, w.hold, w.profile)
-                for i, w in enumerate(spec.waypoints)
-            ]
-        )
-        p, v = np.zeros(3), np.zeros(3)
-        point_task = task
-        assert isinstance(point_task, ObjectPointTask)
+    """The scenario's task and a function that sets its target for time t (its kind's builder,
+    qpctrl.terms)."""
+    spec = task_term(scenario)
+    built = terms.get(spec.kind).build(context or build_context(scenario, robot), spec)
+    assert built.schedule is not None and built.trajectory is not None  # (an object task's)
+    return built.term, built.schedule, built.trajectory
 
-        def set_point(t: float) -> None:
-            traj.sample(t, p, v)
-            point_task.set_target(p, v)
 
-        return task, set_point, traj
-    if spec.type == "point_on_plane":
-        first = np.array(spec.waypoints[0].normal) / np.linalg.norm(spec.waypoints[0].normal)
-        planes = [np.concatenate((first, [0.0]))]
-        for w in spec.waypoints:
-            u = np.array(w.normal) / np.linalg.norm(w.normal)
-            planes.append(np.concatenate((u, [w.height])))
-        traj = Trajectory(
-            [
-                Segment(planes[i], planes[i + 1], w.duration, w.hold, w.profile)
-                for i, w in enumerate(spec.waypoints)
-            ]
-        )
-        plane = PointOnPlaneTask(obj, normal=first, name="point_on_plane", **kw)
-        x, xd = np.zeros(4), np.zeros(4)
-
-        def set_plane(t: float) -> None:
-            traj.sample(t, x, xd)
-            u_raw, udot_raw = x[:3], xd[:3]
-            norm = float(np.linalg.norm(u_raw))
-            u = u_raw / norm
-            udot = (udot_raw - u * float(u @ udot_raw)) / norm
-            # d = uᵀp₀ + height: its rate follows the tilt of u and the height's own rate
-            plane.set_plane(
-                u, float(u @ p0) + x[3], normal_rate=udot, offset_rate=float(udot @ p0) + xd[3]
+def build_stack(
+    scenario: Scenario, robot: Robot, context: BuildContext | None = None
+) -> tuple[list[Task], list[Constraint]]:
+    """The stack's other tasks and its constraints (``[[tasks]]`` beside the object task,
+    ``[[constraints]]``), each built by its kind (qpctrl.terms) or loaded from the user's file;
+    a mistake in a field is a ScenarioError naming it (``tasks[1].target.RElbowRol: unknown
+    joint ...``)."""
+    ctx = context or build_context(scenario, robot)
+    tasks: list[Task] = []
+    constraints: list[Constraint] = []
+    for spec in (*scenario.tasks, *scenario.constraints):
+        try:
+            term = (
+                _user_task(ctx, spec)
+                if ":" in spec.kind
+                else terms.get(spec.kind).build(ctx, spec).term
             )
+        except (ValueError, KeyError) as exc:
+            text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+            raise ScenarioError(
+                text if text.startswith(spec.where) else f"{spec.where}: {text}"
+            ) from None
+        if isinstance(term, Task):
+            tasks.append(term)
+        else:
+            constraints.append(term)
+    return tasks, constraints
 
-        return plane, set_plane, traj
-    # object_pose
-    poses = [np.zeros(6)] + [np.concatenate((w.offset, w.rotation)) for w in spec.waypoints]
-    traj = Trajectory(
-        [
-            Segment(poses[i], poses[i + 1], w.duration, w.hold, w.profile)
-            for i, w in enumerate(spec.waypoints)
-        ]
-    )
-    pose = ObjectPoseTask(obj, name="object_pose", length=spec.length or None, **kw)
-    x, xd = np.zeros(6), np.zeros(6)
 
-    def set_pose(t: float) -> None:
-        traj.sample(t, x, xd)
-        R = pin.exp3(x[3:]) @ R0
-        twist = np.concatenate((xd[:3], _rotvec_rate(x[3:], xd[3:])))
-        pose.set_target(pin.SE3(R, p0 + x[:3]), twist)
-
-    return pose, set_pose, traj
+def _user_task(ctx: BuildContext, spec: TermSpec) -> Task:
+    """A user-defined task (``type = "file.py:Class"``, qpctrl.tasks.user): its class loaded from
+    the file (relative to the scenario's folder) or module, made with the table's other fields, and
+    wrapped with the table's priority, weight and task options."""
+    options = {k: spec.values[k] for k in scenario_spec.USER_TASK_KEYS if k in spec.values}
+    fields = {k: v for k, v in spec.values.items() if k not in options}
+    user = load_user_task(spec.kind, ctx.base, fields, ctx.robot, f"{spec.where}.type")
+    return UserTask(user, ctx.robot, name=spec.name, priority=cast(Priority, spec.priority),
+                    weight=spec.weight, **options)  # fmt: skip
 
 
 def build_controller(
@@ -427,7 +241,9 @@ def build_controller(
         constraints.append(VelocityLimits(robot))
     if c.singularity_barrier > 0.0:
         constraints.append(SingularityBarrier(robot, threshold=c.singularity_barrier))
-    tasks: list[Task] = [task]
+    extra_tasks, extra_constraints = build_stack(scenario, robot)
+    constraints += extra_constraints
+    tasks: list[Task] = [task, *extra_tasks]
     if c.null_space if null_space is None else null_space:
         tasks.append(JointLimitCriterion(robot, gain=c.null_space_gain, weight=c.null_space_weight,
                                          kind=c.null_space_criterion, max_step=c.null_space_step))  # fmt: skip
@@ -462,13 +278,14 @@ def run(
     Without it a KeyboardInterrupt ends the run the same way (the steps done are kept)."""
     if solver is not None:
         scenario = with_solver(scenario, solver)
-    if scenario.type == "dynamic":
-        from .dynamic import run_dynamic
-
-        solver = scenario.controller.solver
-        return run_dynamic(scenario, solver, label or solver, progress, stop)
     robot, q = build_robot(scenario)
     task, set_target, traj = build_task(scenario, robot)
+    if scenario.type == "dynamic":
+        solver = scenario.controller.solver
+        result = run_dynamic(scenario, robot, q, task, set_target, solver, label or solver,
+                             progress, stop)  # fmt: skip
+        closest_approach(result, ClosedChain(robot), task, traj)
+        return result
     controller = build_controller(scenario, robot, task, null_space)
     n, steps, dt = robot.nq, scenario.steps, scenario.controller.dt
     rec = {name: np.zeros(steps) for name in PER_STEP}
@@ -521,7 +338,49 @@ def run(
         **per_step,
     )
     closest_approach(result, controller.chain, task, traj)
+    stack_report(result, robot, controller)
     return result
+
+
+#: how far a hard half-space's point may be found past its plane (m): its row is the plane
+#: linearised over one step (n·J q̇ ≥ gain (d − n·p)/dt), whose second-order rest, and the closure's
+#: projection after the step, leave the point up to tens of nanometres past it (41 nm in
+#: examples/whole_arm/stack.toml); ``margin`` keeps it clear by more
+HALF_SPACE_TOL = 1e-6
+
+
+def stack_report(result: RunResult, robot: Robot, controller: Controller) -> None:
+    """``result.stack``: per term of the scenario's stack, its kind, priority and weight; a task's
+    final error (in its unit); a constraint that measures a distance (a half-space: n·p − d) its
+    least value over the start and every recorded configuration, recomputed here on a chain of
+    its own, and where it was."""
+    specs = {s.name: s for s in (*result.scenario.tasks, *result.scenario.constraints)}
+    if not specs:
+        return
+    chain = ClosedChain(robot)
+    qs = np.vstack((result.q0[None, :], result.q)) if result.steps else result.q0[None, :]
+    for term in (*controller.tasks, *controller.constraints):
+        spec = specs.get(term.name)
+        if spec is None:
+            continue
+        entry: dict[str, Any] = {
+            "kind": spec.kind,
+            "priority": term.priority,
+            "weight": spec.weight,
+        }
+        if isinstance(term, Task):
+            entry["final_error"] = term.error_norm()
+            entry["unit"] = term.unit
+        distance = getattr(term, "distance", None)
+        if callable(distance):
+            values = np.empty(len(qs))
+            for k, q in enumerate(qs):
+                chain.update(q)
+                values[k] = distance(chain)
+            k = int(np.argmin(values))
+            entry["least_distance_m"] = float(values[k])
+            entry["least_at_s"] = float(k * result.scenario.controller.dt)
+        result.stack[term.name] = entry
 
 
 def main_label(scenario: Scenario, solver: str) -> str:
@@ -540,8 +399,6 @@ def comparisons(scenario: Scenario, solver: str) -> list[tuple[str, str, Scenari
     if scenario.type == "dynamic":
         if not (scenario.outputs.compare_reference or scenario.checks.law_saturates):
             return out
-        from .dynamic import without_integral
-
         for name in scenario.dynamics.compare:
             if name == "pd" and scenario.dynamics.ki > 0.0:
                 out.append(("pd", solver, without_integral(scenario), None))
@@ -549,6 +406,8 @@ def comparisons(scenario: Scenario, solver: str) -> list[tuple[str, str, Scenari
                 out.append(("computed torque", "reference", scenario, None))
             elif name == "torque_qp" and solver == "reference":
                 out.append(("torque qp", "daqp-direct", scenario, None))
+        return out
+    if scenario.tasks or scenario.constraints:  # eq. (33) has no place for a stack's terms
         return out
     if scenario.outputs.compare_reference and solver != "reference":
         return [("pseudo", "reference", scenario, False),
@@ -629,6 +488,12 @@ def check(result: RunResult, reference: RunResult | None = None) -> dict[str, di
             "value": result.violations,
             "limit": c.max_violations,
         }
+    held = {n: e["least_distance_m"] for n, e in result.stack.items()
+            if e["priority"] == "hard" and "least_distance_m" in e}  # fmt: skip
+    if held:
+        least = min(held.values())
+        checks["half_spaces_held"] = {"ok": least >= -HALF_SPACE_TOL, "value": least,
+                                      "limit": -HALF_SPACE_TOL}  # fmt: skip
     if c.reference_violates:
         ok = reference is not None and reference.violations > 0
         checks["reference_violates"] = {
@@ -636,8 +501,6 @@ def check(result: RunResult, reference: RunResult | None = None) -> dict[str, di
             "value": None if reference is None else reference.violations,
         }
     if result.dynamic:
-        from .dynamic import AT_LIMIT, saturation
-
         ratio = saturation(result)[0]
         checks["effort_limits"] = {"ok": ratio <= 1.0 + AT_LIMIT, "value": ratio, "limit": 1.0}
     if c.law_saturates:

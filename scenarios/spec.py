@@ -115,6 +115,7 @@ at most 4096 characters (a name 100), 10000 items a list; a scenario with no ste
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
@@ -122,6 +123,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from qpctrl import terms
 from qpctrl.checks import (
     COUNT,
     MAX_STEPS,
@@ -129,12 +131,10 @@ from qpctrl.checks import (
     Choice,
     Range,
     check_magnitude,
-    check_vector,
     closest,
     shorten,
     shorten_path,
     shorten_text,
-    unit_vector,
 )
 from qpctrl.compliance.stiffness import COMPLIANCE, check_compliance
 from qpctrl.constraints.closure import CLOSURE_GAIN, CORRECTIONS
@@ -147,6 +147,17 @@ from qpctrl.priority import PRIORITIES, WEIGHT
 from qpctrl.tasks.base import GAIN, LM_DAMPING, SR_DAMPING, SR_DAMPING_RANGE
 from qpctrl.tasks.joints import CRITERIA, CRITERION_STEP
 from qpctrl.tasks.trajectory import PROFILES
+from qpctrl.terms import (
+    ANGLE,
+    DURATION,
+    HOLD,
+    LENGTH,
+    TermSpec,
+    check_bool,
+    check_normal,
+    check_text,
+    check_vector3,
+)
 
 TASK_TYPES = ("point_on_plane", "point_to_point", "object_pose")
 #: a kinematic scenario drives q̇ (the QP of 000 §5); a dynamic one drives torques on the simulated
@@ -163,10 +174,6 @@ MAX_STRING = 4096
 MAX_NAME = 100
 MAX_ITEMS = 10_000
 #: the scenario's own ranges (its targets stay within a kilometre, its times within 11 days)
-DURATION = Range(0.0, 1e6, low_open=True, unit="s")
-HOLD = Range(0.0, 1e6, unit="s")
-LENGTH = Range(-1e3, 1e3, unit="m")
-ANGLE = Range(-1e3, 1e3, unit="rad")
 JOINT_VALUE = Range(-1e3, 1e3, unit="rad, or m for a prismatic joint")
 BARRIER = Range(0.0, 10.0, meaning="0 for no barrier, else the σ_min each arm keeps")
 #: a URDF robot's object: the loop frames' distance while they hold it ([model.object] width), and
@@ -188,42 +195,15 @@ def _check(check: Check) -> dict[str, Check]:
     return {"check": check}
 
 
-def _bool(value: Any, where: str) -> bool:
-    if not isinstance(value, bool):
-        raise ValueError(f"{where}: expected true or false, got {shorten(value)}")
-    return value
+_bool = check_bool
 
 
 def _text(limit: int = MAX_STRING) -> Check:
-    def check(value: Any, where: str) -> str:
-        if not isinstance(value, str):
-            raise ValueError(f"{where}: expected a string, got {shorten(value)}")
-        if len(value) > limit or "\x00" in value:
-            raise ValueError(
-                f"{where}: expected a string of at most {limit} characters without NUL, got "
-                f"{shorten(value)}"
-            )
-        return value
-
-    return check
+    return check_text(limit)
 
 
-def _vector(rng: Range) -> Check:
-    def check(value: Any, where: str) -> tuple[float, ...]:
-        if not isinstance(value, list) or len(value) != 3:
-            raise ValueError(f"{where}: expected a list of 3 numbers, got {shorten(value)}")
-        return tuple(rng.check(v, f"{where}[{i}]") for i, v in enumerate(value))
-
-    return check
-
-
-def _normal(value: Any, where: str) -> tuple[float, ...]:
-    """A plane's normal: 3 finite numbers, not all 0; kept as the unit vector."""
-    if not isinstance(value, list) or len(value) != 3:
-        raise ValueError(f"{where}: expected a list of 3 numbers, got {shorten(value)}")
-    for i, v in enumerate(value):
-        Range().check(v, f"{where}[{i}]")
-    return tuple(float(x) for x in unit_vector(check_vector(value, (3,), where), where))
+_vector = check_vector3
+_normal = check_normal
 
 
 def _solver(value: Any, where: str) -> str:
@@ -508,6 +488,10 @@ class Scenario:
     type: str = "kinematic"  #: or "dynamic", "compliance" (see :data:`SCENARIO_TYPES`)
     dynamics: DynamicsSpec = DynamicsSpec()
     compliance: ComplianceSpec = ComplianceSpec()
+    #: the stack's other tasks (``[[tasks]]`` beside the object task), in the file's order
+    tasks: tuple[TermSpec, ...] = ()
+    #: the stack's constraints (``[[constraints]]``), beside the loop closure and the limits
+    constraints: tuple[TermSpec, ...] = ()
 
     @property
     def steps(self) -> int:
@@ -522,7 +506,11 @@ def steps_of(duration: float, dt: float) -> int:
 
 
 _TOP_KEYS = ("name", "description", "type", "model", "duration", "initial", "controller", "dynamics",
-             "compliance", "task", "checks", "outputs")  # fmt: skip
+             "compliance", "task", "tasks", "constraints", "checks", "outputs")  # fmt: skip
+#: the most terms a stack holds (tasks beside the object task; constraints beside the limits)
+MAX_TERMS = 32
+#: a user-defined task's keys the controller reads (the others go to its class's constructor)
+USER_TASK_KEYS = ("gain", "lm_damping", "sr_damping")
 _URDF_KEYS = ("urdf", "loop", "joints", "locked", "object", "passive")
 
 
@@ -639,7 +627,8 @@ def apply_set(data: dict[str, Any], item: str) -> None:
         value = raw.strip()
     except RecursionError:
         raise ScenarioError(f"--set {shorten_text(key)}: the value is nested too deeply") from None
-    parts = key.split(".")
+    # a table of an array as the messages name it (tasks[1].weight) or dotted (tasks.1.weight)
+    parts = re.sub(r"\[(\d+)\]", r".\1", key).split(".")
     node: Any = data
     for i, part in enumerate(parts[:-1]):
         if isinstance(node, list):
@@ -715,14 +704,24 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
         raise ScenarioError(
             'compliance: a compliance scenario\'s table; give type = "compliance" with it'
         )
-    for key in ("name", "model", "task") if kind != "compliance" else ("name", "model"):
+    for key in (
+        ("name", "model") if kind == "compliance" or "tasks" in data else ("name", "model", "task")
+    ):
         if key not in data:
             raise ScenarioError(f"scenario: missing required key {key!r}")
-    if kind == "compliance" and "task" in data:
-        raise ScenarioError(
-            "task: a compliance scenario holds the object still with 002's joint PD (no task); "
-            'remove [task], or give type = "kinematic" or "dynamic"'
-        )
+    for key in ("task", "tasks", "constraints") if kind == "compliance" else ():
+        if key in data:
+            raise ScenarioError(
+                f"{key}: a compliance scenario holds the object still with 002's joint PD (no "
+                f'task or constraint); remove it, or give type = "kinematic" or "dynamic"'
+            )
+    if kind == "dynamic":
+        for key in ("tasks", "constraints"):
+            if key in data and (key == "constraints" or len(data[key]) != 1):
+                raise ScenarioError(
+                    f"{key}: a dynamic scenario's torque QP takes its object task alone (a stack "
+                    'is a kinematic scenario\'s, type = "kinematic")'
+                )
     name = _value(_text(MAX_NAME), data["name"], "name")
     if not name.strip() or not name.isprintable():
         raise ScenarioError(
@@ -751,7 +750,22 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
         )
     checks = _section("checks", data.get("checks", {}), ChecksSpec)
     outputs = _section("outputs", data.get("outputs", {}), OutputsSpec)
-    task = _task(data["task"]) if "task" in data else TaskSpec()
+    if "task" in data and "tasks" in data:
+        raise ScenarioError(
+            "tasks: give the task as [task] or the stack as [[tasks]], not both (a [task] is a "
+            "stack of one)"
+        )
+    if "tasks" in data:
+        task, extra_tasks = _stack(data["tasks"])
+    else:
+        task, extra_tasks = (_task(data["task"]) if "task" in data else TaskSpec()), ()
+    extra_constraints = _constraints(data.get("constraints", []))
+    _unique_names(task, extra_tasks + extra_constraints)
+    if (extra_tasks or extra_constraints) and checks.reference_violates:
+        raise ScenarioError(
+            "checks.reference_violates: the reference law (000 eq. 33) takes the object task "
+            "alone, and this scenario has a stack; remove the check or the stack"
+        )
     compliance = _section("compliance", data.get("compliance", {}), ComplianceSpec)
     if "dynamics" in data and kind != "dynamic":
         raise ScenarioError('dynamics: a dynamic scenario\'s table; give type = "dynamic" with it')
@@ -770,6 +784,8 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
         initial=initial,
         controller=controller,
         task=task,
+        tasks=extra_tasks,
+        constraints=extra_constraints,
         checks=checks,
         outputs=outputs,
         source=source,
@@ -900,15 +916,131 @@ def _urdf(data: dict[str, Any], source: str) -> UrdfSpec:
     return UrdfSpec(path, (loop[0], loop[1]), joints, locked, offset, passive, base, width)
 
 
-def _task(data: Any) -> TaskSpec:
+def _task(data: Any, where: str = "task") -> TaskSpec:
+    """The object task (``[task]``, or the stack's ``[[tasks]]`` table of an object kind)."""
     if not isinstance(data, dict):
-        raise ScenarioError(f"task: expected a table, got {shorten(data)}")
+        raise ScenarioError(f"{where}: expected a table, got {shorten(data)}")
     raw = data.get("waypoints", [])
-    task = _section("task", {k: v for k, v in data.items() if k != "waypoints"}, TaskSpec)
+    task = _section(where, {k: v for k, v in data.items() if k != "waypoints"}, TaskSpec)
     if not isinstance(raw, list) or not raw:
-        raise ScenarioError("task.waypoints: expected at least one [[task.waypoints]] table")
-    waypoints = tuple(_section(f"task.waypoints[{i}]", wp, Waypoint) for i, wp in enumerate(raw))
+        array = where.split("[", 1)[0]
+        raise ScenarioError(f"{where}.waypoints: expected at least one [[{array}.waypoints]] table")
+    waypoints = tuple(_section(f"{where}.waypoints[{i}]", wp, Waypoint) for i, wp in enumerate(raw))
     return replace(task, waypoints=waypoints)
+
+
+def _term_tables(where: str, value: Any) -> list[dict[str, Any]]:
+    """An array of tables ([[tasks]], [[constraints]]), each with a string ``type``."""
+    if not isinstance(value, list) or not all(isinstance(t, dict) for t in value):
+        raise ScenarioError(
+            f"{where}: expected an array of tables ([[{where}]]), got {shorten(value)}"
+        )
+    if len(value) > MAX_TERMS:
+        raise ScenarioError(f"{where}: expected at most {MAX_TERMS} tables, got {len(value)}")
+    for i, table in enumerate(value):
+        if "type" not in table:
+            raise ScenarioError(f"{where}[{i}]: missing required key 'type'")
+        _value(_text(MAX_STRING), table["type"], f"{where}[{i}].type")
+    return value
+
+
+def _stack(value: Any) -> tuple[TaskSpec, tuple[TermSpec, ...]]:
+    """``[[tasks]]``: exactly one task on the held object (point_to_point, point_on_plane or
+    object_pose: the scenario's primary task, its waypoints and its target check) and any number
+    of others, each of a registered kind (qpctrl.terms) or user-defined ("file.py:Class")."""
+    primary: TaskSpec | None = None
+    others: list[TermSpec] = []
+    counts: dict[str, int] = {}
+    for i, table in enumerate(_term_tables("tasks", value)):
+        where, kind_name = f"tasks[{i}]", table["type"]
+        if ":" in kind_name:
+            others.append(_user_task(table, where, counts))
+            continue
+        kind = _value(lambda v, w: terms.get(v, "task", w), kind_name, f"{where}.type")
+        if kind.object_task:
+            if primary is not None:
+                raise ScenarioError(
+                    f"{where}.type: a second task on the held object ({kind_name!r}); a stack "
+                    "holds one (its waypoints move the object; the other tasks keep postures, "
+                    "links and orientations)"
+                )
+            primary = _task(table, where)
+            continue
+        others.append(_term(kind, table, where, counts))
+    if primary is None:
+        raise ScenarioError(
+            "tasks: expected one task on the held object among them (type = "
+            f"{' or '.join(repr(k.name) for k in terms.kinds('task') if k.object_task)})"
+        )
+    return primary, tuple(others)
+
+
+def _constraints(value: Any) -> tuple[TermSpec, ...]:
+    """``[[constraints]]``: each of a registered constraint kind (qpctrl.terms)."""
+    out: list[TermSpec] = []
+    counts: dict[str, int] = {}
+    for i, table in enumerate(_term_tables("constraints", value)):
+        where = f"constraints[{i}]"
+        kind = _value(lambda v, w: terms.get(v, "constraint", w), table["type"], f"{where}.type")
+        out.append(_term(kind, table, where, counts))
+    return tuple(out)
+
+
+def _default_name(base: str, counts: dict[str, int]) -> str:
+    """``base``, then ``base_2``, ``base_3``, ... for the second of a kind and after."""
+    counts[base] = counts.get(base, 0) + 1
+    return base if counts[base] == 1 else f"{base}_{counts[base]}"
+
+
+def _term(
+    kind: terms.TermKind, table: dict[str, Any], where: str, counts: dict[str, int]
+) -> TermSpec:
+    name = None if "name" in table else _default_name(kind.label or kind.name, counts)
+    try:
+        return kind.parse(table, where, name)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
+def _user_task(table: dict[str, Any], where: str, counts: dict[str, int]) -> TermSpec:
+    """A user-defined task (``type = "file.py:Class"`` or ``"module:Class"``): its priority, weight
+    and task options checked here; its other keys go to its class's constructor by name (checked
+    there, when the scenario is built)."""
+    kind_name = table["type"]
+    module, _, cls = kind_name.rpartition(":")
+    if not module or not cls.isidentifier():
+        raise ScenarioError(
+            f'{where}.type: expected a registered task kind or "file.py:Class" / '
+            f'"module:Class", got {shorten(kind_name)}'
+        )
+    priority = _value(Choice(PRIORITIES).check, table.get("priority", "soft"), f"{where}.priority")
+    weight = _value(WEIGHT.check, table.get("weight", 1.0), f"{where}.weight")
+    name = table.get("name")
+    name = (
+        _value(_text(MAX_NAME), name, f"{where}.name")
+        if name is not None
+        else _default_name(cls, counts)
+    )
+    checks = {
+        "gain": GAIN.check,
+        "lm_damping": LM_DAMPING.check,
+        "sr_damping": SR_DAMPING_RANGE.check,
+    }
+    values = {k: (_value(checks[k], v, f"{where}.{k}") if k in checks else v)
+              for k, v in table.items() if k not in ("type", "name", "priority", "weight")}  # fmt: skip
+    return TermSpec(kind_name, name, priority, weight, values, (), where)
+
+
+def _unique_names(task: TaskSpec, stack: tuple[TermSpec, ...]) -> None:
+    """Every term's name once (they name the step's status, the metrics' and the UI's rows)."""
+    seen = {terms.get(task.type).label or task.type: "the object task"}
+    for term in stack:
+        if term.name in seen:
+            raise ScenarioError(
+                f"{term.where}.name: {term.name!r} is also {seen[term.name]}'s name; give each "
+                "term its own name"
+            )
+        seen[term.name] = term.where
 
 
 def with_solver(scenario: Scenario, solver: str) -> Scenario:

@@ -7,12 +7,15 @@ from qpctrl.priority import Priority
 from .base import Task
 from .cooperative import ObjectPointTask, ObjectPoseTask, PointOnPlaneTask
 from .joints import DampingTask, JointLimitCriterion, PostureTask
+from .link_orientation import LinkOrientationTask
 from .link_point import LinkPointTask
 from .trajectory import Segment, Trajectory, min_jerk
+from .user import TaskView, UserTask, UserTaskError, load_user_task
 
 __all__ = [
     "DampingTask",
     "JointLimitCriterion",
+    "LinkOrientationTask",
     "LinkPoint",
     "LinkPointTask",
     "ObjectFrame",
@@ -23,6 +26,10 @@ __all__ = [
     "Priority",
     "Segment",
     "Task",
+    "TaskView",
     "Trajectory",
+    "UserTask",
+    "UserTaskError",
+    "load_user_task",
     "min_jerk",
 ]

@@ -15,16 +15,31 @@ six for the object's pose on the passive-grasp model (000 §5.3).
 from __future__ import annotations
 
 import math
-from typing import Unpack
+from typing import Unpack, cast
 
 import numpy as np
 import pinocchio as pin
 
-from qpctrl.checks import Range, check_vector, in_place, unit_vector
+from qpctrl.checks import Choice, Range, check_vector, in_place, unit_vector
 from qpctrl.kinematics import ClosedChain, ObjectFrame
 from qpctrl.priority import Prioritised, Priority
+from qpctrl.terms import (
+    ANGLE,
+    DURATION,
+    HOLD,
+    BuildContext,
+    Built,
+    Field,
+    TermKind,
+    TermSpec,
+    check_normal,
+    check_vector3,
+    register,
+)
+from qpctrl.terms import LENGTH as OFFSET
 
-from .base import Task, TaskOptions
+from .base import GAIN, LM_DAMPING, SR_DAMPING, SR_DAMPING_RANGE, Task, TaskOptions
+from .trajectory import PROFILES, Segment, Trajectory
 
 #: an object pose task's characteristic length L (m)
 LENGTH = Range(0.0, low_open=True, unit="m", meaning="the length a turn of 1 rad weighs as")
@@ -292,3 +307,146 @@ class ObjectPoseTask(ObjectTask):
         J[:] = self.obj.J
         np.multiply(self._error, self.gain / dt, out=v)
         v += self.target_velocity
+
+
+# -- the scenario kinds (qpctrl.terms): the object point, the point on a plane, the object's pose --
+#: the object point's offsets (m) and the pose's rotation vectors (rad) from the start
+_WAYPOINT = (
+    Field("duration", DURATION.check, 1.0, "the move's duration (s)"),
+    Field("hold", HOLD.check, 0.0, "the hold after the move (s)"),
+    Field("profile", Choice(PROFILES).check, "min_jerk", "min_jerk, linear or step"),
+)
+_OPTIONS = (
+    Field("gain", GAIN.check, 1.0, "the fraction of the error corrected per step"),
+    Field("lm_damping", LM_DAMPING.check, 0.0, "Levenberg-Marquardt μ = lm_damping · w · ‖e‖²"),
+    Field("sr_damping", SR_DAMPING_RANGE.check, SR_DAMPING, "singularity-robust μ = k · w · ‖e‖"),
+)
+#: an object pose task's ``length`` in a scenario: 0 for the task's default
+TASK_LENGTH = Range(
+    0.0, 1e3, unit="m", meaning="0 for the default, else the object pose's characteristic length"
+)
+
+
+def _options(spec: TermSpec) -> TaskOptions:
+    v = spec.values
+    return {
+        "gain": v["gain"],
+        "weight": spec.weight,
+        "priority": cast(Priority, spec.priority),
+        "lm_damping": v["lm_damping"],
+        "sr_damping": v["sr_damping"],
+    }
+
+
+def _segments(spec: TermSpec, points: list[np.ndarray]) -> Trajectory:
+    """The waypoints' moves between ``points`` (the start first), each a segment and its hold."""
+    w = spec.waypoints
+    return Trajectory(
+        [
+            Segment(points[i], points[i + 1], w[i]["duration"], w[i]["hold"], w[i]["profile"])
+            for i in range(len(w))
+        ]
+    )
+
+
+def _build_point(ctx: BuildContext, spec: TermSpec) -> Built:
+    """The object point through the waypoints' offsets from its start (eq. 38-39)."""
+    obj = ctx.object_frame()
+    p0 = obj.initial.translation.copy()
+    task = ObjectPointTask(obj, name=spec.name, **_options(spec))
+    traj = _segments(spec, [p0] + [p0 + np.array(w["offset"]) for w in spec.waypoints])
+    p, v = np.zeros(3), np.zeros(3)
+
+    def schedule(t: float) -> None:
+        traj.sample(t, p, v)
+        task.set_target(p, v)
+
+    return Built(task, schedule, traj)
+
+
+def _build_plane(ctx: BuildContext, spec: TermSpec) -> Built:
+    """The object point on a plane whose normal and height (from the start point, along the
+    normal) the waypoints move (eq. 35-36)."""
+    obj = ctx.object_frame()
+    p0 = obj.initial.translation.copy()
+    first = np.array(spec.waypoints[0]["normal"])
+    planes = [np.concatenate((first, [0.0]))]
+    planes += [np.concatenate((np.array(w["normal"]), [w["height"]])) for w in spec.waypoints]
+    traj = _segments(spec, planes)
+    plane = PointOnPlaneTask(obj, normal=first, name=spec.name, **_options(spec))
+    x, xd = np.zeros(4), np.zeros(4)
+
+    def schedule(t: float) -> None:
+        traj.sample(t, x, xd)
+        u_raw, udot_raw = x[:3], xd[:3]
+        norm = float(np.linalg.norm(u_raw))
+        u = u_raw / norm
+        udot = (udot_raw - u * float(u @ udot_raw)) / norm
+        # d = uᵀp₀ + height: its rate follows the tilt of u and the height's own rate
+        plane.set_plane(
+            u, float(u @ p0) + x[3], normal_rate=udot, offset_rate=float(udot @ p0) + xd[3]
+        )
+
+    return Built(plane, schedule, traj)
+
+
+def rotvec_rate(r: np.ndarray, rdot: np.ndarray) -> np.ndarray:
+    """ω (frame-0 axes, before the start rotation) of R(t) = exp(r(t)): ω = J_l(r) ṙ."""
+    return np.asarray(pin.Jexp3(r).T @ rdot) if np.linalg.norm(r) > 0 else rdot.copy()
+
+
+def _build_pose(ctx: BuildContext, spec: TermSpec) -> Built:
+    """The object's pose through the waypoints' offsets and rotation vectors from its start."""
+    obj = ctx.object_frame()
+    p0 = obj.initial.translation.copy()
+    R0 = obj.initial.rotation.copy()
+    poses = [np.zeros(6)] + [np.concatenate((w["offset"], w["rotation"])) for w in spec.waypoints]
+    traj = _segments(spec, poses)
+    length = spec.values["length"] or None
+    pose = ObjectPoseTask(obj, name=spec.name, length=length, **_options(spec))
+    x, xd = np.zeros(6), np.zeros(6)
+
+    def schedule(t: float) -> None:
+        traj.sample(t, x, xd)
+        R = pin.exp3(x[3:]) @ R0
+        twist = np.concatenate((xd[:3], rotvec_rate(x[3:], xd[3:])))
+        pose.set_target(pin.SE3(R, p0 + x[:3]), twist)
+
+    return Built(pose, schedule, traj)
+
+
+_OFFSET = Field("offset", check_vector3(OFFSET), (0.0, 0.0, 0.0), "m, from the start object point")
+POINT_TO_POINT = register(
+    TermKind(
+        "point_to_point", "task", ObjectPointTask,
+        "the object point through offsets from its start (000 eq. 38-39)",
+        _OPTIONS, _build_point, waypoint_fields=(*_WAYPOINT, _OFFSET), target="point",
+        object_task=True, label="object_point",
+    )
+)  # fmt: skip
+POINT_ON_PLANE = register(
+    TermKind(
+        "point_on_plane", "task", PointOnPlaneTask,
+        "the object point on a plane the waypoints tilt and raise (000 eq. 35-36)",
+        _OPTIONS, _build_plane,
+        waypoint_fields=(
+            *_WAYPOINT,
+            Field("normal", check_normal, (0.0, 0.0, 1.0), "the plane's normal (base frame)"),
+            Field("height", OFFSET.check, 0.0, "m, the plane's offset along it from the start point"),
+        ),
+        target="plane", object_task=True,
+    )
+)  # fmt: skip
+OBJECT_POSE = register(
+    TermKind(
+        "object_pose", "task", ObjectPoseTask,
+        "the object's pose: offsets and rotation vectors from its start (000 §5.3)",
+        (*_OPTIONS, Field("length", TASK_LENGTH.check, 0.0, "m, the characteristic length L (0: default)")),
+        _build_pose,
+        waypoint_fields=(
+            *_WAYPOINT, _OFFSET,
+            Field("rotation", check_vector3(ANGLE), (0.0, 0.0, 0.0), "rad, a rotation vector from the start"),
+        ),
+        target="pose", object_task=True,
+    )
+)  # fmt: skip

@@ -11,8 +11,18 @@ from qpctrl.checks import Choice, Range, in_place
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
 from qpctrl.priority import setting
+from qpctrl.terms import (
+    BuildContext,
+    Built,
+    Field,
+    TermKind,
+    TermSpec,
+    check_joint_table,
+    check_name_list,
+    register,
+)
 
-from .base import Priority, Task
+from .base import GAIN, LM_DAMPING, Priority, Task
 
 #: the steep criterion's zone: the fraction of a joint's range, next to each limit, where it acts
 ZONE = Range(0.0, 0.5, low_open=True)
@@ -212,3 +222,76 @@ class DampingTask(Task):
         J[:] = 0.0
         np.fill_diagonal(J, 1.0)
         v[:] = 0.0
+
+
+# -- the scenario kinds (qpctrl.terms) ---------------------------------------------------------------
+#: a joint value in a scenario (rad, or m for a prismatic joint)
+JOINT_VALUE = Range(-1e3, 1e3, unit="rad, or m for a prismatic joint")
+
+
+def _joints(ctx: BuildContext, spec: TermSpec) -> list[str] | None:
+    names = spec.values.get("joints")
+    if names is None:
+        return None
+    robot: Robot = ctx.robot
+    robot.joint_indices(list(names), f"{spec.where}.joints", sort=False)  # (named in errors)
+    return list(names)
+
+
+def _build_posture(ctx: BuildContext, spec: TermSpec) -> Built:
+    """Joints toward target values: the table's, the start's for the joints it does not name."""
+    robot: Robot = ctx.robot
+    target = robot.q_grasp.copy()
+    for key, value in spec.values["target"].items():
+        target[robot.joint_index(key, f"{spec.where}.target")] = value
+    task = PostureTask(robot, name=spec.name, gain=spec.values["gain"], weight=spec.weight,
+                       priority="hard" if spec.priority == "hard" else "soft",
+                       joints=_joints(ctx, spec), lm_damping=spec.values["lm_damping"])  # fmt: skip
+    task.set_target(target[task.index])
+    return Built(task)
+
+
+def _build_damping(ctx: BuildContext, spec: TermSpec) -> Built:
+    return Built(DampingTask(ctx.robot, name=spec.name, weight=spec.weight))
+
+
+def _build_criterion(ctx: BuildContext, spec: TermSpec) -> Built:
+    v = spec.values
+    return Built(JointLimitCriterion(ctx.robot, name=spec.name, gain=v["gain"], weight=spec.weight,
+                                     joints=_joints(ctx, spec), kind=v["kind"],
+                                     max_step=v["max_step"], zone=v["zone"]))  # fmt: skip
+
+
+_JOINTS = Field("joints", check_name_list, None, "the joints it acts on (default: all)")
+POSTURE = register(
+    TermKind(
+        "posture", "task", PostureTask, "joints toward target values (others: their start values)",
+        (Field("target", check_joint_table(JOINT_VALUE), {}, "joint name → value (rad)"),
+         _JOINTS, Field("gain", GAIN.check, 0.1, "the fraction of the error corrected per step"),
+         Field("lm_damping", LM_DAMPING.check, 0.0, "Levenberg-Marquardt damping")),
+        _build_posture, weight=1e-3, target="joints",
+    )
+)  # fmt: skip
+DAMPING = register(
+    TermKind(
+        "damping",
+        "task",
+        DampingTask,
+        "the cost weight · ‖q̇‖² (a regularisation)",
+        (),
+        _build_damping,
+        weight=1e-6,
+        priorities=("soft",),
+    )
+)
+JOINT_LIMIT_CRITERION = register(
+    TermKind(
+        "joint_limit_criterion", "task", JointLimitCriterion,
+        "joints kept away from their limits: Z of 000 eq. (33), §5.2",
+        (_JOINTS, Field("gain", GAIN.check, 0.3, "the fraction of the criterion's excess per step"),
+         Field("kind", CRITERIA.check, "steep", "steep or classic"),
+         Field("max_step", CRITERION_STEP.check, 0.01, "the largest joint step asked (rad)"),
+         Field("zone", ZONE.check, 0.2, "the fraction of a range, next to each limit, where it acts")),
+        _build_criterion, weight=1e-3, priorities=("soft",),
+    )
+)  # fmt: skip

@@ -2,14 +2,28 @@
 
 from __future__ import annotations
 
-from typing import Unpack
+from typing import Unpack, cast
 
 import numpy as np
 
 from qpctrl.checks import in_place
 from qpctrl.kinematics import ClosedChain, LinkPoint
+from qpctrl.priority import Priority
+from qpctrl.terms import (
+    LENGTH,
+    REQUIRED,
+    BuildContext,
+    Built,
+    Field,
+    TermKind,
+    TermSpec,
+    check_text,
+    check_vector3,
+    frame_of,
+    register,
+)
 
-from .base import Task, TaskOptions
+from .base import GAIN, LM_DAMPING, SR_DAMPING, SR_DAMPING_RANGE, Task, TaskOptions
 
 
 class LinkPointTask(Task):
@@ -56,3 +70,38 @@ class LinkPointTask(Task):
         J[:] = self.point.J
         np.multiply(self._error, self.gain / dt, out=v)
         v += self.target_velocity
+
+
+# -- the scenario kind (qpctrl.terms) ------------------------------------------------------------
+#: a point on a link: its frame (a joint's or a frame's name) and its offset in that frame
+LINK = Field("link", check_text(), REQUIRED, "a frame or joint name of the model")
+POINT = Field("point", check_vector3(LENGTH), (0.0, 0.0, 0.0), "m, in that frame")
+
+
+def link_point(ctx: BuildContext, spec: TermSpec) -> LinkPoint:
+    """The spec's point on a link (its ``link`` and ``point`` fields), the link's name checked."""
+    link = frame_of(ctx.robot, spec.values["link"], f"{spec.where}.link")
+    return LinkPoint(ctx.robot, link, spec.values["point"])
+
+
+def _build(ctx: BuildContext, spec: TermSpec) -> Built:
+    v = spec.values
+    task = LinkPointTask(link_point(ctx, spec), name=spec.name, gain=v["gain"], weight=spec.weight,
+                         priority=cast(Priority, spec.priority), lm_damping=v["lm_damping"],
+                         sr_damping=v["sr_damping"])  # fmt: skip
+    if v["target"] is not None:
+        task.set_target(np.array(v["target"]))
+    return Built(task)
+
+
+LINK_POINT = register(
+    TermKind(
+        "link_point", "task", LinkPointTask, "a point on a link toward a position (or held where it starts)",
+        (LINK, POINT,
+         Field("target", check_vector3(LENGTH), None, "m, base frame (default: where it starts)"),
+         Field("gain", GAIN.check, 1.0, "the fraction of the error corrected per step"),
+         Field("lm_damping", LM_DAMPING.check, 0.0, "Levenberg-Marquardt damping"),
+         Field("sr_damping", SR_DAMPING_RANGE.check, SR_DAMPING, "singularity-robust damping")),
+        _build, target="point",
+    )
+)  # fmt: skip

@@ -178,6 +178,7 @@ def test_the_examples_are_there() -> None:
         "docs/guide/compliance.md",
         "docs/guide/scenarios.md",
         "docs/guide/analysis.md",
+        "docs/guide/user-tasks.md",
     ):
         assert page in pages, page
 

@@ -11,9 +11,13 @@ x = q̇ of the whole closed chain, followed by the slack variables of soft inequ
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
-from scipy.linalg.lapack import dgesv as _dgesv
+
+#: LAPACK's dgesv (scipy.linalg.lapack), bound by the first polish: scipy.linalg takes 0.3 s to
+#: import, which `import qpctrl` does not pay
+_dgesv: Any = None
 
 
 class QP:
@@ -102,6 +106,9 @@ def polish(qp: QP, x: np.ndarray, tol: float = 1e-7) -> np.ndarray:
     and as accurate as LAPACK; x is returned unchanged if the system is singular or its solution
     leaves a bound, or lands elsewhere than x (another active set).
     """
+    global _dgesv
+    if _dgesv is None:
+        from scipy.linalg.lapack import dgesv as _dgesv
     n, n_eq, n_in = qp.n, qp.n_eq, qp.n_in
     K, g, eye = qp.kkt_workspace()
     e, c = n + n_eq, n + n_eq + n_in

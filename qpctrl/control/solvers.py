@@ -19,15 +19,16 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import qpsolvers
-from scipy import sparse
 
 from qpctrl.checks import suggestion
 
 from .qp import QP, aligned, aligned_copy, polish
+
+if TYPE_CHECKING:
+    import qpsolvers
 
 REFERENCE = "reference"
 _BIG = 1e20  # stands for ±inf where a backend wants finite bounds
@@ -71,7 +72,11 @@ class SolverEntry:
 
     @property
     def installed(self) -> bool:
-        return not self.requires or self.requires in qpsolvers.available_solvers
+        if not self.requires:
+            return True
+        import qpsolvers  # 0.5 s with the backends and scipy.sparse: not at `import qpctrl`
+
+        return self.requires in qpsolvers.available_solvers
 
 
 @dataclass
@@ -166,6 +171,9 @@ class QpsolversBackend(Backend):
         options: dict[str, Any],
     ) -> Solution:
         """One call of the backend on the equilibrated rows and the cost times ``scale``."""
+        import qpsolvers  # loaded by `installed` already (see there)
+        from scipy import sparse
+
         entry = self.entry
         P = qp.H * scale
         A_eq = A if qp.n_eq else None

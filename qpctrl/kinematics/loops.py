@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import null_space, qr
 
 from qpctrl.errors import ClosureError
 from qpctrl.models import Robot
@@ -100,6 +99,8 @@ def closed_state_near(
     ``fixed``, q indices), closed by the Newton projection of the other joints (a draw it cannot
     close is drawn again, at most ``attempts`` times: else ClosureError); q̇ = N z with N an
     orthonormal basis of J_c's null space and z ~ N(0, I) (a closed-loop velocity)."""
+    from scipy.linalg import null_space  # 0.3 s to import: on first use, not at `import qpctrl`
+
     fix = [int(i) for i in fixed]
     chain = ClosedChain(robot, Partition.from_names(robot, [i + 1 for i in fix]))
     for _ in range(attempts):
@@ -122,6 +123,8 @@ def well_conditioned_scheme(chain: ClosedChain, joints: Sequence[int] | None = N
     the best conditioned at the chain's last update: the first pivots of a column-pivoted QR of
     the closure's null space restricted to them (sorted). A scheme to actuate, or to draw random
     closed states on."""
+    from scipy.linalg import null_space, qr  # 0.3 s to import: on first use, not at `import qpctrl`
+
     robot = chain.robot
     driven = ([i for i, n in enumerate(robot.joint_names) if n not in robot.passive]
               if joints is None else [int(j) for j in joints])  # fmt: skip

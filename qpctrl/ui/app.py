@@ -242,6 +242,26 @@ class App:
         if "dynamics" in changes:  # a restart from the start configuration
             self._rescene()
 
+    # the stack (the Stack folder; qpctrl.ui.stack): edited live, the run going on
+    def set_stack_term(
+        self, name: Any, priority: Any = None, weight: Any = None, on: Any = None
+    ) -> None:
+        """A stack term's priority, weight or on/off (:meth:`Session.set_stack_term`)."""
+        self.session.set_stack_term(name, priority, weight, on)
+        self._urgent.set()  # (its handle drawn or hidden at the next draw)
+
+    def add_posture(self) -> str:
+        """A posture task on the joints' values now; its name."""
+        spec = self.session.add_posture()
+        self._urgent.set()
+        return spec.name
+
+    def add_half_space(self, link: Any) -> str:
+        """A half-space 1 cm below ``link`` now; its name."""
+        spec = self.session.add_half_space(link)
+        self._urgent.set()
+        return spec.name
+
     def passive_grasp_dynamics(self) -> None:
         """The "Dynamics on the passive-grasp model" button: that model's 6-D pose mode with the
         torque QP on, from the start (:meth:`Session.passive_grasp_dynamics`); a new robot's

@@ -32,7 +32,7 @@ import pinocchio as pin
 import viser
 from viser import uplot
 
-from qpctrl.checks import shorten_text
+from qpctrl.checks import WEIGHTS, shorten_text
 
 from . import compliance as cm
 from .compliance import ComplianceReadouts
@@ -55,6 +55,7 @@ from .session import (
     Readouts,
     solvers,
 )
+from .stack import StackRow
 
 if TYPE_CHECKING:
     from .app import App
@@ -76,7 +77,18 @@ LAYER_HINTS = {
     "forces": "Compliance mode: the force arrow and the displacement arrows",
     "obstacles": "Compliance mode: the walls and the virtual objects",
     "ground and world axes": "The ground grid and the world's axes",
+    "half-spaces": "The stack's half-spaces: each plane (a square under its link's point) and its normal",
 }
+#: the Stack folder's Add buttons
+ADD_POSTURE = "Posture"
+ADD_HALF_SPACE = "Half-space"
+#: the Stack term dropdown's one option when the stack is the object task alone (it is hidden then)
+NO_TERM = "none beside the object task"
+#: the Stack folder's table: 7 columns (the browser tests tell the tables apart by their widths)
+STACK_HEAD = (
+    "| term | role | kind | priority | weight | on | error |\n|:--|:--|:--|:--|--:|:--|--:|\n"
+)
+WEIGHT_DIGITS = 6  #: the Term weight box's decimals (1e-6, the least weight, shows)
 Y_AXIS_PX = 56.0  #: the plot's y axis: its values and ticks (px)
 Y_LABEL_PX = 22.0  #: ... and its label (px)
 HISTORY = 200  #: plot samples (at the panel's refresh rate)
@@ -306,6 +318,29 @@ class Panel:
                                                         "000 §6's passive-grasp model instead (6-D pose mode, the scheme that holds "
                                                         "the object best from this start), the torque QP on, from the start")  # fmt: skip
             self.ghost = gui.add_checkbox("Ghost (pseudoinverse law)", False, hint=GHOST_HINT)
+        self._stack_folder = gui.add_folder("Stack")
+        with self._stack_folder:
+            self.stack_table = gui.add_markdown("")
+            self.stack_term = gui.add_dropdown("Stack term", [NO_TERM],
+                                               hint="The term the fields below edit: a task or a constraint of the scenario's "
+                                                    "stack (the object task is the Task folder's)")  # fmt: skip
+            self.stack_priority = gui.add_dropdown("Term priority", ["hard", "soft"],
+                                                   hint="Hard: an equality (a task) or a bound (a constraint) of the QP; soft: a "
+                                                        "cost weighted by its weight. Among its kind's; applied at once, the run goes on")  # fmt: skip
+            self.stack_weight = gui.add_number("Term weight", 1.0, min=WEIGHTS.low, max=WEIGHTS.high, step=0.001,
+                                               hint=f"The term's weight in the QP's cost (a soft term's), {WEIGHTS.low:g} to "
+                                                    f"{WEIGHTS.high:g}; Enter applies, the run goes on")  # fmt: skip
+            self.stack_weight.precision = WEIGHT_DIGITS
+            self.stack_on = gui.add_checkbox("Term on", True,
+                                             hint="Untick: the term leaves the stack (its settings kept: tick it to bring it back)")  # fmt: skip
+            links = app.session.stack_links()
+            self.stack_link = gui.add_dropdown("Half-space link", links or [NO_TERM],
+                                               hint="The joint whose origin a half-space added with Add, Half-space keeps above "
+                                                    "the horizontal plane 1 cm below where it is now")  # fmt: skip
+            self.stack_add = gui.add_button_group("Add", (ADD_POSTURE, ADD_HALF_SPACE),
+                                                  hint="Posture: a soft task (weight 1e-3) holding every joint at its value now. "
+                                                       "Half-space: a hard constraint keeping the chosen link above a plane 1 cm "
+                                                       "below it now. Each gets a fresh name")  # fmt: skip
         self._view_folder = gui.add_folder("View")
         with self._view_folder:
             self.camera = gui.add_button_group("Camera", (RESET_VIEW,),
@@ -334,6 +369,7 @@ class Panel:
         self._history_d = np.zeros((0, 0))  # compliance mode: the displacements shown
         self._plot_key: tuple[Any, ...] | None = None
         self.refreshes = 0  #: refresh() calls so far
+        self._stack_new: str | None = None  #: a term just added (the Stack folder selects it)
         self._wire()
         self.sync()
 
@@ -424,6 +460,20 @@ class Panel:
             lambda _: self._guard(PASSIVE_GRASP_DYNAMICS, app.passive_grasp_dynamics)
         )
         self.plot_choice.on_update(lambda _: self._guard("Plot", self._plot_chosen))
+        self.stack_term.on_update(
+            lambda _: self._guard("Stack term", lambda: self._value(self.stack_term))
+        )
+        self.stack_priority.on_update(
+            lambda _: self._guard("Term priority", lambda: app.set_stack_term(
+                self._stack_selected(), priority=self._value(self.stack_priority)))
+        )  # fmt: skip
+        self.stack_on.on_update(
+            lambda _: self._guard("Term on", lambda: app.set_stack_term(
+                self._stack_selected(), on=self._value(self.stack_on)))
+        )  # fmt: skip
+        self.fields.slider(self.stack_weight, lambda texts, _: self._guard(
+            "Term weight", lambda: self._typed_weight(texts[0])))  # fmt: skip
+        self.stack_add.on_click(lambda e: self._stack_add(str(e.target.value)))
         self.camera.on_click(lambda e: self._guard("Camera", lambda: self._camera(e.target.value)))
         self.follow.on_update(
             lambda _: self._guard(
@@ -785,6 +835,7 @@ class Panel:
                 self.plot_choice.value = names[0]
             self._show_target()
             self._show_mode()
+            self._sync_stack()
 
     def _plot_options(self) -> list[str]:
         world = self.app.session.world
@@ -797,6 +848,7 @@ class Panel:
         on = sim is not None
         self._compliance_folder.visible = on
         self._task_folder.visible = self._controller_folder.visible = not on
+        self._stack_folder.visible = not on
         self.record.visible = self.download.visible = not on
         text = HELP_COMPLIANCE if on else HELP
         if self.help.content != text:
@@ -853,6 +905,7 @@ class Panel:
         self._set(self.readouts, self._readouts_text(r))
         self._set(self.messages, self._messages_text(r))
         self._set(self.joints, self._joints_text())
+        self._set(self.stack_table, self._stack_text(session.stack_rows()))
         with self._programmatic():  # (the scenario's moving target too: a focused field is not)
             self._show_target()
         self._sample(t, q)
@@ -913,6 +966,82 @@ class Panel:
             ("closure error", _fmt(c.closure_um, ".3g", "µm")),
         ]
         return "| | |\n|:--|:--|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
+
+    # -- the Stack folder -----------------------------------------------------------------------------------
+    def _stack_selected(self) -> str:
+        """The term the Stack folder's fields edit (the dropdown's value, checked)."""
+        name = self._value(self.stack_term)
+        if name == NO_TERM:
+            raise ValueError("Stack term: the stack is the object task alone (Add gives it terms)")
+        return str(name)
+
+    def _typed_weight(self, text: str) -> None:
+        """Term weight as typed: a number within :data:`~qpctrl.checks.WEIGHTS`, applied to the
+        selected term; refused (said, the box restored) otherwise."""
+        name = self._stack_selected()
+        weight = parse_number(text, f"{name}.weight", WEIGHTS.low, WEIGHTS.high)
+        self.app.set_stack_term(name, weight=weight)
+
+    def _stack_add(self, option: str) -> None:
+        """The Add buttons: a posture, or a half-space on the chosen link; the new term selected."""
+        app = self.app
+
+        def add() -> None:
+            if option == ADD_POSTURE:
+                name = app.add_posture()
+            elif option == ADD_HALF_SPACE:
+                name = app.add_half_space(self._value(self.stack_link))
+            else:  # (a button group's value is one of its options: the input filter sees to it)
+                self._value(self.stack_add)
+                return
+            self._stack_new = name  # (selected by the sync that follows)
+
+        self._guard(f"Add {option}", add)
+
+    def _sync_stack(self) -> None:
+        """The Stack folder's fields show the selected term in force (a term just added: that
+        one); the editor hidden when the stack is the object task alone (in :meth:`sync`)."""
+        select, self._stack_new = self._stack_new, None
+        session = self.app.session
+        every = session.stack_rows()
+        self._set(self.stack_table, self._stack_text(every))
+        rows = [r for r in every if not r.object_task]
+        names = [r.name for r in rows] or [NO_TERM]
+        if list(self.stack_term.options) != names:
+            self.stack_term.options = names
+        if select in names:
+            self.stack_term.value = select
+        elif self.stack_term.value not in names:
+            self.stack_term.value = names[0]
+        links = session.stack_links() or [NO_TERM]
+        if list(self.stack_link.options) != links:
+            self.stack_link.options = links
+        row = next((r for r in rows if r.name == self.stack_term.value), None)
+        editing = row is not None
+        for handle in (self.stack_term, self.stack_priority, self.stack_weight, self.stack_on):
+            handle.visible = editing
+        if row is None:
+            return
+        if list(self.stack_priority.options) != list(row.priorities):
+            self.stack_priority.options = list(row.priorities)
+        self.stack_priority.value = row.priority
+        self.fields.show(self.stack_weight, row.weight)
+        self.stack_on.value = row.on
+
+    @staticmethod
+    def _stack_text(rows: list[StackRow]) -> str:
+        """The Stack folder's table: per term its name, role (task or constraint), kind,
+        priority, weight, on/off and its current error with its unit (a half-space's distance to
+        its plane, mm: red when past it)."""
+        lines = []
+        for r in rows:
+            error = "–" if r.error is None else f"{r.error:.3g} {r.unit}".rstrip()
+            if r.unit == "mm" and r.error is not None:
+                error = f"{r.error:+.3g} mm" if r.error >= 0.0 else _red(f"{r.error:+.3g} mm")
+            on = "object task" if r.object_task else ("on" if r.on else "off")
+            cells = (r.name, r.role, r.kind, r.priority, f"{r.weight:g}", on, error)
+            lines.append("| " + " | ".join(c.replace("|", "/") for c in cells) + " |")
+        return STACK_HEAD + "\n".join(lines)
 
     def _set(self, handle: Any, text: str) -> None:
         if self._texts.get(id(handle)) != text:

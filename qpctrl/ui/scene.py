@@ -69,10 +69,13 @@ VIRTUAL_ARROW = (8, 127, 91)  #: its displacement arrow
 STILL_RAD = 1e-7
 #: the drawn layers a user can hide (the View folder's toggles), each shown at the start
 LAYERS = ("robot", "object", "ghost", "targets", "plane", "object frame", "joint axes",
-          "joint markers", "forces", "obstacles", "ground and world axes")  # fmt: skip
+          "joint markers", "forces", "obstacles", "ground and world axes", "half-spaces")  # fmt: skip
 FOLLOW_STEP = 0.002  #: the object's motion (of the robot's size) a following camera waits for
 HIDDEN_LAYERS = ("object frame", "joint axes")  #: the layers hidden at the start
 MESHES_NAMED = 3  #: meshes not found named in the message (the count says how many more)
+HALF_SPACE = (70, 190, 120)  #: a stack's half-space: its plane (translucent) and its normal
+HALF_SPACE_SIDE = 0.12  #: m: the side of the square drawn for a half-space's plane
+HALF_SPACE_NORMAL = 0.05  #: m: the length of its normal's arrow
 
 
 def _wxyz(R: np.ndarray) -> np.ndarray:
@@ -477,6 +480,9 @@ class Scene:
         self.ground: list[Any] = []  #: the grid and the world axes
         self.plane_mesh: Any = None
         self._plane_mode = False  #: the task nodes are point-on-plane mode's
+        #: the stack's half-spaces drawn, by term name: (square, normal arrow, what was sent)
+        self._half_spaces: dict[str, tuple[Any, Any, tuple[Any, ...]]] = {}
+        self._half_space_nodes = 0
         self._drawn_force: tuple[Any, ...] | None = None
         self.last_update = 0.0  #: time.perf_counter() of the last joint transform sent
         #: the gizmos' moves, one at a time, in the order they came (see _on_target)
@@ -912,6 +918,47 @@ class Scene:
             self.plane_mesh.position = target.translation
             self.plane_mesh.wxyz = _wxyz(target.rotation)
         self._markers(session)
+        self._draw_half_spaces(session)
+
+    def _draw_half_spaces(self, session: Session) -> None:
+        """Each half-space of the stack (:meth:`Session.stack_planes`): a translucent square of
+        its plane around its link point's foot on it, and its normal as an arrow from there; one
+        switched off (or the layer hidden) is not shown; one gone from the stack is removed. Sent
+        only when it moved (lock held)."""
+        handles = session.stack_planes() if session.world.compliance is None else []
+        names = {h.name for h in handles}
+        for name in [n for n in self._half_spaces if n not in names]:
+            square, arrow, _ = self._half_spaces.pop(name)
+            square.remove()
+            arrow.remove()
+        shown = self.layers["half-spaces"]
+        scene = self.server.scene
+        for h in handles:
+            key = (h.on and shown, tuple(np.round(h.foot, 4)), tuple(np.round(h.normal, 6)))
+            nodes = self._half_spaces.get(h.name)
+            if nodes is not None and nodes[2] == key:
+                continue
+            wxyz = _wxyz(_frame_with_z(h.normal))
+            tip = np.array([[h.foot, h.foot + HALF_SPACE_NORMAL * h.normal]])
+            if nodes is None:
+                self._half_space_nodes += 1  # (a node path per handle made: never reused)
+                path = f"/stack/half_space_{self._half_space_nodes}"
+                square = scene.add_box(f"{path}/plane", color=HALF_SPACE,
+                                       dimensions=(HALF_SPACE_SIDE, HALF_SPACE_SIDE, 0.001),
+                                       opacity=0.35, cast_shadow=False, position=h.foot, wxyz=wxyz)  # fmt: skip
+                arrow = scene.add_arrows(f"{path}/normal", points=tip, colors=HALF_SPACE,
+                                         shaft_radius=0.002, head_radius=0.005, head_length=0.012)  # fmt: skip
+            else:
+                square, arrow, _ = nodes
+                square.position, square.wxyz = h.foot, wxyz
+                arrow.points = tip
+            square.visible = arrow.visible = key[0]
+            self._half_spaces[h.name] = (square, arrow, key)
+
+    def half_space_shown(self, name: str) -> bool | None:
+        """Whether the half-space ``name`` is drawn now (None: it has no handle)."""
+        nodes = self._half_spaces.get(name)
+        return None if nodes is None else bool(nodes[2][0])
 
     def set_follow(self, on: bool) -> None:
         """The cameras follow the object (each keeps its offset from it as it moves) or not."""

@@ -48,8 +48,10 @@ from qpctrl.scenarios.outputs import OutputFolder, safe_name
 from qpctrl.tasks import ObjectPointTask, ObjectPoseTask, PointOnPlaneTask, Task
 from qpctrl.tasks.base import GAIN as GAIN_RANGE
 from qpctrl.tasks.base import LM_DAMPING
+from qpctrl.terms import TermSpec
 
 from . import compliance as cm
+from . import stack as stack_ui
 from .compliance import ComplianceReadouts, ComplianceSim, ComplianceStep
 from .messages import MessageBoard
 
@@ -502,12 +504,19 @@ def compliance_world(
     )  # fmt: skip
 
 
+def ghost_scenario(sc: scenario_spec.Scenario) -> scenario_spec.Scenario:
+    """The ghost's scenario: the reference law (000 eq. 33-34) on the object task alone, as
+    ``qpctrl run``'s "pseudo" comparison (the law has no place for a stack's terms)."""
+    return replace(sc, controller=replace(sc.controller, solver="reference"), tasks=(),
+                   constraints=())  # fmt: skip
+
+
 def _task_parts(sc: scenario_spec.Scenario, robot: Robot, q0: np.ndarray) -> dict[str, Any]:
     """A World's task side at q0: the task and its controller, the ghost's (the reference law),
     both chains and object frames updated there, the task's duration."""
     task, play, traj = runner.build_task(sc, robot)
     ghost_task, ghost_play, _ = runner.build_task(sc, robot)
-    ghost_sc = replace(sc, controller=replace(sc.controller, solver="reference"))
+    ghost_sc = ghost_scenario(sc)
     chain, ghost_chain = ClosedChain(robot), ClosedChain(robot)
     chain.update(q0)
     ghost_chain.update(q0)
@@ -713,6 +722,11 @@ class Session:
         self.last_finished: Recording | None = None  #: the last recording that ended with rows
         self.record_limit = MAX_RECORD_SECONDS  #: s from a recording's start (RECORD_LIMIT)
         self.generation = 0  #: counts worlds: the scene rebuilds what a new world changes
+        #: the stack the Stack folder edits (qpctrl.ui.stack): made for each scenario loaded
+        self.stack = stack_ui.StackState.of(base)
+        #: held while a controller is rebuilt from ``world.scenario`` (a setting, a stack edit):
+        #: one at a time, so that neither loses the other's change (the loop does not take it)
+        self.rebuilds = threading.Lock()
         self._install(build_world(base, None, None, self.period))
 
     # -- the world: load, mode, settings, reset -------------------------------------------------------
@@ -749,6 +763,8 @@ class Session:
                 None
             )
             self.generation = getattr(self, "generation", 0) + 1
+            if self.stack.base is not world.base:
+                self.stack = stack_ui.StackState.of(world.base)  # (a Reset keeps the edits)
             self.messages.clear_prefix("condition.")
             self._refresh_display()
 
@@ -780,7 +796,11 @@ class Session:
     def configure(self, **changes: Any) -> Settings:
         """Change settings (``solver=``, ``joint_limits=``, ``weight=``...): validated first; the
         task's own settings are applied at once, the controller's by new controllers built outside
-        the lock and swapped in."""
+        the lock and swapped in (one rebuild at a time: :attr:`rebuilds`)."""
+        with self.rebuilds:
+            return self._configure(**changes)
+
+    def _configure(self, **changes: Any) -> Settings:
         world = self.world
         if world.compliance is not None:
             raise ValueError(
@@ -827,7 +847,7 @@ class Session:
         for task in (world.task, world.ghost_task):
             task.configure(weight=new.weight, gain=new.gain, lm_damping=new.lm_damping)
         controller = runner.build_controller(sc, world.robot, world.task)
-        ghost_sc = replace(sc, controller=replace(sc.controller, solver="reference"))
+        ghost_sc = ghost_scenario(sc)
         ghost = runner.build_controller(ghost_sc, world.robot, world.ghost_task)
         plant = world.plant
         if plant is not None:  # the torque QP's bounds and backend follow the settings
@@ -905,6 +925,35 @@ class Session:
             self._restart_recording("reset")
         self.generation = generation  # same robot: the scene keeps its geometry
         self.messages.post("event.reset", "info", text)
+
+    # -- the stack (qpctrl.ui.stack) ----------------------------------------------------------------------
+    def stack_rows(self) -> list[stack_ui.StackRow]:
+        """The stack as the panel lists it: the object task, then each term, on or off, with
+        its current error (:func:`.stack.rows`)."""
+        return stack_ui.rows(self)
+
+    def stack_planes(self) -> list[stack_ui.PlaneHandle]:
+        """The stack's half-spaces as the scene draws them (lock held: :func:`.stack.planes`)."""
+        return stack_ui.planes(self)
+
+    def stack_links(self) -> list[str]:
+        """The links a half-space may be added on (the model's joints)."""
+        return stack_ui.links(self)
+
+    def set_stack_term(
+        self, name: Any, priority: Any = None, weight: Any = None, on: Any = None
+    ) -> TermSpec:
+        """A stack term's priority, weight or on/off, live (:func:`.stack.set_term`); ValueError
+        naming the field otherwise, nothing changed."""
+        return stack_ui.set_term(self, name, priority, weight, on)
+
+    def add_posture(self) -> TermSpec:
+        """A soft posture task on the joints' values now (:func:`.stack.add_posture`)."""
+        return stack_ui.add_posture(self)
+
+    def add_half_space(self, link: Any) -> TermSpec:
+        """A hard half-space 1 cm below ``link`` now (:func:`.stack.add_half_space`)."""
+        return stack_ui.add_half_space(self, link)
 
     # -- targets ---------------------------------------------------------------------------------------
     def set_goal(self, position: Any, rotation: Any | None = None, source: str = "target") -> None:

@@ -1,0 +1,212 @@
+"""The record of one scenario run (:class:`RunResult`), kinematic or dynamic, and its figures.
+
+:func:`~qpctrl.scenarios.runner.run` writes it for a kinematic scenario and
+:func:`~qpctrl.scenarios.dynamic.run_dynamic` for a dynamic one (the runner hands a dynamic
+scenario to it); both import it from here, below both, so that the two run modules do not import
+each other.
+"""
+
+from __future__ import annotations
+
+import platform
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from .spec import Scenario
+
+VIOLATION_TOL = 1e-9  #: a step "violates" when a position or velocity limit is exceeded by more
+#: the arrays a run records, one row per step
+PER_STEP = (
+    "t", "q", "qdot", "task_error", "closure_position", "closure_rotation", "solve_time",
+    "step_time", "iterations", "violation", "limit_margin",
+)  # fmt: skip
+
+
+@dataclass
+class RunResult:
+    """One run's trajectory (one row per completed step) and status."""
+
+    scenario: Scenario
+    solver: str
+    label: str
+    joint_names: list[str]
+    lower: np.ndarray
+    upper: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    qdot: np.ndarray
+    task_error: np.ndarray
+    closure_position: np.ndarray
+    closure_rotation: np.ndarray
+    solve_time: np.ndarray
+    iterations: np.ndarray
+    violation: np.ndarray
+    limit_margin: np.ndarray
+    step_status: list[str]
+    step_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    status: str = "ok"
+    warnings: list[str] = field(default_factory=list)
+    checks: dict[str, dict[str, Any]] = field(default_factory=dict)
+    q0: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    closest: dict[str, Any] = field(default_factory=dict)
+    #: the stack's other terms ([[tasks]] beside the object task, [[constraints]]): per name, its
+    #: kind, priority and weight, a task's final error, a half-space's least distance over the run
+    stack: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: a dynamic run's actuators, the torques applied over each step (N·m, the motors' limits
+    #: clipping what the computed-torque law asks), what the law asked, the effort limits, and
+    #: the plant's and law's description
+    torque_names: list[str] = field(default_factory=list)
+    tau: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    tau_asked: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    effort: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    dynamics: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return len(self.t)
+
+    @property
+    def dynamic(self) -> bool:
+        return bool(self.torque_names)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The per-step arrays by name (what trajectory.npz holds besides the names and limits;
+        a dynamic run's ``tau`` and ``tau_asked`` too)."""
+        names = PER_STEP + (("tau", "tau_asked") if self.dynamic else ())
+        return {name: getattr(self, name) for name in names}
+
+    @property
+    def violations(self) -> int:
+        """Steps at which a position or velocity limit is exceeded (by more than 1e-9), or not
+        known to be kept (a NaN)."""
+        return int(np.sum(~(self.violation <= VIOLATION_TOL)))
+
+    @property
+    def passed(self) -> bool:
+        return self.status == "ok" and all(c["ok"] for c in self.checks.values())
+
+    def failed_checks(self) -> list[str]:
+        """The names of the checks that failed."""
+        return [name for name, c in self.checks.items() if not c["ok"]]
+
+    def non_finite(self) -> list[str]:
+        """The recorded arrays holding a NaN or an infinity (with the first step of each)."""
+        out = []
+        for name, values in {**self.arrays(), "q0": self.q0}.items():
+            if np.issubdtype(np.asarray(values).dtype, np.floating):
+                bad = ~np.isfinite(values)
+                if bad.any():
+                    rows = np.nonzero(bad.reshape(len(bad), -1).any(axis=1))[0] if bad.ndim else [0]
+                    out.append(f"{name} (step {int(rows[0]) + 1})" if name != "q0" else name)
+        return out
+
+    def joint_margins(self) -> dict[str, float]:
+        """Each joint's smallest limit margin over the run, min(q − q_min, q_max − q) (rad;
+        negative: beyond a limit), the start included."""
+        q = np.vstack((self.q0[None, :], self.q)) if len(self.q0) else self.q
+        if not len(q):
+            return {}
+        m = np.minimum(q - self.lower, self.upper - q).min(axis=0)
+        return {n: float(v) for n, v in zip(self.joint_names, m, strict=True)}
+
+    def torque_ratios(self) -> dict[str, float]:
+        """Each actuator's largest |τ| / τ_max the law asked over the run (a dynamic run)."""
+        if not len(self.tau_asked):
+            return {}
+        r = (np.abs(self.tau_asked) / self.effort).max(axis=0)
+        return {n: float(v) for n, v in zip(self.torque_names, r, strict=True)}
+
+    def dynamic_metrics(self) -> dict[str, Any]:
+        """A dynamic run's figures: the largest |τ|/τ_max asked, the steps with an actuator at its
+        limit, the steps with an applied torque beyond it, the final pose (task) error, the
+        largest closure drift; and the plant and law."""
+        ratio, at, beyond = saturation(self)
+        return {
+            "max_torque_ratio": ratio,
+            "torque_ratios": self.torque_ratios(),
+            "steps_saturated": at,
+            "effort_violations": beyond,
+            "final_pose_error": float(self.task_error[-1]) if self.steps else None,
+            "max_closure_drift": {
+                "position_m": float(self.closure_position.max(initial=0.0)),
+                "rotation_rad": float(self.closure_rotation.max(initial=0.0)),
+            },
+            "dynamics": self.dynamics,
+        }
+
+    def metrics(self) -> dict[str, Any]:
+        """The run's figures (JSON-ready). ``step_time_us`` is the whole control step (kinematics,
+        assembly, solve, projection, integration: what a control loop pays; a dynamic run's: the
+        law's step, not the simulator's), ``solve_time_us`` the QP backend's own solve within it."""
+        return {
+            "scenario": self.scenario.name,
+            "label": self.label,
+            "solver": self.solver,
+            "status": self.status,
+            "passed": self.passed,
+            "steps": self.steps,
+            "steps_planned": self.scenario.steps,
+            "final_task_error": float(self.task_error[-1]) if self.steps else None,
+            "max_closure_position_error": float(self.closure_position.max(initial=0.0)),
+            "max_closure_rotation_error": float(self.closure_rotation.max(initial=0.0)),
+            "min_joint_limit_margin": float(self.limit_margin.min(initial=np.inf))
+            if self.steps
+            else None,
+            "joint_margins": self.joint_margins(),
+            "limit_violations": self.violations,
+            "max_violation": float(self.violation.max(initial=0.0)),
+            "step_time_us": _timing(self.step_time),
+            "solve_time_us": _timing(self.solve_time),
+            "checks": self.checks,
+            "warnings": self.warnings,
+            "closest": self.closest,
+            **({"stack": self.stack} if self.stack else {}),
+            **(self.dynamic_metrics() if self.dynamic else {}),
+            "versions": versions(),
+        }
+
+
+def _timing(seconds: np.ndarray) -> dict[str, float | None]:
+    """Median, p90 and max in µs (None without steps, or without a finite time)."""
+    us = np.asarray(seconds, dtype=float) * 1e6
+    us = us[np.isfinite(us)]  # (a peer's run has no solve time of its own: NaN)
+    if not us.size:
+        return {"median": None, "p90": None, "max": None}
+    return {
+        "median": float(np.median(us)),
+        "p90": float(np.percentile(us, 90)),
+        "max": float(us.max()),
+    }
+
+
+def versions() -> dict[str, str]:
+    import qpsolvers
+
+    from qpctrl.version import __version__
+
+    return {
+        "qpctrl": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "pinocchio": str(pin.__version__),
+        "qpsolvers": str(qpsolvers.__version__),
+    }
+
+
+#: a torque at its limit, relative (as TorqueQP decides "effort limit")
+AT_LIMIT = 1e-9
+
+
+def saturation(result: RunResult) -> tuple[float, int, int]:
+    """(the largest |τ| / τ_max the law asked, the steps with an actuator at its limit, the steps
+    with an applied torque beyond one)."""
+    if not len(result.tau):
+        return 0.0, 0, 0
+    ratio = float((np.abs(result.tau_asked) / result.effort).max())
+    applied = np.abs(result.tau) / result.effort
+    at = int(np.sum(np.any(applied >= 1.0 - AT_LIMIT, axis=1)))
+    beyond = int(np.sum(np.any(applied > 1.0 + AT_LIMIT, axis=1)))
+    return ratio, at, beyond
