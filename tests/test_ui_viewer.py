@@ -547,7 +547,14 @@ def test_the_ghost_in_the_browser(kit: ModuleType, app: Any, tab: tuple[Any, Any
     # under dynamics: off, the box disabled, the reason in the row
     kit.fresh(app, "dynamic_pid_step", playing=False)
     kit.wait_until(box.is_disabled, what="the ghost's box disabled under dynamics")
-    assert kit.readouts(page)["ghost"].startswith("off: the pseudoinverse law is kinematic")
+    kit.wait_until(  # (the readouts' table follows at its own refresh, after the panel's box)
+        lambda: (
+            kit.readouts(page)
+            .get("ghost", "")
+            .startswith("off: the pseudoinverse law is kinematic")
+        ),
+        what="the ghost's row under dynamics",
+    )
     with pytest.raises(ValueError):
         app.session.set_ghost(True)
 
