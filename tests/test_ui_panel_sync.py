@@ -94,3 +94,35 @@ def test_an_accepted_action_elsewhere_leaves_another_controls_pending_input(app:
     assert session.recording
     session.set_recording(False)
     session.set_recording_limit(600)
+
+
+def test_the_readouts_sync_leaves_a_typed_replay_time_its_callback_has_not_read(app: Any) -> None:
+    """Seen under load in the browser: the replay's time typed into the scrubber's box (1.5 s),
+    the replay's readouts' sync (the loop's thread) put the player's time back before the
+    callback read the box, and the replay stayed at its start."""
+    panel, session = app.panel, app.session
+    session.set_recording(True)
+    for _ in range(40):
+        session.step()
+    session.set_recording(False)
+    rec = session.last_recording()
+    assert rec is not None and rec.duration > 0.2
+    app.start_replay(app.replay_sources()[0])
+    try:
+        player = app.player
+        assert player is not None and not player.playing
+        scrubber = panel.replay_time
+        start = float(scrubber.value)
+        assert start == pytest.approx(player.time)
+        later = round(start + 0.2, 6)
+        _from_the_page(scrubber, later)
+        _elsewhere(panel._refresh_replay)  # the readouts' sync
+        assert scrubber.value == later, "the readouts' sync put the player's time back"
+        panel._guard("Replay time (s)", lambda: app.seek_replay(panel._value(scrubber)))
+        assert player.time == pytest.approx(later)
+        # a time in force that changed elsewhere is shown by any sync
+        app.seek_replay(start)
+        _elsewhere(panel._refresh_replay)
+        assert scrubber.value == pytest.approx(start)
+    finally:
+        app.leave_replay()

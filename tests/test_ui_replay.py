@@ -395,6 +395,17 @@ def live_tab(live: Any, context: Any, ui_kit: ModuleType) -> Iterator[Any]:
         page.close()
 
 
+@pytest.fixture
+def left(live: Any, ui_kit: ModuleType) -> Iterator[None]:
+    """A browser test leaves no replay open, passed or not (the next one starts from live control,
+    paused)."""
+    try:
+        yield
+    finally:
+        live.leave_replay()
+        ui_kit.pause(live)
+
+
 def _replay_rows(kit: ModuleType, page: Any) -> dict[str, str]:
     """The readouts table while replaying (its first row "replay"), label -> value."""
     for table in kit.tables(page):
@@ -403,7 +414,9 @@ def _replay_rows(kit: ModuleType, page: Any) -> dict[str, str]:
     return {}
 
 
-def test_record_replay_scrub_play_and_leave(live: Any, live_tab: Any, ui_kit: ModuleType) -> None:
+def test_record_replay_scrub_play_and_leave(
+    live: Any, live_tab: Any, ui_kit: ModuleType, left: None
+) -> None:
     """Record 3 s in the browser, replay it: the scrubber typed to a time draws the recorded row
     nearest it (the server's scene) and the readouts say so; at 2× the replay's time runs about
     twice the wall time; Leave goes back to live control, paused, and Play steps it again."""
@@ -466,7 +479,7 @@ def test_record_replay_scrub_play_and_leave(live: Any, live_tab: Any, ui_kit: Mo
 
 
 def test_the_limit_unticks_every_tab_and_an_upload_is_offered(
-    live: Any, live_tab: Any, context: Any, ui_kit: ModuleType, run_folder: Path
+    live: Any, live_tab: Any, context: Any, ui_kit: ModuleType, run_folder: Path, left: None
 ) -> None:
     """The limit typed in one tab: the recording stops there, its box unticked in both tabs and
     the held message on both boards. A trajectory.npz uploaded from the page is checked and

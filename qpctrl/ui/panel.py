@@ -546,16 +546,17 @@ class Panel:
         """The Record box and limit, and the Replay folder, as in force (under _programmatic)."""
         app, session = self.app, self.app.session
         self._put(self.record, session.recording)
-        if self.record_limit.value != session.record_limit:
-            self.record_limit.value = session.record_limit
+        limit = session.record_limit
+        if self._due(self.record_limit, limit) and self.record_limit.value != limit:
+            self.fields.show(self.record_limit, limit)  # (a typed field: not where it is focused)
         sources = app.replay_sources()
         if list(self.replay_source.options) != sources:
             chosen = self.replay_source.value
             self.replay_source.options = sources
             self.replay_source.value = chosen if chosen in sources else sources[0]
         speed = f"{app.replay_speed:g}×"
-        if speed in SPEEDS and self.replay_speed.value != speed:
-            self.replay_speed.value = speed
+        if speed in SPEEDS:
+            self._put(self.replay_speed, speed)
         player = app.player
         self.replay_time.disabled = player is None  # (viser's button groups cannot be disabled)
         if player is None:
@@ -565,9 +566,7 @@ class Panel:
         span = (traj.start, max(traj.end, traj.start + step), step)
         if (self.replay_time.min, self.replay_time.max, self.replay_time.step) != span:
             self.replay_time.min, self.replay_time.max, self.replay_time.step = span
-        shown = round(min(max(player.time, span[0]), span[1]), 6)
-        if self.replay_time.value != shown:
-            self.replay_time.value = shown
+        self._put(self.replay_time, round(min(max(player.time, span[0]), span[1]), 6))
         options = ("Pause" if player.playing else "Play", "Step")
         if tuple(self.replay_play.options) != options:
             self.replay_play.options = options
@@ -785,12 +784,18 @@ class Panel:
         never overwrites what a user has just put in a control before viser has handed it to its
         callback (which reads the control's value): seen under load, a Record box unticked in the
         page ticked again by the loop's sync and the recording going on, and a Record box ticked
-        right after a typed limit's Enter unticked by that Enter's sync."""
+        right after a typed limit's Enter unticked by that Enter's sync, and a replay time typed
+        into the scrubber's box put back to the player's time by the readouts' sync."""
+        if self._due(handle, value) and handle.value != value:
+            handle.value = value
+
+    def _due(self, handle: Any, value: Any) -> bool:
+        """Whether a sync shows ``value`` in ``handle`` (:meth:`_put`'s rule: after a refusal, or
+        when the value in force changed since this panel last showed it), noting it shown."""
         key = id(handle)
         due = getattr(self._local, "forced", False) or self._shown.get(key, _UNSHOWN) != value
-        if due and handle.value != value:
-            handle.value = value
         self._shown[key] = value
+        return bool(due)
 
     def sync(self) -> None:
         """Every control shows what is in force (after any action, refused or not)."""
@@ -855,8 +860,8 @@ class Panel:
             self.help.content = text
         if sim is None:
             return
-        self.design.value = sim.label
-        self.gizmo_gain.value = sim.gain
+        self._put(self.design, sim.label)
+        self._put(self.gizmo_gain, sim.gain)
         self.force_mz.visible = sim.space == "plane"
         self.force_fz.visible = sim.space != "plane"
         self._show_force(force=True)
@@ -895,9 +900,8 @@ class Panel:
         if self.app.player is not None:  # replaying (the Replay folder)
             self._refresh_replay()
             return
-        if self.record.value != session.recording:  # (stopped at its limit: unticked in every tab)
-            with self._programmatic():
-                self.record.value = session.recording
+        with self._programmatic():  # (stopped at its limit: unticked in every tab)
+            self._put(self.record, session.recording)
         if session.world.compliance is not None:
             self._refresh_compliance()
             return
@@ -1024,9 +1028,9 @@ class Panel:
             return
         if list(self.stack_priority.options) != list(row.priorities):
             self.stack_priority.options = list(row.priorities)
-        self.stack_priority.value = row.priority
+        self._put(self.stack_priority, row.priority)
         self.fields.show(self.stack_weight, row.weight)
-        self.stack_on.value = row.on
+        self._put(self.stack_on, row.on)
 
     @staticmethod
     def _stack_text(rows: list[StackRow]) -> str:
