@@ -130,11 +130,12 @@ def from_urdf(
             without it A and B themselves must coincide at the default posture (all joints 0),
             else ModelError gives both distances and the fix.
         contacts: instead of ``loop``: an open robot whose ``grasp(q)`` takes the grasp between them.
-        joints: the joints kept movable; every other joint is locked (at its ``lock`` value, or 0).
+        joints: the joints kept movable; every other joint is locked (at its ``lock`` value, or 0,
+            or the middle of its range where 0 is outside it).
         lock: joint values (rad or m) of locked joints; without ``joints`` these are the only locked
             ones. Each value must be inside its joint's limits.
         q_grasp: the grasp configuration of the kept joints: a vector, or values by joint name (the
-            joints not named at 0).
+            joints not named at 0, or at the middle of their range where 0 is outside it).
         object: the held object's frame in the world at ``q_grasp`` (default: the loop frames'
             midpoint with the base's axes).
         object_offset: instead of ``object``: its placement relative to that midpoint frame (an SE3,
@@ -162,10 +163,10 @@ def from_urdf(
     for frame in pair or contact_pair or ():
         _moved(full, model, frame, probe.frame_id(frame, "loop" if pair else "contacts"),
                "loop" if pair else "contacts")  # fmt: skip
-    q = np.zeros(model.nq)
+    q = default_posture(model)
     if q_grasp is not None:
         if isinstance(q_grasp, Mapping):
-            q = probe.configuration(q_grasp, None, "q_grasp")
+            q = probe.configuration(q_grasp, q, "q_grasp")
         else:
             q = probe.check_configuration(q_grasp, "q_grasp")
         probe.check_limits(q, "q_grasp")
@@ -191,6 +192,18 @@ def from_urdf(
         object_offset=offset,
     )  # fmt: skip
     return add_grasp_frame(open_robot, pair[0], pair[1], q)
+
+
+def default_posture(model: pin.Model) -> np.ndarray:
+    """The posture of a joint nobody gave a value: 0, or the middle of its range where 0 is
+    outside it (Panda's joint 4, iCub's elbow); a joint without finite limits at 0."""
+    lo = np.asarray(model.lowerPositionLimit, dtype=float)
+    hi = np.asarray(model.upperPositionLimit, dtype=float)
+    q = np.zeros(model.nq)
+    finite = np.isfinite(lo) & np.isfinite(hi) & (hi >= lo)
+    outside = finite & ((lo > 0.0) | (hi < 0.0))
+    q[outside] = 0.5 * (lo[outside] + hi[outside])
+    return q
 
 
 def _moved(full: pin.Model, model: pin.Model, frame: str, fid: int, field: str) -> None:
@@ -285,6 +298,8 @@ def _reduced(
         iq = joint.idx_q
         if joint.nq == 1:
             lo, hi = float(model.lowerPositionLimit[iq]), float(model.upperPositionLimit[iq])
+            if j not in lock and not lo <= value <= hi:  # (not given: the default posture's)
+                value = float(default_posture(model)[iq])
             if not lo <= value <= hi:
                 raise ModelError(
                     f"lock.{j}: {value:.6g} is outside the joint's limits [{lo:.6g}, {hi:.6g}]"

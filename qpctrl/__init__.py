@@ -8,6 +8,7 @@ The public API::
     task = qpctrl.ObjectPointTask(obj, priority="hard")
     controller = qpctrl.Controller(robot, [task, qpctrl.JointLimitCriterion(robot)])
     result = controller.step(robot.q_grasp)
+    qpctrl.find_grasp(path, loop=(a, b))               # a grasp posture of any URDF robot
     qpctrl.analyze(robot)                              # mobility, singularities, actuation schemes
     qpctrl.run_scenario("point_to_point")              # a scripted run, its trajectory and checks
 
@@ -62,6 +63,7 @@ from qpctrl.version import __version__
 
 if TYPE_CHECKING:  # the lazy names, as the type checker and the docs see them
     from qpctrl.analysis import actuation_scheme, analyze, format_report, mobility
+    from qpctrl.kinematics.grasp import Grasp, find_grasp
     from qpctrl.scenarios.runner import run_scenario
 
 #: the names loaded on first use, each with the module that defines it: the analysis and scenario
@@ -69,7 +71,9 @@ if TYPE_CHECKING:  # the lazy names, as the type checker and the docs see them
 LAZY: dict[str, str] = {
     "actuation_scheme": "qpctrl.analysis",
     "analyze": "qpctrl.analysis",
+    "find_grasp": "qpctrl.kinematics.grasp",
     "format_report": "qpctrl.analysis",
+    "Grasp": "qpctrl.kinematics.grasp",
     "mobility": "qpctrl.analysis",
     "run_scenario": "qpctrl.scenarios.runner",
 }
@@ -80,6 +84,7 @@ __all__ = [
     "Constraint",
     "Controller",
     "DampingTask",
+    "Grasp",
     "InfeasibleError",
     "JointLimitCriterion",
     "JointPositionLimits",
@@ -110,6 +115,7 @@ __all__ = [
     "analyze",
     "available",
     "available_solvers",
+    "find_grasp",
     "format_report",
     "from_urdf",
     "load",

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import math
 import os
 import signal
 import sys
@@ -663,6 +664,81 @@ def _analyze_robot(args: argparse.Namespace) -> tuple[Robot, str]:
     return load(name), name
 
 
+def _triple(text: str | None, flag: str) -> list[float] | None:
+    """``x,y,z`` (m) as 3 finite numbers, else ScenarioError naming ``flag``."""
+    if text is None:
+        return None
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise scenario_spec.ScenarioError(f"{flag}: expected x,y,z (3 numbers, m), got {text!r}")
+    return values
+
+
+def cmd_grasp(args: argparse.Namespace) -> int:
+    """``qpctrl grasp``: a grasp posture found (qpctrl.kinematics.grasp) and its scenario file
+    written (scenarios/grasp.py), or printed; the grasp's report on stderr."""
+    from qpctrl.kinematics.grasp import find_grasp
+
+    from .grasp import scenario_text
+
+    loop = [f.strip() for f in args.loop.split(",")]
+    if len(loop) != 2 or not all(loop):
+        raise scenario_spec.ScenarioError(
+            f"--loop: expected two frame names a,b, got {args.loop!r}"
+        )
+    joints = [j.strip() for j in args.joints.split(",") if j.strip()] if args.joints else None
+    lock = dict(_name_values(args.lock, "--lock"))
+    approach = None
+    if args.approach:
+        axes = [a.strip() for a in args.approach.split(",")]
+        if len(axes) != 2:
+            raise scenario_spec.ScenarioError(
+                f"--approach: expected two axes a,b (e.g. z,-z), got {args.approach!r}"
+            )
+        approach = (axes[0], axes[1])
+    out = Path(args.out) if args.out else None
+    if out is not None and (out.is_dir() or not out.parent.is_dir()):
+        raise scenario_spec.ScenarioError(
+            f"--out: expected a file path in an existing folder, got {args.out!r}"
+        )
+    try:
+        grasp = find_grasp(
+            args.urdf, loop=(loop[0], loop[1]), joints=joints, lock=lock, width=args.width,
+            centre=_triple(args.centre, "--centre"),
+            object_offset=_triple(args.object_offset, "--object-offset"),
+            approach=approach, starts=args.starts, seed=args.seed,
+        )  # fmt: skip
+    except (ModelError, KeyError, ValueError) as exc:
+        text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        for ours, theirs in (("contacts:", "--loop:"), ("loop:", "--loop:"),
+                             ("joints:", "--joints:"), ("lock", "--lock"),
+                             ("object_offset:", "--object-offset:"), ("centre:", "--centre:"),
+                             ("approach", "--approach"), ("width:", "--width:"),
+                             ("starts:", "--starts:")):  # fmt: skip
+            if text.startswith(ours):
+                text = theirs + text[len(ours) :]
+                break
+        raise scenario_spec.ScenarioError(text) from None
+    name = out.stem if out is not None else "grasp"
+    text = scenario_text(grasp, args.urdf, name=name, lock=lock, out=out)
+    print(grasp.report(), file=sys.stderr)
+    if out is None:
+        print(text, end="")
+        return 0
+    try:
+        out.write_text(text)
+    except OSError as exc:
+        raise scenario_spec.ScenarioError(
+            f"--out: cannot write {args.out!r}: {exc.strerror}"
+        ) from None
+    print(f"wrote {out}: qpctrl run {out}", file=sys.stderr)
+    return 0
+
+
 def _name_values(items: list[str], flag: str) -> list[tuple[str, float]]:
     """``name=value`` items, each value a joint value (scenarios.spec.JOINT_VALUE: finite, within
     ±1e3 rad or m), else ScenarioError naming ``flag`` and the joint."""
@@ -821,6 +897,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p_an.add_argument("--seed", type=int, default=0)
     p_an.add_argument("--json", action="store_true", help="all of it as JSON")
+    p_gr = sub.add_parser(
+        "grasp", help="find a grasp posture of a URDF robot and write a ready scenario file"
+    )
+    p_gr.add_argument("--urdf", required=True, help="the robot's URDF (a path or package://...)")
+    p_gr.add_argument("--loop", required=True, help="the two frames holding the object, a,b")
+    p_gr.add_argument("--joints", help="the joints kept, a,b,...; the others locked")
+    _repeated(p_gr, "--lock", "NAME=VALUE", "a locked joint's value (rad or m; default 0)")
+    p_gr.add_argument("--width", type=float, help="m: the object's size between the frames")
+    p_gr.add_argument("--object-offset", help="m: x,y,z from the default object centre")
+    p_gr.add_argument("--centre", help="m: x,y,z, the object's centre in the base frame")
+    p_gr.add_argument("--approach", help="each frame's approach axis, e.g. z,-z (default: found)")
+    p_gr.add_argument("--starts", type=int, default=16, help="random starts (default 16)")
+    p_gr.add_argument("--seed", type=int, default=0)
+    p_gr.add_argument("--out", help="the scenario file to write (default: print it)")
     sub.add_parser("list", help="shipped scenarios, models, solvers installed")
     sub.add_parser("models", help="the shipped models")
     try:
@@ -873,6 +963,8 @@ def _command(args: argparse.Namespace) -> int:
             return command(args, stop)
     if args.command == "analyze":
         return cmd_analyze(args)
+    if args.command == "grasp":
+        return cmd_grasp(args)
     if args.command == "sweep-report":
         return cmd_sweep_report(args)
     if args.command in ("list", "models"):

@@ -86,7 +86,8 @@ def _open_robot(scenario: Scenario) -> Robot:
 
 def build_robot(scenario: Scenario) -> tuple[Robot, np.ndarray]:
     """The model with the grasp taken at the scenario's initial configuration (checked in limits):
-    joints the scenario does not name keep the model's grasp posture (0 for a URDF robot)."""
+    joints the scenario does not name keep the model's grasp posture (for a URDF robot 0, or the
+    middle of the joint's range where 0 is outside it)."""
     robot = _open_robot(scenario)
     names = robot.joint_names
     q = robot.q_grasp.copy() if len(robot.q_grasp) == robot.nq else np.zeros(robot.nq)
@@ -129,7 +130,8 @@ def _check_grasp(scenario: Scenario, robot: Robot, q: np.ndarray) -> None:
     assert spec is not None and robot.contacts is not None
     frames = robot.contacts
     at = "[initial]" if scenario.initial else (
-        "the default posture (no [initial]: every kept joint at 0)")  # fmt: skip
+        "the default posture (no [initial]: every kept joint at 0, or mid-range where 0 is "
+          "outside its limits)")  # fmt: skip
     if spec.width is None:
         if scenario.initial:  # the grasp is taken where [initial] puts the hands (from_urdf's
             distance, angle = robot.loop_gap(q, frames)  # q_grasp=), if they hold it there

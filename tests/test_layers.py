@@ -451,9 +451,11 @@ def test_import_qpctrl_loads_the_core_and_the_rest_on_first_use(tmp_path: Path) 
     out = json.loads(done.stdout.strip().splitlines()[-1])
     assert out["at_import"] == [], f"import qpctrl loaded {out['at_import']}"
     assert out["lazy_bound_at_import"] == [] and out["missing_from_dir"] == []
-    assert out["lazy"] == [
+    assert sorted(out["lazy"]) == [
+        "Grasp",
         "actuation_scheme",
         "analyze",
+        "find_grasp",
         "format_report",
         "mobility",
         "run_scenario",

@@ -26,6 +26,7 @@ import logging
 import signal
 import socket
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Sequence
@@ -37,6 +38,7 @@ import numpy as np
 import viser
 
 from qpctrl.checks import Range, shorten, shorten_path, shorten_text
+from qpctrl.errors import ModelError
 from qpctrl.scenarios import spec as scenario_spec
 
 from . import compliance as cm
@@ -630,6 +632,29 @@ def _check_address(host: str, port: int) -> None:
                 ) from None
 
 
+def _grasp_scenario(urdf: str | None, loop: str | None, joints: str | None) -> str:
+    """``--urdf FILE --loop A,B [--joints ...]``: a grasp found (qpctrl.kinematics.grasp) and its
+    scenario file written to a temporary folder (its path printed, to keep or edit)."""
+    from qpctrl.kinematics.grasp import find_grasp
+    from qpctrl.scenarios.grasp import scenario_text
+
+    if not urdf or not loop:
+        raise scenario_spec.ScenarioError(
+            "--urdf and --loop: give both (the robot's URDF and its two frames holding the object, "
+            "--loop a,b)"
+        )
+    frames = [f.strip() for f in loop.split(",")]
+    if len(frames) != 2 or not all(frames):
+        raise scenario_spec.ScenarioError(f"--loop: expected two frame names a,b, got {loop!r}")
+    kept = [j.strip() for j in joints.split(",") if j.strip()] if joints else None
+    grasp = find_grasp(urdf, loop=(frames[0], frames[1]), joints=kept)
+    out = Path(tempfile.mkdtemp(prefix="qpctrl-grasp-")) / f"{Path(urdf).stem or 'robot'}.toml"
+    out.write_text(scenario_text(grasp, urdf, name=out.stem, out=out))
+    print(grasp.report(), file=sys.stderr)
+    print(f"app: the grasp's scenario: {out}", file=sys.stderr)
+    return str(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="qpctrl's browser UI (viser)")
     parser.add_argument(
@@ -661,11 +686,25 @@ def main(argv: list[str] | None = None) -> int:
         help="offer a qpctrl run output folder (its trajectory.npz) in the Replay folder, by its "
         "name (repeatable); checked at start",
     )
+    parser.add_argument(
+        "--urdf",
+        help="any dual-arm URDF robot (with --loop): a grasp is found (qpctrl grasp) and its "
+        "scenario, written to a temporary folder and printed, opened first",
+    )
+    parser.add_argument("--loop", help="with --urdf: the two frames holding the object, a,b")
+    parser.add_argument("--joints", help="with --urdf: the joints kept, a,b,...; the others locked")
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse has said what is wrong (exit 2)
         return int(exc.code or 0)
     scenarios = args.scenario or ["point_to_point"]
+    if args.urdf or args.loop or args.joints:
+        try:
+            found = _grasp_scenario(args.urdf, args.loop, args.joints)
+        except (scenario_spec.ScenarioError, ModelError, ValueError) as exc:
+            print(f"app: {exc}", file=sys.stderr)
+            return 2
+        scenarios = [found, *(args.scenario or [])]
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:
