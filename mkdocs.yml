@@ -86,6 +86,7 @@ nav:
       - Conventions: guide/conventions.md
       - Models: guide/models.md
       - Any robot (URDF): guide/any-robot.md
+      - Bring your robot: guide/bring-your-robot.md
       - Closed-chain kinematics: guide/kinematics.md
       - The QP controller: guide/controller.md
       - The compiled step: guide/compiled-step.md

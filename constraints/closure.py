@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from qpctrl.checks import Range, check_positive
 from qpctrl.kinematics import ClosedChain
+from qpctrl.kinematics.loops import reach
 from qpctrl.models import Robot
 from qpctrl.priority import Prioritised, Priority, setting
 
@@ -18,6 +21,26 @@ CLOSURE_GAIN = Range(
 )
 #: the projection's Newton steps at most (0: no projection)
 CORRECTIONS = Range(0, 100, integer=True)
+#: rad, rad²: the most ``check_step`` and ``check_change`` (the NAO's; a larger robot gets smaller
+#: ones, below)
+CHECK_STEP = 0.01
+CHECK_CHANGE = 2.5e-6
+#: m: ``check_step`` × the robot's reach (:func:`~qpctrl.kinematics.loops.reach`): a step that moves
+#: the hand by more than about this is projected. m·rad²: ``check_change`` × the reach. The NAO's
+#: values (0.01 rad, 2.5e-6 rad² at 0.221 m) kept as lengths, so that a larger robot's closure
+#: error stays as small in metres: within 1e-7 m on 5 cm moves in 1 s of TALOS, Baxter, Romeo, iCub
+#: and two Pandas (docs/reliability.md), where the NAO's rad values left 1.0-2.1e-7 m
+STEP_PER_REACH = 2.22e-3
+CHANGE_PER_REACH = 5.6e-7
+
+
+class _Memory:
+    """The closure's memory of the last step (the q it produced) in Python."""
+
+    __slots__ = ("q_next",)
+
+    def __init__(self) -> None:
+        self.q_next: np.ndarray | None = None
 
 
 class LoopClosure(Constraint):
@@ -34,7 +57,9 @@ class LoopClosure(Constraint):
     Fast steps (‖q̇‖ dt > ``check_step`` rad) leave a third-order error that no drift model catches
     (1.6e-4 m at 0.19 rad a step on the NAO); a step whose drift differs from the last one's, as
     ‖q̇ dt‖ ‖Δq̇ dt‖ > ``check_change`` (rad², Δq̇ the change of q̇ from the last step) estimates it,
-    leaves an error the compensation mispredicts (2e-6 m seen at dt = 0.02 s); and so may a step
+    leaves an error the compensation mispredicts (2e-6 m seen at dt = 0.02 s; ``check_change``
+    defaults to :data:`CHANGE_PER_REACH` over the robot's reach, at most the NAO's 2.5e-6, so that
+    a larger robot's error stays as small in metres); and so may a step
     after a jump of q̇ (the drift model of :meth:`refine` starts from the first solve's q̇). On such
     steps the controller projects the
     step's end back onto the closure, as the geometric constraint (000 eq. 3) is solved by Newton's
@@ -63,8 +88,8 @@ class LoopClosure(Constraint):
         weight: float | np.ndarray = 1e4,
         drift_compensation: bool = True,
         name: str = "loop_closure",
-        check_step: float = 0.01,
-        check_change: float = 2.5e-6,
+        check_step: float | None = None,
+        check_change: float | None = None,
         tolerance: float = 1e-8,
         max_corrections: int = 6,
     ) -> None:
@@ -81,13 +106,20 @@ class LoopClosure(Constraint):
         self._last_qdot = np.zeros(robot.nq)  # at rest before the first step
         self._continuing = False
         self.jump = 0.05  #: rad/s: a q̇ change beyond this triggers :meth:`refine`
-        self.check_step = check_step
+        size = reach(robot) if check_step is None or check_change is None else 0.0
+        if check_step is None:  # derived from the robot's size (STEP_PER_REACH)
+            check_step = min(CHECK_STEP, STEP_PER_REACH / size)
+        self.check_step = check_positive(check_step, f"{name}.check_step")
         self.tolerance = check_positive(tolerance, f"{name}.tolerance")
         self.max_corrections = int(CORRECTIONS.check(max_corrections, f"{name}.max_corrections"))
+        if check_change is None:  # derived from the robot's size (CHANGE_PER_REACH)
+            check_change = min(CHECK_CHANGE, CHANGE_PER_REACH / size)
         self.check_change = check_positive(check_change, f"{name}.check_change")
         self.change2 = 0.0  #: ‖q̇ − q̇_last‖² (rad²/s²) found by the last :meth:`needs_refinement`
         self._next_error = np.zeros(6)
-        self._q_next: np.ndarray | None = None  # q the last step produced
+        #: what the last step left: the q it produced, as ``memory.q_next`` (a compiled step's
+        #: typed ``_step.ClosureMemory`` once one runs it, see :meth:`use_memory`)
+        self.memory: Any = _Memory()
         self._rhs: np.ndarray | None = None
         self._refined = False  # this step's rows were rewritten by the drift model
 
@@ -211,6 +243,41 @@ class LoopClosure(Constraint):
         self._q_next = None
         self._last_qdot[:] = 0.0
         self._refined = False
+
+    # -- the compiled step (qpctrl.control.compiled) ------------------------------------------------
+    @property
+    def _q_next(self) -> np.ndarray | None:
+        """The q the last step produced (None: none), kept in :attr:`memory`."""
+        return self.memory.q_next
+
+    @_q_next.setter
+    def _q_next(self, value: np.ndarray | None) -> None:
+        self.memory.q_next = value
+
+    def use_memory(self, memory: Any) -> Any:
+        """Keep the last step's q in ``memory`` (an object with a ``q_next`` field holding this
+        one's: a compiled step's, read and written in place); returns it."""
+        memory.q_next = self.memory.q_next
+        self.memory = memory
+        return memory
+
+    def use_rows(self, C: np.ndarray, rhs: np.ndarray) -> None:
+        """The block of the QP a compiled step fills for it (its C and right-hand side): the views
+        :meth:`rows` would set, which :meth:`after_step` and :meth:`refine` read."""
+        self._C = C
+        self._rhs = rhs
+
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step: the loop's rows, its error, the drift it predicts and
+        the last q̇ (read and written in place), and its settings (the C and b of its block are
+        the layout's)."""
+        return ctx.step.ClosureRecord(
+            hard=bool(self.hard), rows=[int(r) for r in self._rows], error=self.error,
+            predicted=self._predicted, last_qdot=self._last_qdot,
+            drift_compensation=bool(self.drift_compensation), gain=float(self.gain),
+            jump=float(self.jump), check_step2=float(self.check_step2),
+            check_change=float(self.check_change), max_corrections=int(self.max_corrections),
+        )  # fmt: skip
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
         """|J_c q̇ − rhs|_∞ for this step's right-hand side."""

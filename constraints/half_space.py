@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
@@ -88,6 +88,20 @@ class LinkHalfSpace(Constraint):
         lower[0] = -self.gain * (gap - self.margin) / dt
         upper[0] = np.inf
 
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step (qpctrl.control.compiled): its point and the settings
+        n, d, gain and margin (its row and bounds the layout's)."""
+        return ctx.step.HalfSpaceRows(
+            point=ctx.point(self.point), normal=[float(x) for x in self.normal],
+            offset=float(self.offset), gain=float(self.gain), margin=float(self.margin),
+        )  # fmt: skip
+
+    def barrier(self, chain: ClosedChain, C: np.ndarray, h: np.ndarray) -> None:
+        """h = n·p − d − margin (m, ≥ 0 inside) and its gradient C = nᵀ J_p: what the torque QP
+        keeps ≥ 0 at acceleration level, as a second-order barrier (qpctrl.dynamics.torque)."""
+        h[0] = self.distance(chain) - self.margin
+        C[0] = self.normal @ self.point.J
+
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
         """How far q̇ falls short of the half-space's row (m/s; 0 when it holds)."""
         self.point.update(chain)
@@ -133,5 +147,8 @@ LINK_HALF_SPACE = register(
          Field("gain", GAIN.check, 1.0, "the fraction of the gap the point may close per step"),
          Field("margin", MARGIN.check, 0.0, "m kept from the plane")),
         _build, priority="hard", weight=1e3,
+        acceleration="n·(J q̈ + J̇q̇) ≥ −k_p h − k_d n·J q̇, h = n·p − offset − margin: a second-order "
+                     "barrier (`[dynamics] barrier_kp`, `barrier_kd`; from rest never crossed, "
+                     "k_d ≥ 2√k_p); soft: a slack s on the row, the cost weight · s²",
     )
 )  # fmt: skip

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from qpctrl.checks import check_positive
@@ -78,6 +80,11 @@ class JointPositionLimits(Constraint):
         q_next = chain.q + qdot * dt
         return float(max(0.0, np.max(q_next - self.upper), np.max(self.lower - q_next)))
 
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step (qpctrl.control.compiled): the limits (with their
+        margin) and the gain; the step makes the box."""
+        return ctx.step.PositionLimits(lower=self.lower, upper=self.upper, gain=float(self.gain))
+
 
 class VelocityLimits(Constraint):
     """|q̇| ≤ scale · q̇_max (the model's velocity limits)."""
@@ -102,6 +109,10 @@ class VelocityLimits(Constraint):
         """Tighten the box [lb, ub] on q̇ to |q̇| ≤ scale · q̇_max."""
         np.maximum(lb, self._neg, out=lb)
         np.minimum(ub, self.limit, out=ub)
+
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step: a constant box, folded into the layout's base box."""
+        return ctx.step.ConstantBox()
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
         """How far |q̇| exceeds the velocity bounds (rad/s; 0 within them)."""

@@ -20,6 +20,8 @@ constraint singularities, which on the NAO need both arms singular at once (001 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pinocchio as pin
 
@@ -105,6 +107,20 @@ class SingularityBarrier(Constraint):
             lower[k] = self.gain * (self.threshold - s[-1]) / dt
             upper[k] = np.inf
         self._gradient[:] = C
+
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step (qpctrl.control.compiled): per row the loop frame's
+        Jacobian it reads (0: J_A, 1: J_B) and the arm's columns, its record (``sigma``, the
+        gradient, written in place) and the settings threshold and gain; none for an arm of fewer
+        than 2 joints."""
+        if min(len(cols) for _, cols in self._sides) < 2:
+            return "an arm of fewer than 2 joints (numpy's products differ)"
+        return ctx.step.BarrierRows(
+            sides=[0 if side == "a" else 1 for side, _ in self._sides],
+            columns=[[int(i) for i in cols] for _, cols in self._sides],
+            sigma=self.sigma, gradient=self._gradient, threshold=float(self.threshold),
+            gain=float(self.gain),
+        )  # fmt: skip
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:
         """How far q̇ falls short of the barrier's rows (0 when they hold)."""

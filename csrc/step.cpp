@@ -9,8 +9,9 @@
 //               (LOCAL_WORLD_ALIGNED) on the model rebuilt here (revolute joints);
 //   terms       the loop closure J_c q̇ = −(gain/dt) e_c (+ the measured drift; 000 eq. 7, 14),
 //               the object point (eq. 38-39), point on plane (eq. 35-37) and pose (eq. 30) tasks,
-//               hard or soft, the joint-limit criterion Z (§5.2), the posture, damping and
-//               link-point tasks, the half-space rows and the singularity barrier's σ_min rows
+//               hard or soft, the joint-limit criterion Z (§5.2), the posture, damping,
+//               link-point and link-orientation tasks, the half-space rows and the singularity
+//               barrier's σ_min rows
 //               (001 §5.1, LAPACK's dgesdd as numpy calls it), the joint position limits and the
 //               velocity bounds as a box;
 //   cost        H = Σ w Jᵀ J + (λ + μ) I, f = −Σ w Jᵀ v* (the soft rows, μ the tasks' damping);
@@ -23,6 +24,19 @@
 // wheel's solver functions; the two steps then give the same q̇ to the bit (tests/test_compiled.py).
 // What the Python step does rarely (a failed solve, the closure's drift model after a jump of q̇,
 // the projection of a fast step) is handed back to it: the step's code says where it stopped.
+//
+// The handoff is typed: the model, the layout and each term come as records (the classes bound at
+// the end of this file: _step.Model, _step.Layout, _step.ObjectPointTask, _step.HalfSpaceRows, ...),
+// each built by the term's own module (its `compiled(ctx)` method), with typed fields (pybind11
+// checks a field's type when it is set) and numpy arrays shared with the Python step (checked here:
+// float64, rows contiguous, the size the term needs, the message naming the record and the field).
+// Nothing is read from a dict by key or from a Python attribute by name: what a step reads and leaves
+// of the controller is its typed _step.StepState, of the closure its _step.ClosureMemory, the
+// counters of Prioritised come as fast()'s arguments and the result's slots as their descriptors
+// (tests/test_compiled.py checks this source for named reads). A new kind of task adds its
+// record (a struct deriving TaskRecord, bound below), its case in TaskKind and its kernel in
+// Step::fill_task (the link orientation task is the example: LinkOrientationRecord,
+// Step::fill_orientation).
 
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
@@ -41,6 +55,7 @@
 #include <cstdint>
 #include <cstring>
 #include <limits>
+#include <optional>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -91,26 +106,232 @@ View view(const py::handle& obj, const char* what, int ndim, bool writable = tru
     v.data = static_cast<double*>(buffer.buf);
     PyBuffer_Release(&buffer);
     if (!ok) {
-        throw std::invalid_argument(std::string("qpctrl._step: ") + what +
-                                    " must be a float64 array with contiguous rows");
+        throw std::invalid_argument(std::string("qpctrl._step: ") + what + " must be a " +
+                                    std::to_string(ndim) + "-D float64 array with contiguous rows");
     }
     v.owner = py::reinterpret_borrow<py::object>(obj);
     return v;
 }
 
-View view_item(const py::dict& d, const char* key, int ndim) {
-    if (!d.contains(key)) {
-        throw std::invalid_argument(std::string("qpctrl._step: missing array ") + key);
+// a record's array field: float64, rows contiguous, `rows` long (-1: any), `cols` wide for a
+// 2-D one (-1: any); std::invalid_argument naming the record's field otherwise
+View field(const py::handle& array, const char* record, const char* name, int ndim,
+           py::ssize_t rows = -1, py::ssize_t cols = -1) {
+    const std::string what = std::string(record) + "." + name;
+    View v = view(array, what.c_str(), ndim);
+    if ((rows >= 0 && v.rows != rows) || (ndim == 2 && cols >= 0 && v.cols != cols)) {
+        std::string expected = rows >= 0 ? std::to_string(rows) : std::string("any");
+        if (ndim == 2) expected += " × " + (cols >= 0 ? std::to_string(cols) : std::string("any"));
+        std::string got = std::to_string(v.rows);
+        if (ndim == 2) got += " × " + std::to_string(v.cols);
+        throw std::invalid_argument("qpctrl._step: " + what + ": expected an array of " + expected +
+                                    ", got " + got);
     }
-    return view(d[key], key, ndim);
+    return v;
 }
 
-// a constraint's rows of the QP: its block of C and its bounds
-void row_views(const py::dict& d, View& C, View& lower, View& upper) {
-    C = view_item(d, "C", 2);
-    lower = view_item(d, "lower", 1);
-    upper = view_item(d, "upper", 1);
-}
+// -- the typed records the Python side hands over (see the file's head) -------------------------------
+// _step.Model: the model's joints (revolute) and the frames of interest
+struct ModelRecord {
+    int nq = 0;
+    std::vector<int> parents, idx_q;                    // per joint (0: the universe)
+    std::vector<std::vector<double>> placements, axes;  // per joint: [R row-major; p] (12), its axis (3)
+    std::vector<std::string> kinds;                     // per joint: pinocchio's shortname
+    std::vector<int> frame_joints;                      // per frame of interest: its parent joint
+    std::vector<std::vector<double>> frame_placements;  // and its placement there (12)
+};
+
+// _step.Damping: one soft task's damping μ (qpctrl.control.assembly.Assembly.damping_terms)
+struct DampingRecord {
+    py::array error;                   // the task's error (a view of the layout's)
+    std::optional<py::array> lm;       // lm_damping · W, or None
+    double sr = 0.0;                   // sr_damping · w (one weight on every row) ...
+    std::optional<py::array> sr_weight;  // ... or, when given, sr_damping² w_max W
+};
+
+// _step.Layout: the QP's arrays (qpctrl.control.qp.QP and the Assembly's), the boxes, the soft tasks'
+// damping and adaptive damping, and the addresses of numpy's BLAS and daqp's functions (empty: none)
+struct LayoutRecord {
+    int n_in = 0, n_eq = 0;
+    py::array H, f, rows, upper, lower, Js, vs, sw_rows, Jw, vw, neg_sw;
+    py::array lb, ub, base_lb, base_ub, robot_lower, robot_upper;
+    bool limited = false;  // position limits and a QP backend (the integration's clip)
+    std::vector<DampingRecord> damping;
+    py::array progress_state, progress_qdot, errors;
+    std::vector<int> progress_rows, progress_error_rows;
+    std::vector<double> progress_w;
+    double progress_tag = -1.0, nu_max = 1e6, progress_floor = 1e-6, energy_floor = 0.0,
+           reversal_floor = 0.0, nu_memory = 1.0, reversal_share = 0.01;
+    std::vector<uint64_t> blas, daqp;
+};
+
+// _step.ObjectFrame: the held object's two frames (indices among the model's frames of interest)
+// and its orientation in frame A (qpctrl.kinematics.ObjectFrame)
+struct ObjectFrameRecord {
+    int frame_a = -1, frame_b = -1;
+    py::array Ra;
+};
+
+// _step.LinkPoint: a point fixed on a link (qpctrl.kinematics.LinkPoint): its frame, its offset
+struct LinkPointRecord {
+    int frame = -1;
+    py::array offset;
+};
+
+// _step.Term: the base of every term's record
+struct TermRecord {
+    virtual ~TermRecord() = default;
+};
+
+// _step.TaskRows: what every task's record holds (compiled.Plan sets it from the layout): its
+// block of rows J (of A or Js), its v*, its error, its gain
+struct TaskRecord : TermRecord {
+    py::array J, v, error;
+    double gain = 1.0;
+    virtual int kind() const = 0;
+    virtual const char* name() const = 0;
+};
+
+enum TaskKind {
+    OBJECT_POINT = 0,
+    POINT_ON_PLANE = 1,
+    OBJECT_POSE = 2,
+    JOINT_LIMITS = 3,
+    POSTURE = 4,
+    DAMPING = 5,
+    LINK_POINT = 6,
+    LINK_ORIENTATION = 7
+};
+
+// _step.ObjectPointTask (tasks/cooperative.py): p_ref (3), its velocity (3)
+struct ObjectPointRecord : TaskRecord {
+    py::array target, target_velocity;
+    int kind() const override { return OBJECT_POINT; }
+    const char* name() const override { return "ObjectPointTask"; }
+};
+
+// _step.PointOnPlaneTask: [u; u̇; d; ḋ] (8)
+struct PlaneRecord : TaskRecord {
+    py::array plane;
+    int kind() const override { return POINT_ON_PLANE; }
+    const char* name() const override { return "PointOnPlaneTask"; }
+};
+
+// _step.ObjectPoseTask: [p_ref; R_ref column by column] (12), its twist (6)
+struct PoseRecord : TaskRecord {
+    py::array target, target_velocity;
+    int kind() const override { return OBJECT_POSE; }
+    const char* name() const override { return "ObjectPoseTask"; }
+};
+
+// _step.JointLimitCriterion (tasks/joints.py): its arrays per joint and its settings
+struct CriterionRecord : TaskRecord {
+    py::array lower, upper, middle, span, scale, bounded, Z;
+    bool steep = true;
+    double zone = 0.2, max_step = 0.01;
+    int kind() const override { return JOINT_LIMITS; }
+    const char* name() const override { return "JointLimitCriterion"; }
+};
+
+// _step.PostureTask: q_ref of its joints, their indices
+struct PostureRecord : TaskRecord {
+    py::array target;
+    std::vector<int> index;
+    int kind() const override { return POSTURE; }
+    const char* name() const override { return "PostureTask"; }
+};
+
+// _step.DampingTask: J = I, v* = 0
+struct DampingTaskRecord : TaskRecord {
+    int kind() const override { return DAMPING; }
+    const char* name() const override { return "DampingTask"; }
+};
+
+// _step.LinkPointTask (tasks/link_point.py): its point (an index of the step's link points), p_ref,
+// its velocity, and `held` (1): 1 once it has a target (0: the step seeds it where the point is)
+struct LinkPointTaskRecord : TaskRecord {
+    int point = -1;
+    py::array target, target_velocity, held;
+    int kind() const override { return LINK_POINT; }
+    const char* name() const override { return "LinkPointTask"; }
+};
+
+// _step.LinkOrientationTask (tasks/link_orientation.py): its frame (an index of the model's frames
+// of interest), the whole orientation's R_ref (3 × 3, row-major) or the alignment's link axis â
+// (3), direction d (3) and basis B (2 × 3), and the target's ω_ff (3)
+struct LinkOrientationRecord : TaskRecord {
+    int frame = -1;
+    bool aligned = false;
+    py::array R_ref, link_axis, direction, basis, target_velocity;
+    int kind() const override { return LINK_ORIENTATION; }
+    const char* name() const override { return "LinkOrientationTask"; }
+};
+
+// _step.ClosureRecord (constraints/closure.py): the loop's rows and their arrays, its settings
+struct ClosureRecord : TermRecord {
+    bool hard = true;
+    std::vector<int> rows;  // which of the 6 rows of e_c (robot.loop_rows)
+    py::array C, b, error, predicted, last_qdot;
+    bool drift_compensation = true;
+    double gain = 1.0, jump = 0.05, check_step2 = 1e-4, check_change = 2.5e-6;
+    int max_corrections = 6;
+};
+
+// _step.HalfSpaceRows (constraints/half_space.py): its point, its row of C and bounds, n, d, gain, margin
+struct HalfSpaceRecord : TermRecord {
+    int point = -1;
+    py::array C, lower, upper;
+    std::vector<double> normal{0.0, 0.0, 1.0};
+    double offset = 0.0, gain = 1.0, margin = 0.0;
+};
+
+// _step.BarrierRows (constraints/singularity.py): per row the side (0: J_A, 1: J_B) and the arm's
+// columns, its rows of C and bounds, its record (sigma, gradient), its settings
+struct BarrierRecord : TermRecord {
+    std::vector<int> sides;
+    std::vector<std::vector<int>> columns;
+    py::array C, lower, upper, sigma, gradient;
+    double threshold = 0.02, gain = 0.1;
+};
+
+// _step.PositionLimits (constraints/limits.py JointPositionLimits): the box the step makes
+struct PositionLimitsRecord : TermRecord {
+    py::array lower, upper;
+    double gain = 1.0;
+};
+
+// _step.ConstantBox (constraints/limits.py VelocityLimits): folded into the layout's base box
+struct ConstantBoxRecord : TermRecord {};
+
+// _step.StepState: a controller's step state (qpctrl.control.controller.Controller), its own,
+// read and written in place by fast() and run() and by the Python step: the q the last step produced
+// (None: none, or a q of the caller's, checked in Python), the q the Python chain has yet to be
+// updated to (None: up to date), the last StepResult, whether that q was inside its position
+// limits, the key of the layout the controller has (Prioritised.revision * 1000003 + its solver's
+// revision; -1: a new layout is due), its solver's revision and its period dt (s)
+struct StepState {
+    py::object last_q = py::none(), chain_q = py::none(), last = py::none();
+    bool inside = false;
+    long long layout_key = -1, solver_revision = 0;
+    double period = 0.01;
+};
+
+// _step.ClosureMemory: what the loop closure (constraints/closure.py LoopClosure) keeps of the
+// last step for its drift compensation: the q it produced (None: none), read and written in place
+struct ClosureMemory {
+    py::object q_next = py::none();
+};
+
+// _step.Binding: what a finished step hands back to Python, typed: the result class (StepResult)
+// and its slots' descriptors (fields, in the order of CompiledStep::Field), the layout's record and
+// arena, the closure's memory, the clock, the solver's name, daqp's statuses, the controller's step
+// state and the dt the layout's base box was made for (Assembly.box_dt, an array of one, in place)
+struct BindingRecord {
+    py::object result, record, clock, solved, soft_violated, state, memory;
+    py::list fields;
+    py::array arena, box_dt;
+    std::string solver;
+};
 
 // -- daqp: the daqp wheel's own functions -------------------------------------------------------------
 // The Python step's solver is the daqp wheel's extension module, which exports daqp's C functions;
@@ -207,6 +428,23 @@ struct Blas {
         for (int64_t c = 0; c < n; ++c) y[c] = x[0] * A[c] + x[1] * A[ld + c] + x[2] * A[2 * ld + c];
     }
 
+    // C = A B for A (m × k) and B (k × n) with contiguous rows (row strides lda, ldb) into C (row
+    // stride ldc): numpy's matmul of C-contiguous matrices (dgemm, neither transposed)
+    void matmul(int64_t m, int64_t n, int64_t k, const double* A, int64_t lda, const double* B,
+                int64_t ldb, double* C, int64_t ldc) const {
+        if (gemm != nullptr) {
+            gemm(ROW_MAJOR, NO_TRANS, NO_TRANS, m, n, k, 1.0, A, lda, B, ldb, 0.0, C, ldc);
+            return;
+        }
+        for (int64_t i = 0; i < m; ++i) {
+            for (int64_t j = 0; j < n; ++j) {
+                double acc = 0.0;
+                for (int64_t r = 0; r < k; ++r) acc += A[i * lda + r] * B[r * ldb + j];
+                C[i * ldc + j] = acc;
+            }
+        }
+    }
+
     double ddot(int64_t n, const double* x, const double* y) const {
         if (dot != nullptr) return dot(n, x, 1, y, 1);
         double acc = 0.0;
@@ -255,24 +493,35 @@ struct Tree {
     std::vector<pinocchio::FrameIndex> frames;  // the frames of interest, in the model built here
     std::vector<double> foR, fop;               // their placements at the last update (row-major R)
 
-    static pinocchio::SE3 se3(const py::list& pl) {
+    static pinocchio::SE3 se3(const std::vector<double>& pl, const char* what) {
+        if (pl.size() != 12) {
+            throw std::invalid_argument(std::string("qpctrl._step: Model.") + what +
+                                        ": expected 12 numbers (R row by row, then p), got " +
+                                        std::to_string(pl.size()));
+        }
         Eigen::Matrix3d R;
         Eigen::Vector3d p;
         for (int a = 0; a < 3; ++a) {
-            for (int b = 0; b < 3; ++b) R(a, b) = pl[3 * a + b].cast<double>();
-            p(a) = pl[9 + a].cast<double>();
+            for (int b = 0; b < 3; ++b) R(a, b) = pl[3 * a + b];
+            p(a) = pl[9 + a];
         }
         return pinocchio::SE3(R, p);
     }
 
-    void build(const py::list& parents, const py::list& idx_q, const py::list& placements,
-               const py::list& axes, const py::list& kinds, const py::list& frame_specs) {
-        njoints = static_cast<int>(parents.size());
+    void build(const ModelRecord& m) {
+        njoints = static_cast<int>(m.parents.size());
+        if (m.idx_q.size() != m.parents.size() || m.placements.size() != m.parents.size() ||
+            m.axes.size() != m.parents.size() || m.kinds.size() != m.parents.size() ||
+            m.frame_joints.size() != m.frame_placements.size()) {
+            throw std::invalid_argument(
+                "qpctrl._step: Model: parents, idx_q, placements, axes and kinds must have one entry "
+                "per joint, frame_joints and frame_placements one per frame");
+        }
         for (int j = 1; j < njoints; ++j) {
-            const pinocchio::SE3 M = se3(placements[j]);
-            const int parent = parents[j].cast<int>();
+            const pinocchio::SE3 M = se3(m.placements[j], "placements");
+            const int parent = m.parents[j];
             const std::string name = "joint_" + std::to_string(j);
-            const std::string kind = kinds[j].cast<std::string>();
+            const std::string& kind = m.kinds[j];
             pinocchio::JointIndex id;
             if (kind == "JointModelRX") {
                 id = model.addJoint(parent, pinocchio::JointModelRX(), M, name);
@@ -281,24 +530,28 @@ struct Tree {
             } else if (kind == "JointModelRZ") {
                 id = model.addJoint(parent, pinocchio::JointModelRZ(), M, name);
             } else if (kind == "JointModelRevoluteUnaligned") {
-                py::list ax = axes[j];
-                Eigen::Vector3d axis(ax[0].cast<double>(), ax[1].cast<double>(), ax[2].cast<double>());
+                const std::vector<double>& ax = m.axes[j];
+                if (ax.size() != 3) throw std::invalid_argument("qpctrl._step: Model.axes: 3 numbers per joint");
+                Eigen::Vector3d axis(ax[0], ax[1], ax[2]);
                 id = model.addJoint(parent, pinocchio::JointModelRevoluteUnaligned(axis), M, name);
             } else {
                 throw std::invalid_argument("qpctrl._step: joint " + std::to_string(j) + " is a " + kind +
                                             " (compiled: revolute joints)");
             }
-            if (static_cast<int>(id) != j || model.joints[id].idx_q() != idx_q[j].cast<int>()) {
+            if (static_cast<int>(id) != j || model.joints[id].idx_q() != m.idx_q[j]) {
                 throw std::invalid_argument("qpctrl._step: the joints must come in their model's order");
             }
         }
         nq = model.nq;
-        for (auto item : frame_specs) {
-            py::tuple fr = item.cast<py::tuple>();
-            const auto joint = static_cast<pinocchio::JointIndex>(fr[0].cast<int>());
+        for (size_t f = 0; f < m.frame_joints.size(); ++f) {
+            const auto joint = static_cast<pinocchio::JointIndex>(m.frame_joints[f]);
+            if (m.frame_joints[f] < 0 || m.frame_joints[f] >= njoints) {
+                throw std::invalid_argument("qpctrl._step: Model.frame_joints: no joint " +
+                                            std::to_string(m.frame_joints[f]));
+            }
             const std::string name = "frame_" + std::to_string(frames.size());
-            frames.push_back(model.addFrame(
-                pinocchio::Frame(name, joint, se3(fr[1].cast<py::list>()), pinocchio::OP_FRAME)));
+            frames.push_back(model.addFrame(pinocchio::Frame(
+                name, joint, se3(m.frame_placements[f], "frame_placements"), pinocchio::OP_FRAME)));
         }
         data = pinocchio::Data(model);
         q = Eigen::VectorXd::Zero(nq);
@@ -334,15 +587,6 @@ struct Tree {
 };
 
 // -- the terms -------------------------------------------------------------------------------------
-enum TaskKind {
-    OBJECT_POINT = 0,
-    POINT_ON_PLANE = 1,
-    OBJECT_POSE = 2,
-    JOINT_LIMITS = 3,
-    POSTURE = 4,
-    DAMPING = 5,
-    LINK_POINT = 6
-};
 
 // numpy's sum of a contiguous array (its pairwise summation, for the sizes of a joint vector: below
 // 8 in order, else 8 partial sums, added as a tree, then the rest in order)
@@ -436,8 +680,13 @@ struct TaskTerm {
     Criterion criterion;    // the joint-limit criterion's
     std::vector<int> index;  // posture: its joints
     int point = -1;          // link point: which of Step::points
-    py::object task;         // link point: the Python task (its _has_target, set at the first fill)
-    bool has_target = true;
+    View held;               // link point: 1 once it has a target (the Python task's flag, in place)
+    // link orientation: its frame (of Tree::frames), R_ref (row-major) or â, d and B (2 × 3), its
+    // frame's Jacobian (6 × nq) and v_ff in the rows' axes
+    int frame = -1;
+    bool aligned = false;
+    View R_ref, link_axis, direction, basis;
+    std::vector<double> Jf, ff;
 };
 
 // A point fixed on a link (qpctrl.kinematics.LinkPoint): its position and ⁰J_p at the last update
@@ -557,13 +806,13 @@ struct Step {
     }
 
     // the closure's settings (LoopClosure's attributes of the same names)
-    void closure_settings(const py::dict& c) {
-        drift = c["drift_compensation"].cast<bool>();
-        closure_gain = c["gain"].cast<double>();
-        jump = c["jump"].cast<double>();
-        check_step2 = c["check_step2"].cast<double>();
-        check_change = c["check_change"].cast<double>();
-        max_corrections = c["max_corrections"].cast<int>();
+    void closure_settings(const ClosureRecord& c) {
+        drift = c.drift_compensation;
+        closure_gain = c.gain;
+        jump = c.jump;
+        check_step2 = c.check_step2;
+        check_change = c.check_change;
+        max_corrections = c.max_corrections;
     }
 
     // -- kinematics and fills ---------------------------------------------------------------------
@@ -763,18 +1012,18 @@ struct Step {
             }
         } else if (t.kind == LINK_POINT) {  // e = p_ref − p, J = ⁰J_p
             const Point& pt = points[t.point];
-            // (a target set since this plan read the flag: set_target, or another layout's step)
-            if (!t.has_target) t.has_target = t.task.attr("_has_target").cast<bool>();
-            if (!t.has_target) {  // hold where the point is when first used
+            // (the task's own flag, read in place: set_target, or another layout's step, sets it)
+            if (t.held[0] == 0.0) {  // hold where the point is when first used
                 for (int i = 0; i < 3; ++i) t.target[i] = pt.p[i];
-                t.has_target = true;
-                py::setattr(t.task, "_has_target", py::bool_(true));
+                t.held[0] = 1.0;
             }
             for (int i = 0; i < 3; ++i) {
                 e[i] = t.target[i] - pt.p[i];
                 std::memcpy(&t.J(i, 0), &pt.J[i * nq], sizeof(double) * nq);
                 t.v[i] = e[i] * k + t.target_velocity[i];
             }
+        } else if (t.kind == LINK_ORIENTATION) {
+            fill_orientation(t, k);
         } else if (t.kind == JOINT_LIMITS) {  // Z dt = −gain φ ∇φ / ‖∇φ‖², capped; J = I
             Criterion& c = t.criterion;
             c.gradient(q_now, nq);
@@ -812,6 +1061,79 @@ struct Step {
                 t.v[i] = e[i] * k + t.target_velocity[i];
             }
         }
+    }
+
+    // LinkOrientationTask.fill (tasks/link_orientation.py, its docstring's equations), its numpy
+    // operations in its order: the whole orientation e = R log₃(Rᵀ R_ref), J = ⁰J_ω, v_ff = ω_ff;
+    // the alignment e = B f s (s = a × d, f = θ / sin θ), J = B [f (c I − a dᵀ) + k s sᵀ] ⁰J_ω
+    // (near the antipode B ⁰J_ω), v_ff = B ω_ff; then v* = e gain/dt + v_ff
+    static constexpr double kAntipode = 1e-3;     // link_orientation.ANTIPODE
+    static constexpr double kLostAxis = 1e-9;     // link_orientation.LOST_AXIS
+    static constexpr double kSmallAngle = 1e-3;   // link_orientation.SMALL_ANGLE
+    void fill_orientation(TaskTerm& t, double k) {
+        double* e = t.error.data;
+        double* Jf = t.Jf.data();
+        tree.jacobian(t.frame, Jf, nq);
+        const double* Jw = Jf + 3 * nq;            // ⁰J_ω, row-major 3 × nq
+        const double* R = tree.rotation(t.frame);  // pinocchio's, column-major
+        double* ff = t.ff.data();
+        int dim = 3;
+        if (!t.aligned) {
+            double RtR[9], w[3];
+            blas.mul33(NO_TRANS, NO_TRANS, R, t.R_ref.data, RtR);  // R.T @ R_ref
+            log3(RtR, w);
+            blas.col_major_times(R, w, e);  // R @ w
+            for (int i = 0; i < 3; ++i) {
+                std::memcpy(&t.J(i, 0), Jw + i * nq, sizeof(double) * nq);
+                ff[i] = t.target_velocity[i];
+            }
+        } else {
+            dim = 2;
+            const double* B = t.basis.data;
+            const double* d = t.direction.data;
+            double a[3], s[3], x[3];
+            blas.col_major_times(R, t.link_axis.data, a);  // a = R â
+            s[0] = a[1] * d[2] - a[2] * d[1];  // np.cross(a, d)
+            s[1] = a[2] * d[0] - a[0] * d[2];
+            s[2] = a[0] * d[1] - a[1] * d[0];
+            const double c = blas.ddot(3, a, d);
+            const double sine = std::sqrt(blas.ddot(3, s, s));  // np.linalg.norm(s)
+            const double theta = std::atan2(sine, c);
+            if (c < 0.0 && sine < kAntipode) {  // near opposite the target: the turn's rows
+                if (sine > kLostAxis) {
+                    const double scale = theta / sine;
+                    for (int i = 0; i < 3; ++i) x[i] = scale * s[i];
+                    blas.rows_times(2, 3, B, 3, x, e);
+                } else {  // (u lost in rounding: the turn about b₁)
+                    e[0] = theta;
+                    e[1] = 0.0;
+                }
+                blas.matmul(2, nq, 3, B, 3, Jw, nq, &t.J(0, 0), t.J.stride);
+            } else {
+                double f, kk;
+                if (theta < kSmallAngle) {
+                    f = 1.0 + theta * theta / 6.0;
+                    kk = 1.0 / 3.0 + 2.0 * theta * theta / 15.0;
+                } else {
+                    f = theta / sine;
+                    kk = (1.0 - c * f) / (sine * sine);
+                }
+                for (int i = 0; i < 3; ++i) x[i] = f * s[i];
+                blas.rows_times(2, 3, B, 3, x, e);
+                double M[9], BM[6];  // f (c I − a dᵀ) + k s sᵀ, as numpy forms it
+                for (int i = 0; i < 3; ++i) {
+                    for (int j = 0; j < 3; ++j) {
+                        const double cI = c * (i == j ? 1.0 : 0.0);
+                        const double left = f * (cI - a[i] * d[j]);
+                        M[3 * i + j] = left + kk * (s[i] * s[j]);
+                    }
+                }
+                blas.matmul(2, 3, 3, B, 3, M, 3, BM, 3);  // B @ M
+                blas.matmul(2, nq, 3, BM, 3, Jw, nq, &t.J(0, 0), t.J.stride);
+            }
+            blas.rows_times(2, 3, B, 3, t.target_velocity.data, ff);  // B @ ω_ff
+        }
+        for (int i = 0; i < dim; ++i) t.v[i] = e[i] * k + ff[i];
     }
 
     void fill_boxes(const double* q, double dt, bool was_inside) {
@@ -1156,7 +1478,11 @@ const double* in_array(const py::handle& obj, py::ssize_t n, const char* what) {
 
 class CompiledStep {
   public:
-    explicit CompiledStep(const py::dict& spec);
+    // the step of one layout: the model, the layout's arrays, the object frame (None without an
+    // object task), the link points and the terms' records (tasks, the closure, half-spaces,
+    // barriers, the position limits, constant boxes; each of them a _step record)
+    CompiledStep(const ModelRecord& model, const LayoutRecord& layout, const ObjectFrameRecord* object,
+                 const std::vector<LinkPointRecord>& points, const py::list& terms);
     // One step from q (float64, nq): returns 0 done (q̇ and q_next written), 1 the solve failed,
     // 2 the closure's drift model is needed (refine, then resolve), 3 the projection of a fast step
     // is needed (q̇ written), 4 q̇ is not finite (written).
@@ -1167,64 +1493,27 @@ class CompiledStep {
     int resolve(const py::handle& q, double dt, const py::handle& qdot, const py::handle& q_next);
     // The whole step of Controller._compiled_step when nothing is handed back: step() into new q̇
     // and q arrays, then the StepResult (its fields as the Python step sets them, the QP's snapshot)
-    // and the controller's and the closure's bookkeeping (bind() named them); returns the result,
-    // or the code of step() (the arrays then in last_qdot, last_q_next) for the Python step to go on.
-    py::object run(const py::handle& q, double dt, bool was_inside, double t0,
-                   const py::handle& controller);
-    // Controller.step's usual case in one call: q is the controller's last q_next, dt None (its own)
-    // or a positive float, the layout and the terms' settings as this plan has them, the base box
-    // made for this dt; then run() (its result or its code; the step's start time in last_t0).
-    // None where one of those does not hold: Controller.step then goes the whole way.
-    py::object fast(const py::handle& q, const py::handle& dt, const py::handle& controller);
+    // and the bookkeeping of the controller's step state and of the closure's memory (bind() gave
+    // them); returns the result, or the code of step() (the arrays then in last_qdot, last_q_next)
+    // for the Python step to go on.
+    py::object run(const py::handle& q, double dt, bool was_inside, double t0);
+    // Controller.step's usual case in one call: q is the step state's last q, dt None (its period)
+    // or a positive float, the layout as the state's key has it for this revision (Prioritised's
+    // revision, an int) and the terms' settings as this plan read them (Prioritised's parameters),
+    // the base box made for this dt; then run() (its result or its code; the step's start time in
+    // last_t0). None where one of those does not hold: Controller.step then goes the whole way.
+    py::object fast(const py::handle& q, const py::handle& dt, const py::handle& revision,
+                    const py::handle& parameters);
     double last_t0() const { return last_t0_; }
     long long parameters = -1;  // Prioritised.parameters when the settings were read (configure)
     bool last_continuing() const { return last_continuing_; }
-    void bind(const py::dict& objects);
+    void bind(const BindingRecord& objects);
     py::object last_qdot() const { return last_qdot_; }
     py::object last_q_next() const { return last_q_next_; }
-    // the settings the terms may change between steps: the tasks' gains, the closure's
-    void configure(const py::list& gains, const py::dict& closure, const py::list& half_spaces,
-                   const py::list& barriers, const py::list& criteria, double limit_gain) {
-        size_t n_criteria = 0;
-        for (const TaskTerm& t : s_.tasks) n_criteria += t.kind == JOINT_LIMITS;
-        if (static_cast<size_t>(criteria.size()) != n_criteria) {
-            throw std::invalid_argument("qpctrl._step: settings per joint-limit criterion");
-        }
-        if (s_.has_limits && limit_gain != s_.limit_gain) {
-            s_.limit_gain = limit_gain;
-            s_.limit_dt = -1.0;  // the scaled limits again at the next step
-        }
-        size_t c = 0;
-        for (TaskTerm& t : s_.tasks) {
-            if (t.kind != JOINT_LIMITS) continue;
-            py::tuple d = criteria[c++].cast<py::tuple>();
-            t.criterion.steep = d[0].cast<bool>();
-            t.criterion.zone = d[1].cast<double>();
-            t.criterion.max_step = d[2].cast<double>();
-        }
-        if (static_cast<size_t>(gains.size()) != s_.tasks.size() ||
-            static_cast<size_t>(half_spaces.size()) != s_.half_spaces.size() ||
-            static_cast<size_t>(barriers.size()) != s_.barriers.size()) {
-            throw std::invalid_argument(
-                "qpctrl._step: one gain per task, settings per half-space and per barrier");
-        }
-        for (size_t i = 0; i < s_.barriers.size(); ++i) {
-            py::tuple d = barriers[i].cast<py::tuple>();
-            s_.barriers[i].threshold = d[0].cast<double>();
-            s_.barriers[i].gain = d[1].cast<double>();
-        }
-        for (size_t i = 0; i < s_.tasks.size(); ++i) s_.tasks[i].gain = gains[i].cast<double>();
-        s_.closure_settings(closure);
-        for (size_t i = 0; i < s_.half_spaces.size(); ++i) {
-            HalfSpace& h = s_.half_spaces[i];
-            py::dict d = half_spaces[i].cast<py::dict>();
-            py::list normal = d["normal"];
-            for (int k = 0; k < 3; ++k) h.normal[k] = normal[k].cast<double>();
-            h.offset = d["offset"].cast<double>();
-            h.gain = d["gain"].cast<double>();
-            h.margin = d["margin"].cast<double>();
-        }
-    }
+    // the settings the terms may change between steps (the tasks' gains, the criteria's, the
+    // closure's, the half-spaces', the barriers', the position limits' gain), read from records of
+    // the same terms in the same order as the constructor's (their arrays are not read again)
+    void configure(const py::list& terms);
     int exitflag() const { return s_.exitflag; }
     int iterations() const { return s_.iterations; }
     double solve_time() const { return s_.solve_time; }
@@ -1239,13 +1528,14 @@ class CompiledStep {
 
   private:
     Step s_;
-    // run()'s objects: the result class, the record, the QP's arena, the closure, the clock
-    // (time.perf_counter), the field names (interned) and the constant values (not the controller,
-    // which holds this object: it comes with each call)
-    py::object result_cls_, record_, arena_, closure_, clock_, solver_name_, prioritised_,
-        assembly_;
-    py::object n_layout_key_, n_solver_revision_, n_revision_, n_parameters_, n_period_,
-        n_base_dt_;
+    // run()'s objects: the result class, the record, the QP's arena, the clock (time.perf_counter),
+    // the constant values, the controller's step state, the closure's memory (both typed, held) and
+    // the dt of the layout's base box (Assembly.box_dt's data)
+    py::object result_cls_, record_, arena_, clock_, solver_name_, state_obj_, memory_obj_,
+        box_dt_obj_;
+    StepState* state_ = nullptr;
+    ClosureMemory* memory_ = nullptr;
+    const double* box_dt_ = nullptr;
     double last_t0_ = 0.0;
     bool own_clock_ = false;  // fast(): the step's times from monotonic() (else from clock_)
     py::object solved_, soft_violated_, implementation_, empty_;
@@ -1254,15 +1544,15 @@ class CompiledStep {
     const double* arena_data_ = nullptr;
     py::object last_qdot_, last_q_next_;
     bool last_continuing_ = false;
-    py::object n_last_q_, n_inside_, n_last_, n_chain_q_, n_q_next_;
     py::object x_;  // a numpy view of the solver's x (owned by this object)
-    // the result's fields written straight into its __slots__ (their byte offsets, in the order of
-    // Field), the object made by the type's allocator: StepResult has neither __init__ nor __new__
-    // of its own, so this is what calling the class does; empty when that does not hold (then
-    // the class is called and each field set by name)
+    // the result's fields written straight into its __slots__ (their byte offsets, from the slots'
+    // descriptors Binding.fields hands over, in the order of Field), the object made by the type's
+    // allocator: StepResult has neither __init__ nor __new__ of its own, so this is what calling the
+    // class does; empty when that does not hold (then the class is called and each field set
+    // through its descriptor)
     enum Field { kRecord, kQ, kQdot, kStart, kDt, kStatus, kSoftened, kSolver, kIterations,
                  kSolveTime, kImplementation, kArena, kStepTime, kFields };
-    std::vector<py::object> field_names_;
+    std::vector<py::object> field_descriptors_;
     std::vector<Py_ssize_t> slot_offsets_;
     py::object new_result() const;
   public:
@@ -1272,12 +1562,186 @@ class CompiledStep {
     void put(const py::object& result, Field field, const py::handle& value) const;
 };
 
-CompiledStep::CompiledStep(const py::dict& spec) {
+namespace {
+// the frame index of a record, checked against the model's frames of interest
+int frame_index(int frame, const Tree& tree, const char* what) {
+    if (frame < 0 || frame >= static_cast<int>(tree.frames.size())) {
+        throw std::invalid_argument(std::string("qpctrl._step: ") + what + ": no frame " +
+                                    std::to_string(frame) + " among the model's " +
+                                    std::to_string(tree.frames.size()) + " frames of interest");
+    }
+    return frame;
+}
+
+// a task's record into its term (the arrays checked: their sizes the task's)
+TaskTerm task_term(const TaskRecord& r, const Step& s) {
+    const int nq = s.nq;
+    const char* name = r.name();
+    TaskTerm t;
+    t.kind = r.kind();
+    t.gain = r.gain;
+    t.J = field(r.J, name, "J", 2, -1, nq);
+    const py::ssize_t m = t.J.rows;
+    t.v = field(r.v, name, "v", 1, m);
+    t.error = field(r.error, name, "error", 1, m);
+    switch (t.kind) {
+        case OBJECT_POINT: {
+            const auto& p = static_cast<const ObjectPointRecord&>(r);
+            t.target = field(p.target, name, "target", 1, 3);
+            t.target_velocity = field(p.target_velocity, name, "target_velocity", 1, 3);
+            break;
+        }
+        case POINT_ON_PLANE:
+            t.plane = field(static_cast<const PlaneRecord&>(r).plane, name, "plane", 1, 8);
+            break;
+        case OBJECT_POSE: {
+            const auto& p = static_cast<const PoseRecord&>(r);
+            t.target = field(p.target, name, "target", 1, 12);
+            t.target_velocity = field(p.target_velocity, name, "target_velocity", 1, 6);
+            break;
+        }
+        case POSTURE: {
+            const auto& p = static_cast<const PostureRecord&>(r);
+            t.target = field(p.target, name, "target", 1, m);
+            t.index = p.index;
+            if (static_cast<py::ssize_t>(t.index.size()) != m) {
+                throw std::invalid_argument("qpctrl._step: PostureTask.index: one joint per row");
+            }
+            for (int i : t.index) {
+                if (i < 0 || i >= nq) throw std::invalid_argument("qpctrl._step: PostureTask.index: no joint " + std::to_string(i));
+            }
+            break;
+        }
+        case DAMPING:
+            break;
+        case LINK_POINT: {
+            const auto& p = static_cast<const LinkPointTaskRecord&>(r);
+            t.target = field(p.target, name, "target", 1, 3);
+            t.target_velocity = field(p.target_velocity, name, "target_velocity", 1, 3);
+            t.held = field(p.held, name, "held", 1, 1);
+            if (p.point < 0 || p.point >= static_cast<int>(s.points.size())) {
+                throw std::invalid_argument("qpctrl._step: LinkPointTask.point: no link point " +
+                                            std::to_string(p.point));
+            }
+            t.point = p.point;
+            break;
+        }
+        case LINK_ORIENTATION: {
+            const auto& p = static_cast<const LinkOrientationRecord&>(r);
+            t.frame = frame_index(p.frame, s.tree, "LinkOrientationTask.frame");
+            t.aligned = p.aligned;
+            if (m != (t.aligned ? 2 : 3)) {
+                throw std::invalid_argument("qpctrl._step: LinkOrientationTask: 3 rows (the whole "
+                                            "orientation) or 2 (aligned), got " + std::to_string(m));
+            }
+            t.target_velocity = field(p.target_velocity, name, "target_velocity", 1, 3);
+            if (t.aligned) {
+                t.link_axis = field(p.link_axis, name, "link_axis", 1, 3);
+                t.direction = field(p.direction, name, "direction", 1, 3);
+                t.basis = field(p.basis, name, "basis", 2, 2, 3);
+                if (t.basis.stride != 3) throw std::invalid_argument("qpctrl._step: LinkOrientationTask.basis: C-contiguous");
+            } else {
+                t.R_ref = field(p.R_ref, name, "R_ref", 2, 3, 3);
+                if (t.R_ref.stride != 3) throw std::invalid_argument("qpctrl._step: LinkOrientationTask.R_ref: C-contiguous");
+            }
+            t.Jf.assign(6 * nq, 0.0);
+            t.ff.assign(3, 0.0);
+            break;
+        }
+        case JOINT_LIMITS: {
+            const auto& p = static_cast<const CriterionRecord&>(r);
+            Criterion& c = t.criterion;
+            c.lower = field(p.lower, name, "lower", 1, nq);
+            c.upper = field(p.upper, name, "upper", 1, nq);
+            c.middle = field(p.middle, name, "middle", 1, nq);
+            c.span = field(p.span, name, "span", 1, nq);
+            c.scale = field(p.scale, name, "scale", 1, nq);
+            c.bounded = field(p.bounded, name, "bounded", 1, nq);
+            c.Z = field(p.Z, name, "Z", 1, nq);
+            c.steep = p.steep;
+            c.zone = p.zone;
+            c.max_step = p.max_step;
+            c.g.assign(nq, 0.0);
+            c.terms.assign(nq, 0.0);
+            if (m != nq) throw std::invalid_argument("qpctrl._step: JointLimitCriterion: one row per joint");
+            break;
+        }
+        default:
+            throw std::invalid_argument(std::string("qpctrl._step: ") + name + ": unknown task kind");
+    }
+    if ((t.kind == DAMPING) && m != nq) {
+        throw std::invalid_argument("qpctrl._step: DampingTask: one row per joint");
+    }
+    return t;
+}
+
+Barrier barrier_term(const BarrierRecord& d, const Step& s) {
+    const int nq = s.nq;
+    const char* name = "BarrierRows";
+    Barrier b;
+    const py::ssize_t dim = static_cast<py::ssize_t>(d.sides.size());
+    if (d.columns.size() != d.sides.size()) {
+        throw std::invalid_argument("qpctrl._step: BarrierRows: one side and one list of columns per row");
+    }
+    b.C = field(d.C, name, "C", 2, dim, nq);
+    b.lower = field(d.lower, name, "lower", 1, dim);
+    b.upper = field(d.upper, name, "upper", 1, dim);
+    b.sigma = field(d.sigma, name, "sigma", 1, dim);
+    b.gradient = field(d.gradient, name, "gradient", 2, dim, nq);
+    b.threshold = d.threshold;
+    b.gain = d.gain;
+    for (size_t k = 0; k < d.sides.size(); ++k) {
+        BarrierRow r;
+        r.side = d.sides[k];
+        if (r.side != 0 && r.side != 1) throw std::invalid_argument("qpctrl._step: BarrierRows.sides: 0 (J_A) or 1 (J_B)");
+        r.cols = d.columns[k];
+        for (int c : r.cols) {
+            if (c < 0 || c >= nq) throw std::invalid_argument("qpctrl._step: BarrierRows.columns: no joint " + std::to_string(c));
+        }
+        r.m = static_cast<int64_t>(r.cols.size());
+        r.k = std::min<int64_t>(6, r.m);
+        if (r.m < 2) throw std::invalid_argument("qpctrl._step: a barrier's arm of < 2 joints");
+        const size_t m = static_cast<size_t>(r.m), kk = static_cast<size_t>(r.k);
+        r.J.assign(6 * m, 0.0);
+        r.A.assign(6 * m, 0.0);
+        r.s.assign(kk, 0.0);
+        r.U.assign(6 * kk, 0.0);
+        r.VT.assign(kk * m, 0.0);
+        r.iwork.assign(8 * kk, 0);
+        for (auto* buffer : {&r.JK, &r.zK, &r.later, &r.earlier, &r.S, &r.T}) buffer->assign(3 * m, 0.0);
+        r.K.assign(18, 0.0);
+        r.g.assign(m, 0.0);
+        if (s.blas.gesdd != nullptr) {  // numpy's workspace query (its size for every call)
+            const char jobz = 'S';
+            const int64_t rows = 6, ldvt = r.k, query = -1;
+            int64_t info = 0;
+            double size = 0.0;
+            s.blas.gesdd(&jobz, &rows, &r.m, r.A.data(), &rows, r.s.data(), r.U.data(), &rows,
+                         r.VT.data(), &ldvt, &size, &query, r.iwork.data(), &info);
+            r.lwork = std::max<int64_t>(1, static_cast<int64_t>(size));
+        }
+        r.work.assign(static_cast<size_t>(r.lwork), 0.0);
+        b.rows.push_back(std::move(r));
+    }
+    return b;
+}
+
+void half_space_settings(HalfSpace& h, const HalfSpaceRecord& d) {
+    if (d.normal.size() != 3) throw std::invalid_argument("qpctrl._step: HalfSpaceRows.normal: 3 numbers");
+    for (int k = 0; k < 3; ++k) h.normal[k] = d.normal[k];
+    h.offset = d.offset;
+    h.gain = d.gain;
+    h.margin = d.margin;
+}
+}  // namespace
+
+CompiledStep::CompiledStep(const ModelRecord& model, const LayoutRecord& layout,
+                           const ObjectFrameRecord* object, const std::vector<LinkPointRecord>& points,
+                           const py::list& terms) {
     Step& s = s_;
     Tree& tr = s.tree;
-    tr.build(spec["parents"], spec["idx_q"], spec["placements"], spec["axes"], spec["kinds"],
-             spec["frames"]);
-    if (tr.nq != spec["nq"].cast<int>()) throw std::invalid_argument("qpctrl._step: nq");
+    tr.build(model);
+    if (tr.nq != model.nq) throw std::invalid_argument("qpctrl._step: Model.nq is not its joints'");
     s.nq = tr.nq;
     const int nq = s.nq;
     s.J_A.assign(6 * nq, 0.0);
@@ -1285,32 +1749,31 @@ CompiledStep::CompiledStep(const py::dict& spec) {
     s.J_oa.assign(6 * nq, 0.0);
     s.J_ob.assign(6 * nq, 0.0);
     s.J_obj.assign(6 * nq, 0.0);
+    if (tr.frames.size() < 2) throw std::invalid_argument("qpctrl._step: Model: the loop's two frames first");
     // the QP
-    py::dict qp = spec["qp"];
-    s.H = view_item(qp, "H", 2);
-    s.f = view_item(qp, "f", 1);
-    s.rows = view_item(qp, "rows", 2);
-    s.upper = view_item(qp, "upper", 1);
-    s.lower = view_item(qp, "lower", 1);
-    s.Js = view_item(qp, "Js", 2);
-    s.vs = view_item(qp, "vs", 1);
-    s.sw_rows = view_item(qp, "sw_rows", 2);
-    s.Jw = view_item(qp, "Jw", 2);
-    s.vw = view_item(qp, "vw", 1);
-    s.neg_sw = view_item(qp, "neg_sw", 1);
+    const char* L = "Layout";
+    s.n_in = layout.n_in;
+    s.n_eq = layout.n_eq;
+    s.f = field(layout.f, L, "f", 1);
     s.n = static_cast<int>(s.f.rows);
-    s.n_in = spec["n_in"].cast<int>();
-    s.n_eq = spec["n_eq"].cast<int>();
     s.m = s.n + s.n_in + s.n_eq;
-    if (s.n < nq || s.rows.rows != s.n_in + s.n_eq || s.upper.rows != s.m || s.H.rows != s.n) {
-        throw std::invalid_argument("qpctrl._step: the QP's arrays do not match its sizes");
-    }
+    s.H = field(layout.H, L, "H", 2, s.n, s.n);
+    s.rows = field(layout.rows, L, "rows", 2, s.n_in + s.n_eq, s.n);
+    s.upper = field(layout.upper, L, "upper", 1, s.m);
+    s.lower = field(layout.lower, L, "lower", 1, s.m);
+    s.Js = field(layout.Js, L, "Js", 2, -1, s.n);
+    s.vs = field(layout.vs, L, "vs", 1, s.Js.rows);
+    s.sw_rows = field(layout.sw_rows, L, "sw_rows", 2, s.Js.rows, s.n);
+    s.Jw = field(layout.Jw, L, "Jw", 2, s.Js.rows, s.n);
+    s.vw = field(layout.vw, L, "vw", 1, s.Js.rows);
+    s.neg_sw = field(layout.neg_sw, L, "neg_sw", 1, s.Js.rows);
+    if (s.n < nq) throw std::invalid_argument("qpctrl._step: Layout: fewer variables than joints");
     s.sense.assign(s.m, 0);
     s.x.assign(s.n, 0.0);
     s.lam.assign(s.m, 0.0);
-    if (spec.contains("daqp")) {
-        py::tuple d = spec["daqp"];
-        auto address = [&d](int i) { return reinterpret_cast<void*>(d[i].cast<uintptr_t>()); };
+    if (!layout.daqp.empty()) {
+        if (layout.daqp.size() != 6) throw std::invalid_argument("qpctrl._step: Layout.daqp: 6 addresses");
+        auto address = [&layout](int i) { return reinterpret_cast<void*>(static_cast<uintptr_t>(layout.daqp[i])); };
         s.daqp.allocate_settings = reinterpret_cast<void (*)(DAQPWorkspace*)>(address(0));
         s.daqp.setup = reinterpret_cast<int (*)(DAQPProblem*, DAQPWorkspace*, c_float*, int)>(address(1));
         s.daqp.update = reinterpret_cast<int (*)(int, DAQPWorkspace*, DAQPProblem*)>(address(2));
@@ -1320,167 +1783,111 @@ CompiledStep::CompiledStep(const py::dict& spec) {
     }
     s.daqp.allocate_settings(&s.work);
     s.diff.assign(nq, 0.0);
-    if (spec.contains("blas")) {
-        py::tuple b = spec["blas"];
-        s.blas.syrk = reinterpret_cast<Syrk>(b[0].cast<uintptr_t>());
-        s.blas.gemv = reinterpret_cast<Gemv>(b[1].cast<uintptr_t>());
-        s.blas.dot = reinterpret_cast<Dot>(b[2].cast<uintptr_t>());
-        s.blas.gemm = reinterpret_cast<Gemm>(b[3].cast<uintptr_t>());
-        s.blas.gesdd = reinterpret_cast<Gesdd>(b[4].cast<uintptr_t>());
+    if (!layout.blas.empty()) {
+        if (layout.blas.size() != 5) throw std::invalid_argument("qpctrl._step: Layout.blas: 5 addresses");
+        auto address = [&layout](int i) { return static_cast<uintptr_t>(layout.blas[i]); };
+        s.blas.syrk = reinterpret_cast<Syrk>(address(0));
+        s.blas.gemv = reinterpret_cast<Gemv>(address(1));
+        s.blas.dot = reinterpret_cast<Dot>(address(2));
+        s.blas.gemm = reinterpret_cast<Gemm>(address(3));
+        s.blas.gesdd = reinterpret_cast<Gesdd>(address(4));
     }
     // the object
-    s.obj_needed = spec["object"].cast<bool>();
+    s.obj_needed = object != nullptr;
     if (s.obj_needed) {
-        py::dict obj = spec["object_frame"];
-        py::tuple ids = obj["frames"];
-        s.fa_obj = ids[0].cast<int>();
-        s.fb_obj = ids[1].cast<int>();
-        s.obj_Ra = view_item(obj, "Ra", 1);
+        s.fa_obj = frame_index(object->frame_a, tr, "ObjectFrame.frame_a");
+        s.fb_obj = frame_index(object->frame_b, tr, "ObjectFrame.frame_b");
+        s.obj_Ra = field(object->Ra, "ObjectFrame", "Ra", 1, 9);
     }
-    // the closure
-    if (spec.contains("closure")) {
-        py::dict c = spec["closure"];
-        s.has_closure = true;
-        s.closure_hard = c["hard"].cast<bool>();
-        s.closure_settings(c);
-        for (auto r : c["rows"].cast<py::list>()) s.closure_rows.push_back(r.cast<int>());
-        s.closure_C = view_item(c, "C", 2);
-        s.closure_b = view_item(c, "b", 1);
-        s.closure_error = view_item(c, "error", 1);
-        s.predicted = view_item(c, "predicted", 1);
-        s.last_qdot = view_item(c, "last_qdot", 1);
-    }
-    for (auto item : spec["points"].cast<py::list>()) {
-        py::dict d = item.cast<py::dict>();
+    for (const LinkPointRecord& d : points) {
         Point pt;
-        pt.frame = d["frame"].cast<int>();
-        pt.offset = view_item(d, "offset", 1);
+        pt.frame = frame_index(d.frame, tr, "LinkPoint.frame");
+        pt.offset = field(d.offset, "LinkPoint", "offset", 1, 3);
         pt.J.assign(3 * nq, 0.0);
         pt.Jf.assign(6 * nq, 0.0);
         s.points.push_back(pt);
     }
-    for (auto item : spec["half_spaces"].cast<py::list>()) {
-        py::dict d = item.cast<py::dict>();
-        HalfSpace h;
-        h.point = d["point"].cast<int>();
-        row_views(d, h.C, h.lower, h.upper);
-        s.half_spaces.push_back(h);
-    }
-    for (auto item : spec["barriers"].cast<py::list>()) {
-        py::dict d = item.cast<py::dict>();
-        Barrier b;
-        row_views(d, b.C, b.lower, b.upper);
-        b.sigma = view_item(d, "sigma", 1);
-        b.gradient = view_item(d, "gradient", 2);
-        for (auto arm : d["arms"].cast<py::list>()) {
-            py::tuple a = arm.cast<py::tuple>();
-            BarrierRow r;
-            r.side = a[0].cast<int>();
-            for (auto c : a[1].cast<py::list>()) r.cols.push_back(c.cast<int>());
-            r.m = static_cast<int64_t>(r.cols.size());
-            r.k = std::min<int64_t>(6, r.m);
-            if (r.m < 2) throw std::invalid_argument("qpctrl._step: a barrier's arm of < 2 joints");
-            const size_t m = static_cast<size_t>(r.m), k = static_cast<size_t>(r.k);
-            r.J.assign(6 * m, 0.0);
-            r.A.assign(6 * m, 0.0);
-            r.s.assign(k, 0.0);
-            r.U.assign(6 * k, 0.0);
-            r.VT.assign(k * m, 0.0);
-            r.iwork.assign(8 * k, 0);
-            for (auto* buffer : {&r.JK, &r.zK, &r.later, &r.earlier, &r.S, &r.T}) buffer->assign(3 * m, 0.0);
-            r.K.assign(18, 0.0);
-            r.g.assign(m, 0.0);
-            if (s.blas.gesdd != nullptr) {  // numpy's workspace query (its size for every call)
-                const char jobz = 'S';
-                const int64_t rows = 6, ldvt = r.k, query = -1;
-                int64_t info = 0;
-                double size = 0.0;
-                s.blas.gesdd(&jobz, &rows, &r.m, r.A.data(), &rows, r.s.data(), r.U.data(), &rows,
-                             r.VT.data(), &ldvt, &size, &query, r.iwork.data(), &info);
-                r.lwork = std::max<int64_t>(1, static_cast<int64_t>(size));
+    // the terms, by their records' types
+    for (auto item : terms) {
+        if (py::isinstance<TaskRecord>(item)) {
+            s.tasks.push_back(task_term(item.cast<const TaskRecord&>(), s));
+        } else if (py::isinstance<ClosureRecord>(item)) {
+            if (s.has_closure) throw std::invalid_argument("qpctrl._step: more than one ClosureRecord");
+            const auto& c = item.cast<const ClosureRecord&>();
+            s.has_closure = true;
+            s.closure_hard = c.hard;
+            s.closure_settings(c);
+            s.closure_rows = c.rows;
+            const py::ssize_t mc = static_cast<py::ssize_t>(c.rows.size());
+            for (int r : c.rows) {
+                if (r < 0 || r >= 6) throw std::invalid_argument("qpctrl._step: ClosureRecord.rows: 0 to 5");
             }
-            r.work.assign(static_cast<size_t>(r.lwork), 0.0);
-            b.rows.push_back(std::move(r));
+            s.closure_C = field(c.C, "ClosureRecord", "C", 2, mc, nq);
+            s.closure_b = field(c.b, "ClosureRecord", "b", 1, mc);
+            s.closure_error = field(c.error, "ClosureRecord", "error", 1, 6);
+            s.predicted = field(c.predicted, "ClosureRecord", "predicted", 1, mc);
+            s.last_qdot = field(c.last_qdot, "ClosureRecord", "last_qdot", 1, nq);
+        } else if (py::isinstance<HalfSpaceRecord>(item)) {
+            const auto& d = item.cast<const HalfSpaceRecord&>();
+            HalfSpace h;
+            if (d.point < 0 || d.point >= static_cast<int>(s.points.size())) {
+                throw std::invalid_argument("qpctrl._step: HalfSpaceRows.point: no link point " +
+                                            std::to_string(d.point));
+            }
+            h.point = d.point;
+            h.C = field(d.C, "HalfSpaceRows", "C", 2, 1, nq);
+            h.lower = field(d.lower, "HalfSpaceRows", "lower", 1, 1);
+            h.upper = field(d.upper, "HalfSpaceRows", "upper", 1, 1);
+            half_space_settings(h, d);
+            s.half_spaces.push_back(h);
+        } else if (py::isinstance<BarrierRecord>(item)) {
+            s.barriers.push_back(barrier_term(item.cast<const BarrierRecord&>(), s));
+        } else if (py::isinstance<PositionLimitsRecord>(item)) {
+            if (s.has_limits) throw std::invalid_argument("qpctrl._step: more than one PositionLimits");
+            const auto& d = item.cast<const PositionLimitsRecord&>();
+            s.has_limits = true;
+            s.q_lower = field(d.lower, "PositionLimits", "lower", 1, nq);
+            s.q_upper = field(d.upper, "PositionLimits", "upper", 1, nq);
+            s.limit_gain = d.gain;
+            s.k_lower.assign(nq, 0.0);
+            s.k_upper.assign(nq, 0.0);
+            s.k_span.assign(nq, 0.0);
+        } else if (!py::isinstance<ConstantBoxRecord>(item)) {
+            throw std::invalid_argument("qpctrl._step: a term's record of type " +
+                                        std::string(py::str(py::type::of(item).attr("__name__"))) +
+                                        " (expected a _step record)");
         }
-        if (b.C.rows != static_cast<py::ssize_t>(b.rows.size()) || b.C.cols != nq) {
-            throw std::invalid_argument("qpctrl._step: a barrier's rows do not match its arms");
-        }
-        s.barriers.push_back(std::move(b));
     }
-    for (auto item : spec["tasks"].cast<py::list>()) {
-        py::dict d = item.cast<py::dict>();
-        TaskTerm t;
-        t.kind = d["kind"].cast<int>();
-        t.gain = d["gain"].cast<double>();
-        t.J = view_item(d, "J", 2);
-        t.v = view_item(d, "v", 1);
-        t.error = view_item(d, "error", 1);
-        if (t.kind == POINT_ON_PLANE) {
-            t.plane = view_item(d, "plane", 1);
-        } else if (t.kind == POSTURE) {
-            t.target = view_item(d, "target", 1);
-            for (auto i : d["index"].cast<py::list>()) t.index.push_back(i.cast<int>());
-        } else if (t.kind == DAMPING) {
-        } else if (t.kind == LINK_POINT) {
-            t.target = view_item(d, "target", 1);
-            t.target_velocity = view_item(d, "target_velocity", 1);
-            t.point = d["point"].cast<int>();
-            t.task = d["task"];
-            t.has_target = d["has_target"].cast<bool>();
-        } else if (t.kind == JOINT_LIMITS) {
-            Criterion& c = t.criterion;
-            c.lower = view_item(d, "lower", 1);
-            c.upper = view_item(d, "upper", 1);
-            c.middle = view_item(d, "middle", 1);
-            c.span = view_item(d, "span", 1);
-            c.scale = view_item(d, "scale", 1);
-            c.bounded = view_item(d, "bounded", 1);
-            c.Z = view_item(d, "Z", 1);
-            c.steep = d["steep"].cast<bool>();
-            c.zone = d["zone"].cast<double>();
-            c.max_step = d["max_step"].cast<double>();
-            c.g.assign(nq, 0.0);
-            c.terms.assign(nq, 0.0);
-        } else {
-            t.target = view_item(d, "target", 1);
-            t.target_velocity = view_item(d, "target_velocity", 1);
-        }
-        s.tasks.push_back(t);
-    }
-    for (auto item : spec["damping"].cast<py::list>()) {
-        py::dict d = item.cast<py::dict>();
+    for (const DampingRecord& d : layout.damping) {
         Step::Damping dm;
-        dm.error = view_item(d, "error", 1);
-        dm.lm = d.contains("lm");
-        if (dm.lm) dm.lm_weight = view_item(d, "lm", 1);
-        dm.sr_scalar = d.contains("sr");
+        dm.error = field(d.error, "Damping", "error", 1);
+        const py::ssize_t m_e = dm.error.rows;
+        dm.lm = d.lm.has_value();
+        if (dm.lm) dm.lm_weight = field(*d.lm, "Damping", "lm", 1, m_e);
+        dm.sr_scalar = !d.sr_weight.has_value();
         if (dm.sr_scalar) {
-            dm.sr = d["sr"].cast<double>();
+            dm.sr = d.sr;
         } else {
-            dm.sr_weight = view_item(d, "sr_weight", 1);
+            dm.sr_weight = field(*d.sr_weight, "Damping", "sr_weight", 1, m_e);
         }
-        dm.squares.assign(dm.error.rows, 0.0);
+        dm.squares.assign(m_e, 0.0);
         s.damping.push_back(dm);
     }
-    py::dict progress = spec["progress"];
-    s.progress_state = view_item(progress, "state", 1);
-    s.progress_qdot = view_item(progress, "qdot", 1);
-    s.errors_buffer = view_item(progress, "errors", 1);
-    if (s.progress_state.rows != 6 || s.progress_qdot.rows != nq) {
-        throw std::invalid_argument("qpctrl._step: a progress state of 6 and a q̇ of nq expected");
-    }
+    s.progress_state = field(layout.progress_state, L, "progress_state", 1, 6);
+    s.progress_qdot = field(layout.progress_qdot, L, "progress_qdot", 1, nq);
+    s.errors_buffer = field(layout.errors, L, "errors", 1);
     s.progress_new.assign(nq, 0.0);
     s.progress_ones.assign(nq, 1.0);
-    s.reversal_floor = progress["reversal_floor"].cast<double>();
-    s.nu_memory = progress["nu_memory"].cast<double>();
-    s.reversal_share = progress["reversal_share"].cast<double>();
-    s.progress_rows = progress["rows"].cast<std::vector<int>>();
-    s.progress_errors = progress["error_rows"].cast<std::vector<int>>();
-    s.progress_w = progress["w"].cast<std::vector<double>>();
-    s.progress_tag = progress["tag"].cast<double>();
-    s.nu_max = progress["nu_max"].cast<double>();
-    s.progress_floor = progress["floor"].cast<double>();
-    s.energy_floor = progress["energy_floor"].cast<double>();
+    s.reversal_floor = layout.reversal_floor;
+    s.nu_memory = layout.nu_memory;
+    s.reversal_share = layout.reversal_share;
+    s.progress_rows = layout.progress_rows;
+    s.progress_errors = layout.progress_error_rows;
+    s.progress_w = layout.progress_w;
+    s.progress_tag = layout.progress_tag;
+    s.nu_max = layout.nu_max;
+    s.progress_floor = layout.progress_floor;
+    s.energy_floor = layout.energy_floor;
     const size_t pm = s.progress_rows.size();
     if (s.progress_errors.size() != pm || s.progress_w.size() != pm) {
         throw std::invalid_argument("qpctrl._step: progress rows, error rows and weights differ in length");
@@ -1495,23 +1902,13 @@ CompiledStep::CompiledStep(const py::dict& spec) {
     s.progress_we.assign(pm, 0.0);
     s.progress_J.assign(pm * nq, 0.0);
     s.progress_Jq.assign(pm, 0.0);
-    py::dict box = spec["box"];
-    s.lb = view_item(box, "lb", 1);
-    s.ub = view_item(box, "ub", 1);
-    s.base_lb = view_item(box, "base_lb", 1);
-    s.base_ub = view_item(box, "base_ub", 1);
-    s.robot_lower = view_item(box, "robot_lower", 1);
-    s.robot_upper = view_item(box, "robot_upper", 1);
-    s.limited = box["limited"].cast<bool>();
-    if (box.contains("q_lower")) {
-        s.has_limits = true;
-        s.q_lower = view_item(box, "q_lower", 1);
-        s.q_upper = view_item(box, "q_upper", 1);
-        s.limit_gain = box["gain"].cast<double>();
-        s.k_lower.assign(nq, 0.0);
-        s.k_upper.assign(nq, 0.0);
-        s.k_span.assign(nq, 0.0);
-    }
+    s.lb = field(layout.lb, L, "lb", 1, nq);
+    s.ub = field(layout.ub, L, "ub", 1, nq);
+    s.base_lb = field(layout.base_lb, L, "base_lb", 1, nq);
+    s.base_ub = field(layout.base_ub, L, "base_ub", 1, nq);
+    s.robot_lower = field(layout.robot_lower, L, "robot_lower", 1, nq);
+    s.robot_upper = field(layout.robot_upper, L, "robot_upper", 1, nq);
+    s.limited = layout.limited;
     // x as a numpy array over the solver's buffer (its owner: this object, through a capsule)
     py::module_ np = py::module_::import("numpy");
     x_ = np.attr("frombuffer")(py::memoryview::from_memory(s.x.data(), sizeof(double) * s.n, false),
@@ -1542,64 +1939,121 @@ int CompiledStep::step_at(const double* q, double dt, bool was_inside, bool cont
     return code;
 }
 
+void CompiledStep::configure(const py::list& terms) {
+    size_t task = 0, half_space = 0, barrier = 0;
+    bool closure = false, limits = false;
+    for (auto item : terms) {
+        if (py::isinstance<TaskRecord>(item)) {
+            const auto& r = item.cast<const TaskRecord&>();
+            if (task >= s_.tasks.size() || s_.tasks[task].kind != r.kind()) {
+                throw std::invalid_argument("qpctrl._step: configure: the tasks' records differ from the step's");
+            }
+            TaskTerm& t = s_.tasks[task++];
+            t.gain = r.gain;
+            if (t.kind == JOINT_LIMITS) {
+                const auto& c = static_cast<const CriterionRecord&>(r);
+                t.criterion.steep = c.steep;
+                t.criterion.zone = c.zone;
+                t.criterion.max_step = c.max_step;
+            }
+        } else if (py::isinstance<ClosureRecord>(item)) {
+            if (!s_.has_closure || closure) throw std::invalid_argument("qpctrl._step: configure: a closure the step has not");
+            closure = true;
+            s_.closure_settings(item.cast<const ClosureRecord&>());
+        } else if (py::isinstance<HalfSpaceRecord>(item)) {
+            if (half_space >= s_.half_spaces.size()) throw std::invalid_argument("qpctrl._step: configure: more half-spaces than the step's");
+            half_space_settings(s_.half_spaces[half_space++], item.cast<const HalfSpaceRecord&>());
+        } else if (py::isinstance<BarrierRecord>(item)) {
+            if (barrier >= s_.barriers.size()) throw std::invalid_argument("qpctrl._step: configure: more barriers than the step's");
+            const auto& d = item.cast<const BarrierRecord&>();
+            s_.barriers[barrier].threshold = d.threshold;
+            s_.barriers[barrier++].gain = d.gain;
+        } else if (py::isinstance<PositionLimitsRecord>(item)) {
+            if (!s_.has_limits || limits) throw std::invalid_argument("qpctrl._step: configure: position limits the step has not");
+            limits = true;
+            const double gain = item.cast<const PositionLimitsRecord&>().gain;
+            if (gain != s_.limit_gain) {
+                s_.limit_gain = gain;
+                s_.limit_dt = -1.0;  // the scaled limits again at the next step
+            }
+        }
+    }
+    if (task != s_.tasks.size() || half_space != s_.half_spaces.size() ||
+        barrier != s_.barriers.size()) {
+        throw std::invalid_argument("qpctrl._step: configure: the terms' records differ from the step's");
+    }
+}
+
 namespace {
-inline void set(const py::handle& obj, const py::object& name, const py::handle& value) {
-    if (PyObject_SetAttr(obj.ptr(), name.ptr(), value.ptr()) != 0) throw py::error_already_set();
+// a record's object field as the typed object it must be (its pybind11 class), the message naming
+// the field and the type it holds
+template <typename T>
+T* typed_field(const py::object& value, const char* field, const char* expected) {
+    if (!py::isinstance<T>(value)) {
+        throw py::type_error(std::string("qpctrl._step: Binding.") + field + ": expected " +
+                             expected + ", got " + Py_TYPE(value.ptr())->tp_name);
+    }
+    return value.cast<T*>();
 }
 }  // namespace
 
-void CompiledStep::bind(const py::dict& o) {
-    result_cls_ = o["result"];
-    record_ = o["record"];
-    arena_ = o["arena"];
-    closure_ = o["closure"];
-    clock_ = o["clock"];
-    solver_name_ = o["solver"];
-    View arena = view(arena_, "arena", 1);
+void CompiledStep::bind(const BindingRecord& o) {
+    static const char* const kFieldNames[kFields] = {
+        "record", "q", "qdot", "start", "dt", "status", "softened", "solver", "iterations",
+        "solve_time", "implementation", "arena", "step_time"};  // (for messages)
+    StepState* state = typed_field<StepState>(o.state, "state", "a _step.StepState");
+    ClosureMemory* memory = typed_field<ClosureMemory>(o.memory, "memory", "a _step.ClosureMemory");
+    View box_dt = view(o.box_dt, "Binding.box_dt", 1);
+    if (box_dt.rows != 1) throw std::invalid_argument("qpctrl._step: Binding.box_dt: expected an array of 1");
+    if (!PyType_Check(o.result.ptr())) {
+        throw py::type_error(std::string("qpctrl._step: Binding.result: expected a class, got ") +
+                             Py_TYPE(o.result.ptr())->tp_name);
+    }
+    auto* type = reinterpret_cast<PyTypeObject*>(o.result.ptr());
+    if (o.fields.size() != static_cast<size_t>(kFields)) {
+        throw std::invalid_argument("qpctrl._step: Binding.fields: expected the " +
+                                    std::to_string(kFields) + " slots' descriptors of the result, got " +
+                                    std::to_string(o.fields.size()));
+    }
+    std::vector<py::object> descriptors;
+    std::vector<Py_ssize_t> offsets;
+    for (int f = 0; f < kFields; ++f) {
+        py::object d = o.fields[static_cast<size_t>(f)];
+        const bool slot = Py_TYPE(d.ptr()) == &PyMemberDescr_Type;
+        const PyMemberDef* m = slot ? reinterpret_cast<PyMemberDescrObject*>(d.ptr())->d_member : nullptr;
+        if (!slot || m->type != T_OBJECT_EX || (m->flags & READONLY) != 0 ||
+            !PyType_IsSubtype(type, reinterpret_cast<PyDescrObject*>(d.ptr())->d_type)) {
+            throw py::type_error(std::string("qpctrl._step: Binding.fields[") + std::to_string(f) +
+                                 "] (the result's " + kFieldNames[f] +
+                                 "): expected a writable __slots__ descriptor of " + type->tp_name +
+                                 ", got " + Py_TYPE(d.ptr())->tp_name);
+        }
+        descriptors.push_back(d);
+        offsets.push_back(m->offset);
+    }
+    result_cls_ = o.result;
+    record_ = o.record;
+    arena_ = o.arena;
+    clock_ = o.clock;
+    solver_name_ = py::str(o.solver);
+    View arena = view(arena_, "Binding.arena", 1);
     arena_data_ = arena.data;
     arena_size_ = static_cast<size_t>(arena.rows);
-    solved_ = o["solved"];  // the statuses of daqp's flags 1 and 2 (qpctrl.control.solvers')
-    soft_violated_ = o["soft_violated"];
+    solved_ = o.solved;  // the statuses of daqp's flags 1 and 2 (qpctrl.control.solvers')
+    soft_violated_ = o.soft_violated;
     implementation_ = py::str("compiled");
     empty_ = py::tuple();
-    auto name = [](const char* n) {
-        PyObject* interned = PyUnicode_InternFromString(n);
-        if (interned == nullptr) throw py::error_already_set();
-        return py::reinterpret_steal<py::object>(interned);
-    };
-    field_names_.clear();  // the result's fields, in the order of Field
-    for (const char* n : {"_record", "q", "qdot", "start", "dt", "status", "softened", "solver",
-                          "iterations", "solve_time", "implementation", "_arena", "step_time"}) {
-        field_names_.push_back(name(n));
-    }
-    n_last_q_ = name("_last_q");
-    n_inside_ = name("_inside");
-    n_last_ = name("last");
-    n_chain_q_ = name("_chain_q");
-    n_q_next_ = name("_q_next");
-    prioritised_ = o["prioritised"];
-    assembly_ = o["assembly"];
-    n_layout_key_ = name("_layout_key");
-    n_solver_revision_ = name("_solver_revision");
-    n_revision_ = name("revision");
-    n_parameters_ = name("parameters");
-    n_period_ = name("dt");
-    n_base_dt_ = name("_base_dt");
-    slot_offsets_.clear();
-    PyObject* cls = result_cls_.ptr();
-    if (PyType_Check(cls)) {
-        auto* type = reinterpret_cast<PyTypeObject*>(cls);
-        const bool plain = type->tp_new == PyBaseObject_Type.tp_new &&
-                           type->tp_init == PyBaseObject_Type.tp_init && type->tp_alloc != nullptr;
-        for (int f = 0; plain && f < kFields; ++f) {
-            PyObject* d = _PyType_Lookup(type, field_names_[f].ptr());  // (borrowed)
-            if (d == nullptr || Py_TYPE(d) != &PyMemberDescr_Type) break;
-            const PyMemberDef* m = reinterpret_cast<PyMemberDescrObject*>(d)->d_member;
-            if (m->type != T_OBJECT_EX || (m->flags & READONLY) != 0) break;
-            slot_offsets_.push_back(m->offset);
-        }
-        if (slot_offsets_.size() != static_cast<size_t>(kFields)) slot_offsets_.clear();
-    }
+    state_obj_ = o.state;
+    state_ = state;
+    memory_obj_ = o.memory;
+    memory_ = memory;
+    box_dt_obj_ = o.box_dt;
+    box_dt_ = box_dt.data;
+    field_descriptors_ = std::move(descriptors);
+    // the slots written in place when the class has neither __new__ nor __init__ of its own
+    const bool plain = type->tp_new == PyBaseObject_Type.tp_new &&
+                       type->tp_init == PyBaseObject_Type.tp_init && type->tp_alloc != nullptr;
+    slot_offsets_ = plain ? std::move(offsets) : std::vector<Py_ssize_t>();
 }
 
 py::object CompiledStep::new_result() const {
@@ -1611,8 +2065,9 @@ py::object CompiledStep::new_result() const {
 }
 
 void CompiledStep::put(const py::object& result, Field field, const py::handle& value) const {
-    if (slot_offsets_.empty()) {
-        set(result, field_names_[field], value);
+    if (slot_offsets_.empty()) {  // through the slot's descriptor (a member's __set__)
+        PyObject* d = field_descriptors_[field].ptr();
+        if (Py_TYPE(d)->tp_descr_set(d, result.ptr(), value.ptr()) != 0) throw py::error_already_set();
         return;
     }
     auto** slot = reinterpret_cast<PyObject**>(reinterpret_cast<char*>(result.ptr()) +
@@ -1639,12 +2094,10 @@ py::object new_vector(py::ssize_t n, double*& data) {
     return py::reinterpret_steal<py::object>(a);
 }
 
-// a Python int attribute as a long long (false if it is not an int)
-bool int_attribute(const py::handle& obj, const py::object& name, long long& value) {
-    py::object v = py::reinterpret_steal<py::object>(PyObject_GetAttr(obj.ptr(), name.ptr()));
-    if (!v) throw py::error_already_set();
-    if (!PyLong_CheckExact(v.ptr())) return false;
-    value = PyLong_AsLongLong(v.ptr());
+// an exact Python int as a long long (false if it is not one, or beyond a long long)
+bool exact_int(const py::handle& obj, long long& value) {
+    if (!PyLong_CheckExact(obj.ptr())) return false;
+    value = PyLong_AsLongLong(obj.ptr());
     if (value == -1 && PyErr_Occurred()) {
         PyErr_Clear();
         return false;
@@ -1653,59 +2106,46 @@ bool int_attribute(const py::handle& obj, const py::object& name, long long& val
 }
 
 py::object CompiledStep::fast(const py::handle& q, const py::handle& dt_obj,
-                              const py::handle& controller) {
+                              const py::handle& revision_obj, const py::handle& parameters_obj) {
     const double t0 = monotonic();
-    PyObject* c = controller.ptr();
-    py::object last_q = py::reinterpret_steal<py::object>(PyObject_GetAttr(c, n_last_q_.ptr()));
-    if (!last_q) throw py::error_already_set();
-    if (last_q.ptr() != q.ptr() || q.is_none()) return py::none();  // the caller's q: checked in Python
-    long long key = 0, revision = 0, solver_revision = 0, parameters_now = 0;
-    if (!int_attribute(controller, n_layout_key_, key) ||
-        !int_attribute(prioritised_, n_revision_, revision) ||
-        !int_attribute(controller, n_solver_revision_, solver_revision) ||
-        key != revision * 1000003 + solver_revision) {
+    if (state_ == nullptr) throw std::logic_error("qpctrl._step: fast() before bind()");
+    const StepState& st = *state_;
+    if (st.last_q.ptr() != q.ptr() || q.is_none()) return py::none();  // the caller's q: checked in Python
+    long long revision = 0, parameters_now = 0;
+    if (!exact_int(revision_obj, revision) || st.layout_key != revision * 1000003 + st.solver_revision) {
         return py::none();  // a new layout is due
     }
-    if (!int_attribute(prioritised_, n_parameters_, parameters_now) || parameters_now != parameters) {
+    if (!exact_int(parameters_obj, parameters_now) || parameters_now != parameters) {
         return py::none();  // a setting changed: the plan reads them again
     }
-    py::object period;
-    if (dt_obj.is_none()) {
-        period = py::reinterpret_steal<py::object>(PyObject_GetAttr(c, n_period_.ptr()));
-        if (!period) throw py::error_already_set();
-    } else {
-        period = py::reinterpret_borrow<py::object>(dt_obj);
+    double dt = st.period;
+    if (!dt_obj.is_none()) {
+        if (!PyFloat_CheckExact(dt_obj.ptr())) return py::none();
+        dt = PyFloat_AS_DOUBLE(dt_obj.ptr());
     }
-    if (!PyFloat_CheckExact(period.ptr())) return py::none();
-    const double dt = PyFloat_AS_DOUBLE(period.ptr());
     if (!(std::isfinite(dt) && dt > 0.0)) return py::none();  // Python names the field
-    py::object base = py::reinterpret_steal<py::object>(PyObject_GetAttr(assembly_.ptr(), n_base_dt_.ptr()));
-    if (!base) throw py::error_already_set();
-    if (!PyFloat_CheckExact(base.ptr()) || PyFloat_AS_DOUBLE(base.ptr()) != dt) return py::none();
-    py::object inside = py::reinterpret_steal<py::object>(PyObject_GetAttr(c, n_inside_.ptr()));
-    if (!inside) throw py::error_already_set();
+    if (*box_dt_ != dt) return py::none();  // the base box is made for this dt in Python
     last_t0_ = t0;
     struct OwnClock {
         bool& flag;
         explicit OwnClock(bool& f) : flag(f) { flag = true; }
         ~OwnClock() { flag = false; }
     } own(own_clock_);
-    return run(q, dt, inside.ptr() == Py_True, t0, controller);
+    return run(q, dt, st.inside, t0);
 }
 
-py::object CompiledStep::run(const py::handle& q, double dt, bool was_inside, double t0,
-                             const py::handle& controller_) {
+py::object CompiledStep::run(const py::handle& q, double dt, bool was_inside, double t0) {
+    if (state_ == nullptr) throw std::logic_error("qpctrl._step: run() before bind()");
     const py::ssize_t nq = s_.nq;
     const double* q_data = in_array(q, nq, "q");
     // the drift compensation goes on when q is the last step's q_next (LoopClosure.rows)
     bool continuing = false;
     if (s_.drift) {
-        py::object last = py::reinterpret_steal<py::object>(PyObject_GetAttr(closure_.ptr(), n_q_next_.ptr()));
-        if (!last) throw py::error_already_set();
+        const py::object& last = memory_->q_next;
         if (last.ptr() == q.ptr()) {
             continuing = true;
         } else if (!last.is_none()) {
-            const double* l = in_array(last, nq, "closure._q_next");
+            const double* l = in_array(last, nq, "ClosureMemory.q_next");
             continuing = std::equal(l, l + nq, q_data);
         }
     }
@@ -1719,10 +2159,11 @@ py::object CompiledStep::run(const py::handle& q, double dt, bool was_inside, do
         last_q_next_ = q_next;
         return py::int_(code);
     }
-    if (s_.drift) set(closure_, n_q_next_, q_next);  // LoopClosure.after_step's record
-    set(controller_, n_chain_q_, q);  // the Python chain catches up only when read
-    set(controller_, n_last_q_, q_next);
-    set(controller_, n_inside_, py::bool_(s_.inside));
+    StepState& st = *state_;
+    if (s_.drift) memory_->q_next = q_next;  // LoopClosure.after_step's record
+    st.chain_q = py::reinterpret_borrow<py::object>(q);  // the Python chain catches up only when read
+    st.last_q = q_next;
+    st.inside = s_.inside;
     py::object res = new_result();
     put(res, kRecord, record_);
     put(res, kQ, q_next);
@@ -1741,7 +2182,7 @@ py::object CompiledStep::run(const py::handle& q, double dt, bool was_inside, do
     put(res, kArena, snapshot);
     const double now = own_clock_ ? monotonic() : clock_().cast<double>();
     put(res, kStepTime, py::float_(now - t0));
-    set(controller_, n_last_, res);
+    st.last = res;
     return res;
 }
 
@@ -1821,14 +2262,15 @@ namespace {
 constexpr const char* kFastCapsule = "qpctrl._step.CompiledStep.fast";
 
 PyObject* fast_call(PyObject* self, PyObject* const* args, Py_ssize_t nargs) {
-    if (nargs != 3) {
-        PyErr_Format(PyExc_TypeError, "fast(q, dt, controller) takes 3 arguments, got %zd", nargs);
+    if (nargs != 4) {
+        PyErr_Format(PyExc_TypeError,
+                     "fast(q, dt, revision, parameters) takes 4 arguments, got %zd", nargs);
         return nullptr;
     }
     auto* core = static_cast<CompiledStep*>(PyCapsule_GetPointer(self, kFastCapsule));
     if (core == nullptr) return nullptr;
     try {
-        return core->fast(args[0], args[1], args[2]).release().ptr();
+        return core->fast(args[0], args[1], args[2], args[3]).release().ptr();
     } catch (py::error_already_set& e) {
         e.restore();
     } catch (...) {
@@ -1839,7 +2281,7 @@ PyObject* fast_call(PyObject* self, PyObject* const* args, Py_ssize_t nargs) {
 
 PyMethodDef fast_def = {"fast", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)()>(fast_call)),
                         METH_FASTCALL,
-                        "fast(q, dt, controller): CompiledStep.fast, called through vectorcall"};
+                        "fast(q, dt, revision, parameters): CompiledStep.fast, called through vectorcall"};
 
 void release_owner(PyObject* capsule) {
     Py_XDECREF(static_cast<PyObject*>(PyCapsule_GetContext(capsule)));
@@ -1861,10 +2303,194 @@ py::object fast_entry(const py::object& owner) {
 }
 }  // namespace
 
+// a record's class: constructed empty or with its fields by keyword (each field typed: pybind11
+// refuses a value of another type, naming it), its fields read and written as attributes
+template <typename Record, typename... Base>
+py::class_<Record, Base...> record_class(py::module_& m, const char* name, const char* doc) {
+    py::class_<Record, Base...> cls(m, name, doc);
+    cls.def(py::init([cls](const py::kwargs& fields) {
+        Record r;
+        py::object self = py::cast(r);  // (a copy the fields are set on, then returned)
+        for (auto item : fields) {
+            const std::string key = py::str(item.first);
+            if (!py::hasattr(cls, key.c_str()) || key.rfind("_", 0) == 0) {
+                throw py::type_error(std::string(py::str(cls.attr("__name__"))) +
+                                     "(): unknown field '" + key + "'");
+            }
+            self.attr(item.first) = item.second;
+        }
+        return self.cast<Record>();
+    }));
+    return cls;
+}
+
 PYBIND11_MODULE(_step, m) {
     m.doc() = "qpctrl's compiled control step (see qpctrl.control.compiled)";
+    record_class<ModelRecord>(m, "Model", "The model's revolute joints and the frames the terms read")
+        .def_readwrite("nq", &ModelRecord::nq)
+        .def_readwrite("parents", &ModelRecord::parents)
+        .def_readwrite("idx_q", &ModelRecord::idx_q)
+        .def_readwrite("placements", &ModelRecord::placements)
+        .def_readwrite("axes", &ModelRecord::axes)
+        .def_readwrite("kinds", &ModelRecord::kinds)
+        .def_readwrite("frame_joints", &ModelRecord::frame_joints)
+        .def_readwrite("frame_placements", &ModelRecord::frame_placements);
+    record_class<DampingRecord>(m, "Damping", "One soft task's damping μ")
+        .def_readwrite("error", &DampingRecord::error)
+        .def_readwrite("lm", &DampingRecord::lm)
+        .def_readwrite("sr", &DampingRecord::sr)
+        .def_readwrite("sr_weight", &DampingRecord::sr_weight);
+    record_class<LayoutRecord>(m, "Layout", "The QP's arrays, the boxes, the damping, BLAS and daqp")
+        .def_readwrite("n_in", &LayoutRecord::n_in)
+        .def_readwrite("n_eq", &LayoutRecord::n_eq)
+        .def_readwrite("H", &LayoutRecord::H)
+        .def_readwrite("f", &LayoutRecord::f)
+        .def_readwrite("rows", &LayoutRecord::rows)
+        .def_readwrite("upper", &LayoutRecord::upper)
+        .def_readwrite("lower", &LayoutRecord::lower)
+        .def_readwrite("Js", &LayoutRecord::Js)
+        .def_readwrite("vs", &LayoutRecord::vs)
+        .def_readwrite("sw_rows", &LayoutRecord::sw_rows)
+        .def_readwrite("Jw", &LayoutRecord::Jw)
+        .def_readwrite("vw", &LayoutRecord::vw)
+        .def_readwrite("neg_sw", &LayoutRecord::neg_sw)
+        .def_readwrite("lb", &LayoutRecord::lb)
+        .def_readwrite("ub", &LayoutRecord::ub)
+        .def_readwrite("base_lb", &LayoutRecord::base_lb)
+        .def_readwrite("base_ub", &LayoutRecord::base_ub)
+        .def_readwrite("robot_lower", &LayoutRecord::robot_lower)
+        .def_readwrite("robot_upper", &LayoutRecord::robot_upper)
+        .def_readwrite("limited", &LayoutRecord::limited)
+        .def_readwrite("damping", &LayoutRecord::damping)
+        .def_readwrite("progress_state", &LayoutRecord::progress_state)
+        .def_readwrite("progress_qdot", &LayoutRecord::progress_qdot)
+        .def_readwrite("errors", &LayoutRecord::errors)
+        .def_readwrite("progress_rows", &LayoutRecord::progress_rows)
+        .def_readwrite("progress_error_rows", &LayoutRecord::progress_error_rows)
+        .def_readwrite("progress_w", &LayoutRecord::progress_w)
+        .def_readwrite("progress_tag", &LayoutRecord::progress_tag)
+        .def_readwrite("nu_max", &LayoutRecord::nu_max)
+        .def_readwrite("progress_floor", &LayoutRecord::progress_floor)
+        .def_readwrite("energy_floor", &LayoutRecord::energy_floor)
+        .def_readwrite("reversal_floor", &LayoutRecord::reversal_floor)
+        .def_readwrite("nu_memory", &LayoutRecord::nu_memory)
+        .def_readwrite("reversal_share", &LayoutRecord::reversal_share)
+        .def_readwrite("blas", &LayoutRecord::blas)
+        .def_readwrite("daqp", &LayoutRecord::daqp);
+    record_class<ObjectFrameRecord>(m, "ObjectFrame", "The held object's two frames and its orientation in A")
+        .def_readwrite("frame_a", &ObjectFrameRecord::frame_a)
+        .def_readwrite("frame_b", &ObjectFrameRecord::frame_b)
+        .def_readwrite("Ra", &ObjectFrameRecord::Ra);
+    record_class<LinkPointRecord>(m, "LinkPoint", "A point fixed on a link: its frame, its offset")
+        .def_readwrite("frame", &LinkPointRecord::frame)
+        .def_readwrite("offset", &LinkPointRecord::offset);
+    py::class_<TermRecord>(m, "Term", "The base of every term's record");
+    py::class_<TaskRecord, TermRecord>(m, "TaskRows", "What every task's record holds: J, v, error, gain")
+        .def_readwrite("J", &TaskRecord::J)
+        .def_readwrite("v", &TaskRecord::v)
+        .def_readwrite("error", &TaskRecord::error)
+        .def_readwrite("gain", &TaskRecord::gain);
+    record_class<ObjectPointRecord, TaskRecord>(m, "ObjectPointTask", "The object point's target and velocity")
+        .def_readwrite("target", &ObjectPointRecord::target)
+        .def_readwrite("target_velocity", &ObjectPointRecord::target_velocity);
+    record_class<PlaneRecord, TaskRecord>(m, "PointOnPlaneTask", "The plane [u; u̇; d; ḋ]")
+        .def_readwrite("plane", &PlaneRecord::plane);
+    record_class<PoseRecord, TaskRecord>(m, "ObjectPoseTask", "The pose's target [p; R by columns] and twist")
+        .def_readwrite("target", &PoseRecord::target)
+        .def_readwrite("target_velocity", &PoseRecord::target_velocity);
+    record_class<CriterionRecord, TaskRecord>(m, "JointLimitCriterion", "The criterion's arrays and settings")
+        .def_readwrite("lower", &CriterionRecord::lower)
+        .def_readwrite("upper", &CriterionRecord::upper)
+        .def_readwrite("middle", &CriterionRecord::middle)
+        .def_readwrite("span", &CriterionRecord::span)
+        .def_readwrite("scale", &CriterionRecord::scale)
+        .def_readwrite("bounded", &CriterionRecord::bounded)
+        .def_readwrite("Z", &CriterionRecord::Z)
+        .def_readwrite("steep", &CriterionRecord::steep)
+        .def_readwrite("zone", &CriterionRecord::zone)
+        .def_readwrite("max_step", &CriterionRecord::max_step);
+    record_class<PostureRecord, TaskRecord>(m, "PostureTask", "The joints' targets and indices")
+        .def_readwrite("target", &PostureRecord::target)
+        .def_readwrite("index", &PostureRecord::index);
+    record_class<DampingTaskRecord, TaskRecord>(m, "DampingTask", "J = I, v* = 0");
+    record_class<LinkPointTaskRecord, TaskRecord>(m, "LinkPointTask", "A link point's target")
+        .def_readwrite("point", &LinkPointTaskRecord::point)
+        .def_readwrite("target", &LinkPointTaskRecord::target)
+        .def_readwrite("target_velocity", &LinkPointTaskRecord::target_velocity)
+        .def_readwrite("held", &LinkPointTaskRecord::held);
+    record_class<LinkOrientationRecord, TaskRecord>(m, "LinkOrientationTask", "A link's orientation target")
+        .def_readwrite("frame", &LinkOrientationRecord::frame)
+        .def_readwrite("aligned", &LinkOrientationRecord::aligned)
+        .def_readwrite("R_ref", &LinkOrientationRecord::R_ref)
+        .def_readwrite("link_axis", &LinkOrientationRecord::link_axis)
+        .def_readwrite("direction", &LinkOrientationRecord::direction)
+        .def_readwrite("basis", &LinkOrientationRecord::basis)
+        .def_readwrite("target_velocity", &LinkOrientationRecord::target_velocity);
+    record_class<ClosureRecord, TermRecord>(m, "ClosureRecord", "The loop closure's rows, arrays and settings")
+        .def_readwrite("hard", &ClosureRecord::hard)
+        .def_readwrite("rows", &ClosureRecord::rows)
+        .def_readwrite("C", &ClosureRecord::C)
+        .def_readwrite("b", &ClosureRecord::b)
+        .def_readwrite("error", &ClosureRecord::error)
+        .def_readwrite("predicted", &ClosureRecord::predicted)
+        .def_readwrite("last_qdot", &ClosureRecord::last_qdot)
+        .def_readwrite("drift_compensation", &ClosureRecord::drift_compensation)
+        .def_readwrite("gain", &ClosureRecord::gain)
+        .def_readwrite("jump", &ClosureRecord::jump)
+        .def_readwrite("check_step2", &ClosureRecord::check_step2)
+        .def_readwrite("check_change", &ClosureRecord::check_change)
+        .def_readwrite("max_corrections", &ClosureRecord::max_corrections);
+    record_class<HalfSpaceRecord, TermRecord>(m, "HalfSpaceRows", "A half-space's row and settings")
+        .def_readwrite("point", &HalfSpaceRecord::point)
+        .def_readwrite("C", &HalfSpaceRecord::C)
+        .def_readwrite("lower", &HalfSpaceRecord::lower)
+        .def_readwrite("upper", &HalfSpaceRecord::upper)
+        .def_readwrite("normal", &HalfSpaceRecord::normal)
+        .def_readwrite("offset", &HalfSpaceRecord::offset)
+        .def_readwrite("gain", &HalfSpaceRecord::gain)
+        .def_readwrite("margin", &HalfSpaceRecord::margin);
+    record_class<BarrierRecord, TermRecord>(m, "BarrierRows", "A singularity barrier's rows and settings")
+        .def_readwrite("sides", &BarrierRecord::sides)
+        .def_readwrite("columns", &BarrierRecord::columns)
+        .def_readwrite("C", &BarrierRecord::C)
+        .def_readwrite("lower", &BarrierRecord::lower)
+        .def_readwrite("upper", &BarrierRecord::upper)
+        .def_readwrite("sigma", &BarrierRecord::sigma)
+        .def_readwrite("gradient", &BarrierRecord::gradient)
+        .def_readwrite("threshold", &BarrierRecord::threshold)
+        .def_readwrite("gain", &BarrierRecord::gain);
+    record_class<PositionLimitsRecord, TermRecord>(m, "PositionLimits", "The position limits' box")
+        .def_readwrite("lower", &PositionLimitsRecord::lower)
+        .def_readwrite("upper", &PositionLimitsRecord::upper)
+        .def_readwrite("gain", &PositionLimitsRecord::gain);
+    record_class<ConstantBoxRecord, TermRecord>(m, "ConstantBox", "A box folded into the layout's base box");
+    record_class<BindingRecord>(m, "Binding", "What a finished step hands back to Python")
+        .def_readwrite("result", &BindingRecord::result)
+        .def_readwrite("record", &BindingRecord::record)
+        .def_readwrite("arena", &BindingRecord::arena)
+        .def_readwrite("clock", &BindingRecord::clock)
+        .def_readwrite("solver", &BindingRecord::solver)
+        .def_readwrite("solved", &BindingRecord::solved)
+        .def_readwrite("soft_violated", &BindingRecord::soft_violated)
+        .def_readwrite("state", &BindingRecord::state)
+        .def_readwrite("memory", &BindingRecord::memory)
+        .def_readwrite("fields", &BindingRecord::fields)
+        .def_readwrite("box_dt", &BindingRecord::box_dt);
+    record_class<StepState>(m, "StepState", "A controller's step state, read and written in place")
+        .def_readwrite("last_q", &StepState::last_q)
+        .def_readwrite("chain_q", &StepState::chain_q)
+        .def_readwrite("last", &StepState::last)
+        .def_readwrite("inside", &StepState::inside)
+        .def_readwrite("layout_key", &StepState::layout_key)
+        .def_readwrite("solver_revision", &StepState::solver_revision)
+        .def_readwrite("period", &StepState::period);
+    record_class<ClosureMemory>(m, "ClosureMemory", "The loop closure's memory of the last step")
+        .def_readwrite("q_next", &ClosureMemory::q_next);
     py::class_<CompiledStep>(m, "CompiledStep")
-        .def(py::init<const py::dict&>())
+        .def(py::init<const ModelRecord&, const LayoutRecord&, const ObjectFrameRecord*,
+                      const std::vector<LinkPointRecord>&, const py::list&>(),
+             py::arg("model"), py::arg("layout"), py::arg("object").none(true), py::arg("points"),
+             py::arg("terms"))
         .def("step", &CompiledStep::step)
         .def("run", &CompiledStep::run)
         .def("fast", &CompiledStep::fast)

@@ -9,7 +9,8 @@
   be rendered by an API reference page, a ``::: qpctrl.NAME`` line under ``docs/api/``
   (:func:`missing_from_reference`). Each miss is a warning naming the symbol, which
   ``mkdocs build --strict`` turns into a failed build.
-- The stacks guide's table of term kinds is the registry's (:func:`on_page_markdown`).
+- The stacks guide's table of term kinds is the registry's (:func:`on_page_markdown`), as is the
+  dynamics guide's table of their forms at acceleration level.
 - The Sphinx roles the docstrings use (``:class:`~qpctrl.X```) are dropped from the rendered
   pages, the name kept as code (:func:`on_page_content`).
 """
@@ -221,16 +222,19 @@ SPHINX_ROLE = re.compile(r":(?:mod|func|class|meth|attr|data|exc|obj|const):(<co
 
 #: where a page shows the registry's table of term kinds (qpctrl.terms.kinds_table)
 KINDS_MARKER = "<!-- term kinds -->"
+#: where a page shows the kinds' forms at acceleration level (qpctrl.terms.acceleration_table)
+ACCELERATION_MARKER = "<!-- acceleration forms -->"
 
 
 def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
     """Put the registry's table of term kinds where a page has :data:`KINDS_MARKER` (the stacks
     guide): the table is the registry's own, never a copy that could drift."""
-    if KINDS_MARKER not in markdown:
+    if KINDS_MARKER not in markdown and ACCELERATION_MARKER not in markdown:
         return markdown
     import qpctrl.scenarios.spec  # noqa: F401  (imports every task and constraint module)
     from qpctrl import terms
 
+    markdown = markdown.replace(ACCELERATION_MARKER, terms.acceleration_table())
     return markdown.replace(KINDS_MARKER, terms.kinds_table())
 
 

@@ -11,6 +11,8 @@ from typing import Any
 
 from qpctrl.checks import Choice, Range, closest
 
+from .catalogue import ENTRIES as CATALOGUE
+from .catalogue import load_catalogue
 from .loading import from_urdf, package_roots, parse_urdf, resolve_path
 from .mdh import (
     FIXED,
@@ -58,19 +60,25 @@ def available() -> list[str]:
 
 
 def load(name: str, **kwargs: Any) -> Robot:
-    """A shipped robot by name (see :func:`available`; any other robot: :func:`from_urdf`); keyword
-    arguments go to its builder (e.g. ``q_grasp`` for the grasp configuration)."""
+    """A shipped robot by name (see :func:`available`), or a catalogue robot of
+    example-robot-data (``"talos"``, ``"romeo"``, ...: :data:`CATALOGUE`, closed at its stored
+    grasp); any other robot: :func:`from_urdf`. Keyword arguments go to its builder (e.g.
+    ``q_grasp`` for the grasp configuration)."""
+    if name in CATALOGUE:
+        return load_catalogue(name, **kwargs)
     if name not in _REGISTRY:
-        near = closest(str(name), available())
+        every = [*available(), *sorted(CATALOGUE)]
+        near = closest(str(name), every)
         hint = f" (closest: {', '.join(repr(n) for n in near)})" if near else ""
         raise KeyError(
-            f"model: unknown model {name!r}{hint}; shipped models: {', '.join(available())} "
-            "(any other robot: from_urdf)"
+            f"model: unknown model {name!r}{hint}; shipped models: {', '.join(available())}; "
+            f"catalogue robots: {', '.join(sorted(CATALOGUE))} (any other robot: from_urdf)"
         )
     return _REGISTRY[name](**kwargs)
 
 
 __all__ = [
+    "CATALOGUE",
     "FIXED",
     "GRASP_FRAME",
     "GRASP_POSTURE",

@@ -1,9 +1,224 @@
-"""Type stubs of the compiled control step (csrc/step.cpp; see qpctrl.control.compiled)."""
+"""Type stubs of the compiled control step (csrc/step.cpp; see qpctrl.control.compiled).
+
+The records are the typed handoff: each class's fields are typed (a value of another type is refused
+when set), an array field holds the term's own numpy array (float64, rows contiguous: the step reads
+and writes it in place). Each class takes its fields by keyword.
+"""
 
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+class Model:
+    nq: int
+    parents: list[int]
+    idx_q: list[int]
+    placements: list[list[float]]
+    axes: list[list[float]]
+    kinds: list[str]
+    frame_joints: list[int]
+    frame_placements: list[list[float]]
+    def __init__(self, **fields: Any) -> None: ...
+
+class Damping:
+    error: np.ndarray
+    lm: np.ndarray | None
+    sr: float
+    sr_weight: np.ndarray | None
+    def __init__(self, **fields: Any) -> None: ...
+
+class Layout:
+    n_in: int
+    n_eq: int
+    H: np.ndarray
+    f: np.ndarray
+    rows: np.ndarray
+    upper: np.ndarray
+    lower: np.ndarray
+    Js: np.ndarray
+    vs: np.ndarray
+    sw_rows: np.ndarray
+    Jw: np.ndarray
+    vw: np.ndarray
+    neg_sw: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    base_lb: np.ndarray
+    base_ub: np.ndarray
+    robot_lower: np.ndarray
+    robot_upper: np.ndarray
+    limited: bool
+    damping: list[Damping]
+    progress_state: np.ndarray
+    progress_qdot: np.ndarray
+    errors: np.ndarray
+    progress_rows: list[int]
+    progress_error_rows: list[int]
+    progress_w: list[float]
+    progress_tag: float
+    nu_max: float
+    progress_floor: float
+    energy_floor: float
+    reversal_floor: float
+    nu_memory: float
+    reversal_share: float
+    blas: list[int]
+    daqp: list[int]
+    def __init__(self, **fields: Any) -> None: ...
+
+class ObjectFrame:
+    frame_a: int
+    frame_b: int
+    Ra: np.ndarray
+    def __init__(self, **fields: Any) -> None: ...
+
+class LinkPoint:
+    frame: int
+    offset: np.ndarray
+    def __init__(self, **fields: Any) -> None: ...
+
+class Term: ...
+
+class TaskRows(Term):
+    J: np.ndarray
+    v: np.ndarray
+    error: np.ndarray
+    gain: float
+
+class ObjectPointTask(TaskRows):
+    target: np.ndarray
+    target_velocity: np.ndarray
+    def __init__(self, **fields: Any) -> None: ...
+
+class PointOnPlaneTask(TaskRows):
+    plane: np.ndarray
+    def __init__(self, **fields: Any) -> None: ...
+
+class ObjectPoseTask(TaskRows):
+    target: np.ndarray
+    target_velocity: np.ndarray
+    def __init__(self, **fields: Any) -> None: ...
+
+class JointLimitCriterion(TaskRows):
+    lower: np.ndarray
+    upper: np.ndarray
+    middle: np.ndarray
+    span: np.ndarray
+    scale: np.ndarray
+    bounded: np.ndarray
+    Z: np.ndarray
+    steep: bool
+    zone: float
+    max_step: float
+    def __init__(self, **fields: Any) -> None: ...
+
+class PostureTask(TaskRows):
+    target: np.ndarray
+    index: list[int]
+    def __init__(self, **fields: Any) -> None: ...
+
+class DampingTask(TaskRows):
+    def __init__(self, **fields: Any) -> None: ...
+
+class LinkPointTask(TaskRows):
+    point: int
+    target: np.ndarray
+    target_velocity: np.ndarray
+    held: np.ndarray
+    def __init__(self, **fields: Any) -> None: ...
+
+class LinkOrientationTask(TaskRows):
+    frame: int
+    aligned: bool
+    R_ref: np.ndarray
+    link_axis: np.ndarray
+    direction: np.ndarray
+    basis: np.ndarray
+    target_velocity: np.ndarray
+    def __init__(self, **fields: Any) -> None: ...
+
+class ClosureRecord(Term):
+    hard: bool
+    rows: list[int]
+    C: np.ndarray
+    b: np.ndarray
+    error: np.ndarray
+    predicted: np.ndarray
+    last_qdot: np.ndarray
+    drift_compensation: bool
+    gain: float
+    jump: float
+    check_step2: float
+    check_change: float
+    max_corrections: int
+    def __init__(self, **fields: Any) -> None: ...
+
+class HalfSpaceRows(Term):
+    point: int
+    C: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    normal: list[float]
+    offset: float
+    gain: float
+    margin: float
+    def __init__(self, **fields: Any) -> None: ...
+
+class BarrierRows(Term):
+    sides: list[int]
+    columns: list[list[int]]
+    C: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    sigma: np.ndarray
+    gradient: np.ndarray
+    threshold: float
+    gain: float
+    def __init__(self, **fields: Any) -> None: ...
+
+class PositionLimits(Term):
+    lower: np.ndarray
+    upper: np.ndarray
+    gain: float
+    def __init__(self, **fields: Any) -> None: ...
+
+class ConstantBox(Term):
+    def __init__(self, **fields: Any) -> None: ...
+
+class StepState:
+    """A controller's step state (read and written in place by the compiled step)."""
+
+    last_q: np.ndarray | None
+    chain_q: np.ndarray | None
+    last: Any
+    inside: bool
+    layout_key: int
+    solver_revision: int
+    period: float
+    def __init__(self, **fields: Any) -> None: ...
+
+class ClosureMemory:
+    """The loop closure's memory of the last step: the q it produced."""
+
+    q_next: np.ndarray | None
+    def __init__(self, **fields: Any) -> None: ...
+
+class Binding:
+    result: type
+    #: the result's slots' descriptors, in the order of qpctrl.control.compiled.RESULT_FIELDS
+    fields: list[Any]
+    record: Any
+    arena: np.ndarray
+    memory: ClosureMemory
+    clock: Callable[[], float]
+    solver: str
+    solved: str
+    soft_violated: str
+    state: StepState
+    #: the dt the layout's base box was made for (Assembly.box_dt, an array of one)
+    box_dt: np.ndarray
+    def __init__(self, **fields: Any) -> None: ...
 
 class CompiledStep:
     @property
@@ -26,7 +241,14 @@ class CompiledStep:
     def last_t0(self) -> float: ...
     #: Prioritised.parameters when the terms' settings were last read (configure)
     parameters: int
-    def __init__(self, spec: dict[str, Any]) -> None: ...
+    def __init__(
+        self,
+        model: Model,
+        layout: Layout,
+        object: ObjectFrame | None,
+        points: list[LinkPoint],
+        terms: list[Term],
+    ) -> None: ...
     def step(
         self,
         q: np.ndarray,
@@ -36,24 +258,14 @@ class CompiledStep:
         qdot: np.ndarray,
         q_next: np.ndarray,
     ) -> int: ...
-    def run(
-        self, q: np.ndarray, dt: float, was_inside: bool, t0: float, controller: Any
-    ) -> Any: ...
-    def fast(self, q: np.ndarray, dt: float | None, controller: Any) -> Any: ...
-    def fast_entry(self) -> Callable[[np.ndarray, float | None, Any], Any]: ...
+    def run(self, q: np.ndarray, dt: float, was_inside: bool, t0: float) -> Any: ...
+    def fast(self, q: np.ndarray, dt: float | None, revision: int, parameters: int) -> Any: ...
+    def fast_entry(self) -> Callable[[np.ndarray, float | None, int, int], Any]: ...
     @property
     def writes_slots(self) -> bool: ...
-    def bind(self, objects: dict[str, Any]) -> None: ...
+    def bind(self, objects: Binding) -> None: ...
     def resolve(self, q: np.ndarray, dt: float, qdot: np.ndarray, q_next: np.ndarray) -> int: ...
-    def configure(
-        self,
-        gains: list[float],
-        closure: dict[str, Any],
-        half_spaces: list[dict[str, Any]],
-        barriers: list[tuple[float, float]],
-        criteria: list[tuple[bool, float, float]],
-        limit_gain: float,
-    ) -> None: ...
+    def configure(self, terms: list[Term]) -> None: ...
     def kinematics(
         self, q: np.ndarray, frame: int
     ) -> tuple[list[float], list[float], list[float]]: ...

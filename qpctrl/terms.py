@@ -40,12 +40,14 @@ __all__ = [
     "DURATION",
     "HOLD",
     "LENGTH",
+    "PD_FORM",
     "REQUIRED",
     "BuildContext",
     "Built",
     "Field",
     "TermKind",
     "TermSpec",
+    "acceleration_table",
     "check_bool",
     "check_joint_table",
     "check_name_list",
@@ -54,6 +56,7 @@ __all__ = [
     "check_vector3",
     "frame_of",
     "get",
+    "kind_of",
     "kinds",
     "kinds_table",
     "register",
@@ -65,6 +68,9 @@ Role = Literal["task", "constraint"]
 Check = Callable[[Any, str], Any]
 #: the keys every term's table has, beside its kind's own fields
 COMMON_KEYS = ("type", "name", "priority", "weight")
+#: a task's form at acceleration level unless its kind says otherwise (TermKind.acceleration): its
+#: rows J and error e through the task-space PID of 000 Fig. 10 (qpctrl.dynamics.torque)
+PD_FORM = "J q̈ = a* − J̇q̇, a* = K_p e + K_d (ė* − J q̇) + K_i ∫e dt (000 Fig. 10's PID)"
 #: a term's name: what the step's status, the metrics and the UI call it
 NAME_LIMIT = 100
 #: a scenario's own ranges: its targets stay within a kilometre, its times within 11 days
@@ -153,7 +159,8 @@ class TermKind:
 
     ``target`` says how the term's target is set, for the UI's handles and for sweeps: ``"point"``
     (a position, m), ``"plane"`` (a unit normal and an offset), ``"pose"`` (an SE3), ``"joints"``
-    (joint values), ``"orientation"`` (a rotation) or ``""`` (none: a constraint's fixed data).
+    (joint values), ``"orientation"`` (a rotation) or ``""`` (none: a constraint's fixed data):
+    the ``target_kind`` its class declares with its target interface (:mod:`qpctrl.tasks.target`).
     ``object_task``: a task on the held object, the scenario's *primary* task (its waypoints, its
     ``target_reached`` check, the UI's gizmo); a scenario holds exactly one.
     """
@@ -172,6 +179,17 @@ class TermKind:
     object_task: bool = False
     #: the built term's default name (the kind's name when empty)
     label: str = ""
+    #: its form at acceleration level, for the torque QP of a dynamic scenario
+    #: (:mod:`qpctrl.dynamics.torque`), in words: None for a task is :data:`PD_FORM` (its own J
+    #: and error through the task-space PD), for a constraint none; "" none (refused there)
+    acceleration: str | None = None
+
+    @property
+    def acceleration_form(self) -> str:
+        """Its form at acceleration level ("": it has none; a dynamic scenario refuses it)."""
+        if self.acceleration is None:
+            return PD_FORM if self.role == "task" else ""
+        return self.acceleration
 
     @property
     def keys(self) -> tuple[str, ...]:
@@ -386,4 +404,19 @@ def kinds_table(role: Role | None = None) -> str:
         priorities = "/".join(k.priorities)
         rows.append(f"| `{k.name}` | {k.role} | {k.summary} | {priorities}; default {k.priority}, "
                     f"{k.weight:g} | {keys} |")  # fmt: skip
+    return "\n".join(rows)
+
+
+def kind_of(term: object) -> TermKind | None:
+    """The registered kind whose class ``term`` is (None: a term of no kind, made in code)."""
+    return next((k for k in _REGISTRY.values() if type(term) is k.cls), None)
+
+
+def acceleration_table() -> str:
+    """Each registered kind's form at acceleration level (:attr:`TermKind.acceleration_form`, the
+    torque QP's) as a Markdown table: the dynamics guide's, made by its build from this."""
+    rows = ["| `type` | | at acceleration level (the torque QP) |", "|---|---|---|"]
+    for k in kinds():
+        form = k.acceleration_form or "none: refused in a dynamic scenario"
+        rows.append(f"| `{k.name}` | {k.role} | {form} |")
     return "\n".join(rows)

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from qpctrl.analysis import actuation_scheme, mobility_rank
 from qpctrl.checks import SAMPLES, SEED, suggestion
 from qpctrl.control import available_solvers, check_solver
@@ -711,6 +713,8 @@ def cmd_grasp(args: argparse.Namespace) -> int:
             centre=_triple(args.centre, "--centre"),
             object_offset=_triple(args.object_offset, "--object-offset"),
             approach=approach, starts=args.starts, seed=args.seed,
+            direction=(args.direction if args.direction in ("across", "free")
+                       else _triple(args.direction, "--direction")),
         )  # fmt: skip
     except (ModelError, KeyError, ValueError) as exc:
         text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
@@ -718,6 +722,7 @@ def cmd_grasp(args: argparse.Namespace) -> int:
                              ("joints:", "--joints:"), ("lock", "--lock"),
                              ("object_offset:", "--object-offset:"), ("centre:", "--centre:"),
                              ("approach", "--approach"), ("width:", "--width:"),
+                             ("direction:", "--direction:"),
                              ("starts:", "--starts:")):  # fmt: skip
             if text.startswith(ours):
                 text = theirs + text[len(ours) :]
@@ -818,6 +823,42 @@ def cmd_list(_: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_robots(args: argparse.Namespace) -> int:
+    """``qpctrl robots``: the catalogue robots (qpctrl.models.catalogue), each with its joints,
+    its mobility at the stored grasp (l − rank J_c, 001 eq. 16-18) and where its URDF comes from;
+    ``--find-grasps`` finds their grasps again and rewrites the stored file (maintainers)."""
+    from qpctrl.kinematics import ClosedChain
+    from qpctrl.models import catalogue
+
+    if args.find_grasps:
+        from qpctrl.kinematics.grasp import find_grasp
+
+        found = {}
+        for name in catalogue.names():
+            entry = catalogue.ENTRIES[name]
+            grasp = find_grasp(catalogue.open_catalogue(name), width=entry.width,
+                               approach=entry.approach, direction=entry.direction)  # fmt: skip
+            print(grasp.report(), file=sys.stderr)
+            found[name] = grasp
+        catalogue.GRASPS.write_text(catalogue.grasps_text(found))
+        print(f"wrote {catalogue.GRASPS}", file=sys.stderr)
+    print('catalogue robots (example-robot-data; qpctrl.load(NAME), model = "NAME"):')
+    for name in catalogue.names():
+        entry = catalogue.ENTRIES[name]
+        try:
+            robot = load(name)
+        except ModelError as exc:
+            print(f"  {name:<12} not available: {exc}")
+            continue
+        chain = ClosedChain(robot)
+        chain.update(robot.q_grasp)
+        rank = int(np.linalg.matrix_rank(chain.J_c, tol=1e-9))
+        print(f"  {name:<12} {robot.nq} joints, mobility {robot.nq - rank}, loop {entry.loop[0]}, "
+              f"{entry.loop[1]}: {entry.description}")  # fmt: skip
+        print(f"  {'':<12} {entry.source}")
+    return 0
+
+
 def _repeated(parser: argparse.ArgumentParser, flag: str, metavar: str, help: str) -> None:
     """An option that may be given several times (a list)."""
     parser.add_argument(flag, action="append", default=[], metavar=metavar, help=help)
@@ -908,11 +949,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_gr.add_argument("--object-offset", help="m: x,y,z from the default object centre")
     p_gr.add_argument("--centre", help="m: x,y,z, the object's centre in the base frame")
     p_gr.add_argument("--approach", help="each frame's approach axis, e.g. z,-z (default: found)")
+    p_gr.add_argument("--direction", default="across",
+                      help="the object from A to B: across (horizontal, shoulder to shoulder: the "
+                           "default), free, or x,y,z")  # fmt: skip
     p_gr.add_argument("--starts", type=int, default=16, help="random starts (default 16)")
     p_gr.add_argument("--seed", type=int, default=0)
     p_gr.add_argument("--out", help="the scenario file to write (default: print it)")
     sub.add_parser("list", help="shipped scenarios, models, solvers installed")
     sub.add_parser("models", help="the shipped models")
+    p_rob = sub.add_parser("robots", help="the catalogue robots of example-robot-data")
+    p_rob.add_argument("--find-grasps", action="store_true",
+                       help="find their grasps again and rewrite the stored file (maintainers)")  # fmt: skip
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse exits 2 on bad input already
@@ -965,6 +1012,8 @@ def _command(args: argparse.Namespace) -> int:
         return cmd_analyze(args)
     if args.command == "grasp":
         return cmd_grasp(args)
+    if args.command == "robots":
+        return cmd_robots(args)
     if args.command == "sweep-report":
         return cmd_sweep_report(args)
     if args.command in ("list", "models"):

@@ -10,6 +10,14 @@ constraints) or, with ``solver = "reference"``, the computed-torque law through 
 inverse model (:class:`~qpctrl.dynamics.torque.ComputedTorque`), which knows no limit: the motors
 clip what it asks, and the run records both what it asked and what was applied.
 
+The scenario's stack (``[[tasks]]`` beside the object task, ``[[constraints]]``) joins the torque
+QP with each term's priority and weight, at acceleration level (:mod:`qpctrl.dynamics.torque`):
+every task through the PD of ``[dynamics] kp``, ``kd`` (the integral ``ki`` is the object task's
+alone: a soft task that cannot reach its target would wind it up), every constraint through its
+second-order barrier (``barrier_kp``, ``barrier_kd``); hard tasks that conflict raise, or with
+``controller.on_conflict = "soften"`` join the cost for the step. The computed-torque law takes the
+object task alone: a scenario with a stack refuses it.
+
 A run's row k is the sample t_k = k dt (k = 1 … steps): q and q̇ there, the task error there (against
 the target of t_k), the closure drift, and the torque applied over the step that ended there (with
 what the law asked for it and the solve that gave it). A failed or interrupted simulation keeps its
@@ -20,11 +28,12 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from qpctrl.constraints import Constraint
 from qpctrl.dynamics import ClosedLoopDynamics, SingularSchemeError, simulate
 from qpctrl.dynamics.torque import (
     SETTLE_ANTI_WINDUP,
@@ -46,6 +55,10 @@ def law_name(solver: str) -> str:
     return "computed torque (000 Fig. 10)" if solver == "reference" else f"torque QP ({solver})"
 
 
+#: a scenario's stack as built (runner.build_stack): its other tasks and its constraints
+Stack = tuple[Sequence[Task], Sequence[Constraint]]
+
+
 @dataclass(frozen=True)
 class Command:
     """One step of a :class:`TorqueLaw`: the torques applied (N·m, the actuators'), what the law
@@ -63,26 +76,59 @@ class TorqueLaw:
     for ``solver = "reference"``, the computed-torque law with the motors clipping what it asks;
     the task-space PID with the scenario's gains. ``qpctrl run`` and the browser UI step it.
     :attr:`settle` (the scenario's ``dynamics.settle`` at first) turns the torque QP's settling
-    option on or off between steps."""
+    option on or off between steps. ``stack``: the scenario's other tasks and its constraints as
+    built (:func:`~qpctrl.scenarios.runner.build_stack`), which the torque QP takes with the
+    object task (see the module docstring); a scenario with a stack needs it (a ValueError
+    says so: never a stack silently left out)."""
 
     def __init__(
-        self, scenario: Scenario, model: ClosedLoopDynamics, task: Task, solver: str, dt: float
+        self,
+        scenario: Scenario,
+        model: ClosedLoopDynamics,
+        task: Task,
+        solver: str,
+        dt: float,
+        stack: Stack | None = None,
     ) -> None:
         c, d = scenario.controller, scenario.dynamics
-        gains = [TaskGains(kp=d.kp, kd=d.kd, ki=d.ki)]
+        if stack is None and (scenario.tasks or scenario.constraints):
+            raise ValueError(
+                "stack: the scenario has a stack ([[tasks]], [[constraints]]) and none was given; "
+                "pass its terms as built: stack=runner.build_stack(scenario, robot)"
+            )
+        tasks, constraints = (list(stack[0]), list(stack[1])) if stack is not None else ([], [])
+        gains = [TaskGains(kp=d.kp, kd=d.kd, ki=d.ki)] + [
+            TaskGains(kp=d.kp, kd=d.kd) for _ in tasks
+        ]
         self.name = law_name(solver)
         self.actuated = model.actuated
         self.effort = model.robot.effort_limit[model.actuated]
         self.law: TorqueQP | ComputedTorque
         if solver == "reference":
+            if tasks or constraints:
+                raise ValueError(
+                    "solver: 'reference' is 000 Fig. 10's computed-torque law, which takes the "
+                    "object task alone, and this scenario has a stack; give a QP backend"
+                )
             self.law = ComputedTorque(model, [task], gains=gains, dt=dt)
         else:
             self.law = TorqueQP.from_dynamics(
-                model, [task], gains=gains, dt=dt, closure_kp=d.closure_kp,
+                model, [task, *tasks], gains=gains, dt=dt, closure_kp=d.closure_kp,
                 closure_kd=d.closure_kd, joint_limits=c.joint_limits,
-                velocity_limits=c.velocity_limits, solver=solver,
+                velocity_limits=c.velocity_limits, solver=solver, constraints=constraints,
+                barrier_kp=d.barrier_kp, barrier_kd=d.barrier_kd, on_conflict=c.on_conflict,
             )  # fmt: skip
         self.settle = d.settle
+
+    @property
+    def tasks(self) -> list[Task]:
+        """The law's tasks: the object task first, then the stack's."""
+        return self.law.tasks
+
+    @property
+    def constraints(self) -> list[Constraint]:
+        """The law's constraints (the stack's; none for the computed-torque law)."""
+        return self.law.constraints if isinstance(self.law, TorqueQP) else []
 
     @property
     def settle(self) -> bool:
@@ -176,17 +222,19 @@ def run_dynamic(
     label: str,
     progress: Callable[[int, int], None] | None = None,
     stop: threading.Event | None = None,
+    stack: Stack | None = None,
 ) -> RunResult:
     """One dynamic run (see the module docstring) of the scenario's ``robot`` from its closed start
-    ``q0``, with its ``task`` and the function that sets the task's target for a time (what
-    :func:`~.runner.build_robot` and :func:`~.runner.build_task` give: :func:`~.runner.run` builds
-    them, calls this and adds the closest approach); returns a :class:`~.result.RunResult` with
-    its torque fields filled."""
+    ``q0``, with its ``task``, the function that sets the task's target for a time and its
+    ``stack`` (what :func:`~.runner.build_robot`, :func:`~.runner.build_task` and
+    :func:`~.runner.build_stack` give: :func:`~.runner.run` builds them, calls this and adds the
+    closest approach and the stack's report); returns a :class:`~.result.RunResult` with its
+    torque fields filled."""
     plant, model = build_dynamics(scenario, robot)
     c, d = scenario.controller, scenario.dynamics
     dt, steps = c.dt, scenario.steps
     try:
-        law = TorqueLaw(scenario, model, task, solver, dt)
+        law = TorqueLaw(scenario, model, task, solver, dt, stack)
     except ValueError as exc:
         raise ScenarioError(f"controller: {exc}") from None
     actuated, effort = plant.actuated, law.effort
@@ -248,6 +296,11 @@ def run_dynamic(
             "model_object_mass_kg": d.controller_mass,
             "gravity_m_s2": list(d.gravity),
             "gains": {"kp": d.kp, "kd": d.kd, "ki": d.ki},
+            **(
+                {"barrier": {"kp": d.barrier_kp, "kd": d.barrier_kd}}
+                if scenario.constraints
+                else {}
+            ),
             "integrator": rec.integrator,
             "stabilisation": rec.stabilisation,
             "simulation": {"status": rec.status, "message": rec.message},

@@ -43,7 +43,8 @@ import pinocchio as pin
 
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
-from qpctrl.tasks import ObjectPoseTask, PointOnPlaneTask, Task
+from qpctrl.tasks import Task
+from qpctrl.tasks.target import Plane
 
 from .spec import Scenario, ScenarioError
 
@@ -138,33 +139,11 @@ class _Placo(_Peer):
         s.add_regularization_task(c.damping)
         self.solver, self.target = s, target
         start = self.robot.get_T_world_frame(OBJECT)
-        if isinstance(task, PointOnPlaneTask):
-            self.plane = s.add_position_task(OBJECT, start[:3, 3].copy())
-            self.plane.configure("task", "soft", scenario.task.weight)
-            self.plane.mask.set_axises("z", "custom")
-            self.kind = "plane"
-        elif isinstance(task, ObjectPoseTask):
-            self.frame = s.add_frame_task(OBJECT, start.copy())
-            L = task.length
-            self.frame.configure("task", "soft", scenario.task.weight, scenario.task.weight * L * L)
-            self.kind = "pose"
-        else:
-            self.position = s.add_position_task(OBJECT, start[:3, 3].copy())
-            self.position.configure("task", "soft", scenario.task.weight)
-            self.kind = "point"
+        make = _translation(_PLACO, scenario.task.type, "PlaCo")
+        self._set = make(self, start, task, scenario.task.weight)
 
     def set_target(self, t: float) -> None:
-        goal = self.target(t)
-        if self.kind == "plane":
-            u, d = goal
-            R = _basis(u)  # rows: two tangents, then the normal
-            self.plane.mask.R_custom_world = R
-            p = self.robot.get_T_world_frame(OBJECT)[:3, 3]
-            self.plane.target_world = p + (d - float(u @ p)) * u
-        elif self.kind == "pose":
-            self.frame.T_world_frame = goal.homogeneous
-        else:
-            self.position.target_world = goal
+        self._set(self.target(t))
 
     def step(self) -> None:
         self.solver.solve(True)
@@ -178,11 +157,12 @@ class _Pink(_Peer):
     def __init__(self, scenario: Scenario, robot: Robot, urdf: Path, task: Task,
                  target: Callable[[float], Any], backend: str) -> None:  # fmt: skip
         c = scenario.controller
-        if isinstance(task, PointOnPlaneTask):
+        kind = scenario.task.type
+        if kind in _PINK_CANNOT:
             self.expressible = False
-            self.reason = ("Pink cannot express point_on_plane: its FrameTask weighs the frame's own "
-                           "axes, not a plane's normal (a moving, tilting plane even less)")  # fmt: skip
+            self.reason = _PINK_CANNOT[kind]
             return
+        orientation_cost = _translation(_PINK, kind, "Pink")(task)
         import pink
         from pink.limits import ConfigurationLimit, VelocityLimit
         from pink.tasks import FrameTask, RelativeFrameTask
@@ -193,8 +173,7 @@ class _Pink(_Peer):
         q = np.zeros(model.nq)
         q[self.index] = robot.q_grasp
         self.configuration = pink.Configuration(model, model.createData(), q)
-        length = task.length if isinstance(task, ObjectPoseTask) else 0.0
-        self.task = FrameTask(OBJECT, position_cost=1.0, orientation_cost=length)
+        self.task = FrameTask(OBJECT, position_cost=1.0, orientation_cost=orientation_cost)
         self.task.gain = scenario.task.gain
         self.task.set_target_from_configuration(self.configuration)
         a, b = robot.loop_frames
@@ -206,7 +185,7 @@ class _Pink(_Peer):
         if c.velocity_limits:
             self.limits.append(VelocityLimit(model))
         self.dt, self.damping, self.backend, self.target = c.dt, c.damping, backend, target
-        self.pose = isinstance(task, ObjectPoseTask)
+        self.pose = task.target_kind == "pose"
         self._goal = self.configuration.get_transform_frame_to_world(OBJECT).copy()
 
     def set_target(self, t: float) -> None:
@@ -224,6 +203,90 @@ class _Pink(_Peer):
 
     def q(self) -> np.ndarray:
         return np.asarray(self.configuration.q[self.index], dtype=float)
+
+
+# -- our object task in each peer's terms, by its kind (qpctrl.terms) -----------------------------
+def _placo_point(
+    peer: _Placo, start: np.ndarray, task: Task, weight: float
+) -> Callable[[Any], None]:
+    """point_to_point: a position task on the object frame, its target the point."""
+    position = peer.solver.add_position_task(OBJECT, start[:3, 3].copy())
+    position.configure("task", "soft", weight)
+
+    def set_target(goal: np.ndarray) -> None:
+        position.target_world = goal
+
+    return set_target
+
+
+def _placo_pose(
+    peer: _Placo, start: np.ndarray, task: Task, weight: float
+) -> Callable[[Any], None]:
+    """object_pose: a frame task, the orientation weighed L² times the position (as ours)."""
+    frame = peer.solver.add_frame_task(OBJECT, start.copy())
+    L = _length(task)
+    frame.configure("task", "soft", weight, weight * L * L)
+
+    def set_target(goal: pin.SE3) -> None:
+        frame.T_world_frame = goal.homogeneous
+
+    return set_target
+
+
+def _placo_plane(
+    peer: _Placo, start: np.ndarray, task: Task, weight: float
+) -> Callable[[Any], None]:
+    """point_on_plane: a position task masked to the plane's normal (its custom axes' z), its
+    target the plane's point nearest the object's, both set each step."""
+    plane = peer.solver.add_position_task(OBJECT, start[:3, 3].copy())
+    plane.configure("task", "soft", weight)
+    plane.mask.set_axises("z", "custom")
+
+    def set_target(goal: Plane) -> None:
+        u, d = goal.normal, goal.offset
+        plane.mask.R_custom_world = _basis(u)  # rows: two tangents, then the normal
+        p = peer.robot.get_T_world_frame(OBJECT)[:3, 3]
+        plane.target_world = p + (d - float(u @ p)) * u
+
+    return set_target
+
+
+def _length(task: Task) -> float:
+    """An object pose task's characteristic length L (m)."""
+    pose: Any = task
+    return float(pose.length)
+
+
+#: PlaCo's task for our object task, by its kind: (peer, the object's start, our task, weight) →
+#: the function that sets its target from our task's goal (qpctrl.tasks.target)
+_PLACO: dict[str, Callable[[_Placo, np.ndarray, Task, float], Callable[[Any], None]]] = {
+    "point_to_point": _placo_point,
+    "object_pose": _placo_pose,
+    "point_on_plane": _placo_plane,
+}
+#: Pink's FrameTask for our object task, by its kind: its orientation cost (position cost 1: the
+#: same ‖e_p‖² + L²‖e_r‖² as ours); its target set from our task's goal (a point or a pose)
+_PINK: dict[str, Callable[[Task], float]] = {
+    "point_to_point": lambda task: 0.0,
+    "object_pose": _length,
+}
+#: the kinds Pink cannot express, and why (the run gives no row and says so)
+_PINK_CANNOT = {
+    "point_on_plane": "Pink cannot express point_on_plane: its FrameTask weighs the frame's own "
+    "axes, not a plane's normal (a moving, tilting plane even less)",
+}
+
+
+def _translation(table: dict[str, Any], kind: str, peer: str, field: str = "task.type") -> Any:
+    """The table's translation of an object task of ``kind``; ScenarioError naming ``field``, the
+    kind and the kinds the peer translates otherwise."""
+    if kind not in table:
+        cannot = f"; {', '.join(_PINK_CANNOT)} it cannot express" if peer == "Pink" else ""
+        raise ScenarioError(
+            f"{field}: {peer} has no translation of a {kind!r} task (it translates "
+            f"{', '.join(table)}{cannot})"
+        )
+    return table[kind]
 
 
 def _basis(u: np.ndarray) -> np.ndarray:
@@ -248,6 +311,10 @@ def check_scenario(scenario: Scenario, peer: str, field: str = "--solvers") -> N
             f"{field}: {peer!r} runs a scenario's object task alone; {scenario.name!r} also has "
             f"{names} (compare a stack among qpctrl's solvers)"
         )
+    if peer == "placo":
+        _translation(_PLACO, scenario.task.type, "PlaCo", field)
+    elif scenario.task.type not in _PINK_CANNOT:
+        _translation(_PINK, scenario.task.type, "Pink", field)
 
 
 def run_peer(scenario: Scenario, peer: str, stop: threading.Event | None = None) -> Any:
@@ -263,11 +330,7 @@ def run_peer(scenario: Scenario, peer: str, stop: threading.Event | None = None)
 
     def target(t: float) -> Any:  # the goal of our task at t, for the peer's own task
         set_target(t)
-        if isinstance(task, PointOnPlaneTask):
-            return task.normal.copy(), float(task.offset)
-        if isinstance(task, ObjectPoseTask):
-            return task.target.copy()
-        return np.asarray(task.target).copy()  # type: ignore[attr-defined]
+        return task.goal()
 
     with tempfile.TemporaryDirectory(prefix="qpctrl-peer-") as folder:
         urdf, _ = export(robot, Path(folder))

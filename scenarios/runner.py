@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
-import pinocchio as pin
 
 from qpctrl import terms
 from qpctrl.checks import shorten, suggestion
@@ -37,7 +36,6 @@ from qpctrl.records import to_jsonable
 from qpctrl.tasks import (
     JointLimitCriterion,
     ObjectFrame,
-    PointOnPlaneTask,
     Task,
 )
 from qpctrl.tasks.trajectory import Trajectory
@@ -284,9 +282,11 @@ def run(
     task, set_target, traj = build_task(scenario, robot)
     if scenario.type == "dynamic":
         solver = scenario.controller.solver
+        extra_tasks, extra_constraints = build_stack(scenario, robot)
         result = run_dynamic(scenario, robot, q, task, set_target, solver, label or solver,
-                             progress, stop)  # fmt: skip
+                             progress, stop, (extra_tasks, extra_constraints))  # fmt: skip
         closest_approach(result, ClosedChain(robot), task, traj)
+        stack_report(result, robot, [task, *extra_tasks, *extra_constraints])
         return result
     controller = build_controller(scenario, robot, task, null_space)
     n, steps, dt = robot.nq, scenario.steps, scenario.controller.dt
@@ -340,7 +340,7 @@ def run(
         **per_step,
     )
     closest_approach(result, controller.chain, task, traj)
-    stack_report(result, robot, controller)
+    stack_report(result, robot, [*controller.tasks, *controller.constraints])
     return result
 
 
@@ -351,7 +351,7 @@ def run(
 HALF_SPACE_TOL = 1e-6
 
 
-def stack_report(result: RunResult, robot: Robot, controller: Controller) -> None:
+def stack_report(result: RunResult, robot: Robot, terms_run: list[Task | Constraint]) -> None:
     """``result.stack``: per term of the scenario's stack, its kind, priority and weight; a task's
     final error (in its unit); a constraint that measures a distance (a half-space: n·p − d) its
     least value over the start and every recorded configuration, recomputed here on a chain of
@@ -361,7 +361,7 @@ def stack_report(result: RunResult, robot: Robot, controller: Controller) -> Non
         return
     chain = ClosedChain(robot)
     qs = np.vstack((result.q0[None, :], result.q)) if result.steps else result.q0[None, :]
-    for term in (*controller.tasks, *controller.constraints):
+    for term in terms_run:  # (the controller's or the torque QP's tasks and constraints)
         spec = specs.get(term.name)
         if spec is None:
             continue
@@ -430,17 +430,12 @@ def closest_approach(result: RunResult, chain: ClosedChain, task: Task, traj: Tr
         return
     distances = np.empty(result.steps)
     points = np.empty((result.steps, 3))
-    target = getattr(task, "target", None)
+    goal = task.goal()  # (its target interface: a point, a pose or a plane)
     for k, q in enumerate(result.q):
         chain.update(q)
         obj.update(chain)
         points[k] = obj.position
-        if isinstance(task, PointOnPlaneTask):
-            distances[k] = abs(task.offset - float(task.normal @ obj.position))
-        elif isinstance(target, pin.SE3):
-            distances[k] = float(np.linalg.norm(target.translation - obj.position))
-        else:
-            distances[k] = float(np.linalg.norm(np.asarray(target) - obj.position))
+        distances[k] = task.distance_to(goal, obj.position)
     best = int(np.argmin(distances))
     result.closest = {
         "distance_to_final_target": float(distances[best]),

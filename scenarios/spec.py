@@ -97,8 +97,17 @@ torques). Its ``[dynamics]`` table (every key has a default)::
     closure_kd = 40.0
     baumgarte = 20.0                  # rad/s, the simulator's closure stabilisation (≤ 1/dt)
     compare = ["pd", "computed_torque"]   # comparison runs: "pd", "computed_torque", "torque_qp"
+    barrier_kp = 400.0                # the stack's constraints at acceleration level (1/s², 1/s;
+    barrier_kd = 40.0                 # barrier_kd ≥ 2√barrier_kp): ḧ + k_d ḣ + k_p h ≥ 0
 
 ``checks.law_saturates = true`` asks the computed-torque comparison to exceed an effort limit.
+
+A dynamic scenario may hold a stack (``[[tasks]]``, ``[[constraints]]``) of the kinds with a form
+at acceleration level (``qpctrl.terms.acceleration_table()``; a kind without one is refused, naming
+it and those that have one): each task through the PD of ``kp``, ``kd`` (``ki`` is the object
+task's alone), each constraint through its barrier (``barrier_kp``, ``barrier_kd``), in the torque
+QP with its priority and weight. The computed-torque law takes the object task alone: with a stack,
+``controller.solver = "reference"`` and the ``"computed_torque"`` comparison are refused.
 
 A point-on-plane waypoint gives the plane: ``normal`` and ``height`` (the plane's offset d = uᵀp₀ +
 height, p₀ the object point at the start).
@@ -142,6 +151,7 @@ from qpctrl.control.controller import DAMPING, MAX_STEP, MAX_STEP_RANGE, ON_CONF
 from qpctrl.control.solvers import check_solver
 from qpctrl.dynamics.closed_loop import GRAVITY, OBJECT_MASS
 from qpctrl.dynamics.simulation import BAUMGARTE
+from qpctrl.dynamics.torque import BARRIER_KD, BARRIER_KP
 from qpctrl.dynamics.torque import GAIN as ACCELERATION_GAIN
 from qpctrl.priority import PRIORITIES, WEIGHT
 from qpctrl.tasks.base import GAIN, LM_DAMPING, SR_DAMPING, SR_DAMPING_RANGE
@@ -335,6 +345,10 @@ class DynamicsSpec:
     settle: bool = field(default=False, metadata=_check(_bool))
     #: the comparison runs (outputs.compare_reference): "pd", "computed_torque", "torque_qp"
     compare: tuple[str, ...] = field(default=("pd",), metadata=_check(_comparisons))
+    #: the stack's constraints at acceleration level: the barrier ḧ + k_d ḣ + k_p h ≥ 0 (1/s²,
+    #: 1/s; k_d ≥ 2√k_p: qpctrl.dynamics.torque)
+    barrier_kp: float = field(default=BARRIER_KP, metadata=_check(ACCELERATION_GAIN.check))
+    barrier_kd: float = field(default=BARRIER_KD, metadata=_check(ACCELERATION_GAIN.check))
 
     @property
     def controller_mass(self) -> float:
@@ -715,13 +729,6 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
                 f"{key}: a compliance scenario holds the object still with 002's joint PD (no "
                 f'task or constraint); remove it, or give type = "kinematic" or "dynamic"'
             )
-    if kind == "dynamic":
-        for key in ("tasks", "constraints"):
-            if key in data and (key == "constraints" or len(data[key]) != 1):
-                raise ScenarioError(
-                    f"{key}: a dynamic scenario's torque QP takes its object task alone (a stack "
-                    'is a kinematic scenario\'s, type = "kinematic")'
-                )
     name = _value(_text(MAX_NAME), data["name"], "name")
     if not name.strip() or not name.isprintable():
         raise ScenarioError(
@@ -772,6 +779,7 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
     dynamics = _section("dynamics", data.get("dynamics", {}), DynamicsSpec)
     if kind == "dynamic":
         _check_dynamic(controller, dynamics, checks)
+        _check_dynamic_stack(controller, dynamics, extra_tasks + extra_constraints)
     elif checks.law_saturates:
         raise ScenarioError('checks.law_saturates: a dynamic scenario\'s check (type = "dynamic")')
     return Scenario(
@@ -807,6 +815,13 @@ def _check_dynamic(controller: ControllerSpec, dynamics: DynamicsSpec, checks: C
             "checks.reference_violates: a kinematic scenario's check; a dynamic one has "
             "checks.law_saturates (the computed-torque law asks more than an effort limit)"
         )
+    if dynamics.barrier_kd**2 < 4.0 * dynamics.barrier_kp:
+        raise ScenarioError(
+            f"dynamics.barrier_kd: {dynamics.barrier_kd:g} 1/s with barrier_kp "
+            f"{dynamics.barrier_kp:g} 1/s² leaves the barrier underdamped (a point at rest could "
+            f"cross its plane); expected at least 2√barrier_kp = "
+            f"{2.0 * math.sqrt(dynamics.barrier_kp):.6g} 1/s"
+        )
     if checks.law_saturates and "computed_torque" not in dynamics.compare:
         raise ScenarioError(
             "checks.law_saturates: needs the computed-torque comparison run; add "
@@ -814,9 +829,47 @@ def _check_dynamic(controller: ControllerSpec, dynamics: DynamicsSpec, checks: C
         )
 
 
+def _check_dynamic_stack(
+    controller: ControllerSpec, dynamics: DynamicsSpec, stack: tuple[TermSpec, ...]
+) -> None:
+    """A dynamic scenario's stack: every kind with a form at acceleration level for the torque QP
+    (its registry entry's :attr:`~qpctrl.terms.TermKind.acceleration_form`; a user-defined task
+    has the tasks' PD form), and no law that takes the object task alone beside it (the
+    computed-torque law of 000 Fig. 10: ``solver = "reference"``, the comparison run
+    ``"computed_torque"``)."""
+    for term in stack:
+        if ":" in term.kind:
+            continue
+        kind = terms.get(term.kind)
+        if not kind.acceleration_form:
+            supported = ", ".join(
+                repr(k.name) for k in terms.kinds(kind.role) if k.acceleration_form
+            )
+            raise ScenarioError(
+                f"{term.where}.type: a {term.kind!r} {kind.role} has no form at acceleration "
+                f"level, so a dynamic scenario's torque QP cannot take it; its {kind.role}s can "
+                f"be {supported}" + (" or a user-defined task" if kind.role == "task" else "")
+            )
+    if not stack:
+        return
+    if controller.solver == "reference":
+        raise ScenarioError(
+            "controller.solver: 'reference' is 000 Fig. 10's computed-torque law, which takes the "
+            "object task alone, and this scenario has a stack; give a QP backend (the torque QP)"
+        )
+    if "computed_torque" in dynamics.compare:
+        raise ScenarioError(
+            "dynamics.compare: the 'computed_torque' run (000 Fig. 10's law) takes the object "
+            "task alone, and this scenario has a stack; remove it (and checks.law_saturates)"
+        )
+
+
 def _model(model: Any, source: str) -> tuple[str, dict[str, Any], UrdfSpec | None]:
     """A shipped model's name and options (checked with its builder's ``OPTIONS``), or a URDF's."""
-    from qpctrl.models import OPTIONS, available
+    from qpctrl.models import CATALOGUE, OPTIONS, available
+
+    if isinstance(model, str) and model in CATALOGUE:  # a catalogue robot: no options
+        return model, {}, None
 
     if isinstance(model, dict) and "urdf" in model:
         urdf = _urdf(model, source)
@@ -828,6 +881,14 @@ def _model(model: Any, source: str) -> tuple[str, dict[str, Any], UrdfSpec | Non
                 "model.name: missing (a shipped model, e.g. 'nao_t14'; or give urdf = \"path\")"
             )
         name = _value(_text(MAX_NAME), model["name"], "model.name")
+        if name in CATALOGUE:
+            extra = sorted(k for k in model if k != "name")
+            if extra:
+                raise ScenarioError(
+                    f"model.{extra[0]}: the catalogue robot {name!r} takes no option (its loop, "
+                    "joints and grasp are the catalogue's: qpctrl robots lists them)"
+                )
+            return name, {}, None
         if name not in available():
             raise ScenarioError(
                 f"model.name: unknown model {shorten(name)}{_did_you_mean(name, available())} "
@@ -853,8 +914,10 @@ def _model(model: Any, source: str) -> tuple[str, dict[str, Any], UrdfSpec | Non
         name = _value(_text(MAX_NAME), model, "model")
     if name not in available():
         raise ScenarioError(
-            f"model: unknown model {shorten(name)}{_did_you_mean(name, available())} (shipped: "
-            f'{", ".join(available())}; any other robot: [model] urdf = "path")'
+            f"model: unknown model {shorten(name)}"
+            f"{_did_you_mean(name, [*available(), *sorted(CATALOGUE)])} (shipped: "
+            f"{', '.join(available())}; catalogue: {', '.join(sorted(CATALOGUE))}; any other "
+            'robot: [model] urdf = "path")'
         )
     return name, options, None
 

@@ -48,13 +48,16 @@ and the arms flipped between their bounds. The controller therefore scales μ by
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import TypedDict
+from typing import ClassVar, TypedDict
 
 import numpy as np
+import pinocchio as pin
 
 from qpctrl.checks import DAMPINGS, Range
 from qpctrl.kinematics import ClosedChain
 from qpctrl.priority import Prioritised, Priority
+
+from .target import Goal
 
 __all__ = [
     "GAIN",
@@ -166,6 +169,60 @@ class Task(Prioritised):
     def error_parts(self) -> list[tuple[str, slice, str]]:
         """(label, rows, unit) of the error's parts: one part in ``unit`` unless a task mixes units."""
         return [("", slice(0, self.dim), self.unit)]
+
+    # -- the target interface (qpctrl.tasks.target): a task with a target overrides these --------
+    #: the kind of its target ("point", "pose", "plane", "joints", "orientation"; "" for none), as
+    #: its scenario kind's ``TermKind.target`` (:mod:`qpctrl.tasks.target` has the forms)
+    target_kind: ClassVar[str] = ""
+
+    def _no_target(self, what: str) -> ValueError:
+        article = "an" if self.target_kind[:1] in ("a", "e", "i", "o", "u") else "a"
+        kind = f"{article} {self.target_kind} target" if self.target_kind else "no target"
+        return ValueError(f"{self.name}: {what}: a {type(self).__name__} has {kind}")
+
+    def goal(self) -> Goal:
+        """A copy of the target in force, in its kind's form (:mod:`qpctrl.tasks.target`)."""
+        raise self._no_target("goal")
+
+    def set_goal(self, goal: Goal, velocity: np.ndarray | None = None) -> None:
+        """Set the target (checked: ValueError naming the field, nothing changed) and its
+        velocity, fed forward (default 0), both in its kind's form."""
+        raise self._no_target("set_goal")
+
+    def follow(self, goal: Goal, dt: float, max_speed: float, max_turn: float) -> None:
+        """Move the target towards ``goal`` by at most ``max_speed`` · dt (m) and ``max_turn`` ·
+        dt (rad), that step over dt fed forward as its velocity (none for a step below
+        :data:`~qpctrl.tasks.target.STILL`)."""
+        raise self._no_target("follow")
+
+    def caught_up(self, goal: Goal) -> bool:
+        """The target in force is ``goal`` (within :data:`~qpctrl.tasks.target.CAUGHT_UP`)."""
+        raise self._no_target("caught_up")
+
+    def distance_to(self, goal: Goal, point: np.ndarray) -> float:
+        """m: how far ``point`` (base frame) is from the goal's position (a plane: from the
+        plane)."""
+        raise self._no_target("distance_to")
+
+    def goal_of(self, placement: pin.SE3) -> Goal:
+        """The goal a gizmo's ``placement`` gives (its position, its rotation, the plane through
+        it with its z axis as the normal, as the kind reads it)."""
+        raise self._no_target("goal_of")
+
+    def placement(self, near: np.ndarray) -> pin.SE3:
+        """The target as a gizmo's placement (a plane's at its point nearest ``near``, an
+        orientation's at ``near``; the world axes for a point)."""
+        raise self._no_target("placement")
+
+    def copy_target_from(self, other: Task) -> None:
+        """``other``'s target (of the same kind), without its velocity."""
+        if not self.target_kind or other.target_kind != self.target_kind:
+            raise ValueError(
+                f"{self.name}: copy_target_from {other.name}: expected a task with a "
+                f"{self.target_kind or 'no'} target, got one with "
+                f"{other.target_kind or 'no'} target ({type(other).__name__})"
+            )
+        self.set_goal(other.goal())
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, priority={self.priority!r}, gain={self.gain}, dim={self.dim})"

@@ -15,7 +15,7 @@ six for the object's pose on the passive-grasp model (000 §5.3).
 from __future__ import annotations
 
 import math
-from typing import Unpack, cast
+from typing import Any, Unpack, cast
 
 import numpy as np
 import pinocchio as pin
@@ -39,6 +39,18 @@ from qpctrl.terms import (
 from qpctrl.terms import LENGTH as OFFSET
 
 from .base import GAIN, LM_DAMPING, SR_DAMPING, SR_DAMPING_RANGE, Task, TaskOptions
+from .target import (
+    CAUGHT_UP,
+    STILL,
+    Goal,
+    Plane,
+    PointTarget,
+    check_placement,
+    frame_with_z,
+    limited,
+    shortest_turn,
+    turn_limited,
+)
 from .trajectory import PROFILES, Segment, Trajectory
 
 #: an object pose task's characteristic length L (m)
@@ -60,8 +72,18 @@ class ObjectTask(Task):
         super().__init__(name or self.default_name, **options)
         self.obj = obj
 
+    # -- the compiled step (qpctrl.control.compiled): the object's record, shared by its tasks ------
+    def compiled_object(self, ctx: Any) -> str:
+        """Register the held object with the compiled step's context (its two frames in the model
+        and its orientation in frame A, read in place): "" or why it cannot run compiled."""
+        frames = self.obj._frames
+        if frames is None:
+            return ("its object frame is not the model's (a placement of its own; compiled: the "
+                    "model's object frames)")  # fmt: skip
+        return str(ctx.object_frame(self.obj, frames, self.obj._Ra.reshape(-1)))
 
-class ObjectPointTask(ObjectTask):
+
+class ObjectPointTask(PointTarget, ObjectTask):
     """Point to point (eq. 38-39, H₂ = [I₃ 0]): the object point follows a position target.
 
     e = p_ref − p (m, frame-0 axes); J = the translation rows of J_tsk.
@@ -97,6 +119,8 @@ class ObjectPointTask(ObjectTask):
         else:
             self.target_velocity = velocity
 
+    # (its target interface: a point, qpctrl.tasks.target.PointTarget's)
+
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
         """Write the rows of H₂ (eq. 38-39 of 000): J = J_tsk's position rows, v* = v_ff + gain · (p_target − p)/dt."""
         obj = self.obj
@@ -105,6 +129,14 @@ class ObjectPointTask(ObjectTask):
         J[:] = obj.J3
         np.multiply(self._error, self.gain / dt, out=v)
         v += self.target_velocity
+
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step (qpctrl.control.compiled): the target and its
+        velocity, read in place; or why it has none."""
+        reason = self.compiled_object(ctx)
+        return reason or ctx.step.ObjectPointTask(
+            target=self.target, target_velocity=self.target_velocity
+        )
 
 
 class PointOnPlaneTask(ObjectTask):
@@ -185,6 +217,71 @@ class PointOnPlaneTask(ObjectTask):
         u = self._unit(normal)
         self.set_plane(u, float(u @ check_vector(point, (3,), f"{self.name}.point")))
 
+    # -- its target interface (qpctrl.tasks.target): a plane -------------------------------------
+    target_kind = "plane"
+
+    def goal(self) -> Plane:
+        """The plane in force (a copy)."""
+        return Plane(self.normal.copy(), self.offset)
+
+    def set_goal(self, goal: Goal, velocity: np.ndarray | None = None) -> None:
+        """:meth:`set_plane`: a :class:`~qpctrl.tasks.target.Plane` and its rate [u̇; ḋ] (4)."""
+        plane = self._plane(goal)
+        if velocity is None:
+            self.set_plane(plane.normal, plane.offset)
+            return
+        rate = check_vector(velocity, (4,), f"{self.name}.plane_rate")
+        self.set_plane(plane.normal, plane.offset, rate[:3], float(rate[3]))
+
+    def follow(self, goal: Goal, dt: float, max_speed: float, max_turn: float) -> None:
+        """The normal turned towards the goal's by at most ``max_turn`` · dt (rad) and the offset
+        moved by at most ``max_speed`` · dt (m), their rates over dt fed forward."""
+        plane = self._plane(goal)
+        u = self.normal
+        turn = shortest_turn(u, plane.normal)
+        angle = float(np.linalg.norm(turn))
+        shift = plane.offset - self.offset
+        if angle <= STILL and abs(shift) <= STILL:  # there (the rates zeroed, the plane kept)
+            if self.normal_rate.any() or self.offset_rate != 0.0:
+                self.set_goal(plane)
+            return
+        normal = (
+            plane.normal
+            if angle <= max_turn * dt
+            else pin.exp3(turn_limited(turn, max_turn * dt)) @ u
+        )
+        step = min(max(shift, -max_speed * dt), max_speed * dt)
+        rate = np.concatenate(((normal - u) / dt, [step / dt]))
+        self.set_goal(Plane.of(normal, self.offset + step), rate)
+
+    def caught_up(self, goal: Goal) -> bool:
+        """The normal within :data:`~qpctrl.tasks.target.CAUGHT_UP` rad of the goal's and the
+        offset within as many m."""
+        plane = self._plane(goal)
+        turn = float(np.linalg.norm(shortest_turn(self.normal, plane.normal)))
+        return turn < CAUGHT_UP and abs(plane.offset - self.offset) < CAUGHT_UP
+
+    def distance_to(self, goal: Goal, point: np.ndarray) -> float:
+        """m: the point's distance to the goal's plane."""
+        return self._plane(goal).distance(point)
+
+    def goal_of(self, placement: pin.SE3) -> Plane:
+        """The plane through the placement's position with its z axis as the normal."""
+        p = check_placement(placement, f"{self.name}.goal")
+        return Plane.through(p.rotation[:, 2], p.translation, f"{self.name}.goal")
+
+    def placement(self, near: np.ndarray) -> pin.SE3:
+        """At the plane's point nearest ``near``, its z axis the normal."""
+        return pin.SE3(frame_with_z(self.normal), self.goal().project(near))
+
+    def _plane(self, goal: Goal) -> Plane:
+        if not isinstance(goal, Plane):
+            raise ValueError(
+                f"{self.name}.goal: expected a plane (qpctrl.tasks.target.Plane), got "
+                f"{type(goal).__name__}"
+            )
+        return goal
+
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
         """Write the row of H₁ (eq. 35-37 of 000): uᵀ J_tsk q̇ = v*, the plane's motion (u̇, ḋ) fed forward."""
         self.obj.update(chain)
@@ -196,6 +293,11 @@ class PointOnPlaneTask(ObjectTask):
             - float(self.normal_rate @ self.obj.position)
             + self.gain / dt * self._error[0]
         )
+
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step (qpctrl.control.compiled): the plane [u; u̇; d; ḋ],
+        read in place; or why it has none."""
+        return self.compiled_object(ctx) or ctx.step.PointOnPlaneTask(plane=self.plane)
 
 
 class ObjectPoseTask(ObjectTask):
@@ -297,6 +399,50 @@ class ObjectPoseTask(ObjectTask):
             else check_vector(velocity, (6,), f"{self.name}.target_velocity")
         )
 
+    # -- its target interface (qpctrl.tasks.target): a pose --------------------------------------
+    target_kind = "pose"
+
+    def goal(self) -> pin.SE3:
+        """A copy of the target pose."""
+        return self.target
+
+    def set_goal(self, goal: Goal, velocity: np.ndarray | None = None) -> None:
+        """:meth:`set_target`: a pinocchio.SE3 and its twist [v; ω] (6)."""
+        self.set_target(goal, velocity)
+
+    def follow(self, goal: Goal, dt: float, max_speed: float, max_turn: float) -> None:
+        """At most ``max_speed`` · dt towards the goal's position (m) and ``max_turn`` · dt
+        towards its rotation (rad, about a world axis), that step's twist over dt fed forward."""
+        g = check_placement(goal, f"{self.name}.goal")
+        cur = self._target
+        d = g.translation - cur.translation
+        w = pin.log3(g.rotation @ cur.rotation.T)
+        step, turn = limited(d, max_speed * dt), turn_limited(w, max_turn * dt)
+        still = float(np.linalg.norm(d)) <= STILL and float(np.linalg.norm(w)) <= STILL
+        self.set_target(pin.SE3(pin.exp3(turn) @ cur.rotation, cur.translation + step),
+                        None if still else np.concatenate((step, turn)) / dt)  # fmt: skip
+
+    def caught_up(self, goal: Goal) -> bool:
+        """The target within :data:`~qpctrl.tasks.target.CAUGHT_UP` m and rad of ``goal``."""
+        g = check_placement(goal, f"{self.name}.goal")
+        cur = self._target
+        turn = float(np.linalg.norm(pin.log3(g.rotation @ cur.rotation.T)))
+        gap = float(np.linalg.norm(cur.translation - g.translation))
+        return gap < CAUGHT_UP and turn < CAUGHT_UP
+
+    def distance_to(self, goal: Goal, point: np.ndarray) -> float:
+        """m: the point's distance to the goal's position."""
+        g = check_placement(goal, f"{self.name}.goal")
+        return float(np.linalg.norm(g.translation - point))
+
+    def goal_of(self, placement: pin.SE3) -> pin.SE3:
+        """The placement itself (a copy)."""
+        return check_placement(placement, f"{self.name}.goal").copy()
+
+    def placement(self, near: np.ndarray) -> pin.SE3:
+        """The target pose."""
+        return self.target
+
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
         """Write the 6-D rows: the position error and the rotation's (log₃, frame-0 axes), the rotation rows weighed through ``length``."""
         self.obj.update(chain)
@@ -307,6 +453,14 @@ class ObjectPoseTask(ObjectTask):
         J[:] = self.obj.J
         np.multiply(self._error, self.gain / dt, out=v)
         v += self.target_velocity
+
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step (qpctrl.control.compiled): the target [p; R by
+        columns] and its twist, read in place; or why it has none."""
+        reason = self.compiled_object(ctx)
+        return reason or ctx.step.ObjectPoseTask(
+            target=self.target_buffer, target_velocity=self.target_velocity
+        )
 
 
 # -- the scenario kinds (qpctrl.terms): the object point, the point on a plane, the object's pose --

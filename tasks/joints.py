@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from qpctrl.checks import Choice, Range, in_place
+from qpctrl.checks import Choice, Range, check_vector, in_place, shorten
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
 from qpctrl.priority import setting
@@ -23,6 +24,7 @@ from qpctrl.terms import (
 )
 
 from .base import GAIN, LM_DAMPING, Priority, Task
+from .target import CAUGHT_UP, Goal
 
 #: the steep criterion's zone: the fraction of a joint's range, next to each limit, where it acts
 ZONE = Range(0.0, 0.5, low_open=True)
@@ -163,6 +165,15 @@ class JointLimitCriterion(Task):
         J[:] = 0.0
         np.fill_diagonal(J, 1.0)
 
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step (qpctrl.control.compiled): the arrays per joint (read
+        in place, Z written there) and the settings ``kind``, ``zone`` and ``max_step``."""
+        return ctx.step.JointLimitCriterion(
+            lower=self.lower, upper=self.upper, middle=self.middle, span=self.span,
+            scale=self.scale, bounded=self.bounded.astype(float), Z=self.Z,
+            steep=self.kind == "steep", zone=float(self.zone), max_step=float(self.max_step),
+        )  # fmt: skip
+
 
 class PostureTask(Task):
     """q̇ = gain (q_ref − q) / dt on all (or some) joints."""
@@ -199,12 +210,46 @@ class PostureTask(Task):
         """Set the joints' target configuration (rad), checked and copied in place."""
         self.target = target  # (checked and copied in place)
 
+    # -- its target interface (qpctrl.tasks.target): joint values --------------------------------
+    target_kind = "joints"
+
+    def goal(self) -> np.ndarray:
+        """A copy of the target values of the task's joints (rad)."""
+        return np.array(self.target)
+
+    def set_goal(self, goal: Goal, velocity: np.ndarray | None = None) -> None:
+        """:meth:`set_target`; a posture task has no feed-forward (``velocity`` must be None)."""
+        if velocity is not None:
+            raise ValueError(
+                f"{self.name}.target_velocity: a posture task feeds no velocity forward (its rows "
+                f"are q̇ = gain (q_ref − q)/dt); expected none, got {shorten(np.asarray(velocity).tolist())}"
+            )
+        self.set_target(check_vector(goal, (self.dim,), f"{self.name}.target"))
+
+    def follow(self, goal: Goal, dt: float, max_speed: float, max_turn: float) -> None:
+        """Each joint's target at most ``max_turn`` · dt (rad) nearer ``goal`` (the step scaled as
+        a whole: the largest joint's at that bound), without a feed-forward (the task has none)."""
+        d = check_vector(goal, (self.dim,), f"{self.name}.goal") - self.target
+        biggest = float(np.abs(d).max(initial=0.0))
+        limit = max_turn * dt
+        self.set_target(self.target + (d if biggest <= limit else d * (limit / biggest)))
+
+    def caught_up(self, goal: Goal) -> bool:
+        """Every joint's target within :data:`~qpctrl.tasks.target.CAUGHT_UP` rad of ``goal``."""
+        d = check_vector(goal, (self.dim,), f"{self.name}.goal") - self.target
+        return float(np.abs(d).max(initial=0.0)) < CAUGHT_UP
+
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
         """Write the rows: J selects the task's joints, v* = gain · (q_target − q) / dt."""
         np.subtract(self.target, chain.q[self.index], out=self._error)
         J[:] = 0.0
         J[np.arange(self.dim), self.index] = 1.0
         np.multiply(self._error, self.gain / dt, out=v)
+
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step (qpctrl.control.compiled): the target (read in place)
+        and the joints' indices."""
+        return ctx.step.PostureTask(target=self.target, index=[int(i) for i in self.index])
 
 
 class DampingTask(Task):
@@ -222,6 +267,10 @@ class DampingTask(Task):
         J[:] = 0.0
         np.fill_diagonal(J, 1.0)
         v[:] = 0.0
+
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step (qpctrl.control.compiled): nothing of its own."""
+        return ctx.step.DampingTask()
 
 
 # -- the scenario kinds (qpctrl.terms) ---------------------------------------------------------------
@@ -282,6 +331,7 @@ DAMPING = register(
         _build_damping,
         weight=1e-6,
         priorities=("soft",),
+        acceleration="the cost weight · ‖q̈ + K_d q̇‖² (the PD's form: its error is 0)",
     )
 )
 JOINT_LIMIT_CRITERION = register(
@@ -293,5 +343,6 @@ JOINT_LIMIT_CRITERION = register(
          Field("max_step", CRITERION_STEP.check, 0.01, "the largest joint step asked (rad)"),
          Field("zone", ZONE.check, 0.2, "the fraction of a range, next to each limit, where it acts")),
         _build_criterion, weight=1e-3, priorities=("soft",),
+        acceleration="",  # e = −∇φ is no x_ref − x (ė ≠ −J q̇); the torque QP holds the limits
     )
 )  # fmt: skip

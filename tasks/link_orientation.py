@@ -32,6 +32,7 @@ from qpctrl.terms import (
 )
 
 from .base import GAIN, LM_DAMPING, SR_DAMPING, SR_DAMPING_RANGE, Task, TaskOptions
+from .target import CAUGHT_UP, STILL, Goal, check_placement, shortest_turn, turn_limited
 
 __all__ = [
     "ANTIPODE",
@@ -267,6 +268,65 @@ class LinkOrientationTask(Task):
         self._direction[:] = d
         self._basis[:] = plane_basis(d)
 
+    # -- its target interface (qpctrl.tasks.target): an orientation ------------------------------
+    target_kind = "orientation"
+
+    def goal(self) -> np.ndarray:
+        """:attr:`target`: R_ref (3 × 3), or the world direction d (3) for the alignment."""
+        return self.target
+
+    def set_goal(self, goal: Goal, velocity: np.ndarray | None = None) -> None:
+        """:meth:`set_target`: a rotation (or, aligned, a direction) and ω_ff (3, rad/s)."""
+        self.set_target(goal, velocity)
+
+    def follow(self, goal: Goal, dt: float, max_speed: float, max_turn: float) -> None:
+        """At most ``max_turn`` · dt (rad, about a world axis) towards the goal's rotation (the
+        alignment: its direction), that turn over dt fed forward as ω_ff."""
+        if self.link_axis is None:
+            R = self._R_ref
+            w = pin.log3(_rotation(goal, f"{self.name}.goal") @ R.T)
+            turn = turn_limited(w, max_turn * dt)
+            self.set_target(
+                pin.exp3(turn) @ R, None if float(np.linalg.norm(w)) <= STILL else turn / dt
+            )
+        else:
+            d = self._direction
+            w = shortest_turn(d, self._goal_direction(goal))
+            turn = turn_limited(w, max_turn * dt)
+            self.set_target(
+                pin.exp3(turn) @ d, None if float(np.linalg.norm(w)) <= STILL else turn / dt
+            )
+
+    def caught_up(self, goal: Goal) -> bool:
+        """The target within :data:`~qpctrl.tasks.target.CAUGHT_UP` rad of ``goal``."""
+        if self.link_axis is None:
+            R = _rotation(goal, f"{self.name}.goal")
+            angle = float(np.linalg.norm(pin.log3(R @ self._R_ref.T)))
+        else:
+            w = shortest_turn(self._direction, self._goal_direction(goal))
+            angle = float(np.linalg.norm(w))
+        return angle < CAUGHT_UP
+
+    def goal_of(self, placement: pin.SE3) -> np.ndarray:
+        """The placement's rotation (the alignment: the direction it turns the link axis to)."""
+        R = _rotation(check_placement(placement, f"{self.name}.goal"), f"{self.name}.goal")
+        return R if self.link_axis is None else R @ self.link_axis
+
+    def placement(self, near: np.ndarray) -> pin.SE3:
+        """At ``near``: R_ref (the alignment: the shortest turn of the link axis onto d)."""
+        if self.link_axis is None:
+            return pin.SE3(self._R_ref.copy(), np.array(near, dtype=float))
+        R = pin.exp3(shortest_turn(self.link_axis, self._direction))
+        return pin.SE3(R, np.array(near, dtype=float))
+
+    def _goal_direction(self, goal: Goal) -> np.ndarray:
+        """The alignment's goal as a direction: given, or a rotation's image of the link axis."""
+        assert self.link_axis is not None
+        field = f"{self.name}.goal"
+        if isinstance(goal, pin.SE3) or _shape(goal) == (3, 3):
+            return _rotation(goal, field) @ self.link_axis
+        return unit_vector(goal, field)
+
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
         """Write the rows: the whole orientation's e = R log₃(Rᵀ R_ref), J = ⁰J_ω, or the
         alignment's e = θ B u with its exact Jacobian (the module's equations), and v* =
@@ -307,6 +367,20 @@ class LinkOrientationTask(Task):
             np.matmul(B, self.target_velocity, out=self._ff)
         np.multiply(e, self.gain / dt, out=v)
         v += self._ff
+
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step (qpctrl.control.compiled; its kernel
+        ``Step::fill_orientation`` in csrc/step.cpp is :meth:`fill`'s operations in its order): its
+        frame, R_ref or the link axis, direction and basis, and ω_ff, all read in place; none while
+        its target waits for the first step (a robot without ``q_grasp``)."""
+        if not self._has_target:
+            return "its target is taken at the first step (a robot without q_grasp)"
+        return ctx.step.LinkOrientationTask(
+            frame=ctx.frame(self.frame_id), aligned=self.link_axis is not None,
+            R_ref=self._R_ref, link_axis=self.link_axis if self.link_axis is not None else
+            np.zeros(3), direction=self._direction, basis=self._basis,
+            target_velocity=self.target_velocity,
+        )  # fmt: skip
 
     def __repr__(self) -> str:
         form = (

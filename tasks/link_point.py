@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Unpack, cast
+from typing import Any, Unpack, cast
 
 import numpy as np
 
@@ -24,9 +24,10 @@ from qpctrl.terms import (
 )
 
 from .base import GAIN, LM_DAMPING, SR_DAMPING, SR_DAMPING_RANGE, Task, TaskOptions
+from .target import PointTarget
 
 
-class LinkPointTask(Task):
+class LinkPointTask(PointTarget, Task):
     """A point on a link (an elbow, say) follows a position target: e = p_ref − p, J = ⁰J_p."""
 
     dim = 3
@@ -42,6 +43,7 @@ class LinkPointTask(Task):
         super().__init__(name or f"{point.frame}_point", **options)
         self.point = point
         self.target = np.zeros(3) if target is None else target  # (checked, copied)
+        self._held = np.zeros(1)  # 1 once it has a target (a compiled step reads it in place)
         self._has_target = target is not None
         self.target_velocity = np.zeros(3)
 
@@ -60,6 +62,8 @@ class LinkPointTask(Task):
             self.target_velocity = velocity
         self._has_target = True
 
+    # (its target interface: a point, qpctrl.tasks.target.PointTarget's)
+
     def fill(self, chain: ClosedChain, dt: float, J: np.ndarray, v: np.ndarray) -> None:
         """Write the rows: the point's Jacobian and v* = v_ff + gain · (p_target − p)/dt (the point held where it is when no target was set)."""
         self.point.update(chain)
@@ -70,6 +74,24 @@ class LinkPointTask(Task):
         J[:] = self.point.J
         np.multiply(self._error, self.gain / dt, out=v)
         v += self.target_velocity
+
+    # -- the compiled step (qpctrl.control.compiled) ------------------------------------------------
+    @property
+    def _has_target(self) -> bool:
+        """Whether it has a target (else its first fill holds the point where it is): the flag
+        ``_held`` that a compiled step reads, and sets when it seeds the target, in place."""
+        return bool(self._held[0])
+
+    @_has_target.setter
+    def _has_target(self, value: bool) -> None:
+        self._held[0] = 1.0 if value else 0.0
+
+    def compiled(self, ctx: Any) -> Any:
+        """Its record for the compiled step: its point, the target, its velocity and the flag
+        saying it has one (the step seeds the target where the point is at its first fill, as
+        :meth:`fill` does), all read in place."""
+        return ctx.step.LinkPointTask(point=ctx.point(self.point), target=self.target,
+                                      target_velocity=self.target_velocity, held=self._held)  # fmt: skip
 
 
 # -- the scenario kind (qpctrl.terms) ------------------------------------------------------------

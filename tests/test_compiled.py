@@ -16,7 +16,7 @@ the damping λ = 1e-6 alone holds some directions), and ``test_bitwise_parts_are
 from __future__ import annotations
 
 from collections import Counter
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pinocchio as pin
@@ -40,6 +40,7 @@ from qpctrl.scenarios.runner import build_controller, build_robot, build_task
 from qpctrl.tasks import (
     DampingTask,
     JointLimitCriterion,
+    LinkOrientationTask,
     LinkPointTask,
     ObjectPointTask,
     ObjectPoseTask,
@@ -414,11 +415,15 @@ def test_the_vectorcall_entry_is_the_bound_method() -> None:
     assert closure is not None
     state = (closure._predicted.copy(), closure._last_qdot.copy(), closure._q_next, c._last_q,
              c._inside, c._progress.copy(), c._progress_qdot.copy())  # fmt: skip
-    by_entry = plan.fast(q, None, c)
+    from qpctrl.priority import Prioritised
+
+    counters = (Prioritised.revision, Prioritised.parameters)
+    by_entry = plan.fast(q, None, *counters)
+    assert c._last_q is by_entry.q and c.last is by_entry and c._chain_q is q
     closure._predicted[:], closure._last_qdot[:] = state[0], state[1]
     closure._q_next, c._last_q, c._inside = state[2], state[3], state[4]
     c._progress[:], c._progress_qdot[:] = state[5], state[6]  # (the adaptive damping's)
-    by_method = plan.core.fast(q, None, c)
+    by_method = plan.core.fast(q, None, *counters)
     assert type(by_entry) is StepResult and type(by_method) is StepResult
     for name in StepResult.__slots__:  # every slot set, and the same
         a, b = getattr(by_entry, name), getattr(by_method, name)
@@ -429,19 +434,21 @@ def test_the_vectorcall_entry_is_the_bound_method() -> None:
         else:
             assert a == b if name != "_record" else a is b, name
     assert by_entry.closure_position_error == by_method.closure_position_error
-    with pytest.raises(TypeError, match="takes 3 arguments, got 2"):
+    with pytest.raises(TypeError, match="takes 4 arguments, got 2"):
         plan.fast(q, None)
-
-    class Bare:  # no _last_q: the AttributeError comes through
-        pass
-
-    with pytest.raises(AttributeError, match="_last_q"):
-        plan.fast(q, None, Bare())
-    # a result class with an __init__ of its own: called, its fields set by name
+    q1 = c._last_q
+    assert q1 is not None and q1 is by_method.q
+    # counters that are not the layout's (or not ints): declined, for Controller.step's checks
+    assert plan.fast(q1, None, float(counters[0]), counters[1]) is None
+    assert plan.fast(q1, None, counters[0] + 1, counters[1]) is None
+    assert plan.fast(q1, None, counters[0], counters[1] + 1) is None
+    assert plan.fast(q1, None, counters[0], 2**70) is None
+    assert c.last is by_method  # (nothing written by a declined call)
+    # a result class with an __init__ of its own: called, its fields set through their slots'
+    # descriptors
     import time
 
-    from qpctrl.control.compiled import DAQP_STATUS
-    from qpctrl.priority import Prioritised
+    from qpctrl.control.compiled import DAQP_STATUS, result_fields
 
     class Traced(StepResult):
         def __init__(self) -> None:
@@ -449,26 +456,31 @@ def test_the_vectorcall_entry_is_the_bound_method() -> None:
 
     assembly = c.assembly
     assert assembly is not None
-    bound = {"result": Traced, "record": assembly.record, "arena": assembly.qp.arena,
-             "closure": closure, "clock": time.perf_counter, "solver": c.solver_name,
-             "solved": DAQP_STATUS[1], "soft_violated": DAQP_STATUS[2],
-             "prioritised": Prioritised, "assembly": assembly}  # fmt: skip
+    step = compiled._step
+    assert step is not None
+    bound = step.Binding(result=Traced, fields=result_fields(Traced), record=assembly.record,
+                         arena=assembly.qp.arena, memory=closure.memory, clock=time.perf_counter,
+                         solver=c.solver_name, solved=DAQP_STATUS[1],
+                         soft_violated=DAQP_STATUS[2], state=c._state,
+                         box_dt=assembly.box_dt)  # fmt: skip
     plan.core.bind(bound)
     assert not plan.core.writes_slots
     closure._predicted[:], closure._last_qdot[:] = state[0], state[1]
     closure._q_next, c._last_q, c._inside = state[2], state[3], state[4]
     c._progress[:], c._progress_qdot[:] = state[5], state[6]  # (the adaptive damping's)
-    traced = plan.fast(q, None, c)
+    traced = plan.fast(q, None, *counters)
     assert type(traced) is Traced and traced.made
     assert np.array_equal(traced.qdot, by_method.qdot) and traced.status == by_method.status
-    plan.core.bind({**bound, "result": StepResult})
+    bound.result = StepResult
+    plan.core.bind(bound)
     assert plan.core.writes_slots
     entry = plan.fast
     del plan
     c._plan = None
     c._layouts.clear()
     gc.collect()
-    assert entry(q.copy(), None, c) is None  # not the controller's last q: declined, core alive
+    # not the controller's last q: declined, the core alive
+    assert entry(q.copy(), None, *counters) is None
 
 
 def test_a_gain_changed_between_steps_is_the_compiled_steps_too() -> None:
@@ -490,7 +502,7 @@ def test_a_gain_changed_between_steps_is_the_compiled_steps_too() -> None:
         assert rc.implementation == "compiled"
         assert np.abs(rc.qdot - rp.qdot).max() <= TOL
         if k == 20:  # a different gain: a different step than the old gain's
-            assert c._plan is not None and c._plan.spec["tasks"][0]["gain"] == 1.0
+            assert c._plan is not None and c._plan.terms[0].gain == 1.0
         q = rp.q
 
 
@@ -744,3 +756,357 @@ def test_a_plan_that_cannot_be_made_leaves_the_python_step(monkeypatch: pytest.M
         Controller(robot, [task], implementation="compiled").step(q)
     with pytest.raises(ValueError, match="q: expected shape"):
         Controller(robot, [task]).step(None)  # type: ignore[arg-type]
+
+
+# -- the link orientation task: its record and its kernel (Step::fill_orientation) ---------------
+def _orientation_episode(
+    robot: Robot, q: np.ndarray, task: LinkOrientationTask, point: ObjectPointTask, seed: int,
+    antipodes: bool = False,
+) -> tuple[float, Counter[str], int]:  # fmt: skip
+    """Random object targets (about 5 mm away) and orientation targets (turns of up to 0.2 rad
+    from where the frame is, or of its axis for the alignment; with ``antipodes`` some just off the
+    axis's opposite, and exactly opposite, where the alignment takes the turn's rows), each
+    compiled step against the Python step from the same state. Returns the largest |Δq̇|, the
+    hand-backs and the compiled steps."""
+    rng = np.random.default_rng(seed)
+    c = Controller(robot, [point, task], on_conflict="soften")
+    codes: Counter[str] = Counter()
+    worst, steps = 0.0, 0
+    chain, probe = ClosedChain(robot), ObjectFrame(robot)  # (the controller's own untouched)
+    for episode in range(8):
+        chain.update(q)
+        probe.update(chain)
+        R = chain.data.oMf[task.frame_id].rotation.copy()
+        point.set_target(probe.position + rng.normal(size=3) * 0.003)
+        if task.link_axis is None:
+            turn = rng.normal(size=3)
+            task.set_target(pin.exp3(turn / np.linalg.norm(turn) * rng.uniform(0.0, 0.2)) @ R,
+                            rng.normal(size=3) * 0.05)  # fmt: skip
+        else:
+            a = R @ task.link_axis
+            if antipodes and episode % 4 == 1:  # just off the opposite: sin θ < ANTIPODE
+                d = -a + np.cross(a, rng.normal(size=3)) * 2e-4
+            elif antipodes and episode % 4 == 3:  # exactly opposite: u lost (sin θ < LOST_AXIS)
+                d = -a
+            else:
+                turn = rng.normal(size=3)
+                d = pin.exp3(turn / np.linalg.norm(turn) * rng.uniform(0.0, 0.2)) @ a
+            task.set_target(d / np.linalg.norm(d), rng.normal(size=3) * 0.05)
+        for _ in range(int(rng.integers(4, 16))):
+            rc, rp = both(c, q, codes)
+            if rc.implementation == "compiled":
+                steps += 1
+                worst = max(worst, float(np.abs(rc.qdot - rp.qdot).max()),
+                            float(np.abs(rc.q - rp.q).max()))  # fmt: skip
+            assert rc.status == rp.status
+            q = rp.q
+    return worst, codes, steps
+
+
+def _talos() -> tuple[Robot, np.ndarray]:
+    return build_robot(scenario_spec.load("talos_lift"))
+
+
+ORIENTATION_CASES = {
+    # (robot, frame, link axis (None: the whole orientation), its priority, the object point's)
+    "nao_whole_hard": ("nao", "RWristYaw", None, "hard", "soft"),
+    "nao_whole_soft": ("nao", "RWristYaw", None, "soft", "soft"),
+    "nao_aligned_hard": ("nao", "RWristYaw", (0.0, 0.0, 1.0), "hard", "soft"),
+    "nao_aligned_soft": ("nao", "RElbowRoll", (1.0, 0.0, 0.0), "soft", "hard"),
+    "talos_whole_hard": ("talos", "arm_left_4_joint", None, "hard", "hard"),
+    "talos_aligned_soft": ("talos", "gripper_left_base_link", (1.0, 0.0, 0.0), "soft", "hard"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(ORIENTATION_CASES))
+def test_the_link_orientation_task_gives_the_python_steps_qdot(case: str) -> None:
+    """The link orientation task, whole and aligned, hard and soft, on the NAO's and TALOS's arms
+    beside the object point (random targets, a feed-forward ω): the compiled step (its record
+    from its module, its kernel in step.cpp) gives the Python step's q̇ and q to the bit, every
+    step compiled (none handed to Python for want of a counterpart)."""
+    name, frame, axis, priority, point_priority = ORIENTATION_CASES[case]
+    if name == "nao":
+        robot = benchmark.robot()
+        q = benchmark.start_configuration(robot)
+    else:
+        robot, q = _talos()
+    align = None if axis is None else (axis, None)
+    task = LinkOrientationTask(robot, frame, align=align, priority=cast(Priority, priority),
+                               weight=0.1, gain=0.1)  # fmt: skip
+    point = ObjectPointTask(ObjectFrame(robot), priority=cast(Priority, point_priority))
+    controller = Controller(robot, [point, task])
+    assert compiled.unsupported(controller) == ""
+    worst, codes, steps = _orientation_episode(robot, q, task, point, seed=len(case),
+                                               antipodes=axis is not None and priority == "soft")  # fmt: skip
+    assert steps > 40, (steps, codes)
+    assert worst <= TOL, worst
+
+
+def test_the_alignment_near_its_antipode_takes_the_turns_rows_compiled_too() -> None:
+    """The alignment's three forms at one configuration, the compiled rows against the Python
+    task's own fill (the exact Jacobian, the turn's rows within ANTIPODE of θ = π, u = b₁ at θ = π
+    itself): error, J and v* the same bits."""
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    chain = ClosedChain(robot)
+    chain.update(q)
+    task = LinkOrientationTask(robot, "RWristYaw", align=((0.0, 0.0, 1.0), None), weight=1.0)
+    point = ObjectPointTask(ObjectFrame(robot))
+    a = chain.data.oMf[task.frame_id].rotation @ task.link_axis
+    for d, form in ((pin.exp3(np.array([0.3, -0.2, 0.1])) @ a, "exact"),
+                    (-a + np.cross(a, [1.0, 0.0, 0.0]) * 3e-4, "antipode"), (-a, "lost axis")):  # fmt: skip
+        task.set_target(d / np.linalg.norm(d), np.array([0.01, -0.02, 0.03]))
+        c = Controller(robot, [point, task], implementation="compiled")
+        rc = c.step(q)
+        assert rc.implementation == "compiled", c.python_reason
+        J, v = np.zeros((2, robot.nq)), np.zeros(2)
+        error = task.error.copy()
+        task.fill(chain, c.dt, J, v)  # the Python rows, from the same q
+        assembly = c.assembly
+        assert assembly is not None
+        ((Jc, vc),) = [(Jb, vb) for t, Jb, vb in assembly.soft if t is task]
+        assert np.array_equal(error, task.error), form
+        assert np.array_equal(Jc, J) and np.array_equal(vc, v), form
+
+
+def test_the_records_are_typed_and_their_arrays_checked() -> None:
+    """The handoff's records refuse a field of another type and an unknown field (TypeError), and
+    the step refuses an array that is not a float64 one of the term's size, naming the record and
+    the field (ValueError)."""
+    step = compiled._step
+    assert step is not None
+    robot = benchmark.robot()
+    q = benchmark.start_configuration(robot)
+    c = Controller(robot, [ObjectPointTask(ObjectFrame(robot))], implementation="compiled")
+    c.step(q)
+    plan = c._plan
+    assert plan is not None
+    with pytest.raises(TypeError):
+        step.ObjectPointTask(gain="fast")
+    with pytest.raises(TypeError):
+        step.PostureTask(index=[0.5])
+    with pytest.raises(TypeError, match="ObjectPointTask\\(\\): unknown field 'targt'"):
+        step.ObjectPointTask(targt=np.zeros(3))
+    with pytest.raises(TypeError):
+        step.CompiledStep({"nq": robot.nq})  # no dict: typed records
+    for value, message in ((np.zeros(4), r"ObjectPointTask\.target: expected an array of 3, got 4"),
+                           (np.zeros(3, dtype=np.float32),
+                            r"ObjectPointTask\.target must be a 1-D float64 array")):  # fmt: skip
+        terms = plan.records()
+        terms[0].target = value
+        with pytest.raises(ValueError, match=message):
+            step.CompiledStep(plan.model, plan.layout, plan.ctx.object, plan.ctx.points, terms)
+    terms = plan.records()  # the plan's own records make a step that gives its q̇
+    core = step.CompiledStep(plan.model, plan.layout, plan.ctx.object, plan.ctx.points, terms)
+    assert isinstance(core, step.CompiledStep)
+
+
+def test_the_compiled_plan_names_no_term_class() -> None:
+    """compiled.py imports no task or constraint and calls isinstance on no term class: every
+    term hands itself over through its own ``compiled`` method; the C++ side takes no dict."""
+    import ast
+    from pathlib import Path
+
+    source = Path(compiled.__file__).read_text()
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            assert node.module not in ("qpctrl.tasks", "qpctrl.constraints"), node.module
+        if isinstance(node, ast.Call) and getattr(node.func, "id", "") == "isinstance":
+            kind = node.args[1]
+            assert (isinstance(kind, ast.Name) and kind.id == "str") or (
+                isinstance(kind, ast.Attribute) and getattr(kind.value, "id", "") == "_step"
+            ), ast.unparse(node)
+    cpp = (Path(__file__).resolve().parents[1] / "csrc" / "step.cpp").read_text()
+    assert "const py::dict&" not in cpp and ".contains(" not in cpp
+
+
+#: what reads a Python attribute or a dict entry by a name the C++ side spells (issue 29: it takes
+#: typed records and the step state's fields): a private attribute, an interned name, the C API's
+#: lookups by name, a type's dictionary, a dict taken as an argument
+NAMED_READS = {
+    r'attr\("_(?!_)': "a private attribute by name",
+    r"PyUnicode_Intern": "an interned name",
+    r"PyObject_(Get|Set|Has|Del)Attr": "an attribute by name (the C API)",
+    r"_PyType_Lookup|PyObject_GenericGetAttr": "a type's attribute by name",
+    r"PyDict_GetItem|PyDict_SetItem|py::dict&|\.cast<py::dict>": "a dict by key",
+}
+
+
+def named_reads(source: str) -> list[str]:
+    """The lines of C++ ``source`` that read or write by name (see NAMED_READS), each with its
+    number and why; comments are not code."""
+    import re
+
+    found = []
+    for number, line in enumerate(source.splitlines(), 1):
+        code = line.split("//", 1)[0]
+        for pattern, why in NAMED_READS.items():
+            if re.search(pattern, code):
+                found.append(f"csrc/step.cpp:{number}: {why}: {line.strip()}")
+    return found
+
+
+def test_the_compiled_step_reads_no_attribute_by_name() -> None:
+    """csrc/step.cpp reads and writes no Python attribute by a name of its own and no dict by key:
+    the controller's state is a typed StepState, the closure's a ClosureMemory, the counters come
+    as arguments, the result's slots as their descriptors (the failure names each line)."""
+    from pathlib import Path
+
+    # the check finds what it looks for (each kind of named read, and not in a comment)
+    sample = '\n'.join([
+        'py::object v = obj.attr("_last_q");',
+        "PyObject* n = PyUnicode_InternFromString(\"dt\");",
+        "PyObject_GetAttr(c, n_dt_.ptr());",
+        "PyObject* d = _PyType_Lookup(type, name);",
+        "void f(const py::dict& d);",
+        '// obj.attr("_last_q") in a comment',
+        'py::str(cls.attr("__name__"));',
+    ])  # fmt: skip
+    assert [line.split(":")[1] for line in named_reads(sample)] == ["1", "2", "3", "4", "5"]
+    cpp = (Path(__file__).resolve().parents[1] / "csrc" / "step.cpp").read_text()
+    found = named_reads(cpp)
+    assert not found, "\n".join(found)
+
+
+def test_the_step_state_is_typed_and_the_python_fallback_has_its_fields() -> None:
+    """A controller's step state is a ``_step.StepState`` (typed fields, read and written in place
+    by the compiled step): the controller's properties read it; the fallback used without the
+    extension has the same fields with the same first values."""
+    step = compiled._step
+    assert step is not None
+    robot = benchmark.robot()
+    q0 = benchmark.start_configuration(robot)
+    task = ObjectPointTask(ObjectFrame(robot))
+    task.set_target(benchmark.object_point(robot, q0) + np.array([0.02, 0.0, 0.0]))
+    c = Controller(robot, [task], implementation="compiled")
+    state = c._state
+    assert type(state) is step.StepState
+    fallback = compiled.PythonStepState()
+    for name in compiled.PythonStepState.__slots__:
+        assert hasattr(state, name), name
+    fresh = step.StepState()
+    assert {n: getattr(fresh, n) for n in fallback.__slots__} == {
+        n: getattr(fallback, n) for n in fallback.__slots__
+    }
+    q = q0
+    for _ in range(5):
+        res = c.step(q)
+        assert res.implementation == "compiled"
+        assert state.last is res and c.last is res and c._last_q is res.q and state.last_q is res.q
+        assert state.chain_q is None or state.chain_q is q
+        q = res.q
+    assert c._layout_key == state.layout_key >= 0 and state.solver_revision == c._solver_revision
+    assert c.closure is not None and c.closure._q_next is res.q  # (its memory: the step's own)
+    assert type(c.closure.memory) is step.ClosureMemory
+    with pytest.raises(TypeError):
+        state.inside = "yes"
+    with pytest.raises(TypeError):
+        state.layout_key = 1.5
+    with pytest.raises(TypeError, match="unknown field 'last_qdot'"):
+        step.StepState(last_qdot=None)
+    with pytest.raises(ValueError, match=r"dt: .*got -0\.01"):
+        c.dt = -0.01
+    assert c.dt == 0.01 and state.period == 0.01
+
+
+def test_a_new_period_reaches_the_one_call_step() -> None:
+    """``controller.dt`` is the step state's period: a new one is the compiled step's dt (its base
+    box made once in Python, Assembly.box_dt, then the one-call step), with the Python step's q̇
+    to the bit, step for step."""
+    robot = benchmark.robot()
+    q0 = benchmark.start_configuration(robot)
+    target = benchmark.object_point(robot, q0) + np.array([0.03, 0.01, 0.0])
+    controllers = []
+    for implementation in ("compiled", "python"):
+        task = ObjectPointTask(ObjectFrame(robot))
+        task.set_target(target)
+        controllers.append(Controller(robot, [task], implementation=implementation))
+    fast, slow = controllers
+    qs = [q0, q0]
+    spy = None
+    for k in range(40):
+        if k == 20:
+            for c in controllers:
+                c.dt = 0.005
+        ra, rb = fast.step(qs[0]), slow.step(qs[1])
+        assert ra.implementation == "compiled" and rb.implementation == "python"
+        assert ra.dt == rb.dt == (0.01 if k < 20 else 0.005)
+        assert np.abs(ra.qdot - rb.qdot).max() <= TOL
+        qs = [ra.q, rb.q]
+        if k == 10:
+            assert fast._plan is not None
+            spy = Spy(fast._plan.core)
+            fast._plan.core, fast._plan.fast = spy, spy.fast
+    assert spy is not None and fast.assembly is not None
+    assert fast.assembly.box_dt[0] == 0.005
+    # the one call at every step but the first of the new dt (its base box made in Python)
+    assert spy.calls == Counter({"fast": 28, "declined": 1, "run": 1}), spy.calls
+
+
+def test_without_the_extension_the_python_step_runs_on_its_own_state(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Without the extension (as when it is not built) a controller keeps its step state in Python
+    (``PythonStepState``), says why it runs in Python, and steps as ``implementation="python"``."""
+    robot = benchmark.robot()
+    q0 = benchmark.start_configuration(robot)
+    target = benchmark.object_point(robot, q0) + np.array([0.0, 0.03, 0.0])
+    task = ObjectPointTask(ObjectFrame(robot))
+    task.set_target(target)
+    reference = Controller(robot, [task], implementation="python")
+    monkeypatch.setattr(compiled, "_step", None)
+    other = ObjectPointTask(ObjectFrame(robot))
+    other.set_target(target)
+    c = Controller(robot, [other])
+    assert type(c._state) is compiled.PythonStepState
+    qa = qb = q0
+    for _ in range(10):
+        ra, rb = c.step(qa), reference.step(qb)
+        assert ra.implementation == "python" and np.array_equal(ra.qdot, rb.qdot)
+        qa, qb = ra.q, rb.q
+    assert c.python_reason.startswith("the extension qpctrl._step is not built")
+    assert c.last is ra and c._last_q is ra.q and c._inside is True
+
+
+def test_the_binding_is_checked_naming_its_field() -> None:
+    """A Binding whose state, memory, result fields or base box's dt are not what the step reads
+    is refused when bound, naming the field and what it holds."""
+    import time
+
+    from qpctrl.control.compiled import DAQP_STATUS, result_fields
+    from qpctrl.control.result import StepResult
+
+    step = compiled._step
+    assert step is not None
+    robot = benchmark.robot()
+    c = Controller(robot, [ObjectPointTask(ObjectFrame(robot))], implementation="compiled")
+    c.step(benchmark.start_configuration(robot))
+    plan, assembly = c._plan, c.assembly
+    assert plan is not None and assembly is not None and c.closure is not None
+
+    def binding(**change: Any) -> Any:
+        fields = dict(result=StepResult, fields=result_fields(StepResult), record=assembly.record,
+                      arena=assembly.qp.arena, memory=c.closure.memory, clock=time.perf_counter,  # type: ignore[union-attr]
+                      solver=c.solver_name, solved=DAQP_STATUS[1], soft_violated=DAQP_STATUS[2],
+                      state=c._state, box_dt=assembly.box_dt)  # fmt: skip
+        fields.update(change)
+        return step.Binding(**fields)
+
+    with pytest.raises(TypeError, match=r"Binding\.state: expected a _step\.StepState, got Contr"):
+        plan.core.bind(binding(state=c))
+    with pytest.raises(TypeError, match=r"Binding\.memory: expected a _step\.ClosureMemory, got"):
+        plan.core.bind(binding(memory=compiled.PythonStepState()))
+    with pytest.raises(ValueError, match=r"Binding\.fields: expected the 13 slots' descriptors"):
+        plan.core.bind(binding(fields=result_fields(StepResult)[:12]))
+    swapped = result_fields(StepResult)
+    swapped[1] = StepResult.limit_margin  # a property, not a slot
+    with pytest.raises(TypeError, match=r"Binding\.fields\[1\] \(the result's q\): expected a "
+                                        r"writable __slots__ descriptor of StepResult, got property"):  # fmt: skip
+        plan.core.bind(binding(fields=swapped))
+    with pytest.raises(ValueError, match=r"Binding\.box_dt: expected an array of 1"):
+        plan.core.bind(binding(box_dt=np.zeros(2)))
+    with pytest.raises(ValueError, match="result: int has no field '_record'"):
+        result_fields(int)
+    plan.core.bind(binding())  # (the plan's own again: it steps)
+    assert c.step(c.last.q).implementation == "compiled"  # type: ignore[union-attr]

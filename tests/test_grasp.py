@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -40,9 +41,8 @@ def found(talos: Robot) -> gr.Grasp:
     return gr.find_grasp(talos, starts=6, seed=1)
 
 
-def _fd(fn: object, q: np.ndarray, h: float = 1e-7) -> np.ndarray:
-    f = fn  # type: ignore[assignment]
-    return np.array([(f(q + h * e) - f(q - h * e)) / (2 * h) for e in np.eye(len(q))]).T  # type: ignore[operator]
+def _fd(fn: Callable[[np.ndarray], np.ndarray], q: np.ndarray, h: float = 1e-7) -> np.ndarray:
+    return np.array([(fn(q + h * e) - fn(q - h * e)) / (2 * h) for e in np.eye(len(q))]).T
 
 
 def test_the_equations_jacobians_are_their_finite_differences(talos: Robot) -> None:
@@ -67,6 +67,7 @@ def test_a_found_grasp_holds_the_object_as_asked(talos: Robot, found: gr.Grasp) 
     a, b = (data.oMf[model.getFrameId(f)] for f in LOOP)
     d = a.rotation @ found.approach[0]
     assert np.linalg.norm(b.translation - a.translation - found.width * d) < 1e-9
+    assert abs(d[2]) < 1e-9 and d[1] < -1 + 1e-9  # across: left gripper to right, along −y
     back = b.rotation @ found.approach[1]
     assert float(back @ -d) > 1 - 1e-12  # B points back at A
     np.testing.assert_allclose(0.5 * (a.translation + b.translation), found.centre, atol=1e-9)

@@ -307,7 +307,7 @@ def move(
             else float(np.linalg.norm(pin.log3(task.target @ R.T)))
         )
         qs.append(q)
-    assert task.name in ctrl.python_reason  # no compiled counterpart: the Python step runs it
+    assert ctrl.python_reason == ""  # its compiled counterpart ran (tests/test_compiled.py)
     return ctrl, qs, errors
 
 

@@ -481,7 +481,9 @@ def test_unknown_names(nao: Robot) -> None:
     assert "closest: 'l_gripper'" in message and "r_wrist" not in message
     with pytest.raises(
         KeyError,
-        match=r"model: unknown model 'nope'; shipped models: nao_t14, nao_t14_passive_grasp, planar_5_5 \(any other robot: from_urdf\)",
+        match=r"model: unknown model 'nope'; shipped models: nao_t14, nao_t14_passive_grasp, "
+        r"planar_5_5; catalogue robots: baxter, icub, romeo, talos, two_pandas \(any other robot: "
+        r"from_urdf\)",
     ):
         models.load("nope")
     assert models.available() == ["nao_t14", "nao_t14_passive_grasp", "planar_5_5"]

@@ -117,8 +117,8 @@ def test_the_single_task_is_a_stack_of_one() -> None:
         (nao({"type": "posture"}), "tasks: expected an array of tables ([[tasks]])"),  # type: ignore[arg-type]
         ({**nao([copy.deepcopy(POINT)]), "task": copy.deepcopy(POINT)},
          "tasks: give the task as [task] or the stack as [[tasks]], not both"),
-        ({**nao([copy.deepcopy(POINT), {"type": "posture"}]), "type": "dynamic"},
-         "tasks: a dynamic scenario's torque QP takes its object task alone"),
+        ({**nao([copy.deepcopy(POINT), {"type": "joint_limit_criterion"}]), "type": "dynamic"},
+         "tasks[1].type: a 'joint_limit_criterion' task has no form at acceleration level"),
     ],
 )  # fmt: skip
 def test_a_bad_stack_is_refused_naming_the_field(data: dict[str, Any], message: str) -> None:

@@ -235,8 +235,8 @@ def test_point_on_plane_and_posture_tasks_at_acceleration_level(nao: Robot) -> N
         plane = PointOnPlaneTask(ObjectFrame(nao))
         height = float(plane.obj.initial.translation[2]) - 0.01
         plane.set_plane(np.array([0.0, 0.0, 1.0]), height)
-        posture = PostureTask(nao, target=q0)
-        gains = [TaskGains(kp=400.0, kd=40.0), TaskGains(kp=25.0, kd=10.0, weight=weight)]
+        posture = PostureTask(nao, target=q0, weight=weight)  # (soft: PostureTask's default)
+        gains = [TaskGains(kp=400.0, kd=40.0), TaskGains(kp=25.0, kd=10.0)]
         ctrl = TorqueQP.from_dynamics(dyn, [plane, posture], gains=gains, dt=DT)
 
         def torque(t: float, q: np.ndarray, qd: np.ndarray, ctrl: TorqueQP = ctrl) -> np.ndarray:

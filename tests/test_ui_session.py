@@ -392,6 +392,38 @@ def test_chatter_is_detected_from_q_dot_reversals() -> None:
     assert s.chatter() == (None, 0)
 
 
+def test_chatter_counts_the_last_steps_of_the_ring_in_order() -> None:
+    """The count of qpctrl.ui.readouts (vectorised over the ring of the last CHATTER_STEPS q̇,
+    which has wrapped round) against a loop over the steps in the order they were taken; the
+    session's names of its parts are the parts' own (one constant, never two that drift)."""
+    from qpctrl.ui import readouts
+
+    for name in ("WINDOW", "CHATTER_STEPS", "CHATTER_REVERSALS", "STALL_STEPS", "NEAR_LIMIT",
+                 "AT_LIMIT", "Readouts", "JointRow"):  # fmt: skip
+        assert getattr(ui_session, name) is getattr(readouts, name), name
+    s = Session("point_to_point")
+    robot, n = s.world.robot, readouts.CHATTER_STEPS
+    rng = np.random.default_rng(7)
+    steps = n + 37  # the ring wrapped: its oldest row is not row 0
+    history = rng.normal(0.0, 0.3, (steps, robot.nq)) * robot.velocity_limit
+    j = robot.joint_names.index("RElbowRoll")
+    history[:, j] = np.where(rng.random(steps) < 0.8, -1.0, 1.0) * robot.velocity_limit[j]
+    history[steps - n :: 2, j] *= -1.0  # the last n steps: mostly reversing (some slow below)
+    history[steps - 20 :, j] *= 0.05
+    for k, v in enumerate(history):
+        s._qdots[k % n] = v
+    s._k = steps
+    last = history[steps - n :]
+    counts = [0] * robot.nq
+    for i in range(robot.nq):
+        bound = 0.1 * robot.velocity_limit[i]
+        for a, b in zip(last[:-1, i], last[1:, i], strict=True):
+            counts[i] += int(a * b < 0 and abs(a) > bound and abs(b) > bound)
+    worst = max(range(robot.nq), key=lambda i: (counts[i], -i))
+    assert counts[worst] > readouts.CHATTER_REVERSALS and worst == j
+    assert s.chatter() == readouts.chatter(s) == (robot.joint_names[j], counts[j])
+
+
 def test_turning_a_running_ghost_on_again_changes_nothing() -> None:
     """A repeated checkbox event (two tabs, a re-sent value) must not restart the ghost."""
     s = Session("point_to_point_limits")

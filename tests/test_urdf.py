@@ -296,15 +296,16 @@ def test_from_urdf_round_trip_grasp(exported: Exported) -> None:
     assert robot.contacts is not None
     a, b = robot.contacts
     rng = np.random.default_rng(5)
-    back = from_urdf(exported.path, contacts=(a, b))  # open: the contacts are apart at q = 0
+    # open: the contacts are apart at its default posture (0, or mid-range where 0 is outside a
+    # joint's limits: the NAO's elbow rolls)
+    back = from_urdf(exported.path, contacts=(a, b))
+    lo, hi = back.model.lowerPositionLimit, back.model.upperPositionLimit
+    default = np.where((lo > 0) | (hi < 0), 0.5 * (lo + hi), 0.0)
+    np.testing.assert_allclose(back.q_grasp, default)
     with pytest.raises(ModelError) as info:  # a loop that is open at the grasp posture
         from_urdf(exported.path, loop=(a, b))
-    d0 = float(
-        np.linalg.norm(
-            _world_frames(back.model, np.zeros(back.nq))[(a, False)][:3, 3]
-            - _world_frames(back.model, np.zeros(back.nq))[(b, False)][:3, 3]
-        )
-    )
+    frames = _world_frames(back.model, default)
+    d0 = float(np.linalg.norm(frames[(a, False)][:3, 3] - frames[(b, False)][:3, 3]))
     message = str(info.value)
     assert f"{d0:.4g} m" in message and " rad apart at its grasp posture" in message
     assert "Give q_grasp=" in message and "robot.grasp(q)" in message

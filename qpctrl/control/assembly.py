@@ -266,7 +266,8 @@ class Assembly:
         self.max_step = max_step
         self.base_lb = self.const_lb.copy()
         self.base_ub = self.const_ub.copy()
-        self._base_dt = -1.0  # the dt the base box was made for
+        #: the dt the base box was made for (an array of one: a compiled step reads it in place)
+        self.box_dt = np.full(1, -1.0)
         self.dynamic_boxes = [c for c in self.boxes if not c.constant]
         self._base_box = (self.base_lb, self.base_ub)
         self._box = (self.lb, self.ub)
@@ -309,7 +310,7 @@ class Assembly:
             rows(chain, dt, C, b, b)
         for rows, C, lo, hi in self._row_fills:
             rows(chain, dt, C, lo, hi)
-        if dt != self._base_dt:
+        if dt != self.box_dt[0]:
             self.base_box(dt)
         boxes = self.dynamic_boxes
         lb, ub = self.lb, self.ub
@@ -328,7 +329,7 @@ class Assembly:
 
     def base_box(self, dt: float) -> None:
         """The trust region ±δ/dt folded into the constant boxes, once per dt."""
-        self._base_dt = dt
+        self.box_dt[0] = dt
         if self.max_step is not None:
             np.maximum(self.const_lb, -self.max_step / dt, out=self.base_lb)
             np.minimum(self.const_ub, self.max_step / dt, out=self.base_ub)

@@ -111,9 +111,12 @@ class Controller:
         implementation: str = "auto",
         adaptive_damping: bool = True,
     ) -> None:
+        #: the step state (the last q, whether it was inside, the layout's key, dt, the last
+        #: result, ...): typed, read and written in place by a compiled step (compiled.step_state)
+        self._state = compiled.step_state()
         self.robot = robot
         self._chain = ClosedChain(robot)
-        self._chain_q: np.ndarray | None = None  # the q the chain has yet to be updated to
+        self._chain_q = None  # the q the chain has yet to be updated to
         self.tasks = list(tasks)
         self.constraints = (
             list(constraints)
@@ -162,12 +165,12 @@ class Controller:
             "a": np.array(chains.a, dtype=int),
             "b": np.array(chains.b, dtype=int),
         }
-        self._layout_key: int | None = None
+        self._layout_key = None
         self._solver_revision = 0
-        self._last_q: np.ndarray | None = None
+        self._last_q = None
         self._inside = False  # the last q produced was inside its limits: the bounds cannot cross
         self.assembly: Assembly | None = None
-        self.last: StepResult | None = None
+        self.last = None
         self.solver_name = ""
         self.implementation = compiled.IMPLEMENTATION.check(implementation, "implementation")
         self._plan: compiled.Plan | None = None
@@ -306,23 +309,24 @@ class Controller:
         """One control step from ``q``; returns a :class:`StepResult` whose ``q`` is the next configuration."""
         plan = self._plan
         if plan is not None:  # the usual step of a control loop, its checks too, in one call
-            res = plan.fast(q, dt, self)
+            res = plan.fast(q, dt, Prioritised.revision, Prioritised.parameters)
             if res is not None:
                 if type(res) is not int:
                     return res
                 period = self.dt if dt is None else float(dt)
                 return self._handed_back(plan, res, q, period, plan.core.last_t0)
         t0 = time.perf_counter()
-        if q is not self._last_q or q is None:  # a q this controller produced is known to be valid
-            self._inside = False
+        state = self._state
+        if q is not state.last_q or q is None:  # a q this controller produced is known to be valid
+            state.inside = False
             q = np.asarray(q, dtype=float)
             if q.shape != self._q.shape or not np.isfinite(q).all():
                 self.robot.check_configuration(q)  # raises with the field named
         if dt is None:
-            dt = self.dt
+            dt = state.period
         elif not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0.0):
             PERIOD.check(dt, "dt")  # raises, naming the field
-        if self._layout_key != Prioritised.revision * 1000003 + self._solver_revision:
+        if state.layout_key != Prioritised.revision * 1000003 + state.solver_revision:
             self._layout()
         plan = self._plan
         if plan is not None:
@@ -331,8 +335,8 @@ class Controller:
         assert assembly is not None
         chain = self._chain
         chain.update_unchecked(q)
-        self._chain_q = None
-        assembly.fill(chain, dt, self._inside)
+        state.chain_q = None
+        assembly.fill(chain, dt, state.inside)
         if assembly.closure is None:
             chain.closure_error_fast(assembly.closure_error)
         backend = self.backend
@@ -453,7 +457,8 @@ class Controller:
                     sol.iterations += projected
         q_next = qdot * dt
         q_next += q
-        if self._limited and self._inside:
+        state = self._state
+        if self._limited and state.inside:
             # q was inside and q̇ within k (limits − q)/dt: only rounding can cross a limit
             np.minimum(q_next, self._upper, out=q_next)
             np.maximum(q_next, self._lower, out=q_next)
@@ -467,8 +472,8 @@ class Controller:
             inside = bool(margins.min() >= 0.0)
         for c in self._step_hooks:
             c.after_step(chain, qdot, dt, q_next)
-        self._last_q = q_next
-        self._inside = inside
+        state.last_q = q_next
+        state.inside = inside
         if len(assembly.progress_rows) and backend is not None:
             self._progress_step(assembly, qdot, dt)
         else:
@@ -532,7 +537,7 @@ class Controller:
         res.implementation = implementation
         res._arena = assembly.qp.arena.copy()
         res.step_time = time.perf_counter() - t0
-        self.last = res
+        self._state.last = res
         return res
 
     def _compiled_step(
@@ -545,9 +550,9 @@ class Controller:
             plan.refresh()
         assembly = self.assembly
         assert assembly is not None
-        if dt != assembly._base_dt:
+        if dt != assembly.box_dt[0]:
             assembly.base_box(dt)
-        res = plan.core.run(q, dt, self._inside, t0, self)
+        res = plan.core.run(q, dt, self._state.inside, t0)
         if type(res) is not int:  # done: the result, and the bookkeeping of _finish
             return res
         return self._handed_back(plan, res, q, dt, t0)
@@ -588,6 +593,71 @@ class Controller:
         status = "solved" if flag == 1 else _DAQP_STATUS.get(flag, f"daqp exit flag {flag}")
         x = core.x.copy() if found else None  # type: ignore[attr-defined]
         return Solution(x, found, status, core.iterations, core.solve_time)  # type: ignore[attr-defined]
+
+    # -- the step state (self._state: see compiled.step_state) ----------------------------------
+    @property
+    def dt(self) -> float:
+        """The control period (s): a step's dt when it is given none."""
+        return float(self._state.period)
+
+    @dt.setter
+    def dt(self, value: float) -> None:
+        self._state.period = float(PERIOD.check(value, "dt"))
+
+    @property
+    def last(self) -> StepResult | None:
+        """The last step's result (None before the first)."""
+        return self._state.last
+
+    @last.setter
+    def last(self, value: StepResult | None) -> None:
+        self._state.last = value
+
+    @property
+    def _last_q(self) -> np.ndarray | None:
+        # the q the last step produced (None: none, or the caller's)
+        return self._state.last_q
+
+    @_last_q.setter
+    def _last_q(self, value: np.ndarray | None) -> None:
+        self._state.last_q = value
+
+    @property
+    def _inside(self) -> bool:
+        # the last q produced was inside its position limits: the bounds cannot cross
+        return bool(self._state.inside)
+
+    @_inside.setter
+    def _inside(self, value: bool) -> None:
+        self._state.inside = bool(value)
+
+    @property
+    def _chain_q(self) -> np.ndarray | None:
+        # the q the Python chain has yet to be updated to (None: up to date)
+        return self._state.chain_q
+
+    @_chain_q.setter
+    def _chain_q(self, value: np.ndarray | None) -> None:
+        self._state.chain_q = value
+
+    @property
+    def _layout_key(self) -> int | None:
+        # the key of the layout the controller has (None: a new one is due)
+        key = int(self._state.layout_key)
+        return None if key < 0 else key
+
+    @_layout_key.setter
+    def _layout_key(self, value: int | None) -> None:
+        self._state.layout_key = -1 if value is None else int(value)
+
+    @property
+    def _solver_revision(self) -> int:
+        # bumped by each change of solver (part of the layout's key)
+        return int(self._state.solver_revision)
+
+    @_solver_revision.setter
+    def _solver_revision(self, value: int) -> None:
+        self._state.solver_revision = int(value)
 
     @property
     def chain(self) -> ClosedChain:

@@ -3,39 +3,83 @@
 Unknowns x = [q̈; τ; λ] (all joints' accelerations, all joints' torques, the loop's constraint
 forces). Per step, at (q, q̇):
 
-    min  Σ_k w_k ‖J_k q̈ − a*_k‖² + w_d ‖q̈ + K q̇‖²_(no task) + ε (‖q̈‖² + ‖τ‖² + ‖λ‖²)
+    min  Σ_soft w_k ‖J_k q̈ − a*_k‖²_W + Σ_soft rows w_j s_j² + w_d ‖q̈ + K q̇‖²_(no task)
+         + ε (‖q̈‖² + ‖τ‖² + ‖λ‖²)
     s.t. M q̈ + h = τ + J_cᵀ λ                                  (the equations of motion of the cut tree)
          J_c q̈ = −J̇_c q̇ − K_p e_c − K_d J_c q̇                    (the closure at acceleration level)
          τ_i = 0 on the joints that are not actuated, |τ_i| ≤ τ_max,i on those that are
+         J_k q̈ = a*_k                                            (the hard tasks)
+         C_j q̈ (+ s_j) ≥ −k_p h_j − k_d C_j q̇ − Ċ_j q̇             (the constraints' barriers)
          q̈ within the joint velocity bounds and the position limits one step ahead
 
-(‖·‖²_(no task): the joints' damping acts on the motions no task controls only, a lower priority
-than every task.) An option for targets at the edge of the reach (``settle_damping``,
-``anti_windup``; off by default, the papers' runs unchanged): a damping w_s ‖q̈ + K q̇‖² on every
-joint, and the PID's integral taken back by what the QP could not give while a motor is at its
-effort limit (anti-windup by back-calculation). The equalities are eliminated (x = x₀ + Z y over their null space, a QR) and
-the QP is solved in y alone: as many unknowns as the actuators' freedom, well scaled.
+(‖·‖²_W: weighted by the rows' weights; ‖·‖²_(no task): the joints' damping acts on the motions
+no task controls only, a lower priority than every task.)
 
-The tasks are the kinematic controller's classes (:mod:`qpctrl.tasks`), used at acceleration
-level: a*_k = K_p e_k + K_d (ė*_k − J_k q̇) − J̇_k q̇ (+ K_i ∫ e_k dt, the task-space PID of 000
-Fig. 10), with e_k the task's own error and ė*_k its target's velocity where it has one; J̇_k q̇ by a
-forward difference of J_k along q̇. With no bound active the solution is the computed-torque law
-(the closed-loop inverse model of eq. 21-24 applied to the task's q̈); where that law would exceed
-an effort limit the QP keeps |τ| within it and the task error left is reported.
+**The stack** is laid out by the kinematic QP's own rule (:mod:`qpctrl.priority`, the
+:class:`~qpctrl.control.assembly.Assembly`'s): each task and constraint is hard or soft with its
+weight, one number or one per row as the term holds it (:meth:`Prioritised.row_weights
+<qpctrl.priority.Prioritised.row_weights>`), and a change of either (``configure``) lays the QP
+out again at the next step. The kinematic QP also scales an object pose's rotation rows by L²
+(:meth:`ObjectPoseTask.row_weights <qpctrl.tasks.ObjectPoseTask.row_weights>`, its unit); the
+torque QP keeps the weight as given, as it did before the stack: measured on the shipped dynamic
+scenarios, L² there changes the transients where an effort limit binds (by up to 0.89 rad in
+``torque_limits``, 0.015 rad in ``dynamic_pid_step``) and leaves ``torque_limits`` two steps past
+a joint's velocity bound (by 4.3e-4 rad/s), where the weight as given keeps every bound. A pose
+task that wants L² at acceleration level gives its weight per row.
+
+A *hard task* is the equality J q̈ = a* (eliminated with the equations of motion: its rows hold to
+rounding; hard tasks that ask more than the chain gives, or than the effort limits give, raise an
+InfeasibleError naming them, or with ``on_conflict="soften"`` join the cost for the step, each with
+its weight, the status saying "softened: ..."), a *soft* one the cost w ‖J q̈ − a*‖²; a
+constraint's row is its *barrier* at acceleration level, hard or, soft, with a slack s_j and the
+cost w_j s_j² (PlaCo's, as the kinematic QP's). The joint limits, the velocity bounds and the
+effort limits are always hard.
+
+A task at acceleration level (every task kind has this form but the joint-limit criterion, whose
+error is a gradient: :attr:`qpctrl.terms.TermKind.acceleration`): its own rows J and error e
+(:meth:`~qpctrl.tasks.Task.fill`) through the task-space PID of 000 Fig. 10,
+
+    a*_k = K_p e_k + K_d (ė*_k − J_k q̇) + K_i ∫ e_k dt − J̇_k q̇
+
+with ė*_k its target's velocity where it has one, J̇_k q̇ by a forward difference of J_k along q̇
+(:data:`FD_STEP`) and the gains :class:`TaskGains` (the kinematic ``gain``, a fraction of the error
+per step, has no part here). A damping task (e = 0) is the cost w ‖q̈ + K_d q̇‖².
+
+A constraint at acceleration level is a second-order (exponential) control barrier on the function
+h(q) ≥ 0 it keeps, with C = ∂h/∂q (its ``barrier(chain, C, h)``: a link half-space's
+h = n·p − d − margin, C = nᵀ J_p):
+
+    C q̈ + Ċ q̇ ≥ −k_p h − k_d C q̇,       i.e.  ḧ + k_d ḣ + k_p h ≥ 0
+
+(``barrier_kp``, ``barrier_kd``; Ċ q̇ by the same forward difference). With k_d ≥ 2√k_p the
+polynomial s² + k_d s + k_p has real roots −α₁, −α₂ < 0: ḣ + α₁ h ≥ 0 is kept, hence h ≥ 0, from
+any start where it holds (from rest: wherever h ≥ 0), up to the step's sampling (the torque held
+over dt).
+
+With no bound active the solution is the computed-torque law (the closed-loop inverse model of
+eq. 21-24 applied to the tasks' q̈); where that law would exceed an effort limit the QP keeps |τ|
+within it and the task error left is reported. An option for targets at the edge of the reach
+(``settle_damping``, ``anti_windup``; off by default, the papers' runs unchanged): a damping
+w_s ‖q̈ + K q̇‖² on every joint, and the PID's integral taken back by what the QP could not give
+while a motor is at its effort limit (anti-windup by back-calculation). The equalities are
+eliminated (x = x₀ + Z y over their null space, a QR; then the hard tasks' over Z's, a second QR)
+and the QP is solved in y alone: as many unknowns as the actuators' freedom left, well scaled.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from typing import Any
 
 import numpy as np
 import pinocchio as pin
 from scipy.linalg import solve_triangular
 
-from qpctrl.checks import Range, check_vector
+from qpctrl import terms
+from qpctrl.checks import Choice, Range, check_vector
+from qpctrl.constraints import Constraint, LoopClosure
 from qpctrl.control.qp import QP
 from qpctrl.control.solvers import (
     Backend,
@@ -44,9 +88,10 @@ from qpctrl.control.solvers import (
     check_solver,
     make_backend,
 )
-from qpctrl.errors import SolverError
+from qpctrl.errors import InfeasibleError, SolverError
 from qpctrl.kinematics import ClosedChain
 from qpctrl.models import Robot
+from qpctrl.priority import Prioritised
 from qpctrl.tasks import Task
 
 from .closed_loop import ClosedLoopDynamics
@@ -58,21 +103,41 @@ FD_STEP = 1e-7  #: s: the forward difference of the tasks' Jacobians along q̇
 FALLBACKS = ("daqp-direct", "proxqp", "clarabel")  #: tried in turn when a step's backend fails
 RANK_RTOL = 1e-10  #: E's rank: its singular values above this times the largest
 ANTI_WINDUP = Range(0.0, 1e3, unit="1/s")
+ON_CONFLICT = Choice(("raise", "soften"))
 #: the settling option's damping weight (on ‖q̈ + K q̇‖², every joint; the tasks' rows weigh 1)
 #: and its back-calculation gain (1/s): measured on the UI's 16 mm steps of dynamic_pid_step
 #: (docs/ui.md "Dynamic mode"); 1e-5 left the upward step reversing at 2 rad/s on an effort limit
 SETTLE_DAMPING = 1e-4
 SETTLE_ANTI_WINDUP = 10.0
+#: the barriers' default gains (1/s², 1/s): a double root at −20 1/s, the tasks' PD of the shipped
+#: scenarios (ḣ ≥ −20 h at the edge: a point 1 cm from its plane approaches it at 0.2 m/s at most)
+BARRIER_KP = 400.0
+BARRIER_KD = 40.0
+#: a hard task's equalities that the closed chain cannot all meet: their least-squares residual
+#: above this times max(1, ‖a*‖) (1/s² units of each task) is a conflict
+HARD_TOL = 1e-9
 
 
 @dataclass
 class TaskGains:
-    """A task's gains at acceleration level: K_p (1/s²), K_d (1/s), K_i (1/s³) and its weight."""
+    """A task's gains at acceleration level: K_p (1/s²), K_d (1/s), K_i (1/s³).
+
+    Only the gains: a task's priority and weight are its own (:mod:`qpctrl.priority`, set with
+    ``task.configure(priority=..., weight=...)``), as in the kinematic QP. ``weight`` was the
+    torque QP's own weight of a task; it is refused, saying so, rather than silently ignored."""
 
     kp: float = 100.0
     kd: float = 20.0
     ki: float = 0.0
-    weight: float = 1.0
+    weight: InitVar[float | None] = None
+
+    def __post_init__(self, weight: float | None) -> None:
+        if weight is not None:
+            raise ValueError(
+                f"TaskGains.weight: got {weight!r}, but the torque QP takes a task's weight from "
+                "the task itself (as the kinematic QP does); set it there: "
+                'task.configure(weight=...) (and its priority: priority="hard" or "soft")'
+            )
 
 
 @dataclass
@@ -90,11 +155,18 @@ class TorqueStep:
 
 
 class TorqueQP:
-    """See the module docstring. ``model`` is the pinocchio model of the dynamics (default the
-    robot's; in the robot's joint order, or numbered depth first with ``tree`` as
+    """See the module docstring. ``tasks`` and ``constraints`` are the kinematic QP's own terms
+    (:mod:`qpctrl.tasks`, :mod:`qpctrl.constraints`), each hard or soft with its weight;
+    ``gains`` one :class:`TaskGains` per task (default K_p 100, K_d 20); ``barrier_kp`` and
+    ``barrier_kd`` the constraints' barrier. ``model`` is the pinocchio model of the dynamics
+    (default the robot's; in the robot's joint order, or numbered depth first with ``tree`` as
     :class:`qpctrl.dynamics.ClosedLoopDynamics` builds it with the held object attached: see
     :meth:`from_dynamics`); ``actuated`` the joints driven (indices into q); ``effort`` their
-    limits (default the model's)."""
+    limits (default the model's).
+
+    A term without an acceleration-level form is refused, naming it and the kinds that have one
+    (the joint-limit criterion, the singularity barrier), as are the loop closure, the joint
+    limits and the velocity bounds, which the torque QP holds itself."""
 
     def __init__(
         self,
@@ -116,6 +188,10 @@ class TorqueQP:
         damping_gain: float = 10.0,
         settle_damping: float = 0.0,
         anti_windup: float = 0.0,
+        constraints: Sequence[Constraint] = (),
+        barrier_kp: float = BARRIER_KP,
+        barrier_kd: float = BARRIER_KD,
+        on_conflict: str = "raise",
     ) -> None:
         self.robot = robot
         # pinocchio's CRBA needs the joints numbered depth first (:mod:`.ordering`): the dynamics
@@ -126,6 +202,8 @@ class TorqueQP:
             self.model, self.tree = model if model is not None else robot.model, np.asarray(tree)
         self.data = self.model.createData()
         self.tasks = list(tasks)
+        self.constraints = list(constraints)
+        _check_terms(self.tasks, self.constraints)
         n = robot.nq
         idx = np.asarray(list(actuated), dtype=int)
         if idx.ndim != 1 or len(idx) == 0 or idx.min() < 0 or idx.max() >= n:
@@ -144,6 +222,15 @@ class TorqueQP:
         self.dt = Range(0.0, 1.0, low_open=True, unit="s").check(dt, "dt")
         self.closure_kp = GAIN.check(closure_kp, "closure_kp")
         self.closure_kd = GAIN.check(closure_kd, "closure_kd")
+        self.barrier_kp = GAIN.check(barrier_kp, "barrier_kp")
+        self.barrier_kd = GAIN.check(barrier_kd, "barrier_kd")
+        if self.barrier_kd * self.barrier_kd < 4.0 * self.barrier_kp:
+            raise ValueError(
+                f"barrier_kd: {barrier_kd!r} 1/s with barrier_kp {barrier_kp!r} 1/s² leaves the "
+                "barrier underdamped (ḧ + k_d ḣ + k_p h ≥ 0 then lets h oscillate through 0: a "
+                f"point at rest can cross its plane); expected barrier_kd ≥ 2√barrier_kp = "
+                f"{2.0 * math.sqrt(self.barrier_kp):.6g} 1/s"
+            )
         limit = np.asarray(robot.effort_limit if effort is None else effort, dtype=float)
         self.effort = check_vector(limit, (n,), "effort")
         if np.any(self.effort[self.actuated] <= 0.0):
@@ -151,6 +238,9 @@ class TorqueQP:
             raise ValueError(f"effort: the actuated joints {bad} have no effort limit (> 0 N·m)")
         self.joint_limits = bool(joint_limits)
         self.velocity_limits = bool(velocity_limits)
+        #: "raise" (an InfeasibleError) or "soften" (the hard tasks in the cost for the step)
+        #: where hard tasks conflict, with each other or with the limits
+        self.on_conflict = ON_CONFLICT.check(on_conflict, "on_conflict")
         self.solver = check_solver(solver, "solver")
         if self.solver == "reference":
             raise ValueError(
@@ -163,7 +253,7 @@ class TorqueQP:
         self._names = [self.solver] + [
             s for s in FALLBACKS if s != self.solver and s in available_solvers()
         ]
-        self._backends: dict[int, list[Backend]] = {}
+        self._backends: dict[tuple[int, int, int], list[Backend]] = {}
         self.regularisation = REGULARISATION.check(regularisation, "regularisation")
         self.damping_weight = REGULARISATION.check(damping_weight, "damping_weight")
         self.damping_gain = GAIN.check(damping_gain, "damping_gain")
@@ -197,11 +287,27 @@ class TorqueQP:
         self._E[n + m + np.arange(len(passive)), n + passive] = 1.0
         #: the entries of x with bounds: every q̈, the actuated τ
         self._bounded = np.concatenate((np.arange(n), n + self.actuated))
-        self._qps: dict[int, QP] = {}
+        self._qps: dict[tuple[int, int, int], QP] = {}
         self.equality_residual = 0.0  #: ‖E x − e‖ of the last step (a singular scheme: > 0)
         self.integral = [np.zeros(t.dim) for t in self.tasks]
         self._J = [np.zeros((t.dim, n)) for t in self.tasks]
         self._v = [np.zeros(t.dim) for t in self.tasks]
+        # each constraint's barrier: C = ∂h/∂q and h at q, and at q + ε q̇ (for Ċ q̇), and its
+        # row's lower bound −k_p h − k_d C q̇ − Ċ q̇
+        self._C = [np.zeros((c.dim, n)) for c in self.constraints]
+        self._h = [np.zeros(c.dim) for c in self.constraints]
+        self._C_probe = [np.zeros((c.dim, n)) for c in self.constraints]
+        self._h_probe = [np.zeros(c.dim) for c in self.constraints]
+        self._low = [np.zeros(c.dim) for c in self.constraints]
+        #: the layout's Prioritised.revision (-1: none yet; see :meth:`_layout`)
+        self._revision = -1
+        self._hard: list[int] = []
+        self._soft: list[tuple[int, float | np.ndarray]] = []
+        self._slack_w = np.zeros(0)
+        self._slack_H = np.zeros((0, 0))
+        self._slack = np.zeros((0, 0))
+        self._barrier_rows = 0
+        self._slack_of: list[int] = []
 
     @classmethod
     def from_dynamics(
@@ -249,16 +355,103 @@ class TorqueQP:
             rows.append((J.copy(), a))
         return rows
 
-    def _reduced_qp(self, k: int) -> QP:
-        """The reduced QP with k unknowns (k: E's null-space dimension, fixed but at a singular
-        scheme), allocated once per k."""
-        qp = self._qps.get(k)
+    def _reduced_qp(self, k: int) -> tuple[QP, list[Backend]]:
+        """The reduced QP with k unknowns y (k: the null-space dimension of E and of the hard
+        tasks' rows, fixed but at a singular scheme) and the soft barriers' slacks after them; its
+        rows the bounded entries of x, then the barriers. Allocated once per shape, with its
+        backends."""
+        shape = (k, len(self._slack_w), self._barrier_rows)
+        qp = self._qps.get(shape)
         if qp is None:
-            qp = self._qps[k] = QP(k, 0, len(self._bounded))
+            qp = self._qps[shape] = QP(k + shape[1], 0, len(self._bounded) + shape[2])
             qp.lb[:], qp.ub[:] = -np.inf, np.inf  # y is free: the bounds are x's, rows of C
             backends = [make_backend(name, qp) for name in self._names]
-            self._backends[k] = [b for b in backends if b is not None]
-        return qp
+            self._backends[shape] = [b for b in backends if b is not None]
+        return qp, self._backends[shape]
+
+    def _layout(self) -> None:
+        """The stack's layout by its terms' priorities and weights (:mod:`qpctrl.priority`), made
+        again whenever one changed (``Prioritised.revision``): the hard tasks (equalities), the
+        soft ones with their rows' weights (one number where every row weighs alike), and each
+        barrier row's slack (-1: a hard row)."""
+        if self._revision == Prioritised.revision:
+            return
+        self._revision = Prioritised.revision
+        self._hard = [k for k, t in enumerate(self.tasks) if t.hard]
+        self._soft = []
+        for k, t in enumerate(self.tasks):
+            if not t.hard:  # its weight as given (see the module docstring)
+                self._soft.append((k, _uniform(Prioritised.row_weights(t))))
+        slack_of: list[int] = []
+        weights: list[np.ndarray] = []
+        for c in self.constraints:
+            if c.hard:
+                slack_of += [-1] * c.dim
+            else:
+                start = sum(len(w) for w in weights)
+                slack_of += range(start, start + c.dim)
+                weights.append(c.row_weights())
+        self._slack_of = slack_of
+        self._barrier_rows = len(slack_of)
+        self._slack_w = np.concatenate(weights) if weights else np.zeros(0)
+        self._slack_H = np.diag(self._slack_w)  # their costs w s² (the QP's ½ sᵀ H s: its half)
+        #: the barrier rows' slack columns (rows × slacks): one 1 per soft row
+        self._slack = np.zeros((len(slack_of), len(self._slack_w)))
+        for r, j in enumerate(slack_of):
+            if j >= 0:
+                self._slack[r, j] = 1.0
+
+    def _barriers(self, qd: np.ndarray, moving: bool) -> None:
+        """Each constraint's barrier row at (q, q̇): C, h at q (the chain) and the row's lower
+        bound −k_p h − k_d C q̇ − Ċ q̇, Ċ q̇ by the forward difference along q̇ (the probe,
+        updated at q + ε q̇ by :meth:`_task_rows` when ``moving``)."""
+        kp, kd = self.barrier_kp, self.barrier_kd
+        for c, C, h, Cp, hp, low in zip(self.constraints, self._C, self._h, self._C_probe,
+                                        self._h_probe, self._low, strict=True):  # fmt: skip
+            c.barrier(self.chain, C, h)  # (a method: checked by _check_terms)
+            Cqd = C @ qd
+            np.multiply(h, -kp, out=low)
+            low -= kd * Cqd
+            if moving:
+                c.barrier(self._probe, Cp, hp)
+                low -= (Cp @ qd - Cqd) / FD_STEP
+
+    def _hold_hard(
+        self,
+        Z: np.ndarray,
+        x0: np.ndarray,
+        rows: list[tuple[np.ndarray, np.ndarray]],
+        hard: list[int],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """x = x₀ + Z y restricted to the hard tasks' equalities J_k q̈ = a*_k: y = y₀ + N w with
+        A y₀ = b (A = J Z_q, b = a* − J x₀_q, least norm) and N a basis of A's null space (a QR of
+        Aᵀ; an SVD where A loses rank, whose residual above :data:`HARD_TOL` is a conflict:
+        InfeasibleError naming the hard tasks). Returns (Z N, x₀ + Z y₀)."""
+        n = self.robot.nq
+        J = np.vstack([rows[k][0] for k in hard])
+        b = np.concatenate([rows[k][1] for k in hard]) - J @ x0[:n]
+        A = J @ Z[:n]
+        m, k = A.shape
+        if m <= k:
+            Q, R = np.linalg.qr(A.T, mode="complete")
+            d = np.abs(np.diagonal(R))
+            if d.min() > RANK_RTOL * d.max():
+                y0 = Q[:, :m] @ solve_triangular(R[:m], b, trans="T", check_finite=False)
+                return Z @ Q[:, m:], x0 + Z @ y0
+        U, sv, Vt = np.linalg.svd(A)
+        r = int(np.sum(sv > RANK_RTOL * sv[0])) if sv.size and sv[0] > 0.0 else 0
+        y0 = Vt[:r].T @ ((U[:, :r].T @ b) / sv[:r])
+        miss = float(np.linalg.norm(A @ y0 - b))
+        if miss > HARD_TOL * max(1.0, float(np.linalg.norm(b))):
+            names = [self.tasks[i].name for i in hard]
+            raise InfeasibleError(
+                f"torque QP: the hard tasks {names} cannot all hold: their {m} rows reach rank "
+                f"{r} over the closed chain's {k} degrees of freedom at acceleration level at "
+                f"this step, and the rest of what they ask is missed by {miss:.3g}; make one soft "
+                '(priority = "soft")',
+                names,
+            )
+        return Z @ Vt[r:].T, x0 + Z @ y0
 
     def _eliminate(self) -> tuple[np.ndarray, np.ndarray]:
         """A basis Z of E's null space and the least-squares x₀ of E x = e: a QR of Eᵀ (E has full
@@ -278,8 +471,12 @@ class TorqueQP:
         self.equality_residual = float(np.linalg.norm(E @ x0 - e))
         return Vt[r:].T, x0
 
-    def _solve(self, qp: QP) -> Solution:
-        backends = self._backends[qp.n]
+    def _solve(self, qp: QP, backends: list[Backend]) -> Solution:
+        if qp.n == 0:  # hard tasks take every freedom: x = x₀, within its bounds or not
+            inside = bool(np.all(qp.l <= 1e-9 * (1.0 + np.abs(qp.l)))
+                          and np.all(qp.u >= -1e-9 * (1.0 + np.abs(qp.u))))  # fmt: skip
+            status = "solved" if inside else "infeasible (no freedom left within the bounds)"
+            return Solution(np.zeros(0) if inside else None, inside, status, 0, 0.0)
         sol = backends[0].solve(qp)
         for backend in backends[1:]:
             if self._usable(sol):
@@ -297,7 +494,10 @@ class TorqueQP:
         q = robot.check_configuration(q)
         qd = robot.check_configuration(qd, "qd")
         chain = self.chain
+        self._layout()
         rows = self._task_rows(q, qd)
+        if self.constraints:
+            self._barriers(qd, bool(np.any(qd)))
         tree = self.tree
         M_tree = pin.crba(model, data, q[tree])  # (its upper triangle)
         M_tree[self._lower] = M_tree.T[self._lower]
@@ -314,9 +514,8 @@ class TorqueQP:
         H, f, E, e = self._H, self._f, self._E, self._e
         H[:] = 0.0
         f[:] = 0.0
-        for (J, a), g in zip(rows, self.gains, strict=True):
-            H[:n, :n] += g.weight * J.T @ J
-            f[:n] -= g.weight * J.T @ a
+        for k, w in self._soft:  # the soft tasks' costs w ‖J q̈ − a*‖² (per row where given)
+            _add_cost(H, f, n, rows[k], w)
         H[:n, :n] += self.regularisation * self._eye
         H[self._rest, self._rest] += self.regularisation  # (τ and λ: their diagonal)
         # the equalities E x = e: the equations of motion, the closure, τ = 0 on passive joints
@@ -325,7 +524,7 @@ class TorqueQP:
         e[:n] = -h
         E[n : n + m, :n] = J_c
         e[n : n + m] = -bias - self.closure_kp * e_c - self.closure_kd * (J_c @ qd)
-        Z, x0 = self._eliminate()
+        Z0, x00 = self._eliminate()
         lb = np.full(N, -np.inf)
         ub = np.full(N, np.inf)
         dt = self.dt
@@ -344,52 +543,22 @@ class TorqueQP:
         driven = self._driven
         lb[n : 2 * n][driven] = -self.effort[driven]
         ub[n : 2 * n][driven] = self.effort[driven]
-        bounded = self._bounded
-        qp = self._reduced_qp(Z.shape[1])
-        qp.H[:] = Z.T @ H @ Z
-        qp.f[:] = Z.T @ (H @ x0 + f)
-        if self.damping_weight > 0.0:
-            # the joints' damping w ‖Z_q P y + x₀_q + K q̇‖² on the motions no task controls, P the
-            # projector onto the null space of the tasks' rows in y (J Z_q): they come to rest
-            # instead of drifting, and the damping cannot pull a task (a lower priority: none is
-            # biased, even a fully constrained 6-D pose, where P = 0); at rest it asks nothing
-            Zq = Z[:n]
-            J_all = np.vstack([J for J, _ in rows]) if rows else np.zeros((0, n))
-            P = _null_projector(J_all @ Zq)
-            if P is not None:
-                B = Zq @ P
-                w = self.damping_weight
-                qp.H += w * (B.T @ B)
-                qp.f += w * (B.T @ (x0[:n] + self.damping_gain * qd))
-        if self.settle_damping > 0.0:
-            # the settling damping w_s ‖q̈ + K q̇‖² on every joint (not only the tasks' null
-            # space): the Levenberg-Marquardt damping of the acceleration step, which keeps the
-            # directions the actuators barely drive (near an actuation singularity, ‖S‖ large)
-            # from being asked huge accelerations that saturate the motors and reverse
-            Zq = Z[:n]
-            w = self.settle_damping
-            qp.H += w * (Zq.T @ Zq)
-            qp.f += w * (Zq.T @ (x0[:n] + self.damping_gain * qd))
-        qp.C[:] = Z[bounded]
-        qp.l[:] = lb[bounded] - x0[bounded]
-        qp.u[:] = ub[bounded] - x0[bounded]
-        sol = self._solve(qp)
-        relaxed = ""
-        if not self._usable(sol):
-            # the joint bounds one step ahead can ask more than the efforts give: keep the
-            # efforts, let the accelerations go (the equations of motion and the closure hold)
-            first = sol.status
-            qp.l[:n], qp.u[:n] = -np.inf, np.inf
-            sol = self._solve(qp)
-            if not self._usable(sol):
-                raise SolverError(
-                    f"torque QP: no solution even without the joint bounds ({first}; {sol.status})",
-                    self.solver,
-                    sol.status,
-                )
-            relaxed = f"joint bounds dropped for the step ({first}); "
+        softened: list[str] = []
+        try:
+            sol, Z, x0, y, relaxed = self._attempt(Z0, x00, H, f, lb, ub, qd, rows, self._hard)
+        except InfeasibleError:
+            if self.on_conflict != "soften" or not self._hard:
+                raise
+            # the hard tasks conflict (with each other, or with the limits): in the cost for
+            # the step, each with its weight (the kinematic controller's on_conflict="soften")
+            softened = [self.tasks[k].name for k in self._hard]
+            Hs, fs = H.copy(), f.copy()
+            for k in self._hard:
+                _add_cost(Hs, fs, n, rows[k], _uniform(Prioritised.row_weights(self.tasks[k])))
+            sol, Z, x0, y, relaxed = self._attempt(Z0, x00, Hs, fs, lb, ub, qd, rows, [])
+            relaxed = f"softened: {', '.join(softened)}; " + relaxed
         assert sol.x is not None
-        x = x0 + Z @ sol.x
+        x = x0 + Z @ sol.x[y]
         qdd, tau, lam = x[:n].copy(), x[n : 2 * n].copy(), x[2 * n :].copy()
         tau[~driven] = 0.0
         np.clip(tau, -self.effort, self.effort, out=tau)
@@ -406,6 +575,170 @@ class TorqueQP:
         residual = float(np.sqrt(sum(float(np.sum((J @ qdd - a) ** 2)) for J, a in rows)))
         status = relaxed + ("solved" if not at else f"effort limit: {', '.join(at)}")
         return TorqueStep(qdd, tau, lam, status, at, residual, sol.solve_time, sol.iterations)
+
+    def _attempt(
+        self,
+        Z: np.ndarray,
+        x0: np.ndarray,
+        H: np.ndarray,
+        f: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        qd: np.ndarray,
+        rows: list[tuple[np.ndarray, np.ndarray]],
+        hard: list[int],
+    ) -> tuple[Solution, np.ndarray, np.ndarray, slice, str]:
+        """The reduced QP over x = x₀ + Z y (the equalities eliminated), the ``hard`` tasks'
+        rows eliminated too, solved; where it has no solution, again with the joint bounds
+        dropped (the efforts kept). Returns (the solution, Z, x₀ after the hard tasks, y's slice
+        of the solution, the status's prefix); InfeasibleError where hard terms cannot hold."""
+        n = self.robot.nq
+        if hard:
+            Z, x0 = self._hold_hard(Z, x0, rows, hard)
+        bounded = self._bounded
+        k = Z.shape[1]
+        qp, backends = self._reduced_qp(k)
+        y = slice(0, k)  # the reduced QP's unknowns y, then the soft barriers' slacks
+        qp.H[y, y] = Z.T @ H @ Z
+        qp.f[y] = Z.T @ (H @ x0 + f)
+        if self.damping_weight > 0.0:
+            # the joints' damping w ‖Z_q P y + x₀_q + K q̇‖² on the motions no task controls, P the
+            # projector onto the null space of the tasks' rows in y (J Z_q): they come to rest
+            # instead of drifting, and the damping cannot pull a task (a lower priority: none is
+            # biased, even a fully constrained 6-D pose, where P = 0); at rest it asks nothing
+            Zq = Z[:n]
+            J_all = np.vstack([J for J, _ in rows]) if rows else np.zeros((0, n))
+            P = _null_projector(J_all @ Zq)
+            if P is not None:
+                B = Zq @ P
+                w = self.damping_weight
+                qp.H[y, y] += w * (B.T @ B)
+                qp.f[y] += w * (B.T @ (x0[:n] + self.damping_gain * qd))
+        if self.settle_damping > 0.0:
+            # the settling damping w_s ‖q̈ + K q̇‖² on every joint (not only the tasks' null
+            # space): the Levenberg-Marquardt damping of the acceleration step, which keeps the
+            # directions the actuators barely drive (near an actuation singularity, ‖S‖ large)
+            # from being asked huge accelerations that saturate the motors and reverse
+            Zq = Z[:n]
+            w = self.settle_damping
+            qp.H[y, y] += w * (Zq.T @ Zq)
+            qp.f[y] += w * (Zq.T @ (x0[:n] + self.damping_gain * qd))
+        nb = len(bounded)
+        if self._barrier_rows:
+            self._barrier_qp(qp, Z, x0, nb)
+        qp.C[:nb, y] = Z[bounded]  # (the slacks' columns of these rows stay 0)
+        qp.l[:nb] = lb[bounded] - x0[bounded]
+        qp.u[:nb] = ub[bounded] - x0[bounded]
+        sol = self._solve(qp, backends)
+        relaxed = ""
+        if not self._usable(sol):
+            # the joint bounds one step ahead can ask more than the efforts give: keep the
+            # efforts, let the accelerations go (the equations of motion and the closure hold)
+            first = sol.status
+            qp.l[:n], qp.u[:n] = -np.inf, np.inf
+            sol = self._solve(qp, backends)
+            if not self._usable(sol):
+                self._infeasible(first, sol.status, hard)
+            relaxed = f"joint bounds dropped for the step ({first}); "
+        return sol, Z, x0, y, relaxed
+
+    def _barrier_qp(self, qp: QP, Z: np.ndarray, x0: np.ndarray, nb: int) -> None:
+        """The barriers' rows of the reduced QP after its ``nb`` bound rows: C Z_q y (+ s) ≥
+        low − C x₀_q, and the soft rows' slack costs w s² (H's slack block)."""
+        n, k = self.robot.nq, Z.shape[1]
+        ns = len(self._slack_w)
+        if ns:
+            qp.H[:k, k:] = 0.0
+            qp.H[k:, :k] = 0.0
+            qp.H[k:, k:] = self._slack_H
+            qp.f[k:] = 0.0
+        Zq, xq = Z[:n], x0[:n]
+        r = nb
+        for C, low in zip(self._C, self._low, strict=True):
+            m = len(low)
+            qp.C[r : r + m, :k] = C @ Zq
+            qp.l[r : r + m] = low - C @ xq
+            r += m
+        qp.C[nb:, k:] = self._slack
+        qp.u[nb:] = np.inf
+
+    def _infeasible(self, first: str, status: str, tasks: list[int]) -> None:
+        """No solution even without the joint bounds: an InfeasibleError naming the hard terms
+        (the ``tasks`` held hard, the hard constraints) when there are any (the effort limits
+        cannot give what they ask), else a SolverError."""
+        hard = [self.tasks[k].name for k in tasks] + [c.name for c in self.constraints if c.hard]
+        if hard:
+            raise InfeasibleError(
+                f"torque QP: the hard terms {hard} cannot all hold within the effort limits at "
+                f'this step ({first}; {status}); make one soft (priority = "soft")',
+                hard,
+            )
+        raise SolverError(
+            f"torque QP: no solution even without the joint bounds ({first}; {status})",
+            self.solver,
+            status,
+        )
+
+
+def _uniform(w: np.ndarray) -> float | np.ndarray:
+    """A rows' weights as one number where they are all alike (the cost's product then is the one
+    a single weight gives, bit for bit), else the rows'."""
+    return float(w[0]) if w.size and np.all(w == w[0]) else w
+
+
+def _add_cost(
+    H: np.ndarray, f: np.ndarray, n: int, row: tuple[np.ndarray, np.ndarray], w: float | np.ndarray
+) -> None:
+    """H += w Jᵀ J and f −= w Jᵀ a* on the q̈ block: the cost w ‖J q̈ − a*‖² (per row where given)."""
+    J, a = row
+    if isinstance(w, float):
+        H[:n, :n] += w * J.T @ J
+        f[:n] -= w * J.T @ a
+    else:
+        Jw = J.T * w
+        H[:n, :n] += Jw @ J
+        f[:n] -= Jw @ a
+
+
+def _check_terms(tasks: Sequence[Task], constraints: Sequence[Constraint]) -> None:
+    """Every term has an acceleration-level form (its kind's :attr:`~qpctrl.terms.TermKind.
+    acceleration`; a constraint's ``barrier``), or ValueError naming it and the kinds that have
+    one."""
+    for i, t in enumerate(tasks):
+        if not isinstance(t, Task):
+            raise ValueError(f"tasks[{i}]: expected a qpctrl.tasks.Task, got {type(t).__name__}")
+        kind = terms.kind_of(t)
+        if kind is not None and not kind.acceleration_form:
+            raise ValueError(
+                f"tasks[{i}] ({t.name}): a {kind.name} task has no form at acceleration level; "
+                f"the torque QP takes {_supported('task')} tasks (and any task whose error e = "
+                "x_ref − x has ė = ẋ_ref − J q̇)"
+            )
+    for i, c in enumerate(constraints):
+        if not isinstance(c, Constraint):
+            raise ValueError(
+                f"constraints[{i}]: expected a qpctrl.constraints.Constraint, got "
+                f"{type(c).__name__}"
+            )
+        if c.kind == "rows" and callable(getattr(c, "barrier", None)):
+            continue
+        kind = terms.kind_of(c)
+        what = f"a {kind.name} constraint" if kind is not None else f"a {type(c).__name__}"
+        if isinstance(c, LoopClosure):
+            why = "the torque QP closes the loop itself (closure_kp, closure_kd)"
+        elif c.kind == "box":
+            why = ("the joint limits and velocity bounds are the torque QP's own, always hard "
+                   "(joint_limits, velocity_limits)")  # fmt: skip
+        else:
+            why = f"the torque QP takes {_supported('constraint')} constraints"
+        raise ValueError(
+            f"constraints[{i}] ({c.name}): {what} has no form at acceleration level; {why}"
+        )
+
+
+def _supported(role: terms.Role) -> str:
+    """The registered kinds of ``role`` with an acceleration-level form, quoted, for messages."""
+    return ", ".join(repr(k.name) for k in terms.kinds(role) if k.acceleration_form) or "no"
 
 
 def _null_projector(A: np.ndarray) -> np.ndarray | None:
@@ -440,7 +773,8 @@ class ComputedTorque:
     task classes and gains as :class:`TorqueQP`, the task acceleration a* made by the actuated
     joints' q̈_a = (J S)⁺ (a* − J c) (q̈ = S q̈_a + c, :meth:`ClosedLoopDynamics.terms`), then
     τ_a = M_a q̈_a + h_a. No limit enters the law: where it asks more than an actuator gives, the
-    command says so (a motor then saturates; :class:`TorqueQP` keeps the limits instead)."""
+    command says so (a motor then saturates; :class:`TorqueQP` keeps the limits instead). It takes
+    one task, whatever its priority (a stack, with its priorities and weights, is the torque QP's)."""
 
     def __init__(
         self,
@@ -451,6 +785,11 @@ class ComputedTorque:
     ) -> None:
         self.dynamics = dynamics
         robot = dynamics.robot
+        if len(tasks) != 1:
+            raise ValueError(
+                f"tasks: 000 Fig. 10's computed-torque law takes one task, got {len(tasks)} (a "
+                "stack of tasks and constraints, with their priorities and weights, is TorqueQP's)"
+            )
         # the task rows and their a* as the torque QP makes them (one code path for both laws)
         self._rows = TorqueQP(robot, tasks, list(dynamics.actuated), model=dynamics.model,
                               tree=dynamics.tree, gains=gains, dt=dt)  # fmt: skip

@@ -8,8 +8,11 @@ and where its centre should be, it finds q such that
   p_B = p_A + width · d, and B's approach axis points back at A, R_B u_B = −d (two rows: the two
   axes of B normal to u_B are normal to d). The roll of the object about d is left free;
 - **the object's centre** (p_A + p_B)/2 is at ``centre`` (3 rows);
+- **the object lies across**, d along the horizontal direction from A's shoulder to B's (two
+  rows, d · w_k = 0 for the two axes w_k normal to it; ``direction="free"`` drops them, 3 numbers
+  give another direction): held side to side, not one hand above the other;
 
-eight equations in all, within the joint limits with a margin, and among those solutions the one
+eight equations in all (ten with the direction), within the joint limits with a margin, and among those solutions the one
 farthest from the limits and from the singularities: it maximises the smallest of
 
 - each joint's normalised limit margin, min(q − q_min, q_max − q) / ((q_max − q_min)/2) (1 at the
@@ -30,9 +33,10 @@ the residuals (m, rad), the smallest margin and its joint, each σ_min.
 The approach axis of a frame (``approach``: "x", "-z", ... or 3 numbers, in the frame's own axes)
 defaults to the direction from the nearest joint origin at least 1 cm behind the frame to the
 frame's origin, in the frame's axes at the middle of the ranges: the way the hand points. The
-default centre is in front of the shoulders (the base's x axis, REP 103) by 0.35 L (L the shorter
-arm's length) and below them by 0.1 L, then four others near it in turn if no start reaches it
-(:data:`DEFAULT_CENTRES`); the default width 0.3× the shoulders' distance.
+default centres are in front of the shoulders at about their height (:data:`DEFAULT_CENTRES`, in
+units of L, the shorter arm's length), then the same behind; each is scouted with a quarter of the
+starts and the best-scoring one is searched with them all. "In front" is the horizontal normal to the shoulders' line on the side that puts
+A on the robot's left (TALOS's +x, iCub's −x); the default width 0.3× the shoulders' distance.
 """
 
 from __future__ import annotations
@@ -114,6 +118,7 @@ class GraspProblem:
         width: float,
         centre: np.ndarray,
         approach: tuple[np.ndarray, np.ndarray],
+        direction: np.ndarray | None = None,
     ) -> None:
         self.robot = robot
         self.model = robot.model
@@ -138,6 +143,15 @@ class GraspProblem:
                           for c, f in ((arm_a, self.fa), (arm_b, self.fb)))  # fmt: skip
         self.scale = np.array([1 / self.length] * 3 + [1.0] * 3)[:, None]
         self.passive = [robot.joint_names.index(p) for p in robot.passive]
+        #: the world direction from A to B the object lies along (None: free), and two unit axes
+        #: normal to it (its two rows: d · w_k = 0)
+        self.direction = None if direction is None else direction / np.linalg.norm(direction)
+        self.wd = None if self.direction is None else _normals(self.direction)
+        extra = 0 if self.direction is None else 2
+        r = ROTATION_WEIGHT
+        self.weights = np.array([1.0, 1.0, 1.0, r, r, 1.0, 1.0, 1.0, *([r] * extra)])
+        self.search_weights = np.array([1.0, 1.0, 1.0, r, r, r, 1.0, 1.0, 1.0,
+                                        *([r] * (extra + extra // 2))])  # fmt: skip
 
     @property
     def middle(self) -> np.ndarray:
@@ -158,10 +172,12 @@ class GraspProblem:
 
     def _residual(self, a: pin.SE3, b: pin.SE3) -> np.ndarray:
         d = a.rotation @ self.ua
-        out = np.empty(8)
+        out = np.empty(len(self.weights))
         out[:3] = b.translation - a.translation - self.width * d
         out[3:5] = (b.rotation @ self.vb.T).T @ d
-        out[5:] = 0.5 * (a.translation + b.translation) - self.centre
+        out[5:8] = 0.5 * (a.translation + b.translation) - self.centre
+        if self.wd is not None:
+            out[8:] = self.wd @ d
         return out
 
     def search_residual(self, q: np.ndarray) -> np.ndarray:
@@ -170,17 +186,21 @@ class GraspProblem:
         when B faces away too)."""
         a, b, _, _ = self._kinematics(q)
         r = self._residual(a, b)
-        return np.concatenate([r[:3], b.rotation @ self.ub + a.rotation @ self.ua, r[5:]])
+        d = a.rotation @ self.ua
+        along = [] if self.direction is None else [d - self.direction]
+        return np.concatenate([r[:3], b.rotation @ self.ub + d, r[5:8], *along])
 
     def search_jacobian(self, q: np.ndarray) -> np.ndarray:
         """∂ search_residual / ∂q (9 × n)."""
         a, b, ja, jb = self._kinematics(q)
         d = a.rotation @ self.ua
         e = b.rotation @ self.ub
-        out = np.empty((9, self.model.nv))
+        out = np.empty((len(self.search_weights), self.model.nv))
         out[:3] = jb[:3] - ja[:3] + self.width * pin.skew(d) @ ja[3:]
         out[3:6] = -pin.skew(e) @ jb[3:] - pin.skew(d) @ ja[3:]
-        out[6:] = 0.5 * (ja[:3] + jb[:3])
+        out[6:9] = 0.5 * (ja[:3] + jb[:3])
+        if self.direction is not None:
+            out[9:] = -pin.skew(d) @ ja[3:]
         return out
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
@@ -188,12 +208,15 @@ class GraspProblem:
         ∂d = ω_A × d, ∂(R_B v) = ω_B × R_B v."""
         a, b, ja, jb = self._kinematics(q)
         d = a.rotation @ self.ua
-        out = np.empty((8, self.model.nv))
+        out = np.empty((len(self.weights), self.model.nv))
         out[:3] = jb[:3] - ja[:3] + self.width * pin.skew(d) @ ja[3:]
         for k, v in enumerate(self.vb):
             w = b.rotation @ v
             out[3 + k] = np.cross(w, d) @ jb[3:] + np.cross(d, w) @ ja[3:]
-        out[5:] = 0.5 * (ja[:3] + jb[:3])
+        out[5:8] = 0.5 * (ja[:3] + jb[:3])
+        if self.wd is not None:
+            for k, w in enumerate(self.wd):
+                out[8 + k] = np.cross(d, w) @ ja[3:]
         return out
 
     def errors(self, q: np.ndarray) -> tuple[float, float, bool]:
@@ -229,6 +252,15 @@ class GraspProblem:
     def score(self, q: np.ndarray) -> float:
         """The smallest of the margins and the σ_min (what the search maximises)."""
         return min(float(np.min(self.margins(q))), *self.sigmas(q).values())
+
+
+def _normals(u: np.ndarray) -> np.ndarray:
+    """Two unit axes normal to the unit vector ``u`` (and to each other)."""
+    e = np.zeros(3)
+    e[int(np.argmin(np.abs(u)))] = 1.0
+    v1 = np.cross(u, e)
+    v1 /= np.linalg.norm(v1)
+    return np.stack([v1, np.cross(u, v1)])
 
 
 def _sigma_min(J: np.ndarray) -> float:
@@ -320,22 +352,43 @@ def _numeric(value: Any) -> bool:
     return arr.ndim == 1
 
 
-#: the default object centres tried in turn, each (forward, up) from the shoulders' midpoint in
-#: units of the shorter arm's length L (the first that some start reaches is taken)
-DEFAULT_CENTRES = ((0.35, -0.1), (0.3, 0.0), (0.45, -0.15), (0.25, -0.05), (0.4, 0.05))
+#: the default object centres, each (forward, up) from the shoulders' midpoint in units of the
+#: shorter arm's length L (scouted, the best-scoring one searched: :func:`find_grasp`)
+DEFAULT_CENTRES = ((0.35, -0.1), (0.3, 0.0), (0.45, -0.15), (0.25, -0.05), (0.4, 0.05),
+                   (0.35, -0.25), (0.45, -0.3))  # fmt: skip
+
+
+def shoulders(problem: GraspProblem) -> tuple[np.ndarray, np.ndarray]:
+    """The first joint origin of each arm (A's, B's) at the middle of the ranges."""
+    m, d = problem.model, problem.data
+    pin.framesForwardKinematics(m, d, problem.middle)
+    a, b = (np.array(d.oMi[_arm_joints(m, c)[0]].translation) for c in problem.cols)
+    return a, b
+
+
+def across(problem: GraspProblem) -> np.ndarray:
+    """The horizontal unit direction from A's shoulder to B's (the base's y when they are one above
+    the other): the default direction of the object from A to B."""
+    a, b = shoulders(problem)
+    u = b - a
+    u[2] = 0.0
+    n = float(np.linalg.norm(u))
+    return u / n if n > 1e-6 else np.array([0.0, 1.0, 0.0])
 
 
 def default_centres(problem: GraspProblem) -> tuple[list[np.ndarray], float]:
-    """The default object centres (:data:`DEFAULT_CENTRES`: in front of the shoulders, along the
-    base's x axis, at about their height) and the default width (0.3× the shoulders' distance),
-    at the middle of the ranges."""
-    m, d = problem.model, problem.data
-    pin.framesForwardKinematics(m, d, problem.middle)
-    shoulders = [d.oMi[_arm_joints(m, c)[0]].translation for c in problem.cols]
-    mid = 0.5 * (shoulders[0] + shoulders[1])
+    """The default object centres (:data:`DEFAULT_CENTRES`: in front of the shoulders, at about
+    their height; "in front" the horizontal normal to the shoulders' line on the side that puts
+    A on the left, then the other side) and the default width (0.3× the shoulders' distance), at
+    the middle of the ranges."""
+    sa, sb = shoulders(problem)
+    mid = 0.5 * (sa + sb)
     L = problem.length
-    width = 0.3 * float(np.linalg.norm(shoulders[1] - shoulders[0]))
-    centres = [mid + np.array([fx * L, 0.0, fz * L]) for fx, fz in DEFAULT_CENTRES]
+    width = 0.3 * float(np.linalg.norm(sb - sa))
+    # A on the left: the base's z × (B → A) points backwards
+    forward = np.cross([0.0, 0.0, 1.0], across(problem))
+    centres = [mid + fx * L * sign * forward + np.array([0.0, 0.0, fz * L])
+               for sign in (1.0, -1.0) for fx, fz in DEFAULT_CENTRES]  # fmt: skip
     return centres, max(width, 0.02)
 
 
@@ -349,16 +402,18 @@ def find_grasp(
     centre: Sequence[float] | None = None,
     object_offset: Sequence[float] | None = None,
     approach: tuple[Any, Any] | None = None,
+    direction: str | Sequence[float] | None = "across",
     starts: int = 16,
     seed: int = 0,
     tolerance: float = TOLERANCE,
 ) -> Grasp:
     """A grasp posture of ``robot`` (a :class:`Robot`, or a URDF path with ``loop``, ``joints``
     and ``lock`` as :func:`~qpctrl.models.from_urdf` takes them): the two loop frames ``width``
-    apart facing each other, the object's centre at ``centre`` (world, m) or at the default
-    centre moved by ``object_offset``, the limits and singularities as far as possible (the
-    module docstring says how). ModelError when no start meets the equations, naming what to
-    change."""
+    apart facing each other, the object from A to B along ``direction`` ("across": horizontal,
+    from A's shoulder towards B's, the default; "free"; or 3 numbers, world), its centre at
+    ``centre`` (world, m) or at the default centre moved by ``object_offset``, the limits and
+    singularities as far as possible (the module docstring says how). ModelError when no start
+    meets the equations, naming what to change."""
     from qpctrl.models import from_urdf
 
     if isinstance(robot, Robot):
@@ -388,6 +443,16 @@ def find_grasp(
     else:
         axes = (_axis(approach[0], "approach[0]"), _axis(approach[1], "approach[1]"))
     probe = GraspProblem(open_robot, (fa_name, fb_name), 0.1, np.zeros(3), axes)
+    if direction is None or (isinstance(direction, str) and direction == "free"):
+        along = None
+    elif isinstance(direction, str):
+        if direction != "across":
+            raise ValueError(
+                f"direction: expected 'across', 'free' or 3 numbers, got {direction!r}"
+            )
+        along = across(probe)
+    else:
+        along = _axis(direction, "direction")
     defaults, w0 = default_centres(probe)
     if width is None:
         w = w0
@@ -405,8 +470,18 @@ def find_grasp(
         centres = [defaults[0] + _vector(object_offset, "object_offset")]
     else:
         centres = defaults
+    best: np.ndarray | None = None
+    converged = 0
+    if len(centres) > 1:  # the default centres scouted with a quarter of the starts each: the best
+        scores = []
+        for c in centres:
+            problem = GraspProblem(open_robot, (fa_name, fb_name), w, c, axes, along)
+            q, _ = _search(problem, max(2, starts // 4), seed, tolerance)
+            scores.append(-math.inf if q is None else problem.score(q))
+        if max(scores) > -math.inf:
+            centres = [centres[int(np.argmax(scores))]]
     for c in centres:
-        problem = GraspProblem(open_robot, (fa_name, fb_name), w, c, axes)
+        problem = GraspProblem(open_robot, (fa_name, fb_name), w, c, axes, along)
         best, converged = _search(problem, starts, seed, tolerance)
         if best is not None:
             break
@@ -449,8 +524,7 @@ def _search(
     rng = np.random.default_rng(seed)
     lo = problem.lower + SEARCH_MARGIN * 2 * problem.half
     hi = problem.upper - SEARCH_MARGIN * 2 * problem.half
-    weights = np.array([1.0, 1.0, 1.0, ROTATION_WEIGHT, ROTATION_WEIGHT, 1.0, 1.0, 1.0])
-    search = np.array([1.0, 1.0, 1.0, ROTATION_WEIGHT, ROTATION_WEIGHT, ROTATION_WEIGHT, 1, 1, 1])
+    weights, search = problem.weights, problem.search_weights
     candidates = [problem.middle, *rng.uniform(lo, hi, size=(starts, len(lo)))]
     best: np.ndarray | None = None
     best_score = -math.inf
@@ -506,7 +580,7 @@ def _polish(
         constraints=[
             {"type": "eq", "fun": lambda x: weights * problem.residual(x[:n]),
              "jac": lambda x: np.hstack([weights[:, None] * problem.jacobian(x[:n]),
-                                         np.zeros((8, 1))])},
+                                         np.zeros((len(weights), 1))])},
             {"type": "ineq", "fun": lambda x: (x[:n] - problem.lower) / half - x[n],
              "jac": lambda x: np.hstack([np.diag(1 / half), -np.ones((n, 1))])},
             {"type": "ineq", "fun": lambda x: (problem.upper - x[:n]) / half - x[n],

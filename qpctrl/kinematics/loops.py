@@ -7,6 +7,7 @@ configurations" of 000 §3.2.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -47,6 +48,26 @@ def loop_chains(robot: Robot) -> LoopChains:
     return LoopChains(
         tuple(sorted(sa - sb)), tuple(sorted(sb - sa)), tuple(sorted(sa & sb)), tuple(sorted(other))
     )
+
+
+def reach(robot: Robot, q: np.ndarray | None = None) -> float:
+    """m: the length of the loop's chain to frame B, summed joint origin to joint origin and on to
+    the frame, at ``q`` (default: the grasp posture): the length that turns a joint-space quantity
+    (rad) into a closure error (m); the NAO's is 0.22 m, TALOS's arm 0.78 m, Baxter's 1.41 m. B's
+    chain, as its frame is the robot's own (A's is the grasp frame the loop adds, as far again as
+    the object is wide); A's where B has no joint of its own."""
+    model = robot.model
+    data = model.createData()
+    q = robot.q_grasp if q is None else q
+    pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
+    chains = loop_chains(robot)
+    lengths = []
+    for frame, own in zip(robot.loop_frames, (chains.a, chains.b), strict=True):
+        joints = [j for j in range(1, model.njoints) if model.joints[j].idx_q in own]
+        points = [data.oMi[j].translation for j in joints]
+        points.append(data.oMf[robot.frame_id(frame)].translation)
+        lengths.append(sum(float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(points)))
+    return max(lengths[1] if lengths[1] > 0 else lengths[0], 1e-3)
 
 
 def closed_configuration(

@@ -35,6 +35,7 @@ from viser import uplot
 from qpctrl.checks import WEIGHTS, shorten_text
 
 from . import compliance as cm
+from . import stack as stack_ui
 from .compliance import ComplianceReadouts
 from .fields import Fields, parse_number, range_words
 from .guard import gui_value
@@ -55,7 +56,7 @@ from .session import (
     Readouts,
     solvers,
 )
-from .stack import StackRow
+from .stack import JointTarget, StackRow
 
 if TYPE_CHECKING:
     from .app import App
@@ -69,7 +70,7 @@ LAYER_HINTS = {
     "robot": "The robot (its meshes or its model's primitives) and the body between its arms",
     "object": "The held object (orange)",
     "ghost": "The ghost (magenta), when it is on (Controller: Ghost)",
-    "targets": "The target's gizmo (the plane's in point-on-plane mode, the force's in compliance mode)",
+    "targets": "The target's gizmo (the plane's in point-on-plane mode, the force's in compliance mode) and the stack's handles",
     "plane": "Point on plane: the translucent plane",
     "object frame": "The held object's frame (x red, y green, z blue)",
     "joint axes": "Each joint's frame (its axis among them)",
@@ -82,6 +83,11 @@ LAYER_HINTS = {
 #: the Stack folder's Add buttons
 ADD_POSTURE = "Posture"
 ADD_HALF_SPACE = "Half-space"
+#: the Stack folder's posture button: a labelled group (viser draws no tooltip on a lone button)
+HOLD_GROUP = "Posture"
+HOLD_JOINTS = "Hold the joints now"
+#: the joints a posture's target line names (those its target moves furthest from the start)
+JOINTS_SHOWN = 4
 #: the Stack term dropdown's one option when the stack is the object task alone (it is hidden then)
 NO_TERM = "none beside the object task"
 #: the Stack folder's table: 7 columns (the browser tests tell the tables apart by their widths)
@@ -333,6 +339,10 @@ class Panel:
             self.stack_weight.precision = WEIGHT_DIGITS
             self.stack_on = gui.add_checkbox("Term on", True,
                                              hint="Untick: the term leaves the stack (its settings kept: tick it to bring it back)")  # fmt: skip
+            self.stack_target = gui.add_markdown("", visible=False)
+            self.stack_hold = gui.add_button_group(HOLD_GROUP, (HOLD_JOINTS,), visible=False,
+                                                   hint="The chosen posture's target set to every one of its joints' values "
+                                                        "now (it then holds the arms where they are); the run goes on")  # fmt: skip
             links = app.session.stack_links()
             self.stack_link = gui.add_dropdown("Half-space link", links or [NO_TERM],
                                                hint="The joint whose origin a half-space added with Add, Half-space keeps above "
@@ -474,6 +484,7 @@ class Panel:
         self.fields.slider(self.stack_weight, lambda texts, _: self._guard(
             "Term weight", lambda: self._typed_weight(texts[0])))  # fmt: skip
         self.stack_add.on_click(lambda e: self._stack_add(str(e.target.value)))
+        self.stack_hold.on_click(lambda _: self._guard(f"{HOLD_GROUP}: {HOLD_JOINTS}", self._hold))
         self.camera.on_click(lambda e: self._guard("Camera", lambda: self._camera(e.target.value)))
         self.follow.on_update(
             lambda _: self._guard(
@@ -986,6 +997,11 @@ class Panel:
         weight = parse_number(text, f"{name}.weight", WEIGHTS.low, WEIGHTS.high)
         self.app.set_stack_term(name, weight=weight)
 
+    def _hold(self) -> None:
+        """Posture: hold the joints now: the chosen term's joints target set to q now."""
+        self._value(self.stack_hold)
+        stack_ui.hold_joints(self.app.session, self._stack_selected())
+
     def _stack_add(self, option: str) -> None:
         """The Add buttons: a posture, or a half-space on the chosen link; the new term selected."""
         app = self.app
@@ -1024,6 +1040,10 @@ class Panel:
         editing = row is not None
         for handle in (self.stack_term, self.stack_priority, self.stack_weight, self.stack_on):
             handle.visible = editing
+        joints = stack_ui.joint_target(session, row.name) if row is not None else None
+        self.stack_target.visible = self.stack_hold.visible = joints is not None
+        if joints is not None:
+            self._set(self.stack_target, self._joints_target_text(joints))
         if row is None:
             return
         if list(self.stack_priority.options) != list(row.priorities):
@@ -1031,6 +1051,21 @@ class Panel:
         self._put(self.stack_priority, row.priority)
         self.fields.show(self.stack_weight, row.weight)
         self._put(self.stack_on, row.on)
+
+    @staticmethod
+    def _joints_target_text(target: JointTarget) -> str:
+        """A posture's target in words: how many joints it holds and the :data:`JOINTS_SHOWN`
+        whose target is furthest from their start value, in degrees (as the Joints table)."""
+        moved = np.abs(target.values - target.start)
+        order = sorted(range(len(target.joints)), key=lambda i: -float(moved[i]))
+        shown = ", ".join(
+            f"{target.joints[i]} {math.degrees(float(target.values[i])):+.1f}°"
+            for i in order[:JOINTS_SHOWN]
+        )
+        more = len(order) - JOINTS_SHOWN
+        rest = f", and {more} more" if more > 0 else ""
+        count = len(target.joints)
+        return f"**{target.name}** holds {count} joint{'s' if count != 1 else ''}: {shown}{rest}"
 
     @staticmethod
     def _stack_text(rows: list[StackRow]) -> str:

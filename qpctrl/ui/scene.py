@@ -2,7 +2,9 @@
 they all load, else the model's primitive geometry, with each mesh not found named in the messages
 and the log), the held object, a body between the arms' bases,
 the ground grid and the world axes, the target gizmo (and the plane's, in point-on-plane mode),
-warning markers on joints near a limit, and the ghost with its own object. In compliance mode
+the stack's half-spaces and a gizmo for each of its other tasks with a target (its handle: a drag
+sets that term's target, :meth:`Scene._draw_term_gizmos`), warning markers on joints near a limit,
+and the ghost with its own object. In compliance mode
 (002, Jazidie et al. 1993) the target gizmo gives way to the force gizmo at the object's rest (in
 the plane), with the force drawn as a purple arrow at the object's centre (from it to where the
 gizmo is for that force at rest: the gizmo's gain), the obstacles as translucent thin boxes (red while a link's centreline is
@@ -41,6 +43,7 @@ from qpctrl.kinematics import ClosedChain, ObjectFrame
 from qpctrl.models import Robot, resolve_path
 
 from . import compliance as cm
+from . import stack as stack_ui
 from .guard import LOG
 from .session import AT_LIMIT, NEAR_LIMIT, Session, World, _frame_with_z
 
@@ -76,6 +79,16 @@ MESHES_NAMED = 3  #: meshes not found named in the message (the count says how m
 HALF_SPACE = (70, 190, 120)  #: a stack's half-space: its plane (translucent) and its normal
 HALF_SPACE_SIDE = 0.12  #: m: the side of the square drawn for a half-space's plane
 HALF_SPACE_NORMAL = 0.05  #: m: the length of its normal's arrow
+#: a stack task's target gizmo (qpctrl.ui.stack.target_handles): its size, of the target gizmo's
+TERM_GIZMO = 0.5
+#: the handles each target kind of a stack task gets: arrows (a point), rings (an orientation)
+#: or both (a pose, a plane), as viser's transform controls' (disable_axes, disable_rotations)
+TERM_HANDLES: dict[str, tuple[bool, bool]] = {
+    "point": (False, True),
+    "orientation": (True, False),
+    "pose": (False, False),
+    "plane": (False, False),
+}
 
 
 def _wxyz(R: np.ndarray) -> np.ndarray:
@@ -483,6 +496,14 @@ class Scene:
         #: the stack's half-spaces drawn, by term name: (square, normal arrow, what was sent)
         self._half_spaces: dict[str, tuple[Any, Any, tuple[Any, ...]]] = {}
         self._half_space_nodes = 0
+        #: the stack's target gizmos drawn, by term name: (gizmo, its target kind, the term on)
+        self._term_gizmos: dict[str, tuple[Any, str, bool]] = {}
+        self._term_nodes = 0
+        #: the term whose gizmo a user is dragging (the draw leaves it where it is), or None
+        self.term_dragging: str | None = None
+        #: a stack term's gizmo moved: (term name, position, wxyz); None: :meth:`_drag_term`
+        self.on_term: Callable[[str, np.ndarray, np.ndarray], None] | None = None
+        self._session: Session | None = None  #: the session last shown (the drags' receiver's)
         self._drawn_force: tuple[Any, ...] | None = None
         self.last_update = 0.0  #: time.perf_counter() of the last joint transform sent
         #: the gizmos' moves, one at a time, in the order they came (see _on_target)
@@ -497,6 +518,7 @@ class Scene:
         """Build what the session's world needs that is not there yet (called from the loop when the
         world changed): the robot's geometry only for a new robot, the task's nodes per mode."""
         world = session.world
+        self._session = session
         key = (world.robot.name, world.robot.nq, world.scenario.urdf, world.scenario.model_options)
         if key != self._robot_key:
             self._build_robot(world)
@@ -651,6 +673,8 @@ class Scene:
             self.plane_mesh.visible = shown["plane"]
         if self.force_gizmo is not None:
             self.force_gizmo.visible = shown["targets"]
+        for gizmo, _, on in self._term_gizmos.values():
+            gizmo.visible = shown["targets"] and on
         for node in getattr(self, "walls", []) + getattr(self, "virtual_frames", []):
             node.visible = shown["obstacles"]
         if not shown["joint markers"]:
@@ -721,6 +745,7 @@ class Scene:
 
     def _build_task_nodes(self, world: World, session: Session) -> None:
         scene = self.server.scene
+        self._remove_term_gizmos()  # (a new world: drawn again for its stack at the next draw)
         for handle in (self.target_gizmo, self.plane_gizmo, getattr(self, "plane_mesh", None)):
             if handle is not None:
                 handle.remove()
@@ -919,6 +944,107 @@ class Scene:
             self.plane_mesh.wxyz = _wxyz(target.rotation)
         self._markers(session)
         self._draw_half_spaces(session)
+        self._draw_term_gizmos(session)
+
+    def _draw_term_gizmos(self, session: Session) -> None:
+        """A gizmo per task of the stack with a target (:func:`.stack.target_handles`): arrows at
+        a point target, rings at an orientation's link (turned as its target), both for a pose or a
+        plane; hidden while its term is off (or the targets' layer hidden), removed once its term is
+        gone; none for a term without a target or with a joints one (the Stack folder's). The gizmo
+        a user drags is left where it is; the others are put on their targets (sent only when they
+        moved: viser skips an unchanged pose). Lock held."""
+        handles = stack_ui.target_handles(session) if session.world.compliance is None else []
+        if not handles and not self._term_gizmos:
+            return
+        names = {h.name for h in handles}
+        for name in [n for n in self._term_gizmos if n not in names]:
+            self._term_gizmos.pop(name)[0].remove()
+        shown = self.layers["targets"]
+        for h in handles:
+            nodes = self._term_gizmos.get(h.name)
+            if nodes is not None and nodes[1] != h.kind:
+                nodes[0].remove()
+                nodes = None
+            if nodes is None:
+                if h.placement is None:  # (off and never drawn: nothing to draw)
+                    continue
+                gizmo = self._add_term_gizmo(h)
+            else:
+                gizmo = nodes[0]
+            if h.placement is not None and self.term_dragging != h.name:
+                # (compared with what the gizmo holds, a client's refused drag included: viser's
+                # own check of an unchanged assignment took ~60 µs a gizmo here, this ~10)
+                position, wxyz = h.placement.translation, _wxyz(h.placement.rotation)
+                if not np.array_equal(gizmo.position, position):
+                    gizmo.position = position
+                if not np.array_equal(gizmo.wxyz, wxyz):
+                    gizmo.wxyz = wxyz
+            gizmo.visible = h.on and shown
+            self._term_gizmos[h.name] = (gizmo, h.kind, h.on)
+
+    def _add_term_gizmo(self, h: stack_ui.TargetHandle) -> Any:
+        """A stack term's gizmo (:data:`TERM_HANDLES` by its kind) at its placement, labelled
+        with the term's name, its moves handed to :meth:`_term_moved`."""
+        assert h.placement is not None
+        self._term_nodes += 1  # (a node path per gizmo made: never reused)
+        path = f"/stack/target_{self._term_nodes}"
+        no_axes, no_rings = TERM_HANDLES[h.kind]
+        gizmo = self.server.scene.add_transform_controls(
+            path, scale=TERM_GIZMO * getattr(self, "gizmo_reach", 0.1), line_width=3.0,
+            depth_test=False, disable_sliders=True, disable_axes=no_axes,
+            disable_rotations=no_rings, position=h.placement.translation,
+            wxyz=_wxyz(h.placement.rotation),
+        )  # fmt: skip
+        self.server.scene.add_label(f"{path}/label", h.name, font_screen_scale=0.7,
+                                    anchor="bottom-left", position=(0.01, 0.01, 0.01))  # fmt: skip
+        name = h.name
+
+        async def moved(event: Any) -> None:
+            self._term_moved(event, name, at_once=False)
+
+        gizmo.on_update(moved)
+        return gizmo
+
+    def term_gizmo(self, name: str) -> Any:
+        """The gizmo of the stack term ``name`` (None: it has none drawn)."""
+        nodes = self._term_gizmos.get(name)
+        return None if nodes is None else nodes[0]
+
+    def _remove_term_gizmos(self) -> None:
+        for gizmo, _, _ in self._term_gizmos.values():
+            gizmo.remove()
+        self._term_gizmos.clear()
+        self.term_dragging = None
+
+    def _term_moved(self, event: Any, name: str, at_once: bool = True) -> None:
+        """A stack term's gizmo moved (by a user: viser's event; from Python: None): its pose
+        taken at once and handed to the receiver (:attr:`on_term`, else :meth:`_drag_term`), in
+        order on the gizmos' worker thread unless ``at_once``."""
+        dragging = event is not None and getattr(event, "phase", "update") != "end"
+        self.term_dragging = name if dragging else None
+        gizmo = getattr(event, "target", None) or self.term_gizmo(name)
+        if gizmo is None:
+            return
+        receiver = self.on_term or self._drag_term
+        pose = np.array(gizmo.position), np.array(gizmo.wxyz)
+        if at_once:
+            receiver(name, *pose)
+            return
+        with contextlib.suppress(RuntimeError):  # (the scene closed)
+            self._inbox.submit(receiver, name, *pose).add_done_callback(_report_failure)
+
+    def _drag_term(self, name: str, position: np.ndarray, wxyz: np.ndarray) -> None:
+        """A stack term's gizmo moved to (position, wxyz) (a browser's values: untrusted): the
+        term's target set (:func:`.stack.set_goal_from_gizmo`, which checks them); a refusal is
+        said in the messages, the target left as it was, and the next draw puts the gizmo back on
+        it once no one drags it."""
+        session = self._session
+        if session is None:
+            return
+        try:
+            stack_ui.set_goal_from_gizmo(session, name, position, rotation_of(wxyz))
+        except ValueError as exc:
+            session.messages.post("event.refused", "error", f"refused ({name} gizmo): {exc}")
 
     def _draw_half_spaces(self, session: Session) -> None:
         """Each half-space of the stack (:meth:`Session.stack_planes`): a translucent square of
@@ -1098,7 +1224,8 @@ class Scene:
         """Draw a given configuration instead of the session's (a replay's recorded row; call
         with the session's lock held): the chain at ``q`` (``data``: its kinematics there), the
         object at its pose, the joint markers for ``q``, the target's gizmo at ``target`` (hidden
-        when None: none recorded), the ghost hidden. :meth:`draw` draws the session again."""
+        when None: none recorded), the ghost and the stack's handles hidden. :meth:`draw` draws the
+        session again."""
         assert self.urdf_view is not None and self.ghost_view is not None
         if self._drawn_q is None or not np.array_equal(self._drawn_q, q):
             self.urdf_view.update_cfg(self._urdf_cfg(q))
@@ -1114,6 +1241,8 @@ class Scene:
         self.ghost_view.show_visual = False
         self.ghost_object.visible = False
         self._drawn_ghost = None
+        for gizmo, _, _ in self._term_gizmos.values():  # (live targets: none recorded)
+            gizmo.visible = False
         if world.compliance is None:
             gizmo = self.plane_gizmo if world.plane else self.target_gizmo
             if gizmo is not None:

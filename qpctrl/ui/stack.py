@@ -15,6 +15,16 @@ Each term's current error is read from what the last step computed (a task's
 :meth:`~qpctrl.tasks.Task.error_norm`, in its unit) or from the chain the step left (a half-space's
 distance n·p − d of ``constraints/half_space.py``, in mm), at the readouts'
 rate: no kinematics pass of its own.
+
+Each task of the stack with a target (its kind's ``target``, :mod:`qpctrl.tasks.target`) gets a
+handle: a gizmo in the scene for a ``point`` (arrows, at the target), an ``orientation`` (rings, at
+its link), a ``pose`` or a ``plane`` (both) (:func:`target_handles`); a drag sets the term's target
+through its ``set_goal(goal_of(placement))`` (:func:`set_goal_from_gizmo`, the dragged value
+checked first); a ``joints`` target (a posture) is shown in the Stack folder
+(:func:`joint_target`) with a button that sets it to the joints' values now
+(:func:`hold_joints`). Only the target interface is used: no term's class is looked at. A target so
+set is kept through the stack's edits (a rebuild sets it again on the rebuilt term, :func:`_apply`);
+a Reset, a mode change or a load go back to the scenario's.
 """
 
 from __future__ import annotations
@@ -24,12 +34,15 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pinocchio as pin
 
 from qpctrl import terms
-from qpctrl.checks import WEIGHTS, Choice, shorten
+from qpctrl.checks import WEIGHTS, Choice, shorten, shorten_text
 from qpctrl.scenarios import runner
 from qpctrl.scenarios import spec as scenario_spec
 from qpctrl.terms import TermSpec
+
+from .world import build_plant, built_stack
 
 if TYPE_CHECKING:
     from .session import Session, World
@@ -40,6 +53,10 @@ POSTURE_WEIGHT = 1e-3
 HALF_SPACE_DROP = 0.01
 #: the priorities of a user-defined task (``file.py:Class``: no registered kind to ask)
 USER_PRIORITIES = ("hard", "soft")
+#: the target kinds a gizmo in the scene sets (a ``joints`` target is the Stack folder's)
+GIZMO_KINDS = ("point", "orientation", "pose", "plane")
+#: m: a dragged target's coordinates stay within this, as the object gizmo's (Session's POSITION)
+DRAG_REACH = 10.0
 
 
 @dataclass(frozen=True)
@@ -73,6 +90,30 @@ class PlaneHandle:
     foot: np.ndarray
 
 
+@dataclass(frozen=True)
+class TargetHandle:
+    """A stack task's target as the scene draws its gizmo: the term's name, its target ``kind``
+    (one of :data:`GIZMO_KINDS`), whether it is on, and its target as the gizmo's placement
+    (``task.placement(near)``: at the target for a point, at its link for an orientation); None
+    while the term is off (it has no task built then)."""
+
+    name: str
+    kind: str
+    on: bool
+    placement: pin.SE3 | None
+
+
+@dataclass(frozen=True)
+class JointTarget:
+    """A ``joints`` target (a posture) as the Stack folder shows it: the joints it holds, in the
+    task's order, their target values and their values at the start (rad)."""
+
+    name: str
+    joints: tuple[str, ...]
+    values: np.ndarray
+    start: np.ndarray
+
+
 @dataclass
 class StackState:
     """The stack a session edits: every term of ``base``'s stack in its order (``role``: "tasks"
@@ -98,6 +139,11 @@ class StackState:
             tuple(s for r, s in on if r == "tasks"),
             tuple(s for r, s in on if r == "constraints"),
         )
+
+    #: the targets set from a handle (a drag, the posture's button), by term name, in the world
+    #: :attr:`goals_world`: a rebuild of that world's controller sets them on the rebuilt terms
+    goals: dict[str, Any] = field(default_factory=dict)
+    goals_world: Any = None
 
     def find(self, name: Any) -> int:
         """The index of the term named ``name``; ValueError naming the terms otherwise."""
@@ -188,6 +234,197 @@ def links(session: Session) -> list[str]:
     return list(session.world.robot.joint_names)
 
 
+def carry_goals(
+    session: Session, world: World, controller: Any, scenario: scenario_spec.Scenario
+) -> None:
+    """A rebuilt ``controller`` (a stack edit, a setting; not stepped yet) keeps the targets: each
+    stack task with a target filled once at the chain the last step left (its ``fill``, as its
+    first step would: a target the task takes where it is, a link point's without one, is then
+    taken now, so that its handle is drawn there before the next step), then the targets set from
+    the handles in ``world`` (:attr:`StackState.goals`) set again on the terms of their names.
+    ``scenario``: the one ``controller`` was built from. Lock held."""
+    state = session.stack
+    goals = state.goals if state.goals_world is world else {}
+    tasks, _ = built_stack(controller, scenario)
+    n = world.robot.nq
+    for task in tasks:
+        if not task.target_kind:
+            continue
+        task.fill(world.chain, controller.dt, np.zeros((task.dim, n)), np.zeros(task.dim))
+        goal = goals.get(task.name)
+        if goal is not None:
+            task.set_goal(goal)
+
+
+def _built(world: World, name: str) -> Any:
+    """The controller's task named ``name`` (a stack term on), or None."""
+    for task in world.controller.tasks:
+        if task.name == name and task is not world.task:
+            return task
+    return None
+
+
+def _target_kind(spec: TermSpec, task: Any) -> str:
+    """A term's target kind: its built task's (the target interface), else its kind's ("" for a
+    user-defined task: the interface it has is the Pink-like pair, no target)."""
+    if task is not None:
+        return str(task.target_kind)
+    return "" if ":" in spec.kind else terms.get(spec.kind).target
+
+
+def _near(world: World, spec: TermSpec) -> np.ndarray:
+    """Where a target's gizmo is drawn when its kind places it near something (an orientation:
+    at its link): the point of the term's ``link`` (its ``point`` on it if it has one) at the chain
+    the last step left; the held object's centre for a term on no link."""
+    v = spec.values
+    if "link" in v:
+        point = np.asarray(v.get("point", (0.0, 0.0, 0.0)), dtype=float)
+        return _link_point(world, str(v["link"]), point)
+    return np.array(world.obj.position, dtype=float)
+
+
+def target_handles(session: Session) -> list[TargetHandle]:
+    """Every task of the stack whose target a gizmo sets (:data:`GIZMO_KINDS`), on or off, with
+    its target's placement where the last step left the chain (a term off: None); call with the
+    session's lock held (the scene's draw does). A term with no target, or a ``joints`` one, has
+    none."""
+    world, state = session.world, session.stack
+    out: list[TargetHandle] = []
+    for role, spec in state.terms:
+        if role != "tasks":
+            continue
+        on = spec.name not in state.off
+        task = _built(world, spec.name) if on else None
+        kind = _target_kind(spec, task)
+        if kind not in GIZMO_KINDS:
+            continue
+        placement = task.placement(_near(world, spec)) if task is not None else None
+        out.append(TargetHandle(spec.name, kind, placement is not None, placement))
+    return out
+
+
+def _target_task(session: Session, name: Any, what: str) -> tuple[Any, TermSpec]:
+    """The built task of the stack term ``name`` and its spec (lock held); ValueError naming
+    ``what`` when there is no such term, it is off, or it has no target."""
+    state = session.stack
+    spec = state.terms[state.find(name)][1]
+    if spec.name in state.off:
+        raise ValueError(f"{what}: {spec.name!r} is off (tick Term on to bring it back first)")
+    task = _built(session.world, spec.name)
+    if task is None or not task.target_kind:
+        raise ValueError(f"{what}: {spec.name!r} has no target to set")
+    return task, spec
+
+
+def _remember(session: Session, name: str, task: Any) -> None:
+    """A target set from a handle, kept for the rebuilds of this world's controller (lock held)."""
+    state = session.stack
+    if state.goals_world is not session.world:
+        state.goals, state.goals_world = {}, session.world
+    state.goals[name] = task.goal()
+
+
+def _dragged_position(value: Any, field: str) -> np.ndarray:
+    """A gizmo's position (m, a browser's: untrusted): 3 finite numbers within ±:data:`DRAG_REACH`;
+    ValueError naming ``field``, the value and what was expected otherwise."""
+    try:
+        p = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        p = np.full(1, np.nan)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        got = "(" + ", ".join(f"{x:g}" for x in p) + ")" if p.shape == (3,) else shorten(value)
+        raise ValueError(
+            f"{field}: expected 3 finite numbers (m), got {got}; the target is unchanged"
+        )
+    if float(np.abs(p).max()) > DRAG_REACH:
+        shown = ", ".join(f"{x:g}" for x in p)
+        raise ValueError(
+            f"{field}: expected coordinates within ±{DRAG_REACH:g} m, got ({shown}); the target "
+            "is unchanged"
+        )
+    return p
+
+
+def set_goal_from_gizmo(session: Session, name: Any, position: Any, rotation: Any) -> Any:
+    """The stack term ``name``'s gizmo moved to ``position`` (m) turned by ``rotation`` (3 × 3,
+    from the gizmo's quaternion: :func:`qpctrl.ui.scene.rotation_of`): the position checked
+    (:func:`_dragged_position`), the goal read from that placement by the term's own ``goal_of``
+    and set by its ``set_goal`` (each checks its value: a ValueError names the term's field),
+    under the session's lock; nothing changes on a refusal. Returns the goal set."""
+    label = f"{shorten_text(str(name))} gizmo"
+    p = _dragged_position(position, f"{label}: position")
+    R = np.asarray(rotation, dtype=float)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        raise ValueError(f"{label}: expected a rotation (3 by 3 finite numbers)")
+    with session.lock:
+        task, spec = _target_task(session, name, label)
+        goal = task.goal_of(pin.SE3(R, p))
+        task.set_goal(goal)
+        _remember(session, spec.name, task)
+    return goal
+
+
+def joint_target(session: Session, name: Any) -> JointTarget | None:
+    """The ``joints`` target of the stack term ``name`` (a posture on), or None (another kind,
+    off, not a term): its joints (the term's ``joints`` field, all the model's by default), their
+    target values and their start values."""
+    with session.lock:
+        state, world = session.stack, session.world
+        spec = next((s for _, s in state.terms if s.name == name), None)
+        if spec is None or spec.name in state.off:
+            return None
+        task = _built(world, spec.name)
+        if task is None or task.target_kind != "joints":
+            return None
+        values = np.array(task.goal(), dtype=float)
+        index = _joint_index(world, spec, len(values))
+        if index is None:
+            return None
+        names = world.robot.joint_names
+        return JointTarget(spec.name, tuple(names[i] for i in index), values, world.q0[index])
+
+
+def _joint_index(world: World, spec: TermSpec, size: int) -> np.ndarray | None:
+    """The q indices of a joints target's values: its term's ``joints`` field (in its order; all
+    the model's joints when it has none), None when that does not give ``size`` joints."""
+    joints = spec.values.get("joints")
+    robot = world.robot
+    try:
+        index = np.array(
+            robot.joint_indices(joints, f"{spec.name}.joints", sort=False)
+            if joints is not None
+            else range(robot.nq),
+            dtype=int,
+        )
+    except ValueError:
+        return None
+    return index if len(index) == size else None
+
+
+def hold_joints(session: Session, name: Any) -> np.ndarray:
+    """The Stack folder's "Posture: hold the joints now": the ``joints`` target of the stack term
+    ``name`` set to its joints' values now (its ``set_goal``), kept through the stack's edits;
+    ValueError naming the term when it is off or has no joints target. Returns the values set."""
+    what = "Posture: hold the joints now"
+    with session.lock:
+        task, spec = _target_task(session, name, what)
+        if task.target_kind != "joints":
+            article = "an" if task.target_kind[:1] in "aeiou" else "a"
+            raise ValueError(
+                f"{what}: {spec.name!r} has {article} {task.target_kind} target, not joint values "
+                "(its gizmo in the scene sets it)"
+            )
+        index = _joint_index(session.world, spec, len(task.goal()))
+        if index is None:
+            raise ValueError(f"{what}: {spec.name!r}: its joints could not be read from its table")
+        values = np.array(session.q[index])
+        task.set_goal(values)
+        _remember(session, spec.name, task)
+    session.messages.post("event.stack", "info", f"{spec.name}: its target set to the joints' "
+                          f"values now ({len(values)} joints)")  # fmt: skip
+    return values
+
+
 # -- the edits ---------------------------------------------------------------------------------------
 def _editable(session: Session, what: str) -> None:
     world = session.world
@@ -195,29 +432,49 @@ def _editable(session: Session, what: str) -> None:
         raise ValueError(
             f"{what}: compliance mode has no task stack (002's joint PD drives the arms)"
         )
-    if world.plant is not None:
-        raise ValueError(
-            f"{what}: the stack is the kinematic QP's and dynamics is on (the torque QP takes the "
-            "object task alone); set Dynamics to off to edit it"
-        )
 
 
 def _apply(session: Session, specs: list[tuple[str, TermSpec]], off: set[str], text: str) -> None:
     """The stack ``specs`` (``off`` switched off) into the scenario and a controller rebuilt from
     it, as the Settings path does: built outside the lock (a refusal changes nothing), swapped in
-    under it; q, the target and the recording go on."""
+    under it; q, the target and the recording go on, and so do the targets set from the handles
+    (each set again on its rebuilt term). In dynamics the torque QP is rebuilt with the rebuilt
+    controller's terms (:func:`~qpctrl.ui.world.built_stack`: the same objects, so that the handles'
+    targets reach it too), each task's PID integral kept (by its name); a term without a form at
+    acceleration level is refused there, said."""
     world = session.world
     tasks, constraints = session.stack.tuples(specs, off)
     sc = replace(world.scenario, tasks=tasks, constraints=constraints)
     controller = runner.build_controller(sc, world.robot, world.task)  # (a ScenarioError names it)
     base = replace(world.base, tasks=tasks, constraints=constraints)
+    plant = world.plant
+    if plant is not None:  # (a term the torque QP cannot take: a ValueError names it)
+        plant = build_plant(sc, world.robot, world.q0, world.task, world.settings.dynamics,
+                            session.period, built_stack(controller, sc))  # fmt: skip
     with session.lock:
         if session.world is not world:  # (a load, a reset or a mode change came first)
             raise ValueError(f"stack: {text}: not applied, the world changed meanwhile; edit again")
+        old = session.stack
+        carry_goals(session, world, controller, sc)
+        if plant is not None and world.plant is not None:
+            _carry_integral(world.plant.law, plant.law)
+            world.plant = plant
         world.scenario, world.base, world.controller = sc, base, controller
-        session.stack = StackState(base, specs, off)
+        kept = old.goals_world is world
+        session.stack = StackState(base, specs, off, dict(old.goals) if kept else {},
+                                   world if kept else None)  # fmt: skip
     session.messages.post("event.stack", "info", f"stack: {text}; the controller rebuilt, the "
                           "run goes on from where it is")  # fmt: skip
+
+
+def _carry_integral(old: Any, new: Any) -> None:
+    """``new``'s PID integral terms (000 Fig. 10's, one per task) from ``old``'s, task by task of
+    the same name and size (a task added starts from 0)."""
+    before = {t.name: i for t, i in zip(old.tasks, old.integral, strict=True)}
+    for t, i in zip(new.tasks, new.integral, strict=True):
+        kept = before.get(t.name)
+        if kept is not None and kept.shape == i.shape:
+            i[:] = kept
 
 
 def set_term(
