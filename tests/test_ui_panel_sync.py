@@ -126,3 +126,55 @@ def test_the_readouts_sync_leaves_a_typed_replay_time_its_callback_has_not_read(
         assert scrubber.value == pytest.approx(start)
     finally:
         app.leave_replay()
+
+
+class _Camera:
+    def __init__(self, position: Any) -> None:
+        self.position = tuple(position)
+
+
+class _Client:
+    def __init__(self, position: Any) -> None:
+        self.camera = _Camera(position)
+
+
+def test_a_following_camera_ignores_a_late_report_of_where_it_was(
+    app: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Seen in a clean clone's run: the camera followed 22 mm of the object's 30 mm. A tab
+    reports its camera as it was, so a report of a position the follow set before its last one, of
+    one on its way there, or of the one before the follow's first move, arriving after the last
+    set, is stale: the next move starts from the last position set, and none is lost. A camera
+    the user moved elsewhere is moved from there."""
+    import numpy as np
+
+    scene = app.scene
+    client = _Client((1.0, -1.0, 0.5))
+    monkeypatch.setattr(scene.server, "get_clients", lambda: {7: client})
+    monkeypatch.setattr(scene, "_camera_set", {})
+    step = 0.01
+    up = np.array([0.0, step, 0.0])
+    p = np.array([0.1, 0.0, 0.2])
+    scene._followed = p.copy()
+    start = np.array(client.camera.position)
+    moves = 0
+    for late in ("before the first", "an older one", "on its way", None):
+        p = p + up
+        scene._follow(p)
+        moves += 1
+        if late == "before the first":
+            client.camera.position = tuple(start)
+        elif late == "an older one":
+            client.camera.position = tuple(start + up)
+        elif late == "on its way":
+            client.camera.position = tuple(start + (moves - 0.5) * up)
+    p = p + up
+    scene._follow(p)
+    moves += 1
+    np.testing.assert_allclose(client.camera.position, start + moves * up, atol=1e-12)
+    # the user moves the camera elsewhere: the next move starts there
+    user = np.array(client.camera.position) + np.array([0.3, 0.0, -0.2])
+    client.camera.position = tuple(user)
+    p = p + up
+    scene._follow(p)
+    np.testing.assert_allclose(client.camera.position, user + up, atol=1e-12)

@@ -22,6 +22,7 @@ only what changed (viser skips unchanged properties; the joints are not updated 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import os
 import tempfile
@@ -74,6 +75,8 @@ STILL_RAD = 1e-7
 LAYERS = ("robot", "object", "ghost", "targets", "plane", "object frame", "joint axes",
           "joint markers", "forces", "obstacles", "ground and world axes", "half-spaces")  # fmt: skip
 FOLLOW_STEP = 0.002  #: the object's motion (of the robot's size) a following camera waits for
+#: m: a tab's camera report this near the path of the follow's last moves is a late one (stale)
+FOLLOW_TOL = 1e-6
 HIDDEN_LAYERS = ("object frame", "joint axes")  #: the layers hidden at the start
 MESHES_NAMED = 3  #: meshes not found named in the message (the count says how many more)
 HALF_SPACE = (70, 190, 120)  #: a stack's half-space: its plane (translucent) and its normal
@@ -108,6 +111,18 @@ def _yaw(angle: float) -> np.ndarray:
     """The rotation by ``angle`` (rad) about z."""
     c, s = math.cos(angle), math.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _on_path(p: np.ndarray, points: list[np.ndarray], tol: float) -> bool:
+    """``p`` within ``tol`` of the polyline through ``points`` (the camera positions a follow set,
+    in order), short of its end: a report of where the camera was, or was going."""
+    for a, b in itertools.pairwise(points):
+        ab = b - a
+        n2 = float(ab @ ab)
+        t = 0.0 if n2 == 0.0 else min(max(float((p - a) @ ab) / n2, 0.0), 1.0)
+        if t < 1.0 and float(np.linalg.norm(a + t * ab - p)) <= tol:
+            return True
+    return False
 
 
 def rotation_of(wxyz: Any) -> np.ndarray:
@@ -1111,9 +1126,12 @@ class Scene:
                 base = np.asarray(camera.position, dtype=float)
                 sent = self._camera_set.setdefault(int(cid), [])
                 # a tab reports its camera as it was: a report of a position set before the last
-                # one came after that was set (it would lose a move): from the last one set
-                if len(sent) > 1 and any(np.allclose(base, x, atol=1e-6) for x in sent[:-1]):
+                # one (or one on its way there, or the one before the follow's first move) came
+                # after the last was set, and moving from it would lose a move: from the last set
+                if sent and _on_path(base, sent, FOLLOW_TOL):
                     base = sent[-1]
+                elif not sent:
+                    sent.append(base.copy())  # (where it was: a late report of it is stale too)
                 camera.position = tuple(base + delta)
                 sent[:] = [*sent[-7:], base + delta]
 
