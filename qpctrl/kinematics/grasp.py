@@ -41,7 +41,6 @@ A on the robot's left (TALOS's +x, iCub's −x); the default width 0.3× the sho
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -52,6 +51,8 @@ import pinocchio as pin
 
 from qpctrl.errors import ModelError
 from qpctrl.models import Robot
+
+from .loops import chain_joints, chain_length, frame_chains
 
 __all__ = ["Grasp", "GraspProblem", "find_grasp"]
 
@@ -128,19 +129,22 @@ class GraspProblem:
         self.width = float(width)
         self.centre = np.asarray(centre, dtype=float)
         self.ua, self.ub = (u / np.linalg.norm(u) for u in approach)
-        # two unit axes of B normal to u_B
-        k = int(np.argmin(np.abs(self.ub)))
-        e = np.zeros(3)
-        e[k] = 1.0
-        v1 = np.cross(self.ub, e)
-        self.vb = np.stack([v1 / np.linalg.norm(v1), np.cross(self.ub, v1 / np.linalg.norm(v1))])
+        self.vb = _normals(self.ub)  # two unit axes of B normal to u_B
         self.lower = np.array(robot.lower, dtype=float)
         self.upper = np.array(robot.upper, dtype=float)
         self.half = 0.5 * (self.upper - self.lower)
-        arm_a, arm_b = _arms(self.model, self.fa, self.fb)
-        self.cols = (arm_a, arm_b)
-        self.length = min(_arm_length(self.model, self.data, self.middle, c, f)
-                          for c, f in ((arm_a, self.fa), (arm_b, self.fb)))  # fmt: skip
+        chains = frame_chains(self.model, self.fa, self.fb, robot.nq)
+        if not chains.a or not chains.b:
+            raise ModelError(
+                "loop: each frame needs a joint of its own (one frame's joints all move the other too)"
+            )
+        self.cols = (list(chains.a), list(chains.b))  # (nq = nv: q indices are velocity columns)
+        pin.framesForwardKinematics(self.model, self.data, self.middle)
+        self.length = max(
+            min(chain_length(self.model, self.data, c, f)
+                for c, f in ((chains.a, self.fa), (chains.b, self.fb))),
+            MIN_APPROACH,
+        )  # fmt: skip
         self.scale = np.array([1 / self.length] * 3 + [1.0] * 3)[:, None]
         self.passive = [robot.joint_names.index(p) for p in robot.passive]
         #: the world direction from A to B the object lies along (None: free), and two unit axes
@@ -268,41 +272,6 @@ def _sigma_min(J: np.ndarray) -> float:
     return float(s[-1]) if J.shape[1] >= J.shape[0] else 0.0
 
 
-def _arms(model: pin.Model, fa: int, fb: int) -> tuple[list[int], list[int]]:
-    """The velocity columns of each frame's own joints (a shared torso's in neither)."""
-
-    def path(fid: int) -> set[int]:
-        return {j for j in model.supports[int(model.frames[fid].parentJoint)] if j > 0}
-
-    pa, pb = path(fa), path(fb)
-    cols_a = sorted(
-        c for j in pa - pb for c in range(model.idx_vs[j], model.idx_vs[j] + model.nvs[j])
-    )
-    cols_b = sorted(
-        c for j in pb - pa for c in range(model.idx_vs[j], model.idx_vs[j] + model.nvs[j])
-    )
-    if not cols_a or not cols_b:
-        raise ModelError(
-            "loop: each frame needs a joint of its own (one frame's joints all move the other too)"
-        )
-    return cols_a, cols_b
-
-
-def _arm_joints(model: pin.Model, cols: list[int]) -> list[int]:
-    return [j for j in range(1, model.njoints) if model.idx_vs[j] in cols]
-
-
-def _arm_length(
-    model: pin.Model, data: pin.Data, q: np.ndarray, cols: list[int], fid: int
-) -> float:
-    """m: the sum of the distances from the arm's first joint, joint to joint, to its frame."""
-    pin.framesForwardKinematics(model, data, q)
-    points = [data.oMi[j].translation for j in _arm_joints(model, cols)]
-    points.append(data.oMf[fid].translation)
-    length = sum(float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(points))
-    return max(length, MIN_APPROACH)
-
-
 def approach_axis(robot: Robot, frame: str, q: np.ndarray | None = None) -> np.ndarray:
     """The frame's default approach axis, in its own axes: from the nearest joint origin at least
     :data:`MIN_APPROACH` behind it (on its support path) to its origin, at ``q`` (default: the
@@ -362,7 +331,7 @@ def shoulders(problem: GraspProblem) -> tuple[np.ndarray, np.ndarray]:
     """The first joint origin of each arm (A's, B's) at the middle of the ranges."""
     m, d = problem.model, problem.data
     pin.framesForwardKinematics(m, d, problem.middle)
-    a, b = (np.array(d.oMi[_arm_joints(m, c)[0]].translation) for c in problem.cols)
+    a, b = (np.array(d.oMi[chain_joints(m, c)[0]].translation) for c in problem.cols)
     return a, b
 
 

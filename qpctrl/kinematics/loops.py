@@ -34,20 +34,38 @@ class LoopChains:
     other: tuple[int, ...] = ()
 
 
-def loop_chains(robot: Robot) -> LoopChains:
-    """The two chains of ``robot.loop`` from pinocchio's supports of the loop frames' parent joints."""
-    model = robot.model
-    fa, fb = (robot.frame_id(n) for n in robot.loop_frames)
+def frame_chains(model: pin.Model, fa: int, fb: int, nq: int) -> LoopChains:
+    """The joints (q indices) of the chains to frames ``fa`` and ``fb`` (ids of ``model``), from
+    pinocchio's supports of their parent joints: each frame's own, the common ones, the others."""
 
     def support(fid: int) -> set[int]:
         joint = model.frames[fid].parentJoint
         return {int(model.joints[j].idx_q) for j in model.supports[joint] if j > 0}
 
     sa, sb = support(fa), support(fb)
-    other = set(range(robot.nq)) - sa - sb
+    other = set(range(nq)) - sa - sb
     return LoopChains(
         tuple(sorted(sa - sb)), tuple(sorted(sb - sa)), tuple(sorted(sa & sb)), tuple(sorted(other))
     )
+
+
+def loop_chains(robot: Robot) -> LoopChains:
+    """The two chains of ``robot.loop`` from pinocchio's supports of the loop frames' parent joints."""
+    fa, fb = (robot.frame_id(n) for n in robot.loop_frames)
+    return frame_chains(robot.model, fa, fb, robot.nq)
+
+
+def chain_joints(model: pin.Model, own: Sequence[int]) -> list[int]:
+    """The joint ids of ``model`` whose q index is in ``own``, in the model's order."""
+    return [j for j in range(1, model.njoints) if model.joints[j].idx_q in own]
+
+
+def chain_length(model: pin.Model, data: pin.Data, own: Sequence[int], fid: int) -> float:
+    """m: the chain ``own`` (q indices) summed joint origin to joint origin and on to frame ``fid``,
+    at the placements ``data`` holds (after framesForwardKinematics)."""
+    points = [data.oMi[j].translation for j in chain_joints(model, own)]
+    points.append(data.oMf[fid].translation)
+    return sum(float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(points))
 
 
 def reach(robot: Robot, q: np.ndarray | None = None) -> float:
@@ -61,12 +79,10 @@ def reach(robot: Robot, q: np.ndarray | None = None) -> float:
     q = robot.q_grasp if q is None else q
     pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
     chains = loop_chains(robot)
-    lengths = []
-    for frame, own in zip(robot.loop_frames, (chains.a, chains.b), strict=True):
-        joints = [j for j in range(1, model.njoints) if model.joints[j].idx_q in own]
-        points = [data.oMi[j].translation for j in joints]
-        points.append(data.oMf[robot.frame_id(frame)].translation)
-        lengths.append(sum(float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(points)))
+    lengths = [
+        chain_length(model, data, own, robot.frame_id(frame))
+        for frame, own in zip(robot.loop_frames, (chains.a, chains.b), strict=True)
+    ]
     return max(lengths[1] if lengths[1] > 0 else lengths[0], 1e-3)
 
 
