@@ -17,6 +17,9 @@ from .base import Box, Constraint
 class JointPositionLimits(Constraint):
     """q_min + margin ≤ q + q̇ dt ≤ q_max − margin, as  gain (q_min + m − q)/dt ≤ q̇ ≤ gain (q_max − m − q)/dt.
 
+    A continuous joint has no position limit (q_min = −inf, q_max = +inf): its bounds stay infinite
+    and only its velocity bound acts.
+
     With ``gain`` ≤ 1 the integrated q never leaves [q_min + m, q_max − m] once inside; a q outside
     the range is steered back (the bound towards the range is kept ≥ the other one).
     """
@@ -32,7 +35,9 @@ class JointPositionLimits(Constraint):
         super().__init__(name)
         self.gain = check_positive(gain, f"{name}.gain", upper=1.0)
         m = float(margin)
-        span = robot.upper - robot.lower
+        span = np.where(
+            robot.limited, robot.upper - np.where(robot.limited, robot.lower, 0), np.inf
+        )
         if not np.isfinite(m) or m < 0.0 or np.any(2 * m >= span):
             raise ValueError(
                 f"{name}.margin: expected a number ≥ 0 below half the smallest joint range ({span.min() / 2:.4g}), got {margin!r}"
@@ -45,6 +50,9 @@ class JointPositionLimits(Constraint):
         self._k_lower = np.zeros(robot.nq)
         self._k_upper = np.zeros(robot.nq)
         self._k_span = np.zeros(robot.nq)
+        self._limited = np.isfinite(self.lower) & np.isfinite(self.upper)
+        self._free = ~self._limited  # continuous joints
+        self._any_free = bool(self._free.any())
 
     @property
     def gain(self) -> float:
@@ -65,14 +73,20 @@ class JointPositionLimits(Constraint):
         """Write into ``out`` the box ``base`` tightened by the position limits (k (q_min − q)/dt, k (q_max − q)/dt), the scaled limits made once per dt."""
         if dt != self._dt:
             self._dt = dt
-            np.multiply(self.lower, self.gain / dt, out=self._k_lower)
-            np.multiply(self.upper, self.gain / dt, out=self._k_upper)
+            np.multiply(self.lower, self.gain / dt, out=self._k_lower, where=self._limited)
+            np.multiply(self.upper, self.gain / dt, out=self._k_upper, where=self._limited)
             np.subtract(self._k_upper, self._k_lower, out=self._k_span)
-        t = self._t
+        t, free = self._t, self._free
         np.multiply(chain.q, -self.gain / dt, out=t)
         t += self._k_lower  # k (q_min − q)
+        if self._any_free:  # a continuous joint: no bound of its own (its k's are 0)
+            np.copyto(t, -np.inf, where=free)
         np.maximum(base[0], t, out=out[0])
+        if self._any_free:
+            np.copyto(t, 0.0, where=free)
         t += self._k_span  # k (q_max − q)
+        if self._any_free:
+            np.copyto(t, np.inf, where=free)
         np.minimum(base[1], t, out=out[1])
 
     def residual(self, chain: ClosedChain, qdot: np.ndarray, dt: float) -> float:

@@ -6,7 +6,7 @@
 // those arrays once; each step then runs here without a Python call:
 //
 //   kinematics  pinocchio's computeJointJacobians, updateFramePlacements and getFrameJacobian
-//               (LOCAL_WORLD_ALIGNED) on the model rebuilt here (revolute joints);
+//               (LOCAL_WORLD_ALIGNED) on the model rebuilt here (revolute and prismatic joints);
 //   terms       the loop closure J_c q̇ = −(gain/dt) e_c (+ the measured drift; 000 eq. 7, 14),
 //               the object point (eq. 38-39), point on plane (eq. 35-37) and pose (eq. 30) tasks,
 //               hard or soft, the joint-limit criterion Z (§5.2), the posture, damping,
@@ -131,7 +131,7 @@ View field(const py::handle& array, const char* record, const char* name, int nd
 }
 
 // -- the typed records the Python side hands over (see the file's head) -------------------------------
-// _step.Model: the model's joints (revolute) and the frames of interest
+// _step.Model: the model's joints (revolute, prismatic) and the frames of interest
 struct ModelRecord {
     int nq = 0;
     std::vector<int> parents, idx_q;                    // per joint (0: the universe)
@@ -478,8 +478,9 @@ void log3(const double* R, double* w) {
 }
 
 // -- the kinematics: pinocchio's ----------------------------------------------------------------------
-// The model is rebuilt here from the Python model's joints (revolute, about x, y, z or an axis) and
-// placements, with only the frames the terms read; the algorithms are the ones pinocchio's Python
+// The model is rebuilt here from the Python model's joints (revolute or prismatic, along x, y, z or an
+// axis) and
+// their placements, with only the frames the terms read; the algorithms are the ones pinocchio's Python
 // bindings call (computeJointJacobians, updateFramePlacements, getFrameJacobian in
 // LOCAL_WORLD_ALIGNED), instantiated in the same library (libpinocchio_default of the pin wheel), so
 // the placements and Jacobians are the Python step's to the bit.
@@ -529,14 +530,24 @@ struct Tree {
                 id = model.addJoint(parent, pinocchio::JointModelRY(), M, name);
             } else if (kind == "JointModelRZ") {
                 id = model.addJoint(parent, pinocchio::JointModelRZ(), M, name);
-            } else if (kind == "JointModelRevoluteUnaligned") {
+            } else if (kind == "JointModelPX") {
+                id = model.addJoint(parent, pinocchio::JointModelPX(), M, name);
+            } else if (kind == "JointModelPY") {
+                id = model.addJoint(parent, pinocchio::JointModelPY(), M, name);
+            } else if (kind == "JointModelPZ") {
+                id = model.addJoint(parent, pinocchio::JointModelPZ(), M, name);
+            } else if (kind == "JointModelRevoluteUnaligned" || kind == "JointModelPrismaticUnaligned") {
                 const std::vector<double>& ax = m.axes[j];
                 if (ax.size() != 3) throw std::invalid_argument("qpctrl._step: Model.axes: 3 numbers per joint");
                 Eigen::Vector3d axis(ax[0], ax[1], ax[2]);
-                id = model.addJoint(parent, pinocchio::JointModelRevoluteUnaligned(axis), M, name);
+                if (kind == "JointModelRevoluteUnaligned") {
+                    id = model.addJoint(parent, pinocchio::JointModelRevoluteUnaligned(axis), M, name);
+                } else {
+                    id = model.addJoint(parent, pinocchio::JointModelPrismaticUnaligned(axis), M, name);
+                }
             } else {
                 throw std::invalid_argument("qpctrl._step: joint " + std::to_string(j) + " is a " + kind +
-                                            " (compiled: revolute joints)");
+                                            " (compiled: revolute and prismatic joints)");
             }
             if (static_cast<int>(id) != j || model.joints[id].idx_q() != m.idx_q[j]) {
                 throw std::invalid_argument("qpctrl._step: the joints must come in their model's order");
@@ -1150,6 +1161,11 @@ struct Step {
             }
             const double kq = -limit_gain / dt;
             for (int i = 0; i < nq; ++i) {
+                if (!std::isfinite(k_span[i])) {  // a continuous joint: no position limit
+                    l[i] = base_lb[i];
+                    u[i] = base_ub[i];
+                    continue;
+                }
                 double ti = q[i] * kq;
                 ti += k_lower[i];
                 l[i] = std::fmax(base_lb[i], ti);
@@ -2326,7 +2342,7 @@ py::class_<Record, Base...> record_class(py::module_& m, const char* name, const
 
 PYBIND11_MODULE(_step, m) {
     m.doc() = "qpctrl's compiled control step (see qpctrl.control.compiled)";
-    record_class<ModelRecord>(m, "Model", "The model's revolute joints and the frames the terms read")
+    record_class<ModelRecord>(m, "Model", "The model's revolute and prismatic joints and the frames the terms read")
         .def_readwrite("nq", &ModelRecord::nq)
         .def_readwrite("parents", &ModelRecord::parents)
         .def_readwrite("idx_q", &ModelRecord::idx_q)

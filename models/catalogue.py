@@ -52,6 +52,8 @@ class Entry:
     joints: tuple[str, ...]
     width: float  #: m: the object's size the stored grasp holds
     compose: Callable[[], pin.Model] | None = None
+    #: the composed model's URDF text (its meshes drawn by the UI), with ``compose``
+    urdf_text: Callable[[], str] | None = None
     #: the loop frames' approach axes (None: the grasp finder's default, the way the hand points)
     approach: tuple[str, str] | None = None
     #: the object's direction from A to B the grasp finder asks ("across": side to side)
@@ -70,6 +72,13 @@ def _arm(prefix: str, names: tuple[str, ...]) -> tuple[str, ...]:
 def two_pandas() -> pin.Model:
     """Two Pandas on one base: the Panda URDF twice, every link and joint name prefixed
     ``left_`` / ``right_``, their bases at y = ±PANDA_SPACING/2 (the left one at +y)."""
+    return pin.buildModelFromXML(two_pandas_urdf())
+
+
+@cache
+def two_pandas_urdf() -> str:
+    """:func:`two_pandas`'s URDF text (its meshes the Panda's ``package://`` files: the UI draws
+    them)."""
     path = resolve_path(PANDA, "urdf")
     robot = ET.Element("robot", name="two_pandas")
     ET.SubElement(robot, "link", name="world")
@@ -89,7 +98,7 @@ def two_pandas() -> pin.Model:
         ET.SubElement(mount, "parent", link="world")
         ET.SubElement(mount, "child", link=f"{prefix}panda_link0")
         ET.SubElement(mount, "origin", xyz=f"0 {y} 0", rpy="0 0 0")
-    return pin.buildModelFromXML(ET.tostring(robot, encoding="unicode"))
+    return ET.tostring(robot, encoding="unicode")
 
 
 _PANDA_ARM = tuple(f"panda_joint{i}" for i in range(1, 8))
@@ -98,6 +107,8 @@ _ICUB_ARM = ("shoulder_pitch", "shoulder_roll", "shoulder_yaw", "elbow", "wrist_
 _ROMEO_ARM = ("ShoulderPitch", "ShoulderYaw", "ElbowRoll", "ElbowYaw", "WristRoll", "WristYaw",
               "WristPitch")  # fmt: skip
 _BAXTER_ARM = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
+_PR2_ARM = ("shoulder_pan_joint", "shoulder_lift_joint", "upper_arm_roll_joint", "elbow_flex_joint",
+            "forearm_roll_joint", "wrist_flex_joint", "wrist_roll_joint")  # fmt: skip
 
 _ENTRIES = (
         Entry("talos", "PAL's TALOS: its two 7-DOF arms, the torso locked",
@@ -116,10 +127,16 @@ _ENTRIES = (
               "package://example-robot-data/robots/icub_description/robots/icub_reduced.urdf",
               ("l_hand", "r_hand"), _arm("l_", _ICUB_ARM) + _arm("r_", _ICUB_ARM), 0.1,
               approach=("-x", "-x"), direction="free"),
+        Entry("pr2", "Willow Garage's PR2: its two 7-DOF arms (forearm and wrist rolls "
+              "continuous), base, torso lift, head and grippers locked",
+              "package://pr2_description/urdf/pr2.urdf",
+              ("l_gripper_tool_frame", "r_gripper_tool_frame"),
+              _arm("l_", _PR2_ARM) + _arm("r_", _PR2_ARM), 0.2),
         Entry("two_pandas", "two Franka Pandas 0.6 m apart on one base (the Panda of "
               "example-robot-data, composed), fingers locked", PANDA + " ×2",
               ("left_panda_hand_tcp", "right_panda_hand_tcp"),
-              _arm("left_", _PANDA_ARM) + _arm("right_", _PANDA_ARM), 0.2, two_pandas),
+              _arm("left_", _PANDA_ARM) + _arm("right_", _PANDA_ARM), 0.2, two_pandas,
+              urdf_text=two_pandas_urdf),
 )  # fmt: skip
 #: the catalogue by robot name
 ENTRIES: dict[str, Entry] = {e.name: e for e in _ENTRIES}
@@ -174,15 +191,20 @@ def open_catalogue(name: str) -> Robot:
 
 
 def grasps_text(found: dict[str, Any]) -> str:
-    """``catalogue.toml``'s text from the grasp finder's results (name -> Grasp)."""
+    """``catalogue.toml``'s text from the grasp finder's results (name -> Grasp, or a grasp as
+    :func:`stored_grasps` reads it back)."""
     lines = [
         "# The catalogue robots' grasps, found by qpctrl's grasp finder (qpctrl robots",
         "# --find-grasps writes this file): q by joint name (rad), and what the finder reported.",
     ]
     for name in sorted(found):
         g = found[name]
-        lines += ["", f"[{name}]", f"width = {g.width!r}", f"score = {g.score!r}",
-                  f"margin = {g.margin!r}", f"margin_joint = \"{g.margin_joint}\"",
-                  f"centre = [{', '.join(repr(float(x)) for x in g.centre)}]", f"[{name}.q]"]  # fmt: skip
-        lines += [f'"{k}" = {float(v)!r}' for k, v in g.values.items()]
+        if not isinstance(g, dict):
+            g = {"width": g.width, "score": g.score, "margin": g.margin,
+                 "margin_joint": g.margin_joint, "centre": g.centre, "q": g.values}  # fmt: skip
+        lines += ["", f"[{name}]", f"width = {float(g['width'])!r}",
+                  f"score = {float(g['score'])!r}", f"margin = {float(g['margin'])!r}",
+                  f"margin_joint = \"{g['margin_joint']}\"",
+                  f"centre = [{', '.join(repr(float(x)) for x in g['centre'])}]", f"[{name}.q]"]  # fmt: skip
+        lines += [f'"{k}" = {float(v)!r}' for k, v in g["q"].items()]
     return "\n".join(lines) + "\n"

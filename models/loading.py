@@ -29,6 +29,7 @@ import pinocchio as pin
 from qpctrl.checks import suggestion
 from qpctrl.errors import ModelError
 
+from .joints import angles_for_continuous, check_supported
 from .robot import Robot, add_grasp_frame
 
 PACKAGE_PREFIX = "package://"
@@ -124,7 +125,9 @@ def from_urdf(
     """A :class:`Robot` from a URDF file (or a ``pinocchio.Model``).
 
     Args:
-        source: a URDF path (``package://`` allowed) or a pinocchio model with one-DOF joints.
+        source: a URDF path (``package://`` allowed) or a pinocchio model. Its kept joints must be
+            revolute, prismatic or continuous; a continuous joint is carried by its angle, with no
+            position limit (:mod:`qpctrl.models.joints`).
         loop: the two frames (A, B) the hands hold the object with. With ``q_grasp`` the grasp is
             taken there (a frame ``grasp`` on A's body at B; the loop becomes (``grasp``, B));
             without it A and B themselves must coincide at the default posture (all joints 0),
@@ -149,9 +152,12 @@ def from_urdf(
     else:
         model = parse_urdf(source)
         where = str(source)
+    model = angles_for_continuous(model)  # a continuous joint by its angle (models.joints)
     full = model
     model = _reduced(model, joints, lock)
     robot_name = name or str(model.name) or Path(where).stem
+    field = "joints" if joints is not None else "lock" if lock else "urdf"
+    check_supported(model, field, robot_name)
     pair = _pair(loop, "loop") if loop is not None else None
     contact_pair = _pair(contacts, "contacts") if contacts is not None else None
     if pair is not None and contact_pair is not None:
@@ -305,8 +311,6 @@ def _reduced(
                     f"lock.{j}: {value:.6g} is outside the joint's limits [{lo:.6g}, {hi:.6g}]"
                 )
             q_ref[iq] = value
-        elif joint.nq == 2 and joint.nv == 1:  # continuous (unbounded revolute): cos, sin
-            q_ref[iq], q_ref[iq + 1] = math.cos(value), math.sin(value)
         elif j in lock:
             raise ModelError(
                 f"lock.{j}: a {joint.shortname()} joint ({joint.nq} coordinates) is locked at its "

@@ -72,7 +72,8 @@ class Robot:
 
     Attributes:
         name: model name (``qpctrl.models.load`` key, or the URDF's robot name).
-        model: the ``pinocchio.Model``; every joint is one-DOF (nq == nv).
+        model: the ``pinocchio.Model``; every joint is one-DOF (nq == nv): revolute, prismatic, or
+            continuous carried by its angle with no position limit (:mod:`qpctrl.models.joints`).
         loop: (A, B), the frames that must coincide when the chain is closed, or None (open chain).
         contacts: (A0, B) the frames the grasp is taken from; A is a fixed frame that the grasp adds on
             A0's body so that it coincides with B at the grasp configuration (eq. 1 of 000).
@@ -100,14 +101,14 @@ class Robot:
 
     def __post_init__(self) -> None:
         if self.model.nq != self.model.nv:
-            odd = [
-                str(self.model.names[j])
-                for j in range(1, self.model.njoints)
-                if self.model.joints[j].nq != 1 or self.model.joints[j].nv != 1
-            ]
+            from .joints import check_supported, continuous_names
+
+            check_supported(self.model, "model", f"model {self.name!r}")
             raise ModelError(
-                f"model {self.name!r}: only one-DOF joints are supported (nq={self.model.nq}, "
-                f"nv={self.model.nv}); not one-DOF: {', '.join(odd[:5])} (lock them)"
+                f"model: model {self.name!r} has continuous joints in pinocchio's (cos, sin) form "
+                f"({', '.join(continuous_names(self.model)[:5])}); qpctrl carries them by their "
+                "angle: pass qpctrl.models.joints.angles_for_continuous(model), or load it with "
+                "from_urdf, which does"
             )
         if self.loop is not None:
             for name in self.loop:
@@ -206,6 +207,26 @@ class Robot:
     def upper(self) -> np.ndarray:
         """The joints' upper position limits (rad, m for a prismatic joint)."""
         return np.array(self.model.upperPositionLimit, dtype=float)
+
+    @property
+    def limited(self) -> np.ndarray:
+        """Which joints have position limits (a bool per joint): all but the continuous ones."""
+        return np.isfinite(self.lower) & np.isfinite(self.upper)
+
+    @property
+    def middle(self) -> np.ndarray:
+        """The middle of each joint's range (0 for a continuous joint)."""
+        lo, hi, limited = self.lower, self.upper, self.limited
+        return np.where(
+            limited, 0.5 * (np.where(limited, lo, 0.0) + np.where(limited, hi, 0.0)), 0.0
+        )
+
+    @property
+    def continuous(self) -> tuple[str, ...]:
+        """Names of the continuous joints (carried by their angle, no position limit)."""
+        return tuple(
+            n for n, bounded in zip(self.joint_names, self.limited, strict=True) if not bounded
+        )
 
     @property
     def velocity_limit(self) -> np.ndarray:
@@ -313,8 +334,11 @@ class Robot:
             )
 
     def random_configuration(self, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
-        """A uniform random q inside the position limits, shrunk by ``margin`` (rad) on each side."""
-        lo, hi = self.lower + margin, self.upper - margin
+        """A uniform random q inside the position limits, shrunk by ``margin`` (rad) on each side
+        (a continuous joint in [−π, π])."""
+        limited = self.limited
+        lo = np.where(limited, self.lower + margin, -math.pi)
+        hi = np.where(limited, self.upper - margin, math.pi)
         return lo + (hi - lo) * rng.random(self.nq)
 
     def object_placement(self) -> pin.SE3:
@@ -347,11 +371,11 @@ class Robot:
             raise ValueError(f"model {self.name!r} has no contact frames to grasp with")
         return add_grasp_frame(self, self.contacts[0], self.contacts[1], qv)
 
-    def to_urdf(self, path: str | Path | None = None) -> str:
+    def to_urdf(self, path: str | Path | None = None, continuous_as: str = "continuous") -> str:
         """URDF text of this robot with primitive geometry (see :mod:`qpctrl.models.urdf`)."""
         from .urdf import to_urdf
 
-        return to_urdf(self, path)
+        return to_urdf(self, path, continuous_as=continuous_as)
 
 
 def add_grasp_frame(robot: Robot, frame_a: str, frame_b: str, q: np.ndarray) -> Robot:

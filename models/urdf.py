@@ -8,13 +8,14 @@ back to the same doubles). The mapping is:
   loaded from a URDF) on the universe whose placement is the identity, e.g. ``torso``; ``base_link``
   if there is none. It stands for pinocchio's universe (joint 0).
 * **pinocchio joint → URDF joint** of the same name: ``revolute`` for RX/RY/RZ and
-  RevoluteUnaligned, ``prismatic`` for PX/PY/PZ and PrismaticUnaligned, with ``<axis>`` the joint
+  RevoluteUnaligned (``continuous`` when it has no position limit: a continuous joint carried by
+  its angle, see :mod:`qpctrl.models.joints`), ``prismatic`` for PX/PY/PZ and PrismaticUnaligned, with ``<axis>`` the joint
   axis, ``<origin>`` the joint placement ``model.jointPlacements[j]`` (xyz, and rpy from
   ``pinocchio.rpy.matrixToRpy``), ``<limit>`` from ``lowerPositionLimit``/``upperPositionLimit``/
   ``velocityLimit``/``effortLimit`` and ``<dynamics>`` from ``damping``/``friction`` when non-zero.
   Its parent link is the link of the parent joint; its child link is named after the joint's body
   (its ``BODY`` frame with identity placement), or ``<joint>_link`` if it has none. Any other joint
-  type (free-flyer, spherical, planar, unbounded, ...) raises a ``ValueError`` naming the joint.
+  type (free-flyer, spherical, planar, pinocchio's unbounded revolute in its (cos, sin) form, ...) raises a ``ValueError`` naming the joint.
 * **inertia** — the child link's ``<inertial>`` is ``model.inertias[j]`` (mass, centre of mass,
   inertia about the centre of mass, all in the joint frame, which is the link frame). A massless
   body gets a tiny mass (1e-9 kg) and inertia (1e-12 kg·m²) so that loaders accept it; the URDF
@@ -80,7 +81,18 @@ class _FixedLink:
     source: str  # the frame it comes from, for comments and the geometry
 
 
-def to_urdf(robot: Robot, path: str | Path | None = None, *, radius: float = 0.012) -> str:
+#: the limits (rad) a continuous joint is written with as ``continuous_as="revolute"``: a range no
+#: run reaches (a 3.6 rad/s joint turns for 28 s to get there)
+WIDE_LIMIT = 100.0
+
+
+def to_urdf(
+    robot: Robot,
+    path: str | Path | None = None,
+    *,
+    radius: float = 0.012,
+    continuous_as: str = "continuous",
+) -> str:
     """URDF text of ``robot.model`` with primitive geometry; also written to ``path`` if given.
 
     Args:
@@ -89,6 +101,11 @@ def to_urdf(robot: Robot, path: str | Path | None = None, *, radius: float = 0.0
         path: file to write the URDF to (UTF-8); its directory must exist.
         radius: radius (m) of the cylinders drawn along the links; spheres at the joints are 1.5
             times larger. The default suits the NAO's arms.
+        continuous_as: how a continuous joint (a revolute joint with no position limit,
+            :mod:`qpctrl.models.joints`) is written: ``"continuous"`` (a URDF continuous joint,
+            which pinocchio loads as its unbounded revolute joint and ``from_urdf`` carries by its
+            angle again), or ``"revolute"`` with limits ±:data:`WIDE_LIMIT` rad, for a peer that
+            carries every joint by one coordinate (PlaCo's ``set_joint``, Pink's indices).
 
     Returns:
         The URDF document as a string.
@@ -100,6 +117,10 @@ def to_urdf(robot: Robot, path: str | Path | None = None, *, radius: float = 0.0
     """
     if not (math.isfinite(radius) and radius > 0.0):
         raise ValueError(f"radius: expected a finite number > 0, got {radius!r}")
+    if continuous_as not in ("continuous", "revolute"):
+        raise ValueError(
+            f"continuous_as: expected 'continuous' or 'revolute', got {continuous_as!r}"
+        )
     model = robot.model
     joint_names = [str(n) for n in model.names]
     kinds = {j: _joint_kind(model, j) for j in range(1, model.njoints)}
@@ -178,6 +199,12 @@ def to_urdf(robot: Robot, path: str | Path | None = None, *, radius: float = 0.0
             "effort": float(model.effortLimit[iv]),
             "velocity": float(model.velocityLimit[iv]),
         }
+        if kind == "revolute" and limits["lower"] == -math.inf and limits["upper"] == math.inf:
+            if continuous_as == "continuous":  # a URDF continuous joint has no position limit
+                joint.set("type", "continuous")
+                del limits["lower"], limits["upper"]
+            else:
+                limits["lower"], limits["upper"] = -WIDE_LIMIT, WIDE_LIMIT
         for key, value in limits.items():
             if not math.isfinite(value):
                 raise ValueError(

@@ -7,8 +7,9 @@
   a grid of scenarios × solvers × random cases × parameters on Dask (scenarios.sweep)
 - ``qpctrl list``: the shipped scenarios, the models and the solvers installed here
 - ``qpctrl analyze [--model NAME | --scenario FILE | --urdf FILE --loop A,B] [--q name=value ...]
-  [--scheme q1,q2,q3,q7] [--json]``: the closed chain's mobility four ways, motion mode,
-  singularities and actuation-scheme table
+  [--scheme q1,q2,q3,q7] [--per-arm K] [--json]``: the closed chain's mobility four ways, motion
+  mode, singularities, actuation-scheme table and the schemes with K actuators on each arm (001's
+  hundred symmetric schemes)
 - ``qpctrl demo``: the NAO closed chain's mobility and the verdicts on two actuation schemes
 
 Exit codes: 0 ok, 1 the run failed its checks (or was interrupted, or a solver failed), 2 bad input.
@@ -796,10 +797,11 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     samples = _count(SAMPLES, args.samples, "--samples")
     seed = _count(SEED, args.seed, "--seed")
     try:
-        report = analyze(robot, q=q, scheme=scheme, samples=samples, seed=seed)
+        report = analyze(robot, q=q, scheme=scheme, samples=samples, seed=seed,
+                         per_arm=args.per_arm)  # fmt: skip
     except (KeyError, ValueError) as exc:
         text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
-        for ours, flag in (("scheme:", "--scheme:"), ("q:", "--q:")):  # the option's own name
+        for ours, flag in (("scheme:", "--scheme:"), ("q:", "--q:"), ("per_arm:", "--per-arm:")):
             if text.startswith(ours):
                 raise scenario_spec.ScenarioError(flag + text[len(ours) :]) from None
         raise scenario_spec.ScenarioError(f"analyze: {text}") from None
@@ -833,8 +835,15 @@ def cmd_robots(args: argparse.Namespace) -> int:
     if args.find_grasps:
         from qpctrl.kinematics.grasp import find_grasp
 
-        found = {}
-        for name in catalogue.names():
+        chosen = catalogue.names() if args.find_grasps == "all" else args.find_grasps.split(",")
+        for name in chosen:
+            if name not in catalogue.ENTRIES:
+                raise scenario_spec.ScenarioError(
+                    f"--find-grasps: {name!r} is not a catalogue robot"
+                    f"{suggestion(name, catalogue.names())}"
+                )
+        found: dict[str, Any] = dict(catalogue.stored_grasps())  # the others kept as stored
+        for name in chosen:
             entry = catalogue.ENTRIES[name]
             grasp = find_grasp(catalogue.open_catalogue(name), width=entry.width,
                                approach=entry.approach, direction=entry.direction)  # fmt: skip
@@ -934,6 +943,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     _repeated(p_an, "--q", "NAME=VALUE", "joint value (rad); default: the model's grasp posture")
     p_an.add_argument("--scheme", help="actuated joints, e.g. q1,q2,q3,q7 or joint names")
     p_an.add_argument(
+        "--per-arm", type=int, help="the schemes with K actuators on each arm (001's hundred "
+        "symmetric schemes: 2 on the NAO, the default where (nq − 6) / 2 is an integer)"
+    )  # fmt: skip
+    p_an.add_argument(
         "--samples", type=int, default=5, help="random closed configurations for the generic ranks"
     )
     p_an.add_argument("--seed", type=int, default=0)
@@ -958,8 +971,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub.add_parser("list", help="shipped scenarios, models, solvers installed")
     sub.add_parser("models", help="the shipped models")
     p_rob = sub.add_parser("robots", help="the catalogue robots of example-robot-data")
-    p_rob.add_argument("--find-grasps", action="store_true",
-                       help="find their grasps again and rewrite the stored file (maintainers)")  # fmt: skip
+    p_rob.add_argument("--find-grasps", nargs="?", const="all", metavar="NAMES",
+                       help="find their grasps again (all, or NAMES: comma-separated) and rewrite "
+                            "the stored file, the others kept (maintainers)")  # fmt: skip
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse exits 2 on bad input already

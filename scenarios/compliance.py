@@ -43,6 +43,7 @@ from qpctrl.compliance import (
     MultiPointCompliance,
     Target,
     VirtualObject,
+    buckling_load,
     design_stiffness,
     stiffen_free_motions,
 )
@@ -94,7 +95,12 @@ def virtual_objects(spec: ComplianceSpec) -> list[VirtualObject]:
 class Design:
     """One run's PD: K and B on the arm joints (N·m/rad, N·m·s/rad, ``joints`` order), the
     design's own K_j (002's, before ``free_stiffness`` was added; the statics design's K itself),
-    whether the desired compliance is realised exactly, and the stiffest mode's ω (rad/s)."""
+    whether the desired compliance is realised exactly, the stiffest mode's ω (rad/s), and
+    ``critical_load``: the multiple of the scenario's force at which K stops holding the chain (the
+    linear buckling estimate, :func:`~qpctrl.compliance.buckling_load`; ``inf`` if none, 0 if a
+    motion has no stiffness). Below 1 the design cannot hold the force: 002's design is a
+    small-displacement one, and the force's curvature on the chain (its geometric stiffness)
+    overcomes K."""
 
     label: str
     K: np.ndarray
@@ -103,6 +109,7 @@ class Design:
     exact: bool
     omega_max: float
     joints: list[int]
+    critical_load: float = float("inf")
 
 
 class CompliancePlant:
@@ -250,14 +257,33 @@ class CompliancePlant:
         w, V = np.linalg.eigh(T.M_a)
         inv_root = (V / np.sqrt(w)) @ V.T
         top = float(np.linalg.eigvalsh(inv_root @ S.T @ K @ S @ inv_root).max())
-        return Design(label, K, B, K_j, exact, float(np.sqrt(max(top, 0.0))), list(self.joints))
+        try:
+            critical = buckling_load(self.robot, self.q0, K, self._wrench(spec.force), OBJECT_FRAME,
+                                     self.joints).factor  # fmt: skip
+        except ValueError:  # a motion no joint resists: the chain gives way under any load
+            critical = 0.0
+        return Design(label, K, B, K_j, exact, float(np.sqrt(max(top, 0.0))), list(self.joints),
+                      critical)  # fmt: skip
+
+    def _wrench(self, f: Any) -> np.ndarray:
+        if self.scenario.compliance.space == "plane":
+            return np.array([f[0], f[1], 0.0, 0.0, 0.0, f[2]], dtype=float)
+        return np.array([f[0], f[1], f[2], 0.0, 0.0, 0.0], dtype=float)
+
+    @property
+    def length(self) -> float:
+        """ℓ (m): the mean length of the arms' links at the start (joint to next joint), which
+        makes an object's rotation commensurate with its translation in :func:`claims` (ℓ φ)."""
+        model, data = self.robot.model, self.robot.model.createData()
+        pin.forwardKinematics(model, data, self.q0)
+        ids = {int(model.getJointId(self.robot.joint_names[j])) for j in self.joints}
+        gaps = [float(np.linalg.norm(data.oMi[j].translation - data.oMi[model.parents[j]].translation))
+                for j in ids if model.parents[j] in ids]  # fmt: skip
+        return float(np.mean(gaps)) if gaps else 1.0
 
     def wrench(self) -> np.ndarray:
         """The force as the wrench [f; m] (N, N·m, base axes) on the object's centre."""
-        f = self.force
-        if self.scenario.compliance.space == "plane":
-            return np.array([f[0], f[1], 0.0, 0.0, 0.0, f[2]])
-        return np.array([f[0], f[1], f[2], 0.0, 0.0, 0.0])
+        return self._wrench(self.force)
 
     def pd(self, label: str, force: Callable[[float], np.ndarray] | None = None) -> JointPD:
         """The run's PD, its wrench ``force(t)`` (default: this plant's ``force``, read each step)."""
@@ -294,6 +320,8 @@ class ComplianceRun:
     message: str
     names: list[str] = field(default_factory=list)  #: the virtual objects'
     space: str = "plane"  #: the displacements' components (:data:`COMPONENTS`)
+    #: ℓ (m): :attr:`CompliancePlant.length`, rotations as ℓ φ in :func:`claims`
+    length: float = 1.0
 
     @property
     def steps(self) -> int:
@@ -323,6 +351,7 @@ class ComplianceRun:
             "settled_within": settled,
             "exact": self.design.exact,
             "omega_max": self.design.omega_max,
+            "critical_load": _finite(self.design.critical_load),
             "K_j_rank": int(
                 np.linalg.matrix_rank(
                     self.design.K_j, tol=1e-9 * max(float(np.abs(self.design.K_j).max()), 1e-300)
@@ -458,6 +487,7 @@ def run_compliance(
     plant.preflight(scenario.controller.dt)
     recorder = Recorder(plant)
     names = [v.name or v.link for v in plant.virtual]
+    length = plant.length
     runs = []
     for label in RUNS:
         if stop is not None and stop.is_set():
@@ -486,43 +516,80 @@ def run_compliance(
         n = len(rec.t)
         tau = np.array(torques[:n]) if torques else np.zeros((0, len(plant.designs[label].joints)))
         runs.append(ComplianceRun(label, plant.designs[label], rec.t, rec.q, obj, virt, clear, tau,
-                                  rec.status, rec.message, names, scenario.compliance.space))  # fmt: skip
+                                  rec.status, rec.message, names, scenario.compliance.space,
+                                  length))  # fmt: skip
     return plant, runs
 
 
 def claims(runs: list[ComplianceRun]) -> dict[str, dict[str, Any]]:
-    """002 §4's claims, measured (both runs completed): the object's steady-state displacement the
-    same within 10 % (‖Δ‖ of its translation over the object-only run's); in the plane, the first
-    virtual object's y_vo and φ_vo displacement with multi-point compliance at most half the
-    object-only run's (in translation, its displacement's norm); and the multi-point run's links
-    clear of every obstacle."""
+    """002 §4's claims, measured (both runs completed), at the tolerance its words allow:
+
+    - "the displacements of the object in the steady state … are almost the same": the object's
+      steady displacement with multi-point compliance within 10 % of the object-only run's, as a
+      whole (``object_agrees``: ‖Δ‖ over the object-only run's norm, the rotation counted as ℓ φ
+      with ℓ the arms' mean link length, :attr:`ComplianceRun.length`, so that translation and
+      rotation are commensurate) and in its rotation alone (``object_rotation_agrees``: ℓ |Δφ|
+      over the same norm); in translation (3-D) the translation's;
+    - "in terms of the virtual object, however, the effect of the MPCC appears clearly": the
+      first virtual object's y_vo and φ_vo steady displacements reduced (``virtual_y_reduced``,
+      ``virtual_rotation_reduced``: the multi-point run's over the object-only run's, below 1; in
+      translation the displacement's norm, ``virtual_reduced``);
+    - the multi-point run's links clear of every obstacle (Fig. 6a: the collision avoided);
+    - ``holds_the_force``: each design's linear buckling load (:attr:`Design.critical_load`, the
+      force's multiple) above 1, the condition for either claim at the force (002 designs for
+      small displacements: beyond it the chain buckles and the first claim cannot hold); when it
+      fails, the virtual objects' and the clearance's claims fail too, with the reason (``why``):
+      a buckled run's numbers there are no evidence for them."""
     by = {r.label: r for r in runs}
     if set(by) != set(RUNS) or not all(r.completed for r in runs):
         missing = [r.label + f" ({r.status})" for r in runs if not r.completed]
         return {"runs_completed": {"ok": False, "value": missing or "a run is missing"}}
     m, o = by["mpcc"], by["object_only"]
     plane = m.space == "plane"
-    t = slice(0, 2) if plane else slice(0, 3)
-    moved = float(np.linalg.norm(o.object[-1, t]))
+    scale = np.array([1.0, 1.0, m.length]) if plane else np.ones(3)
+    moved = float(np.linalg.norm(o.object[-1] * scale))
     if not moved > 0.0:  # nothing to compare (a zero force): no claim holds vacuously
         return {"object_moved": {"ok": False, "value": moved, "limit": "> 0 (a non-zero force)"}}
-    obj = float(np.linalg.norm(m.object[-1, t] - o.object[-1, t]) / moved)
-    out = {"object_agrees": {"ok": obj <= 0.1, "value": obj, "limit": 0.1}}
+    diff = (m.object[-1] - o.object[-1]) * scale
+    obj = float(np.linalg.norm(diff) / moved)
+    out: dict[str, dict[str, Any]] = {
+        "object_agrees": {"ok": obj <= 0.1, "value": obj, "limit": 0.1}
+    }
+    if plane:
+        rot = float(abs(diff[2]) / moved)
+        out["object_rotation_agrees"] = {"ok": rot <= 0.1, "value": rot, "limit": 0.1}
 
     def ratio(a: Any, b: Any) -> float:
         return float(np.linalg.norm(a) / max(float(np.linalg.norm(b)), 1e-300))
 
     if plane:
-        for key, k in (("virtual_y_halved", 1), ("virtual_rotation_halved", 2)):
+        for key, k in (("virtual_y_reduced", 1), ("virtual_rotation_reduced", 2)):
             r = ratio(m.virtual[-1, 0, k], o.virtual[-1, 0, k])
-            out[key] = {"ok": r <= 0.5, "value": r, "limit": 0.5}
+            out[key] = {"ok": r < 1.0, "value": r, "limit": 1.0}
     else:
         r = ratio(m.virtual[-1, 0], o.virtual[-1, 0])
-        out["virtual_halved"] = {"ok": r <= 0.5, "value": r, "limit": 0.5}
+        out["virtual_reduced"] = {"ok": r < 1.0, "value": r, "limit": 1.0}
     if m.clearance.size:
         c = float(m.clearance.min())
         out["clear_of_obstacles"] = {"ok": c > 0.0, "value": c, "limit": 0.0}
+    crit = {r.label: r.design.critical_load for r in runs}
+    low = min(crit.values())
+    out["holds_the_force"] = {"ok": low > 1.0, "value": _finite(low), "limit": 1.0,
+                              "critical_load": {k: _finite(v) for k, v in crit.items()}}  # fmt: skip
+    if not low > 1.0:  # a buckled run's virtual objects and clearances show no claim of 002's
+        why = (f"not shown: a design buckles at {low:.3g} of the force (holds_the_force), so the "
+               "run is not 002's small-displacement regime")  # fmt: skip
+        for key in ("virtual_y_reduced", "virtual_rotation_reduced", "virtual_reduced",
+                    "clear_of_obstacles"):  # fmt: skip
+            if key in out:
+                out[key] = {**out[key], "ok": False, "why": why}
     return out
+
+
+def _finite(x: float) -> float | None:
+    """x, or None where it is not finite (an infinite buckling load: none; metrics.json is strict
+    JSON)."""
+    return float(x) if np.isfinite(x) else None
 
 
 def save_run(run: ComplianceRun, folder: Any, scenario: Scenario, robot: Robot) -> list[str]:

@@ -289,6 +289,7 @@ def run_dynamic(
         tau=rec.tau[:rows].copy(),
         tau_asked=asked[:rows].copy(),
         effort=effort.copy(),
+        velocity_limit=robot.velocity_limit,
         dynamics={
             "law": law.name,
             "actuated": [robot.joint_names[i] for i in actuated],

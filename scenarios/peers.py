@@ -89,7 +89,7 @@ def export(robot: Robot, folder: Path) -> tuple[Path, Robot]:
     model.addFrame(pin.Frame(OBJECT, parent, a, placement, pin.FrameType.OP_FRAME))
     with_object = dataclasses.replace(robot, model=model)
     path = folder / f"{robot.name}_peer.urdf"
-    with_object.to_urdf(path)
+    with_object.to_urdf(path, continuous_as="revolute")  # the peers carry a joint by one number
     return path, with_object
 
 

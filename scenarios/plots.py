@@ -238,10 +238,17 @@ def compliance_displacements(runs: Sequence[ComplianceRun], path: Path) -> Drawn
 
 def compliance_postures(plant: CompliancePlant, runs: Sequence[ComplianceRun], path: Path) -> Drawn:
     """002 Fig. 6(a) and 7(a): the arms at the start and at the end of each run (links as
-    segments from joint to joint, the object between the contacts), the obstacles as rectangles,
-    the force as an arrow on the object; in the plane's axes, or for a spatial robot the force's
-    main axis and the base axis along which the robot spreads most besides it (what was drawn: per run the joints' coordinates on them at
-    the start and the end, and ``lines["gain"]``, the end's magnification)."""
+    segments from joint to joint, the object between the contacts; the end's displacements
+    magnified by ``gain``, said in the title), the obstacles as outlines (at their true place:
+    their gap is not magnified), the force as an arrow on the object; in the plane's axes, or for a
+    spatial robot the force's main axis and the base axis along which the robot spreads most
+    besides it. With obstacles, a last panel at true scale (no magnification) around the first
+    virtual object's link: the walls, the link at the start and at each run's end (the runs in
+    their colours and line styles), each run's least clearance (m) in its legend. What was drawn:
+    per run the joints' coordinates at the start and the end, ``lines["gain"]``, and with
+    obstacles ``curves["zoom"]`` (per run the link's two ends at its end, true scale: x and y),
+    ``lines["zoom_limits"]`` (x0, x1, y0, y1 of that panel) and ``lines["clearance"]`` (each
+    run's least clearance, in ``runs`` order)."""
     import pinocchio as pin
 
     robot = plant.robot
@@ -267,7 +274,10 @@ def compliance_postures(plant: CompliancePlant, runs: Sequence[ComplianceRun], p
     moved = max(float(np.abs(np.vstack(points_at(r.q[-1])) - np.vstack(start)).max()) for r in runs)
     steps = [m * 10.0**e for e in range(7) for m in (1.0, 2.0, 5.0)]  # 1, 2, 5, 10, …
     gain = max([g for g in steps if g * moved <= 0.05] or [1.0]) if moved > 0 else 1.0
-    fig, axes = plt.subplots(1, len(runs), figsize=(5.2 * len(runs), 5.2), squeeze=False)
+    obstacles = plant.scenario.compliance.obstacles
+    zoom = bool(obstacles) and bool(plant.virtual) and plane
+    panels = len(runs) + (1 if zoom else 0)
+    fig, axes = plt.subplots(1, panels, figsize=(5.2 * panels, 5.2), squeeze=False)
     drawn = Drawn(path)
     for ax, run in zip(axes[0], runs, strict=False):
         drawn.curves[run.label] = {}
@@ -290,12 +300,13 @@ def compliance_postures(plant: CompliancePlant, runs: Sequence[ComplianceRun], p
                     p_v = p0 + gain * (p_v - p0)
                 ax.plot(p_v[u], p_v[v], "*", color="tab:orange", ms=11, alpha=alpha,
                         label=f"virtual object: {vo.name}" if when == "end" else None)  # fmt: skip
-        for o in plant.scenario.compliance.obstacles:
+        for o in obstacles:  # outlines: their gap (true scale) is the last panel's
             ax.add_patch(
                 plt.Rectangle(
-                    o.min, o.max[0] - o.min[0], o.max[1] - o.min[1], color="0.2", alpha=0.6
+                    o.min, o.max[0] - o.min[0], o.max[1] - o.min[1], facecolor="none",
+                    edgecolor="0.2", lw=0.8, hatch="////", alpha=0.6,
                 )
-            )
+            )  # fmt: skip
         f = plant.wrench()[:3]  # the force (N, base axes)
         pin.framesForwardKinematics(model, data, run.q[0])
         c = data.oMf[robot.frame_id("object_a")].translation[[u, v]]
@@ -312,6 +323,8 @@ def compliance_postures(plant: CompliancePlant, runs: Sequence[ComplianceRun], p
         ax.set_ylabel(f"{names[v]} (m)")
         ax.grid(alpha=0.3)
     drawn.lines["gain"] = (gain,)
+    if zoom:
+        _zoom(axes[0][-1], plant, runs, drawn)
     shown = f"end (blue, displacements × {gain:g})" if gain > 1.0 else "end (blue)"
     fig.suptitle(
         f"start (grey) and {shown}; force {tuple(plant.scenario.compliance.force)} "
@@ -322,6 +335,66 @@ def compliance_postures(plant: CompliancePlant, runs: Sequence[ComplianceRun], p
     fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
     return drawn
+
+
+def _zoom(ax: Any, plant: CompliancePlant, runs: Sequence[ComplianceRun], drawn: Drawn) -> None:
+    """compliance_postures' last panel: the first virtual object's link (joint to next joint) and
+    the obstacles at true scale, the link at the start (grey) and at each run's end."""
+    import pinocchio as pin
+
+    robot = plant.robot
+    model, data = robot.model, robot.model.createData()
+    jid = int(model.getJointId(plant.virtual[0].link))
+    child = next((k for k in range(1, model.njoints) if model.parents[k] == jid), None)
+    point = np.asarray(plant.virtual[0].point, dtype=float)
+
+    def link(q: np.ndarray) -> np.ndarray:
+        pin.forwardKinematics(model, data, q)
+        a = np.asarray(data.oMi[jid].translation)
+        b = (np.asarray(data.oMi[child].translation) if child is not None
+             else np.asarray(data.oMi[jid].act(2.0 * point)))  # fmt: skip
+        return np.array([a[:2], b[:2]])
+
+    walls = plant.scenario.compliance.obstacles
+    start = link(runs[0].q[0])
+    pin.forwardKinematics(model, data, runs[0].q[0])
+    centre = np.asarray(data.oMi[jid].act(point))[:2]
+    ends = {r.label: link(r.q[-1]) for r in runs}
+    # a square about the virtual object at the start, three times its gap to the nearest wall, or
+    # more to hold a run's link that moved further (but not a buckled one's, metres away)
+    gap = float(runs[0].clearance[0, 0, :].min()) if runs[0].clearance.size else 0.0
+    half = 3.0 * max(gap, 1e-6)
+    for e in ends.values():
+        moved = float(np.abs(e.mean(axis=0) - start.mean(axis=0)).max())
+        if moved <= 3.0 * half:
+            half = max(half, 1.3 * moved)
+    x0, y0 = centre - half
+    x1, y1 = centre + half
+    for w in walls:
+        ax.add_patch(plt.Rectangle(w.min, w.max[0] - w.min[0], w.max[1] - w.min[1],
+                                   color="0.2", alpha=0.6))  # fmt: skip
+    ax.plot(start[:, 0], start[:, 1], "-", color="0.5", lw=3, alpha=0.6, label="start")
+    drawn.curves["zoom"] = {}
+    clear = []
+    for r in runs:
+        color, ls = _COMPLIANCE_STYLE.get(r.label, ("tab:green", "-"))
+        e = ends[r.label]
+        c = float(r.clearance[:, 0, :].min()) if r.clearance.size else float("nan")
+        clear.append(c)
+        ax.plot(e[:, 0], e[:, 1], ls, color=color, lw=2,
+                label=f"{TITLE.get(r.label, r.label)}: least clearance {c * 1e3:+.2f} mm")  # fmt: skip
+        drawn.curves["zoom"][r.label] = (e[:, 0], e[:, 1])
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_title(f"{plant.virtual[0].name} between the walls: true scale, no magnification",
+                 fontsize=9)  # fmt: skip
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(fontsize=7, loc="lower left")
+    ax.grid(alpha=0.3)
+    drawn.lines["zoom_limits"] = (float(x0), float(x1), float(y0), float(y1))
+    drawn.lines["clearance"] = tuple(clear)
 
 
 def _arm_chains(robot: Any) -> list[tuple[list[int], int]]:

@@ -63,6 +63,8 @@ class RunResult:
     tau_asked: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     effort: np.ndarray = field(default_factory=lambda: np.zeros(0))
     dynamics: dict[str, Any] = field(default_factory=dict)
+    #: a dynamic run's joint velocity limits (rad/s, the model's), for its velocity excursions
+    velocity_limit: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def steps(self) -> int:
@@ -105,12 +107,14 @@ class RunResult:
 
     def joint_margins(self) -> dict[str, float]:
         """Each joint's smallest limit margin over the run, min(q − q_min, q_max − q) (rad;
-        negative: beyond a limit), the start included."""
+        negative: beyond a limit), the start included; a continuous joint (no position limit) has
+        no entry."""
         q = np.vstack((self.q0[None, :], self.q)) if len(self.q0) else self.q
         if not len(q):
             return {}
         m = np.minimum(q - self.lower, self.upper - q).min(axis=0)
-        return {n: float(v) for n, v in zip(self.joint_names, m, strict=True)}
+        limited = np.isfinite(self.lower) & np.isfinite(self.upper)
+        return {n: float(v) for n, v, b in zip(self.joint_names, m, limited, strict=True) if b}
 
     def torque_ratios(self) -> dict[str, float]:
         """Each actuator's largest |τ| / τ_max the law asked over the run (a dynamic run)."""
@@ -119,16 +123,42 @@ class RunResult:
         r = (np.abs(self.tau_asked) / self.effort).max(axis=0)
         return {n: float(v) for n, v in zip(self.torque_names, r, strict=True)}
 
+    def velocity_excursions(self) -> dict[str, Any] | None:
+        """A dynamic run's joint speeds beyond the velocity limits: ``steps`` (at which some joint's
+        |q̇| exceeds its limit by more than 1e-9 rad/s, or is not finite), ``max_excess_rad_s`` (the
+        largest |q̇| − q̇_max, 0 when none exceeds) and, per joint that exceeds, its ``steps`` and
+        ``max_excess_rad_s``. The torque QP (and the PD through it) keeps the limits; the
+        computed-torque law (000 Fig. 10) does not know them. None without the limits (a run that
+        did not record them)."""
+        if self.velocity_limit.shape != (self.qdot.shape[-1],) or not self.steps:
+            return None
+        excess = np.abs(self.qdot) - self.velocity_limit
+        over = ~(excess <= VIOLATION_TOL)  # a NaN counts as over
+        worst = np.max(np.where(np.isnan(excess), np.inf, excess), axis=0)
+        return {
+            "steps": int(np.sum(over.any(axis=1))),
+            "max_excess_rad_s": float(max(0.0, worst.max())),
+            "joints": {
+                self.joint_names[j]: {
+                    "steps": int(np.sum(over[:, j])),
+                    "max_excess_rad_s": float(worst[j]),
+                }
+                for j in np.flatnonzero(over.any(axis=0))
+            },
+        }
+
     def dynamic_metrics(self) -> dict[str, Any]:
         """A dynamic run's figures: the largest |τ|/τ_max asked, the steps with an actuator at its
-        limit, the steps with an applied torque beyond it, the final pose (task) error, the
-        largest closure drift; and the plant and law."""
+        limit, the steps with an applied torque beyond it, the joint speeds beyond their limits
+        (:meth:`velocity_excursions`), the final pose (task) error, the largest closure drift; and
+        the plant and law."""
         ratio, at, beyond = saturation(self)
         return {
             "max_torque_ratio": ratio,
             "torque_ratios": self.torque_ratios(),
             "steps_saturated": at,
             "effort_violations": beyond,
+            "velocity_excursions": self.velocity_excursions(),
             "final_pose_error": float(self.task_error[-1]) if self.steps else None,
             "max_closure_drift": {
                 "position_m": float(self.closure_position.max(initial=0.0)),

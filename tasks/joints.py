@@ -48,8 +48,9 @@ class JointLimitCriterion(Task):
       so that after the projection P of eq. (34) the step still moves that joint away from its
       limit (P's diagonal is ≥ 0), and it asks for no motion while every joint is clear of its
       limits. The classic criterion weighs every joint's distance from its middle alike: on the NAO
-      the projected sum drove the joint nearest its limit further in (in ``point_to_point_limits``
-      LElbowRoll 0.0896 rad beyond its limit with it, 0.0523 rad with the plain pseudoinverse).
+      the projected sum drives the joint nearest its limit further in (in ``point_to_point_limits``,
+      gain 0.5 and max_step 0.02: LElbowRoll 0.0780 rad beyond its limit with it unguarded,
+      0.0523 rad with the plain pseudoinverse; the steep one keeps it 0.0413 rad inside).
     - ``kind="classic"`` (Liégeois 1977): φ(q) = Σ_i ((q_i − q̄_i)/Δ_i)², ∇φ = 2 (q − q̄)/Δ².
 
     The gain: the step asked for is a Newton step for the fraction ``gain`` of φ (whose least value
@@ -95,7 +96,7 @@ class JointLimitCriterion(Task):
             self.bounded &= mask
         self.lower = np.where(self.bounded, lo, -1.0)
         self.upper = np.where(self.bounded, hi, 1.0)
-        self.middle = np.where(self.bounded, 0.5 * (lo + hi), 0.0)
+        self.middle = 0.5 * (self.lower + self.upper) * self.bounded
         self.span = np.where(self.bounded, span, 1.0)
         self.scale = np.where(self.bounded, 2.0 / np.square(self.span), 0.0)  # classic: 2/Δ²
         self.Z = np.zeros(robot.nq)

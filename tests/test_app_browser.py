@@ -105,7 +105,7 @@ SMALL: ViewportSize = {"width": 800, "height": 500}  # TALOS's meshes: slow in s
 RENDER_DPR = 0.5
 TIMEOUT_MS = 60_000  # any single browser action (a bound: a loaded machine takes 2-3× longer)
 CLOSURE_BOUND = 1e-6  # m: 0.001 mm
-ROBOT_SPAN = 0.33  # the least fraction of the view's height the robot spans at load
+ROBOT_SPAN = 0.27  # the least fraction of the view's height the robot spans at load
 RESET_MESSAGE = "reset to the start configuration"
 SCENARIO = "point_to_point"  # the app's start
 TALOS_URDF = "package://talos_data/robots/talos_reduced.urdf"  # talos_lift's robot
@@ -705,9 +705,10 @@ def test_robot_fills_the_view_at_load(app: Any, tab: tuple[Page, Any]) -> None:
             "viewport": [VIEWPORT["width"], VIEWPORT["height"]],
         },
     )
-    # (a third at least: the framing holds the whole motion, every waypoint's object and its
+    # (27 % at least: the framing holds the whole motion, every waypoint's object and its
     # gizmo, left of the panel, where the width binds: 36 % at 1280x800 since issue 27, 46 % when
-    # the object could leave the view at the left)
+    # the object could leave the view at the left; 29.5 % at 960x600 since issue 30, the panel's
+    # share of the width taken as a 960 px window's, 42 %, for every window)
     assert span >= ROBOT_SPAN, (
         f"the robot spans {span:.0%} of the view's height (rows {rows[0]}-{rows[-1]})"
     )

@@ -37,7 +37,7 @@ def _across(robot: object) -> np.ndarray:
     ranges (recomputed from pinocchio's joint placements)."""
     model = robot.model  # type: ignore[attr-defined]
     data = model.createData()
-    mid = 0.5 * (np.array(robot.lower) + np.array(robot.upper))  # type: ignore[attr-defined]
+    mid = robot.middle  # type: ignore[attr-defined]
     pin.forwardKinematics(model, data, mid)
     fa, fb = (model.getFrameId(f) for f in robot.contacts)  # type: ignore[attr-defined]
     first = []
@@ -51,8 +51,8 @@ def _across(robot: object) -> np.ndarray:
     return np.asarray(u / np.linalg.norm(u))
 
 
-def test_the_catalogue_names_five_robots() -> None:
-    assert NAMES == ["baxter", "icub", "romeo", "talos", "two_pandas"]
+def test_the_catalogue_names_six_robots() -> None:
+    assert NAMES == ["baxter", "icub", "pr2", "romeo", "talos", "two_pandas"]
     assert set(cat.stored_grasps()) == set(NAMES)
 
 
@@ -151,7 +151,9 @@ def test_qpctrl_robots_lists_them_with_their_mobility() -> None:
 def test_bad_catalogue_input_is_named() -> None:
     with pytest.raises(ModelError, match=r"model: 'romeo' takes q_grasp= only, got axis"):
         load("romeo", axis="x")
-    with pytest.raises(KeyError, match=r"catalogue robots: baxter, icub, romeo, talos, two_pandas"):
+    with pytest.raises(
+        KeyError, match=r"catalogue robots: baxter, icub, pr2, romeo, talos, two_pandas"
+    ):
         load("romeoo")
     with pytest.raises(scenario_spec.ScenarioError, match=r"model.axis: the catalogue robot"):
         scenario_spec.parse(

@@ -5,7 +5,7 @@ are checked from the files alone: the closure (distance and angle of the two loo
 limits (q within [lower, upper], |q̇| ≤ the model's velocity limits) and the target (the held
 object's frame carried rigidly by the loop frames from the start) are recomputed here with pinocchio
 at the NPZ's configurations; the CSV is read back and compared with the NPZ to the last bit; the PNG
-figures are read back and must show curves. Bad scenario files and overrides exit 2 with a message
+figures are written and their axes' lines (as matplotlib held them at savefig) are the NPZ's arrays. Bad scenario files and overrides exit 2 with a message
 naming the field and write nothing.
 """
 
@@ -13,14 +13,17 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import signal
 import tomllib
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import matplotlib.figure
 import matplotlib.image
 import numpy as np
 import numpy.typing as npt
@@ -63,11 +66,6 @@ DYNAMIC: dict[str, tuple[set[str], list[tuple[float, int, float]]]] = {
     "dynamic_pid_trajectory": ({"pd", "computed_torque"}, [(2.5, 0, 3e-5), (5.5, 1, 1e-5)]),
     "torque_limits": ({"computed_torque"}, [(2.0, 0, 1e-5)]),  # a 2 cm step at K_p = 1e4
 }
-LINE_COLOURS = {  # matplotlib's tab: colours the plots use for the QP, "pseudo", "joint limit motion"
-    "qp": (0.1216, 0.4667, 0.7059),
-    "pseudo": (0.8392, 0.1529, 0.1569),
-    "joint limit motion": (0.1725, 0.6275, 0.1725),
-}
 CLOSURE_M = 1e-6  # 0.001 mm
 CLOSURE_RAD = 1e-5
 LIMIT_TOL = 1e-9  # runner.VIOLATION_TOL
@@ -85,13 +83,55 @@ def run_args(scenario: str, out: Path, *overrides: str, quiet: bool = True) -> l
 
 
 @dataclass
+class DrawnAxes:
+    """One matplotlib axes of a figure as it was written: its title and its lines (label, x, y)."""
+
+    title: str
+    lines: list[tuple[str, Array, Array]]
+
+
+@dataclass
 class ShippedRun:
     name: str
     out: Path
     result: Cli
+    #: each figure the run wrote (by its file name): its axes' titles and line data at savefig
+    drawn: dict[str, list[DrawnAxes]] = field(default_factory=dict)
 
 
 _RUNS: dict[str, ShippedRun] = {}
+
+
+@contextmanager
+def figures_drawn() -> Iterator[dict[str, list[DrawnAxes]]]:
+    """Record each figure matplotlib saves meanwhile (``Figure.savefig``): its axes' titles and
+    lines, by the name of the file it becomes (a staged ``.joints.png.<token>.tmp``: joints.png)."""
+    drawn: dict[str, list[DrawnAxes]] = {}
+    original = matplotlib.figure.Figure.savefig
+
+    def savefig(fig: matplotlib.figure.Figure, fname: Any, *args: Any, **kwargs: Any) -> None:
+        found = re.match(r"^\.?(.*?\.png)", Path(str(fname)).name)
+        drawn[found.group(1) if found else Path(str(fname)).name] = [
+            DrawnAxes(
+                ax.get_title(),
+                [
+                    (
+                        str(line.get_label()),
+                        np.asarray(line.get_xdata(), float),
+                        np.asarray(line.get_ydata(), float),
+                    )
+                    for line in ax.get_lines()
+                ],
+            )
+            for ax in fig.axes
+        ]
+        original(fig, fname, *args, **kwargs)
+
+    matplotlib.figure.Figure.savefig = savefig  # type: ignore[method-assign,assignment]
+    try:
+        yield drawn
+    finally:
+        matplotlib.figure.Figure.savefig = original  # type: ignore[method-assign]
 
 
 def shipped_run(name: str, factory: pytest.TempPathFactory) -> ShippedRun:
@@ -99,7 +139,9 @@ def shipped_run(name: str, factory: pytest.TempPathFactory) -> ShippedRun:
     if name not in _RUNS:
         out = factory.mktemp(name)
         overrides = [f"duration={SHORT[name][0]}"] if name in SHORT else []  # a dynamic one: whole
-        _RUNS[name] = ShippedRun(name, out, cli(run_args(name, out, *overrides)))
+        with figures_drawn() as drawn:
+            result = cli(run_args(name, out, *overrides))
+        _RUNS[name] = ShippedRun(name, out, result, drawn)
     return _RUNS[name]
 
 
@@ -193,7 +235,7 @@ def target_error(name: str, robot: Robot, q0: Array, q: Array, waypoint: int) ->
 
 
 #: compliance scenarios (002 §4), run whole by tests/test_compliance_runs.py
-COMPLIANCE = ("mpcc_nao", "mpcc_planar")
+COMPLIANCE = ("mpcc_nao", "mpcc_planar", "mpcc_planar_paper_force")
 
 
 # -- every shipped scenario -----------------------------------------------------------------------
@@ -342,6 +384,10 @@ def test_csv_reads_back_as_the_npz(shipped: ShippedRun) -> None:
 
 
 def test_plots_are_written_and_show_curves(shipped: ShippedRun) -> None:
+    """joints.png and errors.png are written, and what they drew (each axes' lines as matplotlib
+    held them when the file was saved) is the runs' recorded arrays: per joint panel q_j (000's
+    numbering) a curve per run, t and q with the start (0, q0) first, and the joint's two limits
+    as horizontal lines; the task error and the closure errors (+1e-16, on log axes) per run."""
     labels = ["qp"]
     if raw_toml(shipped.name).get("outputs", {}).get("compare_reference", True):
         labels += ["pseudo", "joint limit motion"]
@@ -350,13 +396,39 @@ def test_plots_are_written_and_show_curves(shipped: ShippedRun) -> None:
         assert path.is_file() and path.stat().st_size > 0
         img = np.asarray(matplotlib.image.imread(path), dtype=float)
         assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
-        rgb = img[..., :3].reshape(-1, 3)
-        assert float(rgb.var()) > 0.0
-        codes = np.round(rgb * 255).astype(np.int64) @ np.array([1 << 16, 1 << 8, 1])
-        assert len(np.unique(codes)) > 10
-        for label in labels:  # the QP's curves, and every run in the legend (curves may coincide)
-            near = np.all(np.abs(rgb - np.array(LINE_COLOURS[label])) < 0.02, axis=1)
-            assert int(near.sum()) > (500 if label == "qp" else 20), (name, label, int(near.sum()))
+    runs = {
+        label: npz(shipped.out / ("trajectory.npz" if label == "qp" else f"{comparison_stem(label.replace(' ', '_'))}.npz"))
+        for label in labels
+    }  # fmt: skip
+    z = runs["qp"]
+    names = [str(n) for n in z["joint_names"]]
+    shown = raw_toml(shipped.name).get("outputs", {}).get("joints") or names
+    panels = {ax.title: ax for ax in shipped.drawn["joints.png"] if ax.title}
+    assert list(panels) == [f"q{names.index(n) + 1} ({n})" for n in shown]
+    for n in shown:
+        i = names.index(n)
+        lines = panels[f"q{i + 1} ({n})"].lines
+        curves = {label: (x, y) for label, x, y in lines if not label.startswith("_")}
+        assert set(curves) == set(labels), n
+        for label, run in runs.items():
+            x, y = curves[label]
+            np.testing.assert_array_equal(x, np.concatenate(([0.0], run["t"])))
+            np.testing.assert_array_equal(y, np.concatenate(([run["q0"][i]], run["q"][:, i])))
+        flat = sorted(
+            float(y[0]) for label, _, y in lines if label.startswith("_") and np.ptp(y) == 0
+        )
+        limits = [float(v) for v in (z["lower"][i], z["upper"][i]) if np.isfinite(v)]
+        assert flat == limits, n
+    axes = {ax.title.split(" ")[0]: ax.lines for ax in shipped.drawn["errors.png"] if ax.title}
+    assert set(axes) == {"task", "closure"}
+    task = {label: (x, y) for label, x, y in axes["task"]}
+    closure = {label: (x, y) for label, x, y in axes["closure"]}
+    for label, run in runs.items():
+        for curve, key in ((task[label], "task_error"),
+                           (closure[f"{label}: position (m)"], "closure_position"),
+                           (closure[f"{label}: rotation (rad)"], "closure_rotation")):  # fmt: skip
+            np.testing.assert_array_equal(curve[0], run["t"])
+            np.testing.assert_array_equal(curve[1], run[key] + 1e-16)
 
 
 def test_limits_scenario_the_pseudoinverse_violates_and_the_qp_does_not(
@@ -1062,6 +1134,41 @@ def test_fig10_the_integral_term_removes_the_offset_a_pd_leaves(
     assert pid[-1] < 1e-6 and pid[-1] < 1e-3 * pd[-1]
     assert ct[-1] < 1e-5 and ct[-1] < 1e-2 * pd[-1]
     assert pid[-1] < pid[0] * 0.1  # still decaying (58× over the last second), no offset
+
+
+def test_fig10_the_computed_torque_law_passes_the_velocity_limits(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    """000 Fig. 10's step: metrics.json's ``velocity_excursions`` of each law (the steps at which a
+    joint's |q̇| passes the model's velocity limit, the largest excess, per joint) recounted from
+    the recorded q̇ and the model's limits: the torque QP and the PD through it keep them, the
+    computed-torque law (which does not know them) passes them on 52 steps, by up to 5.05 rad/s."""
+    run = shipped_run("dynamic_pid_step", tmp_path_factory)
+    robot, _ = actuators(run.name)
+    limit = robot.velocity_limit
+    m = metrics(run.out)
+    for stem, figures in (
+        ("trajectory", m),
+        ("trajectory_pd", m["comparisons"]["pd"]),
+        ("trajectory_computed_torque", m["comparisons"]["computed torque"]),
+    ):
+        excess = np.abs(npz(run.out / f"{stem}.npz")["qdot"]) - limit
+        over = excess > LIMIT_TOL
+        got = figures["velocity_excursions"]
+        assert got["steps"] == int(np.sum(over.any(axis=1))), stem
+        assert got["max_excess_rad_s"] == pytest.approx(max(0.0, float(excess.max())), abs=1e-12)
+        assert got["joints"] == {
+            robot.joint_names[j]: {
+                "steps": int(over[:, j].sum()),
+                "max_excess_rad_s": pytest.approx(float(excess[:, j].max()), abs=1e-12),
+            }
+            for j in np.flatnonzero(over.any(axis=0))
+        }, stem
+    assert m["velocity_excursions"]["steps"] == 0
+    assert m["comparisons"]["pd"]["velocity_excursions"]["steps"] == 0
+    law = m["comparisons"]["computed torque"]["velocity_excursions"]
+    assert law["steps"] == 52 and law["max_excess_rad_s"] == pytest.approx(5.05, abs=0.01)
+    assert set(law["joints"]) == {"RShoulderPitch", "RElbowYaw", "LElbowYaw", "LElbowRoll"}
 
 
 def test_fig10_a_pose_trajectory_is_tracked_and_converges(

@@ -300,6 +300,7 @@ def test_newton_projection_reports_singular_scheme(nao: Robot) -> None:
         chain.close(q)
     assert info.value.reason == "singular"
     chain.update(nao.q_grasp)
+    assert np.linalg.svd(chain.blocks().G_p, compute_uv=False)[-1] < 1e-12  # G_p loses a rank
     with pytest.raises(SingularSchemeError, match="G_p is singular"):
         chain.G()
 
@@ -328,10 +329,10 @@ def test_passive_grasp_axes_and_admissibility() -> None:
     """Coaxial grasp joints leave the object's spin to the grasp joints: no arm-only scheme works;
     Table 2's wrist-parallel axes admit one."""
     arms = [1, 2, 3, 6, 7, 8]
-    assert not actuation_scheme(load("nao_t14_passive_grasp"), arms, samples=10).admissible
-    assert actuation_scheme(
-        load("nao_t14_passive_grasp", axis="wrist"), arms, samples=10
-    ).admissible
+    coaxial = actuation_scheme(load("nao_t14_passive_grasp"), arms, samples=10)
+    assert not coaxial.admissible and (coaxial.rank_G_p, coaxial.rank_W) == (5, 5)
+    wrist = actuation_scheme(load("nao_t14_passive_grasp", axis="wrist"), arms, samples=10)
+    assert wrist.admissible and wrist.invertible == 10 and (wrist.rank_G_p, wrist.rank_W) == (6, 6)
 
 
 def test_partition_errors(nao: Robot) -> None:

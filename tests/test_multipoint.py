@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
+from scipy.linalg import null_space
 
 from qpctrl.compliance import MultiPointCompliance, VirtualObject
 from qpctrl.models.planar import planar_5_5
@@ -129,25 +130,102 @@ def test_virtual_arm_2_through_the_object_is_the_other_tips_translation(setup: t
         assert J_v[5, j] == pytest.approx(0.0, abs=1e-12)
 
 
+def _planar_pose(model: pin.Model, data: pin.Data, name: str) -> np.ndarray:
+    """(x, y, angle) of frame ``name`` (after framesForwardKinematics)."""
+    M = data.oMf[model.getFrameId(name)]
+    return np.array(
+        [M.translation[0], M.translation[1], np.arctan2(M.rotation[1, 0], M.rotation[0, 0])]
+    )
+
+
+def _closed_motions(robot: object, q: np.ndarray, held: tuple[str, ...] = ()) -> np.ndarray:
+    """An orthonormal basis (columns, 12 joints) of the joint motions that keep the loop closed at
+    q: the null space of J_c, the planar rows of the two loop frames' Jacobians (pinocchio's)
+    subtracted; with ``held`` frames, those that also leave these frames' angle unchanged."""
+    model = robot.model  # type: ignore[attr-defined]
+    data = model.createData()
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+
+    def J(name: str) -> np.ndarray:
+        f = model.getFrameId(name)
+        return pin.getFrameJacobian(model, data, f, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[
+            [0, 1, 5]
+        ]
+
+    a, b = robot.loop  # type: ignore[attr-defined]
+    rows = [J(a) - J(b), *(J(n)[2:] for n in held)]
+    return null_space(np.vstack(rows))
+
+
+def _measured(robot: object, q: np.ndarray) -> dict[str, np.ndarray]:
+    """(x, y, angle) at q of the object frame, the two tips (the contact points) and the virtual
+    object (the middle of arm 1's link 3, the link's angle), from pinocchio's placements."""
+    model = robot.model  # type: ignore[attr-defined]
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    pose = {n: _planar_pose(model, data, n) for n in ("object_a", "tip_1", "tip_2")}
+    point, angle = _pose(robot, q, "q1_3", np.array(MIDDLE))
+    return {**pose, "vo": np.array([*point, angle])}
+
+
 def test_the_concatenated_maps(setup: tuple) -> None:
-    """eq. (26)-(27): β stacks J_v1 over β_o; G = block-diag([I; I], G_o); C* and W block-diagonal.
-    Finding: with a virtual object on arm 1 and point contacts, β (10 × 10) has rank 7 at every
-    posture (by its structure; checked at two): the other arm's columns reach the virtual rows only through the object's contact-2
-    rows, and arm 1's five columns carry the three rows of each virtual arm and the contact-1 rows.
-    So 002 §4's case (m1 + m2 = 10 = 2l + l_c1 + l_c2) is never exactly determined: its solution is
-    eq. (34)'s least squares."""
+    """eq. (15), (23)-(27): dX_tr = G dX = β dθ on closed motions. At two closed postures (the
+    grasp, and the grasp re-taken 0.05 rad away), each small joint motion in the null space of J_c
+    (from pinocchio's Jacobians) is applied both ways (central differences, 1e-6 rad); the
+    virtual object's displacement dX_vo (the point's x, y and its link's angle), the object's dX_o
+    (frame ``object_a``) and the contact points' are measured, and G dX is compared with β dθ:
+
+    - virtual arm 1's rows (J_v1 dθ = dX_vo) and the object's rows (β_o dθ = G_o dX_o = H dX_c,
+      eq. 1-5) hold on every closed motion (9 of them), to 1e-7 per unit motion;
+    - virtual arm 2's rows (eq. 20 as printed, J_v2 dθ) equal dX_vo only on the closed motions in
+      which arm 1's tip and the object do not turn (7 of the 9): a point contact passes no
+      rotation, and eq. 20 carries arm 2's tip translation to arm 1's unchanged. On any closed
+      motion J_v2 dθ = dX_vo − (dφ_tip1 ẑ × (p − c_1) + dφ_o ẑ × (c_1 − c_2); dφ_tip1), checked too.
+
+    And the blocks: β = [J_v1; J_v2; β_o], G = block-diag([I; I], G_o) (eq. 18, 26-27), C* and W
+    block-diagonal. Finding: with a virtual object on arm 1 and point contacts, β (10 × 10) has
+    rank 7 at every posture (by its structure; checked at two): the other arm's columns reach the
+    virtual rows only through the object's contact-2 rows, and arm 1's five columns carry the three
+    rows of each virtual arm and the contact-1 rows. So 002 §4's case (m1 + m2 = 10 = 2l + l_c1 +
+    l_c2) is never exactly determined: its solution is eq. (34)'s least squares."""
     robot, mp = setup
     rng = np.random.default_rng(2)
-    for q in (robot.q_grasp, robot.q_grasp + np.concatenate((rng.normal(0, 0.05, 10), [0, 0]))):
-        m = mp.maps(q)
+    moved = planar_5_5(robot.q_grasp[:10] + rng.normal(0, 0.05, 10), contact="point")
+    postures = [(robot, mp), (moved, MultiPointCompliance(moved, C_O, mp.virtual_objects))]
+    z = np.array([0.0, 0.0, 1.0])
+    for held, multi in postures:
+        q = held.q_grasp
+        m = multi.maps(q)
+        arms = list(m.contacts.arm_joints)
         assert m.beta.shape == (10, 10) and m.G.shape == (10, 6)
         np.testing.assert_array_equal(m.beta[:6], m.J_v[0])
         np.testing.assert_array_equal(m.beta[6:], m.contacts.beta_o)
         np.testing.assert_array_equal(m.G[:6, :3], np.vstack((np.eye(3), np.eye(3))))
         np.testing.assert_array_equal(m.G[6:, 3:], m.contacts.G_o)
-        np.testing.assert_allclose(m.C_desired[:3, :3], _in_base(robot, q, C_V), atol=1e-18)
+        np.testing.assert_allclose(m.C_desired[:3, :3], _in_base(held, q, C_V), atol=1e-18)
         np.testing.assert_array_equal(m.C_desired[3:, 3:], C_O)
         assert np.linalg.matrix_rank(m.beta) == 7 and np.linalg.matrix_rank(m.G) == 6
+        at = _measured(held, q)
+        for basis, every in ((_closed_motions(held, q), True),
+                             (_closed_motions(held, q, ("tip_1", "object_a")), False)):  # fmt: skip
+            assert basis.shape[1] == (9 if every else 7)
+            for n in basis.T:
+                plus, minus = _measured(held, q + EPS * n), _measured(held, q - EPS * n)
+                d = {k: (plus[k] - minus[k]) / (2 * EPS) for k in plus}  # per unit motion
+                dX = np.concatenate((d["vo"], d["object_a"]))
+                G_dX, beta_dth = m.G @ dX, m.beta @ n[arms]
+                np.testing.assert_allclose(beta_dth[:3], G_dX[:3], atol=1e-7)  # virtual arm 1
+                np.testing.assert_allclose(beta_dth[6:], G_dX[6:], atol=1e-7)  # the object
+                dX_c = np.concatenate((d["tip_1"] * [1, 1, 0], d["tip_2"] * [1, 1, 0]))
+                np.testing.assert_allclose(m.contacts.H @ dX_c, G_dX[6:], atol=1e-7)
+                if not every:  # arm 1's tip and the object not turning: eq. (15) holds
+                    np.testing.assert_allclose(beta_dth[3:6], G_dX[3:6], atol=1e-7)
+                c1, c2, p = at["tip_1"], at["tip_2"], at["vo"]
+                lever = d["tip_1"][2] * np.cross(z, [*(p[:2] - c1[:2]), 0.0])[:2]
+                lever += d["object_a"][2] * np.cross(z, [*(c1[:2] - c2[:2]), 0.0])[:2]
+                expected = d["vo"] - np.array([*lever, d["tip_1"][2]])
+                np.testing.assert_allclose(beta_dth[3:6], expected, atol=1e-7)
     assert not mp.solve().exact
 
 

@@ -482,7 +482,7 @@ def test_unknown_names(nao: Robot) -> None:
     with pytest.raises(
         KeyError,
         match=r"model: unknown model 'nope'; shipped models: nao_t14, nao_t14_passive_grasp, "
-        r"planar_5_5; catalogue robots: baxter, icub, romeo, talos, two_pandas \(any other robot: "
+        r"planar_5_5; catalogue robots: baxter, icub, pr2, romeo, talos, two_pandas \(any other robot: "
         r"from_urdf\)",
     ):
         models.load("nope")

@@ -1,17 +1,21 @@
 """docs/papers.md against the code base and the papers.
 
-Every ``tests/…::test_…`` it cites is a test function of that file (read as text), every
-``qpctrl.…`` name it gives resolves (importlib, then getattr along the rest), every image it embeds
-is a file, and every numbered equation, table and figure of each paper has a row in that paper's
+Every ``tests/…::test_…`` it cites is a test function of that file (read as text) that asserts on
+a number (its syntax tree: an assert comparing with a number or ordering two values, an approx, an
+allclose, a ``np.testing.assert_…``, in the test or a helper of its file it calls; a refusal claim's
+test, a ``pytest.raises`` with its message, where the row claims a refusal), every ``qpctrl.…``
+name it gives resolves (importlib, then getattr along the rest), every image it embeds is a file, and every numbered equation, table and figure of each paper has a row in that paper's
 section. The counts are written here and checked against the papers' own text when it is available
 (``QPCTRL_PAPERS``, default the project's seeds folder).
 """
 
 from __future__ import annotations
 
+import ast
 import importlib
 import os
 import re
+from collections.abc import Mapping
 from pathlib import Path
 from types import ModuleType
 
@@ -127,6 +131,116 @@ def test_every_cited_test_exists() -> None:
         if not re.search(rf"^(?:async )?def {name}\(", source, flags=re.M):
             missing.append(f"{file}::{name}")
     assert not missing, missing
+
+
+#: numeric checks by the called function's name (np.testing's, pytest.approx, np.allclose, …)
+NUMERIC_CALLS = {
+    "approx", "allclose", "isclose", "array_equal", "array_less", "assert_allclose",
+    "assert_array_equal", "assert_array_less", "assert_almost_equal", "assert_array_almost_equal",
+    "assert_approx_equal", "assert_array_max_ulp",
+}  # fmt: skip
+#: cited tests whose row claims a refusal (bad input refused, naming it): they check the message of
+#: a ``pytest.raises`` instead of a number; each must use one (checked)
+REFUSALS = {
+    ("tests/test_compliance.py", "test_bad_inputs_name_the_field"): "002 eq. (43): a non-PSD C*",
+}
+
+
+def _call_name(node: ast.Call) -> str:
+    f = node.func
+    return f.attr if isinstance(f, ast.Attribute) else f.id if isinstance(f, ast.Name) else ""
+
+
+def _is_number(node: ast.AST) -> bool:
+    return (
+        isinstance(node, ast.Constant)
+        and isinstance(node.value, int | float | complex)
+        and not isinstance(node.value, bool)
+    )
+
+
+def _numeric(test: ast.AST) -> bool:
+    """Whether an assert's condition compares numbers: an ordering (<, ≤, >, ≥), a comparison
+    with a numeric literal somewhere in it, or a numeric call (approx, allclose, …)."""
+    for node in ast.walk(test):
+        if isinstance(node, ast.Compare):
+            if any(isinstance(op, ast.Lt | ast.LtE | ast.Gt | ast.GtE) for op in node.ops):
+                return True
+            if any(_is_number(n) for n in ast.walk(node)):
+                return True
+        if isinstance(node, ast.Call) and _call_name(node) in NUMERIC_CALLS:
+            return True
+    return False
+
+
+def _asserts_a_number(fn: ast.AST, helpers: Mapping[str, ast.AST], seen: set[str]) -> bool:
+    """Whether ``fn`` asserts on a number, itself or through the module's functions it calls."""
+    for node in ast.walk(fn):
+        if isinstance(node, ast.Assert) and _numeric(node.test):
+            return True
+        if isinstance(node, ast.Call):
+            name = _call_name(node)
+            if name.startswith("assert_") and name in NUMERIC_CALLS:
+                return True
+            if name in helpers and name not in seen:
+                seen.add(name)
+                if _asserts_a_number(helpers[name], helpers, seen):
+                    return True
+    return False
+
+
+def _raises_with_message(fn: ast.AST) -> bool:
+    return any(
+        isinstance(node, ast.Call)
+        and _call_name(node) == "raises"
+        and any(k.arg == "match" for k in node.keywords)
+        for node in ast.walk(fn)
+    )
+
+
+def test_every_cited_test_asserts_on_a_number() -> None:
+    """Each cited test is a module-level function of its file that checks a number (see the
+    module docstring), not only a name that resolves; the refusal claims' tests check a message."""
+    refs = set(TEST_REF.findall(_text()))
+    trees: dict[str, dict[str, ast.AST]] = {}
+    weak = []
+    for file, name in sorted(refs):
+        if file not in trees:
+            tree = ast.parse((ROOT / file).read_text(encoding="utf-8"), filename=file)
+            trees[file] = {n.name: n for n in tree.body
+                           if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef)}  # fmt: skip
+        funcs = trees[file]
+        fn = funcs.get(name)
+        if fn is None:
+            weak.append(f"{file}::{name}: not a module-level function")
+        elif (file, name) in REFUSALS:
+            if not _raises_with_message(fn):
+                weak.append(f"{file}::{name}: a refusal's test without pytest.raises(match=...)")
+        elif not _asserts_a_number(fn, funcs, {name}):
+            weak.append(f"{file}::{name}: asserts on no number")
+    assert not weak, weak
+    assert set(REFUSALS) <= refs  # (an entry no row cites any more goes)
+
+
+def test_the_number_check_tells_a_weak_test_from_a_strong_one() -> None:
+    """The syntax-tree check itself, on tests written here: one that only calls, one that checks a
+    flag, one that compares with a number, one through a helper, one with np.testing."""
+    source = """
+def helper(x):
+    np.testing.assert_allclose(x, 1.0)
+def test_calls(): run()
+def test_flag(): assert ok(run())
+def test_number(): assert run() == 4
+def test_order(): assert a < b
+def test_helper(): helper(run())
+def test_approx(): assert run() == pytest.approx(x)
+"""
+    funcs = {n.name: n for n in ast.parse(source).body if isinstance(n, ast.FunctionDef)}
+    got = {k: _asserts_a_number(f, funcs, {k}) for k, f in funcs.items() if k.startswith("test_")}
+    assert got == {
+        "test_calls": False, "test_flag": False, "test_number": True, "test_order": True,
+        "test_helper": True, "test_approx": True,
+    }  # fmt: skip
 
 
 def test_every_named_module_and_function_exists() -> None:

@@ -763,7 +763,7 @@ def test_the_headline_says_failed_when_a_check_failed(tmp_path: Path) -> None:
                "--out", str(tmp_path / "c"), "--quiet"])  # fmt: skip
     assert res.code == 1  # 5 steps: the virtual object has not settled, its claims fail
     assert res.out.splitlines()[0].startswith(
-        "scenario mpcc_planar: FAILED (checks virtual_y_halved"
+        "scenario mpcc_planar: FAILED (checks virtual_y_reduced"
     )
 
 

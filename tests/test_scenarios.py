@@ -106,7 +106,7 @@ def raw(name: str) -> dict[str, Any]:
 # -- scenario files -------------------------------------------------------------------------------
 def test_shipped_lists_the_toml_files() -> None:
     # (and the compliance scenarios, which have no task: tests/test_compliance_runs.py)
-    assert spec.shipped() == sorted([*SHORT, "mpcc_nao", "mpcc_planar"])
+    assert spec.shipped() == sorted([*SHORT, "mpcc_nao", "mpcc_planar", "mpcc_planar_paper_force"])
 
 
 @pytest.mark.parametrize("name", sorted(SHORT))

@@ -278,7 +278,7 @@ def test_named_schemes(table: sch.SchemeTable) -> None:
 
 def test_scheme_table_is_stable_across_seeds(nao: Robot, table: sch.SchemeTable) -> None:
     other = sch.actuation_schemes(nao, samples=3, seed=11)
-    assert other.counts == table.counts
+    assert other.counts == table.counts and other.counts["admissible"] == 139
     assert [s.admissible for s in other.schemes] == [s.admissible for s in table.schemes]
 
 

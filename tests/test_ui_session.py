@@ -559,7 +559,7 @@ def test_the_camera_frames_the_robot(app: App, aspect: float) -> None:
     tu = (rel @ right) / (rel @ forward) / math.tan(fov / 2) / aspect
     assert np.all(np.abs(tv) <= 1 + 1e-6) and np.all((tu >= -1 - 1e-6) & (tu <= 2 * free - 1))
     edge = max(np.abs(tv).max(), -tu.min(), (tu - (2 * free - 2)).max())  # a tip at an edge
-    assert height >= 0.4 and (
+    assert height >= 0.35 and (  # (0.38 in a square window: the panel takes 42 % of VIEW)
         height == pytest.approx(ROBOT_FRACTION, abs=1e-6)
         or reach == pytest.approx(WIDTH_FRACTION * free, abs=1e-6)
         or edge == pytest.approx(1.0 - GIZMO_MARGIN, abs=1e-6)

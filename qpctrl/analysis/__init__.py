@@ -17,7 +17,14 @@ from .mobility_methods import (
     motion_mode,
 )
 from .report import analyze, format_report
-from .schemes import ActuationScheme, SchemeTable, actuation_scheme, actuation_schemes, scheme_count
+from .schemes import (
+    ActuationScheme,
+    SchemeTable,
+    actuation_scheme,
+    actuation_schemes,
+    per_arm_schemes,
+    scheme_count,
+)
 from .screws import ChainScrews, Screw, chain_screws
 from .singularity import (
     Singularities,
@@ -60,6 +67,7 @@ __all__ = [
     "mobility_rank",
     "mobility_screw",
     "motion_mode",
+    "per_arm_schemes",
     "scheme_conditions",
     "scheme_count",
     "singularities",

@@ -3,9 +3,10 @@
 :func:`analyze` gathers 001's analysis of a robot at one configuration into a JSON-serialisable dict:
 the mobility four ways (§4.1-4.4), the object's motion mode (§4.4.2), the limb, constraint and
 actuation singularity checks (§5), the singular loci and scheme conditions the robot's model
-declares (``robot.facts``: the NAO's, derived in its own joint convention), and the table of every
-actuation scheme (§5.2.2) with its counts when there are not too many. :func:`format_report` turns
-that dict into text.
+declares (``robot.facts``: the NAO's, derived in its own joint convention), the table of every
+actuation scheme (§5.2.2) with its counts when there are not too many, and the schemes with as many
+actuators on each arm (§5.2.2's "one hundred" symmetric schemes on the NAO) beside the paper's
+statement. :func:`format_report` turns that dict into text.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from qpctrl.records import to_jsonable
 
 from .loci import constraint_loci, limb_loci, scheme_conditions
 from .mobility_methods import mobility, motion_mode
-from .schemes import actuation_schemes, scheme_count
+from .schemes import actuation_schemes, per_arm_schemes, scheme_count
 from .screws import chain_screws
 from .singularity import singularities
 
@@ -30,6 +31,12 @@ from .singularity import singularities
 MAX_SCHEMES = 5000
 #: the text lists every scheme up to this many, beyond it the inadmissible ones only
 MAX_LISTED = 300
+#: 001 §5.2.2's statement the per-arm section is printed beside
+PAPER_SYMMETRIC = (
+    '001 §5.2.2: "Since it is possible to actuate any four of the ten joints there are 210 possible '
+    "actuation schemes. By excluding non-symmetrical actuation schemes, one hundred actuation "
+    'schemes remain."'
+)
 
 
 def analyze(
@@ -41,6 +48,7 @@ def analyze(
     rtol: float = RTOL,
     table: bool = True,
     max_schemes: int = MAX_SCHEMES,
+    per_arm: int | None = None,
 ) -> dict[str, Any]:
     """The analysis of ``robot`` at ``q`` (default: its grasp configuration; where the loop does not
     close at q the grasp is re-taken there) as a JSON-serialisable dict.
@@ -54,7 +62,11 @@ def analyze(
     without); ``scheme_conditions`` (the model's singularity conditions of the scheme, if it declares
     them); ``schemes`` (every actuation scheme classified, with ``counts``; None when ``table`` is
     False or there are more than ``max_schemes``: ``scheme_count`` says how many, and ``--scheme``
-    checks one).
+    checks one); ``per_arm``: the schemes with ``per_arm`` actuators on each arm
+    (:func:`~.schemes.per_arm_schemes`: 001's one hundred symmetric schemes, two per arm on the
+    NAO, and the mirrored ones among them), by default (None) for the count that makes G_p square
+    where there is one ((nq − 6) / 2), skipped where not or without ``table``; an explicit count
+    that does not fit is a ValueError naming ``per_arm``.
     """
     q0 = robot.q_grasp if q is None else robot.check_configuration(q)
     cs = chain_screws(robot, q0, rtol)
@@ -84,6 +96,7 @@ def analyze(
         "scheme_count": count,
         "n_actuated": robot.nq - len(robot.loop_rows),
         "schemes": None,
+        "per_arm": None,
     }
     if facts.limb_loci:
         loci = limb_loci(held)
@@ -95,6 +108,18 @@ def analyze(
     )
     if table and 0 < count <= max_schemes:
         out["schemes"] = actuation_schemes(robot, samples, seed, rtol=rtol)
+    k = per_arm
+    if k is None and table and (robot.nq - len(robot.loop_rows)) % 2 == 0:
+        k = (robot.nq - len(robot.loop_rows)) // 2
+    if k is not None:
+        try:
+            split = per_arm_schemes(robot, k, samples, seed, rtol, table=out["schemes"],
+                                    max_schemes=max_schemes)  # fmt: skip
+        except ValueError:
+            if per_arm is not None:  # asked for: the caller hears why
+                raise
+        else:
+            out["per_arm"] = {"paper": PAPER_SYMMETRIC, "table": split}
     return dict(to_jsonable(out))
 
 
@@ -220,4 +245,58 @@ def format_report(d: dict[str, Any]) -> str:
             verdict = "admissible" if e["admissible"] else "inadmissible"
             add(f"  {e['label']:<{width}}{verdict:<14}{e['rank_G_p']:>5}{e['rank_W']:>4}"
                 f"{e['rank_W_c']:>5}{e['rank_W_a']:>5}")  # fmt: skip
+    if d.get("per_arm"):
+        lines.extend(_per_arm_lines(d["per_arm"], d["schemes"]))
     return "\n".join(lines)
+
+
+def _per_arm_lines(section: dict[str, Any], full: dict[str, Any] | None) -> list[str]:
+    """The per-arm schemes' section (001 §5.2.2's hundred symmetric schemes) beside the paper;
+    ``full``: the full table, for the paper's examples outside the section."""
+    t = section["table"]
+    k, cnt, mc = t["per_arm"], t["counts"], t["mirrored_counts"]
+    rows = t["schemes"]
+    nao = t["model"] == "nao_t14"  # (001's robot: its counts and examples)
+    out = [
+        f"\nActuation schemes with {k} actuators on each arm (001 §5.2.2's symmetric schemes), "
+        f"{t['samples']} random closed configurations:",
+        f"  {section['paper']}",
+        f'  we read "symmetric" as {k} actuators on each arm: {cnt["total"]} schemes'
+        + (
+            " (C(5, 2)² = 100, the paper's count: the only reading that gives it; the mirrored "
+            f"reading, the same joints of both arms, gives {mc['total']}; a scheme and its mirror "
+            "image counted once, (210 + 10) / 2 = 110)"
+            if nao
+            else ""
+        ),
+        f"  admissible {cnt['admissible']}, inadmissible {cnt['inadmissible']}",
+    ]
+    for key, v in cnt.items():
+        if key not in ("total", "admissible", "inadmissible"):
+            out.append(f"    {v:>4}  {key}")
+    reasons: dict[str, list[str]] = {}
+    for e in rows:
+        if not e["admissible"]:
+            reasons.setdefault(e["reason"], []).append(e["label"])
+    for reason, labels in reasons.items():
+        shown = " ".join(labels[:4]) + (f" … (+{len(labels) - 4})" if len(labels) > 4 else "")
+        out.append(f"  {shown}: {reason}")
+    mirrored = {tuple(m) for m in t["mirrored"]}
+    good = [e["label"] for e in rows if e["admissible"] and tuple(e["actuated"]) in mirrored]
+    out.append(
+        f"  mirrored (the same joints of both arms): {mc['total']}, admissible {mc['admissible']}"
+        + (f" ({' '.join(good)})" if good else "")
+        + f", inadmissible {mc['inadmissible']}"
+    )
+    by = {e["label"]: e for e in rows}
+    every = {e["label"]: e for e in full["schemes"]} if full else {}
+    for example, which in (("[q1 q2 q6 q7]", "Example 1"), ("[q1 q2 q3 q7]", "Example 2")):
+        if nao:
+            e = by.get(example)
+            f = every.get(example)
+            out.append(
+                f"  001's {which} {example}: "
+                + (f"among them, {e['verdict']}" if e else f"not among them (not {k} per arm")
+                + ("" if e else f"; in the full table {f['verdict']})" if f else ")")
+            )
+    return out

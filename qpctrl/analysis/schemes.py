@@ -8,7 +8,9 @@ is **admissible** when both have full rank at a generic sample (the largest rank
 singularities have measure zero). :func:`actuation_scheme` classifies one scheme and
 :func:`actuation_schemes` every choice of nq − 6 actuated joints (210 for the NAO), with the same
 record, :class:`ActuationScheme`; an inadmissible scheme gets its reason from the twists left
-undriven.
+undriven. :func:`per_arm_schemes` classifies the schemes with as many actuators on each arm (001
+§5.2.2's "one hundred" symmetric schemes: two per arm, C(5, 2)² = 100 on the NAO), and marks the
+mirrored ones (the same joints of both arms: 10 of them).
 
 With a trunk (joints that move both arms) each chain's twist system includes the trunk's joints: a
 passive trunk joint moves both hands alike, the loop cannot see it, so G_p has a zero column and the
@@ -21,11 +23,11 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
-from itertools import combinations
+from itertools import combinations, product
 
 import numpy as np
 
-from qpctrl.kinematics import Partition, closed_samples
+from qpctrl.kinematics import Partition, closed_samples, loop_chains
 from qpctrl.linalg import RTOL
 from qpctrl.models import Robot
 
@@ -90,25 +92,41 @@ class ActuationScheme:
         return "admissible" if self.admissible else f"inadmissible: {self.category}"
 
 
+def _counts(schemes: Sequence[ActuationScheme]) -> dict[str, int]:
+    out = {"total": len(schemes), "admissible": sum(s.admissible for s in schemes)}
+    out["inadmissible"] = out["total"] - out["admissible"]
+    cats = Counter(s.category for s in schemes if not s.admissible)
+    out.update(sorted(cats.items()))
+    return out
+
+
 @dataclass(frozen=True)
 class SchemeTable:
-    """Every choice of ``n_actuated`` actuated joints, classified (:func:`actuation_schemes`)."""
+    """Every choice of ``n_actuated`` actuated joints, classified (:func:`actuation_schemes`); or,
+    with ``per_arm`` set, those with ``per_arm`` actuators on each arm (:func:`per_arm_schemes`),
+    ``mirrored`` holding the actuated tuples of those that actuate the same joints of both arms."""
 
     model: str
     n_actuated: int
     samples: int
     seed: int
     schemes: tuple[ActuationScheme, ...]
-    __json_extra__ = ("counts",)
+    per_arm: int | None = None
+    mirrored: tuple[tuple[int, ...], ...] = ()
+    __json_extra__ = ("counts", "mirrored_counts")
 
     @property
     def counts(self) -> dict[str, int]:
         """``total``, ``admissible``, ``inadmissible`` and the number in each category."""
-        out = {"total": len(self.schemes), "admissible": sum(s.admissible for s in self.schemes)}
-        out["inadmissible"] = out["total"] - out["admissible"]
-        cats = Counter(s.category for s in self.schemes if not s.admissible)
-        out.update(sorted(cats.items()))
-        return out
+        return _counts(self.schemes)
+
+    @property
+    def mirrored_counts(self) -> dict[str, int] | None:
+        """:attr:`counts` of the mirrored schemes (a per-arm table; None for the full table)."""
+        if self.per_arm is None:
+            return None
+        keep = set(self.mirrored)
+        return _counts([s for s in self.schemes if s.actuated in keep])
 
     def find(self, scheme: Sequence[int]) -> ActuationScheme:
         """The entry of a scheme given by 1-based joint numbers, e.g. ``[1, 2, 3, 7]``."""
@@ -359,3 +377,69 @@ def actuation_schemes(
     return SchemeTable(
         robot.name, n_act, samples, seed, tuple(_classify(robot, schemes, samples, seed, rtol))
     )
+
+
+def _per_arm_split(
+    robot: Robot, per_arm: int
+) -> tuple[list[tuple[int, ...]], set[tuple[int, ...]]]:
+    """The schemes with ``per_arm`` actuated joints on each arm (q indices, sorted; the trunk's and
+    the joints outside the loop passive) and the mirrored ones among them; ValueError naming
+    ``per_arm`` when that many cannot make a square G_p."""
+    ch = loop_chains(robot)
+    m = len(robot.loop_rows)
+    fits = (robot.nq - m) / 2
+    if isinstance(per_arm, bool) or not isinstance(per_arm, int) or per_arm != fits:
+        want = f"{int(fits)}" if fits == int(fits) and fits >= 0 else "an integer, which is none"
+        raise ValueError(
+            f"per_arm: expected (nq − {m}) / 2 = {want} for {robot.name!r} ({robot.nq} joints: "
+            f"the joints left passive must be as many as the loop's {m} equations, so that G_p is "
+            f"square, 000 eq. 11), got {per_arm!r}"
+        )
+    if per_arm > min(len(ch.a), len(ch.b)):
+        raise ValueError(
+            f"per_arm: expected at most {min(len(ch.a), len(ch.b))} (the shorter arm's joints: "
+            f"{len(ch.a)} and {len(ch.b)}), got {per_arm}"
+        )
+    schemes = [tuple(sorted(a + b)) for a, b in product(combinations(ch.a, per_arm),
+                                                        combinations(ch.b, per_arm))]  # fmt: skip
+    mirrored = set()
+    if len(ch.a) == len(ch.b):  # the same positions along both chains
+        for pos in combinations(range(len(ch.a)), per_arm):
+            mirrored.add(tuple(sorted([ch.a[i] for i in pos] + [ch.b[i] for i in pos])))
+    return schemes, mirrored
+
+
+def per_arm_schemes(
+    robot: Robot,
+    per_arm: int = 2,
+    samples: int = 5,
+    seed: int = 0,
+    rtol: float = RTOL,
+    table: SchemeTable | None = None,
+    max_schemes: int | None = None,
+) -> SchemeTable:
+    """The actuation schemes with ``per_arm`` actuated joints on each arm, classified as
+    :func:`actuation_schemes` does (the same samples for the same ``samples`` and ``seed``).
+
+    001 §5.2.2: "Since it is possible to actuate any four of the ten joints there are 210 possible
+    actuation schemes. By excluding non-symmetrical actuation schemes, one hundred actuation schemes
+    remain." Two actuators per arm is the reading that gives one hundred: C(5, 2)² = 100 (the
+    mirrored reading, the same joints of both arms, gives C(5, 2) = 10; counting a scheme and its
+    mirror image once gives (210 + 10) / 2 = 110). The table's ``mirrored`` marks the 10.
+    ``table``: a full table of the robot (:func:`actuation_schemes`, same samples and seed) to take
+    the verdicts from instead of classifying again. More schemes than ``max_schemes`` (if given) is
+    a ValueError naming ``per_arm``.
+    """
+    schemes, mirrored = _per_arm_split(robot, per_arm)
+    if max_schemes is not None and len(schemes) > max_schemes:
+        raise ValueError(
+            f"per_arm: {per_arm} per arm gives {len(schemes)} schemes, more than {max_schemes}"
+        )
+    if table is not None and table.n_actuated == 2 * per_arm:
+        by = {s.actuated: s for s in table.schemes}
+        rows = [by[k] for k in schemes]
+        samples, seed = table.samples, table.seed
+    else:
+        rows = _classify(robot, schemes, samples, seed, rtol)
+    return SchemeTable(robot.name, 2 * per_arm, samples, seed, tuple(rows), per_arm,
+                       tuple(sorted(mirrored)))  # fmt: skip

@@ -25,6 +25,13 @@ the contact to p, which eq. 20 as printed leaves out). S_vi = [I I], H_vi = I, s
 **Concatenated** (eq. 23-27): β = [β_v1; …; β_o], G = block-diag[G_v1, …, G_o], the desired C* =
 block-diag[C_v1, …, C_o] (no cross compliance asked for; a virtual object's C_vi turned from its
 link's axes to the base's) and W block-diagonal from the weights.
+
+**The weights** (eq. 34's W): 002 gives none for §4, only the rule that W "can assign order of
+priority to each object according to the given task" (§3). Its task is the object's compliance
+and the virtual objects' the subtask ("the subtask is to avoid any collision", §4), so scenario
+``mpcc_planar`` weighs the object's rows 1000 times a virtual object's: that priority's limit (the
+design, and the compliance it gives the chain, no longer change with the ratio: 2e-6 of the
+largest entry from 1000 : 1 to 1e5 : 1), not a value chosen to pass a check.
 """
 
 from __future__ import annotations

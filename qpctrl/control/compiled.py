@@ -47,7 +47,8 @@ A controller runs compiled when :func:`unsupported` finds nothing: solver ``"daq
 task and constraint with a record (the built-in tasks: the object point, point on plane and pose on
 the model's object frames, the joint-limit criterion, posture, damping, link point and link
 orientation; the built-in constraints: the loop closure, joint position limits, velocity bounds,
-half-spaces and singularity barriers, hard or soft), a loop closure, a model of revolute joints; a
+half-spaces and singularity barriers, hard or soft), a loop closure, a model of revolute and
+prismatic joints (a continuous joint carried by its angle, :mod:`qpctrl.models.joints`); a
 layout made by a conflict (a task split or softened for one step) runs in Python for that step.
 """
 
@@ -80,7 +81,9 @@ else:
 IMPLEMENTATION = Choice(("auto", "compiled", "python"))
 SOLVER = "daqp-direct"
 _AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0),
-         "JointModelRZ": (0.0, 0.0, 1.0)}  # fmt: skip
+         "JointModelRZ": (0.0, 0.0, 1.0), "JointModelPX": (1.0, 0.0, 0.0),
+         "JointModelPY": (0.0, 1.0, 0.0), "JointModelPZ": (0.0, 0.0, 1.0)}  # fmt: skip
+_UNALIGNED = ("JointModelRevoluteUnaligned", "JointModelPrismaticUnaligned")
 
 
 def available() -> bool:
@@ -221,8 +224,8 @@ def _unsupported_model(model: pin.Model) -> str:
     for j in range(1, model.njoints):
         joint = model.joints[j]
         kind = joint.shortname()
-        if kind not in _AXES and kind != "JointModelRevoluteUnaligned":
-            return f"joint {model.names[j]!r} is a {kind} (compiled: revolute joints)"
+        if kind not in _AXES and kind not in _UNALIGNED:
+            return f"joint {model.names[j]!r} is a {kind} (compiled: revolute and prismatic joints)"
     return ""
 
 
@@ -291,13 +294,13 @@ def _placement(M: pin.SE3) -> list[float]:
 
 
 def _model(step: ModuleType, model: pin.Model, frames: list[int]) -> Any:
-    """The model's record: its joints (revolute), placements and axes, and ``frames`` (their
+    """The model's record: its joints (revolute, prismatic), placements and axes, and ``frames`` (their
     parent joints and placements), in the compiled kinematics' order."""
     axes: list[list[float]] = [[0.0, 0.0, 1.0]]
     for j in range(1, model.njoints):
         joint = model.joints[j]
         aligned = _AXES.get(joint.shortname())
-        # revolute about an unaligned axis otherwise
+        # revolute or prismatic along an unaligned axis otherwise
         axes.append(list(aligned or (float(a) for a in joint.extract().axis)))
     return step.Model(
         nq=model.nq,

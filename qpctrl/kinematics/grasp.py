@@ -130,8 +130,11 @@ class GraspProblem:
         self.centre = np.asarray(centre, dtype=float)
         self.ua, self.ub = (u / np.linalg.norm(u) for u in approach)
         self.vb = _normals(self.ub)  # two unit axes of B normal to u_B
-        self.lower = np.array(robot.lower, dtype=float)
-        self.upper = np.array(robot.upper, dtype=float)
+        #: the search's box: the limits, and one turn [−π, π] for a continuous joint (its angle
+        #: covers every posture there); a margin is counted for the limited joints only
+        self.limited = robot.limited
+        self.lower = np.where(self.limited, robot.lower, -math.pi)
+        self.upper = np.where(self.limited, robot.upper, math.pi)
         self.half = 0.5 * (self.upper - self.lower)
         chains = frame_chains(self.model, self.fa, self.fb, robot.nq)
         if not chains.a or not chains.b:
@@ -159,7 +162,7 @@ class GraspProblem:
 
     @property
     def middle(self) -> np.ndarray:
-        return 0.5 * (np.array(self.robot.lower) + np.array(self.robot.upper))
+        return self.robot.middle
 
     def _kinematics(self, q: np.ndarray) -> tuple[pin.SE3, pin.SE3, np.ndarray, np.ndarray]:
         m, d = self.model, self.data
@@ -237,8 +240,10 @@ class GraspProblem:
         )
 
     def margins(self, q: np.ndarray) -> np.ndarray:
-        """Each joint's normalised limit margin (1: the middle of its range, 0: a limit)."""
-        return np.minimum(q - self.lower, self.upper - q) / self.half
+        """Each joint's normalised limit margin (1: the middle of its range, 0: a limit; inf for a
+        continuous joint, which has none)."""
+        m = np.minimum(q - self.lower, self.upper - q) / self.half
+        return np.where(self.limited, m, math.inf)
 
     def sigmas(self, q: np.ndarray) -> dict[str, float]:
         """σ_min of each arm's scaled Jacobian, of the closure's, and of its passive columns."""
@@ -278,7 +283,7 @@ def approach_axis(robot: Robot, frame: str, q: np.ndarray | None = None) -> np.n
     middle of the ranges). ModelError when every joint origin is nearer (a frame with no arm)."""
     model, data = robot.model, robot.model.createData()
     fid = robot.frame_id(frame, "loop")
-    q = 0.5 * (np.array(robot.lower) + np.array(robot.upper)) if q is None else q
+    q = robot.middle if q is None else q
     pin.framesForwardKinematics(model, data, q)
     f = data.oMf[fid]
     for j in reversed(list(model.supports[int(model.frames[fid].parentJoint)])):
@@ -400,13 +405,6 @@ def find_grasp(
     fa_name, fb_name = str(frames[0]), str(frames[1])
     if not isinstance(starts, int) or isinstance(starts, bool) or not 1 <= starts <= 1000:
         raise ValueError(f"starts: expected a whole number in [1, 1000], got {starts!r}")
-    lower, upper = np.array(open_robot.lower), np.array(open_robot.upper)
-    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
-        bad = [n for n, lo, hi in zip(open_robot.joint_names, lower, upper, strict=True)
-               if not (np.isfinite(lo) and np.isfinite(hi))]  # fmt: skip
-        raise ModelError(
-            f"joints: {bad[:5]} have no finite position limits (the search needs them)"
-        )
     if approach is None:
         axes = (approach_axis(open_robot, fa_name), approach_axis(open_robot, fb_name))
     else:
@@ -535,6 +533,7 @@ def _polish(
 
     n = len(q0)
     half = problem.half
+    k = np.flatnonzero(problem.limited)  # the margins' rows: a continuous joint has none
 
     def sig(x: np.ndarray) -> np.ndarray:
         return np.array(list(problem.sigmas(x[:n]).values())) - x[n]
@@ -550,10 +549,10 @@ def _polish(
             {"type": "eq", "fun": lambda x: weights * problem.residual(x[:n]),
              "jac": lambda x: np.hstack([weights[:, None] * problem.jacobian(x[:n]),
                                          np.zeros((len(weights), 1))])},
-            {"type": "ineq", "fun": lambda x: (x[:n] - problem.lower) / half - x[n],
-             "jac": lambda x: np.hstack([np.diag(1 / half), -np.ones((n, 1))])},
-            {"type": "ineq", "fun": lambda x: (problem.upper - x[:n]) / half - x[n],
-             "jac": lambda x: np.hstack([np.diag(-1 / half), -np.ones((n, 1))])},
+            {"type": "ineq", "fun": lambda x: ((x[:n] - problem.lower) / half - x[n])[k],
+             "jac": lambda x: np.hstack([np.diag(1 / half), -np.ones((n, 1))])[k]},
+            {"type": "ineq", "fun": lambda x: ((problem.upper - x[:n]) / half - x[n])[k],
+             "jac": lambda x: np.hstack([np.diag(-1 / half), -np.ones((n, 1))])[k]},
             {"type": "ineq", "fun": sig},
         ],
         options={"maxiter": 200, "ftol": 1e-10},

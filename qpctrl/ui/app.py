@@ -57,7 +57,7 @@ from .replay import (
     size_text,
     speed_of,
 )
-from .scene import Scene, rotation_of, window
+from .scene import Scene, rotation_of
 from .session import Session
 
 RATE = Range(1.0, 1000.0, unit="Hz", meaning="the control loop's rate")
@@ -519,22 +519,23 @@ class App:
         self.scene.frame_client(client)
         threading.Thread(target=self._reframe, args=(client,), daemon=True).start()
 
-    def _reframe(self, client: viser.ClientHandle, timeout: float = 5.0) -> None:
-        """Frame a new client again for its window's shape once it reports it (its first camera
-        message, within ``timeout`` s), unless its camera was moved meanwhile."""
+    def _reframe(self, client: viser.ClientHandle, timeout: float = 30.0) -> None:
+        """Frame a new client again for its window's shape once it reports it, and again each
+        time it reports a camera the framing did not leave (Scene.camera_state "unset": a tab
+        still loading reports viser's default camera after the framing was sent, or loses the
+        point looked at), for ``timeout`` s, unless its camera was moved meanwhile ("moved")."""
         framing = self.scene.framing
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and not self._stop.is_set():
-            if window(client) is not None:
-                with self._scene_lock:
-                    if (
-                        framing is not None
-                        and self.scene.framing is framing
-                        and np.allclose(client.camera.position, framing.position, atol=1e-4)
-                    ):
-                        self.scene.frame_client(client)
-                return
-            time.sleep(0.05)
+            with self._scene_lock:
+                if self.scene.framing is not framing:
+                    return
+                state = self.scene.camera_state(client)
+                if state == "moved":
+                    return
+                if state == "unset":
+                    self.scene.frame_client(client)
+            time.sleep(0.1)
 
     # -- the loop -----------------------------------------------------------------------------------------
     def _draw(self) -> None:

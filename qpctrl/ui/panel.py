@@ -25,6 +25,7 @@ import math
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -177,6 +178,24 @@ def _red(text: str) -> str:
 _UNSHOWN = object()
 
 
+def open_entry(app: Any) -> str:
+    """The Scenario dropdown's entry of the scenario open: the App's catalogue entry whose file
+    the open scenario was read from, however it was opened (``app.py --scenario FILE``, the
+    dropdown's Open, Python's ``App.load(path)``), else the entry last loaded by name, else the
+    first entry (the dropdown shows one of its options)."""
+    entries: dict[str, Any] = app.catalogue.entries
+    source = str(app.session.world.base.source or "")
+    if source:
+        with contextlib.suppress(OSError):
+            opened = Path(source).resolve()
+            if app.entry in entries and Path(entries[app.entry]).resolve() == opened:
+                return str(app.entry)
+            for entry, path in entries.items():
+                if Path(path).resolve() == opened:
+                    return str(entry)
+    return str(app.entry) if app.entry in entries else next(iter(entries))
+
+
 @dataclass(frozen=True)
 class Typed:
     """A vector field's commit: its texts as typed, which boxes were typed into (or stepped; a
@@ -228,9 +247,9 @@ class Panel:
             self.download = gui.add_button_group("Download", ("CSV", "npz"),
                                                  hint="The last finished recording (unticked, at its limit or at a Reset) as "
                                                       "trajectory.csv or .npz; before one has finished, the one in progress so far")  # fmt: skip
-            self.scenario = gui.add_dropdown("Scenario", app.catalogue.names,
-                                             initial_value=app.entry if app.entry in app.catalogue.entries else app.catalogue.names[0],
-                                             hint="A scenario this server offers: the shipped ones and the files app.py --scenario FILE named")  # fmt: skip
+            self.scenario = gui.add_dropdown("Scenario", app.catalogue.names, initial_value=open_entry(app),
+                                             hint="The scenario open, and the choice Open loads: the shipped ones and the files "
+                                                  "app.py --scenario FILE named")  # fmt: skip
             self.load = gui.add_button_group("Open", (LOAD,),
                                              hint="Load the chosen scenario and play its waypoints and plane motion under play/pause")  # fmt: skip
         with gui.add_folder("Replay", expand_by_default=False):
@@ -817,6 +836,7 @@ class Panel:
             if list(self.mode.options) != list(world.modes):
                 self.mode.options = list(world.modes)
             self._put(self.mode, world.mode)
+            self._put(self.scenario, open_entry(self.app))  # (a choice not loaded yet: kept)
             if s.solver in self.solver.options:
                 self._put(self.solver, s.solver)
             self._put(self.limits, s.joint_limits)
@@ -1162,8 +1182,9 @@ class Panel:
             "|:--|--:|--:|--:|--:|--:|" + ("--:|--:|" if dynamic else "--:|" if pd else ""),
         ]
         for j in joints:
-            cells = [j.name] + [
-                f"{math.degrees(v):.2f}" for v in (j.q, j.qdot, j.lower, j.upper, j.margin)
+            cells = [j.name] + [  # (a continuous joint has no limit: "none")
+                f"{math.degrees(v):.2f}" if math.isfinite(v) else "none"
+                for v in (j.q, j.qdot, j.lower, j.upper, j.margin)
             ]
             if dynamic:
                 cells += [f"{v:.3f}" if v is not None else "–" for v in (j.tau, j.effort)]
@@ -1296,12 +1317,20 @@ class Panel:
                 ds = np.zeros((len(t), width))
             out = (t, *ds.T)
         elif choice == ALL_JOINTS:
-            span = np.where(hi > lo, hi - lo, 1.0)
-            normalised = (qs - lo) / span
+            # 0 at the lower limit, 1 at the upper; a continuous joint's angle over one turn
+            limited = world.robot.limited
+            lo = np.where(limited, lo, -math.pi)
+            span = np.where(limited, np.where(hi > lo, hi - lo, 1.0), 2 * math.pi)
+            turn = np.where(limited, qs, np.remainder(qs + math.pi, 2 * math.pi) - math.pi)
+            normalised = (turn - lo) / span
             out = (t, *normalised.T, np.zeros_like(t), np.ones_like(t))
         else:
             j = world.robot.joint_names.index(choice)  # (in degrees, as the Joints table)
             deg = 180.0 / math.pi
-            out = (t, qs[:, j] * deg, np.full_like(t, lo[j] * deg), np.full_like(t, hi[j] * deg))
+            if world.robot.limited[j]:
+                bounds = np.full_like(t, lo[j] * deg), np.full_like(t, hi[j] * deg)
+            else:  # a continuous joint: no limit lines (they sit on its trace)
+                bounds = qs[:, j] * deg, qs[:, j] * deg
+            out = (t, qs[:, j] * deg, *bounds)
         assert count is None or len(out) == count
         return tuple(np.asarray(a, dtype=float) for a in out)

@@ -1,6 +1,7 @@
-"""The UI's 3-D scene (viser): the robot from its URDF (the scenario's own file with its meshes when
-they all load, else the model's primitive geometry, with each mesh not found named in the messages
-and the log), the held object, a body between the arms' bases,
+"""The UI's 3-D scene (viser): the robot from its URDF (the scenario's own file, or a catalogue
+robot's, with its meshes when they all load, each in its file's or its URDF's colours or a neutral
+grey, lit by a key and a fill light; else the model's primitive geometry, with each mesh not found
+named in the messages and the log), the held object, a body between the arms' bases,
 the ground grid and the world axes, the target gizmo (and the plane's, in point-on-plane mode),
 the stack's half-spaces and a gizmo for each of its other tasks with a target (its handle: a drag
 sets that term's target, :meth:`Scene._draw_term_gizmos`), warning markers on joints near a limit,
@@ -12,9 +13,10 @@ inside), each virtual object as a frame on its link (x along it), and the object
 virtual objects' displacements from their rests as arrows magnified :attr:`Scene.arrow_scale`
 times.
 
-The camera frames the robot at load, with the object and the target's gizmo at each of the
-scenario's waypoints (:func:`framing`: their bounding box at most 80 % of the view's height, the
-gizmo inside the view, left of the control panel). Static
+The camera frames the robot at load (its meshes' extent included), with the object and the
+target's gizmo at each of the scenario's waypoints (:func:`framing`: their bounding box at most
+80 % of the view's height, the gizmo inside the view, left of the control panel as it is in a
+960 × 600 window: :data:`VIEW`). Static
 geometry is built once per robot: a reset or a mode change on the same robot keeps it. A draw sends
 only what changed (viser skips unchanged properties; the joints are not updated when q is not).
 """
@@ -53,7 +55,23 @@ GIZMO_MARGIN = 0.06  #: the target gizmo's tips stay this far (of the half-view)
 GIZMO_SIZE = 0.25  #: the target gizmo's arrows' length, of the robot's size (:func:`gizmo_scale`)
 WIDTH_FRACTION = 0.95  #: ... and within this fraction of the free half-width left of the panel
 PANEL_PX = 400.0  #: the width viser's control panel (control_width "large") covers on the right
-VIEW = (1280.0, 800.0)  #: the window size assumed until a client reports its own
+#: the window the framing is made for, the smallest the UI is made for: a client reports its
+#: canvas in device pixels at a varying pixel ratio, not its window's width, so the panel's share
+#: of the width is taken as this window's (42 %); in a wider window it covers less, and a robot
+#: framed for this one stays clear of it (its shape, 16:10, until the client reports its own)
+VIEW = (960.0, 600.0)
+#: viser's camera before a tab applies the one the server sets (position, point looked at)
+VIEWER_CAMERA = ((3.0, 3.0, 3.0), (0.0, 0.0, 0.0))
+#: a mesh that neither its file nor its URDF colours: a mid grey with a blue cast, dark enough to
+#: read against the white background and the ground grid, light enough to show its shading
+NEUTRAL = (150, 156, 168)
+#: the scene's lights (the default ones light from straight above, and the environment map at
+#: full intensity lights every side alike: light meshes looked flat and washed out): the
+#: environment dimmed to this, a key light from the camera's side (front, left, above) and a
+#: weaker fill from the other side, so that a link's sides differ in shade
+ENVIRONMENT = 0.2
+KEY_LIGHT = ((1.2, 0.9, 1.6), 1.2)  #: (where it shines from, world axes; intensity)
+FILL_LIGHT = ((0.4, -1.5, 0.6), 0.4)
 WARNING = (255, 150, 0)  #: joints within NEAR_LIMIT of a limit
 AT_LIMIT_COLOUR = (220, 30, 30)  #: joints at a limit
 #: the ghost: translucent magenta (no other node's colour), its surfaces inflated by GHOST_SHELL
@@ -203,6 +221,90 @@ def urdf_with_meshes(path: Path) -> tuple[Any | None, str | None]:
             f"{visuals - drawn} of {visuals} visuals could not be loaded (a mesh file unreadable?)",
         )
     return urdf, None
+
+
+def catalogue_urdf(name: str, folder: Path) -> Path | None:
+    """The URDF the catalogue robot ``name`` (``model = NAME``: qpctrl.models.catalogue) is
+    built from, to draw its meshes: its file, or a composed model's URDF text written to
+    ``folder`` (its meshes its parts' ``package://`` files); None for a robot not in it, or a
+    composed one without its text."""
+    from qpctrl.models import catalogue as cat
+
+    entry = cat.ENTRIES.get(name)
+    if entry is None:
+        return None
+    if entry.compose is None:
+        return resolve_path(entry.source, "urdf")
+    if entry.urdf_text is None:
+        return None
+    path = folder / f"{name}.urdf"
+    path.write_text(entry.urdf_text())
+    return path
+
+
+def has_colour(mesh: Any) -> bool:
+    """A trimesh mesh carries a colour of its own: face or vertex colours (its file's, or its
+    URDF material's, which yourdfpy writes into them), or a material with a base colour, a
+    diffuse colour or a texture (a COLLADA or glTF file's)."""
+    import trimesh
+
+    visual = mesh.visual
+    if isinstance(visual, trimesh.visual.ColorVisuals):
+        return visual.kind is not None
+    material = getattr(visual, "material", None)
+    return material is not None and any(
+        getattr(material, attr, None) is not None
+        for attr in ("baseColorFactor", "baseColorTexture", "diffuse", "image")
+    )
+
+
+def shade_meshes(urdf: Any) -> int:
+    """Colour each visual mesh of ``urdf`` (yourdfpy, loaded with its scene) that has no colour
+    of its own (:func:`has_colour`) :data:`NEUTRAL`, in place; the others keep their file's or
+    their URDF's colours. How many were shaded."""
+    import trimesh
+
+    shaded = 0
+    for mesh in urdf.scene.geometry.values():
+        if not has_colour(mesh):
+            mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=(*NEUTRAL, 255))
+            shaded += 1
+    return shaded
+
+
+def mesh_points(urdf: Any, cfg: np.ndarray) -> np.ndarray:
+    """The corners of each visual mesh's bounding box (in the mesh's own axes) with ``urdf``
+    (yourdfpy) at ``cfg`` (its actuated joints' values), in world axes: the drawn robot's
+    extent, which its joint frames alone miss (an arm's links are ~10 cm thick)."""
+    urdf.update_cfg(cfg)
+    scene = urdf.scene
+    points = []
+    for node in scene.graph.nodes_geometry:
+        T, name = scene.graph.get(node)
+        mesh = scene.geometry.get(name)
+        if mesh is None or not len(mesh.vertices):
+            continue
+        corners = box_corners(np.mean(mesh.bounds, axis=0), np.eye(3), np.ptp(mesh.bounds, axis=0))
+        points.append(corners @ np.asarray(T)[:3, :3].T + np.asarray(T)[:3, 3])
+    return np.vstack(points) if points else np.zeros((0, 3))
+
+
+def drawn_posture(urdf: Any, locked: dict[str, float]) -> np.ndarray:
+    """The drawn URDF's actuated joints' values where the model's q does not give them: a
+    locked joint at its scenario's value, a joint the model locked without one at 0, or at the
+    middle of its range where 0 is outside it (as qpctrl.models locks it:
+    models.loading.default_posture)."""
+    values = []
+    for name, joint in zip(urdf.actuated_joint_names, urdf.actuated_joints, strict=True):
+        value = locked.get(name)
+        if value is None:
+            lo = getattr(joint.limit, "lower", None)
+            hi = getattr(joint.limit, "upper", None)
+            value = 0.0
+            if lo is not None and hi is not None and math.isfinite(lo) and math.isfinite(hi):
+                value = 0.5 * (lo + hi) if lo <= hi and (lo > 0.0 or hi < 0.0) else 0.0
+        values.append(float(value))
+    return np.array(values)
 
 
 def window(client: viser.ClientHandle) -> tuple[float, float] | None:
@@ -373,6 +475,7 @@ def framing(
     free: float | None = None,
     reach: float = 0.0,
     object_dims: tuple[float, ...] = (),
+    extent: np.ndarray | None = None,
 ) -> Framing:
     """Frame the robot: its joints, frames and object at q0, seen from the front, to the side and
     above (a robot lying flat in a horizontal plane, as the planar ones do: from above, tilted
@@ -384,7 +487,8 @@ def framing(
     the line joining them), and the object's box (``object_dims``, in its start orientation, or
     the target's in a pose task) at each. ``reach`` (m): the target gizmo's arrows' length: its
     extremes (:func:`gizmo_points`) at each target are kept inside the view too, left of the
-    panel; the framing's ``size`` is the robot's."""
+    panel; the framing's ``size`` is the robot's. ``extent``: points of the drawn geometry at q0
+    (its meshes' boxes' corners, :func:`mesh_points`), in the robot's box too."""
     free = free_fraction(VIEW[0]) if free is None else min(max(float(free), 0.2), 1.0)
     data = world.robot.model.createData()
     pin.framesForwardKinematics(world.robot.model, data, world.q0)
@@ -393,6 +497,8 @@ def framing(
     held = ObjectFrame(world.robot)
     held.update(chain)
     robot = np.array([f.translation for f in data.oMf] + [held.position])
+    if extent is not None and len(extent):
+        robot = np.vstack((robot, np.asarray(extent, dtype=float).reshape(-1, 3)))
     size = max(float((robot.max(axis=0) - robot.min(axis=0)).max()), 0.05)
     floor = float(robot[:, 2].min())
     # where the object goes (its box at each waypoint's target) and the gizmo there: the box
@@ -489,7 +595,13 @@ class Scene:
         #: why the scenario's URDF is drawn as primitives (its meshes not found, ...), or None
         self.mesh_problem: str | None = None
         self._body_box: Any = None
+        self._locked: dict[str, float] = {}  #: the drawn URDF's locked joints' scenario values
+        #: the drawn meshes' boxes' corners at the framed world's q0 (None: drawn as primitives)
+        self._extent: np.ndarray | None = None
+        self.lights = self._light()
         self.framing: Framing | None = None
+        #: the framing for a window's (fov, shape): :meth:`_window_framing`
+        self._framings: dict[tuple[float, float], Framing] = {}
         self._world: World | None = None
         self.urdf_view: ViserUrdf | None = None
         self.ghost_view: ViserUrdf | None = None
@@ -527,6 +639,16 @@ class Scene:
     def close(self) -> None:
         self._inbox.shutdown(wait=False, cancel_futures=True)
         self._tmp.cleanup()
+
+    def _light(self) -> list[Any]:
+        """The scene's lighting (:data:`ENVIRONMENT`, :data:`KEY_LIGHT`, :data:`FILL_LIGHT`):
+        viser's environment map dimmed, a key and a fill light; the lights' handles."""
+        scene = self.server.scene
+        scene.configure_environment_map("city", environment_intensity=ENVIRONMENT)
+        return [
+            scene.add_light_directional(f"/lights/{name}", position=where, intensity=intensity)
+            for name, (where, intensity) in (("key", KEY_LIGHT), ("fill", FILL_LIGHT))
+        ]
 
     # -- building -----------------------------------------------------------------------------------
     def show(self, session: Session) -> None:
@@ -582,12 +704,11 @@ class Scene:
         self.ghost_view.update_cfg = self._ghost_poser.update  # type: ignore[method-assign, assignment]
         names = list(self.urdf_view.get_actuated_joint_names())
         robot_names = world.robot.joint_names
-        locked = dict(world.scenario.urdf.locked) if world.scenario.urdf is not None else {}
         # the drawn URDF's joints from q: the robot's own, the locked ones at their values
         self._urdf_index = np.array(
             [robot_names.index(n) if n in robot_names else -1 for n in names]
         )
-        self._urdf_fixed = np.array([locked.get(n, 0.0) for n in names])
+        self._urdf_fixed = drawn_posture(self.urdf_view._urdf, self._locked)
         self._urdf_mask = self._urdf_index >= 0
         self._cfg = self._urdf_fixed.copy()  # (filled in place by _urdf_cfg)
         fov = float(self.server.initial_camera.fov)
@@ -632,12 +753,19 @@ class Scene:
         self._joint_ids = np.array([world.robot.model.getJointId(n) for n in robot_names])
 
     def _frame(self, world: World) -> Framing:
-        """The framing of ``world`` (:func:`framing`: the robot, and the object and the target's
-        gizmo at each of its waypoints) in a VIEW-sized window, kept with the world it frames and
-        given to the tabs that connect later (viser's initial camera)."""
+        """The framing of ``world`` (:func:`framing`: the robot, its meshes' extent at q0 when
+        drawn with them, and the object and the target's gizmo at each of its waypoints) in a
+        VIEW-sized window, kept with the world it frames and given to the tabs that connect later
+        (viser's initial camera)."""
+        self._extent = (
+            mesh_points(self.urdf_view._urdf, self._urdf_cfg(world.q0).copy())
+            if self.meshes and self.urdf_view is not None
+            else None
+        )
         f = framing(world, float(self.server.initial_camera.fov), reach=self.gizmo_reach,
-                    object_dims=self.object_dims)  # fmt: skip
+                    object_dims=self.object_dims, extent=self._extent)  # fmt: skip
         self.framing, self._world = f, world
+        self._framings.clear()
         self.server.initial_camera.position = tuple(f.position)
         self.server.initial_camera.look_at = tuple(f.look_at)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
@@ -698,6 +826,40 @@ class Scene:
             self._marker_state = [""] * len(self._marker_state)
         self._drawn_force = None  # (the forces' arrows: drawn again)
 
+    def _window_framing(self, fov: float, aspect: float) -> Framing:
+        """The framing of the world framed (:meth:`_frame`) for a window of this shape and field
+        of view, kept until the next (a tab's reframe polls it: ~10 ms each)."""
+        assert self._world is not None
+        key = (round(fov, 9), round(aspect, 9))
+        found = self._framings.get(key)
+        if found is None:
+            found = framing(self._world, fov, aspect, reach=self.gizmo_reach,
+                            object_dims=self.object_dims, extent=self._extent)  # fmt: skip
+            if len(self._framings) > 16:  # (windows of many shapes: the latest kept)
+                self._framings.clear()
+            self._framings[key] = found
+        return found
+
+    def camera_state(self, client: viser.ClientHandle) -> str | None:
+        """How a client's camera stands against the framing for its window (None: no report of
+        its window yet): "framed" (its position and the point it looks at the framing's),
+        "unset" (viser's default camera, reported by a tab still loading after the framing was
+        sent, or the framing's position looking at another point: the point looked at lost, seen
+        under load, the robot then centred in the view and its arm under the panel), or "moved"
+        (anything else: a user's or a caller's camera)."""
+        size = window(client)
+        if size is None or self.framing is None or self._world is None:
+            return None
+        f = self._window_framing(float(client.camera.fov), size[0] / size[1])
+        position = np.asarray(client.camera.position, dtype=float)
+        look_at = np.asarray(client.camera.look_at, dtype=float)
+        tol = 1e-4 * max(self.framing.size, 1.0)
+        at = [np.allclose(position, g.position, atol=tol) for g in (f, self.framing)]
+        if at[0] and np.allclose(look_at, f.look_at, atol=tol):
+            return "framed"
+        default = np.allclose(position, VIEWER_CAMERA[0]) and np.allclose(look_at, VIEWER_CAMERA[1])
+        return "unset" if any(at) or default else "moved"
+
     def frame_client(self, client: viser.ClientHandle) -> None:
         """Point a client's camera at the robot (at load, and for a new robot), framed for the
         shape of the client's window once it has reported it (a VIEW-shaped one until then).
@@ -708,30 +870,35 @@ class Scene:
             return
         size = window(client)
         if size is not None and self._world is not None:
-            w, h = size
-            f = framing(self._world, float(client.camera.fov), w / h, reach=self.gizmo_reach,
-                        object_dims=self.object_dims)  # fmt: skip
+            f = self._window_framing(float(client.camera.fov), size[0] / size[1])
         client.camera.up_direction = (0.0, 0.0, 1.0)
         client.camera.position = tuple(f.position)
         client.camera.look_at = tuple(f.look_at)
 
     def _urdf(self, world: World) -> tuple[Any, bool]:
-        """The URDF drawn: the scenario's own with its meshes when they all load, else the
-        model's primitive geometry (what :meth:`Robot.to_urdf` writes), with why in
-        :attr:`mesh_problem` (each mesh not found named)."""
+        """The URDF drawn: the scenario's own (a catalogue robot's: :func:`catalogue_urdf`) with
+        its meshes when they all load, each in its file's or its URDF's colours or else
+        :data:`NEUTRAL` (:func:`shade_meshes`), else the model's primitive geometry (what
+        :meth:`Robot.to_urdf` writes), with why in :attr:`mesh_problem` (each mesh not found
+        named)."""
         spec = world.scenario.urdf
         self.mesh_problem = None
-        if spec is not None:
-            try:
+        self._locked = dict(spec.locked) if spec is not None else {}
+        path: Path | None
+        try:
+            if spec is not None:
                 path = resolve_path(spec.path, "urdf", Path(spec.base) if spec.base else None)
-            except ModelError as exc:
-                self.mesh_problem = f"{world.robot.name}: drawn as primitives: {exc}"
-            else:
-                urdf, why = urdf_with_meshes(path)
-                if urdf is not None:
-                    return urdf, True
-                if why:
-                    self.mesh_problem = f"{world.robot.name}: drawn as primitives: {why}"
+            else:  # a catalogue robot (model = NAME): its own URDF's meshes
+                path = catalogue_urdf(world.scenario.model, Path(self._tmp.name))
+        except ModelError as exc:
+            self.mesh_problem = f"{world.robot.name}: drawn as primitives: {exc}"
+        else:
+            urdf, why = urdf_with_meshes(path) if path is not None else (None, None)
+            if urdf is not None:
+                shade_meshes(urdf)
+                return urdf, True
+            if why:
+                self.mesh_problem = f"{world.robot.name}: drawn as primitives: {why}"
         path = Path(self._tmp.name) / f"{world.robot.name}_{self._count}.urdf"
         world.robot.to_urdf(path)
         return path, False
