@@ -91,6 +91,7 @@ nav:
       - The QP controller: guide/controller.md
       - The compiled step: guide/compiled-step.md
       - Dynamics and the torque QP: guide/dynamics.md
+      - A MuJoCo plant: guide/mujoco-plant.md
       - Multi-point compliance: guide/compliance.md
       - Scenarios: guide/scenarios.md
       - Task and constraint stacks: guide/stacks.md

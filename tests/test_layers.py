@@ -42,6 +42,7 @@ LEVELS: list[tuple[str, ...]] = [
     ("tasks", "constraints"),
     ("control",),
     ("analysis", "dynamics", "compliance"),
+    ("plants",),  # independent plants (MuJoCo): a Robot and the dynamics' object model
     ("scenarios",),
     ("ui",),  # the browser UI (app.py starts it)
 ]
@@ -57,6 +58,7 @@ FOLDERS = {
     "analysis": ROOT / "qpctrl" / "analysis",
     "dynamics": ROOT / "qpctrl" / "dynamics",
     "compliance": ROOT / "qpctrl" / "compliance",
+    "plants": ROOT / "qpctrl" / "plants",
     "ui": ROOT / "qpctrl" / "ui",
 }
 

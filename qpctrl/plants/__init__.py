@@ -1,0 +1,1 @@
+"""Independent plants that qpctrl's controllers can drive (issue 32)."""
