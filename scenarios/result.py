@@ -23,6 +23,19 @@ PER_STEP = (
     "t", "q", "qdot", "task_error", "closure_position", "closure_rotation", "solve_time",
     "step_time", "iterations", "violation", "limit_margin",
 )  # fmt: skip
+#: the per-step figures a controller's step result gives itself (its attribute for each)
+FROM_STEP = {
+    "closure_position": "closure_position_error", "closure_rotation": "closure_rotation_error",
+    "solve_time": "solve_time", "step_time": "step_time", "iterations": "iterations",
+    "violation": "violation", "limit_margin": "limit_margin",
+}  # fmt: skip
+
+
+def store_step(rec: dict[str, Any], k: int, res: Any) -> None:
+    """Row ``k`` of ``rec`` (arrays by :data:`PER_STEP` name) from the step result ``res``'s own
+    figures (:data:`FROM_STEP`): what a run and a UI recording both store."""
+    for name, attribute in FROM_STEP.items():
+        rec[name][k] = getattr(res, attribute)
 
 
 @dataclass

@@ -45,7 +45,7 @@ from qpctrl.terms import BuildContext, TermSpec
 from . import spec as scenario_spec
 from .dynamic import run_dynamic, without_integral
 from .outputs import OutputFolder, interrupts_held
-from .result import AT_LIMIT, PER_STEP, RunResult, saturation
+from .result import AT_LIMIT, PER_STEP, RunResult, saturation, store_step
 from .result import VIOLATION_TOL as VIOLATION_TOL  # re-exported from their old home here
 from .result import versions as versions
 from .spec import Scenario, ScenarioError, with_solver
@@ -309,13 +309,7 @@ def run(
             rec["q"][k] = q
             rec["qdot"][k] = res.qdot
             rec["task_error"][k] = task.error_norm()
-            rec["closure_position"][k] = res.closure_position_error
-            rec["closure_rotation"][k] = res.closure_rotation_error
-            rec["solve_time"][k] = res.solve_time
-            rec["step_time"][k] = res.step_time
-            rec["iterations"][k] = res.iterations
-            rec["violation"][k] = res.violation
-            rec["limit_margin"][k] = res.limit_margin
+            store_step(rec, k, res)
             status_list.append(res.status)
             done = k + 1
             if progress is not None:

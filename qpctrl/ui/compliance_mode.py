@@ -145,12 +145,7 @@ def set_design(session: Session, design: str) -> None:
 def step(session: Session, world: World, sim: ComplianceSim) -> ComplianceStep | None:
     """``sim.substeps`` integration steps under the design's PD (lock held); a divergence or a
     failed step stops the simulation there (the last finite state kept) until a reset."""
-    if session.diverged:
-        session.messages.post(
-            "event.step",
-            "error",
-            f"not stepped: the simulation {session.diverged}; Reset (R) restarts it",
-        )
+    if session.refuse_if_diverged():
         return None
     start = time.perf_counter()
     q, qd, done, why = cm.integrate(

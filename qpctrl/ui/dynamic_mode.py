@@ -31,12 +31,7 @@ def step(session: Session, world: World, plant: Plant) -> DynamicStep | None:
     or a state the guard refuses, stops the simulation at the last state that passed (finite,
     within the guard's bounds): a lasting message says why, the status says "stopped", and no
     step is taken until a reset or a change that restarts (a new world)."""
-    if session.diverged:
-        session.messages.post(
-            "event.step",
-            "error",
-            f"not stepped: the simulation {session.diverged}; Reset (R) restarts it",
-        )
+    if session.refuse_if_diverged():
         return None
     q, qd = session.q, session.qdot
     solve = 0.0

@@ -99,13 +99,7 @@ class Recording:
             b["tau"][k] = res.tau
             b["tau_asked"][k] = res.asked
         b["task_error"][k] = task_error
-        b["closure_position"][k] = res.closure_position_error
-        b["closure_rotation"][k] = res.closure_rotation_error
-        b["solve_time"][k] = res.solve_time
-        b["step_time"][k] = res.step_time
-        b["iterations"][k] = res.iterations
-        b["violation"][k] = res.violation
-        b["limit_margin"][k] = res.limit_margin
+        runner.store_step(b, k, res)
         b["target"][k] = target.translation
         b["target_rotation"][k] = target.rotation
         self.status.append(res.status)

@@ -590,6 +590,18 @@ class Session:
             and self.t >= self.world.duration
         )
 
+    def refuse_if_diverged(self) -> bool:
+        """True, with the message why, when the compliance or dynamic mode's simulation has
+        stopped (``diverged``): no step is taken until a reset (lock held)."""
+        if not self.diverged:
+            return False
+        self.messages.post(
+            "event.step",
+            "error",
+            f"not stepped: the simulation {self.diverged}; Reset (R) restarts it",
+        )
+        return True
+
     def step(self) -> StepResult | DynamicStep | ComplianceStep | None:
         """One control step of the QP (and of the ghost when on); a refused step keeps q and says
         why in the messages. Returns the step's result (None if refused). In compliance mode,
