@@ -117,4 +117,5 @@ nav:
       - Controller: api/control.md
       - Analysis: api/analysis.md
       - Scenarios: api/scenarios.md
+      - Plants: api/plants.md
       - Errors: api/errors.md

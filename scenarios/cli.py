@@ -26,7 +26,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -209,6 +209,8 @@ def cmd_run(args: argparse.Namespace, stop: threading.Event) -> int:
                 plots.errors(runs, folder.stage("errors.png"))
                 if result.dynamic:
                     plots.torques(runs, folder.stage("torques.png"))
+                if result.plant_series:
+                    plots.plant(runs, folder.stage("plant.png"))
         extra: dict[str, Any] = {
             "comparisons": {
                 c.label: {k: v for k, v in c.metrics().items() if k not in ("versions", "checks")}
@@ -312,6 +314,21 @@ def _report(result: Any, comparisons: list[Any], written: list[Path]) -> None:
             f"{m['steps_saturated']} steps with an actuator at its effort limit, final pose error "
             f"{m['final_pose_error']:.3g}, closure drift ≤ {m['max_closure_drift']['position_m']:.2e} m"
         )
+    if result.plant and result.steps:
+        pl = m["plant"]
+        squeeze = pl.get("squeeze_N")
+        print(
+            f"  MuJoCo plant ({pl['actuators']}, {pl['rate_hz']:g} Hz × {pl['substeps']} steps, "
+            f"object {pl['object_mass_kg']:g} kg, {pl['grasp']}): object error final "
+            f"{pl['object_error_m']['final']:.3g} m (largest {pl['object_error_m']['max']:.3g}), "
+            f"hands' gap ≤ {pl['hands_gap_m']['max']:.2e} m"
+            + (f", squeeze mean {squeeze['mean']:.3g} N (from {squeeze['min']:.3g} to "
+               f"{squeeze['max']:.3g})" if squeeze else "")
+            + f", largest servo |τ|/τ_max {pl.get('max_torque_ratio', 0.0):.3g}"
+            + (f"; friction ratio ≤ {pl['friction_ratio']['max']:.3g} (1: slipping), slip ≤ "
+               f"{pl['slip_m_s']['max']:.3g} m/s, m g/2μ = {pl['holding_squeeze_N']:.3g} N"
+               if pl.get("friction_ratio") else "")
+        )  # fmt: skip
     for c in comparisons:
         torques = (
             f", largest |τ|/τ_max asked {c.metrics()['max_torque_ratio']:.3g}" if c.dynamic else ""
@@ -364,22 +381,22 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
     for flag, value in (("--csv", args.csv), ("--plot", args.plot)):  # before any run: a typo
         if value is not None:  # in a path costs no comparison
             _writable_file(value, flag)
+    plants = _plants(args.plant, scenario)
+    runs = [(s, p) for p in plants for s in solvers]
     rows = []
     ok = True
     folder = OutputFolder(args.out, f"qpctrl compare {args.solvers}") if args.out else None
     with folder if folder is not None else nullcontext():
-        for s in solvers:  # Ctrl-C stops the command, not one run
+        for s, p in runs:  # Ctrl-C stops the command, not one run
             if stop.is_set():
                 break
-            result = (
-                run_peer(scenario, s, stop)
-                if is_peer(s)
-                else _run_one(scenario, s, s, args.quiet, stop)
-            )
+            on = replace(scenario, plant=replace(scenario.plant, engine=p))
+            result = run_peer(on, s, stop) if is_peer(s) else _run_one(on, s, s, args.quiet, stop)
             check(result)
             if folder is not None and result.steps:
+                stem = f"trajectory_{s.replace('/', '_')}" + (f"_{p}" if len(plants) > 1 else "")
                 with folder.writing():
-                    save(result, folder, stem=f"trajectory_{s.replace('/', '_')}")
+                    save(result, folder, stem=stem)
             ok &= result.status == "ok" or result.status.startswith("not expressible")
             rows.append(result)
         status = "ok"
@@ -392,13 +409,13 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
                 if args.plot is None and [r for r in rows if r.steps]:
                     plots.errors([r for r in rows if r.steps], folder.stage("errors.png"))
             folder.commit({"compare": [metrics_of(r) for r in rows], "status": status,
-                           "solvers": solvers})  # fmt: skip
+                           "solvers": solvers, "plants": plants})  # fmt: skip
     table = _comparison_table(rows)
     print(
         f"scenario {scenario.name} ({scenario.model}): {scenario.steps} steps, dt {scenario.controller.dt} s; "
         "step = the whole control step, solve = the solver's own solve within it (a peer's: its step)"
     )
-    widths = (14, 16, 12, 11, 12, 11, 11, 9, 9, 10)
+    widths = (14, 16, 12, 11, 12, 11, 11, 9, 9, 10) + ((8, 10, 10) if len(table[0]) > 10 else ())
     print(
         "".join(
             f"{h:>{w}}" if i > 1 else f"{h:<{w}}"
@@ -430,6 +447,30 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
               file=sys.stderr)  # fmt: skip
         return 1
     return 0 if ok else 1
+
+
+def _plants(value: str | None, scenario: Any) -> list[str]:
+    """``--plant``'s engines ("ideal,mujoco"), each checked; without it the scenario's own."""
+    from qpctrl.plants.options import ENGINES
+
+    if value is None:
+        return [scenario.plant.engine]
+    names = [v.strip() for v in value.split(",") if v.strip()]
+    if not names:
+        raise scenario_spec.ScenarioError(
+            f"--plant: expected a comma-separated list of {' and '.join(ENGINES.values)}, got "
+            f"{value!r}"
+        )
+    for name in names:
+        try:
+            ENGINES.check(name, "--plant")
+        except ValueError as exc:
+            raise scenario_spec.ScenarioError(str(exc)) from None
+    if len(set(names)) != len(names):
+        raise scenario_spec.ScenarioError(f"--plant: a plant given twice in {value!r}")
+    if "mujoco" in names and scenario.type == "compliance":
+        raise scenario_spec.ScenarioError("--plant: a compliance scenario has no MuJoCo plant")
+    return names
 
 
 def _writable_file(value: str, flag: str) -> Path:
@@ -595,6 +636,10 @@ def _comparison_table(rows: list[Any], raw: bool = False) -> list[list[str]]:
         header = ["solver", "status", "final_task_error", "max_closure_position_m",
                   "max_closure_rotation_rad", "min_limit_margin_rad", "limit_violations",
                   "step_us_median", "step_us_p90", "solve_us_median"]  # fmt: skip
+    plants = any(r.scenario.plant.mujoco for r in rows)  # (the plant's columns: with MuJoCo)
+    if plants:
+        header += ["plant", "object_error_m", "mean_squeeze_N"] if raw else [
+            "plant", "object m", "squeeze N"]  # fmt: skip
     out = [header]
 
     def fmt(value: Any, spec: str) -> str:
@@ -619,6 +664,11 @@ def _comparison_table(rows: list[Any], raw: bool = False) -> list[list[str]]:
             fmt(m["min_joint_limit_margin"], ".4f"), str(m["limit_violations"]) if r.steps else ("" if raw else "—"),
             fmt(st["median"], ".1f"), fmt(st["p90"], ".1f"), fmt(sv["median"], ".1f"),
         ])  # fmt: skip
+        if plants:  # MuJoCo's object at the end (the ideal plant's: the task error), the squeeze
+            obj = (r.plant.get("object_error_m") or {}).get("final") if r.plant else (
+                m["final_task_error"] if not r.scenario.plant.mujoco else None)  # fmt: skip
+            squeeze = (r.plant.get("squeeze_N") or {}).get("mean") if r.plant else None
+            out[-1] += [r.scenario.plant.engine, fmt(obj, ".3g"), fmt(squeeze, ".3g")]
     return out
 
 
@@ -899,6 +949,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="comma-separated, e.g. daqp-direct,osqp,reference,placo,pink (pink/<backend>: Pink on that qpsolvers backend)",
     )
     _repeated(p_cmp, "--set", "KEY=VALUE", "override a scenario key")
+    p_cmp.add_argument("--plant", help="the plants to run on, comma-separated: ideal,mujoco "
+                       "(default: the scenario's [plant] engine)")  # fmt: skip
     p_cmp.add_argument("--out", help="also write each run's trajectory here")
     p_cmp.add_argument("--csv", help="write the table as CSV here (full precision)")
     p_cmp.add_argument("--plot", help="draw the task and closure errors against time here (PNG)")

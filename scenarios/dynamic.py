@@ -30,6 +30,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -46,7 +47,7 @@ from qpctrl.models import Robot
 from qpctrl.tasks import Task
 
 from .result import AT_LIMIT as AT_LIMIT  # re-exported from their old home here
-from .result import RunResult
+from .result import RunResult, limit_rows
 from .result import saturation as saturation
 from .spec import Scenario, ScenarioError
 
@@ -101,6 +102,8 @@ class TorqueLaw:
             TaskGains(kp=d.kp, kd=d.kd) for _ in tasks
         ]
         self.name = law_name(solver)
+        self.solver = solver
+        self.robot = model.robot
         self.actuated = model.actuated
         self.effort = model.robot.effort_limit[model.actuated]
         self.law: TorqueQP | ComputedTorque
@@ -238,6 +241,8 @@ def run_dynamic(
     except ValueError as exc:
         raise ScenarioError(f"controller: {exc}") from None
     actuated, effort = plant.actuated, law.effort
+    if scenario.plant.mujoco:
+        return _on_mujoco(scenario, robot, q0, task, set_target, law, label, progress, stop)
     K = steps + 1
     errors, solve, step_time = np.zeros(K), np.zeros(K), np.zeros(K)
     iterations = np.zeros(K, dtype=np.int64)
@@ -262,8 +267,7 @@ def run_dynamic(
     rows = max(0, len(rec.t) - 1)
     status = _status(rec.status, rec.message, rows)
     q, qd = rec.q[1:], rec.qd[1:]
-    margin = np.minimum(q - robot.lower, robot.upper - q).min(axis=1, initial=np.inf)
-    speed = (np.abs(qd) - robot.velocity_limit).max(axis=1, initial=-np.inf)
+    violation, margin = limit_rows(robot, q, qd)
     result = RunResult(
         scenario=scenario,
         solver=solver,
@@ -279,7 +283,7 @@ def run_dynamic(
         closure_rotation=rec.drift_rotation[1:].copy(),
         solve_time=solve[:rows].copy(),
         iterations=iterations[:rows].copy(),
-        violation=np.maximum(0.0, np.maximum(-margin, speed)),
+        violation=violation,
         limit_margin=margin,
         step_status=statuses[:rows],
         step_time=step_time[:rows].copy(),
@@ -291,23 +295,53 @@ def run_dynamic(
         effort=effort.copy(),
         velocity_limit=robot.velocity_limit,
         dynamics={
-            "law": law.name,
-            "actuated": [robot.joint_names[i] for i in actuated],
-            "object_mass_kg": d.object_mass,
-            "model_object_mass_kg": d.controller_mass,
-            "gravity_m_s2": list(d.gravity),
-            "gains": {"kp": d.kp, "kd": d.kd, "ki": d.ki},
-            **(
-                {"barrier": {"kp": d.barrier_kp, "kd": d.barrier_kd}}
-                if scenario.constraints
-                else {}
-            ),
+            **_dynamics_record(scenario, law),
             "integrator": rec.integrator,
             "stabilisation": rec.stabilisation,
             "simulation": {"status": rec.status, "message": rec.message},
         },
     )
     return result
+
+
+def _dynamics_record(scenario: Scenario, law: TorqueLaw) -> dict[str, Any]:
+    """The result's ``dynamics``: the law, its actuators, the objects, gravity and gains."""
+    d = scenario.dynamics
+    return {
+        "law": law.name,
+        "actuated": [law.robot.joint_names[i] for i in law.actuated],
+        "object_mass_kg": d.object_mass,
+        "model_object_mass_kg": d.controller_mass,
+        "gravity_m_s2": list(d.gravity),
+        "gains": {"kp": d.kp, "kd": d.kd, "ki": d.ki},
+        **({"barrier": {"kp": d.barrier_kp, "kd": d.barrier_kd}} if scenario.constraints else {}),
+    }
+
+
+def _on_mujoco(
+    scenario: Scenario,
+    robot: Robot,
+    q0: np.ndarray,
+    task: Task,
+    set_target: Callable[[float], None],
+    law: TorqueLaw,
+    label: str,
+    progress: Callable[[int, int], None] | None,
+    stop: threading.Event | None,
+) -> RunResult:
+    """The dynamic run on the MuJoCo plant's motors (:func:`.plant.run_dynamic`)."""
+    from . import plant as plant_run
+
+    rows = plant_run.run_dynamic(scenario, robot, q0, task, set_target, law, progress, stop)
+    dynamics = _dynamics_record(scenario, law)
+    dynamics["object_mass_kg"] = rows["plant"]["object_mass_kg"]
+    dynamics["simulation"] = {"engine": "mujoco", "status": rows["status"]}
+    return RunResult(
+        scenario=scenario, solver=law.solver, label=label, joint_names=robot.joint_names,
+        lower=robot.lower, upper=robot.upper, q0=q0,
+        torque_names=[robot.joint_names[i] for i in law.actuated], effort=law.effort.copy(),
+        velocity_limit=robot.velocity_limit, dynamics=dynamics, **rows,
+    )  # fmt: skip
 
 
 def _status(status: str, message: str, rows: int) -> str:

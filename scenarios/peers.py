@@ -354,6 +354,10 @@ def run_peer(scenario: Scenario, peer: str, stop: threading.Event | None = None)
     if not runner.expressible:
         status = f"not expressible: {runner.reason}"
         steps = 0
+    elif scenario.plant.mujoco:  # (a peer steps its own model: it has no place for a plant)
+        status = ("not expressible: the peers step their own model; the MuJoCo plant "
+                  "([plant] engine) drives qpctrl's controllers")  # fmt: skip
+        steps = 0
     clock = time.perf_counter
     for k in range(steps):
         if stop is not None and stop.is_set():

@@ -121,6 +121,17 @@ def _finish(
     plt.close(fig)
 
 
+def _write_against_time(fig: Any, axes: Sequence[Any], path: Path) -> None:
+    """Panels against time: their axis, grid and legend; the PNG written."""
+    for ax in axes:
+        ax.set_xlabel("t (s)")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, format="png")
+    plt.close(fig)
+
+
 def errors(runs: Sequence[RunResult], path: Path) -> Drawn:
     """Task error and closure errors against time (what was drawn: panels "task error",
     "closure position", "closure rotation")."""
@@ -151,13 +162,7 @@ def errors(runs: Sequence[RunResult], path: Path) -> Drawn:
     pose = runs[0].scenario.task.type == "object_pose"
     a.set_title("task error (m; a pose: √(‖e_p‖² + L²‖e_r‖²))" if pose else "task error (m)")
     b.set_title("closure error")
-    for ax in (a, b):
-        ax.set_xlabel("t (s)")
-        ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, format="png")
-    plt.close(fig)
+    _write_against_time(fig, (a, b), path)
     return drawn
 
 
@@ -197,6 +202,46 @@ def torques(runs: Sequence[RunResult], path: Path) -> Drawn:
         f"{first.scenario.name[:60]}: actuator torques (N·m) and effort limits (lines) vs time (s)"
     )
     _finish(fig, axes, n, title, path, right=1.0, below=True)
+    return drawn
+
+
+def plant(runs: Sequence[RunResult], path: Path) -> Drawn:
+    """What the MuJoCo plant says over each run (issue 32; runs without a plant are left out):
+    the object's distance from its target (MuJoCo's body, m) beside the controller's own task
+    error; the hands' gap (m) and the welds' violation; the internal force squeezing the object
+    (N, along the grasp axis: positive when the hands press on it; a contact grasp's: the pads'
+    mean normal force, with the least that friction holds with). Panels "object", "closure",
+    "squeeze"."""
+    drawn = Drawn(path, {"object": {}, "closure": {}, "squeeze": {}})
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(14, 3.6))
+    for run in runs:
+        series = run.plant_series
+        if not series:
+            continue
+        color, ls = _style(run.label)
+        ls = "-" if run.label == "qp" else ls
+        t = run.t - run.scenario.controller.dt  # (the plant's rows are at each period's start)
+        drawn.curves["object"][run.label] = (t, series["object_error"])
+        a.semilogy(t, series["object_error"] + 1e-16, ls, color=color,
+                   label=f"{_name(run)}: MuJoCo's object")  # fmt: skip
+        a.semilogy(run.t - run.scenario.controller.dt, run.task_error + 1e-16, ls, color=color,
+                   alpha=0.4, label=f"{_name(run)}: controller's task error")  # fmt: skip
+        drawn.curves["closure"][run.label] = (t, series["hands_gap"])
+        b.semilogy(t, series["hands_gap"] + 1e-16, ls, color=color,
+                   label=f"{_name(run)}: hands' gap (m)")  # fmt: skip
+        if "weld_gap" in series:
+            b.semilogy(t, series["weld_gap"] + 1e-16, ls, color=color, alpha=0.4,
+                       label=f"{_name(run)}: welds' violation (m)")  # fmt: skip
+        drawn.curves["squeeze"][run.label] = (t, series["squeeze"])
+        c.plot(t, series["squeeze"], ls, color=color, label=_name(run))
+        holding = run.plant.get("holding_squeeze_N")
+        if holding is not None:  # a contact grasp: the least squeeze friction holds with
+            c.axhline(holding, color=color, lw=0.8, alpha=0.5,
+                      label=f"{_name(run)}: m g / 2μ (holds above)")  # fmt: skip
+    a.set_title("object's distance from its target (m)")
+    b.set_title("closure as MuJoCo has it")
+    c.set_title("squeeze: internal force along the grasp axis (N)")
+    _write_against_time(fig, (a, b, c), path)
     return drawn
 
 

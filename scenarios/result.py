@@ -38,6 +38,14 @@ def store_step(rec: dict[str, Any], k: int, res: Any) -> None:
         rec[name][k] = getattr(res, attribute)
 
 
+def limit_rows(robot: Any, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of a simulated run's (q, q̇): the limit violation (the larger of a position and a
+    speed excess, ≥ 0) and the position margin min(q − q_min, q_max − q), of ``robot``'s limits."""
+    margin = np.minimum(q - robot.lower, robot.upper - q).min(axis=1, initial=np.inf)
+    speed = (np.abs(qd) - robot.velocity_limit).max(axis=1, initial=-np.inf)
+    return np.maximum(0.0, np.maximum(-margin, speed)), margin
+
+
 @dataclass
 class RunResult:
     """One run's trajectory (one row per completed step) and status."""
@@ -78,6 +86,13 @@ class RunResult:
     dynamics: dict[str, Any] = field(default_factory=dict)
     #: a dynamic run's joint velocity limits (rad/s, the model's), for its velocity excursions
     velocity_limit: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: a run on the MuJoCo plant ([plant] engine = "mujoco", scenarios.plant): what ran and what
+    #: the plant says (metrics.json's "plant"), its per-row series (the object's error, the
+    #: hands' gap, the squeeze, the actuators' torques: trajectory.npz's ``plant_<name>``) and
+    #: the model it ran (MJCF: plant.xml); empty on the ideal plant
+    plant: dict[str, Any] = field(default_factory=dict)
+    plant_series: dict[str, np.ndarray] = field(default_factory=dict)
+    plant_xml: str = ""
 
     @property
     def steps(self) -> int:
@@ -110,7 +125,8 @@ class RunResult:
     def non_finite(self) -> list[str]:
         """The recorded arrays holding a NaN or an infinity (with the first step of each)."""
         out = []
-        for name, values in {**self.arrays(), "q0": self.q0}.items():
+        plant = {f"plant_{k}": v for k, v in self.plant_series.items()}
+        for name, values in {**self.arrays(), **plant, "q0": self.q0}.items():
             if np.issubdtype(np.asarray(values).dtype, np.floating):
                 bad = ~np.isfinite(values)
                 if bad.any():
@@ -208,6 +224,7 @@ class RunResult:
             "closest": self.closest,
             **({"stack": self.stack} if self.stack else {}),
             **(self.dynamic_metrics() if self.dynamic else {}),
+            **({"plant": self.plant} if self.plant else {}),
             "versions": versions(),
         }
 

@@ -42,6 +42,7 @@ from qpctrl.tasks.trajectory import Trajectory
 from qpctrl.tasks.user import UserTask, load_user_task
 from qpctrl.terms import BuildContext, TermSpec
 
+from . import plant as plant_run
 from . import spec as scenario_spec
 from .dynamic import run_dynamic, without_integral
 from .outputs import OutputFolder, interrupts_held
@@ -289,6 +290,14 @@ def run(
         stack_report(result, robot, [task, *extra_tasks, *extra_constraints])
         return result
     controller = build_controller(scenario, robot, task, null_space)
+    if scenario.plant.mujoco:
+        result = plant_run.run_kinematic(scenario, robot, q, controller, task, set_target,
+                                         progress, stop)  # fmt: skip
+        if label:
+            result.label = label
+        closest_approach(result, controller.chain, task, traj)
+        stack_report(result, robot, [*controller.tasks, *controller.constraints])
+        return result
     n, steps, dt = robot.nq, scenario.steps, scenario.controller.dt
     rec = {name: np.zeros(steps) for name in PER_STEP}
     rec["q"], rec["qdot"] = np.zeros((steps, n)), np.zeros((steps, n))
@@ -343,6 +352,8 @@ def run(
 #: projection after the step, leave the point up to tens of nanometres past it (41 nm in
 #: examples/whole_arm/stack.toml); ``margin`` keeps it clear by more
 HALF_SPACE_TOL = 1e-6
+#: a contact grasp's pad at this fraction of its friction cone is sliding (check grasp_held)
+SLIPPING = 0.999
 
 
 def stack_report(result: RunResult, robot: Robot, terms_run: list[Task | Constraint]) -> None:
@@ -463,17 +474,37 @@ def check(result: RunResult, reference: RunResult | None = None) -> dict[str, di
     }
     cp = float(result.closure_position.max(initial=0.0))
     cr = float(result.closure_rotation.max(initial=0.0))
+    p = result.scenario.plant
+    on_mujoco = bool(result.plant)  # MuJoCo's hands close to the plant's own tolerances
     checks["closure_position"] = {
-        "ok": cp <= c.closure_position,
+        "ok": cp <= (p.closure_position if on_mujoco else c.closure_position),
         "value": cp,
-        "limit": c.closure_position,
+        "limit": p.closure_position if on_mujoco else c.closure_position,
     }
     checks["closure_rotation"] = {
-        "ok": cr <= c.closure_rotation,
+        "ok": cr <= (p.closure_rotation if on_mujoco else c.closure_rotation),
         "value": cr,
-        "limit": c.closure_rotation,
+        "limit": p.closure_rotation if on_mujoco else c.closure_rotation,
     }
-    if result.solver != "reference":
+    if on_mujoco:
+        # MuJoCo's object at the run's end against the final target (the largest error over the
+        # run is in metrics.json's plant.object_error_m: a step target makes it the step)
+        track = result.plant_series.get("object_error", np.zeros(0))
+        last = float(track[-1]) if len(track) else None
+        checks["object_tracking"] = {
+            "ok": last is not None and bool(np.isfinite(last)) and last <= p.tracking_tolerance,
+            "value": last,
+            "limit": p.tracking_tolerance,
+        }
+        cone = result.plant_series.get("friction_ratio")
+        if cone is not None:  # a contact grasp: every step inside the pads' friction cones
+            worst_ratio = float(np.max(cone)) if len(cone) else None
+            checks["grasp_held"] = {  # (MuJoCo's elliptic cone keeps the ratio ≤ 1: at 1, the
+                "ok": worst_ratio is not None and bool(worst_ratio < SLIPPING),  # pad slides)
+                "value": worst_ratio,
+                "limit": SLIPPING,
+            }
+    if result.solver != "reference" or result.plant:
         checks["limit_violations"] = {
             "ok": result.violations <= c.max_violations,
             "value": result.violations,
@@ -518,9 +549,13 @@ def save(result: RunResult, folder: OutputFolder, stem: str = "trajectory") -> l
         if result.dynamic:
             contents["torque_names"] = np.array(result.torque_names, dtype=str)
             contents["effort"] = result.effort
+        contents.update({f"plant_{k}": v for k, v in result.plant_series.items()})
         with folder.stage(name).open("wb") as fh, interrupts_held():  # (a zip cut by a
             np.savez(fh, **contents)  # second Ctrl-C fails its own cleanup: held for the write)
         names.append(name)
+    if result.plant_xml and stem == "trajectory":  # the MuJoCo model the run ran (the same for
+        folder.stage("plant.xml").write_text(result.plant_xml)  # its comparison runs), for
+        names.append("plant.xml")  # MuJoCo's own viewer
     if result.scenario.outputs.csv:
         name = f"{stem}.csv"
         with folder.stage(name).open("w", newline="") as fh:
@@ -530,7 +565,9 @@ def save(result: RunResult, folder: OutputFolder, stem: str = "trajectory") -> l
                 ["t"] + [f"q:{n}" for n in result.joint_names] + [f"qdot:{n}" for n in result.joint_names]
                 + [f"tau:{n}" for n in actuators] + [f"tau_asked:{n}" for n in actuators]
                 + ["task_error", "closure_position", "closure_rotation", "step_time_us", "solve_time_us", "iterations", "violation", "limit_margin", "status"]
+                + _plant_columns(result)
             )  # fmt: skip
+            plant = _plant_table(result)
             for k in range(result.steps):
                 writer.writerow(
                     [repr(float(result.t[k]))] + [repr(float(v)) for v in result.q[k]] + [repr(float(v)) for v in result.qdot[k]]
@@ -538,9 +575,34 @@ def save(result: RunResult, folder: OutputFolder, stem: str = "trajectory") -> l
                     + [repr(float(result.task_error[k])), repr(float(result.closure_position[k])), repr(float(result.closure_rotation[k])),
                        repr(float(result.step_time[k] * 1e6)), repr(float(result.solve_time[k] * 1e6)), int(result.iterations[k]), repr(float(result.violation[k])),
                        repr(float(result.limit_margin[k])), result.step_status[k]]
+                    + [repr(float(v)) for v in plant[k]]
                 )  # fmt: skip
         names.append(name)
     return names
+
+
+def _plant_columns(result: RunResult) -> list[str]:
+    """The CSV's columns of a MuJoCo run's plant series (``plant:<name>``, a torque's per
+    actuated joint)."""
+    out: list[str] = []
+    joints = result.plant.get("actuated", [])
+    for name, values in result.plant_series.items():
+        if name == "object_position":
+            out += [f"plant:{name}:{axis}" for axis in "xyz"]
+        elif np.ndim(values) == 2:
+            out += [f"plant:{name}:{j}" for j in joints]
+        else:
+            out.append(f"plant:{name}")
+    return out
+
+
+def _plant_table(result: RunResult) -> np.ndarray:
+    """The plant series as one table, a row per step (no columns on the ideal plant)."""
+    if not result.plant_series:
+        return np.zeros((result.steps, 0))
+    return np.column_stack(
+        [np.reshape(v, (result.steps, -1)) for v in result.plant_series.values()]
+    )
 
 
 def metrics_of(result: RunResult, extra: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -109,6 +109,29 @@ task's alone), each constraint through its barrier (``barrier_kp``, ``barrier_kd
 QP with its priority and weight. The computed-torque law takes the object task alone: with a stack,
 ``controller.solver = "reference"`` and the ``"computed_torque"`` comparison are refused.
 
+A kinematic or dynamic scenario runs on the controller's own model by default. ``[plant]`` puts a
+MuJoCo simulation of the same robot and object under the controller instead (issue 32,
+:mod:`qpctrl.scenarios.plant`; every key has a default)::
+
+    [plant]
+    engine = "mujoco"                 # or "ideal" (the default: today's runs)
+    rate = 0.0                        # Hz, the control rate (0: 1 / controller.dt; else dt = 1/rate)
+    substeps = 0                      # MuJoCo steps per control period (0: steps of ≤ 0.5 ms)
+    object_mass = -1.0                # kg, the plant's object (negative: the controller's)
+    actuators = "position"            # a kinematic scenario's servos: "position" or "velocity"
+    kp = 0.0                          # N·m/rad for every joint (0: effort / 10 mrad per joint)
+    kv = 0.0                          # N·m·s/rad (0: critical against the joint's own inertia)
+    command = "measured"              # or "integrated": the servos' set-point (scenarios.plant)
+    grasp = "weld"                    # or "contact": pads pressing on the object with friction
+    welds = "object"                  # each hand welded to the object, or "loop": hand to hand
+    friction = 1.0                    # a contact grasp's μ
+    squeeze = 0.002                   # m, each pad set into the object's face at the grasp
+    tracking_tolerance = 2e-3         # m, MuJoCo's object at the end against the final target
+    closure_position = 1e-3           # m, the hands' largest gap in MuJoCo (replaces checks')
+    closure_rotation = 1e-2           # rad
+
+``--set plant.engine=mujoco`` runs any kinematic or dynamic scenario on MuJoCo.
+
 A point-on-plane waypoint gives the plane: ``normal`` and ``height`` (the plane's offset d = uᵀp₀ +
 height, p₀ the object point at the start).
 
@@ -153,6 +176,7 @@ from qpctrl.dynamics.closed_loop import GRAVITY, OBJECT_MASS
 from qpctrl.dynamics.simulation import BAUMGARTE
 from qpctrl.dynamics.torque import BARRIER_KD, BARRIER_KP
 from qpctrl.dynamics.torque import GAIN as ACCELERATION_GAIN
+from qpctrl.plants import options as plant_options
 from qpctrl.priority import PRIORITIES, WEIGHT
 from qpctrl.tasks.base import GAIN, LM_DAMPING, SR_DAMPING, SR_DAMPING_RANGE
 from qpctrl.tasks.joints import CRITERIA, CRITERION_STEP
@@ -469,6 +493,41 @@ class OutputsSpec:
 
 
 @dataclass(frozen=True)
+class PlantSpec:
+    """``[plant]``: what the controller drives (issue 32). ``engine = "ideal"`` (the default) is
+    the controller's own model; ``"mujoco"`` a MuJoCo simulation of the same robot and object
+    (:mod:`qpctrl.plants.mujoco`), stepped ``substeps`` times per control period at ``rate`` Hz,
+    the controller reading q and q̇ from it. See :mod:`qpctrl.scenarios.plant`."""
+
+    engine: str = field(default="ideal", metadata=_check(plant_options.ENGINES.check))
+    #: Hz; 0: 1 / controller.dt (a rate replaces controller.dt with 1 / rate)
+    rate: float = field(default=0.0, metadata=_check(plant_options.RATE.check))
+    substeps: int = field(default=0, metadata=_check(plant_options.SUBSTEPS.check))
+    #: kg; negative: the controller's (dynamics.object_mass, or 0.1 kg for a kinematic scenario)
+    object_mass: float = field(default=-1.0, metadata=_check(plant_options.PLANT_MASS.check))
+    #: a kinematic scenario's servos: "position" (PD with velocity feed-forward) or "velocity"
+    actuators: str = field(default="position", metadata=_check(plant_options.SERVOS.check))
+    #: N·m/rad and N·m·s/rad for every actuated joint; 0: per joint, qpctrl.plants.servo_gains
+    kp: float = field(default=0.0, metadata=_check(plant_options.SERVO_GAIN.check))
+    kv: float = field(default=0.0, metadata=_check(plant_options.SERVO_GAIN.check))
+    command: str = field(default="measured", metadata=_check(plant_options.COMMANDS.check))
+    grasp: str = field(default="weld", metadata=_check(plant_options.GRASPS.check))
+    welds: str = field(default="object", metadata=_check(plant_options.WELDS.check))
+    friction: float = field(default=1.0, metadata=_check(plant_options.FRICTION.check))
+    squeeze: float = field(default=0.002, metadata=_check(plant_options.SQUEEZE.check))
+    #: the MuJoCo run's checks: the object's distance from its target at the run's end (m; the
+    #: largest over the run is reported) and the hands' largest gap over the run (m, rad)
+    tracking_tolerance: float = field(default=2e-3, metadata=_check(plant_options.TRACKING.check))
+    closure_position: float = field(default=1e-3, metadata=_check(plant_options.CLOSURE.check))
+    closure_rotation: float = field(default=1e-2,
+                                    metadata=_check(plant_options.CLOSURE_ANGLE.check))  # fmt: skip
+
+    @property
+    def mujoco(self) -> bool:
+        return self.engine == "mujoco"
+
+
+@dataclass(frozen=True)
 class UrdfSpec:
     """A URDF robot of a scenario: the file (``package://`` or a path, relative ones from the
     scenario file's folder ``base``), the loop frames, the joints kept (None: all but ``locked``),
@@ -506,6 +565,8 @@ class Scenario:
     tasks: tuple[TermSpec, ...] = ()
     #: the stack's constraints (``[[constraints]]``), beside the loop closure and the limits
     constraints: tuple[TermSpec, ...] = ()
+    #: what the controller drives (``[plant]``): its own model, or MuJoCo
+    plant: PlantSpec = PlantSpec()
 
     @property
     def steps(self) -> int:
@@ -520,7 +581,7 @@ def steps_of(duration: float, dt: float) -> int:
 
 
 _TOP_KEYS = ("name", "description", "type", "model", "duration", "initial", "controller", "dynamics",
-             "compliance", "task", "tasks", "constraints", "checks", "outputs")  # fmt: skip
+             "compliance", "task", "tasks", "constraints", "checks", "outputs", "plant")  # fmt: skip
 #: the most terms a stack holds (tasks beside the object task; constraints beside the limits)
 MAX_TERMS = 32
 #: a user-defined task's keys the controller reads (the others go to its class's constructor)
@@ -528,10 +589,23 @@ USER_TASK_KEYS = ("gain", "lm_damping", "sr_damping")
 _URDF_KEYS = ("urdf", "loop", "joints", "locked", "object", "passive")
 
 
-def shipped() -> list[str]:
-    """Names of the scenario files shipped in ``qpctrl.scenarios``."""
+#: the folders of shipped scenarios beside the top level's: ``mujoco/`` holds the scenarios on
+#: the MuJoCo plant (issue 32), named "mujoco/<name>"
+SHIPPED_FOLDERS = ("mujoco",)
+
+
+def shipped(folder: str = "") -> list[str]:
+    """Names of the scenario files shipped in ``qpctrl.scenarios`` (``folder``: those of that
+    folder of :data:`SHIPPED_FOLDERS`, named ``"<folder>/<name>"``)."""
     root = resources.files("qpctrl.scenarios")
-    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+    if folder:
+        if folder not in SHIPPED_FOLDERS:
+            raise ScenarioError(
+                f"folder: expected one of {list(SHIPPED_FOLDERS)}, got {shorten(folder)}"
+            )
+        root = root.joinpath(folder)
+    prefix = f"{folder}/" if folder else ""
+    return sorted(prefix + p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
 def find(name_or_path: str | Path) -> Path:
@@ -551,9 +625,10 @@ def find(name_or_path: str | Path) -> Path:
     root = resources.files("qpctrl.scenarios")
     candidate = root.joinpath(f"{name_or_path}.toml")
     if not candidate.is_file():
+        every = [*shipped(), *(n for f in SHIPPED_FOLDERS for n in shipped(f))]
         raise ScenarioError(
-            f"scenario: unknown scenario {shorten(text)}{_did_you_mean(text, shipped())} (shipped: "
-            f"{', '.join(shipped())}; or give a .toml file)"
+            f"scenario: unknown scenario {shorten(text)}{_did_you_mean(text, every)} (shipped: "
+            f"{', '.join(every)}; or give a .toml file)"
         )
     return Path(str(candidate))
 
@@ -744,6 +819,14 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
         )
     initial = {str(k): _value(JOINT_VALUE.check, v, f"initial.{k}") for k, v in initial_raw.items()}
     controller = _section("controller", data.get("controller", {}), ControllerSpec)
+    plant = _section("plant", data.get("plant", {}), PlantSpec)
+    if plant.rate > 0.0:  # the control rate sets the control period
+        controller = replace(controller, dt=1.0 / plant.rate)
+    if plant.mujoco and kind == "compliance":
+        raise ScenarioError(
+            "plant.engine: a compliance scenario runs 002's joint PD on its own model; the MuJoCo "
+            'plant takes a kinematic or a dynamic scenario (type = "kinematic" or "dynamic")'
+        )
     steps = steps_of(duration, controller.dt)
     if steps < 1:
         raise ScenarioError(
@@ -800,6 +883,7 @@ def parse(data: dict[str, Any], source: str = "") -> Scenario:
         type=kind,
         dynamics=dynamics,
         compliance=compliance,
+        plant=plant,
     )
 
 

@@ -24,6 +24,7 @@ from qpctrl.errors import ModelError
 from qpctrl.kinematics import closed_state_near
 from qpctrl.models import Robot, resolve_path
 from qpctrl.plants.mujoco import (
+    PASSIVE_ARMATURE,
     SITE_PREFIX,
     MujocoPlant,
     mujoco_model,
@@ -48,6 +49,16 @@ def robot_and_scheme(name: str) -> tuple[Robot, tuple[str | int, ...]]:
         q = nao.q_grasp.copy()
         q[0] += 0.1
         return nao.grasp(q), SCHEME
+    if name == "nao_passive":  # 000 Table 2's passive grasp joints, as dynamic_pid_step's NAO
+        nao = qpctrl.load("nao_t14_passive_grasp", axis="wrist")
+        q = nao.q_grasp.copy()
+        q[[4, 9]] = (0.3, 0.2)  # the wrist yaws off 0, where [q1 q2 q3 q6 q7 q8] is singular
+        held = nao.grasp(q)
+        for joint in held.passive:  # the armature MuJoCo's plant gives them, in ours too
+            held.model.armature[held.model.joints[held.model.getJointId(joint)].idx_v] = (
+                PASSIVE_ARMATURE
+            )
+        return held, (1, 2, 3, 6, 7, 8)
     if name == "talos":
         try:
             resolve_path(TALOS_URDF)
@@ -119,11 +130,15 @@ def rigid_limit(plant: MujocoPlant, eps: float = 1e-6) -> np.ndarray:
 
 #: the measured worst |q̈_MuJoCo − q̈_project|∞ / max(1, |q̈|∞) of mj_forward's soft welds over the
 #: draws below (docs/guide/mujoco-plant.md), the same at both speeds: NAO 0.017 (welds "loop") and
-#: 0.037 ("object"), TALOS 4.2e-4 and 0.022; asserted with < 1.5× headroom. The rigid limit
-#: measured ≤ 7.1e-12 (asserted 1e-9: the central differences of J̇ q̇)
+#: 0.037 ("object"), TALOS 4.2e-4 and 0.022, the passive-grasp NAO 0.068 and 0.105 (its passive
+#: joints' armature of 1e-5 kg·m², in both models, is what MuJoCo's soft welds regularise by);
+#: asserted with < 1.5× headroom. The rigid limit measured ≤ 7.1e-12 (asserted 1e-9: the central
+#: differences of J̇ q̇), 3.3e-9 on the passive NAO (its KKT system's conditioning; asserted 1e-8)
 SOFT_BOUNDS = {
     ("nao_t14", "loop"): 0.025,
     ("nao_t14", "object"): 0.05,
+    ("nao_passive", "loop"): 0.1,
+    ("nao_passive", "object"): 0.15,
     ("talos", "loop"): 6e-4,
     ("talos", "object"): 0.03,
 }
@@ -131,7 +146,7 @@ SOFT_BOUNDS = {
 
 @pytest.mark.parametrize("welds", ["loop", "object"])
 @pytest.mark.parametrize("speed", [0.0, 1.0])
-@pytest.mark.parametrize("name", ["nao_t14", "talos"])
+@pytest.mark.parametrize("name", ["nao_t14", "nao_passive", "talos"])
 def test_accelerations_match_closed_loop_dynamics(name: str, speed: float, welds: str) -> None:
     """The same joint torques τ (τ_a on the scheme's joints, 0 on the others) at the same closed
     state (q̇ = 0 or |q̇| = 1 rad/s in J_c's null space): MuJoCo's equations with the welds rigid give
@@ -143,7 +158,9 @@ def test_accelerations_match_closed_loop_dynamics(name: str, speed: float, welds
     plant = MujocoPlant(robot, object_mass=0.3, welds=welds)
     plant.model.dof_frictionloss[:] = 0.0
     plant.model.dof_damping[:] = 0.0
-    assert np.all(plant.model.dof_armature == 0.0)
+    armature = np.zeros(robot.nq)  # MuJoCo's (on the passive joints, as in the robot's model)
+    armature[[robot.joint_index(j) for j in robot.passive]] = PASSIVE_ARMATURE
+    assert np.array_equal(plant.model.dof_armature[plant.dof_index], armature)
     a = list(dyn.actuated)
     rng = np.random.default_rng(11)
     worst_rigid = worst_soft = 0.0
@@ -160,7 +177,7 @@ def test_accelerations_match_closed_loop_dynamics(name: str, speed: float, welds
         worst_rigid = max(worst_rigid, float(np.abs(rigid_limit(plant) - ours).max()) / scale)
         worst_soft = max(worst_soft, float(np.abs(soft - ours).max()) / scale)
     print(f"{name} |q̇| {speed} welds {welds}: rigid {worst_rigid:.3g}, soft {worst_soft:.3g}")
-    assert worst_rigid <= 1e-9, worst_rigid
+    assert worst_rigid <= (1e-8 if name == "nao_passive" else 1e-9), worst_rigid
     assert worst_soft <= SOFT_BOUNDS[(name, welds)], worst_soft
 
 

@@ -3,6 +3,9 @@ scenario: choosing dynamics is refused in words, the "Dynamics on the passive-gr
 is there (only there), one click switches to the passive-grasp model with the torque QP on, the
 simulation runs and the readouts show each actuator's torque against its limit, the server's; and a
 diverging simulation (the computed-torque law, a 16 mm step) is stopped, said first on the board.
+First, the MuJoCo plant (issue 32): *Controller → Plant: mujoco*, play, pause, and the readouts
+show the plant's rows (the engine, its rate and substeps, the squeeze) with the server's values;
+back to the ideal plant.
 
 One app and one tab serve the module (its 3-D view at ui_kit.RENDER_DPR: nothing here reads
 pixels)."""
@@ -17,6 +20,7 @@ import numpy as np
 import pytest
 from playwright.sync_api import BrowserContext, Page
 
+from qpctrl.ui import mujoco_mode
 from qpctrl.ui.session import PASSIVE_GRASP_DYNAMICS
 
 PASSIVE_MODE = "6-D pose (passive grasp joints)"
@@ -47,6 +51,44 @@ def page(kit: ModuleType, context: BrowserContext, app: Any) -> Page:
     # (not waiting for the renderer to settle: on a loaded machine it may not within its 30 s,
     # and nothing here reads pixels; Playwright waits for each control)
     return kit.open_tab(context, app, settled=False, dpr=kit.RENDER_DPR)[0]
+
+
+def test_the_panel_shows_the_plants_readouts_after_play(
+    kit: ModuleType, app: Any, page: Page
+) -> None:
+    session = app.session
+    assert session.world.base.name == "point_to_point" and session.world.mujoco is None
+    kit.expand_folder(page, "Controller")
+    assert kit.dropdown_options(page, "Plant") == ["ideal", "mujoco"]
+    kit.wait_until(
+        lambda: kit.readouts(page).get("plant", "").startswith("ideal"), what="the ideal plant"
+    )
+    kit.choose(page, "Plant", "mujoco")
+    kit.wait_until(lambda: session.world.mujoco is not None, timeout=60.0,
+                   what="the MuJoCo plant on the server")  # fmt: skip
+    if not session.playing:
+        app.toggle_play()
+    kit.wait_until(lambda: session.t > 0.3, timeout=60.0, what="0.3 s on the plant")
+    kit.pause(app)
+    mj = session.world.mujoco
+    assert mj is not None
+    with session.lock:
+        squeeze = mujoco_mode.squeeze_text(mj.plant.squeeze()[0])
+
+    def shown() -> bool:
+        r = kit.readouts(page)
+        return (
+            r.get("plant", "").startswith("MuJoCo: position servos")
+            and r.get("plant rate, substeps") == "100 Hz, 20 steps of 0.5 ms"
+            and r.get("squeeze (plant)", "").startswith(f"{squeeze} (internal force")
+            and "paused" in r.get("time", "")
+        )
+
+    kit.wait_until(shown, what=f"the plant's rows with the server's squeeze {squeeze}")
+    r = kit.readouts(page)
+    assert r["hands' gap (plant)"].endswith("°") and r["object to target (plant)"].endswith("mm")
+    kit.choose(page, "Plant", "ideal")
+    kit.wait_until(lambda: session.world.mujoco is None, timeout=60.0, what="the ideal plant")
 
 
 def test_one_click_from_the_default_scenario_into_dynamics(

@@ -418,6 +418,7 @@ def _bad_gui(app: App) -> list[tuple[str, dict[str, Any], str]]:
         ("dropdown: not a mode", _gui(p.mode, "fly"), "expected one of"),
         ("dropdown: not a solver", _gui(p.solver, "rm -rf /"), "expected one of"),
         ("dropdown: not a law", _gui(p.dynamics, "free fall"), "expected one of"),
+        ("dropdown: not a plant", _gui(p.plant, "bullet"), "expected one of"),
         ("dropdown: not a plot", _gui(p.plot_choice, "x" * 5000), "expected one of"),
         ("button group: not an option", _gui(p.load, "Load /etc/passwd"), "expected one of"),
         ("button group: a number", _gui(p.run, 0), "expected one of"),

@@ -241,7 +241,7 @@ class App:
 
     def configure(self, **changes: Any) -> None:
         self.session.configure(**changes)
-        if "dynamics" in changes:  # a restart from the start configuration
+        if "dynamics" in changes or "plant" in changes:  # a restart from the start configuration
             self._rescene()
 
     # the stack (the Stack folder; qpctrl.ui.stack): edited live, the run going on

@@ -16,6 +16,7 @@ import numpy as np
 from qpctrl.dynamics import SingularSchemeError
 from qpctrl.scenarios import dynamic as scenario_dynamic
 
+from . import mujoco_mode
 from .world import DynamicStep
 
 if TYPE_CHECKING:
@@ -48,7 +49,10 @@ def step(session: Session, world: World, plant: Plant) -> DynamicStep | None:
         t = (session.steps + 1) * plant.dt
         try:
             cmd = plant.law(q, qd)
-            q_next, qd_next = plant.integrator.step(q, qd, cmd.tau)
+            if world.mujoco is None:
+                q_next, qd_next = plant.integrator.step(q, qd, cmd.tau)
+            else:  # the law's torques on MuJoCo's motors (issue 32)
+                q_next, qd_next = mujoco_mode.torque_period(world.mujoco, cmd.tau)
         except SingularSchemeError as exc:
             what = "an actuation singularity"
             why = (

@@ -40,6 +40,7 @@ from . import stack as stack_ui
 from .compliance import ComplianceReadouts
 from .fields import Fields, parse_number, range_words
 from .guard import gui_value
+from .mujoco_mode import PLANTS
 from .replay import MAX_UPLOAD_BYTES, SPEEDS
 from .scene import HIDDEN_LAYERS, LAYERS
 from .session import (
@@ -338,6 +339,11 @@ class Panel:
                                              hint="Off: the kinematic QP. Torque QP or computed torque: the closed chain simulated "
                                                   "(RK4, 1 ms) under that law's torques, a task-space PID (000 Fig. 10) within the "
                                                   "effort limits; restarts from the start")  # fmt: skip
+            self.plant = gui.add_dropdown("Plant", list(PLANTS.values), initial_value=s.plant,
+                                          hint="What the controller drives: ideal (its own model) or mujoco (a MuJoCo "
+                                               "simulation of the same robot and object: servos, or motors under "
+                                               "Dynamics; the state drawn is MuJoCo's, the squeeze an arrow at 2 cm "
+                                               "per N); restarts from the start")  # fmt: skip
             self.passive_dynamics = gui.add_button(PASSIVE_GRASP_DYNAMICS, visible=False,
                                                    hint="This robot's motors cannot drive the object at this posture: simulate "
                                                         "000 §6's passive-grasp model instead (6-D pose mode, the scheme that holds "
@@ -484,6 +490,9 @@ class Panel:
             lambda _: self._guard(
                 "Dynamics", lambda: app.configure(dynamics=self._value(self.dynamics))
             )
+        )
+        self.plant.on_update(
+            lambda _: self._guard("Plant", lambda: app.configure(plant=self._value(self.plant)))
         )
         self.passive_dynamics.on_click(
             lambda _: self._guard(PASSIVE_GRASP_DYNAMICS, app.passive_grasp_dynamics)
@@ -857,6 +866,7 @@ class Panel:
             for name, handle in self.layers.items():
                 self._put(handle, self.app.scene.layers[name])
             self._put(self.dynamics, s.dynamics)
+            self._put(self.plant, s.plant)
             self.passive_dynamics.visible = bool(session.passive_grasp_offer())
             self._sync_replay()  # (the Record box, its limit, the Replay folder)
             run = ("Pause" if session.playing else "Play", "Step", "Reset")
@@ -1162,6 +1172,7 @@ class Panel:
             ("torques / effort limits", _torques_text(r.torques) if r.law else "–"),
             ("recording", f"{r.recording} steps" if r.recording else "none"),
             ("ghost", ghost),
+            *((k, v.replace("|", "/")) for k, v in r.plant),
         ]
         return READOUTS_HEAD + "\n".join(f"| {_label(k)} | {_tabular(v)} |" for k, v in rows)
 

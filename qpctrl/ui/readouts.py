@@ -19,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import ghost as ghost_ui
+from . import mujoco_mode
 from .compliance import ComplianceStep
 from .world import DynamicStep
 
@@ -82,6 +83,9 @@ class Readouts:
     speed: float = 1.0  #: the real-time factor in force (simulated time per wall time)
     #: why the ghost cannot run in this mode ("" where it can: the kinematic QP's modes)
     ghost_unavailable: str = ""
+    #: the plant's rows (label, text): the engine, its rate, MuJoCo's object and hands, the
+    #: squeeze (:func:`.mujoco_mode.rows`)
+    plant: tuple[tuple[str, str], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -169,6 +173,7 @@ def readouts(session: Session) -> Readouts:
             finished=session.scenario_finished,
             speed=session.speed,
             ghost_unavailable=session.ghost_unavailable(world),
+            plant=mujoco_mode.rows(session),
         )
 
 

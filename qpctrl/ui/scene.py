@@ -46,6 +46,7 @@ from qpctrl.kinematics import ClosedChain, ObjectFrame
 from qpctrl.models import Robot, resolve_path
 
 from . import compliance as cm
+from . import mujoco_mode
 from . import stack as stack_ui
 from .guard import LOG
 from .session import AT_LIMIT, NEAR_LIMIT, Session, World, _frame_with_z
@@ -86,6 +87,7 @@ WALL_HIT = (230, 40, 40)  #: an obstacle a link's centreline is inside
 FORCE = (112, 72, 232)  #: the force arrow (purple: not one of the gizmo's axis colours)
 VIRTUAL = (47, 158, 68)  #: a virtual object (translucent under the object-only design)
 VIRTUAL_ARROW = (8, 127, 91)  #: its displacement arrow
+SQUEEZE = (200, 40, 120)  #: the MuJoCo plant's internal force on the object (issue 32)
 #: rad: a joint that moved less since it was last drawn is not sent again (a robot converging
 #: on its target moves by ~1e-10 rad a step: invisible, and ~60 kB/s a tab)
 STILL_RAD = 1e-7
@@ -1094,12 +1096,15 @@ class Scene:
             self._poser.update(self._urdf_cfg(session.q))
             self._drawn_q = session.q.copy()
             self.last_update = now
-            self.object_box.position = world.obj.position  # (it moves with q only)
-            self.object_box.wxyz = _wxyz(world.obj.rotation)
-            self.object_frame.position = world.obj.position
+            # (it moves with q only; on the MuJoCo plant, MuJoCo's object body)
+            position, rotation = mujoco_mode.drawn_object(world)
+            self.object_box.position = position
+            self.object_box.wxyz = _wxyz(rotation)
+            self.object_frame.position = position
             self.object_frame.wxyz = self.object_box.wxyz
             if self.follow:
-                self._follow(world.obj.position)
+                self._follow(position)
+        self._draw_squeeze(session)
         ghost = session.ghost_on and self.layers.get("ghost", True)
         self.ghost_view.show_visual = ghost
         self.ghost_object.visible = ghost
@@ -1127,6 +1132,33 @@ class Scene:
         self._markers(session)
         self._draw_half_spaces(session)
         self._draw_term_gizmos(session)
+
+    def _draw_squeeze(self, session: Session) -> None:
+        """On the MuJoCo plant: the internal force squeezing the object as an arrow at its centre
+        (:func:`.mujoco_mode.arrow`, :data:`~.mujoco_mode.ARROW_M_PER_N` per N), its value and
+        scale beside it (the "forces" layer); hidden on the ideal plant."""
+        drawn = mujoco_mode.arrow(session.world)
+        shown = drawn is not None and self.layers["forces"]
+        if getattr(self, "squeeze_arrow", None) is None:
+            if not shown:
+                return
+            head = 0.008
+            scene = self.server.scene
+            self.squeeze_arrow = scene.add_arrows("/plant/squeeze", points=np.zeros((1, 2, 3)),
+                                                  colors=SQUEEZE, shaft_radius=0.25 * head,
+                                                  head_radius=0.6 * head, head_length=head)  # fmt: skip
+            self.squeeze_label = scene.add_label("/plant/squeeze_label", "", font_screen_scale=0.8,
+                                                 anchor="bottom-left")  # fmt: skip
+        self.squeeze_arrow.visible = self.squeeze_label.visible = shown
+        if drawn is None or not shown:
+            return
+        start, end, value = drawn
+        self.squeeze_arrow.points = np.array([[start, end]])
+        text = (f"squeeze {mujoco_mode.squeeze_text(value)} "
+                f"(arrow {mujoco_mode.ARROW_M_PER_N * 1e2:g} cm per N)")  # fmt: skip
+        if self.squeeze_label.text != text:
+            self.squeeze_label.text = text
+        self.squeeze_label.position = end + np.array([0.0, 0.0, 0.01])
 
     def _draw_term_gizmos(self, session: Session) -> None:
         """A gizmo per task of the stack with a target (:func:`.stack.target_handles`): arrows at

@@ -51,7 +51,7 @@ from qpctrl.scenarios import spec as scenario_spec
 from qpctrl.tasks.target import Goal, Plane, frame_with_z
 from qpctrl.terms import TermSpec
 
-from . import compliance_mode, dynamic_mode
+from . import compliance_mode, dynamic_mode, mujoco_mode
 from . import ghost as ghost_ui
 from . import readouts as readouts_ui
 from . import stack as stack_ui
@@ -254,6 +254,18 @@ class Session:
         with self.rebuilds:
             return self._configure(**changes)
 
+    def _rebuild(self, world: World, settings: Settings, why: str) -> World:
+        """The same base and mode rebuilt with ``settings`` (build_world refuses before anything
+        changes), installed, the recording restarted for ``why``; the scene keeps its geometry."""
+        fresh = build_world(world.base, world.mode, settings, self.period)
+        fresh.modes = world.modes
+        generation = self.generation
+        with self.lock:
+            self._install(fresh)
+            self._restart_recording(why)
+        self.generation = generation  # same robot: the scene keeps its geometry
+        return fresh
+
     def _configure(self, **changes: Any) -> Settings:
         world = self.world
         if world.compliance is not None:
@@ -266,14 +278,14 @@ class Session:
         except TypeError as exc:
             raise ValueError(f"settings: {exc}") from None
         task_keys = {"weight", "gain", "lm_damping"}
+        if "plant" in changes and new.plant != world.settings.plant:  # (issue 32)
+            self._rebuild(world, new, "plant change")
+            what = "MuJoCo" if new.plant == "mujoco" else "ideal (the controller's own model)"
+            self.messages.post("event.plant", "info", f"plant: {what}; restarted from the start "
+                               "configuration")  # fmt: skip
+            return new
         if "dynamics" in changes and new.dynamics != world.settings.dynamics:
-            fresh = build_world(world.base, world.mode, new, self.period)  # refused: no change
-            fresh.modes = world.modes
-            generation = self.generation
-            with self.lock:
-                self._install(fresh)
-                self._restart_recording("dynamics change")
-            self.generation = generation  # same robot: the scene keeps its geometry
+            fresh = self._rebuild(world, new, "dynamics change")
             self.messages.post("event.dynamics", "info", f"dynamics: {new.dynamics}" + (
                 f" ({fresh.plant.law_name}, simulated at {fresh.plant.dt * 1e3:g} ms); restarted "
                 "from the start configuration" if fresh.plant is not None else
@@ -614,6 +626,10 @@ class Session:
             res: StepResult | DynamicStep | None
             if world.plant is not None:
                 res = self._step_dynamics(world, world.plant)
+                if res is None:
+                    return None
+            elif world.mujoco is not None:  # the QP on MuJoCo's servos (issue 32)
+                res = mujoco_mode.step(self, world, world.mujoco)
                 if res is None:
                     return None
             else:

@@ -32,6 +32,7 @@ from qpctrl.tasks.base import GAIN as GAIN_RANGE
 from qpctrl.tasks.base import LM_DAMPING
 
 from . import compliance as cm
+from . import mujoco_mode
 from .compliance import ComplianceSim
 
 #: the panel's slider ranges (the library's own ranges are checked too)
@@ -80,6 +81,8 @@ class Settings:
     gain: float
     lm_damping: float
     dynamics: str = "off"  #: one of :data:`DYNAMICS`
+    #: what the controller drives: "ideal" (its own model) or "mujoco" (issue 32; ``[plant] engine``)
+    plant: str = "ideal"
 
     @classmethod
     def of(cls, scenario: scenario_spec.Scenario) -> Settings:
@@ -90,6 +93,7 @@ class Settings:
         solver = "daqp-direct" if c.solver == "reference" else c.solver
         return cls(
             dynamics=dynamics,
+            plant=scenario.plant.engine,
             solver=solver,
             joint_limits=c.joint_limits,
             velocity_limits=c.velocity_limits,
@@ -112,6 +116,7 @@ class Settings:
         LM_SLIDER.check(self.lm_damping, "lm_damping")
         LM_DAMPING.check(self.lm_damping, "lm_damping")
         DYNAMICS.check(self.dynamics, "dynamics")
+        mujoco_mode.check_plant(self.plant)
         return self
 
 
@@ -387,6 +392,8 @@ class World:
     #: compliance mode (a ``type = "compliance"`` scenario; the task and the controllers are then a
     #: placeholder that holds the start, never stepped)
     compliance: ComplianceSim | None = None
+    #: the MuJoCo plant the session steps instead of its own model (None: the ideal plant)
+    mujoco: mujoco_mode.MujocoWorld | None = None
 
     @property
     def dt(self) -> float:
@@ -465,7 +472,13 @@ def build_world(
             sc = replace(sc, dynamics=replace(sc.dynamics, actuated=scheme))
         plant = build_plant(sc, robot, q0, parts["task"], settings.dynamics, period,
                             built_stack(parts["controller"], sc))  # fmt: skip
-    return World(plant=plant, base=base, scenario=sc, mode=chosen.label, modes=modes,
+    mujoco = None
+    if settings.plant == "mujoco":  # (issue 32: the panel's Plant, or [plant] engine)
+        sc = replace(sc, plant=replace(sc.plant, engine="mujoco"))
+        mujoco = mujoco_mode.build(sc, robot, q0, plant)
+    elif sc.plant.mujoco:
+        sc = replace(sc, plant=replace(sc.plant, engine="ideal"))
+    return World(plant=plant, mujoco=mujoco, base=base, scenario=sc, mode=chosen.label, modes=modes,
                  settings=settings, robot=robot, q0=q0.copy(), **parts)  # fmt: skip
 
 
