@@ -415,7 +415,8 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
         f"scenario {scenario.name} ({scenario.model}): {scenario.steps} steps, dt {scenario.controller.dt} s; "
         "step = the whole control step, solve = the solver's own solve within it (a peer's: its step)"
     )
-    widths = (14, 16, 12, 11, 12, 11, 11, 9, 9, 10) + ((8, 10, 10) if len(table[0]) > 10 else ())
+    first = max(14, *(len(row[0]) + 2 for row in table))  # (a peer's label: mink/proxqp@ours)
+    widths = (first, 16, 12, 11, 12, 11, 11, 9, 9, 10) + ((8, 10, 10) if len(table[0]) > 10 else ())
     print(
         "".join(
             f"{h:>{w}}" if i > 1 else f"{h:<{w}}"
@@ -622,9 +623,52 @@ def cmd_sweep_report(args: argparse.Namespace) -> int:
     if problems:
         print(f"qpctrl sweep-report: TABLE: {contents.path} is not whole: {problems} (not "
               "counted; a rerun of its sweep sets them aside and runs them again)", file=sys.stderr)  # fmt: skip
+    for line in sweep.mixed_provenance(contents):  # a warning: the rows are counted all the same
+        print(f"qpctrl sweep-report: TABLE: {contents.path}: warning: {line}", file=sys.stderr)
     if spec is not None:
         _, text = sweep.completeness(contents, spec)
         print(f"qpctrl sweep-report: {text}", file=sys.stderr)
+    return 1 if problems else 0
+
+
+#: ``qpctrl report --resamples``'s bounds (the bootstrap's resamples: scenarios.stats)
+RESAMPLES = (100, 1_000_000)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """``qpctrl report TABLE.csv [--compare DIR ...] [--baseline SOLVER] --out report.html``: one
+    self-contained HTML page of a sweep table (scenarios.report: provenance, statistics, ECDFs
+    and box plots, the failure list, compare folders' tables). Every input is checked before any
+    work (exit 2 naming the option); the page is written whole or not at all. A table with torn
+    or repeated lines gets its page of the whole rows, the others named on stderr (exit 1)."""
+    from . import report, sweep
+
+    out = _writable_file(args.out, "--out")
+    low, high = RESAMPLES
+    if not low <= args.resamples <= high:
+        raise scenario_spec.ScenarioError(
+            f"--resamples: expected a whole number of bootstrap resamples from {low} to {high}, "
+            f"got {args.resamples}"
+        )
+    contents = sweep.read_table(args.table)
+    writer = sweep.writer_of(contents.path)
+    if writer is not None:  # a sweep is writing it: its last line may be the row being written
+        contents = contents.being_written()
+    page = report.build(contents, args.compare, args.baseline, resamples=args.resamples)
+    with _written(args.out, "--out") as tmp:
+        report.write(page, tmp)
+    baseline = f", paired against {page.baseline}" if page.baseline else ", no paired comparison"
+    print(f"qpctrl report: wrote {out} ({len(contents.rows)} rows, {len(page.figures)} figures"
+          f"{baseline}, {len(args.compare)} compare folder{'s' if len(args.compare) != 1 else ''})")  # fmt: skip
+    if writer is not None:
+        print(f"qpctrl report: TABLE: {contents.path} is being written by a sweep ({writer}): "
+              "the rows so far", file=sys.stderr)  # fmt: skip
+    for line in sweep.mixed_provenance(contents):
+        print(f"qpctrl report: TABLE: {contents.path}: warning: {line}", file=sys.stderr)
+    problems = contents.problems()
+    if problems:
+        print(f"qpctrl report: TABLE: {contents.path} is not whole: {problems} (not counted)",
+              file=sys.stderr)  # fmt: skip
     return 1 if problems else 0
 
 
@@ -982,6 +1026,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_rep.add_argument("table", help="a table written by qpctrl sweep (CSV)")
     p_rep.add_argument("--spec", help="its sweep file: the runs it asks for, in its order")
     p_rep.add_argument("--markdown", action="store_true", help="a Markdown table")
+    p_html = sub.add_parser(
+        "report", help="one self-contained HTML page of a sweep table: statistics, plots, failures"
+    )
+    p_html.add_argument("table", help="a table written by qpctrl sweep (CSV, or .csv.gz)")
+    _repeated(p_html, "--compare", "DIR", "a qpctrl compare --out folder: its table on the page")
+    p_html.add_argument("--baseline", help="the solver of the paired comparison (default "
+                        "daqp-direct, if the table has it)")  # fmt: skip
+    p_html.add_argument("--resamples", type=int, default=2000,
+                        help="bootstrap resamples of the confidence intervals (default 2000)")  # fmt: skip
+    p_html.add_argument("--out", required=True, help="the HTML page to write")
     p_an = sub.add_parser(
         "analyze", help="mobility four ways, motion mode, singularities, actuation schemes"
     )
@@ -1082,6 +1136,8 @@ def _command(args: argparse.Namespace) -> int:
         return cmd_robots(args)
     if args.command == "sweep-report":
         return cmd_sweep_report(args)
+    if args.command == "report":
+        return cmd_report(args)
     if args.command in ("list", "models"):
         return cmd_list(args)
     return 2  # pragma: no cover

@@ -132,24 +132,61 @@ def _write_against_time(fig: Any, axes: Sequence[Any], path: Path) -> None:
     plt.close(fig)
 
 
+#: the solvers' colours (tab10, then darker ones; past them: evenly spaced hues) and markers
+SOLVER_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+                 "#7f7f7f", "#bcbd22", "#17becf", "#000000", "#393b79", "#637939", "#8c6d31",
+                 "#843c39", "#7b4173")  # fmt: skip
+SOLVER_MARKERS = ("o", "s", "^", "v", "D", "P", "X", "*", "<", ">", "h", "p", "d", "8", "H", "1")
+MARKS = 10  #: markers a curve carries against time (every n/MARKS-th point, staggered per solver)
+
+
+def solver_styles(names: Sequence[str]) -> dict[str, tuple[str, str]]:
+    """Each solver's (colour, marker), a fixed mapping from the sorted names (the same solver the
+    same in every figure of a set; ``qpctrl report``'s page and ``qpctrl compare --plot``): every
+    colour distinct (past :data:`SOLVER_COLORS`, evenly spaced hues), every marker distinct up to
+    the 16 of :data:`SOLVER_MARKERS` (then they repeat, the colours still distinct)."""
+    from matplotlib.colors import hsv_to_rgb, to_hex
+
+    ordered = sorted(set(names))
+    extra = len(ordered) - len(SOLVER_COLORS)
+    colors = list(SOLVER_COLORS) + [
+        to_hex(tuple(hsv_to_rgb((k / extra, 0.85, 0.6)))) for k in range(max(extra, 0))
+    ]
+    return {
+        name: (colors[k], SOLVER_MARKERS[k % len(SOLVER_MARKERS)]) for k, name in enumerate(ordered)
+    }
+
+
 def errors(runs: Sequence[RunResult], path: Path) -> Drawn:
     """Task error and closure errors against time (what was drawn: panels "task error",
-    "closure position", "closure rotation")."""
+    "closure position", "closure rotation"). 000's runs ("pseudo", "joint limit motion", "qp"
+    and the dynamic laws) keep their styles; any other run (a solver of ``qpctrl compare``) its
+    own colour and marker (:func:`solver_styles`), its closure rotation hollow-marked."""
     drawn = Drawn(path, {"task error": {}, "closure position": {}, "closure rotation": {}})
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.6))
+    solvers = solver_styles([r.label for r in runs if r.label not in _STYLE])
+    order = {name: k for k, name in enumerate(solvers)}
     for run in runs:
         color, ls = _style(run.label)
         ls = "-" if run.label == "qp" else ls  # (dotted only over the joint curves)
+        marks: dict[str, Any] = {}
+        if run.label in solvers:
+            color, marker = solvers[run.label]
+            every = max(1, len(run.t) // MARKS)
+            start = order[run.label] * every // max(len(solvers), 1)
+            marks = {"marker": marker, "markevery": (start, every), "markersize": 5}
+            ls = "-"
         drawn.curves["task error"][run.label] = (run.t, run.task_error)
         drawn.curves["closure position"][run.label] = (run.t, run.closure_position)
         drawn.curves["closure rotation"][run.label] = (run.t, run.closure_rotation)
-        a.semilogy(run.t, run.task_error + 1e-16, ls, color=color, label=_name(run))
+        a.semilogy(run.t, run.task_error + 1e-16, ls, color=color, label=_name(run), **marks)
         b.semilogy(
             run.t,
             run.closure_position + 1e-16,
             ls,
             color=color,
             label=f"{_name(run)}: position (m)",
+            **marks,
         )
         b.semilogy(
             run.t,
@@ -158,6 +195,7 @@ def errors(runs: Sequence[RunResult], path: Path) -> Drawn:
             color=color,
             alpha=0.5,
             label=f"{_name(run)}: rotation (rad)",
+            **({**marks, "markerfacecolor": "none"} if marks else {}),
         )
     pose = runs[0].scenario.task.type == "object_pose"
     a.set_title("task error (m; a pose: √(‖e_p‖² + L²‖e_r‖²))" if pose else "task error (m)")

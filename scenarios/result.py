@@ -199,7 +199,10 @@ class RunResult:
     def metrics(self) -> dict[str, Any]:
         """The run's figures (JSON-ready). ``step_time_us`` is the whole control step (kinematics,
         assembly, solve, projection, integration: what a control loop pays; a dynamic run's: the
-        law's step, not the simulator's), ``solve_time_us`` the QP backend's own solve within it."""
+        law's step, not the simulator's), ``solve_time_us`` the QP backend's own solve within it;
+        ``figures`` scenarios.stats.run_figures (tracking, settling, success, smoothness)."""
+        from .stats import run_figures  # (stats imports RunResult for its annotations only)
+
         return {
             "scenario": self.scenario.name,
             "label": self.label,
@@ -225,6 +228,7 @@ class RunResult:
             **({"stack": self.stack} if self.stack else {}),
             **(self.dynamic_metrics() if self.dynamic else {}),
             **({"plant": self.plant} if self.plant else {}),
+            "figures": run_figures(self),
             "versions": versions(),
         }
 

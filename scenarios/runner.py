@@ -271,15 +271,17 @@ def run(
     null_space: bool | None = None,
     progress: Callable[[int, int], None] | None = None,
     stop: threading.Event | None = None,
+    built: tuple[Robot, np.ndarray] | None = None,
 ) -> RunResult:
     """Run a scenario (optionally with another solver, or with the null-space term on/off).
+    ``built``: the scenario's ``build_robot`` already made (a sweep's per-process cache).
 
     ``stop``: when set (the command line's first Ctrl-C), the run ends after the current step with
     the status "interrupted at step k"; a KeyboardInterrupt (a second Ctrl-C) then goes through.
     Without it a KeyboardInterrupt ends the run the same way (the steps done are kept)."""
     if solver is not None:
         scenario = with_solver(scenario, solver)
-    robot, q = build_robot(scenario)
+    robot, q = build_robot(scenario) if built is None else (built[0], built[1].copy())
     task, set_target, traj = build_task(scenario, robot)
     if scenario.type == "dynamic":
         solver = scenario.controller.solver

@@ -28,10 +28,20 @@ point reaches over random closed configurations (in a random direction, or heigh
 "grasp" takes the grasp at a random configuration within the limits and moves to a reachable
 target from it.
 
-Each row has the run's inputs (scenario, solver, case, seed, the parameters), its status (a run that
-fails or raises is a row with its status, never lost) and figures (steps, final task error, closure,
-limit violations and the largest excess, smallest margin, any non-finite q, step time median, wall
-time). The table (:class:`SweepTable`) stays whole:
+Each row has the run's inputs (scenario, solver, case, seed, the parameters; a scenario file by its
+absolute path, resolved when the sweep file is read, so that a worker in any folder finds it), its
+status (a run that fails or raises is a row with its status, never lost) and figures (steps, final
+task error, closure, limit violations and the largest excess, smallest margin, any non-finite q,
+step time median, wall time), where it ran (:data:`PROVENANCE`: the commit, ``+dirty`` for a tree
+with changes, qpctrl's and the packages' versions, the host, the load at the run's start) and the
+run's figures of scenarios.stats (:data:`FIGURES`: tracking, settling, success within the
+tolerance, softened steps, smoothness, step-time quantiles; an empty cell: not measured). A table
+written before the later columns still reads (:func:`columns_of`); a sweep into one gives its rows
+the new columns, empty. Each process keeps the scenarios and robots it built (:func:`cached_scenario`,
+:func:`cached_robot`, by the file's path, modification time and size, and the overrides) and each
+scenario's reach, so that a run costs its steps and a few ms (bench/bench_sweep.py); a Controller
+is built anew each run (it has no reset to a start state: its softening, damping and previous step
+are its state). The table (:class:`SweepTable`) stays whole:
 
 - **one writer**: a sweep holds an exclusive ``flock`` on ``.TABLE.lock`` beside the table, which
   names it (pid, command, start: as a run's output folder, scenarios.outputs); a second sweep into
@@ -45,10 +55,12 @@ time). The table (:class:`SweepTable`) stays whole:
   stopped, each run once (resumable). ``retry_errors`` takes the rows that ended in ``error`` out
   the same way, and runs them again;
 - :func:`report` (``qpctrl sweep-report``) reads the same checks: it counts whole rows only, once
-  each, and names the lines that are not.
+  each, and names the lines that are not (the line, the column and the value); rows of more than one
+  commit or set of package versions are a warning naming each (:func:`mixed_provenance`).
 
 A worker that dies has its task retried by the Dask scheduler on another worker
-(``allowed-failures``); ``stop`` (the first Ctrl-C or SIGTERM) ends the sweep with the rows done.
+(``allowed-failures``, set on the scheduler for the sweep, a LocalCluster's or an external one's:
+:func:`allowed_failures`); ``stop`` (the first Ctrl-C or SIGTERM) ends the sweep with the rows done.
 """
 
 from __future__ import annotations
@@ -89,12 +101,22 @@ from .outputs import (
     take_lock,
 )
 from .spec import ScenarioError
+from .stats import RUN_COLUMNS, run_figures
 
 CASES = ("nominal", "reachable", "unreachable", "grasp")
-COLUMNS = ("id", "scenario", "solver", "case", "seed", "parameters", "status", "steps",
-           "final_task_error", "max_closure_position_m", "max_closure_rotation_rad",
-           "limit_violations", "max_violation", "min_limit_margin_rad", "non_finite",
-           "step_us_median", "wall_s")  # fmt: skip
+#: the columns of every table (a table written before the provenance columns has these only)
+BASE_COLUMNS = ("id", "scenario", "solver", "case", "seed", "parameters", "status", "steps",
+                "final_task_error", "max_closure_position_m", "max_closure_rotation_rad",
+                "limit_violations", "max_violation", "min_limit_margin_rad", "non_finite",
+                "step_us_median", "wall_s")  # fmt: skip
+#: where a row was run (:func:`provenance`, once per process; ``load`` at the run's start)
+PROVENANCE = ("commit", "qpctrl_version", "versions", "host", "load")
+#: the run's figures (scenarios.stats ``run_figures``: tracking, settling, success, softened
+#: steps, smoothness, ...), those not among the columns before; an empty cell: not measured
+FIGURES = tuple(c for c in RUN_COLUMNS if c not in BASE_COLUMNS + PROVENANCE)
+COLUMNS = BASE_COLUMNS + PROVENANCE + FIGURES
+#: the columns two runs of one case differ in (clocks, the machine's load)
+TIMES = ("wall_s", "load", *(c for c in COLUMNS if c.startswith("step_us_")))
 _KEYS = ("name", "scenarios", "solvers", "cases", "seeds", "move", "hold", "beyond", "max_runs",
          "parameters")  # fmt: skip
 
@@ -187,7 +209,7 @@ def load(path: str | Path, max_runs: int | None = None) -> SweepSpec:
 
 def parse(data: Any, base: Path, default_name: str = "sweep", max_runs: int | None = None) -> SweepSpec:  # fmt: skip
     """A sweep file's data, checked (ScenarioError naming the field as the file has it): ``base``
-    is the folder relative scenario files are in."""
+    is the folder relative scenario files are in (each resolved to its absolute path)."""
     try:
         return _parse(data, base, default_name, max_runs)
     except ScenarioError:
@@ -270,7 +292,9 @@ def _parse(data: Any, base: Path, default_name: str, max_runs: int | None) -> Sw
         )
     resolved = []
     for i, s in enumerate(scenarios):
-        target = str(base / s) if s.endswith(".toml") and not Path(s).is_absolute() else s
+        # a file by its absolute path (base: the sweep file's folder), so that a worker in any
+        # folder, or on another machine with the same tree, finds it
+        target = str((base / s).resolve()) if s.endswith(".toml") else s
         sc = scenario_spec.load(target)  # refused here, with its own message
         if sc.type != "kinematic":
             raise ScenarioError(
@@ -351,30 +375,153 @@ def _check_solver(name: str) -> None:
         raise ScenarioError(str(exc)) from None
 
 
+# -- provenance ----------------------------------------------------------------------------------
+#: the packages a row's ``versions`` names (those installed), by their distributions' names
+PACKAGES = (("pinocchio", "pin"), ("qpsolvers", "qpsolvers"), ("placo", "placo"),
+            ("pink", "pin-pink"), ("mink", "mink"), ("mujoco", "mujoco"), ("numpy", "numpy"))  # fmt: skip
+
+
+def source_root() -> Path:
+    """The folder above this module's (a git checkout's top when qpctrl is installed editable from
+    it; an installed copy's package folder else)."""
+    return Path(__file__).resolve().parents[1]
+
+
+def commit_of(root: Path) -> str:
+    """The commit the code at ``root`` is (``git rev-parse HEAD``), with ``+dirty`` when its
+    tracked files have changes; when ``root`` is no git checkout's top (an installed copy, git
+    missing), ``qpctrl-VERSION`` (the installed version)."""
+    import subprocess
+
+    from qpctrl.version import __version__
+
+    installed = f"qpctrl-{__version__}"
+    git = ["git", "-C", str(root)]
+    try:
+        top, head = subprocess.run([*git, "rev-parse", "--show-toplevel", "HEAD"], check=True,
+                                   capture_output=True, text=True, timeout=30).stdout.split()  # fmt: skip
+        changes = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no"],
+                                 check=True, capture_output=True, text=True, timeout=60).stdout  # fmt: skip
+    except (OSError, ValueError, subprocess.SubprocessError):
+        return installed
+    if Path(top).resolve() != root.resolve() or not re.fullmatch(r"[0-9a-f]{40,64}", head):
+        return installed  # (a copy inside some other checkout: not its commit)
+    return head + ("+dirty" if changes.strip() else "")
+
+
+def package_versions() -> str:
+    """The installed versions of :data:`PACKAGES`, as ``name=version;...`` (those not installed
+    left out)."""
+    from importlib import metadata
+
+    found = []
+    for name, distribution in PACKAGES:
+        try:
+            found.append(f"{name}={metadata.version(distribution)}")
+        except metadata.PackageNotFoundError:
+            continue
+    return ";".join(found)
+
+
+_PROVENANCE: dict[str, str] = {}  #: this process's (:func:`provenance`)
+
+
+def provenance() -> dict[str, str]:
+    """Where this process runs rows: ``commit`` (:func:`commit_of` the code's checkout),
+    ``qpctrl_version``, ``versions`` (:func:`package_versions`) and ``host`` (the machine's
+    name); computed once per process (a worker's first row), then the same dict."""
+    if not _PROVENANCE:
+        import platform
+
+        from qpctrl.version import __version__
+
+        _PROVENANCE.update(commit=commit_of(source_root()), qpctrl_version=__version__,
+                           versions=package_versions(), host=platform.node())  # fmt: skip
+    return _PROVENANCE
+
+
+# -- the per-process caches ----------------------------------------------------------------------
+#: the most scenarios, and robots, a process keeps (the oldest let go first)
+CACHE_SIZE = 32
+_FileKey = tuple[str, int, int]
+_SCENARIOS: dict[tuple[_FileKey, tuple[str, ...]], scenario_spec.Scenario] = {}
+_ROBOTS: dict[tuple[_FileKey, tuple[str, ...], int], tuple[Any, np.ndarray]] = {}
+
+
+def file_key(name: str) -> _FileKey:
+    """A scenario's file (a path or a shipped name) as a cache's key: its absolute path, its
+    modification time (ns) and its size; a file changed since is another key."""
+    path = scenario_spec.find(name)
+    info = path.stat()
+    return str(path.resolve()), info.st_mtime_ns, info.st_size
+
+
+def _keep(cache: dict[Any, Any], key: Any, value: Any) -> Any:
+    if len(cache) >= CACHE_SIZE:  # (a worker of several threads: another may change it meanwhile)
+        with contextlib.suppress(RuntimeError, StopIteration):
+            cache.pop(next(iter(cache)), None)
+    cache[key] = value
+    return value
+
+
+def cached_scenario(name: str, sets: Iterable[str] = ()) -> scenario_spec.Scenario:
+    """``spec.load(name, sets)``, kept per process by the file's key (:func:`file_key`) and the
+    overrides: the same Scenario (frozen) for the same file and overrides."""
+    sets = tuple(sets)
+    key = (file_key(name), sets)
+    found = _SCENARIOS.get(key)
+    return found if found is not None else _keep(_SCENARIOS, key, scenario_spec.load(name, list(sets)))  # fmt: skip
+
+
+def cached_robot(name: str, sets: Iterable[str] = ()) -> tuple[Any, np.ndarray]:
+    """``runner.build_robot`` of :func:`cached_scenario` ``(name, sets)``: the held robot and a
+    copy of its start configuration, kept per process and thread (a Robot's pinocchio data is
+    written by the runs that use it, one at a time) by the file's key and the overrides."""
+    from .runner import build_robot
+
+    sets = tuple(sets)
+    key = (file_key(name), sets, threading.get_ident())
+    found = _ROBOTS.get(key)
+    if found is None:
+        found = _keep(_ROBOTS, key, build_robot(cached_scenario(name, sets)))
+    return found[0], found[1].copy()
+
+
+def clear_caches() -> None:
+    """Empty this process's caches (scenarios, robots, reaches)."""
+    _SCENARIOS.clear()
+    _ROBOTS.clear()
+    _REACH.clear()
+
+
 # -- one run -------------------------------------------------------------------------------------
 def scenario_of(case: Case) -> scenario_spec.Scenario:
     """The scenario of a case: the file with the case's parameters, its waypoints replaced by one
     move to the case's random target (module docstring)."""
-    from .runner import build_robot
+    return scenario_and_sets(case)[0]
 
+
+def scenario_and_sets(case: Case) -> tuple[scenario_spec.Scenario, list[str]]:
+    """:func:`scenario_of`, and the overrides its robot is built from (the parameters, and a grasp
+    case's initial configuration): its target's are not the robot's (:func:`cached_robot`)."""
     sets = [f"{k}={literal(v)}" for k, v in case.parameters]
-    base = scenario_spec.load(case.scenario, sets)
+    base = cached_scenario(case.scenario, sets)
     if case.case == "nominal":
-        return base
+        return base, sets
     rng = np.random.default_rng([case.seed, zlib.crc32(f"{case.scenario}|{case.case}".encode())])
-    robot, q0 = build_robot(base)
-    extra = []
+    robot, q0 = cached_robot(case.scenario, sets)
     if case.case == "grasp":
         q0 = robot.random_configuration(rng, 0.1)
-        extra = [f"initial.{n}={float(v)!r}" for n, v in zip(robot.joint_names, q0, strict=True)]
-        base = scenario_spec.load(case.scenario, sets + extra)
-        robot, q0 = build_robot(base)
+        sets = sets + [f"initial.{n}={float(v)!r}" for n, v in zip(robot.joint_names, q0, strict=True)]  # fmt: skip
+        base = scenario_spec.load(case.scenario, sets)
+        robot, q0 = cached_robot(case.scenario, sets)
     waypoint = _target(base, robot, case, rng)
-    sets += [*extra, f"task.waypoints=[{waypoint}]", f"duration={case.move + case.hold!r}"]
-    return scenario_spec.load(case.scenario, sets)
+    task = [f"task.waypoints=[{waypoint}]", f"duration={case.move + case.hold!r}"]
+    return scenario_spec.load(case.scenario, sets + task), sets
 
 
-_REACH: dict[tuple[str, tuple[tuple[str, Any], ...]], float] = {}  #: per scenario, in a process
+#: the reach of each scenario (its file's key, the parameters), in a process
+_REACH: dict[tuple[_FileKey, tuple[tuple[str, Any], ...]], float] = {}
 
 
 def _target(
@@ -398,7 +545,7 @@ def _target(
     kind = scenario.task.type
     timing = f"duration = {case.move!r}, hold = {case.hold!r}"
     if case.case == "unreachable":
-        key = (case.scenario, case.parameters)
+        key = (file_key(case.scenario), case.parameters)
         if key not in _REACH:  # the farthest the object point goes over 64 random closed states
             reach = 0.0
             for k in range(64):
@@ -438,7 +585,10 @@ def _target(
 
 def run_case(case: Case, stop: threading.Event | None = None) -> dict[str, Any]:
     """One row: the case's run by its solver, its status and figures (a failure is a row).
-    ``stop`` (in this process only) ends the run after its step: its status then says so."""
+    ``stop`` (in this process only) ends the run after its step: its status then says so. The
+    row's :data:`PROVENANCE` is this process's (:func:`provenance`) and the load (the 1-minute
+    average) at the run's start; its scenario and robot come from this process's caches
+    (:func:`cached_scenario`, :func:`cached_robot`: the same bits as built anew)."""
     from .peers import is_peer, run_peer
     from .runner import run
 
@@ -447,12 +597,13 @@ def run_case(case: Case, stop: threading.Event | None = None) -> dict[str, Any]:
                            "case": case.case, "seed": case.seed,
                            "parameters": _params(case.parameters)}  # fmt: skip
     try:
-        scenario = scenario_of(case)
-        result = (
-            run_peer(scenario, case.solver, stop)
-            if is_peer(case.solver)
-            else run(scenario, solver=case.solver, stop=stop)
-        )
+        row.update(provenance(), load=os.getloadavg()[0])
+        scenario, sets = scenario_and_sets(case)
+        if is_peer(case.solver):
+            result = run_peer(scenario, case.solver, stop)
+        else:
+            built = cached_robot(case.scenario, sets)
+            result = run(scenario, solver=case.solver, stop=stop, built=built)
         m = result.metrics()
         row.update(
             status=result.status, steps=result.steps, final_task_error=m["final_task_error"],
@@ -463,6 +614,8 @@ def run_case(case: Case, stop: threading.Event | None = None) -> dict[str, Any]:
             non_finite=bool(result.steps and not np.all(np.isfinite(result.q))),
             step_us_median=m["step_time_us"]["median"],
         )  # fmt: skip
+        figures = run_figures(result)
+        row.update((name, figures[name]) for name in FIGURES)
     except Exception as exc:
         row.update(status=f"error: {type(exc).__name__}: {exc}", steps=0)
     row["wall_s"] = time.perf_counter() - start
@@ -473,7 +626,8 @@ def run_case(case: Case, stop: threading.Event | None = None) -> dict[str, Any]:
 HEADER = ",".join(COLUMNS)
 _INTEGERS = ("seed", "steps", "limit_violations")
 _FLOATS = ("final_task_error", "max_closure_position_m", "max_closure_rotation_rad",
-           "max_violation", "min_limit_margin_rad", "step_us_median", "wall_s")  # fmt: skip
+           "max_violation", "min_limit_margin_rad", "step_us_median", "wall_s", "load",
+           *FIGURES)  # fmt: skip
 #: how many of a table's bad rows a message names (the others counted)
 NAMED = 5
 
@@ -514,6 +668,10 @@ class TableContents:
     duplicates: list[BadRow]
     header: bool  #: the file has the header (an empty file or a header cut short has not)
     ended: bool = True  #: the file ends with a line end (or is empty)
+    #: the header's columns: :data:`COLUMNS`, or an older table's (:func:`columns_of`); a row has
+    #: every one of COLUMNS, those its table has not empty
+    columns: tuple[str, ...] = COLUMNS
+    lines: list[int] = field(default_factory=list)  #: each row's line in the file
 
     @property
     def whole(self) -> bool:
@@ -529,7 +687,7 @@ class TableContents:
         tail = [b for b in self.torn if not b.raw.endswith(b"\n")]
         torn = [b for b in self.torn if b.raw.endswith(b"\n")]
         return TableContents(self.path, self.rows, self.raws, torn, self.duplicates,
-                             self.header, ended=True) if tail else self  # fmt: skip
+                             self.header, True, self.columns, self.lines) if tail else self  # fmt: skip
 
     def problems(self) -> str:
         """What is wrong, in one line ("" if whole)."""
@@ -601,8 +759,9 @@ def check_table_path(text: str, field: str = "--out") -> Path:
 def read_table(path: str | Path, field: str = "TABLE", compressed: bool = True,
                empty_ok: bool = False) -> TableContents:  # fmt: skip
     """Read a sweep table (a CSV file, or one compressed with gzip when ``compressed``), every line
-    checked: a whole row has its line end, the 17 fields of :data:`COLUMNS`, its numbers as
-    numbers and an id made of its scenario, solver, case, seed and parameters. ScenarioError
+    checked: a whole row has its line end, a field for each of its header's columns (those of
+    :data:`COLUMNS`, or an older table's: :func:`columns_of`), its numbers as numbers, its case
+    one of :data:`CASES`, and an id made of its scenario, solver, case, seed and parameters. ScenarioError
     naming ``field`` if it is no sweep table (its first line not the header; an empty file or a
     header cut short too, unless ``empty_ok``: a table a sweep is to start)."""
     p = Path(path)
@@ -632,26 +791,30 @@ def read_table(path: str | Path, field: str = "TABLE", compressed: bool = True,
     pieces = [(line + b"\n", True) for line in lines] + ([(tail, False)] if tail else [])
     first, ended = pieces[0]
     head = first.rstrip(b"\r\n").decode("utf-8", errors="replace")
-    if head != HEADER:
+    columns = columns_of(head)
+    if columns is None:
         if not ended and HEADER.startswith(head) and empty_ok:  # the header itself cut short
             contents.torn.append(BadRow(1, "the header cut short (no line end)", None, first))
             return contents
         raise ScenarioError(f"{where} is not a sweep table (its first line: {shorten(head)}); "
                             f"expected the columns {HEADER}")  # fmt: skip
     contents.header = True
+    contents.columns = columns
+    missing = {c: "" for c in COLUMNS if c not in columns}  # (an older table's)
     seen: dict[str, int] = {}
     for number, (raw, ended) in enumerate(pieces[1:], start=2):
         text = raw.rstrip(b"\r\n")
         if ended and not text:
             continue  # a blank line
-        fields, reason = _fields(text)
+        fields, reason = _fields(text, columns)
         run = fields[0] if fields and len(fields) > 1 and "|" in fields[0] else None
         if not ended:  # the last line, with no line end: a write cut short
             reason = "cut short (no line end" + (f"; {reason})" if reason else ")")
         if reason is not None:
             contents.torn.append(BadRow(number, reason, run, raw))
             continue
-        row = dict(zip(COLUMNS, fields, strict=True))
+        row = dict(zip(columns, fields, strict=True))
+        row.update(missing)
         if row["id"] in seen:
             contents.duplicates.append(
                 BadRow(number, f"a second row of the run on line {seen[row['id']]}", row["id"], raw)
@@ -660,10 +823,25 @@ def read_table(path: str | Path, field: str = "TABLE", compressed: bool = True,
         seen[row["id"]] = number
         contents.rows.append(row)
         contents.raws.append(raw)
+        contents.lines.append(number)
     return contents
 
 
-def _fields(text: bytes) -> tuple[list[str], str | None]:
+def columns_of(head: str) -> tuple[str, ...] | None:
+    """The columns a table's header line names: :data:`COLUMNS`, or an older table's (the 17 of
+    :data:`BASE_COLUMNS`, then some of the later columns in their order: a table written before
+    them); None if it is no sweep table's header."""
+    if head == HEADER:
+        return COLUMNS
+    names = tuple(head.split(","))
+    extra = names[len(BASE_COLUMNS) :]
+    if names[: len(BASE_COLUMNS)] != BASE_COLUMNS or len(set(extra)) != len(extra):
+        return None
+    later = COLUMNS[len(BASE_COLUMNS) :]
+    return names if tuple(c for c in later if c in extra) == extra else None
+
+
+def _fields(text: bytes, columns: tuple[str, ...] = COLUMNS) -> tuple[list[str], str | None]:
     """A line's fields, and what makes it no whole row (None if it is one)."""
     try:
         line = text.decode("utf-8")
@@ -673,15 +851,15 @@ def _fields(text: bytes) -> tuple[list[str], str | None]:
         fields = next(csv.reader([line], strict=True), [])
     except csv.Error as exc:
         return [], f"not a CSV row ({exc})"
-    if len(fields) != len(COLUMNS):
-        return fields, f"{len(fields)} fields, expected {len(COLUMNS)}"
-    row = dict(zip(COLUMNS, fields, strict=True))
+    if len(fields) != len(columns):
+        return fields, f"{len(fields)} fields, expected {len(columns)}"
+    row = dict(zip(columns, fields, strict=True))
     for name in _INTEGERS:
         if not (row[name].isdigit() or (row[name] == "" and name != "seed")):
             return fields, f"{name} {shorten(row[name])} is not a count"
     for name in _FLOATS:
         try:
-            if row[name]:
+            if row.get(name):
                 float(row[name])
         except ValueError:
             return fields, f"{name} {shorten(row[name])} is not a number"
@@ -689,6 +867,8 @@ def _fields(text: bytes) -> tuple[list[str], str | None]:
         return fields, f"non_finite {shorten(row['non_finite'])} is not True or False"
     if not row["status"]:
         return fields, "no status"
+    if row["case"] not in CASES:
+        return fields, f"case {shorten(row['case'])} is not one of {', '.join(CASES)}"
     if row["id"] != row_id(
         row["scenario"], row["solver"], row["case"], row["seed"], row["parameters"]
     ):
@@ -712,6 +892,8 @@ class SweepTable:
         self.ids: set[str] = set()
         self.set_aside: list[BadRow] = []  #: the torn and duplicate rows moved to torn_path
         self.retried: list[str] = []  #: the ids of the error rows taken out to be run again
+        #: an older table's columns and rows, given the columns of COLUMNS it had not (empty)
+        self.extended: tuple[tuple[str, ...], int] | None = None
         self._lock_fd: int | None = None
         self._fd: int | None = None
 
@@ -774,7 +956,10 @@ class SweepTable:
             self.retried = [r["id"] for r, _ in keep if r["status"].startswith("error")]
             keep = [(r, raw) for r, raw in keep if not r["status"].startswith("error")]
         self.set_aside = sorted(contents.torn + contents.duplicates, key=lambda b: b.line)
-        if self.set_aside or self.retried or not contents.ended:
+        if contents.header and contents.columns != COLUMNS:  # an older table: its rows given
+            self.extended = (contents.columns, len(keep))  # the columns it has not, empty
+            keep = [(r, _line(r)) for r, _ in keep]
+        if self.set_aside or self.retried or not contents.ended or self.extended:
             self._rewrite([raw for _, raw in keep])
         self.ids = {r["id"] for r, _ in keep}
 
@@ -963,6 +1148,32 @@ def report(table: str | Path | TableContents, spec: SweepSpec | None = None) -> 
     return out
 
 
+def mixed_provenance(contents: TableContents) -> list[str]:
+    """What in a table's whole rows says they were not all run by one code: more than one
+    ``commit`` (or rows with none: written before rows carried it; a ``+dirty`` one said to be no
+    commit's code), more than one set of package ``versions``; one line each, naming each value
+    with its count of rows and the line of its first ([] when all agree)."""
+    out = []
+    for column, what in (("commit", "commits"), ("versions", "package versions")):
+        first: dict[str, int] = {}
+        count: dict[str, int] = {}
+        for row, line in zip(contents.rows, contents.lines, strict=True):
+            value = row.get(column, "")
+            first.setdefault(value, line)
+            count[value] = count.get(value, 0) + 1
+        dirty = column == "commit" and any(v.endswith("+dirty") for v in count)
+        if len(count) < 2:
+            continue
+        named = "; ".join(f"{shorten_text(v, 200) if v else 'none recorded (written before the column)'}: "
+                          f"{count[v]:,} row{'s' if count[v] != 1 else ''} from line {first[v]}"
+                          for v in sorted(count, key=first.__getitem__))  # fmt: skip
+        text = f"rows of {len(count)} {what} ({named})"
+        if dirty:
+            text += "; '+dirty': the code had changes not committed, so no commit names it"
+        out.append(text)
+    return out
+
+
 def completeness(contents: TableContents, spec: SweepSpec) -> tuple[bool, str]:
     """Whether the table has every run the sweep file asks for, each once in a whole row and
     nothing else torn or repeated, and that in words."""
@@ -1029,8 +1240,10 @@ def run_local(cases: Iterable[Case], stop: threading.Event | None = None) -> Row
 def dask_client(workers: int | None = None, scheduler: str | None = None,
                 timeout: float | None = None) -> Iterator[Any]:  # fmt: skip
     """A Dask client: of a LocalCluster of ``workers`` processes (default one per core, one thread
-    each), or of the scheduler at ``scheduler``, waited for at most ``timeout`` s (default
-    :data:`SCHEDULER_TIMEOUT`; ScenarioError naming ``--scheduler`` if it does not answer)."""
+    each; its scheduler's ``allowed-failures`` :data:`RETRIES`), or of the scheduler at
+    ``scheduler``, waited for at most ``timeout`` s (default :data:`SCHEDULER_TIMEOUT`;
+    ScenarioError naming ``--scheduler`` if it does not answer)."""
+    from dask import config
     from distributed import Client, LocalCluster
 
     if scheduler is None:
@@ -1041,9 +1254,15 @@ def dask_client(workers: int | None = None, scheduler: str | None = None,
         ignoring = threading.current_thread() is threading.main_thread()
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if ignoring else None
         try:
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                   processes=True, dashboard_address=None,
-                                   silence_logs=logging.ERROR)  # fmt: skip
+            with config.set(
+                {
+                    "distributed.scheduler.allowed-failures": RETRIES,
+                    "distributed.worker.profile.enabled": False,
+                }
+            ):  # (no_profiling)
+                cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                       threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.ERROR)  # fmt: skip
         finally:
             if ignoring:
                 signal.signal(signal.SIGINT, previous)
@@ -1105,39 +1324,133 @@ def _ignore_interrupts() -> Any:
     return IgnoreInterrupts()
 
 
-def run_dask(cases: list[Case], workers: int | None = None, scheduler: str | None = None,
-             retries: int = 2, stop: threading.Event | None = None,
-             client: Any = None) -> Rows:  # fmt: skip
-    """The rows from Dask as they finish (on ``client``, else on :func:`dask_client`'s). A task
-    whose worker dies is retried: by the scheduler (``allowed-failures``), and by this function
-    when its result cannot be had (a worker killed holding a finished row), up to ``retries`` more
-    times. ``stop`` ends it at once, even with no worker to run anything: the rows finished by then
-    are yielded, the others let go."""
-    from dask import config
+#: how many more times a task is tried when its worker dies (``allowed-failures``, ``retries``)
+RETRIES = 2
 
-    with config.set({"distributed.scheduler.allowed-failures": retries}):
-        if client is None:
-            with dask_client(workers, scheduler) as own:
-                yield from _dask_rows(own, cases, retries, stop)
-        else:
+
+def run_dask(cases: list[Case], workers: int | None = None, scheduler: str | None = None,
+             retries: int = RETRIES, stop: threading.Event | None = None,
+             client: Any = None) -> Rows:  # fmt: skip
+    """The rows from Dask as they finish (on ``client``, else on :func:`dask_client`'s), a task
+    making a batch of up to :data:`MAX_BATCH` runs (:func:`batch_size`). A task whose worker dies
+    is retried: by the scheduler (``allowed-failures``), and by this function when its result
+    cannot be had (a worker killed holding finished rows), up to ``retries`` more times. ``stop``
+    ends it at once, even with no worker to run anything: the rows of the tasks finished by then
+    are yielded, the others let go (a batch under way is run again by the next sweep).
+
+    What reaches where: ``allowed-failures`` is the scheduler's: a LocalCluster of
+    :func:`dask_client` is made with it (:data:`RETRIES`), and any scheduler (an external one too)
+    has it set through the client for the sweep (:func:`allowed_failures`, its own value given back
+    at the end); the workers' profilers are off, a LocalCluster's from their start, an external
+    cluster's workers' stopped for the sweep (:func:`no_profiling`); ``retries`` goes with each task; a worker takes nothing else from here (a
+    run reads no Dask setting). A LocalCluster's workers ignore SIGINT (:func:`dask_client`);
+    an external scheduler's are not in this terminal's process group."""
+    if client is None:
+        with (dask_client(workers, scheduler) as own, allowed_failures(own, retries),
+              no_profiling(own)):  # fmt: skip
+            yield from _dask_rows(own, cases, retries, stop)
+    else:
+        with allowed_failures(client, retries), no_profiling(client):
             yield from _dask_rows(client, cases, retries, stop)
+
+
+#: a Dask worker's statistical profiler (its stack sampled every 10 ms, for the dashboard):
+#: a quarter of a run's CPU time on a worker here (bench/bench_sweep.py), so off for a sweep
+_PROFILER = ("profile", "profile-cycle")
+
+
+@contextlib.contextmanager
+def no_profiling(client: Any) -> Iterator[int]:
+    """The workers' profilers (:data:`_PROFILER`: the dashboard's profile) stopped for the block,
+    through ``client`` (``client.run``, on each worker's event loop; a function sent by value), and
+    started again after on the workers they ran on; yields how many were stopped. A LocalCluster of
+    :func:`dask_client` has none (made so); a worker that joins during the sweep keeps its own."""
+
+    def switch(dask_worker: Any, on: bool = False) -> bool:  # (run on each worker)
+        callbacks = [dask_worker.periodic_callbacks.get(name) for name in _PROFILER]
+        running = any(c is not None and c.is_running() for c in callbacks)
+        for c in callbacks:
+            if c is not None and on:
+                c.start()
+            elif c is not None:
+                c.stop()
+        return running
+
+    stopped = [w for w, running in client.run(switch).items() if running]
+    try:
+        yield len(stopped)
+    finally:
+        with contextlib.suppress(Exception):  # (a scheduler gone: nothing to start again)
+            alive = set(client.scheduler_info().get("workers", {})) if stopped else set()
+            # only on the workers still there: a killed worker's address would be waited for
+            # (distributed's 30 s connect timeout) before the sweep could return
+            if back := [w for w in stopped if w in alive]:
+                client.run(switch, on=True, workers=back, on_error="ignore")
+
+
+@contextlib.contextmanager
+def allowed_failures(client: Any, count: int) -> Iterator[int]:
+    """The scheduler's ``allowed-failures`` (how many workers may die running a task before it is
+    given up) set to ``count`` for the block, through ``client`` (``run_on_scheduler``: a function
+    sent by value, so the scheduler needs no qpctrl), and given back after; yields the value the
+    scheduler had."""
+
+    def swap(dask_scheduler: Any, value: int | None = None) -> int:  # (run on the scheduler)
+        previous = int(dask_scheduler.allowed_failures)
+        if value is not None:
+            dask_scheduler.allowed_failures = value
+        return previous
+
+    previous = int(client.run_on_scheduler(swap, value=count))
+    try:
+        yield previous
+    finally:
+        if previous != count:  # (a LocalCluster of dask_client's has it from its start)
+            with contextlib.suppress(Exception):  # (a scheduler gone: nothing to give back)
+                client.run_on_scheduler(swap, value=previous)
+
+
+#: the most runs one Dask task makes (:func:`batch_size`)
+MAX_BATCH = 4
+
+
+def batch_size(runs: int, threads: int) -> int:
+    """How many runs one Dask task makes: each task costs the scheduler and the client some ms of
+    this process's CPU (about 5 ms here), as much as a tenth of a run, so runs go by up to
+    :data:`MAX_BATCH` a task, while every worker thread still gets at least 4 tasks (the last
+    tasks keep every worker busy); 1 for a sweep too small."""
+    return max(1, min(MAX_BATCH, runs // (4 * max(1, threads))))
+
+
+def run_cases(cases: list[Case]) -> list[dict[str, Any]]:
+    """The rows of a batch of cases, one after the other (a Dask task: :func:`run_case` each)."""
+    return [run_case(c) for c in cases]
+
+
+def _lost_row(case: Case, attempts: int, exc: Exception) -> dict[str, Any]:
+    return {"id": case.id, "scenario": case.scenario, "solver": case.solver, "case": case.case,
+            "seed": case.seed, "steps": 0, "parameters": _params(case.parameters),
+            "status": f"error: lost {attempts} times on the cluster: {type(exc).__name__}: {exc}"}  # fmt: skip
 
 
 def _dask_rows(client: Any, cases: list[Case], retries: int,
                stop: threading.Event | None) -> Rows:  # fmt: skip
+    """The rows of ``cases`` on ``client``'s workers, by batches (:func:`batch_size`) as they
+    finish; a batch lost with its worker is run again (its runs' rows come whole or not at all)."""
     from distributed import as_completed
 
-    which: dict[str, tuple[Case, int]] = {}
+    which: dict[str, tuple[list[Case], int]] = {}
     live: dict[str, Any] = {}
+    size = batch_size(len(cases), sum(client.nthreads().values()))
 
-    def submit(case: Case, attempt: int) -> Any:
-        key = f"case-{zlib.crc32(case.id.encode()):08x}-{len(which)}"
-        future = client.submit(run_case, case, key=key, retries=retries, pure=False)
-        which[key] = (case, attempt)
+    def submit(batch: list[Case], attempt: int) -> Any:
+        key = f"cases-{zlib.crc32(batch[0].id.encode()):08x}-{len(which)}"
+        future = client.submit(run_cases, batch, key=key, retries=retries, pure=False)
+        which[key] = (batch, attempt)
         live[key] = future
         return future
 
-    pending = as_completed([submit(c, 0) for c in cases])
+    pending = as_completed([submit(cases[i : i + size], 0) for i in range(0, len(cases), size)])
     try:
         while not pending.is_empty():
             if stop is not None:
@@ -1149,26 +1462,22 @@ def _dask_rows(client: Any, cases: list[Case], retries: int,
             future = next(pending)
             key = str(future.key)
             live.pop(key, None)
-            case, attempt = which[key]
+            batch, attempt = which[key]
             try:
-                row = future.result()
-            except Exception as exc:  # the row was lost with its worker: run it again
+                rows = future.result()
+            except Exception as exc:  # the rows were lost with their worker: run them again
                 if attempt >= retries:
-                    row = {"id": case.id, "scenario": case.scenario, "solver": case.solver,
-                           "case": case.case, "seed": case.seed, "steps": 0,
-                           "parameters": _params(case.parameters),
-                           "status": f"error: lost {attempt + 1} times on the cluster: "
-                                     f"{type(exc).__name__}: {exc}"}  # fmt: skip
+                    rows = [_lost_row(c, attempt + 1, exc) for c in batch]
                 else:
-                    pending.add(submit(case, attempt + 1))
+                    pending.add(submit(batch, attempt + 1))
                     continue
-            yield row
+            yield from rows
         else:
             return
         for key, future in list(live.items()):  # stopped: keep the rows finished meanwhile
             if future.status == "finished":
                 live.pop(key)
-                yield future.result()
+                yield from future.result()
     finally:  # the tasks left are let go (dropped by the scheduler once the client has none)
         pending.clear()
         live.clear()
@@ -1193,6 +1502,13 @@ def sweep(spec: SweepSpec, table: str | Path, workers: int | None = None,
         client = None  # a scheduler named is asked first: one that does not answer costs nothing
         if scheduler is not None and workers != 0:
             client = stack.enter_context(dask_client(None, scheduler, timeout))
+            threaded = {w: n for w, n in client.nthreads().items() if n > 1}
+            if threaded and say is not None:
+                say(f"--scheduler: {len(threaded)} of its workers run more than one thread (the "
+                    f"first: {next(iter(threaded))}, {max(threaded.values())} threads): their runs "
+                    "run side by side in one process (each thread its own robots), their step "
+                    "times longer; start the workers with --nthreads 1 for step times of one run "
+                    "at a time")  # fmt: skip
         label = label or f"qpctrl sweep {spec.name}"
         out = stack.enter_context(SweepTable(table, label, retry_errors=retry_errors))
         if say is not None:
@@ -1234,6 +1550,12 @@ def _repairs(table: SweepTable) -> list[str]:
         lines.append(f"{table.where}: set {n} row{'s' if n > 1 else ''} aside into "
                      f"{shorten_path(torn_path(table.path))} ({named}{more}); "
                      + ("its run is" if n == 1 else "their runs are") + " run again")  # fmt: skip
+    if table.extended:
+        had, n = table.extended
+        new = [c for c in COLUMNS if c not in had]
+        lines.append(f"{table.where}: a table of {len(had)} columns (written before {new[0]}); "
+                     f"its {n} row{'s' if n != 1 else ''} given the {len(new)} new columns "
+                     f"({', '.join(new)}), empty")  # fmt: skip
     if table.retried:
         n = len(table.retried)
         lines.append(f"--retry-errors: {n} row{'s' if n > 1 else ''} that ended in error taken "

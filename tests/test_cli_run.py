@@ -478,10 +478,14 @@ def test_two_cli_runs_are_bit_identical(tmp_path: Path) -> None:
 
         assert len(rows_a) > 1 and untimed(rows_a) == untimed(rows_b), name
     ma, mb = metrics(first), metrics(again)
+    timed_figures = ("step_us_median", "step_us_p90", "step_us_max")  # (scenarios.stats)
     for m in (ma, mb):
         m.pop("solve_time_us")
         m.pop("step_time_us")
         assert m.pop("run_id")  # each run's own
+        for c in (m, *m["comparisons"].values()):
+            for key in timed_figures:
+                c["figures"].pop(key)
         for c in m["comparisons"].values():
             c.pop("solve_time_us")
             c.pop("step_time_us")

@@ -36,10 +36,6 @@ def ours(name: str) -> runner.RunResult:
 def test_each_peer_on_each_shipped_scenario(name: str, peer: str) -> None:
     scenario = spec.load(name)
     mine, theirs = ours(name), run_peer(scenario, peer)
-    if peer == "pink" and name in PLANE:
-        assert theirs.status.startswith("not expressible: Pink cannot express point_on_plane")
-        assert theirs.steps == 0
-        return
     assert theirs.status == "ok" and theirs.steps == mine.steps == scenario.steps
     np.testing.assert_array_equal(theirs.t, mine.t)
     # the same convergence: both at the final target (the task error at the last step's start)
@@ -57,11 +53,11 @@ def test_each_peer_on_each_shipped_scenario(name: str, peer: str) -> None:
 
 def test_pink_exceeds_a_position_limit_by_up_to_a_few_micro_radians() -> None:
     """A finding (docs/comparison.md): on point_to_point_limits Pink's ConfigurationLimit lets q
-    pass a joint limit by 7.1e-7 rad with daqp (on 200 of 400 steps) and 4.9e-6 rad with proxqp (23);
-    PlaCo and qpctrl stay within 1e-9."""
+    pass a joint limit by 7.1e-7 rad with daqp (on 201 of 400 steps) and 4.9e-6 rad with proxqp (23),
+    unclamped (+raw: the harness clamps every peer by default); PlaCo and qpctrl stay within 1e-9."""
     scenario = spec.load("point_to_point_limits")
-    daqp, proxqp = run_peer(scenario, "pink"), run_peer(scenario, "pink/proxqp")
-    for run, top, steps in ((daqp, 1e-6, 200), (proxqp, 1e-5, 23)):
+    daqp, proxqp = run_peer(scenario, "pink+raw"), run_peer(scenario, "pink/proxqp+raw")
+    for run, top, steps in ((daqp, 1e-6, 201), (proxqp, 1e-5, 23)):
         excess = np.maximum(run.q - run.upper, run.lower - run.q).max()
         assert 1e-7 < excess < top and run.violations == steps
         assert run.violation.max() == pytest.approx(excess, rel=1e-9)  # the position limit
@@ -77,9 +73,8 @@ def test_compare_with_peers_writes_the_table_as_csv_and_a_plot(tmp_path: Path) -
                "--set", "controller.null_space=false", "--csv", str(out), "--plot", str(png)])  # fmt: skip
     assert res.code == 0, res.err
     rows = list(csv.DictReader(out.open()))
-    assert [r["solver"] for r in rows] == ["daqp-direct", "placo", "pink"]
-    assert rows[2]["status"].startswith("not expressible") and rows[2]["final_task_error"] == ""
-    assert "n/a" in res.out and "not expressible" in res.err
+    assert [r["solver"] for r in rows] == ["daqp-direct", "placo", "pink/daqp"]
+    assert rows[2]["status"] == "ok" and float(rows[2]["final_task_error"]) < 1e-9  # its plane task
     placo = run_peer(spec.load("point_on_plane", ["controller.null_space=false"]), "placo")
     assert float(rows[1]["max_closure_position_m"]) == float(placo.closure_position.max())
     assert float(rows[1]["final_task_error"]) == float(placo.task_error[-1])

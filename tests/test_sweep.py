@@ -19,7 +19,7 @@ from qpctrl.scenarios import runner, sweep
 from qpctrl.scenarios.cli import capture as cli
 from qpctrl.scenarios.spec import ScenarioError
 
-TIMES = ("wall_s", "step_us_median")
+TIMES = sweep.TIMES
 SMALL = """
 name = "small"
 scenarios = ["point_to_point", "point_on_plane"]
@@ -85,9 +85,6 @@ def test_each_row_is_the_run_it_stands_for(
             assert float(row["final_task_error"]) == float(run.task_error[-1])
     for row in one.values():
         assert row["non_finite"] in ("False", "")
-        if row["solver"] == "pink" and row["scenario"] == "point_on_plane":
-            assert row["status"].startswith("not expressible")
-            continue
         assert row["status"] == "ok" and row["limit_violations"] == (
             "0" if row["solver"] != "pink" else row["limit_violations"]
         )

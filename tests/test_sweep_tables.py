@@ -40,7 +40,7 @@ from qpctrl.scenarios import sweep
 from qpctrl.scenarios.cli import capture as cli
 from qpctrl.scenarios.spec import MAX_STEPS, ScenarioError, steps_of
 
-TIMES = ("wall_s", "step_us_median")
+TIMES = sweep.TIMES
 #: six short runs (a Python-step backend: 7 steps each)
 TINY = """\
 name = "tables"
@@ -151,11 +151,11 @@ DAMAGES = {
     "cut mid-row": (_cut_mid_row, "line 7: cut short (no line end; "),
     "cut at a field's end": (
         _cut_at_a_field,
-        "line 7: cut short (no line end; 7 fields, expected 17)",
+        f"line 7: cut short (no line end; 7 fields, expected {len(sweep.COLUMNS)})",
     ),
     "cut before its line end": (_cut_before_the_line_end, "line 7: cut short (no line end)"),
     "two rows run together": (_glued, "line 4: "),
-    "a short row": (_short_row, "line 3: 3 fields, expected 17"),
+    "a short row": (_short_row, f"line 3: 3 fields, expected {len(sweep.COLUMNS)}"),
     "a row repeated": (_repeated, "line 6: a second row of the run on line 3"),
     "not UTF-8": (_not_utf8, "line 5: not UTF-8 text"),
     "a count that is none": (_number_garbled, "line 4: steps 'seven' is not a count"),
@@ -265,13 +265,13 @@ def test_the_report_names_torn_and_repeated_rows_and_never_says_complete(
     table.write_bytes(b"".join([lines[0], b"a,b,c\r\n", *lines[1:4], lines[1], lines[4]]))
     res = cli(["sweep-report", str(table), "--spec", str(spec)])
     assert res.code == 1 and "Traceback" not in res.err
-    assert "1 torn row: line 2: 3 fields, expected 17" in res.err
+    assert f"1 torn row: line 2: 3 fields, expected {len(sweep.COLUMNS)}" in res.err
     assert "1 duplicate row: line 6: a second row of the run on line 3" in res.err
     assert "not complete: 4 of 6 runs the sweep file asks for, 2 missing" in res.err
     assert "4/6" in res.out  # whole rows only, each once
     (tmp_path / "short.csv").write_bytes(lines[0] + b"x,y\r\n")  # the issue's short row
     res = cli(["sweep-report", str(tmp_path / "short.csv")])
-    assert res.code == 1 and "line 2: 2 fields, expected 17" in res.err
+    assert res.code == 1 and f"line 2: 2 fields, expected {len(sweep.COLUMNS)}" in res.err
     assert "Traceback" not in res.err and res.err.count("\n") == 1
     for empty in (b"", lines[0][:20]):  # no header, or half of one: no table
         (tmp_path / "empty.csv").write_bytes(empty)
@@ -310,7 +310,8 @@ def test_retry_errors_runs_the_error_rows_again_in_place(
     for i in (2, 5):  # two rows that ended in error (a run that raised, a row lost on a cluster)
         fields = next(csv.reader([lines[i].decode()]))
         errors.append(fields[0])
-        fields[6:] = ["error: RuntimeError: the machine caught fire", "0", *[""] * 8, "0.1"]
+        fields[6:] = ["error: RuntimeError: the machine caught fire", "0", *[""] * 8, "0.1",
+                      *[""] * (len(sweep.COLUMNS) - len(sweep.BASE_COLUMNS))]  # fmt: skip
         out = io.StringIO()
         csv.writer(out, lineterminator="\r\n").writerow(fields)
         lines[i] = out.getvalue().encode()

@@ -341,7 +341,9 @@ def test_the_peers_translate_every_object_task_kind() -> None:
         ("placo", r"--solvers: PlaCo has no translation of a 'link_point' task \(it translates "
                   r"point_to_point, object_pose, point_on_plane\)"),
         ("pink", r"--solvers: Pink has no translation of a 'link_point' task \(it translates "
-                 r"point_to_point, object_pose; point_on_plane it cannot express\)"),
+                 r"point_to_point, object_pose, point_on_plane\)"),
+        ("mink", r"--solvers: mink has no translation of a 'link_point' task \(it translates "
+                 r"point_to_point, object_pose, point_on_plane\)"),
     ],
 )  # fmt: skip
 def test_a_peer_refuses_a_kind_it_does_not_translate(peer: str, words: str) -> None:
