@@ -92,6 +92,10 @@ def _progress(
 #: the signals a command takes as Ctrl-C: SIGTERM (``kill PID``, a scheduler's or a container's
 #: stop) keeps what was done as SIGINT does
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: ``qpctrl compare --priority`` and ``--feed``: scenarios.peers' PRIORITY_CHOICES and FEEDS (not
+#: imported to parse a command line: the peers load PlaCo, Pink and mink)
+PRIORITY_FLAGS = ("scenario", "soft", "hard")
+FEED_FLAGS = ("next", "start")
 
 
 class Interrupts:
@@ -357,7 +361,10 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
     from .peers import check_scenario, is_peer, run_peer
     from .runner import build_robot, check, metrics_of, save
 
-    scenario = scenario_spec.load(args.scenario, args.set)
+    sets = list(args.set or [])
+    if args.priority != "scenario":  # one formulation for every solver: ours by the override
+        sets.append(f"task.priority={args.priority}")
+    scenario = scenario_spec.load(args.scenario, sets)
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     for s in solvers:
         if is_peer(s):
@@ -391,7 +398,11 @@ def cmd_compare(args: argparse.Namespace, stop: threading.Event) -> int:
             if stop.is_set():
                 break
             on = replace(scenario, plant=replace(scenario.plant, engine=p))
-            result = run_peer(on, s, stop) if is_peer(s) else _run_one(on, s, s, args.quiet, stop)
+            result = (
+                run_peer(on, s, stop, feed=args.feed, priority="scenario")
+                if is_peer(s)
+                else _run_one(on, s, s, args.quiet, stop)
+            )
             check(result)
             if folder is not None and result.steps:
                 stem = f"trajectory_{s.replace('/', '_')}" + (f"_{p}" if len(plants) > 1 else "")
@@ -995,6 +1006,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     _repeated(p_cmp, "--set", "KEY=VALUE", "override a scenario key")
     p_cmp.add_argument("--plant", help="the plants to run on, comma-separated: ideal,mujoco "
                        "(default: the scenario's [plant] engine)")  # fmt: skip
+    p_cmp.add_argument(
+        "--priority", choices=PRIORITY_FLAGS, default="scenario",
+        help="the object task's priority for every solver, ours and the peers': the scenario's "
+        "own (default), or soft or hard for all")  # fmt: skip
+    p_cmp.add_argument(
+        "--feed", choices=FEED_FLAGS, default="next",
+        help="the target a peer gets for a step: the step's end (next, default: the peers have "
+        "no velocity feed-forward) or its start")  # fmt: skip
     p_cmp.add_argument("--out", help="also write each run's trajectory here")
     p_cmp.add_argument("--csv", help="write the table as CSV here (full precision)")
     p_cmp.add_argument("--plot", help="draw the task and closure errors against time here (PNG)")

@@ -26,14 +26,15 @@ The fair harness (issue 33), the same for every library:
   the peers have no velocity feed-forward, so each gets the target of the step's end, p(t_{k+1})
   (:data:`FEED` "next"; "start" gives p(t_k), measured on point_to_point in docs/comparison.md).
 - **Formulation**: the closure hard in all (PlaCo: "hard", QR elimination; Pink and mink: an
-  equality constraint ``constraints=[RelativeFrameTask]``); the object task by default
-  (:data:`PRIORITY` "soft") soft at the scenario's ``task.weight`` (cost weight·‖e‖²: Pink's and
-  mink's cost √weight) whatever the scenario's priority, since a hard task of ours is softened when
-  the limits forbid it and a peer's has no softening (its run ends at that step): a hard scenario
-  then compares our hard task with the peers' task at the weight a soft one of ours gets.
-  ``run_peer(priority="scenario")`` gives the peers the scenario's own priority ("hard": PlaCo's
-  task configured hard, Pink's and mink's an equality beside the closure); on every shipped
-  scenario whose task is hard the peers then run whole, to the same final error (≤ 2e-11 m).
+  equality constraint ``constraints=[RelativeFrameTask]``); the object task as the scenario has it
+  (:data:`PRIORITY` "scenario"), for ours and the peers alike: "hard" PlaCo's task configured hard,
+  Pink's and mink's an equality beside the closure; "soft" a cost at the scenario's
+  ``task.weight`` (weight·‖e‖²: Pink's and mink's cost √weight). ``qpctrl compare --priority
+  soft|hard`` (and a sweep's ``priority``) sets it for every solver. A hard task of ours is
+  softened at a step where the limits forbid it (a second QP: its cost is that step's); a hard
+  peer has no softening, so its run ends at that step, its status saying so. On every shipped
+  scenario (hard) the peers run whole, to the final error ours reach (≤ 2e-11 m).
+  ``run_peer(priority="soft")`` gives a peer a soft task whatever the scenario's.
 
 The task in each peer's terms:
 
@@ -92,9 +93,10 @@ RAW = "+raw"  #: the peer's output as it comes: no clamp (module docstring)
 #: the target a peer gets for the step from t_k: "next", p(t_{k+1}) (ours: p(t_k) and ṗ(t_k)); "start", p(t_k)
 FEED = "next"
 FEEDS = ("next", "start")
-#: the peers' object task: "soft" at the scenario's weight (module docstring); "hard" an equality
-#: (PlaCo: configured hard); "scenario" the scenario's own task.priority
-PRIORITY = "soft"
+#: the peers' object task: "scenario" the scenario's own task.priority (ours runs it: one
+#: formulation for all, module docstring); "soft" at the scenario's weight; "hard" an equality
+#: (PlaCo: configured hard)
+PRIORITY = "scenario"
 PRIORITY_CHOICES = ("soft", "hard", "scenario")
 
 

@@ -11,6 +11,7 @@ A sweep file::
     move = 1.0                                          # s, the move to the random target
     hold = 0.5                                          # s, then held
     beyond = 0.3                                        # m: unreachable targets up to this past reach
+    priority = "soft"                                   # the object task's, for every solver
     max_runs = 1000000                                  # the grid's bound (refused above it)
     [parameters]                                        # a grid of --set overrides
     "controller.dt" = [0.01, 0.005]
@@ -27,6 +28,13 @@ the kind and the seed, so every solver gets the same one): "nominal" keeps the s
 point reaches over random closed configurations (in a random direction, or height for a plane);
 "grasp" takes the grasp at a random configuration within the limits and moves to a reachable
 target from it.
+
+Every solver of a sweep runs one formulation: the peers get the object task's priority the run's
+scenario has (``run_peer(priority="scenario")``), ours the same, and ``priority`` ("soft" or
+"hard"; default "scenario", each scenario's own) sets it for all, as the parameter
+``task.priority`` of every run (in its parameters column, its id). A hard task of ours on an
+unreachable target is softened at that step (the step's cost: a second QP); a hard peer's run
+ends there (its status says so); the robustness sweep runs soft.
 
 Each row has the run's inputs (scenario, solver, case, seed, the parameters; a scenario file by its
 absolute path, resolved when the sweep file is read, so that a worker in any folder finds it), its
@@ -117,8 +125,12 @@ FIGURES = tuple(c for c in RUN_COLUMNS if c not in BASE_COLUMNS + PROVENANCE)
 COLUMNS = BASE_COLUMNS + PROVENANCE + FIGURES
 #: the columns two runs of one case differ in (clocks, the machine's load)
 TIMES = ("wall_s", "load", *(c for c in COLUMNS if c.startswith("step_us_")))
-_KEYS = ("name", "scenarios", "solvers", "cases", "seeds", "move", "hold", "beyond", "max_runs",
-         "parameters")  # fmt: skip
+_KEYS = ("name", "scenarios", "solvers", "cases", "seeds", "move", "hold", "beyond", "priority",
+         "max_runs", "parameters")  # fmt: skip
+#: the object task's priority for every solver of a sweep (ours and the peers alike): "scenario"
+#: each scenario's own ``task.priority``; "soft" or "hard" that for all (the parameter
+#: ``task.priority`` of every run, in its parameters column)
+PRIORITIES = ("scenario", "soft", "hard")
 
 #: the ranges of a sweep file's numbers (and of ``qpctrl sweep``'s counts)
 SEEDS = Range(1, 100_000, integer=True, meaning="random cases per kind")
@@ -255,6 +267,7 @@ def _parse(data: Any, base: Path, default_name: str, max_runs: int | None) -> Sw
     hold = HOLD.check(data.get("hold", 0.5), "hold")
     beyond = BEYOND.check(data.get("beyond", 0.3), "beyond")
     bound = int(MAX_RUNS.check(data.get("max_runs", DEFAULT_MAX_RUNS), "max_runs"))
+    priority = Choice(PRIORITIES).check(data.get("priority", "scenario"), "priority")
     params = data.get("parameters", {})
     if not isinstance(params, dict):
         raise ScenarioError(
@@ -279,6 +292,13 @@ def _parse(data: Any, base: Path, default_name: str, max_runs: int | None) -> Sw
         if len({json.dumps(v, sort_keys=True) for v in values}) != len(values):  # (one run id)
             raise ScenarioError(f"parameters.{key}: a value given twice in {shorten(values)}")
         grid[key] = tuple(values)
+    if priority != "scenario":  # every run's task.priority (ours: the override; peers: the same)
+        if "task.priority" in grid:
+            raise ScenarioError(
+                f'priority: {priority!r} and parameters."task.priority" both set the object '
+                "task's priority; give one"
+            )
+        grid["task.priority"] = (priority,)
     spec = SweepSpec(name, scenarios, solvers, cases, seeds, move, hold, beyond, grid, bound)
     limit, where = (bound, "max_runs") if max_runs is None else (max_runs, "--max-runs")
     if spec.size > limit:  # before any scenario is read: the grid's size is the lists' lengths
@@ -600,7 +620,7 @@ def run_case(case: Case, stop: threading.Event | None = None) -> dict[str, Any]:
         row.update(provenance(), load=os.getloadavg()[0])
         scenario, sets = scenario_and_sets(case)
         if is_peer(case.solver):
-            result = run_peer(scenario, case.solver, stop)
+            result = run_peer(scenario, case.solver, stop, priority="scenario")
         else:
             built = cached_robot(case.scenario, sets)
             result = run(scenario, solver=case.solver, stop=stop, built=built)

@@ -82,6 +82,32 @@ def test_compare_with_peers_writes_the_table_as_csv_and_a_plot(tmp_path: Path) -
     assert png.stat().st_size > 10_000
 
 
+def test_compare_gives_every_solver_one_priority_and_the_peers_their_feed(tmp_path: Path) -> None:
+    """``--priority soft --feed start``: ours on the scenario with task.priority soft, the peers
+    the same soft task and the target of the step's start: the CSV's figures those of the runs made
+    directly so, and not those of the defaults (the scenario's hard task, the step's end)."""
+    from qpctrl.scenarios import cli as cli_module
+    from qpctrl.scenarios import peers, runner
+
+    assert set(cli_module.PRIORITY_FLAGS) == set(peers.PRIORITY_CHOICES)
+    assert cli_module.FEED_FLAGS == peers.FEEDS and peers.PRIORITY == "scenario"
+    out = tmp_path / "table.csv"
+    res = cli(["compare", "point_to_point", "--solvers", "daqp-direct,placo", "--quiet",
+               "--priority", "soft", "--feed", "start", "--csv", str(out)])  # fmt: skip
+    assert res.code == 0, res.err
+    rows = {r["solver"]: r for r in csv.DictReader(out.open())}
+    soft = spec.load("point_to_point", ["task.priority=soft"])
+    ours = runner.run(soft, solver="daqp-direct")
+    placo = run_peer(soft, "placo", feed="start")
+    default = run_peer(spec.load("point_to_point"), "placo")
+    assert float(rows["daqp-direct"]["final_task_error"]) == float(ours.task_error[-1])
+    assert float(rows["placo"]["final_task_error"]) == float(placo.task_error[-1])
+    assert float(rows["placo"]["max_closure_position_m"]) == float(placo.closure_position.max())
+    assert float(placo.task_error.max()) > 10 * float(default.task_error.max())  # a step behind
+    res = cli(["compare", "point_to_point", "--solvers", "placo", "--priority", "firm"])
+    assert res.code == 2 and "--priority: invalid choice: 'firm'" in res.err
+
+
 def test_peer_names_and_scenario_types_are_checked() -> None:
     res = cli(["compare", "point_to_point", "--solvers", "pink/nosuch", "--quiet"])
     assert (

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import gzip
+import json
 import os
 import signal
 import threading
@@ -28,6 +29,8 @@ cases = ["reachable", "unreachable", "grasp"]
 seeds = 2
 move = 0.3
 hold = 0.1
+priority = "soft"
+parameters = { "controller.null_space" = [false] }
 """
 
 
@@ -67,16 +70,24 @@ def test_each_row_is_the_run_it_stands_for(
     reference: tuple[sweep.SweepSpec, dict[str, Any]],
 ) -> None:
     """Rows recomputed directly (runner.run / peers.run_peer on scenario_of(case)): the same
-    status, steps and final task error; every failure is a status (here Pink's plane), no NaN,
+    status, steps and final task error; every run the sweep's one formulation (``priority =
+    "soft"``: the parameter task.priority of each, the peers given the same soft task; ours
+    without the null-space criterion, which the peers have not: beside a soft task it is a
+    weighted cost, and it leaves ours up to 1.4e-4 m off a reachable target), no NaN,
     no limit violation by our solver or PlaCo; unreachable targets end far, reachable ones at 0."""
     from qpctrl.scenarios.peers import run_peer
 
     spec, one = reference
+    for case in spec.runs():
+        assert ("task.priority", "soft") in case.parameters
+        assert json.loads(one[case.id]["parameters"]) == {
+            "controller.null_space": False, "task.priority": "soft"}  # fmt: skip
     for case in spec.runs()[::7]:
         row = one[case.id]
         scenario = sweep.scenario_of(case)
+        assert scenario.task.priority == "soft"
         run = (
-            run_peer(scenario, case.solver)
+            run_peer(scenario, case.solver, priority="soft")
             if case.solver in ("placo", "pink")
             else runner.run(scenario, solver=case.solver)
         )
@@ -158,7 +169,7 @@ def test_a_run_that_raises_is_a_row_with_its_status(
         (SMALL.replace('"placo", "pink"', '"placo", "drake"'), "solvers"),
         (SMALL.replace('"point_on_plane"', '"dynamic_pid_step"'), r"scenarios\[1\]: 'dynamic_pid_step' is a dynamic scenario"),
         (SMALL.replace("seeds = 2", "seeds = 0"), r"seeds: expected an integer in \[1, 100000\]: random cases per kind, got 0"),
-        (SMALL + '[parameters]\n"controller.dt" = [-1.0]\n', "controller.dt"),
+        (SMALL.replace('"controller.null_space" = [false]', '"controller.dt" = [-1.0]'), "controller.dt"),
         (SMALL.replace('scenarios = ["point_to_point", "point_on_plane"]', ""), "sweep: missing required key 'scenarios'"),
     ],
 )  # fmt: skip

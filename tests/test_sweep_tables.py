@@ -503,6 +503,9 @@ _DT = 5000.02 / (2 * MAX_STEPS)  #: a dt of the grid that makes twice the steps 
         ('parameters = { "task.gain" = [1, 0.5, 1] }', "parameters.task.gain: a value given twice in [1, 0.5, 1]"),
         ("parameters = { \"task.gain\" = [1979-05-27] }", "parameters.task.gain[0]: expected a number, string, boolean, array or table"),
         ('parameters = { "task.gain" = [2.0] }', "task.gain"),
+        ('priority = "firm"', "priority: expected 'scenario' or 'soft' or 'hard', got 'firm'"),
+        ('priority = 1', "priority: expected 'scenario' or 'soft' or 'hard', got 1"),
+        ('priority = "soft"\nparameters = { "task.priority" = ["hard"] }', "priority: 'soft' and parameters.\"task.priority\" both set the object task's priority; give one"),
     ],
 )  # fmt: skip
 def test_every_range_of_a_sweep_file_is_stated(

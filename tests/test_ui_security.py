@@ -16,6 +16,7 @@ import math
 import os
 import re
 import socket
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -566,6 +567,46 @@ def test_every_malformed_input_is_refused_and_changes_nothing(
     _send(client, _gui(app.panel.ghost, False))
     wait_until(lambda: not app.session.ghost_on, "the ghost off")
     print(f"\n{len(cases)} malformed panel and message inputs refused")
+
+
+def test_two_quick_inputs_end_at_the_last_one_sent(
+    app: App, client: ClientConnection, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A box ticked and at once unticked: the ghost ends off (the last value sent), though the
+    first input's action is still running when the second arrives and its sync then shows the
+    ghost on in the control. (viser sets a control's value on its event loop and calls the
+    callbacks in its thread pool: the second's callback read the control the first's sync had
+    overwritten and the ghost stayed on, seen under load in CI.)"""
+    session, ghost = app.session, app.panel.ghost
+    assert not session.ghost_on
+    entered, release = threading.Event(), threading.Event()
+    set_ghost = session.set_ghost
+    calls: list[bool] = []  # the values the inputs' actions were called with, as called
+    done: list[bool] = []  # and as they finished
+
+    def slow_first(on: bool) -> None:
+        calls.append(on)
+        if len(calls) == 1:
+            entered.set()
+            assert release.wait(TIMEOUT), "the test never released the first input"
+        set_ghost(on)
+        done.append(on)
+
+    monkeypatch.setattr(session, "set_ghost", slow_first)
+    _send(client, _gui(ghost, True))
+    assert entered.wait(TIMEOUT), "the first input's callback never ran"
+    _send(client, _gui(ghost, False))
+    wait_until(
+        lambda: app.guard.inputs.latest(ghost) is False, "the second input through the filter"
+    )
+    wait_until(lambda: ghost.value is False, "viser's control holding the second input")
+    release.set()
+    wait_until(lambda: len(done) == 2, "both inputs' actions")
+    assert calls == [True, False] and done == [True, False], (calls, done)
+    assert not session.ghost_on, "the ghost on: the first input applied last"
+    wait_until(lambda: ghost.value is False, "the box unticked (the second input's sync)")
+    monkeypatch.undo()
+    set_ghost(False)
 
 
 def test_a_finite_nonzero_quaternion_is_normalised(app: App, client: ClientConnection) -> None:

@@ -435,6 +435,10 @@ class ClientInputs:
             "FileTransferStartUpload": self._upload_start,
             "FileTransferPart": self._upload_part,
         }
+        #: the last value a client sent each control, as checked (uuid → value): what a control's
+        #: callback acts on (:meth:`latest`), whatever a sync in another thread has put in the
+        #: control since
+        self._sent: dict[str, Any] = {}
         #: the uploads under way: transfer uuid → (expiry, parts announced, parts received)
         self._uploads: dict[str, tuple[float, int, set[int]]] = {}
         self._uploads_lock = threading.Lock()
@@ -467,6 +471,23 @@ class ClientInputs:
         updates["value"] = gui_value(handle, updates["value"], label)
         if verdict == "draft":  # (checked as any value first: a malformed one is refused)
             raise DraftInput(uuid)
+        self._sent[uuid] = updates["value"]
+
+    def latest(self, handle: Any) -> Any:
+        """The value a client last sent ``handle`` (as viser stores it: its type), or the control's
+        value if none came. viser sets a control's value on its event loop and calls the control's
+        callbacks later, in its thread pool, where they read the control: in between, a sync in
+        another thread (the loop's, or the previous input's own) may have shown the value in force
+        there again. Seen under load: a Ghost box ticked and at once unticked, the second tick
+        overwritten by the first's sync and the ghost left on."""
+        uuid = getattr(getattr(handle, "_impl", None), "uuid", None)
+        if uuid not in self._sent:
+            return handle.value
+        value = self._sent[uuid]
+        current = handle.value
+        if isinstance(current, tuple):
+            return tuple(type(current[0])(v) for v in value) if current else tuple(value)
+        return type(current)(value) if isinstance(current, int | float) else value
 
     def _upload_start(self, m: dict[str, Any]) -> None:
         """An upload's announcement: to an upload button of the panel, at most MAX_UPLOAD bytes

@@ -221,6 +221,7 @@ class Panel:
         self._shown: dict[int, Any] = {}  # per control: the value in force it last showed (_put)
         self._texts: dict[int, str] = {}
         self._lock = threading.Lock()
+        self._inputs_lock = threading.Lock()  #: a client's inputs, one at a time (:meth:`_listen`)
         #: the plot's history and chart: the loop's refresh and a user's choice (viser's thread)
         #: may rebuild it at once (viser refuses a folder entered from two threads)
         self._plot_lock = threading.RLock()
@@ -408,11 +409,42 @@ class Panel:
         self._wire()
         self.sync()
 
-    @staticmethod
-    def _value(handle: Any) -> Any:
+    def _value(self, handle: Any) -> Any:
         """A control's value, checked by its kind (a dropdown's one of its options, a checkbox's
-        true or false): ValueError otherwise."""
-        return gui_value(handle, handle.value)
+        true or false): ValueError otherwise. In a client's input's callback, the value that client
+        sent (:meth:`_input`)."""
+        return gui_value(handle, self._input(handle))
+
+    def _input(self, handle: Any) -> Any:
+        """The value an input's callback acts on: in the callback of a client's input
+        (:meth:`_listen`), the value the client last sent the control (the input filter's record,
+        :meth:`qpctrl.ui.guard.ClientInputs.latest`), not the control's, which a sync in another
+        thread may have overwritten before the callback ran; otherwise the control's."""
+        heard = getattr(self._local, "heard", None)
+        if heard is not None and heard is handle:
+            return self.app.guard.inputs.latest(handle)
+        return handle.value
+
+    def _listen(self, handle: Any, fn: Callable[[Any], None]) -> None:
+        """``handle.on_update(fn)``, with a client's input (viser's event names its client) acted
+        on as the client last sent it (:meth:`_input`), one client input's callback at a time:
+        viser runs the callbacks in a pool of threads, so two inputs in quick succession may run
+        together and the first finish last; under the lock, whichever reads last reads the last
+        value sent. (A control set by Python calls its callbacks in the setting thread, which may
+        hold the panel's or the session's lock: those take no lock here.)"""
+
+        def heard(event: Any) -> None:
+            if getattr(event, "client_id", None) is None:  # (set by Python: at once, as set)
+                fn(event)
+                return
+            with self._inputs_lock:  # (one at a time, each reading the last value sent)
+                self._local.heard = handle
+                try:
+                    fn(event)
+                finally:
+                    self._local.heard = None
+
+        handle.on_update(heard)
 
     @staticmethod
     def _rpy(R: np.ndarray) -> tuple[float, float, float]:
@@ -434,10 +466,11 @@ class Panel:
     def _wire(self) -> None:
         app = self.app
         self.run.on_click(lambda e: self._run_button(str(e.target.value)))
-        self.record.on_update(
+        self._listen(
+            self.record,
             lambda _: self._guard(
                 "Record", lambda: app.session.set_recording(self._value(self.record))
-            )
+            ),
         )
         self.download.on_click(
             lambda e: self._guard(
@@ -451,11 +484,11 @@ class Panel:
         self.replay_open.on_click(lambda e: self._replay_button(str(e.target.value)))
         self.replay_play.on_click(lambda e: self._replay_button(str(e.target.value)))
         self.replay_upload.on_upload(lambda e: self._uploaded(e.target))
-        self.replay_time.on_update(
+        self._listen(self.replay_time,
             lambda _: self._guard("Replay time (s)", lambda: app.seek_replay(
                 self._value(self.replay_time)))
         )  # fmt: skip
-        self.replay_speed.on_update(
+        self._listen(self.replay_speed,
             lambda _: self._guard("Speed", lambda: app.set_replay_speed(
                 self._value(self.replay_speed)))
         )  # fmt: skip
@@ -466,8 +499,9 @@ class Panel:
                 else None
             )  # ("loading …": the load under way)
         )
-        self.mode.on_update(
-            lambda _: self._guard("Task mode", lambda: app.set_mode(self._value(self.mode)))
+        self._listen(
+            self.mode,
+            lambda _: self._guard("Task mode", lambda: app.set_mode(self._value(self.mode))),
         )
         # the vector fields: applied from their records only (their own updates are drafts)
         self._bind_vector(self.target, TARGET_DIGITS, self._typed_target)
@@ -477,35 +511,40 @@ class Panel:
         self._bind_slider(self.weight, "weight", WEIGHT_SLIDER)
         self._bind_slider(self.gain, "gain", GAIN_SLIDER)
         self._bind_slider(self.lm, "lm_damping", LM_SLIDER)
-        self.solver.on_update(
-            lambda _: self._guard("Solver", lambda: app.configure(solver=self._value(self.solver)))
+        self._listen(
+            self.solver,
+            lambda _: self._guard("Solver", lambda: app.configure(solver=self._value(self.solver))),
         )
         self._bind_flag(self.limits, "joint_limits")
         self._bind_flag(self.velocity, "velocity_limits")
         self._bind_flag(self.null, "null_space")
-        self.ghost.on_update(
-            lambda _: self._guard("Ghost", lambda: app.session.set_ghost(self._value(self.ghost)))
+        self._listen(
+            self.ghost,
+            lambda _: self._guard("Ghost", lambda: app.session.set_ghost(self._value(self.ghost))),
         )
-        self.dynamics.on_update(
+        self._listen(
+            self.dynamics,
             lambda _: self._guard(
                 "Dynamics", lambda: app.configure(dynamics=self._value(self.dynamics))
-            )
+            ),
         )
-        self.plant.on_update(
-            lambda _: self._guard("Plant", lambda: app.configure(plant=self._value(self.plant)))
+        self._listen(
+            self.plant,
+            lambda _: self._guard("Plant", lambda: app.configure(plant=self._value(self.plant))),
         )
         self.passive_dynamics.on_click(
             lambda _: self._guard(PASSIVE_GRASP_DYNAMICS, app.passive_grasp_dynamics)
         )
-        self.plot_choice.on_update(lambda _: self._guard("Plot", self._plot_chosen))
-        self.stack_term.on_update(
-            lambda _: self._guard("Stack term", lambda: self._value(self.stack_term))
+        self._listen(self.plot_choice, lambda _: self._guard("Plot", self._plot_chosen))
+        self._listen(
+            self.stack_term,
+            lambda _: self._guard("Stack term", lambda: self._value(self.stack_term)),
         )
-        self.stack_priority.on_update(
+        self._listen(self.stack_priority,
             lambda _: self._guard("Term priority", lambda: app.set_stack_term(
                 self._stack_selected(), priority=self._value(self.stack_priority)))
         )  # fmt: skip
-        self.stack_on.on_update(
+        self._listen(self.stack_on,
             lambda _: self._guard("Term on", lambda: app.set_stack_term(
                 self._stack_selected(), on=self._value(self.stack_on)))
         )  # fmt: skip
@@ -514,33 +553,41 @@ class Panel:
         self.stack_add.on_click(lambda e: self._stack_add(str(e.target.value)))
         self.stack_hold.on_click(lambda _: self._guard(f"{HOLD_GROUP}: {HOLD_JOINTS}", self._hold))
         self.camera.on_click(lambda e: self._guard("Camera", lambda: self._camera(e.target.value)))
-        self.follow.on_update(
+        self._listen(
+            self.follow,
             lambda _: self._guard(
                 "Follow the object", lambda: app.set_follow(self._value(self.follow))
-            )
+            ),
         )
-        self.speed.on_update(
-            lambda _: self._guard("Speed (× real time)", lambda: app.set_speed(self.speed.value))
+        self._listen(
+            self.speed,
+            lambda _: self._guard(
+                "Speed (× real time)", lambda: app.set_speed(self._input(self.speed))
+            ),
         )
         self.fields.slider(self.speed, lambda texts, _: self._typed_slider(
             self.speed, texts, SPEED, app.set_speed))  # fmt: skip
         for name, handle in self.layers.items():
             self._bind_layer(name, handle)
-        self.design.on_update(
-            lambda _: self._guard("Design", lambda: app.set_design(self._value(self.design)))
+        self._listen(
+            self.design,
+            lambda _: self._guard("Design", lambda: app.set_design(self._value(self.design))),
         )
         for name, slider in self._force_sliders.items():
             self._bind_force(slider, name)
         self.force_buttons.on_click(lambda e: self._force_button(str(e.target.value)))
-        self.gizmo_gain.on_update(
+        self._listen(
+            self.gizmo_gain,
             lambda _: self._guard(
                 "Gizmo gain", lambda: app.set_gizmo_gain(self._value(self.gizmo_gain))
-            )
+            ),
         )
-        self.arrow_scale.on_update(
+        self._listen(
+            self.arrow_scale,
             lambda _: self._guard(
-                "Displacement arrows (×)", lambda: app.set_arrow_scale(self.arrow_scale.value)
-            )
+                "Displacement arrows (×)",
+                lambda: app.set_arrow_scale(self._input(self.arrow_scale)),
+            ),
         )
         self.fields.slider(self.arrow_scale, lambda texts, _: self._typed_slider(
             self.arrow_scale, texts, cm.ARROW_SCALE, self._typed_arrows))  # fmt: skip
@@ -629,10 +676,11 @@ class Panel:
         self._sample(frame.time, frame.q)
 
     def _bind_layer(self, name: str, handle: Any) -> None:
-        handle.on_update(
+        self._listen(
+            handle,
             lambda _: self._guard(
                 handle.label, lambda: self.app.set_layer(name, self._value(handle))
-            )
+            ),
         )
 
     def show_loading(self, entry: str) -> None:
@@ -648,7 +696,7 @@ class Panel:
 
     def _bind_slider(self, handle: Any, key: str, rng: Any) -> None:
         """A setting's slider: its track applies as it moves, its number box when typed."""
-        handle.on_update(lambda _: self._slider(handle, key, rng))
+        self._listen(handle, lambda _: self._slider(handle, key, rng))
         self.fields.slider(handle, lambda texts, _: self._typed_slider(
             handle, texts, rng, lambda v: self.app.configure(**{key: v})))  # fmt: skip
 
@@ -665,7 +713,7 @@ class Panel:
 
     def _bind_force(self, handle: Any, name: str) -> None:
         rng = cm.MOMENT if name == "m_z" else cm.FORCE
-        handle.on_update(lambda _: self._slider(handle, name, rng, force=True))
+        self._listen(handle, lambda _: self._slider(handle, name, rng, force=True))
         self.fields.slider(handle, lambda texts, _: self._typed_slider(
             handle, texts, rng, lambda v: self.app.set_force_component(name, v)))  # fmt: skip
 
@@ -678,10 +726,11 @@ class Panel:
             self._guard("Force", lambda: self._value(self.force_buttons))
 
     def _bind_flag(self, handle: Any, key: str) -> None:
-        handle.on_update(
+        self._listen(
+            handle,
             lambda _: self._guard(
                 handle.label, lambda: self.app.configure(**{key: self._value(handle)})
-            )
+            ),
         )
 
     def _bind_key(self, label: str, key: Any, fn: Callable[[], Any]) -> None:
@@ -719,7 +768,7 @@ class Panel:
         a non-number refused. (Its number box's typed text: :meth:`_typed_slider`.)"""
         if self._updating:
             return
-        value = handle.value
+        value = self._input(handle)
         v = (
             float(value)
             if isinstance(value, int | float) and not isinstance(value, bool)
@@ -1258,7 +1307,7 @@ class Panel:
     def _choice(self, world: Any) -> str:
         """The plot's choice for ``world``: all joints where the choice is not one of its own (a
         world swapped in before the panel's options follow)."""
-        choice = str(self.plot_choice.value)
+        choice = str(self._input(self.plot_choice))
         if choice == DISPLACEMENTS and world.compliance is not None:
             return choice
         return choice if choice in world.robot.joint_names else ALL_JOINTS
