@@ -102,7 +102,7 @@ nav:
       - "The browser UI: details": ui.md
   - The papers, item by item: papers.md
   - Benchmarks: benchmarks.md
-  - Beside PlaCo and Pink: comparison.md
+  - Beside PlaCo, Pink and mink: comparison.md
   - Reliability: reliability.md
   - Testing: testing.md
   - Findings and limitations: findings.md

@@ -46,13 +46,14 @@ SCENARIOS = ("point_to_point", "point_on_plane", "passive_grasp_6dof")
 
 
 def grid(seeds: int, solvers: tuple[str, ...]) -> SweepSpec:
-    """The robustness sweep's reachable case, ``seeds`` seeds a scenario and solver."""
+    """The robustness sweep's reachable case, ``seeds`` seeds a scenario and solver, its
+    parameters (its one formulation: the task soft, no null-space criterion)."""
     robustness = sweep.load(
         Path(__file__).resolve().parents[1] / "scenarios/sweeps/robustness.toml"
     )
     return SweepSpec(name="throughput", scenarios=SCENARIOS, solvers=solvers, cases=("reachable",),
                      seeds=seeds, move=robustness.move, hold=robustness.hold,
-                     beyond=robustness.beyond)  # fmt: skip
+                     beyond=robustness.beyond, parameters=robustness.parameters)  # fmt: skip
 
 
 def outside_steps(spec: SweepSpec, cached: bool, runs: int) -> dict[str, float]:

@@ -1,14 +1,16 @@
-"""Every shipped kinematic scenario run by qpctrl's backends and the peers PlaCo and Pink
-(``qpctrl compare``'s runs: scenarios.peers), printed as the Markdown table of docs/comparison.md.
+"""Every shipped kinematic scenario run by qpctrl's backends and the peers PlaCo, Pink and mink
+(``qpctrl compare``'s runs: scenarios.peers, its fair harness), printed as the Markdown table of
+docs/comparison.md.
 
 qpctrl runs without its null-space criterion (``controller.null_space = false``: the peers have
-none), with the scenario's damping, as the peers do. Per run: the final task error (m), the largest
+none), with the scenario's damping and its task's priority, as the peers do; the peers' outputs
+clamped as ours, each given the target of its step's end. Per run: the final task error (m), the largest
 closure error at a step's start (m), the steps beyond a position or velocity limit (by more than
 1e-9) and the largest excess, the step time's median (µs; the whole control step of each library,
 all measured in this one process), and the largest joint difference of the final configuration
 from daqp-direct's (rad).
 
-Usage: ``python bench/compare_peers.py [--solvers daqp-direct,proxqp,osqp,placo,pink]``.
+Usage: ``python bench/compare_peers.py [--solvers daqp-direct,proxqp,osqp,placo,pink,mink]``.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from qpctrl.scenarios.peers import is_peer, run_peer
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--solvers", default="daqp-direct,proxqp,osqp,placo,pink")
+    parser.add_argument("--solvers", default="daqp-direct,proxqp,osqp,placo,pink,mink")
     args = parser.parse_args(argv)
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     names = [n for n in spec.shipped() if spec.load(n).type == "kinematic"]

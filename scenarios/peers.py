@@ -70,6 +70,7 @@ import math
 import tempfile
 import threading
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -341,12 +342,37 @@ class _IkPeer(_Peer):
     _q: np.ndarray
     _tasks: list[Any]
     _constraints: list[Any]
+    closure: Any
     backend: str
     damping: float
     limits: list[Any]
     options: dict[str, Any]
     plane: bool
     pose_task: bool
+
+    def _start(self, nq: int, robot: Robot) -> np.ndarray:
+        """The library's q (``nq``) at the grasp, ours at :attr:`index`."""
+        q = np.zeros(nq)
+        q[self.index] = robot.q_grasp
+        self._q = q
+        return q
+
+    def _kind(self, scenario: Scenario, task: Task) -> float:
+        """The object task's kind (:attr:`plane`, :attr:`pose_task`) and its cost √weight (the
+        libraries' cost weighs e, ours ‖e‖²)."""
+        self.plane = scenario.task.type == "point_on_plane"
+        self.pose_task = task.target_kind == "pose"
+        return math.sqrt(scenario.task.weight)
+
+    def _finish(self, scenario: Scenario, target: Callable[[float], Any], name: PeerName,
+                hard: bool) -> None:  # fmt: skip
+        """The step's settings: dt, damping, the target, the backend and its options; ``hard``
+        the object task an equality beside the closure (no cost task), else a cost."""
+        c = scenario.controller
+        self.dt, self.damping, self.target = c.dt, c.damping, target
+        self.backend, self.options = name.backend, name.options()
+        self._tasks = [] if hard else [self.task]
+        self._constraints = [self.closure, self.task] if hard else [self.closure]
 
     def pose(self, goal: pin.SE3) -> Any:
         return goal
@@ -376,7 +402,7 @@ class _IkPeer(_Peer):
 
 
 class _Pink(_IkPeer):
-    def __init__(self, scenario: Scenario, robot: Robot, urdf: Path, task: Task,
+    def __init__(self, scenario: Scenario, robot: Robot, model: pin.Model, task: Task,
                  target: Callable[[float], Any], name: PeerName, hard: bool = False) -> None:  # fmt: skip
         c = scenario.controller
         kind = scenario.task.type
@@ -386,15 +412,11 @@ class _Pink(_IkPeer):
         from pink.tasks import FrameTask, RelativeFrameTask
 
         self.pink = self.lib = pink
-        model = pin.buildModelFromUrdf(str(urdf))
         self.index = _order(robot.joint_names, [str(n) for n in model.names][1:])
-        q = np.zeros(model.nq)
-        q[self.index] = robot.q_grasp
-        self._q = q
-        self.configuration = pink.Configuration(model, model.createData(), q)
-        w = math.sqrt(scenario.task.weight)  # Pink's cost weighs e, ours ‖e‖²
-        self.plane = kind == "point_on_plane"
-        self.pose_task = task.target_kind == "pose"
+        self.configuration = pink.Configuration(
+            model, model.createData(), self._start(model.nq, robot)
+        )
+        w = self._kind(scenario, task)
         self.task: Any
         if not self.pose_task:  # a plane or a point: rows on the point (_PinkPlane)
             self.task = _pink_plane_class()(OBJECT, cost=w, gain=scenario.task.gain)
@@ -410,11 +432,7 @@ class _Pink(_IkPeer):
             self.limits.append(ConfigurationLimit(model))
         if c.velocity_limits:
             self.limits.append(VelocityLimit(model))
-        self.dt, self.damping, self.target = c.dt, c.damping, target
-        self.backend, self.options = name.backend, name.options()
-        # hard: the object task an equality beside the closure (no cost task)
-        self._tasks = [] if hard else [self.task]
-        self._constraints = [self.closure, self.task] if hard else [self.closure]
+        self._finish(scenario, target, name, hard)
 
 
 def _mink_model(robot: Robot, placement: pin.SE3) -> Any:
@@ -471,24 +489,18 @@ _MinkPlane: Any = None
 
 
 class _Mink(_IkPeer):
-    def __init__(self, scenario: Scenario, robot: Robot, placement: pin.SE3, task: Task,
+    def __init__(self, scenario: Scenario, robot: Robot, model: Any, task: Task,
                  target: Callable[[float], Any], name: PeerName, hard: bool = False) -> None:  # fmt: skip
         import mink
 
         c = scenario.controller
         kind = scenario.task.type
         orientation_cost = _translation(_MINK, kind, "mink")(task)
-        model = _mink_model(robot, placement)
         self.mink = self.lib = mink
         theirs = [model.joint(i).name for i in range(model.njnt)]
         self.index = np.array(model.jnt_qposadr)[_order(robot.joint_names, theirs)]
-        q = np.zeros(model.nq)
-        q[self.index] = robot.q_grasp
-        self._q = q
-        self.configuration = mink.Configuration(model, q)
-        w = math.sqrt(scenario.task.weight)
-        self.plane = kind == "point_on_plane"
-        self.pose_task = task.target_kind == "pose"
+        self.configuration = mink.Configuration(model, self._start(model.nq, robot))
+        w = self._kind(scenario, task)
         self.task: Any
         if not self.pose_task:  # a plane or a point: rows on the point (_MinkPlane)
             self.task = _mink_plane_class()(OBJECT, cost=w, gain=scenario.task.gain)
@@ -506,11 +518,7 @@ class _Mink(_IkPeer):
         if c.velocity_limits:
             speeds = dict(zip(robot.joint_names, map(float, robot.velocity_limit), strict=True))
             self.limits.append(mink.VelocityLimit(model, speeds))
-        self.dt, self.damping, self.target = c.dt, c.damping, target
-        self.backend, self.options = name.backend, name.options()
-        # hard: the object task an equality beside the closure (no cost task)
-        self._tasks = [] if hard else [self.task]
-        self._constraints = [self.closure, self.task] if hard else [self.closure]
+        self._finish(scenario, target, name, hard)
 
     def pose(self, goal: pin.SE3) -> Any:
         return self.mink.SE3.from_rotation_and_translation(
@@ -689,13 +697,55 @@ class Clamp:
                 f"{steps} steps changed, by at most {self.largest:.2e} rad")  # fmt: skip
 
 
+class _Models:
+    """The peers' models of a robot, made once per process for each Robot object (a sweep's
+    cached robot, scenarios.sweep ``cached_robot``): the URDF PlaCo reads (in a folder of this
+    process), Pink's pinocchio model of it, mink's compiled MuJoCo model. Each run makes its own
+    state on them (PlaCo's RobotWrapper, Pink's data, mink's MjData), so a run on a kept model is
+    the run on a new one, to the bit. A robot not held (its weak reference dead) is dropped."""
+
+    def __init__(self) -> None:
+        self._kept: dict[tuple[int, str], tuple[weakref.ref[Robot], Any]] = {}
+        self._folder: tempfile.TemporaryDirectory[str] | None = None
+        self._made = 0  #: URDF folders made (each robot's its own)
+        self._lock = threading.Lock()
+
+    def get(self, robot: Robot, kind: str) -> Any:
+        key = (id(robot), kind)
+        with self._lock:
+            found = self._kept.get(key)
+            if found is not None and found[0]() is robot:
+                return found[1]
+            for k in [k for k, (ref, _) in self._kept.items() if ref() is None]:
+                del self._kept[k]
+            if kind == "mink":
+                made: Any = _mink_model(robot, _object_placement(robot)[1])
+            else:
+                if self._folder is None:
+                    self._folder = tempfile.TemporaryDirectory(prefix="qpctrl-peers-")
+                self._made += 1
+                folder = Path(self._folder.name) / str(self._made)
+                folder.mkdir()
+                made = export(robot, folder)[0]
+                if kind == "pink":
+                    made = pin.buildModelFromUrdf(str(made))
+            self._kept[key] = (weakref.ref(robot), made)
+            return made
+
+
+#: the per-process store of :class:`_Models` (a run given ``built`` uses it)
+MODELS = _Models()
+
+
 def run_peer(scenario: Scenario, peer: str, stop: threading.Event | None = None,
-             clamp: bool = True, feed: str = FEED, priority: str = PRIORITY) -> Any:  # fmt: skip
+             clamp: bool = True, feed: str = FEED, priority: str = PRIORITY,
+             built: tuple[Robot, np.ndarray] | None = None) -> Any:  # fmt: skip
     """The scenario run by ``peer`` ("placo", "pink", "mink", "pink/<backend>", "…@ours",
     "…+raw"): a RunResult measured on our model (module docstring), its solver the peer's label
     (``pink/daqp``), its warnings the post-processing that ran (:class:`Clamp`; ``clamp=False`` as
     ``+raw``); ``feed`` the target it gets (:data:`FEEDS`), ``priority`` its object task's
-    (:data:`PRIORITY_CHOICES`)."""
+    (:data:`PRIORITY_CHOICES`). ``built``: the scenario's ``build_robot`` already made (a sweep's
+    per-process cache), whose peer models are then kept too (:data:`MODELS`)."""
     from .runner import RunResult, build_robot, build_task
 
     check_scenario(scenario, peer)
@@ -709,7 +759,7 @@ def run_peer(scenario: Scenario, peer: str, stop: threading.Event | None = None,
     name = parse_peer(peer)
     if not clamp:
         name = PeerName(name.library, name.backend, name.ours, False)
-    robot, q0 = build_robot(scenario)
+    robot, q0 = build_robot(scenario) if built is None else (built[0], built[1].copy())
     task, set_target, _ = build_task(scenario, robot)
     chain = ClosedChain(robot)
     c = scenario.controller
@@ -726,15 +776,25 @@ def run_peer(scenario: Scenario, peer: str, stop: threading.Event | None = None,
         status = ("not expressible: the peers step their own model; the MuJoCo plant "
                   "([plant] engine) drives qpctrl's controllers")  # fmt: skip
         steps = 0
+    elif built is not None:  # (the models kept for this robot)
+        model = MODELS.get(robot, name.library)
+        if name.library == "mink":
+            runner = _Mink(scenario, robot, model, task, target, name, hard)
+        elif name.library == "placo":
+            runner = _Placo(scenario, robot, model, task, target, hard)
+        else:
+            runner = _Pink(scenario, robot, model, task, target, name, hard)
     elif name.library == "mink":
-        runner = _Mink(scenario, robot, _object_placement(robot)[1], task, target, name, hard)
+        model = _mink_model(robot, _object_placement(robot)[1])
+        runner = _Mink(scenario, robot, model, task, target, name, hard)
     else:
         with tempfile.TemporaryDirectory(prefix="qpctrl-peer-") as folder:
             urdf, _ = export(robot, Path(folder))
             if name.library == "placo":
                 runner = _Placo(scenario, robot, urdf, task, target, hard)
             else:
-                runner = _Pink(scenario, robot, urdf, task, target, name, hard)
+                model = pin.buildModelFromUrdf(str(urdf))
+                runner = _Pink(scenario, robot, model, task, target, name, hard)
     post = Clamp(robot, dt, c.joint_limits, c.velocity_limits, name.clamp)
     n = robot.nq
     rec = {k: np.zeros(steps) for k in ("t", "task_error", "closure_position", "closure_rotation",

@@ -63,7 +63,18 @@ METRICS = (
     ("final_task_error", "final task error", "m"),
     ("step_us_median", "step time (each run's median)", "µs"),
     ("max_closure_position_m", "closure error (each run's largest)", "m"),
-    ("tracking_rms_m", "tracking error RMS (each run's)", "m"),  # (in the tables that have it)
+    # the run's figures (scenarios.stats RUN_COLUMNS), in the tables that have them
+    ("tracking_rms_m", "tracking error RMS (each run's)", "m"),
+    ("tracking_max_m", "tracking error (each run's largest)", "m"),
+    ("time_to_1mm_s", "time to within 1 mm of the target, to the end", "s"),
+    ("time_to_tol_s", "time to within the tolerance of the target, to the end", "s"),
+    ("closure_rotation_max_rad", "closure rotation error (each run's largest)", "rad"),
+    ("softened_steps", "softened steps (a hard task the limits forbade: a second QP)", "steps"),
+    ("iterations_median", "solver iterations (each run's median)", "iterations"),
+    ("qdot_jerk_rms", "joint jerk RMS (each run's: the third difference of q over dt³)", "rad/s³"),
+    ("qdot_sign_reversals", "joint velocity sign reversals (each run's)", "reversals"),
+    ("step_us_p90", "step time (each run's 90th percentile)", "µs"),
+    ("step_us_max", "step time (each run's largest)", "µs"),
 )
 #: the figures the paired comparison against the baseline is made of
 PAIRED = ("final_task_error", "step_us_median", "max_closure_position_m")
@@ -247,6 +258,24 @@ def build(
         parts.append("<h3>Failure rate (runs not ok, of those the solver could express)</h3>")
         rates = stats.failure_rate(rows, by=GROUP, confidence=CONFIDENCE)
         parts.append(_dict_table(rates, "failure-rate", styles, FAILURE_COLUMNS))
+        # ("ok" is not "reached": a run may complete off its target); a row without the figure
+        # (an error's, an inexpressible one's) is judged by its status; a table without the
+        # column (written before it) has no such section
+        judged = [r for r in rows if r.get("success") in ("0", "1") or r["status"] != "ok"]
+        if any(r.get("success") in ("0", "1") for r in rows):
+            tolerances = sorted({r["tolerance"] for r in judged if r.get("tolerance")}, key=float)
+            parts.append(
+                "<h3>Not reached (runs that did not end within the tolerance of the target, of "
+                "those the solver could express)</h3>"
+                f'<p class="note">A run is reached (its <code>success</code>) when it completed '
+                f"and its final task error is within the tolerance (the scenario's "
+                f"<code>checks.target_tolerance</code>: {_e(', '.join(tolerances) or '—')}, in "
+                "the task error's unit); an unreachable target is not reached by any solver, by "
+                "construction.</p>"
+            )
+            reached = stats.failure_rate(judged, by=GROUP, confidence=CONFIDENCE,
+                                         failed=lambda r: r.get("success") != "1")  # fmt: skip
+            parts.append(_dict_table(reached, "not-reached-rate", styles, REACHED_COLUMNS))
         parts.append(_paired_section(ok, chosen, styles, resamples, seed))
     parts.append('<h2 id="figures">Figures</h2>')
     if ran:
@@ -373,6 +402,11 @@ FAILURE_COLUMNS: tuple[Column, ...] = (
     ("not expressible", "n_inexpressible"), ("runs", "trials"), ("not ok", "failures"),
     ("rate", "rate"), (f"rate's {CONFIDENCE:.0%} CI (Wilson)", ("ci_low", "ci_high")),
 )  # fmt: skip
+REACHED_COLUMNS: tuple[Column, ...] = (
+    *FAILURE_COLUMNS[:6],
+    ("not reached", "failures"),
+    *FAILURE_COLUMNS[7:],
+)
 PAIRED_COLUMNS: tuple[Column, ...] = (
     ("scenario", "scenario"), ("case", "case"), ("solver", "solver"), ("pairs", "n_pairs"),
     ("unpaired", "n_unpaired"), ("median difference", "median_difference"),

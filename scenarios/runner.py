@@ -272,9 +272,13 @@ def run(
     progress: Callable[[int, int], None] | None = None,
     stop: threading.Event | None = None,
     built: tuple[Robot, np.ndarray] | None = None,
+    closest: bool = True,
 ) -> RunResult:
     """Run a scenario (optionally with another solver, or with the null-space term on/off).
-    ``built``: the scenario's ``build_robot`` already made (a sweep's per-process cache).
+    ``built``: the scenario's ``build_robot`` already made (a sweep's per-process cache);
+    ``closest=False``: no closest approach to the final target (:func:`closest_approach`: a second
+    kinematics pass over the run's rows, for its warning and ``result.closest``, which a sweep's
+    row has not).
 
     ``stop``: when set (the command line's first Ctrl-C), the run ends after the current step with
     the status "interrupted at step k"; a KeyboardInterrupt (a second Ctrl-C) then goes through.
@@ -344,7 +348,8 @@ def run(
         q0=q0,
         **per_step,
     )
-    closest_approach(result, controller.chain, task, traj)
+    if closest:
+        closest_approach(result, controller.chain, task, traj)
     stack_report(result, robot, [*controller.tasks, *controller.constraints])
     return result
 

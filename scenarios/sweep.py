@@ -619,11 +619,11 @@ def run_case(case: Case, stop: threading.Event | None = None) -> dict[str, Any]:
     try:
         row.update(provenance(), load=os.getloadavg()[0])
         scenario, sets = scenario_and_sets(case)
+        built = cached_robot(case.scenario, sets)
         if is_peer(case.solver):
-            result = run_peer(scenario, case.solver, stop, priority="scenario")
+            result = run_peer(scenario, case.solver, stop, priority="scenario", built=built)
         else:
-            built = cached_robot(case.scenario, sets)
-            result = run(scenario, solver=case.solver, stop=stop, built=built)
+            result = run(scenario, solver=case.solver, stop=stop, built=built, closest=False)
         m = result.metrics()
         row.update(
             status=result.status, steps=result.steps, final_task_error=m["final_task_error"],
@@ -1430,8 +1430,9 @@ def allowed_failures(client: Any, count: int) -> Iterator[int]:
                 client.run_on_scheduler(swap, value=previous)
 
 
-#: the most runs one Dask task makes (:func:`batch_size`)
-MAX_BATCH = 4
+#: the most runs one Dask task makes (:func:`batch_size`; bench/bench_sweep.py, 2026-12-24: 2
+#: workers 1.38× one process at 4, 1.51× at 16, the client's CPU 8 → 5 ms a run)
+MAX_BATCH = 16
 
 
 def batch_size(runs: int, threads: int) -> int:

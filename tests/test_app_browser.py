@@ -1506,6 +1506,8 @@ def test_nao_offers_the_passive_grasp_pose_mode(app: Any, page: Page) -> None:
     app.toggle_play()
 
 
+@pytest.mark.slow  # (TALOS's meshes in software WebGL: 15 s; its scene's meshes and colours are
+# checked fast without a browser, tests/test_ui_robot_view.py)
 def test_talos_loads_with_its_meshes(
     app: Any, app_module: ModuleType, context: BrowserContext
 ) -> None:
@@ -1789,6 +1791,8 @@ def compliance_agrees(page: Page, server: Any) -> bool:
     )
 
 
+@pytest.mark.slow  # (20 s; the compliance mode's session, panel and readouts fast without a
+# browser: tests/test_ui_compliance.py)
 def test_compliance_mode_from_the_browser(app: Any, tab: tuple[Page, Any]) -> None:
     """mpcc_planar loaded from the panel opens in the compliance mode (002): its robot framed at
     load (at least 40 % of the view's height), the design offered; a mouse drag of the force

@@ -1011,7 +1011,13 @@ def test_list_names_scenarios_models_and_solvers() -> None:
 
 
 # -- dynamic scenarios (000 §4, Fig. 10): the closed chain simulated under the torques ------------
-@pytest.fixture(params=sorted(DYNAMIC))
+#: the dynamic scenarios' CLI runs: Fig. 10's trajectory (27 s of Python torque-level steps) in the
+#: slow tier; in the fast tier its run in process (tests/test_scenarios.py) and the other two here
+DYNAMIC_RUNS = [pytest.param(n, marks=pytest.mark.slow) if n == "dynamic_pid_trajectory" else n
+                for n in sorted(DYNAMIC)]  # fmt: skip
+
+
+@pytest.fixture(params=DYNAMIC_RUNS)
 def dynamic(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> ShippedRun:
     return shipped_run(str(request.param), tmp_path_factory)
 

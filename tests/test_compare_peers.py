@@ -69,12 +69,17 @@ def test_pink_exceeds_a_position_limit_by_up_to_a_few_micro_radians() -> None:
 
 def test_compare_with_peers_writes_the_table_as_csv_and_a_plot(tmp_path: Path) -> None:
     out, png = tmp_path / "table.csv", tmp_path / "errors.png"
-    res = cli(["compare", "point_on_plane", "--solvers", "daqp-direct,placo,pink", "--quiet",
-               "--set", "controller.null_space=false", "--csv", str(out), "--plot", str(png)])  # fmt: skip
+    res = cli(["compare", "point_on_plane", "--solvers", "daqp-direct,osqp,reference,placo,pink,mink",
+               "--quiet", "--set", "controller.null_space=false", "--csv", str(out), "--plot",
+               str(png)])  # fmt: skip
     assert res.code == 0, res.err
-    rows = list(csv.DictReader(out.open()))
-    assert [r["solver"] for r in rows] == ["daqp-direct", "placo", "pink/daqp"]
-    assert rows[2]["status"] == "ok" and float(rows[2]["final_task_error"]) < 1e-9  # its plane task
+    every = list(csv.DictReader(out.open()))
+    assert [r["solver"] for r in every] == [
+        "daqp-direct", "osqp", "reference", "placo", "pink/daqp", "mink/daqp"]  # fmt: skip
+    for r in every:  # every one a result: a whole run to the plane
+        assert r["status"] == "ok" and float(r["final_task_error"]) < 1e-9, r
+        assert float(r["max_closure_position_m"]) < 1e-6 and r["limit_violations"] == "0", r
+    rows = [every[0], every[3], every[4]]
     placo = run_peer(spec.load("point_on_plane", ["controller.null_space=false"]), "placo")
     assert float(rows[1]["max_closure_position_m"]) == float(placo.closure_position.max())
     assert float(rows[1]["final_task_error"]) == float(placo.task_error[-1])

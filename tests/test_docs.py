@@ -141,7 +141,8 @@ def test_a_strict_build_fails_naming_an_export_no_page_renders(tmp_path: Path) -
     shutil.copytree(DOCS, tmp_path / "docs", ignore=shutil.ignore_patterns("data", "__pycache__"))
     shutil.copy(ROOT / "mkdocs.yml", tmp_path / "mkdocs.yml")
     (tmp_path / "docs" / "data").mkdir()
-    (tmp_path / "docs" / "data" / "robustness.csv.gz").write_bytes(b"")  # a link's target
+    for name in ("robustness.csv.gz", "robustness_2026-12-17.csv.gz", "robustness_report.html"):
+        (tmp_path / "docs" / "data" / name).write_bytes(b"")
     errors = tmp_path / "docs" / "api" / "errors.md"
     text = errors.read_text(encoding="utf-8")
     assert "::: qpctrl.SolverError\n" in text

@@ -245,6 +245,55 @@ def test_the_failure_rate_and_its_wilson_interval(page: report.Page) -> None:
     assert int(pink["trials"]["data-value"]) == 0 and pink["rate"]["text"] == "—"
 
 
+def test_the_run_figures_and_the_not_reached_rate(
+    table_rows: list[dict[str, str]], tmp_path: Path
+) -> None:
+    """A table with the run's figures: each figure's medians are numpy's over the ok runs; the
+    not-reached rate counts the runs whose ``success`` is 0 (and a failed run without the figure)
+    of those the solver could express, with Wilson's interval; a table without ``success`` has
+    no such section."""
+    rng = np.random.default_rng(11)
+    rows = []
+    for r in table_rows:
+        r = dict(r)
+        if r["status"] == "ok":
+            r.update(tolerance="2e-08", success=str(int(float(r["final_task_error"]) <= 2e-8)),
+                     time_to_tol_s=repr(float(rng.uniform(0.1, 1.0))),
+                     softened_steps=str(int(rng.integers(0, 5))))  # fmt: skip
+        rows.append(r)
+    path = write_table(tmp_path / "figures.csv", rows, sweep.COLUMNS)
+    parsed = Tables(report.build(path, resamples=200).html)
+    for column in ("time_to_tol_s", "softened_steps"):
+        got = records(parsed, f"summary-{column}")
+        for case in ("reachable", "unreachable"):
+            for solver in SOLVERS:
+                x = ok_values(rows, case, solver, column)
+                assert float(got[("point_to_point", case, solver)]["median"]["data-value"]) == (
+                    pytest.approx(float(np.median(x)), rel=1e-12))  # fmt: skip
+    reached = records(parsed, "not-reached-rate")
+    for case in ("reachable", "unreachable"):
+        for solver in SOLVERS:
+            mine = [r for r in rows if r["case"] == case and r["solver"] == solver]
+            failures = sum(r["success"] != "1" for r in mine)
+            cells = reached[("point_to_point", case, solver)]
+            assert int(cells["failures"]["data-value"]) == failures
+            assert int(cells["trials"]["data-value"]) == len(mine) == SEEDS
+            n, p = SEEDS, failures / SEEDS
+            centre = (p + Z95**2 / (2 * n)) / (1 + Z95**2 / n)
+            half = Z95 / (1 + Z95**2 / n) * math.sqrt(p * (1 - p) / n + Z95**2 / (4 * n * n))
+            assert float(cells["ci_low-ci_high"]["data-high"]) == pytest.approx(
+                min(centre + half, 1.0), abs=1e-9)  # fmt: skip
+    assert (
+        int(reached[("point_to_point", "unreachable", "osqp")]["failures"]["data-value"]) == SEEDS
+    )
+    assert (
+        0 < int(reached[("point_to_point", "reachable", "placo")]["failures"]["data-value"]) < SEEDS
+    )
+    plain = Tables(report.build(write_table(tmp_path / "t.csv", table_rows, sweep.COLUMNS),
+                                resamples=200).html)  # fmt: skip
+    assert "not-reached-rate" not in plain.tables and "summary-time_to_tol_s" not in plain.tables
+
+
 def test_the_paired_differences_against_the_baseline(
     page: report.Page, table_rows: list[dict[str, str]]
 ) -> None:
@@ -383,13 +432,19 @@ def test_report_of_the_stored_table_with_a_compare_folder(
     res = capture(["report", str(STORED), "--compare", str(compare_folder), "--resamples", "200",
                    "--out", str(out)])  # fmt: skip
     assert res.code == 0, res.err
-    assert f"wrote {out} (30000 rows, 4 figures, paired against daqp-direct" in res.out
+    assert f"wrote {out} (33000 rows, 4 figures, paired against daqp-direct" in res.out
     parsed = Tables(out.read_text(encoding="utf-8"))
     summary = parsed.tables["summary-final_task_error"]
-    assert len(summary) - 1 == 3 * 2 * 10 - 2  # scenarios × cases × solvers, but Pink on the plane
+    assert len(summary) - 1 == 3 * 2 * 11  # scenarios × cases × solvers (the peers' planes too)
     assert len(parsed.images) == 4
     failures = parsed.tables["failures"][1:]
-    assert len(failures) == 50  # docs/comparison.md: osqp 49 times, proxqp once
+    assert len(failures) == 63  # docs/comparison.md: osqp on 63 unreachable 6-D poses
+    reached = records(parsed, "not-reached-rate")  # docs/comparison.md: 18 of ours, 19 a peer's
+    for solver, n in (("daqp-direct", 18), ("osqp", 18), ("placo", 19), ("mink", 19)):
+        cells = reached[("passive_grasp_6dof", "reachable", solver)]
+        assert (
+            int(cells["failures"]["data-value"]) == n and int(cells["trials"]["data-value"]) == 500
+        )
     compared = parsed.tables["compare"][1:]
     metrics = json.loads((compare_folder / "metrics.json").read_text())["compare"]
     assert [r[1]["text"].split(" ", 1)[-1] for r in compared] == [m["solver"] for m in metrics]

@@ -918,7 +918,8 @@ def test_proxsuite_caps_end_infeasible_attempts() -> None:
     assert np.abs(x_rescued - ref).max() <= 1e-9
 
 
-#: rows of the robustness sweep's table (docs/data/robustness.csv.gz), made before the caps
+#: rows of the robustness sweep's table of 2026-12-17 (docs/data/robustness_2026-12-17.csv.gz: the
+#: hard formulation, the harness before issue 33's), made before the caps
 SWEEP_ROWS = {
     "passive_grasp_6dof|proxqp|unreachable|3|{}": (0.5216984661675267, 8.656337822135584e-08),
     "point_on_plane|proxqp-dense|unreachable|1|{}": (0.1298628121031108, None),
@@ -936,7 +937,7 @@ def test_capped_proxsuite_reproduces_the_sweeps_rows(row_id: str) -> None:
 
     from qpctrl.scenarios import sweep
 
-    table = Path(__file__).parents[1] / "docs" / "data" / "robustness.csv.gz"
+    table = Path(__file__).parents[1] / "docs" / "data" / "robustness_2026-12-17.csv.gz"
     with gzip.open(table, "rt", newline="") as stream:
         stored = next(r for r in csv.DictReader(stream) if r["id"] == row_id)
     error, closure = SWEEP_ROWS[row_id]

@@ -11,7 +11,7 @@
 - the caches give the same scenario and robot for the same file and overrides, new ones once the
   file changes; a run on a cached robot (used by runs before it) is the same bits as one built anew;
 - ``sweep-report`` names the row and the column of a bad cell, warns of rows of mixed commits naming
-  them; a table written before the provenance columns still reads (the shipped 30,000 rows), and a
+  them; a table written before the provenance columns still reads (the 30,000 rows of 2026-12-17), and a
   sweep into one gives its rows the new columns, empty.
 """
 
@@ -186,6 +186,43 @@ def test_a_cached_run_is_the_same_bits_as_one_built_anew(case: sweep.Case) -> No
             assert row[name] == figures[name], name
 
 
+@pytest.mark.parametrize("peer", ["placo", "pink", "mink"])
+def test_a_peer_on_its_kept_models_is_the_same_bits_as_one_built_anew(
+    peer: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A sweep's peer run on the cached robot uses the models kept for it (peers.MODELS: the URDF,
+    Pink's model, mink's MjModel made once) and gives the rows of a run whose robot and models are
+    built anew, to the bit; the clamp and the fair harness the same."""
+    from qpctrl.scenarios import peers
+
+    case = sweep.Case("point_on_plane", peer, "reachable", 1, move=0.2, hold=0.1)
+    scenario, sets = sweep.scenario_and_sets(case)
+    built = sweep.cached_robot(case.scenario, sets)
+    first = peers.run_peer(scenario, peer, built=built)
+    made: list[str] = []
+    export, mink_model = peers.export, peers._mink_model
+
+    def counted_export(*args: Any) -> Any:
+        made.append("urdf")
+        return export(*args)
+
+    def counted_mink_model(*args: Any) -> Any:
+        made.append("mjcf")
+        return mink_model(*args)
+
+    monkeypatch.setattr(peers, "export", counted_export)
+    monkeypatch.setattr(peers, "_mink_model", counted_mink_model)
+    kept = peers.run_peer(scenario, peer, built=sweep.cached_robot(case.scenario, sets))
+    assert made == [], "the kept robot's models were made again"
+    fresh = peers.run_peer(sweep.scenario_of(case), peer)  # its own robot and models
+    assert made == (["mjcf"] if peer == "mink" else ["urdf"])
+    assert fresh.status == kept.status == first.status == "ok" and fresh.steps == 30
+    for name in ("q", "qdot", "task_error", "closure_position", "closure_rotation", "violation"):
+        assert np.array_equal(getattr(kept, name), getattr(fresh, name)), name
+        assert np.array_equal(getattr(first, name), getattr(fresh, name)), name
+    assert kept.warnings == fresh.warnings
+
+
 def test_a_robot_is_built_once_per_process(monkeypatch: pytest.MonkeyPatch) -> None:
     """Runs of one scenario and parameters build its robot once (it was twice a run), and its file
     is read once more per run (the case's target; three times a run before)."""
@@ -253,11 +290,15 @@ def test_sweep_report_names_a_bad_cell_and_mixed_commits(tmp_path: Path) -> None
     assert res.code == 2 and "is not a sweep table (its first line:" in res.err
 
 
+#: the robustness sweep's table of 2026-12-17, written before the provenance and figures columns
+OLD_TABLE = ROOT / "docs" / "data" / "robustness_2026-12-17.csv.gz"
+
+
 def test_an_older_table_still_reads_and_is_extended(tmp_path: Path) -> None:
-    shipped = sweep.read_table(ROOT / "docs" / "data" / "robustness.csv.gz")
+    shipped = sweep.read_table(OLD_TABLE)
     assert shipped.columns == sweep.BASE_COLUMNS and shipped.whole and len(shipped.rows) == 30_000
     assert {r["commit"] for r in shipped.rows} == {""}
-    res = cli(["sweep-report", str(ROOT / "docs" / "data" / "robustness.csv.gz")])
+    res = cli(["sweep-report", str(OLD_TABLE)])
     assert res.code == 0 and "warning" not in res.err and "passive_grasp_6dof" in res.out
     _, lines = _table(tmp_path)
     base = len(sweep.BASE_COLUMNS)

@@ -254,7 +254,9 @@ def test_a_recording_replays_with_its_target(app: App) -> None:
         t, q, target = rec.column("t"), rec.column("q"), rec.column("target")
         app.seek_replay(float(t[20]))
         wait_for(_drawn(app, q[20]), "row 21 drawn")
-        np.testing.assert_allclose(app.scene.target_gizmo.position, target[20], atol=1e-12)
+        # (the draw loop moves the robot, then the gizmo: a frame may be between the two)
+        wait_for(lambda: np.allclose(app.scene.target_gizmo.position, target[20], rtol=0,
+                                     atol=1e-12), "the gizmo at row 21's target")  # fmt: skip
         assert app.scene.target_gizmo.visible
     finally:
         app.leave_replay()

@@ -295,7 +295,9 @@ def test_the_dropdown_shows_the_scenario_open(tmp_path: Path) -> None:
 
 
 # -- in a browser --------------------------------------------------------------------------------------
-BROWSER_ROBOTS = ("baxter", "two_pandas")  #: the two whose right arm went under the panel
+#: the two whose right arm went under the panel (Baxter's meshes: 29 s in software WebGL, the slow
+#: tier; the start camera's framing of every robot is checked fast without a browser, above)
+BROWSER_ROBOTS = (pytest.param("baxter", marks=pytest.mark.slow), "two_pandas")
 
 
 @pytest.fixture(scope="module")

@@ -416,6 +416,9 @@ def gui_value(handle: Any, value: Any, label: str | None = None) -> Any:
     raise RefusedInputError(f"{label}: this UI takes no value from a {type(handle).__name__}")
 
 
+_NOT_SENT = object()  #: no value sent (ClientInputs.latest)
+
+
 class ClientInputs:
     """Checks every message a client sends (see the module docstring); :meth:`check` returns the
     message as checked (re-encoded, normalised values in it) for viser, or raises RefusedInputError."""
@@ -472,6 +475,9 @@ class ClientInputs:
         if verdict == "draft":  # (checked as any value first: a malformed one is refused)
             raise DraftInput(uuid)
         self._sent[uuid] = updates["value"]
+        if len(self._sent) > 2 * len(self._inputs) + 100:  # (controls removed since: forgotten)
+            for gone in [k for k in self._sent if k not in self._inputs]:
+                del self._sent[gone]
 
     def latest(self, handle: Any) -> Any:
         """The value a client last sent ``handle`` (as viser stores it: its type), or the control's
@@ -480,10 +486,10 @@ class ClientInputs:
         another thread (the loop's, or the previous input's own) may have shown the value in force
         there again. Seen under load: a Ghost box ticked and at once unticked, the second tick
         overwritten by the first's sync and the ghost left on."""
-        uuid = getattr(getattr(handle, "_impl", None), "uuid", None)
-        if uuid not in self._sent:
+        uuid = str(getattr(getattr(handle, "_impl", None), "uuid", ""))
+        value = self._sent.get(uuid, _NOT_SENT)  # (one read: the event loop may prune meanwhile)
+        if value is _NOT_SENT:
             return handle.value
-        value = self._sent[uuid]
         current = handle.value
         if isinstance(current, tuple):
             return tuple(type(current[0])(v) for v in value) if current else tuple(value)
