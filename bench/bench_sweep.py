@@ -3,10 +3,11 @@
 targets, a 1 s move and 0.5 s hold, 150 steps a run), in one run of this script:
 
 1. what a run spends besides its step loop (its scenario, random target, robot, the controller's
-   build and first-step layout, the closest approach and the figures): the median over runs of its
-   wall time less its loop's (timed by the run's progress calls), in this process, with the
-   per-process caches (scenarios.sweep ``cached_scenario``, ``cached_robot``) and without them
-   (emptied before each run, the robot built anew by the run: the code before the caches); and
+   build and first-step layout, and the figures): the median over runs of its wall time less its
+   loop's (timed by the run's progress calls), in this process, with the per-process caches
+   (scenarios.sweep ``cached_scenario``, ``cached_robot``) and without the closest approach, as a
+   sweep's run now is, and without them (emptied before each run, the robot built anew by the run,
+   the closest approach computed: the code before the caches); and
    the loop's time per step besides the controller's step (the target, the recording);
 2. runs/s and steps/s of the same sweep (``--seeds`` seeds a scenario) in one process (a process
    of its own, as ``qpctrl sweep --workers 0`` runs it) and on a Dask LocalCluster of one worker
@@ -75,7 +76,9 @@ def outside_steps(spec: SweepSpec, cached: bool, runs: int) -> dict[str, float]:
         start = time.perf_counter()
         scenario, sets = sweep.scenario_and_sets(case)
         built = sweep.cached_robot(case.scenario, sets) if cached else None
-        result = runner.run(scenario, solver=case.solver, built=built, progress=progress)
+        result = runner.run(
+            scenario, solver=case.solver, built=built, progress=progress, closest=not cached
+        )  # (cached, a sweep's run: no closest approach)
         stats.run_figures(result)  # (the row's figures, as run_case makes them)
         wall = time.perf_counter() - start
         steps = np.asarray(result.step_time, dtype=float)

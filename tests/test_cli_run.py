@@ -1011,9 +1011,10 @@ def test_list_names_scenarios_models_and_solvers() -> None:
 
 
 # -- dynamic scenarios (000 §4, Fig. 10): the closed chain simulated under the torques ------------
-#: the dynamic scenarios' CLI runs: Fig. 10's trajectory (27 s of Python torque-level steps) in the
-#: slow tier; in the fast tier its run in process (tests/test_scenarios.py) and the other two here
-DYNAMIC_RUNS = [pytest.param(n, marks=pytest.mark.slow) if n == "dynamic_pid_trajectory" else n
+#: the dynamic scenarios' CLI runs: Fig. 10's step and trajectory (15 s and 27 s of Python
+#: torque-level steps) in the slow tier; in the fast tier their runs in process
+#: (tests/test_scenarios.py) and torque_limits here
+DYNAMIC_RUNS = [pytest.param(n, marks=pytest.mark.slow) if n.startswith("dynamic_pid") else n
                 for n in sorted(DYNAMIC)]  # fmt: skip
 
 

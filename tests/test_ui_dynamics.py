@@ -349,7 +349,10 @@ def _settling(
 
 @pytest.mark.parametrize(
     ("offset", "error_mm"),
-    [((0.0, 0.0, 0.016), 1.0), ((0.0, 0.016, 0.0), 0.7)],
+    [
+        ((0.0, 0.0, 0.016), 1.0),
+        pytest.param((0.0, 0.016, 0.0), 0.7, marks=pytest.mark.slow),
+    ],  # (8 s: the slow tier)
     ids=["up", "sideways"],
 )
 def test_the_torque_qps_steps_at_the_edge_of_the_reach_settle_without_chatter(
