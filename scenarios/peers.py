@@ -67,6 +67,7 @@ ends the run, which keeps its rows with the status.
 from __future__ import annotations
 
 import math
+import shutil
 import tempfile
 import threading
 import time
@@ -699,27 +700,37 @@ class Clamp:
 
 class _Models:
     """The peers' models of a robot, made once per process for each Robot object (a sweep's
-    cached robot, scenarios.sweep ``cached_robot``): the URDF PlaCo reads (in a folder of this
-    process), Pink's pinocchio model of it, mink's compiled MuJoCo model. Each run makes its own
-    state on them (PlaCo's RobotWrapper, Pink's data, mink's MjData), so a run on a kept model is
-    the run on a new one, to the bit. A robot not held (its weak reference dead) is dropped."""
+    cached robot, scenarios.sweep ``cached_robot``, serves all its runs): the URDF PlaCo reads (in
+    a folder of this process), Pink's pinocchio model of it, mink's compiled MuJoCo model. Each run
+    makes its own state on them (PlaCo's RobotWrapper, Pink's data, mink's MjData), so a run on a
+    kept model is the run on a new one, to the bit. A robot no longer held (its weak reference
+    dead) is dropped with its models and its URDF's folder."""
 
     def __init__(self) -> None:
-        self._kept: dict[tuple[int, str], tuple[weakref.ref[Robot], Any]] = {}
+        #: (id(robot), kind) → (the robot's weak reference, the model, its folder or None)
+        self._kept: dict[tuple[int, str], tuple[weakref.ref[Robot], Any, Path | None]] = {}
         self._folder: tempfile.TemporaryDirectory[str] | None = None
         self._made = 0  #: URDF folders made (each robot's its own)
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
 
-    def get(self, robot: Robot, kind: str) -> Any:
+    def get(self, robot: Robot, library: str) -> Any:
+        """``library``'s model of ``robot``: "placo" the URDF file, "pink" its pinocchio model,
+        "mink" the MjModel."""
+        kind = "urdf" if library == "placo" else library
         key = (id(robot), kind)
         with self._lock:
             found = self._kept.get(key)
             if found is not None and found[0]() is robot:
                 return found[1]
-            for k in [k for k, (ref, _) in self._kept.items() if ref() is None]:
-                del self._kept[k]
+            for k in [k for k, (ref, _, _) in self._kept.items() if ref() is None]:
+                folder = self._kept.pop(k)[2]
+                if folder is not None:
+                    shutil.rmtree(folder, ignore_errors=True)
+            folder = None
             if kind == "mink":
                 made: Any = _mink_model(robot, _object_placement(robot)[1])
+            elif kind == "pink":
+                made = pin.buildModelFromUrdf(str(self.get(robot, "placo")))
             else:
                 if self._folder is None:
                     self._folder = tempfile.TemporaryDirectory(prefix="qpctrl-peers-")
@@ -727,13 +738,11 @@ class _Models:
                 folder = Path(self._folder.name) / str(self._made)
                 folder.mkdir()
                 made = export(robot, folder)[0]
-                if kind == "pink":
-                    made = pin.buildModelFromUrdf(str(made))
-            self._kept[key] = (weakref.ref(robot), made)
+            self._kept[key] = (weakref.ref(robot), made, folder)
             return made
 
 
-#: the per-process store of :class:`_Models` (a run given ``built`` uses it)
+#: the per-process store of :class:`_Models` (every peer run's models)
 MODELS = _Models()
 
 
@@ -745,7 +754,7 @@ def run_peer(scenario: Scenario, peer: str, stop: threading.Event | None = None,
     (``pink/daqp``), its warnings the post-processing that ran (:class:`Clamp`; ``clamp=False`` as
     ``+raw``); ``feed`` the target it gets (:data:`FEEDS`), ``priority`` its object task's
     (:data:`PRIORITY_CHOICES`). ``built``: the scenario's ``build_robot`` already made (a sweep's
-    per-process cache), whose peer models are then kept too (:data:`MODELS`)."""
+    per-process cache); the peer's models of the robot are kept while it is (:data:`MODELS`)."""
     from .runner import RunResult, build_robot, build_task
 
     check_scenario(scenario, peer)
@@ -776,7 +785,7 @@ def run_peer(scenario: Scenario, peer: str, stop: threading.Event | None = None,
         status = ("not expressible: the peers step their own model; the MuJoCo plant "
                   "([plant] engine) drives qpctrl's controllers")  # fmt: skip
         steps = 0
-    elif built is not None:  # (the models kept for this robot)
+    else:  # (the models kept for this robot: a sweep's cached robot serves all its runs)
         model = MODELS.get(robot, name.library)
         if name.library == "mink":
             runner = _Mink(scenario, robot, model, task, target, name, hard)
@@ -784,17 +793,6 @@ def run_peer(scenario: Scenario, peer: str, stop: threading.Event | None = None,
             runner = _Placo(scenario, robot, model, task, target, hard)
         else:
             runner = _Pink(scenario, robot, model, task, target, name, hard)
-    elif name.library == "mink":
-        model = _mink_model(robot, _object_placement(robot)[1])
-        runner = _Mink(scenario, robot, model, task, target, name, hard)
-    else:
-        with tempfile.TemporaryDirectory(prefix="qpctrl-peer-") as folder:
-            urdf, _ = export(robot, Path(folder))
-            if name.library == "placo":
-                runner = _Placo(scenario, robot, urdf, task, target, hard)
-            else:
-                model = pin.buildModelFromUrdf(str(urdf))
-                runner = _Pink(scenario, robot, model, task, target, name, hard)
     post = Clamp(robot, dt, c.joint_limits, c.velocity_limits, name.clamp)
     n = robot.nq
     rec = {k: np.zeros(steps) for k in ("t", "task_error", "closure_position", "closure_rotation",
