@@ -298,10 +298,14 @@ def _send(ws: ClientConnection, message: dict[str, Any] | bytes | str) -> None:
 
 def _connect(app: App) -> ClientConnection:
     """A websocket of the UI's own page (its close waits 1 s, not websockets' default 10 s, for
-    the server's closing frame: viser did not send one, which cost the module's teardown 10 s)."""
+    the server's closing frame: viser did not send one, which cost the module's teardown 10 s).
+    Its queue of messages received is unbounded (``max_queue=None``): the tests send and rarely
+    read, and with websockets' default of 16 the full queue stopped the connection reading, so
+    the server's answers to its keepalive pings went unread and it closed itself (1011, seen in
+    CI: a Load click then never reached the server)."""
     return connect(f"ws://127.0.0.1:{app.port}", origin=Origin(f"http://127.0.0.1:{app.port}"),
                    subprotocols=[Subprotocol(PROTOCOL)], open_timeout=TIMEOUT, max_size=None,
-                   close_timeout=1.0)  # fmt: skip
+                   max_queue=None, close_timeout=1.0)  # fmt: skip
 
 
 @contextlib.contextmanager
