@@ -62,8 +62,10 @@ def outside_steps(spec: SweepSpec, cached: bool, runs: int) -> dict[str, float]:
     step loop (the loop timed from before its first step to its last, by ``run``'s progress calls),
     with the first step's extra over the median step (its controller's layout, built anew each
     run) counted outside; ``layout_ms``, that extra; ``loop_us``, the loop's time per step besides
-    the controller's step (the target, the recording)."""
-    figures: dict[str, list[float]] = {"outside_ms": [], "layout_ms": [], "loop_us": []}
+    the controller's step (the target, the recording); ``besides_steps_ms``, the run's wall time
+    less its controller's steps (the two before, the loop's own time too)."""
+    figures: dict[str, list[float]] = {"outside_ms": [], "layout_ms": [], "loop_us": [],
+                                       "besides_steps_ms": []}  # fmt: skip
     for case in spec.runs()[:runs]:
         if not cached:
             sweep.clear_caches()
@@ -87,6 +89,8 @@ def outside_steps(spec: SweepSpec, cached: bool, runs: int) -> dict[str, float]:
         figures["outside_ms"].append(1e3 * (wall - loop + layout))
         figures["layout_ms"].append(1e3 * layout)
         figures["loop_us"].append(1e6 * (loop - float(steps.sum())) / len(steps))
+        # everything but the controller's steps (the layout counted with the rest)
+        figures["besides_steps_ms"].append(1e3 * (wall - float(steps.sum()) + layout))
     return {k: float(np.median(v)) for k, v in figures.items()}
 
 
@@ -125,6 +129,24 @@ def timed(spec: SweepSpec, table: Path, scheduler: str | None, client: Any) -> d
     return {**summary, "cpu_here_s": here, "cpu_workers_s": there}
 
 
+def part(spec: SweepSpec, table: Path, index: int, parts: int) -> dict[str, Any]:
+    """Part ``index`` of ``parts`` of the sweep's runs (every ``parts``-th, from ``index``) in this
+    process into a new table, as a sweep in one process runs and writes them (``run_local``, a
+    :class:`~qpctrl.scenarios.sweep.SweepTable`), with no scheduler: two such processes side by
+    side are what two processes can do on this machine now, the ceiling of two workers'."""
+    sweep.clear_caches()
+    cases = spec.runs()[index::parts]
+    cpu, started = cpu_seconds(), time.perf_counter()
+    steps = not_ok = 0
+    with sweep.SweepTable(table, "bench_sweep part") as out:
+        for row in sweep.run_local(cases):
+            out.add(row)
+            steps += int(row.get("steps") or 0)
+            not_ok += row.get("status") != "ok"
+    return {"run": len(cases), "steps": steps, "not_ok": not_ok,
+            "seconds": time.perf_counter() - started, "cpu_here_s": cpu_seconds() - cpu}  # fmt: skip
+
+
 #: the one process: a process of its own (as ``qpctrl sweep --workers 0`` is, with none of this
 #: one's clusters' threads beside it), started and warmed once; a table's path a line on its stdin,
 #: a sweep's summary (with its CPU time) a line of JSON on its stdout
@@ -136,7 +158,11 @@ spec = b.grid(int(sys.argv[2]), tuple(sys.argv[3].split(",")))
 b.warm(spec)
 print("ready", flush=True)
 for line in sys.stdin:
-    summary = b.timed(spec, b.Path(line.strip()), None, None)
+    table, *share = line.split()
+    if share:  # a part of the runs (index, parts): b.part
+        summary = b.part(spec, b.Path(table), int(share[0]), int(share[1]))
+    else:
+        summary = b.timed(spec, b.Path(table), None, None)
     print(json.dumps(summary), flush=True)
 """
 
@@ -152,15 +178,36 @@ class OneProcess:
         assert self.proc.stdout is not None and self.proc.stdout.readline().strip() == "ready"
 
     def sweep(self, table: Path) -> dict[str, Any]:
-        assert self.proc.stdin is not None and self.proc.stdout is not None
-        self.proc.stdin.write(f"{table}\n")
+        self.send(f"{table}")
+        return self.receive()
+
+    def send(self, line: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(f"{line}\n")
         self.proc.stdin.flush()
+
+    def receive(self) -> dict[str, Any]:
+        assert self.proc.stdout is not None
         return dict(json.loads(self.proc.stdout.readline()))
 
     def close(self) -> None:
         if self.proc.stdin is not None:
             self.proc.stdin.close()
         self.proc.wait(timeout=60)
+
+
+def side_by_side(plain: list[OneProcess], folder: Path, k: int) -> dict[str, Any]:
+    """The sweep's runs shared between the ``plain`` processes (:func:`part`), all started at
+    once: its wall time until the last is done, the runs, the processes' CPU."""
+    started = time.perf_counter()
+    for i, proc in enumerate(plain):
+        proc.send(f"{folder / f'plain_{k}_{i}.csv'} {i} {len(plain)}")
+    parts = [proc.receive() for proc in plain]
+    seconds = time.perf_counter() - started
+    steps = sum(p["steps"] for p in parts)
+    return {"run": sum(p["run"] for p in parts), "not_ok": sum(p["not_ok"] for p in parts),
+            "seconds": seconds, "steps_per_second": steps / seconds,
+            "cpu_here_s": sum(p["cpu_here_s"] for p in parts), "cpu_workers_s": 0.0}  # fmt: skip
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -174,6 +221,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--solvers", default="daqp-direct",
                         help="comma-separated (default daqp-direct: the compiled step)")  # fmt: skip
     parser.add_argument("--json", type=Path, default=None, help="write the figures to this file")
+    parser.add_argument("--no-plain", dest="plain", action="store_false",
+                        help="without the 2 plain processes beside 2 workers (the ceiling)")  # fmt: skip
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.repeat < 1:
         parser.error(f"--seeds, --repeat: expected counts ≥ 1, got {args.seeds}, {args.repeat}")
@@ -192,8 +241,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     warm(spec)  # (imports and first layouts, outside every figure)
     before = outside_steps(spec, cached=False, runs=probe)
     after = outside_steps(spec, cached=True, runs=probe)
-    sweeps: dict[int, list[dict[str, Any]]] = {w: [] for w in counts}
-    starts: dict[int, float] = {}
+    # the kinds of sweep: the worker counts, and "plain" (two processes of their own, no
+    # scheduler: the ceiling of two workers on this machine now) beside 2 workers
+    kinds: list[int | str] = [*counts, *(["plain"] if 2 in counts and args.plain else [])]
+    sweeps: dict[int | str, list[dict[str, Any]]] = {w: [] for w in kinds}
+    starts: dict[int | str, float] = {}
     with contextlib.ExitStack() as stack:
         folder = Path(
             stack.enter_context(tempfile.TemporaryDirectory(prefix="qpctrl-bench-sweep-"))
@@ -205,6 +257,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             one = OneProcess(args.seeds, solvers)
             stack.callback(one.close)
             starts[0] = time.perf_counter() - started
+        plain: list[OneProcess] = []
+        if "plain" in kinds:
+            started = time.perf_counter()
+            for _ in range(2):
+                plain.append(OneProcess(args.seeds, solvers))
+                stack.callback(plain[-1].close)
+            starts["plain"] = time.perf_counter() - started
         for workers in (w for w in counts if w):  # started and warmed before any timing
             started = time.perf_counter()
             cluster = stack.enter_context(LocalCluster(
@@ -215,14 +274,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             starts[workers] = time.perf_counter() - started
             clusters[workers] = (cluster.scheduler_address, client)
         for k in range(args.repeat):  # in turn: a load that changes meanwhile touches every kind
-            for workers in counts:
-                print(f"{n} runs, workers={workers}, sweep {k + 1} of {args.repeat} ...",
+            for kind in kinds:
+                print(f"{n} runs, workers={kind}, sweep {k + 1} of {args.repeat} ...",
                       file=sys.stderr, flush=True)  # fmt: skip
-                table = folder / f"sweep_{workers}_{k}.csv"
-                if workers == 0 and one is not None:
+                table = folder / f"sweep_{kind}_{k}.csv"
+                if kind == "plain":
+                    sweeps[kind].append(side_by_side(plain, folder, k))
+                elif kind == 0 and one is not None:
                     sweeps[0].append(one.sweep(table))
                 else:
-                    sweeps[workers].append(timed(spec, table, *clusters[workers]))
+                    assert isinstance(kind, int)
+                    sweeps[kind].append(timed(spec, table, *clusters[kind]))
     load = os.getloadavg()
     print(f"\nqpctrl sweep, the robustness sweep's reachable case: {len(SCENARIOS)} scenarios × "
           f"{', '.join(solvers)} × {args.seeds} seeds = {n} runs of 150 steps, {args.repeat} "
@@ -231,11 +293,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"a run besides its step loop (median of {probe}, this process): "
           f"{before['outside_ms']:.1f} ms built anew, {after['outside_ms']:.1f} ms with the caches "
           f"(of which its controller's layout {after['layout_ms']:.1f} ms); the loop "
-          f"{after['loop_us']:.0f} µs a step besides the controller's step")  # fmt: skip
+          f"{after['loop_us']:.0f} µs a step besides the controller's step; all but its "
+          f"controller's steps {after['besides_steps_ms']:.1f} ms")  # fmt: skip
     rows = []
-    for workers in counts:
-        done = sweeps[workers]
-        rows.append({"workers": workers, "start_s": starts.get(workers, 0.0),
+    for kind in kinds:
+        done = sweeps[kind]
+        rows.append({"workers": kind, "start_s": starts.get(kind, 0.0),
                      "runs": done[0]["run"], "not_ok": max(d["not_ok"] for d in done),
                      "seconds": float(np.median([d["seconds"] for d in done])),
                      "runs_per_second": float(np.median([d["run"] / d["seconds"] for d in done])),
@@ -248,27 +311,49 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{'':<24}{'start s':>8}{'runs':>6}{'not ok':>8}{'seconds':>9}{'runs/s':>8}"
           f"{'steps/s':>9}{'× 1 process':>13}{'CPU ms/run':>18}{'bound ×':>9}")  # fmt: skip
     for r in rows:
-        label = "one process" if r["workers"] == 0 else f"{r['workers']} worker process(es)"
+        label = {0: "one process", "plain": "2 plain processes"}.get(
+            r["workers"], f"{r['workers']} worker process(es)")  # fmt: skip
         r["ratio"] = r["runs_per_second"] / base["runs_per_second"] if base else None
         # what the CPU a run takes allows on free cores: the workers' share of runs at a time, and
         # every process's CPU (this one's: the scheduler, the client, the table) over the cores
         here, there = r["cpu_here_ms"], r["cpu_workers_ms"]
-        per_second = (1e3 / here if r["workers"] == 0 else
-                      min(r["workers"] * 1e3 / there, cores * 1e3 / (here + there)))  # fmt: skip
+        if r["workers"] == 0:
+            per_second = 1e3 / here
+        elif r["workers"] == "plain":  # (two processes: their CPU a run, over the cores)
+            per_second = min(2, cores) * 1e3 / here
+        else:
+            per_second = min(r["workers"] * 1e3 / there, cores * 1e3 / (here + there))
         r["bound_ratio"] = per_second * base["cpu_here_ms"] / 1e3 if base else None
         ratio = f"{r['ratio']:.2f}" if r["ratio"] else "-"
         bound = f"{r['bound_ratio']:.2f}" if r["bound_ratio"] else "-"
-        cpu = f"{here:.0f}" if r["workers"] == 0 else f"{here:.0f} + {there:.0f}"
+        cpu = f"{here:.0f}" if r["workers"] in (0, "plain") else f"{here:.0f} + {there:.0f}"
         print(f"{label:<24}{r['start_s']:>8.1f}{r['runs']:>6}{r['not_ok']:>8}{r['seconds']:>9.2f}"
               f"{r['runs_per_second']:>8.1f}{r['steps_per_second']:>9.0f}{ratio:>13}{cpu:>18}"
               f"{bound:>9}")  # fmt: skip
     print(
-        "CPU ms/run: this process's (+ the workers'); bound ×: the runs/s that CPU allows on "
-        f"{cores} free cores, × the one process's (the machine's other load aside)"
+        "CPU ms/run: this process's (+ the workers'; 2 plain processes: both's); bound ×: the "
+        f"runs/s that CPU allows on {cores} free cores, × the one process's (the machine's other "
+        "load aside)"
     )
+    paired = {}
+    if 0 in sweeps and 2 in sweeps:  # each round's 2 workers against that round's one process
+        rate = {w: [d["run"] / d["seconds"] for d in sweeps[w]] for w in sweeps}
+        paired["two_workers_per_round"] = [a / b for a, b in zip(rate[2], rate[0], strict=True)]
+        line = ("2 workers × the one process of the same round: "
+                + ", ".join(f"{x:.2f}" for x in paired["two_workers_per_round"])
+                + f" (median {np.median(paired['two_workers_per_round']):.2f})")  # fmt: skip
+        if "plain" in sweeps:
+            paired["plain_per_round"] = [a / b for a, b in zip(rate["plain"], rate[0], strict=True)]
+            paired["two_workers_of_plain"] = [a / b for a, b in zip(rate[2], rate["plain"], strict=True)]  # fmt: skip
+            line += ("; 2 plain processes × it: "
+                     + ", ".join(f"{x:.2f}" for x in paired["plain_per_round"])
+                     + f" (median {np.median(paired['plain_per_round']):.2f}): 2 workers reach "
+                     f"{np.median(paired['two_workers_of_plain']):.0%} of what two processes "
+                     "do on this machine now")  # fmt: skip
+        print(line)
     if args.json is not None:
-        args.json.write_text(json.dumps({"built_anew": before, "cached": after,
-                                         "load": load, "rows": rows}, indent=2))  # fmt: skip
+        args.json.write_text(json.dumps({"built_anew": before, "cached": after, "load": load,
+                                         "rows": rows, "paired": paired}, indent=2))  # fmt: skip
     return 0
 
 

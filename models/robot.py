@@ -11,9 +11,10 @@ reads it from there, never from the robot's name.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 import pinocchio as pin
@@ -29,6 +30,8 @@ GRASP_FRAME = "grasp"
 OBJECT_FRAMES = ("object_a", "object_b")
 #: a loop is closed at q_grasp when its frames are within this (m and rad)
 CLOSED_TOL = 1e-6
+
+_T = TypeVar("_T")
 
 
 @dataclass(frozen=True)
@@ -274,6 +277,23 @@ class Robot:
             twice = sorted({names[i] for i in idx if idx.count(i) > 1})
             raise ValueError(f"{field_name}: joints given twice: {twice} in {list(keys)!r}")
         return tuple(sorted(idx)) if sort else tuple(idx)
+
+    def memo(self, key: Hashable, make: Callable[[], _T]) -> _T:
+        """``make()``, computed once for this robot and kept on it under ``key``: a figure of the
+        robot as built (its reach, its compiled kinematics' record), which the runs that use the
+        robot would otherwise compute anew each (a sweep's runs share a robot per process).
+        Nothing in it changes a result: the robot is frozen, and its model is taken as built (a
+        model changed in place after is a new robot's: ``dataclasses.replace`` makes one, with no
+        memo). Two threads computing a key at once both compute it; the last value is kept."""
+        memo: dict[Hashable, Any] | None = self.__dict__.get("_memo")
+        if memo is None:
+            memo = {}
+            object.__setattr__(self, "_memo", memo)  # (frozen: the dataclass's fields only)
+        try:
+            return memo[key]
+        except KeyError:
+            value = memo[key] = make()
+            return value
 
     def frame_id(self, name: str, field_name: str = "frame") -> int:
         """pinocchio frame index; KeyError names the closest valid frames."""

@@ -31,10 +31,17 @@ FROM_STEP = {
 }  # fmt: skip
 
 
-def store_step(rec: dict[str, Any], k: int, res: Any) -> None:
+#: the figures :func:`limit_rows` makes for a whole run from its rows of q and q̇ at once
+LIMIT_FIGURES = ("violation", "limit_margin")
+_WITHOUT_LIMITS = {k: v for k, v in FROM_STEP.items() if k not in LIMIT_FIGURES}
+
+
+def store_step(rec: dict[str, Any], k: int, res: Any, limits: bool = True) -> None:
     """Row ``k`` of ``rec`` (arrays by :data:`PER_STEP` name) from the step result ``res``'s own
-    figures (:data:`FROM_STEP`): what a run and a UI recording both store."""
-    for name, attribute in FROM_STEP.items():
+    figures (:data:`FROM_STEP`): what a run and a UI recording both store. ``limits=False``: not
+    the :data:`LIMIT_FIGURES` (a run makes them after its loop, :func:`limit_rows`: the same
+    numbers, without a result's per-step reductions)."""
+    for name, attribute in (FROM_STEP if limits else _WITHOUT_LIMITS).items():
         rec[name][k] = getattr(res, attribute)
 
 

@@ -46,7 +46,7 @@ from . import plant as plant_run
 from . import spec as scenario_spec
 from .dynamic import run_dynamic, without_integral
 from .outputs import OutputFolder, interrupts_held
-from .result import AT_LIMIT, PER_STEP, RunResult, saturation, store_step
+from .result import AT_LIMIT, PER_STEP, RunResult, limit_rows, saturation, store_step
 from .result import VIOLATION_TOL as VIOLATION_TOL  # re-exported from their old home here
 from .result import versions as versions
 from .spec import Scenario, ScenarioError, with_solver
@@ -324,7 +324,7 @@ def run(
             rec["q"][k] = q
             rec["qdot"][k] = res.qdot
             rec["task_error"][k] = task.error_norm()
-            store_step(rec, k, res)
+            store_step(rec, k, res, limits=False)  # (the limit figures after the loop)
             status_list.append(res.status)
             done = k + 1
             if progress is not None:
@@ -336,6 +336,8 @@ def run(
     except QpctrlError as exc:
         status = f"failed at step {done}: {type(exc).__name__}: {exc}"
     per_step: dict[str, Any] = {name: rec[name][:done] for name in PER_STEP}
+    per_step["violation"], per_step["limit_margin"] = limit_rows(robot, per_step["q"],
+                                                                 per_step["qdot"])  # fmt: skip
     result = RunResult(
         scenario=scenario,
         solver=scenario.controller.solver,

@@ -109,7 +109,7 @@ from .outputs import (
     take_lock,
 )
 from .spec import ScenarioError
-from .stats import RUN_COLUMNS, run_figures
+from .stats import RUN_COLUMNS
 
 CASES = ("nominal", "reachable", "unreachable", "grasp")
 #: the columns of every table (a table written before the provenance columns has these only)
@@ -468,12 +468,30 @@ _SCENARIOS: dict[tuple[_FileKey, tuple[str, ...]], scenario_spec.Scenario] = {}
 _ROBOTS: dict[tuple[_FileKey, tuple[str, ...], int], tuple[Any, np.ndarray]] = {}
 
 
+#: each scenario name's file, as :func:`file_key` found it (its absolute path), in a process
+_FOUND: dict[str, Path] = {}
+
+
 def file_key(name: str) -> _FileKey:
     """A scenario's file (a path or a shipped name) as a cache's key: its absolute path, its
-    modification time (ns) and its size; a file changed since is another key."""
-    path = scenario_spec.find(name)
-    info = path.stat()
-    return str(path.resolve()), info.st_mtime_ns, info.st_size
+    modification time (ns) and its size; a file changed since is another key. Where a shipped
+    name's file or an absolute path's is, is found once per process (a relative path's each time:
+    it depends on the working folder), its file stat'ed each time: a file removed since is looked
+    for again, and its error is ``spec.find``'s."""
+    path = _FOUND.get(name)
+    if path is not None:
+        try:
+            info = path.stat()
+        except OSError:
+            _FOUND.pop(name, None)
+        else:
+            return str(path), info.st_mtime_ns, info.st_size
+    found = scenario_spec.find(name)
+    info = found.stat()
+    path = found.resolve()
+    if found.is_absolute():  # (a shipped name's, or an absolute path's: not one of the cwd's)
+        _FOUND[name] = path
+    return str(path), info.st_mtime_ns, info.st_size
 
 
 def _keep(cache: dict[Any, Any], key: Any, value: Any) -> Any:
@@ -512,6 +530,7 @@ def clear_caches() -> None:
     _SCENARIOS.clear()
     _ROBOTS.clear()
     _REACH.clear()
+    _FOUND.clear()
 
 
 # -- one run -------------------------------------------------------------------------------------
@@ -557,11 +576,15 @@ def _target(
         well_conditioned_scheme,
     )
 
-    chain, obj = ClosedChain(robot), ObjectFrame(robot)
-    chain.update(robot.q_grasp)
-    obj.update(chain)
-    fixed = well_conditioned_scheme(chain)
-    p0, R0 = obj.position.copy(), obj.rotation.copy()
+    def start() -> tuple[ClosedChain, ObjectFrame, Any, np.ndarray, np.ndarray]:
+        chain, obj = ClosedChain(robot), ObjectFrame(robot)
+        chain.update(robot.q_grasp)
+        obj.update(chain)
+        return chain, obj, well_conditioned_scheme(chain), obj.position.copy(), obj.rotation.copy()
+
+    # the robot's chain and object frame (this thread's: they are written), its well-conditioned
+    # scheme and the object's start pose, made once per robot (a sweep's robots are its cache's)
+    chain, obj, fixed, p0, R0 = robot.memo(("sweep.target", threading.get_ident()), start)
     kind = scenario.task.type
     timing = f"duration = {case.move!r}, hold = {case.hold!r}"
     if case.case == "unreachable":
@@ -634,7 +657,7 @@ def run_case(case: Case, stop: threading.Event | None = None) -> dict[str, Any]:
             non_finite=bool(result.steps and not np.all(np.isfinite(result.q))),
             step_us_median=m["step_time_us"]["median"],
         )  # fmt: skip
-        figures = run_figures(result)
+        figures = m["figures"]  # (run_figures of the run, as metrics made them)
         row.update((name, figures[name]) for name in FIGURES)
     except Exception as exc:
         row.update(status=f"error: {type(exc).__name__}: {exc}", steps=0)

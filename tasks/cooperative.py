@@ -350,9 +350,14 @@ class ObjectPoseTask(ObjectTask):
 
     @target.setter
     def target(self, placement: pin.SE3) -> None:
-        self._target = placement.copy()
-        self.target_buffer[:3] = placement.translation
-        self.target_buffer[3:] = placement.rotation.reshape(-1, order="F")  # as pinocchio holds it
+        self.put_target(placement.rotation, placement.translation)
+
+    def put_target(self, rotation: np.ndarray, translation: np.ndarray) -> None:
+        """The target pose from its rotation (3×3) and translation (3), taken as they are: no
+        check (the trajectory's schedule's; :meth:`set_target` checks)."""
+        self._target = pin.SE3(rotation, translation)
+        self.target_buffer[:3] = translation
+        self.target_buffer[3:] = rotation.reshape(-1, order="F")  # as pinocchio holds it
 
     def configure(
         self,
@@ -509,11 +514,12 @@ def _build_point(ctx: BuildContext, spec: TermSpec) -> Built:
     p0 = obj.initial.translation.copy()
     task = ObjectPointTask(obj, name=spec.name, **_options(spec))
     traj = _segments(spec, [p0] + [p0 + np.array(w["offset"]) for w in spec.waypoints])
-    p, v = np.zeros(3), np.zeros(3)
+    # the reference sampled straight into the arrays the task (and a compiled step) reads: what
+    # set_target copies there, without its checks (a trajectory of checked waypoints is finite)
+    target, velocity = task.target, task.target_velocity  # (the arrays themselves)
 
     def schedule(t: float) -> None:
-        traj.sample(t, p, v)
-        task.set_target(p, v)
+        traj.sample(t, target, velocity)
 
     return Built(task, schedule, traj)
 
@@ -529,17 +535,22 @@ def _build_plane(ctx: BuildContext, spec: TermSpec) -> Built:
     traj = _segments(spec, planes)
     plane = PointOnPlaneTask(obj, normal=first, name=spec.name, **_options(spec))
     x, xd = np.zeros(4), np.zeros(4)
+    px, py, pz = (float(c) for c in p0)
+    buffer = plane.plane  # [u; u̇; d; ḋ], what set_plane writes (and a compiled step reads)
 
     def schedule(t: float) -> None:
+        # set_plane's values, without its checks (a trajectory of checked normals, none zero)
         traj.sample(t, x, xd)
-        u_raw, udot_raw = x[:3], xd[:3]
-        norm = float(np.linalg.norm(u_raw))
-        u = u_raw / norm
-        udot = (udot_raw - u * float(u @ udot_raw)) / norm
+        a, b, c, height = x.tolist()
+        ad, bd, cd, height_rate = xd.tolist()
+        norm = math.sqrt(a * a + b * b + c * c)
+        a, b, c = a / norm, b / norm, c / norm
+        along = a * ad + b * bd + c * cd
+        # u̇ = (I − u uᵀ) ṅ / ‖n‖ for u = n/‖n‖
+        ad, bd, cd = (ad - a * along) / norm, (bd - b * along) / norm, (cd - c * along) / norm
         # d = uᵀp₀ + height: its rate follows the tilt of u and the height's own rate
-        plane.set_plane(
-            u, float(u @ p0) + x[3], normal_rate=udot, offset_rate=float(udot @ p0) + xd[3]
-        )
+        buffer[:] = (a, b, c, ad, bd, cd, a * px + b * py + c * pz + height,
+                     ad * px + bd * py + cd * pz + height_rate)  # fmt: skip
 
     return Built(plane, schedule, traj)
 
@@ -559,12 +570,16 @@ def _build_pose(ctx: BuildContext, spec: TermSpec) -> Built:
     length = spec.values["length"] or None
     pose = ObjectPoseTask(obj, name=spec.name, length=length, **_options(spec))
     x, xd = np.zeros(6), np.zeros(6)
+    twist = pose.target_velocity  # (written in place: what set_target copies there)
 
     def schedule(t: float) -> None:
+        # set_target's values, without its checks (a trajectory of checked waypoints is finite)
         traj.sample(t, x, xd)
-        R = pin.exp3(x[3:]) @ R0
-        twist = np.concatenate((xd[:3], rotvec_rate(x[3:], xd[3:])))
-        pose.set_target(pin.SE3(R, p0 + x[:3]), twist)
+        r = x[3:]
+        R = pin.exp3(r) @ R0
+        twist[:3] = xd[:3]
+        twist[3:] = pin.Jexp3(r).T @ xd[3:]  # (rotvec_rate's ω; J(0) = I)
+        pose.put_target(R, p0 + x[:3])
 
     return Built(pose, schedule, traj)
 

@@ -322,3 +322,81 @@ def test_an_older_table_still_reads_and_is_extended(tmp_path: Path) -> None:
     for was, now in zip(before.rows, after.rows[:2], strict=True):
         assert now == was  # the same cells, the new ones empty
     assert all(r["commit"] for r in after.rows[2:])
+
+
+def test_a_runs_limit_figures_are_those_of_its_steps() -> None:
+    """A run makes its steps' limit figures after its loop, from its rows of q and q̇
+    (result.limit_rows); they are each step's own (StepResult.violation, .limit_margin, the run
+    remade here step by step), to the bit: on the reference law, which crosses a limit there."""
+    scenario = runner.with_solver(spec.load("point_to_point_limits"), "reference")
+    result = runner.run(scenario)
+    robot, q = runner.build_robot(scenario)
+    task, set_target, _ = runner.build_task(scenario, robot)
+    controller = runner.build_controller(scenario, robot, task)
+    violation, margin = [], []
+    for k in range(scenario.steps):
+        set_target(k * scenario.controller.dt)
+        res = controller.step(q)
+        q = res.q
+        violation.append(res.violation)
+        margin.append(res.limit_margin)
+    assert result.steps == scenario.steps
+    assert np.array_equal(result.violation, violation)
+    assert np.array_equal(result.limit_margin, margin)
+    assert result.violation.max() > 1e-3 and result.limit_margin.min() < 0.0  # (it crosses one)
+
+
+def test_a_robots_memo_is_computed_once_and_stays_with_it() -> None:
+    """Robot.memo computes a value once per robot (the reach, the compiled kinematics' record
+    kept there); a robot made from it (dataclasses.replace) has none of it; the reach kept is the
+    one computed at the grasp posture."""
+    from dataclasses import replace
+
+    from qpctrl.kinematics.loops import reach
+
+    robot, _ = runner.build_robot(spec.load("point_to_point"))
+    calls: list[int] = []
+
+    def make(value: int) -> int:
+        calls.append(value)
+        return value
+
+    assert robot.memo("k", lambda: make(7)) == 7
+    assert robot.memo("k", lambda: make(8)) == 7 and calls == [7]
+    assert reach(robot) == reach(robot, robot.q_grasp) == robot.memo(("reach",), lambda: -1.0)
+    other = replace(robot)
+    assert other.memo("k", lambda: 9) == 9 and robot.memo("k", lambda: 0) == 7
+
+
+def test_a_files_key_finds_a_relative_path_from_where_it_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """file_key finds a shipped name's file once per process, a relative path's each time (from
+    the working folder then): two folders' files of one relative name are two keys; a file
+    removed is ScenarioError naming it."""
+    sweep.clear_caches()
+    found: list[str] = []
+    find = spec.find
+
+    def counted(name: Any) -> Path:
+        found.append(str(name))
+        return find(name)
+
+    monkeypatch.setattr(spec, "find", counted)
+    shipped = sweep.file_key("point_to_point")
+    assert sweep.file_key("point_to_point") == shipped and found == ["point_to_point"]
+    text = find("point_to_point").read_text()
+    for folder, extra in (("a", ""), ("b", "\n# another file\n")):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "s.toml").write_text(text + extra)
+    monkeypatch.chdir(tmp_path / "a")
+    a = sweep.file_key("s.toml")
+    monkeypatch.chdir(tmp_path / "b")
+    b = sweep.file_key("s.toml")
+    assert a[0] == str(tmp_path / "a" / "s.toml") and b[0] == str(tmp_path / "b" / "s.toml")
+    assert a[2] != b[2] and found.count("s.toml") == 2
+    absolute = str(tmp_path / "a" / "s.toml")
+    assert sweep.file_key(absolute) == a
+    (tmp_path / "a" / "s.toml").unlink()
+    with pytest.raises(spec.ScenarioError, match="no file"):
+        sweep.file_key(absolute)

@@ -352,3 +352,69 @@ def test_a_peer_refuses_a_kind_it_does_not_translate(peer: str, words: str) -> N
     with pytest.raises(ScenarioError, match=words):
         peers.check_scenario(other, peer)
     peers.check_scenario(sc, peer)  # (its own kind passes)
+
+
+#: two moves of each object kind, the second turning another way (a tilt of the plane's normal,
+#: a rotation about another axis: the rates' projections are then not the identity)
+MOVES = {
+    "point_to_point": {"waypoints": [
+        {"offset": [0.01, -0.02, 0.015], "duration": 1.0, "hold": 0.5},
+        {"offset": [-0.01, 0.01, 0.0], "duration": 0.5}]},
+    "point_on_plane": {"waypoints": [
+        {"normal": [0.0, 0.0, 1.0], "height": 0.02, "duration": 1.0, "hold": 0.5},
+        {"normal": [0.3, -0.2, 1.0], "height": -0.01, "duration": 0.5}]},
+    "object_pose": {"waypoints": [
+        {"offset": [0.01, 0.0, -0.01], "rotation": [0.1, -0.2, 0.15], "duration": 1.0, "hold": 0.5},
+        {"offset": [0.0, 0.01, 0.0], "rotation": [-0.2, 0.1, 0.3], "duration": 0.5}]},
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", sorted(MOVES))
+def test_a_schedule_sets_what_the_checked_setters_set(robots: dict[str, Robot], kind: str) -> None:
+    """An object task's schedule writes its reference straight into the arrays the task reads
+    (no checks: its waypoints were checked); what it writes is what the task's checked setters
+    give, fed the reference of each time computed here from the trajectory's samples by the
+    formulas of set_target and set_plane (the plane's normal normalised by unit_vector, its rates
+    by the projection (I − u uᵀ) ṅ/‖n‖; the pose's twist by Jexp3), before, along and after the
+    move."""
+    from qpctrl.tasks.cooperative import rotvec_rate
+
+    robot = robots["passive" if kind == POSE_MODEL else "nao"]
+    sc = scenario_spec.load("passive_grasp_6dof" if kind == POSE_MODEL else "point_to_point")
+    ctx = runner.build_context(sc, robot)
+    spec = terms.get(kind, "task").parse(MOVES[kind], "task")
+    built = terms.get(kind, "task").build(ctx, spec)
+    task: Any = built.term
+    assert built.schedule is not None and built.trajectory is not None
+    checked: Any = terms.get(kind, "task").build(ctx, spec).term  # set by its checked setters
+    p0 = ctx.object_frame().initial.translation.copy()
+    R0 = ctx.object_frame().initial.rotation.copy()
+    n = len(built.trajectory.segments[0].start)
+    x, xd = np.zeros(n), np.zeros(n)
+    tilted = False
+    for t in (0.0, 0.13, 0.5, 0.87, 1.0, 1.2, 1.5, 1.62, 1.8, 1.95, 3.0):
+        built.schedule(t)
+        built.trajectory.sample(t, x, xd)
+        if kind == "point_to_point":
+            checked.set_target(x.copy(), xd.copy())
+            assert np.array_equal(task.target, checked.target), t
+            assert np.array_equal(task.target_velocity, checked.target_velocity), t
+        elif kind == "point_on_plane":
+            norm = float(np.linalg.norm(x[:3]))
+            u = x[:3] / norm
+            udot = (xd[:3] - u * float(u @ xd[:3])) / norm
+            checked.set_plane(u, float(u @ p0) + x[3], normal_rate=udot,
+                              offset_rate=float(udot @ p0) + xd[3])  # fmt: skip
+            assert np.allclose(task.plane, checked.plane, rtol=0.0, atol=1e-15), t
+            assert abs(float(np.linalg.norm(task.normal)) - 1.0) <= 1e-15
+            tilted |= float(np.linalg.norm(udot)) > 0.1
+        else:
+            twist = np.concatenate((xd[:3], rotvec_rate(x[3:], xd[3:])))
+            checked.set_target(pin.SE3(pin.exp3(x[3:]) @ R0, p0 + x[:3]), twist)
+            assert np.allclose(task.target.homogeneous, checked.target.homogeneous, rtol=0.0,
+                               atol=1e-15), t  # fmt: skip
+            assert np.array_equal(task.target_buffer, checked.target_buffer), t
+            assert np.allclose(task.target_velocity, checked.target_velocity, rtol=0.0,
+                               atol=1e-15), t  # fmt: skip
+            tilted |= float(np.linalg.norm(twist[3:] - xd[3:])) > 1e-3  # (J(r) ṙ is not ṙ)
+    assert tilted or kind == "point_to_point", "no move whose rates' projection matters"

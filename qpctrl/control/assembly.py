@@ -282,6 +282,7 @@ class Assembly:
             closure_rows=closure_rows,
             errors=task_slices,
             closure=closure_slice,
+            closure_at=qp.offset("errors") + int(closure_slice.start or 0),
             row_slices=row_slices,
             chain_columns=chain_columns,
         )

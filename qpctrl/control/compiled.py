@@ -355,7 +355,9 @@ class Plan:
             daqp=list(daqp_functions() or ()),
         )  # fmt: skip
         ctx = self.ctx
-        self.model = _model(_step, robot.model, ctx.frames)
+        frames = list(ctx.frames)  # (the record is read, never written, by the steps made from it)
+        self.model = robot.memo(("compiled.model", tuple(frames)),
+                                lambda: _model(_step, robot.model, frames))  # fmt: skip
         self.layout = layout
         self.terms = terms
         self.core = _step.CompiledStep(self.model, layout, ctx.object, ctx.points, terms)

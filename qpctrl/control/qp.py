@@ -43,11 +43,13 @@ class QP:
             "lower": (m,),
             **(extra or {}),
         }
-        self._offsets: dict[str, tuple[int, tuple[int, ...]]] = {}
+        #: each array's place in the arena: its first entry, one past its last, its shape
+        self._offsets: dict[str, tuple[int, int, tuple[int, ...]]] = {}
         size = 0
         for name, shape in shapes.items():
-            self._offsets[name] = (size, shape)
-            size += -(-int(np.prod(shape, dtype=int)) // 8) * 8  # each array on a 64-byte boundary
+            count = int(np.prod(shape, dtype=int))
+            self._offsets[name] = (size, size + count, shape)
+            size += -(-count // 8) * 8  # each array on a 64-byte boundary
         self.arena = aligned((size,))
         self.H = self.view("H")
         self.f = self.view("f")
@@ -62,9 +64,12 @@ class QP:
 
     def view(self, name: str, arena: np.ndarray | None = None) -> np.ndarray:
         """The array ``name`` in ``arena`` (default: the live one; or a saved copy of it)."""
-        start, shape = self._offsets[name]
-        buf = self.arena if arena is None else arena
-        return buf[start : start + int(np.prod(shape, dtype=int))].reshape(shape)
+        start, stop, shape = self._offsets[name]
+        return (self.arena if arena is None else arena)[start:stop].reshape(shape)
+
+    def offset(self, name: str) -> int:
+        """Where the array ``name`` starts in the arena (an index into it)."""
+        return self._offsets[name][0]
 
     def kkt_workspace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A square matrix, a vector and an identity of size n + n_eq + n_in (for :func:`polish`),

@@ -24,7 +24,8 @@ class StepRecord:
     QP's first ``nq`` variables; slack variables of soft inequality rows follow). ``task_rows``: the
     rows of the non-secondary tasks in ``rows`` (hard) and ``Js`` (soft); ``closure_rows``: the array
     (``"rows"`` or ``"Js"``) and rows holding J_c; ``errors``: each task's error in ``errors``;
-    ``closure``: the closure error's six entries in ``errors``; ``row_slices``: each row constraint's
+    ``closure``: the closure error's six entries in ``errors``, ``closure_at`` the first of them in
+    the arena (the step's closure figures read without a view); ``row_slices``: each row constraint's
     rows in C; ``chain_columns``: the joints of each arm (for the limb singularity measures).
     """
 
@@ -38,6 +39,7 @@ class StepRecord:
     closure_rows: tuple[str, slice]
     errors: dict[str, slice]
     closure: slice
+    closure_at: int
     row_slices: dict[str, slice]
     chain_columns: dict[str, np.ndarray]
 
@@ -136,14 +138,16 @@ class StepResult:
     @property
     def closure_position_error(self) -> float:
         """Distance (m) between the two loop frames' origins at the step's start."""
-        e = self._view("errors")[self._record.closure]
-        return math.sqrt(float(e[:3] @ e[:3]))
+        at = self._record.closure_at
+        e = self._arena[at : at + 3]
+        return math.sqrt(float(e.dot(e)))
 
     @property
     def closure_rotation_error(self) -> float:
         """Angle (rad) between the two loop frames at the step's start."""
-        e = self._view("errors")[self._record.closure]
-        return math.sqrt(float(e[3:] @ e[3:]))
+        at = self._record.closure_at + 3
+        e = self._arena[at : at + 3]
+        return math.sqrt(float(e.dot(e)))
 
     @property
     def task_errors(self) -> dict[str, float]:

@@ -74,9 +74,10 @@ def reach(robot: Robot, q: np.ndarray | None = None) -> float:
     (rad) into a closure error (m); the NAO's is 0.22 m, TALOS's arm 0.78 m, Baxter's 1.41 m. B's
     chain, as its frame is the robot's own (A's is the grasp frame the loop adds, as far again as
     the object is wide); A's where B has no joint of its own."""
+    if q is None:  # (the grasp posture's: computed once per robot)
+        return robot.memo(("reach",), lambda: reach(robot, robot.q_grasp))
     model = robot.model
     data = model.createData()
-    q = robot.q_grasp if q is None else q
     pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
     chains = loop_chains(robot)
     lengths = [
