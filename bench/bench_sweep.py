@@ -10,11 +10,13 @@ targets, a 1 s move and 0.5 s hold, 150 steps a run), in one run of this script:
    the closest approach computed: the code before the caches); and
    the loop's time per step besides the controller's step (the target, the recording);
 2. runs/s and steps/s of the same sweep (``--seeds`` seeds a scenario) in one process (a process
-   of its own, as ``qpctrl sweep --workers 0`` runs it) and on a Dask LocalCluster of one worker
-   process and of two (one thread each, as ``qpctrl sweep
-   --workers N`` makes them), each into a new table (written, locked and fsync'ed as a sweep
+   of its own, as ``qpctrl sweep --workers 0`` runs it), on a Dask LocalCluster of one worker
+   process and of two (``qpctrl sweep --workers N``'s own: ``sweep.dask_client``), and shared
+   between two plain processes (no scheduler: the ceiling of two workers on this machine at that
+   moment), each into a new table (written, locked and fsync'ed as a sweep
    does), ``--repeat`` sweeps of each kind taken in turn (a load that changes meanwhile touches
-   every kind), their medians and the ratios to the one process; the CPU time a run takes in the
+   every kind), their medians and the ratios to the one process, and each round's ratios (the
+   machine's speed changes from one sweep to the next, by up to a half here); the CPU time a run takes in the
    process that writes the table (with a LocalCluster's scheduler and client) and in the workers,
    and the ratio that CPU allows on free cores. A process's start (its imports and first runs,
    ~2 s; a cluster's workers too) is timed apart, before any sweep; every process's caches are
@@ -232,8 +234,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--workers: expected integers separated by commas, got {args.workers!r}")
     if any(w < 0 for w in counts) or len(set(counts)) != len(counts):
         parser.error(f"--workers: expected distinct counts ≥ 0, got {args.workers!r}")
-    from distributed import Client, LocalCluster
-
     solvers = tuple(s.strip() for s in args.solvers.split(",") if s.strip())
     spec = grid(args.seeds, solvers)
     n = len(spec.runs())
@@ -266,13 +266,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             starts["plain"] = time.perf_counter() - started
         for workers in (w for w in counts if w):  # started and warmed before any timing
             started = time.perf_counter()
-            cluster = stack.enter_context(LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None))  # fmt: skip
-            client = stack.enter_context(Client(cluster))
+            client = stack.enter_context(sweep.dask_client(workers))  # (qpctrl sweep's own)
             client.wait_for_workers(workers)
             client.run(warm, spec)
             starts[workers] = time.perf_counter() - started
-            clusters[workers] = (cluster.scheduler_address, client)
+            clusters[workers] = (client.scheduler.address, client)
         for k in range(args.repeat):  # in turn: a load that changes meanwhile touches every kind
             for kind in kinds:
                 print(f"{n} runs, workers={kind}, sweep {k + 1} of {args.repeat} ...",

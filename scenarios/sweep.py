@@ -1279,6 +1279,20 @@ def run_local(cases: Iterable[Case], stop: threading.Event | None = None) -> Row
         yield row
 
 
+#: the settings of a LocalCluster of :func:`dask_client`: no profiler (:func:`no_profiling`), and
+#: the event loops' diagnostics and the memory checks at a slower pace than Dask's defaults (the
+#: loop's tick 20 ms, the system monitor 0.5 s, the worker's memory monitor 0.1 s, for the
+#: dashboard's plots: a sweep's cluster has none), still within a run's time; an idle cluster of
+#: two workers here then takes 2.0 % of a core in all, against 8.2 % (bench/bench_sweep.py's
+#: cluster is this one)
+LOCAL_CLUSTER = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
 @contextlib.contextmanager
 def dask_client(workers: int | None = None, scheduler: str | None = None,
                 timeout: float | None = None) -> Iterator[Any]:  # fmt: skip
@@ -1297,12 +1311,7 @@ def dask_client(workers: int | None = None, scheduler: str | None = None,
         ignoring = threading.current_thread() is threading.main_thread()
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if ignoring else None
         try:
-            with config.set(
-                {
-                    "distributed.scheduler.allowed-failures": RETRIES,
-                    "distributed.worker.profile.enabled": False,
-                }
-            ):  # (no_profiling)
+            with config.set({**LOCAL_CLUSTER, "distributed.scheduler.allowed-failures": RETRIES}):
                 cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
                                        threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR)  # fmt: skip
@@ -1466,6 +1475,17 @@ def batch_size(runs: int, threads: int) -> int:
     return max(1, min(MAX_BATCH, runs // (4 * max(1, threads))))
 
 
+def batches(cases: list[Case], size: int) -> list[list[Case]]:
+    """``cases`` in batches of at most ``size``, each every k-th case from its first (k the number
+    of batches): a mix of the sweep's scenarios and solvers (a run of the 6-D pose costs three of a
+    point's), so that the batches take about as long and the last ones end together. Batches of
+    consecutive cases ended a sweep of 120 runs on 2 workers with one worker alone on the last 6-D
+    batch: 2 workers then gave 78-89 % of what two plain processes did, 94 % spread
+    (bench/bench_sweep.py)."""
+    count = -(-len(cases) // max(1, size))
+    return [cases[i::count] for i in range(count)]
+
+
 def run_cases(cases: list[Case]) -> list[dict[str, Any]]:
     """The rows of a batch of cases, one after the other (a Dask task: :func:`run_case` each)."""
     return [run_case(c) for c in cases]
@@ -1479,8 +1499,9 @@ def _lost_row(case: Case, attempts: int, exc: Exception) -> dict[str, Any]:
 
 def _dask_rows(client: Any, cases: list[Case], retries: int,
                stop: threading.Event | None) -> Rows:  # fmt: skip
-    """The rows of ``cases`` on ``client``'s workers, by batches (:func:`batch_size`) as they
-    finish; a batch lost with its worker is run again (its runs' rows come whole or not at all)."""
+    """The rows of ``cases`` on ``client``'s workers, by batches (:func:`batch_size`, each of cases
+    spread over the sweep) as they finish; a batch lost with its worker is run again (its runs'
+    rows come whole or not at all)."""
     from distributed import as_completed
 
     which: dict[str, tuple[list[Case], int]] = {}
@@ -1494,7 +1515,7 @@ def _dask_rows(client: Any, cases: list[Case], retries: int,
         live[key] = future
         return future
 
-    pending = as_completed([submit(cases[i : i + size], 0) for i in range(0, len(cases), size)])
+    pending = as_completed([submit(batch, 0) for batch in batches(cases, size)])
     try:
         while not pending.is_empty():
             if stop is not None:

@@ -400,3 +400,48 @@ def test_a_files_key_finds_a_relative_path_from_where_it_runs(
     (tmp_path / "a" / "s.toml").unlink()
     with pytest.raises(spec.ScenarioError, match="no file"):
         sweep.file_key(absolute)
+
+
+def test_a_sweeps_local_cluster_has_its_settings_on_every_process() -> None:
+    """dask_client's LocalCluster runs with LOCAL_CLUSTER's settings on its scheduler and its
+    workers (each a process of its own): no profiler, the event loop's tick every 1 s, the
+    system monitor every 2 s, the worker's memory monitor every 1 s (Dask's defaults: 20 ms,
+    0.5 s, 0.1 s), as their periodic callbacks run them."""
+
+    def periods(server: Any) -> dict[str, Any]:
+        return {n: c.callback_time for n, c in server.periodic_callbacks.items()
+                if n in ("tick", "monitor", "memory_monitor")}  # fmt: skip
+
+    def of_worker(dask_worker: Any) -> dict[str, Any]:
+        profiling = any(c.is_running() for n, c in dask_worker.periodic_callbacks.items()
+                        if n in ("profile", "profile-cycle"))  # fmt: skip
+        return {**periods(dask_worker), "profiling": profiling, "pid": os.getpid()}
+
+    def of_scheduler(dask_scheduler: Any) -> dict[str, Any]:
+        return periods(dask_scheduler)
+
+    with sweep.dask_client(1) as client:
+        (worker,) = client.run(of_worker).values()
+        scheduler = client.run_on_scheduler(of_scheduler)
+    assert worker.pop("pid") != os.getpid() and worker.pop("profiling") is False
+    assert worker == {"tick": 1000, "monitor": 2000, "memory_monitor": 1000}, worker
+    assert scheduler == {"tick": 1000, "monitor": 2000}, scheduler
+
+
+def test_a_sweeps_batches_mix_its_scenarios() -> None:
+    """Dask's batches hold every case once, at most the batch size each, and each mixes the
+    sweep's scenarios as the whole sweep does (the 6-D runs, three times a point's, spread over
+    them: the batches end together)."""
+    spec_ = sweep.SweepSpec(name="mix", scenarios=("point_to_point", "point_on_plane",
+                                                    "passive_grasp_6dof"),
+                            solvers=("daqp-direct",), cases=("reachable",), seeds=40)  # fmt: skip
+    cases = spec_.runs()
+    assert [c.scenario for c in cases[:3]] == ["point_to_point"] * 3  # (the sweep's own order)
+    size = sweep.batch_size(len(cases), 2)
+    out = sweep.batches(cases, size)
+    assert sorted(c.id for b in out for c in b) == sorted(c.id for c in cases)
+    assert max(len(b) for b in out) <= size and len(out) == -(-len(cases) // size)
+    for b in out:
+        counts = [sum(c.scenario == s for c in b) for s in spec_.scenarios]
+        assert max(counts) - min(counts) <= 1, counts
+    assert sweep.batches(cases[:1], 16) == [cases[:1]] and sweep.batches([], 4) == []
