@@ -13,7 +13,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 # The install builds the compiled step (csrc/step.cpp with pybind11 against the pin wheel's
 # pinocchio, daqp's C sources from daqp's source distribution): about a minute here.
-$(STAMP): pyproject.toml constraints.txt setup.py csrc/step.cpp
+$(STAMP): pyproject.toml constraints.txt setup.py csrc/step.cpp csrc/dynamics.cpp csrc/common.hpp
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev]"
 	touch $(STAMP)

@@ -1,5 +1,6 @@
 """The compiled part of qpctrl: the extension ``qpctrl._step`` (csrc/step.cpp, the control step in C++,
-bound with pybind11) and daqp's C solver, built into it; the kinematics are pinocchio's (its headers
+and csrc/dynamics.cpp, the closed-loop dynamics' kernels, bound with pybind11) and daqp's C solver,
+built into it; the kinematics are pinocchio's (its headers
 and its library from the pin wheel, Eigen's headers from the cmeel-eigen wheel).
 
 Everything else is in pyproject.toml. daqp's C sources come from daqp's source distribution on the
@@ -113,7 +114,8 @@ setup(
     ext_modules=[
         Pybind11Extension(
             "qpctrl._step",
-            [str(Path("csrc") / "step.cpp")],
+            [str(Path("csrc") / "step.cpp"), str(Path("csrc") / "dynamics.cpp")],
+            depends=[str(Path("csrc") / "common.hpp")],
             include_dirs=[
                 relative(csrc / "include"),
                 str(PIN / "include"),

@@ -4,7 +4,8 @@ On ``nao_t14`` holding the default 0.1 kg box at an asymmetric grasp (the defaul
 one is an actuation singularity of [q1 q2 q3 q7]), random closed states (q closed by ClosedChain's
 Newton projection, q̇ in the null space of J_c) and random torques: the median time of
 ``ClosedLoopDynamics.inverse`` (eq. 13, RNEA, eq. 21), ``.direct`` and ``.accelerations`` (§4.3),
-one RK4 step of ``simulate`` (four direct models), one step of the torque-level QP
+each by the compiled kernels (``qpctrl._step.ClosedLoop``) and by the Python reference, one RK4
+step of ``simulate`` (four direct models) by each, one step of the torque-level QP
 (``TorqueQP.step``, the object point held: its whole step, kinematics, J̇ q̇, the QP), and pinocchio's ``constraintDynamics`` (a 6-D
 ``RigidConstraintModel`` between the loop frames, memory allocated once, μ = 0), all timed in the
 same rounds (each state calls every operation in turn, so the VM's drift hits them alike). The
@@ -55,7 +56,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     q = nao.q_grasp.copy()
     q[0] += 0.1
     robot = nao.grasp(q)
-    dyn = ClosedLoopDynamics(robot, SCHEME)
+    dyn = ClosedLoopDynamics(robot, SCHEME, implementation="compiled")
+    ref = ClosedLoopDynamics(robot, SCHEME, implementation="python")  # (the Python reference)
     model = dyn.model  # the same object and gravity for pinocchio (its joints are depth first)
     A, B = (model.frames[model.getFrameId(n)] for n in robot.loop_frames)
     contact = pin.RigidConstraintModel(
@@ -76,23 +78,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     gap = max(
         float(
             np.abs(
-                dyn.accelerations(q, v, t)
+                d.accelerations(q, v, t)
                 - pin.constraintDynamics(model, data, q, v, tau, models, datas, settings)
             ).max()
         )
         for (q, v, t), tau in zip(sample, full, strict=True)
+        for d in (dyn, ref)
+    )
+    agree = max(
+        float(np.abs(dyn.accelerations(q, v, t) - ref.accelerations(q, v, t)).max())
+        for q, v, t in sample
     )
     zero_t = np.zeros(dyn.n)
     step_q, step_v = sample[0][0], sample[0][1]
 
-    ops: dict[str, Callable[[int], object]] = {
-        "ClosedLoopDynamics.inverse": lambda i: dyn.inverse(sample[i][0], sample[i][1], qdd_a[i]),
-        "ClosedLoopDynamics.direct": lambda i: dyn.direct(*sample[i]),
-        "ClosedLoopDynamics.accelerations": lambda i: dyn.accelerations(*sample[i]),
-        "pinocchio constraintDynamics": lambda i: pin.constraintDynamics(
-            model, data, sample[i][0], sample[i][1], full[i], models, datas, settings
-        ),
-    }
+    def calls(d: ClosedLoopDynamics) -> dict[str, Callable[[int], object]]:
+        return {
+            "inverse": lambda i: d.inverse(sample[i][0], sample[i][1], qdd_a[i]),
+            "direct": lambda i: d.direct(*sample[i]),
+            "accelerations": lambda i: d.accelerations(*sample[i]),
+        }
+
+    ops: dict[str, Callable[[int], object]] = {}
+    for label, d in (("compiled", dyn), ("python", ref)):
+        ops.update({f"{name} ({label})": call for name, call in calls(d).items()})
+    ops["pinocchio constraintDynamics"] = lambda i: pin.constraintDynamics(
+        model, data, sample[i][0], sample[i][1], full[i], models, datas, settings
+    )
     times: dict[str, list[float]] = {name: [] for name in ops}
     for _ in range(args.rounds):
         for i in range(len(sample)):
@@ -101,11 +113,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 op(i)
                 times[name].append((time.perf_counter_ns() - t0) / 1e3)
     # one RK4 step of simulate: 200 steps of a free run, per step (record and checks included)
-    sim: list[float] = []
+    sim: dict[str, list[float]] = {"compiled": [], "python": []}
     for _ in range(args.rounds):
-        t0 = time.perf_counter_ns()
-        simulate(dyn, step_q, step_v, zero_t, duration=0.2, dt=1e-3)
-        sim.append((time.perf_counter_ns() - t0) / 1e3 / 200)
+        for label, d in (("compiled", dyn), ("python", ref)):
+            t0 = time.perf_counter_ns()
+            simulate(d, step_q, step_v, zero_t, duration=0.2, dt=1e-3)
+            sim[label].append((time.perf_counter_ns() - t0) / 1e3 / 200)
 
     # one torque-QP step (000 Fig. 10's controller): the object point held, on the same states
     task = ObjectPointTask(ObjectFrame(robot))
@@ -128,11 +141,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name, values in times.items():
         med, p90 = float(np.median(values)), float(np.percentile(values, 90))
         print(f"{name:<36}{med:>11.1f}{p90:>9.1f}{med / reference:>13.2f}")
-    med = float(np.median(sim))
-    print(f"{'simulate: one RK4 step (4 stages)':<36}{med:>11.1f}{'':>9}{med / reference:>13.2f}")
+    for label, values in sim.items():
+        med = float(np.median(values))
+        name = f"simulate: one RK4 step ({label})"
+        print(f"{name:<36}{med:>11.1f}{'':>9}{med / reference:>13.2f}")
     med, p90 = float(np.median(qp_times)), float(np.percentile(qp_times, 90))
     print(f"{'TorqueQP.step (object point)':<36}{med:>11.1f}{p90:>9.1f}{med / reference:>13.2f}")
-    print(f"largest |q̈ − q̈_pinocchio| over the states: {gap:.1e} rad/s²")
+    print(f"largest |q̈ − q̈_pinocchio| over the states: {gap:.1e} rad/s² (both implementations); "
+          f"compiled − python: {agree:.1e} rad/s²")  # fmt: skip
     return 0
 
 

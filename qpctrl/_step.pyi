@@ -272,3 +272,47 @@ class CompiledStep:
     def phase_times(
         self, q: np.ndarray, dt: float, was_inside: bool, repeats: int
     ) -> dict[str, float]: ...
+
+class ClosedLoop:
+    """The closed-loop dynamics' kernels (csrc/dynamics.cpp; qpctrl.dynamics.ClosedLoopDynamics):
+    every call on the tree's order, its results written into the arrays given at construction;
+    each returns 0 (done), 1 (the passive block singular) or 2 (M_a not positive definite)."""
+
+    def __init__(
+        self,
+        model: Model,
+        inertias: list[list[float]],
+        armature: list[float],
+        gravity: list[float],
+        rows: list[int],
+        actuated: list[int],
+        dependent: list[int],
+        rtol: float,
+        Sc: np.ndarray,
+        M_a: np.ndarray,
+        h_a: np.ndarray,
+        M: np.ndarray,
+        J_c: np.ndarray,
+        error: np.ndarray,
+    ) -> None: ...
+    @property
+    def nq(self) -> int: ...
+    def kinematics(self, q: np.ndarray, qd: np.ndarray) -> None: ...
+    def prepare(self, q: np.ndarray, qd: np.ndarray) -> int: ...
+    def inverse(self, q: np.ndarray, qd: np.ndarray, qdd_a: np.ndarray, tau: np.ndarray) -> int: ...
+    def direct(
+        self, q: np.ndarray, qd: np.ndarray, tau_a: np.ndarray, qdd_a: np.ndarray
+    ) -> int: ...
+    def accelerations(
+        self, q: np.ndarray, qd: np.ndarray, tau_a: np.ndarray, qdd: np.ndarray
+    ) -> int: ...
+    def stage(
+        self,
+        q: np.ndarray,
+        qd: np.ndarray,
+        tau_a: np.ndarray,
+        kp: float,
+        kd: float,
+        qdd: np.ndarray,
+    ) -> int: ...
+    def potential(self) -> float: ...

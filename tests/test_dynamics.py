@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from functools import cache
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -23,6 +24,7 @@ from scipy.linalg import null_space
 from scipy.optimize import minimize
 
 import qpctrl
+from qpctrl.control import compiled
 from qpctrl.dynamics import ClosedLoopDynamics, Integrator, SingularSchemeError, simulate
 from qpctrl.dynamics.ordering import depth_first, depth_first_order
 from qpctrl.errors import ModelError, QpctrlError
@@ -675,3 +677,160 @@ def test_the_integrator_steps_as_simulate_does() -> None:
         Integrator(dyn, 1e-3, baumgarte=2000.0)
     with pytest.raises(ValueError, match="dynamics: expected a ClosedLoopDynamics"):
         Integrator(robot)  # type: ignore[arg-type]
+
+
+# -- the compiled kernels (qpctrl._step.ClosedLoop) --------------------------------------------------
+# Against the Python reference (implementation="python") and pinocchio's constrained dynamics: the
+# two implementations run pinocchio's own algorithms on the same model (the compiled one on a copy
+# rebuilt from its record) and solve the passive block and the reduced mass matrix by different
+# linear algebra (Eigen's LU and Cholesky, LAPACK's dgesv and dposv): every figure agrees to 1e-10
+# relative, on random closed states of five robots (spatial and planar loops, passive grasp and
+# contact joints, TALOS's 7-DOF arms), off the closure too (the simulator's stage with Baumgarte's
+# terms), and the simulations they drive agree sample by sample.
+needs_compiled = pytest.mark.skipif(not compiled.available(), reason="qpctrl._step is not built")
+
+
+COMPILED_ROBOTS = ["nao_t14", "nao_t14_passive_grasp", "planar_5_5", "planar_5_5_point", "talos"]
+COMPILED_RTOL = 1e-10
+
+
+def pair(name: str) -> tuple[Any, ClosedLoopDynamics, ClosedLoopDynamics]:
+    robot, scheme = robot_and_scheme(name)
+    fast = ClosedLoopDynamics(robot, scheme, implementation="compiled")
+    slow = ClosedLoopDynamics(robot, scheme, implementation="python")
+    assert (fast.implementation, slow.implementation) == ("compiled", "python")
+    return robot, fast, slow
+
+
+def close(a: Any, b: Any, what: str) -> None:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    assert a.shape == b.shape, what
+    scale = max(1.0, float(np.abs(b).max(initial=0.0)))
+    assert float(np.abs(a - b).max(initial=0.0)) <= COMPILED_RTOL * scale, (
+        what,
+        np.abs(a - b).max(),
+    )
+
+
+@needs_compiled
+@pytest.mark.parametrize("name", COMPILED_ROBOTS)
+def test_every_call_agrees_with_the_python_reference(name: str) -> None:
+    robot, fast, slow = pair(name)
+    rng = np.random.default_rng(7)
+    for _ in range(8):
+        q, v = closed_state(robot, list(fast.actuated), rng, speed=2.0)
+        qdd_a, tau_a = rng.normal(size=fast.n), rng.normal(0.0, 0.5, fast.n)
+        close(fast.inverse(q, v, qdd_a), slow.inverse(q, v, qdd_a), "inverse")
+        close(fast.direct(q, v, tau_a), slow.direct(q, v, tau_a), "direct")
+        close(fast.accelerations(q, v, tau_a), slow.accelerations(q, v, tau_a), "accelerations")
+        close(fast.velocity(q, qdd_a), slow.velocity(q, qdd_a), "velocity")
+        a, b = fast.terms(q, v), slow.terms(q, v)
+        for field in ("M_a", "h_a", "S", "c"):
+            close(getattr(a, field), getattr(b, field), f"terms.{field}")
+        # the rest of the class reads the arrays the kernels wrote: the redundant torques
+        actuators = [*fast.partition.actuated, fast.partition.passive[0]]
+        names = [
+            robot.joint_names[i] for i in actuators if robot.joint_names[i] not in robot.passive
+        ]
+        if len(names) > fast.n:
+            close(fast.inverse_redundant(q, v, qdd_a, names),
+                  slow.inverse_redundant(q, v, qdd_a, names), "inverse_redundant")  # fmt: skip
+
+
+@needs_compiled
+@pytest.mark.parametrize("name", COMPILED_ROBOTS)
+def test_the_simulators_stage_agrees_off_the_closure(name: str) -> None:
+    """The RK4 stage with Baumgarte's terms, at states off the closure (q and q̇ perturbed): q̈,
+    and what the simulator reads after it (the closure error, J_c, A_tr, the potential energy)."""
+    robot, fast, slow = pair(name)
+    rng = np.random.default_rng(3)
+    out_fast, out_slow = np.zeros(robot.nq), np.zeros(robot.nq)
+    for kp, kd in ((0.0, 0.0), (400.0, 40.0)):
+        for _ in range(4):
+            q, v = closed_state(robot, list(fast.actuated), rng)
+            q = q + rng.normal(0.0, 1e-3, robot.nq)  # (the tree's order is the robot's here,
+            v = v + rng.normal(0.0, 1e-2, robot.nq)  # or permuted alike for both)
+            tau = rng.normal(0.0, 0.3, fast.n)
+            qt, vt = q[fast.tree], v[fast.tree]
+            fast._stage(qt, vt, tau, kp, kd, out_fast)
+            slow._stage(qt, vt, tau, kp, kd, out_slow)
+            close(out_fast, out_slow, "stage")
+            close(fast._closure_error(), slow._closure_error(), "closure error")
+            assert float(np.abs(fast._closure_error()).max()) > 1e-6  # (off the closure)
+            close(fast._J_c, slow._J_c, "J_c")
+            close(fast._M, slow._M, "A_tr")
+            close(fast._potential(), slow._potential(), "potential energy")
+
+
+@needs_compiled
+def test_compiled_accelerations_match_pinocchio_constraint_dynamics() -> None:
+    """The compiled q̈ against pinocchio's constraintDynamics (a 6-D rigid constraint between the
+    loop frames, on a model the test attaches the object to itself), as the Python reference is
+    in test_dynamics."""
+    robot, fast, _ = pair("nao_t14")
+    model = reference_model(robot)
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        q, v = closed_state(robot, list(fast.actuated), rng)
+        tau_a = rng.normal(0.0, 0.3, fast.n)
+        tau = np.zeros(robot.nq)
+        tau[list(fast.actuated)] = tau_a
+        ref = pinocchio_qdd(model, robot, q, v, tau, pin.LOCAL)
+        assert np.allclose(fast.accelerations(q, v, tau_a), ref, rtol=0.0, atol=1e-8)
+
+
+@needs_compiled
+def test_a_singular_scheme_is_named_as_the_python_reference_names_it() -> None:
+    """At nao_t14's mirror-symmetric grasp, [q1 q2 q3 q7] is an actuation singularity: the compiled
+    kernels find the passive block singular and the Python reference names it, with the same
+    message as a Python-only model gives."""
+    nao = qpctrl.load("nao_t14")
+    zero = np.zeros(nao.nq)
+    messages = []
+    for implementation in ("compiled", "python"):
+        dyn = ClosedLoopDynamics(nao, SCHEME, implementation=implementation)
+        with pytest.raises(SingularSchemeError, match=r"G_p is singular") as info:
+            dyn.direct(nao.q_grasp, zero, np.zeros(4))
+        messages.append(str(info.value))
+    assert messages[0] == messages[1]
+
+
+@needs_compiled
+def test_simulations_agree_sample_by_sample() -> None:
+    """simulate() on the compiled kernels and on the Python reference: the same run to 1e-9 (RK4
+    over 0.2 s at 1 ms, gravity on, the closure stabilised)."""
+    robot, fast, slow = pair("nao_t14")
+    q, v = closed_state(robot, list(fast.actuated), np.random.default_rng(5))
+    tau = np.full(fast.n, 0.05)
+    a = simulate(fast, q, v, tau, duration=0.2, dt=1e-3)
+    b = simulate(slow, q, v, tau, duration=0.2, dt=1e-3)
+    assert a.status == b.status == "completed" and len(a.t) == len(b.t) == 201
+    for field in ("q", "qd", "kinetic", "potential", "drift_position", "drift_velocity"):
+        assert np.allclose(getattr(a, field), getattr(b, field), rtol=0.0, atol=1e-9), field
+    assert float(np.abs(a.q[-1] - a.q[0]).max()) > 1e-3  # (it moved)
+
+
+@needs_compiled
+def test_implementation_is_checked_and_compiled_can_be_refused(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``implementation`` is one of auto, compiled, python (else ValueError naming it); without the
+    extension "compiled" is refused saying why and "auto" runs the Python reference."""
+    robot, scheme = robot_and_scheme("nao_t14")
+    with pytest.raises(ValueError, match="implementation"):
+        ClosedLoopDynamics(robot, scheme, implementation="fast")
+    monkeypatch.setattr(compiled, "_step", None)
+    with pytest.raises(ValueError, match=r"implementation: 'compiled' is not available here: the "
+                                         r"extension qpctrl._step is not built"):  # fmt: skip
+        ClosedLoopDynamics(robot, scheme, implementation="compiled")
+    assert ClosedLoopDynamics(robot, scheme).implementation == "python"
+
+
+@needs_compiled
+def test_a_bad_call_names_its_field_on_the_compiled_kernels() -> None:
+    _, fast, _ = pair("nao_t14")
+    q = fast.robot.q_grasp
+    with pytest.raises(ValueError, match="qdd_a"):
+        fast.inverse(q, np.zeros(fast.nq), np.zeros(fast.n + 1))
+    with pytest.raises(ValueError, match="qd"):
+        fast.direct(q, np.full(fast.nq, np.nan), np.zeros(fast.n))

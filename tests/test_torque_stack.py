@@ -388,15 +388,28 @@ BEFORE_STEPS = 300
 
 
 @pytest.mark.parametrize("name", ["dynamic_pid_step", "dynamic_pid_trajectory", "torque_limits"])
-def test_the_shipped_single_task_dynamic_scenarios_run_as_before(name: str) -> None:
+def test_the_shipped_single_task_dynamic_scenarios_run_as_before(
+    name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """q and τ of the first 300 steps, bit for bit, against those the torque QP gave before the
     stack (``tests/data/dynamic_before.npz``: commit 6c2c338's torque.py and dynamic.py, its own
     assembly and ``TaskGains.weight`` = 1, run on this tree; the whole runs agree bit for bit as
-    well, 3, 5.5 and 2 s): a soft object task alone is the cost it was."""
+    well, 3, 5.5 and 2 s): a soft object task alone is the cost it was. Bit for bit on the
+    closed-loop dynamics' Python reference (what made the file); on the compiled kernels (the
+    default: Eigen's LU and Cholesky where the reference calls LAPACK) to rounding, which the
+    PID's derivative amplifies in τ (measured 1.3e-11 rad in q and 6e-9 N·m in τ of 1.8)."""
+    from qpctrl.control import compiled
+
     before = np.load(BEFORE)
-    result = runner.run(spec.load(name, [f"duration={BEFORE_STEPS * 1e-3}"]))
-    assert result.status == "ok" and result.steps == BEFORE_STEPS
-    saturated = ["effort limit" in s for s in result.step_status]
-    assert saturated == before[f"{name}:saturated"].tolist()
+    sets = [f"duration={BEFORE_STEPS * 1e-3}"]
+    fast = runner.run(spec.load(name, sets))
+    monkeypatch.setattr(compiled, "closed_loop", lambda *args: (None, "the Python reference"))
+    result = runner.run(spec.load(name, sets))
+    for run in (result, fast):
+        assert run.status == "ok" and run.steps == BEFORE_STEPS
+        saturated = ["effort limit" in s for s in run.step_status]
+        assert saturated == before[f"{name}:saturated"].tolist()
     assert np.array_equal(result.q, before[f"{name}:q"])
     assert np.array_equal(result.tau, before[f"{name}:tau"])
+    assert np.allclose(fast.q, before[f"{name}:q"], rtol=0.0, atol=1e-9)
+    assert np.allclose(fast.tau, before[f"{name}:tau"], rtol=0.0, atol=1e-7)

@@ -229,6 +229,37 @@ def _unsupported_model(model: pin.Model) -> str:
     return ""
 
 
+def closed_loop(
+    model: pin.Model,
+    frames: tuple[int, int],
+    rows: list[int],
+    actuated: list[int],
+    dependent: list[int],
+    rtol: float,
+    arrays: dict[str, np.ndarray],
+) -> tuple[Any, str]:
+    """The compiled kernels of a closed-loop dynamic model (qpctrl.dynamics.ClosedLoopDynamics:
+    ``_step.ClosedLoop``) on ``model`` (its joints, inertias, armature and gravity; ``frames`` the
+    loop's A and B), writing into ``arrays`` (the model's own: ``Sc``, ``M_a``, ``h_a``, ``M``,
+    ``J_c``, ``error``); or None and why not (the extension not built, a joint it has not)."""
+    if _step is None:
+        return None, f"the extension qpctrl._step is not built ({_IMPORT_ERROR})"
+    reason = _unsupported_model(model)
+    if reason:
+        return None, reason
+    inertias = []
+    for Y in model.inertias:
+        inertias.append([float(Y.mass), *(float(c) for c in Y.lever),
+                         *np.asarray(Y.inertia, dtype=float).reshape(-1).tolist()])  # fmt: skip
+    core = _step.ClosedLoop(
+        model=_model(_step, model, list(frames)), inertias=inertias,
+        armature=[float(a) for a in model.armature],
+        gravity=[float(g) for g in model.gravity.linear], rows=rows, actuated=actuated,
+        dependent=dependent, rtol=rtol, **arrays,
+    )  # fmt: skip
+    return core, ""
+
+
 def _addresses(lib: Any, names: list[str]) -> tuple[int, ...]:
     """The addresses of these C functions of a loaded library (AttributeError if one is missing)."""
     import ctypes

@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -42,6 +43,7 @@ from scipy.linalg import lapack
 
 from qpctrl.checks import GRAVITY as GRAVITY_RANGE
 from qpctrl.checks import MASSES, check_magnitude, check_vector, shorten
+from qpctrl.control import compiled
 from qpctrl.errors import SingularSchemeError
 from qpctrl.kinematics import Partition
 from qpctrl.linalg import rank
@@ -153,6 +155,10 @@ class ClosedLoopDynamics:
         object_inertia: its 3×3 inertia about its centre in the object frame's axes (kg·m²); default
             a solid box of ``OBJECT_BOX`` = 0.10 × 0.05 × 0.05 m of ``object_mass``.
         gravity: the gravity vector in the base frame (m/s²).
+        implementation: "auto" (the compiled kernels where the extension is built and the model's
+            joints are revolute or prismatic, else this class's Python), "compiled" (ValueError
+            saying why where it cannot) or "python" (the reference the compiled kernels are tested
+            against: tests/test_dynamics_compiled.py).
 
     ``actuated`` and ``dependent`` are the q indices of q_a (in the scheme's order) and of q_p (then
     q_c); torques and q̈_a are in the scheme's order, full vectors (q, q̇, q̈) in the robot's. ``model``
@@ -168,7 +174,9 @@ class ClosedLoopDynamics:
         object_mass: float = 0.1,
         object_inertia: object = None,
         gravity: Sequence[float] | np.ndarray = (0.0, 0.0, -9.81),
+        implementation: str = "auto",
     ) -> None:
+        implementation = compiled.IMPLEMENTATION.check(implementation, "implementation")
         if not isinstance(robot, Robot):
             raise ValueError(
                 f"robot: expected a qpctrl Robot (qpctrl.load(...)), got {shorten(robot)}"
@@ -246,6 +254,26 @@ class ClosedLoopDynamics:
         self._R_rel = np.zeros((3, 3))
         self._redundant: dict[tuple[object, ...], tuple[np.ndarray, bool]] = {}
         self._M: np.ndarray = np.zeros((nq, nq))  # A_tr at the last direct call (CRBA)
+        self._out_n, self._out_nq = np.zeros(n), np.zeros(nq)  # the compiled kernels' results
+        # the compiled kernels (qpctrl._step.ClosedLoop), writing into these same arrays
+        self._core: Any = None
+        reason = "implementation='python'"
+        if implementation != "python":
+            arrays = {"Sc": self._Sc, "M_a": self._M_a, "h_a": self._h_a, "M": self._M,
+                      "J_c": self._J_c, "error": self._e6}  # fmt: skip
+            self._core, reason = compiled.closed_loop(
+                model,
+                (self.frame_a, self.frame_b),
+                self.rows.tolist(),
+                self._a.tolist(),
+                self._d.tolist(),
+                SINGULAR_RTOL,
+                arrays,
+            )
+        if implementation == "compiled" and self._core is None:
+            raise ValueError(f"implementation: 'compiled' is not available here: {reason}")
+        #: "compiled" or "python": which implementation the calls run
+        self.implementation = "python" if self._core is None else "compiled"
 
     # -- names ---------------------------------------------------------------------------------
     @property
@@ -259,7 +287,12 @@ class ClosedLoopDynamics:
 
     # -- one kinematics pass and the passive block (the tree's order) -----------------------------
     def _kinematics(self, q: np.ndarray, qd: np.ndarray) -> None:
-        """Placements, velocities and the bias accelerations (q̈ = 0) of the tree; J_c and J̇_c q̇."""
+        """Placements, velocities and the bias accelerations (q̈ = 0) of the tree; J_c and J̇_c q̇
+        (the compiled kernels': J_c and the closure error, :meth:`_closure_error`'s)."""
+        core = self._core
+        if core is not None:
+            core.kinematics(q, qd)
+            return
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, q, qd, self._zero)
         pin.computeJointJacobians(model, data)  # from the placements just computed
@@ -311,7 +344,13 @@ class ClosedLoopDynamics:
             )
 
     def _prepare(self, q: np.ndarray, qd: np.ndarray) -> None:
-        self._kinematics(q, qd)
+        """The kinematics pass and the passive block, by this class's Python (the reference: where
+        the compiled kernels find the passive block singular, this names the singularity)."""
+        core, self._core = self._core, None
+        try:
+            self._kinematics(q, qd)
+        finally:
+            self._core = core
         self._solve_dependent()
 
     def _state(self, q: object, qd: object) -> tuple[np.ndarray, np.ndarray]:
@@ -330,7 +369,9 @@ class ClosedLoopDynamics:
         """The closed-loop q̇ of every joint from the actuated joints' q̇_a: S q̇_a (eq. 10, 12)."""
         qv, _ = self._state(q, self._zero)
         va = check_vector(qd_a, (self.n,), "qd_a")
-        self._prepare(qv, self._zero)
+        core = self._core
+        if core is None or core.prepare(qv, self._zero) != 0:
+            self._prepare(qv, self._zero)
         return self._robot_order(self._S @ va)
 
     # -- §4.1: the inverse dynamic model -------------------------------------------------------
@@ -346,6 +387,9 @@ class ClosedLoopDynamics:
         """
         qv, vv = self._state(q, qd)
         aa = check_vector(qdd_a, (self.n,), "qdd_a")
+        core = self._core
+        if core is not None and core.inverse(qv, vv, aa, self._out_n) == 0:
+            return self._out_n.copy()
         self._prepare(qv, vv)
         qdd = self._qdd
         self._qdd_a1[: self.n] = aa
@@ -427,7 +471,7 @@ class ClosedLoopDynamics:
     def _reduced(self, q: np.ndarray, qd: np.ndarray, tau_a: np.ndarray) -> np.ndarray:
         """q̈_a of §4.3 at the state of the last :meth:`_prepare` (S and c there)."""
         M = pin.crba(self.model, self.data, q)  # A_tr (symmetric; the tree is depth first)
-        self._M = M
+        self._M[:] = M  # (in place: the compiled kernels write the same array)
         np.dot(M, self._S, out=self._MS)
         np.dot(self._S.T, self._MS, out=self._M_a)  # M_a = Sᵀ A_tr S
         h = pin.rnea(self.model, self.data, q, qd, self._c)  # A_tr c + H_tr
@@ -451,11 +495,20 @@ class ClosedLoopDynamics:
         with q̈ = c. Raises :class:`SingularSchemeError` where G_p is singular."""
         qv, vv = self._state(q, qd)
         ta = check_vector(tau_a, (self.n,), "tau_a")
+        core = self._core
+        if core is not None and core.direct(qv, vv, ta, self._out_n) == 0:
+            return self._out_n.copy()
         self._prepare(qv, vv)
         return self._reduced(qv, vv, ta)
 
     def accelerations(self, q: np.ndarray, qd: np.ndarray, tau_a: np.ndarray) -> np.ndarray:
         """q̈ of every joint from τ_a: :meth:`direct`'s q̈_a, then q̈ = S q̈_a + c (eq. 10, 13)."""
+        core = self._core
+        if core is not None:
+            qv, vv = self._state(q, qd)
+            ta = check_vector(tau_a, (self.n,), "tau_a")
+            if core.accelerations(qv, vv, ta, self._out_nq) == 0:
+                return np.array(self._robot_order(self._out_nq))
         self._qdd_a1[: self.n] = self.direct(q, qd, tau_a)
         return self._robot_order(self._Sc @ self._qdd_a1)
 
@@ -463,8 +516,11 @@ class ClosedLoopDynamics:
         """The reduced model at (q, q̇), M_a q̈_a + h_a = τ_a (§4.3), as copies: what a torque-level
         controller needs (τ_a is affine in q̈_a)."""
         qv, vv = self._state(q, qd)
-        self._prepare(qv, vv)
-        self._reduced(qv, vv, np.zeros(self.n))
+        core = self._core
+        zero = np.zeros(self.n)
+        if core is None or core.direct(qv, vv, zero, self._out_n) != 0:
+            self._prepare(qv, vv)
+            self._reduced(qv, vv, zero)
         return ReducedTerms(
             M_a=self._M_a.copy(),
             h_a=self._h_a.copy(),
@@ -494,6 +550,16 @@ class ClosedLoopDynamics:
         """q̈ of every joint (into ``out``) with Baumgarte's terms in the closure at acceleration
         level, J_c q̈ + J̇_c q̇ = −k_d J_c q̇ − k_p e (e: :meth:`_closure_error`); exactly eq. (13)
         on a closed state."""
+        core = self._core
+        if core is not None:
+            if core.stage(q, qd, tau_a, kp, kd, out) == 0:
+                return
+            self._core = None  # (the Python stage: it names what failed)
+            try:
+                self._stage(q, qd, tau_a, kp, kd, out)
+            finally:
+                self._core = core
+            return
         self._kinematics(q, qd)
         if kp != 0.0 or kd != 0.0:
             e = self._closure_error()
@@ -506,11 +572,22 @@ class ClosedLoopDynamics:
         self._qdd_a1[: self.n] = self._reduced(q, qd, tau_a)
         np.dot(self._Sc, self._qdd_a1, out=out)
 
+    def _potential(self) -> float:
+        """The potential energy (J) at the last state a call computed (pinocchio's, on this
+        model or the compiled kernels' copy of it)."""
+        core = self._core
+        if core is not None:
+            return float(core.potential())
+        return float(pin.computePotentialEnergy(self.model, self.data))
+
     def _closure_error(self) -> np.ndarray:
         """e = [p_A − p_B; log₃(R_A R_Bᵀ)] in frame-0 axes on the loop's rows, at the last
-        kinematics pass (ė = J_c q̇ to first order: ClosedChain.closure_error_fast's error)."""
-        oMa, oMb = self.data.oMf[self.frame_a], self.data.oMf[self.frame_b]
+        kinematics pass (ė = J_c q̇ to first order: ClosedChain.closure_error_fast's error; the
+        compiled kernels write it at every pass)."""
         e = self._e6
+        if self._core is not None:
+            return e if self._all_rows else e[self.rows]
+        oMa, oMb = self.data.oMf[self.frame_a], self.data.oMf[self.frame_b]
         np.subtract(oMa.translation, oMb.translation, out=e[:3])
         np.dot(oMa.rotation, oMb.rotation.T, out=self._R_rel)
         e[3:] = pin.log3(self._R_rel)

@@ -27,7 +27,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 
 from qpctrl.checks import MAX_STEPS, Range, check_vector, shorten
 from qpctrl.errors import QpctrlError, SingularSchemeError
@@ -178,7 +177,6 @@ def simulate(
     status, message = "completed", f"{steps} steps of {h:g} s"
     recorded = 0
     stage = dyn._stage
-    model, data = dyn.model, dyn.data
     lin = dyn.rows < 3
     t = 0.0
     try:
@@ -214,7 +212,7 @@ def simulate(
             t_rec[k] = t
             q_rec[k], v_rec[k], tau_rec[k] = q, v, tau
             kin[k] = 0.5 * float(v @ (dyn._M @ v))
-            pot[k] = float(pin.computePotentialEnergy(model, data))
+            pot[k] = dyn._potential()  # (at the stage's state)
             d_pos[k] = float(np.linalg.norm(e[lin]))
             d_rot[k] = float(np.linalg.norm(e[~lin]))
             d_vel[k] = float(np.linalg.norm(dyn._J_c @ v))
