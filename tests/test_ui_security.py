@@ -733,6 +733,10 @@ def test_a_path_in_the_dropdown_is_never_loaded(
                        for t in app.session.messages.texts())  # fmt: skip
 
         wait_until(refused, f"the refusal of {path}")
+        # the refusal's sync shows the entry in force again, after its message: waited for, or
+        # it may put the entry back over the next path before that path's Load reads it (seen
+        # in a clean clone's CI: the entry loaded instead of the path refused)
+        wait_until(lambda: app.panel.scenario.value == original, "the entry in force shown again")
         assert app.session.world is world
     assert loads == []
     with pytest.raises(ValueError, match=r"nothing was read"):
