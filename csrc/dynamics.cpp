@@ -17,8 +17,8 @@
 //
 // pinocchio's own algorithms on the same model give the same numbers as the Python step's calls of
 // them; the linear algebra is Eigen's where the Python step calls LAPACK (an LU with partial
-// pivoting for dgesv, a Cholesky for dposv): they agree to rounding (tests/test_dynamics_compiled.py
-// asks 1e-10). Every result is written into the Python object's own arrays ([S | c], M_a, h_a,
+// pivoting for dgesv, a Cholesky for dposv): they agree to rounding (tests/test_dynamics.py's
+// compiled section asks 1e-10). Every result is written into the Python object's own arrays ([S | c], M_a, h_a,
 // A_tr, J_c, the closure error), so that the rest of ClosedLoopDynamics reads them as after its
 // own step. A code says what happened: 0 done, 1 the passive block is singular (the Python step
 // then names the singularity), 2 M_a is not positive definite.

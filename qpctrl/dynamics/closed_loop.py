@@ -32,8 +32,9 @@ is allocated once, at construction.
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -158,7 +159,7 @@ class ClosedLoopDynamics:
         implementation: "auto" (the compiled kernels where the extension is built and the model's
             joints are revolute or prismatic, else this class's Python), "compiled" (ValueError
             saying why where it cannot) or "python" (the reference the compiled kernels are tested
-            against: tests/test_dynamics_compiled.py).
+            against: tests/test_dynamics.py, its compiled section).
 
     ``actuated`` and ``dependent`` are the q indices of q_a (in the scheme's order) and of q_p (then
     q_c); torques and q̈_a are in the scheme's order, full vectors (q, q̇, q̈) in the robot's. ``model``
@@ -346,12 +347,18 @@ class ClosedLoopDynamics:
     def _prepare(self, q: np.ndarray, qd: np.ndarray) -> None:
         """The kinematics pass and the passive block, by this class's Python (the reference: where
         the compiled kernels find the passive block singular, this names the singularity)."""
+        with self._reference():
+            self._kinematics(q, qd)
+        self._solve_dependent()
+
+    @contextlib.contextmanager
+    def _reference(self) -> Iterator[None]:
+        """This class's Python for the block, the compiled kernels set aside."""
         core, self._core = self._core, None
         try:
-            self._kinematics(q, qd)
+            yield
         finally:
             self._core = core
-        self._solve_dependent()
 
     def _state(self, q: object, qd: object) -> tuple[np.ndarray, np.ndarray]:
         """(q, q̇) checked, in the tree's order."""
@@ -554,11 +561,8 @@ class ClosedLoopDynamics:
         if core is not None:
             if core.stage(q, qd, tau_a, kp, kd, out) == 0:
                 return
-            self._core = None  # (the Python stage: it names what failed)
-            try:
+            with self._reference():  # (the Python stage: it names what failed)
                 self._stage(q, qd, tau_a, kp, kd, out)
-            finally:
-                self._core = core
             return
         self._kinematics(q, qd)
         if kp != 0.0 or kd != 0.0:
